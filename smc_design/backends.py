@@ -1,0 +1,131 @@
+"""The two symbolic backends, sympy and CasADi, behind one tiny set of operations.
+
+Reaching laws and smoothing functions are written once against `Ops` and so exist in both
+forms. :func:`sympy_to_casadi` translates any expression the toolkit derives into CasADi by
+walking the sympy tree (no code is generated or evaluated on the way).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
+from typing import Any
+
+import casadi
+import sympy
+
+__all__ = ["CASADI", "SYMPY", "Ops", "sympy_to_casadi"]
+
+
+@dataclass(frozen=True)
+class Ops:
+    """The operations a reaching law or smoothing function may use.
+
+    Examples
+    --------
+    >>> import sympy
+    >>> s = sympy.Symbol("s", real=True)
+    >>> SYMPY.abs(s) ** sympy.Rational(1, 2) * SYMPY.sign(s)
+    sqrt(Abs(s))*sign(s)
+    """
+
+    name: str
+    abs: Callable[[Any], Any]
+    sign: Callable[[Any], Any]
+    tanh: Callable[[Any], Any]
+    min: Callable[[Any, Any], Any]
+    max: Callable[[Any, Any], Any]
+
+
+SYMPY = Ops("sympy", sympy.Abs, sympy.sign, sympy.tanh, sympy.Min, sympy.Max)
+CASADI = Ops("casadi", casadi.fabs, casadi.sign, casadi.tanh, casadi.fmin, casadi.fmax)
+
+_UNARY: Mapping[type, Callable[[Any], Any]] = {
+    sympy.sin: casadi.sin,
+    sympy.cos: casadi.cos,
+    sympy.tan: casadi.tan,
+    sympy.asin: casadi.asin,
+    sympy.acos: casadi.acos,
+    sympy.atan: casadi.atan,
+    sympy.sinh: casadi.sinh,
+    sympy.cosh: casadi.cosh,
+    sympy.tanh: casadi.tanh,
+    sympy.exp: casadi.exp,
+    sympy.log: casadi.log,
+    sympy.Abs: casadi.fabs,
+    sympy.sign: casadi.sign,
+}
+
+
+def sympy_to_casadi(expr: sympy.Expr, symbols: Mapping[sympy.Symbol, Any]) -> Any:
+    """Translate a sympy expression into a CasADi expression.
+
+    Parameters
+    ----------
+    expr
+        An expression built from numbers, the keys of ``symbols``, arithmetic and the
+        functions of the design whitelist (plus ``Min``/``Max``).
+    symbols
+        The CasADi expression (``SX``/``MX`` element) that stands for each sympy symbol.
+
+    Returns
+    -------
+    casadi.SX or casadi.MX
+
+    Examples
+    --------
+    >>> import casadi, sympy
+    >>> x = sympy.Symbol("x", real=True)
+    >>> cx = casadi.SX.sym("x")
+    >>> sympy_to_casadi(sympy.sin(x) ** 2 + 1, {x: cx})
+    SX((1+sq(sin(x))))
+    """
+    cache: dict[sympy.Basic, Any] = {}
+
+    def walk(node: sympy.Basic) -> Any:
+        if node in cache:
+            return cache[node]
+        result = _translate(node, walk, symbols)
+        cache[node] = result
+        return result
+
+    return walk(sympy.sympify(expr))
+
+
+def _translate(node: sympy.Basic, walk: Callable[[sympy.Basic], Any], symbols: Mapping) -> Any:
+    if node.is_Symbol:
+        try:
+            return symbols[node]
+        except KeyError:
+            raise ValueError(f"no CasADi symbol given for {node}") from None
+    if node.is_Number or node.is_NumberSymbol:
+        return float(node)
+    if node.is_Add:
+        return _fold(lambda a, b: a + b, [walk(arg) for arg in node.args])
+    if node.is_Mul:
+        return _fold(lambda a, b: a * b, [walk(arg) for arg in node.args])
+    if node.is_Pow:
+        base, exponent = node.args
+        if exponent == -1:
+            return 1 / walk(base)
+        if exponent == sympy.S.Half:
+            return casadi.sqrt(walk(base))
+        if exponent.is_Integer and exponent > 0:
+            return casadi.power(walk(base), int(exponent))
+        return walk(base) ** walk(exponent)
+    if isinstance(node, sympy.atan2):
+        return casadi.atan2(walk(node.args[0]), walk(node.args[1]))
+    if isinstance(node, (sympy.Min, sympy.Max)):
+        fold = casadi.fmin if isinstance(node, sympy.Min) else casadi.fmax
+        return _fold(fold, [walk(arg) for arg in node.args])
+    function = _UNARY.get(type(node))
+    if function is not None:
+        return function(walk(node.args[0]))
+    raise ValueError(f"cannot translate {type(node).__name__} to CasADi: {node}")
+
+
+def _fold(combine: Callable[[Any, Any], Any], items: list[Any]) -> Any:
+    result = items[0]
+    for item in items[1:]:
+        result = combine(result, item)
+    return result

@@ -1,0 +1,294 @@
+"""Exact derivation of the equivalent-control law u = G^-1 (R(s) - a).
+
+Along the error dynamics, sdot = ds/dx f(x, r, u) + ds/dr rdot is affine in u:
+sdot = a(x, r, rdot) + G(x, r) u. Imposing the reaching law sdot = R(s) gives the linear system
+G u = R(s) - a, solved here by Gaussian elimination on the symbolic matrix with the pivots
+chosen numerically (no ``sympy.solve``, no ``simplify``: see DESIGN.md section 5). The result is
+substituted back at random points before it is returned.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+
+import casadi
+import numpy as np
+import sympy
+
+from .backends import sympy_to_casadi
+from .errors import DesignError
+from .law import ControlLaw, Verification
+from .models import ErrorModel
+from .reaching import ReachingLaw
+from .smoothing import Smoothing
+
+__all__ = ["SurfaceRates", "derive_law", "surface_rates", "singular_factors"]
+
+VERIFY_POINTS = 64
+VERIFY_TOLERANCE = 1e-9
+_SEED = 1458  # the paper's article number: any fixed seed makes the check reproducible
+
+
+class SurfaceRates:
+    """sdot = a + G u for a set of surfaces on a model.
+
+    Attributes
+    ----------
+    drift
+        a (column matrix).
+    decoupling_matrix
+        G.
+    determinant
+        det G.
+    """
+
+    def __init__(self, model: ErrorModel, surfaces: Sequence[sympy.Expr]) -> None:
+        s = sympy.Matrix(list(surfaces))
+        rates = s.jacobian(sympy.Matrix(model.states)) * model.dynamics
+        if model.references:
+            rates += s.jacobian(sympy.Matrix(model.references)) * sympy.Matrix(
+                model.reference_rates
+            )
+        zero_input = {u: 0 for u in model.inputs}
+        self.rates = rates
+        self.drift = rates.xreplace(zero_input)
+        self.decoupling_matrix = rates.jacobian(sympy.Matrix(model.inputs))
+        self.determinant = self.decoupling_matrix.det(method="berkowitz")
+
+
+def surface_rates(model: ErrorModel, surfaces: Sequence[sympy.Expr]) -> SurfaceRates:
+    """sdot = a + G u of ``surfaces`` along ``model``.
+
+    Examples
+    --------
+    >>> from smc_design.models import unicycle
+    >>> from smc_design.names import symbol
+    >>> m = unicycle()
+    >>> surface_rates(m, [symbol("theta_e"), symbol("x_e")]).decoupling_matrix
+    Matrix([
+    [ 0,  -1],
+    [-1, y_e]])
+    """
+    return SurfaceRates(model, surfaces)
+
+
+def singular_factors(determinant: sympy.Expr, signals: set[sympy.Symbol]) -> tuple[sympy.Expr, ...]:
+    """The factors of ``determinant``'s numerator that involve a signal and can vanish.
+
+    Factors of parameters alone are left out (their values are checked numerically), as are
+    factors sympy can prove nonzero for real arguments (``1 + y**2``).
+
+    Examples
+    --------
+    >>> import sympy
+    >>> a, rho = sympy.symbols("alpha rho", real=True)
+    >>> singular_factors(sympy.cos(a) / rho, {a, rho})
+    (cos(alpha),)
+    """
+    numerator, _ = sympy.together(determinant).as_numer_denom()
+    _, factors = sympy.factor_list(numerator)
+    found = []
+    for factor, _multiplicity in factors:
+        if not factor.free_symbols & signals or factor.is_zero is False:
+            continue
+        if factor.could_extract_minus_sign():
+            factor = -factor
+        found.append(factor)
+    return tuple(found)
+
+
+def derive_law(
+    name: str,
+    model: ErrorModel,
+    parameters: Mapping[str, float],
+    surfaces: Sequence[sympy.Expr],
+    reaching: Sequence[ReachingLaw],
+    smoothing: Smoothing,
+    explicit: Mapping[str, sympy.Expr] | None = None,
+) -> ControlLaw:
+    """Derive the exact law for ``surfaces`` with their reaching laws (or wrap an explicit one).
+
+    Parameters
+    ----------
+    name
+        Design name.
+    model
+        The error model.
+    parameters
+        Parameter name -> value.
+    surfaces
+        One surface per input (may be empty only with ``explicit``).
+    reaching
+        One reaching law per surface.
+    smoothing
+        Replaces sign(s) in the reaching laws.
+    explicit
+        An explicit law (input name -> expression) to use instead of the derived one.
+
+    Returns
+    -------
+    ControlLaw
+
+    Raises
+    ------
+    DesignError
+        When G is singular everywhere (no control authority) or the law cannot be verified.
+    """
+    parameter_values = {sympy.Symbol(n, real=True): float(v) for n, v in parameters.items()}
+    partials = _partials(model, surfaces)
+    if not surfaces:
+        return ControlLaw(name, model, dict(explicit or {}), dict(parameters), (), (), smoothing,
+                          partials, None, None, (), None, derived=False)
+
+    split = SurfaceRates(model, surfaces)
+    targets = sympy.Matrix([law.rate(s, smoothing) for law, s in zip(reaching, surfaces)])
+    sample = _SamplePoints(model, parameter_values)
+    _require_authority(split, sample)
+    signals = set(model.states) | set(model.references) | set(model.reference_rates)
+    singular = singular_factors(split.determinant, signals)
+
+    if explicit is not None:
+        inputs, verification, derived = dict(explicit), None, False
+    else:
+        solution = _solve(split.decoupling_matrix, targets - split.drift, sample)
+        inputs = dict(zip(model.input_names, solution))
+        verification = _verify(model, inputs, split, targets, sample)
+        derived = True
+    return ControlLaw(
+        name,
+        model,
+        inputs,
+        dict(parameters),
+        tuple(surfaces),
+        tuple(reaching),
+        smoothing,
+        partials,
+        split.decoupling_matrix,
+        split.determinant,
+        singular,
+        split.drift,
+        derived,
+        verification,
+    )
+
+
+def _partials(model: ErrorModel, surfaces: Sequence[sympy.Expr]) -> dict[str, sympy.Expr]:
+    out = {}
+    for i, surface in enumerate(surfaces):
+        for variable in (*model.states, *model.references):
+            derivative = sympy.diff(surface, variable)
+            if derivative != 0:
+                out[f"ds{i + 1}/d{variable.name}"] = derivative
+    return out
+
+
+class _SamplePoints:
+    """Random points of (x, r, rdot) at the design's parameter values, and their evaluation."""
+
+    def __init__(self, model: ErrorModel, parameters: Mapping[sympy.Symbol, float]) -> None:
+        rng = np.random.default_rng(_SEED)
+        self.symbols = [*model.states, *model.references, *model.reference_rates]
+        n = VERIFY_POINTS
+        columns = [rng.uniform(-1.5, 1.5, n) for _ in model.states]
+        columns += [rng.uniform(0.3, 2.0, n) * rng.choice([-1, 1], n) for _ in model.references]
+        columns += [rng.uniform(-1.0, 1.0, n) for _ in model.reference_rates]
+        self.values = np.array(columns).reshape(len(self.symbols), n)
+        self.parameters = parameters
+        self.count = n
+        self._inputs = casadi.SX.sym("z", len(self.symbols))
+        self._mapping = {s: self._inputs[i] for i, s in enumerate(self.symbols)}
+        self._mapping.update({s: float(v) for s, v in parameters.items()})
+
+    def evaluate(self, expressions: Sequence[sympy.Expr]) -> np.ndarray:
+        """Each expression at every point: an array (len(expressions), points)."""
+        outputs = casadi.vertcat(*(sympy_to_casadi(e, self._mapping) for e in expressions))
+        function = casadi.Function("sample", [self._inputs], [outputs]).map(self.count)
+        return np.asarray(function(self.values))
+
+    def point(self, index: int) -> dict[sympy.Symbol, sympy.Float]:
+        """One point as a sympy substitution (signals and parameters)."""
+        point = {s: sympy.Float(v) for s, v in zip(self.symbols, self.values[:, index])}
+        point.update({s: sympy.Float(v) for s, v in self.parameters.items()})
+        return point
+
+
+def _require_authority(split: SurfaceRates, sample: _SamplePoints) -> None:
+    entries = list(split.decoupling_matrix)
+    values = sample.evaluate([split.determinant, *entries])
+    det, magnitude = values[0], np.abs(values[1:]).max(axis=0) ** split.decoupling_matrix.rows
+    finite = np.isfinite(det) & np.isfinite(magnitude)
+    if split.determinant == 0 or not np.any(np.abs(det[finite]) > 1e-12 * (1 + magnitude[finite])):
+        raise DesignError(
+            "surfaces",
+            f"no control authority: det G = {split.determinant} vanishes everywhere (the inputs"
+            " do not act on the surfaces independently)",
+        )
+
+
+def _solve(matrix: sympy.Matrix, rhs: sympy.Matrix, sample: _SamplePoints) -> list[sympy.Expr]:
+    """Gaussian elimination with partial pivoting on the entries' values at one sample point."""
+    n = matrix.rows
+    numeric = sample.evaluate(list(matrix))
+    usable = np.flatnonzero(np.all(np.isfinite(numeric), axis=0))
+    column = numeric[:, usable[0]].reshape(n, n) if usable.size else np.ones((n, n))
+    a = matrix.as_mutable()
+    b = rhs.as_mutable()
+    for k in range(n):
+        pivot = k + int(np.argmax(np.abs(column[k:, k])))
+        if pivot != k:
+            a.row_swap(k, pivot)
+            b.row_swap(k, pivot)
+            column[[k, pivot]] = column[[pivot, k]]
+        for i in range(k + 1, n):
+            if a[i, k] == 0:
+                continue
+            factor = a[i, k] / a[k, k]
+            a[i, :] = a[i, :] - factor * a[k, :]
+            b[i] = b[i] - factor * b[k]
+            column[i, :] = column[i, :] - column[i, k] / column[k, k] * column[k, :]
+    solution: list[sympy.Expr] = [sympy.S.Zero] * n
+    for k in reversed(range(n)):
+        numerator = b[k] - sum((a[k, j] * solution[j] for j in range(k + 1, n)), sympy.S.Zero)
+        denominator = a[k, k]
+        if denominator.could_extract_minus_sign():
+            numerator, denominator = -numerator, -denominator
+        solution[k] = numerator / denominator
+    return solution
+
+
+def _verify(
+    model: ErrorModel,
+    inputs: Mapping[str, sympy.Expr],
+    split: SurfaceRates,
+    targets: sympy.Matrix,
+    sample: _SamplePoints,
+) -> Verification:
+    """Substitute the law back: a + G u must equal R(s) at the sample points."""
+    m = len(inputs)
+    u = list(inputs.values())
+    entries = [*split.drift, *split.decoupling_matrix, *targets, *u, split.determinant]
+    values = sample.evaluate(entries)
+    drift = values[:m]
+    gain = values[m : m + m * m].reshape(m, m, -1)
+    target = values[m + m * m : 2 * m + m * m]
+    law = values[2 * m + m * m : 3 * m + m * m]
+    det = values[-1]
+    pushed = np.einsum("ijn,jn->in", gain, law)
+    residual = np.abs(drift + pushed - target)
+    scale = np.abs(drift) + np.abs(np.einsum("ijn,jn->ijn", gain, law)).sum(axis=1)
+    scale = scale + np.abs(target) + 1e-300
+    conditioned = np.abs(det) > 1e-6 * (1 + np.abs(gain).max(axis=(0, 1)) ** m)
+    finite = np.all(np.isfinite(values), axis=0) & conditioned
+    if finite.sum() < 8:
+        raise DesignError(
+            "surfaces",
+            "the derived law could not be verified: it is not finite, or G is near-singular,"
+            f" at {VERIFY_POINTS - int(finite.sum())} of {VERIFY_POINTS} random points",
+        )
+    errors = (residual / scale)[:, finite]
+    worst = float(errors.max())
+    if not worst <= VERIFY_TOLERANCE:
+        raise RuntimeError(  # a bug of the toolkit, not of the design
+            f"derived law failed its check: |sdot - R(s)| reached {worst:.3g} relative"
+        )
+    return Verification(int(finite.sum()), worst, VERIFY_TOLERANCE)

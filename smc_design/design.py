@@ -1,0 +1,467 @@
+"""Design files: the TOML schema of DESIGN.md section 3, validated field by field."""
+
+from __future__ import annotations
+
+import math
+import os
+import re
+import sys
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+import sympy
+
+from .backends import SYMPY
+from .derivation import derive_law
+from .errors import DesignError
+from .expressions import BASE_FUNCTIONS, ExpressionContext, FunctionSpec, parse_expression
+from .law import ControlLaw
+from .models import BUILTIN_MODELS, ErrorModel, custom_model
+from .names import check_identifier, symbol
+from .reaching import REACHING_LAWS, KeySpec, ReachingLaw
+from .smoothing import SMOOTHING_KINDS, Smoothing
+
+if sys.version_info >= (3, 11):
+    import tomllib
+else:  # pragma: no cover
+    import tomli as tomllib
+
+__all__ = ["BUILTIN_DESIGNS", "Design", "Surface", "builtin_designs", "load_design"]
+
+MAX_FILE_BYTES = 1_000_000
+_TOP_KEYS = {"name", "description", "model", "parameters", "smoothing", "surfaces", "law",
+             "scenario", "tuning"}
+_SCENARIO_KEYS = {"duration", "dt", "robot_pose", "reference_pose", "initial_state",
+                  "references", "disturbance", "limits", "sample_time", "noise"}
+_FRACTION = re.compile(r"\s*([+-]?\d+)\s*/\s*([+-]?\d+)\s*\Z")
+
+
+def builtin_designs() -> list[str]:
+    """Names of the designs shipped with the package.
+
+    Examples
+    --------
+    >>> "paper_nsmc" in builtin_designs()
+    True
+    """
+    folder = resources.files("smc_design") / "designs"
+    return sorted(p.name[:-5] for p in folder.iterdir() if p.name.endswith(".toml"))
+
+
+BUILTIN_DESIGNS = tuple(builtin_designs())
+
+
+@dataclass(frozen=True)
+class Surface:
+    """A sliding surface and its reaching law."""
+
+    expr: sympy.Expr
+    reaching: ReachingLaw
+
+
+@dataclass(frozen=True, eq=False)
+class Design:
+    """A validated design file.
+
+    Attributes
+    ----------
+    name
+        The design name (a C identifier: prefix of the generated C symbols).
+    description
+        Free text.
+    model
+        The error model.
+    parameters
+        Parameter name -> value, in file order.
+    smoothing
+        Replaces sign(s) in the reaching laws.
+    surfaces
+        One `Surface` per input (possibly none when an explicit law is given).
+    explicit_law
+        Input name -> expression of an explicit ``[law]``, or ``None`` to derive the law.
+    scenario
+        The ``[scenario]`` table as read (validated by the simulation).
+    tuning
+        The ``[tuning]`` table as read.
+    source
+        Where the design came from (a path or ``builtin:<name>``).
+    document
+        The whole TOML document as parsed.
+
+    Examples
+    --------
+    >>> d = load_design("paper_bsmc")
+    >>> d.name, [str(s.expr) for s in d.surfaces]
+    ('paper_bsmc', ['x_e', 'theta_e + atan(v_r*y_e)'])
+    """
+
+    name: str
+    description: str
+    model: ErrorModel
+    parameters: dict[str, float]
+    smoothing: Smoothing
+    surfaces: tuple[Surface, ...]
+    explicit_law: dict[str, sympy.Expr] | None
+    scenario: dict[str, Any]
+    tuning: dict[str, Any]
+    source: str
+    document: dict[str, Any] = field(repr=False)
+    _cache: dict[str, ControlLaw] = field(default_factory=dict, repr=False)
+
+    def derive(self) -> ControlLaw:
+        """The control law: derived exactly, or the explicit ``[law]`` (computed once).
+
+        Examples
+        --------
+        >>> law = load_design("paper_bsmc").derive()
+        >>> law.singular_when
+        (v_r**2*y_e**2 + v_r*x_e + 1,)
+        """
+        if "law" not in self._cache:
+            self._cache["law"] = derive_law(
+                self.name,
+                self.model,
+                self.parameters,
+                [s.expr for s in self.surfaces],
+                [s.reaching for s in self.surfaces],
+                self.smoothing,
+                self.explicit_law,
+            )
+        return self._cache["law"]
+
+
+def load_design(source: str | os.PathLike[str] | Mapping[str, Any]) -> Design:
+    """Read and validate a design: a built-in name, a path to a TOML file, or a parsed table.
+
+    Parameters
+    ----------
+    source
+        ``"paper_nsmc"`` (a built-in, see `builtin_designs`), ``"my_design.toml"``, or a
+        mapping with the TOML structure.
+
+    Returns
+    -------
+    Design
+
+    Raises
+    ------
+    DesignError
+        With the offending field, for anything the schema does not allow.
+
+    Examples
+    --------
+    >>> load_design("paper_nsmc").parameters["k1"]
+    10.0
+    >>> load_design({"name": "x"})
+    Traceback (most recent call last):
+    ...
+    smc_design.errors.DesignError: model: missing (a [model] table is required)
+    """
+    if isinstance(source, Mapping):
+        return _build(dict(source), "<mapping>")
+    text, origin = _read_source(source)
+    try:
+        document = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise DesignError("design", f"{origin}: invalid TOML ({exc})") from None
+    return _build(document, origin)
+
+
+def _read_source(source: str | os.PathLike[str]) -> tuple[str, str]:
+    name = os.fspath(source)
+    if name in BUILTIN_DESIGNS:
+        path = resources.files("smc_design") / "designs" / f"{name}.toml"
+        return path.read_text(encoding="utf-8"), f"builtin:{name}"
+    file = Path(name)
+    if not file.is_file():
+        builtins = ", ".join(BUILTIN_DESIGNS)
+        raise DesignError("design", f"no such file or built-in design {name!r} (built-ins: {builtins})")
+    if file.stat().st_size > MAX_FILE_BYTES:
+        raise DesignError("design", f"{name}: larger than {MAX_FILE_BYTES} bytes")
+    try:
+        return file.read_text(encoding="utf-8"), str(file)
+    except (OSError, UnicodeDecodeError) as exc:
+        raise DesignError("design", f"{name}: cannot be read ({exc})") from None
+
+
+def _table(document: Mapping[str, Any], key: str, required: bool = False) -> dict[str, Any]:
+    value = document.get(key)
+    if value is None:
+        if required:
+            raise DesignError(key, f"missing (a [{key}] table is required)")
+        return {}
+    if not isinstance(value, Mapping):
+        raise DesignError(key, f"expected a table, got {type(value).__name__}")
+    return dict(value)
+
+
+def _reject_unknown(table: Mapping[str, Any], allowed: set[str] | Mapping[str, Any], where: str) -> None:
+    for key in table:
+        if key not in allowed:
+            prefix = f"{where}." if where else ""
+            choices = ", ".join(sorted(allowed))
+            raise DesignError(f"{prefix}{key}", f"unknown key (allowed: {choices})")
+
+
+def finite_number(value: Any, field: str) -> float:
+    """``value`` as a float if it is a finite number (not a bool), else `DesignError`."""
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise DesignError(field, f"expected a number, got {type(value).__name__}")
+    number = float(value)
+    if not math.isfinite(number):
+        raise DesignError(field, "must be a finite number")
+    return number
+
+
+def _build(document: dict[str, Any], origin: str) -> Design:
+    _reject_unknown(document, _TOP_KEYS, "")
+    name = check_identifier(document.get("name"), "name") if "name" in document else None
+    if name is None:
+        raise DesignError("name", "missing (the design needs a name: a C identifier)")
+    description = document.get("description", "")
+    if not isinstance(description, str):
+        raise DesignError("description", "expected a string")
+
+    model_table = _table(document, "model", required=True)
+    seen: dict[str, str] = {}
+    parameters, parameter_symbols = _parameters(_table(document, "parameters"))
+    model = _model(model_table, parameter_symbols, seen)
+    for pname in parameters:
+        if pname in seen:
+            raise DesignError(f"parameters.{pname}", f"{pname!r} is already declared in {seen[pname]}")
+
+    smoothing = _smoothing(_table(document, "smoothing"), parameters)
+    signal_context = ExpressionContext({**model.signal_symbols(), **parameter_symbols})
+    surface_context = ExpressionContext(
+        {**{s.name: s for s in (*model.states, *model.references)}, **parameter_symbols}
+    )
+    law_table = _table(document, "law") if "law" in document else None
+    surfaces = _surfaces(document.get("surfaces"), model, surface_context, parameters,
+                         explicit=law_table is not None)
+    explicit = None
+    if law_table is not None:
+        explicit = _explicit_law(law_table, model, signal_context, surfaces, smoothing, parameters)
+
+    scenario = _table(document, "scenario")
+    _reject_unknown(scenario, _SCENARIO_KEYS, "scenario")
+    tuning = _tuning(_table(document, "tuning"), parameters)
+    return Design(name, description, model, parameters, smoothing, surfaces, explicit, scenario,
+                  tuning, origin, document)
+
+
+def _parameters(table: Mapping[str, Any]) -> tuple[dict[str, float], dict[str, sympy.Symbol]]:
+    values: dict[str, float] = {}
+    for key, value in table.items():
+        check_identifier(key, f"parameters.{key}")
+        values[key] = finite_number(value, f"parameters.{key}")
+    return values, {k: symbol(k) for k in values}
+
+
+def _model(table: dict[str, Any], parameters: Mapping[str, sympy.Symbol], seen: dict[str, str]) -> ErrorModel:
+    if "builtin" in table:
+        _reject_unknown(table, {"builtin"}, "model")
+        builder = BUILTIN_MODELS.get(table["builtin"]) if isinstance(table["builtin"], str) else None
+        if builder is None:
+            choices = ", ".join(BUILTIN_MODELS)
+            raise DesignError("model.builtin", f"unknown model {table['builtin']!r} (built-ins: {choices})")
+        model = builder()
+        for s in (*model.states, *model.inputs, *model.references):
+            seen[s.name] = "model"
+        return model
+    _reject_unknown(table, {"states", "inputs", "references", "dynamics"}, "model")
+    for key in ("states", "inputs", "dynamics"):
+        if key not in table:
+            raise DesignError(f"model.{key}", "missing (custom models need states, inputs, references, dynamics)")
+    return custom_model(table, parameters, seen)
+
+
+def _number_or_parameter(value: Any, field: str, parameters: Mapping[str, float]) -> tuple[sympy.Expr, float]:
+    """A gain-like entry: a number, or the name of a parameter; returns (symbolic, value)."""
+    if isinstance(value, str):
+        if value not in parameters:
+            known = ", ".join(parameters) or "none declared"
+            raise DesignError(field, f"unknown parameter {value!r} (parameters: {known})")
+        return symbol(value), parameters[value]
+    number = finite_number(value, field)
+    return sympy.Float(number) if not float(number).is_integer() else sympy.Integer(int(number)), number
+
+
+def _positive(value: Any, field: str, parameters: Mapping[str, float]) -> sympy.Expr:
+    expr, number = _number_or_parameter(value, field, parameters)
+    if not number > 0:
+        shown = f"{value!r} = {number:g}" if isinstance(value, str) else f"{number:g}"
+        raise DesignError(field, f"must be > 0, got {shown}")
+    return expr
+
+
+def _power(value: Any, field: str) -> sympy.Expr:
+    if isinstance(value, str):
+        match = _FRACTION.match(value)
+        if match:
+            p, q = int(match.group(1)), int(match.group(2))
+            if q == 0:
+                raise DesignError(field, f"zero denominator in {value!r}")
+            return sympy.Rational(p, q)
+        try:
+            number = float(value)
+        except ValueError:
+            raise DesignError(field, f"expected a number or 'p/q', got {value!r}") from None
+    else:
+        number = finite_number(value, field)
+    if not math.isfinite(number):
+        raise DesignError(field, "must be a finite number")
+    return sympy.Rational(repr(number))
+
+
+def _smoothing(table: dict[str, Any], parameters: Mapping[str, float]) -> Smoothing:
+    if not table:
+        return Smoothing.ideal()
+    _reject_unknown(table, {"kind", "epsilon"}, "smoothing")
+    kind = SMOOTHING_KINDS.get(table.get("kind")) if isinstance(table.get("kind"), str) else None
+    if kind is None:
+        choices = ", ".join(SMOOTHING_KINDS)
+        raise DesignError("smoothing.kind", f"unknown smoothing {table.get('kind')!r} (one of: {choices})")
+    if not kind.needs_constant:
+        if "epsilon" in table:
+            raise DesignError("smoothing.epsilon", "sign takes no constant")
+        return Smoothing(kind)
+    if "epsilon" not in table:
+        raise DesignError("smoothing.epsilon", f"missing ({kind.meaning})")
+    return Smoothing(kind, _positive(table["epsilon"], "smoothing.epsilon", parameters))
+
+
+def _surfaces(
+    raw: Any, model: ErrorModel, context: ExpressionContext, parameters: Mapping[str, float],
+    explicit: bool,
+) -> tuple[Surface, ...]:
+    count = len(model.inputs)
+    if raw is None and explicit:
+        return ()
+    if not isinstance(raw, list):
+        raise DesignError("surfaces", f"expected {count} [[surfaces]] tables, one per input")
+    if len(raw) != count:
+        raise DesignError("surfaces", f"expected {count} surfaces (one per input: "
+                          f"{', '.join(model.input_names)}), got {len(raw)}")
+    surfaces = []
+    for i, item in enumerate(raw):
+        where = f"surfaces[{i}]"
+        if not isinstance(item, Mapping):
+            raise DesignError(where, "expected a table with expr and reaching")
+        _reject_unknown(item, {"expr", "reaching"}, where)
+        if "expr" not in item:
+            raise DesignError(f"{where}.expr", "missing")
+        expr = parse_expression(item["expr"], f"{where}.expr", context)
+        if not expr.free_symbols & set(model.states):
+            raise DesignError(f"{where}.expr", "does not depend on any state")
+        surfaces.append(Surface(expr, _reaching(item.get("reaching"), f"{where}.reaching", parameters)))
+    return tuple(surfaces)
+
+
+def _reaching(raw: Any, where: str, parameters: Mapping[str, float]) -> ReachingLaw:
+    if not isinstance(raw, Mapping):
+        raise DesignError(where, "expected a table: { law = ..., ... }")
+    kind = REACHING_LAWS.get(raw.get("law")) if isinstance(raw.get("law"), str) else None
+    if kind is None:
+        choices = ", ".join(REACHING_LAWS)
+        raise DesignError(f"{where}.law", f"unknown reaching law {raw.get('law')!r} (one of: {choices})")
+    _reject_unknown(raw, {"law", *kind.keys}, where)
+    values = {}
+    for key, spec in kind.keys.items():
+        if key not in raw:
+            raise DesignError(f"{where}.{key}", f"missing ({kind.name}: sdot = {kind.formula})")
+        values[key] = _reaching_entries(raw[key], spec, f"{where}.{key}", parameters)
+    return ReachingLaw(kind, values)
+
+
+def _reaching_entries(value: Any, spec: KeySpec, field: str, parameters: Mapping[str, float]) -> tuple[sympy.Expr, ...]:
+    if spec.count is None:
+        if isinstance(value, list):
+            raise DesignError(field, "expected a single value, not a list")
+        items, fields = [value], [field]
+    else:
+        if not isinstance(value, list) or len(value) != spec.count:
+            raise DesignError(field, f"expected a list of {spec.count} values")
+        items, fields = value, [f"{field}[{i}]" for i in range(spec.count)]
+    if spec.role == "gain":
+        return tuple(_positive(v, f, parameters) for v, f in zip(items, fields))
+    powers = []
+    for v, f, (low, high) in zip(items, fields, spec.ranges):
+        power = _power(v, f)
+        if not low < float(power) < high:
+            bound = f"({low:g}, {high:g})" if math.isfinite(high) else f"> {low:g}"
+            raise DesignError(f, f"{power} must be in {bound}" if math.isfinite(high) else f"{power} must be {bound}")
+        powers.append(power)
+    return tuple(powers)
+
+
+def _law_functions(smoothing: Smoothing, parameters: Mapping[str, float]) -> dict[str, FunctionSpec]:
+    def smoothed(kind: str):
+        row = SMOOTHING_KINDS[kind]
+
+        def build(x: sympy.Expr, constant: sympy.Expr | None = None) -> sympy.Expr:
+            if constant is None:
+                if smoothing.constant is None:
+                    raise DesignError("law", f"{kind}(x) needs [smoothing] epsilon, or write {kind}(x, c)")
+                constant = smoothing.constant
+            return row.form(x, constant, SYMPY)
+
+        return FunctionSpec(build, (1, 2))
+
+    return {"sigmoid": smoothed("sigmoid"), "sat": smoothed("sat")}
+
+
+def _explicit_law(
+    table: dict[str, Any], model: ErrorModel, context: ExpressionContext,
+    surfaces: tuple[Surface, ...], smoothing: Smoothing, parameters: Mapping[str, float],
+) -> dict[str, sympy.Expr]:
+    _reject_unknown(table, set(model.input_names), "law")
+    for name in model.input_names:
+        if name not in table:
+            raise DesignError(f"law.{name}", "missing (an explicit law gives every input)")
+    surface_names = {f"s{i + 1}": s.expr for i, s in enumerate(surfaces)}
+    law_context = context.with_names({**surface_names, **{u.name: u for u in model.inputs}})
+    law_context = law_context.with_functions(_law_functions(smoothing, parameters))
+    parsed = {name: parse_expression(table[name], f"law.{name}", law_context) for name in model.input_names}
+    return _resolve_inputs(parsed, model)
+
+
+def _resolve_inputs(parsed: dict[str, sympy.Expr], model: ErrorModel) -> dict[str, sympy.Expr]:
+    """Substitute inputs used by other inputs' expressions (eq. 41's v uses omega)."""
+    by_symbol = {u: parsed[u.name] for u in model.inputs}
+    resolved: dict[sympy.Symbol, sympy.Expr] = {}
+
+    def resolve(u: sympy.Symbol, stack: tuple[sympy.Symbol, ...]) -> sympy.Expr:
+        if u in resolved:
+            return resolved[u]
+        if u in stack:
+            cycle = " -> ".join(s.name for s in (*stack, u))
+            raise DesignError(f"law.{u.name}", f"inputs depend on each other in a cycle ({cycle})")
+        expr = by_symbol[u]
+        used = [w for w in model.inputs if w in expr.free_symbols]
+        expr = expr.xreplace({w: resolve(w, (*stack, u)) for w in used})
+        resolved[u] = expr
+        return expr
+
+    return {u.name: resolve(u, ()) for u in model.inputs}
+
+
+def _tuning(table: dict[str, Any], parameters: Mapping[str, float]) -> dict[str, Any]:
+    if not table:
+        return {}
+    bounds = table.get("parameters")
+    if bounds is not None:
+        if not isinstance(bounds, Mapping) or not bounds:
+            raise DesignError("tuning.parameters", "expected a non-empty table {name = [low, high]}")
+        for key, pair in bounds.items():
+            where = f"tuning.parameters.{key}"
+            if key not in parameters:
+                raise DesignError(where, f"unknown parameter {key!r}")
+            if not isinstance(pair, list) or len(pair) != 2:
+                raise DesignError(where, "expected [low, high]")
+            low, high = (finite_number(v, f"{where}[{i}]") for i, v in enumerate(pair))
+            if not low < high:
+                raise DesignError(where, f"lower bound {low:g} is not below upper bound {high:g}")
+    return table

@@ -1,0 +1,305 @@
+"""`ControlLaw`: a derived (or explicit) sliding mode control law and what is known about it."""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import casadi
+import numpy as np
+import sympy
+
+from .backends import sympy_to_casadi
+from .errors import DesignError
+from .models import ErrorModel
+from .reaching import ReachingLaw
+from .smoothing import Smoothing
+
+__all__ = ["ControlLaw", "VectorizedLaw", "Verification"]
+
+
+@dataclass(frozen=True)
+class Verification:
+    """How a derived law was checked: substituted back at random points, sdot versus R(s).
+
+    Attributes
+    ----------
+    points
+        Random points at which the check was made (non-finite or near-singular ones skipped).
+    max_relative_error
+        Largest |sdot - R(s)| / (|a| + |G u| + |R(s)|) over those points.
+    tolerance
+        The tolerance the check had to meet.
+    """
+
+    points: int
+    max_relative_error: float
+    tolerance: float
+
+
+@dataclass(frozen=True, eq=False)
+class ControlLaw:
+    """A control law u(x, r, rdot; p) with its surfaces, partials and decoupling matrix.
+
+    Obtain one from ``Design.derive()``. Expressions are sympy; parameters stay symbolic and
+    take their values from `parameters` (the design's) unless overridden.
+
+    Attributes
+    ----------
+    name
+        The design name.
+    model
+        The error model the law controls.
+    inputs
+        Input name -> law expression, in input order.
+    parameters
+        Parameter name -> default value, in declaration order.
+    surfaces
+        The sliding surfaces s_i(x, r), one per input (empty for a law with none).
+    reaching
+        The reaching law of each surface.
+    smoothing
+        The function that replaces sign(s) in the law.
+    partials
+        ``"ds<i>/d<name>"`` -> the nonzero partial derivative of surface i the law uses.
+    decoupling_matrix
+        G = ds/dx * B, the matrix multiplying u in sdot = a + G u (``None`` without surfaces).
+    determinant
+        det G (``None`` without surfaces).
+    singular_when
+        The factors of det G that can vanish: the law is singular where one of them is 0.
+    drift
+        a = sdot at u = 0.
+    derived
+        True for a law derived exactly from the surfaces, False for an explicit ``[law]``.
+    verification
+        The numerical check a derived law passed (``None`` for explicit laws).
+
+    Examples
+    --------
+    >>> import smc_design
+    >>> law = smc_design.load_design("paper_nsmc").derive()
+    >>> list(law.inputs)
+    ['v', 'omega']
+    >>> law.determinant
+    -k1
+    >>> u = law.evaluate({"x_e": 0.1, "y_e": 0.0, "theta_e": 0.0, "v_r": 2.0, "omega_r": 1.0})
+    >>> round(u["omega"], 12)
+    1.0
+    """
+
+    name: str
+    model: ErrorModel
+    inputs: dict[str, sympy.Expr]
+    parameters: dict[str, float]
+    surfaces: tuple[sympy.Expr, ...]
+    reaching: tuple[ReachingLaw, ...]
+    smoothing: Smoothing
+    partials: dict[str, sympy.Expr]
+    decoupling_matrix: sympy.Matrix | None
+    determinant: sympy.Expr | None
+    singular_when: tuple[sympy.Expr, ...]
+    drift: sympy.Matrix | None
+    derived: bool
+    verification: Verification | None = None
+    _cache: dict[str, Any] = field(default_factory=dict, repr=False)
+
+    # -- the signal layout shared by evaluate, CasADi and generated C ------------------------
+
+    @property
+    def state_names(self) -> list[str]:
+        """The ``x`` vector, in order."""
+        return self.model.state_names
+
+    @property
+    def reference_names(self) -> list[str]:
+        """The ``r`` vector: references followed by their ``_dot`` derivatives."""
+        return [s.name for s in (*self.model.references, *self.model.reference_rates)]
+
+    @property
+    def parameter_symbols(self) -> list[sympy.Symbol]:
+        """The ``p`` vector's symbols, in parameter order."""
+        return [sympy.Symbol(n, real=True) for n in self.parameters]
+
+    def _signal_symbols(self) -> tuple[list[sympy.Symbol], list[sympy.Symbol]]:
+        return list(self.model.states), [*self.model.references, *self.model.reference_rates]
+
+    # -- numeric forms ------------------------------------------------------------------------
+
+    def to_casadi(self) -> casadi.Function:
+        """The law as a ``casadi.Function`` with named inputs ``x``, ``r``, ``p``.
+
+        Outputs are ``u`` (the inputs, in order) and ``s`` (the surfaces).
+
+        Examples
+        --------
+        >>> import smc_design
+        >>> f = smc_design.load_design("paper_nsmc").derive().to_casadi()
+        >>> f.name_in(), f.name_out()
+        (['x', 'r', 'p'], ['u', 's'])
+        """
+        if "casadi" not in self._cache:
+            self._cache["casadi"] = self._build_casadi()
+        return self._cache["casadi"]
+
+    def _build_casadi(self) -> casadi.Function:
+        states, references = self._signal_symbols()
+        x = casadi.SX.sym("x", len(states))
+        r = casadi.SX.sym("r", len(references))
+        p = casadi.SX.sym("p", len(self.parameters))
+        mapping = {s: x[i] for i, s in enumerate(states)}
+        mapping.update({s: r[i] for i, s in enumerate(references)})
+        mapping.update({s: p[i] for i, s in enumerate(self.parameter_symbols)})
+        u = casadi.vertcat(*(sympy_to_casadi(e, mapping) for e in self.inputs.values()))
+        s = casadi.vertcat(*(sympy_to_casadi(e, mapping) for e in self.surfaces))
+        if not self.surfaces:
+            s = casadi.SX(0, 1)
+        return casadi.Function(self.name, [x, r, p], [u, s], ["x", "r", "p"], ["u", "s"])
+
+    def parameter_vector(self, overrides: Mapping[str, float] | None = None) -> np.ndarray:
+        """The ``p`` vector: the design's parameter values with ``overrides`` applied."""
+        values = dict(self.parameters)
+        for name, value in (overrides or {}).items():
+            if name not in values:
+                raise DesignError("parameters", f"unknown parameter {name!r}")
+            values[name] = float(value)
+        return np.array(list(values.values()), dtype=float)
+
+    def evaluate(self, values: Mapping[str, float]) -> dict[str, float]:
+        """Evaluate the law at one point.
+
+        Parameters
+        ----------
+        values
+            Every state and reference by name; ``<ref>_dot`` entries default to 0 and
+            parameters to the design's values.
+
+        Returns
+        -------
+        dict
+            Input name -> value.
+
+        Examples
+        --------
+        >>> import smc_design
+        >>> law = smc_design.load_design("paper_bsmc").derive()
+        >>> u = law.evaluate({"x_e": 0, "y_e": 0, "theta_e": 0, "v_r": 2, "omega_r": 1})
+        >>> {k: round(v, 9) for k, v in u.items()}
+        {'v': 2.0, 'omega': 1.0}
+        """
+        x, r, p = self._vectors(values)
+        u = np.asarray(self.to_casadi()(x, r, p)[0]).ravel()
+        return dict(zip(self.inputs, (float(v) for v in u)))
+
+    def _vectors(self, values: Mapping[str, float]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        known = set(self.state_names) | set(self.reference_names) | set(self.parameters)
+        for name in values:
+            if name not in known:
+                raise DesignError("values", f"unknown name {name!r}")
+        missing = [n for n in self.state_names + self.model.reference_names if n not in values]
+        if missing:
+            raise DesignError("values", f"missing {', '.join(missing)}")
+        x = np.array([float(values[n]) for n in self.state_names])
+        r = np.array([float(values.get(n, 0.0)) for n in self.reference_names])
+        overrides = {n: values[n] for n in self.parameters if n in values}
+        return x, r, self.parameter_vector(overrides)
+
+    def vectorized(self) -> VectorizedLaw:
+        """A numpy callable evaluating the law at many points at once.
+
+        Examples
+        --------
+        >>> import numpy as np, smc_design
+        >>> f = smc_design.load_design("paper_nsmc").derive().vectorized()
+        >>> x = np.zeros((5, 3)); r = np.tile([2.0, 1.0, 0.0, 0.0], (5, 1))
+        >>> np.round(f(x, r), 9)[0]
+        array([2., 1.])
+        """
+        return VectorizedLaw(self)
+
+    # -- presentation -------------------------------------------------------------------------
+
+    def latex(self) -> str:
+        r"""The surfaces and the law as LaTeX, one ``aligned`` environment.
+
+        Examples
+        --------
+        >>> import smc_design
+        >>> print(smc_design.load_design("paper_nsmc").derive().latex().splitlines()[1])
+        s_{1} &= \theta_{e} \\
+        """
+        lines = [rf"s_{{{i + 1}}} &= {_latex(s)} \\" for i, s in enumerate(self.surfaces)]
+        lines += [rf"{_latex(sympy.Symbol(n))} &= {_latex(e)} \\" for n, e in self.inputs.items()]
+        return "\\begin{aligned}\n" + "\n".join(lines) + "\n\\end{aligned}"
+
+    def to_dict(self) -> dict[str, Any]:
+        """The JSON form of ``smc-design derive --json`` (DESIGN.md section 4)."""
+        matrix = self.decoupling_matrix
+        return {
+            "name": self.name,
+            "states": self.state_names,
+            "inputs": {n: str(e) for n, e in self.inputs.items()},
+            "references": self.reference_names,
+            "parameters": dict(self.parameters),
+            "surfaces": [str(s) for s in self.surfaces],
+            "reaching": [r.to_dict() for r in self.reaching],
+            "smoothing": {"kind": self.smoothing.kind.name,
+                          "epsilon": None if self.smoothing.constant is None
+                          else str(self.smoothing.constant)},
+            "partials": {n: str(e) for n, e in self.partials.items()},
+            "decoupling_matrix": [[str(e) for e in row] for row in matrix.tolist()]
+            if matrix is not None else None,
+            "determinant": None if self.determinant is None else str(self.determinant),
+            "singular_when": [str(e) for e in self.singular_when],
+            "derived": self.derived,
+            "verification": None if self.verification is None else {
+                "points": self.verification.points,
+                "max_relative_error": self.verification.max_relative_error,
+                "tolerance": self.verification.tolerance,
+            },
+        }
+
+
+class VectorizedLaw:
+    """The law evaluated on arrays: ``f(x, r, p=None)`` with rows as points.
+
+    ``x`` is (N, n_states), ``r`` is (N, n_references) with the ``_dot`` columns, ``p`` a
+    parameter vector (one for all points) or (N, n_parameters); the result is (N, n_inputs).
+    """
+
+    def __init__(self, law: ControlLaw) -> None:
+        self._law = law
+        self._function = law.to_casadi()
+        self._mapped: dict[int, casadi.Function] = {}
+
+    def __call__(self, x: Any, r: Any, p: Any = None) -> np.ndarray:
+        x = np.atleast_2d(np.asarray(x, dtype=float))
+        r = np.atleast_2d(np.asarray(r, dtype=float))
+        n = x.shape[0]
+        p = self._law.parameter_vector() if p is None else np.asarray(p, dtype=float)
+        p = np.broadcast_to(np.atleast_2d(p), (n, p.shape[-1]))
+        if r.shape[0] != n:
+            raise ValueError(f"x has {n} rows but r has {r.shape[0]}")
+        if n not in self._mapped:
+            self._mapped[n] = self._function.map(n)
+        u = self._mapped[n](x.T, r.T, p.T)[0]
+        return np.asarray(u).T.reshape(n, -1)
+
+
+
+
+def _latex(expr: sympy.Expr) -> str:
+    names = {
+        s: _latex_symbol(s.name) for s in sympy.sympify(expr).free_symbols
+        if isinstance(s, sympy.Symbol)
+    }
+    return sympy.latex(expr, symbol_names=names)
+
+
+def _latex_symbol(name: str) -> str:
+    if name.endswith("_dot"):
+        return r"\dot{" + _latex_symbol(name[:-4]) + "}"
+    return sympy.latex(sympy.Symbol(name))
+
+

@@ -1,0 +1,94 @@
+"""Which names a design may declare: valid C identifiers that collide with nothing.
+
+Every declared name (states, inputs, references, parameters, the design name) ends up as a
+sympy symbol, a JSON string that ``sympy.sympify`` must read back as the same symbol, and a
+field of a generated C struct. A name is accepted only if it is safe in all three places.
+"""
+
+from __future__ import annotations
+
+import keyword
+import re
+
+import sympy
+
+from .errors import DesignError
+
+__all__ = ["C_KEYWORDS", "RESERVED_NAMES", "check_identifier", "symbol"]
+
+C_KEYWORDS = frozenset(
+    "auto break case char const continue default do double else enum extern float for goto if "
+    "inline int long register restrict return short signed sizeof static struct switch typedef "
+    "union unsigned void volatile while".split()
+)
+
+# Object-like macros of the C headers the generated code includes, and the generated code's own
+# type name: as struct fields they would be replaced by the preprocessor.
+_C_MACROS = frozenset(
+    "errno NULL NAN INFINITY HUGE_VAL HUGE_VALF HUGE_VALL EDOM ERANGE EOF true false bool "
+    "real assert FLT_MAX DBL_MAX FLT_EPSILON DBL_EPSILON".split()
+)
+
+# Names with a meaning of their own inside design expressions.
+RESERVED_NAMES = frozenset({"t", "pi", "sigmoid", "sat"})
+
+_IDENTIFIER = re.compile(r"[A-Za-z][A-Za-z0-9_]*\Z")
+_SURFACE_NAME = re.compile(r"s[0-9]+\Z")
+MAX_NAME_LENGTH = 63
+
+
+def check_identifier(name: object, field: str) -> str:
+    """Return ``name`` if it may be declared in a design, else raise `DesignError`.
+
+    Parameters
+    ----------
+    name
+        The candidate name, as read from the design file.
+    field
+        The field it came from, used in the error message.
+
+    Returns
+    -------
+    str
+        The validated name.
+
+    Examples
+    --------
+    >>> check_identifier("alpha11", "parameters")
+    'alpha11'
+    >>> check_identifier("int", "parameters")
+    Traceback (most recent call last):
+    ...
+    smc_design.errors.DesignError: parameters: 'int' is a C keyword
+    """
+    if not isinstance(name, str):
+        raise DesignError(field, f"expected a name (string), got {type(name).__name__}")
+    if not _IDENTIFIER.match(name) or len(name) > MAX_NAME_LENGTH:
+        shown = name if len(name) <= 40 else name[:40] + "..."
+        raise DesignError(
+            field,
+            f"{shown!r} is not a valid C identifier (a letter, then letters, digits or '_',"
+            f" at most {MAX_NAME_LENGTH} characters)",
+        )
+    if name in C_KEYWORDS:
+        raise DesignError(field, f"{name!r} is a C keyword")
+    if name in _C_MACROS:
+        raise DesignError(field, f"{name!r} is a C macro or type name of the generated code")
+    if keyword.iskeyword(name) or keyword.issoftkeyword(name):
+        raise DesignError(field, f"{name!r} is a Python keyword")
+    if name in RESERVED_NAMES or _SURFACE_NAME.match(name) or name.endswith("_dot"):
+        raise DesignError(field, f"{name!r} is reserved (t, pi, s1, s2, ..., *_dot, sigmoid, sat)")
+    if hasattr(sympy, name) or hasattr(sympy.functions, name):
+        raise DesignError(field, f"{name!r} is a sympy name; JSON output could not be read back")
+    return name
+
+
+def symbol(name: str) -> sympy.Symbol:
+    """The one sympy symbol used for ``name`` everywhere in the toolkit (real-valued).
+
+    Examples
+    --------
+    >>> symbol("x_e") == symbol("x_e")
+    True
+    """
+    return sympy.Symbol(name, real=True)

@@ -1,0 +1,154 @@
+"""Reaching laws sdot = R(s), as rows of one table behind a small configured object."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import sympy
+
+from .backends import SYMPY, Ops
+from .smoothing import Smoothing
+
+__all__ = ["REACHING_LAWS", "KeySpec", "ReachingLaw", "ReachingLawKind"]
+
+
+@dataclass(frozen=True)
+class KeySpec:
+    """One key of a reaching law in the design file.
+
+    Attributes
+    ----------
+    role
+        ``"gain"`` (a number or parameter name, > 0) or ``"power"`` (a number or ``"p/q"``).
+    count
+        ``None`` for a scalar, else the length of the list the key takes.
+    ranges
+        For powers: the open interval each entry must lie in.
+    """
+
+    role: str
+    count: int | None = None
+    ranges: tuple[tuple[float, float], ...] = ()
+
+
+Values = Mapping[str, Sequence[Any]]
+
+
+@dataclass(frozen=True)
+class ReachingLawKind:
+    """One row of the reaching-law table.
+
+    Attributes
+    ----------
+    name
+        The design-file name (``reaching.law``).
+    keys
+        The keys the law takes, in order.
+    rate
+        ``rate(s, values, sm, ops)``: R(s), with ``values[key]`` a list of the key's entries,
+        ``sm`` the smoothed sign of ``s`` and ``ops`` the backend's operations.
+    formula
+        The law in words, for documentation.
+    """
+
+    name: str
+    keys: Mapping[str, KeySpec]
+    rate: Callable[[Any, Values, Any, Ops], Any]
+    formula: str
+
+
+def _double_power(s: Any, v: Values, sm: Any, ops: Ops) -> Any:
+    (a1, a2), (r1, r2) = v["alpha"], v["power"]
+    magnitude = ops.abs(s)
+    return -a1 * magnitude**r1 * sm - a2 * magnitude**r2 * sm
+
+
+REACHING_LAWS: Mapping[str, ReachingLawKind] = {
+    row.name: row
+    for row in (
+        ReachingLawKind(
+            "constant",
+            {"k": KeySpec("gain")},
+            lambda s, v, sm, ops: -v["k"][0] * sm,
+            "-k sm(s)",
+        ),
+        ReachingLawKind(
+            "exponential",
+            {"k": KeySpec("gain"), "q": KeySpec("gain")},
+            lambda s, v, sm, ops: -v["k"][0] * sm - v["q"][0] * s,
+            "-k sm(s) - q s",
+        ),
+        ReachingLawKind(
+            "power_rate",
+            {"k": KeySpec("gain"), "power": KeySpec("power", None, ((0.0, 1.0),))},
+            lambda s, v, sm, ops: -v["k"][0] * ops.abs(s) ** v["power"][0] * sm,
+            "-k |s|^r sm(s), 0 < r < 1",
+        ),
+        ReachingLawKind(
+            "double_power",
+            {
+                "alpha": KeySpec("gain", 2),
+                "power": KeySpec("power", 2, ((0.0, 1.0), (1.0, math.inf))),
+            },
+            _double_power,
+            "-a1 |s|^r1 sm(s) - a2 |s|^r2 sm(s), 0 < r1 < 1 < r2",
+        ),
+    )
+}
+
+
+@dataclass(frozen=True)
+class ReachingLaw:
+    """A reaching law of the table with its gains and exponents.
+
+    Parameters
+    ----------
+    kind
+        The table row.
+    values
+        For every key of the row, its entries: gains as sympy symbols or numbers, powers as
+        sympy numbers.
+
+    Examples
+    --------
+    >>> import sympy
+    >>> s, a1, a2 = sympy.symbols("s a1 a2", real=True)
+    >>> law = ReachingLaw(REACHING_LAWS["double_power"],
+    ...                   {"alpha": (a1, a2), "power": (sympy.Rational(1, 2), 2)})
+    >>> law.rate(s)
+    -a1*sqrt(Abs(s))*sign(s) - a2*s**2*sign(s)
+    """
+
+    kind: ReachingLawKind
+    values: Mapping[str, tuple[Any, ...]]
+
+    @property
+    def name(self) -> str:
+        """The law's table name."""
+        return self.kind.name
+
+    def rate(self, s: Any, smoothing: Smoothing | None = None, ops: Ops = SYMPY) -> Any:
+        """R(s) with ``smoothing`` in place of sign (the ideal sign when ``None``)."""
+        smoothing = smoothing or Smoothing.ideal()
+        return self.kind.rate(s, self.values, smoothing(s, ops), ops)
+
+    def gains(self) -> dict[str, tuple[Any, ...]]:
+        """The gain entries by key."""
+        return {k: self.values[k] for k, spec in self.kind.keys.items() if spec.role == "gain"}
+
+    def powers(self) -> tuple[sympy.Expr, ...]:
+        """Every exponent of the law, in key order."""
+        return tuple(
+            p for k, spec in self.kind.keys.items() if spec.role == "power" for p in self.values[k]
+        )
+
+    def to_dict(self) -> dict[str, Any]:
+        """The design-file form: ``{"law": ..., key: value-or-list}`` with numbers as strings."""
+        out: dict[str, Any] = {"law": self.name}
+        for key, spec in self.kind.keys.items():
+            entries = [str(v) for v in self.values[key]]
+            out[key] = entries if spec.count is not None else entries[0]
+        return out

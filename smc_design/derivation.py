@@ -76,7 +76,7 @@ def singular_factors(determinant: sympy.Expr, signals: set[sympy.Symbol]) -> tup
     """The factors of ``determinant``'s numerator that involve a signal and can vanish.
 
     Factors of parameters alone are left out (their values are checked numerically), as are
-    factors sympy can prove nonzero for real arguments (``1 + y**2``).
+    factors provably nonzero for real arguments (``1 + y**2``, ``2 + cos(x)``).
 
     Examples
     --------
@@ -89,12 +89,31 @@ def singular_factors(determinant: sympy.Expr, signals: set[sympy.Symbol]) -> tup
     _, factors = sympy.factor_list(numerator)
     found = []
     for factor, _multiplicity in factors:
-        if not factor.free_symbols & signals or factor.is_zero is False:
+        if not factor.free_symbols & signals or _cannot_vanish(factor):
             continue
         if factor.could_extract_minus_sign():
             factor = -factor
         found.append(factor)
     return tuple(found)
+
+
+_BOUNDED = {sympy.sin: (-1, 1), sympy.cos: (-1, 1), sympy.tanh: (-1, 1),
+            sympy.atan: (-sympy.pi / 2, sympy.pi / 2)}
+
+
+def _cannot_vanish(factor: sympy.Expr) -> bool:
+    """True when the factor is provably nonzero: by sympy's assumptions, or by interval
+    arithmetic after bounding every sin, cos, tanh and atan (2 + cos(x) > 0)."""
+    if factor.is_zero is False:
+        return True
+    bounded = factor.replace(
+        lambda e: type(e) in _BOUNDED, lambda e: sympy.AccumBounds(*_BOUNDED[type(e)])
+    )
+    if bounded.free_symbols:
+        return False
+    if isinstance(bounded, sympy.AccumBounds):
+        return bool(bounded.min > 0 or bounded.max < 0)
+    return bool(bounded.is_zero is False)
 
 
 def derive_law(

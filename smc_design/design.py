@@ -109,7 +109,7 @@ class Design:
     tuning: dict[str, Any]
     source: str
     document: dict[str, Any] = field(repr=False)
-    _cache: dict[str, ControlLaw] = field(default_factory=dict, repr=False)
+    _cache: dict[str, ControlLaw] = field(default_factory=dict, repr=False, init=False)
 
     def derive(self) -> ControlLaw:
         """The control law: derived exactly, or the explicit ``[law]`` (computed once).

@@ -103,7 +103,7 @@ class ControlLaw:
     drift: sympy.Matrix | None
     derived: bool
     verification: Verification | None = None
-    _cache: dict[str, Any] = field(default_factory=dict, repr=False)
+    _cache: dict[str, Any] = field(default_factory=dict, repr=False, init=False)
 
     # -- the signal layout shared by evaluate, CasADi and generated C ------------------------
 

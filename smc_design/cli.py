@@ -1,0 +1,141 @@
+"""The ``smc-design`` command line: the composition root of the three packages.
+
+Exit codes: 0 ok, 2 for a bad design or bad arguments (one line on stderr, no traceback),
+1 for anything else. With ``--json`` stdout carries exactly one JSON object.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+from collections.abc import Callable, Sequence
+from typing import Any, NoReturn
+
+from .errors import DesignError
+
+__all__ = ["main"]
+
+EXIT_OK, EXIT_FAILURE, EXIT_BAD_INPUT = 0, 1, 2
+
+
+class _UsageError(Exception):
+    pass
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message: str) -> NoReturn:  # one line, exit 2, as for a bad design
+        raise _UsageError(f"{self.prog}: {message}")
+
+
+def _print_json(payload: dict[str, Any]) -> None:
+    sys.stdout.write(json.dumps(payload, indent=2, allow_nan=False) + "\n")
+
+
+def _cmd_derive(args: argparse.Namespace) -> int:
+    from .design import load_design
+
+    law = load_design(args.design).derive()
+    if args.json:
+        _print_json(law.to_dict())
+    elif args.latex:
+        print(law.latex())
+    else:
+        print(_describe_law(law))
+    return EXIT_OK
+
+
+def _describe_law(law: Any) -> str:
+    lines = [f"design {law.name} ({'derived exactly' if law.derived else 'explicit law'})",
+             f"  states      {', '.join(law.state_names)}",
+             f"  references  {', '.join(law.reference_names)}", "", "surfaces:"]
+    lines += [f"  s{i + 1} = {s}    [{r.name}]" for i, (s, r) in enumerate(zip(law.surfaces, law.reaching))]
+    lines += ["", "law:"] + [f"  {n} = {e}" for n, e in law.inputs.items()]
+    if law.partials:
+        lines += ["", "partial derivatives of the surfaces:"]
+        lines += [f"  {n} = {e}" for n, e in law.partials.items()]
+    if law.decoupling_matrix is not None:
+        lines += ["", "decoupling matrix G (sdot = a + G u):"]
+        lines += [f"  [{', '.join(str(e) for e in row)}]" for row in law.decoupling_matrix.tolist()]
+        lines += [f"  det G = {law.determinant}"]
+        singular = " or ".join(f"{f} = 0" for f in law.singular_when) or "nowhere (det G is free of signals)"
+        lines += [f"  singular where {singular}"]
+    if law.verification is not None:
+        v = law.verification
+        lines += ["", f"verified: sdot = R(s) at {v.points} random points, max relative error "
+                  f"{v.max_relative_error:.2e} (tolerance {v.tolerance:.0e})"]
+    return "\n".join(lines)
+
+
+def _cmd_bench(args: argparse.Namespace) -> int:
+    from analysis.bench import format_table, run_benchmarks
+
+    def progress(message: str) -> None:
+        if not args.json:
+            print(message, file=sys.stderr, flush=True)
+
+    results = run_benchmarks(only=args.only, cap_s=args.cap, progress=progress)
+    if args.json:
+        _print_json(results)
+    else:
+        print(format_table(results))
+    return EXIT_OK
+
+
+def _build_parser() -> argparse.ArgumentParser:
+    parser = _Parser(prog="smc-design", description=__doc__.splitlines()[0])
+    parser.add_argument("--version", action="version", version=_version())
+    commands = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
+    commands.required = True
+
+    derive = commands.add_parser("derive", help="derive and print the control law")
+    derive.add_argument("design", metavar="DESIGN", help="design file or built-in name")
+    output = derive.add_mutually_exclusive_group()
+    output.add_argument("--json", action="store_true", help="one JSON object on stdout")
+    output.add_argument("--latex", action="store_true", help="the surfaces and law as LaTeX")
+    derive.set_defaults(handler=_cmd_derive)
+
+    bench = commands.add_parser("bench", help="benchmarks against the baselines")
+    bench.add_argument("--json", action="store_true", help="one JSON object on stdout")
+    bench.add_argument("--only", action="append", metavar="NAME", help="run only this entry")
+    bench.add_argument("--cap", type=float, default=60.0, metavar="SECONDS",
+                       help="time cap of a baseline (default 60)")
+    bench.set_defaults(handler=_cmd_bench)
+    return parser
+
+
+def _version() -> str:
+    from . import __version__
+
+    return f"smc-design {__version__}"
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Run the command line; returns the exit code.
+
+    Examples
+    --------
+    >>> main(["derive", "no_such_design"])
+    2
+    """
+    try:
+        args = _build_parser().parse_args(argv)
+        handler: Callable[[argparse.Namespace], int] = args.handler
+        return handler(args)
+    except (DesignError, _UsageError) as exc:
+        print(f"smc-design: error: {exc}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    except KeyboardInterrupt:
+        print("smc-design: interrupted", file=sys.stderr)
+        return 130
+    except Exception as exc:  # noqa: BLE001 - the CLI's last line of defence
+        if os.environ.get("SMC_DESIGN_DEBUG"):
+            raise
+        print(f"smc-design: internal error: {type(exc).__name__}: {exc}"
+              " (set SMC_DESIGN_DEBUG=1 for a traceback)", file=sys.stderr)
+        return EXIT_FAILURE
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

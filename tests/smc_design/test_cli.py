@@ -1,0 +1,71 @@
+"""The ``smc-design derive`` contract: JSON keys, expressions sympify reads back, exit codes."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import pytest
+import sympy
+
+from smc_design.cli import main
+
+DERIVE_KEYS = {"name", "states", "inputs", "references", "parameters", "surfaces", "partials",
+               "decoupling_matrix", "singular_when"}
+
+
+def derive_json(capsys, design: str) -> dict:
+    assert main(["derive", design, "--json"]) == 0
+    out = capsys.readouterr().out
+    return json.loads(out)
+
+
+@pytest.mark.parametrize("design", ["paper_nsmc", "paper_bsmc", "paper_nsmc_eq41", "paper_bsmc_eq41"])
+def test_derive_json_has_the_contract_keys(capsys, design):
+    payload = derive_json(capsys, design)
+    assert DERIVE_KEYS <= payload.keys()
+    assert payload["states"] == ["x_e", "y_e", "theta_e"]
+    assert list(payload["inputs"]) == ["v", "omega"]
+    assert payload["references"] == ["v_r", "omega_r", "v_r_dot", "omega_r_dot"]
+    expressions = [*payload["inputs"].values(), *payload["surfaces"], *payload["partials"].values(),
+                   *(e for row in payload["decoupling_matrix"] for e in row),
+                   *payload["singular_when"]]
+    for text in expressions:
+        assert isinstance(sympy.sympify(text), sympy.Expr)
+
+
+def test_derive_json_shows_the_exact_bsmc_omega(capsys):
+    payload = derive_json(capsys, "paper_bsmc")
+    omega = sympy.sympify(payload["inputs"]["omega"])
+    x_e, y_e, v_r = sympy.symbols("x_e y_e v_r")
+    assert "/(v_r*x_e/(v_r**2*y_e**2 + 1) + 1)" in payload["inputs"]["omega"]
+    printed = sympy.sympify(derive_json(capsys, "paper_bsmc_eq41")["inputs"]["omega"])
+    assert sympy.simplify(omega * (1 + x_e * v_r / (1 + (v_r * y_e) ** 2)) - printed) == 0
+    assert payload["singular_when"] == ["v_r**2*y_e**2 + v_r*x_e + 1"]
+    assert payload["partials"]["ds2/dy_e"] == "v_r/(v_r**2*y_e**2 + 1)"
+
+
+def test_derive_text_and_latex(capsys):
+    assert main(["derive", "paper_bsmc"]) == 0
+    text = capsys.readouterr().out
+    assert "singular where v_r**2*y_e**2 + v_r*x_e + 1 = 0" in text and "verified" in text
+    assert main(["derive", "paper_nsmc", "--latex"]) == 0
+    assert capsys.readouterr().out.startswith("\\begin{aligned}")
+
+
+@pytest.mark.parametrize("argv", [["derive"], ["derive", "nope"], ["frobnicate"],
+                                  ["derive", "paper_nsmc", "--json", "--latex"],
+                                  ["bench", "--only", "nope"], ["bench", "--cap", "0"]])
+def test_bad_arguments_exit_2_with_one_line(capsys, argv):
+    assert main(argv) == 2
+    captured = capsys.readouterr()
+    assert captured.out == ""
+    assert captured.err.count("\n") == 1 and captured.err.startswith("smc-design: error: ")
+
+
+def test_console_script_runs_as_a_module():
+    result = subprocess.run([sys.executable, "-m", "smc_design", "derive", "paper_nsmc", "--json"],
+                            capture_output=True, text=True, check=False)
+    assert result.returncode == 0, result.stderr
+    assert json.loads(result.stdout)["name"] == "paper_nsmc"

@@ -1,0 +1,123 @@
+"""The derived law is exact: substituted back it enforces sdot = R(s); G and its singular set."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import pytest
+import sympy
+
+import smc_design
+from smc_design.names import symbol
+from tests.conftest import design_from, reaching_residuals
+
+x_e, y_e, theta_e, v_r, omega_r = (symbol(n) for n in ("x_e", "y_e", "theta_e", "v_r", "omega_r"))
+POLAR = {
+    "name": "polar",
+    "model": {
+        "states": ["rho", "alpha"],
+        "inputs": ["v", "w"],
+        "dynamics": ["-v*cos(alpha)", "-w + v*sin(alpha)/rho"],
+    },
+    "parameters": {"k": 2.0},
+    "surfaces": [
+        {"expr": "rho", "reaching": {"law": "exponential", "k": "k", "q": 1.5}},
+        {"expr": "alpha", "reaching": {"law": "power_rate", "k": 3, "power": "1/2"}},
+    ],
+}
+
+
+@pytest.mark.parametrize("name", ["paper_nsmc", "paper_bsmc"])
+def test_exact_paper_laws_enforce_the_reaching_law(paper_laws, name):
+    residuals = reaching_residuals(paper_laws[name], points=25)
+    assert len(residuals) >= 40
+    assert max(residuals) < 1e-12
+
+
+@pytest.mark.parametrize("name", ["paper_nsmc_eq41", "paper_bsmc_eq41"])
+def test_printed_laws_only_approximate_the_reaching_law(paper_laws, name):
+    printed = paper_laws[name]
+    exact = smc_design.load_design(name.removesuffix("_eq41")).derive()
+    law = smc_design.derive_law(name, printed.model, printed.parameters, printed.surfaces,
+                                printed.reaching, printed.smoothing, None)
+    assert max(reaching_residuals(law)) < 1e-12  # same surfaces, derived: exact again
+    assert max(reaching_residuals(dataclasses.replace(law, inputs=printed.inputs))) > 1e-3
+    assert printed.decoupling_matrix == exact.decoupling_matrix
+
+
+def test_bsmc_exact_omega_has_the_factor_eq15_drops(paper_laws):
+    exact, printed = paper_laws["paper_bsmc"], paper_laws["paper_bsmc_eq41"]
+    factor = 1 + x_e * v_r / (1 + (v_r * y_e) ** 2)
+    assert sympy.simplify(exact.inputs["omega"] * factor - printed.inputs["omega"]) == 0
+    assert "/(v_r*x_e/(v_r**2*y_e**2 + 1) + 1)" in str(exact.inputs["omega"])
+    point = {"x_e": 0.5, "y_e": 0.2, "theta_e": 0.1, "v_r": 2.0, "omega_r": 1.0}
+    ratio = printed.evaluate(point)["omega"] / exact.evaluate(point)["omega"]
+    assert ratio == pytest.approx(1 + 0.5 * 2.0 / (1 + 0.4**2), rel=1e-12)
+    on_axis = {**point, "x_e": 0.0}
+    assert printed.evaluate(on_axis)["omega"] == pytest.approx(exact.evaluate(on_axis)["omega"])
+
+
+def test_bsmc_partials_are_those_of_eq14(paper_laws):
+    partials = paper_laws["paper_bsmc"].partials
+    assert sympy.simplify(partials["ds2/dy_e"] - v_r / (1 + (v_r * y_e) ** 2)) == 0
+    assert sympy.simplify(partials["ds2/dv_r"] - y_e / (1 + (v_r * y_e) ** 2)) == 0
+
+
+def test_nsmc_exact_v_reduces_to_eq24_where_its_assumptions_hold(paper_laws):
+    exact, printed = paper_laws["paper_nsmc"], paper_laws["paper_nsmc_eq41"]
+    assert exact.determinant == -symbol("k1")
+    assert exact.singular_when == ()
+    aligned = {"x_e": 0.3, "y_e": -0.2, "theta_e": 0.0, "v_r": 2.0, "omega_r": 1.0}
+    assert exact.evaluate(aligned)["v"] == pytest.approx(printed.evaluate(aligned)["v"], rel=1e-12)
+    turned = {**aligned, "theta_e": 0.5}
+    assert abs(exact.evaluate(turned)["v"] - printed.evaluate(turned)["v"]) > 0.1
+
+
+def test_bsmc_singular_set(paper_laws):
+    (factor,) = paper_laws["paper_bsmc"].singular_when
+    assert sympy.expand(factor - (1 + (v_r * y_e) ** 2 + x_e * v_r)) == 0
+
+
+def test_polar_model_is_singular_where_cos_alpha_vanishes():
+    law = design_from(POLAR).derive()
+    assert law.singular_when == (sympy.cos(symbol("alpha")),)
+    assert max(reaching_residuals(law)) < 1e-12
+
+
+def test_custom_model_with_references_and_parameters():
+    design = design_from({
+        "name": "pendulum",
+        "model": {"states": ["e1", "e2"], "inputs": ["u"], "references": ["w"],
+                  "dynamics": ["e2", "-w**2*sin(e1) - c*e2 + (2 + cos(e1))*u"]},
+        "parameters": {"c": 0.3, "lam": 2.0, "eta": 20.0},
+        "smoothing": {"kind": "tanh", "epsilon": "eta"},
+        "surfaces": [{"expr": "e2 + lam*e1 + w*e1", "reaching": {"law": "constant", "k": 4}}],
+    })
+    law = design.derive()
+    assert law.singular_when == ()  # 2 + cos(e1) >= 1: never singular
+    assert max(reaching_residuals(law)) < 1e-12
+
+
+def test_no_control_authority_is_refused():
+    bad = {**POLAR, "surfaces": [POLAR["surfaces"][0], {**POLAR["surfaces"][0], "expr": "2*rho"}]}
+    with pytest.raises(smc_design.DesignError, match=r"^surfaces: no control authority"):
+        design_from(bad).derive()
+
+
+def test_verification_is_recorded(paper_laws):
+    check = paper_laws["paper_bsmc"].verification
+    assert check.points >= 32 and check.max_relative_error <= check.tolerance == 1e-9
+    assert paper_laws["paper_bsmc_eq41"].verification is None
+
+
+def test_explicit_law_may_use_other_inputs_and_surfaces(paper_laws):
+    law = paper_laws["paper_bsmc_eq41"]
+    assert symbol("omega") not in law.inputs["v"].free_symbols
+    point = {"x_e": 0.1, "y_e": 0.2, "theta_e": -0.3, "v_r": 2.0, "omega_r": 1.0}
+    u = law.evaluate(point)
+    s1 = 0.1
+    sig = math.tanh(50 * s1 / 2)
+    expected_v = 0.2 * u["omega"] + 2.0 * math.cos(-0.3) + 15 * abs(s1) ** (5 / 9) * sig + 15 * abs(
+        s1) ** (9 / 5) * sig
+    assert u["v"] == pytest.approx(expected_v, rel=1e-12)

@@ -1,0 +1,62 @@
+"""ControlLaw's numeric forms agree with each other and with the symbolic law."""
+
+from __future__ import annotations
+
+import casadi
+import numpy as np
+import pytest
+import sympy
+
+import smc_design
+
+
+@pytest.mark.parametrize("name", ["paper_nsmc", "paper_bsmc", "paper_bsmc_eq41"])
+def test_evaluate_vectorized_and_casadi_agree_with_sympy(paper_laws, name):
+    law = paper_laws[name]
+    rng = np.random.default_rng(3)
+    x = rng.uniform(-1, 1, (40, 3))
+    r = np.column_stack([rng.uniform(0.5, 2, (40, 2)), rng.uniform(-1, 1, (40, 2))])
+    batch = law.vectorized()(x, r)
+    function = law.to_casadi()
+    p = law.parameter_vector()
+    for i in range(0, 40, 7):
+        values = dict(zip(law.state_names + law.reference_names, [*x[i], *r[i]]))
+        point = {sympy.Symbol(k, real=True): v for k, v in {**values, **law.parameters}.items()}
+        exact = [float(e.xreplace(point).evalf(30)) for e in law.inputs.values()]
+        assert list(law.evaluate(values).values()) == pytest.approx(exact, rel=1e-12)
+        assert batch[i] == pytest.approx(exact, rel=1e-12)
+        u, s = function(x[i], r[i], p)
+        assert np.asarray(u).ravel() == pytest.approx(exact, rel=1e-12)
+        surfaces = [float(e.xreplace(point)) for e in law.surfaces]
+        assert np.asarray(s).ravel() == pytest.approx(surfaces, rel=1e-12, abs=1e-15)
+
+
+def test_casadi_function_has_named_inputs(paper_laws):
+    f = paper_laws["paper_nsmc"].to_casadi()
+    assert isinstance(f, casadi.Function)
+    assert f.name_in() == ["x", "r", "p"] and f.name_out() == ["u", "s"]
+    assert f.size1_in(1) == 4 and f.size1_in(2) == len(paper_laws["paper_nsmc"].parameters)
+
+
+def test_parameters_can_be_overridden(paper_laws):
+    law = paper_laws["paper_nsmc"]
+    point = {"x_e": 0.0, "y_e": 0.0, "theta_e": 0.2, "v_r": 2.0, "omega_r": 1.0}
+    assert law.evaluate({**point, "alpha11": 30.0})["omega"] > law.evaluate(point)["omega"]
+    with pytest.raises(smc_design.DesignError, match="^values: unknown name 'nope'"):
+        law.evaluate({**point, "nope": 1.0})
+    with pytest.raises(smc_design.DesignError, match="^values: missing theta_e"):
+        law.evaluate({k: v for k, v in point.items() if k != "theta_e"})
+
+
+def test_sigmoid_does_not_overflow(paper_laws):
+    """The printed sigmoid is NaN for eps*s < -709; the toolkit's form stays finite."""
+    law = paper_laws["paper_nsmc_eq41"]
+    u = law.evaluate({"x_e": -40.0, "y_e": 0.0, "theta_e": -3.0, "v_r": 2.0, "omega_r": 1.0})
+    assert all(np.isfinite(list(u.values())))
+
+
+def test_latex_names_the_surfaces_and_inputs(paper_laws):
+    text = paper_laws["paper_bsmc"].latex()
+    assert text.startswith("\\begin{aligned}") and text.endswith("\\end{aligned}")
+    assert r"s_{2} &= \theta_{e} + \operatorname{atan}{\left(v_{r} y_{e} \right)}" in text
+    assert r"\omega &=" in text

@@ -51,7 +51,8 @@ def _describe_law(law: Any) -> str:
              f"  states      {', '.join(law.state_names)}",
              f"  references  {', '.join(law.reference_names)}", "", "surfaces:"]
     lines += [f"  s{i + 1} = {s}    [{r.name}]" for i, (s, r) in enumerate(zip(law.surfaces, law.reaching))]
-    lines += ["", "law:"] + [f"  {n} = {e}" for n, e in law.inputs.items()]
+    lines += ["", "law, with s1, s2, ... standing for the surfaces:"]
+    lines += [f"  {n} = {e}" for n, e in law.inputs_in_surfaces().items()]
     if law.partials:
         lines += ["", "partial derivatives of the surfaces:"]
         lines += [f"  {n} = {e}" for n, e in law.partials.items()]

@@ -220,6 +220,22 @@ class ControlLaw:
 
     # -- presentation -------------------------------------------------------------------------
 
+    def inputs_in_surfaces(self) -> dict[str, sympy.Expr]:
+        """The law with each compound surface written as ``s1, s2, ...``: the form to read.
+
+        A surface that is a single state (``s1 = x_e``) keeps the state's name.
+
+        Examples
+        --------
+        >>> import smc_design
+        >>> smc_design.load_design("paper_nsmc").derive().inputs_in_surfaces()["v"].has(
+        ...     sympy.Symbol("s2", real=True))
+        True
+        """
+        names = {e: sympy.Symbol(f"s{i + 1}", real=True)
+                 for i, e in enumerate(self.surfaces) if not e.is_Atom}
+        return {n: e.xreplace(names) for n, e in self.inputs.items()}
+
     def latex(self) -> str:
         r"""The surfaces and the law as LaTeX, one ``aligned`` environment.
 
@@ -240,6 +256,7 @@ class ControlLaw:
             "name": self.name,
             "states": self.state_names,
             "inputs": {n: str(e) for n, e in self.inputs.items()},
+            "inputs_in_surfaces": {n: str(e) for n, e in self.inputs_in_surfaces().items()},
             "references": self.reference_names,
             "parameters": dict(self.parameters),
             "surfaces": [str(s) for s in self.surfaces],

@@ -12,7 +12,7 @@ import sympy
 from .backends import SYMPY, Ops
 from .smoothing import Smoothing
 
-__all__ = ["REACHING_LAWS", "KeySpec", "ReachingLaw", "ReachingLawKind"]
+__all__ = ["REACHING_LAWS", "KeySpec", "ReachingLaw", "ReachingLawKind", "to_backend"]
 
 
 @dataclass(frozen=True)
@@ -100,6 +100,17 @@ REACHING_LAWS: Mapping[str, ReachingLawKind] = {
 }
 
 
+def to_backend(value: Any, symbols: Mapping[sympy.Symbol, Any] | None = None) -> Any:
+    """A gain, exponent or constant for a numeric backend: a float, or the symbol's stand-in."""
+    if not isinstance(value, sympy.Basic):
+        return value
+    if value.is_number:
+        return float(value)
+    if symbols is not None and value in symbols:
+        return symbols[value]
+    raise ValueError(f"no value given for the symbolic entry {value}")
+
+
 @dataclass(frozen=True)
 class ReachingLaw:
     """A reaching law of the table with its gains and exponents.
@@ -130,10 +141,24 @@ class ReachingLaw:
         """The law's table name."""
         return self.kind.name
 
-    def rate(self, s: Any, smoothing: Smoothing | None = None, ops: Ops = SYMPY) -> Any:
-        """R(s) with ``smoothing`` in place of sign (the ideal sign when ``None``)."""
+    def rate(
+        self,
+        s: Any,
+        smoothing: Smoothing | None = None,
+        ops: Ops = SYMPY,
+        symbols: Mapping[sympy.Symbol, Any] | None = None,
+    ) -> Any:
+        """R(s) with ``smoothing`` in place of sign (the ideal sign when ``None``).
+
+        With a backend other than sympy, numeric entries become floats and parameter symbols
+        are looked up in ``symbols`` (e.g. CasADi variables for the gains).
+        """
         smoothing = smoothing or Smoothing.ideal()
-        return self.kind.rate(s, self.values, smoothing(s, ops), ops)
+        if ops is SYMPY:
+            return self.kind.rate(s, self.values, smoothing(s, ops), ops)
+        values = {k: tuple(to_backend(v, symbols) for v in vs) for k, vs in self.values.items()}
+        constant = None if smoothing.constant is None else to_backend(smoothing.constant, symbols)
+        return self.kind.rate(s, values, smoothing(s, ops, constant), ops)
 
     def gains(self) -> dict[str, tuple[Any, ...]]:
         """The gain entries by key."""

@@ -28,7 +28,7 @@ __all__ = ["BENCHMARKS", "format_table", "run_benchmarks"]
 Progress = Callable[[str], None]
 
 
-class _CapReached(Exception):
+class _CapReachedError(Exception):
     pass
 
 
@@ -40,7 +40,7 @@ def _time_cap(seconds: float):
         return
 
     def interrupt(signum: int, frame: Any) -> None:
-        raise _CapReached
+        raise _CapReachedError
 
     previous = signal.signal(signal.SIGALRM, interrupt)
     signal.setitimer(signal.ITIMER_REAL, seconds)
@@ -96,7 +96,7 @@ def bench_derive(cap_s: float, progress: Progress) -> dict[str, Any]:
     try:
         with _time_cap(cap_s):
             baseline = naive_derivation(design)
-    except _CapReached:
+    except _CapReachedError:
         capped = True
     baseline_s = cap_s if capped else time.perf_counter() - start
     if not capped:
@@ -104,8 +104,12 @@ def bench_derive(cap_s: float, progress: Progress) -> dict[str, Any]:
         values = {sympy.Symbol(k, real=True): v for k, v in {**point, **design.parameters}.items()}
         ours = law.evaluate(point)
         agrees = all(
-            abs(float(baseline[n].subs(values).subs({sympy.Symbol("v_r_dot", real=True): 0})) - ours[n])
-            <= 1e-9 * (1 + abs(ours[n])) for n in ours
+            abs(
+                float(baseline[n].subs(values).subs({sympy.Symbol("v_r_dot", real=True): 0}))
+                - ours[n]
+            )
+            <= 1e-9 * (1 + abs(ours[n]))
+            for n in ours
         )
     return {
         "what": "derive the paper's exact BSMC law (paper_bsmc): load + derive + verify",
@@ -140,7 +144,9 @@ def run_benchmarks(
 
     unknown = [name for name in only or [] if name not in BENCHMARKS]
     if unknown:
-        raise DesignError("--only", f"unknown benchmark {unknown[0]!r} (one of: {', '.join(BENCHMARKS)})")
+        raise DesignError(
+            "--only", f"unknown benchmark {unknown[0]!r} (one of: {', '.join(BENCHMARKS)})"
+        )
     if not cap_s > 0:
         raise DesignError("--cap", "must be > 0 seconds")
     results: dict[str, Any] = {"machine": _machine()}
@@ -166,8 +172,11 @@ def _machine() -> dict[str, Any]:
 def format_table(results: Mapping[str, Any]) -> str:
     """A plain-text table of a `run_benchmarks` result."""
     machine = results["machine"]
-    lines = [f"machine: {machine['platform']}, {machine['cpus']} CPUs, Python {machine['python']}",
-             "", f"{'entry':<10} {'ours':>12} {'baseline':>14} {'ratio':>12}  notes"]
+    lines = [
+        f"machine: {machine['platform']}, {machine['cpus']} CPUs, Python {machine['python']}",
+        "",
+        f"{'entry':<10} {'ours':>12} {'baseline':>14} {'ratio':>12}  notes",
+    ]
     for name, entry in results.items():
         if name == "machine":
             continue

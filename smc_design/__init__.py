@@ -11,10 +11,10 @@ Examples
 (2, 2)
 """
 
-from .design import BUILTIN_DESIGNS, Design, Surface, builtin_designs, load_design
 from .derivation import derive_law, singular_factors, surface_rates
+from .design import BUILTIN_DESIGNS, Design, Surface, builtin_designs, load_design
 from .errors import DesignError
-from .law import ControlLaw, Verification, VectorizedLaw
+from .law import ControlLaw, VectorizedLaw, Verification
 from .models import ErrorModel, custom_model, unicycle
 from .reaching import REACHING_LAWS, ReachingLaw
 from .smoothing import SMOOTHING_KINDS, Smoothing

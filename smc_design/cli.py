@@ -47,10 +47,17 @@ def _cmd_derive(args: argparse.Namespace) -> int:
 
 
 def _describe_law(law: Any) -> str:
-    lines = [f"design {law.name} ({'derived exactly' if law.derived else 'explicit law'})",
-             f"  states      {', '.join(law.state_names)}",
-             f"  references  {', '.join(law.reference_names)}", "", "surfaces:"]
-    lines += [f"  s{i + 1} = {s}    [{r.name}]" for i, (s, r) in enumerate(zip(law.surfaces, law.reaching))]
+    lines = [
+        f"design {law.name} ({'derived exactly' if law.derived else 'explicit law'})",
+        f"  states      {', '.join(law.state_names)}",
+        f"  references  {', '.join(law.reference_names)}",
+        "",
+        "surfaces:",
+    ]
+    lines += [
+        f"  s{i + 1} = {s}    [{r.name}]"
+        for i, (s, r) in enumerate(zip(law.surfaces, law.reaching))
+    ]
     lines += ["", "law, with s1, s2, ... standing for the surfaces:"]
     lines += [f"  {n} = {e}" for n, e in law.inputs_in_surfaces().items()]
     if law.partials:
@@ -60,12 +67,18 @@ def _describe_law(law: Any) -> str:
         lines += ["", "decoupling matrix G (sdot = a + G u):"]
         lines += [f"  [{', '.join(str(e) for e in row)}]" for row in law.decoupling_matrix.tolist()]
         lines += [f"  det G = {law.determinant}"]
-        singular = " or ".join(f"{f} = 0" for f in law.singular_when) or "nowhere (det G is free of signals)"
+        singular = (
+            " or ".join(f"{f} = 0" for f in law.singular_when)
+            or "nowhere (det G is free of signals)"
+        )
         lines += [f"  singular where {singular}"]
     if law.verification is not None:
         v = law.verification
-        lines += ["", f"verified: sdot = R(s) at {v.points} random points, max relative error "
-                  f"{v.max_relative_error:.2e} (tolerance {v.tolerance:.0e})"]
+        lines += [
+            "",
+            f"verified: sdot = R(s) at {v.points} random points, max relative error "
+            f"{v.max_relative_error:.2e} (tolerance {v.tolerance:.0e})",
+        ]
     return "\n".join(lines)
 
 
@@ -100,8 +113,13 @@ def _build_parser() -> argparse.ArgumentParser:
     bench = commands.add_parser("bench", help="benchmarks against the baselines")
     bench.add_argument("--json", action="store_true", help="one JSON object on stdout")
     bench.add_argument("--only", action="append", metavar="NAME", help="run only this entry")
-    bench.add_argument("--cap", type=float, default=60.0, metavar="SECONDS",
-                       help="time cap of a baseline (default 60)")
+    bench.add_argument(
+        "--cap",
+        type=float,
+        default=60.0,
+        metavar="SECONDS",
+        help="time cap of a baseline (default 60)",
+    )
     bench.set_defaults(handler=_cmd_bench)
     return parser
 
@@ -130,11 +148,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("smc-design: interrupted", file=sys.stderr)
         return 130
-    except Exception as exc:  # noqa: BLE001 - the CLI's last line of defence
+    except Exception as exc:
         if os.environ.get("SMC_DESIGN_DEBUG"):
             raise
-        print(f"smc-design: internal error: {type(exc).__name__}: {exc}"
-              " (set SMC_DESIGN_DEBUG=1 for a traceback)", file=sys.stderr)
+        print(
+            f"smc-design: internal error: {type(exc).__name__}: {exc}"
+            " (set SMC_DESIGN_DEBUG=1 for a traceback)",
+            file=sys.stderr,
+        )
         return EXIT_FAILURE
 
 

@@ -22,7 +22,7 @@ from .models import ErrorModel
 from .reaching import ReachingLaw
 from .smoothing import Smoothing
 
-__all__ = ["SurfaceRates", "derive_law", "surface_rates", "singular_factors"]
+__all__ = ["SurfaceRates", "derive_law", "singular_factors", "surface_rates"]
 
 VERIFY_POINTS = 64
 VERIFY_TOLERANCE = 1e-9
@@ -97,8 +97,12 @@ def singular_factors(determinant: sympy.Expr, signals: set[sympy.Symbol]) -> tup
     return tuple(found)
 
 
-_BOUNDED = {sympy.sin: (-1, 1), sympy.cos: (-1, 1), sympy.tanh: (-1, 1),
-            sympy.atan: (-sympy.pi / 2, sympy.pi / 2)}
+_BOUNDED = {
+    sympy.sin: (-1, 1),
+    sympy.cos: (-1, 1),
+    sympy.tanh: (-1, 1),
+    sympy.atan: (-sympy.pi / 2, sympy.pi / 2),
+}
 
 
 def _cannot_vanish(factor: sympy.Expr) -> bool:
@@ -156,8 +160,21 @@ def derive_law(
     parameter_values = {sympy.Symbol(n, real=True): float(v) for n, v in parameters.items()}
     partials = _partials(model, surfaces)
     if not surfaces:
-        return ControlLaw(name, model, dict(explicit or {}), dict(parameters), (), (), smoothing,
-                          partials, None, None, (), None, derived=False)
+        return ControlLaw(
+            name,
+            model,
+            dict(explicit or {}),
+            dict(parameters),
+            (),
+            (),
+            smoothing,
+            partials,
+            None,
+            None,
+            (),
+            None,
+            derived=False,
+        )
 
     split = SurfaceRates(model, surfaces)
     targets = sympy.Matrix([law.rate(s, smoothing) for law, s in zip(reaching, surfaces)])

@@ -17,7 +17,7 @@ import sympy
 from .backends import SYMPY
 from .derivation import derive_law
 from .errors import DesignError
-from .expressions import BASE_FUNCTIONS, ExpressionContext, FunctionSpec, parse_expression
+from .expressions import ExpressionContext, FunctionSpec, parse_expression
 from .law import ControlLaw
 from .models import BUILTIN_MODELS, ErrorModel, custom_model
 from .names import check_identifier, symbol
@@ -32,11 +32,30 @@ else:  # pragma: no cover
 __all__ = ["BUILTIN_DESIGNS", "Design", "Surface", "builtin_designs", "load_design"]
 
 MAX_FILE_BYTES = 1_000_000
-_TOP_KEYS = {"name", "description", "model", "parameters", "smoothing", "surfaces", "law",
-             "scenario", "tuning"}
-_SCENARIO_KEYS = {"duration", "dt", "robot_pose", "reference_pose", "initial_state",
-                  "references", "disturbance", "limits", "sample_time", "noise"}
-_FRACTION = re.compile(r"\s*([+-]?\d+)\s*/\s*([+-]?\d+)\s*\Z")
+_TOP_KEYS = {
+    "name",
+    "description",
+    "model",
+    "parameters",
+    "smoothing",
+    "surfaces",
+    "law",
+    "scenario",
+    "tuning",
+}
+_SCENARIO_KEYS = {
+    "duration",
+    "dt",
+    "robot_pose",
+    "reference_pose",
+    "initial_state",
+    "references",
+    "disturbance",
+    "limits",
+    "sample_time",
+    "noise",
+}
+_FRACTION = re.compile(r"\s*([+-]?\d{1,12})\s*/\s*([+-]?\d{1,12})\s*\Z")
 
 
 def builtin_designs() -> list[str]:
@@ -167,6 +186,8 @@ def load_design(source: str | os.PathLike[str] | Mapping[str, Any]) -> Design:
         document = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise DesignError("design", f"{origin}: invalid TOML ({exc})") from None
+    except RecursionError:
+        raise DesignError("design", f"{origin}: invalid TOML (nested too deeply)") from None
     return _build(document, origin)
 
 
@@ -178,7 +199,9 @@ def _read_source(source: str | os.PathLike[str]) -> tuple[str, str]:
     file = Path(name)
     if not file.is_file():
         builtins = ", ".join(BUILTIN_DESIGNS)
-        raise DesignError("design", f"no such file or built-in design {name!r} (built-ins: {builtins})")
+        raise DesignError(
+            "design", f"no such file or built-in design {name!r} (built-ins: {builtins})"
+        )
     if file.stat().st_size > MAX_FILE_BYTES:
         raise DesignError("design", f"{name}: larger than {MAX_FILE_BYTES} bytes")
     try:
@@ -198,7 +221,9 @@ def _table(document: Mapping[str, Any], key: str, required: bool = False) -> dic
     return dict(value)
 
 
-def _reject_unknown(table: Mapping[str, Any], allowed: set[str] | Mapping[str, Any], where: str) -> None:
+def _reject_unknown(
+    table: Mapping[str, Any], allowed: set[str] | Mapping[str, Any], where: str
+) -> None:
     for key in table:
         if key not in allowed:
             prefix = f"{where}." if where else ""
@@ -210,7 +235,10 @@ def finite_number(value: Any, field: str) -> float:
     """``value`` as a float if it is a finite number (not a bool), else `DesignError`."""
     if isinstance(value, bool) or not isinstance(value, (int, float)):
         raise DesignError(field, f"expected a number, got {type(value).__name__}")
-    number = float(value)
+    try:
+        number = float(value)
+    except OverflowError:
+        number = math.inf
     if not math.isfinite(number):
         raise DesignError(field, "must be a finite number")
     return number
@@ -231,7 +259,9 @@ def _build(document: dict[str, Any], origin: str) -> Design:
     model = _model(model_table, parameter_symbols, seen)
     for pname in parameters:
         if pname in seen:
-            raise DesignError(f"parameters.{pname}", f"{pname!r} is already declared in {seen[pname]}")
+            raise DesignError(
+                f"parameters.{pname}", f"{pname!r} is already declared in {seen[pname]}"
+            )
 
     smoothing = _smoothing(_table(document, "smoothing"), parameters)
     signal_context = ExpressionContext({**model.signal_symbols(), **parameter_symbols})
@@ -239,8 +269,9 @@ def _build(document: dict[str, Any], origin: str) -> Design:
         {**{s.name: s for s in (*model.states, *model.references)}, **parameter_symbols}
     )
     law_table = _table(document, "law") if "law" in document else None
-    surfaces = _surfaces(document.get("surfaces"), model, surface_context, parameters,
-                         explicit=law_table is not None)
+    surfaces = _surfaces(
+        document.get("surfaces"), model, surface_context, parameters, explicit=law_table is not None
+    )
     explicit = None
     if law_table is not None:
         explicit = _explicit_law(law_table, model, signal_context, surfaces, smoothing, parameters)
@@ -248,8 +279,19 @@ def _build(document: dict[str, Any], origin: str) -> Design:
     scenario = _table(document, "scenario")
     _reject_unknown(scenario, _SCENARIO_KEYS, "scenario")
     tuning = _tuning(_table(document, "tuning"), parameters)
-    return Design(name, description, model, parameters, smoothing, surfaces, explicit, scenario,
-                  tuning, origin, document)
+    return Design(
+        name,
+        description,
+        model,
+        parameters,
+        smoothing,
+        surfaces,
+        explicit,
+        scenario,
+        tuning,
+        origin,
+        document,
+    )
 
 
 def _parameters(table: Mapping[str, Any]) -> tuple[dict[str, float], dict[str, sympy.Symbol]]:
@@ -260,13 +302,19 @@ def _parameters(table: Mapping[str, Any]) -> tuple[dict[str, float], dict[str, s
     return values, {k: symbol(k) for k in values}
 
 
-def _model(table: dict[str, Any], parameters: Mapping[str, sympy.Symbol], seen: dict[str, str]) -> ErrorModel:
+def _model(
+    table: dict[str, Any], parameters: Mapping[str, sympy.Symbol], seen: dict[str, str]
+) -> ErrorModel:
     if "builtin" in table:
         _reject_unknown(table, {"builtin"}, "model")
-        builder = BUILTIN_MODELS.get(table["builtin"]) if isinstance(table["builtin"], str) else None
+        builder = (
+            BUILTIN_MODELS.get(table["builtin"]) if isinstance(table["builtin"], str) else None
+        )
         if builder is None:
             choices = ", ".join(BUILTIN_MODELS)
-            raise DesignError("model.builtin", f"unknown model {table['builtin']!r} (built-ins: {choices})")
+            raise DesignError(
+                "model.builtin", f"unknown model {table['builtin']!r} (built-ins: {choices})"
+            )
         model = builder()
         for s in (*model.states, *model.inputs, *model.references):
             seen[s.name] = "model"
@@ -274,11 +322,15 @@ def _model(table: dict[str, Any], parameters: Mapping[str, sympy.Symbol], seen: 
     _reject_unknown(table, {"states", "inputs", "references", "dynamics"}, "model")
     for key in ("states", "inputs", "dynamics"):
         if key not in table:
-            raise DesignError(f"model.{key}", "missing (custom models need states, inputs, references, dynamics)")
+            raise DesignError(
+                f"model.{key}", "missing (custom models need states, inputs, references, dynamics)"
+            )
     return custom_model(table, parameters, seen)
 
 
-def _number_or_parameter(value: Any, field: str, parameters: Mapping[str, float]) -> tuple[sympy.Expr, float]:
+def _number_or_parameter(
+    value: Any, field: str, parameters: Mapping[str, float]
+) -> tuple[sympy.Expr, float]:
     """A gain-like entry: a number, or the name of a parameter; returns (symbolic, value)."""
     if isinstance(value, str):
         if value not in parameters:
@@ -286,7 +338,9 @@ def _number_or_parameter(value: Any, field: str, parameters: Mapping[str, float]
             raise DesignError(field, f"unknown parameter {value!r} (parameters: {known})")
         return symbol(value), parameters[value]
     number = finite_number(value, field)
-    return sympy.Float(number) if not float(number).is_integer() else sympy.Integer(int(number)), number
+    return sympy.Float(number) if not float(number).is_integer() else sympy.Integer(
+        int(number)
+    ), number
 
 
 def _positive(value: Any, field: str, parameters: Mapping[str, float]) -> sympy.Expr:
@@ -306,9 +360,14 @@ def _power(value: Any, field: str) -> sympy.Expr:
                 raise DesignError(field, f"zero denominator in {value!r}")
             return sympy.Rational(p, q)
         try:
-            number = float(value)
+            number = float(value) if len(value) <= 40 else math.nan
         except ValueError:
-            raise DesignError(field, f"expected a number or 'p/q', got {value!r}") from None
+            number = math.nan
+        if math.isnan(number):
+            shown = value if len(value) <= 40 else value[:40] + "..."
+            raise DesignError(
+                field, f"expected a number or 'p/q' (at most 12 digits each), got {shown!r}"
+            )
     else:
         number = finite_number(value, field)
     if not math.isfinite(number):
@@ -323,7 +382,9 @@ def _smoothing(table: dict[str, Any], parameters: Mapping[str, float]) -> Smooth
     kind = SMOOTHING_KINDS.get(table.get("kind")) if isinstance(table.get("kind"), str) else None
     if kind is None:
         choices = ", ".join(SMOOTHING_KINDS)
-        raise DesignError("smoothing.kind", f"unknown smoothing {table.get('kind')!r} (one of: {choices})")
+        raise DesignError(
+            "smoothing.kind", f"unknown smoothing {table.get('kind')!r} (one of: {choices})"
+        )
     if not kind.needs_constant:
         if "epsilon" in table:
             raise DesignError("smoothing.epsilon", "sign takes no constant")
@@ -334,7 +395,10 @@ def _smoothing(table: dict[str, Any], parameters: Mapping[str, float]) -> Smooth
 
 
 def _surfaces(
-    raw: Any, model: ErrorModel, context: ExpressionContext, parameters: Mapping[str, float],
+    raw: Any,
+    model: ErrorModel,
+    context: ExpressionContext,
+    parameters: Mapping[str, float],
     explicit: bool,
 ) -> tuple[Surface, ...]:
     count = len(model.inputs)
@@ -343,8 +407,11 @@ def _surfaces(
     if not isinstance(raw, list):
         raise DesignError("surfaces", f"expected {count} [[surfaces]] tables, one per input")
     if len(raw) != count:
-        raise DesignError("surfaces", f"expected {count} surfaces (one per input: "
-                          f"{', '.join(model.input_names)}), got {len(raw)}")
+        raise DesignError(
+            "surfaces",
+            f"expected {count} surfaces (one per input: "
+            f"{', '.join(model.input_names)}), got {len(raw)}",
+        )
     surfaces = []
     for i, item in enumerate(raw):
         where = f"surfaces[{i}]"
@@ -356,7 +423,9 @@ def _surfaces(
         expr = parse_expression(item["expr"], f"{where}.expr", context)
         if not expr.free_symbols & set(model.states):
             raise DesignError(f"{where}.expr", "does not depend on any state")
-        surfaces.append(Surface(expr, _reaching(item.get("reaching"), f"{where}.reaching", parameters)))
+        surfaces.append(
+            Surface(expr, _reaching(item.get("reaching"), f"{where}.reaching", parameters))
+        )
     return tuple(surfaces)
 
 
@@ -366,7 +435,9 @@ def _reaching(raw: Any, where: str, parameters: Mapping[str, float]) -> Reaching
     kind = REACHING_LAWS.get(raw.get("law")) if isinstance(raw.get("law"), str) else None
     if kind is None:
         choices = ", ".join(REACHING_LAWS)
-        raise DesignError(f"{where}.law", f"unknown reaching law {raw.get('law')!r} (one of: {choices})")
+        raise DesignError(
+            f"{where}.law", f"unknown reaching law {raw.get('law')!r} (one of: {choices})"
+        )
     _reject_unknown(raw, {"law", *kind.keys}, where)
     values = {}
     for key, spec in kind.keys.items():
@@ -376,7 +447,9 @@ def _reaching(raw: Any, where: str, parameters: Mapping[str, float]) -> Reaching
     return ReachingLaw(kind, values)
 
 
-def _reaching_entries(value: Any, spec: KeySpec, field: str, parameters: Mapping[str, float]) -> tuple[sympy.Expr, ...]:
+def _reaching_entries(
+    value: Any, spec: KeySpec, field: str, parameters: Mapping[str, float]
+) -> tuple[sympy.Expr, ...]:
     if spec.count is None:
         if isinstance(value, list):
             raise DesignError(field, "expected a single value, not a list")
@@ -392,19 +465,26 @@ def _reaching_entries(value: Any, spec: KeySpec, field: str, parameters: Mapping
         power = _power(v, f)
         if not low < float(power) < high:
             bound = f"({low:g}, {high:g})" if math.isfinite(high) else f"> {low:g}"
-            raise DesignError(f, f"{power} must be in {bound}" if math.isfinite(high) else f"{power} must be {bound}")
+            raise DesignError(
+                f,
+                f"{power} must be in {bound}"
+                if math.isfinite(high)
+                else f"{power} must be {bound}",
+            )
         powers.append(power)
     return tuple(powers)
 
 
-def _law_functions(smoothing: Smoothing, parameters: Mapping[str, float]) -> dict[str, FunctionSpec]:
+def _law_functions(
+    smoothing: Smoothing, parameters: Mapping[str, float]
+) -> dict[str, FunctionSpec]:
     def smoothed(kind: str):
         row = SMOOTHING_KINDS[kind]
 
         def build(x: sympy.Expr, constant: sympy.Expr | None = None) -> sympy.Expr:
             if constant is None:
                 if smoothing.constant is None:
-                    raise DesignError("law", f"{kind}(x) needs [smoothing] epsilon, or write {kind}(x, c)")
+                    raise ValueError(f"{kind}(x) needs [smoothing] epsilon, or write {kind}(x, c)")
                 constant = smoothing.constant
             return row.form(x, constant, SYMPY)
 
@@ -414,8 +494,12 @@ def _law_functions(smoothing: Smoothing, parameters: Mapping[str, float]) -> dic
 
 
 def _explicit_law(
-    table: dict[str, Any], model: ErrorModel, context: ExpressionContext,
-    surfaces: tuple[Surface, ...], smoothing: Smoothing, parameters: Mapping[str, float],
+    table: dict[str, Any],
+    model: ErrorModel,
+    context: ExpressionContext,
+    surfaces: tuple[Surface, ...],
+    smoothing: Smoothing,
+    parameters: Mapping[str, float],
 ) -> dict[str, sympy.Expr]:
     _reject_unknown(table, set(model.input_names), "law")
     for name in model.input_names:
@@ -424,7 +508,10 @@ def _explicit_law(
     surface_names = {f"s{i + 1}": s.expr for i, s in enumerate(surfaces)}
     law_context = context.with_names({**surface_names, **{u.name: u for u in model.inputs}})
     law_context = law_context.with_functions(_law_functions(smoothing, parameters))
-    parsed = {name: parse_expression(table[name], f"law.{name}", law_context) for name in model.input_names}
+    parsed = {
+        name: parse_expression(table[name], f"law.{name}", law_context)
+        for name in model.input_names
+    }
     return _resolve_inputs(parsed, model)
 
 
@@ -451,10 +538,13 @@ def _resolve_inputs(parsed: dict[str, sympy.Expr], model: ErrorModel) -> dict[st
 def _tuning(table: dict[str, Any], parameters: Mapping[str, float]) -> dict[str, Any]:
     if not table:
         return {}
+    _reject_unknown(table, {"parameters"}, "tuning")
     bounds = table.get("parameters")
     if bounds is not None:
         if not isinstance(bounds, Mapping) or not bounds:
-            raise DesignError("tuning.parameters", "expected a non-empty table {name = [low, high]}")
+            raise DesignError(
+                "tuning.parameters", "expected a non-empty table {name = [low, high]}"
+            )
         for key, pair in bounds.items():
             where = f"tuning.parameters.{key}"
             if key not in parameters:

@@ -21,7 +21,8 @@ from .errors import DesignError
 __all__ = ["BASE_FUNCTIONS", "ExpressionContext", "FunctionSpec", "parse_expression"]
 
 MAX_LENGTH = 4000
-MAX_DEPTH = 60
+MAX_DEPTH = 200  # syntax-tree depth: a flat sum of n terms is n deep
+MAX_CALL_DEPTH = 16  # nested function calls: each one multiplies the work of differentiation
 # Integer literals and numeric powers beyond this are refused: sympy would compute them exactly
 # (10**10**10 is a denial of service, not a gain).
 MAX_INTEGER = 10**30
@@ -158,13 +159,31 @@ def parse_expression(source: object, field: str, context: ExpressionContext) -> 
     expr = _Translator(field, context).visit(tree.body, 0)
     if expr.has(sympy.zoo, sympy.oo, -sympy.oo, sympy.nan):
         raise DesignError(field, "expression is not finite (division by zero?)")
+    _check_constants(expr, field)
     return expr
+
+
+def _check_constants(expr: sympy.Expr, field: str) -> None:
+    """Every constant subexpression must be a real number that fits in a double."""
+    if expr.is_number:
+        if expr.is_extended_real is False or expr.has(sympy.I):
+            raise DesignError(field, f"constant {expr} is not real")
+        try:
+            value = complex(expr)
+        except (TypeError, ValueError, OverflowError):
+            raise DesignError(field, f"constant {expr} cannot be evaluated") from None
+        if not (math.isfinite(value.real) and abs(value.imag) <= 1e-12 * (1 + abs(value.real))):
+            raise DesignError(field, f"constant {expr} is not a finite real number")
+        return
+    for arg in expr.args:
+        _check_constants(arg, field)
 
 
 class _Translator:
     def __init__(self, field: str, context: ExpressionContext) -> None:
         self.field = field
         self.context = context
+        self.calls = 0
 
     def fail(self, message: str) -> DesignError:
         return DesignError(self.field, message)
@@ -257,5 +276,12 @@ class _Translator:
         if len(node.args) not in function.arities:
             counts = " or ".join(str(n) for n in function.arities)
             raise self.fail(f"{name}() takes {counts} argument(s), got {len(node.args)}")
+        self.calls += 1
+        if self.calls > MAX_CALL_DEPTH:
+            raise self.fail(f"function calls nested more than {MAX_CALL_DEPTH} deep")
         args = [self.visit(arg, depth) for arg in node.args]
-        return function.build(*args)
+        self.calls -= 1
+        try:
+            return function.build(*args)
+        except ValueError as exc:  # a builder's refusal (e.g. a missing smoothing constant)
+            raise self.fail(str(exc)) from None

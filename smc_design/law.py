@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -232,8 +232,11 @@ class ControlLaw:
         ...     sympy.Symbol("s2", real=True))
         True
         """
-        names = {e: sympy.Symbol(f"s{i + 1}", real=True)
-                 for i, e in enumerate(self.surfaces) if not e.is_Atom}
+        names = {
+            e: sympy.Symbol(f"s{i + 1}", real=True)
+            for i, e in enumerate(self.surfaces)
+            if not e.is_Atom
+        }
         return {n: e.xreplace(names) for n, e in self.inputs.items()}
 
     def latex(self) -> str:
@@ -261,16 +264,22 @@ class ControlLaw:
             "parameters": dict(self.parameters),
             "surfaces": [str(s) for s in self.surfaces],
             "reaching": [r.to_dict() for r in self.reaching],
-            "smoothing": {"kind": self.smoothing.kind.name,
-                          "epsilon": None if self.smoothing.constant is None
-                          else str(self.smoothing.constant)},
+            "smoothing": {
+                "kind": self.smoothing.kind.name,
+                "epsilon": None
+                if self.smoothing.constant is None
+                else str(self.smoothing.constant),
+            },
             "partials": {n: str(e) for n, e in self.partials.items()},
             "decoupling_matrix": [[str(e) for e in row] for row in matrix.tolist()]
-            if matrix is not None else None,
+            if matrix is not None
+            else None,
             "determinant": None if self.determinant is None else str(self.determinant),
             "singular_when": [str(e) for e in self.singular_when],
             "derived": self.derived,
-            "verification": None if self.verification is None else {
+            "verification": None
+            if self.verification is None
+            else {
                 "points": self.verification.points,
                 "max_relative_error": self.verification.max_relative_error,
                 "tolerance": self.verification.tolerance,
@@ -304,11 +313,10 @@ class VectorizedLaw:
         return np.asarray(u).T.reshape(n, -1)
 
 
-
-
 def _latex(expr: sympy.Expr) -> str:
     names = {
-        s: _latex_symbol(s.name) for s in sympy.sympify(expr).free_symbols
+        s: _latex_symbol(s.name)
+        for s in sympy.sympify(expr).free_symbols
         if isinstance(s, sympy.Symbol)
     }
     return sympy.latex(expr, symbol_names=names)
@@ -318,5 +326,3 @@ def _latex_symbol(name: str) -> str:
     if name.endswith("_dot"):
         return r"\dot{" + _latex_symbol(name[:-4]) + "}"
     return sympy.latex(sympy.Symbol(name))
-
-

@@ -155,8 +155,9 @@ def unicycle() -> ErrorModel:
 
     inputs = (v, omega)
     drift, input_matrix = _affine_split(dynamics, inputs, "model.dynamics")
-    geometry = UnicycleGeometry((x, y, theta), (x_r, y_r, theta_r), pose_rates, reference_rates,
-                                error_map)
+    geometry = UnicycleGeometry(
+        (x, y, theta), (x_r, y_r, theta_r), pose_rates, reference_rates, error_map
+    )
     return ErrorModel(
         "unicycle",
         (x_e, y_e, theta_e),
@@ -213,9 +214,11 @@ def custom_model(
     """
     states = [symbol(n) for n in _names(table, "states", seen)]
     inputs = [symbol(n) for n in _names(table, "inputs", seen)]
-    references = [symbol(n) for n in _names(table, "references", seen)] if table.get(
-        "references"
-    ) not in (None, []) else []
+    references = (
+        [symbol(n) for n in _names(table, "references", seen)]
+        if table.get("references") not in (None, [])
+        else []
+    )
     rates = _rates_of(references)
     dynamics_raw = table.get("dynamics")
     if not isinstance(dynamics_raw, list) or len(dynamics_raw) != len(states):

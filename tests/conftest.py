@@ -21,9 +21,7 @@ def sympy_point(law: smc_design.ControlLaw, rng: random.Random) -> dict[sympy.Sy
     return point
 
 
-def reaching_residuals(
-    law: smc_design.ControlLaw, points: int = 20, seed: int = 0
-) -> list[float]:
+def reaching_residuals(law: smc_design.ControlLaw, points: int = 20, seed: int = 0) -> list[float]:
     """|sdot - R(s)| / scale at random points, with sdot computed from the model in sympy.
 
     Points where det G is small (within 1e-3 of singular) are skipped.

@@ -15,8 +15,10 @@ from analysis.bench import format_table, naive_derivation, run_benchmarks
 SMALL = {
     "name": "small",
     "model": {"builtin": "unicycle"},
-    "surfaces": [{"expr": "theta_e", "reaching": {"law": "constant", "k": 2}},
-                 {"expr": "x_e + y_e", "reaching": {"law": "exponential", "k": 1, "q": 2}}],
+    "surfaces": [
+        {"expr": "theta_e", "reaching": {"law": "constant", "k": 2}},
+        {"expr": "x_e + y_e", "reaching": {"law": "exponential", "k": 1, "q": 2}},
+    ],
 }
 
 

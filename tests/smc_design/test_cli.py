@@ -11,8 +11,17 @@ import sympy
 
 from smc_design.cli import main
 
-DERIVE_KEYS = {"name", "states", "inputs", "references", "parameters", "surfaces", "partials",
-               "decoupling_matrix", "singular_when"}
+DERIVE_KEYS = {
+    "name",
+    "states",
+    "inputs",
+    "references",
+    "parameters",
+    "surfaces",
+    "partials",
+    "decoupling_matrix",
+    "singular_when",
+}
 
 
 def derive_json(capsys, design: str) -> dict:
@@ -21,16 +30,22 @@ def derive_json(capsys, design: str) -> dict:
     return json.loads(out)
 
 
-@pytest.mark.parametrize("design", ["paper_nsmc", "paper_bsmc", "paper_nsmc_eq41", "paper_bsmc_eq41"])
+@pytest.mark.parametrize(
+    "design", ["paper_nsmc", "paper_bsmc", "paper_nsmc_eq41", "paper_bsmc_eq41"]
+)
 def test_derive_json_has_the_contract_keys(capsys, design):
     payload = derive_json(capsys, design)
-    assert DERIVE_KEYS <= payload.keys()
+    assert payload.keys() >= DERIVE_KEYS
     assert payload["states"] == ["x_e", "y_e", "theta_e"]
     assert list(payload["inputs"]) == ["v", "omega"]
     assert payload["references"] == ["v_r", "omega_r", "v_r_dot", "omega_r_dot"]
-    expressions = [*payload["inputs"].values(), *payload["surfaces"], *payload["partials"].values(),
-                   *(e for row in payload["decoupling_matrix"] for e in row),
-                   *payload["singular_when"]]
+    expressions = [
+        *payload["inputs"].values(),
+        *payload["surfaces"],
+        *payload["partials"].values(),
+        *(e for row in payload["decoupling_matrix"] for e in row),
+        *payload["singular_when"],
+    ]
     for text in expressions:
         assert isinstance(sympy.sympify(text), sympy.Expr)
 
@@ -54,9 +69,17 @@ def test_derive_text_and_latex(capsys):
     assert capsys.readouterr().out.startswith("\\begin{aligned}")
 
 
-@pytest.mark.parametrize("argv", [["derive"], ["derive", "nope"], ["frobnicate"],
-                                  ["derive", "paper_nsmc", "--json", "--latex"],
-                                  ["bench", "--only", "nope"], ["bench", "--cap", "0"]])
+@pytest.mark.parametrize(
+    "argv",
+    [
+        ["derive"],
+        ["derive", "nope"],
+        ["frobnicate"],
+        ["derive", "paper_nsmc", "--json", "--latex"],
+        ["bench", "--only", "nope"],
+        ["bench", "--cap", "0"],
+    ],
+)
 def test_bad_arguments_exit_2_with_one_line(capsys, argv):
     assert main(argv) == 2
     captured = capsys.readouterr()
@@ -65,7 +88,11 @@ def test_bad_arguments_exit_2_with_one_line(capsys, argv):
 
 
 def test_console_script_runs_as_a_module():
-    result = subprocess.run([sys.executable, "-m", "smc_design", "derive", "paper_nsmc", "--json"],
-                            capture_output=True, text=True, check=False)
+    result = subprocess.run(
+        [sys.executable, "-m", "smc_design", "derive", "paper_nsmc", "--json"],
+        capture_output=True,
+        text=True,
+        check=False,
+    )
     assert result.returncode == 0, result.stderr
     assert json.loads(result.stdout)["name"] == "paper_nsmc"

@@ -39,8 +39,15 @@ def test_exact_paper_laws_enforce_the_reaching_law(paper_laws, name):
 def test_printed_laws_only_approximate_the_reaching_law(paper_laws, name):
     printed = paper_laws[name]
     exact = smc_design.load_design(name.removesuffix("_eq41")).derive()
-    law = smc_design.derive_law(name, printed.model, printed.parameters, printed.surfaces,
-                                printed.reaching, printed.smoothing, None)
+    law = smc_design.derive_law(
+        name,
+        printed.model,
+        printed.parameters,
+        printed.surfaces,
+        printed.reaching,
+        printed.smoothing,
+        None,
+    )
     assert max(reaching_residuals(law)) < 1e-12  # same surfaces, derived: exact again
     assert max(reaching_residuals(dataclasses.replace(law, inputs=printed.inputs))) > 1e-3
     assert printed.decoupling_matrix == exact.decoupling_matrix
@@ -86,14 +93,20 @@ def test_polar_model_is_singular_where_cos_alpha_vanishes():
 
 
 def test_custom_model_with_references_and_parameters():
-    design = design_from({
-        "name": "pendulum",
-        "model": {"states": ["e1", "e2"], "inputs": ["u"], "references": ["w"],
-                  "dynamics": ["e2", "-w**2*sin(e1) - c*e2 + (2 + cos(e1))*u"]},
-        "parameters": {"c": 0.3, "lam": 2.0, "eta": 20.0},
-        "smoothing": {"kind": "tanh", "epsilon": "eta"},
-        "surfaces": [{"expr": "e2 + lam*e1 + w*e1", "reaching": {"law": "constant", "k": 4}}],
-    })
+    design = design_from(
+        {
+            "name": "pendulum",
+            "model": {
+                "states": ["e1", "e2"],
+                "inputs": ["u"],
+                "references": ["w"],
+                "dynamics": ["e2", "-w**2*sin(e1) - c*e2 + (2 + cos(e1))*u"],
+            },
+            "parameters": {"c": 0.3, "lam": 2.0, "eta": 20.0},
+            "smoothing": {"kind": "tanh", "epsilon": "eta"},
+            "surfaces": [{"expr": "e2 + lam*e1 + w*e1", "reaching": {"law": "constant", "k": 4}}],
+        }
+    )
     law = design.derive()
     assert law.singular_when == ()  # 2 + cos(e1) >= 1: never singular
     assert max(reaching_residuals(law)) < 1e-12
@@ -118,6 +131,10 @@ def test_explicit_law_may_use_other_inputs_and_surfaces(paper_laws):
     u = law.evaluate(point)
     s1 = 0.1
     sig = math.tanh(50 * s1 / 2)
-    expected_v = 0.2 * u["omega"] + 2.0 * math.cos(-0.3) + 15 * abs(s1) ** (5 / 9) * sig + 15 * abs(
-        s1) ** (9 / 5) * sig
+    expected_v = (
+        0.2 * u["omega"]
+        + 2.0 * math.cos(-0.3)
+        + 15 * abs(s1) ** (5 / 9) * sig
+        + 15 * abs(s1) ** (9 / 5) * sig
+    )
     assert u["v"] == pytest.approx(expected_v, rel=1e-12)

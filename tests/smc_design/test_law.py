@@ -42,9 +42,9 @@ def test_parameters_can_be_overridden(paper_laws):
     law = paper_laws["paper_nsmc"]
     point = {"x_e": 0.0, "y_e": 0.0, "theta_e": 0.2, "v_r": 2.0, "omega_r": 1.0}
     assert law.evaluate({**point, "alpha11": 30.0})["omega"] > law.evaluate(point)["omega"]
-    with pytest.raises(smc_design.DesignError, match="^values: unknown name 'nope'"):
+    with pytest.raises(smc_design.DesignError, match=r"^values: unknown name 'nope'"):
         law.evaluate({**point, "nope": 1.0})
-    with pytest.raises(smc_design.DesignError, match="^values: missing theta_e"):
+    with pytest.raises(smc_design.DesignError, match=r"^values: missing theta_e"):
         law.evaluate({k: v for k, v in point.items() if k != "theta_e"})
 
 

@@ -35,7 +35,8 @@ def terms(signals: list[str]) -> st.SearchStrategy[str]:
         leaf,
         lambda inner: st.one_of(
             st.tuples(inner, st.sampled_from(["+", "-", "*"]), inner).map(
-                lambda t: f"({t[0]} {t[1]} {t[2]})"),
+                lambda t: f"({t[0]} {t[1]} {t[2]})"
+            ),
             st.tuples(st.sampled_from(UNARY), inner).map(lambda t: f"{t[0]}({t[1]})"),
             inner.map(lambda e: f"({e})**2"),
         ),
@@ -64,30 +65,45 @@ def derived_or_skip(document: dict) -> smc_design.ControlLaw:
 
 
 @settings(max_examples=120, deadline=None, suppress_health_check=[HealthCheck.too_slow])
-@given(surfaces=unicycle_surfaces(), reaching=st.sampled_from(REACHING),
-       smoothing=st.sampled_from(SMOOTHING))
+@given(
+    surfaces=unicycle_surfaces(),
+    reaching=st.sampled_from(REACHING),
+    smoothing=st.sampled_from(SMOOTHING),
+)
 def test_unicycle_law_enforces_the_reaching_law(surfaces, reaching, smoothing):
-    law = derived_or_skip({
-        "name": "random_surfaces",
-        "model": {"builtin": "unicycle"},
-        "smoothing": smoothing,
-        "surfaces": [{"expr": s, "reaching": reaching} for s in surfaces],
-    })
+    law = derived_or_skip(
+        {
+            "name": "random_surfaces",
+            "model": {"builtin": "unicycle"},
+            "smoothing": smoothing,
+            "surfaces": [{"expr": s, "reaching": reaching} for s in surfaces],
+        }
+    )
     residuals = reaching_residuals(law, points=6)
     assume(residuals)
     assert max(residuals) < 1e-9
 
 
 @settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
-@given(drift=terms(["e1", "e2", "w"]), gain=terms(["e1", "w"]), surface=terms(["e1", "e2"]),
-       reaching=st.sampled_from(REACHING))
+@given(
+    drift=terms(["e1", "e2", "w"]),
+    gain=terms(["e1", "w"]),
+    surface=terms(["e1", "e2"]),
+    reaching=st.sampled_from(REACHING),
+)
 def test_custom_single_input_law_enforces_the_reaching_law(drift, gain, surface, reaching):
-    law = derived_or_skip({
-        "name": "random_model",
-        "model": {"states": ["e1", "e2"], "inputs": ["u"], "references": ["w"],
-                  "dynamics": ["e2", f"{drift} + (3 + sin({gain}))*u"]},
-        "surfaces": [{"expr": f"e2 + 2*e1 + {surface}/10", "reaching": reaching}],
-    })
+    law = derived_or_skip(
+        {
+            "name": "random_model",
+            "model": {
+                "states": ["e1", "e2"],
+                "inputs": ["u"],
+                "references": ["w"],
+                "dynamics": ["e2", f"{drift} + (3 + sin({gain}))*u"],
+            },
+            "surfaces": [{"expr": f"e2 + 2*e1 + {surface}/10", "reaching": reaching}],
+        }
+    )
     residuals = reaching_residuals(law, points=6)
     assume(residuals)
     assert max(residuals) < 1e-9

@@ -1,0 +1,608 @@
+"""Malformed designs are refused with one line naming the field, and nothing in them is run.
+
+Guarantees checked here (DESIGN.md sections 3 and 4):
+
+* every malformed design of the table raises `smc_design.DesignError` whose message is one line
+  starting with the offending field path and ": " (``surfaces[1].reaching.power[0]: ...``);
+* ``smc-design derive`` on the same files exits 2 with exactly one line on stderr, nothing on
+  stdout and no traceback (in-process for every row, as a real subprocess for a few);
+* loading and deriving any design, valid or not, never creates the canary file the injection
+  rows aim at, and never calls ``eval``/``exec``/``sympify``/``parse_expr`` on text (imports
+  and the standard library's and sympy's own generated code aside);
+* the built-in designs and the bases the table is made from load and derive, so the table
+  cannot pass by refusing everything.
+"""
+
+from __future__ import annotations
+
+import builtins
+import contextlib
+import importlib
+import os
+import subprocess
+import sys
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass
+from importlib import resources
+from pathlib import Path
+from typing import Any, Literal
+
+import pytest
+import sympy
+
+import smc_design
+import smc_design.cli
+
+PROJECT_ROOT = Path(__file__).resolve().parents[2]
+CANARY = "@CANARY@"
+NSMC = (resources.files("smc_design") / "designs" / "paper_nsmc.toml").read_text(encoding="utf-8")
+CUSTOM = """\
+name = "pendulum"
+
+[model]
+states = ["e1", "e2"]
+inputs = ["u"]
+references = ["w"]
+dynamics = ["e2", "-w**2*sin(e1) + u"]
+
+[parameters]
+k = 3
+lam = 2
+
+[[surfaces]]
+expr = "lam*e1 + e2"
+reaching = { law = "exponential", k = "k", q = 1 }
+"""
+SECOND_SURFACE = (
+    "[[surfaces]]                        # eq. 18\n"
+    'expr = "k1*x_e - k2*omega_r*y_e"\n'
+    'reaching = { law = "double_power", alpha = ["alpha21", "alpha22"], power = ["7/9", "13/5"] }\n'
+)
+THIRD_SURFACE = '[[surfaces]]\nexpr = "y_e"\nreaching = { law = "constant", k = 1 }\n'
+
+
+def replaced_once(base: str, old: str, new: str) -> str:
+    """``base`` with its single occurrence of ``old`` replaced (a stale table fails loudly)."""
+    if base.count(old) != 1:
+        raise ValueError(f"{old!r} occurs {base.count(old)} times in the base design, not once")
+    return base.replace(old, new)
+
+
+def nsmc(old: str, new: str) -> str:
+    """paper_nsmc with one change."""
+    return replaced_once(NSMC, old, new)
+
+
+def nsmc_surface(index: int, expr: str) -> str:
+    """paper_nsmc with the expression of surface ``index`` replaced (TOML-escaped by caller)."""
+    original = ['expr = "theta_e"', 'expr = "k1*x_e - k2*omega_r*y_e"'][index]
+    return nsmc(original, f'expr = "{expr}"')
+
+
+def nsmc_with_law(v: str, omega: str | None, extra: str = "") -> str:
+    """paper_nsmc with an explicit [law] table (``omega=None`` leaves omega out)."""
+    rows = [f'v = "{v}"'] + ([f'omega = "{omega}"'] if omega is not None else []) + [extra]
+    return NSMC + "\n[law]\n" + "\n".join(row for row in rows if row) + "\n"
+
+
+def custom(old: str, new: str) -> str:
+    """The custom pendulum design with one change."""
+    return replaced_once(CUSTOM, old, new)
+
+
+def custom_dynamics(second: str) -> str:
+    """The custom design with d/dt e2 replaced."""
+    return custom('"-w**2*sin(e1) + u"', f'"{second}"')
+
+
+@dataclass(frozen=True)
+class Malformed:
+    """One row of the table: the field its error names, the design text, where it is found.
+
+    ``bug`` is set when the library does not refuse the design as the contract requires; the
+    row then runs as a strict xfail.
+    """
+
+    id: str
+    field: str
+    design: str
+    found_by: Literal["load", "derive"] = "load"
+    bug: str | None = None
+
+
+MALFORMED: tuple[Malformed, ...] = (
+    # reaching laws
+    Malformed(
+        "double_power-power0-above-1",
+        "surfaces[1].reaching.power[0]",
+        nsmc('["7/9", "13/5"]', '["13/5", "13/5"]'),
+    ),
+    Malformed(
+        "double_power-power0-equal-1",
+        "surfaces[0].reaching.power[0]",
+        nsmc('["5/9", "9/5"]', '["1", "9/5"]'),
+    ),
+    Malformed(
+        "double_power-power1-below-1",
+        "surfaces[1].reaching.power[1]",
+        nsmc('["7/9", "13/5"]', '["7/9", "1/2"]'),
+    ),
+    Malformed(
+        "double_power-power1-equal-1-number",
+        "surfaces[0].reaching.power[1]",
+        nsmc('["5/9", "9/5"]', '["5/9", 1]'),
+    ),
+    Malformed(
+        "power-zero-denominator",
+        "surfaces[0].reaching.power[0]",
+        nsmc('["5/9", "9/5"]', '["5/0", "9/5"]'),
+    ),
+    Malformed(
+        "power-not-numeric",
+        "surfaces[0].reaching.power[0]",
+        nsmc('["5/9", "9/5"]', '["five/nine", "9/5"]'),
+    ),
+    Malformed(
+        "power-nan-string",
+        "surfaces[0].reaching.power[0]",
+        nsmc('["5/9", "9/5"]', '["nan", "9/5"]'),
+    ),
+    Malformed(
+        "power-toml-inf", "surfaces[1].reaching.power[1]", nsmc('["7/9", "13/5"]', '["7/9", inf]')
+    ),
+    Malformed(
+        "power-integer-too-long-for-int",
+        "surfaces[0].reaching.power[0]",
+        nsmc('["5/9", "9/5"]', f'["1{"0" * 5000}/1", "9/5"]'),
+    ),
+    Malformed(
+        "power-list-wrong-length", "surfaces[0].reaching.power", nsmc('["5/9", "9/5"]', '["5/9"]')
+    ),
+    Malformed("power-missing", "surfaces[1].reaching.power", nsmc(', power = ["7/9", "13/5"]', "")),
+    Malformed(
+        "gain-negative-number",
+        "surfaces[0].reaching.alpha[0]",
+        nsmc('["alpha11", "alpha12"]', '[-15, "alpha12"]'),
+    ),
+    Malformed(
+        "gain-negative-parameter",
+        "surfaces[1].reaching.alpha[0]",
+        nsmc("alpha21 = 15", "alpha21 = -15"),
+    ),
+    Malformed(
+        "gain-zero-number",
+        "surfaces[1].reaching.alpha[1]",
+        nsmc('["alpha21", "alpha22"]', '["alpha21", 0]'),
+    ),
+    Malformed(
+        "gain-zero-parameter", "surfaces[0].reaching.alpha[1]", nsmc("alpha12 = 15", "alpha12 = 0")
+    ),
+    Malformed(
+        "gain-unknown-parameter",
+        "surfaces[0].reaching.alpha[1]",
+        nsmc('["alpha11", "alpha12"]', '["alpha11", "alpha13"]'),
+    ),
+    Malformed(
+        "reaching-unknown-law",
+        "surfaces[0].reaching.law",
+        nsmc(
+            'law = "double_power", alpha = ["alpha11"', 'law = "triple_power", alpha = ["alpha11"'
+        ),
+    ),
+    Malformed(
+        "reaching-unknown-key",
+        "surfaces[1].reaching.beta",
+        nsmc('power = ["7/9", "13/5"] }', 'power = ["7/9", "13/5"], beta = 1 }'),
+    ),
+    # surfaces
+    Malformed("surface-unknown-symbol", "surfaces[0].expr", nsmc_surface(0, "theta_e + z_e")),
+    Malformed(
+        "surface-reference-derivative",
+        "surfaces[1].expr",
+        nsmc_surface(1, "k1*x_e - k2*omega_r*y_e + v_r_dot"),
+    ),
+    Malformed(
+        "surface-unknown-key",
+        "surfaces[0].weight",
+        nsmc('expr = "theta_e"\n', 'expr = "theta_e"\nweight = 1\n'),
+    ),
+    Malformed("surface-count-1-for-2-inputs", "surfaces", nsmc(SECOND_SURFACE, "")),
+    Malformed(
+        "surface-count-3-for-2-inputs",
+        "surfaces",
+        nsmc(SECOND_SURFACE, SECOND_SURFACE + "\n" + THIRD_SURFACE),
+    ),
+    Malformed("surface-without-state", "surfaces[0].expr", nsmc_surface(0, "v_r")),
+    Malformed(
+        "surface-caret-power", "surfaces[1].expr", nsmc_surface(1, "k1*x_e^2 - k2*omega_r*y_e")
+    ),
+    Malformed(
+        "surface-division-by-zero", "surfaces[0].expr", nsmc_surface(0, "theta_e/(x_e - x_e)")
+    ),
+    Malformed(
+        "surface-complex-constant", "surfaces[0].expr", nsmc_surface(0, "theta_e + sqrt(-1)")
+    ),
+    Malformed("surface-complex-power", "surfaces[0].expr", nsmc_surface(0, "theta_e*(-8)**(1/3)")),
+    Malformed(
+        "no-authority-collinear-surfaces",
+        "surfaces",
+        replaced_once(nsmc_surface(1, "2*x_e"), 'expr = "theta_e"', 'expr = "x_e"'),
+        found_by="derive",
+    ),
+    Malformed(
+        "no-authority-custom-relative-degree-2",
+        "surfaces",
+        custom('expr = "lam*e1 + e2"', 'expr = "e1"'),
+        found_by="derive",
+    ),
+    # smoothing
+    Malformed(
+        "smoothing-unknown-kind", "smoothing.kind", nsmc('kind = "sigmoid"', 'kind = "logistic"')
+    ),
+    Malformed("smoothing-missing-epsilon", "smoothing.epsilon", nsmc('epsilon = "epsilon"\n', "")),
+    Malformed(
+        "smoothing-unknown-key",
+        "smoothing.width",
+        nsmc('epsilon = "epsilon"\n', 'epsilon = "epsilon"\nwidth = 1\n'),
+    ),
+    Malformed(
+        "smoothing-zero-epsilon",
+        "smoothing.epsilon",
+        nsmc('epsilon = "epsilon"\n', "epsilon = 0\n"),
+    ),
+    Malformed(
+        "smoothing-sign-with-epsilon",
+        "smoothing.epsilon",
+        nsmc('kind = "sigmoid"', 'kind = "sign"'),
+    ),
+    # top level, model, scenario, tuning
+    Malformed("top-level-unknown-key", "version", nsmc("[model]\n", "version = 2\n\n[model]\n")),
+    Malformed("top-level-missing-model", "model", nsmc('[model]\nbuiltin = "unicycle"\n', "")),
+    Malformed(
+        "model-unknown-key",
+        "model.states",
+        nsmc('builtin = "unicycle"\n', 'builtin = "unicycle"\nstates = ["a"]\n'),
+    ),
+    Malformed(
+        "model-unknown-builtin",
+        "model.builtin",
+        nsmc('builtin = "unicycle"', 'builtin = "bicycle"'),
+    ),
+    Malformed(
+        "scenario-unknown-key", "scenario.speed", nsmc("dt = 0.001\n", "dt = 0.001\nspeed = 1\n")
+    ),
+    Malformed(
+        "tuning-unknown-key",
+        "tuning.paramters",
+        NSMC + "\n[tuning]\nparamters = { k1 = [1, 100] }\n",
+    ),
+    Malformed(
+        "tuning-unknown-parameter",
+        "tuning.parameters.k9",
+        NSMC + "\n[tuning]\nparameters = { k9 = [1, 100] }\n",
+    ),
+    Malformed(
+        "tuning-bounds-reversed",
+        "tuning.parameters.k1",
+        NSMC + "\n[tuning]\nparameters = { k1 = [100, 1] }\n",
+    ),
+    # numbers
+    Malformed("parameter-inf", "parameters.k1", nsmc("k1 = 10", "k1 = inf")),
+    Malformed("parameter-minus-inf", "parameters.k1", nsmc("k1 = 10", "k1 = -inf")),
+    Malformed("parameter-nan", "parameters.k2", nsmc("k2 = 15", "k2 = nan")),
+    Malformed(
+        "parameter-float-overflow", "parameters.epsilon", nsmc("epsilon = 50", "epsilon = 1e309")
+    ),
+    Malformed(
+        "parameter-integer-overflows-float", "parameters.k1", nsmc("k1 = 10", f"k1 = 1{'0' * 400}")
+    ),
+    Malformed("parameter-string", "parameters.k1", nsmc("k1 = 10", 'k1 = "10"')),
+    Malformed("parameter-boolean", "parameters.k1", nsmc("k1 = 10", "k1 = true")),
+    # names
+    Malformed("name-starts-with-digit", "name", nsmc('name = "paper_nsmc"', 'name = "1abc"')),
+    Malformed("name-with-dash", "name", nsmc('name = "paper_nsmc"', 'name = "my-design"')),
+    Malformed("name-with-space", "name", nsmc('name = "paper_nsmc"', 'name = "a b"')),
+    Malformed("name-c-keyword-int", "name", nsmc('name = "paper_nsmc"', 'name = "int"')),
+    Malformed("name-c-keyword-return", "name", nsmc('name = "paper_nsmc"', 'name = "return"')),
+    Malformed("name-missing", "name", nsmc('name = "paper_nsmc"\n', "")),
+    Malformed(
+        "parameter-c-keyword-double", "parameters.double", nsmc("k1 = 10", "k1 = 10\ndouble = 1")
+    ),
+    Malformed(
+        "parameter-c-keyword-while", "parameters.while", nsmc("k1 = 10", "k1 = 10\nwhile = 1")
+    ),
+    Malformed(
+        "parameter-python-keyword", "parameters.lambda", nsmc("k1 = 10", "k1 = 10\nlambda = 1")
+    ),
+    Malformed("parameter-reserved-t", "parameters.t", nsmc("k1 = 10", "k1 = 10\nt = 1")),
+    Malformed("parameter-named-like-state", "parameters.x_e", nsmc("k1 = 10", "k1 = 10\nx_e = 1")),
+    Malformed(
+        "parameter-named-like-input", "parameters.omega", nsmc("k1 = 10", "k1 = 10\nomega = 1")
+    ),
+    Malformed(
+        "custom-input-named-like-state",
+        "model.inputs[0]",
+        custom('inputs = ["u"]', 'inputs = ["e1"]'),
+    ),
+    Malformed(
+        "custom-state-c-keyword",
+        "model.states[1]",
+        custom('states = ["e1", "e2"]', 'states = ["e1", "float"]'),
+    ),
+    # custom dynamics
+    Malformed(
+        "custom-not-affine-square", "model.dynamics[1]", custom_dynamics("-w**2*sin(e1) + u**2")
+    ),
+    Malformed(
+        "custom-not-affine-sin", "model.dynamics[1]", custom_dynamics("-w**2*sin(e1) + sin(u)")
+    ),
+    Malformed(
+        "custom-not-affine-abs", "model.dynamics[1]", custom_dynamics("-w**2*sin(e1) + abs(u)")
+    ),
+    Malformed(
+        "custom-dynamics-count", "model.dynamics", custom('dynamics = ["e2", ', "dynamics = [")
+    ),
+    Malformed(
+        "custom-dynamics-missing",
+        "model.dynamics",
+        custom('dynamics = ["e2", "-w**2*sin(e1) + u"]\n', ""),
+    ),
+    # explicit [law]
+    Malformed("law-missing-input", "law.omega", nsmc_with_law("v_r", None)),
+    Malformed("law-unknown-input", "law.u3", nsmc_with_law("v_r", "omega_r", 'u3 = "0"')),
+    Malformed("law-cycle", "law.v", nsmc_with_law("v_r + omega", "omega_r + v")),
+    Malformed("law-unknown-surface", "law.omega", nsmc_with_law("v_r", "omega_r + s3")),
+    Malformed(
+        "law-sigmoid-without-epsilon",
+        "law.v",
+        replaced_once(
+            nsmc_with_law("v_r + sigmoid(s2)", "omega_r"),
+            '[smoothing]\nkind = "sigmoid"\nepsilon = "epsilon"\n',
+            "",
+        ),
+    ),
+    # TOML
+    Malformed("toml-syntax", "design", nsmc("k1 = 10", "k1 = = 10")),
+    Malformed("toml-deeply-nested-array", "design", NSMC + f"\nextra = {'[' * 5000}{']' * 5000}\n"),
+    # expressions that try to run code
+    Malformed(
+        "code-import-os-system",
+        "surfaces[0].expr",
+        nsmc_surface(0, f"__import__('os').system('touch {CANARY}')"),
+    ),
+    Malformed("code-lambda-call", "surfaces[0].expr", nsmc_surface(0, "(lambda: 0)()")),
+    Malformed("code-attribute", "surfaces[0].expr", nsmc_surface(0, "x_e.__class__")),
+    Malformed(
+        "code-subclasses-escape",
+        "surfaces[0].expr",
+        nsmc_surface(0, "().__class__.__bases__[0].__subclasses__()"),
+    ),
+    Malformed("code-open-file", "surfaces[0].expr", nsmc_surface(0, f"open('{CANARY}', 'w')")),
+    Malformed("code-subscript", "surfaces[0].expr", nsmc_surface(0, "theta_e[0]")),
+    Malformed("code-f-string", "surfaces[0].expr", nsmc_surface(0, "f'{theta_e}'")),
+    Malformed("code-string-literal", "surfaces[0].expr", nsmc_surface(0, "'theta_e'")),
+    Malformed(
+        "code-list-comprehension",
+        "surfaces[0].expr",
+        nsmc_surface(0, "[theta_e for theta_e in (1, 2)]"),
+    ),
+    Malformed(
+        "code-generator", "surfaces[0].expr", nsmc_surface(0, "sum(theta_e for theta_e in (1, 2))")
+    ),
+    Malformed("code-eval", "surfaces[0].expr", nsmc_surface(0, "eval('1')")),
+    Malformed(
+        "code-exec", "surfaces[0].expr", nsmc_surface(0, f"exec(\\\"open('{CANARY}', 'w')\\\")")
+    ),
+    Malformed("code-walrus", "surfaces[0].expr", nsmc_surface(0, "(theta_e := 1)")),
+    Malformed("code-conditional", "surfaces[0].expr", nsmc_surface(0, "theta_e if x_e else 0")),
+    Malformed("code-huge-power", "surfaces[0].expr", nsmc_surface(0, "theta_e + 10**10**10")),
+    Malformed(
+        "code-huge-symbolic-exponent", "surfaces[0].expr", nsmc_surface(0, "theta_e**(10**25)")
+    ),
+    Malformed(
+        "code-deeply-nested-calls",
+        "surfaces[0].expr",
+        nsmc_surface(0, "sin(" * 80 + "theta_e" + ")" * 80),
+    ),
+    Malformed(
+        "code-deeply-nested-parentheses",
+        "surfaces[0].expr",
+        nsmc_surface(0, "(" * 300 + "theta_e" + ")" * 300),
+    ),
+    Malformed("code-long-unary-chain", "surfaces[0].expr", nsmc_surface(0, "-" * 3000 + "theta_e")),
+    Malformed(
+        "code-very-long-expression",
+        "surfaces[0].expr",
+        nsmc_surface(0, " + ".join(["theta_e"] * 700)),
+    ),
+    Malformed(
+        "code-in-law",
+        "law.v",
+        nsmc_with_law(f"__import__('os').system('touch {CANARY}')", "omega_r"),
+    ),
+    Malformed(
+        "code-in-custom-dynamics",
+        "model.dynamics[1]",
+        custom_dynamics(f"open('{CANARY}', 'w') + u"),
+    ),
+)
+
+VALID_BASES = {"paper_nsmc-text": NSMC, "custom-pendulum": CUSTOM}
+SUBPROCESS_ROWS = (
+    "code-import-os-system",
+    "double_power-power0-above-1",
+    "no-authority-collinear-surfaces",
+)
+# Library code that legitimately compiles its own source text while sympy works.
+LIBRARY_CODE_GENERATORS = ("collections/__init__.py", "sympy/polys/monomials.py")
+
+
+def rows_as_params(*, strict_bugs: bool) -> list[Any]:
+    """The table as pytest params; known library bugs become strict xfails when asked."""
+    params = []
+    for row in MALFORMED:
+        marks = [pytest.mark.xfail(strict=True, reason=row.bug)] if strict_bugs and row.bug else []
+        params.append(pytest.param(row, id=row.id, marks=marks))
+    return params
+
+
+def write_design(tmp_path: Path, text: str) -> Path:
+    """The design written to a file, with the canary placeholder pointing into ``tmp_path``."""
+    path = tmp_path / "design.toml"
+    path.write_text(text.replace(CANARY, str(tmp_path / "CANARY")), encoding="utf-8")
+    return path
+
+
+def refusal_of(path: Path, found_by: Literal["load", "derive"]) -> smc_design.DesignError:
+    """The DesignError of loading (or, for ``found_by="derive"``, deriving) the design."""
+    if found_by == "load":
+        with pytest.raises(smc_design.DesignError) as caught:
+            smc_design.load_design(path)
+    else:
+        design = smc_design.load_design(path)
+        with pytest.raises(smc_design.DesignError) as caught:
+            design.derive()
+    return caught.value
+
+
+def load_and_derive_ignoring_refusal(source: str | Path) -> None:
+    """Load and derive; any exception counts as a refusal (the guard checks the rest)."""
+    with contextlib.suppress(Exception):
+        smc_design.load_design(source).derive()
+
+
+def _is_tolerated_library_exec(first_argument: object) -> bool:
+    """Whether the eval/exec being recorded is an import or a library's own generated code."""
+    caller = sys._getframe(2).f_code.co_filename.replace(os.sep, "/")
+    if caller.startswith("<frozen importlib") and not isinstance(first_argument, str):
+        return True
+    return caller.endswith(LIBRARY_CODE_GENERATORS)
+
+
+@contextlib.contextmanager
+def recorded_code_execution(monkeypatch: pytest.MonkeyPatch) -> Iterator[list[str]]:
+    """Record eval/exec of anything but imports and sympy's own code generation, and every
+    sympify/parse_expr of a string, while the block runs."""
+    recorded: list[str] = []
+
+    def exec_recorder(name: str, original: Callable[..., Any]) -> Callable[..., Any]:
+        def record(*args: Any, **kwargs: Any) -> Any:
+            first = args[0] if args else None
+            if not _is_tolerated_library_exec(first):
+                recorded.append(f"{name}({first!r:.80})")
+            return original(*args, **kwargs)
+
+        return record
+
+    def text_recorder(name: str, original: Callable[..., Any]) -> Callable[..., Any]:
+        def record(*args: Any, **kwargs: Any) -> Any:
+            if args and isinstance(args[0], str):
+                recorded.append(f"{name}({args[0]!r:.80})")
+            return original(*args, **kwargs)
+
+        return record
+
+    sympify_module = importlib.import_module("sympy.core.sympify")
+    parser_module = importlib.import_module("sympy.parsing.sympy_parser")
+    with monkeypatch.context() as patch:
+        patch.setattr(builtins, "eval", exec_recorder("eval", builtins.eval))
+        patch.setattr(builtins, "exec", exec_recorder("exec", builtins.exec))
+        patch.setattr(sympy, "sympify", text_recorder("sympy.sympify", sympy.sympify))
+        patch.setattr(sympify_module, "sympify", text_recorder("sympify", sympify_module.sympify))
+        patch.setattr(sympy, "parse_expr", text_recorder("sympy.parse_expr", sympy.parse_expr))
+        patch.setattr(
+            parser_module, "parse_expr", text_recorder("parse_expr", parser_module.parse_expr)
+        )
+        yield recorded
+
+
+def cli_subprocess_env() -> dict[str, str]:
+    """The environment of a real ``python -m smc_design``: the project importable, no debug."""
+    env = {k: v for k, v in os.environ.items() if k != "SMC_DESIGN_DEBUG"}
+    env["PYTHONPATH"] = os.pathsep.join(filter(None, [str(PROJECT_ROOT), env.get("PYTHONPATH")]))
+    return env
+
+
+@pytest.mark.parametrize("name", ["paper_nsmc", "paper_bsmc", "paper_nsmc_eq41", "paper_bsmc_eq41"])
+def test_builtin_design_loads_and_derives(name: str, capsys: pytest.CaptureFixture[str]) -> None:
+    law = smc_design.load_design(name).derive()
+    assert list(law.inputs) == ["v", "omega"]
+    assert smc_design.cli.main(["derive", name]) == 0
+    assert capsys.readouterr().err == ""
+
+
+@pytest.mark.parametrize("text", list(VALID_BASES.values()), ids=list(VALID_BASES))
+def test_base_of_the_table_is_valid(text: str, tmp_path: Path) -> None:
+    law = smc_design.load_design(write_design(tmp_path, text)).derive()
+    assert law.derived
+
+
+@pytest.mark.parametrize("row", rows_as_params(strict_bugs=True))
+def test_malformed_design_error_names_the_field(row: Malformed, tmp_path: Path) -> None:
+    error = refusal_of(write_design(tmp_path, row.design), row.found_by)
+    message = str(error)
+    assert "\n" not in message and "\r" not in message
+    assert message.startswith(f"{row.field}: "), message[:200]
+    assert error.field == row.field
+
+
+@pytest.mark.parametrize("row", rows_as_params(strict_bugs=True))
+def test_cli_derive_refuses_with_one_line_and_exit_2(
+    row: Malformed, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    code = smc_design.cli.main(["derive", str(write_design(tmp_path, row.design))])
+    out, err = capsys.readouterr()
+    assert (code, out) == (2, "")
+    assert err.endswith("\n") and err.count("\n") == 1, err[:500]
+    assert "Traceback" not in err
+    assert err.startswith(f"smc-design: error: {row.field}: "), err[:200]
+
+
+@pytest.mark.parametrize(
+    "row", [p for p in rows_as_params(strict_bugs=True) if p.values[0].id in SUBPROCESS_ROWS]
+)
+def test_real_process_exits_2_with_one_stderr_line(row: Malformed, tmp_path: Path) -> None:
+    path = write_design(tmp_path, row.design)
+    done = subprocess.run(
+        [sys.executable, "-m", "smc_design", "derive", str(path)],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        cwd=tmp_path,
+        env=cli_subprocess_env(),
+        check=False,
+    )
+    assert (done.returncode, done.stdout) == (2, "")
+    assert done.stderr.count("\n") == 1 and "Traceback" not in done.stderr, done.stderr[:500]
+    assert done.stderr.startswith(f"smc-design: error: {row.field}: ")
+    assert not (tmp_path / "CANARY").exists()
+
+
+@pytest.mark.parametrize("row", rows_as_params(strict_bugs=False))
+def test_malformed_design_executes_nothing(
+    row: Malformed, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    path = write_design(tmp_path, row.design)
+    with recorded_code_execution(monkeypatch) as recorded:
+        load_and_derive_ignoring_refusal(path)
+    assert recorded == []
+    assert not (tmp_path / "CANARY").exists()
+
+
+@pytest.mark.parametrize("name", [*smc_design.BUILTIN_DESIGNS, *VALID_BASES])
+def test_valid_design_executes_nothing(
+    name: str, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    source = write_design(tmp_path, VALID_BASES[name]) if name in VALID_BASES else name
+    with recorded_code_execution(monkeypatch) as recorded:
+        smc_design.load_design(source).derive()
+    assert recorded == []
+
+
+def test_the_guard_sees_text_being_run(monkeypatch: pytest.MonkeyPatch) -> None:
+    with recorded_code_execution(monkeypatch) as recorded:
+        sympy.sympify("x + 1")
+        builtins.eval("1 + 1")
+        builtins.exec("pass")
+    assert recorded[0].startswith("sympy.sympify('x + 1'")
+    assert {call.split("(")[0] for call in recorded} >= {"sympy.sympify", "eval", "exec"}

@@ -128,6 +128,7 @@ def derive_law(
     reaching: Sequence[ReachingLaw],
     smoothing: Smoothing,
     explicit: Mapping[str, sympy.Expr] | None = None,
+    controller_states: Mapping[str, sympy.Expr] | None = None,
 ) -> ControlLaw:
     """Derive the exact law for ``surfaces`` with their reaching laws (or wrap an explicit one).
 
@@ -147,6 +148,8 @@ def derive_law(
         Replaces sign(s) in the reaching laws.
     explicit
         An explicit law (input name -> expression) to use instead of the derived one.
+    controller_states
+        Internal states of the explicit law: name -> d/dt expression.
 
     Returns
     -------
@@ -205,6 +208,7 @@ def derive_law(
         split.drift,
         derived,
         verification,
+        dict(controller_states or {}),
     )
 
 

@@ -22,6 +22,7 @@ from .law import ControlLaw
 from .models import BUILTIN_MODELS, ErrorModel, custom_model
 from .names import check_identifier, symbol
 from .reaching import REACHING_LAWS, KeySpec, ReachingLaw
+from .scenario import Scenario, parse_scenario
 from .smoothing import SMOOTHING_KINDS, Smoothing
 
 if sys.version_info >= (3, 11):
@@ -40,20 +41,9 @@ _TOP_KEYS = {
     "smoothing",
     "surfaces",
     "law",
+    "controller",
     "scenario",
     "tuning",
-}
-_SCENARIO_KEYS = {
-    "duration",
-    "dt",
-    "robot_pose",
-    "reference_pose",
-    "initial_state",
-    "references",
-    "disturbance",
-    "limits",
-    "sample_time",
-    "noise",
 }
 _FRACTION = re.compile(r"\s*([+-]?\d{1,12})\s*/\s*([+-]?\d{1,12})\s*\Z")
 
@@ -101,8 +91,10 @@ class Design:
         One `Surface` per input (possibly none when an explicit law is given).
     explicit_law
         Input name -> expression of an explicit ``[law]``, or ``None`` to derive the law.
+    controller_states
+        ``[controller] states``: internal states of an explicit law, name -> d/dt.
     scenario
-        The ``[scenario]`` table as read (validated by the simulation).
+        The validated ``[scenario]``, or ``None`` when the design has none.
     tuning
         The ``[tuning]`` table as read.
     source
@@ -124,7 +116,8 @@ class Design:
     smoothing: Smoothing
     surfaces: tuple[Surface, ...]
     explicit_law: dict[str, sympy.Expr] | None
-    scenario: dict[str, Any]
+    controller_states: dict[str, sympy.Expr]
+    scenario: Scenario | None
     tuning: dict[str, Any]
     source: str
     document: dict[str, Any] = field(repr=False)
@@ -148,6 +141,7 @@ class Design:
                 [s.reaching for s in self.surfaces],
                 self.smoothing,
                 self.explicit_law,
+                self.controller_states,
             )
         return self._cache["law"]
 
@@ -272,12 +266,21 @@ def _build(document: dict[str, Any], origin: str) -> Design:
     surfaces = _surfaces(
         document.get("surfaces"), model, surface_context, parameters, explicit=law_table is not None
     )
-    explicit = None
+    controller_names = _controller_names(
+        _table(document, "controller"), law_table, seen, parameters
+    )
+    explicit, controller_states = None, {}
     if law_table is not None:
-        explicit = _explicit_law(law_table, model, signal_context, surfaces, smoothing, parameters)
+        law_context = _law_context(signal_context, model, surfaces, smoothing, controller_names)
+        explicit = _explicit_law(law_table, model, law_context)
+        controller_states = {
+            name: parse_expression(text, f"controller.states.{name}", law_context)
+            for name, text in controller_names.items()
+        }
 
-    scenario = _table(document, "scenario")
-    _reject_unknown(scenario, _SCENARIO_KEYS, "scenario")
+    scenario = (
+        parse_scenario(_table(document, "scenario"), model) if "scenario" in document else None
+    )
     tuning = _tuning(_table(document, "tuning"), parameters)
     return Design(
         name,
@@ -287,6 +290,7 @@ def _build(document: dict[str, Any], origin: str) -> Design:
         smoothing,
         surfaces,
         explicit,
+        controller_states,
         scenario,
         tuning,
         origin,
@@ -475,9 +479,7 @@ def _reaching_entries(
     return tuple(powers)
 
 
-def _law_functions(
-    smoothing: Smoothing, parameters: Mapping[str, float]
-) -> dict[str, FunctionSpec]:
+def _law_functions(smoothing: Smoothing) -> dict[str, FunctionSpec]:
     def smoothed(kind: str):
         row = SMOOTHING_KINDS[kind]
 
@@ -493,24 +495,55 @@ def _law_functions(
     return {"sigmoid": smoothed("sigmoid"), "sat": smoothed("sat")}
 
 
-def _explicit_law(
+def _controller_names(
     table: dict[str, Any],
-    model: ErrorModel,
+    law: dict[str, Any] | None,
+    seen: dict[str, str],
+    parameters: Mapping[str, float],
+) -> dict[str, Any]:
+    """``[controller] states``: names checked and reserved; expressions parsed later."""
+    if not table:
+        return {}
+    _reject_unknown(table, {"states"}, "controller")
+    if law is None:
+        raise DesignError("controller", "controller states need an explicit [law] that uses them")
+    states = table.get("states")
+    if not isinstance(states, Mapping) or not states:
+        raise DesignError("controller.states", 'expected a table {name = "d/dt expression"}')
+    for name in states:
+        field = f"controller.states.{name}"
+        check_identifier(name, field)
+        if name in seen or name in parameters:
+            raise DesignError(
+                field, f"{name!r} is already declared in {seen.get(name, 'parameters')}"
+            )
+        seen[name] = "controller.states"
+    return dict(states)
+
+
+def _law_context(
     context: ExpressionContext,
+    model: ErrorModel,
     surfaces: tuple[Surface, ...],
     smoothing: Smoothing,
-    parameters: Mapping[str, float],
+    controller: Mapping[str, Any],
+) -> ExpressionContext:
+    """What an explicit law may use: signals, parameters, s1.., other inputs, its own states."""
+    names: dict[str, sympy.Expr] = {f"s{i + 1}": s.expr for i, s in enumerate(surfaces)}
+    names.update({u.name: u for u in model.inputs})
+    names.update({name: symbol(name) for name in controller})
+    return context.with_names(names).with_functions(_law_functions(smoothing))
+
+
+def _explicit_law(
+    table: dict[str, Any], model: ErrorModel, context: ExpressionContext
 ) -> dict[str, sympy.Expr]:
     _reject_unknown(table, set(model.input_names), "law")
     for name in model.input_names:
         if name not in table:
             raise DesignError(f"law.{name}", "missing (an explicit law gives every input)")
-    surface_names = {f"s{i + 1}": s.expr for i, s in enumerate(surfaces)}
-    law_context = context.with_names({**surface_names, **{u.name: u for u in model.inputs}})
-    law_context = law_context.with_functions(_law_functions(smoothing, parameters))
     parsed = {
-        name: parse_expression(table[name], f"law.{name}", law_context)
-        for name in model.input_names
+        name: parse_expression(table[name], f"law.{name}", context) for name in model.input_names
     }
     return _resolve_inputs(parsed, model)
 

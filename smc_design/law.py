@@ -75,6 +75,8 @@ class ControlLaw:
         True for a law derived exactly from the surfaces, False for an explicit ``[law]``.
     verification
         The numerical check a derived law passed (``None`` for explicit laws).
+    controller_states
+        Internal states of an explicit law (a PID's integrals): name -> d/dt, starting at 0.
 
     Examples
     --------
@@ -103,6 +105,7 @@ class ControlLaw:
     drift: sympy.Matrix | None
     derived: bool
     verification: Verification | None = None
+    controller_states: dict[str, sympy.Expr] = field(default_factory=dict)
     _cache: dict[str, Any] = field(default_factory=dict, repr=False, init=False)
 
     # -- the signal layout shared by evaluate, CasADi and generated C ------------------------
@@ -144,18 +147,48 @@ class ControlLaw:
         return self._cache["casadi"]
 
     def _build_casadi(self) -> casadi.Function:
-        states, references = self._signal_symbols()
-        x = casadi.SX.sym("x", len(states))
-        r = casadi.SX.sym("r", len(references))
+        x = casadi.SX.sym("x", len(self.state_names))
+        r = casadi.SX.sym("r", len(self.reference_names))
         p = casadi.SX.sym("p", len(self.parameters))
-        mapping = {s: x[i] for i, s in enumerate(states)}
+        c = casadi.SX.sym("c", len(self.controller_states))
+        u, s, c_rate = self.casadi_expressions(x, r, p, c)
+        if self.controller_states:
+            return casadi.Function(
+                self.name, [x, r, p, c], [u, s, c_rate], ["x", "r", "p", "c"], ["u", "s", "c_dot"]
+            )
+        return casadi.Function(self.name, [x, r, p], [u, s], ["x", "r", "p"], ["u", "s"])
+
+    def casadi_expressions(self, x: Any, r: Any, p: Any, c: Any = None) -> tuple[Any, Any, Any]:
+        """The law, the surfaces and the controller-state rates on CasADi vectors.
+
+        Parameters
+        ----------
+        x, r, p
+            CasADi vectors (SX or MX) of the states, references (with rates) and parameters.
+        c
+            The controller states, for a law that has them.
+
+        Returns
+        -------
+        tuple
+            (u, s, c_dot) as CasADi column vectors (``s``, ``c_dot`` possibly empty).
+        """
+        states, references = self._signal_symbols()
+        mapping: dict[sympy.Symbol, Any] = {s: x[i] for i, s in enumerate(states)}
         mapping.update({s: r[i] for i, s in enumerate(references)})
         mapping.update({s: p[i] for i, s in enumerate(self.parameter_symbols)})
+        for i, name in enumerate(self.controller_states):
+            mapping[sympy.Symbol(name, real=True)] = c[i]
+        kind = type(x)
+        empty = kind(0, 1)
         u = casadi.vertcat(*(sympy_to_casadi(e, mapping) for e in self.inputs.values()))
-        s = casadi.vertcat(*(sympy_to_casadi(e, mapping) for e in self.surfaces))
-        if not self.surfaces:
-            s = casadi.SX(0, 1)
-        return casadi.Function(self.name, [x, r, p], [u, s], ["x", "r", "p"], ["u", "s"])
+        surfaces = [sympy_to_casadi(e, mapping) for e in self.surfaces]
+        rates = [sympy_to_casadi(e, mapping) for e in self.controller_states.values()]
+        return (
+            u,
+            casadi.vertcat(*surfaces) if surfaces else empty,
+            casadi.vertcat(*rates) if rates else empty,
+        )
 
     def parameter_vector(self, overrides: Mapping[str, float] | None = None) -> np.ndarray:
         """The ``p`` vector: the design's parameter values with ``overrides`` applied."""

@@ -1,0 +1,283 @@
+"""Scenarios: what a closed-loop simulation runs (the ``[scenario]`` table), validated."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import sympy
+
+from .errors import DesignError
+from .expressions import ExpressionContext, parse_expression
+from .models import ErrorModel
+from .names import symbol
+
+__all__ = ["MAX_STEPS", "SCENARIO_KEYS", "Scenario", "parse_scenario"]
+
+MAX_STEPS = 10_000_000
+SCENARIO_KEYS = frozenset(
+    {
+        "duration",
+        "dt",
+        "robot_pose",
+        "reference_pose",
+        "initial_state",
+        "references",
+        "disturbance",
+        "limits",
+        "sample_time",
+        "noise",
+    }
+)
+TIME = symbol("t")
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """A validated closed-loop scenario.
+
+    Attributes
+    ----------
+    duration, dt
+        Length of the run and the RK4 step, in seconds.
+    robot_pose, reference_pose
+        Unicycle only: initial [x, y, theta] of the robot and of the reference.
+    initial_state
+        Custom models: the initial error state.
+    references
+        Reference name -> expression in ``t``; `reference_rates` holds their derivatives.
+    disturbance
+        Input name -> expression in ``t`` added to the (saturated) command.
+    limits
+        Input name -> (low, high) actuator saturation.
+    sample_time
+        Controller period (zero-order hold), a multiple of ``dt``; ``None`` for a continuous
+        controller evaluated at every RK4 stage.
+    noise
+        State name -> standard deviation of Gaussian measurement noise, drawn per controller
+        update; `noise_seed` seeds it.
+
+    Examples
+    --------
+    >>> from smc_design.models import unicycle
+    >>> table = {"duration": 2, "dt": 0.01, "references": {"v_r": "2", "omega_r": "sin(t)"}}
+    >>> sc = parse_scenario(table, unicycle())
+    >>> sc.steps, sc.reference_rates["omega_r"]
+    (200, cos(t))
+    """
+
+    duration: float = 10.0
+    dt: float = 1e-3
+    robot_pose: tuple[float, ...] | None = None
+    reference_pose: tuple[float, ...] | None = None
+    initial_state: tuple[float, ...] | None = None
+    references: dict[str, sympy.Expr] = field(default_factory=dict)
+    disturbance: dict[str, sympy.Expr] = field(default_factory=dict)
+    limits: dict[str, tuple[float, float]] = field(default_factory=dict)
+    sample_time: float | None = None
+    noise: dict[str, float] = field(default_factory=dict)
+    noise_seed: int = 0
+
+    @property
+    def steps(self) -> int:
+        """Number of RK4 steps."""
+        return round(self.duration / self.dt)
+
+    @property
+    def hold_steps(self) -> int:
+        """RK4 steps per controller update (0: continuous controller)."""
+        return 0 if self.sample_time is None else round(self.sample_time / self.dt)
+
+    @property
+    def reference_rates(self) -> dict[str, sympy.Expr]:
+        """d/dt of every reference expression."""
+        return {f"{name}": sympy.diff(expr, TIME) for name, expr in self.references.items()}
+
+    def replace(self, **changes: Any) -> Scenario:
+        """A copy with some fields changed (not re-validated: pass valid values)."""
+        return dataclasses.replace(self, **changes)
+
+
+def _number(value: Any, field: str) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise DesignError(field, f"expected a number, got {type(value).__name__}")
+    try:
+        number = float(value)
+    except OverflowError:
+        number = math.inf
+    if not math.isfinite(number):
+        raise DesignError(field, "must be a finite number")
+    return number
+
+
+def _vector(value: Any, length: int, field: str) -> tuple[float, ...]:
+    if not isinstance(value, list) or len(value) != length:
+        raise DesignError(field, f"expected a list of {length} numbers")
+    return tuple(_number(v, f"{field}[{i}]") for i, v in enumerate(value))
+
+
+def _time_expressions(
+    table: Any, names: Sequence[str], field: str, context: ExpressionContext, required: bool
+) -> dict[str, sympy.Expr]:
+    if table is None:
+        table = {}
+    if not isinstance(table, Mapping):
+        raise DesignError(field, 'expected a table {name = "expression in t"}')
+    for key in table:
+        if key not in names:
+            raise DesignError(f"{field}.{key}", f"unknown name (one of: {', '.join(names)})")
+    if required:
+        missing = [n for n in names if n not in table]
+        if missing:
+            raise DesignError(f"{field}.{missing[0]}", "missing (every reference needs a signal)")
+    return {k: parse_expression(v, f"{field}.{k}", context) for k, v in table.items()}
+
+
+def parse_scenario(
+    table: Mapping[str, Any], model: ErrorModel, where: str = "scenario"
+) -> Scenario:
+    """Validate a ``[scenario]`` table for ``model``.
+
+    Parameters
+    ----------
+    table
+        The table as read from the design file.
+    model
+        The design's error model (names of states, inputs, references).
+    where
+        The field path of the table, for messages.
+
+    Raises
+    ------
+    DesignError
+        For unknown keys or names, non-finite numbers, dt <= 0, a sample time that is not a
+        multiple of dt, more than `MAX_STEPS` steps, and so on.
+    """
+    for key in table:
+        if key not in SCENARIO_KEYS:
+            raise DesignError(
+                f"{where}.{key}", f"unknown key (allowed: {', '.join(sorted(SCENARIO_KEYS))})"
+            )
+    duration = _number(table.get("duration", 10.0), f"{where}.duration")
+    dt = _number(table.get("dt", 1e-3), f"{where}.dt")
+    if not duration > 0:
+        raise DesignError(f"{where}.duration", "must be > 0")
+    if not dt > 0:
+        raise DesignError(f"{where}.dt", "must be > 0")
+    steps = duration / dt
+    if steps > MAX_STEPS:
+        raise DesignError(f"{where}.dt", f"{steps:.3g} steps: at most {MAX_STEPS} per run")
+    if abs(steps - round(steps)) > 1e-6 * steps:
+        raise DesignError(
+            f"{where}.duration", f"{duration:g} s is not a whole number of dt = {dt:g} s"
+        )
+
+    unicycle = model.geometry is not None
+    robot_pose = reference_pose = initial_state = None
+    if unicycle:
+        if "initial_state" in table:
+            raise DesignError(
+                f"{where}.initial_state", "the unicycle starts from robot_pose and reference_pose"
+            )
+        robot_pose = _vector(table.get("robot_pose", [0, 0, 0]), 3, f"{where}.robot_pose")
+        reference_pose = _vector(
+            table.get("reference_pose", [0, 0, 0]), 3, f"{where}.reference_pose"
+        )
+    else:
+        for key in ("robot_pose", "reference_pose"):
+            if key in table:
+                raise DesignError(
+                    f"{where}.{key}", "only the unicycle has poses; use initial_state"
+                )
+        zeros = [0.0] * len(model.states)
+        initial_state = _vector(
+            table.get("initial_state", zeros), len(model.states), f"{where}.initial_state"
+        )
+
+    context = ExpressionContext({"t": TIME})
+    references = _time_expressions(
+        table.get("references"),
+        model.reference_names,
+        f"{where}.references",
+        context,
+        required=True,
+    )
+    disturbance = _time_expressions(
+        table.get("disturbance"), model.input_names, f"{where}.disturbance", context, required=False
+    )
+    limits = _limits(table.get("limits"), model, f"{where}.limits")
+    sample_time = _sample_time(table.get("sample_time"), dt, f"{where}.sample_time")
+    noise, seed = _noise(table.get("noise"), model, f"{where}.noise")
+    return Scenario(
+        duration,
+        dt,
+        robot_pose,
+        reference_pose,
+        initial_state,
+        references,
+        disturbance,
+        limits,
+        sample_time,
+        noise,
+        seed,
+    )
+
+
+def _limits(table: Any, model: ErrorModel, field: str) -> dict[str, tuple[float, float]]:
+    if table is None:
+        return {}
+    if not isinstance(table, Mapping):
+        raise DesignError(field, "expected a table {input = [low, high]}")
+    limits = {}
+    for key, pair in table.items():
+        if key not in model.input_names:
+            raise DesignError(
+                f"{field}.{key}", f"unknown input (one of: {', '.join(model.input_names)})"
+            )
+        low, high = _vector(pair, 2, f"{field}.{key}")
+        if not low < high:
+            raise DesignError(
+                f"{field}.{key}", f"lower limit {low:g} is not below upper limit {high:g}"
+            )
+        limits[key] = (low, high)
+    return limits
+
+
+def _sample_time(value: Any, dt: float, field: str) -> float | None:
+    if value is None:
+        return None
+    sample = _number(value, field)
+    ratio = sample / dt
+    if not sample > 0 or round(ratio) < 1 or abs(ratio - round(ratio)) > 1e-9 * ratio:
+        raise DesignError(field, f"must be a positive multiple of dt = {dt:g} s, got {sample:g}")
+    return sample
+
+
+def _noise(table: Any, model: ErrorModel, field: str) -> tuple[dict[str, float], int]:
+    if table is None:
+        return {}, 0
+    if not isinstance(table, Mapping):
+        raise DesignError(field, "expected a table { std = { state = sigma }, seed = N }")
+    for key in table:
+        if key not in ("std", "seed"):
+            raise DesignError(f"{field}.{key}", "unknown key (allowed: seed, std)")
+    seed = table.get("seed", 0)
+    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
+        raise DesignError(f"{field}.seed", "expected a non-negative integer")
+    std = table.get("std", {})
+    if not isinstance(std, Mapping):
+        raise DesignError(f"{field}.std", "expected a table {state = sigma}")
+    out = {}
+    for key, value in std.items():
+        if key not in model.state_names:
+            raise DesignError(
+                f"{field}.std.{key}", f"unknown state (one of: {', '.join(model.state_names)})"
+            )
+        sigma = _number(value, f"{field}.std.{key}")
+        if sigma < 0:
+            raise DesignError(f"{field}.std.{key}", "must be >= 0")
+        out[key] = sigma
+    return out, seed

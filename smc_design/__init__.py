@@ -16,26 +16,37 @@ from .design import BUILTIN_DESIGNS, Design, Surface, builtin_designs, load_desi
 from .errors import DesignError
 from .law import ControlLaw, VectorizedLaw, Verification
 from .models import ErrorModel, custom_model, unicycle
+from .metrics import METRIC_NAMES, compute_metrics
 from .reaching import REACHING_LAWS, ReachingLaw
+from .scenario import Scenario, parse_scenario
+from .simulation import ClosedLoop, SimulationError, SimulationResult, simulate
 from .smoothing import SMOOTHING_KINDS, Smoothing
 
 __all__ = [
     "BUILTIN_DESIGNS",
+    "METRIC_NAMES",
     "REACHING_LAWS",
     "SMOOTHING_KINDS",
+    "ClosedLoop",
     "ControlLaw",
     "Design",
     "DesignError",
     "ErrorModel",
     "ReachingLaw",
+    "Scenario",
+    "SimulationError",
+    "SimulationResult",
     "Smoothing",
     "Surface",
     "VectorizedLaw",
     "Verification",
     "builtin_designs",
+    "compute_metrics",
     "custom_model",
     "derive_law",
     "load_design",
+    "parse_scenario",
+    "simulate",
     "singular_factors",
     "surface_rates",
     "unicycle",

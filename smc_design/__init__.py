@@ -15,8 +15,8 @@ from .derivation import derive_law, singular_factors, surface_rates
 from .design import BUILTIN_DESIGNS, Design, Surface, builtin_designs, load_design
 from .errors import DesignError
 from .law import ControlLaw, VectorizedLaw, Verification
-from .models import ErrorModel, custom_model, unicycle
 from .metrics import METRIC_NAMES, compute_metrics
+from .models import ErrorModel, custom_model, unicycle
 from .reaching import REACHING_LAWS, ReachingLaw
 from .scenario import Scenario, parse_scenario
 from .simulation import ClosedLoop, SimulationError, SimulationResult, simulate

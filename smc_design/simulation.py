@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import math
 import shutil
-from collections.abc import Mapping, Sequence
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -23,7 +23,6 @@ from .design import Design, load_design
 from .errors import DesignError
 from .law import ControlLaw
 from .metrics import compute_metrics
-from .names import symbol
 from .scenario import TIME, Scenario
 
 __all__ = ["BLOW_UP", "ClosedLoop", "SimulationError", "SimulationResult", "simulate"]
@@ -104,11 +103,11 @@ class SimulationResult:
             cols[f"s{i + 1}"] = self.surfaces[:, i]
         return cols
 
-    def plot(self, *args: Any, **kwargs: Any) -> Any:
-        """Figures of the run; see ``analysis.plots.plot_simulation`` (needs matplotlib)."""
-        from analysis.plots import plot_simulation  # noqa: PLC0415 - optional, heavy
+    def plot(self, which: str = "all") -> Any:
+        """Figures of the run (matplotlib); see `smc_design.plotting.plot_simulation`."""
+        from .plotting import plot_simulation  # matplotlib only when a figure is asked for
 
-        return plot_simulation(self, *args, **kwargs)
+        return plot_simulation(self, which)
 
 
 def _reference_functions(scenario: Scenario, law: ControlLaw, t: Any) -> tuple[Any, Any]:

@@ -11,9 +11,11 @@ import json
 import os
 import sys
 from collections.abc import Callable, Sequence
+from pathlib import Path
 from typing import Any, NoReturn
 
 from .errors import DesignError
+from .simulation import SimulationError
 
 __all__ = ["main"]
 
@@ -82,6 +84,68 @@ def _describe_law(law: Any) -> str:
     return "\n".join(lines)
 
 
+def _cmd_simulate(args: argparse.Namespace) -> int:
+    from .design import load_design
+    from .plotting import save_figure
+    from .simulation import simulate
+
+    design = load_design(args.design)
+    result = simulate(design)
+    files: list[str] = []
+    if args.out:
+        out = _output_dir(args.out)
+        files.append(str(result.to_csv(out / "simulation.csv")))
+        for name, figure in result.plot().items():
+            files.append(str(save_figure(figure, out / f"{name}.png")))
+    payload = {
+        "design": design.name,
+        "metrics": result.metrics,
+        "files": files,
+        "scenario": _scenario_summary(result.scenario),
+    }
+    if args.json:
+        _print_json(payload)
+    else:
+        print(_describe_metrics(design.name, result.metrics))
+        for path in files:
+            print(f"wrote {path}")
+    return EXIT_OK
+
+
+def _output_dir(path: str) -> Path:
+    out = Path(path)
+    if out.exists() and not out.is_dir():
+        raise DesignError("--out", f"{path} exists and is not a directory")
+    out.mkdir(parents=True, exist_ok=True)
+    return out
+
+
+def _scenario_summary(scenario: Any) -> dict[str, Any]:
+    return {
+        "duration": scenario.duration,
+        "dt": scenario.dt,
+        "sample_time": scenario.sample_time,
+        "references": {k: str(v) for k, v in scenario.references.items()},
+        "disturbance": {k: str(v) for k, v in scenario.disturbance.items()},
+        "limits": {k: list(v) for k, v in scenario.limits.items()},
+    }
+
+
+def _describe_metrics(name: str, metrics: dict[str, Any]) -> str:
+    convergence = metrics["convergence_time"]
+    shown = "not converged" if convergence is None else f"{convergence:.3f} s"
+    return "\n".join(
+        [
+            f"design {name}",
+            f"  convergence time  {shown}  (max(|x_e|, |y_e|) < 0.02 m to the end)",
+            f"  max error         {metrics['max_error'] * 1e3:.3f} mm  (second half of the run)",
+            f"  ITAE              {metrics['itae']:.4g}",
+            f"  effort            {metrics['effort']:.4g}  (integral of |u|^2)",
+            f"  chattering        {metrics['chattering']:.4g}  (total variation of u per second)",
+        ]
+    )
+
+
 def _cmd_bench(args: argparse.Namespace) -> int:
     from analysis.bench import format_table, run_benchmarks
 
@@ -109,6 +173,12 @@ def _build_parser() -> argparse.ArgumentParser:
     output.add_argument("--json", action="store_true", help="one JSON object on stdout")
     output.add_argument("--latex", action="store_true", help="the surfaces and law as LaTeX")
     derive.set_defaults(handler=_cmd_derive)
+
+    sim = commands.add_parser("simulate", help="closed-loop simulation of the design's scenario")
+    sim.add_argument("design", metavar="DESIGN", help="design file or built-in name")
+    sim.add_argument("--out", metavar="DIR", help="write CSV and PNG figures here")
+    sim.add_argument("--json", action="store_true", help="one JSON object on stdout")
+    sim.set_defaults(handler=_cmd_simulate)
 
     bench = commands.add_parser("bench", help="benchmarks against the baselines")
     bench.add_argument("--json", action="store_true", help="one JSON object on stdout")
@@ -145,6 +215,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     except (DesignError, _UsageError) as exc:
         print(f"smc-design: error: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
+    except SimulationError as exc:
+        print(f"smc-design: error: {exc}", file=sys.stderr)
+        return EXIT_FAILURE
     except KeyboardInterrupt:
         print("smc-design: interrupted", file=sys.stderr)
         return 130

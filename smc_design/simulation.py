@@ -10,9 +10,11 @@ one CasADi ``mapaccum``: no Python loop per step.
 from __future__ import annotations
 
 import math
+import os
 import shutil
 from collections.abc import Mapping
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 import casadi
@@ -21,6 +23,7 @@ import numpy as np
 from .backends import sympy_to_casadi
 from .design import Design, load_design
 from .errors import DesignError
+from .files import atomic_path
 from .law import ControlLaw
 from .metrics import compute_metrics
 from .scenario import TIME, Scenario
@@ -102,6 +105,15 @@ class SimulationResult:
         for i in range(self.surfaces.shape[1]):
             cols[f"s{i + 1}"] = self.surfaces[:, i]
         return cols
+
+    def to_csv(self, path: str | os.PathLike[str]) -> Path:
+        """Write every signal of `columns` as CSV, atomically; returns the path."""
+        columns = self.columns()
+        header = ",".join(columns)
+        table = np.column_stack(list(columns.values()))
+        with atomic_path(path) as temporary:
+            np.savetxt(temporary, table, delimiter=",", header=header, comments="", fmt="%.10g")
+        return Path(path)
 
     def plot(self, which: str = "all") -> Any:
         """Figures of the run (matplotlib); see `smc_design.plotting.plot_simulation`."""

@@ -1,0 +1,123 @@
+"""Figures of one simulation run, drawn with matplotlib's object API (no display needed)."""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Mapping
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+from matplotlib.figure import Figure
+
+from .files import atomic_path
+
+if TYPE_CHECKING:
+    from .simulation import SimulationResult
+
+__all__ = ["FIGURES", "UNITS", "plot_simulation", "save_figure"]
+
+FIGURES = ("trajectory", "errors", "inputs", "surfaces")
+UNITS: Mapping[str, str] = {"x_e": "m", "y_e": "m", "theta_e": "rad", "v": "m/s", "omega": "rad/s"}
+
+
+def _label(name: str) -> str:
+    unit = UNITS.get(name)
+    return f"{name} [{unit}]" if unit else name
+
+
+def _trajectory(result: SimulationResult) -> Figure:
+    fig = Figure(figsize=(6, 5), layout="constrained")
+    ax = fig.add_subplot()
+    if result.poses is None:
+        ax.text(0.5, 0.5, "no plant trajectory for a custom error model", ha="center")
+        return fig
+    robot, reference = result.poses["robot"], result.poses["reference"]
+    ax.plot(reference[:, 0], reference[:, 1], "k--", lw=1.2, label="reference")
+    ax.plot(robot[:, 0], robot[:, 1], "C0", lw=1.5, label=f"robot ({result.design})")
+    ax.plot(*robot[0, :2], "C0o", label="robot start")
+    ax.plot(*reference[0, :2], "ko", mfc="none", label="reference start")
+    ax.set(xlabel="x [m]", ylabel="y [m]", title="Trajectory in the plane", aspect="equal")
+    ax.grid(True, alpha=0.3)
+    ax.legend(loc="best", fontsize=8)
+    return fig
+
+
+def _stacked(result: SimulationResult, rows: list[tuple[str, Any]], title: str) -> Figure:
+    fig = Figure(figsize=(7, 1.9 * len(rows) + 0.6), layout="constrained")
+    axes = fig.subplots(len(rows), 1, sharex=True, squeeze=False)[:, 0]
+    for ax, (name, series) in zip(axes, rows):
+        for label, values, style in series:
+            ax.plot(result.t, values, style, lw=1.2, label=label)
+        ax.set_ylabel(_label(name))
+        ax.grid(True, alpha=0.3)
+        if len(series) > 1:
+            ax.legend(loc="best", fontsize=8)
+    axes[-1].set_xlabel("t [s]")
+    fig.suptitle(f"{title} ({result.design})")
+    return fig
+
+
+def plot_simulation(result: SimulationResult, which: str = "all") -> dict[str, Figure]:
+    """The figures of a run: trajectory, errors, inputs and surfaces.
+
+    Parameters
+    ----------
+    result
+        A simulation result.
+    which
+        One of `FIGURES`, or ``"all"``.
+
+    Returns
+    -------
+    dict
+        Figure name -> ``matplotlib.figure.Figure``.
+
+    Examples
+    --------
+    >>> import smc_design
+    >>> figures = smc_design.simulate("paper_nsmc").plot()
+    >>> sorted(figures)
+    ['errors', 'inputs', 'surfaces', 'trajectory']
+    """
+    if which != "all" and which not in FIGURES:
+        raise ValueError(f"unknown figure {which!r} (one of: all, {', '.join(FIGURES)})")
+    builders = {
+        "trajectory": lambda: _trajectory(result),
+        "errors": lambda: _stacked(
+            result,
+            [(n, [(n, result.states[:, i], "C0")]) for i, n in enumerate(result.state_names)],
+            "Tracking errors",
+        ),
+        "inputs": lambda: _stacked(
+            result,
+            [
+                (
+                    n,
+                    [
+                        ("command", result.inputs[:, i], "C0"),
+                        ("applied", result.applied[:, i], "C1--"),
+                    ],
+                )
+                for i, n in enumerate(result.input_names)
+            ],
+            "Control inputs",
+        ),
+        "surfaces": lambda: _stacked(
+            result,
+            [
+                (f"s{i + 1}", [(f"s{i + 1}", result.surfaces[:, i], "C2")])
+                for i in range(result.surfaces.shape[1])
+            ]
+            or [("s", [])],
+            "Sliding surfaces",
+        ),
+    }
+    names = FIGURES if which == "all" else (which,)
+    return {name: builders[name]() for name in names}
+
+
+def save_figure(figure: Figure, path: str | os.PathLike[str], dpi: int = 130) -> Path:
+    """Write a figure as PNG atomically (temporary file, then rename)."""
+    with atomic_path(path) as temporary:
+        figure.savefig(temporary, dpi=dpi, format="png")
+    return Path(path)

@@ -1,0 +1,182 @@
+"""Closed-loop invariants: what a user relies on when they read a simulation."""
+
+from __future__ import annotations
+
+import math
+
+import casadi
+import numpy as np
+import pytest
+from scipy.integrate import solve_ivp
+
+import smc_design
+from smc_design import DesignError, SimulationError, parse_scenario, simulate
+from smc_design.backends import CASADI
+from smc_design.models import unicycle
+
+PAPER = {
+    "duration": 10.0,
+    "dt": 0.001,
+    "robot_pose": [1, 1, -1],
+    "reference_pose": [2, 1, 2],
+    "references": {"v_r": "2", "omega_r": "1"},
+}
+
+
+def scenario(**changes) -> smc_design.Scenario:
+    return parse_scenario({**PAPER, **changes}, unicycle())
+
+
+@pytest.mark.parametrize("name", ["paper_nsmc", "paper_bsmc", "paper_nsmc_eq41", "paper_bsmc_eq41"])
+def test_zero_initial_error_stays_at_round_off(name):
+    start = scenario(robot_pose=[2, 1, 2], duration=5.0)
+    result = simulate(name, start)
+    assert np.abs(result.states).max() < 1e-9
+    assert result.metrics["convergence_time"] == 0.0
+
+
+@pytest.mark.parametrize(
+    ("name", "surface"),
+    [("paper_bsmc", 0), ("paper_bsmc", 1), ("paper_nsmc", 0), ("paper_nsmc", 1)],
+)
+def test_surfaces_follow_the_reaching_law_ode(name, surface):
+    """Under the exact law each s_i obeys its own scalar ODE sdot = R(s), even with varying refs.
+
+    dt = 0.1 ms: at s2(0) = -9.7 the paper gains make dR/ds about 1500/s, which RK4 at 1 ms does
+    not resolve (that is the step size, not the law).
+    """
+    refs = {"v_r": "2 + 0.5*sin(t)", "omega_r": "1 + 0.2*cos(2*t)"}
+    result = simulate(name, scenario(duration=0.5, dt=1e-4, references=refs))
+    law = smc_design.load_design(name).derive()
+    s = casadi.SX.sym("s")
+    gains = {sym: law.parameters[sym.name] for sym in law.parameter_symbols}
+    rate = law.reaching[surface].rate(s, law.smoothing, CASADI, gains)
+    reaching = casadi.Function("R", [s], [rate])
+    s0 = result.surfaces[0, surface]
+    ode = solve_ivp(
+        lambda t, y: [float(reaching(y[0]))],
+        (0, 0.5),
+        [s0],
+        t_eval=result.t,
+        method="LSODA",
+        rtol=1e-10,
+        atol=1e-12,
+    )
+    assert np.abs(ode.y[0] - result.surfaces[:, surface]).max() < 1e-5 * (1 + abs(s0))
+
+
+def test_saturation_and_disturbance_reach_the_plant():
+    limits = {"v": [-4, 4], "omega": [-6.2832, 6.2832]}
+    disturbance = {"v": "0.2*sin(t)", "omega": "0.1*sin(t)"}
+    result = simulate("paper_nsmc", scenario(limits=limits, disturbance=disturbance))
+    assert result.commands[:, 0].min() >= -4 and result.commands[:, 0].max() <= 4
+    assert np.abs(result.inputs[:, 0]).max() > 4  # the law asked for more
+    assert np.allclose(
+        result.applied - result.commands,
+        np.column_stack([0.2 * np.sin(result.t), 0.1 * np.sin(result.t)]),
+    )
+    assert result.metrics["convergence_time"] is not None
+
+
+def test_sampled_controller_holds_between_samples():
+    result = simulate("paper_bsmc", scenario(duration=1.0, sample_time=0.01))
+    commands = result.inputs[:, 0]
+    for k in range(0, 1000, 10):
+        assert np.all(commands[k : k + 10] == commands[k])
+    assert commands[10] != commands[9]
+
+
+def test_measurement_noise_is_reproducible():
+    noisy = {"std": {"x_e": 0.01, "theta_e": 0.02}, "seed": 4}
+    a = simulate("paper_nsmc", scenario(duration=1.0, noise=noisy))
+    b = simulate("paper_nsmc", scenario(duration=1.0, noise=noisy))
+    c = simulate("paper_nsmc", scenario(duration=1.0, noise={**noisy, "seed": 5}))
+    assert np.array_equal(a.inputs, b.inputs) and not np.array_equal(a.inputs, c.inputs)
+
+
+def test_heading_error_is_wrapped():
+    result = simulate("paper_nsmc", scenario(duration=0.5, robot_pose=[1, 1, -4]))
+    assert result.states[0, 2] == pytest.approx(6 - 2 * math.pi)
+    assert np.all(np.abs(result.states[:, 2]) <= math.pi)
+
+
+def test_divergence_names_the_time_and_the_state():
+    design = smc_design.load_design(
+        {
+            "name": "runaway",
+            "model": {"states": ["e"], "inputs": ["u"], "dynamics": ["e**2 + u"]},
+            "law": {"u": "0"},
+            "scenario": {"duration": 2.0, "dt": 0.001, "initial_state": [1.0]},
+        }
+    )
+    with pytest.raises(SimulationError, match=r"runaway diverged at t = 1\.00\d* s: e = "):
+        simulate(design)
+
+
+def test_custom_model_with_references_tracks():
+    design = smc_design.load_design(
+        {
+            "name": "pendulum",
+            "model": {
+                "states": ["e1", "e2"],
+                "inputs": ["u"],
+                "references": ["w"],
+                "dynamics": ["e2", "-w**2*sin(e1) + u"],
+            },
+            "smoothing": {"kind": "tanh", "epsilon": 20},
+            "surfaces": [{"expr": "e2 + 2*e1", "reaching": {"law": "exponential", "k": 1, "q": 3}}],
+            "scenario": {
+                "duration": 6.0,
+                "dt": 0.001,
+                "initial_state": [1.0, 0.0],
+                "references": {"w": "1 + 0.5*sin(t)"},
+            },
+        }
+    )
+    result = simulate(design)
+    assert np.abs(result.states[-1]).max() < 1e-3
+    assert result.poses is None
+
+
+@pytest.mark.parametrize(
+    ("changes", "field"),
+    [
+        ({"dt": 0}, "scenario.dt"),
+        ({"dt": -1e-3}, "scenario.dt"),
+        ({"duration": float("inf")}, "scenario.duration"),
+        ({"duration": 10.0005}, "scenario.duration"),
+        ({"dt": 1e-9}, "scenario.dt"),
+        ({"sample_time": 0.0015}, "scenario.sample_time"),
+        ({"sample_time": -0.01}, "scenario.sample_time"),
+        ({"robot_pose": [1, 2]}, "scenario.robot_pose"),
+        ({"reference_pose": [1, 2, "a"]}, "scenario.reference_pose[2]"),
+        ({"references": {"v_r": "2"}}, "scenario.references.omega_r"),
+        ({"references": {"v_r": "2", "omega_r": "x_e"}}, "scenario.references.omega_r"),
+        ({"disturbance": {"vv": "1"}}, "scenario.disturbance.vv"),
+        ({"limits": {"v": [4, -4]}}, "scenario.limits.v"),
+        ({"limits": {"v": [-4, float("nan")]}}, "scenario.limits.v[1]"),
+        ({"noise": {"std": {"x_e": -1}}}, "scenario.noise.std.x_e"),
+        ({"noise": {"seed": 1.5}}, "scenario.noise.seed"),
+        ({"initial_state": [0, 0, 0]}, "scenario.initial_state"),
+        ({"speed": 3}, "scenario.speed"),
+    ],
+)
+def test_bad_scenarios_name_the_field(changes, field):
+    with pytest.raises(DesignError) as caught:
+        scenario(**changes)
+    assert str(caught.value).startswith(f"{field}: ")
+
+
+def test_simulate_needs_a_scenario():
+    design = smc_design.load_design(
+        {
+            "name": "no_scenario",
+            "model": {"builtin": "unicycle"},
+            "surfaces": [
+                {"expr": "theta_e", "reaching": {"law": "constant", "k": 1}},
+                {"expr": "x_e", "reaching": {"law": "constant", "k": 1}},
+            ],
+        }
+    )
+    with pytest.raises(DesignError, match="^scenario: missing"):
+        simulate(design)

@@ -177,6 +177,7 @@ def derive_law(
             (),
             None,
             derived=False,
+            controller_states=dict(controller_states or {}),
         )
 
     split = SurfaceRates(model, surfaces)

@@ -77,8 +77,9 @@ def tune_pid_baseline(design: str = "paper_pid", max_evaluations: int = 600) -> 
     """
     d = smc_design.load_design(design)
     law = d.derive()
-    disturbed = parse_scenario({**d.document["scenario"], "disturbance": PAPER_DISTURBANCE},
-                               law.model)
+    disturbed = parse_scenario(
+        {**d.document["scenario"], "disturbance": PAPER_DISTURBANCE}, law.model
+    )
     loops = [ClosedLoop(law, d.scenario), ClosedLoop(law, disturbed)]
     names = list(law.parameters)
     index = [names.index(g) for g in GAINS]
@@ -86,7 +87,12 @@ def tune_pid_baseline(design: str = "paper_pid", max_evaluations: int = 600) -> 
     objective = pid_objective(loops, base, index)
     start = base[index]
     before = objective(start)
-    found = minimize(objective, start, method="Nelder-Mead", bounds=[BOUNDS] * len(GAINS),
-                     options={"maxfev": max_evaluations, "xatol": 1e-3, "fatol": 1e-6})
+    found = minimize(
+        objective,
+        start,
+        method="Nelder-Mead",
+        bounds=[BOUNDS] * len(GAINS),
+        options={"maxfev": max_evaluations, "xatol": 1e-3, "fatol": 1e-6},
+    )
     gains = dict(zip(GAINS, (round(float(g), 4) for g in np.clip(found.x, *BOUNDS))))
     return PidTuning(gains, before, float(found.fun), int(found.nfev))

@@ -146,6 +146,25 @@ def _describe_metrics(name: str, metrics: dict[str, Any]) -> str:
     )
 
 
+def _cmd_paper(args: argparse.Namespace) -> int:
+    from analysis.paper import run_paper, table_markdown, write_paper
+
+    out = _output_dir(args.out)
+    comparison = run_paper(progress=lambda m: None if args.json else _progress(m))
+    files = write_paper(out, comparison)
+    if args.json:
+        _print_json({**comparison.to_dict(), "files": files})
+    else:
+        print(table_markdown(comparison.rows))
+        for path in files:
+            print(f"wrote {path}")
+    return EXIT_OK
+
+
+def _progress(message: str) -> None:
+    print(message, file=sys.stderr, flush=True)
+
+
 def _cmd_bench(args: argparse.Namespace) -> int:
     from analysis.bench import format_table, run_benchmarks
 
@@ -179,6 +198,11 @@ def _build_parser() -> argparse.ArgumentParser:
     sim.add_argument("--out", metavar="DIR", help="write CSV and PNG figures here")
     sim.add_argument("--json", action="store_true", help="one JSON object on stdout")
     sim.set_defaults(handler=_cmd_simulate)
+
+    paper = commands.add_parser("paper", help="the paper's Table 4 and Figs. 4-7")
+    paper.add_argument("--out", metavar="DIR", required=True, help="write table4.* and fig*.png")
+    paper.add_argument("--json", action="store_true", help="one JSON object on stdout")
+    paper.set_defaults(handler=_cmd_paper)
 
     bench = commands.add_parser("bench", help="benchmarks against the baselines")
     bench.add_argument("--json", action="store_true", help="one JSON object on stdout")

@@ -205,7 +205,8 @@ def _tracking_figure(comparison: PaperComparison, disturbed: bool, number: int) 
     panels[0].legend(fontsize=7, loc="upper right")
     state = "with disturbances D1 = 0.2 sin t, D2 = 0.1 sin t" if disturbed else "no disturbances"
     fig.suptitle(
-        f"Fig. {number}: trajectory tracking, {state} (errors: first 3 s; dashed grey: the 0.02 m tolerance)"
+        f"Fig. {number}: trajectory tracking, {state}"
+        " (errors: first 3 s; dashed grey: the 0.02 m tolerance)"
     )
     return fig
 

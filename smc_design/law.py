@@ -251,6 +251,12 @@ class ControlLaw:
         """
         return VectorizedLaw(self)
 
+    def to_iosystem(self, parameters: Mapping[str, float] | None = None) -> Any:
+        """The law as a ``control.NonlinearIOSystem``; see `smc_design.interop.law_iosystem`."""
+        from .interop import law_iosystem  # python-control only when asked for
+
+        return law_iosystem(self, dict(parameters or {}))
+
     # -- presentation -------------------------------------------------------------------------
 
     def inputs_in_surfaces(self) -> dict[str, sympy.Expr]:

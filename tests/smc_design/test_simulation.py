@@ -178,5 +178,5 @@ def test_simulate_needs_a_scenario():
             ],
         }
     )
-    with pytest.raises(DesignError, match="^scenario: missing"):
+    with pytest.raises(DesignError, match=r"^scenario: missing"):
         simulate(design)

@@ -47,6 +47,6 @@ def test_law_iosystem_evaluates_the_law():
     law = smc_design.load_design("paper_nsmc").derive()
     system = law.to_iosystem()
     point = {"x_e": 0.2, "y_e": -0.1, "theta_e": 0.3, "v_r": 2.0, "omega_r": 1.0}
-    signals = [point[n] if n in point else 0.0 for n in system.input_labels]
+    signals = [point.get(n, 0.0) for n in system.input_labels]
     u = system.output(0.0, [], signals)
     assert list(u) == pytest.approx(list(law.evaluate(point).values()), rel=1e-12)

@@ -73,7 +73,8 @@ def tune_pid_baseline(design: str = "paper_pid", max_evaluations: int = 600) -> 
 
     Examples
     --------
-    >>> result = tune_pid_baseline(max_evaluations=20)  # doctest: +SKIP
+    >>> "ITAE" in PID_CRITERION  # the criterion; a full run takes about 30 s
+    True
     """
     d = smc_design.load_design(design)
     law = d.derive()

@@ -99,9 +99,8 @@ def run_paper(progress: Callable[[str], None] = lambda _: None) -> PaperComparis
 
     Examples
     --------
-    >>> comparison = run_paper()  # doctest: +SKIP
-    >>> comparison.rows[0]["controller"]  # doctest: +SKIP
-    'NSMC (exact law)'
+    >>> [c.design for c in CONTROLLERS][:2]  # what run_paper() runs, each with and without D
+    ['paper_nsmc', 'paper_nsmc_eq41']
     """
     runs: dict[tuple[str, bool], SimulationResult] = {}
     rows = []

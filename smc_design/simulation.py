@@ -12,7 +12,7 @@ from __future__ import annotations
 import math
 import os
 import shutil
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -25,10 +25,18 @@ from .design import Design, load_design
 from .errors import DesignError
 from .files import atomic_path
 from .law import ControlLaw
-from .metrics import compute_metrics
+from .metrics import CONVERGENCE_TOLERANCE, METRIC_NAMES, compute_metrics
 from .scenario import TIME, Scenario
 
-__all__ = ["BLOW_UP", "ClosedLoop", "SimulationError", "SimulationResult", "simulate"]
+__all__ = [
+    "BLOW_UP",
+    "BatchResult",
+    "ClosedLoop",
+    "SimulationError",
+    "SimulationResult",
+    "simulate",
+    "simulate_batch",
+]
 
 BLOW_UP = 1e8  # |state| beyond this is divergence, not a result
 
@@ -159,11 +167,33 @@ class ClosedLoop:
         self.n_state = self.n_plant + self.n_controller + self.n_hold
         self.n_inputs = len(model.inputs)
         self.n_surfaces = len(law.surfaces)
-        self.step = self._build_step(compiled)
-        self._rollout = self.step.mapaccum(scenario.steps + 1)
+        self._jit_options: dict[str, Any] = {}
+        if compiled or (compiled is None and shutil.which("gcc")):
+            self._jit_options = {
+                "jit": True,
+                "compiler": "shell",
+                "jit_options": {"flags": ["-O2", "-march=native"], "verbose": False},
+            }
+        self.step = self._build_step()
+        self._rollout = self._build_rollout(scenario.steps + 1)
         self._batches: dict[int, casadi.Function] = {}
+        self._batches_meta: dict[str, casadi.Function] = {}
 
     # -- the step -----------------------------------------------------------------------------
+
+    def _build_rollout(self, samples: int) -> casadi.Function:
+        """All steps in one call. mapaccum maps every non-accumulated input over the steps, so
+        the parameter vector is repeated inside the function rather than passed per step."""
+        accumulate = self.step.mapaccum(samples)
+        z0 = casadi.MX.sym("z0", self.n_state)
+        t = casadi.MX.sym("t", 1, samples)
+        w = casadi.MX.sym("w", len(self.law.state_names), samples)
+        update = casadi.MX.sym("update", 1, samples)
+        p = casadi.MX.sym("p", len(self.law.parameters))
+        states, record = accumulate(z0, t, w, update, casadi.repmat(p, 1, samples))
+        return casadi.Function(
+            "rollout", [z0, t, w, update, p], [states, record], self._jit_options
+        )
 
     def _errors(self, z: Any) -> Any:
         if not self.unicycle:
@@ -198,7 +228,7 @@ class ClosedLoop:
         mapping.update({s: p[i] for i, s in enumerate(self.law.parameter_symbols)})
         return casadi.vertcat(*(sympy_to_casadi(e, mapping) for e in model.dynamics))
 
-    def _build_step(self, compiled: bool | None) -> casadi.Function:
+    def _build_step(self) -> casadi.Function:
         sc, law = self.scenario, self.law
         dt = sc.dt
         zf = casadi.SX.sym("z", self.n_state)
@@ -256,20 +286,14 @@ class ClosedLoop:
         c_now = zf[self.n_plant : self.n_plant + self.n_controller]
         _, surfaces, _ = law.casadi_expressions(errors, r_now, p, c_now)
         record = casadi.vertcat(errors, u_now, saturated, saturated + disturbance(t), surfaces)
-        options: dict[str, Any] = {}
-        if compiled or (compiled is None and shutil.which("gcc")):
-            options = {
-                "jit": True,
-                "compiler": "shell",
-                "jit_options": {"flags": ["-O2"], "verbose": False},
-            }
+        # the law appears in the record and in the first RK4 stage: share it
+        advanced, record = casadi.cse([advanced, record])
         return casadi.Function(
             "closed_loop_step",
             [zf, t, noise, update, p],
             [advanced, record],
             ["z", "t", "w", "update", "p"],
             ["z_next", "record"],
-            options,
         )
 
     # -- running ------------------------------------------------------------------------------
@@ -318,6 +342,138 @@ class ClosedLoop:
         )
         states = np.hstack([z0[:, None], np.asarray(before)[:, :-1]])
         return states, np.asarray(record)
+
+    # -- metrics accumulated inside the compiled loop (batches) ----------------------------------
+
+    def _metric_step(self) -> casadi.Function:
+        """One sample's contribution to the metrics of `compute_metrics`, as a CasADi update.
+
+        Accumulator: [itae, effort, variation, last time above tolerance, max error over the
+        second half, previous t*|pos|, previous |u|^2, previous u..., first bad time].
+        """
+        nx, nu = len(self.law.state_names), self.n_inputs
+        n_acc = 8 + nu
+        acc = casadi.SX.sym("acc", n_acc)
+        record = casadi.SX.sym("record", self.step.size1_out(1))
+        state = casadi.SX.sym("z", self.n_state)
+        t = casadi.SX.sym("t")
+        dt, end = self.scenario.dt, self.scenario.steps * self.scenario.dt
+        position = casadi.vertcat(*(record[i] for i in self.position_indices()))
+        error = casadi.mmax(casadi.fabs(position))
+        commands = record[nx + nu : nx + 2 * nu]
+        itae_now = t * casadi.norm_2(position)
+        effort_now = casadi.sumsqr(commands)
+        later = t > 0
+        previous_u = acc[7 : 7 + nu]
+        bad = casadi.logic_or(
+            casadi.mmax(casadi.fabs(state)) > BLOW_UP,
+            casadi.logic_not(casadi.is_equal(state, state)),
+        )
+        bad = casadi.logic_or(bad, casadi.mmax(casadi.fabs(record)) > BLOW_UP * 1e3)
+        updated = casadi.vertcat(
+            acc[0] + casadi.if_else(later, (acc[5] + itae_now) / 2 * dt, 0),
+            acc[1] + casadi.if_else(later, (acc[6] + effort_now) / 2 * dt, 0),
+            acc[2] + casadi.if_else(later, casadi.sum1(casadi.fabs(commands - previous_u)), 0),
+            casadi.if_else(error >= CONVERGENCE_TOLERANCE, t, acc[3]),
+            casadi.if_else(t >= end / 2, casadi.fmax(acc[4], error), acc[4]),
+            itae_now,
+            effort_now,
+            commands,
+            casadi.if_else(casadi.logic_and(bad, acc[7 + nu] > end + 1), t, acc[7 + nu]),
+        )
+        return casadi.Function("metric_step", [acc, record, state, t], [updated])
+
+    def _build_metric_rollout(self) -> casadi.Function:
+        samples = self.scenario.steps + 1
+        metric_step = self._metric_step()
+        n_acc = metric_step.size1_in(0)
+        zf = casadi.SX.sym("z", self.n_state)
+        acc = casadi.SX.sym("acc", n_acc)
+        t, update = casadi.SX.sym("t"), casadi.SX.sym("update")
+        w = casadi.SX.sym("w", len(self.law.state_names))
+        p = casadi.SX.sym("p", len(self.law.parameters))
+        advanced, record = self.step(zf, t, w, update, p)
+        combined = casadi.Function(
+            "step_metrics",
+            [casadi.vertcat(zf, acc), t, w, update, p],
+            [casadi.vertcat(advanced, metric_step(acc, record, zf, t))],
+        )
+        folded = combined.fold(samples)
+        za = casadi.MX.sym("za", self.n_state + n_acc)
+        ts = casadi.MX.sym("t", 1, samples)
+        ws = casadi.MX.sym("w", len(self.law.state_names), samples)
+        us = casadi.MX.sym("update", 1, samples)
+        pm = casadi.MX.sym("p", len(self.law.parameters))
+        final = folded(za, ts, ws, us, casadi.repmat(pm, 1, samples))
+        return casadi.Function(
+            "metric_rollout", [za, ts, ws, us, pm], [final[self.n_state :]], self._jit_options
+        )
+
+    def run_metrics(
+        self, parameters: np.ndarray, scenarios: Sequence[Scenario]
+    ) -> tuple[dict[str, np.ndarray], np.ndarray]:
+        """Metrics of many runs without their trajectories: (metrics, first bad time or inf)."""
+        count = len(scenarios)
+        key = -count
+        if key not in self._batches:
+            if "metrics" not in self._batches_meta:
+                self._batches_meta["metrics"] = self._build_metric_rollout()
+            self._batches[key] = self._batches_meta["metrics"].map(count, "thread", 2)
+        nu = self.n_inputs
+        end = self.scenario.steps * self.scenario.dt
+        start = np.zeros(7 + nu + 1)
+        start[3], start[4], start[-1] = -self.scenario.dt, 0.0, np.inf
+        start[-1] = end + 2  # "not yet bad" marker, beyond the run
+        za = np.column_stack([np.concatenate([self.initial_state(sc), start]) for sc in scenarios])
+        noise = np.hstack([self.noise(sc.noise_seed) for sc in scenarios])
+        acc = self._batches[key](
+            za,
+            np.tile(self.time_grid(), count)[None, :],
+            noise,
+            np.tile(self.update_flags(), count)[None, :],
+            np.asarray(parameters, float).T,
+        ).full()
+        duration = self.time_grid()[-1]
+        last_above = acc[3]
+        last = self.time_grid()[-1]
+        convergence = np.where(
+            last_above >= last - 1e-12 * max(last, 1),
+            np.nan,
+            np.maximum(last_above + self.scenario.dt, 0.0),
+        )
+        metrics = {
+            "convergence_time": convergence,
+            "max_error": acc[4],
+            "itae": acc[0],
+            "effort": acc[1],
+            "chattering": acc[2] / duration,
+        }
+        bad_time = np.where(acc[-1] > end + 1, np.inf, acc[-1])
+        return metrics, bad_time
+
+    def run_many(
+        self, parameters: np.ndarray, scenarios: Sequence[Scenario]
+    ) -> list[tuple[np.ndarray, np.ndarray]]:
+        """Rollouts of several parameter sets and initial conditions in one compiled call."""
+        count = len(scenarios)
+        if count not in self._batches:
+            self._batches[count] = self._rollout.map(count, "thread", 2)
+        z0 = np.column_stack([self.initial_state(sc) for sc in scenarios])
+        noise = np.hstack([self.noise(sc.noise_seed) for sc in scenarios])
+        before, record = self._batches[count](
+            z0,
+            self.time_grid()[None, :],
+            noise,
+            self.update_flags()[None, :],
+            np.asarray(parameters, float).T,
+        )
+        n = self.scenario.steps + 1
+        before, record = np.asarray(before), np.asarray(record)
+        out = []
+        for k in range(count):
+            states = np.hstack([z0[:, k : k + 1], before[:, k * n : (k + 1) * n - 1]])
+            out.append((states, record[:, k * n : (k + 1) * n]))
+        return out
 
     def check_finite(self, states: np.ndarray, record: np.ndarray) -> None:
         """Raise `SimulationError` naming the first time and state that blew up."""
@@ -438,3 +594,154 @@ def simulate(
     loop = ClosedLoop(law, scenario)
     states, record = loop.run(law.parameter_vector(parameters))
     return loop.result(states, record)
+
+
+@dataclass(frozen=True, eq=False)
+class BatchResult:
+    """Many runs of one design: metrics per run, and the runs themselves when kept.
+
+    Attributes
+    ----------
+    metrics
+        Metric name -> array with one entry per run (NaN where a run diverged or, for
+        ``convergence_time``, did not converge).
+    diverged
+        True where a run blew up; `messages` says where and when.
+    messages
+        The divergence message of each run ('' for the others).
+    runs
+        The full `SimulationResult` of each run that did not diverge, with ``keep=True``.
+    wall_s
+        Seconds spent simulating (compilation included).
+    """
+
+    metrics: dict[str, np.ndarray]
+    diverged: np.ndarray
+    messages: list[str]
+    runs: list[SimulationResult | None]
+    wall_s: float
+
+    def __len__(self) -> int:
+        return self.diverged.size
+
+
+def _structure(scenario: Scenario) -> tuple[Any, ...]:
+    """What a compiled closed loop depends on (initial conditions and seeds excluded)."""
+    return (
+        scenario.duration,
+        scenario.dt,
+        scenario.sample_time,
+        tuple(sorted((k, str(v)) for k, v in scenario.references.items())),
+        tuple(sorted((k, str(v)) for k, v in scenario.disturbance.items())),
+        tuple(sorted(scenario.limits.items())),
+        tuple(sorted(scenario.noise.items())),
+    )
+
+
+def simulate_batch(
+    design: Design | str,
+    scenarios: Sequence[Scenario] | None = None,
+    parameters: Sequence[Mapping[str, float]] | np.ndarray | None = None,
+    keep: bool = False,
+    compiled: bool | None = None,
+    chunk: int = 100,
+) -> BatchResult:
+    """Simulate many scenarios and/or parameter sets of one design in compiled batches.
+
+    Parameters
+    ----------
+    design
+        A `Design`, a path or a built-in name.
+    scenarios
+        One scenario per run (the design's own when ``None``); runs that share dt, duration,
+        references, disturbances, limits, sampling and noise levels share one compiled loop.
+    parameters
+        One parameter set per run: dicts of overrides, or an array (runs, n_parameters) in the
+        law's parameter order. If one of ``scenarios``/``parameters`` has a single entry it is
+        used for every run.
+    keep
+        Keep every run's full trajectories (memory: about 100 kB per second simulated).
+    compiled
+        JIT-compile the step (needs gcc); ``None``: when gcc is on the PATH.
+    chunk
+        Runs per compiled call (bounds the memory of one call).
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> law = load_design("paper_nsmc").derive()
+    >>> p = np.tile(law.parameter_vector(), (4, 1)); p[:, 0] = [5, 10, 20, 40]  # k1
+    >>> batch = simulate_batch("paper_nsmc", parameters=p, compiled=False)
+    >>> len(batch), bool(batch.diverged.any())
+    (4, False)
+    """
+    import time
+
+    start = time.perf_counter()
+    design = _design(design)
+    law = design.derive()
+    scenario_list = list(scenarios) if scenarios is not None else [design.scenario]
+    if any(s is None for s in scenario_list):
+        raise DesignError("scenario", "missing: the design has no [scenario] and none was given")
+    p_rows = _parameter_rows(law, parameters)
+    count = max(len(scenario_list), len(p_rows))
+    for what, items in (("scenarios", scenario_list), ("parameters", p_rows)):
+        if len(items) not in (1, count):
+            raise DesignError(what, f"{len(items)} entries, expected 1 or {count}")
+    scenario_list = scenario_list * count if len(scenario_list) == 1 else scenario_list
+    p_rows = np.repeat(p_rows, count, axis=0) if len(p_rows) == 1 else p_rows
+
+    groups: dict[tuple[Any, ...], list[int]] = {}
+    for i, sc in enumerate(scenario_list):
+        groups.setdefault(_structure(sc), []).append(i)
+    metrics = {name: np.full(count, np.nan) for name in METRIC_NAMES}
+    diverged = np.zeros(count, dtype=bool)
+    messages = [""] * count
+    runs: list[SimulationResult | None] = [None] * count
+    for indices in groups.values():
+        loop = ClosedLoop(law, scenario_list[indices[0]], compiled=compiled)
+        for first in range(0, len(indices), chunk):
+            block = indices[first : first + chunk]
+            if not keep:
+                values, bad_time = loop.run_metrics(
+                    p_rows[block], [scenario_list[i] for i in block]
+                )
+                for name in METRIC_NAMES:
+                    metrics[name][block] = values[name]
+                for j, i in enumerate(block):
+                    if np.isfinite(bad_time[j]):
+                        diverged[i] = True
+                        messages[i] = (
+                            f"simulation of {law.name} diverged at t = {bad_time[j]:.4g} s"
+                        )
+                        for name in METRIC_NAMES:
+                            metrics[name][i] = np.nan
+                continue
+            outcome = loop.run_many(p_rows[block], [scenario_list[i] for i in block])
+            for i, (states, record) in zip(block, outcome):
+                try:
+                    result = loop.result(states, record)
+                except SimulationError as exc:
+                    diverged[i], messages[i] = True, str(exc)
+                    continue
+                for name in METRIC_NAMES:
+                    value = result.metrics[name]
+                    metrics[name][i] = np.nan if value is None else value
+                if keep:
+                    runs[i] = result
+    return BatchResult(metrics, diverged, messages, runs, time.perf_counter() - start)
+
+
+def _parameter_rows(law: ControlLaw, parameters: Any) -> np.ndarray:
+    if parameters is None:
+        return law.parameter_vector()[None, :]
+    if isinstance(parameters, np.ndarray):
+        rows = np.atleast_2d(parameters).astype(float)
+        if rows.shape[1] != len(law.parameters):
+            raise DesignError(
+                "parameters",
+                f"expected {len(law.parameters)} columns "
+                f"({', '.join(law.parameters)}), got {rows.shape[1]}",
+            )
+        return rows
+    return np.array([law.parameter_vector(overrides) for overrides in parameters])

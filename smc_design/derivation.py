@@ -266,27 +266,37 @@ def _require_authority(split: SurfaceRates, sample: _SamplePoints) -> None:
         )
 
 
+PIVOT_PERCENTILE = 10
+
+
 def _solve(matrix: sympy.Matrix, rhs: sympy.Matrix, sample: _SamplePoints) -> list[sympy.Expr]:
-    """Gaussian elimination with partial pivoting on the entries' values at one sample point."""
+    """Gaussian elimination with pivots chosen by their values over all sample points.
+
+    A pivot is scored by the 10th percentile of its magnitude across the points, so an entry
+    that is small somewhere (x_e**7) loses to one that never is (a constant): the formula is
+    then well conditioned wherever G is, not only at one point.
+    """
     n = matrix.rows
     numeric = sample.evaluate(list(matrix))
-    usable = np.flatnonzero(np.all(np.isfinite(numeric), axis=0))
-    column = numeric[:, usable[0]].reshape(n, n) if usable.size else np.ones((n, n))
+    usable = np.all(np.isfinite(numeric), axis=0)
+    values = numeric[:, usable].reshape(n, n, -1) if usable.any() else np.ones((n, n, 1))
     a = matrix.as_mutable()
     b = rhs.as_mutable()
     for k in range(n):
-        pivot = k + int(np.argmax(np.abs(column[k:, k])))
+        scores = np.percentile(np.abs(values[k:, k, :]), PIVOT_PERCENTILE, axis=-1)
+        pivot = k + int(np.argmax(scores))
         if pivot != k:
             a.row_swap(k, pivot)
             b.row_swap(k, pivot)
-            column[[k, pivot]] = column[[pivot, k]]
+            values[[k, pivot]] = values[[pivot, k]]
         for i in range(k + 1, n):
             if a[i, k] == 0:
                 continue
             factor = a[i, k] / a[k, k]
             a[i, :] = a[i, :] - factor * a[k, :]
             b[i] = b[i] - factor * b[k]
-            column[i, :] = column[i, :] - column[i, k] / column[k, k] * column[k, :]
+            with np.errstate(divide="ignore", invalid="ignore"):
+                values[i] = values[i] - values[i, k] / values[k, k] * values[k]
     solution: list[sympy.Expr] = [sympy.S.Zero] * n
     for k in reversed(range(n)):
         numerator = b[k] - sum((a[k, j] * solution[j] for j in range(k + 1, n)), sympy.S.Zero)

@@ -127,7 +127,219 @@ def bench_derive(cap_s: float, progress: Progress) -> dict[str, Any]:
     }
 
 
-BENCHMARKS: Mapping[str, Callable[[float, Progress], dict[str, Any]]] = {"derive": bench_derive}
+def _median_time(action: Callable[[], Any], repeats: int) -> float:
+    times = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        action()
+        times.append(time.perf_counter() - start)
+    return statistics.median(times)
+
+
+def bench_simulate(cap_s: float, progress: Progress) -> dict[str, Any]:
+    """paper_nsmc, 10 s at 1 ms: smc_design.simulate against python-control's
+    input_output_response of the same closed loop (RK45, max_step = dt)."""
+    import control as ct
+    import numpy as np
+
+    from smc_design.interop import unicycle_plant_iosystem
+    from smc_design.simulation import ClosedLoop
+
+    progress("simulate: smc_design.simulate(paper_nsmc), 10 s at 1 ms")
+    design = smc_design.load_design("paper_nsmc")
+    law = design.derive()
+    ours = smc_design.simulate(design)
+    ours_s = _median_time(lambda: smc_design.simulate(design), 5)
+    loop = ClosedLoop(law, design.scenario)
+    rollout_s = _median_time(lambda: loop.run(), 5)
+
+    progress(f"simulate: python-control input_output_response (capped at {cap_s:g} s)")
+    closed = ct.interconnect(
+        [unicycle_plant_iosystem(), law.to_iosystem()],
+        inplist=["v_r", "omega_r", "v_r_dot", "omega_r_dot"],
+        outlist=["x_e", "y_e", "theta_e"],
+    )
+    t = ours.t
+    signals = np.vstack([2 * np.ones_like(t), np.ones_like(t), 0 * t, 0 * t])
+    start = time.perf_counter()
+    capped, difference = False, None
+    try:
+        with _time_cap(cap_s):
+            response = ct.input_output_response(
+                closed,
+                t,
+                signals,
+                X0=[1, 1, -1, 2, 1, 2],
+                solve_ivp_method="RK45",
+                solve_ivp_kwargs={"max_step": design.scenario.dt},
+            )
+    except _CapReachedError:
+        capped = True
+    baseline_s = cap_s if capped else time.perf_counter() - start
+    if not capped:
+        difference = float(np.abs(response.outputs.T - ours.states).max())
+    return {
+        "what": "closed-loop simulation of paper_nsmc, 10 s at dt = 1 ms (10,001 samples)",
+        "ours_s": ours_s,
+        "ours_note": (
+            "simulate() end to end, median of 5; the compiled rollout alone"
+            f" {rollout_s * 1e3:.1f} ms"
+        ),
+        "ours_rollout_s": rollout_s,
+        "baseline": "python-control input_output_response, RK45 with max_step = dt",
+        "baseline_s": baseline_s,
+        "baseline_capped": capped,
+        "max_state_difference": difference,
+        "ratio": baseline_s / ours_s,
+        "ratio_is_lower_bound": capped,
+        "target": "ratio >= 50",
+    }
+
+
+_C_LOOP = r"""
+#include <stdio.h>
+#include <stdlib.h>
+#include <time.h>
+#include "step_metrics.h"
+
+int main(void) {
+    long runs, samples, nza, nw, npar, r, k, i;
+    double dt;
+    if (scanf("%ld %ld %ld %ld %ld %lf", &runs, &samples, &nza, &nw, &npar, &dt) != 6) return 2;
+    double *start = malloc(sizeof(double) * (size_t)(runs * nza));
+    double *par = malloc(sizeof(double) * (size_t)(runs * npar));
+    for (i = 0; i < runs * nza; ++i) if (scanf("%lf", &start[i]) != 1) return 2;
+    for (i = 0; i < runs * npar; ++i) if (scanf("%lf", &par[i]) != 1) return 2;
+    casadi_int sz_arg, sz_res, sz_iw, sz_w;
+    step_metrics_work(&sz_arg, &sz_res, &sz_iw, &sz_w);
+    const casadi_real **arg = malloc(sizeof(casadi_real *) * (size_t)sz_arg);
+    casadi_real **res = malloc(sizeof(casadi_real *) * (size_t)sz_res);
+    casadi_int *iw = malloc(sizeof(casadi_int) * (size_t)(sz_iw + 1));
+    casadi_real *w = malloc(sizeof(casadi_real) * (size_t)(sz_w + 1));
+    double *a = malloc(sizeof(double) * (size_t)nza), *b = malloc(sizeof(double) * (size_t)nza);
+    double *noise = calloc((size_t)nw, sizeof(double));
+    double one = 1.0, t, *swap;
+    struct timespec t0, t1;
+    clock_gettime(CLOCK_MONOTONIC, &t0);
+    for (r = 0; r < runs; ++r) {
+        for (i = 0; i < nza; ++i) a[i] = start[r * nza + i];
+        for (k = 0; k < samples; ++k) {
+            t = (double)k * dt;
+            arg[0] = a; arg[1] = &t; arg[2] = noise; arg[3] = &one; arg[4] = &par[r * npar];
+            res[0] = b;
+            step_metrics(arg, res, iw, w, 0);
+            swap = a; a = b; b = swap;
+        }
+        printf("%.17g\n", a[nza - 8 - NU + 0]);
+    }
+    clock_gettime(CLOCK_MONOTONIC, &t1);
+    fprintf(stderr, "%.9f\n",
+            (double)(t1.tv_sec - t0.tv_sec) + 1e-9 * (double)(t1.tv_nsec - t0.tv_nsec));
+    return 0;
+}
+"""
+
+
+def _c_loop(loop: Any, starts: Any, parameters: Any) -> tuple[float, list[float]]:
+    """The same step (RK4 + metrics) generated to C by CasADi, looped in plain C, one core."""
+    import shutil
+    import tempfile
+    from pathlib import Path
+
+    import casadi
+
+    compiler = shutil.which("gcc")
+    if compiler is None:
+        raise RuntimeError("gcc not found")
+    step = loop.step_with_metrics()
+    with tempfile.TemporaryDirectory() as folder:
+        where = Path(folder)
+        generator = casadi.CodeGenerator("step_metrics.c", {"with_header": True})
+        generator.add(step)
+        generator.generate(f"{folder}/")
+        (where / "main.c").write_text(_C_LOOP.replace("NU", str(loop.n_inputs)))
+        subprocess.run(
+            [
+                compiler,
+                "-O2",
+                "-march=native",
+                "-o",
+                str(where / "loop"),
+                str(where / "main.c"),
+                str(where / "step_metrics.c"),
+                "-lm",
+            ],
+            check=True,
+        )
+        runs, nza = starts.shape
+        header = f"{runs} {loop.scenario.steps + 1} {nza} {len(loop.law.state_names)} "
+        header += f"{parameters.shape[1]} {loop.scenario.dt!r}\n"
+        body = "\n".join(" ".join(repr(float(v)) for v in row) for row in (*starts, *parameters))
+        done = subprocess.run(
+            [str(where / "loop")], input=header + body, capture_output=True, text=True, check=True
+        )
+    return float(done.stderr.strip()), [float(v) for v in done.stdout.split()]
+
+
+def bench_simulate_batch(cap_s: float, progress: Progress) -> dict[str, Any]:
+    """1000 paper_nsmc runs of 10 s (random gains and initial poses): compiled batch against a
+    plain C loop over the same generated step."""
+    import numpy as np
+
+    from smc_design.simulation import ClosedLoop, simulate_batch
+
+    runs = 1000
+    design = smc_design.load_design("paper_nsmc")
+    law = design.derive()
+    rng = np.random.default_rng(7)
+    p = np.tile(law.parameter_vector(), (runs, 1))
+    names = list(law.parameters)
+    for name in ("alpha11", "alpha12", "alpha21", "alpha22"):
+        p[:, names.index(name)] = rng.uniform(10, 20, runs)
+    base = design.document["scenario"]
+    scenarios = [
+        smc_design.parse_scenario(
+            {
+                **base,
+                "robot_pose": [
+                    float(v) for v in (rng.uniform(0, 2), rng.uniform(0, 2), rng.uniform(-3, 3))
+                ],
+            },
+            law.model,
+        )
+        for _ in range(runs)
+    ]
+    progress(f"simulate_batch: {runs} runs of 10 s, compiled, 2 threads")
+    batch = simulate_batch(design, scenarios, p, compiled=True)
+    progress("simulate_batch: the same step in a plain C loop (one core)")
+    loop = ClosedLoop(law, design.scenario, compiled=False)
+    starts = np.array([loop.metric_start(sc) for sc in scenarios])
+    try:
+        c_s, c_itae = _c_loop(loop, starts, p)
+        agree = float(np.nanmax(np.abs(np.array(c_itae) - batch.metrics["itae"])))
+    except (RuntimeError, subprocess.CalledProcessError) as exc:
+        c_s, agree = None, None
+        progress(f"simulate_batch: C loop unavailable ({exc})")
+    return {
+        "what": f"{runs} closed-loop runs of paper_nsmc, 10 s at 1 ms each (random gains, poses)",
+        "ours_s": batch.wall_s,
+        "ours_note": "simulate_batch, JIT-compiled fold, 2 threads, compilation included",
+        "baseline": "plain C loop over the same CasADi-generated step, gcc -O2, one core",
+        "baseline_s": c_s,
+        "baseline_capped": False,
+        "itae_difference": agree,
+        "diverged": int(batch.diverged.sum()),
+        "ratio": None if c_s is None else c_s / batch.wall_s,
+        "ratio_is_lower_bound": False,
+        "target": "ours <= 10 s",
+    }
+
+
+BENCHMARKS: Mapping[str, Callable[[float, Progress], dict[str, Any]]] = {
+    "derive": bench_derive,
+    "simulate": bench_simulate,
+    "simulate_batch": bench_simulate_batch,
+}
 
 
 def run_benchmarks(
@@ -175,13 +387,21 @@ def format_table(results: Mapping[str, Any]) -> str:
     lines = [
         f"machine: {machine['platform']}, {machine['cpus']} CPUs, Python {machine['python']}",
         "",
-        f"{'entry':<10} {'ours':>12} {'baseline':>14} {'ratio':>12}  notes",
+        f"{'entry':<15} {'ours':>10} {'baseline':>14} {'ratio':>12}  notes",
     ]
     for name, entry in results.items():
         if name == "machine":
             continue
-        base = f"{'>= ' if entry['baseline_capped'] else ''}{entry['baseline_s']:.3g} s"
-        ratio = f"{'>= ' if entry['ratio_is_lower_bound'] else ''}{entry['ratio']:.0f}x"
-        note = f"import {entry['import_s']:.2f} s (excluded), cold {entry['ours_cold_s']:.3f} s"
-        lines.append(f"{name:<10} {entry['ours_s'] * 1e3:>9.1f} ms {base:>14} {ratio:>12}  {note}")
+        if entry["baseline_s"] is None:
+            base = ratio = "n/a"
+        else:
+            base = f"{'>= ' if entry['baseline_capped'] else ''}{entry['baseline_s']:.3g} s"
+            ratio = f"{'>= ' if entry['ratio_is_lower_bound'] else ''}{entry['ratio']:.3g}x"
+        note = entry.get("ours_note", "")
+        if "import_s" in entry:
+            note = f"import {entry['import_s']:.2f} s (excluded), cold {entry['ours_cold_s']:.3f} s"
+        ours = (
+            f"{entry['ours_s'] * 1e3:.1f} ms" if entry["ours_s"] < 1 else f"{entry['ours_s']:.2f} s"
+        )
+        lines.append(f"{name:<15} {ours:>10} {base:>14} {ratio:>12}  {note}")
     return "\n".join(lines)

@@ -383,21 +383,40 @@ class ClosedLoop:
         )
         return casadi.Function("metric_step", [acc, record, state, t], [updated])
 
+    def step_with_metrics(self) -> casadi.Function:
+        """One RK4 step that also updates the metric accumulator.
+
+        Inputs ``(z_acc, t, w, update, p)``, output ``z_acc`` of the next sample, where ``z_acc``
+        stacks the loop state and the accumulator (`metric_start`).
+        """
+        if "step_metrics" not in self._batches_meta:
+            metric_step = self._metric_step()
+            n_acc = metric_step.size1_in(0)
+            zf = casadi.SX.sym("z", self.n_state)
+            acc = casadi.SX.sym("acc", n_acc)
+            t, update = casadi.SX.sym("t"), casadi.SX.sym("update")
+            w = casadi.SX.sym("w", len(self.law.state_names))
+            p = casadi.SX.sym("p", len(self.law.parameters))
+            advanced, record = self.step(zf, t, w, update, p)
+            self._batches_meta["step_metrics"] = casadi.Function(
+                "step_metrics",
+                [casadi.vertcat(zf, acc), t, w, update, p],
+                [casadi.vertcat(advanced, metric_step(acc, record, zf, t))],
+            )
+        return self._batches_meta["step_metrics"]
+
+    def metric_start(self, scenario: Scenario | None = None) -> np.ndarray:
+        """The initial ``z_acc`` of `step_with_metrics` for a scenario."""
+        end = self.scenario.steps * self.scenario.dt
+        start = np.zeros(8 + self.n_inputs)
+        start[3] = -self.scenario.dt  # "last time above tolerance": never yet
+        start[-1] = end + 2  # "first bad time": none yet (a time beyond the run)
+        return np.concatenate([self.initial_state(scenario), start])
+
     def _build_metric_rollout(self) -> casadi.Function:
         samples = self.scenario.steps + 1
-        metric_step = self._metric_step()
-        n_acc = metric_step.size1_in(0)
-        zf = casadi.SX.sym("z", self.n_state)
-        acc = casadi.SX.sym("acc", n_acc)
-        t, update = casadi.SX.sym("t"), casadi.SX.sym("update")
-        w = casadi.SX.sym("w", len(self.law.state_names))
-        p = casadi.SX.sym("p", len(self.law.parameters))
-        advanced, record = self.step(zf, t, w, update, p)
-        combined = casadi.Function(
-            "step_metrics",
-            [casadi.vertcat(zf, acc), t, w, update, p],
-            [casadi.vertcat(advanced, metric_step(acc, record, zf, t))],
-        )
+        combined = self.step_with_metrics()
+        n_acc = combined.size1_in(0) - self.n_state
         folded = combined.fold(samples)
         za = casadi.MX.sym("za", self.n_state + n_acc)
         ts = casadi.MX.sym("t", 1, samples)
@@ -419,12 +438,8 @@ class ClosedLoop:
             if "metrics" not in self._batches_meta:
                 self._batches_meta["metrics"] = self._build_metric_rollout()
             self._batches[key] = self._batches_meta["metrics"].map(count, "thread", 2)
-        nu = self.n_inputs
         end = self.scenario.steps * self.scenario.dt
-        start = np.zeros(7 + nu + 1)
-        start[3], start[4], start[-1] = -self.scenario.dt, 0.0, np.inf
-        start[-1] = end + 2  # "not yet bad" marker, beyond the run
-        za = np.column_stack([np.concatenate([self.initial_state(sc), start]) for sc in scenarios])
+        za = np.column_stack([self.metric_start(sc) for sc in scenarios])
         noise = np.hstack([self.noise(sc.noise_seed) for sc in scenarios])
         acc = self._batches[key](
             za,

@@ -323,7 +323,8 @@ def bench_simulate_batch(cap_s: float, progress: Progress) -> dict[str, Any]:
     return {
         "what": f"{runs} closed-loop runs of paper_nsmc, 10 s at 1 ms each (random gains, poses)",
         "ours_s": batch.wall_s,
-        "ours_note": "simulate_batch, JIT-compiled fold, 2 threads, compilation included",
+        "ours_note": "simulate_batch: generated step in a native C driver, 2 threads,"
+        " compilation included",
         "baseline": "plain C loop over the same CasADi-generated step, gcc -O2, one core",
         "baseline_s": c_s,
         "baseline_capped": False,

@@ -26,6 +26,7 @@ from .errors import DesignError
 from .files import atomic_path
 from .law import ControlLaw
 from .metrics import CONVERGENCE_TOLERANCE, METRIC_NAMES, compute_metrics
+from .native import NativeBatch, native_available
 from .scenario import TIME, Scenario
 
 __all__ = [
@@ -431,23 +432,53 @@ class ClosedLoop:
     def run_metrics(
         self, parameters: np.ndarray, scenarios: Sequence[Scenario]
     ) -> tuple[dict[str, np.ndarray], np.ndarray]:
-        """Metrics of many runs without their trajectories: (metrics, first bad time or inf)."""
-        count = len(scenarios)
-        key = -count
-        if key not in self._batches:
-            if "metrics" not in self._batches_meta:
-                self._batches_meta["metrics"] = self._build_metric_rollout()
-            self._batches[key] = self._batches_meta["metrics"].map(count, "thread", 2)
+        """Metrics of many runs without their trajectories: (metrics, first bad time or inf).
+
+        Compiled loops run the generated step in a native C driver on every core; otherwise
+        CasADi's folded rollout is mapped over the runs.
+        """
         end = self.scenario.steps * self.scenario.dt
         za = np.column_stack([self.metric_start(sc) for sc in scenarios])
+        if self._jit_options and native_available():
+            acc = self._run_native(za, parameters, scenarios)
+        else:
+            acc = self._run_folded(za, parameters, scenarios)
+        return self._metrics_from_accumulator(acc, end)
+
+    def _run_folded(
+        self, za: np.ndarray, parameters: np.ndarray, scenarios: Sequence[Scenario]
+    ) -> np.ndarray:
+        count = len(scenarios)
+        if -count not in self._batches:
+            if "metrics" not in self._batches_meta:
+                self._batches_meta["metrics"] = self._build_metric_rollout()
+            self._batches[-count] = self._batches_meta["metrics"].map(count, "thread", 2)
         noise = np.hstack([self.noise(sc.noise_seed) for sc in scenarios])
-        acc = self._batches[key](
+        return self._batches[-count](
             za,
             np.tile(self.time_grid(), count)[None, :],
             noise,
             np.tile(self.update_flags(), count)[None, :],
             np.asarray(parameters, float).T,
         ).full()
+
+    def _run_native(
+        self, za: np.ndarray, parameters: np.ndarray, scenarios: Sequence[Scenario]
+    ) -> np.ndarray:
+        if "native" not in self._batches_meta:
+            self._batches_meta["native"] = NativeBatch(
+                self.step_with_metrics(), self.scenario.steps + 1, self.scenario.dt
+            )
+        native = self._batches_meta["native"]
+        noise = None
+        if self.scenario.noise:
+            noise = np.stack([self.noise(sc.noise_seed).T for sc in scenarios])
+        finals = native.run(za.T, np.asarray(parameters, float), self.update_flags(), noise)
+        return finals[:, self.n_state :].T
+
+    def _metrics_from_accumulator(
+        self, acc: np.ndarray, end: float
+    ) -> tuple[dict[str, np.ndarray], np.ndarray]:
         duration = self.time_grid()[-1]
         last_above = acc[3]
         last = self.time_grid()[-1]

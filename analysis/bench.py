@@ -295,7 +295,7 @@ def bench_simulate_batch(cap_s: float, progress: Progress) -> dict[str, Any]:
     p = np.tile(law.parameter_vector(), (runs, 1))
     names = list(law.parameters)
     for name in ("alpha11", "alpha12", "alpha21", "alpha22"):
-        p[:, names.index(name)] = rng.uniform(10, 20, runs)
+        p[:, names.index(name)] = rng.uniform(12, 18, runs)
     base = design.document["scenario"]
     scenarios = [
         smc_design.parse_scenario(

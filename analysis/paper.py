@@ -161,7 +161,7 @@ def table_markdown(rows: Sequence[Mapping[str, Any]]) -> str:
         )
         lines.append(
             f"| {r['controller']} | {'with' if r['disturbances'] else 'without'} | {ours_time} |"
-            f" {paper_time} | {r['max_error_mm']:.3f} | {paper_error} | {r['itae']:.4f} |"
+            f" {paper_time} | {r['max_error_mm']:.3g} | {paper_error} | {r['itae']:.4f} |"
             f" {r['effort']:.1f} | {r['peak_v']:.1f} | {r['peak_omega']:.1f} |"
         )
     return "\n".join(lines)
@@ -258,11 +258,22 @@ def write_paper(out: Path, comparison: PaperComparison) -> list[str]:
         "",
         table_markdown(comparison.rows),
         "",
-        "Why ours differ: the paper's trajectory is unknown (ours is the circle above); its",
-        "convergence time may be measured differently; its max errors of 3-19 mm in the steady",
-        "state are far above what the laws leave on our circle (micrometres), which suggests a",
-        "different trajectory or integration. The PID is ours: the paper gives no structure",
-        "or gains (see the paper_pid design file for both and the tuning criterion).",
+        "How to read it:",
+        "",
+        "- The paper does not state its trajectory; ours is the circle above, so only the",
+        "  ranking and the orders of magnitude can be compared, not the digits.",
+        "- Without disturbances every law drives the error to zero exponentially on the",
+        "  circle, so the steady-state error is micrometres here against the paper's 3-19 mm;",
+        "  with D1, D2 ours are 5-10 mm against the paper's 13-17 mm, the same order.",
+        "- The exact BSMC law converges fastest (0.14 s): the printed eq. 41 drops the",
+        "  x_e*omega term of eq. 14 and needs 0.53 s. The exact NSMC is slower than its printed",
+        "  form because on s = 0 x_e decays at k2*omega_r**2/k1 = 1.5 1/s (eq. 36), which",
+        "  dominates its convergence time.",
+        "- The PID is ours: the paper gives no structure or gains (see the paper_pid design",
+        "  file for both and the tuning criterion). With reference feedforward and tuned",
+        "  gains it tracks, also with disturbances, where the paper's PID was 'invalid'.",
+        "- Peak commands: the Table 3 gains ask for v of 100-500 m/s at the start; no robot",
+        "  has that; rerun with `limits` in the scenario to see what saturation does.",
         "",
     ]
     files.append(str(write_text_atomic(out / "table4.md", "\n".join(intro))))

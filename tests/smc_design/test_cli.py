@@ -101,11 +101,15 @@ def test_console_script_runs_as_a_module():
 def test_simulate_json_and_files(tmp_path, capsys):
     assert main(["simulate", "paper_nsmc", "--out", str(tmp_path / "run"), "--json"]) == 0
     payload = json.loads(capsys.readouterr().out)
-    assert set(payload["metrics"]) == {"convergence_time", "max_error", "itae", "effort",
-                                       "chattering"}
+    assert set(payload["metrics"]) == {
+        "convergence_time",
+        "max_error",
+        "itae",
+        "effort",
+        "chattering",
+    }
     names = sorted(p.rsplit("/", 1)[-1] for p in payload["files"])
-    assert names == ["errors.png", "inputs.png", "simulation.csv", "surfaces.png",
-                     "trajectory.png"]
+    assert names == ["errors.png", "inputs.png", "simulation.csv", "surfaces.png", "trajectory.png"]
     header = (tmp_path / "run" / "simulation.csv").read_text().splitlines()[0].split(",")
     assert header[:7] == ["t", "x", "y", "theta", "x_r", "y_r", "theta_r"]
     assert {"x_e", "theta_e", "v_cmd", "omega_applied", "s1", "s2"} <= set(header)
@@ -114,9 +118,11 @@ def test_simulate_json_and_files(tmp_path, capsys):
 
 def test_simulate_divergence_exits_1_with_one_line(tmp_path, capsys):
     design = tmp_path / "runaway.toml"
-    design.write_text('name = "runaway"\n[model]\nstates = ["e"]\ninputs = ["u"]\n'
-                      'dynamics = ["e**2 + u"]\n[law]\nu = "0"\n'
-                      '[scenario]\nduration = 2.0\ndt = 0.001\ninitial_state = [1.0]\n')
+    design.write_text(
+        'name = "runaway"\n[model]\nstates = ["e"]\ninputs = ["u"]\n'
+        'dynamics = ["e**2 + u"]\n[law]\nu = "0"\n'
+        "[scenario]\nduration = 2.0\ndt = 0.001\ninitial_state = [1.0]\n"
+    )
     assert main(["simulate", str(design), "--out", str(tmp_path / "out")]) == 1
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "diverged at t = 1.00" in err

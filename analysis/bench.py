@@ -301,9 +301,9 @@ def bench_simulate_batch(cap_s: float, progress: Progress) -> dict[str, Any]:
         smc_design.parse_scenario(
             {
                 **base,
-                "robot_pose": [
-                    float(v) for v in (rng.uniform(0, 2), rng.uniform(0, 2), rng.uniform(-3, 3))
-                ],
+                # near the paper pose: RK4 at 1 ms is unstable for the paper gains when |s2(0)|
+                # is large (d/ds of 15 |s|^(13/5) exceeds 2.8/dt)
+                "robot_pose": [float(v) for v in rng.uniform([0.8, 0.8, -1.2], [1.2, 1.2, -0.8])],
             },
             law.model,
         )

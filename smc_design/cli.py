@@ -84,6 +84,25 @@ def _describe_law(law: Any) -> str:
     return "\n".join(lines)
 
 
+def _cmd_bounds(args: argparse.Namespace) -> int:
+    from analysis.bounds import compute_bounds
+
+    from .plotting import save_figure
+
+    result = compute_bounds(args.design, delta=args.delta)
+    files: list[str] = []
+    if args.out:
+        out = _output_dir(args.out)
+        files.append(str(save_figure(result.plot(), out / "bounds.png")))
+    if args.json:
+        _print_json({**result.to_dict(), "files": files})
+    else:
+        print(result.table())
+        for path in files:
+            print(f"wrote {path}")
+    return EXIT_OK
+
+
 def _cmd_simulate(args: argparse.Namespace) -> int:
     from .design import load_design
     from .plotting import save_figure
@@ -192,6 +211,19 @@ def _build_parser() -> argparse.ArgumentParser:
     output.add_argument("--json", action="store_true", help="one JSON object on stdout")
     output.add_argument("--latex", action="store_true", help="the surfaces and law as LaTeX")
     derive.set_defaults(handler=_cmd_derive)
+
+    bounds = commands.add_parser("bounds", help="reaching-time bounds per surface")
+    bounds.add_argument("design", metavar="DESIGN", help="design file or built-in name")
+    bounds.add_argument(
+        "--delta",
+        type=float,
+        default=1e-3,
+        metavar="D",
+        help="boundary layer |s| <= D for t_smoothed and t_sim (default 1e-3)",
+    )
+    bounds.add_argument("--out", metavar="DIR", help="write the figure bounds.png here")
+    bounds.add_argument("--json", action="store_true", help="one JSON object on stdout")
+    bounds.set_defaults(handler=_cmd_bounds)
 
     sim = commands.add_parser("simulate", help="closed-loop simulation of the design's scenario")
     sim.add_argument("design", metavar="DESIGN", help="design file or built-in name")

@@ -1,0 +1,466 @@
+"""``smc-design bounds``: reaching-time bounds per surface, checked against the simulation, and
+the sliding phase that follows.
+
+For every surface, with s0 its value at the scenario's initial condition: the paper's t1, t2 and
+t_bound = t1 + t2 (double power law, eq. 32 sign corrected), the uniform t_fixed, the exact
+time t_exact of the ideal (sign) law, t_smoothed, the time to enter the boundary layer
+|s| <= delta under the design's smoothing (with smoothing the reaching is no longer
+finite-time), and t_sim, when the closed-loop simulation first has |s| <= delta. Then the
+sliding phase: on s = 0 the remaining dynamics, linearized at the origin with python-control,
+and the time they need to bring the tracking error under the 0.02 m tolerance.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from typing import Any
+
+import casadi
+import control
+import numpy as np
+import sympy
+from matplotlib.figure import Figure
+from scipy.linalg import null_space
+
+import smc_design
+from smc_design.backends import CASADI, sympy_to_casadi
+from smc_design.derivation import surface_rates
+from smc_design.errors import DesignError
+from smc_design.metrics import CONVERGENCE_TOLERANCE, tracking_error
+from smc_design.reaching import ReachingLaw, to_backend
+from smc_design.scenario import TIME
+from smc_design.simulation import SimulationResult
+
+from .reaching_time import Quantity, exact_reaching_time, paper_bounds, smoothed_reaching_time
+
+__all__ = ["DEFAULT_DELTA", "Bounds", "SlidingPhase", "SurfaceBounds", "compute_bounds"]
+
+DEFAULT_DELTA = 1e-3
+SLIDING_MARGIN = 0.15  # the sliding-phase estimate must explain the simulation within 15 %
+
+
+@dataclass(frozen=True)
+class SurfaceBounds:
+    """The reaching-time quantities of one surface (``None`` where one does not exist)."""
+
+    expr: str
+    law: str
+    s0: float
+    delta: float
+    values: dict[str, float | None]
+    reasons: dict[str, str]
+    reaching_residual: float | None
+
+    def to_dict(self) -> dict[str, Any]:
+        """The JSON form of one surface (DESIGN.md section 4 keys, plus reasons)."""
+        return {
+            "expr": self.expr,
+            "law": self.law,
+            "s0": self.s0,
+            "delta": self.delta,
+            **self.values,
+            "reasons": self.reasons,
+            "reaching_residual": self.reaching_residual,
+        }
+
+
+@dataclass(frozen=True)
+class SlidingPhase:
+    """The dynamics left on s = 0, and how they explain the simulated convergence time."""
+
+    poles: list[complex]
+    slowest_pole: float | None
+    reaching_end: float | None
+    error_at_reaching_end: float | None
+    predicted_convergence: float | None
+    simulated_convergence: float | None
+    margin: float | None
+    note: str
+
+    def to_dict(self) -> dict[str, Any]:
+        """The JSON form."""
+        return {
+            "poles": [[p.real, p.imag] for p in self.poles],
+            "slowest_pole": self.slowest_pole,
+            "reaching_end": self.reaching_end,
+            "error_at_reaching_end": self.error_at_reaching_end,
+            "predicted_convergence_time": self.predicted_convergence,
+            "simulated_convergence_time": self.simulated_convergence,
+            "relative_margin": self.margin,
+            "note": self.note,
+        }
+
+
+@dataclass(frozen=True, eq=False)
+class Bounds:
+    """All bounds of a design, with the simulation they were checked against."""
+
+    design: str
+    smoothing: str
+    delta: float
+    surfaces: list[SurfaceBounds]
+    sliding: SlidingPhase
+    simulation: SimulationResult = field(repr=False)
+
+    def to_dict(self) -> dict[str, Any]:
+        """The JSON form of ``smc-design bounds --json``."""
+        return {
+            "design": self.design,
+            "smoothing": self.smoothing,
+            "delta": self.delta,
+            "surfaces": [s.to_dict() for s in self.surfaces],
+            "sliding_phase": self.sliding.to_dict(),
+            "notes": _notes(self),
+        }
+
+    def table(self) -> str:
+        """A short text table."""
+        keys = ("t1", "t2", "t_bound", "t_fixed", "t_exact", "t_smoothed", "t_sim")
+        lines = [
+            f"design {self.design}: reaching times in s (smoothing {self.smoothing},"
+            f" boundary layer |s| <= {self.delta:g})",
+            "",
+            f"{'surface':<28} {'law':<13} {'s0':>9} " + " ".join(f"{k:>10}" for k in keys),
+        ]
+        for s in self.surfaces:
+            shown = " ".join(f"{_fmt(s.values[k]):>10}" for k in keys)
+            lines.append(f"{s.expr[:28]:<28} {s.law:<13} {s.s0:>9.4g} {shown}")
+        lines += [""] + [f"note: {n}" for n in _notes(self)]
+        sp = self.sliding
+        lines += ["", f"sliding phase: {sp.note}"]
+        if sp.predicted_convergence is not None:
+            lines.append(
+                f"  predicted convergence {sp.predicted_convergence:.3f} s, simulated"
+                f" {_fmt(sp.simulated_convergence)} s (relative margin {_fmt(sp.margin)})"
+            )
+        elif sp.reaching_end is not None:
+            lines.append(f"  simulated convergence {_fmt(sp.simulated_convergence)} s")
+        return "\n".join(lines)
+
+    def plot(self) -> Figure:
+        """|s_i(t)| on a log scale with t1, t_bound, t_exact and t_smoothed marked."""
+        result = self.simulation
+        fig = Figure(figsize=(8, 2.8 * len(self.surfaces) + 0.6), layout="constrained")
+        axes = fig.subplots(len(self.surfaces), 1, squeeze=False)[:, 0]
+        for i, (ax, sb) in enumerate(zip(axes, self.surfaces)):
+            magnitude = np.maximum(np.abs(result.surfaces[:, i]), 1e-12)
+            ax.semilogy(result.t, magnitude, color="C0", lw=1.5, label=f"|s{i + 1}(t)| simulated")
+            ax.axhline(self.delta, color="0.4", ls=":", lw=1, label=f"delta = {self.delta:g}")
+            marks = [
+                ("t1", "C1", "--"),
+                ("t_bound", "C3", "--"),
+                ("t_exact", "C2", "-"),
+                ("t_smoothed", "C4", "-."),
+            ]
+            for key, color, style in marks:
+                value = sb.values.get(key)
+                if value is not None:
+                    ax.axvline(value, color=color, ls=style, lw=1.2, label=f"{key} = {value:.3g} s")
+            horizon = max(
+                v
+                for v in (
+                    sb.values.get("t_bound"),
+                    sb.values.get("t_smoothed"),
+                    sb.values.get("t_sim"),
+                    0.05,
+                )
+                if v is not None
+            )
+            ax.set(
+                xlim=(0, 1.6 * horizon),
+                ylim=(min(self.delta / 10, magnitude.min() * 0.5), max(abs(sb.s0), 1) * 2),
+                xlabel="t [s]",
+                ylabel=f"|s{i + 1}|",
+                title=f"s{i + 1} = {sb.expr} ({sb.law})",
+            )
+            ax.grid(True, which="both", alpha=0.25)
+            ax.legend(fontsize=7, loc="upper right")
+        fig.suptitle(f"Reaching phase of {self.design}")
+        return fig
+
+
+def _fmt(value: float | None) -> str:
+    return "null" if value is None else f"{value:.4g}"
+
+
+def _notes(b: Bounds) -> list[str]:
+    notes = [
+        "t1, t2, t_bound and t_fixed are for the ideal law with sign(s); eq. 32 of the paper"
+        " has a sign error (negative as printed), corrected here; for |s0| <= 1, t1 = 0.",
+        f"with {b.smoothing} smoothing the reaching is not finite-time: t_smoothed and t_sim"
+        f" are the times to enter |s| <= {b.delta:g}.",
+    ]
+    for i, s in enumerate(b.surfaces):
+        if s.reaching_residual is not None and s.reaching_residual > 1e-6:
+            notes.append(
+                f"s{i + 1}: the law enforces its reaching law only approximately: along the"
+                f" simulated run |sdot - R(s)| reaches {s.reaching_residual:.3g} of max |R(s)|,"
+                " so t_sim need not match t_smoothed."
+            )
+    return notes
+
+
+def _numeric_gains(
+    reaching: ReachingLaw, parameters: Mapping[str, float]
+) -> dict[str, list[float]]:
+    values = {sympy.Symbol(n, real=True): v for n, v in parameters.items()}
+    return {k: [float(to_backend(v, values)) for v in vs] for k, vs in reaching.values.items()}
+
+
+def _rate_function(law: smc_design.ControlLaw, index: int) -> casadi.Function:
+    s = casadi.SX.sym("s")
+    values = {sympy.Symbol(n, real=True): v for n, v in law.parameters.items()}
+    return casadi.Function("R", [s], [law.reaching[index].rate(s, law.smoothing, CASADI, values)])
+
+
+def _first_crossing(t: np.ndarray, magnitude: np.ndarray, delta: float) -> float | None:
+    inside = np.flatnonzero(magnitude <= delta)
+    if inside.size == 0:
+        return None
+    k = int(inside[0])
+    if k == 0:
+        return 0.0
+    a, b = magnitude[k - 1], magnitude[k]
+    return float(t[k - 1] + (t[k] - t[k - 1]) * (a - delta) / (a - b))
+
+
+def _surface_bounds(
+    law: smc_design.ControlLaw,
+    index: int,
+    result: SimulationResult,
+    delta: float,
+    residual: float | None,
+) -> SurfaceBounds:
+    reaching = law.reaching[index]
+    gains = _numeric_gains(reaching, law.parameters)
+    s0 = float(result.surfaces[0, index])
+    values: dict[str, float | None] = {}
+    reasons: dict[str, str] = {}
+
+    def put(key: str, quantity: Quantity) -> None:
+        values[key] = quantity.value
+        if quantity.value is None:
+            reasons[key] = quantity.reason
+
+    if reaching.name == "double_power":
+        (a1, a2), (r1, r2) = gains["alpha"], gains["power"]
+        for key, value in paper_bounds(a1, a2, r1, r2, s0).items():
+            put(key, Quantity(value))
+    else:
+        why = f"t1 + t2 is the double power law's bound; {reaching.name} has its exact time only"
+        for key in ("t1", "t2", "t_bound"):
+            put(key, Quantity(None, why))
+        put(
+            "t_fixed",
+            Quantity(
+                None,
+                f"{reaching.name}: the reaching time grows without bound"
+                " with |s0|: there is no uniform (fixed-time) bound",
+            ),
+        )
+    put("t_exact", exact_reaching_time(reaching.name, gains, s0))
+    rate = _rate_function(law, index)
+    put("t_smoothed", smoothed_reaching_time(lambda s: float(rate(s)), s0, delta))
+    crossing = _first_crossing(result.t, np.abs(result.surfaces[:, index]), delta)
+    put(
+        "t_sim",
+        Quantity(
+            crossing,
+            "" if crossing is not None else f"the simulation never reached |s| <= {delta:g}",
+        ),
+    )
+    return SurfaceBounds(
+        str(law.surfaces[index]), reaching.name, s0, delta, values, reasons, residual
+    )
+
+
+def _reaching_residuals(law: smc_design.ControlLaw, result: SimulationResult) -> list[float]:
+    """max |sdot - R(s)| / max |R(s)| per surface along the run, sdot from the model."""
+    model = law.model
+    split = surface_rates(model, law.surfaces)
+    x = casadi.SX.sym("x", len(model.states))
+    r = casadi.SX.sym("r", len(law.reference_names))
+    u = casadi.SX.sym("u", len(model.inputs))
+    t = casadi.SX.sym("t")
+    mapping: dict[Any, Any] = {s: x[i] for i, s in enumerate(model.states)}
+    mapping.update({s: r[i] for i, s in enumerate((*model.references, *model.reference_rates))})
+    mapping.update({s: u[i] for i, s in enumerate(model.inputs)})
+    mapping.update({sympy.Symbol(n, real=True): v for n, v in law.parameters.items()})
+    rates = casadi.vertcat(*(sympy_to_casadi(e, mapping) for e in split.rates))
+    sdot = casadi.Function("sdot", [x, r, u], [rates]).map(result.t.size)
+    scenario = result.scenario
+    names = model.reference_names
+    signals = [scenario.references[n] for n in names] + [scenario.reference_rates[n] for n in names]
+    refs = casadi.Function(
+        "refs", [t], [casadi.vertcat(*(sympy_to_casadi(e, {TIME: t}) for e in signals))]
+    )
+    reference_values = np.asarray(refs.map(result.t.size)(result.t[None, :]))
+    measured = np.asarray(sdot(result.states.T, reference_values, result.inputs.T))
+    out = []
+    for i in range(len(law.surfaces)):
+        rate = _rate_function(law, i).map(result.t.size)
+        target = np.asarray(rate(result.surfaces[:, i][None, :])).ravel()
+        scale = max(np.abs(target).max(), 1e-300)
+        out.append(float(np.abs(measured[i] - target).max() / scale))
+    return out
+
+
+def _sliding_phase(
+    law: smc_design.ControlLaw, result: SimulationResult, surfaces: list[SurfaceBounds]
+) -> SlidingPhase:
+    """Equivalent-control dynamics on s = 0, linearized at the origin with python-control."""
+    model = law.model
+    split = surface_rates(model, law.surfaces)
+    n, m = len(model.states), len(model.inputs)
+    x = casadi.SX.sym("x", n)
+    r = casadi.SX.sym("r", len(law.reference_names))
+    u = casadi.SX.sym("u", m)
+    mapping: dict[Any, Any] = {s: x[i] for i, s in enumerate(model.states)}
+    mapping.update({s: r[i] for i, s in enumerate((*model.references, *model.reference_rates))})
+    mapping.update({s: u[i] for i, s in enumerate(model.inputs)})
+    mapping.update({sympy.Symbol(nm, real=True): v for nm, v in law.parameters.items()})
+
+    def function(exprs: Any) -> casadi.Function:
+        return casadi.Function(
+            "f", [x, r, u], [casadi.vertcat(*(sympy_to_casadi(e, mapping) for e in exprs))]
+        )
+
+    gain, drift = function(list(split.decoupling_matrix)), function(list(split.drift))
+    dynamics = function(list(model.dynamics))
+    surface_jacobian = function(
+        list(sympy.Matrix(law.surfaces).jacobian(sympy.Matrix(model.states)))
+    )
+
+    def update(t: float, state: np.ndarray, signals: np.ndarray, params: Any) -> np.ndarray:
+        zero = np.zeros(m)
+        g = np.asarray(gain(state, signals, zero)).reshape(m, m)  # sympy lists row by row
+        equivalent = np.linalg.solve(g, -np.asarray(drift(state, signals, zero)).ravel())
+        return np.asarray(dynamics(state, signals, equivalent)).ravel()
+
+    scenario = result.scenario
+    names = model.reference_names
+    r0 = [float(scenario.references[nm].subs(TIME, 0)) for nm in names]
+    r0 += [float(scenario.reference_rates[nm].subs(TIME, 0)) for nm in names]
+    system = control.nlsys(
+        update, None, inputs=law.reference_names, states=law.state_names, outputs=law.state_names
+    )
+    try:
+        linear = control.linearize(system, np.zeros(n), r0)
+    except (np.linalg.LinAlgError, ValueError) as exc:
+        return SlidingPhase(
+            [],
+            None,
+            None,
+            None,
+            None,
+            None,
+            None,
+            f"not defined at the origin ({exc}): G is singular there",
+        )
+    jac = np.asarray(surface_jacobian(np.zeros(n), r0, np.zeros(m))).reshape(m, n)
+    tangent = null_space(jac)
+    if tangent.shape[1] == 0:
+        return SlidingPhase(
+            [],
+            None,
+            None,
+            None,
+            None,
+            None,
+            None,
+            "s = 0 is the origin itself: no sliding phase, convergence is reaching",
+        )
+    restricted = control.ss(
+        tangent.T @ linear.A @ tangent, np.zeros((tangent.shape[1], 1)), np.eye(tangent.shape[1]), 0
+    )
+    poles = [complex(p) for p in restricted.poles()]
+    slowest = max(p.real for p in poles)
+    reach = [s.values.get("t_sim") for s in surfaces]
+    simulated = result.metrics["convergence_time"]
+    if slowest >= 0:
+        return SlidingPhase(
+            poles,
+            slowest,
+            None,
+            None,
+            None,
+            simulated,
+            None,
+            "the sliding dynamics are not asymptotically stable at the origin",
+        )
+    if any(t is None for t in reach):
+        return SlidingPhase(
+            poles,
+            slowest,
+            None,
+            None,
+            None,
+            simulated,
+            None,
+            "a surface never entered its boundary layer in the run",
+        )
+    reaching_end = max(reach)
+    error = float(np.interp(reaching_end, result.t, tracking_error(result.states, _position(law))))
+    poles_text = ", ".join(f"{p.real:.4g}" for p in poles)
+    if error <= CONVERGENCE_TOLERANCE:
+        note = (
+            f"poles {poles_text} 1/s on s = 0 (linearized at the origin); the tracking error"
+            f" is already {error:.3g} m < {CONVERGENCE_TOLERANCE} m when the surfaces enter"
+            f" the boundary layer at {reaching_end:.3f} s: convergence happens during the"
+            " reaching phase, which dominates; the sliding phase does not limit it"
+        )
+        return SlidingPhase(poles, slowest, reaching_end, error, None, simulated, None, note)
+    sliding_time = math.log(error / CONVERGENCE_TOLERANCE) / -slowest
+    predicted = reaching_end + sliding_time
+    margin = None if simulated is None else abs(predicted - simulated) / simulated
+    dominant = "sliding" if sliding_time > reaching_end else "reaching"
+    note = (
+        f"poles {poles_text} 1/s on s = 0 (linearized at the origin); reaching"
+        f" {reaching_end:.3f} s + sliding {sliding_time:.3f} s (error {error:.3g} m decaying at"
+        f" the slowest pole): the {dominant} phase dominates"
+    )
+    return SlidingPhase(poles, slowest, reaching_end, error, predicted, simulated, margin, note)
+
+
+def _position(law: smc_design.ControlLaw) -> list[int]:
+    return [0, 1] if law.model.geometry is not None else list(range(len(law.state_names)))
+
+
+def compute_bounds(design: smc_design.Design | str, delta: float = DEFAULT_DELTA) -> Bounds:
+    """Reaching-time bounds of every surface of ``design``, checked against its simulation.
+
+    Parameters
+    ----------
+    design
+        A design with surfaces and a scenario (path, built-in name or `Design`).
+    delta
+        Boundary-layer half width for t_smoothed and t_sim.
+
+    Examples
+    --------
+    >>> b = compute_bounds("paper_nsmc")
+    >>> s = b.surfaces[0].values
+    >>> s["t_exact"] <= s["t_bound"] <= s["t_fixed"]
+    True
+    """
+    if not delta > 0 or not math.isfinite(delta):
+        raise DesignError("--delta", f"must be a positive number, got {delta!r}")
+    design = design if isinstance(design, smc_design.Design) else smc_design.load_design(design)
+    law = design.derive()
+    if not law.surfaces:
+        raise DesignError("surfaces", "the design has no sliding surfaces: nothing to bound")
+    result = smc_design.simulate(design)
+    residuals = _reaching_residuals(law, result)
+    surfaces = [
+        _surface_bounds(law, i, result, delta, residuals[i]) for i in range(len(law.surfaces))
+    ]
+    smoothing = law.smoothing.kind.name
+    if law.smoothing.constant is not None:
+        values = {sympy.Symbol(k, real=True): v for k, v in law.parameters.items()}
+        constant = float(to_backend(law.smoothing.constant, values))
+        smoothing += f" ({law.smoothing.constant} = {constant:g})"
+    return Bounds(
+        design.name, smoothing, delta, surfaces, _sliding_phase(law, result, surfaces), result
+    )

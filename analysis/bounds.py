@@ -33,7 +33,13 @@ from smc_design.reaching import ReachingLaw, to_backend
 from smc_design.scenario import TIME
 from smc_design.simulation import SimulationResult
 
-from .reaching_time import Quantity, exact_reaching_time, paper_bounds, smoothed_reaching_time
+from .reaching_time import (
+    Quantity,
+    double_power_bound_expressions,
+    exact_reaching_time,
+    paper_bounds,
+    smoothed_reaching_time,
+)
 
 __all__ = ["DEFAULT_DELTA", "Bounds", "SlidingPhase", "SurfaceBounds", "compute_bounds"]
 
@@ -112,6 +118,7 @@ class Bounds:
             "delta": self.delta,
             "surfaces": [s.to_dict() for s in self.surfaces],
             "sliding_phase": self.sliding.to_dict(),
+            "formulas": {k: sympy.latex(v) for k, v in double_power_bound_expressions().items()},
             "notes": _notes(self),
         }
 

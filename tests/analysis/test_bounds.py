@@ -145,8 +145,10 @@ def test_other_laws_report_missing_quantities_with_reasons(tmp_path):
     design.write_text(
         'name = "expo"\n[model]\nbuiltin = "unicycle"\n[smoothing]\nkind = "tanh"\nepsilon = 20\n'
         '[[surfaces]]\nexpr = "theta_e"\nreaching = { law = "exponential", k = 2, q = 5 }\n'
-        '[[surfaces]]\nexpr = "x_e - y_e"\nreaching = { law = "power_rate", k = 3, power = "1/2" }\n'
-        "[scenario]\nduration = 3.0\ndt = 0.001\nrobot_pose = [1, 1, -1]\nreference_pose = [2, 1, 2]\n"
+        '[[surfaces]]\nexpr = "x_e - y_e"\n'
+        'reaching = { law = "power_rate", k = 3, power = "1/2" }\n'
+        "[scenario]\nduration = 3.0\ndt = 0.001\nrobot_pose = [1, 1, -1]\n"
+        "reference_pose = [2, 1, 2]\n"
         'references = { v_r = "2", omega_r = "1" }\n'
     )
     result = compute_bounds(str(design)).to_dict()

@@ -1,6 +1,17 @@
-"""C emission from a derived law (printers, templates, compile-and-verify, embedded targets).
+"""C emission from a derived law: printer, jinja2 templates, compile-and-verify, targets.
 
-Not built yet: it arrives with issue 5. May import ``smc_design``; never imports ``analysis``.
+May import ``smc_design``; never imports ``analysis``.
+
+Examples
+--------
+>>> import smc_design
+>>> from codegen import generate
+>>> package = generate(smc_design.load_design("paper_nsmc").derive(), real="float")
+>>> package.manifest["references"]
+['v_r', 'omega_r', 'v_r_dot', 'omega_r_dot']
 """
 
-__all__: list[str] = []
+from .package import BACKENDS, CPackage, generate, write_package
+from .verify import Verification, verify
+
+__all__ = ["BACKENDS", "CPackage", "Verification", "generate", "verify", "write_package"]

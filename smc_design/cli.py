@@ -103,6 +103,46 @@ def _cmd_bounds(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+def _cmd_codegen(args: argparse.Namespace) -> int:
+    from codegen.package import generate, write_package
+    from codegen.verify import verify
+
+    from .design import load_design
+
+    law = load_design(args.design).derive()
+    package = generate(law, args.real, args.backend)
+    report = verify(law, args.real, args.backend)
+    if not report.passed:
+        raise RuntimeError(f"generated C failed verification: {'; '.join(report.failures)}")
+    target: dict[str, Any] = {"name": "host"}
+    if args.target == "cortex-m4":
+        from codegen.targets import cortex_m4
+
+        target = cortex_m4(package, law)
+    files = write_package(package, args.out)
+    payload = {
+        "files": files,
+        "real": args.real,
+        "backend": args.backend,
+        "verification": report.to_dict(),
+        "target": target,
+    }
+    if args.json:
+        _print_json(payload)
+    else:
+        print(
+            f"{package.name}: {args.real}, {args.backend} backend, verified on the host:"
+            f" {report.compared} random inputs, max relative error {report.max_rel_err:.2e}"
+            f" (tolerance {report.tolerance:g}); bad inputs refused; sanitizers"
+            f" {report.sanitizers}; cppcheck {report.cppcheck}"
+        )
+        if args.target == "cortex-m4":
+            print(f"cortex-m4: {target}")
+        for path in files:
+            print(f"wrote {path}")
+    return EXIT_OK
+
+
 def _cmd_simulate(args: argparse.Namespace) -> int:
     from .design import load_design
     from .plotting import save_figure
@@ -224,6 +264,15 @@ def _build_parser() -> argparse.ArgumentParser:
     bounds.add_argument("--out", metavar="DIR", help="write the figure bounds.png here")
     bounds.add_argument("--json", action="store_true", help="one JSON object on stdout")
     bounds.set_defaults(handler=_cmd_bounds)
+
+    gen = commands.add_parser("codegen", help="generate, compile and verify the C controller")
+    gen.add_argument("design", metavar="DESIGN", help="design file or built-in name")
+    gen.add_argument("--out", metavar="DIR", required=True, help="the C package directory")
+    gen.add_argument("--real", choices=["double", "float"], default="double")
+    gen.add_argument("--backend", choices=["native", "casadi"], default="native")
+    gen.add_argument("--target", choices=["host", "cortex-m4"], default="host")
+    gen.add_argument("--json", action="store_true", help="one JSON object on stdout")
+    gen.set_defaults(handler=_cmd_codegen)
 
     sim = commands.add_parser("simulate", help="closed-loop simulation of the design's scenario")
     sim.add_argument("design", metavar="DESIGN", help="design file or built-in name")

@@ -1,0 +1,147 @@
+"""From a derived law to C statements: sympy's C99 printer with a data table per precision.
+
+Decisions that matter on a microcontroller are made here, not in the templates:
+- every function and literal in the chosen precision (``sinf``, ``1.5F``): no silent promotion;
+- small integer powers as products, ``x**(1/2)`` as ``sqrt``;
+- when one |s| is raised to several non-integer powers (the double power law), one shared
+  ``log|s|`` and an ``exp`` per power: safe at s = 0 (log 0 = -inf, exp(-inf) = 0);
+- common subexpressions shared (sympy's ``cse``).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+
+import sympy
+from sympy.codegen.ast import float32, float64, real
+from sympy.printing.c import C99CodePrinter
+
+__all__ = ["PRECISIONS", "Precision", "print_statements"]
+
+
+@dataclass(frozen=True)
+class Precision:
+    """One row of the precision table."""
+
+    name: str
+    c_type: str
+    sympy_type: object
+    singular_threshold: str
+    format: str
+
+
+PRECISIONS: Mapping[str, Precision] = {
+    "double": Precision("double", "double", float64, "1e-12", "%.17g"),
+    "float": Precision("float", "float", float32, "1e-6F", "%.9g"),
+}
+MAX_PRODUCT_POWER = 4
+
+
+class _Printer(C99CodePrinter):
+    """C99 printer with the toolkit's power rules and a fixed type name for casts."""
+
+    def __init__(self, precision: Precision, type_name: str, names: Mapping[sympy.Symbol, str]):
+        super().__init__({"type_aliases": {real: precision.sympy_type}})
+        self._type_name = type_name
+        self._names = names
+
+    def _print_Symbol(self, expr: sympy.Symbol) -> str:
+        return self._names.get(expr, super()._print_Symbol(expr))
+
+    def _print_Pow(self, expr: sympy.Pow) -> str:
+        base, exponent = expr.args
+        if exponent.is_Integer and 0 < abs(int(exponent)) <= MAX_PRODUCT_POWER:
+            product = "*".join([self.parenthesize(base, 50)] * abs(int(exponent)))
+            if exponent > 0:
+                return f"({product})"
+            return f"({self._print(sympy.Float(1.0))}/({product}))"
+        if exponent == sympy.S.Half:
+            return f"{self._ns}sqrt{self._suffix()}({self._print(base)})"
+        return super()._print_Pow(expr)
+
+    def _print_sign(self, expr: sympy.Expr) -> str:
+        z = self._print(expr.args[0])
+        return f"(({self._type_name})(({z} > 0) - ({z} < 0)))"
+
+    def _print_LogAbs(self, expr: sympy.Expr) -> str:
+        f = self._suffix()
+        return f"log{f}(fabs{f}({self._print(expr.args[0])}))"
+
+    def _suffix(self) -> str:
+        return "f" if self.type_aliases[real] == float32 else ""
+
+
+class LogAbs(sympy.Function):
+    """log|z|, kept as its own function so that exp(r*log|z|) is not folded back into a pow."""
+
+    nargs = 1
+
+
+def _shared_logs(expressions: list[sympy.Expr]) -> list[sympy.Expr]:
+    """Rewrite |z|**r1, |z|**r2 (non-integer r > 0, same z) as exp(r*log|z|); common
+    subexpression elimination then computes log|z| once."""
+    powers: dict[sympy.Expr, set[sympy.Expr]] = {}
+    for expression in expressions:
+        for node in sympy.preorder_traversal(expression):
+            if (
+                node.is_Pow
+                and isinstance(node.base, sympy.Abs)
+                and node.exp.is_number
+                and not node.exp.is_Integer
+                and node.exp > 0
+            ):
+                powers.setdefault(node.base, set()).add(node.exp)
+    replacements = {
+        base**exponent: sympy.exp(exponent * LogAbs(base.args[0]))
+        for base, exponents in powers.items()
+        if len(exponents) >= 2
+        for exponent in exponents
+    }
+    return [e.xreplace(replacements) for e in expressions] if replacements else expressions
+
+
+def print_statements(
+    outputs: Sequence[sympy.Expr],
+    names: Mapping[sympy.Symbol, str],
+    precision: Precision,
+    type_name: str,
+    temporary_prefix: str = "t_",
+) -> tuple[list[str], list[str]]:
+    """C declarations of the shared subexpressions, and one C expression per output.
+
+    Parameters
+    ----------
+    outputs
+        The expressions to print.
+    names
+        C name of every free symbol (validated identifiers only).
+    precision
+        A row of `PRECISIONS`.
+    type_name
+        The C type name of reals in the generated code.
+
+    Returns
+    -------
+    (declarations, expressions)
+        ``const <type> t_0 = ...;`` lines, and the C text of each output.
+
+    Examples
+    --------
+    >>> import sympy
+    >>> x = sympy.Symbol("x", real=True)
+    >>> decls, exprs = print_statements([x**2 + sympy.sin(x)**2], {x: "v_x"},
+    ...                                 PRECISIONS["float"], "real_t")
+    >>> exprs
+    ['(v_x*v_x) + (sinf(v_x)*sinf(v_x))']
+    """
+    rewritten = _shared_logs(list(outputs))
+    symbols = sympy.numbered_symbols(temporary_prefix, real=True)
+    replacements, reduced = sympy.cse(rewritten, symbols=symbols, optimizations="basic")
+    all_names = dict(names)
+    declarations = []
+    printer = _Printer(precision, type_name, all_names)
+    for symbol, expression in replacements:
+        all_names[symbol] = symbol.name
+        declarations.append(f"const {type_name} {symbol.name} = {printer.doprint(expression)};")
+    return declarations, [printer.doprint(e) for e in reduced]

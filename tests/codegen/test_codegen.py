@@ -1,0 +1,187 @@
+"""Generated C equals the Python law, behaves on bad input, and carries nothing but validated
+identifiers and numbers from the design."""
+
+from __future__ import annotations
+
+import json
+import re
+import shutil
+import subprocess
+
+import numpy as np
+import pytest
+
+import smc_design
+from codegen import generate, verify, write_package
+from codegen.targets import cortex_m4, tools_available
+from smc_design.cli import main
+
+STATELESS = ["paper_nsmc", "paper_bsmc", "paper_nsmc_eq41", "paper_bsmc_eq41"]
+needs_gcc = pytest.mark.skipif(shutil.which("gcc") is None, reason="needs gcc")
+
+
+@needs_gcc
+@pytest.mark.parametrize("real", ["double", "float"])
+@pytest.mark.parametrize("name", STATELESS)
+def test_native_c_equals_python(name, real):
+    report = verify(smc_design.load_design(name).derive(), real, "native")
+    assert report.passed, report.failures
+    assert report.compared >= 8000 and report.max_rel_err <= report.tolerance
+    assert report.bad_inputs_refused
+    assert report.sanitizers.startswith("clean")
+    if shutil.which("cppcheck"):
+        assert report.cppcheck == "clean"
+
+
+@needs_gcc
+@pytest.mark.parametrize("real", ["double", "float"])
+@pytest.mark.parametrize("name", ["paper_nsmc", "paper_bsmc"])
+def test_casadi_backend_equals_python(name, real):
+    report = verify(smc_design.load_design(name).derive(), real, "casadi")
+    assert report.passed, report.failures
+
+
+def test_manifest_lists_the_abi():
+    package = generate(smc_design.load_design("paper_bsmc").derive(), "float")
+    manifest = json.loads(package.files["paper_bsmc.json"])
+    assert manifest["states"] == ["x_e", "y_e", "theta_e"]
+    assert manifest["references"] == ["v_r", "omega_r", "v_r_dot", "omega_r_dot"]
+    assert manifest["inputs"] == ["v", "omega"]
+    assert list(manifest["parameters"]) == ["alpha11", "alpha12", "alpha21", "alpha22", "epsilon"]
+    header = package.files["paper_bsmc.h"]
+    fields = re.findall(r"paper_bsmc_real (\w+); /\* default", header)
+    assert fields == list(manifest["parameters"])
+    assert "typedef float paper_bsmc_real;" in header
+
+
+def test_float_source_has_no_double_literal_or_function():
+    source = generate(smc_design.load_design("paper_nsmc").derive(), "float").files["paper_nsmc.c"]
+    body = source.split("int paper_nsmc_step(")[1]
+    assert not re.search(r"\b(sin|cos|tanh|exp|log|pow|fabs|sqrt|atan)\(", body)
+    assert not re.search(r"\d\.\d+(?![\dF])", body)  # every real literal carries F
+    assert "powf" not in body  # the double power law shares one log per |s|
+    assert body.count("logf(fabsf(") == 2
+
+
+C_WORDS = set(
+    """auto break case char const continue default do double else enum extern float for
+goto if inline int long register restrict return short signed sizeof static struct switch typedef
+union unsigned void volatile while include define ifndef endif ifdef cplusplus extern isfinite
+sinf cosf tanhf expf logf fabsf sqrtf atanf atan2f fminf fmaxf sin cos tanh exp log fabs sqrt
+atan atan2 fmin fmax powf pow tan tanf asin asinf acos acosf sinh sinhf cosh coshf math h i x r u
+p det_g code""".split()
+)
+
+
+def identifiers(text: str) -> set[str]:
+    code = re.sub(r"/\*.*?\*/", " ", text, flags=re.S)
+    code = re.sub(r"(?<![A-Za-z0-9_])\d+(\.\d*)?(e[+-]?\d+)?F?", " ", code)
+    return set(re.findall(r"[A-Za-z_][A-Za-z0-9_]*", code))
+
+
+def test_only_validated_names_and_numbers_reach_the_c_code(tmp_path):
+    document = {
+        "name": "crafted",
+        "model": {
+            "states": ["a1", "b_2"],
+            "inputs": ["u"],
+            "references": ["w"],
+            "dynamics": ["b_2", "-w*sin(a1) + (2 + cos(a1))*u"],
+        },
+        "parameters": {"gain": 1e-300, "tiny": 5e-324, "big": 1.7976931348623157e308},
+        "surfaces": [
+            {
+                "expr": "b_2 + 3*a1 + tiny*a1 + 0.1e-2*w",
+                "reaching": {"law": "exponential", "k": "gain", "q": 2},
+            }
+        ],
+    }
+    law = smc_design.load_design(document).derive()
+    for real in ("double", "float"):
+        package = generate(law, real)
+        for file_name in ("crafted.c", "crafted.h"):
+            words = identifiers(package.files[file_name])
+            allowed = C_WORDS | {"v_a1", "v_b_2", "v_w", "v_w_dot", "gain", "tiny", "big"}
+            unexpected = {
+                w
+                for w in words
+                if w not in allowed and not w.startswith(("crafted", "CRAFTED", "t_"))
+            }
+            assert not unexpected, unexpected
+            code = re.sub(r"/\*.*?\*/", " ", package.files[file_name], flags=re.S)
+            assert '"' not in code.replace('#include "crafted.h"', "")  # no string literal
+    for bad in ('x"; system("rm -rf /"); //', "a*/b", "__evil", "int"):
+        with pytest.raises(smc_design.DesignError):
+            smc_design.load_design({**document, "name": bad})
+        with pytest.raises(smc_design.DesignError):
+            smc_design.load_design({**document, "parameters": {bad: 1.0}})
+
+
+@pytest.mark.skipif(
+    shutil.which("cmake") is None or shutil.which("gcc") is None, reason="needs cmake and gcc"
+)
+def test_package_builds_with_cmake_and_matches_python(tmp_path):
+    law = smc_design.load_design("paper_bsmc").derive()
+    package = generate(law, "double")
+    source = tmp_path / "paper_bsmc"
+    write_package(package, source)
+    build = tmp_path / "build"
+    subprocess.run(
+        ["cmake", "-S", str(source), "-B", str(build), "-DCMAKE_BUILD_TYPE=Release"],
+        check=True,
+        capture_output=True,
+    )
+    subprocess.run(["cmake", "--build", str(build)], check=True, capture_output=True)
+    run = subprocess.run(
+        [str(build / "paper_bsmc_test_vectors")], check=True, capture_output=True, text=True
+    )
+    rows = np.array([[float(v) for v in line.split()] for line in run.stdout.splitlines()])
+    text = (source / "paper_bsmc_test_vectors.c").read_text()
+    stored = re.findall(r"\{ ([^{}]+) \},", text)
+    inputs = np.array([[float(v) for v in row.split(",")] for row in stored])
+    expected = law.vectorized()(inputs[:, :3], inputs[:, 3:])
+    ok = rows[:, 0] == 0
+    assert ok.mean() > 0.9
+    assert np.allclose(rows[ok, 1:], expected[ok], rtol=1e-12, atol=1e-12)
+
+
+def test_write_package_is_atomic(tmp_path):
+    package = generate(smc_design.load_design("paper_nsmc").derive())
+    out = tmp_path / "pkg"
+    out.mkdir()
+    (out / "stale.txt").write_text("old")
+    write_package(package, out)
+    assert sorted(p.name for p in out.iterdir()) == sorted(package.files)
+    assert not [p for p in tmp_path.iterdir() if p.name.startswith(".")]
+
+
+def test_cli_codegen_refuses_bad_arguments_and_writes_nothing(tmp_path, capsys):
+    assert main(["codegen", "paper_nsmc", "--out", str(tmp_path / "x"), "--real", "half"]) == 2
+    assert main(["codegen", "paper_pid", "--out", str(tmp_path / "y")]) == 2
+    assert not (tmp_path / "x").exists() and not (tmp_path / "y").exists()
+    assert "controller states" in capsys.readouterr().err
+
+
+@needs_gcc
+def test_cli_codegen_json(tmp_path, capsys):
+    assert main(["codegen", "paper_nsmc", "--out", str(tmp_path / "c"), "--json"]) == 0
+    payload = json.loads(capsys.readouterr().out)
+    assert payload["real"] == "double" and payload["backend"] == "native"
+    assert payload["verification"]["passed"] and payload["target"]["name"] == "host"
+    assert len(payload["files"]) == 5
+
+
+@pytest.mark.skipif(
+    bool(tools_available()),
+    reason=f"missing {', '.join(tools_available())}"
+    " (CI installs gcc-arm-none-eabi, libnewlib-arm-none-eabi, qemu-system-arm)",
+)
+@pytest.mark.parametrize("name", STATELESS)
+def test_cortex_m4_float_runs_on_qemu_without_double_routines(name):
+    law = smc_design.load_design(name).derive()
+    report = cortex_m4(generate(law, "float"), law)
+    assert report["double_routines"] == []
+    assert 0 < report["text_bytes"] < 4096 and report["data_bytes"] == 0
+    assert report["bss_bytes"] == 0  # no mutable static state
+    assert report["qemu"]["ran"] and report["qemu"]["codes_match"]
+    assert report["qemu"]["max_rel_err"] < 1e-4

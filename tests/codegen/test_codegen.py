@@ -69,7 +69,7 @@ goto if inline int long register restrict return short signed sizeof static stru
 union unsigned void volatile while include define ifndef endif ifdef cplusplus extern isfinite
 sinf cosf tanhf expf logf fabsf sqrtf atanf atan2f fminf fmaxf sin cos tanh exp log fabs sqrt
 atan atan2 fmin fmax powf pow tan tanf asin asinf acos acosf sinh sinhf cosh coshf math h i x r u
-p det_g code""".split()
+p det_g code C __cplusplus""".split()
 )
 
 

@@ -109,7 +109,8 @@ def test_only_validated_names_and_numbers_reach_the_c_code(tmp_path):
             }
             assert not unexpected, unexpected
             code = re.sub(r"/\*.*?\*/", " ", package.files[file_name], flags=re.S)
-            assert '"' not in code.replace('#include "crafted.h"', "")  # no string literal
+            code = code.replace('#include "crafted.h"', "").replace('extern "C"', "")
+            assert '"' not in code  # no string literal from the design
     for bad in ('x"; system("rm -rf /"); //', "a*/b", "__evil", "int"):
         with pytest.raises(smc_design.DesignError):
             smc_design.load_design({**document, "name": bad})

@@ -344,7 +344,10 @@ BENCHMARKS: Mapping[str, Callable[[float, Progress], dict[str, Any]]] = {
 
 
 def run_benchmarks(
-    only: list[str] | None = None, cap_s: float = 60.0, progress: Progress = lambda _: None
+    only: list[str] | None = None,
+    cap_s: float = 60.0,
+    progress: Progress = lambda _: None,
+    extra: Mapping[str, Callable[[float, Progress], dict[str, Any]]] | None = None,
 ) -> dict[str, Any]:
     """Run the benchmarks (all, or those named in ``only``).
 
@@ -355,15 +358,16 @@ def run_benchmarks(
     """
     from smc_design.errors import DesignError
 
-    unknown = [name for name in only or [] if name not in BENCHMARKS]
+    entries = {**BENCHMARKS, **(extra or {})}
+    unknown = [name for name in only or [] if name not in entries]
     if unknown:
         raise DesignError(
-            "--only", f"unknown benchmark {unknown[0]!r} (one of: {', '.join(BENCHMARKS)})"
+            "--only", f"unknown benchmark {unknown[0]!r} (one of: {', '.join(entries)})"
         )
     if not cap_s > 0:
         raise DesignError("--cap", "must be > 0 seconds")
     results: dict[str, Any] = {"machine": _machine()}
-    for name, bench in BENCHMARKS.items():
+    for name, bench in entries.items():
         if only and name not in only:
             continue
         results[name] = bench(cap_s, progress)

@@ -231,7 +231,11 @@ def _cmd_bench(args: argparse.Namespace) -> int:
         if not args.json:
             print(message, file=sys.stderr, flush=True)
 
-    results = run_benchmarks(only=args.only, cap_s=args.cap, progress=progress)
+    from codegen.bench import bench_c_step
+
+    results = run_benchmarks(
+        only=args.only, cap_s=args.cap, progress=progress, extra={"c_step": bench_c_step}
+    )
     if args.json:
         _print_json(results)
     else:

@@ -33,6 +33,7 @@ __all__ = ["BACKENDS", "CPackage", "generate", "literal", "write_package"]
 
 BACKENDS = ("native", "casadi")
 DEFAULT_VECTORS = 64
+TEST_VECTOR_DT = 1e-3  # s: the step the test-vector program advances a stateful law by
 
 
 @dataclass(frozen=True)
@@ -94,19 +95,28 @@ def _names(law: smc_design.ControlLaw) -> dict[sympy.Symbol, str]:
     names.update(
         {sympy.Symbol(n, real=True): f"p->{c_name(n, 'parameters')}" for n in law.parameters}
     )
+    names.update(
+        {
+            sympy.Symbol(n, real=True): f"c->{c_name(n, 'controller.states')}"
+            for n in law.controller_states
+        }
+    )
     return names
 
 
 def _native_body(
     law: smc_design.ControlLaw, precision: Precision, type_name: str, upper: str
-) -> list[str]:
+) -> tuple[list[str], list[str]]:
+    """The statements of ``_step`` up to the outputs, and the state update after them."""
     outputs = list(law.inputs.values())
+    rates = list(law.controller_states.values())
     singular = law.determinant is not None and law.derived
-    if singular:
-        outputs.append(law.determinant)
+    extra = [law.determinant] if singular else []
     names = _names(law)
-    declarations, expressions = print_statements(outputs, names, precision, type_name)
-    used = set().union(*(e.free_symbols for e in outputs))
+    declarations, expressions = print_statements(
+        outputs + rates + extra, names, precision, type_name
+    )
+    used = set().union(*(e.free_symbols for e in outputs + rates + extra))
     body = []
     for i, s in enumerate(law.model.states):
         if s in used:
@@ -121,8 +131,12 @@ def _native_body(
         body.append(f"if (!(fabs{f}(det_g) > {precision.singular_threshold})) {{")
         body.append(f"    return {law.name}_fail(u, {upper}_ERR_SINGULAR);")
         body.append("}")
-    body += [f"u[{i}] = {e};" for i, e in enumerate(expressions)]
-    return body
+    n = len(outputs)
+    # rates are computed from the old state before any of it is overwritten
+    body += [f"const {type_name} rate_{i} = {e};" for i, e in enumerate(expressions[n:])]
+    body += [f"u[{i}] = {e};" for i, e in enumerate(expressions[:n])]
+    update = [f"c->{name} += dt * rate_{i};" for i, name in enumerate(law.controller_states)]
+    return body, update
 
 
 def _law_comment(law: smc_design.ControlLaw) -> list[str]:
@@ -179,20 +193,19 @@ def generate(
         raise DesignError(
             "--backend", f"unknown backend {backend!r} (one of: {', '.join(BACKENDS)})"
         )
-    if law.controller_states:
+    if law.controller_states and backend == "casadi":
         raise DesignError(
-            "controller",
-            "C generation of laws with controller states (a PID's"
-            " integrals) is not supported yet: the ABI has no state argument",
+            "--backend",
+            "the casadi backend does not support controller states; use --backend native",
         )
     precision = PRECISIONS[real]
     name = check_identifier(law.name, "name")
     upper = name.upper()
     type_name = f"{name}_real"
     rows = _vectors(law, DEFAULT_VECTORS) if vectors is None else np.asarray(vectors, float)
-    backend_code = ""
+    backend_code, update = "", []
     if backend == "native":
-        body = _native_body(law, precision, type_name, upper)
+        body, update = _native_body(law, precision, type_name, upper)
     else:
         from .casadi_backend import casadi_body
 
@@ -219,6 +232,12 @@ def generate(
         "zero": literal(0.0, precision),
         "pad": " " * len(f"int {name}_step("),
         "body": body,
+        "update": update,
+        "controller_states": [
+            {"name": c_name(n, "controller.states"), "rate": str(e)}
+            for n, e in law.controller_states.items()
+        ],
+        "dt": literal(TEST_VECTOR_DT, precision),
         "backend_code": backend_code,
         "law_comment": _law_comment(law),
         "count": len(rows),
@@ -237,6 +256,10 @@ def generate(
         "references": law.reference_names,
         "inputs": list(law.inputs),
         "parameters": dict(law.parameters),
+        "controller_states": list(law.controller_states),
+        "abi": "stateful: _step(p, c, x, r, dt, u)"
+        if law.controller_states
+        else "_step(p, x, r, u)",
         "return_codes": {
             "OK": 0,
             "ERR_NONFINITE_INPUT": 1,

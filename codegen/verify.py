@@ -39,6 +39,7 @@ STRICT_FLAGS = [
 ]
 TOLERANCES = {"double": 1e-12, "float": 1e-4}
 SAMPLES = 10_000
+TEST_DT = 1e-3  # s: the step a stateful law is advanced by in the comparison
 NEAR_SINGULAR = 0.05  # |det G| below this: compared for code and finiteness only
 
 
@@ -110,37 +111,58 @@ class _Compiled:
         manifest = package.manifest
         self.n_x, self.n_r = len(manifest["states"]), len(manifest["references"])
         self.n_u, self.n_p = len(manifest["inputs"]), max(len(manifest["parameters"]), 1)
+        self.n_c = len(manifest["controller_states"])
         self.params = (self.real * self.n_p)()
         getattr(library, f"{package.name}_default_params")(self.params)
         self.step = getattr(library, f"{package.name}_step")
         self.step.restype = ctypes.c_int
 
-    def __call__(self, x: np.ndarray, r: np.ndarray) -> tuple[int, np.ndarray]:
+    def __call__(
+        self, x: np.ndarray, r: np.ndarray, c: np.ndarray | None = None, dt: float = 1e-3
+    ) -> tuple[int, np.ndarray, np.ndarray]:
+        """(code, u, the state after the call) for one input."""
         xs = np.ascontiguousarray(x, dtype=self.dtype)
         rs = np.ascontiguousarray(r, dtype=self.dtype)
         u = np.zeros(self.n_u, dtype=self.dtype)
         pointer = ctypes.POINTER(self.real)
+        if not self.n_c:
+            code = self.step(
+                self.params,
+                xs.ctypes.data_as(pointer),
+                rs.ctypes.data_as(pointer),
+                u.ctypes.data_as(pointer),
+            )
+            return int(code), u.astype(float), np.zeros(0)
+        state = np.ascontiguousarray(np.zeros(self.n_c) if c is None else c, dtype=self.dtype)
         code = self.step(
             self.params,
+            state.ctypes.data_as(pointer),
             xs.ctypes.data_as(pointer),
             rs.ctypes.data_as(pointer),
+            self.real(dt),
             u.ctypes.data_as(pointer),
         )
-        return int(code), u.astype(float)
+        return int(code), u.astype(float), state.astype(float)
 
 
 def _compare(
-    compiled: _Compiled, law: smc_design.ControlLaw, inputs: np.ndarray, result: Verification
+    compiled: _Compiled,
+    law: smc_design.ControlLaw,
+    inputs: np.ndarray,
+    result: Verification,
+    seed: int,
 ) -> None:
     nx = compiled.n_x
+    states = np.random.default_rng(seed + 1).uniform(-1, 1, (len(inputs), compiled.n_c))
     if compiled.dtype == np.float32:  # the float build sees float inputs: compare on those
         inputs = inputs.astype(np.float32).astype(float)
-    expected = law.vectorized()(inputs[:, :nx], inputs[:, nx:])
+        states = states.astype(np.float32).astype(float)
+    expected, expected_next = _python_reference(law, inputs, states, TEST_DT)
     conditioning = _determinants(law, inputs)
     worst = 0.0
     compared = 0
-    for row, wanted, det in zip(inputs, expected, conditioning):
-        code, u = compiled(row[:nx], row[nx:])
+    for k, (row, det) in enumerate(zip(inputs, conditioning)):
+        code, u, after = compiled(row[:nx], row[nx:], states[k], TEST_DT)
         if code == 2:  # singular point: the C refuses, the Python law is unbounded there
             continue
         if code != 0:
@@ -153,8 +175,23 @@ def _compare(
             result.near_singular += 1
             continue
         compared += 1
-        worst = max(worst, float(np.max(np.abs(u - wanted) / np.maximum(np.abs(wanted), 1.0))))
+        got = np.concatenate([u, after])
+        wanted = np.concatenate([expected[k], expected_next[k]])
+        worst = max(worst, float(np.max(np.abs(got - wanted) / np.maximum(np.abs(wanted), 1.0))))
     result.compared, result.max_rel_err = compared, worst
+
+
+def _python_reference(
+    law: smc_design.ControlLaw, inputs: np.ndarray, states: np.ndarray, dt: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """u and the Euler-advanced controller state, from the CasADi form of the law."""
+    nx = len(law.state_names)
+    if not law.controller_states:
+        return law.vectorized()(inputs[:, :nx], inputs[:, nx:]), np.zeros((len(inputs), 0))
+    function = law.to_casadi().map(len(inputs))
+    p = np.tile(law.parameter_vector()[:, None], (1, len(inputs)))
+    u, _, rates = function(inputs[:, :nx].T, inputs[:, nx:].T, p, states.T)
+    return np.asarray(u).T, states + dt * np.asarray(rates).T
 
 
 def _determinants(law: smc_design.ControlLaw, inputs: np.ndarray) -> np.ndarray:
@@ -186,8 +223,15 @@ def _bad_inputs_refused(compiled: _Compiled) -> bool:
     for big in (1e10, 1e20, 1e30, -1e30):
         cases.append(np.concatenate([np.full(nx, big), np.full(nr, 1.0)]))
     refused = True
+    bad_states = []
+    if compiled.n_c:
+        bad_states = [(np.full(compiled.n_c, np.nan), 1e-3), (np.zeros(compiled.n_c), np.inf)]
+    for state, dt in bad_states:
+        code, u, _ = compiled(np.full(nx, 0.5), np.full(nr, 0.5), state, dt)
+        if code == 0 or np.any(u != 0):
+            refused = False
     for row in cases:
-        code, u = compiled(row[:nx], row[nx:])
+        code, u, _ = compiled(row[:nx], row[nx:])
         finite = bool(np.all(np.isfinite(u)))
         if code == 0 and not finite:
             refused = False  # a NaN passed as success
@@ -269,7 +313,7 @@ def verify(
     with tempfile.TemporaryDirectory(prefix="smc_design_verify_") as name:
         folder = Path(name)
         compiled = _Compiled(_build_library(package, folder), package)
-        _compare(compiled, law, _vectors(law, samples, seed), result)
+        _compare(compiled, law, _vectors(law, samples, seed), result, seed)
         result.bad_inputs_refused = _bad_inputs_refused(compiled)
         result.sanitizers = _run_sanitized(package, folder)
         result.cppcheck = _cppcheck(package, folder)

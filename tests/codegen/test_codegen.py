@@ -17,12 +17,13 @@ from codegen.targets import cortex_m4, tools_available
 from smc_design.cli import main
 
 STATELESS = ["paper_nsmc", "paper_bsmc", "paper_nsmc_eq41", "paper_bsmc_eq41"]
+ALL = [*STATELESS, "paper_pid"]
 needs_gcc = pytest.mark.skipif(shutil.which("gcc") is None, reason="needs gcc")
 
 
 @needs_gcc
 @pytest.mark.parametrize("real", ["double", "float"])
-@pytest.mark.parametrize("name", STATELESS)
+@pytest.mark.parametrize("name", ALL)
 def test_native_c_equals_python(name, real):
     report = verify(smc_design.load_design(name).derive(), real, "native")
     assert report.passed, report.failures
@@ -158,7 +159,7 @@ def test_write_package_is_atomic(tmp_path):
 
 def test_cli_codegen_refuses_bad_arguments_and_writes_nothing(tmp_path, capsys):
     assert main(["codegen", "paper_nsmc", "--out", str(tmp_path / "x"), "--real", "half"]) == 2
-    assert main(["codegen", "paper_pid", "--out", str(tmp_path / "y")]) == 2
+    assert main(["codegen", "paper_pid", "--out", str(tmp_path / "y"), "--backend", "casadi"]) == 2
     assert not (tmp_path / "x").exists() and not (tmp_path / "y").exists()
     assert "controller states" in capsys.readouterr().err
 
@@ -177,7 +178,7 @@ def test_cli_codegen_json(tmp_path, capsys):
     reason=f"missing {', '.join(tools_available())}"
     " (CI installs gcc-arm-none-eabi, libnewlib-arm-none-eabi, qemu-system-arm)",
 )
-@pytest.mark.parametrize("name", STATELESS)
+@pytest.mark.parametrize("name", ALL)
 def test_cortex_m4_float_runs_on_qemu_without_double_routines(name):
     law = smc_design.load_design(name).derive()
     report = cortex_m4(generate(law, "float"), law)
@@ -186,3 +187,14 @@ def test_cortex_m4_float_runs_on_qemu_without_double_routines(name):
     assert report["bss_bytes"] == 0  # no mutable static state
     assert report["qemu"]["ran"] and report["qemu"]["codes_match"]
     assert report["qemu"]["max_rel_err"] < 1e-4
+
+
+def test_stateful_law_has_a_state_struct_and_dt():
+    package = generate(smc_design.load_design("paper_pid").derive(), "float")
+    header = package.files["paper_pid.h"]
+    assert (
+        "} paper_pid_state;" in header
+        and "void paper_pid_init_state(paper_pid_state *c);" in header
+    )
+    assert "paper_pid_real dt, paper_pid_real *u);" in header
+    assert package.manifest["controller_states"] == ["ix", "iy", "fx", "ftheta"]

@@ -23,7 +23,7 @@ from .targets import cortex_m4, tools_available
 
 __all__ = ["bench_c_step"]
 
-CALLS = 2_000_000
+CALLS = 1_000_000
 _HARNESS = r"""
 #define _POSIX_C_SOURCE 199309L
 #include <stdio.h>
@@ -38,17 +38,24 @@ int main(void) {
     %(name)s_params p;
     %(name)s_real u[%(n_u)d], sink = 0;
     long k;
+    int repeat;
+    double best = 1e300;
     struct timespec t0, t1;
     %(name)s_default_params(&p);
-    clock_gettime(CLOCK_MONOTONIC, &t0);
-    for (k = 0; k < %(calls)d; ++k) {
-        const %(name)s_real *row = inputs[k %% %(rows)d];
-        STEP(&p, row, row + %(n_x)d, u);
-        sink += u[0];
+    for (repeat = 0; repeat < 7; ++repeat) {  /* best of 7: the least disturbed run */
+        double ns;
+        clock_gettime(CLOCK_MONOTONIC, &t0);
+        for (k = 0; k < %(calls)d; ++k) {
+            const %(name)s_real *row = inputs[k %% %(rows)d];
+            STEP(&p, row, row + %(n_x)d, u);
+            sink += u[0];
+        }
+        clock_gettime(CLOCK_MONOTONIC, &t1);
+        ns = ((double)(t1.tv_sec - t0.tv_sec) * 1e9 + (double)(t1.tv_nsec - t0.tv_nsec))
+             / %(calls)d.0;
+        if (ns < best) best = ns;
     }
-    clock_gettime(CLOCK_MONOTONIC, &t1);
-    printf("%%.6f %%g\n", ((double)(t1.tv_sec - t0.tv_sec) * 1e9
-                            + (double)(t1.tv_nsec - t0.tv_nsec)) / %(calls)d.0, (double)sink);
+    printf("%%.6f %%g\n", best, (double)sink);
     return 0;
 }
 """
@@ -155,7 +162,8 @@ def bench_c_step(cap_s: float, progress: Callable[[str], None]) -> dict[str, Any
             }
     ours, casadi_ns = results["native_double"], results["casadi_double"]
     return {
-        "what": "ns per paper_nsmc _step call (gcc -O2, 256 random inputs cycled, one harness)",
+        "what": "ns per paper_nsmc _step call (gcc -O2, 256 random inputs cycled, one harness,"
+        " best of 7 repetitions of 1e6 calls)",
         "ours_s": ours * 1e-9,
         "ours_note": f"native double {ours:.1f} ns, float {results['native_float']:.1f} ns",
         "baseline": "CasADi backend (Function.generate behind the same ABI)",

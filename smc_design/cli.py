@@ -137,10 +137,27 @@ def _cmd_codegen(args: argparse.Namespace) -> int:
             f" {report.sanitizers}; cppcheck {report.cppcheck}"
         )
         if args.target == "cortex-m4":
-            print(f"cortex-m4: {target}")
+            print(_describe_target(target))
         for path in files:
             print(f"wrote {path}")
     return EXIT_OK
+
+
+def _describe_target(target: dict[str, Any]) -> str:
+    if not target.get("available"):
+        return f"cortex-m4: not checked ({target.get('reason')})"
+    doubles = ", ".join(target["double_routines"]) or "none"
+    qemu = target["qemu"]
+    ran = (
+        f"QEMU mps2-an386 ran {qemu['vectors']} test vectors, max relative error"
+        f" {qemu['max_rel_err']:.2e} against the host"
+        if qemu.get("ran")
+        else f"QEMU did not run ({qemu.get('reason')})"
+    )
+    return (
+        f"cortex-m4: {target['text_bytes']} B code, {target['data_bytes']} B data,"
+        f" {target['bss_bytes']} B bss; double-precision routines: {doubles}; {ran}"
+    )
 
 
 def _cmd_simulate(args: argparse.Namespace) -> int:

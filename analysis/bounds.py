@@ -85,6 +85,17 @@ class SlidingPhase:
     margin: float | None
     note: str
 
+    @classmethod
+    def unavailable(
+        cls,
+        note: str,
+        poles: list[complex] | None = None,
+        slowest: float | None = None,
+        simulated: float | None = None,
+    ) -> SlidingPhase:
+        """A sliding phase that cannot be predicted, and why."""
+        return cls(poles or [], slowest, None, None, None, simulated, None, note)
+
     def to_dict(self) -> dict[str, Any]:
         """The JSON form."""
         return {
@@ -356,28 +367,12 @@ def _sliding_phase(
     try:
         linear = control.linearize(system, np.zeros(n), r0)
     except (np.linalg.LinAlgError, ValueError) as exc:
-        return SlidingPhase(
-            [],
-            None,
-            None,
-            None,
-            None,
-            None,
-            None,
-            f"not defined at the origin ({exc}): G is singular there",
-        )
+        return SlidingPhase.unavailable(f"not defined at the origin ({exc}): G is singular there")
     jac = np.asarray(surface_jacobian(np.zeros(n), r0, np.zeros(m))).reshape(m, n)
     tangent = null_space(jac)
     if tangent.shape[1] == 0:
-        return SlidingPhase(
-            [],
-            None,
-            None,
-            None,
-            None,
-            None,
-            None,
-            "s = 0 is the origin itself: no sliding phase, convergence is reaching",
+        return SlidingPhase.unavailable(
+            "s = 0 is the origin itself: no sliding phase, convergence is reaching"
         )
     restricted = control.ss(
         tangent.T @ linear.A @ tangent, np.zeros((tangent.shape[1], 1)), np.eye(tangent.shape[1]), 0
@@ -387,26 +382,15 @@ def _sliding_phase(
     reach = [s.values.get("t_sim") for s in surfaces]
     simulated = result.metrics["convergence_time"]
     if slowest >= 0:
-        return SlidingPhase(
+        return SlidingPhase.unavailable(
+            "the sliding dynamics are not asymptotically stable at the origin",
             poles,
             slowest,
-            None,
-            None,
-            None,
             simulated,
-            None,
-            "the sliding dynamics are not asymptotically stable at the origin",
         )
     if any(t is None for t in reach):
-        return SlidingPhase(
-            poles,
-            slowest,
-            None,
-            None,
-            None,
-            simulated,
-            None,
-            "a surface never entered its boundary layer in the run",
+        return SlidingPhase.unavailable(
+            "a surface never entered its boundary layer in the run", poles, slowest, simulated
         )
     reaching_end = max(reach)
     error = float(np.interp(reaching_end, result.t, tracking_error(result.states, _position(law))))

@@ -21,6 +21,7 @@ from .expressions import ExpressionContext, FunctionSpec, parse_expression
 from .law import ControlLaw
 from .models import BUILTIN_MODELS, ErrorModel, custom_model
 from .names import check_identifier, symbol
+from .numbers import finite_number
 from .reaching import REACHING_LAWS, KeySpec, ReachingLaw
 from .scenario import Scenario, parse_scenario
 from .smoothing import SMOOTHING_KINDS, Smoothing
@@ -223,19 +224,6 @@ def _reject_unknown(
             prefix = f"{where}." if where else ""
             choices = ", ".join(sorted(allowed))
             raise DesignError(f"{prefix}{key}", f"unknown key (allowed: {choices})")
-
-
-def finite_number(value: Any, field: str) -> float:
-    """``value`` as a float if it is a finite number (not a bool), else `DesignError`."""
-    if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise DesignError(field, f"expected a number, got {type(value).__name__}")
-    try:
-        number = float(value)
-    except OverflowError:
-        number = math.inf
-    if not math.isfinite(number):
-        raise DesignError(field, "must be a finite number")
-    return number
 
 
 def _build(document: dict[str, Any], origin: str) -> Design:

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import dataclasses
-import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
@@ -14,6 +13,7 @@ from .errors import DesignError
 from .expressions import ExpressionContext, parse_expression
 from .models import ErrorModel
 from .names import symbol
+from .numbers import finite_number
 
 __all__ = ["MAX_STEPS", "SCENARIO_KEYS", "Scenario", "parse_scenario"]
 
@@ -101,22 +101,10 @@ class Scenario:
         return dataclasses.replace(self, **changes)
 
 
-def _number(value: Any, field: str) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise DesignError(field, f"expected a number, got {type(value).__name__}")
-    try:
-        number = float(value)
-    except OverflowError:
-        number = math.inf
-    if not math.isfinite(number):
-        raise DesignError(field, "must be a finite number")
-    return number
-
-
 def _vector(value: Any, length: int, field: str) -> tuple[float, ...]:
     if not isinstance(value, list) or len(value) != length:
         raise DesignError(field, f"expected a list of {length} numbers")
-    return tuple(_number(v, f"{field}[{i}]") for i, v in enumerate(value))
+    return tuple(finite_number(v, f"{field}[{i}]") for i, v in enumerate(value))
 
 
 def _time_expressions(
@@ -161,8 +149,8 @@ def parse_scenario(
             raise DesignError(
                 f"{where}.{key}", f"unknown key (allowed: {', '.join(sorted(SCENARIO_KEYS))})"
             )
-    duration = _number(table.get("duration", 10.0), f"{where}.duration")
-    dt = _number(table.get("dt", 1e-3), f"{where}.dt")
+    duration = finite_number(table.get("duration", 10.0), f"{where}.duration")
+    dt = finite_number(table.get("dt", 1e-3), f"{where}.dt")
     if not duration > 0:
         raise DesignError(f"{where}.duration", "must be > 0")
     if not dt > 0:
@@ -249,7 +237,7 @@ def _limits(table: Any, model: ErrorModel, field: str) -> dict[str, tuple[float,
 def _sample_time(value: Any, dt: float, field: str) -> float | None:
     if value is None:
         return None
-    sample = _number(value, field)
+    sample = finite_number(value, field)
     ratio = sample / dt
     if not sample > 0 or round(ratio) < 1 or abs(ratio - round(ratio)) > 1e-9 * ratio:
         raise DesignError(field, f"must be a positive multiple of dt = {dt:g} s, got {sample:g}")
@@ -276,7 +264,7 @@ def _noise(table: Any, model: ErrorModel, field: str) -> tuple[dict[str, float],
             raise DesignError(
                 f"{field}.std.{key}", f"unknown state (one of: {', '.join(model.state_names)})"
             )
-        sigma = _number(value, f"{field}.std.{key}")
+        sigma = finite_number(value, f"{field}.std.{key}")
         if sigma < 0:
             raise DesignError(f"{field}.std.{key}", "must be >= 0")
         out[key] = sigma

@@ -559,7 +559,7 @@ def _resolve_inputs(parsed: dict[str, sympy.Expr], model: ErrorModel) -> dict[st
 def _tuning(table: dict[str, Any], parameters: Mapping[str, float]) -> dict[str, Any]:
     if not table:
         return {}
-    _reject_unknown(table, {"parameters"}, "tuning")
+    _reject_unknown(table, {"parameters", "weights", "scenarios"}, "tuning")
     bounds = table.get("parameters")
     if bounds is not None:
         if not isinstance(bounds, Mapping) or not bounds:

@@ -1,0 +1,276 @@
+"""Gain tuning by optimization on the real closed loop (limits, disturbances, several scenarios).
+
+The ``[tuning]`` table of a design names the parameters that may move and their bounds, the
+objective weights and the scenarios (each the design's ``[scenario]`` with some fields
+overridden). The objective is the mean over the scenarios of
+``w_itae * ITAE + w_effort * effort + w_chattering * chattering``; a run that diverges costs
+`DIVERGED_COST`. Method ``differential_evolution`` evaluates each generation as one compiled
+batch on every core.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+import time
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .design import Design, load_design
+from .errors import DesignError
+from .files import write_text_atomic
+from .numbers import finite_number
+from .scenario import Scenario, parse_scenario
+from .simulation import ClosedLoop
+
+__all__ = ["METHODS", "TuningResult", "TuningSpec", "tune", "tuning_spec"]
+
+METHODS = ("differential_evolution",)
+DEFAULT_WEIGHTS = {"itae": 1.0, "effort": 1e-3, "chattering": 1e-2}
+DIVERGED_COST = 1e3
+TUNING_KEYS = {"parameters", "weights", "scenarios"}
+
+Progress = Callable[[float, float, int], None]  # (fraction of budget, best objective, evaluations)
+
+
+@dataclass(frozen=True)
+class TuningSpec:
+    """What may move (bounds), what counts (weights), and on which scenarios."""
+
+    bounds: dict[str, tuple[float, float]]
+    weights: dict[str, float]
+    scenarios: list[Scenario]
+
+
+@dataclass
+class TuningResult:
+    """The outcome of `tune` (the JSON keys of ``smc-design tune --json``)."""
+
+    method: str
+    objective_before: float
+    objective_after: float
+    parameters_before: dict[str, float]
+    parameters_after: dict[str, float]
+    evaluations: int
+    wall_s: float
+    seed: int
+    interrupted: bool = False
+    metrics_before: list[dict[str, float | None]] = field(default_factory=list)
+    metrics_after: list[dict[str, float | None]] = field(default_factory=list)
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON form."""
+        return dict(self.__dict__)
+
+
+def _gain_names(design: Design) -> set[str]:
+    """Parameters that must stay > 0: reaching-law gains and the smoothing constant."""
+    names = {str(v) for s in design.surfaces for k, vs in s.reaching.values.items()
+             if s.reaching.kind.keys[k].role == "gain" for v in vs}
+    if design.smoothing.constant is not None:
+        names.add(str(design.smoothing.constant))
+    return names & set(design.parameters)
+
+
+def tuning_spec(design: Design) -> TuningSpec:
+    """Validate the design's ``[tuning]`` table.
+
+    Raises
+    ------
+    DesignError
+        For a missing or empty table, an unknown key or parameter, bounds out of order or
+        violating validity (a gain's lower bound <= 0), non-positive weights, bad scenarios.
+    """
+    table = design.tuning
+    if not table or not table.get("parameters"):
+        raise DesignError("tuning.parameters", "missing: name the parameters that may move,"
+                          " e.g. [tuning] parameters = { k1 = [1, 100] }")
+    for key in table:
+        if key not in TUNING_KEYS:
+            raise DesignError(f"tuning.{key}", f"unknown key (allowed: {', '.join(sorted(TUNING_KEYS))})")
+    gains = _gain_names(design)
+    bounds = {}
+    for name, pair in table["parameters"].items():
+        low, high = (float(v) for v in pair)  # checked finite and ordered at load
+        if name in gains and not low > 0:
+            raise DesignError(f"tuning.parameters.{name}", f"{name} is a gain: its lower bound"
+                              f" must be > 0, got {low:g}")
+        bounds[name] = (low, high)
+    weights = dict(DEFAULT_WEIGHTS)
+    for key, value in (table.get("weights") or {}).items():
+        if key not in DEFAULT_WEIGHTS:
+            raise DesignError(f"tuning.weights.{key}", f"unknown metric (one of: {', '.join(DEFAULT_WEIGHTS)})")
+        weights[key] = finite_number(value, f"tuning.weights.{key}")
+        if weights[key] < 0:
+            raise DesignError(f"tuning.weights.{key}", "must be >= 0")
+    if design.scenario is None:
+        raise DesignError("scenario", "missing: tuning runs the design's [scenario]")
+    base = dict(design.document.get("scenario", {}))
+    overrides = table.get("scenarios") or [{}]
+    if not isinstance(overrides, list):
+        raise DesignError("tuning.scenarios", "expected a list of scenario overrides")
+    scenarios = [parse_scenario({**base, **o}, design.model, f"tuning.scenarios[{i}]")
+                 for i, o in enumerate(overrides)]
+    return TuningSpec(bounds, weights, scenarios)
+
+
+class _Objective:
+    """The objective over all scenarios for many candidate parameter vectors at once."""
+
+    def __init__(self, design: Design, spec: TuningSpec) -> None:
+        self.law = design.derive()
+        self.spec = spec
+        self.names = list(self.law.parameters)
+        self.index = [self.names.index(n) for n in spec.bounds]
+        self.base = self.law.parameter_vector()
+        self.loops = [ClosedLoop(self.law, sc, compiled=None) for sc in spec.scenarios]
+        self.evaluations = 0
+        self.best_value = math.inf
+        self.best_x: np.ndarray | None = None
+
+    def full(self, x: np.ndarray) -> np.ndarray:
+        rows = np.tile(self.base, (x.shape[0], 1))
+        rows[:, self.index] = x
+        return rows
+
+    def metrics(self, x: np.ndarray) -> list[dict[str, np.ndarray]]:
+        rows = self.full(np.atleast_2d(x))
+        out = []
+        for loop, scenario in zip(self.loops, self.spec.scenarios):
+            values, bad = loop.run_metrics(rows, [scenario] * len(rows))
+            values = {k: np.where(np.isfinite(bad), np.nan, v) for k, v in values.items()}
+            out.append(values)
+        return out
+
+    def __call__(self, x: np.ndarray) -> np.ndarray:
+        x = np.atleast_2d(x)
+        total = np.zeros(len(x))
+        for values in self.metrics(x):
+            cost = sum(w * values[k] for k, w in self.spec.weights.items())
+            total += np.where(np.isfinite(cost), cost, DIVERGED_COST)
+        total /= len(self.loops)
+        self.evaluations += len(x) * len(self.loops)
+        k = int(np.argmin(total))
+        if total[k] < self.best_value:
+            self.best_value, self.best_x = float(total[k]), x[k].copy()
+        return total
+
+
+def _scalar_metrics(objective: _Objective, x: np.ndarray) -> list[dict[str, float | None]]:
+    return [{k: (None if not np.isfinite(v[0]) else float(v[0])) for k, v in m.items()}
+            for m in objective.metrics(x)]
+
+
+def tune(design: Design | str, method: str = "differential_evolution", budget: float = 60.0,
+         seed: int = 0, progress: Progress | None = None) -> TuningResult:
+    """Tune the design's parameters within its ``[tuning]`` bounds.
+
+    Parameters
+    ----------
+    design
+        A `Design`, a path or a built-in name, with a ``[tuning]`` table.
+    method
+        One of `METHODS`.
+    budget
+        Wall-clock seconds (compilation included).
+    seed
+        Makes the search reproducible.
+    progress
+        Called after each generation with (fraction of budget used, best objective, runs).
+
+    Returns
+    -------
+    TuningResult
+        ``interrupted`` is True when Ctrl-C stopped the search (the best so far is returned).
+
+    Examples
+    --------
+    >>> r = tune("paper_nsmc", budget=2, seed=1)  # doctest: +SKIP
+    """
+    from scipy.optimize import differential_evolution
+
+    start = time.perf_counter()
+    design = design if isinstance(design, Design) else load_design(design)
+    if method not in METHODS:
+        raise DesignError("--method", f"unknown method {method!r} (one of: {', '.join(METHODS)})")
+    if not (isinstance(budget, (int, float)) and math.isfinite(budget) and budget > 0):
+        raise DesignError("--budget", f"must be a positive number of seconds, got {budget!r}")
+    spec = tuning_spec(design)
+    objective = _Objective(design, spec)
+    before_x = objective.base[objective.index]
+    before = float(objective(before_x[None, :])[0])
+    bounds = list(spec.bounds.values())
+
+    def stop(intermediate_result: Any = None) -> bool:
+        used = (time.perf_counter() - start) / budget
+        if progress is not None:
+            progress(min(used, 1.0), objective.best_value, objective.evaluations)
+        return used >= 1.0
+
+    interrupted = False
+    try:
+        differential_evolution(
+            lambda x: objective(np.atleast_2d(x.T)),  # scipy passes (n_parameters, candidates)
+            bounds, vectorized=True, updating="deferred", seed=seed, popsize=12,
+            maxiter=100_000, tol=0, atol=0, polish=False, init="sobol", callback=stop,
+            x0=np.clip(before_x, [b[0] for b in bounds], [b[1] for b in bounds]))
+    except KeyboardInterrupt:
+        interrupted = True
+    best = objective.best_x if objective.best_x is not None else before_x
+    after = dict(zip(spec.bounds, (float(v) for v in best)))
+    return TuningResult(
+        method, before, objective.best_value if objective.best_x is not None else before,
+        {k: float(design.parameters[k]) for k in spec.bounds}, after, objective.evaluations,
+        time.perf_counter() - start, seed, interrupted,
+        _scalar_metrics(objective, before_x[None, :]), _scalar_metrics(objective, best[None, :]))
+
+
+def tuned_design_text(design: Design, result: TuningResult) -> str:
+    """The design file with the tuned [parameters] values and a comment saying how."""
+    text = _source_text(design)
+    lines = text.splitlines()
+    out, table = [], None
+    for line in lines:
+        header = re.match(r"\s*\[([^\[\]]+)\]\s*(#.*)?$", line)
+        if header:
+            table = header.group(1).strip()
+        match = re.match(r"(\s*)([A-Za-z][A-Za-z0-9_]*)(\s*=\s*)([^#]*?)(\s*#.*)?$", line)
+        if table == "parameters" and match and match.group(2) in result.parameters_after:
+            name = match.group(2)
+            value = result.parameters_after[name]
+            out.append(f"{match.group(1)}{name}{match.group(3)}{value!r}"
+                       f"  # tuned; was {design.parameters[name]!r}")
+            continue
+        out.append(line)
+    note = (f"# Tuned by smc-design tune: method {result.method}, seed {result.seed},"
+            f" {result.evaluations} closed-loop runs in {result.wall_s:.1f} s; objective"
+            f" {result.objective_before:.6g} -> {result.objective_after:.6g}"
+            f"{' (interrupted: best so far)' if result.interrupted else ''}.")
+    return note + "\n" + "\n".join(out) + "\n"
+
+
+def _source_text(design: Design) -> str:
+    from importlib import resources
+
+    if design.source.startswith("builtin:"):
+        name = design.source.split(":", 1)[1]
+        return (resources.files("smc_design") / "designs" / f"{name}.toml").read_text("utf-8")
+    path = Path(design.source)
+    if not path.is_file():
+        raise DesignError("design", "tuning writes a design file: load the design from a file")
+    return path.read_text(encoding="utf-8")
+
+
+def write_tuned_design(design: Design, result: TuningResult, path: str) -> Path:
+    """Write the tuned design atomically and check that it loads."""
+    text = tuned_design_text(design, result)
+    import tomllib
+
+    load_design(tomllib.loads(text))  # refuse to write a file the toolkit would not read
+    return write_text_atomic(path, text)
+
+

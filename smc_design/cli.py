@@ -160,6 +160,73 @@ def _describe_target(target: dict[str, Any]) -> str:
     )
 
 
+def _cmd_tune(args: argparse.Namespace) -> int:
+    from .design import load_design
+    from .tuning import tune, write_tuned_design
+
+    design = load_design(args.design)
+    bar = None if args.json else _ProgressBar(args.budget)
+    result = tune(
+        design,
+        method=args.method,
+        budget=args.budget,
+        seed=args.seed,
+        progress=None if bar is None else bar.update,
+        generations=args.generations,
+    )
+    if bar is not None:
+        bar.close()
+    path = write_tuned_design(design, result, args.out)
+    if args.json:
+        _print_json({**result.to_dict(), "file": str(path)})
+    else:
+        state = "interrupted; wrote the best design found so far" if result.interrupted else "done"
+        print(
+            f"tune {design.name}: {state}: objective {result.objective_before:.6g} ->"
+            f" {result.objective_after:.6g}"
+            f" ({result.objective_after / result.objective_before:.2f}x)"
+            f" in {result.evaluations} runs, {result.wall_s:.1f} s"
+        )
+        for name, value in result.parameters_after.items():
+            print(f"  {name}: {result.parameters_before[name]:g} -> {value:.6g}")
+        for i, (a, b) in enumerate(zip(result.metrics_before, result.metrics_after)):
+            print(
+                f"  scenario {i}: convergence time {_seconds(a['convergence_time'])} ->"
+                f" {_seconds(b['convergence_time'])}"
+            )
+        print(f"wrote {path}")
+    return EXIT_OK
+
+
+def _seconds(value: float | None) -> str:
+    return "not converged" if value is None else f"{value:.3f} s"
+
+
+class _ProgressBar:
+    """A one-line progress bar on stderr (a line every few seconds when not a terminal)."""
+
+    def __init__(self, budget: float) -> None:
+        self.budget = budget
+        self.tty = sys.stderr.isatty()
+        self.last = -1.0
+
+    def update(self, fraction: float, best: float, runs: int) -> None:
+        filled = int(30 * fraction)
+        line = (
+            f"tune [{'#' * filled}{'.' * (30 - filled)}] {100 * fraction:3.0f}%"
+            f"  {fraction * self.budget:5.1f}/{self.budget:g} s  best {best:.6g}  {runs} runs"
+        )
+        if self.tty:
+            print("\r" + line, end="", file=sys.stderr, flush=True)
+        elif fraction - self.last >= 0.1 or fraction >= 1.0:
+            print(line, file=sys.stderr, flush=True)
+            self.last = fraction
+
+    def close(self) -> None:
+        if self.tty:
+            print(file=sys.stderr)
+
+
 def _cmd_simulate(args: argparse.Namespace) -> int:
     from .design import load_design
     from .plotting import save_figure
@@ -294,6 +361,23 @@ def _build_parser() -> argparse.ArgumentParser:
     gen.add_argument("--target", choices=["host", "cortex-m4"], default="host")
     gen.add_argument("--json", action="store_true", help="one JSON object on stdout")
     gen.set_defaults(handler=_cmd_codegen)
+
+    tune = commands.add_parser("tune", help="tune the gains by optimization")
+    tune.add_argument("design", metavar="DESIGN", help="design file or built-in name")
+    tune.add_argument("--out", metavar="FILE", required=True, help="the tuned design file")
+    tune.add_argument(
+        "--method", default="differential_evolution", choices=["differential_evolution"]
+    )
+    tune.add_argument("--budget", type=float, default=60.0, metavar="SECONDS")
+    tune.add_argument("--seed", type=int, default=0, metavar="N")
+    tune.add_argument(
+        "--generations",
+        type=int,
+        metavar="N",
+        help="stop after N generations (reproducible) instead of at the budget",
+    )
+    tune.add_argument("--json", action="store_true", help="one JSON object on stdout")
+    tune.set_defaults(handler=_cmd_tune)
 
     sim = commands.add_parser("simulate", help="closed-loop simulation of the design's scenario")
     sim.add_argument("design", metavar="DESIGN", help="design file or built-in name")

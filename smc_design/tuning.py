@@ -10,10 +10,11 @@ batch on every core.
 
 from __future__ import annotations
 
+import json
 import math
 import re
 import time
-from collections.abc import Callable, Mapping
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -67,13 +68,15 @@ class TuningResult:
         return dict(self.__dict__)
 
 
-def _gain_names(design: Design) -> set[str]:
-    """Parameters that must stay > 0: reaching-law gains and the smoothing constant."""
-    names = {str(v) for s in design.surfaces for k, vs in s.reaching.values.items()
-             if s.reaching.kind.keys[k].role == "gain" for v in vs}
-    if design.smoothing.constant is not None:
-        names.add(str(design.smoothing.constant))
-    return names & set(design.parameters)
+def _invalid_at(design: Design, name: str, value: float) -> str:
+    """Why the design is invalid with parameter ``name`` set to ``value`` ('' if it is valid):
+    a gain that must be positive, a decoupling matrix that loses authority, ..."""
+    document = {**design.document, "parameters": {**design.parameters, name: value}}
+    try:
+        load_design(document).derive()
+    except DesignError as exc:
+        return str(exc)
+    return ""
 
 
 def tuning_spec(design: Design) -> TuningSpec:
@@ -87,23 +90,34 @@ def tuning_spec(design: Design) -> TuningSpec:
     """
     table = design.tuning
     if not table or not table.get("parameters"):
-        raise DesignError("tuning.parameters", "missing: name the parameters that may move,"
-                          " e.g. [tuning] parameters = { k1 = [1, 100] }")
+        raise DesignError(
+            "tuning.parameters",
+            "missing: name the parameters that may move,"
+            " e.g. [tuning] parameters = { k1 = [1, 100] }",
+        )
     for key in table:
         if key not in TUNING_KEYS:
-            raise DesignError(f"tuning.{key}", f"unknown key (allowed: {', '.join(sorted(TUNING_KEYS))})")
-    gains = _gain_names(design)
+            raise DesignError(
+                f"tuning.{key}", f"unknown key (allowed: {', '.join(sorted(TUNING_KEYS))})"
+            )
     bounds = {}
     for name, pair in table["parameters"].items():
         low, high = (float(v) for v in pair)  # checked finite and ordered at load
-        if name in gains and not low > 0:
-            raise DesignError(f"tuning.parameters.{name}", f"{name} is a gain: its lower bound"
-                              f" must be > 0, got {low:g}")
+        for value in (low, high, *((0.0,) if low < 0 < high else ())):
+            reason = _invalid_at(design, name, value)
+            if reason:
+                raise DesignError(
+                    f"tuning.parameters.{name}",
+                    f"{name} = {value:g} (a point of"
+                    f" the bounds) makes the design invalid: {reason}",
+                )
         bounds[name] = (low, high)
     weights = dict(DEFAULT_WEIGHTS)
     for key, value in (table.get("weights") or {}).items():
         if key not in DEFAULT_WEIGHTS:
-            raise DesignError(f"tuning.weights.{key}", f"unknown metric (one of: {', '.join(DEFAULT_WEIGHTS)})")
+            raise DesignError(
+                f"tuning.weights.{key}", f"unknown metric (one of: {', '.join(DEFAULT_WEIGHTS)})"
+            )
         weights[key] = finite_number(value, f"tuning.weights.{key}")
         if weights[key] < 0:
             raise DesignError(f"tuning.weights.{key}", "must be >= 0")
@@ -113,8 +127,10 @@ def tuning_spec(design: Design) -> TuningSpec:
     overrides = table.get("scenarios") or [{}]
     if not isinstance(overrides, list):
         raise DesignError("tuning.scenarios", "expected a list of scenario overrides")
-    scenarios = [parse_scenario({**base, **o}, design.model, f"tuning.scenarios[{i}]")
-                 for i, o in enumerate(overrides)]
+    scenarios = [
+        parse_scenario({**base, **o}, design.model, f"tuning.scenarios[{i}]")
+        for i, o in enumerate(overrides)
+    ]
     return TuningSpec(bounds, weights, scenarios)
 
 
@@ -161,12 +177,20 @@ class _Objective:
 
 
 def _scalar_metrics(objective: _Objective, x: np.ndarray) -> list[dict[str, float | None]]:
-    return [{k: (None if not np.isfinite(v[0]) else float(v[0])) for k, v in m.items()}
-            for m in objective.metrics(x)]
+    return [
+        {k: (None if not np.isfinite(v[0]) else float(v[0])) for k, v in m.items()}
+        for m in objective.metrics(x)
+    ]
 
 
-def tune(design: Design | str, method: str = "differential_evolution", budget: float = 60.0,
-         seed: int = 0, progress: Progress | None = None) -> TuningResult:
+def tune(
+    design: Design | str,
+    method: str = "differential_evolution",
+    budget: float = 60.0,
+    seed: int = 0,
+    progress: Progress | None = None,
+    generations: int | None = None,
+) -> TuningResult:
     """Tune the design's parameters within its ``[tuning]`` bounds.
 
     Parameters
@@ -181,6 +205,10 @@ def tune(design: Design | str, method: str = "differential_evolution", budget: f
         Makes the search reproducible.
     progress
         Called after each generation with (fraction of budget used, best objective, runs).
+    generations
+        Stop after this many generations instead of at the time budget: with the same seed
+        the result is then identical from run to run (a time budget fits a machine-dependent
+        number of generations).
 
     Returns
     -------
@@ -205,52 +233,114 @@ def tune(design: Design | str, method: str = "differential_evolution", budget: f
     before = float(objective(before_x[None, :])[0])
     bounds = list(spec.bounds.values())
 
+    if generations is not None and (
+        isinstance(generations, bool) or not isinstance(generations, int) or generations < 1
+    ):
+        raise DesignError("--generations", f"must be a positive integer, got {generations!r}")
+
     def stop(intermediate_result: Any = None) -> bool:
         used = (time.perf_counter() - start) / budget
         if progress is not None:
             progress(min(used, 1.0), objective.best_value, objective.evaluations)
-        return used >= 1.0
+        return generations is None and used >= 1.0
 
     interrupted = False
     try:
         differential_evolution(
             lambda x: objective(np.atleast_2d(x.T)),  # scipy passes (n_parameters, candidates)
-            bounds, vectorized=True, updating="deferred", seed=seed, popsize=12,
-            maxiter=100_000, tol=0, atol=0, polish=False, init="sobol", callback=stop,
-            x0=np.clip(before_x, [b[0] for b in bounds], [b[1] for b in bounds]))
+            bounds,
+            vectorized=True,
+            updating="deferred",
+            seed=seed,
+            popsize=12,
+            maxiter=generations or 100_000,
+            tol=0,
+            atol=0,
+            polish=False,
+            init="sobol",
+            callback=stop,
+            x0=np.clip(before_x, [b[0] for b in bounds], [b[1] for b in bounds]),
+        )
     except KeyboardInterrupt:
         interrupted = True
     best = objective.best_x if objective.best_x is not None else before_x
     after = dict(zip(spec.bounds, (float(v) for v in best)))
     return TuningResult(
-        method, before, objective.best_value if objective.best_x is not None else before,
-        {k: float(design.parameters[k]) for k in spec.bounds}, after, objective.evaluations,
-        time.perf_counter() - start, seed, interrupted,
-        _scalar_metrics(objective, before_x[None, :]), _scalar_metrics(objective, best[None, :]))
+        method,
+        before,
+        objective.best_value if objective.best_x is not None else before,
+        {k: float(design.parameters[k]) for k in spec.bounds},
+        after,
+        objective.evaluations,
+        time.perf_counter() - start,
+        seed,
+        interrupted,
+        _scalar_metrics(objective, before_x[None, :]),
+        _scalar_metrics(objective, best[None, :]),
+    )
 
 
 def tuned_design_text(design: Design, result: TuningResult) -> str:
-    """The design file with the tuned [parameters] values and a comment saying how."""
-    text = _source_text(design)
-    lines = text.splitlines()
-    out, table = [], None
+    """The design file with the tuned [parameters] values, its [scenario] replaced by the first
+    tuning scenario (so that ``simulate`` of the file reproduces the reported figures), and a
+    comment saying how it was tuned."""
+    lines = _source_text(design).splitlines()
+    out: list[str] = []
+    table = None
     for line in lines:
         header = re.match(r"\s*\[([^\[\]]+)\]\s*(#.*)?$", line)
         if header:
             table = header.group(1).strip()
+            if table == "scenario":
+                out += _scenario_lines(design)
+                continue
+        if table == "scenario":
+            continue
         match = re.match(r"(\s*)([A-Za-z][A-Za-z0-9_]*)(\s*=\s*)([^#]*?)(\s*#.*)?$", line)
         if table == "parameters" and match and match.group(2) in result.parameters_after:
             name = match.group(2)
-            value = result.parameters_after[name]
-            out.append(f"{match.group(1)}{name}{match.group(3)}{value!r}"
-                       f"  # tuned; was {design.parameters[name]!r}")
+            out.append(
+                f"{match.group(1)}{name}{match.group(3)}{result.parameters_after[name]!r}"
+                f"  # tuned; was {design.parameters[name]!r}"
+            )
             continue
         out.append(line)
-    note = (f"# Tuned by smc-design tune: method {result.method}, seed {result.seed},"
-            f" {result.evaluations} closed-loop runs in {result.wall_s:.1f} s; objective"
-            f" {result.objective_before:.6g} -> {result.objective_after:.6g}"
-            f"{' (interrupted: best so far)' if result.interrupted else ''}.")
+    note = (
+        f"# Tuned by smc-design tune: method {result.method}, seed {result.seed},"
+        f" {result.evaluations} closed-loop runs in {result.wall_s:.1f} s; objective"
+        f" {result.objective_before:.6g} -> {result.objective_after:.6g}"
+        f"{' (interrupted: best so far)' if result.interrupted else ''}.\n"
+        "# [scenario] is the first tuning scenario, so `smc-design simulate` of this file"
+        " reproduces its figures."
+    )
     return note + "\n" + "\n".join(out) + "\n"
+
+
+def _scenario_lines(design: Design) -> list[str]:
+    overrides = (design.tuning.get("scenarios") or [{}])[0]
+    merged = {**design.document.get("scenario", {}), **overrides}
+    lines = ["[scenario]                          # the first [tuning] scenario"]
+    lines += [f"{key} = {_toml(value)}" for key, value in merged.items()]
+    return [*lines, ""]
+
+
+def _toml(value: Any) -> str:
+    """A TOML value for the data a scenario holds (numbers, strings, lists, tables)."""
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, (int, float)):
+        return repr(value)
+    if isinstance(value, str):
+        return json.dumps(value)
+    if isinstance(value, list):
+        return "[" + ", ".join(_toml(v) for v in value) + "]"
+    if isinstance(value, dict):
+        items = (
+            f"{k if re.fullmatch(r'[A-Za-z0-9_-]+', k) else json.dumps(k)} = {_toml(v)}"
+            for k, v in value.items()
+        )
+        return "{ " + ", ".join(items) + " }"
+    raise DesignError("scenario", f"cannot write a value of type {type(value).__name__}")
 
 
 def _source_text(design: Design) -> str:
@@ -272,5 +362,3 @@ def write_tuned_design(design: Design, result: TuningResult, path: str) -> Path:
 
     load_design(tomllib.loads(text))  # refuse to write a file the toolkit would not read
     return write_text_atomic(path, text)
-
-

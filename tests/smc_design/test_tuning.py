@@ -1,0 +1,102 @@
+"""Gain tuning: it improves the objective on the real closed loop, the file it writes loads and
+reproduces its figures, it is reproducible, and a bad [tuning] table is refused by field."""
+
+from __future__ import annotations
+
+import json
+from importlib import resources
+
+import pytest
+import tomllib
+
+import smc_design
+from smc_design.cli import main
+from smc_design.tuning import tune, tuned_design_text
+
+
+def nsmc_document() -> dict:
+    text = (resources.files("smc_design") / "designs" / "paper_nsmc.toml").read_text()
+    return tomllib.loads(text)
+
+
+def test_tuning_improves_and_the_file_reproduces_the_figures(tmp_path):
+    result = tune("paper_nsmc", budget=60, seed=2, generations=2)
+    assert result.objective_after < result.objective_before
+    assert set(result.parameters_after) == {"k1", "k2", "alpha11", "alpha12", "alpha21", "alpha22"}
+    design = smc_design.load_design("paper_nsmc")
+    path = tmp_path / "tuned.toml"
+    path.write_text(tuned_design_text(design, result))
+    tuned = smc_design.load_design(str(path))
+    assert tuned.parameters["k1"] == pytest.approx(result.parameters_after["k1"], rel=1e-15)
+    assert tuned.scenario.limits["v"] == (-4.0, 4.0)
+    simulated = smc_design.simulate(tuned).metrics
+    reported = result.metrics_after[0]
+    for key in ("convergence_time", "itae", "effort"):
+        assert simulated[key] == pytest.approx(reported[key], rel=1e-9)
+
+
+def test_same_seed_same_generations_same_result():
+    a = tune("paper_nsmc", seed=5, generations=1)
+    b = tune("paper_nsmc", seed=5, generations=1)
+    assert a.parameters_after == b.parameters_after
+    assert a.objective_after == b.objective_after
+
+
+def test_interruption_keeps_the_best_so_far():
+    calls = []
+
+    def interrupt(fraction: float, best: float, runs: int) -> None:
+        calls.append(best)
+        raise KeyboardInterrupt
+
+    result = tune("paper_nsmc", seed=1, progress=interrupt)
+    assert result.interrupted and len(calls) == 1
+    assert result.objective_after <= result.objective_before
+
+
+@pytest.mark.parametrize(
+    ("tuning", "field"),
+    [
+        ({}, "tuning.parameters"),
+        ({"parameters": {"nope": [1, 2]}}, "tuning.parameters.nope"),
+        ({"parameters": {"k1": [5, 1]}}, "tuning.parameters.k1"),
+        ({"parameters": {"k1": [0, 10]}}, "tuning.parameters.k1"),
+        ({"parameters": {"alpha11": [-1, 10]}}, "tuning.parameters.alpha11"),
+        ({"parameters": {"k1": [1, 10]}, "weights": {"speed": 1}}, "tuning.weights.speed"),
+        ({"parameters": {"k1": [1, 10]}, "weights": {"itae": -1}}, "tuning.weights.itae"),
+        ({"parameters": {"k1": [1, 10]}, "scenarios": [{"dt": 0}]}, "tuning.scenarios[0].dt"),
+        ({"parameters": {"k1": [1, 10]}, "method": "x"}, "tuning.method"),
+    ],
+)
+def test_bad_tuning_tables_name_the_field(tuning, field):
+    document = {**nsmc_document(), "tuning": tuning}
+    with pytest.raises(smc_design.DesignError) as caught:
+        tune(smc_design.load_design(document), budget=1)
+    assert str(caught.value).startswith(f"{field}: ")
+
+
+@pytest.mark.parametrize("budget", [0, -1, float("nan")])
+def test_bad_budget_is_refused(budget):
+    with pytest.raises(smc_design.DesignError, match=r"^--budget: "):
+        tune("paper_nsmc", budget=budget)
+
+
+def test_cli_tune_json(tmp_path, capsys):
+    out = tmp_path / "t.toml"
+    assert main(["tune", "paper_nsmc", "--out", str(out), "--generations", "1", "--json"]) == 0
+    captured = capsys.readouterr()
+    payload = json.loads(captured.out)
+    for key in (
+        "method",
+        "objective_before",
+        "objective_after",
+        "parameters_before",
+        "parameters_after",
+        "evaluations",
+        "wall_s",
+    ):
+        assert key in payload
+    assert captured.err == ""  # silent with --json
+    assert smc_design.load_design(str(out)).name == "paper_nsmc"
+    assert main(["tune", "paper_pid", "--out", str(tmp_path / "p.toml")]) == 2
+    assert not (tmp_path / "p.toml").exists()

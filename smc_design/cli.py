@@ -366,7 +366,7 @@ def _build_parser() -> argparse.ArgumentParser:
     tune.add_argument("design", metavar="DESIGN", help="design file or built-in name")
     tune.add_argument("--out", metavar="FILE", required=True, help="the tuned design file")
     tune.add_argument(
-        "--method", default="differential_evolution", choices=["differential_evolution"]
+        "--method", default="differential_evolution", choices=["differential_evolution", "ipopt"]
     )
     tune.add_argument("--budget", type=float, default=60.0, metavar="SECONDS")
     tune.add_argument("--seed", type=int, default=0, metavar="N")

@@ -30,7 +30,8 @@ from .simulation import ClosedLoop
 
 __all__ = ["METHODS", "TuningResult", "TuningSpec", "tune", "tuning_spec"]
 
-METHODS = ("differential_evolution",)
+METHODS = ("differential_evolution", "ipopt")
+ABS_SMOOTHING = 1e-4  # |z| -> sqrt(z^2 + eps^2) in the gradient method: bounded derivatives
 DEFAULT_WEIGHTS = {"itae": 1.0, "effort": 1e-3, "chattering": 1e-2}
 DIVERGED_COST = 1e3
 TUNING_KEYS = {"parameters", "weights", "scenarios"}
@@ -176,6 +177,69 @@ class _Objective:
         return total
 
 
+def _smoothed_law(law: Any) -> Any:
+    """The law with |z| replaced by sqrt(z^2 + eps^2), so |s|^r has a bounded derivative."""
+    import dataclasses
+
+    import sympy
+
+    def smooth(e: sympy.Expr) -> sympy.Expr:
+        return e.replace(sympy.Abs, lambda z: sympy.sqrt(z**2 + ABS_SMOOTHING**2))
+
+    return dataclasses.replace(
+        law,
+        inputs={n: smooth(e) for n, e in law.inputs.items()},
+        controller_states={n: smooth(e) for n, e in law.controller_states.items()},
+    )
+
+
+def _ipopt(
+    objective: _Objective, spec: TuningSpec, start: np.ndarray, budget: float, seed: int
+) -> tuple[np.ndarray, int]:
+    """Gradient-based: the folded RK4 rollout of every scenario as one CasADi expression in
+    the tuned parameters, solved by IPOPT (limited-memory Hessian) within the budget."""
+    import casadi
+
+    law = _smoothed_law(objective.law)
+    x = casadi.MX.sym("x", len(objective.index))
+    p = casadi.MX(objective.base)
+    for k, i in enumerate(objective.index):
+        p[i] = x[k]
+    total = 0
+    for scenario in spec.scenarios:
+        loop = ClosedLoop(law, scenario, compiled=False)
+        samples = scenario.steps + 1
+        final = loop.step_with_metrics().fold(samples)(
+            casadi.DM(loop.metric_start(scenario)),
+            casadi.DM(loop.time_grid()[None, :]),
+            casadi.DM(loop.noise(scenario.noise_seed)),
+            casadi.DM(loop.update_flags()[None, :]),
+            casadi.repmat(p, 1, samples),
+        )
+        acc = final[loop.n_state :]
+        total += (
+            spec.weights["itae"] * acc[0]
+            + spec.weights["effort"] * acc[1]
+            + spec.weights["chattering"] * acc[2] / scenario.duration
+        )
+    options = {
+        "ipopt.hessian_approximation": "limited-memory",
+        "ipopt.print_level": 0,
+        "ipopt.max_wall_time": max(budget, 1.0),
+        "ipopt.tol": 1e-8,
+        "print_time": False,
+        "ipopt.sb": "yes",
+    }
+    solver = casadi.nlpsol("tune", "ipopt", {"x": x, "f": total / len(spec.scenarios)}, options)
+    low = [b[0] for b in spec.bounds.values()]
+    high = [b[1] for b in spec.bounds.values()]
+    found = solver(x0=np.clip(start, low, high), lbx=low, ubx=high)
+    stats = solver.stats()
+    runs = (stats.get("n_call_nlp_f", 0) + stats.get("n_call_nlp_grad_f", 0)) * len(spec.scenarios)
+    del seed  # the gradient method is deterministic
+    return np.asarray(found["x"]).ravel(), int(runs)
+
+
 def _scalar_metrics(objective: _Objective, x: np.ndarray) -> list[dict[str, float | None]]:
     return [
         {k: (None if not np.isfinite(v[0]) else float(v[0])) for k, v in m.items()}
@@ -246,21 +310,29 @@ def tune(
 
     interrupted = False
     try:
-        differential_evolution(
-            lambda x: objective(np.atleast_2d(x.T)),  # scipy passes (n_parameters, candidates)
-            bounds,
-            vectorized=True,
-            updating="deferred",
-            seed=seed,
-            popsize=12,
-            maxiter=generations or 100_000,
-            tol=0,
-            atol=0,
-            polish=False,
-            init="sobol",
-            callback=stop,
-            x0=np.clip(before_x, [b[0] for b in bounds], [b[1] for b in bounds]),
-        )
+        if method == "ipopt":
+            remaining = budget - (time.perf_counter() - start)
+            solution, runs = _ipopt(objective, spec, before_x, remaining, seed)
+            objective(solution[None, :])  # the true (unsmoothed) objective decides
+            objective.evaluations += runs
+            if progress is not None:
+                progress(1.0, objective.best_value, objective.evaluations)
+        else:
+            differential_evolution(
+                lambda x: objective(np.atleast_2d(x.T)),  # scipy passes (n_parameters, candidates)
+                bounds,
+                vectorized=True,
+                updating="deferred",
+                seed=seed,
+                popsize=12,
+                maxiter=generations or 100_000,
+                tol=0,
+                atol=0,
+                polish=False,
+                init="sobol",
+                callback=stop,
+                x0=np.clip(before_x, [b[0] for b in bounds], [b[1] for b in bounds]),
+            )
     except KeyboardInterrupt:
         interrupted = True
     best = objective.best_x if objective.best_x is not None else before_x

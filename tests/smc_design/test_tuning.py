@@ -100,3 +100,10 @@ def test_cli_tune_json(tmp_path, capsys):
     assert smc_design.load_design(str(out)).name == "paper_nsmc"
     assert main(["tune", "paper_pid", "--out", str(tmp_path / "p.toml")]) == 2
     assert not (tmp_path / "p.toml").exists()
+
+
+def test_gradient_method_improves_the_objective():
+    result = tune("paper_nsmc", method="ipopt", budget=8)
+    assert result.method == "ipopt"
+    assert result.objective_after < 0.8 * result.objective_before
+    assert result.evaluations > 0

@@ -21,6 +21,7 @@ from .reaching import REACHING_LAWS, ReachingLaw
 from .scenario import Scenario, parse_scenario
 from .simulation import ClosedLoop, SimulationError, SimulationResult, simulate
 from .smoothing import SMOOTHING_KINDS, Smoothing
+from .tuning import TuningResult, tune
 
 __all__ = [
     "BUILTIN_DESIGNS",
@@ -38,6 +39,7 @@ __all__ = [
     "SimulationResult",
     "Smoothing",
     "Surface",
+    "TuningResult",
     "VectorizedLaw",
     "Verification",
     "builtin_designs",
@@ -49,6 +51,7 @@ __all__ = [
     "simulate",
     "singular_factors",
     "surface_rates",
+    "tune",
     "unicycle",
 ]
 

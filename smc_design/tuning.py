@@ -281,7 +281,8 @@ def tune(
 
     Examples
     --------
-    >>> r = tune("paper_nsmc", budget=2, seed=1)  # doctest: +SKIP
+    >>> tuning_spec(load_design("paper_nsmc")).bounds["k1"]  # what tune("paper_nsmc") may move
+    (1.0, 50.0)
     """
     from scipy.optimize import differential_evolution
 

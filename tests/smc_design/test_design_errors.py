@@ -35,7 +35,11 @@ import smc_design.cli
 
 PROJECT_ROOT = Path(__file__).resolve().parents[2]
 CANARY = "@CANARY@"
-NSMC = (resources.files("smc_design") / "designs" / "paper_nsmc.toml").read_text(encoding="utf-8")
+NSMC = (
+    (resources.files("smc_design") / "designs" / "paper_nsmc.toml")
+    .read_text(encoding="utf-8")
+    .split("\n[tuning]")[0]  # the rows below add their own [tuning] tables
+)
 CUSTOM = """\
 name = "pendulum"
 

@@ -20,7 +20,7 @@ import numpy as np
 import smc_design
 
 from .package import CPackage
-from .verify import STRICT_FLAGS
+from .verify import STRICT_FLAGS, compile_test_vectors
 
 __all__ = ["ARM_FLAGS", "DOUBLE_ROUTINES", "cortex_m4", "host_outputs", "tools_available"]
 
@@ -57,17 +57,7 @@ def _run(command: list[str], **kwargs: Any) -> subprocess.CompletedProcess[str]:
 def host_outputs(package: CPackage, folder: Path) -> np.ndarray:
     """Build and run the test-vector program on the host: rows (code, u...)."""
     program = folder / "host_vectors"
-    built = _run(
-        [
-            "gcc",
-            *STRICT_FLAGS,
-            "-o",
-            str(program),
-            str(folder / f"{package.name}.c"),
-            str(folder / f"{package.name}_test_vectors.c"),
-            "-lm",
-        ]
-    )
+    built = compile_test_vectors(package, folder, program)
     if built.returncode != 0:
         raise RuntimeError(f"host test-vector build failed: {built.stderr[:400]}")
     return _parse(_run([str(program)]).stdout)

@@ -15,6 +15,7 @@ import ctypes
 import shutil
 import subprocess
 import tempfile
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -25,7 +26,7 @@ import smc_design
 
 from .package import CPackage, _vectors, generate
 
-__all__ = ["STRICT_FLAGS", "TOLERANCES", "Verification", "verify"]
+__all__ = ["STRICT_FLAGS", "TOLERANCES", "Verification", "compile_test_vectors", "verify"]
 
 STRICT_FLAGS = [
     "-std=c99",
@@ -242,17 +243,17 @@ def _bad_inputs_refused(compiled: _Compiled) -> bool:
     return refused
 
 
-def _run_sanitized(package: CPackage, folder: Path) -> str:
-    program = folder / "test_vectors_sanitized"
-    done = subprocess.run(
+def compile_test_vectors(
+    package: CPackage, folder: Path, output: Path, extra: Sequence[str] = ()
+) -> subprocess.CompletedProcess[str]:
+    """Build the package's test-vector program (written in ``folder``) with the strict flags."""
+    return subprocess.run(
         [
             _compiler(),
             *_flags(package.real),
-            "-g",
-            "-fsanitize=address,undefined",
-            "-fno-sanitize-recover=all",
+            *extra,
             "-o",
-            str(program),
+            str(output),
             str(folder / f"{package.name}.c"),
             str(folder / f"{package.name}_test_vectors.c"),
             "-lm",
@@ -260,6 +261,16 @@ def _run_sanitized(package: CPackage, folder: Path) -> str:
         capture_output=True,
         text=True,
         check=False,
+    )
+
+
+def _run_sanitized(package: CPackage, folder: Path) -> str:
+    program = folder / "test_vectors_sanitized"
+    done = compile_test_vectors(
+        package,
+        folder,
+        program,
+        ["-g", "-fsanitize=address,undefined", "-fno-sanitize-recover=all"],
     )
     if done.returncode != 0:
         return f"failed to build with sanitizers: {done.stderr.strip()[:300]}"

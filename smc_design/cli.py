@@ -227,6 +227,62 @@ class _ProgressBar:
             print(file=sys.stderr)
 
 
+def _codegen_step(design: Any, out: Path) -> dict[str, Any]:
+    """The C step of `smc-design run`: double and float, host; Cortex-M4F when installed."""
+    from codegen import generate, verify, write_package
+    from codegen.targets import cortex_m4, tools_available
+
+    law = design.derive()
+    summary: dict[str, Any] = {"markdown": [], "html": [], "builds": {}}
+    for real in ("double", "float"):
+        report = verify(law, real)
+        if not report.passed:
+            raise RuntimeError(f"{real} C failed verification: {'; '.join(report.failures)}")
+        package = generate(law, real)
+        files = write_package(package, out / real)
+        line = (
+            f"{real}: {report.compared} random inputs, max relative error"
+            f" {report.max_rel_err:.2e} (tolerance {report.tolerance:g}), sanitizers"
+            f" {report.sanitizers}, cppcheck {report.cppcheck};"
+            f" files: {', '.join(Path(f).name for f in files)}"
+        )
+        build: dict[str, Any] = {"verification": report.to_dict(), "files": files}
+        if real == "float" and not tools_available():
+            target = cortex_m4(package, law)
+            build["target"] = target
+            line += "; " + _describe_target(target)
+        summary["builds"][real] = build
+        summary["markdown"].append(f"- {line}")
+        summary["html"].append(f"<p>{line}</p>")
+    header = generate(law, "float").files[f"{law.name}.h"]
+    summary["markdown"] += ["", "```c", header, "```"]
+    import html as _html
+
+    summary["html"].append(f"<pre>{_html.escape(header)}</pre>")
+    return summary
+
+
+def _cmd_run(args: argparse.Namespace) -> int:
+    from analysis.report import run_pipeline
+
+    from .design import load_design
+
+    design = load_design(args.design)
+    report = run_pipeline(
+        design,
+        args.out,
+        tune=args.tune,
+        codegen=_codegen_step,
+        progress=lambda m: None if args.json else _progress(m),
+    )
+    if args.json:
+        _print_json(json.loads(json.dumps(report.to_dict(), default=str)))
+    else:
+        for path in report.files:
+            print(f"wrote {path}")
+    return EXIT_OK if report.ok else EXIT_FAILURE
+
+
 def _cmd_simulate(args: argparse.Namespace) -> int:
     from .design import load_design
     from .plotting import save_figure
@@ -378,6 +434,13 @@ def _build_parser() -> argparse.ArgumentParser:
     )
     tune.add_argument("--json", action="store_true", help="one JSON object on stdout")
     tune.set_defaults(handler=_cmd_tune)
+
+    run = commands.add_parser("run", help="the whole pipeline and its report")
+    run.add_argument("design", metavar="DESIGN", help="design file or built-in name")
+    run.add_argument("--out", metavar="DIR", required=True, help="report, figures, C package")
+    run.add_argument("--tune", action="store_true", help="also tune the gains (60 s)")
+    run.add_argument("--json", action="store_true", help="one JSON object on stdout")
+    run.set_defaults(handler=_cmd_run)
 
     sim = commands.add_parser("simulate", help="closed-loop simulation of the design's scenario")
     sim.add_argument("design", metavar="DESIGN", help="design file or built-in name")

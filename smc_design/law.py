@@ -279,7 +279,7 @@ class ControlLaw:
         return {n: e.xreplace(names) for n, e in self.inputs.items()}
 
     def latex(self) -> str:
-        r"""The surfaces and the law as LaTeX, one ``aligned`` environment.
+        r"""The surfaces, and the law written with them, as LaTeX (one ``aligned`` environment).
 
         Examples
         --------
@@ -288,7 +288,10 @@ class ControlLaw:
         s_{1} &= \theta_{e} \\
         """
         lines = [rf"s_{{{i + 1}}} &= {_latex(s)} \\" for i, s in enumerate(self.surfaces)]
-        lines += [rf"{_latex(sympy.Symbol(n))} &= {_latex(e)} \\" for n, e in self.inputs.items()]
+        lines += [
+            rf"{_latex(sympy.Symbol(n))} &= {_latex(e)} \\"
+            for n, e in self.inputs_in_surfaces().items()
+        ]
         return "\\begin{aligned}\n" + "\n".join(lines) + "\n\\end{aligned}"
 
     def to_dict(self) -> dict[str, Any]:

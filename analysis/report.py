@@ -1,0 +1,285 @@
+"""``smc-design run``: the whole pipeline and its report (``report.md`` and ``report.html``).
+
+Steps: derive, bounds, simulate (nominal and with the paper's disturbances), tune (on request),
+generate and verify the C controller. A step that fails is reported, in the report and in the
+exit code; the steps before it keep their output. The law is shown as LaTeX in the Markdown
+and as presentation MathML in the HTML (rendered offline by the browser: no network).
+"""
+
+from __future__ import annotations
+
+import html
+import json
+import time
+import traceback
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import sympy
+
+import smc_design
+from smc_design.files import write_text_atomic
+from smc_design.plotting import save_figure
+from smc_design.scenario import parse_scenario
+
+from .bounds import compute_bounds
+
+__all__ = ["PipelineReport", "Step", "run_pipeline"]
+
+PAPER_DISTURBANCE = {"v": "0.2*sin(t)", "omega": "0.1*sin(t)"}
+CodegenStep = Callable[[smc_design.Design, Path], dict[str, Any]]
+
+
+@dataclass
+class Step:
+    """One step of the pipeline: its summary (JSON), its report section, its figures."""
+
+    name: str
+    ok: bool = True
+    summary: dict[str, Any] = field(default_factory=dict)
+    markdown: list[str] = field(default_factory=list)
+    html: list[str] = field(default_factory=list)
+    figures: list[str] = field(default_factory=list)
+    error: str = ""
+    seconds: float = 0.0
+
+
+@dataclass
+class PipelineReport:
+    """Every step, and where the report was written."""
+
+    design: str
+    steps: list[Step]
+    files: list[str]
+
+    @property
+    def ok(self) -> bool:
+        """True when every step succeeded."""
+        return all(s.ok for s in self.steps)
+
+    def to_dict(self) -> dict[str, Any]:
+        """The JSON of ``smc-design run --json``: every step's summary."""
+        return {
+            "design": self.design,
+            "ok": self.ok,
+            "files": self.files,
+            "steps": {
+                s.name: {"ok": s.ok, "seconds": s.seconds, "error": s.error, **s.summary}
+                for s in self.steps
+            },
+        }
+
+
+def _mathml(expr: sympy.Expr) -> str:
+    return sympy.mathml(expr, printer="presentation")
+
+
+def _singular_text(law: smc_design.ControlLaw, show: Callable[[sympy.Expr], str]) -> str:
+    if not law.singular_when:
+        return "never singular (no factor of det G can vanish)"
+    return "singular where " + " or ".join(show(f) for f in law.singular_when)
+
+
+def _derive(design: smc_design.Design, out: Path, step: Step) -> None:
+    law = design.derive()
+    step.summary = law.to_dict()
+    step.markdown += [
+        "```",
+        *(f"s{i + 1} = {s}" for i, s in enumerate(law.surfaces)),
+        *(f"{n} = {e}" for n, e in law.inputs_in_surfaces().items()),
+        "```",
+        "",
+        "$$",
+        law.latex(),
+        "$$",
+        "",
+    ]
+    where = _singular_text(law, lambda f: f"`{f} = 0`")
+    if law.decoupling_matrix is not None:
+        step.markdown += [
+            f"Decoupling matrix G = `{law.decoupling_matrix.tolist()}`, det G ="
+            f" `{law.determinant}`; {where}.",
+            "",
+        ]
+    rows = [
+        f"<tr><td>s<sub>{i + 1}</sub></td><td><math display='block'>{_mathml(s)}</math></td></tr>"
+        for i, s in enumerate(law.surfaces)
+    ]
+    rows += [
+        f"<tr><td>{html.escape(n)}</td><td><math display='block'>{_mathml(e)}</math></td></tr>"
+        for n, e in law.inputs_in_surfaces().items()
+    ]
+    step.html.append("<table class='law'>" + "".join(rows) + "</table>")
+    if law.decoupling_matrix is not None:
+        matrix = _mathml(law.decoupling_matrix)
+        html_where = _singular_text(law, lambda f: f"<math>{_mathml(f)}</math> = 0")
+        step.html.append(f"<p>Decoupling matrix <math>{matrix}</math>, {html_where}.</p>")
+    if law.verification is not None:
+        line = (
+            f"Verified: sdot = R(s) at {law.verification.points} random points, max relative"
+            f" error {law.verification.max_relative_error:.2e}."
+        )
+        step.markdown.append(line)
+        step.html.append(f"<p>{html.escape(line)}</p>")
+
+
+def _bounds(design: smc_design.Design, out: Path, step: Step) -> None:
+    result = compute_bounds(design)
+    step.summary = result.to_dict()
+    save_figure(result.plot(), out / "bounds.png")
+    step.figures.append("bounds.png")
+    step.markdown += ["```", result.table(), "```"]
+    step.html.append(f"<pre>{html.escape(result.table())}</pre>")
+
+
+def _simulate(design: smc_design.Design, out: Path, step: Step) -> None:
+    runs = {"nominal": design.scenario}
+    if design.model.geometry is not None:
+        table = {**design.document["scenario"], "disturbance": PAPER_DISTURBANCE}
+        runs["disturbed (D1 = 0.2 sin t, D2 = 0.1 sin t)"] = parse_scenario(table, design.model)
+    header = "| run | convergence [s] | max error [mm] | ITAE | effort | chattering |"
+    lines = [header, "|---|---|---|---|---|---|"]
+    for label, scenario in runs.items():
+        result = smc_design.simulate(design, scenario)
+        key = label.split()[0]
+        step.summary[key] = result.metrics
+        m = result.metrics
+        ct = "not converged" if m["convergence_time"] is None else f"{m['convergence_time']:.3f}"
+        lines.append(
+            f"| {label} | {ct} | {m['max_error'] * 1e3:.3g} | {m['itae']:.4g} |"
+            f" {m['effort']:.4g} | {m['chattering']:.4g} |"
+        )
+        for name, figure in result.plot().items():
+            file_name = f"{key}_{name}.png"
+            save_figure(figure, out / file_name)
+            step.figures.append(file_name)
+    step.markdown += lines
+    step.html.append(_html_table(lines))
+
+
+def _tune(design: smc_design.Design, out: Path, step: Step) -> None:
+    from smc_design.tuning import tune, write_tuned_design
+
+    result = tune(design, budget=60.0, seed=0)
+    path = write_tuned_design(design, result, str(out / f"{design.name}_tuned.toml"))
+    step.summary = {**result.to_dict(), "file": str(path)}
+    line = (
+        f"Objective {result.objective_before:.4g} -> {result.objective_after:.4g} in"
+        f" {result.evaluations} runs ({result.method}); tuned design: {path.name}"
+    )
+    step.markdown.append(line)
+    step.html.append(f"<p>{html.escape(line)}</p>")
+
+
+def _html_table(lines: list[str]) -> str:
+    rows = [[c.strip() for c in line.strip("|").split("|")] for line in lines if "---" not in line]
+    head = "".join(f"<th>{html.escape(c)}</th>" for c in rows[0])
+    body = "".join(
+        "<tr>" + "".join(f"<td>{html.escape(c)}</td>" for c in r) + "</tr>" for r in rows[1:]
+    )
+    return f"<table><tr>{head}</tr>{body}</table>"
+
+
+def run_pipeline(
+    design: smc_design.Design | str,
+    out: str | Path,
+    tune: bool = False,
+    codegen: CodegenStep | None = None,
+    progress: Callable[[str], None] = lambda _: None,
+) -> PipelineReport:
+    """Run every step, write the report, and return what happened.
+
+    Parameters
+    ----------
+    design
+        A design, path or built-in name.
+    out
+        The output directory.
+    tune
+        Also tune the gains (the design needs a ``[tuning]`` table).
+    codegen
+        The C step (injected by the command line, which alone may combine ``analysis`` and
+        ``codegen``): ``codegen(design, out) -> summary`` with keys ``markdown`` and ``html``.
+    progress
+        Receives one line per step.
+    """
+    design = design if isinstance(design, smc_design.Design) else smc_design.load_design(design)
+    folder = Path(out)
+    folder.mkdir(parents=True, exist_ok=True)
+    plan: list[tuple[str, Callable[[smc_design.Design, Path, Step], None]]] = [("derive", _derive)]
+    if design.surfaces:
+        plan.append(("bounds", _bounds))
+    plan.append(("simulate", _simulate))
+    if tune:
+        plan.append(("tune", _tune))
+    if codegen is not None:
+        plan.append(("codegen", lambda d, o, s: _codegen(codegen, d, o, s)))
+    steps = []
+    for name, action in plan:
+        step = Step(name)
+        progress(f"run {design.name}: {name} ...")
+        start = time.perf_counter()
+        try:
+            action(design, folder, step)
+        except Exception as exc:  # a failing step is reported in the report, not fatal
+            step.ok = False
+            step.error = f"{type(exc).__name__}: {exc}"
+            step.summary.setdefault("traceback", traceback.format_exc(limit=3))
+        step.seconds = time.perf_counter() - start
+        progress(
+            f"run {design.name}: {name} {'done' if step.ok else 'FAILED: ' + step.error}"
+            f" ({step.seconds:.1f} s)"
+        )
+        steps.append(step)
+        if not step.ok:
+            break
+    report = PipelineReport(design.name, steps, [])
+    report.files = _write_report(design, folder, report)
+    return report
+
+
+def _codegen(codegen: CodegenStep, design: smc_design.Design, out: Path, step: Step) -> None:
+    summary = codegen(design, out / "c")
+    step.markdown += summary.pop("markdown")
+    step.html += summary.pop("html")
+    step.summary = summary
+
+
+def _write_report(design: smc_design.Design, out: Path, report: PipelineReport) -> list[str]:
+    md = [f"# {design.name}", "", design.description, ""]
+    body = [f"<h1>{html.escape(design.name)}</h1><p>{html.escape(design.description)}</p>"]
+    for step in report.steps:
+        status = "" if step.ok else " (FAILED)"
+        md += [f"## {step.name}{status}", ""]
+        body.append(f"<h2>{html.escape(step.name)}{status}</h2>")
+        if not step.ok:
+            md += [f"Step failed: `{step.error}`", ""]
+            body.append(f"<p class='fail'>Step failed: {html.escape(step.error)}</p>")
+        md += [*step.markdown, ""] + [f"![{f}]({f})" for f in step.figures] + [""]
+        body += step.html + [
+            f"<img src='{html.escape(f)}' alt='{html.escape(f)}'>" for f in step.figures
+        ]
+    style = (
+        "body{font-family:sans-serif;max-width:1100px;margin:auto;padding:1em}"
+        "table{border-collapse:collapse;margin:1em 0}td,th{border:1px solid #ccc;"
+        "padding:4px 8px}img{max-width:100%}.fail{color:#b00}pre{background:#f6f6f6;"
+        "padding:1em;overflow-x:auto}"
+    )
+    page = (
+        "<!DOCTYPE html><html><head><meta charset='utf-8'><title>"
+        f"{html.escape(design.name)}</title><style>{style}</style></head><body>"
+        + "\n".join(body)
+        + "</body></html>"
+    )
+    files = [
+        str(write_text_atomic(out / "report.md", "\n".join(md) + "\n")),
+        str(write_text_atomic(out / "report.html", page)),
+        str(
+            write_text_atomic(
+                out / "summary.json", json.dumps(report.to_dict(), indent=2, default=str) + "\n"
+            )
+        ),
+    ]
+    return files

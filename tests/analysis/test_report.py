@@ -1,0 +1,35 @@
+"""``smc-design run``: every step, the report files, and a failing step reported as such."""
+
+from __future__ import annotations
+
+import json
+
+from analysis.report import run_pipeline
+from smc_design.cli import main
+
+
+def test_run_writes_the_report_with_every_step(tmp_path, capsys):
+    assert main(["run", "paper_bsmc", "--out", str(tmp_path), "--json"]) == 0
+    payload = json.loads(capsys.readouterr().out)
+    assert payload["ok"] and list(payload["steps"]) == ["derive", "bounds", "simulate", "codegen"]
+    assert payload["steps"]["simulate"]["nominal"]["convergence_time"] is not None
+    markdown = (tmp_path / "report.md").read_text()
+    page = (tmp_path / "report.html").read_text()
+    assert "\\begin{aligned}" in markdown and "<math" in page
+    assert "http" not in page  # renders offline
+    for figure in ("bounds.png", "nominal_trajectory.png", "disturbed_errors.png"):
+        assert (tmp_path / figure).stat().st_size > 1000
+        assert figure in markdown and figure in page
+    assert (tmp_path / "c" / "float" / "paper_bsmc.h").exists()
+
+
+def test_a_failing_step_is_reported_and_stops_the_rest(tmp_path):
+    def broken(design, out):
+        raise RuntimeError("no compiler today")
+
+    report = run_pipeline("paper_nsmc", tmp_path, codegen=broken)
+    assert not report.ok
+    assert [s.name for s in report.steps] == ["derive", "bounds", "simulate", "codegen"]
+    assert report.steps[-1].error == "RuntimeError: no compiler today"
+    assert "codegen (FAILED)" in (tmp_path / "report.md").read_text()
+    assert (tmp_path / "nominal_errors.png").exists()  # earlier steps keep their output

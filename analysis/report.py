@@ -76,6 +76,15 @@ def _mathml(expr: sympy.Expr) -> str:
     return sympy.mathml(expr, printer="presentation")
 
 
+def _matrix_html(law: smc_design.ControlLaw) -> str:
+    """G as an HTML table of MathML entries (MathML matrices render unevenly)."""
+    rows = "".join(
+        "<tr>" + "".join(f"<td><math>{_mathml(e)}</math></td>" for e in row) + "</tr>"
+        for row in law.decoupling_matrix.tolist()
+    )
+    return f"<table class='matrix'>{rows}</table>"
+
+
 def _singular_text(law: smc_design.ControlLaw, show: Callable[[sympy.Expr], str]) -> str:
     if not law.singular_when:
         return "never singular (no factor of det G can vanish)"
@@ -113,9 +122,9 @@ def _derive(design: smc_design.Design, out: Path, step: Step) -> None:
     ]
     step.html.append("<table class='law'>" + "".join(rows) + "</table>")
     if law.decoupling_matrix is not None:
-        matrix = _mathml(law.decoupling_matrix)
         html_where = _singular_text(law, lambda f: f"<math>{_mathml(f)}</math> = 0")
-        step.html.append(f"<p>Decoupling matrix <math>{matrix}</math>, {html_where}.</p>")
+        step.html.append("<p>Decoupling matrix G (sdot = a + G u):</p>" + _matrix_html(law))
+        step.html.append(f"<p>det G = <math>{_mathml(law.determinant)}</math>; {html_where}.</p>")
     if law.verification is not None:
         line = (
             f"Verified: sdot = R(s) at {law.verification.points} random points, max relative"

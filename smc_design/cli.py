@@ -271,7 +271,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
     report = run_pipeline(
         design,
         args.out,
-        tune=args.tune,
+        tune=args.tune or design.tuning.get("run") is True,
         codegen=_codegen_step,
         progress=lambda m: None if args.json else _progress(m),
     )
@@ -438,7 +438,11 @@ def _build_parser() -> argparse.ArgumentParser:
     run = commands.add_parser("run", help="the whole pipeline and its report")
     run.add_argument("design", metavar="DESIGN", help="design file or built-in name")
     run.add_argument("--out", metavar="DIR", required=True, help="report, figures, C package")
-    run.add_argument("--tune", action="store_true", help="also tune the gains (60 s)")
+    run.add_argument(
+        "--tune",
+        action="store_true",
+        help="also tune the gains (60 s); [tuning] run = true asks for it too",
+    )
     run.add_argument("--json", action="store_true", help="one JSON object on stdout")
     run.set_defaults(handler=_cmd_run)
 

@@ -559,7 +559,9 @@ def _resolve_inputs(parsed: dict[str, sympy.Expr], model: ErrorModel) -> dict[st
 def _tuning(table: dict[str, Any], parameters: Mapping[str, float]) -> dict[str, Any]:
     if not table:
         return {}
-    _reject_unknown(table, {"parameters", "weights", "scenarios"}, "tuning")
+    _reject_unknown(table, {"parameters", "weights", "scenarios", "run"}, "tuning")
+    if "run" in table and not isinstance(table["run"], bool):
+        raise DesignError("tuning.run", "expected true or false (tune in `smc-design run`)")
     bounds = table.get("parameters")
     if bounds is not None:
         if not isinstance(bounds, Mapping) or not bounds:

@@ -34,7 +34,7 @@ METHODS = ("differential_evolution", "ipopt")
 ABS_SMOOTHING = 1e-4  # |z| -> sqrt(z^2 + eps^2) in the gradient method: bounded derivatives
 DEFAULT_WEIGHTS = {"itae": 1.0, "effort": 1e-3, "chattering": 1e-2}
 DIVERGED_COST = 1e3
-TUNING_KEYS = {"parameters", "weights", "scenarios"}
+TUNING_KEYS = {"parameters", "weights", "scenarios", "run"}
 
 Progress = Callable[[float, float, int], None]  # (fraction of budget, best objective, evaluations)
 

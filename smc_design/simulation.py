@@ -366,10 +366,9 @@ class ClosedLoop:
         effort_now = casadi.sumsqr(commands)
         later = t > 0
         previous_u = acc[7 : 7 + nu]
-        bad = casadi.logic_or(
-            casadi.mmax(casadi.fabs(state)) > BLOW_UP,
-            casadi.logic_not(casadi.is_equal(state, state)),
-        )
+        # NaN fails every comparison: |z| <= inf is false only for NaN
+        not_a_number = casadi.logic_not(casadi.mmin(casadi.fabs(state) <= casadi.inf))
+        bad = casadi.logic_or(casadi.mmax(casadi.fabs(state)) > BLOW_UP, not_a_number)
         bad = casadi.logic_or(bad, casadi.mmax(casadi.fabs(record)) > BLOW_UP * 1e3)
         updated = casadi.vertcat(
             acc[0] + casadi.if_else(later, (acc[5] + itae_now) / 2 * dt, 0),

@@ -90,3 +90,19 @@ def test_mismatched_batch_sizes_are_refused():
     design = smc_design.load_design("paper_nsmc")
     with pytest.raises(smc_design.DesignError, match=r"^parameters: 2 entries, expected 1 or 3"):
         simulate_batch(design, [design.scenario] * 3, [{}, {}])
+
+
+def test_a_run_that_turns_nan_is_reported_as_diverged():
+    design = smc_design.load_design(
+        {
+            "name": "nan_run",
+            "parameters": {"a": 1.0},
+            "model": {"states": ["e"], "inputs": ["u"], "dynamics": ["-a*sqrt(e) + u"]},
+            "law": {"u": "0"},
+            "scenario": {"duration": 3.0, "dt": 0.001, "initial_state": [1.0]},
+        }
+    )
+    for compiled in (False, True) if native_available() else (False,):
+        batch = simulate_batch(design, parameters=[{"a": 0.0}, {"a": 1.0}], compiled=compiled)
+        assert list(batch.diverged) == [False, True], compiled
+        assert np.isnan(batch.metrics["itae"][1])

@@ -9,6 +9,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import shutil
 import sys
 from collections.abc import Callable, Sequence
 from pathlib import Path
@@ -234,6 +235,14 @@ def _codegen_step(design: Any, out: Path) -> dict[str, Any]:
 
     law = design.derive()
     summary: dict[str, Any] = {"markdown": [], "html": [], "builds": {}}
+    if shutil.which("gcc") is None:  # still ship the package; say what could not be checked
+        for real in ("double", "float"):
+            files = write_package(generate(law, real), out / real)
+            line = f"{real}: generated, NOT verified (no C compiler: install gcc)"
+            summary["builds"][real] = {"files": files, "verified": False}
+            summary["markdown"].append(f"- {line}")
+            summary["html"].append(f"<p>{line}</p>")
+        return summary
     for real in ("double", "float"):
         report = verify(law, real)
         if not report.passed:

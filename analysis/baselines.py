@@ -17,13 +17,14 @@ import smc_design
 from smc_design.scenario import parse_scenario
 from smc_design.simulation import ClosedLoop, SimulationError
 
+from .paper import DISTURBANCE as PAPER_DISTURBANCE
+
 __all__ = ["PID_CRITERION", "PidTuning", "tune_pid_baseline"]
 
 PID_CRITERION = (
     "sum over the paper scenario without and with D1 = 0.2 sin t, D2 = 0.1 sin t of"
     " ITAE + 1e-3 * effort; gains in [0, 60]; tau fixed; Nelder-Mead"
 )
-PAPER_DISTURBANCE = {"v": "0.2*sin(t)", "omega": "0.1*sin(t)"}
 GAINS = ("kp_x", "ki_x", "kd_x", "kp_y", "ki_y", "kp_theta", "kd_theta")
 BOUNDS = (0.0, 60.0)
 

@@ -28,7 +28,7 @@ import smc_design
 from smc_design.backends import CASADI, sympy_to_casadi
 from smc_design.derivation import surface_rates
 from smc_design.errors import DesignError
-from smc_design.metrics import CONVERGENCE_TOLERANCE, tracking_error
+from smc_design.metrics import CONVERGENCE_TOLERANCE, position_indices, tracking_error
 from smc_design.reaching import ReachingLaw, to_backend
 from smc_design.scenario import TIME
 from smc_design.simulation import SimulationResult
@@ -302,10 +302,7 @@ def _reaching_residuals(law: smc_design.ControlLaw, result: SimulationResult) ->
     r = casadi.SX.sym("r", len(law.reference_names))
     u = casadi.SX.sym("u", len(model.inputs))
     t = casadi.SX.sym("t")
-    mapping: dict[Any, Any] = {s: x[i] for i, s in enumerate(model.states)}
-    mapping.update({s: r[i] for i, s in enumerate((*model.references, *model.reference_rates))})
-    mapping.update({s: u[i] for i, s in enumerate(model.inputs)})
-    mapping.update({sympy.Symbol(n, real=True): v for n, v in law.parameters.items()})
+    mapping = law.casadi_symbols(x, r, law.parameter_vector(), u=u)
     rates = casadi.vertcat(*(sympy_to_casadi(e, mapping) for e in split.rates))
     sdot = casadi.Function("sdot", [x, r, u], [rates]).map(result.t.size)
     scenario = result.scenario
@@ -335,10 +332,7 @@ def _sliding_phase(
     x = casadi.SX.sym("x", n)
     r = casadi.SX.sym("r", len(law.reference_names))
     u = casadi.SX.sym("u", m)
-    mapping: dict[Any, Any] = {s: x[i] for i, s in enumerate(model.states)}
-    mapping.update({s: r[i] for i, s in enumerate((*model.references, *model.reference_rates))})
-    mapping.update({s: u[i] for i, s in enumerate(model.inputs)})
-    mapping.update({sympy.Symbol(nm, real=True): v for nm, v in law.parameters.items()})
+    mapping = law.casadi_symbols(x, r, law.parameter_vector(), u=u)
 
     def function(exprs: Any) -> casadi.Function:
         return casadi.Function(
@@ -393,7 +387,8 @@ def _sliding_phase(
             "a surface never entered its boundary layer in the run", poles, slowest, simulated
         )
     reaching_end = max(reach)
-    error = float(np.interp(reaching_end, result.t, tracking_error(result.states, _position(law))))
+    position = position_indices(law.model)
+    error = float(np.interp(reaching_end, result.t, tracking_error(result.states, position)))
     poles_text = ", ".join(f"{p.real:.4g}" for p in poles)
     if error <= CONVERGENCE_TOLERANCE:
         note = (
@@ -413,10 +408,6 @@ def _sliding_phase(
         f" the slowest pole): the {dominant} phase dominates"
     )
     return SlidingPhase(poles, slowest, reaching_end, error, predicted, simulated, margin, note)
-
-
-def _position(law: smc_design.ControlLaw) -> list[int]:
-    return [0, 1] if law.model.geometry is not None else list(range(len(law.state_names)))
 
 
 def compute_bounds(design: smc_design.Design | str, delta: float = DEFAULT_DELTA) -> Bounds:

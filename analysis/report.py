@@ -25,10 +25,10 @@ from smc_design.plotting import save_figure
 from smc_design.scenario import parse_scenario
 
 from .bounds import compute_bounds
+from .paper import DISTURBANCE as PAPER_DISTURBANCE
 
 __all__ = ["PipelineReport", "Step", "run_pipeline"]
 
-PAPER_DISTURBANCE = {"v": "0.2*sin(t)", "omega": "0.1*sin(t)"}
 CodegenStep = Callable[[smc_design.Design, Path], dict[str, Any]]
 
 

@@ -32,10 +32,7 @@ def casadi_body(
     if singular:
         from smc_design.backends import sympy_to_casadi
 
-        signals = [*law.model.states, *law.model.references, *law.model.reference_rates]
-        mapping = {s: (x[i] if i < nx else r[i - nx]) for i, s in enumerate(signals)}
-        mapping.update({sym: p[i] for i, sym in enumerate(law.parameter_symbols)})
-        outputs.append(sympy_to_casadi(law.determinant, mapping))
+        outputs.append(sympy_to_casadi(law.determinant, law.casadi_symbols(x, r, p)))
     function_name = f"{law.name}_casadi_law"
     function = casadi.Function(function_name, [x, r, p], outputs)
     generator = casadi.CodeGenerator(

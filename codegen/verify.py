@@ -206,9 +206,7 @@ def _determinants(law: smc_design.ControlLaw, inputs: np.ndarray) -> np.ndarray:
     nx = len(law.state_names)
     x = casadi.SX.sym("x", nx)
     r = casadi.SX.sym("r", inputs.shape[1] - nx)
-    signals = [*law.model.states, *law.model.references, *law.model.reference_rates]
-    mapping = {s: (x[i] if i < nx else r[i - nx]) for i, s in enumerate(signals)}
-    mapping.update({sym: law.parameters[sym.name] for sym in law.parameter_symbols})
+    mapping = law.casadi_symbols(x, r, law.parameter_vector())
     det = casadi.Function("det", [x, r], [sympy_to_casadi(law.determinant, mapping)])
     return np.asarray(det.map(len(inputs))(inputs[:, :nx].T, inputs[:, nx:].T)).ravel()
 

@@ -173,12 +173,7 @@ class ControlLaw:
         tuple
             (u, s, c_dot) as CasADi column vectors (``s``, ``c_dot`` possibly empty).
         """
-        states, references = self._signal_symbols()
-        mapping: dict[sympy.Symbol, Any] = {s: x[i] for i, s in enumerate(states)}
-        mapping.update({s: r[i] for i, s in enumerate(references)})
-        mapping.update({s: p[i] for i, s in enumerate(self.parameter_symbols)})
-        for i, name in enumerate(self.controller_states):
-            mapping[sympy.Symbol(name, real=True)] = c[i]
+        mapping = self.casadi_symbols(x, r, p, c=c)
         kind = type(x)
         empty = kind(0, 1)
         u = casadi.vertcat(*(sympy_to_casadi(e, mapping) for e in self.inputs.values()))
@@ -189,6 +184,26 @@ class ControlLaw:
             casadi.vertcat(*surfaces) if surfaces else empty,
             casadi.vertcat(*rates) if rates else empty,
         )
+
+    def casadi_symbols(
+        self, x: Any, r: Any, p: Any, u: Any = None, c: Any = None
+    ) -> dict[sympy.Symbol, Any]:
+        """What each sympy symbol of the law and its model stands for in CasADi.
+
+        ``x`` states, ``r`` references then their rates, ``p`` parameters (a CasADi vector or
+        numbers in parameter order), ``u`` the inputs and ``c`` the controller states, each
+        optional where not needed. The one place that lays the signals out for CasADi.
+        """
+        states, references = self._signal_symbols()
+        mapping: dict[sympy.Symbol, Any] = {s: x[i] for i, s in enumerate(states)}
+        mapping.update({s: r[i] for i, s in enumerate(references)})
+        mapping.update({s: p[i] for i, s in enumerate(self.parameter_symbols)})
+        if u is not None:
+            mapping.update({s: u[i] for i, s in enumerate(self.model.inputs)})
+        if c is not None:
+            for i, name in enumerate(self.controller_states):
+                mapping[sympy.Symbol(name, real=True)] = c[i]
+        return mapping
 
     def parameter_vector(self, overrides: Mapping[str, float] | None = None) -> np.ndarray:
         """The ``p`` vector: the design's parameter values with ``overrides`` applied."""

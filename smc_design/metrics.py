@@ -6,10 +6,24 @@ from collections.abc import Sequence
 
 import numpy as np
 
-__all__ = ["CONVERGENCE_TOLERANCE", "METRIC_NAMES", "compute_metrics", "tracking_error"]
+from .models import ErrorModel
+
+__all__ = [
+    "CONVERGENCE_TOLERANCE",
+    "METRIC_NAMES",
+    "compute_metrics",
+    "position_indices",
+    "tracking_error",
+]
 
 CONVERGENCE_TOLERANCE = 0.02  # m: the paper's "trajectory tracking error below 0.02 m"
 METRIC_NAMES = ("convergence_time", "max_error", "itae", "effort", "chattering")
+
+
+def position_indices(model: ErrorModel) -> list[int]:
+    """The states whose magnitude is the tracking error: x_e, y_e for the unicycle, every
+    state of a custom model."""
+    return [0, 1] if model.geometry is not None else list(range(len(model.states)))
 
 
 def tracking_error(states: np.ndarray, position: Sequence[int]) -> np.ndarray:

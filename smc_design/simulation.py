@@ -25,7 +25,7 @@ from .design import Design, load_design
 from .errors import DesignError
 from .files import atomic_path
 from .law import ControlLaw
-from .metrics import CONVERGENCE_TOLERANCE, METRIC_NAMES, compute_metrics
+from .metrics import CONVERGENCE_TOLERANCE, METRIC_NAMES, compute_metrics, position_indices
 from .native import NativeBatch, native_available
 from .scenario import TIME, Scenario
 
@@ -585,8 +585,8 @@ class ClosedLoop:
         )
 
     def position_indices(self) -> list[int]:
-        """The states whose magnitude is the tracking error (x_e, y_e; all for custom models)."""
-        return [0, 1] if self.unicycle else list(range(len(self.law.state_names)))
+        """The states whose magnitude is the tracking error (see `metrics.position_indices`)."""
+        return position_indices(self.law.model)
 
 
 def _scalar(value: np.ndarray) -> float | None:

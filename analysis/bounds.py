@@ -26,7 +26,7 @@ from scipy.linalg import null_space
 
 import smc_design
 from smc_design.backends import CASADI, sympy_to_casadi
-from smc_design.derivation import surface_rates
+from smc_design.derivation import SurfaceRates, surface_rates
 from smc_design.errors import DesignError
 from smc_design.metrics import CONVERGENCE_TOLERANCE, position_indices, tracking_error
 from smc_design.reaching import ReachingLaw, to_backend
@@ -294,10 +294,11 @@ def _surface_bounds(
     )
 
 
-def _reaching_residuals(law: smc_design.ControlLaw, result: SimulationResult) -> list[float]:
+def _reaching_residuals(
+    law: smc_design.ControlLaw, result: SimulationResult, split: SurfaceRates
+) -> list[float]:
     """max |sdot - R(s)| / max |R(s)| per surface along the run, sdot from the model."""
     model = law.model
-    split = surface_rates(model, law.surfaces)
     x = casadi.SX.sym("x", len(model.states))
     r = casadi.SX.sym("r", len(law.reference_names))
     u = casadi.SX.sym("u", len(model.inputs))
@@ -323,11 +324,13 @@ def _reaching_residuals(law: smc_design.ControlLaw, result: SimulationResult) ->
 
 
 def _sliding_phase(
-    law: smc_design.ControlLaw, result: SimulationResult, surfaces: list[SurfaceBounds]
+    law: smc_design.ControlLaw,
+    result: SimulationResult,
+    surfaces: list[SurfaceBounds],
+    split: SurfaceRates,
 ) -> SlidingPhase:
     """Equivalent-control dynamics on s = 0, linearized at the origin with python-control."""
     model = law.model
-    split = surface_rates(model, law.surfaces)
     n, m = len(model.states), len(model.inputs)
     x = casadi.SX.sym("x", n)
     r = casadi.SX.sym("r", len(law.reference_names))
@@ -434,7 +437,8 @@ def compute_bounds(design: smc_design.Design | str, delta: float = DEFAULT_DELTA
     if not law.surfaces:
         raise DesignError("surfaces", "the design has no sliding surfaces: nothing to bound")
     result = smc_design.simulate(design)
-    residuals = _reaching_residuals(law, result)
+    split = surface_rates(law.model, law.surfaces)  # sdot = a + G u, derived once here
+    residuals = _reaching_residuals(law, result, split)
     surfaces = [
         _surface_bounds(law, i, result, delta, residuals[i]) for i in range(len(law.surfaces))
     ]
@@ -444,5 +448,10 @@ def compute_bounds(design: smc_design.Design | str, delta: float = DEFAULT_DELTA
         constant = float(to_backend(law.smoothing.constant, values))
         smoothing += f" ({law.smoothing.constant} = {constant:g})"
     return Bounds(
-        design.name, smoothing, delta, surfaces, _sliding_phase(law, result, surfaces), result
+        design.name,
+        smoothing,
+        delta,
+        surfaces,
+        _sliding_phase(law, result, surfaces, split),
+        result,
     )

@@ -10,12 +10,15 @@ Decisions that matter on a microcontroller are made here, not in the templates:
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
 import sympy
 from sympy.codegen.ast import float32, float64, real
 from sympy.printing.c import C99CodePrinter
+
+from smc_design.angles import wrap
 
 __all__ = ["PRECISIONS", "Precision", "print_statements"]
 
@@ -64,6 +67,12 @@ class _Printer(C99CodePrinter):
         z = self._print(expr.args[0])
         return f"(({self._type_name})(({z} > 0) - ({z} < 0)))"
 
+    def _print_wrap(self, expr: sympy.Expr) -> str:
+        f = self._suffix()
+        z = self._print(expr.args[0])
+        two_pi, pi = self._print(sympy.Float(2 * math.pi, 17)), self._print(sympy.Float(math.pi, 17))
+        return f"(({z}) - {two_pi}*floor{f}((({z}) + {pi})/{two_pi}))"
+
     def _print_LogAbs(self, expr: sympy.Expr) -> str:
         f = self._suffix()
         return f"log{f}(fabs{f}({self._print(expr.args[0])}))"
@@ -99,6 +108,19 @@ def _shared_logs(expressions: list[sympy.Expr]) -> list[sympy.Expr]:
         for exponent in exponents
     }
     return [e.xreplace(replacements) for e in expressions] if replacements else expressions
+
+
+def _wrap_arguments(expressions: list[sympy.Expr]) -> list[sympy.Expr]:
+    """The compound arguments of every wrap() in ``expressions``."""
+    return sorted(
+        {
+            node.args[0]
+            for expression in expressions
+            for node in sympy.preorder_traversal(expression)
+            if isinstance(node, wrap) and not node.args[0].is_Atom
+        },
+        key=sympy.default_sort_key,
+    )
 
 
 def print_statements(
@@ -137,7 +159,11 @@ def print_statements(
     """
     rewritten = _shared_logs(list(outputs))
     symbols = sympy.numbered_symbols(temporary_prefix, real=True)
-    replacements, reduced = sympy.cse(rewritten, symbols=symbols, optimizations="basic")
+    # Listing each wrap() argument once more as an output makes cse name it: the printed wrap
+    # uses its argument twice, and a temporary keeps that to one evaluation.
+    extra = _wrap_arguments(rewritten)
+    replacements, reduced = sympy.cse(rewritten + extra, symbols=symbols, optimizations="basic")
+    reduced = reduced[: len(rewritten)]
     all_names = dict(names)
     declarations = []
     printer = _Printer(precision, type_name, all_names)

@@ -7,12 +7,15 @@ walking the sympy tree (no code is generated or evaluated on the way).
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from typing import Any
 
 import casadi
 import sympy
+
+from .angles import wrap
 
 __all__ = ["CASADI", "SYMPY", "Ops", "sympy_to_casadi"]
 
@@ -113,6 +116,9 @@ def _translate(node: sympy.Basic, walk: Callable[[sympy.Basic], Any], symbols: M
         if exponent.is_Integer and exponent > 0:
             return casadi.power(walk(base), int(exponent))
         return walk(base) ** walk(exponent)
+    if isinstance(node, wrap):
+        z = walk(node.args[0])
+        return z - 2 * math.pi * casadi.floor((z + math.pi) / (2 * math.pi))
     if isinstance(node, sympy.atan2):
         return casadi.atan2(walk(node.args[0]), walk(node.args[1]))
     if isinstance(node, (sympy.Min, sympy.Max)):

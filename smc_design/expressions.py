@@ -16,6 +16,7 @@ from dataclasses import dataclass, field
 
 import sympy
 
+from .angles import wrap
 from .errors import DesignError
 
 __all__ = ["BASE_FUNCTIONS", "ExpressionContext", "FunctionSpec", "parse_expression"]
@@ -53,6 +54,7 @@ BASE_FUNCTIONS: Mapping[str, FunctionSpec] = {
     "sqrt": FunctionSpec(sympy.sqrt, (1,)),
     "abs": FunctionSpec(sympy.Abs, (1,)),
     "sign": FunctionSpec(sympy.sign, (1,)),
+    "wrap": FunctionSpec(wrap, (1,)),  # an angle reduced to [-pi, pi): see smc_design.angles
 }
 
 _CONSTANTS: Mapping[str, sympy.Expr] = {"pi": sympy.pi}

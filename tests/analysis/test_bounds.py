@@ -103,11 +103,13 @@ def test_smoothed_time_matches_a_direct_integration():
 def paper_bounds_results():
     return {
         name: compute_bounds(name)
-        for name in ("paper_nsmc", "paper_bsmc", "paper_nsmc_eq41", "paper_bsmc_eq41")
+        for name in (
+            "paper_nsmc", "paper_bsmc", "paper_bsmc_wrapped", "paper_nsmc_eq41", "paper_bsmc_eq41"
+        )
     }
 
 
-@pytest.mark.parametrize("name", ["paper_nsmc", "paper_bsmc"])
+@pytest.mark.parametrize("name", ["paper_nsmc", "paper_bsmc", "paper_bsmc_wrapped"])
 def test_simulation_enters_the_layer_when_the_smoothed_law_says(paper_bounds_results, name):
     for surface in paper_bounds_results[name].surfaces:
         values = surface.values

@@ -16,7 +16,7 @@ from codegen import generate, verify, write_package
 from codegen.targets import cortex_m4, tools_available
 from smc_design.cli import main
 
-STATELESS = ["paper_nsmc", "paper_bsmc", "paper_nsmc_eq41", "paper_bsmc_eq41"]
+STATELESS = ["paper_nsmc", "paper_bsmc", "paper_bsmc_wrapped", "paper_nsmc_eq41", "paper_bsmc_eq41"]
 ALL = [*STATELESS, "paper_pid"]
 needs_gcc = pytest.mark.skipif(shutil.which("gcc") is None, reason="needs gcc")
 

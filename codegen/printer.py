@@ -70,7 +70,8 @@ class _Printer(C99CodePrinter):
     def _print_wrap(self, expr: sympy.Expr) -> str:
         f = self._suffix()
         z = self._print(expr.args[0])
-        two_pi, pi = self._print(sympy.Float(2 * math.pi, 17)), self._print(sympy.Float(math.pi, 17))
+        two_pi = self._print(sympy.Float(2 * math.pi, 17))
+        pi = self._print(sympy.Float(math.pi, 17))
         return f"(({z}) - {two_pi}*floor{f}((({z}) + {pi})/{two_pi}))"
 
     def _print_LogAbs(self, expr: sympy.Expr) -> str:

@@ -104,7 +104,11 @@ def paper_bounds_results():
     return {
         name: compute_bounds(name)
         for name in (
-            "paper_nsmc", "paper_bsmc", "paper_bsmc_wrapped", "paper_nsmc_eq41", "paper_bsmc_eq41"
+            "paper_nsmc",
+            "paper_bsmc",
+            "paper_bsmc_wrapped",
+            "paper_nsmc_eq41",
+            "paper_bsmc_eq41",
         )
     }
 

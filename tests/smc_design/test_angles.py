@@ -43,7 +43,9 @@ def test_derivative_is_one_so_the_law_keeps_the_unwrapped_partials():
 
 def test_design_expression_parses_to_wrap():
     theta = symbol("theta_e")
-    parsed = parse_expression("wrap(theta_e + 1)", "surfaces[1].expr", ExpressionContext({"theta_e": theta}))
+    parsed = parse_expression(
+        "wrap(theta_e + 1)", "surfaces[1].expr", ExpressionContext({"theta_e": theta})
+    )
     assert parsed == wrap(theta + 1)
 
 

@@ -31,7 +31,8 @@ def derive_json(capsys, design: str) -> dict:
 
 
 @pytest.mark.parametrize(
-    "design", ["paper_nsmc", "paper_bsmc", "paper_bsmc_wrapped", "paper_nsmc_eq41", "paper_bsmc_eq41"]
+    "design",
+    ["paper_nsmc", "paper_bsmc", "paper_bsmc_wrapped", "paper_nsmc_eq41", "paper_bsmc_eq41"],
 )
 def test_derive_json_has_the_contract_keys(capsys, design):
     payload = derive_json(capsys, design)

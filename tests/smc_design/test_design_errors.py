@@ -527,7 +527,9 @@ def cli_subprocess_env() -> dict[str, str]:
     return env
 
 
-@pytest.mark.parametrize("name", ["paper_nsmc", "paper_bsmc", "paper_bsmc_wrapped", "paper_nsmc_eq41", "paper_bsmc_eq41"])
+@pytest.mark.parametrize(
+    "name", ["paper_nsmc", "paper_bsmc", "paper_bsmc_wrapped", "paper_nsmc_eq41", "paper_bsmc_eq41"]
+)
 def test_builtin_design_loads_and_derives(name: str, capsys: pytest.CaptureFixture[str]) -> None:
     law = smc_design.load_design(name).derive()
     assert list(law.inputs) == ["v", "omega"]

@@ -27,7 +27,9 @@ def scenario(**changes) -> smc_design.Scenario:
     return parse_scenario({**PAPER, **changes}, unicycle())
 
 
-@pytest.mark.parametrize("name", ["paper_nsmc", "paper_bsmc", "paper_bsmc_wrapped", "paper_nsmc_eq41", "paper_bsmc_eq41"])
+@pytest.mark.parametrize(
+    "name", ["paper_nsmc", "paper_bsmc", "paper_bsmc_wrapped", "paper_nsmc_eq41", "paper_bsmc_eq41"]
+)
 def test_zero_initial_error_stays_at_round_off(name):
     start = scenario(robot_pose=[2, 1, 2], duration=5.0)
     result = simulate(name, start)

@@ -339,46 +339,53 @@ def bench_simulate_batch(cap_s: float, progress: Progress) -> dict[str, Any]:
 TUNE_BUDGET_S = 20.0
 
 
-def bench_tune(cap_s: float, progress: Progress) -> dict[str, Any]:
-    """paper_nsmc under the issue's limits, with and without D1, D2: differential evolution on
-    the batch simulator against IPOPT on the symbolic rollout, at equal wall time."""
-    from smc_design.tuning import tune
+def tune_entry(design: str) -> Callable[[float, Progress], dict[str, Any]]:
+    """The ``tune`` benchmark of one design: differential evolution on the batch simulator
+    against IPOPT on the symbolic rollout, at equal wall time, on the design's own
+    ``[tuning]`` (for the paper designs: the issue's limits, with and without D1, D2)."""
 
-    budget = min(TUNE_BUDGET_S, cap_s)
-    progress(f"tune: differential evolution, {budget:g} s")
-    evolution = tune("paper_nsmc", method="differential_evolution", budget=budget, seed=0)
-    progress(f"tune: IPOPT, {budget:g} s")
-    gradient = tune("paper_nsmc", method="ipopt", budget=budget)
-    return {
-        "what": f"tune paper_nsmc ([tuning] of the design), {budget:g} s each, same objective",
-        "ours_s": evolution.wall_s,
-        "ours_note": (
-            f"differential evolution: objective {evolution.objective_before:.4g} ->"
-            f" {evolution.objective_after:.4g} in {evolution.evaluations} runs;"
-            f" IPOPT: -> {gradient.objective_after:.4g} in {gradient.wall_s:.1f} s"
-        ),
-        "baseline": "IPOPT on the symbolic rollout (L-BFGS)",
-        "baseline_s": gradient.wall_s,
-        "baseline_capped": False,
-        "objective_paper_gains": evolution.objective_before,
-        "objective_differential_evolution": evolution.objective_after,
-        "objective_ipopt": gradient.objective_after,
-        "convergence_time_after": {
-            "differential_evolution": [m["convergence_time"] for m in evolution.metrics_after],
-            "ipopt": [m["convergence_time"] for m in gradient.metrics_after],
-            "paper_gains": [m["convergence_time"] for m in evolution.metrics_before],
-        },
-        "ratio": gradient.objective_after / evolution.objective_after,
-        "ratio_is_lower_bound": False,
-        "target": "objective <= 0.5x the paper gains', convergence <= 0.7x",
-    }
+    def bench_tune(cap_s: float, progress: Progress) -> dict[str, Any]:
+        from smc_design.tuning import tune
+
+        budget = min(TUNE_BUDGET_S, cap_s)
+        progress(f"tune {design}: differential evolution, {budget:g} s")
+        evolution = tune(design, method="differential_evolution", budget=budget, seed=0)
+        progress(f"tune {design}: IPOPT, {budget:g} s")
+        gradient = tune(design, method="ipopt", budget=budget, seed=0)
+        return {
+            "what": f"tune {design} ([tuning] of the design), {budget:g} s each, same objective",
+            "ours_s": evolution.wall_s,
+            "ours_note": (
+                f"differential evolution: objective {evolution.objective_before:.4g} ->"
+                f" {evolution.objective_after:.4g} in {evolution.evaluations} runs;"
+                f" IPOPT: -> {gradient.objective_after:.4g} in {gradient.wall_s:.1f} s"
+            ),
+            "baseline": "IPOPT on the symbolic rollout (L-BFGS, ranked restarts)",
+            "baseline_s": gradient.wall_s,
+            "baseline_capped": False,
+            "objective_paper_gains": evolution.objective_before,
+            "objective_differential_evolution": evolution.objective_after,
+            "objective_ipopt": gradient.objective_after,
+            "convergence_time_after": {
+                "differential_evolution": [m["convergence_time"] for m in evolution.metrics_after],
+                "ipopt": [m["convergence_time"] for m in gradient.metrics_after],
+                "paper_gains": [m["convergence_time"] for m in evolution.metrics_before],
+            },
+            "ratio": gradient.objective_after / evolution.objective_after,
+            "ratio_is_lower_bound": False,
+            "target": "objective <= 0.5x the paper gains', convergence <= 0.7x",
+        }
+
+    return bench_tune
 
 
 BENCHMARKS: Mapping[str, Callable[[float, Progress], dict[str, Any]]] = {
     "derive": bench_derive,
     "simulate": bench_simulate,
     "simulate_batch": bench_simulate_batch,
-    "tune": bench_tune,
+    "tune": tune_entry("paper_nsmc"),
+    "tune_bsmc": tune_entry("paper_bsmc"),
+    "tune_bsmc_wrapped": tune_entry("paper_bsmc_wrapped"),
 }
 
 

@@ -140,6 +140,14 @@ def _reference_functions(scenario: Scenario, law: ControlLaw, t: Any) -> tuple[A
     return casadi.vertcat(*values, *derivatives), casadi.vertcat(*values)
 
 
+def _norm_with_finite_gradient(v: casadi.SX) -> casadi.SX:
+    """|v|, whose derivative at v = 0 is 0 rather than 0/0: the gradient method of `tune`
+    differentiates the ITAE through runs that reach the reference to the last bit."""
+    square = casadi.sumsqr(v)
+    positive = square > 0
+    return casadi.if_else(positive, casadi.sqrt(casadi.if_else(positive, square, 1.0)), 0.0)
+
+
 class ClosedLoop:
     """The compiled closed loop of a law on one scenario structure.
 
@@ -362,7 +370,7 @@ class ClosedLoop:
         position = casadi.vertcat(*(record[i] for i in self.position_indices()))
         error = casadi.mmax(casadi.fabs(position))
         commands = record[nx + nu : nx + 2 * nu]
-        itae_now = t * casadi.norm_2(position)
+        itae_now = t * _norm_with_finite_gradient(position)
         effort_now = casadi.sumsqr(commands)
         later = t > 0
         previous_u = acc[7 : 7 + nu]

@@ -34,6 +34,8 @@ METHODS = ("differential_evolution", "ipopt")
 ABS_SMOOTHING = 1e-4  # |z| -> sqrt(z^2 + eps^2) in the gradient method: bounded derivatives
 DEFAULT_WEIGHTS = {"itae": 1.0, "effort": 1e-3, "chattering": 1e-2}
 DIVERGED_COST = 1e3
+SCREENING_POINTS = 128  # quasi-random points ranked to choose the gradient method's starts
+ITERATIONS_PER_START = 100  # then the gradient method restarts from the next-ranked point
 TUNING_KEYS = {"parameters", "weights", "scenarios", "run"}
 
 Progress = Callable[[float, float, int], None]  # (fraction of budget, best objective, evaluations)
@@ -193,18 +195,18 @@ def _smoothed_law(law: Any) -> Any:
     )
 
 
-def _ipopt(
-    objective: _Objective, spec: TuningSpec, start: np.ndarray, budget: float, seed: int
-) -> tuple[np.ndarray, int]:
-    """Gradient-based: the folded RK4 rollout of every scenario as one CasADi expression in
-    the tuned parameters, solved by IPOPT (limited-memory Hessian) within the budget."""
+def _gradient_objective(objective: _Objective, spec: TuningSpec) -> tuple[Any, Any]:
+    """The objective as one CasADi expression of the tuned parameters scaled to [0, 1]: the
+    folded RK4 rollout of every scenario, |s| smoothed. Scaling makes gains of 1 and of 500
+    equally easy steps for the limited-memory Hessian."""
     import casadi
 
     law = _smoothed_law(objective.law)
-    x = casadi.MX.sym("x", len(objective.index))
+    low, high = (np.array([b[i] for b in spec.bounds.values()]) for i in (0, 1))
+    z = casadi.MX.sym("z", len(objective.index))
     p = casadi.MX(objective.base)
     for k, i in enumerate(objective.index):
-        p[i] = x[k]
+        p[i] = low[k] + (high[k] - low[k]) * z[k]
     total = 0
     for scenario in spec.scenarios:
         loop = ClosedLoop(law, scenario, compiled=False)
@@ -222,22 +224,64 @@ def _ipopt(
             + spec.weights["effort"] * acc[1]
             + spec.weights["chattering"] * acc[2] / scenario.duration
         )
-    options = {
-        "ipopt.hessian_approximation": "limited-memory",
-        "ipopt.print_level": 0,
-        "ipopt.max_wall_time": max(budget, 1.0),
-        "ipopt.tol": 1e-8,
-        "print_time": False,
-        "ipopt.sb": "yes",
-    }
-    solver = casadi.nlpsol("tune", "ipopt", {"x": x, "f": total / len(spec.scenarios)}, options)
-    low = [b[0] for b in spec.bounds.values()]
-    high = [b[1] for b in spec.bounds.values()]
-    found = solver(x0=np.clip(start, low, high), lbx=low, ubx=high)
-    stats = solver.stats()
-    runs = (stats.get("n_call_nlp_f", 0) + stats.get("n_call_nlp_grad_f", 0)) * len(spec.scenarios)
-    del seed  # the gradient method is deterministic
-    return np.asarray(found["x"]).ravel(), int(runs)
+    return z, total / len(spec.scenarios)
+
+
+def _starting_points(
+    objective: _Objective, start: np.ndarray, spec: TuningSpec, seed: int
+) -> list[np.ndarray]:
+    """Where the local method starts, best first (in the [0, 1] scaling): the design's own
+    parameters and a scrambled Sobol sample over the bounds, ranked by the true objective on
+    the compiled batch simulator (one batch: about a second). A local method started from
+    the design alone ends in the nearest of the objective's several basins."""
+    from scipy.stats import qmc
+
+    low, high = (np.array([b[i] for b in spec.bounds.values()]) for i in (0, 1))
+    sample = qmc.Sobol(len(low), scramble=True, seed=seed).random(SCREENING_POINTS)
+    points = np.vstack([np.clip((start - low) / (high - low), 0.0, 1.0), sample])
+    values = objective(low + (high - low) * points)
+    return [points[i] for i in np.argsort(values, kind="stable")]
+
+
+def _ipopt(
+    objective: _Objective,
+    spec: TuningSpec,
+    start: np.ndarray,
+    deadline: float,
+    seed: int,
+    starts: int | None,
+    report: Callable[[], bool],
+) -> None:
+    """Gradient-based: IPOPT (limited-memory Hessian) on `_gradient_objective`, restarted from
+    `_starting_points` until the deadline or ``starts`` starts; every solution is judged by
+    the true (unsmoothed) objective."""
+    import casadi
+
+    z, total = _gradient_objective(objective, spec)
+    low, high = (np.array([b[i] for b in spec.bounds.values()]) for i in (0, 1))
+    for k, z0 in enumerate(_starting_points(objective, start, spec, seed)):
+        remaining = deadline - time.perf_counter()
+        if (starts is None and remaining <= 1.0) or (starts is not None and k >= starts):
+            break
+        options = {
+            "ipopt.hessian_approximation": "limited-memory",
+            "ipopt.print_level": 0,
+            "ipopt.max_wall_time": max(remaining, 1.0) if starts is None else 1e6,
+            "ipopt.tol": 1e-8,
+            "ipopt.max_iter": ITERATIONS_PER_START,
+            "print_time": False,
+            "ipopt.sb": "yes",
+        }
+        solver = casadi.nlpsol("tune", "ipopt", {"x": z, "f": total}, options)
+        found = solver(x0=z0, lbx=0.0, ubx=1.0)
+        stats = solver.stats()
+        objective.evaluations += (
+            stats.get("n_call_nlp_f", 0) + stats.get("n_call_nlp_grad_f", 0)
+        ) * len(spec.scenarios)
+        solution = low + (high - low) * np.clip(np.asarray(found["x"]).ravel(), 0.0, 1.0)
+        objective(solution[None, :])
+        if report():
+            break
 
 
 def _scalar_metrics(objective: _Objective, x: np.ndarray) -> list[dict[str, float | None]]:
@@ -270,9 +314,9 @@ def tune(
     progress
         Called after each generation with (fraction of budget used, best objective, runs).
     generations
-        Stop after this many generations instead of at the time budget: with the same seed
-        the result is then identical from run to run (a time budget fits a machine-dependent
-        number of generations).
+        Stop after this many generations (differential evolution) or starts (IPOPT) instead
+        of at the time budget: with the same seed the result is then identical from run to
+        run (a time budget fits a machine-dependent number of them).
 
     Returns
     -------
@@ -312,12 +356,8 @@ def tune(
     interrupted = False
     try:
         if method == "ipopt":
-            remaining = budget - (time.perf_counter() - start)
-            solution, runs = _ipopt(objective, spec, before_x, remaining, seed)
-            objective(solution[None, :])  # the true (unsmoothed) objective decides
-            objective.evaluations += runs
-            if progress is not None:
-                progress(1.0, objective.best_value, objective.evaluations)
+            deadline = start + budget
+            _ipopt(objective, spec, before_x, deadline, seed, generations, stop)
         else:
             differential_evolution(
                 lambda x: objective(np.atleast_2d(x.T)),  # scipy passes (n_parameters, candidates)

@@ -6,12 +6,21 @@ from __future__ import annotations
 import json
 from importlib import resources
 
+import numpy as np
 import pytest
 import tomllib
 
 import smc_design
 from smc_design.cli import main
-from smc_design.tuning import tune, tuned_design_text
+from smc_design.tuning import (
+    SCREENING_POINTS,
+    _gradient_objective,
+    _Objective,
+    _starting_points,
+    tune,
+    tuned_design_text,
+    tuning_spec,
+)
 
 
 def nsmc_document() -> dict:
@@ -107,3 +116,44 @@ def test_gradient_method_improves_the_objective():
     assert result.method == "ipopt"
     assert result.objective_after < 0.8 * result.objective_before
     assert result.evaluations > 0
+
+
+def short_nsmc() -> smc_design.Design:
+    document = nsmc_document()
+    document["scenario"] = {**document["scenario"], "duration": 2.0}
+    document["tuning"] = {**document["tuning"], "scenarios": document["tuning"]["scenarios"][:1]}
+    return smc_design.load_design(document)
+
+
+def test_gradient_method_is_reproducible_with_a_fixed_number_of_starts():
+    a = tune(short_nsmc(), method="ipopt", seed=3, generations=1)
+    b = tune(short_nsmc(), method="ipopt", seed=3, generations=1)
+    assert a.parameters_after == b.parameters_after
+    assert a.objective_after < a.objective_before
+
+
+def test_gradient_starts_are_ranked_by_the_true_objective():
+    design = smc_design.load_design("paper_nsmc")
+    spec = tuning_spec(design)
+    objective = _Objective(design, spec)
+    start = objective.base[objective.index]
+    points = _starting_points(objective, start, spec, seed=0)
+    low, high = (np.array([b[i] for b in spec.bounds.values()]) for i in (0, 1))
+    values = objective(low + (high - low) * np.array(points))
+    assert len(points) == SCREENING_POINTS + 1
+    assert np.all(np.diff(values) >= 0)
+    assert values[0] <= objective(start[None, :])[0]
+
+
+def test_objective_gradient_is_finite_when_the_robot_starts_on_the_reference():
+    # |position| = 0 for the whole run: the ITAE's norm must not give 0/0 in the gradient.
+    import casadi
+
+    document = nsmc_document()
+    document["scenario"] = {**document["scenario"], "robot_pose": [2, 1, 2], "duration": 0.2}
+    document["tuning"] = {**document["tuning"], "scenarios": [{}]}
+    design = smc_design.load_design(document)
+    spec = tuning_spec(design)
+    z, total = _gradient_objective(_Objective(design, spec), spec)
+    gradient = casadi.Function("g", [z], [casadi.gradient(total, z)])(0.5)
+    assert np.all(np.isfinite(np.asarray(gradient)))

@@ -9,10 +9,14 @@ one CasADi ``mapaccum``: no Python loop per step.
 
 from __future__ import annotations
 
+import atexit
+import contextlib
+import functools
 import math
 import os
 import shutil
-from collections.abc import Mapping, Sequence
+import tempfile
+from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -140,6 +144,26 @@ def _reference_functions(scenario: Scenario, law: ControlLaw, t: Any) -> tuple[A
     return casadi.vertcat(*values, *derivatives), casadi.vertcat(*values)
 
 
+@contextlib.contextmanager
+def _jit_work_directory() -> Iterator[None]:
+    """CasADi's JIT writes its C file and library to a global work directory, the current one
+    by default, and a killed process leaves them there: use one temporary folder per process,
+    removed at exit, and restore the caller's setting afterwards."""
+    previous = casadi.GlobalOptions.getTempWorkDir()
+    casadi.GlobalOptions.setTempWorkDir(_jit_directory() + os.sep)
+    try:
+        yield
+    finally:
+        casadi.GlobalOptions.setTempWorkDir(previous)
+
+
+@functools.cache
+def _jit_directory() -> str:
+    path = tempfile.mkdtemp(prefix="smc_design_jit_")
+    atexit.register(shutil.rmtree, path, True)
+    return path
+
+
 def _norm_with_finite_gradient(v: casadi.SX) -> casadi.SX:
     """|v|, whose derivative at v = 0 is 0 rather than 0/0: the gradient method of `tune`
     differentiates the ITAE through runs that reach the reference to the last bit."""
@@ -188,6 +212,14 @@ class ClosedLoop:
         self._batches: dict[int, casadi.Function] = {}
         self._batches_meta: dict[str, casadi.Function] = {}
 
+    def _function(self, name: str, inputs: list[Any], outputs: list[Any]) -> casadi.Function:
+        """A CasADi function, compiled when the loop is; the JIT's files go to a private
+        temporary folder, not the user's working directory."""
+        if not self._jit_options:
+            return casadi.Function(name, inputs, outputs)
+        with _jit_work_directory():
+            return casadi.Function(name, inputs, outputs, self._jit_options)
+
     # -- the step -----------------------------------------------------------------------------
 
     def _build_rollout(self, samples: int) -> casadi.Function:
@@ -200,9 +232,7 @@ class ClosedLoop:
         update = casadi.MX.sym("update", 1, samples)
         p = casadi.MX.sym("p", len(self.law.parameters))
         states, record = accumulate(z0, t, w, update, casadi.repmat(p, 1, samples))
-        return casadi.Function(
-            "rollout", [z0, t, w, update, p], [states, record], self._jit_options
-        )
+        return self._function("rollout", [z0, t, w, update, p], [states, record])
 
     def _errors(self, z: Any) -> Any:
         if not self.unicycle:
@@ -432,9 +462,7 @@ class ClosedLoop:
         us = casadi.MX.sym("update", 1, samples)
         pm = casadi.MX.sym("p", len(self.law.parameters))
         final = folded(za, ts, ws, us, casadi.repmat(pm, 1, samples))
-        return casadi.Function(
-            "metric_rollout", [za, ts, ws, us, pm], [final[self.n_state :]], self._jit_options
-        )
+        return self._function("metric_rollout", [za, ts, ws, us, pm], [final[self.n_state :]])
 
     def run_metrics(
         self, parameters: np.ndarray, scenarios: Sequence[Scenario]

@@ -106,3 +106,21 @@ def test_a_run_that_turns_nan_is_reported_as_diverged():
         batch = simulate_batch(design, parameters=[{"a": 0.0}, {"a": 1.0}], compiled=compiled)
         assert list(batch.diverged) == [False, True], compiled
         assert np.isnan(batch.metrics["itae"][1])
+
+
+@pytest.mark.skipif(not native_available(), reason="needs a C compiler")
+def test_compiling_leaves_nothing_in_the_working_directory(tmp_path, monkeypatch):
+    import casadi
+
+    from smc_design.simulation import ClosedLoop
+
+    monkeypatch.chdir(tmp_path)
+    before = casadi.GlobalOptions.getTempWorkDir()
+    design = smc_design.load_design("paper_nsmc")
+    scenario = smc_design.parse_scenario(
+        {**design.document["scenario"], "duration": 0.1}, design.model
+    )
+    loop = ClosedLoop(design.derive(), scenario, compiled=True)
+    loop.run_metrics(design.derive().parameter_vector()[None, :], [scenario])
+    assert list(tmp_path.iterdir()) == []
+    assert casadi.GlobalOptions.getTempWorkDir() == before

@@ -2,10 +2,11 @@
 
 The ``[tuning]`` table of a design names the parameters that may move and their bounds, the
 objective weights and the scenarios (each the design's ``[scenario]`` with some fields
-overridden). The objective is the mean over the scenarios of
-``w_itae * ITAE + w_effort * effort + w_chattering * chattering``; a run that diverges costs
-`DIVERGED_COST`. Method ``differential_evolution`` evaluates each generation as one compiled
-batch on every core.
+overridden). The objective is the mean over the scenarios of the weighted metrics,
+by default ``ITAE + 1e-3 effort + 1e-2 chattering`` (convergence time and max error may be
+weighted too, for the derivative-free method); a run that diverges costs `DIVERGED_COST`.
+Method ``differential_evolution`` evaluates each generation as one compiled batch on every
+core; method ``ipopt`` differentiates the symbolic rollout.
 """
 
 from __future__ import annotations
@@ -32,7 +33,15 @@ __all__ = ["METHODS", "TuningResult", "TuningSpec", "tune", "tuning_spec"]
 
 METHODS = ("differential_evolution", "ipopt")
 ABS_SMOOTHING = 1e-4  # |z| -> sqrt(z^2 + eps^2) in the gradient method: bounded derivatives
-DEFAULT_WEIGHTS = {"itae": 1.0, "effort": 1e-3, "chattering": 1e-2}
+DEFAULT_WEIGHTS = {
+    "itae": 1.0,
+    "effort": 1e-3,
+    "chattering": 1e-2,
+    "convergence_time": 0.0,
+    "max_error": 0.0,
+}
+# Piecewise constant or a max over the run: no gradient worth following.
+WITHOUT_GRADIENT = ("convergence_time", "max_error")
 DIVERGED_COST = 1e3
 SCREENING_POINTS = 128  # quasi-random points ranked to choose the gradient method's starts
 ITERATIONS_PER_START = 100  # then the gradient method restarts from the next-ranked point
@@ -124,6 +133,8 @@ def tuning_spec(design: Design) -> TuningSpec:
         weights[key] = finite_number(value, f"tuning.weights.{key}")
         if weights[key] < 0:
             raise DesignError(f"tuning.weights.{key}", "must be >= 0")
+    if not any(weights.values()):
+        raise DesignError("tuning.weights", "every weight is 0: the objective would be constant")
     if design.scenario is None:
         raise DesignError("scenario", "missing: tuning runs the design's [scenario]")
     base = dict(design.document.get("scenario", {}))
@@ -168,8 +179,12 @@ class _Objective:
     def __call__(self, x: np.ndarray) -> np.ndarray:
         x = np.atleast_2d(x)
         total = np.zeros(len(x))
-        for values in self.metrics(x):
-            cost = sum(w * values[k] for k, w in self.spec.weights.items())
+        for values, scenario in zip(self.metrics(x), self.spec.scenarios):
+            # a run that never settles counts as settling at its end, not as diverged
+            unsettled = np.isfinite(values["itae"]) & np.isnan(values["convergence_time"])
+            settle = np.where(unsettled, scenario.duration, values["convergence_time"])
+            values = {**values, "convergence_time": settle}
+            cost = sum(w * values[k] for k, w in self.spec.weights.items() if w)
             total += np.where(np.isfinite(cost), cost, DIVERGED_COST)
         total /= len(self.loops)
         self.evaluations += len(x) * len(self.loops)
@@ -337,6 +352,14 @@ def tune(
     if not (isinstance(budget, (int, float)) and math.isfinite(budget) and budget > 0):
         raise DesignError("--budget", f"must be a positive number of seconds, got {budget!r}")
     spec = tuning_spec(design)
+    if method == "ipopt":
+        for key in WITHOUT_GRADIENT:
+            if spec.weights[key]:
+                raise DesignError(
+                    f"tuning.weights.{key}",
+                    "has no gradient (piecewise constant in the gains): tune it with"
+                    " --method differential_evolution",
+                )
     objective = _Objective(design, spec)
     before_x = objective.base[objective.index]
     before = float(objective(before_x[None, :])[0])

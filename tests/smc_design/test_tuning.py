@@ -157,3 +157,33 @@ def test_objective_gradient_is_finite_when_the_robot_starts_on_the_reference():
     z, total = _gradient_objective(_Objective(design, spec), spec)
     gradient = casadi.Function("g", [z], [casadi.gradient(total, z)])(0.5)
     assert np.all(np.isfinite(np.asarray(gradient)))
+
+
+def test_convergence_time_can_be_the_objective():
+    document = nsmc_document()
+    document["tuning"] = {
+        **document["tuning"],
+        "weights": {"itae": 0, "effort": 0, "chattering": 0, "convergence_time": 1},
+    }
+    result = tune(smc_design.load_design(document), seed=0, generations=2)
+    times = [m["convergence_time"] for m in result.metrics_after]
+    assert result.objective_after == pytest.approx(sum(times) / len(times))
+    assert result.objective_after < result.objective_before
+
+
+@pytest.mark.parametrize("metric", ["convergence_time", "max_error"])
+def test_gradient_method_refuses_metrics_without_a_gradient(metric):
+    document = nsmc_document()
+    document["tuning"] = {**document["tuning"], "weights": {metric: 1}}
+    with pytest.raises(smc_design.DesignError, match=rf"^tuning\.weights\.{metric}: "):
+        tune(smc_design.load_design(document), method="ipopt", budget=5)
+
+
+def test_all_zero_weights_are_refused():
+    document = nsmc_document()
+    document["tuning"] = {
+        **document["tuning"],
+        "weights": {"itae": 0, "effort": 0, "chattering": 0},
+    }
+    with pytest.raises(smc_design.DesignError, match=r"^tuning\.weights: "):
+        tune(smc_design.load_design(document), budget=5)

@@ -12,6 +12,7 @@ from __future__ import annotations
 import atexit
 import contextlib
 import functools
+import gc
 import math
 import os
 import shutil
@@ -147,8 +148,8 @@ def _reference_functions(scenario: Scenario, law: ControlLaw, t: Any) -> tuple[A
 @contextlib.contextmanager
 def _jit_work_directory() -> Iterator[None]:
     """CasADi's JIT writes its C file and library to a global work directory, the current one
-    by default, and a killed process leaves them there: use one temporary folder per process,
-    removed at exit, and restore the caller's setting afterwards."""
+    by default, and a killed process leaves them there: use one temporary folder per process
+    and restore the caller's setting afterwards."""
     previous = casadi.GlobalOptions.getTempWorkDir()
     casadi.GlobalOptions.setTempWorkDir(_jit_directory() + os.sep)
     try:
@@ -160,8 +161,16 @@ def _jit_work_directory() -> Iterator[None]:
 @functools.cache
 def _jit_directory() -> str:
     path = tempfile.mkdtemp(prefix="smc_design_jit_")
-    atexit.register(shutil.rmtree, path, True)
+    atexit.register(_remove_if_empty, path)
     return path
+
+
+def _remove_if_empty(path: str) -> None:
+    # CasADi deletes its files when its functions die, which can be after atexit: a
+    # non-empty folder is left to them (removing it would make CasADi warn on stderr).
+    gc.collect()  # functions held only by reference cycles die now, with their files
+    with contextlib.suppress(OSError):
+        os.rmdir(path)
 
 
 def _norm_with_finite_gradient(v: casadi.SX) -> casadi.SX:

@@ -11,11 +11,14 @@ core; method ``ipopt`` differentiates the symbolic rollout.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 import re
+import signal
+import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -258,6 +261,26 @@ def _starting_points(
     return [points[i] for i in np.argsort(values, kind="stable")]
 
 
+@contextlib.contextmanager
+def _noticing_ctrl_c() -> Iterator[list[bool]]:
+    """CasADi turns a Ctrl-C inside IPOPT into a failed solve ("NonIpopt_Exception_Thrown")
+    and returns: record the key press so that the caller can stop as the user asked."""
+    pressed: list[bool] = []
+    if threading.current_thread() is not threading.main_thread():
+        yield pressed
+        return
+
+    def record(signum: int, frame: Any) -> None:
+        pressed.append(True)
+        raise KeyboardInterrupt
+
+    previous = signal.signal(signal.SIGINT, record)
+    try:
+        yield pressed
+    finally:
+        signal.signal(signal.SIGINT, previous)
+
+
 def _ipopt(
     objective: _Objective,
     spec: TuningSpec,
@@ -288,13 +311,16 @@ def _ipopt(
             "ipopt.sb": "yes",
         }
         solver = casadi.nlpsol("tune", "ipopt", {"x": z, "f": total}, options)
-        found = solver(x0=z0, lbx=0.0, ubx=1.0)
+        with _noticing_ctrl_c() as pressed:
+            found = solver(x0=z0, lbx=0.0, ubx=1.0)
         stats = solver.stats()
         objective.evaluations += (
             stats.get("n_call_nlp_f", 0) + stats.get("n_call_nlp_grad_f", 0)
         ) * len(spec.scenarios)
         solution = low + (high - low) * np.clip(np.asarray(found["x"]).ravel(), 0.0, 1.0)
         objective(solution[None, :])
+        if pressed:
+            raise KeyboardInterrupt
         if report():
             break
 

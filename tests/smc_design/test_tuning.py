@@ -187,3 +187,19 @@ def test_all_zero_weights_are_refused():
     }
     with pytest.raises(smc_design.DesignError, match=r"^tuning\.weights: "):
         tune(smc_design.load_design(document), budget=5)
+
+
+def test_ctrl_c_inside_ipopt_stops_and_keeps_the_best():
+    import os
+    import signal
+    import threading
+
+    timer = threading.Timer(4.0, os.kill, (os.getpid(), signal.SIGINT))
+    timer.start()
+    try:
+        result = tune(short_nsmc(), method="ipopt", budget=60)
+    finally:
+        timer.cancel()
+    assert result.interrupted
+    assert result.wall_s < 30
+    assert result.objective_after <= result.objective_before

@@ -61,6 +61,13 @@ class TuningSpec:
     weights: dict[str, float]
     scenarios: list[Scenario]
 
+    def box(self) -> tuple[np.ndarray, np.ndarray]:
+        """The lower and the upper bounds as arrays, in the order of `bounds`."""
+        return (
+            np.array([low for low, _ in self.bounds.values()]),
+            np.array([high for _, high in self.bounds.values()]),
+        )
+
 
 @dataclass
 class TuningResult:
@@ -220,7 +227,7 @@ def _gradient_objective(objective: _Objective, spec: TuningSpec) -> tuple[Any, A
     import casadi
 
     law = _smoothed_law(objective.law)
-    low, high = (np.array([b[i] for b in spec.bounds.values()]) for i in (0, 1))
+    low, high = spec.box()
     z = casadi.MX.sym("z", len(objective.index))
     p = casadi.MX(objective.base)
     for k, i in enumerate(objective.index):
@@ -254,7 +261,7 @@ def _starting_points(
     the design alone ends in the nearest of the objective's several basins."""
     from scipy.stats import qmc
 
-    low, high = (np.array([b[i] for b in spec.bounds.values()]) for i in (0, 1))
+    low, high = spec.box()
     sample = qmc.Sobol(len(low), scramble=True, seed=seed).random(SCREENING_POINTS)
     points = np.vstack([np.clip((start - low) / (high - low), 0.0, 1.0), sample])
     values = objective(low + (high - low) * points)
@@ -296,7 +303,7 @@ def _ipopt(
     import casadi
 
     z, total = _gradient_objective(objective, spec)
-    low, high = (np.array([b[i] for b in spec.bounds.values()]) for i in (0, 1))
+    low, high = spec.box()
     for k, z0 in enumerate(_starting_points(objective, start, spec, seed)):
         remaining = deadline - time.perf_counter()
         if (starts is None and remaining <= 1.0) or (starts is not None and k >= starts):
@@ -421,7 +428,7 @@ def tune(
                 polish=False,
                 init="sobol",
                 callback=stop,
-                x0=np.clip(before_x, [b[0] for b in bounds], [b[1] for b in bounds]),
+                x0=np.clip(before_x, *spec.box()),
             )
     except KeyboardInterrupt:
         interrupted = True

@@ -138,7 +138,7 @@ def test_gradient_starts_are_ranked_by_the_true_objective():
     objective = _Objective(design, spec)
     start = objective.base[objective.index]
     points = _starting_points(objective, start, spec, seed=0)
-    low, high = (np.array([b[i] for b in spec.bounds.values()]) for i in (0, 1))
+    low, high = spec.box()
     values = objective(low + (high - low) * np.array(points))
     assert len(points) == SCREENING_POINTS + 1
     assert np.all(np.diff(values) >= 0)

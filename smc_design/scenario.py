@@ -55,7 +55,8 @@ class Scenario:
         Input name -> (low, high) actuator saturation.
     sample_time
         Controller period (zero-order hold), a multiple of ``dt``; ``None`` for a continuous
-        controller evaluated at every RK4 stage.
+        controller evaluated at every RK4 stage. A sampled controller's own states advance
+        by one explicit Euler step of this period per update, as the generated C does.
     noise
         State name -> standard deviation of Gaussian measurement noise, drawn per controller
         update; `noise_seed` seeds it.

@@ -304,13 +304,14 @@ class ClosedLoop:
             return u, c_rate
 
         held = zf[self.n_plant + self.n_controller :]
-        fresh, _ = command(zf, t)
+        fresh, c_rate_now = command(zf, t)
         hold = casadi.if_else(update, fresh, held) if self.n_hold else None
 
         def rates(z: Any, tt: Any) -> Any:
             u, c_rate = command(z, tt)
             if hold is not None:
-                u = hold
+                # sampled: the controller's own states move only at its updates, below
+                u, c_rate = hold, casadi.SX.zeros(self.n_controller)
             applied = casadi.fmin(casadi.fmax(u, low), high) + disturbance(tt)
             r, _ = _reference_functions(sc, law, tt)
             plant = self._plant_rates(z[: self.n_plant], applied, r, p)
@@ -325,7 +326,11 @@ class ClosedLoop:
         k4 = rates(zf + dt * k3, t + dt)
         advanced = zf + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
         if self.n_hold:
-            advanced = casadi.vertcat(advanced[: self.n_plant + self.n_controller], hold)
+            # what the generated C does at each call: u from the current states, then one
+            # explicit Euler step of the states over the sample period
+            c_now = zf[self.n_plant : self.n_plant + self.n_controller]
+            c_next = casadi.if_else(update, c_now + sc.sample_time * c_rate_now, c_now)
+            advanced = casadi.vertcat(advanced[: self.n_plant], c_next, hold)
 
         errors = self._errors(zf)
         u_now = hold if hold is not None else fresh

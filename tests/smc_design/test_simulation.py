@@ -88,6 +88,17 @@ def test_sampled_controller_holds_between_samples():
     assert commands[10] != commands[9]
 
 
+def test_sampled_controller_states_step_like_the_generated_c():
+    # the C _step: u from the current states, then c += dt * rate, once per call
+    result = simulate("paper_pid", scenario(duration=1.0, sample_time=0.01))
+    names = list(smc_design.load_design("paper_pid").derive().controller_states)
+    ix = result.controller_states[:, names.index("ix")]
+    x_e = result.states[:, 0]
+    for k in range(0, 990, 10):
+        assert np.all(ix[k + 1 : k + 11] == ix[k + 1])
+        assert ix[k + 1] - ix[k] == pytest.approx(0.01 * x_e[k], rel=1e-12, abs=1e-15)
+
+
 def test_measurement_noise_is_reproducible():
     noisy = {"std": {"x_e": 0.01, "theta_e": 0.02}, "seed": 4}
     a = simulate("paper_nsmc", scenario(duration=1.0, noise=noisy))

@@ -18,6 +18,7 @@ from pathlib import Path
 from typing import Any
 
 import sympy
+from sympy.printing.mathml import MathMLPresentationPrinter
 
 import smc_design
 from smc_design.files import write_text_atomic
@@ -72,8 +73,30 @@ class PipelineReport:
         }
 
 
+class _Presentation(MathMLPresentationPrinter):
+    """sympy's presentation MathML, with ``v_r_dot`` shown as v_r under a dot (as the LaTeX
+    of `ControlLaw.latex` does) instead of "v r dot"."""
+
+    def _print_Symbol(self, sym: sympy.Symbol, style: str = "plain") -> Any:  # noqa: N802
+        if not sym.name.endswith("_dot"):
+            return super()._print_Symbol(sym, style)
+        plain = self._print_Symbol(sympy.Symbol(sym.name[:-4]), style)
+        # the dot goes on the base letter: v_r -> (v dotted)_r
+        base = plain.firstChild if plain.tagName in ("msub", "msubsup") else plain
+        over = self.dom.createElement("mover")
+        over.setAttribute("accent", "true")
+        over.appendChild(base.cloneNode(True))
+        dot = self.dom.createElement("mo")
+        dot.appendChild(self.dom.createTextNode("\u02d9"))
+        over.appendChild(dot)
+        if base is plain:
+            return over
+        plain.replaceChild(over, base)
+        return plain
+
+
 def _mathml(expr: sympy.Expr) -> str:
-    return sympy.mathml(expr, printer="presentation")
+    return _Presentation().doprint(expr)
 
 
 def _matrix_html(law: smc_design.ControlLaw) -> str:

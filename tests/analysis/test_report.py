@@ -33,3 +33,13 @@ def test_a_failing_step_is_reported_and_stops_the_rest(tmp_path):
     assert report.steps[-1].error == "RuntimeError: no compiler today"
     assert "codegen (FAILED)" in (tmp_path / "report.md").read_text()
     assert (tmp_path / "nominal_errors.png").exists()  # earlier steps keep their output
+
+
+def test_reference_derivatives_render_with_a_dot_not_the_word():
+    import sympy
+
+    from analysis.report import _mathml
+
+    text = _mathml(sympy.Symbol("v_r_dot", real=True) * sympy.Symbol("y_e", real=True))
+    assert "dot" not in text
+    assert '<msub><mover accent="true"><mi>v</mi><mo>&#729;</mo></mover><mi>r</mi></msub>' in text

@@ -304,7 +304,9 @@ def _ipopt(
 
     z, total = _gradient_objective(objective, spec)
     low, high = spec.box()
-    for k, z0 in enumerate(_starting_points(objective, start, spec, seed)):
+    starting_points = _starting_points(objective, start, spec, seed)
+    report()  # the screening is done: show its best before the first, longer, local solve
+    for k, z0 in enumerate(starting_points):
         remaining = deadline - time.perf_counter()
         if (starts is None and remaining <= 1.0) or (starts is not None and k >= starts):
             break

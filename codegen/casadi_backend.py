@@ -12,6 +12,7 @@ import re
 import casadi
 
 import smc_design
+from smc_design.names import check_identifier
 
 from .printer import Precision
 
@@ -20,21 +21,27 @@ __all__ = ["casadi_body"]
 
 def casadi_body(
     law: smc_design.ControlLaw, precision: Precision, type_name: str, upper: str
-) -> tuple[str, list[str]]:
-    """(code placed before the ABI functions, the body of ``_step``)."""
+) -> tuple[str, list[str], list[str]]:
+    """(code placed before the ABI functions, the body of ``_step``, the controller-state
+    update that follows a successful step)."""
     nx, nr, npar = len(law.state_names), len(law.reference_names), len(law.parameters)
+    nc = len(law.controller_states)
     x = casadi.SX.sym("x", nx)
     r = casadi.SX.sym("r", nr)
     p = casadi.SX.sym("p", max(npar, 1))
-    u, _, _ = law.casadi_expressions(x, r, p)
-    outputs = [u]
+    c = casadi.SX.sym("c", nc)
+    u, _, rates = law.casadi_expressions(x, r, p, c if nc else None)
     singular = law.determinant is not None and law.derived
+    det = casadi.SX(0)
     if singular:
         from smc_design.backends import sympy_to_casadi
 
-        outputs.append(sympy_to_casadi(law.determinant, law.casadi_symbols(x, r, p)))
+        det = sympy_to_casadi(law.determinant, law.casadi_symbols(x, r, p))
+    # one signature for every law: (x, r, p, c) -> (u, det G, dc/dt)
     function_name = f"{law.name}_casadi_law"
-    function = casadi.Function(function_name, [x, r, p], outputs)
+    function = casadi.Function(
+        function_name, [x, r, p, c], [u, det, rates if nc else casadi.SX(0, 1)]
+    )
     generator = casadi.CodeGenerator(
         f"{function_name}.c",
         {
@@ -51,23 +58,29 @@ def casadi_body(
     code = _make_static(generator.dump(), function_name)
     f = "f" if precision.name == "float" else ""
     body = [
-        f"const {type_name} *arg[3];",
-        f"{type_name} *res[2];",
+        f"const {type_name} *arg[4];",
+        f"{type_name} *res[3];",
         f"long iw[{function.sz_iw() + 1}];",
         f"{type_name} w[{function.sz_w() + 1}];",
         f"{type_name} pv[{max(npar, 1)}];",
     ]
     if singular:
         body.append(f"{type_name} det_g = 0;")
+    if nc:
+        body += [f"{type_name} cv[{nc}];", f"{type_name} rate[{nc}];"]
     body += [f"pv[{i}] = p->{n};" for i, n in enumerate(law.parameters)]
     if not law.parameters:
         body.append("pv[0] = 0;")
+    states = [check_identifier(n, "controller.states") for n in law.controller_states]
+    body += [f"cv[{i}] = c->{n};" for i, n in enumerate(states)]
     body += [
         "arg[0] = x;",
         "arg[1] = r;",
         "arg[2] = pv;",
+        f"arg[3] = {'cv' if nc else '0'};",
         "res[0] = u;",
         f"res[1] = {'&det_g' if singular else '0'};",
+        f"res[2] = {'rate' if nc else '0'};",
         f"if ({function_name}(arg, res, iw, w, 0) != 0) {{",
         f"    return {law.name}_fail(u, {upper}_ERR_NONFINITE_OUTPUT);",
         "}",
@@ -78,7 +91,8 @@ def casadi_body(
             f"    return {law.name}_fail(u, {upper}_ERR_SINGULAR);",
             "}",
         ]
-    return code, body
+    update = [f"c->{n} += dt * rate[{i}];" for i, n in enumerate(states)]
+    return code, body, update
 
 
 def _make_static(code: str, function_name: str) -> str:

@@ -172,7 +172,7 @@ def generate(
     Parameters
     ----------
     law
-        A derived or explicit law without controller states.
+        A derived or explicit law; one with controller states gets the stateful ABI.
     real
         ``"double"`` or ``"float"``.
     backend
@@ -193,11 +193,6 @@ def generate(
         raise DesignError(
             "--backend", f"unknown backend {backend!r} (one of: {', '.join(BACKENDS)})"
         )
-    if law.controller_states and backend == "casadi":
-        raise DesignError(
-            "--backend",
-            "the casadi backend does not support controller states; use --backend native",
-        )
     precision = PRECISIONS[real]
     name = check_identifier(law.name, "name")
     upper = name.upper()
@@ -209,7 +204,7 @@ def generate(
     else:
         from .casadi_backend import casadi_body
 
-        backend_code, body = casadi_body(law, precision, type_name, upper)
+        backend_code, body, update = casadi_body(law, precision, type_name, upper)
     context = {
         "name": name,
         "NAME": upper,

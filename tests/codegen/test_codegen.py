@@ -36,7 +36,7 @@ def test_native_c_equals_python(name, real):
 
 @needs_gcc
 @pytest.mark.parametrize("real", ["double", "float"])
-@pytest.mark.parametrize("name", ["paper_nsmc", "paper_bsmc"])
+@pytest.mark.parametrize("name", ["paper_nsmc", "paper_bsmc", "paper_pid"])
 def test_casadi_backend_equals_python(name, real):
     report = verify(smc_design.load_design(name).derive(), real, "casadi")
     assert report.passed, report.failures
@@ -159,9 +159,9 @@ def test_write_package_is_atomic(tmp_path):
 
 def test_cli_codegen_refuses_bad_arguments_and_writes_nothing(tmp_path, capsys):
     assert main(["codegen", "paper_nsmc", "--out", str(tmp_path / "x"), "--real", "half"]) == 2
-    assert main(["codegen", "paper_pid", "--out", str(tmp_path / "y"), "--backend", "casadi"]) == 2
+    assert main(["codegen", "paper_pid", "--out", str(tmp_path / "y"), "--backend", "acados"]) == 2
     assert not (tmp_path / "x").exists() and not (tmp_path / "y").exists()
-    assert "controller states" in capsys.readouterr().err
+    assert "argument --backend: invalid choice: 'acados'" in capsys.readouterr().err
 
 
 @needs_gcc

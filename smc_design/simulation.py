@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import atexit
 import contextlib
+import dataclasses
 import functools
 import gc
 import math
@@ -45,6 +46,7 @@ __all__ = [
 ]
 
 BLOW_UP = 1e8  # |state| beyond this is divergence, not a result
+RK4_STABILITY = 2.78  # RK4 is stable on the negative real axis for dt |lambda| up to 2.785
 
 
 class SimulationError(RuntimeError):
@@ -597,6 +599,51 @@ class ClosedLoop:
         held = [f"{n}_held" for n in self.law.model.input_names][: self.n_hold]
         return [*plant, *self.law.controller_states, *held]
 
+    def integrator_hint(self, states: np.ndarray, parameters: np.ndarray) -> str:
+        """Why a run blew up, when the step size is the reason: at the last finite sample the
+        closed loop's fastest mode decays, but faster than RK4 can follow at this dt
+        (dt |lambda| > `RK4_STABILITY`). '' when the loop itself runs away there."""
+        finite = np.isfinite(states).all(axis=0) & (np.abs(states) <= BLOW_UP).all(axis=0)
+        last = int(np.argmin(finite)) - 1 if not finite.all() else states.shape[1] - 1
+        if last < 0:
+            return ""
+        eigenvalues = self._linearized_modes(
+            states[:, last], float(self.time_grid()[last]), parameters
+        )
+        if eigenvalues is None or not eigenvalues.size:
+            return ""
+        fastest = eigenvalues[np.argmax(np.abs(eigenvalues))]
+        dt = self.scenario.dt
+        if fastest.real >= 0 or dt * abs(fastest) <= RK4_STABILITY:
+            return ""
+        return (
+            f"at t = {self.time_grid()[last]:.4g} s the closed loop's fastest mode decays at"
+            f" |lambda| = {abs(fastest):.3g} 1/s, beyond what RK4 follows at dt = {dt:g} s"
+            f" (dt |lambda| < {RK4_STABILITY}): a numerical divergence; use dt <"
+            f" {RK4_STABILITY / abs(fastest):.2g} s"
+        )
+
+    def _linearized_modes(
+        self, z: np.ndarray, t: float, parameters: np.ndarray
+    ) -> np.ndarray | None:
+        """Eigenvalues of d(dz/dt)/dz of the continuous closed loop at (z, t): one step of a
+        probe loop with a tiny dt is z + h f(z), so its Jacobian is I + h A."""
+        h = self.scenario.dt * 1e-6
+        probe_scenario = dataclasses.replace(
+            self.scenario, dt=h, duration=h, sample_time=None, noise={}
+        )
+        probe = ClosedLoop(self.law, probe_scenario, compiled=False)
+        n = probe.n_plant + probe.n_controller
+        zs = casadi.SX.sym("z", probe.n_state)
+        advanced, _ = probe.step(zs, t, np.zeros(len(self.law.state_names)), 1.0, parameters)
+        jacobian = casadi.Function("jacobian", [zs], [casadi.jacobian(advanced, zs)])
+        with np.errstate(all="ignore"):
+            matrix = np.asarray(jacobian(np.concatenate([z[:n], np.zeros(probe.n_hold)])))
+            a = (matrix[:n, :n] - np.eye(n)) / h
+            if not np.isfinite(a).all():
+                return None
+            return np.linalg.eigvals(a)
+
     def _record_names(self) -> list[str]:
         inputs = self.law.model.input_names
         return [
@@ -687,8 +734,15 @@ def simulate(
         raise DesignError("scenario", "missing: the design has no [scenario] and none was given")
     law = design.derive()
     loop = ClosedLoop(law, scenario)
-    states, record = loop.run(law.parameter_vector(parameters))
-    return loop.result(states, record)
+    p = law.parameter_vector(parameters)
+    states, record = loop.run(p)
+    try:
+        return loop.result(states, record)
+    except SimulationError as exc:
+        hint = loop.integrator_hint(states, p)
+        if hint:
+            raise SimulationError(f"{exc}; {hint}") from None
+        raise
 
 
 @dataclass(frozen=True, eq=False)

@@ -122,8 +122,19 @@ def test_divergence_names_the_time_and_the_state():
             "scenario": {"duration": 2.0, "dt": 0.001, "initial_state": [1.0]},
         }
     )
-    with pytest.raises(SimulationError, match=r"runaway diverged at t = 1\.00\d* s: e = "):
+    with pytest.raises(SimulationError, match=r"runaway diverged at t = 1\.00\d* s: e = ") as err:
         simulate(design)
+    assert "numerical" not in str(err.value)  # e' = e^2 escapes by itself: no dt advice
+
+
+def test_a_step_too_large_for_the_loop_is_named_with_a_step_that_works():
+    far = scenario(robot_pose=[-8, 6, 2.5], duration=0.05)
+    with pytest.raises(SimulationError, match=r"numerical divergence; use dt < ") as err:
+        simulate("paper_nsmc", far)
+    suggested = float(str(err.value).rsplit("dt < ", 1)[1].split(" s")[0])
+    dt = 2.0 ** -math.ceil(math.log2(1 / suggested))  # below it, and divides 1/16 s exactly
+    result = simulate("paper_nsmc", scenario(robot_pose=[-8, 6, 2.5], duration=0.0625, dt=dt))
+    assert np.isfinite(result.states).all()
 
 
 def test_custom_model_with_references_tracks():

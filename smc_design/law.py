@@ -286,11 +286,12 @@ class ControlLaw:
         ...     sympy.Symbol("s2", real=True))
         True
         """
-        names = {
-            e: sympy.Symbol(f"s{i + 1}", real=True)
-            for i, e in enumerate(self.surfaces)
-            if not e.is_Atom
-        }
+        names: dict[sympy.Expr, sympy.Expr] = {}
+        for i, e in enumerate(self.surfaces):
+            if not e.is_Atom:
+                s = sympy.Symbol(f"s{i + 1}", real=True)
+                # abs() stores whichever sign sympy prefers: Abs(x_e - y) may hold y - x_e
+                names.update({e: s, -e: -s})
         return {n: e.xreplace(names) for n, e in self.inputs.items()}
 
     def latex(self) -> str:

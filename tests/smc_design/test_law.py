@@ -60,3 +60,20 @@ def test_latex_names_the_surfaces_and_inputs(paper_laws):
     assert text.startswith("\\begin{aligned}") and text.endswith("\\end{aligned}")
     assert r"s_{2} &= \theta_{e} + \operatorname{atan}{\left(v_{r} y_{e} \right)}" in text
     assert r"\omega &=" in text
+
+
+def test_surfaces_are_named_in_the_law_whatever_sign_abs_stores():
+    from importlib import resources
+
+    import tomllib
+
+    text = (resources.files("smc_design") / "designs" / "paper_nsmc.toml").read_text()
+    document = tomllib.loads(text)
+    document["surfaces"][1]["expr"] = "x_e - k1*sin(theta_e/2) - k2*omega_r*y_e"
+    law = smc_design.load_design(document).derive()
+    readable = law.inputs_in_surfaces()
+    s2 = sympy.Symbol("s2", real=True)
+    for name, expr in readable.items():
+        assert all(a.args[0].is_Symbol for a in expr.atoms(sympy.Abs)), expr
+        back = expr.xreplace({s2: law.surfaces[1]})
+        assert sympy.simplify(back - law.inputs[name]) == 0

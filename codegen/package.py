@@ -24,6 +24,7 @@ import numpy as np
 import sympy
 
 import smc_design
+from smc_design.angles import wrap
 from smc_design.errors import DesignError
 from smc_design.names import check_identifier
 
@@ -152,10 +153,14 @@ def _law_comment(law: smc_design.ControlLaw) -> list[str]:
 
 def _vectors(law: smc_design.ControlLaw, count: int, seed: int = 0) -> np.ndarray:
     """Random inputs (x, r) in the range the law is used in: states in [-1.5, 1.5], references
-    in +-[0.3, 2.5], reference rates in [-1, 1]."""
+    in +-[0.3, 2.5], reference rates in [-1, 1]. A unicycle law with a wrap() draws its heading
+    error over the whole circle [-pi, pi), so that the wrap's jump is crossed."""
     rng = np.random.default_rng(seed)
     nx, nr = len(law.model.states), len(law.model.references)
     x = rng.uniform(-1.5, 1.5, (count, nx))
+    if law.model.geometry is not None and any(s.has(wrap) for s in law.surfaces):
+        heading = [str(s) for s in law.model.states].index("theta_e")
+        x[:, heading] = rng.uniform(-np.pi, np.pi, count)
     r = rng.uniform(0.3, 2.5, (count, nr)) * rng.choice([-1.0, 1.0], (count, nr))
     rates = rng.uniform(-1.0, 1.0, (count, nr))
     return np.hstack([x, r, rates])

@@ -8,7 +8,9 @@ same sign of s only by luck, and from some poses turns the robot the long way ro
 and differs only in the value of s fed to the reaching law. The jump sits where s = +-pi,
 the farthest point from s = 0, and the reaching law pushes s away from it on both sides.
 
-Every back end evaluates it the same way: ``z - 2 pi floor((z + pi) / (2 pi))``.
+Every back end evaluates it the same way: ``z - 2 pi floor((z + pi) / (2 pi))``, sympy with
+the exact pi, CasADi and the generated C with the nearest double or float: they agree except
+within rounding of the jump.
 """
 
 from __future__ import annotations

@@ -439,7 +439,8 @@ def _build_parser() -> argparse.ArgumentParser:
         "--generations",
         type=int,
         metavar="N",
-        help="stop after N generations (reproducible) instead of at the budget",
+        help="stop after N generations (differential evolution) or N starts (ipopt) instead"
+        " of at the budget: reproducible",
     )
     tune.add_argument("--json", action="store_true", help="one JSON object on stdout")
     tune.set_defaults(handler=_cmd_tune)

@@ -18,7 +18,7 @@ import math
 import os
 import shutil
 import tempfile
-from collections.abc import Iterator, Mapping, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -600,49 +600,53 @@ class ClosedLoop:
         return [*plant, *self.law.controller_states, *held]
 
     def integrator_hint(self, states: np.ndarray, parameters: np.ndarray) -> str:
-        """Why a run blew up, when the step size is the reason: at the last finite sample the
-        closed loop's fastest mode decays, but faster than RK4 can follow at this dt
-        (dt |lambda| > `RK4_STABILITY`). '' when the loop itself runs away there."""
+        """Why a run blew up, when the step size is the reason: the first sample before the
+        blow-up where the closed loop's fastest mode decays faster than RK4 can follow at this
+        dt (dt |lambda| > `RK4_STABILITY`). '' when there is none (the loop itself runs away)
+        or the controller is sampled (its period, not dt, then shapes the loop)."""
+        if self.scenario.hold_steps:
+            return ""
         finite = np.isfinite(states).all(axis=0) & (np.abs(states) <= BLOW_UP).all(axis=0)
         last = int(np.argmin(finite)) - 1 if not finite.all() else states.shape[1] - 1
         if last < 0:
             return ""
-        eigenvalues = self._linearized_modes(
-            states[:, last], float(self.time_grid()[last]), parameters
-        )
-        if eigenvalues is None or not eigenvalues.size:
-            return ""
-        fastest = eigenvalues[np.argmax(np.abs(eigenvalues))]
+        modes = self._linearized_modes(parameters)
         dt = self.scenario.dt
-        if fastest.real >= 0 or dt * abs(fastest) <= RK4_STABILITY:
-            return ""
-        return (
-            f"at t = {self.time_grid()[last]:.4g} s the closed loop's fastest mode decays at"
-            f" |lambda| = {abs(fastest):.3g} 1/s, beyond what RK4 follows at dt = {dt:g} s"
-            f" (dt |lambda| < {RK4_STABILITY}): a numerical divergence; use dt <"
-            f" {RK4_STABILITY / abs(fastest):.2g} s"
-        )
+        for k in np.unique(np.linspace(0, last, min(last + 1, 200)).astype(int)):
+            t = float(self.time_grid()[k])
+            eigenvalues = modes(states[:, k], t)
+            if eigenvalues is None or not eigenvalues.size:
+                continue
+            fastest = eigenvalues[np.argmax(np.abs(eigenvalues))]
+            if fastest.real < 0 and dt * abs(fastest) > RK4_STABILITY:
+                return (
+                    f"at t = {t:.4g} s the closed loop's fastest mode decays at |lambda| ="
+                    f" {abs(fastest):.3g} 1/s, beyond what RK4 follows at dt = {dt:g} s"
+                    f" (dt |lambda| < {RK4_STABILITY}): a numerical divergence; use dt <"
+                    f" {RK4_STABILITY / abs(fastest):.2g} s"
+                )
+        return ""
 
     def _linearized_modes(
-        self, z: np.ndarray, t: float, parameters: np.ndarray
-    ) -> np.ndarray | None:
-        """Eigenvalues of d(dz/dt)/dz of the continuous closed loop at (z, t): one step of a
+        self, parameters: np.ndarray
+    ) -> Callable[[np.ndarray, float], np.ndarray | None]:
+        """(z, t) -> eigenvalues of d(dz/dt)/dz of the continuous closed loop: one step of a
         probe loop with a tiny dt is z + h f(z), so its Jacobian is I + h A."""
         h = self.scenario.dt * 1e-6
-        probe_scenario = dataclasses.replace(
-            self.scenario, dt=h, duration=h, sample_time=None, noise={}
-        )
+        probe_scenario = dataclasses.replace(self.scenario, dt=h, duration=h, noise={})
         probe = ClosedLoop(self.law, probe_scenario, compiled=False)
         n = probe.n_plant + probe.n_controller
-        zs = casadi.SX.sym("z", probe.n_state)
-        advanced, _ = probe.step(zs, t, np.zeros(len(self.law.state_names)), 1.0, parameters)
-        jacobian = casadi.Function("jacobian", [zs], [casadi.jacobian(advanced, zs)])
-        with np.errstate(all="ignore"):
-            matrix = np.asarray(jacobian(np.concatenate([z[:n], np.zeros(probe.n_hold)])))
-            a = (matrix[:n, :n] - np.eye(n)) / h
-            if not np.isfinite(a).all():
-                return None
-            return np.linalg.eigvals(a)
+        zs, ts = casadi.SX.sym("z", probe.n_state), casadi.SX.sym("t")
+        advanced, _ = probe.step(zs, ts, np.zeros(len(self.law.state_names)), 1.0, parameters)
+        jacobian = casadi.Function("jacobian", [zs, ts], [casadi.jacobian(advanced, zs)])
+
+        def modes(z: np.ndarray, t: float) -> np.ndarray | None:
+            with np.errstate(all="ignore"):
+                matrix = np.asarray(jacobian(z[:n], t))
+                a = (matrix[:n, :n] - np.eye(n)) / h
+                return np.linalg.eigvals(a) if np.isfinite(a).all() else None
+
+        return modes
 
     def _record_names(self) -> list[str]:
         inputs = self.law.model.input_names

@@ -198,3 +198,13 @@ def test_stateful_law_has_a_state_struct_and_dt():
     )
     assert "paper_pid_real dt, paper_pid_real *u);" in header
     assert package.manifest["controller_states"] == ["ix", "iy", "fx", "ftheta"]
+
+
+@needs_gcc
+def test_verification_crosses_the_jump_of_wrap(monkeypatch):
+    # a C wrap() printed as the identity must be caught: the test vectors reach |z| > pi
+    from codegen import printer
+
+    monkeypatch.setattr(printer._Printer, "_print_wrap", lambda self, e: self._print(e.args[0]))
+    report = verify(smc_design.load_design("paper_bsmc_wrapped").derive(), "double", "native")
+    assert not report.passed

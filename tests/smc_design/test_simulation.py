@@ -137,6 +137,14 @@ def test_a_step_too_large_for_the_loop_is_named_with_a_step_that_works():
     assert np.isfinite(result.states).all()
 
 
+def test_a_sampled_loop_that_blows_up_gets_no_dt_advice():
+    # the controller period, not the RK4 step, shapes a sampled loop
+    far = scenario(robot_pose=[-8, 6, 2.5], duration=0.05, sample_time=0.01)
+    with pytest.raises(SimulationError, match=r"diverged at t = ") as err:
+        simulate("paper_nsmc", far)
+    assert "numerical" not in str(err.value)
+
+
 def test_custom_model_with_references_tracks():
     design = smc_design.load_design(
         {

@@ -273,7 +273,10 @@ def _noticing_ctrl_c() -> Iterator[list[bool]]:
     """CasADi turns a Ctrl-C inside IPOPT into a failed solve ("NonIpopt_Exception_Thrown")
     and returns: record the key press so that the caller can stop as the user asked."""
     pressed: list[bool] = []
-    if threading.current_thread() is not threading.main_thread():
+    current = signal.getsignal(signal.SIGINT)
+    # off the main thread Python cannot set handlers; an ignored SIGINT, or a handler set from
+    # C (which Python could not put back), is left as it is
+    if threading.current_thread() is not threading.main_thread() or not callable(current):
         yield pressed
         return
 

@@ -189,7 +189,9 @@ def _cmd_tune(args: argparse.Namespace) -> int:
             f" in {result.evaluations} runs, {result.wall_s:.1f} s"
         )
         for name, value in result.parameters_after.items():
-            print(f"  {name}: {result.parameters_before[name]:g} -> {value:.6g}")
+            side = result.at_bounds.get(name)
+            note = f" (at its {side} bound: the optimum may lie beyond)" if side else ""
+            print(f"  {name}: {result.parameters_before[name]:g} -> {value:.6g}{note}")
         for i, (a, b) in enumerate(zip(result.metrics_before, result.metrics_after)):
             print(
                 f"  scenario {i}: convergence time {_seconds(a['convergence_time'])} ->"

@@ -84,6 +84,7 @@ class TuningResult:
     interrupted: bool = False
     metrics_before: list[dict[str, float | None]] = field(default_factory=list)
     metrics_after: list[dict[str, float | None]] = field(default_factory=list)
+    at_bounds: dict[str, str] = field(default_factory=dict)  # name -> "lower" | "upper"
 
     def to_dict(self) -> dict[str, Any]:
         """JSON form."""
@@ -439,6 +440,7 @@ def tune(
         interrupted = True
     best = objective.best_x if objective.best_x is not None else before_x
     after = dict(zip(spec.bounds, (float(v) for v in best)))
+    at_bounds = _at_bounds(after, spec)
     return TuningResult(
         method,
         before,
@@ -451,7 +453,21 @@ def tune(
         interrupted,
         _scalar_metrics(objective, before_x[None, :]),
         _scalar_metrics(objective, best[None, :]),
+        at_bounds,
     )
+
+
+def _at_bounds(values: dict[str, float], spec: TuningSpec) -> dict[str, str]:
+    """The tuned parameters that ended on a bound: the optimum may lie beyond it."""
+    out = {}
+    for name, value in values.items():
+        low, high = spec.bounds[name]
+        margin = 1e-6 * (high - low)
+        if value <= low + margin:
+            out[name] = "lower"
+        elif value >= high - margin:
+            out[name] = "upper"
+    return out
 
 
 def tuned_design_text(design: Design, result: TuningResult) -> str:
@@ -476,6 +492,7 @@ def tuned_design_text(design: Design, result: TuningResult) -> str:
             out.append(
                 f"{match.group(1)}{name}{match.group(3)}{result.parameters_after[name]!r}"
                 f"  # tuned; was {design.parameters[name]!r}"
+                + (f"; at its {result.at_bounds[name]} bound" if name in result.at_bounds else "")
             )
             continue
         out.append(line)

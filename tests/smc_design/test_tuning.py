@@ -203,3 +203,17 @@ def test_ctrl_c_inside_ipopt_stops_and_keeps_the_best():
     assert result.interrupted
     assert result.wall_s < 30
     assert result.objective_after <= result.objective_before
+
+
+def test_parameters_that_end_on_a_bound_are_named(tmp_path):
+    text = (resources.files("smc_design") / "designs" / "paper_nsmc.toml").read_text()
+    line = next(x for x in text.splitlines() if x.startswith("parameters = { k1 = [1, 50]"))
+    path = tmp_path / "narrow.toml"
+    path.write_text(text.replace(line, "parameters = { k2 = [1, 2], alpha21 = [1, 60] }"))
+    design = smc_design.load_design(str(path))
+    result = tune(design, seed=0, generations=2)
+    # more k2 is better on this scenario (the sliding pole is k2 omega_r^2 / k1): capped at 2
+    assert result.at_bounds.get("k2") == "upper"
+    assert result.to_dict()["at_bounds"] == result.at_bounds
+    assert "k2 = " in tuned_design_text(design, result)
+    assert "; at its upper bound" in tuned_design_text(design, result)

@@ -12,7 +12,6 @@ import re
 import casadi
 
 import smc_design
-from smc_design.names import check_identifier
 
 from .printer import Precision
 
@@ -71,7 +70,9 @@ def casadi_body(
     body += [f"pv[{i}] = p->{n};" for i, n in enumerate(law.parameters)]
     if not law.parameters:
         body.append("pv[0] = 0;")
-    states = [check_identifier(n, "controller.states") for n in law.controller_states]
+    from .package import c_name  # package imports this module lazily: no cycle at load
+
+    states = [c_name(n, "controller.states") for n in law.controller_states]
     body += [f"cv[{i}] = c->{n};" for i, n in enumerate(states)]
     body += [
         "arg[0] = x;",

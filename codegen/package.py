@@ -34,7 +34,7 @@ __all__ = ["BACKENDS", "CPackage", "generate", "literal", "write_package"]
 
 BACKENDS = ("native", "casadi")
 DEFAULT_VECTORS = 64
-TEST_VECTOR_DT = 1e-3  # s: the step the test-vector program advances a stateful law by
+TEST_VECTOR_DT = 1e-3  # s: the step a stateful law is advanced by when verified
 
 
 @dataclass(frozen=True)
@@ -159,7 +159,7 @@ def _vectors(law: smc_design.ControlLaw, count: int, seed: int = 0) -> np.ndarra
     nx, nr = len(law.model.states), len(law.model.references)
     x = rng.uniform(-1.5, 1.5, (count, nx))
     if law.model.geometry is not None and any(s.has(wrap) for s in law.surfaces):
-        heading = [str(s) for s in law.model.states].index("theta_e")
+        heading = law.state_names.index("theta_e")
         x[:, heading] = rng.uniform(-np.pi, np.pi, count)
     r = rng.uniform(0.3, 2.5, (count, nr)) * rng.choice([-1.0, 1.0], (count, nr))
     rates = rng.uniform(-1.0, 1.0, (count, nr))

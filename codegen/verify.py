@@ -24,7 +24,7 @@ import numpy as np
 
 import smc_design
 
-from .package import CPackage, _vectors, generate
+from .package import TEST_VECTOR_DT, CPackage, _vectors, generate
 
 __all__ = ["STRICT_FLAGS", "TOLERANCES", "Verification", "compile_test_vectors", "verify"]
 
@@ -40,7 +40,6 @@ STRICT_FLAGS = [
 ]
 TOLERANCES = {"double": 1e-12, "float": 1e-4}
 SAMPLES = 10_000
-TEST_DT = 1e-3  # s: the step a stateful law is advanced by in the comparison
 NEAR_SINGULAR = 0.05  # |det G| below this: compared for code and finiteness only
 
 
@@ -158,12 +157,12 @@ def _compare(
     if compiled.dtype == np.float32:  # the float build sees float inputs: compare on those
         inputs = inputs.astype(np.float32).astype(float)
         states = states.astype(np.float32).astype(float)
-    expected, expected_next = _python_reference(law, inputs, states, TEST_DT)
+    expected, expected_next = _python_reference(law, inputs, states, TEST_VECTOR_DT)
     conditioning = _determinants(law, inputs)
     worst = 0.0
     compared = 0
     for k, (row, det) in enumerate(zip(inputs, conditioning)):
-        code, u, after = compiled(row[:nx], row[nx:], states[k], TEST_DT)
+        code, u, after = compiled(row[:nx], row[nx:], states[k], TEST_VECTOR_DT)
         if code == 2:  # singular point: the C refuses, the Python law is unbounded there
             continue
         if code != 0:

@@ -175,6 +175,12 @@ def _remove_if_empty(path: str) -> None:
         os.rmdir(path)
 
 
+def _blown_up(states: np.ndarray) -> np.ndarray:
+    """Where a state is NaN, infinite or beyond `BLOW_UP`."""
+    with np.errstate(invalid="ignore"):
+        return ~np.isfinite(states) | (np.abs(states) > BLOW_UP)
+
+
 def _norm_with_finite_gradient(v: casadi.SX) -> casadi.SX:
     """|v|, whose derivative at v = 0 is 0 rather than 0/0: the gradient method of `tune`
     differentiates the ITAE through runs that reach the reference to the last bit."""
@@ -574,7 +580,7 @@ class ClosedLoop:
 
     def check_finite(self, states: np.ndarray, record: np.ndarray) -> None:
         """Raise `SimulationError` naming the first time and state that blew up."""
-        bad = ~np.isfinite(states) | (np.abs(states) > BLOW_UP)
+        bad = _blown_up(states)
         bad_record = ~np.isfinite(record)
         if not bad.any() and not bad_record.any():
             return
@@ -606,8 +612,8 @@ class ClosedLoop:
         or the controller is sampled (its period, not dt, then shapes the loop)."""
         if self.scenario.hold_steps:
             return ""
-        finite = np.isfinite(states).all(axis=0) & (np.abs(states) <= BLOW_UP).all(axis=0)
-        last = int(np.argmin(finite)) - 1 if not finite.all() else states.shape[1] - 1
+        bad = _blown_up(states).any(axis=0)
+        last = int(np.argmax(bad)) - 1 if bad.any() else states.shape[1] - 1
         if last < 0:
             return ""
         modes = self._linearized_modes(parameters)

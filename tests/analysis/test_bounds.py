@@ -18,6 +18,7 @@ from analysis.reaching_time import (
     smoothed_reaching_time,
 )
 from smc_design.cli import main
+from tests import STATELESS_BUILTINS
 
 gains = st.floats(0.5, 50)
 low_power = st.floats(0.1, 0.95)
@@ -101,16 +102,7 @@ def test_smoothed_time_matches_a_direct_integration():
 
 @pytest.fixture(scope="module")
 def paper_bounds_results():
-    return {
-        name: compute_bounds(name)
-        for name in (
-            "paper_nsmc",
-            "paper_bsmc",
-            "paper_bsmc_wrapped",
-            "paper_nsmc_eq41",
-            "paper_bsmc_eq41",
-        )
-    }
+    return {name: compute_bounds(name) for name in STATELESS_BUILTINS}
 
 
 @pytest.mark.parametrize("name", ["paper_nsmc", "paper_bsmc", "paper_bsmc_wrapped"])

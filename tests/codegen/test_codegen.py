@@ -15,8 +15,9 @@ import smc_design
 from codegen import generate, verify, write_package
 from codegen.targets import cortex_m4, tools_available
 from smc_design.cli import main
+from tests import STATELESS_BUILTINS
 
-STATELESS = ["paper_nsmc", "paper_bsmc", "paper_bsmc_wrapped", "paper_nsmc_eq41", "paper_bsmc_eq41"]
+STATELESS = list(STATELESS_BUILTINS)
 ALL = [*STATELESS, "paper_pid"]
 needs_gcc = pytest.mark.skipif(shutil.which("gcc") is None, reason="needs gcc")
 

@@ -10,6 +10,7 @@ import pytest
 import sympy
 
 from smc_design.cli import main
+from tests import STATELESS_BUILTINS
 
 DERIVE_KEYS = {
     "name",
@@ -32,7 +33,7 @@ def derive_json(capsys, design: str) -> dict:
 
 @pytest.mark.parametrize(
     "design",
-    ["paper_nsmc", "paper_bsmc", "paper_bsmc_wrapped", "paper_nsmc_eq41", "paper_bsmc_eq41"],
+    list(STATELESS_BUILTINS),
 )
 def test_derive_json_has_the_contract_keys(capsys, design):
     payload = derive_json(capsys, design)

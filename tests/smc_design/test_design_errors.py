@@ -32,6 +32,7 @@ import sympy
 
 import smc_design
 import smc_design.cli
+from tests import STATELESS_BUILTINS
 
 PROJECT_ROOT = Path(__file__).resolve().parents[2]
 CANARY = "@CANARY@"
@@ -527,9 +528,7 @@ def cli_subprocess_env() -> dict[str, str]:
     return env
 
 
-@pytest.mark.parametrize(
-    "name", ["paper_nsmc", "paper_bsmc", "paper_bsmc_wrapped", "paper_nsmc_eq41", "paper_bsmc_eq41"]
-)
+@pytest.mark.parametrize("name", list(STATELESS_BUILTINS))
 def test_builtin_design_loads_and_derives(name: str, capsys: pytest.CaptureFixture[str]) -> None:
     law = smc_design.load_design(name).derive()
     assert list(law.inputs) == ["v", "omega"]

@@ -13,6 +13,7 @@ import smc_design
 from smc_design import DesignError, SimulationError, parse_scenario, simulate
 from smc_design.backends import CASADI
 from smc_design.models import unicycle
+from tests import STATELESS_BUILTINS
 
 PAPER = {
     "duration": 10.0,
@@ -27,9 +28,7 @@ def scenario(**changes) -> smc_design.Scenario:
     return parse_scenario({**PAPER, **changes}, unicycle())
 
 
-@pytest.mark.parametrize(
-    "name", ["paper_nsmc", "paper_bsmc", "paper_bsmc_wrapped", "paper_nsmc_eq41", "paper_bsmc_eq41"]
-)
+@pytest.mark.parametrize("name", list(STATELESS_BUILTINS))
 def test_zero_initial_error_stays_at_round_off(name):
     start = scenario(robot_pose=[2, 1, 2], duration=5.0)
     result = simulate(name, start)

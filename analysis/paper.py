@@ -19,7 +19,7 @@ import numpy as np
 from matplotlib.figure import Figure
 
 import smc_design
-from smc_design.files import write_text_atomic
+from smc_design.files import OutputFolder
 from smc_design.plotting import save_figure
 from smc_design.scenario import parse_scenario
 from smc_design.simulation import SimulationResult
@@ -245,9 +245,13 @@ def _input_figure(comparison: PaperComparison, disturbed: bool, number: int) -> 
     return fig
 
 
-def write_paper(out: Path, comparison: PaperComparison) -> list[str]:
-    """Write table4.md, table4.json and fig4.png ... fig7.png into ``out`` (atomically)."""
-    out.mkdir(parents=True, exist_ok=True)
+PAPER_FILES = ("table4.md", "table4.json", "fig4.png", "fig5.png", "fig6.png", "fig7.png")
+
+
+def write_paper(out: str | Path | OutputFolder, comparison: PaperComparison) -> list[str]:
+    """Write `PAPER_FILES` into ``out``, each atomically; other files there are left alone."""
+    out = out if isinstance(out, OutputFolder) else OutputFolder(out)
+    out.check(PAPER_FILES)
     files = []
     intro = [
         "# Table 4 reproduced",
@@ -276,13 +280,9 @@ def write_paper(out: Path, comparison: PaperComparison) -> list[str]:
         "  has that; rerun with `limits` in the scenario to see what saturation does.",
         "",
     ]
-    files.append(str(write_text_atomic(out / "table4.md", "\n".join(intro))))
+    files.append(str(out.write_text("table4.md", "\n".join(intro))))
     files.append(
-        str(
-            write_text_atomic(
-                out / "table4.json", json.dumps(comparison.to_dict(), indent=2) + "\n"
-            )
-        )
+        str(out.write_text("table4.json", json.dumps(comparison.to_dict(), indent=2) + "\n"))
     )
     figures = {
         "fig4.png": _tracking_figure(comparison, False, 4),
@@ -291,5 +291,5 @@ def write_paper(out: Path, comparison: PaperComparison) -> list[str]:
         "fig7.png": _input_figure(comparison, True, 7),
     }
     for name, figure in figures.items():
-        files.append(str(save_figure(figure, out / name)))
+        files.append(str(out.save(name, lambda path, figure=figure: save_figure(figure, path))))
     return files

@@ -21,8 +21,8 @@ import sympy
 from sympy.printing.mathml import MathMLPresentationPrinter
 
 import smc_design
-from smc_design.files import write_text_atomic
-from smc_design.plotting import save_figure
+from smc_design.files import OutputFolder
+from smc_design.plotting import FIGURES, save_figure
 from smc_design.scenario import parse_scenario
 
 from .bounds import compute_bounds
@@ -30,7 +30,7 @@ from .paper import DISTURBANCE as PAPER_DISTURBANCE
 
 __all__ = ["PipelineReport", "Step", "run_pipeline"]
 
-CodegenStep = Callable[[smc_design.Design, Path], dict[str, Any]]
+CodegenStep = Callable[[smc_design.Design, OutputFolder], dict[str, Any]]
 
 
 @dataclass
@@ -114,7 +114,7 @@ def _singular_text(law: smc_design.ControlLaw, show: Callable[[sympy.Expr], str]
     return "singular where " + " or ".join(show(f) for f in law.singular_when)
 
 
-def _derive(design: smc_design.Design, out: Path, step: Step) -> None:
+def _derive(design: smc_design.Design, out: OutputFolder, step: Step) -> None:
     law = design.derive()
     step.summary = law.to_dict()
     step.markdown += [
@@ -157,16 +157,16 @@ def _derive(design: smc_design.Design, out: Path, step: Step) -> None:
         step.html.append(f"<p>{html.escape(line)}</p>")
 
 
-def _bounds(design: smc_design.Design, out: Path, step: Step) -> None:
+def _bounds(design: smc_design.Design, out: OutputFolder, step: Step) -> None:
     result = compute_bounds(design)
     step.summary = result.to_dict()
-    save_figure(result.plot(), out / "bounds.png")
+    out.save("bounds.png", lambda path: save_figure(result.plot(), path))
     step.figures.append("bounds.png")
     step.markdown += ["```", result.table(), "```"]
     step.html.append(f"<pre>{html.escape(result.table())}</pre>")
 
 
-def _simulate(design: smc_design.Design, out: Path, step: Step) -> None:
+def _simulate(design: smc_design.Design, out: OutputFolder, step: Step) -> None:
     runs = {"nominal": design.scenario}
     if design.model.geometry is not None:
         table = {**design.document["scenario"], "disturbance": PAPER_DISTURBANCE}
@@ -185,17 +185,17 @@ def _simulate(design: smc_design.Design, out: Path, step: Step) -> None:
         )
         for name, figure in result.plot().items():
             file_name = f"{key}_{name}.png"
-            save_figure(figure, out / file_name)
+            out.save(file_name, lambda path, figure=figure: save_figure(figure, path))
             step.figures.append(file_name)
     step.markdown += lines
     step.html.append(_html_table(lines))
 
 
-def _tune(design: smc_design.Design, out: Path, step: Step) -> None:
+def _tune(design: smc_design.Design, out: OutputFolder, step: Step) -> None:
     from smc_design.tuning import tune, write_tuned_design
 
     result = tune(design, budget=60.0, seed=0)
-    path = write_tuned_design(design, result, str(out / f"{design.name}_tuned.toml"))
+    path = write_tuned_design(design, result, out.path / _tuned_name(design), force=out.force)
     step.summary = {**result.to_dict(), "file": str(path)}
     line = (
         f"Objective {result.objective_before:.4g} -> {result.objective_after:.4g} in"
@@ -216,7 +216,7 @@ def _html_table(lines: list[str]) -> str:
 
 def run_pipeline(
     design: smc_design.Design | str,
-    out: str | Path,
+    out: str | Path | OutputFolder,
     tune: bool = False,
     codegen: CodegenStep | None = None,
     progress: Callable[[str], None] = lambda _: None,
@@ -228,19 +228,23 @@ def run_pipeline(
     design
         A design, path or built-in name.
     out
-        The output directory.
+        The output folder (an `OutputFolder` carries ``force``): only the toolkit's own files
+        in it are written, every other file is left alone.
     tune
         Also tune the gains (the design needs a ``[tuning]`` table).
     codegen
         The C step (injected by the command line, which alone may combine ``analysis`` and
-        ``codegen``): ``codegen(design, out) -> summary`` with keys ``markdown`` and ``html``.
+        ``codegen``): ``codegen(design, folder) -> summary`` with keys ``markdown`` and
+        ``html``, ``folder`` being the `OutputFolder` ``c/``.
     progress
         Receives one line per step.
     """
     design = design if isinstance(design, smc_design.Design) else smc_design.load_design(design)
-    folder = Path(out)
-    folder.mkdir(parents=True, exist_ok=True)
-    plan: list[tuple[str, Callable[[smc_design.Design, Path, Step], None]]] = [("derive", _derive)]
+    folder = out if isinstance(out, OutputFolder) else OutputFolder(out)
+    folder.check(_report_files(design, tune))
+    plan: list[tuple[str, Callable[[smc_design.Design, OutputFolder, Step], None]]] = [
+        ("derive", _derive)
+    ]
     if design.surfaces:
         plan.append(("bounds", _bounds))
     plan.append(("simulate", _simulate))
@@ -272,14 +276,29 @@ def run_pipeline(
     return report
 
 
-def _codegen(codegen: CodegenStep, design: smc_design.Design, out: Path, step: Step) -> None:
-    summary = codegen(design, out / "c")
+def _tuned_name(design: smc_design.Design) -> str:
+    return f"{design.name}_tuned.toml"
+
+
+def _report_files(design: smc_design.Design, tune: bool) -> list[str]:
+    """The files `run_pipeline` writes at the top of its folder (checked before any work)."""
+    names = ["report.md", "report.html", "summary.json", "bounds.png"]
+    names += [f"{run}_{figure}.png" for run in ("nominal", "disturbed") for figure in FIGURES]
+    return names + ([_tuned_name(design)] if tune else [])
+
+
+def _codegen(
+    codegen: CodegenStep, design: smc_design.Design, out: OutputFolder, step: Step
+) -> None:
+    summary = codegen(design, out.folder("c"))
     step.markdown += summary.pop("markdown")
     step.html += summary.pop("html")
     step.summary = summary
 
 
-def _write_report(design: smc_design.Design, out: Path, report: PipelineReport) -> list[str]:
+def _write_report(
+    design: smc_design.Design, out: OutputFolder, report: PipelineReport
+) -> list[str]:
     md = [f"# {design.name}", "", design.description, ""]
     body = [f"<h1>{html.escape(design.name)}</h1><p>{html.escape(design.description)}</p>"]
     for step in report.steps:
@@ -306,11 +325,11 @@ def _write_report(design: smc_design.Design, out: Path, report: PipelineReport) 
         + "</body></html>"
     )
     files = [
-        str(write_text_atomic(out / "report.md", "\n".join(md) + "\n")),
-        str(write_text_atomic(out / "report.html", page)),
+        str(out.write_text("report.md", "\n".join(md) + "\n")),
+        str(out.write_text("report.html", page)),
         str(
-            write_text_atomic(
-                out / "summary.json", json.dumps(report.to_dict(), indent=2, default=str) + "\n"
+            out.write_text(
+                "summary.json", json.dumps(report.to_dict(), indent=2, default=str) + "\n"
             )
         ),
     ]

@@ -66,11 +66,15 @@ def casadi_body(
     if singular:
         body.append(f"{type_name} det_g = 0;")
     if nc:
-        body += [f"{type_name} cv[{nc}];", f"{type_name} rate[{nc}];"]
+        # rate is written by the CasADi call; initialised so that no analyser has to know that
+        body += [f"{type_name} cv[{nc}];", f"{type_name} rate[{nc}] = {{0}};"]
     body += [f"pv[{i}] = p->{n};" for i, n in enumerate(law.parameters)]
     if not law.parameters:
         body.append("pv[0] = 0;")
-    from .package import c_name  # package imports this module lazily: no cycle at load
+    from .package import (  # package imports this module lazily: no cycle at load
+        c_name,
+        finite_or_fail,
+    )
 
     states = [c_name(n, "controller.states") for n in law.controller_states]
     body += [f"cv[{i}] = c->{n};" for i, n in enumerate(states)]
@@ -92,6 +96,7 @@ def casadi_body(
             f"    return {law.name}_fail(u, {upper}_ERR_SINGULAR);",
             "}",
         ]
+    body += finite_or_fail([f"rate[{i}]" for i in range(nc)], law.name, upper)
     update = [f"c->{n} += dt * rate[{i}];" for i, n in enumerate(states)]
     return code, body, update
 

@@ -11,12 +11,9 @@ import json
 import math
 import os
 import re
-import shutil
-import tempfile
 import textwrap
 from dataclasses import dataclass
 from importlib import resources
-from pathlib import Path
 from typing import Any
 
 import jinja2
@@ -26,11 +23,12 @@ import sympy
 import smc_design
 from smc_design.angles import wrap
 from smc_design.errors import DesignError
+from smc_design.files import OutputFolder
 from smc_design.names import check_identifier
 
-from .printer import PRECISIONS, Precision, print_statements
+from .printer import HELPERS, PRECISIONS, Precision, print_statements
 
-__all__ = ["BACKENDS", "CPackage", "generate", "literal", "write_package"]
+__all__ = ["BACKENDS", "CPackage", "generate", "literal", "package_files", "write_package"]
 
 BACKENDS = ("native", "casadi")
 DEFAULT_VECTORS = 64
@@ -115,7 +113,7 @@ def _native_body(
     extra = [law.determinant] if singular else []
     names = _names(law)
     declarations, expressions = print_statements(
-        outputs + rates + extra, names, precision, type_name
+        outputs + rates + extra, names, precision, type_name, helper_prefix=f"{law.name}_"
     )
     used = set().union(*(e.free_symbols for e in outputs + rates + extra))
     body = []
@@ -135,9 +133,29 @@ def _native_body(
     n = len(outputs)
     # rates are computed from the old state before any of it is overwritten
     body += [f"const {type_name} rate_{i} = {e};" for i, e in enumerate(expressions[n:])]
+    body += finite_or_fail([f"rate_{i}" for i in range(len(rates))], law.name, upper)
     body += [f"u[{i}] = {e};" for i, e in enumerate(expressions[:n])]
     update = [f"c->{name} += dt * rate_{i};" for i, name in enumerate(law.controller_states)]
     return body, update
+
+
+def finite_or_fail(values: list[str], name: str, upper: str) -> list[str]:
+    """C lines that refuse the step (zeros, ERR_NONFINITE_OUTPUT) unless every C expression of
+    ``values`` is finite: a controller-state rate that is undefined must not be integrated."""
+    if not values:
+        return []
+    test = " || ".join(f"!isfinite({v})" for v in values)
+    return [f"if ({test}) {{", f"    return {name}_fail(u, {upper}_ERR_NONFINITE_OUTPUT);", "}"]
+
+
+def _helpers(name: str, type_name: str, precision: Precision) -> list[str]:
+    """The definitions of the printer's NaN-keeping helpers (`codegen.printer.HELPERS`)."""
+    f = "f" if precision.name == "float" else ""
+    one = literal(1.0, precision)
+    return [
+        f"static inline {type_name} {name}_{suffix}" + body.format(R=type_name, f=f, one=one)
+        for suffix, body in HELPERS.items()
+    ]
 
 
 def _law_comment(law: smc_design.ControlLaw) -> list[str]:
@@ -205,6 +223,7 @@ def generate(
     rows = _vectors(law, DEFAULT_VECTORS) if vectors is None else np.asarray(vectors, float)
     backend_code, update = "", []
     if backend == "native":
+        backend_code = "\n".join(_helpers(name, type_name, precision)) + "\n"
         body, update = _native_body(law, precision, type_name, upper)
     else:
         from .casadi_backend import casadi_body
@@ -269,35 +288,37 @@ def generate(
         "singular_threshold": precision.singular_threshold,
         "law": {n: str(e) for n, e in law.inputs.items()},
     }
+    header, source, vectors_program, cmake, manifest_file = package_files(name)
     files = {
-        f"{name}.h": environment.get_template("header.h.j2").render(context),
-        f"{name}.c": environment.get_template("source.c.j2").render(context),
-        f"{name}_test_vectors.c": environment.get_template("test_vectors.c.j2").render(context),
-        "CMakeLists.txt": environment.get_template("CMakeLists.txt.j2").render(context),
-        f"{name}.json": json.dumps(manifest, indent=2) + "\n",
+        header: environment.get_template("header.h.j2").render(context),
+        source: environment.get_template("source.c.j2").render(context),
+        vectors_program: environment.get_template("test_vectors.c.j2").render(context),
+        cmake: environment.get_template("CMakeLists.txt.j2").render(context),
+        manifest_file: json.dumps(manifest, indent=2) + "\n",
     }
     return CPackage(name, real, backend, files, manifest)
 
 
-def write_package(package: CPackage, out: str | os.PathLike[str]) -> list[str]:
-    """Write the package into ``out`` atomically: built in a temporary directory beside it,
-    then moved into place, so a failure leaves no half-written package."""
-    target = Path(out)
-    target.parent.mkdir(parents=True, exist_ok=True)
-    staging = Path(tempfile.mkdtemp(dir=target.parent, prefix=f".{target.name}."))
-    try:
-        for file_name, text in package.files.items():
-            (staging / file_name).write_text(text, encoding="utf-8")
-        if target.exists():
-            if not target.is_dir():
-                raise DesignError("--out", f"{target} exists and is not a directory")
-            backup = Path(tempfile.mkdtemp(dir=target.parent, prefix=f".{target.name}.old."))
-            backup.rmdir()
-            os.replace(target, backup)
-            os.replace(staging, target)
-            shutil.rmtree(backup, ignore_errors=True)
-        else:
-            os.replace(staging, target)
-    finally:
-        shutil.rmtree(staging, ignore_errors=True)
-    return [str(target / file_name) for file_name in package.files]
+def package_files(name: str) -> tuple[str, str, str, str, str]:
+    """The file names of the package of design ``name``: header, source, test-vector
+    program, CMake file, manifest.
+
+    Examples
+    --------
+    >>> package_files("pendulum")[:2]
+    ('pendulum.h', 'pendulum.c')
+    """
+    return f"{name}.h", f"{name}.c", f"{name}_test_vectors.c", "CMakeLists.txt", f"{name}.json"
+
+
+def write_package(
+    package: CPackage, out: str | os.PathLike[str] | OutputFolder, force: bool = False
+) -> list[str]:
+    """Write the package's files into the folder ``out``, leaving every other file there alone.
+
+    Every file is staged before the first is renamed into place (no half-written package); a
+    file of the same name that the toolkit did not write is not replaced unless ``force``
+    (`smc_design.files.OutputFolder`). ``out`` may be the user's own firmware tree.
+    """
+    folder = out if isinstance(out, OutputFolder) else OutputFolder(out, force=force)
+    return [str(path) for path in folder.write_files(package.files)]

@@ -5,7 +5,11 @@ Decisions that matter on a microcontroller are made here, not in the templates:
 - small integer powers as products, ``x**(1/2)`` as ``sqrt``;
 - when one |s| is raised to several non-integer powers (the double power law), one shared
   ``log|s|`` and an ``exp`` per power: safe at s = 0 (log 0 = -inf, exp(-inf) = 0);
-- common subexpressions shared (sympy's ``cse``).
+- common subexpressions shared (sympy's ``cse``);
+- ``sign``, ``Min`` and ``Max`` through helpers of the generated file (`HELPERS`) that keep a
+  NaN (or an infinity) instead of dropping it as ``(z > 0) - (z < 0)`` and ``fmin``/``fmax``
+  do: an undefined intermediate value reaches the output check and is refused, it never
+  becomes a finite command.
 """
 
 from __future__ import annotations
@@ -20,7 +24,7 @@ from sympy.printing.c import C99CodePrinter
 
 from smc_design.angles import wrap
 
-__all__ = ["PRECISIONS", "Precision", "print_statements"]
+__all__ = ["HELPERS", "PRECISIONS", "Precision", "print_statements"]
 
 
 @dataclass(frozen=True)
@@ -39,15 +43,30 @@ PRECISIONS: Mapping[str, Precision] = {
     "float": Precision("float", "float", float32, "1e-6F", "%.9g"),
 }
 MAX_PRODUCT_POWER = 4
+# The NaN-keeping helpers the printed code calls: name suffix -> C body, with {R} the real type,
+# {f} the function suffix ("f" for float), {one} the literal 1. A non-finite argument is
+# returned as it is, so that it reaches the output check.
+HELPERS: Mapping[str, str] = {
+    "sign": "({R} z) {{ return z > 0 ? {one} : (z < 0 ? -{one} : z); }}",
+    "fmin": "({R} a, {R} b) {{ return !isfinite(a) ? a : (!isfinite(b) ? b : fmin{f}(a, b)); }}",
+    "fmax": "({R} a, {R} b) {{ return !isfinite(a) ? a : (!isfinite(b) ? b : fmax{f}(a, b)); }}",
+}
 
 
 class _Printer(C99CodePrinter):
     """C99 printer with the toolkit's power rules and a fixed type name for casts."""
 
-    def __init__(self, precision: Precision, type_name: str, names: Mapping[sympy.Symbol, str]):
+    def __init__(
+        self,
+        precision: Precision,
+        type_name: str,
+        names: Mapping[sympy.Symbol, str],
+        helper_prefix: str,
+    ):
         super().__init__({"type_aliases": {real: precision.sympy_type}})
         self._type_name = type_name
         self._names = names
+        self._helper_prefix = helper_prefix
 
     def _print_Symbol(self, expr: sympy.Symbol) -> str:
         return self._names.get(expr, super()._print_Symbol(expr))
@@ -64,8 +83,19 @@ class _Printer(C99CodePrinter):
         return super()._print_Pow(expr)
 
     def _print_sign(self, expr: sympy.Expr) -> str:
-        z = self._print(expr.args[0])
-        return f"(({self._type_name})(({z} > 0) - ({z} < 0)))"
+        return f"{self._helper_prefix}sign({self._print(expr.args[0])})"
+
+    def _print_Min(self, expr: sympy.Expr) -> str:
+        return self._fold(f"{self._helper_prefix}fmin", expr.args)
+
+    def _print_Max(self, expr: sympy.Expr) -> str:
+        return self._fold(f"{self._helper_prefix}fmax", expr.args)
+
+    def _fold(self, function: str, args: Sequence[sympy.Expr]) -> str:
+        text = self._print(args[0])
+        for arg in args[1:]:
+            text = f"{function}({text}, {self._print(arg)})"
+        return text
 
     def _print_wrap(self, expr: sympy.Expr) -> str:
         f = self._suffix()
@@ -130,6 +160,7 @@ def print_statements(
     precision: Precision,
     type_name: str,
     temporary_prefix: str = "t_",
+    helper_prefix: str = "",
 ) -> tuple[list[str], list[str]]:
     """C declarations of the shared subexpressions, and one C expression per output.
 
@@ -143,6 +174,10 @@ def print_statements(
         A row of `PRECISIONS`.
     type_name
         The C type name of reals in the generated code.
+    temporary_prefix
+        The prefix of the shared subexpressions' names.
+    helper_prefix
+        The prefix of the `HELPERS` functions' names in the generated file.
 
     Returns
     -------
@@ -167,7 +202,7 @@ def print_statements(
     reduced = reduced[: len(rewritten)]
     all_names = dict(names)
     declarations = []
-    printer = _Printer(precision, type_name, all_names)
+    printer = _Printer(precision, type_name, all_names, helper_prefix)
     for symbol, expression in replacements:
         all_names[symbol] = symbol.name
         declarations.append(f"const {type_name} {symbol.name} = {printer.doprint(expression)};")

@@ -4,7 +4,10 @@
   (plus ``-Wdouble-promotion`` for float);
 - >= 10,000 random inputs through ctypes against ``ControlLaw.vectorized()``: double to 1e-12,
   float to 1e-4, relative to max(|u|, 1);
-- bad inputs (NaN, Inf, |s| up to 1e30): a nonzero code and zeros, never a NaN with code 0;
+- where the Python law is undefined (NaN, or infinite), the C must refuse: a finite command
+  with code 0 there is a failure, as is any mismatch that is NaN;
+- bad inputs (NaN, Inf): a nonzero code and zeros; huge finite inputs (|x| up to 1e30): a
+  finite command or a refusal with zeros, never a non-finite command with code 0;
 - the test-vector program once more under ``-fsanitize=address,undefined``;
 - ``cppcheck`` on the output when installed.
 """
@@ -53,6 +56,7 @@ class Verification:
     samples: int = 0
     compared: int = 0
     near_singular: int = 0
+    undefined: int = 0
     max_rel_err: float = float("nan")
     tolerance: float = float("nan")
     bad_inputs_refused: bool = False
@@ -163,7 +167,17 @@ def _compare(
     compared = 0
     for k, (row, det) in enumerate(zip(inputs, conditioning)):
         code, u, after = compiled(row[:nx], row[nx:], states[k], TEST_VECTOR_DT)
+        wanted = np.concatenate([expected[k], expected_next[k]])
         if code == 2:  # singular point: the C refuses, the Python law is unbounded there
+            continue
+        if not np.all(np.isfinite(wanted)):
+            if code == 0:
+                result.failures.append(
+                    f"code 0 and the command {u.tolist()} where the law is undefined"
+                    f" ({wanted.tolist()}) at {row.tolist()}"
+                )
+            else:
+                result.undefined += 1
             continue
         if code != 0:
             result.failures.append(f"code {code} at a regular point {row.tolist()}")
@@ -176,8 +190,13 @@ def _compare(
             continue
         compared += 1
         got = np.concatenate([u, after])
-        wanted = np.concatenate([expected[k], expected_next[k]])
-        worst = max(worst, float(np.max(np.abs(got - wanted) / np.maximum(np.abs(wanted), 1.0))))
+        error = float(np.max(np.abs(got - wanted) / np.maximum(np.abs(wanted), 1.0)))
+        if not np.isfinite(error):  # max() would pass over a NaN
+            result.failures.append(
+                f"mismatch {got.tolist()} vs {wanted.tolist()} at {row.tolist()}"
+            )
+            continue
+        worst = max(worst, error)
     result.compared, result.max_rel_err = compared, worst
 
 
@@ -329,7 +348,7 @@ def verify(
         result.failures.append(
             f"max relative error {result.max_rel_err:.3g} > {result.tolerance:g}"
         )
-    if result.compared < 0.8 * samples:
+    if result.compared < max(0.8 * (samples - result.undefined), 0.25 * samples):
         result.failures.append(f"only {result.compared} of {samples} points compared")
     if not result.bad_inputs_refused:
         result.failures.append("a NaN, Inf or overflowing input was not refused with zeros")

@@ -40,8 +40,34 @@ class Ops:
     max: Callable[[Any, Any], Any]
 
 
+def _keeping_nonfinite(combine: Callable[[Any, Any], Any]) -> Callable[[Any, Any], Any]:
+    """``combine`` (fmin or fmax) that returns a non-finite argument as it is.
+
+    fmin and fmax return the other argument for a NaN: a law undefined at a point (a NaN in
+    sat(s) or a clip) would become a finite command. Kept, the NaN reaches the output check.
+
+    Examples
+    --------
+    >>> import casadi
+    >>> a, b = casadi.SX.sym("a"), casadi.SX.sym("b")
+    >>> f = casadi.Function("f", [a, b], [_keeping_nonfinite(casadi.fmax)(a, b)])
+    >>> float(f(float("nan"), 1.0)), float(f(0.5, 1.0))
+    (nan, 1.0)
+    """
+
+    def combined(a: Any, b: Any) -> Any:
+        result = combine(a, b)
+        for z in (b, a):  # a is tested first
+            if isinstance(z, (casadi.SX, casadi.MX)):
+                result = casadi.if_else(casadi.fabs(z) < casadi.inf, result, z)
+        return result
+
+    return combined
+
+
+_MIN, _MAX = _keeping_nonfinite(casadi.fmin), _keeping_nonfinite(casadi.fmax)
 SYMPY = Ops("sympy", sympy.Abs, sympy.sign, sympy.tanh, sympy.Min, sympy.Max)
-CASADI = Ops("casadi", casadi.fabs, casadi.sign, casadi.tanh, casadi.fmin, casadi.fmax)
+CASADI = Ops("casadi", casadi.fabs, casadi.sign, casadi.tanh, _MIN, _MAX)
 
 _UNARY: Mapping[type, Callable[[Any], Any]] = {
     sympy.sin: casadi.sin,
@@ -122,7 +148,7 @@ def _translate(node: sympy.Basic, walk: Callable[[sympy.Basic], Any], symbols: M
     if isinstance(node, sympy.atan2):
         return casadi.atan2(walk(node.args[0]), walk(node.args[1]))
     if isinstance(node, (sympy.Min, sympy.Max)):
-        fold = casadi.fmin if isinstance(node, sympy.Min) else casadi.fmax
+        fold = _MIN if isinstance(node, sympy.Min) else _MAX
         return _fold(fold, [walk(arg) for arg in node.args])
     function = _UNARY.get(type(node))
     if function is not None:

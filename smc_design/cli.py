@@ -16,6 +16,7 @@ from pathlib import Path
 from typing import Any, NoReturn
 
 from .errors import DesignError
+from .files import OutputConflictError, OutputFolder
 from .simulation import SimulationError
 
 __all__ = ["main"]
@@ -90,11 +91,11 @@ def _cmd_bounds(args: argparse.Namespace) -> int:
 
     from .plotting import save_figure
 
+    out = _output_folder(args, ["bounds.png"])
     result = compute_bounds(args.design, delta=args.delta)
     files: list[str] = []
-    if args.out:
-        out = _output_dir(args.out)
-        files.append(str(save_figure(result.plot(), out / "bounds.png")))
+    if out is not None:
+        files.append(str(out.save("bounds.png", lambda path: save_figure(result.plot(), path))))
     if args.json:
         _print_json({**result.to_dict(), "files": files})
     else:
@@ -112,6 +113,7 @@ def _cmd_codegen(args: argparse.Namespace) -> int:
 
     law = load_design(args.design).derive()
     package = generate(law, args.real, args.backend)
+    out = _output_folder(args, package.files)
     report = verify(law, args.real, args.backend)
     if not report.passed:
         raise RuntimeError(f"generated C failed verification: {'; '.join(report.failures)}")
@@ -120,7 +122,7 @@ def _cmd_codegen(args: argparse.Namespace) -> int:
         from codegen.targets import cortex_m4
 
         target = cortex_m4(package, law)
-    files = write_package(package, args.out)
+    files = write_package(package, out)
     payload = {
         "files": files,
         "real": args.real,
@@ -163,9 +165,11 @@ def _describe_target(target: dict[str, Any]) -> str:
 
 def _cmd_tune(args: argparse.Namespace) -> int:
     from .design import load_design
+    from .files import output_file
     from .tuning import tune, write_tuned_design
 
     design = load_design(args.design)
+    output_file(args.out, force=args.force)  # a bad path is refused before the budget is spent
     bar = None if args.json else _ProgressBar(args.budget)
     result = tune(
         design,
@@ -177,7 +181,7 @@ def _cmd_tune(args: argparse.Namespace) -> int:
     )
     if bar is not None:
         bar.close()
-    path = write_tuned_design(design, result, args.out)
+    path = write_tuned_design(design, result, args.out, force=args.force)
     if args.json:
         _print_json({**result.to_dict(), "file": str(path)})
     else:
@@ -230,7 +234,7 @@ class _ProgressBar:
             print(file=sys.stderr)
 
 
-def _codegen_step(design: Any, out: Path) -> dict[str, Any]:
+def _codegen_step(design: Any, out: OutputFolder) -> dict[str, Any]:
     """The C step of `smc-design run`: double and float, host; Cortex-M4F when installed."""
     from codegen import generate, verify, write_package
     from codegen.targets import cortex_m4, tools_available
@@ -239,7 +243,7 @@ def _codegen_step(design: Any, out: Path) -> dict[str, Any]:
     summary: dict[str, Any] = {"markdown": [], "html": [], "builds": {}}
     if shutil.which("gcc") is None:  # still ship the package; say what could not be checked
         for real in ("double", "float"):
-            files = write_package(generate(law, real), out / real)
+            files = write_package(generate(law, real), out.folder(real))
             line = f"{real}: generated, NOT verified (no C compiler: install gcc)"
             summary["builds"][real] = {"files": files, "verified": False}
             summary["markdown"].append(f"- {line}")
@@ -250,7 +254,7 @@ def _codegen_step(design: Any, out: Path) -> dict[str, Any]:
         if not report.passed:
             raise RuntimeError(f"{real} C failed verification: {'; '.join(report.failures)}")
         package = generate(law, real)
-        files = write_package(package, out / real)
+        files = write_package(package, out.folder(real))
         line = (
             f"{real}: {report.compared} random inputs, max relative error"
             f" {report.max_rel_err:.2e} (tolerance {report.tolerance:g}), sanitizers"
@@ -275,13 +279,18 @@ def _codegen_step(design: Any, out: Path) -> dict[str, Any]:
 
 def _cmd_run(args: argparse.Namespace) -> int:
     from analysis.report import run_pipeline
+    from codegen.package import package_files
 
     from .design import load_design
 
     design = load_design(args.design)
+    out = OutputFolder(args.out, force=args.force)
+    for real in ("double", "float"):  # the C packages of an earlier run, checked before work
+        if (out.path / "c" / real).is_dir():
+            out.folder("c").folder(real).check(package_files(design.name))
     report = run_pipeline(
         design,
-        args.out,
+        out,
         tune=args.tune or design.tuning.get("run") is True,
         codegen=_codegen_step,
         progress=lambda m: None if args.json else _progress(m),
@@ -296,17 +305,20 @@ def _cmd_run(args: argparse.Namespace) -> int:
 
 def _cmd_simulate(args: argparse.Namespace) -> int:
     from .design import load_design
-    from .plotting import save_figure
     from .simulation import simulate
 
     design = load_design(args.design)
+    out = None
+    if args.out:  # matplotlib is imported only when figures are asked for
+        from .plotting import FIGURES, save_figure
+
+        out = _output_folder(args, ["simulation.csv", *(f"{name}.png" for name in FIGURES)])
     result = simulate(design)
     files: list[str] = []
-    if args.out:
-        out = _output_dir(args.out)
-        files.append(str(result.to_csv(out / "simulation.csv")))
+    if out is not None:
+        files.append(str(out.save("simulation.csv", result.to_csv)))
         for name, figure in result.plot().items():
-            files.append(str(save_figure(figure, out / f"{name}.png")))
+            files.append(str(out.save(f"{name}.png", lambda path, f=figure: save_figure(f, path))))
     payload = {
         "design": design.name,
         "metrics": result.metrics,
@@ -322,11 +334,12 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
-def _output_dir(path: str) -> Path:
-    out = Path(path)
-    if out.exists() and not out.is_dir():
-        raise DesignError("--out", f"{path} exists and is not a directory")
-    out.mkdir(parents=True, exist_ok=True)
+def _output_folder(args: argparse.Namespace, names: Any) -> OutputFolder | None:
+    """The ``--out`` folder, with the files a command will write there checked before work."""
+    if not args.out:
+        return None
+    out = OutputFolder(args.out, force=args.force)
+    out.check(names)
     return out
 
 
@@ -357,9 +370,9 @@ def _describe_metrics(name: str, metrics: dict[str, Any]) -> str:
 
 
 def _cmd_paper(args: argparse.Namespace) -> int:
-    from analysis.paper import run_paper, table_markdown, write_paper
+    from analysis.paper import PAPER_FILES, run_paper, table_markdown, write_paper
 
-    out = _output_dir(args.out)
+    out = _output_folder(args, PAPER_FILES)
     comparison = run_paper(progress=lambda m: None if args.json else _progress(m))
     files = write_paper(out, comparison)
     if args.json:
@@ -394,6 +407,9 @@ def _cmd_bench(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+_FORCE_HELP = "replace files of the output's names that smc-design did not write"
+
+
 def _build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="smc-design", description=__doc__.splitlines()[0])
     parser.add_argument("--version", action="version", version=_version())
@@ -418,6 +434,7 @@ def _build_parser() -> argparse.ArgumentParser:
     )
     bounds.add_argument("--out", metavar="DIR", help="write the figure bounds.png here")
     bounds.add_argument("--json", action="store_true", help="one JSON object on stdout")
+    bounds.add_argument("--force", action="store_true", help=_FORCE_HELP)
     bounds.set_defaults(handler=_cmd_bounds)
 
     gen = commands.add_parser("codegen", help="generate, compile and verify the C controller")
@@ -427,6 +444,7 @@ def _build_parser() -> argparse.ArgumentParser:
     gen.add_argument("--backend", choices=["native", "casadi"], default="native")
     gen.add_argument("--target", choices=["host", "cortex-m4"], default="host")
     gen.add_argument("--json", action="store_true", help="one JSON object on stdout")
+    gen.add_argument("--force", action="store_true", help=_FORCE_HELP)
     gen.set_defaults(handler=_cmd_codegen)
 
     tune = commands.add_parser("tune", help="tune the gains by optimization")
@@ -445,6 +463,7 @@ def _build_parser() -> argparse.ArgumentParser:
         " of at the budget: reproducible",
     )
     tune.add_argument("--json", action="store_true", help="one JSON object on stdout")
+    tune.add_argument("--force", action="store_true", help=_FORCE_HELP)
     tune.set_defaults(handler=_cmd_tune)
 
     run = commands.add_parser("run", help="the whole pipeline and its report")
@@ -456,17 +475,20 @@ def _build_parser() -> argparse.ArgumentParser:
         help="also tune the gains (60 s); [tuning] run = true asks for it too",
     )
     run.add_argument("--json", action="store_true", help="one JSON object on stdout")
+    run.add_argument("--force", action="store_true", help=_FORCE_HELP)
     run.set_defaults(handler=_cmd_run)
 
     sim = commands.add_parser("simulate", help="closed-loop simulation of the design's scenario")
     sim.add_argument("design", metavar="DESIGN", help="design file or built-in name")
     sim.add_argument("--out", metavar="DIR", help="write CSV and PNG figures here")
     sim.add_argument("--json", action="store_true", help="one JSON object on stdout")
+    sim.add_argument("--force", action="store_true", help=_FORCE_HELP)
     sim.set_defaults(handler=_cmd_simulate)
 
     paper = commands.add_parser("paper", help="the paper's Table 4 and Figs. 4-7")
     paper.add_argument("--out", metavar="DIR", required=True, help="write table4.* and fig*.png")
     paper.add_argument("--json", action="store_true", help="one JSON object on stdout")
+    paper.add_argument("--force", action="store_true", help=_FORCE_HELP)
     paper.set_defaults(handler=_cmd_paper)
 
     bench = commands.add_parser("bench", help="benchmarks against the baselines")
@@ -489,6 +511,19 @@ def _version() -> str:
     return f"smc-design {__version__}"
 
 
+# Python parameter names of the library -> the command line's flags.
+_FLAGS = {"out": "--out", "force": "--force", "real": "--real", "backend": "--backend"}
+
+
+def _as_flags(exc: DesignError) -> str:
+    """The message of a library error in the command line's words."""
+    field = _FLAGS.get(exc.field, exc.field)
+    reason = exc.reason
+    if isinstance(exc, OutputConflictError):
+        reason = reason.replace("force=True replaces it", "--force replaces it")
+    return f"{field}: {reason}" if field else reason
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the command line; returns the exit code.
 
@@ -501,7 +536,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         args = _build_parser().parse_args(argv)
         handler: Callable[[argparse.Namespace], int] = args.handler
         return handler(args)
-    except (DesignError, _UsageError) as exc:
+    except DesignError as exc:
+        print(f"smc-design: error: {_as_flags(exc)}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    except _UsageError as exc:
         print(f"smc-design: error: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
     except SimulationError as exc:

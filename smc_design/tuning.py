@@ -14,8 +14,10 @@ from __future__ import annotations
 import contextlib
 import json
 import math
+import os
 import re
 import signal
+import sys
 import threading
 import time
 from collections.abc import Callable, Iterator
@@ -27,10 +29,15 @@ import numpy as np
 
 from .design import Design, load_design
 from .errors import DesignError
-from .files import write_text_atomic
+from .files import output_file
 from .numbers import finite_number
 from .scenario import Scenario, parse_scenario
 from .simulation import ClosedLoop
+
+if sys.version_info >= (3, 11):
+    import tomllib
+else:  # pragma: no cover - Python 3.10
+    import tomli as tomllib
 
 __all__ = ["METHODS", "TuningResult", "TuningSpec", "tune", "tuning_spec"]
 
@@ -546,10 +553,16 @@ def _source_text(design: Design) -> str:
     return path.read_text(encoding="utf-8")
 
 
-def write_tuned_design(design: Design, result: TuningResult, path: str) -> Path:
-    """Write the tuned design atomically and check that it loads."""
-    text = tuned_design_text(design, result)
-    import tomllib
+def write_tuned_design(
+    design: Design, result: TuningResult, path: str | os.PathLike[str], force: bool = False
+) -> Path:
+    """Write the tuned design atomically and check that it loads.
 
+    A file at ``path`` that the toolkit did not write is not replaced unless ``force`` (see
+    `smc_design.files.OutputFolder`); call `smc_design.files.output_file` before tuning to
+    refuse a bad path before the budget is spent.
+    """
+    text = tuned_design_text(design, result)
     load_design(tomllib.loads(text))  # refuse to write a file the toolkit would not read
-    return write_text_atomic(path, text)
+    folder, name = output_file(path, force=force)
+    return folder.write_text(name, text)

@@ -8,6 +8,7 @@ import pytest
 
 from analysis.paper import CONTROLLERS, PAPER_TABLE4, run_paper, write_paper
 from smc_design.cli import main
+from smc_design.files import RECORD_NAME
 
 
 @pytest.fixture(scope="module")
@@ -51,7 +52,8 @@ def test_files_are_written(comparison, tmp_path):
     table = json.loads((tmp_path / "table4.json").read_text())
     assert len(table["rows"]) == 10 and "circle" in table["scenario"]
     assert "| PID (our structure and gains) | with |" in (tmp_path / "table4.md").read_text()
-    assert not list(tmp_path.glob(".*"))  # no temporary file left behind
+    # no temporary file left behind, only the record of what the toolkit wrote
+    assert [p.name for p in tmp_path.glob(".*")] == [RECORD_NAME]
 
 
 def test_cli_paper_json(tmp_path, capsys):

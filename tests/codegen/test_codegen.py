@@ -15,6 +15,7 @@ import smc_design
 from codegen import generate, verify, write_package
 from codegen.targets import cortex_m4, tools_available
 from smc_design.cli import main
+from smc_design.files import RECORD_NAME
 from tests import STATELESS_BUILTINS
 
 STATELESS = list(STATELESS_BUILTINS)
@@ -71,7 +72,7 @@ goto if inline int long register restrict return short signed sizeof static stru
 union unsigned void volatile while include define ifndef endif ifdef cplusplus extern isfinite
 sinf cosf tanhf expf logf fabsf sqrtf atanf atan2f fminf fmaxf sin cos tanh exp log fabs sqrt
 atan atan2 fmin fmax powf pow tan tanf asin asinf acos acosf sinh sinhf cosh coshf math h i x r u
-p det_g code C __cplusplus""".split()
+p det_g code C __cplusplus z a b""".split()
 )
 
 
@@ -148,13 +149,15 @@ def test_package_builds_with_cmake_and_matches_python(tmp_path):
     assert np.allclose(rows[ok, 1:], expected[ok], rtol=1e-12, atol=1e-12)
 
 
-def test_write_package_is_atomic(tmp_path):
+def test_write_package_writes_only_its_own_files(tmp_path):
     package = generate(smc_design.load_design("paper_nsmc").derive())
     out = tmp_path / "pkg"
     out.mkdir()
     (out / "stale.txt").write_text("old")
     write_package(package, out)
-    assert sorted(p.name for p in out.iterdir()) == sorted(package.files)
+    names = sorted(p.name for p in out.iterdir())
+    assert names == sorted([*package.files, "stale.txt", RECORD_NAME])
+    assert (out / "stale.txt").read_text() == "old"
     assert not [p for p in tmp_path.iterdir() if p.name.startswith(".")]
 
 
@@ -209,3 +212,58 @@ def test_verification_crosses_the_jump_of_wrap(monkeypatch):
     monkeypatch.setattr(printer._Printer, "_print_wrap", lambda self, e: self._print(e.args[0]))
     report = verify(smc_design.load_design("paper_bsmc_wrapped").derive(), "double", "native")
     assert not report.passed
+
+
+def undefined_where_e1_negative(smoothing: dict) -> dict:
+    """A law that is NaN for e1 < 0 (log of a negative number) inside sign() or sat()."""
+    return {
+        "name": "log_surface",
+        "model": {
+            "states": ["e1", "e2"],
+            "inputs": ["u"],
+            "references": ["w"],
+            "dynamics": ["e2", "w + u"],
+        },
+        "parameters": {"k": 2.0},
+        "smoothing": smoothing,
+        "surfaces": [{"expr": "e2 + log(e1)", "reaching": {"law": "constant", "k": "k"}}],
+        "scenario": {
+            "duration": 1.0,
+            "dt": 0.001,
+            "initial_state": [1.0, 0.0],
+            "references": {"w": "0"},
+        },
+    }
+
+
+@needs_gcc
+@pytest.mark.parametrize("smoothing", [{"kind": "sign"}, {"kind": "sat", "epsilon": 0.1}])
+@pytest.mark.parametrize("backend", ["native", "casadi"])
+def test_an_undefined_law_is_never_a_command(tmp_path, smoothing, backend):
+    from codegen.verify import _build_library, _Compiled
+
+    law = smc_design.load_design(undefined_where_e1_negative(smoothing)).derive()
+    report = verify(law, "double", backend, samples=2000)
+    assert report.passed, report.failures
+    assert report.undefined > 500  # half the box has e1 < 0: refused there, not compared
+    package = generate(law, "double", backend)
+    compiled = _Compiled(_build_library(package, tmp_path), package)
+    code, u, _ = compiled(np.array([-0.5, 0.2]), np.array([1.0, 0.0]))
+    assert code == 3 and np.all(u == 0)
+    code, u, _ = compiled(np.array([0.5, 0.2]), np.array([1.0, 0.0]))
+    assert code == 0 and np.all(np.isfinite(u)) and np.any(u != 0)
+
+
+@needs_gcc
+def test_verification_fails_a_c_law_that_launders_nan(monkeypatch):
+    import codegen.package
+
+    laundering = {  # the forms printed before: sign(NaN) = 0, fmin/fmax drop the NaN
+        **codegen.package.HELPERS,
+        "sign": "({R} z) {{ return z > 0 ? {one} : (z < 0 ? -{one} : {one} - {one}); }}",
+    }
+    monkeypatch.setattr(codegen.package, "HELPERS", laundering)
+    law = smc_design.load_design(undefined_where_e1_negative({"kind": "sign"})).derive()
+    report = verify(law, "double", samples=500)
+    assert not report.passed
+    assert any("where the law is undefined" in f for f in report.failures)

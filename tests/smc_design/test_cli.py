@@ -10,6 +10,7 @@ import pytest
 import sympy
 
 from smc_design.cli import main
+from smc_design.files import RECORD_NAME
 from tests import STATELESS_BUILTINS
 
 DERIVE_KEYS = {
@@ -115,7 +116,7 @@ def test_simulate_json_and_files(tmp_path, capsys):
     header = (tmp_path / "run" / "simulation.csv").read_text().splitlines()[0].split(",")
     assert header[:7] == ["t", "x", "y", "theta", "x_r", "y_r", "theta_r"]
     assert {"x_e", "theta_e", "v_cmd", "omega_applied", "s1", "s2"} <= set(header)
-    assert not list((tmp_path / "run").glob(".*"))
+    assert [p.name for p in (tmp_path / "run").glob(".*")] == [RECORD_NAME]
 
 
 def test_simulate_divergence_exits_1_with_one_line(tmp_path, capsys):

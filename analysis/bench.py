@@ -21,6 +21,7 @@ import sympy
 
 import smc_design
 from smc_design.derivation import surface_rates
+from smc_design.errors import ToolchainError
 from smc_design.models import unicycle
 
 __all__ = ["BENCHMARKS", "format_table", "run_benchmarks"]
@@ -65,7 +66,7 @@ def _import_time() -> float:
 
 
 def naive_derivation(design: smc_design.Design) -> dict[str, sympy.Expr]:
-    """The route DESIGN.md warns against: ``sympy.solve`` on sdot = R(s), then ``simplify``."""
+    """The route docs/architecture.md avoids: ``sympy.solve`` on sdot = R(s), then ``simplify``."""
     surfaces = [s.expr for s in design.surfaces]
     split = surface_rates(design.model, surfaces)
     targets = [s.reaching.rate(s.expr, design.smoothing) for s in design.surfaces]
@@ -182,9 +183,10 @@ def bench_simulate(cap_s: float, progress: Progress) -> dict[str, Any]:
         "what": "closed-loop simulation of paper_nsmc, 10 s at dt = 1 ms (10,001 samples)",
         "ours_s": ours_s,
         "ours_note": (
-            "simulate() end to end, median of 5; the compiled rollout alone"
-            f" {rollout_s * 1e3:.1f} ms"
+            "simulate() of the same design repeated (the compiled rollout reused), median of 5;"
+            f" the rollout alone {rollout_s * 1e3:.1f} ms; target repeat <= 30 ms"
         ),
+        "repeat_s": ours_s,
         "ours_rollout_s": rollout_s,
         "baseline": "python-control input_output_response, RK45 with max_step = dt",
         "baseline_s": baseline_s,
@@ -192,7 +194,7 @@ def bench_simulate(cap_s: float, progress: Progress) -> dict[str, Any]:
         "max_state_difference": difference,
         "ratio": baseline_s / ours_s,
         "ratio_is_lower_bound": capped,
-        "target": "ratio >= 50",
+        "target": "ratio >= 300, repeat_s <= 0.030",
     }
 
 
@@ -230,7 +232,7 @@ int main(void) {
             step_metrics(arg, res, iw, w, 0);
             swap = a; a = b; b = swap;
         }
-        printf("%.17g\n", a[nza - 8 - NU + 0]);
+        printf("%.17g\n", a[ITAE]);
     }
     clock_gettime(CLOCK_MONOTONIC, &t1);
     fprintf(stderr, "%.9f\n",
@@ -250,14 +252,15 @@ def _c_loop(loop: Any, starts: Any, parameters: Any) -> tuple[float, list[float]
 
     compiler = shutil.which("gcc")
     if compiler is None:
-        raise RuntimeError("gcc not found")
+        raise ToolchainError("gcc not found")
     step = loop.step_with_metrics()
     with tempfile.TemporaryDirectory() as folder:
         where = Path(folder)
         generator = casadi.CodeGenerator("step_metrics.c", {"with_header": True})
         generator.add(step)
         generator.generate(f"{folder}/")
-        (where / "main.c").write_text(_C_LOOP.replace("NU", str(loop.n_inputs)))
+        itae = loop.metric_layout.index("itae")
+        (where / "main.c").write_text(_C_LOOP.replace("ITAE", str(itae)))
         subprocess.run(
             [
                 compiler,
@@ -286,7 +289,8 @@ def bench_simulate_batch(cap_s: float, progress: Progress) -> dict[str, Any]:
     plain C loop over the same generated step."""
     import numpy as np
 
-    from smc_design.simulation import ClosedLoop, simulate_batch
+    from smc_design.batch import simulate_batch
+    from smc_design.simulation import ClosedLoop
 
     runs = 1000
     design = smc_design.load_design("paper_nsmc")
@@ -379,9 +383,39 @@ def tune_entry(design: str) -> Callable[[float, Progress], dict[str, Any]]:
     return bench_tune
 
 
+def bench_startup(cap_s: float, progress: Progress) -> dict[str, Any]:
+    """`smc-design simulate paper_nsmc --json` end to end in a fresh process, against a fresh
+    interpreter that only imports sympy, casadi and numpy (the floor of any tool built on them)."""
+
+    def run(arguments: list[str]) -> float:
+        start = time.perf_counter()
+        subprocess.run(arguments, check=True, capture_output=True)
+        return time.perf_counter() - start
+
+    command = [sys.executable, "-m", "smc_design", "simulate", "paper_nsmc", "--json"]
+    imports = [sys.executable, "-c", "import sympy, casadi, numpy"]
+    progress("startup: smc-design simulate paper_nsmc --json, 5 fresh processes")
+    run(command)  # the first run warms the file cache, not counted
+    ours = statistics.median(run(command) for _ in range(5))
+    progress("startup: python -c 'import sympy, casadi, numpy', 5 fresh processes")
+    baseline = statistics.median(run(imports) for _ in range(5))
+    return {
+        "what": "CLI start-up: simulate paper_nsmc --json end to end, fresh process",
+        "ours_s": ours,
+        "ours_note": f"{ours / baseline:.2f}x the bare imports; target <= 1.5x",
+        "baseline": "python -c 'import sympy, casadi, numpy'",
+        "baseline_s": baseline,
+        "baseline_capped": False,
+        "ratio": baseline / ours,
+        "ratio_is_lower_bound": False,
+        "target": "ours <= 1.5 x baseline (ratio >= 0.67)",
+    }
+
+
 BENCHMARKS: Mapping[str, Callable[[float, Progress], dict[str, Any]]] = {
     "derive": bench_derive,
     "simulate": bench_simulate,
+    "startup": bench_startup,
     "simulate_batch": bench_simulate_batch,
     "tune": tune_entry("paper_nsmc"),
     "tune_bsmc": tune_entry("paper_bsmc"),
@@ -408,10 +442,10 @@ def run_benchmarks(
     unknown = [name for name in only or [] if name not in entries]
     if unknown:
         raise DesignError(
-            "--only", f"unknown benchmark {unknown[0]!r} (one of: {', '.join(entries)})"
+            "only", f"unknown benchmark {unknown[0]!r} (one of: {', '.join(entries)})"
         )
     if not cap_s > 0:
-        raise DesignError("--cap", "must be > 0 seconds")
+        raise DesignError("cap_s", "must be > 0 seconds")
     results: dict[str, Any] = {"machine": _machine()}
     for name, bench in entries.items():
         if only and name not in only:

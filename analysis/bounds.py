@@ -28,7 +28,7 @@ import smc_design
 from smc_design.backends import CASADI, sympy_to_casadi
 from smc_design.derivation import SurfaceRates, surface_rates
 from smc_design.errors import DesignError
-from smc_design.metrics import CONVERGENCE_TOLERANCE, position_indices, tracking_error
+from smc_design.metrics import tracking_error
 from smc_design.reaching import ReachingLaw, to_backend
 from smc_design.scenario import TIME
 from smc_design.simulation import SimulationResult
@@ -60,7 +60,7 @@ class SurfaceBounds:
     reaching_residual: float | None
 
     def to_dict(self) -> dict[str, Any]:
-        """The JSON form of one surface (DESIGN.md section 4 keys, plus reasons)."""
+        """The JSON form of one surface (the keys of docs/cli.md, plus reasons)."""
         return {
             "expr": self.expr,
             "law": self.law,
@@ -228,9 +228,29 @@ def _numeric_gains(
 
 
 def _rate_function(law: smc_design.ControlLaw, index: int) -> casadi.Function:
+    """R(s, c) of surface ``index`` as a function of s and the row's controller states."""
+    reaching = law.reaching[index]
     s = casadi.SX.sym("s")
+    c = casadi.SX.sym("c", len(reaching.state_names(index)))
     values = {sympy.Symbol(n, real=True): v for n, v in law.parameters.items()}
-    return casadi.Function("R", [s], [law.reaching[index].rate(s, law.smoothing, CASADI, values)])
+    states = [c[i] for i in range(c.shape[0])]
+    rate = reaching.rate(s, law.smoothing, CASADI, values, states)
+    return casadi.Function("R", [s, c], [rate])
+
+
+def _row_states(law: smc_design.ControlLaw, index: int, result: SimulationResult) -> np.ndarray:
+    """The recorded values of surface ``index``'s row states, (n_row_states, samples)."""
+    names = list(law.controller_states)
+    columns = [names.index(n) for n in law.reaching[index].state_names(index)]
+    return result.controller_states[:, columns].T
+
+
+def _not_applicable(law: smc_design.ControlLaw, index: int) -> str:
+    """Why the reaching analysis of surface ``index`` does not apply ('' when it does)."""
+    reaching = law.reaching[index]
+    if reaching is None:
+        return "the design gives its law explicitly: no reaching law, no reaching analysis"
+    return ""
 
 
 def _first_crossing(t: np.ndarray, magnitude: np.ndarray, delta: float) -> float | None:
@@ -252,7 +272,6 @@ def _surface_bounds(
     residual: float | None,
 ) -> SurfaceBounds:
     reaching = law.reaching[index]
-    gains = _numeric_gains(reaching, law.parameters)
     s0 = float(result.surfaces[0, index])
     values: dict[str, float | None] = {}
     reasons: dict[str, str] = {}
@@ -262,6 +281,17 @@ def _surface_bounds(
         if quantity.value is None:
             reasons[key] = quantity.reason
 
+    crossing = _first_crossing(result.t, np.abs(result.surfaces[:, index]), delta)
+    simulated = Quantity(
+        crossing, "" if crossing is not None else f"the simulation never reached |s| <= {delta:g}"
+    )
+    why = _not_applicable(law, index)
+    if why:
+        for key in ("t1", "t2", "t_bound", "t_fixed", "t_exact", "t_smoothed"):
+            put(key, Quantity(None, why))
+        put("t_sim", simulated)
+        return SurfaceBounds(str(law.surfaces[index]), "none", s0, delta, values, reasons, None)
+    gains = _numeric_gains(reaching, law.parameters)
     if reaching.name == "double_power":
         (a1, a2), (r1, r2) = gains["alpha"], gains["power"]
         for key, value in paper_bounds(a1, a2, r1, r2, s0).items():
@@ -279,16 +309,15 @@ def _surface_bounds(
             ),
         )
     put("t_exact", exact_reaching_time(reaching.name, gains, s0))
-    rate = _rate_function(law, index)
-    put("t_smoothed", smoothed_reaching_time(lambda s: float(rate(s)), s0, delta))
-    crossing = _first_crossing(result.t, np.abs(result.surfaces[:, index]), delta)
-    put(
-        "t_sim",
-        Quantity(
-            crossing,
-            "" if crossing is not None else f"the simulation never reached |s| <= {delta:g}",
-        ),
-    )
+    if reaching.state_names(index):
+        put(
+            "t_smoothed",
+            Quantity(None, f"{reaching.name} has controller states: its reaching loop is (s, c)"),
+        )
+    else:
+        rate = _rate_function(law, index)
+        put("t_smoothed", smoothed_reaching_time(lambda s: float(rate(s, [])), s0, delta))
+    put("t_sim", simulated)
     return SurfaceBounds(
         str(law.surfaces[index]), reaching.name, s0, delta, values, reasons, residual
     )
@@ -296,7 +325,7 @@ def _surface_bounds(
 
 def _reaching_residuals(
     law: smc_design.ControlLaw, result: SimulationResult, split: SurfaceRates
-) -> list[float]:
+) -> list[float | None]:
     """max |sdot - R(s)| / max |R(s)| per surface along the run, sdot from the model."""
     model = law.model
     x = casadi.SX.sym("x", len(model.states))
@@ -314,10 +343,14 @@ def _reaching_residuals(
     )
     reference_values = np.asarray(refs.map(result.t.size)(result.t[None, :]))
     measured = np.asarray(sdot(result.states.T, reference_values, result.inputs.T))
-    out = []
+    out: list[float | None] = []
     for i in range(len(law.surfaces)):
+        if _not_applicable(law, i):
+            out.append(None)
+            continue
         rate = _rate_function(law, i).map(result.t.size)
-        target = np.asarray(rate(result.surfaces[:, i][None, :])).ravel()
+        target = np.asarray(rate(result.surfaces[:, i][None, :], _row_states(law, i, result)))
+        target = target.ravel()
         scale = max(np.abs(target).max(), 1e-300)
         out.append(float(np.abs(measured[i] - target).max() / scale))
     return out
@@ -390,24 +423,26 @@ def _sliding_phase(
             "a surface never entered its boundary layer in the run", poles, slowest, simulated
         )
     reaching_end = max(reach)
-    position = position_indices(law.model)
-    error = float(np.interp(reaching_end, result.t, tracking_error(result.states, position)))
+    tracking = result.tracking
+    tracked = [result.state_names.index(n) for n in tracking.names]
+    error = float(np.interp(reaching_end, result.t, tracking_error(result.states, tracked)))
     poles_text = ", ".join(f"{p.real:.4g}" for p in poles)
-    if error <= CONVERGENCE_TOLERANCE:
+    unit = f" {tracking.unit}" if tracking.unit else ""
+    if error <= tracking.tolerance:
         note = (
             f"poles {poles_text} 1/s on s = 0 (linearized at the origin); the tracking error"
-            f" is already {error:.3g} m < {CONVERGENCE_TOLERANCE} m when the surfaces enter"
+            f" is already {error:.3g}{unit} < {tracking.tolerance:g}{unit} when the surfaces enter"
             f" the boundary layer at {reaching_end:.3f} s: convergence happens during the"
             " reaching phase, which dominates; the sliding phase does not limit it"
         )
         return SlidingPhase(poles, slowest, reaching_end, error, None, simulated, None, note)
-    sliding_time = math.log(error / CONVERGENCE_TOLERANCE) / -slowest
+    sliding_time = math.log(error / tracking.tolerance) / -slowest
     predicted = reaching_end + sliding_time
     margin = None if simulated is None else abs(predicted - simulated) / simulated
     dominant = "sliding" if sliding_time > reaching_end else "reaching"
     note = (
         f"poles {poles_text} 1/s on s = 0 (linearized at the origin); reaching"
-        f" {reaching_end:.3f} s + sliding {sliding_time:.3f} s (error {error:.3g} m decaying at"
+        f" {reaching_end:.3f} s + sliding {sliding_time:.3f} s (error {error:.3g}{unit} decaying at"
         f" the slowest pole): the {dominant} phase dominates"
     )
     return SlidingPhase(poles, slowest, reaching_end, error, predicted, simulated, margin, note)
@@ -431,7 +466,7 @@ def compute_bounds(design: smc_design.Design | str, delta: float = DEFAULT_DELTA
     True
     """
     if not delta > 0 or not math.isfinite(delta):
-        raise DesignError("--delta", f"must be a positive number, got {delta!r}")
+        raise DesignError("delta", f"must be a positive number, got {delta!r}")
     design = design if isinstance(design, smc_design.Design) else smc_design.load_design(design)
     law = design.derive()
     if not law.surfaces:

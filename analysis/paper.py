@@ -1,7 +1,7 @@
 """``smc-design paper``: the paper's comparison (Table 4, Figs. 4-7) on our paper scenario.
 
-The paper does not state its reference trajectory. The scenario here is the one of DESIGN.md
-section 5 (a circle: reference pose [2, 1, 2], v_r = 2 m/s, omega_r = 1 rad/s, robot at
+The paper does not state its reference trajectory. The scenario here is the built-in designs'
+(a circle: reference pose [2, 1, 2], v_r = 2 m/s, omega_r = 1 rad/s, robot at
 [1, 1, -1], 10 s, dt = 1 ms, RK4), with D1 = 0.2 sin t on v and D2 = 0.1 sin t on omega for the
 disturbed runs. It is not tuned to match the paper's numbers; they are printed beside ours.
 """

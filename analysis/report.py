@@ -168,10 +168,14 @@ def _bounds(design: smc_design.Design, out: OutputFolder, step: Step) -> None:
 
 def _simulate(design: smc_design.Design, out: OutputFolder, step: Step) -> None:
     runs = {"nominal": design.scenario}
-    if design.model.geometry is not None:
+    if set(PAPER_DISTURBANCE) <= set(design.model.input_names):  # the paper's D1, D2 on v, omega
         table = {**design.document["scenario"], "disturbance": PAPER_DISTURBANCE}
         runs["disturbed (D1 = 0.2 sin t, D2 = 0.1 sin t)"] = parse_scenario(table, design.model)
-    header = "| run | convergence [s] | max error [mm] | ITAE | effort | chattering |"
+    scale, unit = design.tracking.display
+    shown_unit = f" [{unit}]" if unit else ""
+    header = (
+        f"| run | convergence [s] | max error{shown_unit} | ITAE | effort | chattering |"
+    )
     lines = [header, "|---|---|---|---|---|---|"]
     for label, scenario in runs.items():
         result = smc_design.simulate(design, scenario)
@@ -180,7 +184,7 @@ def _simulate(design: smc_design.Design, out: OutputFolder, step: Step) -> None:
         m = result.metrics
         ct = "not converged" if m["convergence_time"] is None else f"{m['convergence_time']:.3f}"
         lines.append(
-            f"| {label} | {ct} | {m['max_error'] * 1e3:.3g} | {m['itae']:.4g} |"
+            f"| {label} | {ct} | {m['max_error'] * scale:.3g} | {m['itae']:.4g} |"
             f" {m['effort']:.4g} | {m['chattering']:.4g} |"
         )
         for name, figure in result.plot().items():

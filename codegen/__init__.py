@@ -12,6 +12,14 @@ Examples
 """
 
 from .package import BACKENDS, CPackage, generate, write_package
-from .verify import Verification, verify
+from .verify import Verification, VerificationError, verify
 
-__all__ = ["BACKENDS", "CPackage", "Verification", "generate", "verify", "write_package"]
+__all__ = [
+    "BACKENDS",
+    "CPackage",
+    "Verification",
+    "VerificationError",
+    "generate",
+    "verify",
+    "write_package",
+]

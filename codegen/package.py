@@ -171,14 +171,15 @@ def _law_comment(law: smc_design.ControlLaw) -> list[str]:
 
 def _vectors(law: smc_design.ControlLaw, count: int, seed: int = 0) -> np.ndarray:
     """Random inputs (x, r) in the range the law is used in: states in [-1.5, 1.5], references
-    in +-[0.3, 2.5], reference rates in [-1, 1]. A unicycle law with a wrap() draws its heading
-    error over the whole circle [-pi, pi), so that the wrap's jump is crossed."""
+    in +-[0.3, 2.5], reference rates in [-1, 1]. A law with a wrap() draws the plant's angle
+    errors (the unicycle's heading error) over the whole circle [-pi, pi), so that the wrap's
+    jump is crossed."""
     rng = np.random.default_rng(seed)
     nx, nr = len(law.model.states), len(law.model.references)
     x = rng.uniform(-1.5, 1.5, (count, nx))
-    if law.model.geometry is not None and any(s.has(wrap) for s in law.surfaces):
-        heading = law.state_names.index("theta_e")
-        x[:, heading] = rng.uniform(-np.pi, np.pi, count)
+    if any(s.has(wrap) for s in law.surfaces):
+        for angle in law.model.plant.angles:
+            x[:, law.state_names.index(angle)] = rng.uniform(-np.pi, np.pi, count)
     r = rng.uniform(0.3, 2.5, (count, nr)) * rng.choice([-1.0, 1.0], (count, nr))
     rates = rng.uniform(-1.0, 1.0, (count, nr))
     return np.hstack([x, r, rates])
@@ -211,11 +212,9 @@ def generate(
     ['CMakeLists.txt', 'paper_nsmc.c', 'paper_nsmc.h']
     """
     if real not in PRECISIONS:
-        raise DesignError("--real", f"unknown precision {real!r} (one of: double, float)")
+        raise DesignError("real", f"unknown precision {real!r} (one of: double, float)")
     if backend not in BACKENDS:
-        raise DesignError(
-            "--backend", f"unknown backend {backend!r} (one of: {', '.join(BACKENDS)})"
-        )
+        raise DesignError("backend", f"unknown backend {backend!r} (one of: {', '.join(BACKENDS)})")
     precision = PRECISIONS[real]
     name = check_identifier(law.name, "name")
     upper = name.upper()

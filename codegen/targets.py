@@ -18,6 +18,7 @@ from typing import Any
 import numpy as np
 
 import smc_design
+from smc_design.errors import ToolchainError
 
 from .package import CPackage
 from .verify import STRICT_FLAGS, compile_test_vectors
@@ -59,7 +60,7 @@ def host_outputs(package: CPackage, folder: Path) -> np.ndarray:
     program = folder / "host_vectors"
     built = compile_test_vectors(package, folder, program)
     if built.returncode != 0:
-        raise RuntimeError(f"host test-vector build failed: {built.stderr[:400]}")
+        raise ToolchainError("host test-vector build failed", built.stderr)
     return _parse(_run([str(program)]).stdout)
 
 
@@ -103,7 +104,7 @@ def cortex_m4(package: CPackage, law: smc_design.ControlLaw) -> dict[str, Any]:
             ]
         )
         if built.returncode != 0:
-            raise RuntimeError(f"cross-compilation failed:\n{built.stderr[:800]}")
+            raise ToolchainError("cross-compilation failed", built.stderr)
         size = _run(["arm-none-eabi-size", "-A", str(objects)]).stdout
         sections = dict(re.findall(r"^(\.\w+)\s+(\d+)", size, re.MULTILINE))
         text_bytes = sum(int(v) for k, v in sections.items() if k.startswith((".text", ".rodata")))

@@ -26,10 +26,18 @@ from typing import Any
 import numpy as np
 
 import smc_design
+from smc_design.errors import CheckFailedError, ToolchainError
 
 from .package import TEST_VECTOR_DT, CPackage, _vectors, generate
 
-__all__ = ["STRICT_FLAGS", "TOLERANCES", "Verification", "compile_test_vectors", "verify"]
+__all__ = [
+    "STRICT_FLAGS",
+    "TOLERANCES",
+    "Verification",
+    "VerificationError",
+    "compile_test_vectors",
+    "verify",
+]
 
 STRICT_FLAGS = [
     "-std=c99",
@@ -44,6 +52,33 @@ STRICT_FLAGS = [
 TOLERANCES = {"double": 1e-12, "float": 1e-4}
 SAMPLES = 10_000
 NEAR_SINGULAR = 0.05  # |det G| below this: compared for code and finiteness only
+_SHOWN_FAILURES = 3  # in the one-line message of a failed verification (all in .details)
+
+
+class VerificationError(CheckFailedError):
+    """Generated C that compiled but is not equal to the Python law (or mishandles bad inputs).
+
+    Raised by `Verification.raise_if_failed`; the tools worked, the C must not be shipped.
+    The message is one line; `details` lists every failure, one a line.
+
+    Parameters
+    ----------
+    message
+        One line: what failed.
+    verification
+        The `Verification` that failed.
+
+    Examples
+    --------
+    >>> report = Verification("demo", "double", "native", failures=["code 1 at a regular point"])
+    >>> str(VerificationError("generated C failed verification", report))
+    'generated C failed verification'
+    """
+
+    def __init__(self, message: str, verification: Verification) -> None:
+        super().__init__(message)
+        self.verification = verification
+        self.details = "\n".join(verification.failures)
 
 
 @dataclass
@@ -70,11 +105,37 @@ class Verification:
         """JSON form."""
         return dict(self.__dict__)
 
+    def raise_if_failed(self, what: str = "generated C") -> None:
+        """Raise `VerificationError` unless the verification passed.
+
+        Parameters
+        ----------
+        what
+            What was verified, the start of the message.
+
+        Examples
+        --------
+        >>> Verification("demo", "double", "native", passed=True).raise_if_failed()
+        >>> report = Verification("demo", "float", "native", failures=["cppcheck: findings: x"])
+        >>> report.raise_if_failed("float C")
+        Traceback (most recent call last):
+        ...
+        codegen.verify.VerificationError: float C failed verification: cppcheck: findings: x
+        """
+        if self.passed:
+            return
+        shown = [" ".join(failure.split()) for failure in self.failures[:_SHOWN_FAILURES]]
+        more = len(self.failures) - len(shown)
+        summary = "; ".join(shown) or "no failure recorded"
+        if more > 0:
+            summary += f"; and {more} more"
+        raise VerificationError(f"{what} failed verification: {summary}", self)
+
 
 def _compiler() -> str:
     compiler = shutil.which("gcc")
     if compiler is None:
-        raise RuntimeError("gcc is needed to verify generated C (install gcc)")
+        raise ToolchainError("gcc is needed to verify generated C (install gcc)")
     return compiler
 
 
@@ -102,7 +163,7 @@ def _build_library(package: CPackage, folder: Path) -> ctypes.CDLL:
         check=False,
     )
     if done.returncode != 0:
-        raise RuntimeError(f"generated C does not compile cleanly:\n{done.stderr}")
+        raise ToolchainError("generated C does not compile cleanly", done.stderr)
     return ctypes.CDLL(str(library))
 
 

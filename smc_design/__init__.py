@@ -11,12 +11,15 @@ Examples
 (2, 2)
 """
 
+from .batch import Batch, BatchResult, simulate_batch
 from .derivation import derive_law, singular_factors, surface_rates
 from .design import BUILTIN_DESIGNS, Design, Surface, builtin_designs, load_design
-from .errors import DesignError
+from .errors import CheckFailedError, DesignError, ToolchainError
+from .integrators import METHODS as INTEGRATORS
 from .law import ControlLaw, VectorizedLaw, Verification
 from .metrics import METRIC_NAMES, compute_metrics
 from .models import ErrorModel, custom_model, unicycle
+from .plants import Plant, Tracking
 from .reaching import REACHING_LAWS, ReachingLaw
 from .scenario import Scenario, parse_scenario
 from .simulation import ClosedLoop, SimulationError, SimulationResult, simulate
@@ -25,20 +28,27 @@ from .tuning import TuningResult, tune
 
 __all__ = [
     "BUILTIN_DESIGNS",
+    "INTEGRATORS",
     "METRIC_NAMES",
     "REACHING_LAWS",
     "SMOOTHING_KINDS",
+    "Batch",
+    "BatchResult",
+    "CheckFailedError",
     "ClosedLoop",
     "ControlLaw",
     "Design",
     "DesignError",
     "ErrorModel",
+    "Plant",
     "ReachingLaw",
     "Scenario",
     "SimulationError",
     "SimulationResult",
     "Smoothing",
     "Surface",
+    "ToolchainError",
+    "Tracking",
     "TuningResult",
     "VectorizedLaw",
     "Verification",
@@ -49,6 +59,7 @@ __all__ = [
     "load_design",
     "parse_scenario",
     "simulate",
+    "simulate_batch",
     "singular_factors",
     "surface_rates",
     "tune",

@@ -15,7 +15,7 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any, NoReturn
 
-from .errors import DesignError
+from .errors import CheckFailedError, DesignError, ToolchainError
 from .files import OutputConflictError, OutputFolder
 from .simulation import SimulationError
 
@@ -59,7 +59,7 @@ def _describe_law(law: Any) -> str:
         "surfaces:",
     ]
     lines += [
-        f"  s{i + 1} = {s}    [{r.name}]"
+        f"  s{i + 1} = {s}    [{r.name if r is not None else 'no reaching law: explicit law'}]"
         for i, (s, r) in enumerate(zip(law.surfaces, law.reaching))
     ]
     lines += ["", "law, with s1, s2, ... standing for the surfaces:"]
@@ -115,8 +115,7 @@ def _cmd_codegen(args: argparse.Namespace) -> int:
     package = generate(law, args.real, args.backend)
     out = _output_folder(args, package.files)
     report = verify(law, args.real, args.backend)
-    if not report.passed:
-        raise RuntimeError(f"generated C failed verification: {'; '.join(report.failures)}")
+    report.raise_if_failed()
     target: dict[str, Any] = {"name": "host"}
     if args.target == "cortex-m4":
         from codegen.targets import cortex_m4
@@ -251,8 +250,7 @@ def _codegen_step(design: Any, out: OutputFolder) -> dict[str, Any]:
         return summary
     for real in ("double", "float"):
         report = verify(law, real)
-        if not report.passed:
-            raise RuntimeError(f"{real} C failed verification: {'; '.join(report.failures)}")
+        report.raise_if_failed(f"{real} C")
         package = generate(law, real)
         files = write_package(package, out.folder(real))
         line = (
@@ -328,7 +326,7 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     if args.json:
         _print_json(payload)
     else:
-        print(_describe_metrics(design.name, result.metrics))
+        print(_describe_metrics(design.name, result.metrics, result.tracking))
         for path in files:
             print(f"wrote {path}")
     return EXIT_OK
@@ -354,14 +352,14 @@ def _scenario_summary(scenario: Any) -> dict[str, Any]:
     }
 
 
-def _describe_metrics(name: str, metrics: dict[str, Any]) -> str:
+def _describe_metrics(name: str, metrics: dict[str, Any], tracking: Any) -> str:
     convergence = metrics["convergence_time"]
     shown = "not converged" if convergence is None else f"{convergence:.3f} s"
     return "\n".join(
         [
             f"design {name}",
-            f"  convergence time  {shown}  (max(|x_e|, |y_e|) < 0.02 m to the end)",
-            f"  max error         {metrics['max_error'] * 1e3:.3f} mm  (second half of the run)",
+            f"  convergence time  {shown}  ({tracking.describe()} to the end)",
+            f"  max error         {tracking.show(metrics['max_error'])}  (second half of the run)",
             f"  ITAE              {metrics['itae']:.4g}",
             f"  effort            {metrics['effort']:.4g}  (integral of |u|^2)",
             f"  chattering        {metrics['chattering']:.4g}  (total variation of u per second)",
@@ -512,7 +510,20 @@ def _version() -> str:
 
 
 # Python parameter names of the library -> the command line's flags.
-_FLAGS = {"out": "--out", "force": "--force", "real": "--real", "backend": "--backend"}
+_FLAGS = {
+    "out": "--out",
+    "force": "--force",
+    "real": "--real",
+    "backend": "--backend",
+    "method": "--method",
+    "budget": "--budget",
+    "generations": "--generations",
+    "delta": "--delta",
+    "only": "--only",
+    "cap_s": "--cap",
+}
+# Python phrases of library messages -> the command line's words.
+_PHRASES = {"method='differential_evolution'": "--method differential_evolution"}
 
 
 def _as_flags(exc: DesignError) -> str:
@@ -521,6 +532,8 @@ def _as_flags(exc: DesignError) -> str:
     reason = exc.reason
     if isinstance(exc, OutputConflictError):
         reason = reason.replace("force=True replaces it", "--force replaces it")
+    for phrase, words in _PHRASES.items():
+        reason = reason.replace(phrase, words)
     return f"{field}: {reason}" if field else reason
 
 
@@ -544,6 +557,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         return EXIT_BAD_INPUT
     except SimulationError as exc:
         print(f"smc-design: error: {exc}", file=sys.stderr)
+        return EXIT_FAILURE
+    except (ToolchainError, CheckFailedError) as exc:  # a tool, or the C it made, failed
+        print(f"smc-design: error: {' '.join(str(exc).split())}", file=sys.stderr)
         return EXIT_FAILURE
     except KeyboardInterrupt:
         print("smc-design: interrupted", file=sys.stderr)

@@ -3,8 +3,8 @@
 Along the error dynamics, sdot = ds/dx f(x, r, u) + ds/dr rdot is affine in u:
 sdot = a(x, r, rdot) + G(x, r) u. Imposing the reaching law sdot = R(s) gives the linear system
 G u = R(s) - a, solved here by Gaussian elimination on the symbolic matrix with the pivots
-chosen numerically (no ``sympy.solve``, no ``simplify``: see DESIGN.md section 5). The result is
-substituted back at random points before it is returned.
+chosen numerically (no ``sympy.solve``, no ``simplify``: those took minutes on the paper's
+BSMC). The result is substituted back at random points before it is returned.
 """
 
 from __future__ import annotations
@@ -19,6 +19,7 @@ from .backends import sympy_to_casadi
 from .errors import DesignError
 from .law import ControlLaw, Verification
 from .models import ErrorModel
+from .names import symbol
 from .reaching import ReachingLaw
 from .smoothing import Smoothing
 
@@ -125,7 +126,7 @@ def derive_law(
     model: ErrorModel,
     parameters: Mapping[str, float],
     surfaces: Sequence[sympy.Expr],
-    reaching: Sequence[ReachingLaw],
+    reaching: Sequence[ReachingLaw | None],
     smoothing: Smoothing,
     explicit: Mapping[str, sympy.Expr] | None = None,
     controller_states: Mapping[str, sympy.Expr] | None = None,
@@ -143,7 +144,9 @@ def derive_law(
     surfaces
         One surface per input (may be empty only with ``explicit``).
     reaching
-        One reaching law per surface.
+        One reaching law per surface (``None`` for a surface of an explicit law: shown and
+        simulated, not reached by construction). A law whose row has controller states adds
+        them to the law's controller states.
     smoothing
         Replaces sign(s) in the reaching laws.
     explicit
@@ -181,8 +184,13 @@ def derive_law(
         )
 
     split = SurfaceRates(model, surfaces)
-    targets = sympy.Matrix([law.rate(s, smoothing) for law, s in zip(reaching, surfaces)])
-    sample = _SamplePoints(model, parameter_values)
+    states = dict(controller_states or {})
+    sample_states: list[sympy.Symbol] = []
+    if explicit is None:
+        targets, row_states = _targets(surfaces, reaching, smoothing)
+        states.update(row_states)
+        sample_states = [symbol(n) for n in row_states]
+    sample = _SamplePoints(model, parameter_values, sample_states)
     _require_authority(split, sample)
     signals = set(model.states) | set(model.references) | set(model.reference_rates)
     singular = singular_factors(split.determinant, signals)
@@ -209,8 +217,24 @@ def derive_law(
         split.drift,
         derived,
         verification,
-        dict(controller_states or {}),
+        states,
     )
+
+
+def _targets(
+    surfaces: Sequence[sympy.Expr], reaching: Sequence[ReachingLaw | None], smoothing: Smoothing
+) -> tuple[sympy.Matrix, dict[str, sympy.Expr]]:
+    """R(s, c) per surface, and the rates of the rows' controller states c (on the surfaces'
+    expressions), named by `ReachingLaw.state_names`."""
+    rates, states = [], {}
+    for i, (law, surface) in enumerate(zip(reaching, surfaces)):
+        if law is None:  # pragma: no cover - the schema requires a reaching law to derive
+            raise DesignError(f"surfaces[{i}].reaching", "missing (needed to derive the law)")
+        names = law.state_names(i)
+        c = [symbol(n) for n in names]
+        rates.append(law.rate(surface, smoothing, states=c))
+        states.update(zip(names, law.state_rates(surface, c, smoothing)))
+    return sympy.Matrix(rates), states
 
 
 def _partials(model: ErrorModel, surfaces: Sequence[sympy.Expr]) -> dict[str, sympy.Expr]:
@@ -224,15 +248,27 @@ def _partials(model: ErrorModel, surfaces: Sequence[sympy.Expr]) -> dict[str, sy
 
 
 class _SamplePoints:
-    """Random points of (x, r, rdot) at the design's parameter values, and their evaluation."""
+    """Random points of (x, r, rdot) and of the rows' controller states, at the design's
+    parameter values, and their evaluation."""
 
-    def __init__(self, model: ErrorModel, parameters: Mapping[sympy.Symbol, float]) -> None:
+    def __init__(
+        self,
+        model: ErrorModel,
+        parameters: Mapping[sympy.Symbol, float],
+        controller_states: Sequence[sympy.Symbol] = (),
+    ) -> None:
         rng = np.random.default_rng(_SEED)
-        self.symbols = [*model.states, *model.references, *model.reference_rates]
+        self.symbols = [
+            *model.states,
+            *model.references,
+            *model.reference_rates,
+            *controller_states,
+        ]
         n = VERIFY_POINTS
         columns = [rng.uniform(-1.5, 1.5, n) for _ in model.states]
         columns += [rng.uniform(0.3, 2.0, n) * rng.choice([-1, 1], n) for _ in model.references]
         columns += [rng.uniform(-1.0, 1.0, n) for _ in model.reference_rates]
+        columns += [rng.uniform(-1.5, 1.5, n) for _ in controller_states]
         self.values = np.array(columns).reshape(len(self.symbols), n)
         self.parameters = parameters
         self.count = n

@@ -1,4 +1,4 @@
-"""Design files: the TOML schema of DESIGN.md section 3, validated field by field."""
+"""Design files: the TOML schema of docs/schema.md, validated field by field."""
 
 from __future__ import annotations
 
@@ -22,6 +22,7 @@ from .law import ControlLaw
 from .models import BUILTIN_MODELS, ErrorModel, custom_model
 from .names import check_identifier, symbol
 from .numbers import finite_number
+from .plants import Plant, Tracking
 from .reaching import REACHING_LAWS, KeySpec, ReachingLaw
 from .scenario import Scenario, parse_scenario
 from .smoothing import SMOOTHING_KINDS, Smoothing
@@ -45,6 +46,8 @@ _TOP_KEYS = {
     "controller",
     "scenario",
     "tuning",
+    "plant",
+    "metrics",
 }
 _FRACTION = re.compile(r"\s*([+-]?\d{1,12})\s*/\s*([+-]?\d{1,12})\s*\Z")
 
@@ -66,10 +69,11 @@ BUILTIN_DESIGNS = tuple(builtin_designs())
 
 @dataclass(frozen=True)
 class Surface:
-    """A sliding surface and its reaching law."""
+    """A sliding surface and its reaching law (``None`` for a surface of an explicit law that
+    gives none: it is shown and simulated, the reaching analysis does not apply)."""
 
     expr: sympy.Expr
-    reaching: ReachingLaw
+    reaching: ReachingLaw | None
 
 
 @dataclass(frozen=True, eq=False)
@@ -102,6 +106,11 @@ class Design:
         Where the design came from (a path or ``builtin:<name>``).
     document
         The whole TOML document as parsed.
+    plant
+        The simulated plant: the model's own, with the ``[plant]`` table's changes (other
+        parameter values, other rates) applied.
+    tracking
+        What the metrics call the tracking error (``[metrics]``, or the plant's default).
 
     Examples
     --------
@@ -122,6 +131,8 @@ class Design:
     tuning: dict[str, Any]
     source: str
     document: dict[str, Any] = field(repr=False)
+    plant: Plant = field(repr=False)
+    tracking: Tracking = field(repr=False)
     _cache: dict[str, ControlLaw] = field(default_factory=dict, repr=False, init=False)
 
     def derive(self) -> ControlLaw:
@@ -269,7 +280,9 @@ def _build(document: dict[str, Any], origin: str) -> Design:
     scenario = (
         parse_scenario(_table(document, "scenario"), model) if "scenario" in document else None
     )
-    tuning = _tuning(_table(document, "tuning"), parameters)
+    plant = _plant(_table(document, "plant"), model, parameter_symbols, seen)
+    tuning = _tuning(_table(document, "tuning"), parameters, plant)
+    tracking = _tracking(_table(document, "metrics"), model)
     return Design(
         name,
         description,
@@ -283,6 +296,8 @@ def _build(document: dict[str, Any], origin: str) -> Design:
         tuning,
         origin,
         document,
+        plant,
+        tracking,
     )
 
 
@@ -311,7 +326,7 @@ def _model(
         for s in (*model.states, *model.inputs, *model.references):
             seen[s.name] = "model"
         return model
-    _reject_unknown(table, {"states", "inputs", "references", "dynamics"}, "model")
+    _reject_unknown(table, {"states", "inputs", "references", "dynamics", "units"}, "model")
     for key in ("states", "inputs", "dynamics"):
         if key not in table:
             raise DesignError(
@@ -415,9 +430,18 @@ def _surfaces(
         expr = parse_expression(item["expr"], f"{where}.expr", context)
         if not expr.free_symbols & set(model.states):
             raise DesignError(f"{where}.expr", "does not depend on any state")
-        surfaces.append(
-            Surface(expr, _reaching(item.get("reaching"), f"{where}.reaching", parameters))
-        )
+        if explicit and "reaching" not in item:
+            surfaces.append(Surface(expr, None))
+            continue
+        reaching = _reaching(item.get("reaching"), f"{where}.reaching", parameters)
+        for name in reaching.state_names(i):
+            if name in context.names:
+                raise DesignError(
+                    f"{where}.reaching.law",
+                    f"{reaching.name} names its controller state {name!r}, which the design"
+                    " already declares",
+                )
+        surfaces.append(Surface(expr, reaching))
     return tuple(surfaces)
 
 
@@ -556,7 +580,99 @@ def _resolve_inputs(parsed: dict[str, sympy.Expr], model: ErrorModel) -> dict[st
     return {u.name: resolve(u, ()) for u in model.inputs}
 
 
-def _tuning(table: dict[str, Any], parameters: Mapping[str, float]) -> dict[str, Any]:
+def _plant(
+    table: Mapping[str, Any],
+    model: ErrorModel,
+    parameter_symbols: Mapping[str, sympy.Symbol],
+    seen: Mapping[str, str],
+) -> Plant:
+    """The simulated plant: ``parameters`` gives the plant other values of the design's
+    parameters (the controller keeps its own) or values of the plant's own parameters, used
+    by ``dynamics``, which replaces the plant's rates (same states, inputs and references)."""
+    plant = model.plant
+    if not table:
+        return plant
+    _reject_unknown(table, {"parameters", "dynamics"}, "plant")
+    values = table.get("parameters", {})
+    if not isinstance(values, Mapping):
+        raise DesignError("plant.parameters", "expected a table {name = value}")
+    numbers = {}
+    for key, value in values.items():
+        check_identifier(key, f"plant.parameters.{key}")
+        numbers[key] = finite_number(value, f"plant.parameters.{key}")
+    own = {k: v for k, v in numbers.items() if k not in parameter_symbols}
+    for key in own:
+        if key in seen or key in plant.state_names:
+            raise DesignError(f"plant.parameters.{key}", f"{key!r} is a signal, not a parameter")
+    rates = None
+    if "dynamics" in table:
+        rates = _plant_rates(
+            table["dynamics"], plant, {**parameter_symbols, **{k: symbol(k) for k in own}}
+        )
+    used = {s.name for s in (plant.rates if rates is None else rates).free_symbols}
+    for key in own:
+        if key not in used:
+            known = ", ".join(parameter_symbols) or "none declared"
+            raise DesignError(
+                f"plant.parameters.{key}",
+                f"unknown parameter {key!r}: neither a design parameter ({known}) nor used by"
+                " plant.dynamics",
+            )
+    overrides = {k: v for k, v in numbers.items() if k in parameter_symbols}
+    for key in overrides:
+        if key not in used:
+            raise DesignError(
+                f"plant.parameters.{key}",
+                f"{key!r} does not appear in the plant's rates: a value for the plant changes"
+                " nothing (the controller's parameters are in [parameters])",
+            )
+    return plant.with_changes(overrides=overrides, rates=rates, parameters=own)
+
+
+def _plant_rates(
+    raw: Any, plant: Plant, parameter_symbols: Mapping[str, sympy.Symbol]
+) -> sympy.Matrix:
+    count = len(plant.states)
+    if not isinstance(raw, list) or len(raw) != count:
+        raise DesignError(
+            "plant.dynamics",
+            f"expected a list of {count} expressions, d/dt of {', '.join(plant.state_names)}",
+        )
+    signals = {s.name: s for s in (*plant.states, *plant.inputs, *plant.references)}
+    context = ExpressionContext({**signals, **parameter_symbols})
+    return sympy.Matrix(
+        [parse_expression(e, f"plant.dynamics[{i}]", context) for i, e in enumerate(raw)]
+    )
+
+
+def _tracking(table: Mapping[str, Any], model: ErrorModel) -> Tracking:
+    """``[metrics]``: which error states make the tracking error, and its band."""
+    default = model.plant.tracking
+    if not table:
+        return default
+    _reject_unknown(table, {"errors", "tolerance"}, "metrics")
+    names = default.names
+    if "errors" in table:
+        raw = table["errors"]
+        if not isinstance(raw, list) or not raw:
+            raise DesignError("metrics.errors", "expected a non-empty list of state names")
+        for i, name in enumerate(raw):
+            if name not in model.state_names:
+                raise DesignError(
+                    f"metrics.errors[{i}]",
+                    f"{name!r} is not a state (states: {', '.join(model.state_names)})",
+                )
+        names = tuple(raw)
+    tolerance = default.tolerance
+    if "tolerance" in table:
+        tolerance = finite_number(table["tolerance"], "metrics.tolerance")
+        if not tolerance > 0:
+            raise DesignError("metrics.tolerance", f"must be > 0, got {tolerance:g}")
+    units = {model.plant.units.get(n, "") for n in names}
+    return Tracking(names, tolerance, units.pop() if len(units) == 1 else "")
+
+
+def _tuning(table: dict[str, Any], parameters: Mapping[str, float], plant: Plant) -> dict[str, Any]:
     if not table:
         return {}
     _reject_unknown(table, {"parameters", "weights", "scenarios", "run"}, "tuning")
@@ -570,6 +686,12 @@ def _tuning(table: dict[str, Any], parameters: Mapping[str, float]) -> dict[str,
             )
         for key, pair in bounds.items():
             where = f"tuning.parameters.{key}"
+            if key in plant.parameters:
+                raise DesignError(
+                    where,
+                    f"{key!r} is a parameter of the simulated plant only ([plant] parameters):"
+                    " the controller has no such gain to tune",
+                )
             if key not in parameters:
                 raise DesignError(where, f"unknown parameter {key!r}")
             if not isinstance(pair, list) or len(pair) != 2:

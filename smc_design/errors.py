@@ -1,8 +1,13 @@
-"""The one exception type a user of the design core has to know about."""
+"""The exception types a user of the toolkit has to know about.
+
+`DesignError` for input the toolkit refuses, `ToolchainError` for a tool it needs that is
+missing or failed, `CheckFailedError` for a check of its own output that failed. Anything
+else is an internal error.
+"""
 
 from __future__ import annotations
 
-__all__ = ["DesignError"]
+__all__ = ["CheckFailedError", "DesignError", "ToolchainError"]
 
 
 class DesignError(ValueError):
@@ -31,3 +36,76 @@ class DesignError(ValueError):
         self.field = field
         self.reason = " ".join(str(message).split())
         super().__init__(f"{field}: {self.reason}" if field else self.reason)
+
+
+def _one_line(message: str, details: str) -> str:
+    """``message``, then the first line of ``details`` and how many more there are."""
+    text = " ".join(str(message).split())
+    lines = [" ".join(line.split()) for line in str(details).splitlines() if line.strip()]
+    if lines:
+        text += f": {lines[0]}"
+        if len(lines) > 1:
+            text += f" (and {len(lines) - 1} more lines)"
+    return text
+
+
+class ToolchainError(RuntimeError):
+    r"""A tool the toolkit needs (a C compiler, cppcheck, the ARM cross-compiler, QEMU) is
+    missing or failed.
+
+    Not a fault of the design (that is `DesignError`) nor of the toolkit: install or repair
+    the tool. The message is one line; a tool's full output (a compiler's stderr, say) is
+    kept in `details`, and its first line ends the message.
+
+    Parameters
+    ----------
+    message
+        What is missing or what failed, in one line.
+    details
+        The tool's own output, any number of lines (``""`` when there is none).
+
+    Examples
+    --------
+    >>> err = ToolchainError("gcc is needed to verify generated C (install gcc)")
+    >>> str(err)
+    'gcc is needed to verify generated C (install gcc)'
+    >>> err = ToolchainError("generated C does not compile", "x.c:3: error: oops\n  3 | oops")
+    >>> str(err)
+    'generated C does not compile: x.c:3: error: oops (and 1 more lines)'
+    >>> err.details.splitlines()[1]
+    '  3 | oops'
+    """
+
+    def __init__(self, message: str, details: str = "") -> None:
+        self.reason = " ".join(str(message).split())
+        self.details = str(details)
+        super().__init__(_one_line(message, details))
+
+
+class CheckFailedError(RuntimeError):
+    """A check the toolkit runs on its own output failed: generated C not equal to the Python
+    law, say.
+
+    The tools worked and the input was accepted, yet the result is wrong: the output must not
+    be used. The message is one line; the full account is kept in `details`.
+
+    Parameters
+    ----------
+    message
+        What failed, in one line.
+    details
+        More, any number of lines (``""`` when there is none).
+
+    Examples
+    --------
+    >>> err = CheckFailedError("generated C failed verification: max relative error 0.1 > 1e-12")
+    >>> str(err)
+    'generated C failed verification: max relative error 0.1 > 1e-12'
+    >>> isinstance(err, ToolchainError)
+    False
+    """
+
+    def __init__(self, message: str, details: str = "") -> None:
+        self.reason = " ".join(str(message).split())
+        self.details = str(details)
+        super().__init__(_one_line(message, details))

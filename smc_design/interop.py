@@ -1,4 +1,4 @@
-"""python-control interop: the law and the unicycle plant as ``control.NonlinearIOSystem``.
+"""python-control interop: a law and a plant as ``control.NonlinearIOSystem``.
 
 Signals are named as in the design (``x_e``, ``v``, ``v_r``, ``v_r_dot``, ...), so
 ``control.interconnect`` connects a law and a plant by name.
@@ -6,17 +6,20 @@ Signals are named as in the design (``x_e``, ``v``, ``v_r``, ``v_r_dot``, ...), 
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from typing import TYPE_CHECKING, Any
 
 import casadi
 import numpy as np
+import sympy
 
 if TYPE_CHECKING:
     import control
 
     from .law import ControlLaw
+    from .plants import Plant
 
-__all__ = ["law_iosystem", "unicycle_plant_iosystem"]
+__all__ = ["law_iosystem", "plant_iosystem", "unicycle_plant_iosystem"]
 
 
 def law_iosystem(
@@ -67,39 +70,60 @@ def law_iosystem(
     return control.nlsys(None, output, inputs=inputs, outputs=outputs, name=f"{law.name}_law")
 
 
-def unicycle_plant_iosystem(name: str = "unicycle") -> control.NonlinearIOSystem:
-    """The robot (eq. 1) and the reference (same kinematics) with the errors of eq. 4 as outputs.
+def plant_iosystem(
+    plant: Plant, parameters: Mapping[str, float] | None = None, name: str | None = None
+) -> control.NonlinearIOSystem:
+    """A plant (`smc_design.plants.Plant`) as an I/O system, from its one sympy definition.
 
-    Inputs ``v, omega, v_r, omega_r``; states ``x, y, theta, x_r, y_r, theta_r``; outputs
-    ``x_e, y_e, theta_e`` (heading error wrapped to [-pi, pi]).
+    Inputs are the plant's inputs then its references (with their ``_dot`` rates), states the
+    plant's states, outputs the error state (angle errors wrapped). ``parameters`` gives the
+    values of the design's parameters that the rates use (a design's ``parameters``); the
+    plant's own and overridden parameters keep the plant's values.
+
+    Examples
+    --------
+    >>> from smc_design.models import unicycle
+    >>> sys = plant_iosystem(unicycle().plant)
+    >>> sys.state_labels, sys.output_labels
+    (['x', 'y', 'theta', 'x_r', 'y_r', 'theta_r'], ['x_e', 'y_e', 'theta_e'])
     """
     import control
 
-    def update(t: float, z: np.ndarray, u: np.ndarray, params: Any) -> np.ndarray:
-        theta, theta_r = z[2], z[5]
-        v, omega, v_r, omega_r = u
-        return np.array(
-            [
-                v * np.cos(theta),
-                v * np.sin(theta),
-                omega,
-                v_r * np.cos(theta_r),
-                v_r * np.sin(theta_r),
-                omega_r,
-            ]
-        )
+    nz, nu = len(plant.states), len(plant.inputs)
+    z = casadi.SX.sym("z", nz)
+    u = casadi.SX.sym("u", nu)
+    r = casadi.SX.sym("r", len(plant.references))
+    values = dict(parameters or {})
+    symbols = [sympy.Symbol(n, real=True) for n in values]
+    rates = casadi.Function(
+        "rates", [z, u, r], [plant.casadi_rates(z, u, r, list(values.values()), symbols)]
+    )
+    errors = casadi.Function("errors", [z, r], [plant.casadi_errors(z, r)])
 
-    def output(t: float, z: np.ndarray, u: np.ndarray, params: Any) -> np.ndarray:
-        x, y, theta, x_r, y_r, theta_r = z
-        c, s = np.cos(theta), np.sin(theta)
-        heading = np.arctan2(np.sin(theta_r - theta), np.cos(theta_r - theta))
-        return np.array([c * (x_r - x) + s * (y_r - y), -s * (x_r - x) + c * (y_r - y), heading])
+    def update(t: float, state: np.ndarray, signals: np.ndarray, params: Any) -> np.ndarray:
+        signals = np.asarray(signals, float)
+        return np.asarray(rates(state, signals[:nu], signals[nu:])).ravel()
+
+    def output(t: float, state: np.ndarray, signals: np.ndarray, params: Any) -> np.ndarray:
+        return np.asarray(errors(state, np.asarray(signals, float)[nu:])).ravel()
 
     return control.nlsys(
         update,
         output,
-        inputs=["v", "omega", "v_r", "omega_r"],
-        outputs=["x_e", "y_e", "theta_e"],
-        states=["x", "y", "theta", "x_r", "y_r", "theta_r"],
-        name=name,
+        inputs=[s.name for s in (*plant.inputs, *plant.references)],
+        outputs=list(plant.error_names),
+        states=plant.state_names,
+        name=name or plant.name,
     )
+
+
+def unicycle_plant_iosystem(name: str = "unicycle") -> control.NonlinearIOSystem:
+    """The robot (eq. 1) and the reference (same kinematics) with the errors of eq. 4 as outputs:
+    `plant_iosystem` of the unicycle's plant.
+
+    Inputs ``v, omega, v_r, omega_r, v_r_dot, omega_r_dot``; states ``x, y, theta, x_r, y_r,
+    theta_r``; outputs ``x_e, y_e, theta_e`` (heading error wrapped to [-pi, pi)).
+    """
+    from .models import unicycle
+
+    return plant_iosystem(unicycle().plant, name=name)

@@ -311,7 +311,7 @@ class ControlLaw:
         return "\\begin{aligned}\n" + "\n".join(lines) + "\n\\end{aligned}"
 
     def to_dict(self) -> dict[str, Any]:
-        """The JSON form of ``smc-design derive --json`` (DESIGN.md section 4)."""
+        """The JSON form of ``smc-design derive --json`` (docs/cli.md)."""
         matrix = self.decoupling_matrix
         return {
             "name": self.name,
@@ -321,7 +321,7 @@ class ControlLaw:
             "references": self.reference_names,
             "parameters": dict(self.parameters),
             "surfaces": [str(s) for s in self.surfaces],
-            "reaching": [r.to_dict() for r in self.reaching],
+            "reaching": [None if r is None else r.to_dict() for r in self.reaching],
             "smoothing": {
                 "kind": self.smoothing.kind.name,
                 "epsilon": None

@@ -1,43 +1,23 @@
-"""Control-affine error models: the built-in unicycle (derived, not typed) and custom models."""
+"""Control-affine error models, each with the plant it is the error of: the built-in unicycle
+(derived from its plant, not typed) and custom models (their own plant)."""
 
 from __future__ import annotations
 
+import dataclasses
 import functools
+import re
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 
 import sympy
 
+from .angles import wrap
 from .errors import DesignError
 from .expressions import ExpressionContext, parse_expression
 from .names import check_identifier, symbol
+from .plants import Plant, Tracking, identity_plant
 
-__all__ = ["BUILTIN_MODELS", "ErrorModel", "UnicycleGeometry", "custom_model", "unicycle"]
-
-
-@dataclass(frozen=True)
-class UnicycleGeometry:
-    """The plant behind the unicycle error model, for simulation.
-
-    Attributes
-    ----------
-    pose
-        Robot pose symbols (x, y, theta).
-    reference_pose
-        Reference pose symbols (x_r, y_r, theta_r).
-    pose_rates
-        d/dt of the robot pose, eq. 1 (in v, omega).
-    reference_pose_rates
-        d/dt of the reference pose (the same kinematics driven by v_r, omega_r).
-    error_map
-        The error state as a function of both poses, eq. 4.
-    """
-
-    pose: tuple[sympy.Symbol, ...]
-    reference_pose: tuple[sympy.Symbol, ...]
-    pose_rates: sympy.Matrix
-    reference_pose_rates: sympy.Matrix
-    error_map: sympy.Matrix
+__all__ = ["BUILTIN_MODELS", "ErrorModel", "custom_model", "unicycle"]
 
 
 @dataclass(frozen=True)
@@ -56,8 +36,9 @@ class ErrorModel:
         xdot as a column matrix.
     drift, input_matrix
         f0 and B of the affine split (``dynamics == drift + input_matrix * u``).
-    geometry
-        The plant behind the error model, when the model has one (the unicycle).
+    plant
+        The plant the model is the error state of (`smc_design.plants.Plant`): what the closed
+        loop integrates.
 
     Examples
     --------
@@ -79,7 +60,7 @@ class ErrorModel:
     dynamics: sympy.Matrix
     drift: sympy.Matrix
     input_matrix: sympy.Matrix
-    geometry: UnicycleGeometry | None = None
+    plant: Plant
 
     @property
     def state_names(self) -> list[str]:
@@ -146,17 +127,36 @@ def unicycle() -> ErrorModel:
 
     offset = rotation.T * sympy.Matrix([x_e, y_e, 0])
     in_errors = {x_r: x + offset[0], y_r: y + offset[1], theta_r: theta + theta_e}
-    dynamics = error_rates.xreplace(in_errors).applyfunc(
-        lambda e: sympy.trigsimp(sympy.expand_trig(sympy.expand(e)))
-    )
+    # sin^2 + cos^2 = 1 is the only identity needed: 50 times faster than trigsimp, and the
+    # check below proves the absolute pose has gone
+    sin, cos = sympy.sin(theta), sympy.cos(theta)
+
+    def in_error_coordinates(e: sympy.Expr) -> sympy.Expr:
+        e = sympy.expand(sympy.expand_trig(sympy.expand(e)))
+        return sympy.expand(e.subs(sin**2, 1 - cos**2))
+
+    dynamics = error_rates.xreplace(in_errors).applyfunc(in_error_coordinates)
     leftover = dynamics.free_symbols & {x, y, theta}
     if leftover:  # pragma: no cover - a failure of the derivation itself
         raise RuntimeError(f"unicycle error model still depends on {leftover}")
 
     inputs = (v, omega)
     drift, input_matrix = _affine_split(dynamics, inputs, "model.dynamics")
-    geometry = UnicycleGeometry(
-        (x, y, theta), (x_r, y_r, theta_r), pose_rates, reference_rates, error_map
+    references = (v_r, omega_r, *_rates_of((v_r, omega_r)))
+    plant = Plant(
+        "unicycle",
+        tuple(poses),
+        inputs,
+        references,
+        sympy.Matrix.vstack(pose_rates, reference_rates),
+        sympy.Matrix([error_map[0], error_map[1], wrap(error_map[2])]),
+        ("x_e", "y_e", "theta_e"),
+        {"robot_pose": ("x", "y", "theta"), "reference_pose": ("x_r", "y_r", "theta_r")},
+        initial_defaults={"robot_pose": (0.0, 0.0, 0.0), "reference_pose": (0.0, 0.0, 0.0)},
+        poses={"robot": ("x", "y", "theta"), "reference": ("x_r", "y_r", "theta_r")},
+        angles=("theta_e",),
+        tracking=Tracking(("x_e", "y_e"), 0.02, "m"),
+        units=_UNICYCLE_UNITS,
     )
     return ErrorModel(
         "unicycle",
@@ -167,8 +167,18 @@ def unicycle() -> ErrorModel:
         dynamics,
         drift,
         input_matrix,
-        geometry,
+        plant,
     )
+
+
+_UNICYCLE_UNITS = {
+    **dict.fromkeys(("x", "y", "x_r", "y_r", "x_e", "y_e"), "m"),
+    **dict.fromkeys(("theta", "theta_r", "theta_e"), "rad"),
+    "v": "m/s",
+    "omega": "rad/s",
+    "v_r": "m/s",
+    "omega_r": "rad/s",
+}
 
 
 BUILTIN_MODELS: Mapping[str, Callable[[], ErrorModel]] = {"unicycle": unicycle}
@@ -187,6 +197,30 @@ def _names(table: Mapping[str, object], key: str, seen: dict[str, str]) -> list[
         seen[name] = field
         names.append(name)
     return names
+
+
+_UNIT = re.compile(r"[A-Za-z0-9/^*. _()-]{1,16}\Z")
+
+
+def _units(table: object, names: Sequence[str]) -> dict[str, str]:
+    """``[model] units = { name = "unit" }``: short plain text, for labels and messages."""
+    if table is None:
+        return {}
+    if not isinstance(table, Mapping):
+        raise DesignError("model.units", 'expected a table {name = "unit"}')
+    units = {}
+    for key, unit in table.items():
+        if key not in names:
+            raise DesignError(
+                f"model.units.{key}",
+                f"unknown name (states, inputs, references: {', '.join(names)})",
+            )
+        if not isinstance(unit, str) or not _UNIT.match(unit):
+            raise DesignError(
+                f"model.units.{key}", "expected up to 16 letters, digits, spaces or / ^ * . _ ( ) -"
+            )
+        units[key] = unit
+    return units
 
 
 def custom_model(
@@ -231,6 +265,14 @@ def custom_model(
         [parse_expression(e, f"model.dynamics[{i}]", context) for i, e in enumerate(dynamics_raw)]
     )
     drift, input_matrix = _affine_split(dynamics, inputs, "model.dynamics")
+    plant = identity_plant(states, inputs, (*references, *rates), dynamics)
+    units = _units(table.get("units"), [*names])
+    if units:
+        tracked = {units.get(n, "") for n in plant.tracking.names}
+        tracking = Tracking(plant.tracking.names, plant.tracking.tolerance, tracked.pop())
+        plant = dataclasses.replace(
+            plant, units=units, tracking=tracking if not tracked else plant.tracking
+        )
     return ErrorModel(
         "custom",
         tuple(states),
@@ -240,4 +282,5 @@ def custom_model(
         dynamics,
         drift,
         input_matrix,
+        plant,
     )

@@ -19,6 +19,8 @@ from pathlib import Path
 import casadi
 import numpy as np
 
+from .errors import ToolchainError
+
 __all__ = ["NativeBatch", "native_available"]
 
 _DRIVER = r"""
@@ -83,7 +85,7 @@ class NativeBatch:
     def __init__(self, step: casadi.Function, samples: int, dt: float) -> None:
         compiler = shutil.which("gcc") or shutil.which("cc")
         if compiler is None:
-            raise RuntimeError("no C compiler (gcc or cc) on the PATH")
+            raise ToolchainError("no C compiler (gcc or cc) on the PATH")
         self.samples, self.dt = samples, dt
         self.n_state = step.size1_in(0)
         self.n_noise = step.size1_in(2)
@@ -104,7 +106,7 @@ class NativeBatch:
         generator.generate(f"{folder}/")
         (folder / "driver.c").write_text(_DRIVER)
         library = folder / "libsmcbatch.so"
-        subprocess.run(
+        built = subprocess.run(
             [
                 compiler,
                 "-O2",
@@ -117,9 +119,14 @@ class NativeBatch:
                 str(folder / "smc_step.c"),
                 "-lm",
             ],
-            check=True,
+            check=False,
             capture_output=True,
+            text=True,
         )
+        if built.returncode != 0:
+            raise ToolchainError(
+                f"the native batch driver does not compile ({compiler})", built.stderr
+            )
         return ctypes.CDLL(str(library))
 
     def run(
@@ -163,7 +170,7 @@ class NativeBatch:
         with ThreadPoolExecutor(workers) as pool:
             codes = list(pool.map(part, bounds[:-1], bounds[1:]))
         if any(codes):
-            raise RuntimeError(f"native batch failed with code {max(codes)}")
+            raise ToolchainError(f"native batch failed with code {max(codes)}")
         return finals
 
 

@@ -14,14 +14,13 @@ from .files import atomic_path
 if TYPE_CHECKING:
     from .simulation import SimulationResult
 
-__all__ = ["FIGURES", "UNITS", "plot_simulation", "save_figure"]
+__all__ = ["FIGURES", "plot_simulation", "save_figure"]
 
 FIGURES = ("trajectory", "errors", "inputs", "surfaces")
-UNITS: Mapping[str, str] = {"x_e": "m", "y_e": "m", "theta_e": "rad", "v": "m/s", "omega": "rad/s"}
 
 
-def _label(name: str) -> str:
-    unit = UNITS.get(name)
+def _label(name: str, units: Mapping[str, str]) -> str:
+    unit = units.get(name)
     return f"{name} [{unit}]" if unit else name
 
 
@@ -29,8 +28,7 @@ def _trajectory(result: SimulationResult) -> Figure:
     fig = Figure(figsize=(6, 5), layout="constrained")
     ax = fig.add_subplot()
     if result.poses is None:
-        ax.text(0.5, 0.5, "no plant trajectory for a custom error model", ha="center")
-        return fig
+        return _state_trajectory(result, fig, ax)
     robot, reference = result.poses["robot"], result.poses["reference"]
     ax.plot(reference[:, 0], reference[:, 1], "k--", lw=1.2, label="reference")
     ax.plot(robot[:, 0], robot[:, 1], "C0", lw=1.5, label=f"robot ({result.design})")
@@ -42,13 +40,35 @@ def _trajectory(result: SimulationResult) -> Figure:
     return fig
 
 
+def _state_trajectory(result: SimulationResult, fig: Figure, ax: Any) -> Figure:
+    """A plant without a pose: its first two states against each other (the phase plane of
+    a second-order plant), or its state against time."""
+    names = result.plant_state_names or result.state_names
+    states = result.plant_states if result.plant_states is not None else result.states
+    if len(names) >= 2:
+        ax.plot(states[:, 0], states[:, 1], "C0", lw=1.5, label=result.design)
+        ax.plot(states[0, 0], states[0, 1], "C0o", label="start")
+        ax.plot(0, 0, "k+", ms=12, label="origin")
+        ax.set(
+            xlabel=_label(names[0], result.units),
+            ylabel=_label(names[1], result.units),
+            title=f"State trajectory ({names[0]}, {names[1]})",
+        )
+        ax.legend(loc="best", fontsize=8)
+    else:
+        ax.plot(result.t, states[:, 0], "C0", lw=1.5)
+        ax.set(xlabel="t [s]", ylabel=_label(names[0], result.units), title="State trajectory")
+    ax.grid(True, alpha=0.3)
+    return fig
+
+
 def _stacked(result: SimulationResult, rows: list[tuple[str, Any]], title: str) -> Figure:
     fig = Figure(figsize=(7, 1.9 * len(rows) + 0.6), layout="constrained")
     axes = fig.subplots(len(rows), 1, sharex=True, squeeze=False)[:, 0]
     for ax, (name, series) in zip(axes, rows):
         for label, values, style in series:
             ax.plot(result.t, values, style, lw=1.2, label=label)
-        ax.set_ylabel(_label(name))
+        ax.set_ylabel(_label(name, result.units))
         ax.grid(True, alpha=0.3)
         if len(series) > 1:
             ax.legend(loc="best", fontsize=8)

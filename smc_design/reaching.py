@@ -1,4 +1,9 @@
-"""Reaching laws sdot = R(s), as rows of one table behind a small configured object."""
+"""Reaching laws sdot = R(s), as rows of one table behind a small configured object.
+
+A row may declare controller states of its own (one set per surface): then sdot = R(s, c)
+and c' = rates(s, c), and the derived law carries c as controller states, which simulation,
+bounds and code generation take from the row (named ``<state><surface number>``, e.g. ``z1``).
+"""
 
 from __future__ import annotations
 
@@ -48,16 +53,23 @@ class ReachingLawKind:
     keys
         The keys the law takes, in order.
     rate
-        ``rate(s, values, sm, ops)``: R(s), with ``values[key]`` a list of the key's entries,
-        ``sm`` the smoothed sign of ``s`` and ``ops`` the backend's operations.
+        ``rate(s, values, sm, ops, *c)``: R(s, c), with ``values[key]`` a list of the key's
+        entries, ``sm`` the smoothed sign of ``s``, ``ops`` the backend's operations and ``c``
+        the row's controller states (none for a first-order law).
     formula
         The law in words, for documentation.
+    states
+        Base names of the row's controller states (``("z",)`` gives ``z1`` on surface 1).
+    state_rates
+        ``state_rates(s, values, sm, ops, *c)``: the tuple of c', one per state.
     """
 
     name: str
     keys: Mapping[str, KeySpec]
-    rate: Callable[[Any, Values, Any, Ops], Any]
+    rate: Callable[..., Any]
     formula: str
+    states: tuple[str, ...] = ()
+    state_rates: Callable[..., tuple[Any, ...]] | None = None
 
 
 def _double_power(s: Any, v: Values, sm: Any, ops: Ops) -> Any:
@@ -147,18 +159,52 @@ class ReachingLaw:
         smoothing: Smoothing | None = None,
         ops: Ops = SYMPY,
         symbols: Mapping[sympy.Symbol, Any] | None = None,
+        states: Sequence[Any] = (),
     ) -> Any:
-        """R(s) with ``smoothing`` in place of sign (the ideal sign when ``None``).
+        """R(s, c) with ``smoothing`` in place of sign (the ideal sign when ``None``).
 
         With a backend other than sympy, numeric entries become floats and parameter symbols
-        are looked up in ``symbols`` (e.g. CasADi variables for the gains).
+        are looked up in ``symbols`` (e.g. CasADi variables for the gains). ``states`` are the
+        row's controller states (`state_names`), in the same backend.
         """
+        return self.kind.rate(*self._arguments(s, smoothing, ops, symbols), *states)
+
+    def state_rates(
+        self,
+        s: Any,
+        states: Sequence[Any],
+        smoothing: Smoothing | None = None,
+        ops: Ops = SYMPY,
+        symbols: Mapping[sympy.Symbol, Any] | None = None,
+    ) -> tuple[Any, ...]:
+        """d/dt of the row's controller states (empty for a first-order law)."""
+        if self.kind.state_rates is None:
+            return ()
+        return tuple(self.kind.state_rates(*self._arguments(s, smoothing, ops, symbols), *states))
+
+    def state_names(self, surface: int) -> tuple[str, ...]:
+        """The names of the row's controller states on surface ``surface`` (0-based).
+
+        Examples
+        --------
+        >>> ReachingLaw(REACHING_LAWS["constant"], {"k": (1,)}).state_names(0)
+        ()
+        """
+        return tuple(f"{base}{surface + 1}" for base in self.kind.states)
+
+    def _arguments(
+        self,
+        s: Any,
+        smoothing: Smoothing | None,
+        ops: Ops,
+        symbols: Mapping[sympy.Symbol, Any] | None,
+    ) -> tuple[Any, Values, Any, Ops]:
         smoothing = smoothing or Smoothing.ideal()
         if ops is SYMPY:
-            return self.kind.rate(s, self.values, smoothing(s, ops), ops)
+            return s, self.values, smoothing(s, ops), ops
         values = {k: tuple(to_backend(v, symbols) for v in vs) for k, vs in self.values.items()}
         constant = None if smoothing.constant is None else to_backend(smoothing.constant, symbols)
-        return self.kind.rate(s, values, smoothing(s, ops, constant), ops)
+        return s, values, smoothing(s, ops, constant), ops
 
     def gains(self) -> dict[str, tuple[Any, ...]]:
         """The gain entries by key."""

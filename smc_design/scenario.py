@@ -11,6 +11,7 @@ import sympy
 
 from .errors import DesignError
 from .expressions import ExpressionContext, parse_expression
+from .integrators import METHODS
 from .models import ErrorModel
 from .names import symbol
 from .numbers import finite_number
@@ -30,6 +31,9 @@ SCENARIO_KEYS = frozenset(
         "limits",
         "sample_time",
         "noise",
+        "integrator",
+        "rtol",
+        "atol",
     }
 )
 TIME = symbol("t")
@@ -42,11 +46,12 @@ class Scenario:
     Attributes
     ----------
     duration, dt
-        Length of the run and the RK4 step, in seconds.
+        Length of the run and the integration step (the output grid of an adaptive
+        method), in seconds.
     robot_pose, reference_pose
         Unicycle only: initial [x, y, theta] of the robot and of the reference.
     initial_state
-        Custom models: the initial error state.
+        Custom models: the initial error state (required).
     references
         Reference name -> expression in ``t``; `reference_rates` holds their derivatives.
     disturbance
@@ -60,6 +65,10 @@ class Scenario:
     noise
         State name -> standard deviation of Gaussian measurement noise, drawn per controller
         update; `noise_seed` seeds it.
+    integrator
+        A row of `smc_design.integrators.METHODS` (``"rk4"`` by default).
+    rtol, atol
+        Relative and absolute tolerances of an adaptive integrator.
 
     Examples
     --------
@@ -81,15 +90,27 @@ class Scenario:
     sample_time: float | None = None
     noise: dict[str, float] = field(default_factory=dict)
     noise_seed: int = 0
+    integrator: str = "rk4"
+    rtol: float = 1e-8
+    atol: float = 1e-10
+
+    def initial_blocks(self) -> dict[str, tuple[float, ...]]:
+        """The initial-condition keys that are set, by name."""
+        blocks = {
+            "robot_pose": self.robot_pose,
+            "reference_pose": self.reference_pose,
+            "initial_state": self.initial_state,
+        }
+        return {k: v for k, v in blocks.items() if v is not None}
 
     @property
     def steps(self) -> int:
-        """Number of RK4 steps."""
+        """Number of steps of dt."""
         return round(self.duration / self.dt)
 
     @property
     def hold_steps(self) -> int:
-        """RK4 steps per controller update (0: continuous controller)."""
+        """Steps of dt per controller update (0: continuous controller)."""
         return 0 if self.sample_time is None else round(self.sample_time / self.dt)
 
     @property
@@ -164,28 +185,7 @@ def parse_scenario(
             f"{where}.duration", f"{duration:g} s is not a whole number of dt = {dt:g} s"
         )
 
-    unicycle = model.geometry is not None
-    robot_pose = reference_pose = initial_state = None
-    if unicycle:
-        if "initial_state" in table:
-            raise DesignError(
-                f"{where}.initial_state", "the unicycle starts from robot_pose and reference_pose"
-            )
-        robot_pose = _vector(table.get("robot_pose", [0, 0, 0]), 3, f"{where}.robot_pose")
-        reference_pose = _vector(
-            table.get("reference_pose", [0, 0, 0]), 3, f"{where}.reference_pose"
-        )
-    else:
-        for key in ("robot_pose", "reference_pose"):
-            if key in table:
-                raise DesignError(
-                    f"{where}.{key}", "only the unicycle has poses; use initial_state"
-                )
-        zeros = [0.0] * len(model.states)
-        initial_state = _vector(
-            table.get("initial_state", zeros), len(model.states), f"{where}.initial_state"
-        )
-
+    initial = _initial_blocks(table, model, where)
     context = ExpressionContext({"t": TIME})
     references = _time_expressions(
         table.get("references"),
@@ -200,19 +200,79 @@ def parse_scenario(
     limits = _limits(table.get("limits"), model, f"{where}.limits")
     sample_time = _sample_time(table.get("sample_time"), dt, f"{where}.sample_time")
     noise, seed = _noise(table.get("noise"), model, f"{where}.noise")
+    integrator, rtol, atol = _integrator(table, where, sample_time, noise)
     return Scenario(
         duration,
         dt,
-        robot_pose,
-        reference_pose,
-        initial_state,
+        initial.get("robot_pose"),
+        initial.get("reference_pose"),
+        initial.get("initial_state"),
         references,
         disturbance,
         limits,
         sample_time,
         noise,
         seed,
+        integrator,
+        rtol,
+        atol,
     )
+
+
+def _initial_blocks(
+    table: Mapping[str, Any], model: ErrorModel, where: str
+) -> dict[str, tuple[float, ...]]:
+    """The plant's initial-condition keys (`smc_design.plants.Plant.initial`): each required
+    unless the plant has a default for it (a custom model's loop that silently started from
+    zero is not what anyone asked for)."""
+    plant = model.plant
+    for key in ("robot_pose", "reference_pose", "initial_state"):
+        if key in table and key not in plant.initial:
+            raise DesignError(
+                f"{where}.{key}",
+                f"not an initial condition of the {plant.name} plant"
+                f" (it starts from {', '.join(plant.initial)})",
+            )
+    blocks = {}
+    for key, names in plant.initial.items():
+        value = table.get(key, plant.initial_defaults.get(key))
+        if value is None:
+            raise DesignError(
+                f"{where}.{key}", f"missing: the initial {', '.join(names)} of the run"
+            )
+        blocks[key] = _vector(list(value), len(names), f"{where}.{key}")
+    return blocks
+
+
+def _integrator(
+    table: Mapping[str, Any], where: str, sample_time: float | None, noise: Mapping[str, float]
+) -> tuple[str, float, float]:
+    name = table.get("integrator", "rk4")
+    if not isinstance(name, str) or name not in METHODS:
+        raise DesignError(
+            f"{where}.integrator", f"unknown method {name!r} (one of: {', '.join(METHODS)})"
+        )
+    method = METHODS[name]
+    tolerances = []
+    for key, default in (("rtol", 1e-8), ("atol", 1e-10)):
+        if key in table and not method.adaptive:
+            raise DesignError(
+                f"{where}.{key}", f"only for an adaptive integrator; {name} has a fixed step"
+            )
+        value = finite_number(table.get(key, default), f"{where}.{key}")
+        if not value > 0:
+            raise DesignError(f"{where}.{key}", f"must be > 0, got {value:g}")
+        tolerances.append(value)
+    if method.adaptive and sample_time is not None:
+        raise DesignError(
+            f"{where}.integrator",
+            f"{name} integrates a continuous controller: not with sample_time (use rk4)",
+        )
+    if method.adaptive and noise:
+        raise DesignError(
+            f"{where}.integrator", f"{name} integrates a continuous loop: not with noise (use rk4)"
+        )
+    return name, tolerances[0], tolerances[1]
 
 
 def _limits(table: Any, model: ErrorModel, field: str) -> dict[str, tuple[float, float]]:

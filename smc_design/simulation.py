@@ -1,24 +1,30 @@
-"""Closed-loop simulation on the real plant: fixed-step RK4, compiled with CasADi.
+"""Closed-loop simulation: a law, its plant and a scenario, compiled with CasADi.
 
-For the unicycle the robot pose (eq. 1) and the reference pose are integrated and the error is
-computed from them by eq. 4, with the heading error wrapped to [-pi, pi]; a custom model
-integrates its error state. The plant receives sat(u) + d(t). The controller is continuous
-(evaluated at every RK4 stage) or, with ``sample_time``, sampled and held. The whole rollout is
-one CasADi ``mapaccum``: no Python loop per step.
+The closed loop is the plant (`smc_design.plants.Plant`: the unicycle integrates both poses and
+reads the errors of eq. 4 from them, a custom model integrates its error state), the law fed
+with the plant's error state (plus measurement noise), and the scenario: references, limits
+and disturbances (the plant receives sat(u) + d(t)), a continuous controller (evaluated at
+every stage) or a sampled one with zero-order hold. The integrator is a row of
+`smc_design.integrators.METHODS`: an explicit method is one CasADi ``mapaccum`` over the whole
+run (no Python loop per step); an adaptive method is CasADi's integrator on the dt grid.
+
+The loop's vectors have named layouts (`smc_design.layouts.Layout`): `ClosedLoop.state_layout`
+(plant, controller, held command), `ClosedLoop.record_layout` (errors, command, saturated,
+applied, surfaces) and the metric accumulator of `smc_design.metrics`.
 """
 
 from __future__ import annotations
 
 import atexit
 import contextlib
-import dataclasses
 import functools
 import gc
+import json
 import math
 import os
 import shutil
 import tempfile
-from collections.abc import Callable, Iterator, Mapping, Sequence
+from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -30,23 +36,28 @@ from .backends import sympy_to_casadi
 from .design import Design, load_design
 from .errors import DesignError
 from .files import atomic_path
+from .integrators import METHODS, Adaptive
 from .law import ControlLaw
-from .metrics import CONVERGENCE_TOLERANCE, METRIC_NAMES, compute_metrics, position_indices
-from .native import NativeBatch, native_available
+from .layouts import Layout
+from .metrics import (
+    BLOW_UP,
+    RECORD_BLOW_UP,
+    accumulator_layout,
+    accumulator_start,
+    accumulator_step,
+    blown_up,
+    compute_metrics,
+)
+from .plants import Plant, Tracking
 from .scenario import TIME, Scenario
 
 __all__ = [
     "BLOW_UP",
-    "BatchResult",
     "ClosedLoop",
     "SimulationError",
     "SimulationResult",
     "simulate",
-    "simulate_batch",
 ]
-
-BLOW_UP = 1e8  # |state| beyond this is divergence, not a result
-RK4_STABILITY = 2.78  # RK4 is stable on the negative real axis for dt |lambda| up to 2.785
 
 
 class SimulationError(RuntimeError):
@@ -66,7 +77,7 @@ class SimulationResult:
     t
         Sample times, shape (N+1,).
     states
-        Error states, shape (N+1, n_states), in `state_names` order (heading error wrapped).
+        Error states, shape (N+1, n_states), in `state_names` order (angle errors wrapped).
     inputs
         Controller commands before saturation, (N+1, n_inputs).
     commands
@@ -75,11 +86,20 @@ class SimulationResult:
         What the plant received: saturated command plus disturbance.
     surfaces
         Sliding surfaces on the true error, (N+1, n_surfaces).
+    controller_states
+        The law's own states, (N+1, n_controller_states).
     poses
-        Unicycle only: ``{"robot": (N+1, 3), "reference": (N+1, 3)}`` of [x, y, theta].
+        The plant's planar poses by label (the unicycle: ``{"robot": (N+1, 3), "reference":
+        (N+1, 3)}`` of [x, y, theta]); ``None`` for a plant without poses.
     metrics
-        ``convergence_time`` (s, ``None`` if not converged), ``max_error`` (m),
-        ``itae``, ``effort``, ``chattering`` (DESIGN.md section 5).
+        ``convergence_time`` (s, ``None`` if not converged), ``max_error`` (in the tracking
+        error's unit), ``itae``, ``effort``, ``chattering`` (`smc_design.metrics`).
+    plant_states, plant_state_names
+        The plant's own states, (N+1, n_plant), and their names.
+    tracking
+        What the metrics call the tracking error (`smc_design.plants.Tracking`).
+    units
+        Signal name -> unit, where the plant knows it.
 
     Examples
     --------
@@ -87,6 +107,8 @@ class SimulationResult:
     >>> r = smc_design.simulate("paper_nsmc")
     >>> r.states.shape, round(r.metrics["convergence_time"], 3) < 2
     ((10001, 3), True)
+    >>> r.tracking.describe()
+    'max(|x_e|, |y_e|) < 0.02 m'
     """
 
     design: str
@@ -102,17 +124,19 @@ class SimulationResult:
     state_names: list[str]
     input_names: list[str]
     metrics: dict[str, float | None] = field(default_factory=dict)
+    plant_states: np.ndarray | None = None
+    plant_state_names: list[str] = field(default_factory=list)
+    tracking: Tracking | None = None
+    units: Mapping[str, str] = field(default_factory=dict)
 
     def columns(self) -> dict[str, np.ndarray]:
-        """Every recorded signal by column name, as written to CSV."""
+        """Every recorded signal by column name, as written to CSV: the plant's own states
+        (where they are not the error states), the errors, commands, surfaces."""
         cols: dict[str, np.ndarray] = {"t": self.t}
-        if self.poses is not None:
-            for who, names in (
-                ("robot", ("x", "y", "theta")),
-                ("reference", ("x_r", "y_r", "theta_r")),
-            ):
-                for i, name in enumerate(names):
-                    cols[name] = self.poses[who][:, i]
+        if self.plant_states is not None:
+            for i, name in enumerate(self.plant_state_names):
+                if name not in self.state_names:
+                    cols[name] = self.plant_states[:, i]
         for i, name in enumerate(self.state_names):
             cols[name] = self.states[:, i]
         for i, name in enumerate(self.input_names):
@@ -138,13 +162,13 @@ class SimulationResult:
         return plot_simulation(self, which)
 
 
-def _reference_functions(scenario: Scenario, law: ControlLaw, t: Any) -> tuple[Any, Any]:
-    """References and their rates at time ``t`` as CasADi vectors, in the law's order."""
+def _reference_functions(scenario: Scenario, law: ControlLaw, t: Any) -> Any:
+    """References then their rates at time ``t``, as one CasADi vector in the law's order."""
     names = law.model.reference_names
     rates = scenario.reference_rates
     values = [sympy_to_casadi(scenario.references[n], {TIME: t}) for n in names]
     derivatives = [sympy_to_casadi(rates[n], {TIME: t}) for n in names]
-    return casadi.vertcat(*values, *derivatives), casadi.vertcat(*values)
+    return casadi.vertcat(*values, *derivatives)
 
 
 @contextlib.contextmanager
@@ -175,48 +199,58 @@ def _remove_if_empty(path: str) -> None:
         os.rmdir(path)
 
 
-def _blown_up(states: np.ndarray) -> np.ndarray:
-    """Where a state is NaN, infinite or beyond `BLOW_UP`."""
-    with np.errstate(invalid="ignore"):
-        return ~np.isfinite(states) | (np.abs(states) > BLOW_UP)
-
-
-def _norm_with_finite_gradient(v: casadi.SX) -> casadi.SX:
-    """|v|, whose derivative at v = 0 is 0 rather than 0/0: the gradient method of `tune`
-    differentiates the ITAE through runs that reach the reference to the last bit."""
-    square = casadi.sumsqr(v)
-    positive = square > 0
-    return casadi.if_else(positive, casadi.sqrt(casadi.if_else(positive, square, 1.0)), 0.0)
-
-
 class ClosedLoop:
-    """The compiled closed loop of a law on one scenario structure.
+    """The compiled closed loop of a law and a plant on one scenario structure.
 
     Parameters, initial conditions and measurement noise are inputs of the compiled rollout, so
-    one `ClosedLoop` runs many of them (`run_batch`).
+    one `ClosedLoop` runs many of them (`smc_design.batch.Batch`).
 
     Parameters
     ----------
     law
         The control law.
     scenario
-        Gives dt, the number of steps, references, disturbances, limits, sampling.
+        Gives dt, the number of steps, the integrator, references, disturbances, limits,
+        sampling.
     compiled
         Compile the step to machine code with CasADi's JIT (needs a C compiler); ``None`` picks
         it when gcc is on the PATH and a batch is run.
+    plant
+        The simulated plant; the law's model's own plant when ``None`` (no mismatch).
+    tracking
+        What the metrics call the tracking error; the plant's default when ``None``.
     """
 
-    def __init__(self, law: ControlLaw, scenario: Scenario, compiled: bool | None = False) -> None:
+    def __init__(
+        self,
+        law: ControlLaw,
+        scenario: Scenario,
+        compiled: bool | None = False,
+        plant: Plant | None = None,
+        tracking: Tracking | None = None,
+    ) -> None:
         self.law = law
         self.scenario = scenario
-        model = law.model
-        self.unicycle = model.geometry is not None
-        self.n_plant = 6 if self.unicycle else len(model.states)
-        self.n_controller = len(law.controller_states)
-        self.n_hold = len(model.inputs) if scenario.hold_steps else 0
-        self.n_state = self.n_plant + self.n_controller + self.n_hold
-        self.n_inputs = len(model.inputs)
-        self.n_surfaces = len(law.surfaces)
+        self.plant = law.model.plant if plant is None else plant
+        self.tracking = self.plant.tracking if tracking is None else tracking
+        self.method = METHODS[scenario.integrator]
+        inputs = law.model.input_names
+        self.state_layout = Layout.of(
+            plant=self.plant.state_names,
+            controller=list(law.controller_states),
+            held=[f"{n}_held" for n in inputs] if scenario.hold_steps else [],
+        )
+        self.record_layout = Layout.of(
+            errors=law.state_names,
+            command=inputs,
+            saturated=[f"{n}_sat" for n in inputs],
+            applied=[f"{n}_applied" for n in inputs],
+            surfaces=[f"s{i + 1}" for i in range(len(law.surfaces))],
+        )
+        self.accumulator_layout = accumulator_layout(inputs)
+        # the vector that `step_with_metrics` advances: the loop state, then the accumulator
+        self.metric_layout = Layout(self.state_layout.blocks + self.accumulator_layout.blocks)
+        self.tracked = [law.state_names.index(n) for n in self.tracking.names]
         self._jit_options: dict[str, Any] = {}
         if compiled or (compiled is None and shutil.which("gcc")):
             self._jit_options = {
@@ -224,10 +258,31 @@ class ClosedLoop:
                 "compiler": "shell",
                 "jit_options": {"flags": ["-O2", "-march=native"], "verbose": False},
             }
-        self.step = self._build_step()
-        self._rollout = self._build_rollout(scenario.steps + 1)
-        self._batches: dict[int, casadi.Function] = {}
-        self._batches_meta: dict[str, casadi.Function] = {}
+        self.step, self.rates, self.record = self._build_functions()
+        self._rollout: casadi.Function | None = None
+        self._step_metrics: casadi.Function | None = None
+
+    @classmethod
+    def of(
+        cls, design: Design, scenario: Scenario | None = None, compiled: bool | None = False
+    ) -> ClosedLoop:
+        """The closed loop of a design: its law, its ``[plant]`` and ``[metrics]``."""
+        scenario = scenario or design.scenario
+        if scenario is None:
+            raise DesignError(
+                "scenario", "missing: the design has no [scenario] and none was given"
+            )
+        return cls(design.derive(), scenario, compiled, design.plant, design.tracking)
+
+    @property
+    def n_state(self) -> int:
+        """Length of the loop state (`state_layout`)."""
+        return self.state_layout.size
+
+    @property
+    def n_inputs(self) -> int:
+        """Number of control inputs."""
+        return len(self.law.model.inputs)
 
     def _function(self, name: str, inputs: list[Any], outputs: list[Any]) -> casadi.Function:
         """A CasADi function, compiled when the loop is; the JIT's files go to a private
@@ -237,7 +292,88 @@ class ClosedLoop:
         with _jit_work_directory():
             return casadi.Function(name, inputs, outputs, self._jit_options)
 
-    # -- the step -----------------------------------------------------------------------------
+    # -- the loop ---------------------------------------------------------------------------
+
+    def _build_functions(self) -> tuple[casadi.Function, casadi.Function, casadi.Function]:
+        """The step (z, t, w, update, p) -> (z_next, record), the continuous rates
+        (z, t, p) -> dz/dt, and the record (z, t, w, update, p) -> record."""
+        sc, law, plant, part = self.scenario, self.law, self.plant, self.state_layout.part
+        z = casadi.SX.sym("z", self.n_state)
+        t = casadi.SX.sym("t")
+        noise = casadi.SX.sym("w", len(law.state_names))
+        update = casadi.SX.sym("update")
+        p = casadi.SX.sym("p", len(law.parameters))
+        bounds = [sc.limits.get(n, (-math.inf, math.inf)) for n in law.model.input_names]
+        low, high = casadi.DM([b[0] for b in bounds]), casadi.DM([b[1] for b in bounds])
+        n_controller = self.state_layout.count("controller")
+
+        def disturbance(tt: Any) -> Any:
+            return casadi.vertcat(
+                *(
+                    sympy_to_casadi(sc.disturbance[n], {TIME: tt}) if n in sc.disturbance else 0.0
+                    for n in law.model.input_names
+                )
+            )
+
+        def errors(zz: Any, tt: Any) -> Any:
+            return plant.casadi_errors(part(zz, "plant"), _reference_functions(sc, law, tt))
+
+        def command(zz: Any, tt: Any, w: Any) -> tuple[Any, Any]:
+            r = _reference_functions(sc, law, tt)
+            u, _, c_rate = law.casadi_expressions(errors(zz, tt) + w, r, p, part(zz, "controller"))
+            return u, c_rate
+
+        def loop_rates(zz: Any, tt: Any, u: Any, c_rate: Any) -> Any:
+            applied = casadi.fmin(casadi.fmax(u, low), high) + disturbance(tt)
+            r = _reference_functions(sc, law, tt)
+            plant_rates = plant.casadi_rates(
+                part(zz, "plant"), applied, r, p, law.parameter_symbols
+            )
+            held = casadi.SX.zeros(self.state_layout.count("held"))
+            return casadi.vertcat(plant_rates, c_rate, held)
+
+        def continuous(zz: Any, tt: Any) -> Any:
+            return loop_rates(zz, tt, *command(zz, tt, casadi.SX.zeros(noise.shape[0])))
+
+        fresh, c_rate_now = command(z, t, noise)
+        held_now = part(z, "held")
+        hold = casadi.if_else(update, fresh, held_now) if self.state_layout.count("held") else None
+
+        def stage_rates(zz: Any, tt: Any) -> Any:
+            if hold is not None:
+                # sampled: the controller's own states move only at its updates, below
+                return loop_rates(zz, tt, hold, casadi.SX.zeros(n_controller))
+            return loop_rates(zz, tt, *command(zz, tt, noise))
+
+        if isinstance(self.method, Adaptive):
+            advanced = z  # an adaptive method does not step on the grid: see `run`
+        else:
+            advanced = self.method.step(stage_rates, z, t, sc.dt)
+        if hold is not None:
+            # what the generated C does at each call: u from the current states, then one
+            # explicit Euler step of the states over the sample period
+            c_now = part(z, "controller")
+            c_next = casadi.if_else(update, c_now + sc.sample_time * c_rate_now, c_now)
+            advanced = casadi.vertcat(part(advanced, "plant"), c_next, hold)
+
+        u_now = hold if hold is not None else fresh
+        saturated = casadi.fmin(casadi.fmax(u_now, low), high)
+        r_now = _reference_functions(sc, law, t)
+        e_now = errors(z, t)
+        _, surfaces, _ = law.casadi_expressions(e_now, r_now, p, part(z, "controller"))
+        record = casadi.vertcat(e_now, u_now, saturated, saturated + disturbance(t), surfaces)
+        # the law appears in the record and in the first stage: share it
+        shared_advanced, shared_record = casadi.cse([advanced, record])
+        step = casadi.Function(
+            "closed_loop_step",
+            [z, t, noise, update, p],
+            [shared_advanced, shared_record],
+            ["z", "t", "w", "update", "p"],
+            ["z_next", "record"],
+        )
+        rates = casadi.Function("closed_loop_rates", [z, t, p], [continuous(z, t)])
+        record_function = casadi.Function("closed_loop_record", [z, t, noise, update, p], [record])
+        return step, rates, record_function
 
     def _build_rollout(self, samples: int) -> casadi.Function:
         """All steps in one call. mapaccum maps every non-accumulated input over the steps, so
@@ -251,119 +387,14 @@ class ClosedLoop:
         states, record = accumulate(z0, t, w, update, casadi.repmat(p, 1, samples))
         return self._function("rollout", [z0, t, w, update, p], [states, record])
 
-    def _errors(self, z: Any) -> Any:
-        if not self.unicycle:
-            return z[: self.n_plant]
-        x, y, theta, x_r, y_r, theta_r = (z[i] for i in range(6))
-        c, s = casadi.cos(theta), casadi.sin(theta)
-        dx, dy = x_r - x, y_r - y
-        heading = theta_r - theta
-        return casadi.vertcat(
-            c * dx + s * dy,
-            -s * dx + c * dy,
-            casadi.atan2(casadi.sin(heading), casadi.cos(heading)),
-        )
-
-    def _plant_rates(self, z: Any, u: Any, r: Any, p: Any) -> Any:
-        model = self.law.model
-        if self.unicycle:
-            theta, theta_r = z[2], z[5]
-            v_r, omega_r = r[0], r[1]
-            return casadi.vertcat(
-                u[0] * casadi.cos(theta),
-                u[0] * casadi.sin(theta),
-                u[1],
-                v_r * casadi.cos(theta_r),
-                v_r * casadi.sin(theta_r),
-                omega_r,
-            )
-        mapping: dict[Any, Any] = {s: z[i] for i, s in enumerate(model.states)}
-        mapping.update({s: u[i] for i, s in enumerate(model.inputs)})
-        signals = [*model.references, *model.reference_rates]
-        mapping.update({s: r[i] for i, s in enumerate(signals)})
-        mapping.update({s: p[i] for i, s in enumerate(self.law.parameter_symbols)})
-        return casadi.vertcat(*(sympy_to_casadi(e, mapping) for e in model.dynamics))
-
-    def _build_step(self) -> casadi.Function:
-        sc, law = self.scenario, self.law
-        dt = sc.dt
-        zf = casadi.SX.sym("z", self.n_state)
-        t = casadi.SX.sym("t")
-        noise = casadi.SX.sym("w", len(law.state_names))
-        update = casadi.SX.sym("update")
-        p = casadi.SX.sym("p", len(law.parameters))
-        low = casadi.DM([sc.limits.get(n, (-math.inf, math.inf))[0] for n in law.model.input_names])
-        high = casadi.DM(
-            [sc.limits.get(n, (-math.inf, math.inf))[1] for n in law.model.input_names]
-        )
-
-        def disturbance(tt: Any) -> Any:
-            return casadi.vertcat(
-                *(
-                    sympy_to_casadi(sc.disturbance[n], {TIME: tt}) if n in sc.disturbance else 0.0
-                    for n in law.model.input_names
-                )
-            )
-
-        def command(z: Any, tt: Any) -> tuple[Any, Any]:
-            r, _ = _reference_functions(sc, law, tt)
-            c = z[self.n_plant : self.n_plant + self.n_controller]
-            u, _, c_rate = law.casadi_expressions(self._errors(z) + noise, r, p, c)
-            return u, c_rate
-
-        held = zf[self.n_plant + self.n_controller :]
-        fresh, c_rate_now = command(zf, t)
-        hold = casadi.if_else(update, fresh, held) if self.n_hold else None
-
-        def rates(z: Any, tt: Any) -> Any:
-            u, c_rate = command(z, tt)
-            if hold is not None:
-                # sampled: the controller's own states move only at its updates, below
-                u, c_rate = hold, casadi.SX.zeros(self.n_controller)
-            applied = casadi.fmin(casadi.fmax(u, low), high) + disturbance(tt)
-            r, _ = _reference_functions(sc, law, tt)
-            plant = self._plant_rates(z[: self.n_plant], applied, r, p)
-            parts = [plant, c_rate] if self.n_controller else [plant]
-            if self.n_hold:
-                parts.append(casadi.SX.zeros(self.n_hold))
-            return casadi.vertcat(*parts)
-
-        k1 = rates(zf, t)
-        k2 = rates(zf + dt / 2 * k1, t + dt / 2)
-        k3 = rates(zf + dt / 2 * k2, t + dt / 2)
-        k4 = rates(zf + dt * k3, t + dt)
-        advanced = zf + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
-        if self.n_hold:
-            # what the generated C does at each call: u from the current states, then one
-            # explicit Euler step of the states over the sample period
-            c_now = zf[self.n_plant : self.n_plant + self.n_controller]
-            c_next = casadi.if_else(update, c_now + sc.sample_time * c_rate_now, c_now)
-            advanced = casadi.vertcat(advanced[: self.n_plant], c_next, hold)
-
-        errors = self._errors(zf)
-        u_now = hold if hold is not None else fresh
-        saturated = casadi.fmin(casadi.fmax(u_now, low), high)
-        r_now, _ = _reference_functions(sc, law, t)
-        c_now = zf[self.n_plant : self.n_plant + self.n_controller]
-        _, surfaces, _ = law.casadi_expressions(errors, r_now, p, c_now)
-        record = casadi.vertcat(errors, u_now, saturated, saturated + disturbance(t), surfaces)
-        # the law appears in the record and in the first RK4 stage: share it
-        advanced, record = casadi.cse([advanced, record])
-        return casadi.Function(
-            "closed_loop_step",
-            [zf, t, noise, update, p],
-            [advanced, record],
-            ["z", "t", "w", "update", "p"],
-            ["z_next", "record"],
-        )
-
     # -- running ------------------------------------------------------------------------------
 
     def initial_state(self, scenario: Scenario | None = None) -> np.ndarray:
         """The full initial state (plant, controller states at 0, held command at 0)."""
         sc = scenario or self.scenario
-        plant = [*sc.robot_pose, *sc.reference_pose] if self.unicycle else list(sc.initial_state)
-        return np.array(plant + [0.0] * (self.n_controller + self.n_hold))
+        plant = self.plant.initial_state(sc.initial_blocks())
+        rest = self.state_layout.count("controller") + self.state_layout.count("held")
+        return np.array(plant + [0.0] * rest)
 
     def time_grid(self) -> np.ndarray:
         """Sample times 0, dt, ..., duration."""
@@ -394,197 +425,135 @@ class ClosedLoop:
         initial: np.ndarray | None = None,
         noise: np.ndarray | None = None,
     ) -> tuple[np.ndarray, np.ndarray]:
-        """Raw rollout: (full states (n_state, N+1), records (n_record, N+1))."""
+        """Raw rollout: (loop states (n_state, N+1), records (n_record, N+1)); the compiled
+        rollout is built on the first call and reused."""
         p = self.law.parameter_vector() if parameters is None else np.asarray(parameters, float)
         z0 = self.initial_state() if initial is None else np.asarray(initial, float)
         w = self.noise() if noise is None else noise
+        if isinstance(self.method, Adaptive):
+            return self._run_adaptive(z0, w, p)
+        if self._rollout is None:
+            self._rollout = self._build_rollout(self.scenario.steps + 1)
         before, record = self._rollout(
             z0, self.time_grid()[None, :], w, self.update_flags()[None, :], p
         )
         states = np.hstack([z0[:, None], np.asarray(before)[:, :-1]])
         return states, np.asarray(record)
 
-    # -- metrics accumulated inside the compiled loop (batches) ----------------------------------
-
-    def _metric_step(self) -> casadi.Function:
-        """One sample's contribution to the metrics of `compute_metrics`, as a CasADi update.
-
-        Accumulator: [itae, effort, variation, last time above tolerance, max error over the
-        second half, previous t*|pos|, previous |u|^2, previous u..., first bad time].
-        """
-        nx, nu = len(self.law.state_names), self.n_inputs
-        n_acc = 8 + nu
-        acc = casadi.SX.sym("acc", n_acc)
-        record = casadi.SX.sym("record", self.step.size1_out(1))
-        state = casadi.SX.sym("z", self.n_state)
-        t = casadi.SX.sym("t")
-        dt, end = self.scenario.dt, self.scenario.steps * self.scenario.dt
-        position = casadi.vertcat(*(record[i] for i in self.position_indices()))
-        error = casadi.mmax(casadi.fabs(position))
-        commands = record[nx + nu : nx + 2 * nu]
-        itae_now = t * _norm_with_finite_gradient(position)
-        effort_now = casadi.sumsqr(commands)
-        later = t > 0
-        previous_u = acc[7 : 7 + nu]
-        # NaN fails every comparison: |z| <= inf is false only for NaN
-        not_a_number = casadi.logic_not(casadi.mmin(casadi.fabs(state) <= casadi.inf))
-        bad = casadi.logic_or(casadi.mmax(casadi.fabs(state)) > BLOW_UP, not_a_number)
-        bad = casadi.logic_or(bad, casadi.mmax(casadi.fabs(record)) > BLOW_UP * 1e3)
-        updated = casadi.vertcat(
-            acc[0] + casadi.if_else(later, (acc[5] + itae_now) / 2 * dt, 0),
-            acc[1] + casadi.if_else(later, (acc[6] + effort_now) / 2 * dt, 0),
-            acc[2] + casadi.if_else(later, casadi.sum1(casadi.fabs(commands - previous_u)), 0),
-            casadi.if_else(error >= CONVERGENCE_TOLERANCE, t, acc[3]),
-            casadi.if_else(t >= end / 2, casadi.fmax(acc[4], error), acc[4]),
-            itae_now,
-            effort_now,
-            commands,
-            casadi.if_else(casadi.logic_and(bad, acc[7 + nu] > end + 1), t, acc[7 + nu]),
+    def _run_adaptive(
+        self, z0: np.ndarray, noise: np.ndarray, p: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """The continuous loop through CasADi's integrator, reported on the dt grid; the states
+        after a failure of the integrator are NaN (a divergence, named by `check_finite`)."""
+        grid = self.time_grid()
+        z, t = casadi.SX.sym("z", self.n_state), casadi.SX.sym("t")
+        pp = casadi.SX.sym("p", len(self.law.parameters))
+        sc = self.scenario
+        integrator = casadi.integrator(
+            "closed_loop",
+            self.method.plugin,
+            {"x": z, "t": t, "p": pp, "ode": self.rates(z, t, pp)},
+            float(grid[0]),
+            grid[1:].tolist(),
+            {"reltol": sc.rtol, "abstol": sc.atol, "max_num_steps": 1_000_000},
         )
-        return casadi.Function("metric_step", [acc, record, state, t], [updated])
+        states = np.full((self.n_state, grid.size), np.nan)
+        states[:, 0] = z0
+        try:
+            with _quiet_casadi():
+                states[:, 1:] = np.asarray(integrator(x0=z0, p=p)["xf"])
+        except RuntimeError:
+            states[:, 1:] = self._run_adaptive_until_failure(integrator, z0, p, grid)
+        flags = self.update_flags()[None, :]
+        record = self.record.map(grid.size)(states, grid[None, :], noise, flags, p)
+        return states, np.asarray(record)
+
+    def _run_adaptive_until_failure(
+        self, integrator: casadi.Function, z0: np.ndarray, p: np.ndarray, grid: np.ndarray
+    ) -> np.ndarray:
+        """The grid points reached before the integrator gave up, NaN after: integrate
+        piece by piece to find where."""
+        sc = self.scenario
+        out = np.full((self.n_state, grid.size - 1), np.nan)
+        z, t = casadi.SX.sym("z", self.n_state), casadi.SX.sym("t")
+        pp = casadi.SX.sym("p", len(self.law.parameters))
+        dae = {"x": z, "t": t, "p": pp, "ode": self.rates(z, t, pp)}
+        options = {"reltol": sc.rtol, "abstol": sc.atol, "max_num_steps": 1_000_000}
+        current = z0
+        for k in range(1, grid.size):
+            piece = casadi.integrator(
+                "piece", self.method.plugin, dae, grid[k - 1], grid[k], options
+            )
+            try:
+                with _quiet_casadi():
+                    current = np.asarray(piece(x0=current, p=p)["xf"]).ravel()
+            except RuntimeError:
+                break
+            out[:, k - 1] = current
+        return out
+
+    # -- metrics accumulated inside the compiled loop (batches, tuning) ---------------------
 
     def step_with_metrics(self) -> casadi.Function:
-        """One RK4 step that also updates the metric accumulator.
+        """One step that also updates the metric accumulator.
 
         Inputs ``(z_acc, t, w, update, p)``, output ``z_acc`` of the next sample, where ``z_acc``
-        stacks the loop state and the accumulator (`metric_start`).
+        is laid out by `metric_layout` (the loop state, then the accumulator); `metric_start`
+        gives its first value, `accumulator` reads the result.
         """
-        if "step_metrics" not in self._batches_meta:
-            metric_step = self._metric_step()
-            n_acc = metric_step.size1_in(0)
+        if isinstance(self.method, Adaptive):
+            raise DesignError(
+                "scenario.integrator",
+                f"{self.method.name} cannot be folded into a compiled batch (tune with rk4)",
+            )
+        if self._step_metrics is None:
+            layout = self.accumulator_layout
             zf = casadi.SX.sym("z", self.n_state)
-            acc = casadi.SX.sym("acc", n_acc)
+            acc = casadi.SX.sym("acc", layout.size)
             t, update = casadi.SX.sym("t"), casadi.SX.sym("update")
             w = casadi.SX.sym("w", len(self.law.state_names))
             p = casadi.SX.sym("p", len(self.law.parameters))
             advanced, record = self.step(zf, t, w, update, p)
-            self._batches_meta["step_metrics"] = casadi.Function(
+            part = self.record_layout.part
+            updated = accumulator_step(
+                layout,
+                acc,
+                part(record, "errors"),
+                part(record, "saturated"),
+                zf,
+                record,
+                t,
+                self.scenario.dt,
+                self.scenario.steps * self.scenario.dt,
+                self.tracked,
+                self.tracking.tolerance,
+            )
+            self._step_metrics = casadi.Function(
                 "step_metrics",
                 [casadi.vertcat(zf, acc), t, w, update, p],
-                [casadi.vertcat(advanced, metric_step(acc, record, zf, t))],
+                [casadi.vertcat(advanced, updated)],
             )
-        return self._batches_meta["step_metrics"]
+        return self._step_metrics
 
     def metric_start(self, scenario: Scenario | None = None) -> np.ndarray:
         """The initial ``z_acc`` of `step_with_metrics` for a scenario."""
         end = self.scenario.steps * self.scenario.dt
-        start = np.zeros(8 + self.n_inputs)
-        start[3] = -self.scenario.dt  # "last time above tolerance": never yet
-        start[-1] = end + 2  # "first bad time": none yet (a time beyond the run)
+        start = accumulator_start(self.accumulator_layout, self.scenario.dt, end)
         return np.concatenate([self.initial_state(scenario), start])
 
-    def _build_metric_rollout(self) -> casadi.Function:
-        samples = self.scenario.steps + 1
-        combined = self.step_with_metrics()
-        n_acc = combined.size1_in(0) - self.n_state
-        folded = combined.fold(samples)
-        za = casadi.MX.sym("za", self.n_state + n_acc)
-        ts = casadi.MX.sym("t", 1, samples)
-        ws = casadi.MX.sym("w", len(self.law.state_names), samples)
-        us = casadi.MX.sym("update", 1, samples)
-        pm = casadi.MX.sym("p", len(self.law.parameters))
-        final = folded(za, ts, ws, us, casadi.repmat(pm, 1, samples))
-        return self._function("metric_rollout", [za, ts, ws, us, pm], [final[self.n_state :]])
+    def accumulator(self, z_acc: Any) -> Any:
+        """The accumulator part of ``z_acc`` values (`metric_layout`)."""
+        return z_acc[self.state_layout.size :]
 
-    def run_metrics(
-        self, parameters: np.ndarray, scenarios: Sequence[Scenario]
-    ) -> tuple[dict[str, np.ndarray], np.ndarray]:
-        """Metrics of many runs without their trajectories: (metrics, first bad time or inf).
-
-        Compiled loops run the generated step in a native C driver on every core; otherwise
-        CasADi's folded rollout is mapped over the runs.
-        """
-        end = self.scenario.steps * self.scenario.dt
-        za = np.column_stack([self.metric_start(sc) for sc in scenarios])
-        if self._jit_options and native_available():
-            acc = self._run_native(za, parameters, scenarios)
-        else:
-            acc = self._run_folded(za, parameters, scenarios)
-        return self._metrics_from_accumulator(acc, end)
-
-    def _run_folded(
-        self, za: np.ndarray, parameters: np.ndarray, scenarios: Sequence[Scenario]
-    ) -> np.ndarray:
-        count = len(scenarios)
-        if -count not in self._batches:
-            if "metrics" not in self._batches_meta:
-                self._batches_meta["metrics"] = self._build_metric_rollout()
-            self._batches[-count] = self._batches_meta["metrics"].map(count, "thread", 2)
-        noise = np.hstack([self.noise(sc.noise_seed) for sc in scenarios])
-        return self._batches[-count](
-            za,
-            np.tile(self.time_grid(), count)[None, :],
-            noise,
-            np.tile(self.update_flags(), count)[None, :],
-            np.asarray(parameters, float).T,
-        ).full()
-
-    def _run_native(
-        self, za: np.ndarray, parameters: np.ndarray, scenarios: Sequence[Scenario]
-    ) -> np.ndarray:
-        if "native" not in self._batches_meta:
-            self._batches_meta["native"] = NativeBatch(
-                self.step_with_metrics(), self.scenario.steps + 1, self.scenario.dt
-            )
-        native = self._batches_meta["native"]
-        noise = None
-        if self.scenario.noise:
-            noise = np.stack([self.noise(sc.noise_seed).T for sc in scenarios])
-        finals = native.run(za.T, np.asarray(parameters, float), self.update_flags(), noise)
-        return finals[:, self.n_state :].T
-
-    def _metrics_from_accumulator(
-        self, acc: np.ndarray, end: float
-    ) -> tuple[dict[str, np.ndarray], np.ndarray]:
-        duration = self.time_grid()[-1]
-        last_above = acc[3]
-        last = self.time_grid()[-1]
-        convergence = np.where(
-            last_above >= last - 1e-12 * max(last, 1),
-            np.nan,
-            np.maximum(last_above + self.scenario.dt, 0.0),
-        )
-        metrics = {
-            "convergence_time": convergence,
-            "max_error": acc[4],
-            "itae": acc[0],
-            "effort": acc[1],
-            "chattering": acc[2] / duration,
-        }
-        bad_time = np.where(acc[-1] > end + 1, np.inf, acc[-1])
-        return metrics, bad_time
-
-    def run_many(
-        self, parameters: np.ndarray, scenarios: Sequence[Scenario]
-    ) -> list[tuple[np.ndarray, np.ndarray]]:
-        """Rollouts of several parameter sets and initial conditions in one compiled call."""
-        count = len(scenarios)
-        if count not in self._batches:
-            self._batches[count] = self._rollout.map(count, "thread", 2)
-        z0 = np.column_stack([self.initial_state(sc) for sc in scenarios])
-        noise = np.hstack([self.noise(sc.noise_seed) for sc in scenarios])
-        before, record = self._batches[count](
-            z0,
-            self.time_grid()[None, :],
-            noise,
-            self.update_flags()[None, :],
-            np.asarray(parameters, float).T,
-        )
-        n = self.scenario.steps + 1
-        before, record = np.asarray(before), np.asarray(record)
-        out = []
-        for k in range(count):
-            states = np.hstack([z0[:, k : k + 1], before[:, k * n : (k + 1) * n - 1]])
-            out.append((states, record[:, k * n : (k + 1) * n]))
-        return out
+    # -- results ------------------------------------------------------------------------------
 
     def check_finite(self, states: np.ndarray, record: np.ndarray) -> None:
-        """Raise `SimulationError` naming the first time and state that blew up."""
-        bad = _blown_up(states)
-        bad_record = ~np.isfinite(record)
+        """Raise `SimulationError` naming the first time and signal that blew up (the
+        criterion of `smc_design.metrics.blown_up`, the same as inside batches)."""
+        bad = blown_up(states, BLOW_UP)
+        bad_record = blown_up(record, RECORD_BLOW_UP)
         if not bad.any() and not bad_record.any():
             return
-        names = self._state_names()
         column = min(
             np.argmax(bad.any(axis=0)) if bad.any() else states.shape[1],
             np.argmax(bad_record.any(axis=0)) if bad_record.any() else states.shape[1],
@@ -592,27 +561,22 @@ class ClosedLoop:
         t = self.time_grid()[column]
         if bad[:, column].any():
             row = int(np.argmax(bad[:, column]))
-            what = f"{names[row]} = {states[row, column]:.3g}"
+            what = f"{self.state_layout.names[row]} = {states[row, column]:.3g}"
         else:
             row = int(np.argmax(bad_record[:, column]))
-            what = f"{self._record_names()[row]} = {record[row, column]:.3g}"
+            what = f"{self.record_layout.names[row]} = {record[row, column]:.3g}"
         raise SimulationError(f"simulation of {self.law.name} diverged at t = {t:.4g} s: {what}")
-
-    def _state_names(self) -> list[str]:
-        plant = (
-            ["x", "y", "theta", "x_r", "y_r", "theta_r"] if self.unicycle else self.law.state_names
-        )
-        held = [f"{n}_held" for n in self.law.model.input_names][: self.n_hold]
-        return [*plant, *self.law.controller_states, *held]
 
     def integrator_hint(self, states: np.ndarray, parameters: np.ndarray) -> str:
         """Why a run blew up, when the step size is the reason: the first sample before the
-        blow-up where the closed loop's fastest mode decays faster than RK4 can follow at this
-        dt (dt |lambda| > `RK4_STABILITY`). '' when there is none (the loop itself runs away)
-        or the controller is sampled (its period, not dt, then shapes the loop)."""
-        if self.scenario.hold_steps:
+        blow-up where the closed loop's fastest mode decays faster than the integrator can
+        follow at this dt (dt |lambda| beyond its stability limit). '' when there is none (the
+        loop itself runs away), for an adaptive method, or when the controller is sampled (its
+        period, not dt, then shapes the loop)."""
+        limit = self.method.stability
+        if self.scenario.hold_steps or not math.isfinite(limit):
             return ""
-        bad = _blown_up(states).any(axis=0)
+        bad = blown_up(states).any(axis=0)
         last = int(np.argmax(bad)) - 1 if bad.any() else states.shape[1] - 1
         if last < 0:
             return ""
@@ -624,76 +588,77 @@ class ClosedLoop:
             if eigenvalues is None or not eigenvalues.size:
                 continue
             fastest = eigenvalues[np.argmax(np.abs(eigenvalues))]
-            if fastest.real < 0 and dt * abs(fastest) > RK4_STABILITY:
+            if fastest.real < 0 and dt * abs(fastest) > limit:
                 return (
                     f"at t = {t:.4g} s the closed loop's fastest mode decays at |lambda| ="
-                    f" {abs(fastest):.3g} 1/s, beyond what RK4 follows at dt = {dt:g} s"
-                    f" (dt |lambda| < {RK4_STABILITY}): a numerical divergence; use dt <"
-                    f" {RK4_STABILITY / abs(fastest):.2g} s"
+                    f" {abs(fastest):.3g} 1/s, beyond what {self.method.name} follows at dt ="
+                    f" {dt:g} s (dt |lambda| < {limit:g}): a numerical divergence; use dt <"
+                    f" {limit / abs(fastest):.2g} s, or the adaptive integrator cvodes"
                 )
         return ""
 
     def _linearized_modes(
         self, parameters: np.ndarray
     ) -> Callable[[np.ndarray, float], np.ndarray | None]:
-        """(z, t) -> eigenvalues of d(dz/dt)/dz of the continuous closed loop: one step of a
-        probe loop with a tiny dt is z + h f(z), so its Jacobian is I + h A."""
-        h = self.scenario.dt * 1e-6
-        probe_scenario = dataclasses.replace(self.scenario, dt=h, duration=h, noise={})
-        probe = ClosedLoop(self.law, probe_scenario, compiled=False)
-        n = probe.n_plant + probe.n_controller
-        zs, ts = casadi.SX.sym("z", probe.n_state), casadi.SX.sym("t")
-        advanced, _ = probe.step(zs, ts, np.zeros(len(self.law.state_names)), 1.0, parameters)
-        jacobian = casadi.Function("jacobian", [zs, ts], [casadi.jacobian(advanced, zs)])
+        """(z, t) -> eigenvalues of d(dz/dt)/dz of the continuous closed loop (held command
+        excluded)."""
+        n = self.state_layout.size - self.state_layout.count("held")
+        zs, ts = casadi.SX.sym("z", self.n_state), casadi.SX.sym("t")
+        rates = self.rates(zs, ts, parameters)
+        jacobian = casadi.Function("jacobian", [zs, ts], [casadi.jacobian(rates[:n], zs[:n])])
 
         def modes(z: np.ndarray, t: float) -> np.ndarray | None:
             with np.errstate(all="ignore"):
-                matrix = np.asarray(jacobian(z[:n], t))
-                a = (matrix[:n, :n] - np.eye(n)) / h
+                a = np.asarray(jacobian(z, t))
                 return np.linalg.eigvals(a) if np.isfinite(a).all() else None
 
         return modes
 
-    def _record_names(self) -> list[str]:
-        inputs = self.law.model.input_names
-        return [
-            *self.law.state_names,
-            *inputs,
-            *(f"{n}_sat" for n in inputs),
-            *(f"{n}_applied" for n in inputs),
-            *(f"s{i + 1}" for i in range(self.n_surfaces)),
-        ]
-
     def result(self, states: np.ndarray, record: np.ndarray) -> SimulationResult:
         """Package a rollout as a `SimulationResult` with its metrics."""
         self.check_finite(states, record)
-        nx, nu = len(self.law.state_names), self.n_inputs
-        t = self.time_grid()
-        errors = record[:nx].T
-        commands = record[nx + nu : nx + 2 * nu].T
-        metrics = compute_metrics(t, errors, commands, self.position_indices())
-        poses = None
-        if self.unicycle:
-            poses = {"robot": states[:3].T, "reference": states[3:6].T}
+        part, t = self.record_layout.part, self.time_grid()
+        errors = part(record, "errors").T
+        commands = part(record, "saturated").T
+        metrics = compute_metrics(t, errors, commands, self.tracked, self.tracking.tolerance)
+        plant_states = self.state_layout.part(states, "plant").T
+        names = self.plant.state_names
+        poses = {
+            label: plant_states[:, [names.index(n) for n in entries]]
+            for label, entries in self.plant.poses.items()
+        }
         return SimulationResult(
             self.law.name,
             self.scenario,
             t,
             errors,
-            record[nx : nx + nu].T,
+            part(record, "command").T,
             commands,
-            record[nx + 2 * nu : nx + 3 * nu].T,
-            record[nx + 3 * nu :].T,
-            states[self.n_plant : self.n_plant + self.n_controller].T,
-            poses,
+            part(record, "applied").T,
+            part(record, "surfaces").T,
+            self.state_layout.part(states, "controller").T,
+            poses or None,
             list(self.law.state_names),
             list(self.law.model.input_names),
             {k: _scalar(v) for k, v in metrics.items()},
+            plant_states,
+            names,
+            self.tracking,
+            dict(self.plant.units),
         )
 
-    def position_indices(self) -> list[int]:
-        """The states whose magnitude is the tracking error (see `metrics.position_indices`)."""
-        return position_indices(self.law.model)
+
+@contextlib.contextmanager
+def _quiet_casadi() -> Iterator[None]:
+    """SUNDIALS prints its failures on stdout; a `--json` run must keep stdout clean."""
+    stdout = os.dup(1)
+    try:
+        with open(os.devnull, "w") as sink:
+            os.dup2(sink.fileno(), 1)
+            yield
+    finally:
+        os.dup2(stdout, 1)
+        os.close(stdout)
 
 
 def _scalar(value: np.ndarray) -> float | None:
@@ -719,7 +684,8 @@ def simulate(
     scenario
         What to run; the design's own ``[scenario]`` when ``None``.
     parameters
-        Overrides of the design's parameter values.
+        Overrides of the design's parameter values (the controller's and the plant's, except
+        where the design's ``[plant]`` fixes a value for the plant).
 
     Returns
     -------
@@ -739,12 +705,8 @@ def simulate(
     True
     """
     design = _design(design)
-    scenario = scenario or design.scenario
-    if scenario is None:
-        raise DesignError("scenario", "missing: the design has no [scenario] and none was given")
-    law = design.derive()
-    loop = ClosedLoop(law, scenario)
-    p = law.parameter_vector(parameters)
+    loop = _cached_loop(design, scenario or design.scenario)
+    p = loop.law.parameter_vector(parameters)
     states, record = loop.run(p)
     try:
         return loop.result(states, record)
@@ -755,152 +717,21 @@ def simulate(
         raise
 
 
-@dataclass(frozen=True, eq=False)
-class BatchResult:
-    """Many runs of one design: metrics per run, and the runs themselves when kept.
-
-    Attributes
-    ----------
-    metrics
-        Metric name -> array with one entry per run (NaN where a run diverged or, for
-        ``convergence_time``, did not converge).
-    diverged
-        True where a run blew up; `messages` says where and when.
-    messages
-        The divergence message of each run ('' for the others).
-    runs
-        The full `SimulationResult` of each run that did not diverge, with ``keep=True``.
-    wall_s
-        Seconds spent simulating (compilation included).
-    """
-
-    metrics: dict[str, np.ndarray]
-    diverged: np.ndarray
-    messages: list[str]
-    runs: list[SimulationResult | None]
-    wall_s: float
-
-    def __len__(self) -> int:
-        return self.diverged.size
+_LOOPS: dict[tuple[str, str], ClosedLoop] = {}
+_LOOP_CACHE_SIZE = 8
 
 
-def _structure(scenario: Scenario) -> tuple[Any, ...]:
-    """What a compiled closed loop depends on (initial conditions and seeds excluded)."""
-    return (
-        scenario.duration,
-        scenario.dt,
-        scenario.sample_time,
-        tuple(sorted((k, str(v)) for k, v in scenario.references.items())),
-        tuple(sorted((k, str(v)) for k, v in scenario.disturbance.items())),
-        tuple(sorted(scenario.limits.items())),
-        tuple(sorted(scenario.noise.items())),
-    )
-
-
-def simulate_batch(
-    design: Design | str,
-    scenarios: Sequence[Scenario] | None = None,
-    parameters: Sequence[Mapping[str, float]] | np.ndarray | None = None,
-    keep: bool = False,
-    compiled: bool | None = None,
-    chunk: int = 100,
-) -> BatchResult:
-    """Simulate many scenarios and/or parameter sets of one design in compiled batches.
-
-    Parameters
-    ----------
-    design
-        A `Design`, a path or a built-in name.
-    scenarios
-        One scenario per run (the design's own when ``None``); runs that share dt, duration,
-        references, disturbances, limits, sampling and noise levels share one compiled loop.
-    parameters
-        One parameter set per run: dicts of overrides, or an array (runs, n_parameters) in the
-        law's parameter order. If one of ``scenarios``/``parameters`` has a single entry it is
-        used for every run.
-    keep
-        Keep every run's full trajectories (memory: about 100 kB per second simulated).
-    compiled
-        JIT-compile the step (needs gcc); ``None``: when gcc is on the PATH.
-    chunk
-        Runs per compiled call (bounds the memory of one call).
-
-    Examples
-    --------
-    >>> import numpy as np
-    >>> law = load_design("paper_nsmc").derive()
-    >>> p = np.tile(law.parameter_vector(), (4, 1)); p[:, 0] = [5, 10, 20, 40]  # k1
-    >>> batch = simulate_batch("paper_nsmc", parameters=p, compiled=False)
-    >>> len(batch), bool(batch.diverged.any())
-    (4, False)
-    """
-    import time
-
-    start = time.perf_counter()
-    design = _design(design)
-    law = design.derive()
-    scenario_list = list(scenarios) if scenarios is not None else [design.scenario]
-    if any(s is None for s in scenario_list):
+def _cached_loop(design: Design, scenario: Scenario | None) -> ClosedLoop:
+    """The closed loop of a design and scenario, built once per content in this process: a
+    repeated `simulate` of the same design (the same file, even loaded again) reuses the
+    compiled rollout."""
+    if scenario is None:
         raise DesignError("scenario", "missing: the design has no [scenario] and none was given")
-    p_rows = _parameter_rows(law, parameters)
-    count = max(len(scenario_list), len(p_rows))
-    for what, items in (("scenarios", scenario_list), ("parameters", p_rows)):
-        if len(items) not in (1, count):
-            raise DesignError(what, f"{len(items)} entries, expected 1 or {count}")
-    scenario_list = scenario_list * count if len(scenario_list) == 1 else scenario_list
-    p_rows = np.repeat(p_rows, count, axis=0) if len(p_rows) == 1 else p_rows
-
-    groups: dict[tuple[Any, ...], list[int]] = {}
-    for i, sc in enumerate(scenario_list):
-        groups.setdefault(_structure(sc), []).append(i)
-    metrics = {name: np.full(count, np.nan) for name in METRIC_NAMES}
-    diverged = np.zeros(count, dtype=bool)
-    messages = [""] * count
-    runs: list[SimulationResult | None] = [None] * count
-    for indices in groups.values():
-        loop = ClosedLoop(law, scenario_list[indices[0]], compiled=compiled)
-        for first in range(0, len(indices), chunk):
-            block = indices[first : first + chunk]
-            if not keep:
-                values, bad_time = loop.run_metrics(
-                    p_rows[block], [scenario_list[i] for i in block]
-                )
-                for name in METRIC_NAMES:
-                    metrics[name][block] = values[name]
-                for j, i in enumerate(block):
-                    if np.isfinite(bad_time[j]):
-                        diverged[i] = True
-                        messages[i] = (
-                            f"simulation of {law.name} diverged at t = {bad_time[j]:.4g} s"
-                        )
-                        for name in METRIC_NAMES:
-                            metrics[name][i] = np.nan
-                continue
-            outcome = loop.run_many(p_rows[block], [scenario_list[i] for i in block])
-            for i, (states, record) in zip(block, outcome):
-                try:
-                    result = loop.result(states, record)
-                except SimulationError as exc:
-                    diverged[i], messages[i] = True, str(exc)
-                    continue
-                for name in METRIC_NAMES:
-                    value = result.metrics[name]
-                    metrics[name][i] = np.nan if value is None else value
-                if keep:
-                    runs[i] = result
-    return BatchResult(metrics, diverged, messages, runs, time.perf_counter() - start)
-
-
-def _parameter_rows(law: ControlLaw, parameters: Any) -> np.ndarray:
-    if parameters is None:
-        return law.parameter_vector()[None, :]
-    if isinstance(parameters, np.ndarray):
-        rows = np.atleast_2d(parameters).astype(float)
-        if rows.shape[1] != len(law.parameters):
-            raise DesignError(
-                "parameters",
-                f"expected {len(law.parameters)} columns "
-                f"({', '.join(law.parameters)}), got {rows.shape[1]}",
-            )
-        return rows
-    return np.array([law.parameter_vector(overrides) for overrides in parameters])
+    key = (json.dumps(design.document, sort_keys=True, default=str), repr(scenario))
+    loop = _LOOPS.get(key)
+    if loop is None:
+        loop = ClosedLoop.of(design, scenario)
+        if len(_LOOPS) >= _LOOP_CACHE_SIZE:
+            _LOOPS.pop(next(iter(_LOOPS)))
+        _LOOPS[key] = loop
+    return loop

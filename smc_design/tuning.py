@@ -27,9 +27,11 @@ from typing import Any
 
 import numpy as np
 
+from .batch import Batch
 from .design import Design, load_design
 from .errors import DesignError
 from .files import output_file
+from .integrators import METHODS as INTEGRATORS
 from .numbers import finite_number
 from .scenario import Scenario, parse_scenario
 from .simulation import ClosedLoop
@@ -163,6 +165,15 @@ def tuning_spec(design: Design) -> TuningSpec:
         parse_scenario({**base, **o}, design.model, f"tuning.scenarios[{i}]")
         for i, o in enumerate(overrides)
     ]
+    for i, scenario in enumerate(scenarios):
+        method = INTEGRATORS[scenario.integrator]
+        if not method.foldable:
+            where = "scenario" if i == 0 and overrides == [{}] else f"tuning.scenarios[{i}]"
+            raise DesignError(
+                f"{where}.integrator",
+                f"{method.name} cannot be folded into the compiled tuning objective:"
+                " tune with a fixed-step method (rk4, heun, euler)",
+            )
     return TuningSpec(bounds, weights, scenarios)
 
 
@@ -175,7 +186,8 @@ class _Objective:
         self.names = list(self.law.parameters)
         self.index = [self.names.index(n) for n in spec.bounds]
         self.base = self.law.parameter_vector()
-        self.loops = [ClosedLoop(self.law, sc, compiled=None) for sc in spec.scenarios]
+        self.plant, self.tracking = design.plant, design.tracking
+        self.loops = [Batch(ClosedLoop.of(design, sc, compiled=None)) for sc in spec.scenarios]
         self.evaluations = 0
         self.best_value = math.inf
         self.best_x: np.ndarray | None = None
@@ -242,7 +254,7 @@ def _gradient_objective(objective: _Objective, spec: TuningSpec) -> tuple[Any, A
         p[i] = low[k] + (high[k] - low[k]) * z[k]
     total = 0
     for scenario in spec.scenarios:
-        loop = ClosedLoop(law, scenario, compiled=False)
+        loop = ClosedLoop(law, scenario, False, objective.plant, objective.tracking)
         samples = scenario.steps + 1
         final = loop.step_with_metrics().fold(samples)(
             casadi.DM(loop.metric_start(scenario)),
@@ -251,11 +263,11 @@ def _gradient_objective(objective: _Objective, spec: TuningSpec) -> tuple[Any, A
             casadi.DM(loop.update_flags()[None, :]),
             casadi.repmat(p, 1, samples),
         )
-        acc = final[loop.n_state :]
+        acc, layout = loop.accumulator(final), loop.accumulator_layout
         total += (
-            spec.weights["itae"] * acc[0]
-            + spec.weights["effort"] * acc[1]
-            + spec.weights["chattering"] * acc[2] / scenario.duration
+            spec.weights["itae"] * layout.part(acc, "itae")
+            + spec.weights["effort"] * layout.part(acc, "effort")
+            + spec.weights["chattering"] * layout.part(acc, "variation") / scenario.duration
         )
     return z, total / len(spec.scenarios)
 
@@ -394,9 +406,9 @@ def tune(
     start = time.perf_counter()
     design = design if isinstance(design, Design) else load_design(design)
     if method not in METHODS:
-        raise DesignError("--method", f"unknown method {method!r} (one of: {', '.join(METHODS)})")
+        raise DesignError("method", f"unknown method {method!r} (one of: {', '.join(METHODS)})")
     if not (isinstance(budget, (int, float)) and math.isfinite(budget) and budget > 0):
-        raise DesignError("--budget", f"must be a positive number of seconds, got {budget!r}")
+        raise DesignError("budget", f"must be a positive number of seconds, got {budget!r}")
     spec = tuning_spec(design)
     if method == "ipopt":
         for key in WITHOUT_GRADIENT:
@@ -404,7 +416,7 @@ def tune(
                 raise DesignError(
                     f"tuning.weights.{key}",
                     "has no gradient (piecewise constant in the gains): tune it with"
-                    " --method differential_evolution",
+                    " method='differential_evolution'",
                 )
     objective = _Objective(design, spec)
     before_x = objective.base[objective.index]
@@ -414,7 +426,7 @@ def tune(
     if generations is not None and (
         isinstance(generations, bool) or not isinstance(generations, int) or generations < 1
     ):
-        raise DesignError("--generations", f"must be a positive integer, got {generations!r}")
+        raise DesignError("generations", f"must be a positive integer, got {generations!r}")
 
     def stop(intermediate_result: Any = None) -> bool:
         used = (time.perf_counter() - start) / budget

@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 import smc_design
+from smc_design.batch import Batch, simulate_batch
 from smc_design.native import native_available
-from smc_design.simulation import simulate_batch
 
 RICH = {
     "limits": {"v": [-4, 4], "omega": [-6.2832, 6.2832]},
@@ -121,6 +121,6 @@ def test_compiling_leaves_nothing_in_the_working_directory(tmp_path, monkeypatch
         {**design.document["scenario"], "duration": 0.1}, design.model
     )
     loop = ClosedLoop(design.derive(), scenario, compiled=True)
-    loop.run_metrics(design.derive().parameter_vector()[None, :], [scenario])
+    Batch(loop).run_metrics(design.derive().parameter_vector()[None, :], [scenario])
     assert list(tmp_path.iterdir()) == []
     assert casadi.GlobalOptions.getTempWorkDir() == before

@@ -1,6 +1,6 @@
 """Malformed designs are refused with one line naming the field, and nothing in them is run.
 
-Guarantees checked here (DESIGN.md sections 3 and 4):
+Guarantees checked here (docs/schema.md and docs/cli.md):
 
 * every malformed design of the table raises `smc_design.DesignError` whose message is one line
   starting with the offending field path and ": " (``surfaces[1].reaching.power[0]: ...``);

@@ -30,7 +30,7 @@ def test_unicycle_error_dynamics_are_eq5():
 
 def test_unicycle_error_rate_matches_finite_differences_of_the_plant():
     """Move both poses by eq. 1 for a tiny step and difference eq. 4 numerically."""
-    geometry = unicycle().geometry
+    plant = unicycle().plant
     rng = np.random.default_rng(5)
     for _ in range(5):
         pose, ref = rng.uniform(-2, 2, 3), rng.uniform(-2, 2, 3)
@@ -58,7 +58,7 @@ def test_unicycle_error_rate_matches_finite_differences_of_the_plant():
         )
         symbolic = unicycle().dynamics.xreplace({symbol(k): val for k, val in values.items()})
         assert np.allclose([float(z) for z in symbolic], numeric, atol=1e-6)
-        assert geometry is not None
+        assert plant.name == "unicycle"
 
 
 def test_unicycle_affine_split_reassembles_the_dynamics():

@@ -86,7 +86,7 @@ def test_bad_tuning_tables_name_the_field(tuning, field):
 
 @pytest.mark.parametrize("budget", [0, -1, float("nan")])
 def test_bad_budget_is_refused(budget):
-    with pytest.raises(smc_design.DesignError, match=r"^--budget: "):
+    with pytest.raises(smc_design.DesignError, match=r"^budget: "):
         tune("paper_nsmc", budget=budget)
 
 

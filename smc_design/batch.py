@@ -1,0 +1,289 @@
+"""Many runs of one closed loop in compiled batches: the folded CasADi rollout mapped over
+runs, or the generated step in a native C driver on every core; metrics only, or the runs.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import casadi
+import numpy as np
+
+from .design import Design, load_design
+from .errors import DesignError
+from .integrators import Adaptive
+from .law import ControlLaw
+from .metrics import METRIC_NAMES, metrics_from_accumulator
+from .native import NativeBatch, native_available
+from .scenario import Scenario
+from .simulation import ClosedLoop, SimulationError, SimulationResult
+
+__all__ = ["Batch", "BatchResult", "simulate_batch"]
+
+
+class Batch:
+    """The batch runners of one `ClosedLoop` (compiled once, reused for every call).
+
+    Parameters
+    ----------
+    loop
+        The closed loop; its integrator must be foldable (an explicit method).
+    """
+
+    def __init__(self, loop: ClosedLoop) -> None:
+        self.loop = loop
+        self._mapped: dict[tuple[str, int], casadi.Function] = {}
+        self._metric_rollout: casadi.Function | None = None
+        self._native: NativeBatch | None = None
+
+    def run_metrics(
+        self, parameters: np.ndarray, scenarios: Sequence[Scenario]
+    ) -> tuple[dict[str, np.ndarray], np.ndarray]:
+        """Metrics of many runs without their trajectories: (metrics, first bad time or inf).
+
+        Compiled loops run the generated step in a native C driver on every core; otherwise
+        CasADi's folded rollout is mapped over the runs.
+        """
+        loop = self.loop
+        za = np.column_stack([loop.metric_start(sc) for sc in scenarios])
+        if loop._jit_options and native_available():
+            finals = self._run_native(za, parameters, scenarios)
+        else:
+            finals = self._run_folded(za, parameters, scenarios)
+        return metrics_from_accumulator(
+            loop.accumulator_layout, loop.accumulator(finals), loop.time_grid()
+        )
+
+    def _build_metric_rollout(self) -> casadi.Function:
+        loop = self.loop
+        samples = loop.scenario.steps + 1
+        combined = loop.step_with_metrics()
+        folded = combined.fold(samples)
+        za = casadi.MX.sym("za", loop.metric_layout.size)
+        ts = casadi.MX.sym("t", 1, samples)
+        ws = casadi.MX.sym("w", len(loop.law.state_names), samples)
+        us = casadi.MX.sym("update", 1, samples)
+        pm = casadi.MX.sym("p", len(loop.law.parameters))
+        final = folded(za, ts, ws, us, casadi.repmat(pm, 1, samples))
+        return loop._function("metric_rollout", [za, ts, ws, us, pm], [final])
+
+    def _run_folded(
+        self, za: np.ndarray, parameters: np.ndarray, scenarios: Sequence[Scenario]
+    ) -> np.ndarray:
+        loop, count = self.loop, len(scenarios)
+        key = ("metrics", count)
+        if key not in self._mapped:
+            if self._metric_rollout is None:
+                self._metric_rollout = self._build_metric_rollout()
+            self._mapped[key] = self._metric_rollout.map(count, "thread", 2)
+        noise = np.hstack([loop.noise(sc.noise_seed) for sc in scenarios])
+        return self._mapped[key](
+            za,
+            np.tile(loop.time_grid(), count)[None, :],
+            noise,
+            np.tile(loop.update_flags(), count)[None, :],
+            np.asarray(parameters, float).T,
+        ).full()
+
+    def _run_native(
+        self, za: np.ndarray, parameters: np.ndarray, scenarios: Sequence[Scenario]
+    ) -> np.ndarray:
+        loop = self.loop
+        if self._native is None:
+            self._native = NativeBatch(
+                loop.step_with_metrics(), loop.scenario.steps + 1, loop.scenario.dt
+            )
+        noise = None
+        if loop.scenario.noise:
+            noise = np.stack([loop.noise(sc.noise_seed).T for sc in scenarios])
+        finals = self._native.run(za.T, np.asarray(parameters, float), loop.update_flags(), noise)
+        return finals.T
+
+    def run_many(
+        self, parameters: np.ndarray, scenarios: Sequence[Scenario]
+    ) -> list[tuple[np.ndarray, np.ndarray]]:
+        """Rollouts of several parameter sets and initial conditions in one compiled call
+        (one after the other for an adaptive integrator)."""
+        loop, count = self.loop, len(scenarios)
+        p = np.asarray(parameters, float)
+        if isinstance(loop.method, Adaptive):
+            return [
+                loop.run(p[k], loop.initial_state(sc), loop.noise(sc.noise_seed))
+                for k, sc in enumerate(scenarios)
+            ]
+        key = ("rollout", count)
+        if key not in self._mapped:
+            loop.run(p[0])  # builds the rollout
+            self._mapped[key] = loop._rollout.map(count, "thread", 2)
+        z0 = np.column_stack([loop.initial_state(sc) for sc in scenarios])
+        noise = np.hstack([loop.noise(sc.noise_seed) for sc in scenarios])
+        before, record = self._mapped[key](
+            z0, loop.time_grid()[None, :], noise, loop.update_flags()[None, :], p.T
+        )
+        n = loop.scenario.steps + 1
+        before, record = np.asarray(before), np.asarray(record)
+        out = []
+        for k in range(count):
+            states = np.hstack([z0[:, k : k + 1], before[:, k * n : (k + 1) * n - 1]])
+            out.append((states, record[:, k * n : (k + 1) * n]))
+        return out
+
+
+@dataclass(frozen=True, eq=False)
+class BatchResult:
+    """Many runs of one design: metrics per run, and the runs themselves when kept.
+
+    Attributes
+    ----------
+    metrics
+        Metric name -> array with one entry per run (NaN where a run diverged or, for
+        ``convergence_time``, did not converge).
+    diverged
+        True where a run blew up; `messages` says where and when.
+    messages
+        The divergence message of each run ('' for the others).
+    runs
+        The full `SimulationResult` of each run that did not diverge, with ``keep=True``.
+    wall_s
+        Seconds spent simulating (compilation included).
+    """
+
+    metrics: dict[str, np.ndarray]
+    diverged: np.ndarray
+    messages: list[str]
+    runs: list[SimulationResult | None]
+    wall_s: float
+
+    def __len__(self) -> int:
+        return self.diverged.size
+
+
+def _structure(scenario: Scenario) -> tuple[Any, ...]:
+    """What a compiled closed loop depends on (initial conditions and seeds excluded)."""
+    return (
+        scenario.duration,
+        scenario.dt,
+        scenario.sample_time,
+        scenario.integrator,
+        scenario.rtol,
+        scenario.atol,
+        tuple(sorted((k, str(v)) for k, v in scenario.references.items())),
+        tuple(sorted((k, str(v)) for k, v in scenario.disturbance.items())),
+        tuple(sorted(scenario.limits.items())),
+        tuple(sorted(scenario.noise.items())),
+    )
+
+
+def simulate_batch(
+    design: Design | str,
+    scenarios: Sequence[Scenario] | None = None,
+    parameters: Sequence[Mapping[str, float]] | np.ndarray | None = None,
+    keep: bool = False,
+    compiled: bool | None = None,
+    chunk: int = 100,
+) -> BatchResult:
+    """Simulate many scenarios and/or parameter sets of one design in compiled batches.
+
+    Parameters
+    ----------
+    design
+        A `Design`, a path or a built-in name.
+    scenarios
+        One scenario per run (the design's own when ``None``); runs that share dt, duration,
+        integrator, references, disturbances, limits, sampling and noise levels share one
+        compiled loop.
+    parameters
+        One parameter set per run: dicts of overrides, or an array (runs, n_parameters) in the
+        law's parameter order. If one of ``scenarios``/``parameters`` has a single entry it is
+        used for every run.
+    keep
+        Keep every run's full trajectories (memory: about 100 kB per second simulated).
+    compiled
+        JIT-compile the step (needs gcc); ``None``: when gcc is on the PATH.
+    chunk
+        Runs per compiled call (bounds the memory of one call).
+
+    Divergence is judged by one criterion (`smc_design.metrics.blown_up`) with or without
+    ``keep``; an adaptive integrator runs each run on its own, with the trajectories.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> law = load_design("paper_nsmc").derive()
+    >>> p = np.tile(law.parameter_vector(), (4, 1)); p[:, 0] = [5, 10, 20, 40]  # k1
+    >>> batch = simulate_batch("paper_nsmc", parameters=p, compiled=False)
+    >>> len(batch), bool(batch.diverged.any())
+    (4, False)
+    """
+    start = time.perf_counter()
+    design = design if isinstance(design, Design) else load_design(design)
+    law = design.derive()
+    scenario_list = list(scenarios) if scenarios is not None else [design.scenario]
+    if any(s is None for s in scenario_list):
+        raise DesignError("scenario", "missing: the design has no [scenario] and none was given")
+    p_rows = _parameter_rows(law, parameters)
+    count = max(len(scenario_list), len(p_rows))
+    for what, items in (("scenarios", scenario_list), ("parameters", p_rows)):
+        if len(items) not in (1, count):
+            raise DesignError(what, f"{len(items)} entries, expected 1 or {count}")
+    scenario_list = scenario_list * count if len(scenario_list) == 1 else scenario_list
+    p_rows = np.repeat(p_rows, count, axis=0) if len(p_rows) == 1 else p_rows
+
+    groups: dict[tuple[Any, ...], list[int]] = {}
+    for i, sc in enumerate(scenario_list):
+        groups.setdefault(_structure(sc), []).append(i)
+    metrics = {name: np.full(count, np.nan) for name in METRIC_NAMES}
+    diverged = np.zeros(count, dtype=bool)
+    messages = [""] * count
+    runs: list[SimulationResult | None] = [None] * count
+    for indices in groups.values():
+        loop = ClosedLoop.of(design, scenario_list[indices[0]], compiled=compiled)
+        batch = Batch(loop)
+        trajectories = keep or isinstance(loop.method, Adaptive)
+        for first in range(0, len(indices), chunk):
+            block = indices[first : first + chunk]
+            block_scenarios = [scenario_list[i] for i in block]
+            if not trajectories:
+                values, bad_time = batch.run_metrics(p_rows[block], block_scenarios)
+                for name in METRIC_NAMES:
+                    metrics[name][block] = values[name]
+                for j, i in enumerate(block):
+                    if np.isfinite(bad_time[j]):
+                        diverged[i] = True
+                        messages[i] = (
+                            f"simulation of {law.name} diverged at t = {bad_time[j]:.4g} s"
+                        )
+                        for name in METRIC_NAMES:
+                            metrics[name][i] = np.nan
+                continue
+            outcome = batch.run_many(p_rows[block], block_scenarios)
+            for i, (states, record) in zip(block, outcome):
+                try:
+                    result = loop.result(states, record)
+                except SimulationError as exc:
+                    diverged[i], messages[i] = True, str(exc)
+                    continue
+                for name in METRIC_NAMES:
+                    value = result.metrics[name]
+                    metrics[name][i] = np.nan if value is None else value
+                if keep:
+                    runs[i] = result
+    return BatchResult(metrics, diverged, messages, runs, time.perf_counter() - start)
+
+
+def _parameter_rows(law: ControlLaw, parameters: Any) -> np.ndarray:
+    if parameters is None:
+        return law.parameter_vector()[None, :]
+    if isinstance(parameters, np.ndarray):
+        rows = np.atleast_2d(parameters).astype(float)
+        if rows.shape[1] != len(law.parameters):
+            raise DesignError(
+                "parameters",
+                f"expected {len(law.parameters)} columns "
+                f"({', '.join(law.parameters)}), got {rows.shape[1]}",
+            )
+        return rows
+    return np.array([law.parameter_vector(overrides) for overrides in parameters])

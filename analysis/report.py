@@ -173,9 +173,7 @@ def _simulate(design: smc_design.Design, out: OutputFolder, step: Step) -> None:
         runs["disturbed (D1 = 0.2 sin t, D2 = 0.1 sin t)"] = parse_scenario(table, design.model)
     scale, unit = design.tracking.display
     shown_unit = f" [{unit}]" if unit else ""
-    header = (
-        f"| run | convergence [s] | max error{shown_unit} | ITAE | effort | chattering |"
-    )
+    header = f"| run | convergence [s] | max error{shown_unit} | ITAE | effort | chattering |"
     lines = [header, "|---|---|---|---|---|---|"]
     for label, scenario in runs.items():
         result = smc_design.simulate(design, scenario)

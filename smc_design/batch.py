@@ -116,8 +116,7 @@ class Batch:
             ]
         key = ("rollout", count)
         if key not in self._mapped:
-            loop.run(p[0])  # builds the rollout
-            self._mapped[key] = loop._rollout.map(count, "thread", 2)
+            self._mapped[key] = loop.full_rollout().map(count, "thread", 2)
         z0 = np.column_stack([loop.initial_state(sc) for sc in scenarios])
         noise = np.hstack([loop.noise(sc.noise_seed) for sc in scenarios])
         before, record = self._mapped[key](

@@ -17,12 +17,14 @@ from __future__ import annotations
 
 import atexit
 import contextlib
+import ctypes
 import functools
 import gc
 import json
 import math
 import os
 import shutil
+import sys
 import tempfile
 from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass, field
@@ -50,6 +52,8 @@ from .metrics import (
 )
 from .plants import Plant, Tracking
 from .scenario import TIME, Scenario
+
+ROLLOUT_CHUNK = 500  # steps per compiled call of `ClosedLoop.run`
 
 __all__ = [
     "BLOW_UP",
@@ -260,6 +264,8 @@ class ClosedLoop:
             }
         self.step, self.rates, self.record = self._build_functions()
         self._rollout: casadi.Function | None = None
+        self._chunks: dict[int, casadi.Function] = {}
+        self._adaptive: casadi.Function | None = None
         self._step_metrics: casadi.Function | None = None
 
     @classmethod
@@ -432,13 +438,34 @@ class ClosedLoop:
         w = self.noise() if noise is None else noise
         if isinstance(self.method, Adaptive):
             return self._run_adaptive(z0, w, p)
+        t, flags = self.time_grid(), self.update_flags()
+        after, records, z = [], [], z0
+        for start in range(0, t.size, ROLLOUT_CHUNK):
+            stop = min(start + ROLLOUT_CHUNK, t.size)
+            chunk = self._chunk(stop - start)
+            before, record = chunk(
+                z, t[None, start:stop], w[:, start:stop], flags[None, start:stop], p
+            )
+            after.append(np.asarray(before))
+            records.append(np.asarray(record))
+            z = after[-1][:, -1]
+        states = np.hstack([z0[:, None], *after])[:, :-1]
+        return states, np.hstack(records)
+
+    def _chunk(self, samples: int) -> casadi.Function:
+        """The rollout of ``samples`` steps, built once per length: CasADi builds a mapaccum of
+        a few hundred steps in a millisecond and one of 10,000 in a tenth of a second, so a run
+        is a sequence of chunks."""
+        if samples not in self._chunks:
+            self._chunks[samples] = self._build_rollout(samples)
+        return self._chunks[samples]
+
+    def full_rollout(self) -> casadi.Function:
+        """The whole run as one function (z0, t, w, update, p) -> (states, records): what the
+        batch runners map over runs."""
         if self._rollout is None:
             self._rollout = self._build_rollout(self.scenario.steps + 1)
-        before, record = self._rollout(
-            z0, self.time_grid()[None, :], w, self.update_flags()[None, :], p
-        )
-        states = np.hstack([z0[:, None], np.asarray(before)[:, :-1]])
-        return states, np.asarray(record)
+        return self._rollout
 
     def _run_adaptive(
         self, z0: np.ndarray, noise: np.ndarray, p: np.ndarray
@@ -446,47 +473,47 @@ class ClosedLoop:
         """The continuous loop through CasADi's integrator, reported on the dt grid; the states
         after a failure of the integrator are NaN (a divergence, named by `check_finite`)."""
         grid = self.time_grid()
-        z, t = casadi.SX.sym("z", self.n_state), casadi.SX.sym("t")
-        pp = casadi.SX.sym("p", len(self.law.parameters))
-        sc = self.scenario
-        integrator = casadi.integrator(
-            "closed_loop",
-            self.method.plugin,
-            {"x": z, "t": t, "p": pp, "ode": self.rates(z, t, pp)},
-            float(grid[0]),
-            grid[1:].tolist(),
-            {"reltol": sc.rtol, "abstol": sc.atol, "max_num_steps": 1_000_000},
-        )
+        if self._adaptive is None:
+            self._adaptive = self._adaptive_integrator(grid[1:])
         states = np.full((self.n_state, grid.size), np.nan)
         states[:, 0] = z0
         try:
             with _quiet_casadi():
-                states[:, 1:] = np.asarray(integrator(x0=z0, p=p)["xf"])
+                states[:, 1:] = np.asarray(self._adaptive(x0=z0, p=np.append(p, 0.0))["xf"])
         except RuntimeError:
-            states[:, 1:] = self._run_adaptive_until_failure(integrator, z0, p, grid)
+            states[:, 1:] = self._run_adaptive_until_failure(z0, p, grid)
         flags = self.update_flags()[None, :]
         record = self.record.map(grid.size)(states, grid[None, :], noise, flags, p)
         return states, np.asarray(record)
 
-    def _run_adaptive_until_failure(
-        self, integrator: casadi.Function, z0: np.ndarray, p: np.ndarray, grid: np.ndarray
-    ) -> np.ndarray:
-        """The grid points reached before the integrator gave up, NaN after: integrate
-        piece by piece to find where."""
+    def _adaptive_integrator(self, offsets: np.ndarray) -> casadi.Function:
+        """CasADi's integrator of the continuous loop from a start time (the last entry of its
+        parameter vector) to the start plus each of ``offsets``."""
+        z, tau = casadi.SX.sym("z", self.n_state), casadi.SX.sym("tau")
+        p = casadi.SX.sym("p", len(self.law.parameters) + 1)
+        ode = self.rates(z, p[-1] + tau, p[:-1])
         sc = self.scenario
+        # at most this many internal steps per dt: a loop that escapes to infinity stops the
+        # integrator quickly instead of shrinking its step for minutes
+        options = {"reltol": sc.rtol, "abstol": sc.atol, "max_num_steps": 20_000}
+        dae = {"x": z, "t": tau, "p": p, "ode": ode}
+        return casadi.integrator(
+            "closed_loop", self.method.plugin, dae, 0.0, list(offsets), options
+        )
+
+    def _run_adaptive_until_failure(
+        self, z0: np.ndarray, p: np.ndarray, grid: np.ndarray
+    ) -> np.ndarray:
+        """The grid points reached before the integrator gave up, NaN after: integrate one
+        interval at a time to find where."""
         out = np.full((self.n_state, grid.size - 1), np.nan)
-        z, t = casadi.SX.sym("z", self.n_state), casadi.SX.sym("t")
-        pp = casadi.SX.sym("p", len(self.law.parameters))
-        dae = {"x": z, "t": t, "p": pp, "ode": self.rates(z, t, pp)}
-        options = {"reltol": sc.rtol, "abstol": sc.atol, "max_num_steps": 1_000_000}
+        one_step = self._adaptive_integrator(np.array([self.scenario.dt]))
         current = z0
         for k in range(1, grid.size):
-            piece = casadi.integrator(
-                "piece", self.method.plugin, dae, grid[k - 1], grid[k], options
-            )
             try:
                 with _quiet_casadi():
-                    current = np.asarray(piece(x0=current, p=p)["xf"]).ravel()
+                    step = one_step(x0=current, p=np.append(p, grid[k - 1]))
+                current = np.asarray(step["xf"]).ravel()
             except RuntimeError:
                 break
             out[:, k - 1] = current
@@ -650,15 +677,30 @@ class ClosedLoop:
 
 @contextlib.contextmanager
 def _quiet_casadi() -> Iterator[None]:
-    """SUNDIALS prints its failures on stdout; a `--json` run must keep stdout clean."""
-    stdout = os.dup(1)
+    """SUNDIALS and CasADi print an integrator's failures on stdout and stderr, once per
+    internal step; the failure is reported once, as a divergence: keep both streams clean."""
+    saved = [os.dup(1), os.dup(2)]
+    sys.stdout.flush()
+    sys.stderr.flush()
     try:
-        with open(os.devnull, "w") as sink:
-            os.dup2(sink.fileno(), 1)
+        with (
+            open(os.devnull, "w") as sink,
+            contextlib.redirect_stdout(sink),  # CasADi's Python layer writes to sys.stdout/err
+            contextlib.redirect_stderr(sink),
+        ):
+            for fd in (1, 2):
+                os.dup2(sink.fileno(), fd)
             yield
     finally:
-        os.dup2(stdout, 1)
-        os.close(stdout)
+        _flush_c_streams()  # what the C side buffered goes to the sink, not to the caller
+        for fd, copy in zip((1, 2), saved):
+            os.dup2(copy, fd)
+            os.close(copy)
+
+
+def _flush_c_streams() -> None:
+    with contextlib.suppress(OSError, AttributeError):
+        ctypes.CDLL(None).fflush(None)
 
 
 def _scalar(value: np.ndarray) -> float | None:

@@ -1,7 +1,7 @@
 """The bench compares like with like: the naive baseline solves the same equations as we do.
 
-No timing is asserted here (speed lives in `smc-design bench`); only that the entries report both sides and
-that a capped baseline is reported as a lower bound.
+No timing is asserted here (speed lives in `smc-design bench`); only that the entries report both
+sides and that a capped baseline is reported as a lower bound.
 """
 
 from __future__ import annotations

@@ -423,3 +423,55 @@ def test_an_explicit_law_needs_no_reaching_law():
     assert surface.values["t_sim"] is not None
     with pytest.raises(smc_design.DesignError, match=r"surfaces\[0\]\.reaching"):
         pendulum(surfaces=[{"expr": "e2 + c*e1"}])
+
+
+def test_simulate_json_does_not_import_matplotlib():
+    import subprocess
+    import sys
+
+    code = (
+        "import contextlib, io, sys\n"
+        "from smc_design.cli import main\n"
+        "with contextlib.redirect_stdout(io.StringIO()):\n"
+        "    assert main(['simulate', 'paper_nsmc', '--json']) == 0\n"
+        "print('matplotlib' in sys.modules)\n"
+    )
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert done.stdout.strip() == "False"
+
+
+def test_a_repeated_simulate_reuses_the_compiled_loop(monkeypatch):
+    import smc_design.simulation as simulation
+
+    smc_design.simulate("paper_nsmc")
+    built = []
+    original = simulation.ClosedLoop.of
+    monkeypatch.setattr(
+        simulation.ClosedLoop,
+        "of",
+        classmethod(lambda cls, *a, **k: built.append(a) or original(*a, **k)),
+    )
+    again = smc_design.simulate("paper_nsmc")  # loaded anew, same content
+    assert built == [] and again.metrics["convergence_time"] is not None
+    smc_design.simulate(pendulum(parameters={**PENDULUM["parameters"], "k": 4.0625}))
+    assert len(built) == 1  # another design: its own loop
+
+
+def test_the_adaptive_method_names_where_a_loop_escapes_and_stays_quiet(capfd):
+    design = smc_design.load_design(
+        {
+            "name": "runaway",
+            "model": {"states": ["e"], "inputs": ["u"], "dynamics": ["e**2 + u"]},
+            "law": {"u": "0"},
+            "scenario": {
+                "duration": 2.0,
+                "dt": 0.001,
+                "initial_state": [1.0],
+                "integrator": "cvodes",
+            },
+        }
+    )
+    with pytest.raises(smc_design.SimulationError, match=r"runaway diverged at t = 1 s: e = "):
+        smc_design.simulate(design)
+    captured = capfd.readouterr()
+    assert captured.out == "" and captured.err == ""

@@ -39,6 +39,9 @@ from .reaching_time import (
     exact_reaching_time,
     paper_bounds,
     smoothed_reaching_time,
+    super_twisting_lyapunov_bound,
+    super_twisting_optimized_bound,
+    super_twisting_reaching_time,
 )
 
 __all__ = ["DEFAULT_DELTA", "Bounds", "SlidingPhase", "SurfaceBounds", "compute_bounds"]
@@ -136,14 +139,17 @@ class Bounds:
     def table(self) -> str:
         """A short text table."""
         keys = ("t1", "t2", "t_bound", "t_fixed", "t_exact", "t_smoothed", "t_sim")
+        if any(s.values.get("t_bound_optimized") is not None for s in self.surfaces):
+            keys = (*keys[:3], "t_bound_optimized", *keys[3:])
         lines = [
             f"design {self.design}: reaching times in s (smoothing {self.smoothing},"
             f" boundary layer |s| <= {self.delta:g})",
             "",
-            f"{'surface':<28} {'law':<13} {'s0':>9} " + " ".join(f"{k:>10}" for k in keys),
+            f"{'surface':<28} {'law':<13} {'s0':>9} "
+            + " ".join(f"{k.replace('_optimized', '_opt'):>10}" for k in keys),
         ]
         for s in self.surfaces:
-            shown = " ".join(f"{_fmt(s.values[k]):>10}" for k in keys)
+            shown = " ".join(f"{_fmt(s.values.get(k)):>10}" for k in keys)
             lines.append(f"{s.expr[:28]:<28} {s.law:<13} {s.s0:>9.4g} {shown}")
         lines += [""] + [f"note: {n}" for n in _notes(self)]
         sp = self.sliding
@@ -169,23 +175,24 @@ class Bounds:
             marks = [
                 ("t1", "C1", "--"),
                 ("t_bound", "C3", "--"),
+                ("t_bound_optimized", "C5", "--"),
                 ("t_exact", "C2", "-"),
                 ("t_smoothed", "C4", "-."),
             ]
+            seen = [sb.values.get(k) for k in ("t_exact", "t_smoothed", "t_sim")]
+            horizon = max(v for v in (*seen, 0.05) if v is not None)
+            if sb.values.get("t_bound") is not None and sb.values["t_bound"] < 20 * horizon:
+                horizon = max(horizon, sb.values["t_bound"])
             for key, color, style in marks:
                 value = sb.values.get(key)
-                if value is not None:
+                if value is None:
+                    continue
+                if value > 1.6 * horizon:  # a conservative estimate: named, off the axis
+                    ax.plot(
+                        [], [], color=color, ls=style, label=f"{key} = {value:.3g} s (off scale)"
+                    )
+                else:
                     ax.axvline(value, color=color, ls=style, lw=1.2, label=f"{key} = {value:.3g} s")
-            horizon = max(
-                v
-                for v in (
-                    sb.values.get("t_bound"),
-                    sb.values.get("t_smoothed"),
-                    sb.values.get("t_sim"),
-                    0.05,
-                )
-                if v is not None
-            )
             ax.set(
                 xlim=(0, 1.6 * horizon),
                 ylim=(min(self.delta / 10, magnitude.min() * 0.5), max(abs(sb.s0), 1) * 2),
@@ -204,12 +211,33 @@ def _fmt(value: float | None) -> str:
 
 
 def _notes(b: Bounds) -> list[str]:
-    notes = [
-        "t1, t2, t_bound and t_fixed are for the ideal law with sign(s); eq. 32 of the paper"
-        " has a sign error (negative as printed), corrected here; for |s0| <= 1, t1 = 0.",
-        f"with {b.smoothing} smoothing the reaching is not finite-time: t_smoothed and t_sim"
-        f" are the times to enter |s| <= {b.delta:g}.",
-    ]
+    laws = {s.law for s in b.surfaces}
+    notes = []
+    if "double_power" in laws:
+        notes.append(
+            "t1, t2, t_bound and t_fixed are for the ideal law with sign(s); eq. 32 of the paper"
+            " has a sign error (negative as printed), corrected here; for |s0| <= 1, t1 = 0."
+        )
+    if "super_twisting" in laws:
+        notes.append(
+            "super_twisting: t_bound is the Lyapunov estimate of Moreno and Osorio (2012),"
+            " T <= 2 V(zeta0)^(1/2)/gamma with their P; t_bound_optimized the same estimate"
+            " with P chosen to minimize it (Nelder-Mead over P > 0 with Q > 0); t_exact the"
+            " exact time of the unperturbed law with sign from (s0, z = 0) to the origin"
+            " (linear in the time tau, dt = 2 |zeta1| dtau); t_sim is measured on the plant,"
+            " with the scenario's disturbances."
+        )
+    if b.smoothing.split()[0] != "sign":
+        notes.append(
+            f"with {b.smoothing} smoothing the reaching is not finite-time: t_smoothed is the"
+            f" time to enter |s| <= {b.delta:g}, t_sim the time after which the simulated |s|"
+            " stays there."
+        )
+    else:
+        notes.append(
+            f"t_sim is the time after which the simulated |s| stays within {b.delta:g} to the"
+            " end of the run."
+        )
     for i, s in enumerate(b.surfaces):
         if s.reaching_residual is not None and s.reaching_residual > 1e-6:
             notes.append(
@@ -253,15 +281,18 @@ def _not_applicable(law: smc_design.ControlLaw, index: int) -> str:
     return ""
 
 
-def _first_crossing(t: np.ndarray, magnitude: np.ndarray, delta: float) -> float | None:
-    inside = np.flatnonzero(magnitude <= delta)
-    if inside.size == 0:
-        return None
-    k = int(inside[0])
-    if k == 0:
+def _settling_time(t: np.ndarray, magnitude: np.ndarray, delta: float) -> float | None:
+    """The time after which |s| stays within delta to the end of the run (interpolated at the
+    last exit), None if it ends outside: a super-twisting s crosses zero several times before
+    it stays, so the first entry would not be its reaching time."""
+    outside = np.flatnonzero(magnitude > delta)
+    if outside.size == 0:
         return 0.0
-    a, b = magnitude[k - 1], magnitude[k]
-    return float(t[k - 1] + (t[k] - t[k - 1]) * (a - delta) / (a - b))
+    k = int(outside[-1])
+    if k == magnitude.size - 1:
+        return None
+    a, b = magnitude[k], magnitude[k + 1]
+    return float(t[k] + (t[k + 1] - t[k]) * (a - delta) / (a - b))
 
 
 def _surface_bounds(
@@ -281,18 +312,31 @@ def _surface_bounds(
         if quantity.value is None:
             reasons[key] = quantity.reason
 
-    crossing = _first_crossing(result.t, np.abs(result.surfaces[:, index]), delta)
+    crossing = _settling_time(result.t, np.abs(result.surfaces[:, index]), delta)
     simulated = Quantity(
-        crossing, "" if crossing is not None else f"the simulation never reached |s| <= {delta:g}"
+        crossing,
+        "" if crossing is not None else f"the simulated |s| does not stay within {delta:g}",
     )
     why = _not_applicable(law, index)
     if why:
-        for key in ("t1", "t2", "t_bound", "t_fixed", "t_exact", "t_smoothed"):
+        for key in ("t1", "t2", "t_bound", "t_fixed", "t_exact"):
             put(key, Quantity(None, why))
+        put("t_smoothed", Quantity(None, why))
         put("t_sim", simulated)
         return SurfaceBounds(str(law.surfaces[index]), "none", s0, delta, values, reasons, None)
     gains = _numeric_gains(reaching, law.parameters)
-    if reaching.name == "double_power":
+    if reaching.name == "super_twisting":
+        k1, k2 = gains["k1"][0], gains["k2"][0]
+        why = "t1 and t2 are the double power law's; super_twisting has a Lyapunov bound"
+        for key in ("t1", "t2"):
+            put(key, Quantity(None, why))
+        put("t_bound", Quantity(super_twisting_lyapunov_bound(k1, k2, s0)))
+        put("t_bound_optimized", Quantity(super_twisting_optimized_bound(k1, k2, s0)))
+        put(
+            "t_fixed",
+            Quantity(None, "super_twisting: the time grows with |s0|^(1/2): no uniform bound"),
+        )
+    elif reaching.name == "double_power":
         (a1, a2), (r1, r2) = gains["alpha"], gains["power"]
         for key, value in paper_bounds(a1, a2, r1, r2, s0).items():
             put(key, Quantity(value))
@@ -308,7 +352,10 @@ def _surface_bounds(
                 " with |s0|: there is no uniform (fixed-time) bound",
             ),
         )
-    put("t_exact", exact_reaching_time(reaching.name, gains, s0))
+    if reaching.name == "super_twisting":
+        put("t_exact", Quantity(super_twisting_reaching_time(gains["k1"][0], gains["k2"][0], s0)))
+    else:
+        put("t_exact", exact_reaching_time(reaching.name, gains, s0))
     if reaching.state_names(index):
         put(
             "t_smoothed",

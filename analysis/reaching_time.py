@@ -8,6 +8,18 @@ m = (r2 - r1)/(1 - r1) and c = a2/a1, the exact time from s0 is
 
 evaluated with mpmath at 30 digits (closed form; the substitution also removes the
 singularity of the integrand at s = 0, which the quadrature cross-check uses).
+
+For the super-twisting law s' = -k1 |s|^(1/2) sgn s + z, z' = -k2 sgn s, in the coordinates
+zeta = (|s|^(1/2) sgn s, z) and the time tau with dt = 2 |zeta1| dtau, the loop is linear:
+dzeta/dtau = [[-k1, 1], [-2 k2, 0]] zeta. The exact time to the origin is therefore
+T = 2 * integral_0^inf |zeta1(tau)| dtau with zeta(tau) = expm(M tau) zeta0, a quadrature
+of a closed form (`super_twisting_reaching_time`). The Lyapunov estimate of Moreno and Osorio
+(2012), V = zeta' P zeta, P = [[2 k2 + k1^2/2, -k1/2], [-k1/2, 1]], gives
+T <= 2 V(zeta0)^(1/2) / gamma, gamma = lambda_min(P)^(1/2) lambda_min(Q) / lambda_max(P),
+with A'P + PA = -Q for A = [[-k1/2, 1/2], [-k2, 0]] (`super_twisting_lyapunov_bound`); the
+same estimate with P chosen by a small optimization (Nelder-Mead over P = [[p1, p3],
+[p3, 1]], P > 0 and Q > 0; the estimate does not depend on the scale of P) is far less
+conservative (`super_twisting_optimized_bound`).
 """
 
 from __future__ import annotations
@@ -17,6 +29,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 import mpmath
+import numpy as np
 import sympy
 from scipy.integrate import quad
 
@@ -27,6 +40,9 @@ __all__ = [
     "exact_reaching_time",
     "paper_bounds",
     "smoothed_reaching_time",
+    "super_twisting_lyapunov_bound",
+    "super_twisting_optimized_bound",
+    "super_twisting_reaching_time",
 ]
 
 
@@ -157,3 +173,105 @@ def smoothed_reaching_time(rate: Callable[[float], float], s0: float, delta: flo
         inverse_speed, delta, start, points=breaks or None, epsabs=0, epsrel=1e-11, limit=400
     )
     return Quantity(float(value))
+
+
+def _zeta(s0: float, z0: float) -> np.ndarray:
+    return np.array([math.copysign(math.sqrt(abs(s0)), s0), z0])
+
+
+def _lyapunov_time(k1: float, k2: float, p: np.ndarray, zeta0: np.ndarray) -> float:
+    """2 V(zeta0)^(1/2) / gamma for V = zeta' p zeta; inf unless p > 0 and Q > 0."""
+    a = np.array([[-k1 / 2, 1 / 2], [-k2, 0.0]])
+    q = -(a.T @ p + p @ a)
+    p_eigen, q_eigen = np.linalg.eigvalsh(p), np.linalg.eigvalsh(q)
+    if p_eigen[0] <= 0 or q_eigen[0] <= 0:
+        return math.inf
+    gamma = math.sqrt(p_eigen[0]) * q_eigen[0] / p_eigen[-1]
+    return 2 * math.sqrt(float(zeta0 @ p @ zeta0)) / gamma
+
+
+def super_twisting_lyapunov_bound(k1: float, k2: float, s0: float, z0: float = 0.0) -> float:
+    """The reaching-time estimate of Moreno and Osorio (2012) for the unperturbed STA.
+
+    Examples
+    --------
+    >>> round(super_twisting_lyapunov_bound(15, 10, -10))
+    20948
+    """
+    p = np.array([[2 * k2 + k1**2 / 2, -k1 / 2], [-k1 / 2, 1.0]])
+    return _lyapunov_time(k1, k2, p, _zeta(s0, z0))
+
+
+def super_twisting_optimized_bound(k1: float, k2: float, s0: float, z0: float = 0.0) -> float:
+    """The same estimate with the quadratic Lyapunov matrix P chosen to minimize it.
+
+    Examples
+    --------
+    >>> t = super_twisting_optimized_bound(15, 10, -10)
+    >>> exact = super_twisting_reaching_time(15, 10, -10)
+    >>> bool(exact < t < super_twisting_lyapunov_bound(15, 10, -10)), round(t, 1)
+    (True, 42.9)
+    """
+    from scipy.optimize import minimize
+
+    zeta0 = _zeta(s0, z0)
+    if not np.any(zeta0):
+        return 0.0
+
+    def estimate(x: np.ndarray) -> float:
+        p = np.array([[x[0], x[1]], [x[1], 1.0]])
+        value = _lyapunov_time(k1, k2, p, zeta0)
+        return value if math.isfinite(value) else 1e300
+
+    start = np.array([2 * k2 + k1**2 / 2, -k1 / 2])
+    best = min(
+        (
+            minimize(estimate, x0, method="Nelder-Mead", options={"xatol": 1e-10, "fatol": 1e-12})
+            for x0 in (start, np.array([k2, 0.0]), np.array([1.0, 0.0]))
+        ),
+        key=lambda found: found.fun,
+    )
+    return float(min(best.fun, estimate(start)))
+
+
+def super_twisting_reaching_time(k1: float, k2: float, s0: float, z0: float = 0.0) -> float:
+    """The exact time of the unperturbed STA (sign, not smoothed) from (s0, z0) to the origin.
+
+    Examples
+    --------
+    >>> round(super_twisting_reaching_time(1, 1, 0, 1), 6)  # z0 = 1 drives s away first
+    1.87774
+    """
+    zeta0 = _zeta(s0, z0)
+    if not np.any(zeta0):
+        return 0.0
+    m = np.array([[-k1, 1.0], [-2 * k2, 0.0]])
+    eigenvalues, vectors = np.linalg.eig(m)
+    coefficients = np.linalg.solve(vectors, zeta0.astype(complex))
+
+    def zeta1(tau: float) -> float:
+        return float(np.real(vectors[0] @ (coefficients * np.exp(eigenvalues * tau))))
+
+    decay = -max(float(e.real) for e in eigenvalues)
+    end = 60.0 / decay  # |zeta| has fallen by e^-60 by then
+    crossings = _sign_changes(zeta1, end)
+    total = sum(
+        quad(lambda tau: abs(zeta1(tau)), a, b, limit=200, epsabs=0, epsrel=1e-12)[0]
+        for a, b in zip([0.0, *crossings], [*crossings, end])
+    )
+    return 2 * total
+
+
+def _sign_changes(f: Callable[[float], float], end: float, samples: int = 4000) -> list[float]:
+    """The zeros of f on (0, end), bracketed on a fine grid and refined by bisection."""
+    from scipy.optimize import brentq
+
+    grid = np.linspace(0.0, end, samples)
+    values = np.array([f(t) for t in grid])
+    roots = []
+    for a, b, fa, fb in zip(grid[:-1], grid[1:], values[:-1], values[1:]):
+        if fa == 0:
+            roots.append(float(a))
+        elif fa * fb < 0:
+            roots.append(brentq(f, a, b, xtol=1e-15))
+    return roots

@@ -11,7 +11,6 @@ Examples
 (2, 2)
 """
 
-from .batch import Batch, BatchResult, simulate_batch
 from .derivation import derive_law, singular_factors, surface_rates
 from .design import BUILTIN_DESIGNS, Design, Surface, builtin_designs, load_design
 from .errors import CheckFailedError, DesignError, ToolchainError
@@ -24,7 +23,27 @@ from .reaching import REACHING_LAWS, ReachingLaw
 from .scenario import Scenario, parse_scenario
 from .simulation import ClosedLoop, SimulationError, SimulationResult, simulate
 from .smoothing import SMOOTHING_KINDS, Smoothing
-from .tuning import TuningResult, tune
+
+# Imported on first use (PEP 562): `smc-design simulate` starts without the batch runners and
+# the tuner.
+_LAZY = {
+    "Batch": "batch",
+    "BatchResult": "batch",
+    "simulate_batch": "batch",
+    "TuningResult": "tuning",
+    "tune": "tuning",
+}
+
+
+def __getattr__(name: str) -> object:
+    if name in _LAZY:
+        import importlib
+
+        value = getattr(importlib.import_module(f".{_LAZY[name]}", __name__), name)
+        globals()[name] = value
+        return value
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
 
 __all__ = [
     "BUILTIN_DESIGNS",

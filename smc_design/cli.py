@@ -11,6 +11,7 @@ import json
 import os
 import shutil
 import sys
+import warnings
 from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any, NoReturn
@@ -64,6 +65,9 @@ def _describe_law(law: Any) -> str:
     ]
     lines += ["", "law, with s1, s2, ... standing for the surfaces:"]
     lines += [f"  {n} = {e}" for n, e in law.inputs_in_surfaces().items()]
+    if law.controller_states:
+        lines += ["", "controller states (each starts at 0):"]
+        lines += [f"  d{n}/dt = {e}" for n, e in law.controller_states.items()]
     if law.partials:
         lines += ["", "partial derivatives of the surfaces:"]
         lines += [f"  {n} = {e}" for n, e in law.partials.items()]
@@ -509,6 +513,17 @@ def _version() -> str:
     return f"smc-design {__version__}"
 
 
+def _one_line_warning(
+    message: Warning | str,
+    category: type[Warning],
+    filename: str,
+    lineno: int,
+    file: Any = None,
+    line: str | None = None,
+) -> None:
+    print(f"smc-design: warning: {message}", file=sys.stderr)
+
+
 # Python parameter names of the library -> the command line's flags.
 _FLAGS = {
     "out": "--out",
@@ -548,7 +563,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         args = _build_parser().parse_args(argv)
         handler: Callable[[argparse.Namespace], int] = args.handler
-        return handler(args)
+        with warnings.catch_warnings():
+            warnings.showwarning = _one_line_warning
+            return handler(args)
     except DesignError as exc:
         print(f"smc-design: error: {_as_flags(exc)}", file=sys.stderr)
         return EXIT_BAD_INPUT

@@ -6,6 +6,7 @@ import math
 import os
 import re
 import sys
+import warnings
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from importlib import resources
@@ -32,7 +33,20 @@ if sys.version_info >= (3, 11):
 else:  # pragma: no cover
     import tomli as tomllib
 
-__all__ = ["BUILTIN_DESIGNS", "Design", "Surface", "builtin_designs", "load_design"]
+__all__ = [
+    "BUILTIN_DESIGNS",
+    "Design",
+    "GainConditionWarning",
+    "Surface",
+    "builtin_designs",
+    "load_design",
+]
+
+
+class GainConditionWarning(UserWarning):
+    """The gains of a reaching law do not meet a condition its guarantee needs (for example a
+    super-twisting law against its stated perturbation bound ``L``); the design still loads."""
+
 
 MAX_FILE_BYTES = 1_000_000
 _TOP_KEYS = {
@@ -358,6 +372,13 @@ def _positive(value: Any, field: str, parameters: Mapping[str, float]) -> sympy.
     return expr
 
 
+def _non_negative(value: Any, field: str, parameters: Mapping[str, float]) -> sympy.Expr:
+    expr, number = _number_or_parameter(value, field, parameters)
+    if not number >= 0:
+        raise DesignError(field, f"must be >= 0, got {number:g}")
+    return expr
+
+
 def _power(value: Any, field: str) -> sympy.Expr:
     if isinstance(value, str):
         match = _FRACTION.match(value)
@@ -458,9 +479,18 @@ def _reaching(raw: Any, where: str, parameters: Mapping[str, float]) -> Reaching
     values = {}
     for key, spec in kind.keys.items():
         if key not in raw:
+            if spec.optional:
+                continue
             raise DesignError(f"{where}.{key}", f"missing ({kind.name}: sdot = {kind.formula})")
         values[key] = _reaching_entries(raw[key], spec, f"{where}.{key}", parameters)
-    return ReachingLaw(kind, values)
+    law = ReachingLaw(kind, values)
+    for condition in law.conditions(parameters):
+        if not condition.holds:
+            warnings.warn(
+                GainConditionWarning(f"{where}: the gains do not meet {condition.text}"),
+                stacklevel=2,
+            )
+    return law
 
 
 def _reaching_entries(
@@ -476,6 +506,8 @@ def _reaching_entries(
         items, fields = value, [f"{field}[{i}]" for i in range(spec.count)]
     if spec.role == "gain":
         return tuple(_positive(v, f, parameters) for v, f in zip(items, fields))
+    if spec.role == "bound":
+        return tuple(_non_negative(v, f, parameters) for v, f in zip(items, fields))
     powers = []
     for v, f, (low, high) in zip(items, fields, spec.ranges):
         power = _power(v, f)

@@ -328,6 +328,7 @@ class ControlLaw:
                 if self.smoothing.constant is None
                 else str(self.smoothing.constant),
             },
+            "controller_states": {n: str(e) for n, e in self.controller_states.items()},
             "partials": {n: str(e) for n, e in self.partials.items()},
             "decoupling_matrix": [[str(e) for e in row] for row in matrix.tolist()]
             if matrix is not None

@@ -17,7 +17,14 @@ import sympy
 from .backends import SYMPY, Ops
 from .smoothing import Smoothing
 
-__all__ = ["REACHING_LAWS", "KeySpec", "ReachingLaw", "ReachingLawKind", "to_backend"]
+__all__ = [
+    "REACHING_LAWS",
+    "GainCondition",
+    "KeySpec",
+    "ReachingLaw",
+    "ReachingLawKind",
+    "to_backend",
+]
 
 
 @dataclass(frozen=True)
@@ -27,16 +34,21 @@ class KeySpec:
     Attributes
     ----------
     role
-        ``"gain"`` (a number or parameter name, > 0) or ``"power"`` (a number or ``"p/q"``).
+        ``"gain"`` (a number or parameter name, > 0), ``"power"`` (a number or ``"p/q"``) or
+        ``"bound"`` (a number or parameter name, >= 0: a bound the design states about its
+        perturbation, checked against the gains, not used by the law).
     count
         ``None`` for a scalar, else the length of the list the key takes.
     ranges
         For powers: the open interval each entry must lie in.
+    optional
+        The key may be left out.
     """
 
     role: str
     count: int | None = None
     ranges: tuple[tuple[float, float], ...] = ()
+    optional: bool = False
 
 
 Values = Mapping[str, Sequence[Any]]
@@ -62,6 +74,10 @@ class ReachingLawKind:
         Base names of the row's controller states (``("z",)`` gives ``z1`` on surface 1).
     state_rates
         ``state_rates(s, values, sm, ops, *c)``: the tuple of c', one per state.
+    conditions
+        ``conditions(numbers) -> [GainCondition]``: what the gains must satisfy for the
+        law's guarantee, with ``numbers[key]`` the key's entries as floats (optional keys
+        absent when not given).
     """
 
     name: str
@@ -70,12 +86,60 @@ class ReachingLawKind:
     formula: str
     states: tuple[str, ...] = ()
     state_rates: Callable[..., tuple[Any, ...]] | None = None
+    conditions: Callable[[Mapping[str, Sequence[float]]], list[GainCondition]] | None = None
+
+
+@dataclass(frozen=True)
+class GainCondition:
+    """One condition on a law's gains: its formula in words, and whether the gains meet it."""
+
+    text: str
+    holds: bool
 
 
 def _double_power(s: Any, v: Values, sm: Any, ops: Ops) -> Any:
     (a1, a2), (r1, r2) = v["alpha"], v["power"]
     magnitude = ops.abs(s)
     return -a1 * magnitude**r1 * sm - a2 * magnitude**r2 * sm
+
+
+def _half(ops: Ops) -> Any:
+    return sympy.Rational(1, 2) if ops is SYMPY else 0.5
+
+
+def _super_twisting(s: Any, v: Values, sm: Any, ops: Ops, z: Any) -> Any:
+    return -v["k1"][0] * ops.abs(s) ** _half(ops) * sm + z
+
+
+def _generalized_phi1(s: Any, v: Values, sm: Any, ops: Ops) -> Any:
+    return ops.abs(s) ** _half(ops) * sm + v["k3"][0] * s
+
+
+def _generalized_phi2(s: Any, v: Values, sm: Any, ops: Ops) -> Any:
+    """phi1 * dphi1/ds = sm/2 + 3/2 k3 |s|^(1/2) sm + k3^2 s (sm in place of sgn)."""
+    k3 = v["k3"][0]
+    return sm / 2 + 3 * k3 / 2 * ops.abs(s) ** _half(ops) * sm + k3**2 * s
+
+
+def _twisting_conditions(numbers: Mapping[str, Sequence[float]]) -> list[GainCondition]:
+    """With |d/dt of the matched perturbation| <= L: k2 > L is necessary (z moves at most at
+    k2); k1 > 2 sqrt(L) and k2 > k1 (5 L k1 + 4 L^2) / (2 k1^2 - 8 L) are the sufficient
+    conditions of the quadratic Lyapunov function of Moreno and Osorio (2012)."""
+    k1, k2 = numbers["k1"][0], numbers["k2"][0]
+    if "L" not in numbers:
+        return []
+    bound = numbers["L"][0]
+    out = [GainCondition(f"k2 > L ({k2:g} > {bound:g})", k2 > bound)]
+    root = 2 * math.sqrt(bound)
+    out.append(GainCondition(f"k1 > 2 sqrt(L) ({k1:g} > {root:.4g})", k1 > root))
+    if k1 > root:
+        need = k1 * (5 * bound * k1 + 4 * bound**2) / (2 * k1**2 - 8 * bound)
+        out.append(
+            GainCondition(
+                f"k2 > k1 (5 L k1 + 4 L^2)/(2 k1^2 - 8 L) ({k2:g} > {need:.4g})", k2 > need
+            )
+        )
+    return out
 
 
 REACHING_LAWS: Mapping[str, ReachingLawKind] = {
@@ -107,6 +171,30 @@ REACHING_LAWS: Mapping[str, ReachingLawKind] = {
             },
             _double_power,
             "-a1 |s|^r1 sm(s) - a2 |s|^r2 sm(s), 0 < r1 < 1 < r2",
+        ),
+        ReachingLawKind(
+            "super_twisting",
+            {"k1": KeySpec("gain"), "k2": KeySpec("gain"), "L": KeySpec("bound", optional=True)},
+            _super_twisting,
+            "-k1 |s|^(1/2) sm(s) + z, z' = -k2 sm(s)",
+            states=("z",),
+            state_rates=lambda s, v, sm, ops, z: (-v["k2"][0] * sm,),
+            conditions=_twisting_conditions,
+        ),
+        ReachingLawKind(
+            "generalized_super_twisting",
+            {
+                "k1": KeySpec("gain"),
+                "k2": KeySpec("gain"),
+                "k3": KeySpec("gain"),
+                "L": KeySpec("bound", optional=True),
+            },
+            lambda s, v, sm, ops, z: -v["k1"][0] * _generalized_phi1(s, v, sm, ops) + z,
+            "-k1 phi1(s) + z, z' = -k2 phi2(s); phi1 = |s|^(1/2) sm(s) + k3 s,"
+            " phi2 = phi1 dphi1/ds",
+            states=("z",),
+            state_rates=lambda s, v, sm, ops, z: (-v["k2"][0] * _generalized_phi2(s, v, sm, ops),),
+            conditions=_twisting_conditions,
         ),
     )
 }
@@ -206,6 +294,24 @@ class ReachingLaw:
         constant = None if smoothing.constant is None else to_backend(smoothing.constant, symbols)
         return s, values, smoothing(s, ops, constant), ops
 
+    def numbers(self, parameters: Mapping[str, float]) -> dict[str, list[float]]:
+        """Every entry as a float, parameters replaced by their values."""
+        values = {sympy.Symbol(n, real=True): v for n, v in parameters.items()}
+        return {k: [float(to_backend(v, values)) for v in vs] for k, vs in self.values.items()}
+
+    def conditions(self, parameters: Mapping[str, float]) -> list[GainCondition]:
+        """The row's gain conditions at these parameter values (none when the row has none).
+
+        Examples
+        --------
+        >>> sta = ReachingLaw(REACHING_LAWS["super_twisting"], {"k1": (1,), "k2": (2,), "L": (3,)})
+        >>> [c.holds for c in sta.conditions({})]
+        [False, False]
+        """
+        if self.kind.conditions is None:
+            return []
+        return self.kind.conditions(self.numbers(parameters))
+
     def gains(self) -> dict[str, tuple[Any, ...]]:
         """The gain entries by key."""
         return {k: self.values[k] for k, spec in self.kind.keys.items() if spec.role == "gain"}
@@ -220,6 +326,8 @@ class ReachingLaw:
         """The design-file form: ``{"law": ..., key: value-or-list}`` with numbers as strings."""
         out: dict[str, Any] = {"law": self.name}
         for key, spec in self.kind.keys.items():
+            if key not in self.values:  # an optional key left out
+                continue
             entries = [str(v) for v in self.values[key]]
             out[key] = entries if spec.count is not None else entries[0]
         return out

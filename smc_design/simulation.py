@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import atexit
 import contextlib
-import ctypes
 import functools
 import gc
 import json
@@ -699,6 +698,8 @@ def _quiet_casadi() -> Iterator[None]:
 
 
 def _flush_c_streams() -> None:
+    import ctypes
+
     with contextlib.suppress(OSError, AttributeError):
         ctypes.CDLL(None).fflush(None)
 

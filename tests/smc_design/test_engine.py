@@ -386,7 +386,7 @@ def test_a_row_with_controller_states_is_derived_simulated_bounded(integral_row)
     assert result.metrics["convergence_time"] is not None
     from analysis.bounds import compute_bounds
 
-    bounds = compute_bounds(design)
+    bounds = compute_bounds(design, delta=0.05)
     values, reasons = bounds.surfaces[0].values, bounds.surfaces[0].reasons
     assert values["t_sim"] is not None and values["t_smoothed"] is None
     assert "controller states" in reasons["t_smoothed"]

@@ -17,7 +17,16 @@ VALUES = {
     "exponential": {"k": (2,), "q": (sympy.Rational(3, 2),)},
     "power_rate": {"k": (2,), "power": (sympy.Rational(1, 3),)},
     "double_power": {"alpha": (3, 4), "power": (sympy.Rational(5, 9), sympy.Rational(13, 5))},
+    "super_twisting": {"k1": (3,), "k2": (2,)},
+    "generalized_super_twisting": {"k1": (3,), "k2": (2,), "k3": (sympy.Rational(1, 2),)},
 }
+
+
+def at_rest(law: ReachingLaw) -> list[int]:
+    """The row's controller states at 0 (a super-twisting z before it has integrated)."""
+    return [0] * len(law.kind.states)
+
+
 SAMPLES = [-1e3, -2.5, -0.7, -1e-3, 0.0, 1e-6, 0.4, 1.0, 3.0, 50.0]
 
 
@@ -27,9 +36,9 @@ def test_sympy_and_casadi_forms_agree(law_name, smoothing_name):
     s = sympy.Symbol("s", real=True)
     smoothing = Smoothing(SMOOTHING_KINDS[smoothing_name], sympy.Integer(20))
     law = ReachingLaw(REACHING_LAWS[law_name], VALUES[law_name])
-    symbolic = law.rate(s, smoothing)
+    symbolic = law.rate(s, smoothing, states=at_rest(law))
     cs = casadi.SX.sym("s")
-    numeric = casadi.Function("f", [cs], [law.rate(cs, smoothing, CASADI)])
+    numeric = casadi.Function("f", [cs], [law.rate(cs, smoothing, CASADI, states=at_rest(law))])
     for value in SAMPLES:
         expected = float(symbolic.subs(s, value))
         assert float(numeric(value)) == pytest.approx(expected, rel=1e-12, abs=1e-300)
@@ -38,7 +47,8 @@ def test_sympy_and_casadi_forms_agree(law_name, smoothing_name):
 @pytest.mark.parametrize("law_name", sorted(REACHING_LAWS))
 def test_every_law_pushes_s_towards_zero(law_name):
     s = sympy.Symbol("s", real=True)
-    rate = ReachingLaw(REACHING_LAWS[law_name], VALUES[law_name]).rate(s)
+    law = ReachingLaw(REACHING_LAWS[law_name], VALUES[law_name])
+    rate = law.rate(s, states=at_rest(law))
     for value in SAMPLES:
         assert float(rate.subs(s, value)) * value <= 0
         if value != 0:

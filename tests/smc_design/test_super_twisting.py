@@ -1,0 +1,175 @@
+"""Super-twisting laws: derived with their integral state, bounded, simulated, exported."""
+
+from __future__ import annotations
+
+import json
+import math
+import shutil
+import warnings
+
+import numpy as np
+import pytest
+
+import smc_design
+from analysis.bounds import compute_bounds
+from analysis.paper import DISTURBANCE
+from analysis.reaching_time import (
+    super_twisting_lyapunov_bound,
+    super_twisting_optimized_bound,
+    super_twisting_reaching_time,
+)
+from smc_design.cli import main
+from smc_design.design import GainConditionWarning
+
+PENDULUM_STA = {
+    "name": "pendulum_sta",
+    "model": {
+        "states": ["e1", "e2"],
+        "inputs": ["u"],
+        "dynamics": ["e2", "-9.81/0.5*sin(e1) + u"],
+    },
+    "parameters": {"c": 3.0, "k1": 8.0, "k2": 30.0},
+    "surfaces": [
+        {"expr": "e2 + c*e1", "reaching": {"law": "super_twisting", "k1": "k1", "k2": "k2"}}
+    ],
+    "scenario": {
+        "duration": 4.0,
+        "dt": 0.001,
+        "initial_state": [1.0, 0.0],
+        "disturbance": {"u": "2*sin(2*t)"},
+    },
+}
+
+
+def sta(**changes: object) -> smc_design.Design:
+    return smc_design.load_design({**PENDULUM_STA, **changes})
+
+
+def surface(law: str, **keys: object) -> list[dict]:
+    return [{"expr": "e2 + c*e1", "reaching": {"law": law, **keys}}]
+
+
+def test_the_law_carries_its_integral_state(capsys):
+    law = sta().derive()
+    assert list(law.controller_states) == ["z1"]
+    assert str(law.controller_states["z1"]) == "-k2*sign(c*e1 + e2)"
+    assert "z1" in str(law.inputs["u"]) and "sqrt(Abs(" in str(law.inputs["u"])
+    assert law.verification.max_relative_error < 1e-12
+    assert main(["derive", "paper_nsmc_sta", "--json"]) == 0
+    payload = json.loads(capsys.readouterr().out)
+    assert set(payload["controller_states"]) == {"z1", "z2"}
+
+
+def test_super_twisting_rejects_a_disturbance_that_first_order_smc_cannot():
+    """The pendulum under d = 2 sin 2t: s is held at O(dt^2), with a continuous command."""
+    result = smc_design.simulate(sta())
+    late = result.t >= 2.0
+    assert np.abs(result.surfaces[late]).max() < 1e-4
+    # the integral state has learned the disturbance: z1 = -d(t) on s = 0
+    assert np.abs(result.controller_states[late, 0] + 2 * np.sin(2 * result.t[late])).max() < 0.05
+    first_order = sta(
+        surfaces=surface("constant", k=3),
+        smoothing={"kind": "tanh", "epsilon": 50},
+    )
+    floor = np.abs(smc_design.simulate(first_order).surfaces[late]).max()
+    assert floor > 100 * np.abs(result.surfaces[late]).max()
+
+
+def test_paper_nsmc_sta_beats_paper_nsmc_on_steady_error_under_d1_d2():
+    metrics = {}
+    for name in ("paper_nsmc", "paper_nsmc_sta"):
+        design = smc_design.load_design(name)
+        table = {**design.document["scenario"], "disturbance": DISTURBANCE}
+        scenario = smc_design.parse_scenario(table, design.model)
+        metrics[name] = smc_design.simulate(design, scenario).metrics
+    assert metrics["paper_nsmc_sta"]["max_error"] < metrics["paper_nsmc"]["max_error"] / 20
+    assert metrics["paper_nsmc_sta"]["chattering"] < metrics["paper_nsmc"]["chattering"]
+
+
+def test_the_exact_reaching_time_is_additive_along_a_direct_simulation():
+    """T(s0) = t + T(s(t), z(t)) along a fine RK4 run of the scalar loop."""
+
+    def rates(s: float, z: float, k1: float, k2: float) -> tuple[float, float]:
+        sign = math.copysign(1.0, s) if s else 0.0
+        return -k1 * math.sqrt(abs(s)) * sign + z, -k2 * sign
+
+    for k1, k2, s0 in ((6.0, 10.0, 2.0), (15.0, 10.0, -10.0)):
+        s, z, dt = s0, 0.0, 1e-5
+        for _ in range(10_000):  # 0.1 s
+            a = rates(s, z, k1, k2)
+            b = rates(s + dt / 2 * a[0], z + dt / 2 * a[1], k1, k2)
+            c = rates(s + dt / 2 * b[0], z + dt / 2 * b[1], k1, k2)
+            d = rates(s + dt * c[0], z + dt * c[1], k1, k2)
+            s += dt / 6 * (a[0] + 2 * b[0] + 2 * c[0] + d[0])
+            z += dt / 6 * (a[1] + 2 * b[1] + 2 * c[1] + d[1])
+        whole = super_twisting_reaching_time(k1, k2, s0)
+        assert 0.1 + super_twisting_reaching_time(k1, k2, s, z) == pytest.approx(whole, rel=1e-8)
+
+
+@pytest.mark.parametrize(("k1", "k2", "s0"), [(15, 10, -10), (6, 10, 2), (2, 1, 0.3)])
+def test_the_lyapunov_estimates_bound_the_exact_time(k1, k2, s0):
+    exact = super_twisting_reaching_time(k1, k2, s0)
+    optimized = super_twisting_optimized_bound(k1, k2, s0)
+    moreno_osorio = super_twisting_lyapunov_bound(k1, k2, s0)
+    assert exact < optimized <= moreno_osorio
+
+
+def test_bounds_show_the_estimates_against_the_simulated_reaching():
+    bounds = compute_bounds(sta(scenario={**PENDULUM_STA["scenario"], "disturbance": {}}))
+    values = bounds.surfaces[0].values
+    assert values["t_exact"] <= values["t_bound_optimized"] <= values["t_bound"]
+    assert values["t_fixed"] is None and "no uniform bound" in bounds.surfaces[0].reasons["t_fixed"]
+    # the plant's s obeys the ideal law exactly: the simulated entry into |s| <= delta comes
+    # just before the exact time to s = 0
+    assert values["t_sim"] == pytest.approx(values["t_exact"], abs=0.02)
+    assert values["t_sim"] <= values["t_exact"]
+    assert any("Moreno and Osorio" in note for note in bounds.to_dict()["notes"])
+    assert not any("eq. 32" in note for note in bounds.to_dict()["notes"])
+
+
+def test_a_perturbation_bound_the_gains_cannot_meet_is_a_warning_naming_the_condition():
+    with pytest.warns(GainConditionWarning) as record:
+        sta(surfaces=surface("super_twisting", k1=8, k2=3, L=4))
+    messages = [str(w.message) for w in record]
+    assert messages[0] == "surfaces[0].reaching: the gains do not meet k2 > L (3 > 4)"
+    assert "k2 > k1 (5 L k1 + 4 L^2)/(2 k1^2 - 8 L) (3 > 18.67)" in messages[1]
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        sta(surfaces=surface("super_twisting", k1="k1", k2="k2", L=4))  # 30 > 27.6: met
+
+
+@pytest.mark.parametrize(
+    ("keys", "field"),
+    [
+        ({"k1": 0, "k2": 1}, "surfaces[0].reaching.k1"),
+        ({"k1": 1, "k2": -1}, "surfaces[0].reaching.k2"),
+        ({"k1": 1}, "surfaces[0].reaching.k2"),
+        ({"k1": 1, "k2": 1, "L": -1}, "surfaces[0].reaching.L"),
+        ({"k1": 1, "k2": 1, "k3": 1}, "surfaces[0].reaching.k3"),
+    ],
+)
+def test_bad_super_twisting_gains_name_the_field(keys, field):
+    with pytest.raises(smc_design.DesignError) as err:
+        sta(surfaces=surface("super_twisting", **keys))
+    assert err.value.field == field
+
+
+def test_the_generalized_law_derives_and_converges():
+    design = sta(surfaces=surface("generalized_super_twisting", k1=8, k2=30, k3=2))
+    law = design.derive()
+    assert list(law.controller_states) == ["z1"]
+    rate = str(law.controller_states["z1"])  # -k2 (sgn/2 + 3/2 k3 |s|^(1/2) sgn + k3^2 s)
+    assert "- 15*sign(c*e1 + e2)" in rate and "90*sqrt(Abs(c*e1 + e2))" in rate
+    assert "120*e2" in rate
+    result = smc_design.simulate(design)
+    assert np.abs(result.surfaces[result.t >= 2.0]).max() < 1e-4
+
+
+@pytest.mark.skipif(shutil.which("gcc") is None, reason="needs gcc")
+@pytest.mark.parametrize("real", ["double", "float"])
+@pytest.mark.parametrize("backend", ["native", "casadi"])
+def test_the_super_twisting_c_step_equals_the_python_law(real, backend):
+    from codegen import verify
+
+    report = verify(smc_design.load_design("paper_nsmc_sta").derive(), real, backend, samples=2000)
+    assert report.passed, report.failures

@@ -378,10 +378,11 @@ def _reaching_residuals(
     x = casadi.SX.sym("x", len(model.states))
     r = casadi.SX.sym("r", len(law.reference_names))
     u = casadi.SX.sym("u", len(model.inputs))
+    c = casadi.SX.sym("c", len(law.controller_states))
     t = casadi.SX.sym("t")
-    mapping = law.casadi_symbols(x, r, law.parameter_vector(), u=u)
+    mapping = law.casadi_symbols(x, r, law.parameter_vector(), u=u, c=c)
     rates = casadi.vertcat(*(sympy_to_casadi(e, mapping) for e in split.rates))
-    sdot = casadi.Function("sdot", [x, r, u], [rates]).map(result.t.size)
+    sdot = casadi.Function("sdot", [x, r, u, c], [rates]).map(result.t.size)
     scenario = result.scenario
     names = model.reference_names
     signals = [scenario.references[n] for n in names] + [scenario.reference_rates[n] for n in names]
@@ -389,7 +390,9 @@ def _reaching_residuals(
         "refs", [t], [casadi.vertcat(*(sympy_to_casadi(e, {TIME: t}) for e in signals))]
     )
     reference_values = np.asarray(refs.map(result.t.size)(result.t[None, :]))
-    measured = np.asarray(sdot(result.states.T, reference_values, result.inputs.T))
+    measured = np.asarray(
+        sdot(result.states.T, reference_values, result.inputs.T, result.controller_states.T)
+    )
     out: list[float | None] = []
     for i in range(len(law.surfaces)):
         if _not_applicable(law, i):
@@ -519,7 +522,8 @@ def compute_bounds(design: smc_design.Design | str, delta: float = DEFAULT_DELTA
     if not law.surfaces:
         raise DesignError("surfaces", "the design has no sliding surfaces: nothing to bound")
     result = smc_design.simulate(design)
-    split = surface_rates(law.model, law.surfaces)  # sdot = a + G u, derived once here
+    # sdot = a + G u, derived once here (through the integral states a surface may hold)
+    split = surface_rates(law.model, law.surfaces, law.controller_states)
     residuals = _reaching_residuals(law, result, split)
     surfaces = [
         _surface_bounds(law, i, result, delta, residuals[i]) for i in range(len(law.surfaces))
@@ -528,7 +532,10 @@ def compute_bounds(design: smc_design.Design | str, delta: float = DEFAULT_DELTA
     if law.smoothing.constant is not None:
         values = {sympy.Symbol(k, real=True): v for k, v in law.parameters.items()}
         constant = float(to_backend(law.smoothing.constant, values))
-        smoothing += f" ({law.smoothing.constant} = {constant:g})"
+        if law.smoothing.constant.is_number:
+            smoothing += f" ({constant:g})"
+        else:
+            smoothing += f" ({law.smoothing.constant} = {constant:g})"
     return Bounds(
         design.name,
         smoothing,

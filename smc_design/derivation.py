@@ -10,6 +10,7 @@ BSMC). The result is substituted back at random points before it is returned.
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
+from typing import Any
 
 import casadi
 import numpy as np
@@ -23,7 +24,14 @@ from .names import symbol
 from .reaching import ReachingLaw
 from .smoothing import Smoothing
 
-__all__ = ["SurfaceRates", "derive_law", "singular_factors", "surface_rates"]
+__all__ = [
+    "SurfaceRates",
+    "derive_law",
+    "law_singularities",
+    "piecewise_derivative",
+    "singular_factors",
+    "surface_rates",
+]
 
 VERIFY_POINTS = 64
 VERIFY_TOLERANCE = 1e-9
@@ -31,7 +39,8 @@ _SEED = 1458  # the paper's article number: any fixed seed makes the check repro
 
 
 class SurfaceRates:
-    """sdot = a + G u for a set of surfaces on a model.
+    """sdot = a + G u for a set of surfaces on a model (and the rates of the controller states,
+    ``internal``, that the surfaces contain).
 
     Attributes
     ----------
@@ -43,13 +52,27 @@ class SurfaceRates:
         det G.
     """
 
-    def __init__(self, model: ErrorModel, surfaces: Sequence[sympy.Expr]) -> None:
+    def __init__(
+        self,
+        model: ErrorModel,
+        surfaces: Sequence[sympy.Expr],
+        internal: Mapping[str, sympy.Expr] | None = None,
+    ) -> None:
         s = sympy.Matrix(list(surfaces))
-        rates = s.jacobian(sympy.Matrix(model.states)) * model.dynamics
+        rates = piecewise_derivative(s.jacobian(sympy.Matrix(model.states))) * model.dynamics
         if model.references:
-            rates += s.jacobian(sympy.Matrix(model.references)) * sympy.Matrix(
-                model.reference_rates
-            )
+            rates += piecewise_derivative(
+                s.jacobian(sympy.Matrix(model.references))
+            ) * sympy.Matrix(model.reference_rates)
+        # controller states inside the surfaces (integral(...)): the chain rule through them
+        used = [
+            (symbol(n), e)
+            for n, e in (internal or {}).items()
+            if any(symbol(n) in x.free_symbols for x in s)
+        ]
+        if used:
+            states = sympy.Matrix([c for c, _ in used])
+            rates += piecewise_derivative(s.jacobian(states)) * sympy.Matrix([e for _, e in used])
         zero_input = {u: 0 for u in model.inputs}
         self.rates = rates
         self.drift = rates.xreplace(zero_input)
@@ -57,7 +80,54 @@ class SurfaceRates:
         self.determinant = self.decoupling_matrix.det(method="berkowitz")
 
 
-def surface_rates(model: ErrorModel, surfaces: Sequence[sympy.Expr]) -> SurfaceRates:
+def piecewise_derivative(expression: Any) -> Any:
+    """A derivative read away from the jumps of sign(): sympy writes d sign(x)/dx as
+    2 DiracDelta(x), which is 0 wherever it is defined; the jump itself is where a surface
+    written with sign() (a terminal surface) is singular, and `law_singularities` finds it.
+
+    Examples
+    --------
+    >>> x = sympy.Symbol("x", real=True)
+    >>> piecewise_derivative(sympy.diff(sympy.Abs(x) ** sympy.Rational(5, 7) * sympy.sign(x), x))
+    5*sign(x)**2/(7*Abs(x)**(2/7))
+    """
+    return expression.replace(sympy.DiracDelta, lambda *args: sympy.S.Zero)
+
+
+def law_singularities(
+    expressions: Sequence[sympy.Expr], signals: set[sympy.Symbol]
+) -> tuple[sympy.Expr, ...]:
+    """Where the law itself is unbounded, apart from det G: the factors of each expression's
+    denominator that survive cancellation (|e1|^(-2/7) of a terminal surface, a 1/rho of the
+    model; a removable 0/0 such as sin(a)/sin(a) is not one) and the arguments of log, each
+    ``f`` read as ``f = 0``.
+
+    Examples
+    --------
+    >>> x, y = sympy.symbols("x y", real=True)
+    >>> law_singularities([sympy.Abs(x) ** sympy.Rational(-2, 7) + sympy.log(y**2 + 1)], {x, y})
+    (x,)
+    >>> law_singularities([x * sympy.sin(y) / sympy.sin(y)], {x, y})
+    ()
+    """
+    found: list[sympy.Expr] = []
+    for expression in expressions:
+        _, denominator = sympy.fraction(sympy.cancel(sympy.together(expression)))
+        logs = [n.args[0] for n in sympy.preorder_traversal(expression) if isinstance(n, sympy.log)]
+        for base in (denominator, *logs):
+            if not base.free_symbols & signals:
+                continue
+            for factor in singular_factors(base, signals):
+                if factor not in found:
+                    found.append(factor)
+    return tuple(found)
+
+
+def surface_rates(
+    model: ErrorModel,
+    surfaces: Sequence[sympy.Expr],
+    internal: Mapping[str, sympy.Expr] | None = None,
+) -> SurfaceRates:
     """sdot = a + G u of ``surfaces`` along ``model``.
 
     Examples
@@ -70,7 +140,7 @@ def surface_rates(model: ErrorModel, surfaces: Sequence[sympy.Expr]) -> SurfaceR
     [ 0,  -1],
     [-1, y_e]])
     """
-    return SurfaceRates(model, surfaces)
+    return SurfaceRates(model, surfaces, internal)
 
 
 def singular_factors(determinant: sympy.Expr, signals: set[sympy.Symbol]) -> tuple[sympy.Expr, ...]:
@@ -88,14 +158,24 @@ def singular_factors(determinant: sympy.Expr, signals: set[sympy.Symbol]) -> tup
     """
     numerator, _ = sympy.together(determinant).as_numer_denom()
     _, factors = sympy.factor_list(numerator)
-    found = []
+    found: list[sympy.Expr] = []
     for factor, _multiplicity in factors:
+        factor = _zero_set(factor)
         if not factor.free_symbols & signals or _cannot_vanish(factor):
             continue
         if factor.could_extract_minus_sign():
             factor = -factor
-        found.append(factor)
+        if factor not in found:
+            found.append(factor)
     return tuple(found)
+
+
+def _zero_set(factor: sympy.Expr) -> sympy.Expr:
+    """The simplest expression that vanishes where ``factor`` does: |x|, sign(x) and x^p
+    (p > 0) vanish where x does."""
+    while isinstance(factor, (sympy.Abs, sympy.sign)) or (factor.is_Pow and factor.exp.is_positive):
+        factor = factor.args[0]
+    return factor
 
 
 _BOUNDED = {
@@ -130,6 +210,7 @@ def derive_law(
     smoothing: Smoothing,
     explicit: Mapping[str, sympy.Expr] | None = None,
     controller_states: Mapping[str, sympy.Expr] | None = None,
+    integrals: Mapping[str, sympy.Expr] | None = None,
 ) -> ControlLaw:
     """Derive the exact law for ``surfaces`` with their reaching laws (or wrap an explicit one).
 
@@ -153,6 +234,8 @@ def derive_law(
         An explicit law (input name -> expression) to use instead of the derived one.
     controller_states
         Internal states of the explicit law: name -> d/dt expression.
+    integrals
+        Controller states inside the surfaces (``integral(...)``): name -> d/dt expression.
 
     Returns
     -------
@@ -183,13 +266,13 @@ def derive_law(
             controller_states=dict(controller_states or {}),
         )
 
-    split = SurfaceRates(model, surfaces)
-    states = dict(controller_states or {})
-    sample_states: list[sympy.Symbol] = []
+    split = SurfaceRates(model, surfaces, integrals)
+    states = {**(controller_states or {}), **(integrals or {})}
+    sample_states: list[sympy.Symbol] = [symbol(n) for n in integrals or {}]
     if explicit is None:
         targets, row_states = _targets(surfaces, reaching, smoothing)
         states.update(row_states)
-        sample_states = [symbol(n) for n in row_states]
+        sample_states += [symbol(n) for n in row_states]
     sample = _SamplePoints(model, parameter_values, sample_states)
     _require_authority(split, sample)
     signals = set(model.states) | set(model.references) | set(model.reference_rates)
@@ -202,6 +285,8 @@ def derive_law(
         inputs = dict(zip(model.input_names, solution))
         verification = _verify(model, inputs, split, targets, sample)
         derived = True
+    law_factors = law_singularities([*inputs.values(), *states.values()], signals)
+    singular = (*singular, *(f for f in law_factors if f not in singular))
     return ControlLaw(
         name,
         model,
@@ -241,7 +326,7 @@ def _partials(model: ErrorModel, surfaces: Sequence[sympy.Expr]) -> dict[str, sy
     out = {}
     for i, surface in enumerate(surfaces):
         for variable in (*model.states, *model.references):
-            derivative = sympy.diff(surface, variable)
+            derivative = piecewise_derivative(sympy.diff(surface, variable))
             if derivative != 0:
                 out[f"ds{i + 1}/d{variable.name}"] = derivative
     return out

@@ -125,6 +125,9 @@ class Design:
         parameter values, other rates) applied.
     tracking
         What the metrics call the tracking error (``[metrics]``, or the plant's default).
+    integrals
+        The controller states that ``integral(...)`` in the surfaces introduced: name ->
+        integrand (``integral1`` = the first, in surface order).
 
     Examples
     --------
@@ -147,6 +150,7 @@ class Design:
     document: dict[str, Any] = field(repr=False)
     plant: Plant = field(repr=False)
     tracking: Tracking = field(repr=False)
+    integrals: dict[str, sympy.Expr] = field(default_factory=dict)
     _cache: dict[str, ControlLaw] = field(default_factory=dict, repr=False, init=False)
 
     def derive(self) -> ControlLaw:
@@ -168,6 +172,7 @@ class Design:
                 self.smoothing,
                 self.explicit_law,
                 self.controller_states,
+                self.integrals,
             )
         return self._cache["law"]
 
@@ -272,9 +277,10 @@ def _build(document: dict[str, Any], origin: str) -> Design:
 
     smoothing = _smoothing(_table(document, "smoothing"), parameters)
     signal_context = ExpressionContext({**model.signal_symbols(), **parameter_symbols})
+    integrals: dict[str, sympy.Expr] = {}
     surface_context = ExpressionContext(
         {**{s.name: s for s in (*model.states, *model.references)}, **parameter_symbols}
-    )
+    ).with_functions({"integral": _integral_function(integrals, model, seen, parameters)})
     law_table = _table(document, "law") if "law" in document else None
     surfaces = _surfaces(
         document.get("surfaces"), model, surface_context, parameters, explicit=law_table is not None
@@ -312,7 +318,35 @@ def _build(document: dict[str, Any], origin: str) -> Design:
         document,
         plant,
         tracking,
+        integrals,
     )
+
+
+def _integral_function(
+    integrals: dict[str, sympy.Expr],
+    model: ErrorModel,
+    seen: Mapping[str, str],
+    parameters: Mapping[str, float],
+) -> FunctionSpec:
+    """``integral(e)`` in a surface: a new controller state ``integral<k>`` with rate ``e``,
+    starting at 0 (integral sliding mode). ``e`` must depend on a state and contain no other
+    integral (a causal, first-order integrator)."""
+
+    def build(integrand: sympy.Expr) -> sympy.Expr:
+        taken = {symbol(n) for n in integrals}
+        if integrand.free_symbols & taken:
+            raise ValueError("integral() may not contain another integral()")
+        if not integrand.free_symbols & set(model.states):
+            raise ValueError(
+                f"integral({integrand}) must depend on a state (it integrates the error)"
+            )
+        name = f"integral{len(integrals) + 1}"
+        if name in seen or name in parameters:
+            raise ValueError(f"its state would be named {name!r}, which the design declares")
+        integrals[name] = integrand
+        return symbol(name)
+
+    return FunctionSpec(build, (1,))
 
 
 def _parameters(table: Mapping[str, Any]) -> tuple[dict[str, float], dict[str, sympy.Symbol]]:

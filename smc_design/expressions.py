@@ -19,7 +19,7 @@ import sympy
 from .angles import wrap
 from .errors import DesignError
 
-__all__ = ["BASE_FUNCTIONS", "ExpressionContext", "FunctionSpec", "parse_expression"]
+__all__ = ["BASE_FUNCTIONS", "ExpressionContext", "FunctionSpec", "parse_expression", "sig"]
 
 MAX_LENGTH = 4000
 MAX_DEPTH = 200  # syntax-tree depth: a flat sum of n terms is n deep
@@ -55,7 +55,29 @@ BASE_FUNCTIONS: Mapping[str, FunctionSpec] = {
     "abs": FunctionSpec(sympy.Abs, (1,)),
     "sign": FunctionSpec(sympy.sign, (1,)),
     "wrap": FunctionSpec(wrap, (1,)),  # an angle reduced to [-pi, pi): see smc_design.angles
+    "sig": FunctionSpec(lambda x, p: sig(x, p), (2,)),
 }
+
+
+def sig(x: sympy.Expr, power: sympy.Expr) -> sympy.Expr:
+    """``sig(x, p)`` = |x|^p sgn(x), the signed power of terminal and fast terminal surfaces.
+
+    Examples
+    --------
+    >>> x = sympy.Symbol("x", real=True)
+    >>> sig(x, sympy.Rational(5, 7))
+    Abs(x)**(5/7)*sign(x)
+    >>> sig(x, x)
+    Traceback (most recent call last):
+    ...
+    ValueError: sig(x, p): the power p must be a number, got x
+    """
+    if not power.is_number or not power.is_extended_real:
+        raise ValueError(f"sig(x, p): the power p must be a number, got {power}")
+    if not power > 0:
+        raise ValueError(f"sig(x, p): the power p must be > 0, got {power}")
+    return sympy.Abs(x) ** power * sympy.sign(x)
+
 
 _CONSTANTS: Mapping[str, sympy.Expr] = {"pi": sympy.pi}
 

@@ -86,9 +86,11 @@ def test_bsmc_singular_set(paper_laws):
     assert sympy.expand(factor - (1 + (v_r * y_e) ** 2 + x_e * v_r)) == 0
 
 
-def test_polar_model_is_singular_where_cos_alpha_vanishes():
+def test_polar_model_is_singular_where_cos_alpha_or_rho_vanishes():
     law = design_from(POLAR).derive()
-    assert law.singular_when == (sympy.cos(symbol("alpha")),)
+    # det G = cos(alpha); the law's w also has k sign(rho)/rho, unbounded at rho = 0 (the model
+    # has 1/rho); its 0/0 in sin(alpha) is removable and not listed
+    assert law.singular_when == (sympy.cos(symbol("alpha")), symbol("rho"))
     assert max(reaching_residuals(law)) < 1e-12
 
 

@@ -1,0 +1,103 @@
+"""Surfaces engineers write: terminal, nonsingular terminal and integral sliding surfaces."""
+
+from __future__ import annotations
+
+import shutil
+
+import numpy as np
+import pytest
+import sympy
+
+import smc_design
+from smc_design.names import symbol
+
+DOUBLE_INTEGRATOR = {
+    "name": "terminal",
+    "model": {"states": ["e1", "e2"], "inputs": ["u"], "dynamics": ["e2", "u"]},
+    "parameters": {"b": 2.0},
+    "smoothing": {"kind": "tanh", "epsilon": 50},
+    "scenario": {"duration": 3.0, "dt": 0.001, "initial_state": [1.0, 0.0]},
+}
+
+
+def design(expr: str, law: str = "exponential", **changes: object) -> smc_design.Design:
+    reaching = {"law": law, "k": 2, "q": 3}
+    return smc_design.load_design(
+        {**DOUBLE_INTEGRATOR, "surfaces": [{"expr": expr, "reaching": reaching}], **changes}
+    )
+
+
+@pytest.mark.parametrize(
+    "expr",
+    ["e2 + b*abs(e1)**(5/7)*sign(e1)", "e2 + b*sig(e1, 5/7)"],
+)
+def test_a_terminal_surface_derives_and_is_singular_where_its_law_is(expr):
+    law = design(expr).derive()
+    assert not law.decoupling_matrix.has(sympy.DiracDelta)
+    assert not any(e.has(sympy.DiracDelta) for e in law.inputs.values())
+    assert law.singular_when == (symbol("e1"),)  # |e1|^(-2/7) in the law; det G = 1
+    assert law.partials["ds1/de1"] == 5 * symbol("b") * sympy.sign(symbol("e1")) ** 2 / (
+        7 * sympy.Abs(symbol("e1")) ** sympy.Rational(2, 7)
+    )
+    result = smc_design.simulate(design(expr))
+    assert result.metrics["convergence_time"] is not None
+
+
+def test_a_nonsingular_terminal_surface_is_singular_where_its_rate_error_vanishes():
+    law = design("e1 + b*sig(e2, 7/5)").derive()
+    assert law.singular_when == (symbol("e2"),)
+    with pytest.raises(smc_design.SimulationError, match=r"diverged at t = 0 s"):
+        smc_design.simulate(design("e1 + b*sig(e2, 7/5)"))  # it starts at e2 = 0
+
+
+def test_the_sign_of_a_surface_has_derivative_zero_away_from_its_jump():
+    from smc_design.derivation import piecewise_derivative
+
+    x = symbol("x")
+    assert piecewise_derivative(sympy.diff(sympy.sign(x) * 3, x)) == 0
+
+
+@pytest.mark.parametrize(
+    ("expr", "message"),
+    [
+        ("e2 + sig(e1, b)", "the power p must be a number"),
+        ("e2 + sig(e1, -1)", "the power p must be > 0"),
+        ("e2 + sig(e1, 0)", "the power p must be > 0"),
+        ("e2 + sig(e1)", r"sig\(\) takes 2 argument"),
+        ("e2 + integral(e1 + integral(e1))", "may not contain another integral"),
+        ("e2 + integral(b)", "must depend on a state"),
+    ],
+)
+def test_bad_surface_functions_are_one_line_naming_the_field(expr, message):
+    with pytest.raises(smc_design.DesignError, match=message) as err:
+        design(expr)
+    assert err.value.field == "surfaces[0].expr" and "\n" not in str(err.value)
+
+
+INTEGRAL = "e2 + 3*e1 + 2*integral(e1)"
+
+
+def test_an_integral_surface_adds_a_controller_state_and_removes_a_constant_offset():
+    integral = design(
+        INTEGRAL,
+        scenario={**DOUBLE_INTEGRATOR["scenario"], "duration": 10.0, "disturbance": {"u": "1.5"}},
+    )
+    law = integral.derive()
+    assert law.controller_states == {"integral1": symbol("e1")}
+    assert law.verification.max_relative_error < 1e-12  # the chain rule through integral1
+    result = smc_design.simulate(integral)
+    assert abs(result.states[-1, 0]) < 2e-4
+    plain = design("e2 + 3*e1", scenario=integral.document["scenario"])
+    # without the integral the boundary layer of tanh keeps an offset under the constant load
+    assert abs(smc_design.simulate(plain).states[-1, 0]) > 10 * abs(result.states[-1, 0])
+
+
+@pytest.mark.skipif(shutil.which("gcc") is None, reason="needs gcc")
+@pytest.mark.parametrize("expr", [INTEGRAL, "e2 + b*sig(e1, 5/7)"])
+@pytest.mark.parametrize("real", ["double", "float"])
+def test_terminal_and_integral_surfaces_verify_in_c(expr, real):
+    from codegen import verify
+
+    report = verify(design(expr).derive(), real, samples=2000)
+    assert report.passed, report.failures
+    assert np.isfinite(report.max_rel_err)

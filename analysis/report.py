@@ -27,6 +27,7 @@ from smc_design.scenario import parse_scenario
 
 from .bounds import compute_bounds
 from .paper import DISTURBANCE as PAPER_DISTURBANCE
+from .sampling import sampled_band
 
 __all__ = ["PipelineReport", "Step", "run_pipeline"]
 
@@ -159,11 +160,16 @@ def _derive(design: smc_design.Design, out: OutputFolder, step: Step) -> None:
 
 def _bounds(design: smc_design.Design, out: OutputFolder, step: Step) -> None:
     result = compute_bounds(design)
-    step.summary = result.to_dict()
+    band = sampled_band(design)
+    step.summary = {**result.to_dict(), "sampled_band": band.to_dict()}
     out.save("bounds.png", lambda path: save_figure(result.plot(), path))
     step.figures.append("bounds.png")
-    step.markdown += ["```", result.table(), "```"]
-    step.html.append(f"<pre>{html.escape(result.table())}</pre>")
+    text = (
+        f"{result.table()}\n\nsteady band of |s| (second half of the run) against the"
+        f" controller's sample time:\n{band.table()}"
+    )
+    step.markdown += ["```", text, "```"]
+    step.html.append(f"<pre>{html.escape(text)}</pre>")
 
 
 def _simulate(design: smc_design.Design, out: OutputFolder, step: Step) -> None:

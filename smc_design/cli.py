@@ -97,13 +97,22 @@ def _cmd_bounds(args: argparse.Namespace) -> int:
 
     out = _output_folder(args, ["bounds.png"])
     result = compute_bounds(args.design, delta=args.delta)
+    band = None
+    if args.band is not None:  # --band alone: the default periods
+        from analysis.sampling import DEFAULT_PERIODS, sampled_band
+
+        band = sampled_band(args.design, args.band or DEFAULT_PERIODS)
     files: list[str] = []
     if out is not None:
         files.append(str(out.save("bounds.png", lambda path: save_figure(result.plot(), path))))
     if args.json:
-        _print_json({**result.to_dict(), "files": files})
+        extra = {} if band is None else {"sampled_band": band.to_dict()}
+        _print_json({**result.to_dict(), **extra, "files": files})
     else:
         print(result.table())
+        if band is not None:
+            print("\nsteady band of |s| (second half of the run) against the sample time:")
+            print(band.table())
         for path in files:
             print(f"wrote {path}")
     return EXIT_OK
@@ -434,6 +443,14 @@ def _build_parser() -> argparse.ArgumentParser:
         metavar="D",
         help="boundary layer |s| <= D for t_smoothed and t_sim (default 1e-3)",
     )
+    bounds.add_argument(
+        "--band",
+        nargs="*",
+        type=float,
+        metavar="T",
+        help="also measure the steady band of |s| at these sample times in s"
+        " (default 0.001 0.002 0.004) and its slope",
+    )
     bounds.add_argument("--out", metavar="DIR", help="write the figure bounds.png here")
     bounds.add_argument("--json", action="store_true", help="one JSON object on stdout")
     bounds.add_argument("--force", action="store_true", help=_FORCE_HELP)
@@ -526,6 +543,7 @@ def _one_line_warning(
 
 # Python parameter names of the library -> the command line's flags.
 _FLAGS = {
+    "periods": "--band",
     "out": "--out",
     "force": "--force",
     "real": "--real",

@@ -157,7 +157,10 @@ def singular_factors(determinant: sympy.Expr, signals: set[sympy.Symbol]) -> tup
     (cos(alpha),)
     """
     numerator, _ = sympy.together(determinant).as_numer_denom()
-    _, factors = sympy.factor_list(numerator)
+    try:
+        _, factors = sympy.factor_list(numerator)
+    except sympy.PolynomialError:  # not a polynomial in anything sympy can factor over
+        factors = [(numerator, 1)]
     found: list[sympy.Expr] = []
     for factor, _multiplicity in factors:
         factor = _zero_set(factor)

@@ -1,0 +1,47 @@
+"""Sampled sliding modes: |s| = O(T) for first-order SMC, O(T^2) for super-twisting."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+import smc_design
+from analysis.sampling import sampled_band
+from smc_design.cli import main
+
+DOUBLE_INTEGRATOR = {
+    "name": "double_integrator",
+    "model": {"states": ["e1", "e2"], "inputs": ["u"], "dynamics": ["e2", "u"]},
+    "scenario": {
+        "duration": 4.0,
+        "dt": 0.001,
+        "initial_state": [0.1, 0.0],
+        "disturbance": {"u": "0.8*sin(2*t)"},
+    },
+}
+
+
+@pytest.mark.parametrize(
+    ("reaching", "slope"),
+    [
+        ({"law": "constant", "k": 2}, 1.0),
+        ({"law": "super_twisting", "k1": 6, "k2": 20}, 2.0),
+    ],
+)
+def test_the_band_of_s_scales_with_the_sample_time_as_the_order_of_the_law(reaching, slope):
+    design = smc_design.load_design(
+        {**DOUBLE_INTEGRATOR, "surfaces": [{"expr": "10*e1 + e2", "reaching": reaching}]}
+    )
+    band = sampled_band(design)
+    assert band.slopes[0] == pytest.approx(slope, abs=0.15)
+    assert [row[0] for row in band.band] == sorted(row[0] for row in band.band)
+
+
+def test_bounds_band_json_and_refusals(capsys):
+    assert main(["bounds", "paper_nsmc_sta", "--band", "0.001", "0.004", "--json"]) == 0
+    payload = json.loads(capsys.readouterr().out)
+    assert payload["sampled_band"]["periods"] == [0.001, 0.004]
+    assert all(s == pytest.approx(2.0, abs=0.15) for s in payload["sampled_band"]["slopes"])
+    assert main(["bounds", "paper_nsmc_sta", "--band", "0.001"]) == 2
+    assert "--band: give at least two sample times > 0" in capsys.readouterr().err

@@ -373,7 +373,10 @@ def _surface_bounds(
 def _reaching_residuals(
     law: smc_design.ControlLaw, result: SimulationResult, split: SurfaceRates
 ) -> list[float | None]:
-    """max |sdot - R(s)| / max |R(s)| per surface along the run, sdot from the model."""
+    """max |sdot - R(s)| / max |R(s)| per surface along the run, sdot from the model (None
+    for an implicitly discretized law: it imposes its discrete update, not R(s))."""
+    if law.sampled:
+        return [None] * len(law.surfaces)
     model = law.model
     x = casadi.SX.sym("x", len(model.states))
     r = casadi.SX.sym("r", len(law.reference_names))

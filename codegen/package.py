@@ -24,6 +24,7 @@ import smc_design
 from smc_design.angles import wrap
 from smc_design.errors import DesignError
 from smc_design.files import OutputFolder
+from smc_design.law import SAMPLE_PERIOD
 from smc_design.names import check_identifier
 
 from .printer import HELPERS, PRECISIONS, Precision, print_statements
@@ -100,6 +101,7 @@ def _names(law: smc_design.ControlLaw) -> dict[sympy.Symbol, str]:
             for n in law.controller_states
         }
     )
+    names[SAMPLE_PERIOD] = "dt"  # an implicit law's period: the stateful _step's argument
     return names
 
 

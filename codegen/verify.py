@@ -266,11 +266,14 @@ def _python_reference(
 ) -> tuple[np.ndarray, np.ndarray]:
     """u and the Euler-advanced controller state, from the CasADi form of the law."""
     nx = len(law.state_names)
-    if not law.controller_states:
+    if not law.controller_states and not law.sampled:
         return law.vectorized()(inputs[:, :nx], inputs[:, nx:]), np.zeros((len(inputs), 0))
     function = law.to_casadi().map(len(inputs))
     p = np.tile(law.parameter_vector()[:, None], (1, len(inputs)))
-    u, _, rates = function(inputs[:, :nx].T, inputs[:, nx:].T, p, states.T)
+    arguments = [inputs[:, :nx].T, inputs[:, nx:].T, p, states.T]
+    if law.sampled:  # the C step's dt is the law's sample period
+        arguments.append(np.full((1, len(inputs)), dt))
+    u, _, rates = function(*arguments)
     return np.asarray(u).T, states + dt * np.asarray(rates).T
 
 

@@ -86,6 +86,14 @@ _UNARY: Mapping[type, Callable[[Any], Any]] = {
 }
 
 
+_COMPARISONS: Mapping[type, Callable[[Any, Any], Any]] = {
+    sympy.LessThan: lambda a, b: a <= b,
+    sympy.StrictLessThan: lambda a, b: a < b,
+    sympy.GreaterThan: lambda a, b: a >= b,
+    sympy.StrictGreaterThan: lambda a, b: a > b,
+}
+
+
 def sympy_to_casadi(expr: sympy.Expr, symbols: Mapping[sympy.Symbol, Any]) -> Any:
     """Translate a sympy expression into a CasADi expression.
 
@@ -147,6 +155,18 @@ def _translate(node: sympy.Basic, walk: Callable[[sympy.Basic], Any], symbols: M
         return z - 2 * math.pi * casadi.floor((z + math.pi) / (2 * math.pi))
     if isinstance(node, sympy.atan2):
         return casadi.atan2(walk(node.args[0]), walk(node.args[1]))
+    if isinstance(node, sympy.Piecewise):
+        result = None
+        for expression, condition in reversed(node.args):
+            value = walk(expression)
+            if result is None or condition == sympy.true:
+                result = value
+            else:
+                result = casadi.if_else(walk(condition), value, result)
+        return result
+    comparison = _COMPARISONS.get(type(node))
+    if comparison is not None:
+        return comparison(walk(node.lhs), walk(node.rhs))
     if isinstance(node, (sympy.Min, sympy.Max)):
         fold = _MIN if isinstance(node, sympy.Min) else _MAX
         return _fold(fold, [walk(arg) for arg in node.args])

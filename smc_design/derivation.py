@@ -18,7 +18,7 @@ import sympy
 
 from .backends import sympy_to_casadi
 from .errors import DesignError
-from .law import ControlLaw, Verification
+from .law import SAMPLE_PERIOD, ControlLaw, Verification
 from .models import ErrorModel
 from .names import symbol
 from .reaching import ReachingLaw
@@ -214,6 +214,7 @@ def derive_law(
     explicit: Mapping[str, sympy.Expr] | None = None,
     controller_states: Mapping[str, sympy.Expr] | None = None,
     integrals: Mapping[str, sympy.Expr] | None = None,
+    discretization: str = "explicit",
 ) -> ControlLaw:
     """Derive the exact law for ``surfaces`` with their reaching laws (or wrap an explicit one).
 
@@ -239,6 +240,9 @@ def derive_law(
         Internal states of the explicit law: name -> d/dt expression.
     integrals
         Controller states inside the surfaces (``integral(...)``): name -> d/dt expression.
+    discretization
+        ``"implicit"``: the reaching laws' backward Euler updates over the sample period
+        `SAMPLE_PERIOD` replace R(s) (the law then depends on T_s).
 
     Returns
     -------
@@ -273,9 +277,11 @@ def derive_law(
     states = {**(controller_states or {}), **(integrals or {})}
     sample_states: list[sympy.Symbol] = [symbol(n) for n in integrals or {}]
     if explicit is None:
-        targets, row_states = _targets(surfaces, reaching, smoothing)
+        targets, row_states = _targets(surfaces, reaching, smoothing, discretization)
         states.update(row_states)
         sample_states += [symbol(n) for n in row_states]
+        if discretization == "implicit":
+            sample_states.append(SAMPLE_PERIOD)
     sample = _SamplePoints(model, parameter_values, sample_states)
     _require_authority(split, sample)
     signals = set(model.states) | set(model.references) | set(model.reference_rates)
@@ -310,7 +316,10 @@ def derive_law(
 
 
 def _targets(
-    surfaces: Sequence[sympy.Expr], reaching: Sequence[ReachingLaw | None], smoothing: Smoothing
+    surfaces: Sequence[sympy.Expr],
+    reaching: Sequence[ReachingLaw | None],
+    smoothing: Smoothing,
+    discretization: str = "explicit",
 ) -> tuple[sympy.Matrix, dict[str, sympy.Expr]]:
     """R(s, c) per surface, and the rates of the rows' controller states c (on the surfaces'
     expressions), named by `ReachingLaw.state_names`."""
@@ -320,8 +329,15 @@ def _targets(
             raise DesignError(f"surfaces[{i}].reaching", "missing (needed to derive the law)")
         names = law.state_names(i)
         c = [symbol(n) for n in names]
-        rates.append(law.rate(surface, smoothing, states=c))
-        states.update(zip(names, law.state_rates(surface, c, smoothing)))
+        if discretization == "implicit":
+            rate, state_rates = law.implicit_update(surface, SAMPLE_PERIOD, c)
+        else:
+            rate, state_rates = (
+                law.rate(surface, smoothing, states=c),
+                law.state_rates(surface, c, smoothing),
+            )
+        rates.append(rate)
+        states.update(zip(names, state_rates))
     return sympy.Matrix(rates), states
 
 
@@ -356,7 +372,10 @@ class _SamplePoints:
         columns = [rng.uniform(-1.5, 1.5, n) for _ in model.states]
         columns += [rng.uniform(0.3, 2.0, n) * rng.choice([-1, 1], n) for _ in model.references]
         columns += [rng.uniform(-1.0, 1.0, n) for _ in model.reference_rates]
-        columns += [rng.uniform(-1.5, 1.5, n) for _ in controller_states]
+        columns += [
+            rng.uniform(1e-4, 1e-2, n) if c == SAMPLE_PERIOD else rng.uniform(-1.5, 1.5, n)
+            for c in controller_states
+        ]
         self.values = np.array(columns).reshape(len(self.symbols), n)
         self.parameters = parameters
         self.count = n

@@ -128,6 +128,8 @@ class Design:
     integrals
         The controller states that ``integral(...)`` in the surfaces introduced: name ->
         integrand (``integral1`` = the first, in surface order).
+    discretization
+        ``[controller] discretization``: ``"explicit"`` or ``"implicit"``.
 
     Examples
     --------
@@ -151,6 +153,7 @@ class Design:
     plant: Plant = field(repr=False)
     tracking: Tracking = field(repr=False)
     integrals: dict[str, sympy.Expr] = field(default_factory=dict)
+    discretization: str = "explicit"
     _cache: dict[str, ControlLaw] = field(default_factory=dict, repr=False, init=False)
 
     def derive(self) -> ControlLaw:
@@ -173,6 +176,7 @@ class Design:
                 self.explicit_law,
                 self.controller_states,
                 self.integrals,
+                self.discretization,
             )
         return self._cache["law"]
 
@@ -288,6 +292,9 @@ def _build(document: dict[str, Any], origin: str) -> Design:
     controller_names = _controller_names(
         _table(document, "controller"), law_table, seen, parameters
     )
+    discretization = _discretization(
+        _table(document, "controller"), surfaces, smoothing, law_table is not None
+    )
     explicit, controller_states = None, {}
     if law_table is not None:
         law_context = _law_context(signal_context, model, surfaces, smoothing, controller_names)
@@ -319,6 +326,7 @@ def _build(document: dict[str, Any], origin: str) -> Design:
         plant,
         tracking,
         integrals,
+        discretization,
     )
 
 
@@ -580,9 +588,9 @@ def _controller_names(
     parameters: Mapping[str, float],
 ) -> dict[str, Any]:
     """``[controller] states``: names checked and reserved; expressions parsed later."""
-    if not table:
+    if "states" not in table:
         return {}
-    _reject_unknown(table, {"states"}, "controller")
+    _reject_unknown(table, {"states", "discretization"}, "controller")
     if law is None:
         raise DesignError("controller", "controller states need an explicit [law] that uses them")
     states = table.get("states")
@@ -597,6 +605,40 @@ def _controller_names(
             )
         seen[name] = "controller.states"
     return dict(states)
+
+
+DISCRETIZATIONS = ("explicit", "implicit")
+
+
+def _discretization(
+    table: Mapping[str, Any], surfaces: tuple[Surface, ...], smoothing: Smoothing, explicit: bool
+) -> str:
+    """``[controller] discretization``: how the sampled law and the C step advance. explicit
+    (default): the continuous law evaluated at each sample, its states by explicit Euler.
+    implicit: each reaching law's backward Euler update over the sample period T_s (no
+    numerical chattering), for the ideal sign law of rows that have one."""
+    _reject_unknown(table, {"states", "discretization"}, "controller")
+    value = table.get("discretization", "explicit")
+    field = "controller.discretization"
+    if value not in DISCRETIZATIONS:
+        raise DesignError(field, f"unknown discretization {value!r} (one of: explicit, implicit)")
+    if value == "explicit":
+        return value
+    if explicit or not surfaces:
+        raise DesignError(field, "implicit is an update of the reaching laws: derive the law")
+    if smoothing.kind.name != "sign":
+        raise DesignError(
+            field, f"implicit discretizes the ideal law: use sign, not {smoothing.kind.name}"
+        )
+    for i, surface in enumerate(surfaces):
+        if surface.reaching is None or surface.reaching.kind.implicit is None:
+            have = ", ".join(n for n, row in REACHING_LAWS.items() if row.implicit is not None)
+            raise DesignError(
+                f"surfaces[{i}].reaching.law",
+                f"{surface.reaching.name if surface.reaching else 'none'} has no implicit"
+                f" discretization (laws that have one: {have})",
+            )
+    return value
 
 
 def _law_context(

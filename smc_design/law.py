@@ -16,7 +16,10 @@ from .models import ErrorModel
 from .reaching import ReachingLaw
 from .smoothing import Smoothing
 
-__all__ = ["ControlLaw", "VectorizedLaw", "Verification"]
+__all__ = ["SAMPLE_PERIOD", "ControlLaw", "VectorizedLaw", "Verification"]
+
+
+SAMPLE_PERIOD = sympy.Symbol("T_s", real=True)  # the period of an implicitly discretized law
 
 
 @dataclass(frozen=True)
@@ -146,11 +149,29 @@ class ControlLaw:
             self._cache["casadi"] = self._build_casadi()
         return self._cache["casadi"]
 
+    @property
+    def sampled(self) -> bool:
+        """Whether the law depends on its sample period T_s (an implicit discretization)."""
+        return any(
+            SAMPLE_PERIOD in e.free_symbols
+            for e in (*self.inputs.values(), *self.controller_states.values())
+        )
+
     def _build_casadi(self) -> casadi.Function:
         x = casadi.SX.sym("x", len(self.state_names))
         r = casadi.SX.sym("r", len(self.reference_names))
         p = casadi.SX.sym("p", len(self.parameters))
         c = casadi.SX.sym("c", len(self.controller_states))
+        if self.sampled:  # the period is an input too
+            dt = casadi.SX.sym("dt")
+            u, s, c_rate = self.casadi_expressions(x, r, p, c, dt=dt)
+            return casadi.Function(
+                self.name,
+                [x, r, p, c, dt],
+                [u, s, c_rate],
+                ["x", "r", "p", "c", "dt"],
+                ["u", "s", "c_dot"],
+            )
         u, s, c_rate = self.casadi_expressions(x, r, p, c)
         if self.controller_states:
             return casadi.Function(
@@ -158,7 +179,9 @@ class ControlLaw:
             )
         return casadi.Function(self.name, [x, r, p], [u, s], ["x", "r", "p"], ["u", "s"])
 
-    def casadi_expressions(self, x: Any, r: Any, p: Any, c: Any = None) -> tuple[Any, Any, Any]:
+    def casadi_expressions(
+        self, x: Any, r: Any, p: Any, c: Any = None, dt: Any = None
+    ) -> tuple[Any, Any, Any]:
         """The law, the surfaces and the controller-state rates on CasADi vectors.
 
         Parameters
@@ -167,13 +190,15 @@ class ControlLaw:
             CasADi vectors (SX or MX) of the states, references (with rates) and parameters.
         c
             The controller states, for a law that has them.
+        dt
+            The sample period, for a `sampled` law.
 
         Returns
         -------
         tuple
             (u, s, c_dot) as CasADi column vectors (``s``, ``c_dot`` possibly empty).
         """
-        mapping = self.casadi_symbols(x, r, p, c=c)
+        mapping = self.casadi_symbols(x, r, p, c=c, dt=dt)
         kind = type(x)
         empty = kind(0, 1)
         u = casadi.vertcat(*(sympy_to_casadi(e, mapping) for e in self.inputs.values()))
@@ -186,7 +211,7 @@ class ControlLaw:
         )
 
     def casadi_symbols(
-        self, x: Any, r: Any, p: Any, u: Any = None, c: Any = None
+        self, x: Any, r: Any, p: Any, u: Any = None, c: Any = None, dt: Any = None
     ) -> dict[sympy.Symbol, Any]:
         """What each sympy symbol of the law and its model stands for in CasADi.
 
@@ -203,6 +228,8 @@ class ControlLaw:
         if c is not None:
             for i, name in enumerate(self.controller_states):
                 mapping[sympy.Symbol(name, real=True)] = c[i]
+        if dt is not None:
+            mapping[SAMPLE_PERIOD] = dt
         return mapping
 
     def parameter_vector(self, overrides: Mapping[str, float] | None = None) -> np.ndarray:

@@ -30,7 +30,7 @@ _C_MACROS = frozenset(
 )
 
 # Names with a meaning of their own inside design expressions.
-RESERVED_NAMES = frozenset({"t", "pi", "sigmoid", "sat"})
+RESERVED_NAMES = frozenset({"t", "pi", "sigmoid", "sat", "T_s"})  # T_s: the sample period
 
 _IDENTIFIER = re.compile(r"[A-Za-z][A-Za-z0-9_]*\Z")
 _SURFACE_NAME = re.compile(r"s[0-9]+\Z")

@@ -78,6 +78,11 @@ class ReachingLawKind:
         ``conditions(numbers) -> [GainCondition]``: what the gains must satisfy for the
         law's guarantee, with ``numbers[key]`` the key's entries as floats (optional keys
         absent when not given).
+    implicit
+        ``implicit(s, values, T, *c) -> (R, c_rates)``: the implicit (backward Euler) update
+        of the ideal law over one sample period T, in sympy: the rate R = (s_next - s)/T that
+        the sampled command imposes, and the rates (c_next - c)/T of the states. ``None``
+        when the row has none.
     """
 
     name: str
@@ -87,6 +92,7 @@ class ReachingLawKind:
     states: tuple[str, ...] = ()
     state_rates: Callable[..., tuple[Any, ...]] | None = None
     conditions: Callable[[Mapping[str, Sequence[float]]], list[GainCondition]] | None = None
+    implicit: Callable[..., tuple[Any, tuple[Any, ...]]] | None = None
 
 
 @dataclass(frozen=True)
@@ -142,6 +148,24 @@ def _twisting_conditions(numbers: Mapping[str, Sequence[float]]) -> list[GainCon
     return out
 
 
+def _implicit_super_twisting(s: Any, v: Values, period: Any, z: Any) -> tuple[Any, tuple[Any, ...]]:
+    """Backward Euler of the STA with the set-valued sign (Brogliato, Polyakov and Efimov
+    2020): s_next = w - T k1 |s_next|^(1/2) g - T^2 k2 g, z_next = z - T k2 g, with
+    w = s + T z and g in Sgn(s_next). If |w| <= T^2 k2: s_next = 0, g = w/(T^2 k2), and the
+    rate is -s/T. Else g = sgn(w), |s_next|^(1/2) = (-T k1 + sqrt(T^2 k1^2 + 4 (|w| -
+    T^2 k2)))/2, and the rate (s_next - s)/T is written z - k1 |s_next|^(1/2) g - T k2 g,
+    which the implicit equation makes equal and which has no cancellation in float."""
+    k1, k2 = v["k1"][0], v["k2"][0]
+    w = s + period * z
+    inside = sympy.Abs(w) <= period**2 * k2
+    root = (-period * k1 + sympy.sqrt(period**2 * k1**2 + 4 * (sympy.Abs(w) - period**2 * k2))) / 2
+    g = sympy.Piecewise((w / (period**2 * k2), inside), (sympy.sign(w), True))
+    rate = sympy.Piecewise(
+        (-s / period, inside), (z - k1 * root * sympy.sign(w) - period * k2 * sympy.sign(w), True)
+    )
+    return rate, (-k2 * g,)
+
+
 REACHING_LAWS: Mapping[str, ReachingLawKind] = {
     row.name: row
     for row in (
@@ -180,6 +204,7 @@ REACHING_LAWS: Mapping[str, ReachingLawKind] = {
             states=("z",),
             state_rates=lambda s, v, sm, ops, z: (-v["k2"][0] * sm,),
             conditions=_twisting_conditions,
+            implicit=_implicit_super_twisting,
         ),
         ReachingLawKind(
             "generalized_super_twisting",
@@ -269,6 +294,12 @@ class ReachingLaw:
         if self.kind.state_rates is None:
             return ()
         return tuple(self.kind.state_rates(*self._arguments(s, smoothing, ops, symbols), *states))
+
+    def implicit_update(self, s: Any, period: Any, states: Sequence[Any] = ()) -> tuple[Any, ...]:
+        """(R, c_rates) of the row's implicit update over the period (sympy)."""
+        if self.kind.implicit is None:
+            raise ValueError(f"{self.name} has no implicit discretization")
+        return self.kind.implicit(s, self.values, period, *states)
 
     def state_names(self, surface: int) -> tuple[str, ...]:
         """The names of the row's controller states on surface ``surface`` (0-based).

@@ -234,6 +234,11 @@ class ClosedLoop:
     ) -> None:
         self.law = law
         self.scenario = scenario
+        if law.sampled and scenario.sample_time is None:
+            raise DesignError(
+                "controller.discretization",
+                "an implicit law is a sampled controller: give [scenario] sample_time",
+            )
         self.plant = law.model.plant if plant is None else plant
         self.tracking = self.plant.tracking if tracking is None else tracking
         self.method = METHODS[scenario.integrator]
@@ -311,6 +316,7 @@ class ClosedLoop:
         bounds = [sc.limits.get(n, (-math.inf, math.inf)) for n in law.model.input_names]
         low, high = casadi.DM([b[0] for b in bounds]), casadi.DM([b[1] for b in bounds])
         n_controller = self.state_layout.count("controller")
+        period = sc.sample_time if law.sampled else None  # the T_s of an implicit law
 
         def disturbance(tt: Any) -> Any:
             return casadi.vertcat(
@@ -325,7 +331,9 @@ class ClosedLoop:
 
         def command(zz: Any, tt: Any, w: Any) -> tuple[Any, Any]:
             r = _reference_functions(sc, law, tt)
-            u, _, c_rate = law.casadi_expressions(errors(zz, tt) + w, r, p, part(zz, "controller"))
+            u, _, c_rate = law.casadi_expressions(
+                errors(zz, tt) + w, r, p, part(zz, "controller"), dt=period
+            )
             return u, c_rate
 
         def loop_rates(zz: Any, tt: Any, u: Any, c_rate: Any) -> Any:
@@ -365,7 +373,7 @@ class ClosedLoop:
         saturated = casadi.fmin(casadi.fmax(u_now, low), high)
         r_now = _reference_functions(sc, law, t)
         e_now = errors(z, t)
-        _, surfaces, _ = law.casadi_expressions(e_now, r_now, p, part(z, "controller"))
+        _, surfaces, _ = law.casadi_expressions(e_now, r_now, p, part(z, "controller"), dt=period)
         record = casadi.vertcat(e_now, u_now, saturated, saturated + disturbance(t), surfaces)
         # the law appears in the record and in the first stage: share it
         shared_advanced, shared_record = casadi.cse([advanced, record])

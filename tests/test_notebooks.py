@@ -1,4 +1,4 @@
-"""The three workflow notebooks run top to bottom on a clean kernel (stored without outputs)."""
+"""The workflow notebooks run top to bottom on a clean kernel (stored without outputs)."""
 
 from __future__ import annotations
 
@@ -11,11 +11,12 @@ from nbclient import NotebookClient
 NOTEBOOKS = sorted((Path(__file__).parents[1] / "notebooks").glob("*.ipynb"))
 
 
-def test_there_are_three_workflow_notebooks():
+def test_there_are_the_workflow_notebooks():
     assert [p.stem for p in NOTEBOOKS] == [
         "01_define_new_surface",
         "02_auto_tune_gains",
         "03_export_c_controller",
+        "04_super_twisting",
     ]
 
 

@@ -173,3 +173,104 @@ def test_the_super_twisting_c_step_equals_the_python_law(real, backend):
 
     report = verify(smc_design.load_design("paper_nsmc_sta").derive(), real, backend, samples=2000)
     assert report.passed, report.failures
+
+
+# -- discretization ---------------------------------------------------------------------------
+
+SAMPLED = {
+    "name": "sampled_sta",
+    "model": {"states": ["e1", "e2"], "inputs": ["u"], "dynamics": ["e2", "u"]},
+    "surfaces": [{"expr": "10*e1 + e2", "reaching": {"law": "super_twisting", "k1": 6, "k2": 20}}],
+    "scenario": {
+        "duration": 4.0,
+        "dt": 0.001,
+        "sample_time": 0.002,
+        "initial_state": [0.1, 0.0],
+        "disturbance": {"u": "0.8*sin(2*t)"},
+    },
+}
+
+
+def sampled(discretization: str, **changes: object) -> smc_design.Design:
+    return smc_design.load_design(
+        {**SAMPLED, "controller": {"discretization": discretization}, **changes}
+    )
+
+
+def test_the_implicit_update_has_no_numerical_chattering():
+    from analysis.sampling import sampled_band
+
+    runs = {d: smc_design.simulate(sampled(d)) for d in ("explicit", "implicit")}
+    late = runs["explicit"].t >= 2.0
+    steps = {d: np.abs(np.diff(r.inputs[late, 0])).max() for d, r in runs.items()}
+    assert steps["implicit"] < steps["explicit"] / 10  # no jump of T k2 per sample
+    assert runs["implicit"].metrics["chattering"] < runs["explicit"].metrics["chattering"] / 3
+    # the price: the band is O(T) (explicit: O(T^2))
+    assert sampled_band(sampled("implicit")).slopes[0] == pytest.approx(1.0, abs=0.1)
+    assert sampled_band(sampled("explicit")).slopes[0] == pytest.approx(2.0, abs=0.15)
+
+
+@pytest.mark.skipif(shutil.which("gcc") is None, reason="needs gcc")
+@pytest.mark.parametrize("discretization", ["explicit", "implicit"])
+def test_the_c_step_equals_the_sampled_simulation_over_a_sequence_of_steps(
+    tmp_path, discretization
+):
+    """Run the generated C step after step on the simulated measurements, from its initial
+    state: every command and every state update equals the simulation's."""
+    from codegen import generate
+    from codegen.verify import _build_library, _Compiled
+
+    design = sampled(discretization)
+    result = smc_design.simulate(design)
+    package = generate(design.derive(), "double")
+    compiled = _Compiled(_build_library(package, tmp_path), package)
+    period = design.scenario.sample_time
+    hold = round(period / design.scenario.dt)
+    state = np.zeros(1)
+    compared = 0
+    for k in range(0, result.t.size - 1, hold):
+        assert result.controller_states[k] == pytest.approx(state, rel=1e-9, abs=1e-12)
+        code, u, state = compiled(result.states[k], np.zeros(0), state, period)
+        assert code == 0
+        assert u == pytest.approx(result.inputs[k], rel=1e-9, abs=1e-9)
+        compared += 1
+    assert compared == 2000  # 4 s at 2 ms
+
+
+@pytest.mark.parametrize(
+    ("changes", "field", "message"),
+    [
+        ({"controller": {"discretization": "tustin"}}, "controller.discretization", "unknown"),
+        (
+            {
+                "controller": {"discretization": "implicit"},
+                "smoothing": {"kind": "tanh", "epsilon": 9},
+            },
+            "controller.discretization",
+            "use sign, not tanh",
+        ),
+        (
+            {
+                "controller": {"discretization": "implicit"},
+                "surfaces": [{"expr": "10*e1 + e2", "reaching": {"law": "constant", "k": 2}}],
+            },
+            "surfaces[0].reaching.law",
+            "constant has no implicit discretization",
+        ),
+    ],
+)
+def test_bad_discretizations_name_the_field(changes, field, message):
+    with pytest.raises(smc_design.DesignError, match=message) as err:
+        smc_design.load_design({**SAMPLED, **changes})
+    assert err.value.field == field
+
+
+def test_an_implicit_law_needs_a_sample_time_and_the_native_backend():
+    from codegen import generate
+
+    continuous = {k: v for k, v in SAMPLED["scenario"].items() if k != "sample_time"}
+    design = sampled("implicit", scenario=continuous)
+    with pytest.raises(smc_design.DesignError, match=r"^controller\.discretization: .*sample_time"):
+        smc_design.simulate(design)
+    with pytest.raises(smc_design.DesignError, match=r"^backend: .*native backend only"):
+        generate(design.derive(), "double", "casadi")

@@ -37,6 +37,7 @@ from .reaching_time import (
     Quantity,
     double_power_bound_expressions,
     exact_reaching_time,
+    generalized_super_twisting_reaching_time,
     paper_bounds,
     smoothed_reaching_time,
     super_twisting_lyapunov_bound,
@@ -139,18 +140,19 @@ class Bounds:
     def table(self) -> str:
         """A short text table."""
         keys = ("t1", "t2", "t_bound", "t_fixed", "t_exact", "t_smoothed", "t_sim")
+        width = max(13, *(len(s.law) for s in self.surfaces))
         if any(s.values.get("t_bound_optimized") is not None for s in self.surfaces):
             keys = (*keys[:3], "t_bound_optimized", *keys[3:])
         lines = [
             f"design {self.design}: reaching times in s (smoothing {self.smoothing},"
             f" boundary layer |s| <= {self.delta:g})",
             "",
-            f"{'surface':<28} {'law':<13} {'s0':>9} "
+            f"{'surface':<28} {'law':<{width}} {'s0':>9} "
             + " ".join(f"{k.replace('_optimized', '_opt'):>10}" for k in keys),
         ]
         for s in self.surfaces:
             shown = " ".join(f"{_fmt(s.values.get(k)):>10}" for k in keys)
-            lines.append(f"{s.expr[:28]:<28} {s.law:<13} {s.s0:>9.4g} {shown}")
+            lines.append(f"{s.expr[:28]:<28} {s.law:<{width}} {s.s0:>9.4g} {shown}")
         lines += [""] + [f"note: {n}" for n in _notes(self)]
         sp = self.sliding
         lines += ["", f"sliding phase: {sp.note}"]
@@ -336,6 +338,14 @@ def _surface_bounds(
             "t_fixed",
             Quantity(None, "super_twisting: the time grows with |s0|^(1/2): no uniform bound"),
         )
+    elif reaching.name == "generalized_super_twisting":
+        why = "no Lyapunov estimate here for generalized_super_twisting: t_exact is exact"
+        for key in ("t1", "t2", "t_bound"):
+            put(key, Quantity(None, why))
+        put(
+            "t_fixed",
+            Quantity(None, f"{reaching.name}: the time grows with |s0|: no uniform bound"),
+        )
     elif reaching.name == "double_power":
         (a1, a2), (r1, r2) = gains["alpha"], gains["power"]
         for key, value in paper_bounds(a1, a2, r1, r2, s0).items():
@@ -354,6 +364,9 @@ def _surface_bounds(
         )
     if reaching.name == "super_twisting":
         put("t_exact", Quantity(super_twisting_reaching_time(gains["k1"][0], gains["k2"][0], s0)))
+    elif reaching.name == "generalized_super_twisting":
+        k1, k2, k3 = (gains[k][0] for k in ("k1", "k2", "k3"))
+        put("t_exact", Quantity(generalized_super_twisting_reaching_time(k1, k2, k3, s0)))
     else:
         put("t_exact", exact_reaching_time(reaching.name, gains, s0))
     if reaching.state_names(index):

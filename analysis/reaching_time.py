@@ -20,6 +20,11 @@ with A'P + PA = -Q for A = [[-k1/2, 1/2], [-k2, 0]] (`super_twisting_lyapunov_bo
 same estimate with P chosen by a small optimization (Nelder-Mead over P = [[p1, p3],
 [p3, 1]], P > 0 and Q > 0; the estimate does not depend on the scale of P) is far less
 conservative (`super_twisting_optimized_bound`).
+
+The generalized law (phi1 = |s|^(1/2) sgn s + k3 s, z' = -k2 phi1' phi1) is linear in the same
+way: with zeta = (phi1(s), z) and dtau = phi1'(s) dt, dzeta/dtau = [[-k1, 1], [-k2, 0]] zeta,
+and T = integral_0^inf dtau / phi1'(s(tau)), s recovered from zeta1 = phi1(s)
+(`generalized_super_twisting_reaching_time`).
 """
 
 from __future__ import annotations
@@ -38,6 +43,7 @@ __all__ = [
     "double_power_bound_expressions",
     "exact_by_quadrature",
     "exact_reaching_time",
+    "generalized_super_twisting_reaching_time",
     "paper_bounds",
     "smoothed_reaching_time",
     "super_twisting_lyapunov_bound",
@@ -245,7 +251,15 @@ def super_twisting_reaching_time(k1: float, k2: float, s0: float, z0: float = 0.
     zeta0 = _zeta(s0, z0)
     if not np.any(zeta0):
         return 0.0
-    m = np.array([[-k1, 1.0], [-2 * k2, 0.0]])
+    return _linear_reaching_time(
+        np.array([[-k1, 1.0], [-2 * k2, 0.0]]), zeta0, lambda zeta1: 2 * abs(zeta1)
+    )
+
+
+def _linear_reaching_time(
+    m: np.ndarray, zeta0: np.ndarray, dt_dtau: Callable[[float], float]
+) -> float:
+    """integral_0^inf dt/dtau (zeta1(tau)) dtau for dzeta/dtau = m zeta, zeta(0) = zeta0."""
     eigenvalues, vectors = np.linalg.eig(m)
     coefficients = np.linalg.solve(vectors, zeta0.astype(complex))
 
@@ -255,11 +269,35 @@ def super_twisting_reaching_time(k1: float, k2: float, s0: float, z0: float = 0.
     decay = -max(float(e.real) for e in eigenvalues)
     end = 60.0 / decay  # |zeta| has fallen by e^-60 by then
     crossings = _sign_changes(zeta1, end)
-    total = sum(
-        quad(lambda tau: abs(zeta1(tau)), a, b, limit=200, epsabs=0, epsrel=1e-12)[0]
+    return sum(
+        quad(lambda tau: dt_dtau(zeta1(tau)), a, b, limit=200, epsabs=0, epsrel=1e-12)[0]
         for a, b in zip([0.0, *crossings], [*crossings, end])
     )
-    return 2 * total
+
+
+def generalized_super_twisting_reaching_time(
+    k1: float, k2: float, k3: float, s0: float, z0: float = 0.0
+) -> float:
+    """The exact time of the unperturbed generalized STA (sign) from (s0, z0) to the origin.
+
+    Examples
+    --------
+    >>> g = generalized_super_twisting_reaching_time(6, 20, 1e-9, 2.0)
+    >>> abs(g - super_twisting_reaching_time(6, 10, 2.0)) < 1e-6  # k3 -> 0: the STA, k2/2
+    True
+    """
+    root = math.sqrt(abs(s0))
+    zeta0 = np.array([math.copysign(root + k3 * abs(s0), s0), z0])
+    if not np.any(zeta0):
+        return 0.0
+
+    def dt_dtau(zeta1: float) -> float:
+        # r = |s|^(1/2) from |zeta1| = r + k3 r^2; then 1/phi1'(s) = 2 r / (1 + 2 k3 r)
+        magnitude = abs(zeta1)
+        r = 2 * magnitude / (1 + math.sqrt(1 + 4 * k3 * magnitude))
+        return 2 * r / (1 + 2 * k3 * r)
+
+    return _linear_reaching_time(np.array([[-k1, 1.0], [-k2, 0.0]]), zeta0, dt_dtau)
 
 
 def _sign_changes(f: Callable[[float], float], end: float, samples: int = 4000) -> list[float]:

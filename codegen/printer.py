@@ -85,6 +85,19 @@ class _Printer(C99CodePrinter):
     def _print_sign(self, expr: sympy.Expr) -> str:
         return f"{self._helper_prefix}sign({self._print(expr.args[0])})"
 
+    def _print_Piecewise(self, expr: sympy.Expr) -> str:
+        """Nested ternaries, every branch real-typed (an integer branch would be an int)."""
+        *cases, (last, _) = expr.args
+        text = self._branch(last)
+        for value, condition in reversed(cases):
+            text = f"(({self._print(condition)}) ? {self._branch(value)} : {text})"
+        return text
+
+    def _branch(self, value: sympy.Expr) -> str:
+        if value.is_Integer:
+            return self._print(sympy.Float(value))
+        return f"({self._print(value)})"
+
     def _print_Min(self, expr: sympy.Expr) -> str:
         return self._fold(f"{self._helper_prefix}fmin", expr.args)
 

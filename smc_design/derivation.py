@@ -81,9 +81,11 @@ class SurfaceRates:
 
 
 def piecewise_derivative(expression: Any) -> Any:
-    """A derivative read away from the jumps of sign(): sympy writes d sign(x)/dx as
-    2 DiracDelta(x), which is 0 wherever it is defined; the jump itself is where a surface
-    written with sign() (a terminal surface) is singular, and `law_singularities` finds it.
+    """A derivative read away from the jumps of sign(), min() and max(): sympy writes
+    d sign(x)/dx as 2 DiracDelta(x), which is 0 wherever it is defined (the jump itself is
+    where a terminal surface is singular, and `law_singularities` finds it), and the
+    derivative of max(a, b) with Heaviside steps, read here as 1 where their argument is
+    positive and 0 elsewhere (at a tie the one-sided derivatives differ).
 
     Examples
     --------
@@ -91,7 +93,11 @@ def piecewise_derivative(expression: Any) -> Any:
     >>> piecewise_derivative(sympy.diff(sympy.Abs(x) ** sympy.Rational(5, 7) * sympy.sign(x), x))
     5*sign(x)**2/(7*Abs(x)**(2/7))
     """
-    return expression.replace(sympy.DiracDelta, lambda *args: sympy.S.Zero)
+    expression = expression.replace(sympy.DiracDelta, lambda *args: sympy.S.Zero)
+    # d max(a, b) = a' H(a - b) + b' H(b - a): the step read as 1 where its argument is > 0
+    return expression.replace(
+        sympy.Heaviside, lambda x, *rest: sympy.Piecewise((1, x > 0), (0, True))
+    )
 
 
 def law_singularities(

@@ -56,6 +56,8 @@ BASE_FUNCTIONS: Mapping[str, FunctionSpec] = {
     "sign": FunctionSpec(sympy.sign, (1,)),
     "wrap": FunctionSpec(wrap, (1,)),  # an angle reduced to [-pi, pi): see smc_design.angles
     "sig": FunctionSpec(lambda x, p: sig(x, p), (2,)),
+    "min": FunctionSpec(lambda a, b: sympy.Min(a, b), (2,)),
+    "max": FunctionSpec(lambda a, b: sympy.Max(a, b), (2,)),
 }
 
 

@@ -116,7 +116,12 @@ class Scenario:
     @property
     def reference_rates(self) -> dict[str, sympy.Expr]:
         """d/dt of every reference expression."""
-        return {f"{name}": sympy.diff(expr, TIME) for name, expr in self.references.items()}
+        from .derivation import piecewise_derivative  # min/max/sign in a reference: no deltas
+
+        return {
+            name: piecewise_derivative(sympy.diff(expr, TIME))
+            for name, expr in self.references.items()
+        }
 
     def replace(self, **changes: Any) -> Scenario:
         """A copy with some fields changed (not re-validated: pass valid values)."""

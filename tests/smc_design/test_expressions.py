@@ -43,7 +43,7 @@ def test_long_flat_sums_and_moderate_nesting_are_accepted():
         ("x.real", "attribute access not allowed"),
         ("[x][0]", "not allowed"),
         ("z + 1", "unknown name 'z'"),
-        ("min(x, y)", "unknown function 'min'"),
+        ("floor(x)", "unknown function 'floor'"),
         ("sin(x, y)", "takes 1 argument"),
         ("sin(x=1)", "no keyword arguments"),
         ("x/0", "division by zero"),

@@ -274,3 +274,25 @@ def test_an_implicit_law_needs_a_sample_time_and_the_native_backend():
         smc_design.simulate(design)
     with pytest.raises(smc_design.DesignError, match=r"^backend: .*native backend only"):
         generate(design.derive(), "double", "casadi")
+
+
+def test_the_generalized_law_has_an_exact_reaching_time_additive_along_a_run():
+    from analysis.reaching_time import generalized_super_twisting_reaching_time as exact
+
+    def rates(s: float, z: float) -> tuple[float, float]:
+        sign = math.copysign(1.0, s) if s else 0.0
+        phi1 = math.sqrt(abs(s)) * sign + 2 * s
+        phi2 = sign / 2 + 3 * math.sqrt(abs(s)) * sign + 4 * s
+        return -8 * phi1 + z, -30 * phi2
+
+    s, z, dt = 3.0, 0.0, 1e-5
+    for _ in range(10_000):
+        a = rates(s, z)
+        b = rates(s + dt / 2 * a[0], z + dt / 2 * a[1])
+        c = rates(s + dt / 2 * b[0], z + dt / 2 * b[1])
+        d = rates(s + dt * c[0], z + dt * c[1])
+        s += dt / 6 * (a[0] + 2 * b[0] + 2 * c[0] + d[0])
+        z += dt / 6 * (a[1] + 2 * b[1] + 2 * c[1] + d[1])
+    assert 0.1 + exact(8, 30, 2, s, z) == pytest.approx(exact(8, 30, 2, 3.0), rel=1e-5)
+    bounds = compute_bounds(sta(surfaces=surface("generalized_super_twisting", k1=8, k2=30, k3=2)))
+    assert bounds.surfaces[0].values["t_exact"] == pytest.approx(exact(8, 30, 2, 3.0))

@@ -101,3 +101,36 @@ def test_terminal_and_integral_surfaces_verify_in_c(expr, real):
     report = verify(design(expr).derive(), real, samples=2000)
     assert report.passed, report.failures
     assert np.isfinite(report.max_rel_err)
+
+
+def test_min_and_max_in_surfaces_and_piecewise_references():
+    piecewise = smc_design.load_design(
+        {
+            **DOUBLE_INTEGRATOR,
+            "name": "piecewise",
+            "model": {
+                "states": ["e1", "e2"],
+                "inputs": ["u"],
+                "references": ["w"],
+                "dynamics": ["e2", "u - w"],
+            },
+            "surfaces": [
+                {
+                    "expr": "e2 + max(2*e1, e1 + 0.5) + min(e1, 0)",
+                    "reaching": {"law": "exponential", "k": 2, "q": 3},
+                }
+            ],
+            "scenario": {**DOUBLE_INTEGRATOR["scenario"], "references": {"w": "min(t, 1)"}},
+        }
+    )
+    law = piecewise.derive()
+    assert not any(e.has(sympy.Heaviside) for e in law.inputs.values())
+    assert str(piecewise.scenario.reference_rates["w"]) == "Piecewise((1, t < 1), (0, True))"
+    result = smc_design.simulate(piecewise)
+    assert np.isfinite(result.inputs).all()
+    if shutil.which("gcc"):
+        from codegen import verify
+
+        for real in ("double", "float"):
+            report = verify(law, real, samples=1000)
+            assert report.passed, report.failures

@@ -199,7 +199,9 @@ def _simulate(design: smc_design.Design, out: OutputFolder, step: Step) -> None:
     step.html.append(_html_table(lines))
 
 
-def _tune(design: smc_design.Design, out: OutputFolder, step: Step) -> None:
+def _tune(design: smc_design.Design, out: OutputFolder, step: Step) -> smc_design.Design:
+    """Tune, write the tuned design, and return it: the steps after this one (bounds, the
+    simulations, the C package) use the tuned gains."""
     from smc_design.tuning import tune, write_tuned_design
 
     result = tune(design, budget=60.0, seed=0)
@@ -207,10 +209,29 @@ def _tune(design: smc_design.Design, out: OutputFolder, step: Step) -> None:
     step.summary = {**result.to_dict(), "file": str(path)}
     line = (
         f"Objective {result.objective_before:.4g} -> {result.objective_after:.4g} in"
-        f" {result.evaluations} runs ({result.method}); tuned design: {path.name}"
+        f" {result.evaluations} runs ({result.method}); tuned design: {path.name}. The steps"
+        " below use the tuned parameters."
     )
     step.markdown.append(line)
     step.html.append(f"<p>{html.escape(line)}</p>")
+    table = ["| parameter | before | after |", "|---|---|---|"]
+    table += [
+        f"| {name} | {result.parameters_before[name]:.6g} | {value:.6g} |"
+        for name, value in result.parameters_after.items()
+    ]
+    table += ["", "| tuning scenario | convergence before [s] | after [s] |", "|---|---|---|"]
+    for i, (a, b) in enumerate(zip(result.metrics_before, result.metrics_after)):
+        table.append(
+            f"| {i} | {_seconds(a['convergence_time'])} | {_seconds(b['convergence_time'])} |"
+        )
+    step.markdown += ["", *table]
+    parameters, scenarios = table[: table.index("")], table[table.index("") + 1 :]
+    step.html += [_html_table(parameters), _html_table(scenarios)]
+    return smc_design.load_design(str(path))
+
+
+def _seconds(value: float | None) -> str:
+    return "not converged" if value is None else f"{value:.3f}"
 
 
 def _html_table(lines: list[str]) -> str:
@@ -250,14 +271,14 @@ def run_pipeline(
     design = design if isinstance(design, smc_design.Design) else smc_design.load_design(design)
     folder = out if isinstance(out, OutputFolder) else OutputFolder(out)
     folder.check(_report_files(design, tune))
-    plan: list[tuple[str, Callable[[smc_design.Design, OutputFolder, Step], None]]] = [
+    plan: list[tuple[str, Callable[[smc_design.Design, OutputFolder, Step], Any]]] = [
         ("derive", _derive)
     ]
+    if tune:  # first: the bounds, the simulations and the C package are of the tuned design
+        plan.append(("tune", _tune))
     if design.surfaces:
         plan.append(("bounds", _bounds))
     plan.append(("simulate", _simulate))
-    if tune:
-        plan.append(("tune", _tune))
     if codegen is not None:
         plan.append(("codegen", lambda d, o, s: _codegen(codegen, d, o, s)))
     steps = []
@@ -266,7 +287,9 @@ def run_pipeline(
         progress(f"run {design.name}: {name} ...")
         start = time.perf_counter()
         try:
-            action(design, folder, step)
+            changed = action(design, folder, step)
+            if isinstance(changed, smc_design.Design):
+                design = changed
         except Exception as exc:  # a failing step is reported in the report, not fatal
             step.ok = False
             step.error = f"{type(exc).__name__}: {exc}"

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import json
 
+import pytest
+
 from analysis.report import run_pipeline
 from smc_design.cli import main
 
@@ -43,3 +45,31 @@ def test_reference_derivatives_render_with_a_dot_not_the_word():
     text = _mathml(sympy.Symbol("v_r_dot", real=True) * sympy.Symbol("y_e", real=True))
     assert "dot" not in text
     assert '<msub><mover accent="true"><mi>v</mi><mo>&#729;</mo></mover><mi>r</mi></msub>' in text
+
+
+def test_run_with_tune_reports_and_exports_the_tuned_gains(tmp_path, monkeypatch):
+    import smc_design
+    import smc_design.tuning as tuning
+
+    real_tune = tuning.tune
+    monkeypatch.setattr(
+        tuning,
+        "tune",
+        lambda design, budget, seed: real_tune(design, budget=30, seed=seed, generations=2),
+    )
+    exported = []
+
+    def codegen(design, folder):
+        exported.append(dict(design.parameters))
+        return {"markdown": [], "html": []}
+
+    report = run_pipeline("paper_nsmc", tmp_path / "run", tune=True, codegen=codegen)
+    assert [s.name for s in report.steps] == ["derive", "tune", "bounds", "simulate", "codegen"]
+    tuned = report.steps[1].summary["parameters_after"]
+    assert tuned != smc_design.load_design("paper_nsmc").parameters
+    assert {k: exported[0][k] for k in tuned} == pytest.approx(tuned)
+    tuned_design = smc_design.load_design(str(tmp_path / "run" / "paper_nsmc_tuned.toml"))
+    nominal = smc_design.simulate(tuned_design).metrics
+    assert report.steps[3].summary["nominal"]["itae"] == pytest.approx(nominal["itae"])
+    text = (tmp_path / "run" / "report.md").read_text()
+    assert "| parameter | before | after |" in text

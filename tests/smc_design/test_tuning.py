@@ -189,19 +189,55 @@ def test_all_zero_weights_are_refused():
         tune(smc_design.load_design(document), budget=5)
 
 
-def test_ctrl_c_inside_ipopt_stops_and_keeps_the_best():
+def test_ctrl_c_inside_ipopt_stops_and_keeps_the_best(monkeypatch):
+    """The key press comes at IPOPT's first iteration (an event, not a timer: the test must
+    hold on a loaded machine), from inside the solver as a user's Ctrl-C would."""
     import os
     import signal
-    import threading
 
-    timer = threading.Timer(4.0, os.kill, (os.getpid(), signal.SIGINT))
-    timer.start()
-    try:
-        result = tune(short_nsmc(), method="ipopt", budget=60)
-    finally:
-        timer.cancel()
+    import casadi
+
+    class PressCtrlC(casadi.Callback):
+        def __init__(self, n_x: int) -> None:
+            casadi.Callback.__init__(self)
+            self.n_x, self.pressed = n_x, False
+            self.construct("press_ctrl_c", {})
+
+        def get_n_in(self) -> int:
+            return casadi.nlpsol_n_out()
+
+        def get_n_out(self) -> int:
+            return 1
+
+        def get_name_in(self, i: int) -> str:
+            return casadi.nlpsol_out(i)
+
+        def get_sparsity_in(self, i: int) -> casadi.Sparsity:
+            name = casadi.nlpsol_out(i)
+            if name in ("f",):
+                return casadi.Sparsity.dense(1)
+            if name in ("x", "lam_x"):
+                return casadi.Sparsity.dense(self.n_x)
+            return casadi.Sparsity(0, 0)
+
+        def eval(self, arg: list) -> list:
+            if not self.pressed:
+                self.pressed = True
+                os.kill(os.getpid(), signal.SIGINT)
+            return [0]
+
+    real_nlpsol = casadi.nlpsol
+    callbacks = []
+
+    def nlpsol(name, plugin, problem, options):
+        callbacks.append(PressCtrlC(problem["x"].numel()))
+        return real_nlpsol(name, plugin, problem, {**options, "iteration_callback": callbacks[-1]})
+
+    monkeypatch.setattr(casadi, "nlpsol", nlpsol)
+    result = tune(short_nsmc(), method="ipopt", budget=600)
+    assert callbacks and callbacks[0].pressed
+    assert len(callbacks) == 1  # no later start ran after the key press
     assert result.interrupted
-    assert result.wall_s < 30
     assert result.objective_after <= result.objective_before
 
 

@@ -93,20 +93,31 @@ def piecewise_derivative(expression: Any) -> Any:
     >>> piecewise_derivative(sympy.diff(sympy.Abs(x) ** sympy.Rational(5, 7) * sympy.sign(x), x))
     5*sign(x)**2/(7*Abs(x)**(2/7))
     """
-    expression = expression.replace(sympy.DiracDelta, lambda *args: sympy.S.Zero)
     # d max(a, b) = a' H(a - b) + b' H(b - a): the step read as 1 where its argument is > 0
-    return expression.replace(
-        sympy.Heaviside, lambda x, *rest: sympy.Piecewise((1, x > 0), (0, True))
+    steps = expression.atoms(sympy.DiracDelta, sympy.Heaviside)
+    if not steps:
+        return expression
+    return expression.xreplace(
+        {
+            a: sympy.S.Zero
+            if isinstance(a, sympy.DiracDelta)
+            else sympy.Piecewise((1, a.args[0] > 0), (0, True))
+            for a in steps
+        }
     )
 
 
 def law_singularities(
-    expressions: Sequence[sympy.Expr], signals: set[sympy.Symbol]
+    expressions: Sequence[sympy.Expr],
+    signals: set[sympy.Symbol],
+    known: Sequence[sympy.Expr] = (),
+    divisors: Sequence[sympy.Expr] = (),
 ) -> tuple[sympy.Expr, ...]:
-    """Where the law itself is unbounded, apart from det G: the factors of each expression's
-    denominator that survive cancellation (|e1|^(-2/7) of a terminal surface, a 1/rho of the
-    model; a removable 0/0 such as sin(a)/sin(a) is not one) and the arguments of log, each
-    ``f`` read as ``f = 0``.
+    """Where the law itself is unbounded, apart from the ``known`` zeros of det G (and of the
+    ``divisors``, det G and the elimination's pivots, whose zeros those are): the bases
+    of negative powers and the arguments of log that can vanish (|e1|^(-2/7) of a terminal
+    surface, a 1/rho of the model), each ``f`` read as ``f = 0``. A candidate not already
+    known is kept only if it survives cancellation (a removable sin(a)/sin(a) is not one).
 
     Examples
     --------
@@ -117,15 +128,37 @@ def law_singularities(
     ()
     """
     found: list[sympy.Expr] = []
+    factors_of: dict[sympy.Expr, tuple[sympy.Expr, ...]] = {}
+    inside = set(divisors)  # a pivot vanishes only where det G does (their product)
+
+    def new_factors(base: sympy.Expr) -> list[sympy.Expr]:
+        if base in inside or -base in inside:
+            return []
+        if base not in factors_of:
+            numerator, _ = sympy.together(base).as_numer_denom()
+            numerator = _zero_set(numerator)
+            if _cannot_vanish(numerator) or numerator in known or -numerator in known:
+                factors_of[base] = ()  # the common case, decided without factoring
+            else:
+                factors_of[base] = singular_factors(base, signals)
+        return [f for f in factors_of[base] if f not in (*known, *found)]
+
     for expression in expressions:
+        candidates = []
+        for node in sympy.preorder_traversal(expression):
+            base = None
+            if node.is_Pow and node.exp.is_number and node.exp.is_negative:
+                base = node.base
+            elif isinstance(node, sympy.log):
+                base = node.args[0]
+            if base is not None and base.free_symbols & signals:
+                candidates += new_factors(base)
+        if not candidates:
+            continue  # the common case: every denominator is det G's or cannot vanish
         _, denominator = sympy.fraction(sympy.cancel(sympy.together(expression)))
         logs = [n.args[0] for n in sympy.preorder_traversal(expression) if isinstance(n, sympy.log)]
-        for base in (denominator, *logs):
-            if not base.free_symbols & signals:
-                continue
-            for factor in singular_factors(base, signals):
-                if factor not in found:
-                    found.append(factor)
+        confirmed = {f for base in (denominator, *logs) for f in singular_factors(base, signals)}
+        found += [f for f in dict.fromkeys(candidates) if f in confirmed and f not in found]
     return tuple(found)
 
 
@@ -293,15 +326,20 @@ def derive_law(
     signals = set(model.states) | set(model.references) | set(model.reference_rates)
     singular = singular_factors(split.determinant, signals)
 
+    pivots: list[sympy.Expr] = []
     if explicit is not None:
         inputs, verification, derived = dict(explicit), None, False
     else:
-        solution = _solve(split.decoupling_matrix, targets - split.drift, sample)
+        solution, pivots = _solve(split.decoupling_matrix, targets - split.drift, sample)
         inputs = dict(zip(model.input_names, solution))
         verification = _verify(model, inputs, split, targets, sample)
         derived = True
-    law_factors = law_singularities([*inputs.values(), *states.values()], signals)
-    singular = (*singular, *(f for f in law_factors if f not in singular))
+    singular = (
+        *singular,
+        *law_singularities(
+            [*inputs.values(), *states.values()], signals, singular, [split.determinant, *pivots]
+        ),
+    )
     return ControlLaw(
         name,
         model,
@@ -418,7 +456,9 @@ def _require_authority(split: SurfaceRates, sample: _SamplePoints) -> None:
 PIVOT_PERCENTILE = 10
 
 
-def _solve(matrix: sympy.Matrix, rhs: sympy.Matrix, sample: _SamplePoints) -> list[sympy.Expr]:
+def _solve(
+    matrix: sympy.Matrix, rhs: sympy.Matrix, sample: _SamplePoints
+) -> tuple[list[sympy.Expr], list[sympy.Expr]]:
     """Gaussian elimination with pivots chosen by their values over all sample points.
 
     A pivot is scored by the 10th percentile of its magnitude across the points, so an entry
@@ -453,7 +493,7 @@ def _solve(matrix: sympy.Matrix, rhs: sympy.Matrix, sample: _SamplePoints) -> li
         if denominator.could_extract_minus_sign():
             numerator, denominator = -numerator, -denominator
         solution[k] = numerator / denominator
-    return solution
+    return solution, [a[k, k] for k in range(n)]
 
 
 def _verify(

@@ -202,8 +202,9 @@ def _simulate(design: smc_design.Design, out: OutputFolder, step: Step) -> None:
 def _tune(design: smc_design.Design, out: OutputFolder, step: Step) -> smc_design.Design:
     """Tune, write the tuned design, and return it: the steps after this one (bounds, the
     simulations, the C package) use the tuned gains."""
-    from smc_design.tuning import tune, write_tuned_design
+    from smc_design.tuning import check_tuned_design, tune, write_tuned_design
 
+    check_tuned_design(design)
     result = tune(design, budget=60.0, seed=0)
     path = write_tuned_design(design, result, out.path / _tuned_name(design), force=out.force)
     step.summary = {**result.to_dict(), "file": str(path)}

@@ -178,10 +178,11 @@ def _describe_target(target: dict[str, Any]) -> str:
 def _cmd_tune(args: argparse.Namespace) -> int:
     from .design import load_design
     from .files import output_file
-    from .tuning import tune, write_tuned_design
+    from .tuning import check_tuned_design, tune, write_tuned_design
 
     design = load_design(args.design)
     output_file(args.out, force=args.force)  # a bad path is refused before the budget is spent
+    check_tuned_design(design)  # and a file that could not be written back
     bar = None if args.json else _ProgressBar(args.budget)
     result = tune(
         design,

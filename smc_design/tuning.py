@@ -41,7 +41,15 @@ if sys.version_info >= (3, 11):
 else:  # pragma: no cover - Python 3.10
     import tomli as tomllib
 
-__all__ = ["METHODS", "TuningResult", "TuningSpec", "tune", "tuning_spec"]
+__all__ = [
+    "METHODS",
+    "TuningResult",
+    "TuningSpec",
+    "check_tuned_design",
+    "tune",
+    "tuning_spec",
+    "write_tuned_design",
+]
 
 METHODS = ("differential_evolution", "ipopt")
 ABS_SMOOTHING = 1e-4  # |z| -> sqrt(z^2 + eps^2) in the gradient method: bounded derivatives
@@ -497,13 +505,14 @@ def tuned_design_text(design: Design, result: TuningResult) -> str:
     out: list[str] = []
     table = None
     for line in lines:
-        header = re.match(r"\s*\[([^\[\]]+)\]\s*(#.*)?$", line)
+        # [table], [table.sub] and [[array]] headers: the table a line belongs to
+        header = re.match(r"\s*\[\[?\s*([^\[\]]+?)\s*\]\]?\s*(#.*)?$", line)
         if header:
-            table = header.group(1).strip()
+            table = header.group(1)
             if table == "scenario":
                 out += _scenario_lines(design)
                 continue
-        if table == "scenario":
+        if table == "scenario" or (table or "").startswith("scenario."):
             continue
         match = re.match(r"(\s*)([A-Za-z][A-Za-z0-9_]*)(\s*=\s*)([^#]*?)(\s*#.*)?$", line)
         if table == "parameters" and match and match.group(2) in result.parameters_after:
@@ -563,6 +572,14 @@ def _source_text(design: Design) -> str:
     if not path.is_file():
         raise DesignError("design", "tuning writes a design file: load the design from a file")
     return path.read_text(encoding="utf-8")
+
+
+def check_tuned_design(design: Design) -> None:
+    """Refuse now, before any budget is spent, a design whose tuned file could not be written
+    (not loaded from a file) or would not load again."""
+    before = dict(design.parameters)
+    probe = TuningResult("check", 0.0, 0.0, before, before, 0, 0.0, 0)
+    load_design(tomllib.loads(tuned_design_text(design, probe)))
 
 
 def write_tuned_design(

@@ -20,6 +20,7 @@ from smc_design.tuning import (
     tune,
     tuned_design_text,
     tuning_spec,
+    write_tuned_design,
 )
 
 
@@ -253,3 +254,34 @@ def test_parameters_that_end_on_a_bound_are_named(tmp_path):
     assert result.to_dict()["at_bounds"] == result.at_bounds
     assert "k2 = " in tuned_design_text(design, result)
     assert "; at its upper bound" in tuned_design_text(design, result)
+
+
+def test_a_tuned_file_keeps_tables_written_after_its_scenario(tmp_path):
+    """[[surfaces]] after [scenario] and a [scenario.references] sub-table: the tuned file
+    still has its surfaces and one scenario."""
+    text = (resources.files("smc_design") / "designs" / "paper_nsmc.toml").read_text()
+    head, rest = text.split("[[surfaces]]", 1)
+    surfaces, scenario_and_tuning = "[[surfaces]]" + rest.split("[scenario]", 1)[0], rest
+    scenario = "[scenario]" + scenario_and_tuning.split("[scenario]", 1)[1].split("[tuning]")[0]
+    tuning = "[tuning]" + scenario_and_tuning.split("[tuning]", 1)[1]
+    scenario = scenario.replace('references = { v_r = "2", omega_r = "1" }\n', "")
+    scenario += '\n[scenario.references]\nv_r = "2"\nomega_r = "1"\n\n'
+    path = tmp_path / "reordered.toml"
+    path.write_text(head + scenario + surfaces + tuning)
+    design = smc_design.load_design(str(path))
+    assert len(design.surfaces) == 2
+    result = tune(design, seed=0, generations=1)
+    tuned = smc_design.load_design(str(write_tuned_design(design, result, tmp_path / "t.toml")))
+    assert len(tuned.surfaces) == 2
+    tuned_values = {k: tuned.parameters[k] for k in result.parameters_after}
+    assert tuned_values == pytest.approx(result.parameters_after)
+
+
+def test_a_design_that_cannot_be_written_back_is_refused_before_the_budget(monkeypatch):
+    import smc_design.tuning as tuning
+
+    design = smc_design.load_design(
+        {**smc_design.load_design("paper_nsmc").document, "name": "from_a_dict"}
+    )
+    with pytest.raises(smc_design.DesignError, match="load the design from a file"):
+        tuning.check_tuned_design(design)

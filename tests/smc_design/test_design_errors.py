@@ -611,3 +611,14 @@ def test_the_guard_sees_text_being_run(monkeypatch: pytest.MonkeyPatch) -> None:
         builtins.exec("pass")
     assert recorded[0].startswith("sympy.sympify('x + 1'")
     assert {call.split("(")[0] for call in recorded} >= {"sympy.sympify", "eval", "exec"}
+
+
+def test_a_controller_state_whose_rate_uses_a_command_is_refused_by_name():
+    design = {
+        "name": "filtered",
+        "model": {"states": ["e"], "inputs": ["u"], "dynamics": ["u"]},
+        "law": {"u": "-e - c1"},
+        "controller": {"states": {"c1": "u - c1"}},
+    }
+    with pytest.raises(smc_design.DesignError, match=r"^controller\.states\.c1: uses the input u"):
+        smc_design.load_design(design)

@@ -303,11 +303,11 @@ def _build(document: dict[str, Any], origin: str) -> Design:
             name: parse_expression(text, f"controller.states.{name}", law_context)
             for name, text in controller_names.items()
         }
-        for name, rate in controller_states.items():
+        for state, rate in controller_states.items():
             used = sorted(s.name for s in rate.free_symbols & set(model.inputs))
             if used:
                 raise DesignError(
-                    f"controller.states.{name}",
+                    f"controller.states.{state}",
                     f"uses the input {used[0]}: a state's rate may use the states, references,"
                     " parameters, surfaces and other controller states, not the commands",
                 )

@@ -622,3 +622,9 @@ def test_a_controller_state_whose_rate_uses_a_command_is_refused_by_name():
     }
     with pytest.raises(smc_design.DesignError, match=r"^controller\.states\.c1: uses the input u"):
         smc_design.load_design(design)
+
+
+@pytest.mark.parametrize("name", smc_design.BUILTIN_DESIGNS)
+def test_every_built_in_keeps_its_name_through_derivation(name):
+    design = smc_design.load_design(name)
+    assert design.name == name and design.derive().name == name

@@ -584,6 +584,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         handler: Callable[[argparse.Namespace], int] = args.handler
         with warnings.catch_warnings():
             warnings.showwarning = _one_line_warning
+            # numpy's overflow/invalid notes on a run that diverged say nothing the one-line
+            # error does not: only the toolkit's own warnings reach the user
+            warnings.filterwarnings("ignore", category=RuntimeWarning)
             return handler(args)
     except DesignError as exc:
         print(f"smc-design: error: {_as_flags(exc)}", file=sys.stderr)

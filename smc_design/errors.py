@@ -14,7 +14,7 @@ class DesignError(ValueError):
     """A design file, expression or argument that the toolkit refuses.
 
     The message is one line that starts with the offending field, for example
-    ``surfaces[1].reaching.power[0]: 9/5 is not in (0, 1)``.
+    ``surfaces[1].reaching.power[0]: 9/5 must be in (0, 1)``.
 
     Parameters
     ----------

@@ -26,7 +26,7 @@ from scipy.linalg import null_space
 
 import smc_design
 from smc_design.backends import CASADI, sympy_to_casadi
-from smc_design.derivation import SurfaceRates, surface_rates
+from smc_design.derivation import SurfaceRates, piecewise_derivative, surface_rates
 from smc_design.errors import DesignError
 from smc_design.metrics import tracking_error
 from smc_design.reaching import ReachingLaw, to_backend
@@ -430,6 +430,13 @@ def _sliding_phase(
 ) -> SlidingPhase:
     """Equivalent-control dynamics on s = 0, linearized at the origin with python-control."""
     model = law.model
+    inside = {sympy.Symbol(name, real=True) for name in law.controller_states}
+    if any(surface.free_symbols & inside for surface in law.surfaces):
+        return SlidingPhase.unavailable(
+            "a surface holds a controller state (integral(...)): the sliding dynamics are"
+            " not a function of the error state alone",
+            simulated=result.metrics["convergence_time"],
+        )
     n, m = len(model.states), len(model.inputs)
     x = casadi.SX.sym("x", n)
     r = casadi.SX.sym("r", len(law.reference_names))
@@ -444,7 +451,7 @@ def _sliding_phase(
     gain, drift = function(list(split.decoupling_matrix)), function(list(split.drift))
     dynamics = function(list(model.dynamics))
     surface_jacobian = function(
-        list(sympy.Matrix(law.surfaces).jacobian(sympy.Matrix(model.states)))
+        list(piecewise_derivative(sympy.Matrix(law.surfaces).jacobian(sympy.Matrix(model.states))))
     )
 
     def update(t: float, state: np.ndarray, signals: np.ndarray, params: Any) -> np.ndarray:
@@ -465,6 +472,12 @@ def _sliding_phase(
     except (np.linalg.LinAlgError, ValueError) as exc:
         return SlidingPhase.unavailable(f"not defined at the origin ({exc}): G is singular there")
     jac = np.asarray(surface_jacobian(np.zeros(n), r0, np.zeros(m))).reshape(m, n)
+    if not (np.isfinite(jac).all() and np.isfinite(linear.A).all()):
+        return SlidingPhase.unavailable(
+            "the surface or the law is not differentiable at the origin (a terminal surface):"
+            " no linearization there",
+            simulated=result.metrics["convergence_time"],
+        )
     tangent = null_space(jac)
     if tangent.shape[1] == 0:
         return SlidingPhase.unavailable(

@@ -85,6 +85,11 @@ class _Printer(C99CodePrinter):
     def _print_sign(self, expr: sympy.Expr) -> str:
         return f"{self._helper_prefix}sign({self._print(expr.args[0])})"
 
+    def _print_ComplexInfinity(self, expr: sympy.Expr) -> str:
+        return "NAN"  # 1/0 in a branch of a piecewise law: undefined, refused at the output
+
+    _print_NaN = _print_ComplexInfinity  # noqa: N815 - sympy's printer naming
+
     def _print_Piecewise(self, expr: sympy.Expr) -> str:
         """Nested ternaries, every branch real-typed (an integer branch would be an int)."""
         *cases, (last, _) = expr.args

@@ -135,6 +135,9 @@ def _translate(node: sympy.Basic, walk: Callable[[sympy.Basic], Any], symbols: M
             return symbols[node]
         except KeyError:
             raise ValueError(f"no CasADi symbol given for {node}") from None
+    if node in (sympy.zoo, sympy.nan, sympy.oo, -sympy.oo):
+        # 1/0 of a piecewise expression (a zero branch of G): undefined there, as in C
+        return float("nan") if node in (sympy.zoo, sympy.nan) else float(node)
     if node.is_Number or node.is_NumberSymbol:
         return float(node)
     if node.is_Add:

@@ -85,7 +85,8 @@ def piecewise_derivative(expression: Any) -> Any:
     d sign(x)/dx as 2 DiracDelta(x), which is 0 wherever it is defined (the jump itself is
     where a terminal surface is singular, and `law_singularities` finds it), and the
     derivative of max(a, b) with Heaviside steps, read here as 1 where their argument is
-    positive and 0 elsewhere (at a tie the one-sided derivatives differ).
+    positive, 0 where it is negative and 1/2 at a tie (the mean of the one-sided derivatives,
+    as sympy's H(0) = 1/2).
 
     Examples
     --------
@@ -101,7 +102,7 @@ def piecewise_derivative(expression: Any) -> Any:
         {
             a: sympy.S.Zero
             if isinstance(a, sympy.DiracDelta)
-            else sympy.Piecewise((1, a.args[0] > 0), (0, True))
+            else sympy.Piecewise((1, a.args[0] > 0), (0, a.args[0] < 0), (sympy.S.Half, True))
             for a in steps
         }
     )
@@ -235,6 +236,9 @@ def _cannot_vanish(factor: sympy.Expr) -> bool:
         return True
     bounded = factor.replace(
         lambda e: type(e) in _BOUNDED, lambda e: sympy.AccumBounds(*_BOUNDED[type(e)])
+    ).replace(  # a step of min/max: between its smallest and largest numeric branch
+        lambda e: isinstance(e, sympy.Piecewise) and all(v.is_number for v, _ in e.args),
+        lambda e: sympy.AccumBounds(min(v for v, _ in e.args), max(v for v, _ in e.args)),
     )
     if bounded.free_symbols:
         return False

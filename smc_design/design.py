@@ -295,6 +295,7 @@ def _build(document: dict[str, Any], origin: str) -> Design:
     discretization = _discretization(
         _table(document, "controller"), surfaces, smoothing, law_table is not None
     )
+    _check_generated_names(surfaces, integrals, seen, parameters)
     explicit, controller_states = None, {}
     if law_table is not None:
         law_context = _law_context(signal_context, model, surfaces, smoothing, controller_names)
@@ -336,6 +337,28 @@ def _build(document: dict[str, Any], origin: str) -> Design:
         integrals,
         discretization,
     )
+
+
+def _check_generated_names(
+    surfaces: tuple[Surface, ...],
+    integrals: Mapping[str, sympy.Expr],
+    seen: Mapping[str, str],
+    parameters: Mapping[str, float],
+) -> None:
+    """The controller states the toolkit names (a super-twisting row's z1, integral1) must
+    not be names the design declares, such as a [controller] state."""
+    generated = [(f"surfaces[{i}].expr", name) for i, name in enumerate(integrals)]
+    for i, surface in enumerate(surfaces):
+        if surface.reaching is not None:
+            generated += [
+                (f"surfaces[{i}].reaching.law", n) for n in surface.reaching.state_names(i)
+            ]
+    for field_name, name in generated:
+        if name in seen or name in parameters:
+            where = seen.get(name, "parameters")
+            raise DesignError(
+                field_name, f"its controller state is named {name!r}, already declared in {where}"
+            )
 
 
 def _integral_function(
@@ -773,6 +796,8 @@ def _tracking(table: Mapping[str, Any], model: ErrorModel) -> Tracking:
         if not isinstance(raw, list) or not raw:
             raise DesignError("metrics.errors", "expected a non-empty list of state names")
         for i, name in enumerate(raw):
+            if name in raw[:i]:
+                raise DesignError(f"metrics.errors[{i}]", f"{name!r} is listed twice")
             if name not in model.state_names:
                 raise DesignError(
                     f"metrics.errors[{i}]",

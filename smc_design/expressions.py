@@ -78,6 +78,8 @@ def sig(x: sympy.Expr, power: sympy.Expr) -> sympy.Expr:
         raise ValueError(f"sig(x, p): the power p must be a number, got {power}")
     if not power > 0:
         raise ValueError(f"sig(x, p): the power p must be > 0, got {power}")
+    if power > MAX_NUMERIC_EXPONENT:
+        raise ValueError(f"sig(x, p): the power p must be at most {MAX_NUMERIC_EXPONENT}")
     return sympy.Abs(x) ** power * sympy.sign(x)
 
 

@@ -77,7 +77,9 @@ def check_identifier(name: object, field: str) -> str:
     if keyword.iskeyword(name) or keyword.issoftkeyword(name):
         raise DesignError(field, f"{name!r} is a Python keyword")
     if name in RESERVED_NAMES or _SURFACE_NAME.match(name) or name.endswith("_dot"):
-        raise DesignError(field, f"{name!r} is reserved (t, pi, s1, s2, ..., *_dot, sigmoid, sat)")
+        raise DesignError(
+            field, f"{name!r} is reserved (t, pi, s1, s2, ..., *_dot, sigmoid, sat, T_s)"
+        )
     if hasattr(sympy, name) or hasattr(sympy.functions, name):
         raise DesignError(field, f"{name!r} is a sympy name; JSON output could not be read back")
     return name

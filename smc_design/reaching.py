@@ -166,6 +166,18 @@ def _implicit_super_twisting(s: Any, v: Values, period: Any, z: Any) -> tuple[An
     return rate, (-k2 * g,)
 
 
+def _generalized_conditions(numbers: Mapping[str, Sequence[float]]) -> list[GainCondition]:
+    """The generalized law's z moves at phi2 = sgn(s)/2 + ... near s = 0: at most k2/2, so the
+    super-twisting conditions apply to (k1, k2/2), its limit as k3 -> 0."""
+    halved = {**numbers, "k2": [numbers["k2"][0] / 2]}
+    return [
+        GainCondition(
+            c.text.replace("k2", "k2/2", 1) if c.text.startswith("k2") else c.text, c.holds
+        )
+        for c in _twisting_conditions(halved)
+    ]
+
+
 REACHING_LAWS: Mapping[str, ReachingLawKind] = {
     row.name: row
     for row in (
@@ -219,7 +231,7 @@ REACHING_LAWS: Mapping[str, ReachingLawKind] = {
             " phi2 = phi1 dphi1/ds",
             states=("z",),
             state_rates=lambda s, v, sm, ops, z: (-v["k2"][0] * _generalized_phi2(s, v, sm, ops),),
-            conditions=_twisting_conditions,
+            conditions=_generalized_conditions,
         ),
     )
 }

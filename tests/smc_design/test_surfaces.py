@@ -125,7 +125,8 @@ def test_min_and_max_in_surfaces_and_piecewise_references():
     )
     law = piecewise.derive()
     assert not any(e.has(sympy.Heaviside) for e in law.inputs.values())
-    assert str(piecewise.scenario.reference_rates["w"]) == "Piecewise((1, t < 1), (0, True))"
+    rate = str(piecewise.scenario.reference_rates["w"])
+    assert rate == "Piecewise((1, t < 1), (0, t > 1), (1/2, True))"  # the mean at the kink
     result = smc_design.simulate(piecewise)
     assert np.isfinite(result.inputs).all()
     if shutil.which("gcc"):
@@ -134,3 +135,38 @@ def test_min_and_max_in_surfaces_and_piecewise_references():
         for real in ("double", "float"):
             report = verify(law, real, samples=1000)
             assert report.passed, report.failures
+
+
+@pytest.mark.parametrize(
+    "expr", ["e2 + b*sig(e1, 5/7)", "max(e1, 2*e1) + e2", "e1 + min(e2, 1)", "max(e2, 2*e2) + e1"]
+)
+def test_bounds_and_derive_of_piecewise_and_terminal_surfaces_end_in_no_internal_error(expr):
+    """Review findings: bounds linearized a terminal surface with DiracDelta, a zero branch of
+    G reached CasADi as zoo."""
+    from analysis.bounds import compute_bounds
+
+    d = design(expr)
+    law = d.derive()
+    assert law.verification is not None
+    bounds = compute_bounds(d)
+    assert bounds.surfaces[0].values["t_exact"] is not None
+
+
+def test_a_generated_state_name_may_not_replace_a_declared_one():
+    document = {
+        **DOUBLE_INTEGRATOR,
+        "surfaces": [{"expr": "e2 + e1 + integral(e1)"}],
+        "law": {"u": "-s1"},
+        "controller": {"states": {"integral1": "e2"}},
+    }
+    with pytest.raises(smc_design.DesignError, match=r"^surfaces\[0\]\.expr: .*'integral1'"):
+        smc_design.load_design(document)
+
+
+def test_sig_powers_and_metric_lists_are_bounded():
+    with pytest.raises(smc_design.DesignError, match="at most 1000"):
+        design("e2 + sig(e1, 10**30)")
+    with pytest.raises(
+        smc_design.DesignError, match=r"^metrics\.errors\[1\]: 'e1' is listed twice"
+    ):
+        design("e2 + e1", metrics={"errors": ["e1", "e1"]})

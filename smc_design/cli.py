@@ -75,9 +75,10 @@ def _describe_law(law: Any) -> str:
         lines += ["", "decoupling matrix G (sdot = a + G u):"]
         lines += [f"  [{', '.join(str(e) for e in row)}]" for row in law.decoupling_matrix.tolist()]
         lines += [f"  det G = {law.determinant}"]
-        singular = (
-            " or ".join(f"{f} = 0" for f in law.singular_when)
-            or "nowhere (det G is free of signals)"
+        singular = " or ".join(f"{f} = 0" for f in law.singular_when) or (
+            "nowhere (det G is free of signals)"
+            if not law.determinant.free_symbols
+            else "nowhere (det G cannot vanish)"
         )
         lines += [f"  singular where {singular}"]
     if law.verification is not None:

@@ -489,9 +489,26 @@ class ClosedLoop:
                 states[:, 1:] = np.asarray(self._adaptive(x0=z0, p=np.append(p, 0.0))["xf"])
         except RuntimeError:
             states[:, 1:] = self._run_adaptive_until_failure(z0, p, grid)
+            reached = states[:, 1:]
+            last = np.flatnonzero(np.isfinite(reached).all(axis=0))
+            stop = grid[last[-1] + 1] if last.size else grid[0]
+            if last.size and not self._escaping(reached[:, last[-1]], grid[last[-1] + 1], p):
+                # it stopped on a state that is not running away: the step it needed vanished
+                raise SimulationError(
+                    f"simulation of {self.law.name}: {self.method.name} could not continue"
+                    f" past t = {stop:.4g} s with a bounded state (a discontinuous law, such"
+                    " as sign() on a sliding surface, stops an error-controlled method):"
+                    " use a fixed-step integrator (rk4)"
+                ) from None
         flags = self.update_flags()[None, :]
         record = self.record.map(grid.size)(states, grid[None, :], noise, flags, p)
         return states, np.asarray(record)
+
+    def _escaping(self, z: np.ndarray, t: float, p: np.ndarray) -> bool:
+        """Whether the loop at z runs away within a few steps: |z| / |dz/dt| below 10 dt."""
+        rate = np.asarray(self.rates(z, t, p)).ravel()
+        scale, speed = float(np.max(np.abs(z))), float(np.max(np.abs(rate)))
+        return blown_up(rate).any() or speed * 10 * self.scenario.dt > max(scale, 1.0)
 
     def _adaptive_integrator(self, offsets: np.ndarray) -> casadi.Function:
         """CasADi's integrator of the continuous loop from a start time (the last entry of its
@@ -627,7 +644,8 @@ class ClosedLoop:
                     f"at t = {t:.4g} s the closed loop's fastest mode decays at |lambda| ="
                     f" {abs(fastest):.3g} 1/s, beyond what {self.method.name} follows at dt ="
                     f" {dt:g} s (dt |lambda| < {limit:g}): a numerical divergence; use dt <"
-                    f" {limit / abs(fastest):.2g} s, or the adaptive integrator cvodes"
+                    f" {limit / abs(fastest):.2g} s, or the adaptive integrator cvodes (for a"
+                    " continuous law)"
                 )
         return ""
 

@@ -20,6 +20,7 @@ import signal
 import sys
 import threading
 import time
+import warnings
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -28,7 +29,7 @@ from typing import Any
 import numpy as np
 
 from .batch import Batch
-from .design import Design, load_design
+from .design import Design, GainConditionWarning, load_design
 from .errors import DesignError
 from .files import output_file
 from .integrators import METHODS as INTEGRATORS
@@ -113,7 +114,9 @@ def _invalid_at(design: Design, name: str, value: float) -> str:
     a gain that must be positive, a decoupling matrix that loses authority, ..."""
     document = {**design.document, "parameters": {**design.parameters, name: value}}
     try:
-        load_design(document).derive()
+        with warnings.catch_warnings():  # a bound is not the design: no gain warnings for it
+            warnings.simplefilter("ignore", GainConditionWarning)
+            load_design(document).derive()
     except DesignError as exc:
         return str(exc)
     return ""

@@ -475,3 +475,10 @@ def test_the_adaptive_method_names_where_a_loop_escapes_and_stays_quiet(capfd):
         smc_design.simulate(design)
     captured = capfd.readouterr()
     assert captured.out == "" and captured.err == ""
+
+
+def test_an_adaptive_method_stopped_by_a_discontinuous_law_says_so():
+    design = smc_design.load_design("paper_nsmc_sta")  # sign() on its surfaces
+    table = {**design.document["scenario"], "integrator": "cvodes"}
+    with pytest.raises(smc_design.SimulationError, match=r"cvodes could not continue past t ="):
+        smc_design.simulate(design, smc_design.parse_scenario(table, design.model))

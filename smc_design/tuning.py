@@ -109,6 +109,21 @@ class TuningResult:
         return dict(self.__dict__)
 
 
+def _merged(base: dict[str, Any], override: Any) -> dict[str, Any]:
+    """A tuning scenario: ``override`` over the design's scenario. One that switches to a
+    fixed-step integrator drops the adaptive method's tolerances (they have no meaning
+    there, and no TOML value could unset them)."""
+    if not isinstance(override, dict):
+        raise DesignError("tuning.scenarios", "expected a list of scenario tables")
+    merged = {**base, **override}
+    method = INTEGRATORS.get(str(merged.get("integrator", "rk4")))
+    if method is not None and not method.adaptive and "integrator" in override:
+        for key in ("rtol", "atol"):
+            if key not in override:
+                merged.pop(key, None)
+    return merged
+
+
 def _invalid_at(design: Design, name: str, value: float) -> str:
     """Why the design is invalid with parameter ``name`` set to ``value`` ('' if it is valid):
     a gain that must be positive, a decoupling matrix that loses authority, ..."""
@@ -173,7 +188,7 @@ def tuning_spec(design: Design) -> TuningSpec:
     if not isinstance(overrides, list):
         raise DesignError("tuning.scenarios", "expected a list of scenario overrides")
     scenarios = [
-        parse_scenario({**base, **o}, design.model, f"tuning.scenarios[{i}]")
+        parse_scenario(_merged(base, o), design.model, f"tuning.scenarios[{i}]")
         for i, o in enumerate(overrides)
     ]
     for i, scenario in enumerate(scenarios):

@@ -285,3 +285,12 @@ def test_a_design_that_cannot_be_written_back_is_refused_before_the_budget(monke
     )
     with pytest.raises(smc_design.DesignError, match="load the design from a file"):
         tuning.check_tuned_design(design)
+
+
+def test_a_cvodes_design_is_tuned_through_a_fixed_step_tuning_scenario():
+    document = smc_design.load_design("paper_nsmc").document
+    scenario = {**document["scenario"], "integrator": "cvodes", "rtol": 1e-6}
+    tuning_table = {**document["tuning"], "scenarios": [{"integrator": "rk4", "duration": 2.0}]}
+    design = smc_design.load_design({**document, "scenario": scenario, "tuning": tuning_table})
+    spec = tuning_spec(design)
+    assert [s.integrator for s in spec.scenarios] == ["rk4"]

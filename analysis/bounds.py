@@ -37,6 +37,7 @@ from .reaching_time import (
     Quantity,
     double_power_bound_expressions,
     exact_reaching_time,
+    generalized_super_twisting_lyapunov_bound,
     generalized_super_twisting_reaching_time,
     paper_bounds,
     smoothed_reaching_time,
@@ -229,6 +230,13 @@ def _notes(b: Bounds) -> list[str]:
             " (linear in the time tau, dt = 2 |zeta1| dtau); t_sim is measured on the plant,"
             " with the scenario's disturbances."
         )
+    if "generalized_super_twisting" in laws:
+        notes.append(
+            "generalized_super_twisting: t_bound is a quadratic Lyapunov estimate in"
+            " zeta = (phi1(s), z), P chosen to minimize it, the k3 s term left out"
+            " (conservative); t_exact the exact time of the unperturbed law (dtau = phi1'(s) dt"
+            " makes the loop linear)."
+        )
     if b.smoothing.split()[0] != "sign":
         notes.append(
             f"with {b.smoothing} smoothing the reaching is not finite-time: t_smoothed is the"
@@ -339,9 +347,11 @@ def _surface_bounds(
             Quantity(None, "super_twisting: the time grows with |s0|^(1/2): no uniform bound"),
         )
     elif reaching.name == "generalized_super_twisting":
-        why = "no Lyapunov estimate here for generalized_super_twisting: t_exact is exact"
-        for key in ("t1", "t2", "t_bound"):
+        why = "t1 and t2 are the double power law's; this law has a Lyapunov bound"
+        for key in ("t1", "t2"):
             put(key, Quantity(None, why))
+        k1, k2, k3 = (gains[k][0] for k in ("k1", "k2", "k3"))
+        put("t_bound", Quantity(generalized_super_twisting_lyapunov_bound(k1, k2, k3, s0)))
         put(
             "t_fixed",
             Quantity(None, f"{reaching.name}: the time grows with |s0|: no uniform bound"),

@@ -43,6 +43,7 @@ __all__ = [
     "double_power_bound_expressions",
     "exact_by_quadrature",
     "exact_reaching_time",
+    "generalized_super_twisting_lyapunov_bound",
     "generalized_super_twisting_reaching_time",
     "paper_bounds",
     "smoothed_reaching_time",
@@ -298,6 +299,45 @@ def generalized_super_twisting_reaching_time(
         return 2 * r / (1 + 2 * k3 * r)
 
     return _linear_reaching_time(np.array([[-k1, 1.0], [-k2, 0.0]]), zeta0, dt_dtau)
+
+
+def generalized_super_twisting_lyapunov_bound(
+    k1: float, k2: float, k3: float, s0: float, z0: float = 0.0
+) -> float:
+    """A reaching-time bound of the unperturbed generalized STA from a quadratic Lyapunov
+    function of zeta = (phi1(s), z): dzeta/dt = phi1'(s) A zeta with A = [[-k1, 1], [-k2, 0]],
+    phi1'(s) >= 1/(2 |zeta|), so V' <= -lambda_min(Q)/(2 lambda_max(P)^(1/2)) V^(1/2) and
+    T <= 4 lambda_max(P)^(1/2) V(zeta0)^(1/2) / lambda_min(Q), with P chosen to minimize it
+    (Nelder-Mead over P = [[p1, p3], [p3, 1]], P > 0 and Q = -(A'P + PA) > 0). The k3 s term
+    only speeds the loop up and is left out: conservative.
+
+    Examples
+    --------
+    >>> t = generalized_super_twisting_lyapunov_bound(8, 30, 2, 3.0)
+    >>> bool(t > generalized_super_twisting_reaching_time(8, 30, 2, 3.0))
+    True
+    """
+    from scipy.optimize import minimize
+
+    zeta0 = np.array([math.copysign(math.sqrt(abs(s0)) + k3 * abs(s0), s0), z0])
+    if not np.any(zeta0):
+        return 0.0
+    a = np.array([[-k1, 1.0], [-k2, 0.0]])
+
+    def estimate(x: np.ndarray) -> float:
+        p = np.array([[x[0], x[1]], [x[1], 1.0]])
+        q = -(a.T @ p + p @ a)
+        p_eigen, q_eigen = np.linalg.eigvalsh(p), np.linalg.eigvalsh(q)
+        if p_eigen[0] <= 0 or q_eigen[0] <= 0:
+            return 1e300
+        return 4 * math.sqrt(p_eigen[-1]) * math.sqrt(float(zeta0 @ p @ zeta0)) / q_eigen[0]
+
+    starts = (np.array([k2 + k1**2 / 2, -k1 / 2]), np.array([k2, 0.0]), np.array([2 * k2, -1.0]))
+    found = [
+        minimize(estimate, x0, method="Nelder-Mead", options={"xatol": 1e-10, "fatol": 1e-12})
+        for x0 in starts
+    ]
+    return float(min(f.fun for f in found))
 
 
 def _sign_changes(f: Callable[[float], float], end: float, samples: int = 4000) -> list[float]:

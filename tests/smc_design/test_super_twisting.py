@@ -295,4 +295,6 @@ def test_the_generalized_law_has_an_exact_reaching_time_additive_along_a_run():
         z += dt / 6 * (a[1] + 2 * b[1] + 2 * c[1] + d[1])
     assert 0.1 + exact(8, 30, 2, s, z) == pytest.approx(exact(8, 30, 2, 3.0), rel=1e-5)
     bounds = compute_bounds(sta(surfaces=surface("generalized_super_twisting", k1=8, k2=30, k3=2)))
-    assert bounds.surfaces[0].values["t_exact"] == pytest.approx(exact(8, 30, 2, 3.0))
+    values = bounds.surfaces[0].values
+    assert values["t_exact"] == pytest.approx(exact(8, 30, 2, 3.0))
+    assert values["t_bound"] > values["t_exact"]  # the Lyapunov estimate bounds it

@@ -412,6 +412,7 @@ def _reaching_residuals(
     scenario = result.scenario
     names = model.reference_names
     signals = [scenario.references[n] for n in names] + [scenario.reference_rates[n] for n in names]
+    signals += [TIME] if law.uses_time else []  # a time-varying surface reads t last
     refs = casadi.Function(
         "refs", [t], [casadi.vertcat(*(sympy_to_casadi(e, {TIME: t}) for e in signals))]
     )
@@ -474,6 +475,7 @@ def _sliding_phase(
     names = model.reference_names
     r0 = [float(scenario.references[nm].subs(TIME, 0)) for nm in names]
     r0 += [float(scenario.reference_rates[nm].subs(TIME, 0)) for nm in names]
+    r0 += [0.0] if law.uses_time else []
     system = control.nlsys(
         update, None, inputs=law.reference_names, states=law.state_names, outputs=law.state_names
     )

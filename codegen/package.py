@@ -88,10 +88,7 @@ def c_name(name: str, field: str) -> str:
 
 def _names(law: smc_design.ControlLaw) -> dict[sympy.Symbol, str]:
     model = law.model
-    names = {
-        s: f"v_{c_name(s.name, 'states')}"
-        for s in (*model.states, *model.references, *model.reference_rates)
-    }
+    names = {s: f"v_{c_name(s.name, 'states')}" for s in (*model.states, *law._signal_symbols()[1])}
     names.update(
         {sympy.Symbol(n, real=True): f"p->{c_name(n, 'parameters')}" for n in law.parameters}
     )
@@ -122,7 +119,7 @@ def _native_body(
     for i, s in enumerate(law.model.states):
         if s in used:
             body.append(f"const {type_name} {names[s]} = x[{i}];")
-    for i, s in enumerate((*law.model.references, *law.model.reference_rates)):
+    for i, s in enumerate(law._signal_symbols()[1]):
         if s in used:
             body.append(f"const {type_name} {names[s]} = r[{i}];")
     body += declarations
@@ -184,7 +181,8 @@ def _vectors(law: smc_design.ControlLaw, count: int, seed: int = 0) -> np.ndarra
             x[:, law.state_names.index(angle)] = rng.uniform(-np.pi, np.pi, count)
     r = rng.uniform(0.3, 2.5, (count, nr)) * rng.choice([-1.0, 1.0], (count, nr))
     rates = rng.uniform(-1.0, 1.0, (count, nr))
-    return np.hstack([x, r, rates])
+    time = [rng.uniform(0.0, 10.0, (count, 1))] if law.uses_time else []
+    return np.hstack([x, r, rates, *time])
 
 
 def generate(

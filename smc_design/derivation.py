@@ -18,7 +18,7 @@ import sympy
 
 from .backends import sympy_to_casadi
 from .errors import DesignError
-from .law import SAMPLE_PERIOD, ControlLaw, Verification
+from .law import SAMPLE_PERIOD, TIME_SYMBOL, ControlLaw, Verification
 from .models import ErrorModel
 from .names import symbol
 from .reaching import ReachingLaw
@@ -73,6 +73,8 @@ class SurfaceRates:
         if used:
             states = sympy.Matrix([c for c, _ in used])
             rates += piecewise_derivative(s.jacobian(states)) * sympy.Matrix([e for _, e in used])
+        if any(TIME_SYMBOL in x.free_symbols for x in s):  # a time-varying surface: ds/dt
+            rates += piecewise_derivative(s.diff(TIME_SYMBOL))
         zero_input = {u: 0 for u in model.inputs}
         self.rates = rates
         self.drift = rates.xreplace(zero_input)
@@ -319,6 +321,8 @@ def derive_law(
     split = SurfaceRates(model, surfaces, integrals)
     states = {**(controller_states or {}), **(integrals or {})}
     sample_states: list[sympy.Symbol] = [symbol(n) for n in integrals or {}]
+    if any(TIME_SYMBOL in x.free_symbols for x in surfaces):
+        sample_states.append(TIME_SYMBOL)
     if explicit is None:
         targets, row_states = _targets(surfaces, reaching, smoothing, discretization)
         states.update(row_states)
@@ -328,6 +332,7 @@ def derive_law(
     sample = _SamplePoints(model, parameter_values, sample_states)
     _require_authority(split, sample)
     signals = set(model.states) | set(model.references) | set(model.reference_rates)
+    signals |= {TIME_SYMBOL}
     singular = singular_factors(split.determinant, signals)
 
     pivots: list[sympy.Expr] = []
@@ -421,7 +426,11 @@ class _SamplePoints:
         columns += [rng.uniform(0.3, 2.0, n) * rng.choice([-1, 1], n) for _ in model.references]
         columns += [rng.uniform(-1.0, 1.0, n) for _ in model.reference_rates]
         columns += [
-            rng.uniform(1e-4, 1e-2, n) if c == SAMPLE_PERIOD else rng.uniform(-1.5, 1.5, n)
+            rng.uniform(1e-4, 1e-2, n)
+            if c == SAMPLE_PERIOD
+            else rng.uniform(0.0, 10.0, n)
+            if c == TIME_SYMBOL
+            else rng.uniform(-1.5, 1.5, n)
             for c in controller_states
         ]
         self.values = np.array(columns).reshape(len(self.symbols), n)

@@ -25,7 +25,7 @@ from .names import check_identifier, symbol
 from .numbers import finite_number
 from .plants import Plant, Tracking
 from .reaching import REACHING_LAWS, KeySpec, ReachingLaw
-from .scenario import Scenario, parse_scenario
+from .scenario import TIME, Scenario, parse_scenario
 from .smoothing import SMOOTHING_KINDS, Smoothing
 
 if sys.version_info >= (3, 11):
@@ -283,7 +283,7 @@ def _build(document: dict[str, Any], origin: str) -> Design:
     signal_context = ExpressionContext({**model.signal_symbols(), **parameter_symbols})
     integrals: dict[str, sympy.Expr] = {}
     surface_context = ExpressionContext(
-        {**{s.name: s for s in (*model.states, *model.references)}, **parameter_symbols}
+        {**{s.name: s for s in (*model.states, *model.references)}, **parameter_symbols, "t": TIME}
     ).with_functions({"integral": _integral_function(integrals, model, seen, parameters)})
     law_table = _table(document, "law") if "law" in document else None
     surfaces = _surfaces(

@@ -20,6 +20,7 @@ __all__ = ["SAMPLE_PERIOD", "ControlLaw", "VectorizedLaw", "Verification"]
 
 
 SAMPLE_PERIOD = sympy.Symbol("T_s", real=True)  # the period of an implicitly discretized law
+TIME_SYMBOL = sympy.Symbol("t", real=True)  # the time, in a time-varying surface
 
 
 @dataclass(frozen=True)
@@ -119,9 +120,19 @@ class ControlLaw:
         return self.model.state_names
 
     @property
+    def uses_time(self) -> bool:
+        """Whether the law depends on the time t (a time-varying surface): t is then the last
+        entry of ``r``."""
+        return any(
+            TIME_SYMBOL in e.free_symbols
+            for e in (*self.inputs.values(), *self.surfaces, *self.controller_states.values())
+        )
+
+    @property
     def reference_names(self) -> list[str]:
-        """The ``r`` vector: references followed by their ``_dot`` derivatives."""
-        return [s.name for s in (*self.model.references, *self.model.reference_rates)]
+        """The ``r`` vector: references followed by their ``_dot`` derivatives (then ``t``
+        for a law that uses the time)."""
+        return [s.name for s in self._signal_symbols()[1]]
 
     @property
     def parameter_symbols(self) -> list[sympy.Symbol]:
@@ -129,7 +140,10 @@ class ControlLaw:
         return [sympy.Symbol(n, real=True) for n in self.parameters]
 
     def _signal_symbols(self) -> tuple[list[sympy.Symbol], list[sympy.Symbol]]:
-        return list(self.model.states), [*self.model.references, *self.model.reference_rates]
+        references = [*self.model.references, *self.model.reference_rates]
+        if self.uses_time:
+            references.append(TIME_SYMBOL)
+        return list(self.model.states), references
 
     # -- numeric forms ------------------------------------------------------------------------
 

@@ -171,7 +171,8 @@ def _reference_functions(scenario: Scenario, law: ControlLaw, t: Any) -> Any:
     rates = scenario.reference_rates
     values = [sympy_to_casadi(scenario.references[n], {TIME: t}) for n in names]
     derivatives = [sympy_to_casadi(rates[n], {TIME: t}) for n in names]
-    return casadi.vertcat(*values, *derivatives)
+    time = [t] if law.uses_time else []  # a time-varying surface reads t last
+    return casadi.vertcat(*values, *derivatives, *time)
 
 
 @contextlib.contextmanager

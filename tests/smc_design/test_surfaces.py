@@ -170,3 +170,32 @@ def test_sig_powers_and_metric_lists_are_bounded():
         smc_design.DesignError, match=r"^metrics\.errors\[1\]: 'e1' is listed twice"
     ):
         design("e2 + e1", metrics={"errors": ["e1", "e1"]})
+
+
+def test_a_time_varying_surface_derives_and_its_c_step_reads_t_last():
+    """s = e2 + c e1 - c exp(-t/tau): s(0) = 0 from e = (1, 0), so the law holds s at 0 from
+    the start and e1 follows the prescribed decay."""
+    timed = smc_design.load_design(
+        {
+            **DOUBLE_INTEGRATOR,
+            "parameters": {"c": 3.0, "tau": 0.2},
+            "surfaces": [
+                {
+                    "expr": "e2 + c*e1 - c*exp(-t/tau)",
+                    "reaching": {"law": "exponential", "k": 2, "q": 5},
+                }
+            ],
+        }
+    )
+    law = timed.derive()
+    assert law.uses_time and law.reference_names == ["t"]
+    assert law.verification.max_relative_error < 1e-12  # ds/dt is in sdot
+    result = smc_design.simulate(timed)
+    assert np.abs(result.surfaces).max() < 1e-6
+    if shutil.which("gcc"):
+        from codegen import generate, verify
+
+        assert generate(law).manifest["references"] == ["t"]
+        for real in ("double", "float"):
+            report = verify(law, real, samples=1000)
+            assert report.passed, report.failures

@@ -51,6 +51,12 @@ CONTROLLERS: tuple[Controller, ...] = (
     Controller(
         "paper_pid", "PID (our structure and gains)", "PID", {"color": "C2", "lw": 1.4, "ls": "--"}
     ),
+    Controller(
+        "paper_nsmc_sta",
+        "NSMC surfaces, super-twisting (ours)",
+        None,
+        {"color": "C4", "lw": 1.4, "ls": "-."},
+    ),
 )
 
 # Table 4 of the paper: (convergence time in s, maximum error in mm); None = "invalid".
@@ -276,6 +282,9 @@ def write_paper(out: str | Path | OutputFolder, comparison: PaperComparison) -> 
         "- The PID is ours: the paper gives no structure or gains (see the paper_pid design",
         "  file for both and the tuning criterion). With reference feedforward and tuned",
         "  gains it tracks, also with disturbances, where the paper's PID was 'invalid'.",
+        "- The super-twisting row is ours (paper_nsmc_sta: the NSMC surfaces, no smoothing):",
+        "  its integral state learns D1, D2, so its steady error stays at 0.075 mm with them",
+        "  where the sigmoid laws keep 5-10 mm, with a peak command of 14 instead of 100-600.",
         "- Peak commands: the Table 3 gains ask for v of 100-500 m/s at the start; no robot",
         "  has that; rerun with `limits` in the scenario to see what saturation does.",
         "",

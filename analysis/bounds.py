@@ -13,7 +13,6 @@ and the time they need to bring the tracking error under the 0.02 m tolerance.
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -29,7 +28,7 @@ from smc_design.backends import CASADI, sympy_to_casadi
 from smc_design.derivation import SurfaceRates, piecewise_derivative, surface_rates
 from smc_design.errors import DesignError
 from smc_design.metrics import tracking_error
-from smc_design.reaching import ReachingLaw, to_backend
+from smc_design.reaching import to_backend
 from smc_design.scenario import TIME
 from smc_design.simulation import SimulationResult
 
@@ -258,13 +257,6 @@ def _notes(b: Bounds) -> list[str]:
     return notes
 
 
-def _numeric_gains(
-    reaching: ReachingLaw, parameters: Mapping[str, float]
-) -> dict[str, list[float]]:
-    values = {sympy.Symbol(n, real=True): v for n, v in parameters.items()}
-    return {k: [float(to_backend(v, values)) for v in vs] for k, vs in reaching.values.items()}
-
-
 def _rate_function(law: smc_design.ControlLaw, index: int) -> casadi.Function:
     """R(s, c) of surface ``index`` as a function of s and the row's controller states."""
     reaching = law.reaching[index]
@@ -334,7 +326,7 @@ def _surface_bounds(
         put("t_smoothed", Quantity(None, why))
         put("t_sim", simulated)
         return SurfaceBounds(str(law.surfaces[index]), "none", s0, delta, values, reasons, None)
-    gains = _numeric_gains(reaching, law.parameters)
+    gains = reaching.numbers(law.parameters)
     if reaching.name == "super_twisting":
         k1, k2 = gains["k1"][0], gains["k2"][0]
         why = "t1 and t2 are the double power law's; super_twisting has a Lyapunov bound"

@@ -88,7 +88,7 @@ def c_name(name: str, field: str) -> str:
 
 def _names(law: smc_design.ControlLaw) -> dict[sympy.Symbol, str]:
     model = law.model
-    names = {s: f"v_{c_name(s.name, 'states')}" for s in (*model.states, *law._signal_symbols()[1])}
+    names = {s: f"v_{c_name(s.name, 'states')}" for s in (*model.states, *law.reference_symbols)}
     names.update(
         {sympy.Symbol(n, real=True): f"p->{c_name(n, 'parameters')}" for n in law.parameters}
     )
@@ -119,7 +119,7 @@ def _native_body(
     for i, s in enumerate(law.model.states):
         if s in used:
             body.append(f"const {type_name} {names[s]} = x[{i}];")
-    for i, s in enumerate(law._signal_symbols()[1]):
+    for i, s in enumerate(law.reference_symbols):
         if s in used:
             body.append(f"const {type_name} {names[s]} = r[{i}];")
     body += declarations

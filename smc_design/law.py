@@ -132,18 +132,21 @@ class ControlLaw:
     def reference_names(self) -> list[str]:
         """The ``r`` vector: references followed by their ``_dot`` derivatives (then ``t``
         for a law that uses the time)."""
-        return [s.name for s in self._signal_symbols()[1]]
+        return [s.name for s in self.reference_symbols]
+
+    @property
+    def reference_symbols(self) -> list[sympy.Symbol]:
+        """The symbols of ``r``, in order: references, their ``_dot`` rates, then ``t`` for a
+        law that uses the time."""
+        references = [*self.model.references, *self.model.reference_rates]
+        if self.uses_time:
+            references.append(TIME_SYMBOL)
+        return references
 
     @property
     def parameter_symbols(self) -> list[sympy.Symbol]:
         """The ``p`` vector's symbols, in parameter order."""
         return [sympy.Symbol(n, real=True) for n in self.parameters]
-
-    def _signal_symbols(self) -> tuple[list[sympy.Symbol], list[sympy.Symbol]]:
-        references = [*self.model.references, *self.model.reference_rates]
-        if self.uses_time:
-            references.append(TIME_SYMBOL)
-        return list(self.model.states), references
 
     # -- numeric forms ------------------------------------------------------------------------
 
@@ -233,7 +236,7 @@ class ControlLaw:
         numbers in parameter order), ``u`` the inputs and ``c`` the controller states, each
         optional where not needed. The one place that lays the signals out for CasADi.
         """
-        states, references = self._signal_symbols()
+        states, references = self.model.states, self.reference_symbols
         mapping: dict[sympy.Symbol, Any] = {s: x[i] for i, s in enumerate(states)}
         mapping.update({s: r[i] for i, s in enumerate(references)})
         mapping.update({s: p[i] for i, s in enumerate(self.parameter_symbols)})

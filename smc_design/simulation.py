@@ -290,11 +290,6 @@ class ClosedLoop:
         """Length of the loop state (`state_layout`)."""
         return self.state_layout.size
 
-    @property
-    def n_inputs(self) -> int:
-        """Number of control inputs."""
-        return len(self.law.model.inputs)
-
     def _function(self, name: str, inputs: list[Any], outputs: list[Any]) -> casadi.Function:
         """A CasADi function, compiled when the loop is; the JIT's files go to a private
         temporary folder, not the user's working directory."""

@@ -30,7 +30,7 @@ from smc_design.errors import DesignError
 from smc_design.metrics import tracking_error
 from smc_design.reaching import to_backend
 from smc_design.scenario import TIME
-from smc_design.simulation import SimulationResult
+from smc_design.simulation import SimulationResult, reference_signals
 
 from .reaching_time import (
     Quantity,
@@ -402,9 +402,7 @@ def _reaching_residuals(
     rates = casadi.vertcat(*(sympy_to_casadi(e, mapping) for e in split.rates))
     sdot = casadi.Function("sdot", [x, r, u, c], [rates]).map(result.t.size)
     scenario = result.scenario
-    names = model.reference_names
-    signals = [scenario.references[n] for n in names] + [scenario.reference_rates[n] for n in names]
-    signals += [TIME] if law.uses_time else []  # a time-varying surface reads t last
+    signals = reference_signals(scenario, law)
     refs = casadi.Function(
         "refs", [t], [casadi.vertcat(*(sympy_to_casadi(e, {TIME: t}) for e in signals))]
     )
@@ -464,10 +462,7 @@ def _sliding_phase(
         return np.asarray(dynamics(state, signals, equivalent)).ravel()
 
     scenario = result.scenario
-    names = model.reference_names
-    r0 = [float(scenario.references[nm].subs(TIME, 0)) for nm in names]
-    r0 += [float(scenario.reference_rates[nm].subs(TIME, 0)) for nm in names]
-    r0 += [0.0] if law.uses_time else []
+    r0 = [float(sympy.sympify(e).subs(TIME, 0)) for e in reference_signals(scenario, law)]
     system = control.nlsys(
         update, None, inputs=law.reference_names, states=law.state_names, outputs=law.state_names
     )

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import functools
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
@@ -113,7 +114,7 @@ class Scenario:
         """Steps of dt per controller update (0: continuous controller)."""
         return 0 if self.sample_time is None else round(self.sample_time / self.dt)
 
-    @property
+    @functools.cached_property
     def reference_rates(self) -> dict[str, sympy.Expr]:
         """d/dt of every reference expression."""
         from .derivation import piecewise_derivative  # min/max/sign in a reference: no deltas

@@ -32,6 +32,7 @@ from typing import Any
 
 import casadi
 import numpy as np
+import sympy
 
 from .backends import sympy_to_casadi
 from .design import Design, load_design
@@ -59,6 +60,7 @@ __all__ = [
     "ClosedLoop",
     "SimulationError",
     "SimulationResult",
+    "reference_signals",
     "simulate",
 ]
 
@@ -165,14 +167,27 @@ class SimulationResult:
         return plot_simulation(self, which)
 
 
-def _reference_functions(scenario: Scenario, law: ControlLaw, t: Any) -> Any:
-    """References then their rates at time ``t``, as one CasADi vector in the law's order."""
+def reference_signals(scenario: Scenario, law: ControlLaw) -> list[sympy.Expr]:
+    """The law's ``r`` vector as expressions in t: the scenario's references, their rates,
+    then t itself for a law that uses the time (`ControlLaw.reference_symbols`).
+
+    Examples
+    --------
+    >>> d = load_design("paper_nsmc")
+    >>> reference_signals(d.scenario, d.derive())
+    [2, 1, 0, 0]
+    """
     names = law.model.reference_names
-    rates = scenario.reference_rates
-    values = [sympy_to_casadi(scenario.references[n], {TIME: t}) for n in names]
-    derivatives = [sympy_to_casadi(rates[n], {TIME: t}) for n in names]
-    time = [t] if law.uses_time else []  # a time-varying surface reads t last
-    return casadi.vertcat(*values, *derivatives, *time)
+    signals = [scenario.references[n] for n in names]
+    signals += [scenario.reference_rates[n] for n in names]
+    return signals + ([TIME] if law.uses_time else [])
+
+
+def _reference_functions(scenario: Scenario, law: ControlLaw, t: Any) -> Any:
+    """`reference_signals` at time ``t``, as one CasADi vector."""
+    return casadi.vertcat(
+        *(sympy_to_casadi(e, {TIME: t}) for e in reference_signals(scenario, law))
+    )
 
 
 @contextlib.contextmanager

@@ -31,12 +31,14 @@ class Batch:
     ----------
     loop
         The closed loop; its integrator must be foldable (an explicit method).
+    threads
+        Threads of the native driver (every core when ``None``).
     """
 
-    def __init__(self, loop: ClosedLoop) -> None:
+    def __init__(self, loop: ClosedLoop, threads: int | None = None) -> None:
         self.loop = loop
+        self.threads = threads
         self._mapped: dict[tuple[str, int], casadi.Function] = {}
-        self._metric_rollout: casadi.Function | None = None
         self._native: NativeBatch | None = None
 
     def run_metrics(
@@ -48,59 +50,105 @@ class Batch:
         CasADi's folded rollout is mapped over the runs.
         """
         loop = self.loop
-        za = np.column_stack([loop.metric_start(sc) for sc in scenarios])
-        if loop._jit_options and native_available():
-            finals = self._run_native(za, parameters, scenarios)
-        else:
-            finals = self._run_folded(za, parameters, scenarios)
-        return metrics_from_accumulator(
-            loop.accumulator_layout, loop.accumulator(finals), loop.time_grid()
-        )
+        starts = np.stack([loop.metric_start(sc) for sc in scenarios])
+        noise = None
+        if loop.scenario.noise:
+            noise = np.stack([loop.noise(sc.noise_seed).T for sc in scenarios])
+        values, bad_time, _ = self.run_accumulated(starts, parameters, noise)
+        return values, bad_time
 
-    def _build_metric_rollout(self) -> casadi.Function:
+    def run_accumulated(
+        self,
+        starts: np.ndarray,
+        parameters: np.ndarray,
+        noise: np.ndarray | None = None,
+        stride: int = 0,
+    ) -> tuple[dict[str, np.ndarray], np.ndarray, np.ndarray | None]:
+        """(metrics, first bad time or inf, tracking errors) of runs given as arrays.
+
+        Parameters
+        ----------
+        starts
+            (runs, metric_layout size): `ClosedLoop.metric_start` of each run.
+        parameters
+            (runs, n_parameters) in the order of `ClosedLoop.parameter_names`.
+        noise
+            ``None`` (no measurement noise) or (runs, samples, n_states).
+        stride
+            With ``stride`` > 0, also the tracking error at samples 0, stride, 2 stride, ...
+            of each run (runs, count); ``None`` otherwise.
+        """
+        loop = self.loop
+        parameters = np.atleast_2d(np.asarray(parameters, float))
+        if loop._jit_options and native_available():
+            finals, probes = self._run_native(starts, parameters, noise, stride)
+        else:
+            finals, probes = self._run_folded(starts, parameters, noise, stride)
+        values, bad_time = metrics_from_accumulator(
+            loop.accumulator_layout, loop.accumulator(finals.T), loop.time_grid()
+        )
+        return values, bad_time, probes
+
+    def _build_metric_rollout(self, probes: bool) -> casadi.Function:
         loop = self.loop
         samples = loop.scenario.steps + 1
-        combined = loop.step_with_metrics()
-        folded = combined.fold(samples)
         za = casadi.MX.sym("za", loop.metric_layout.size)
         ts = casadi.MX.sym("t", 1, samples)
         ws = casadi.MX.sym("w", len(loop.law.state_names), samples)
         us = casadi.MX.sym("update", 1, samples)
-        pm = casadi.MX.sym("p", len(loop.law.parameters))
-        final = folded(za, ts, ws, us, casadi.repmat(pm, 1, samples))
-        return loop._function("metric_rollout", [za, ts, ws, us, pm], [final])
+        pm = casadi.MX.sym("p", loop.n_parameters)
+        repeated = casadi.repmat(pm, 1, samples)
+        if not probes:
+            final = loop.step_with_metrics().fold(samples)(za, ts, ws, us, repeated)
+            return loop._function("metric_rollout", [za, ts, ws, us, pm], [final])
+        every, probe = loop.step_with_probe().mapaccum(samples)(za, ts, ws, us, repeated)
+        return loop._function("probe_rollout", [za, ts, ws, us, pm], [every[:, samples - 1], probe])
 
     def _run_folded(
-        self, za: np.ndarray, parameters: np.ndarray, scenarios: Sequence[Scenario]
-    ) -> np.ndarray:
-        loop, count = self.loop, len(scenarios)
-        key = ("metrics", count)
+        self,
+        starts: np.ndarray,
+        parameters: np.ndarray,
+        noise: np.ndarray | None,
+        stride: int,
+    ) -> tuple[np.ndarray, np.ndarray | None]:
+        loop, count = self.loop, len(starts)
+        samples = loop.scenario.steps + 1
+        key = ("probes" if stride > 0 else "metrics", count)
         if key not in self._mapped:
-            if self._metric_rollout is None:
-                self._metric_rollout = self._build_metric_rollout()
-            self._mapped[key] = self._metric_rollout.map(count, "thread", 2)
-        noise = np.hstack([loop.noise(sc.noise_seed) for sc in scenarios])
-        return self._mapped[key](
-            za,
+            rollout = self._build_metric_rollout(stride > 0)
+            self._mapped[key] = rollout.map(count, "thread", 2)
+        if noise is None:
+            noise_row = np.zeros((len(loop.law.state_names), count * samples))
+        else:
+            noise_row = np.hstack(list(np.transpose(noise, (0, 2, 1))))
+        out = self._mapped[key](
+            starts.T,
             np.tile(loop.time_grid(), count)[None, :],
-            noise,
+            noise_row,
             np.tile(loop.update_flags(), count)[None, :],
-            np.asarray(parameters, float).T,
-        ).full()
+            parameters.T,
+        )
+        if stride <= 0:
+            return out.full().T, None
+        finals, probes = out
+        probes = np.asarray(probes).reshape(count, samples)[:, ::stride]
+        return np.asarray(finals).T, probes
 
     def _run_native(
-        self, za: np.ndarray, parameters: np.ndarray, scenarios: Sequence[Scenario]
-    ) -> np.ndarray:
+        self,
+        starts: np.ndarray,
+        parameters: np.ndarray,
+        noise: np.ndarray | None,
+        stride: int,
+    ) -> tuple[np.ndarray, np.ndarray | None]:
         loop = self.loop
         if self._native is None:
             self._native = NativeBatch(
-                loop.step_with_metrics(), loop.scenario.steps + 1, loop.scenario.dt
+                loop.step_with_probe(), loop.scenario.steps + 1, loop.scenario.dt
             )
-        noise = None
-        if loop.scenario.noise:
-            noise = np.stack([loop.noise(sc.noise_seed).T for sc in scenarios])
-        finals = self._native.run(za.T, np.asarray(parameters, float), loop.update_flags(), noise)
-        return finals.T
+        return self._native.run(
+            starts, parameters, loop.update_flags(), noise, threads=self.threads, stride=stride
+        )
 
     def run_many(
         self, parameters: np.ndarray, scenarios: Sequence[Scenario]

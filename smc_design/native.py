@@ -28,9 +28,9 @@ _DRIVER = r"""
 #include <string.h>
 #include "smc_step.h"
 
-int smc_batch(long runs, long samples, long nza, long nw, long npar, double dt,
-              const double *starts, const double *params, const double *noise,
-              const double *flags, double *finals) {
+int smc_batch(long runs, long samples, long nza, long nw, long npar, long stride,
+              long nprobe, double dt, const double *starts, const double *params,
+              const double *noise, const double *flags, double *finals, double *probes) {
     casadi_int sz_arg, sz_res, sz_iw, sz_w;
     long r, k;
     step_metrics_work(&sz_arg, &sz_res, &sz_iw, &sz_w);
@@ -53,6 +53,7 @@ int smc_batch(long runs, long samples, long nza, long nw, long npar, double dt,
             arg[3] = flags + k;
             arg[4] = params + r * npar;
             res[0] = y;
+            res[1] = probes && k % stride == 0 ? probes + r * nprobe + k / stride : 0;
             if (step_metrics(arg, res, iw, w, 0)) return 2;
             swap = x; x = y; y = swap;
         }
@@ -72,12 +73,14 @@ def native_available() -> bool:
 
 
 class NativeBatch:
-    """The step ``step_metrics(z_acc, t, w, update, p) -> z_acc`` compiled with a C loop.
+    """The step ``step_metrics(z_acc, t, w, update, p) -> (z_acc, probe)`` compiled with a C
+    loop.
 
     Parameters
     ----------
     step
-        The CasADi function (an SX function named ``step_metrics``).
+        The CasADi function (an SX function named ``step_metrics``; its second output, a
+        scalar, is recorded every ``stride`` samples when asked).
     samples, dt
         Samples per run and the step.
     """
@@ -97,7 +100,7 @@ class NativeBatch:
             shutil.rmtree(folder, ignore_errors=True)  # a loaded library outlives its file
         self._run = self._library.smc_batch
         self._run.restype = ctypes.c_int
-        self._run.argtypes = [ctypes.c_long] * 5 + [ctypes.c_double] + [_DOUBLE_P] * 5
+        self._run.argtypes = [ctypes.c_long] * 7 + [ctypes.c_double] + [_DOUBLE_P] * 6
 
     @staticmethod
     def _compile(compiler: str, step: casadi.Function, folder: Path) -> ctypes.CDLL:
@@ -136,9 +139,12 @@ class NativeBatch:
         flags: np.ndarray,
         noise: np.ndarray | None = None,
         threads: int | None = None,
-    ) -> np.ndarray:
-        """Final ``z_acc`` of each run: ``starts`` (runs, n_state), ``parameters`` (runs, n_p),
-        ``flags`` (samples,), ``noise`` None or (runs, samples, n_noise)."""
+        stride: int = 0,
+    ) -> tuple[np.ndarray, np.ndarray | None]:
+        """(final ``z_acc`` of each run, probes): ``starts`` (runs, n_state), ``parameters``
+        (runs, n_p), ``flags`` (samples,), ``noise`` None or (runs, samples, n_noise). The
+        probes are ``None``, or with ``stride`` > 0 the step's second output at samples 0,
+        stride, 2 stride, ... of each run (runs, count)."""
         starts = np.ascontiguousarray(starts, dtype=float)
         parameters = np.ascontiguousarray(parameters, dtype=float)
         flags = np.ascontiguousarray(flags, dtype=float)
@@ -146,6 +152,8 @@ class NativeBatch:
             noise = np.ascontiguousarray(noise, dtype=float)
         runs = starts.shape[0]
         finals = np.empty_like(starts)
+        count = -(-self.samples // stride) if stride > 0 else 0
+        probes = np.full((runs, count), np.nan) if count else None
         workers = max(1, min(threads or os.cpu_count() or 1, runs))
         bounds = np.linspace(0, runs, workers + 1).astype(int)
 
@@ -159,19 +167,22 @@ class NativeBatch:
                 self.n_state,
                 self.n_noise,
                 self.n_parameters,
+                max(stride, 1),
+                count,
                 self.dt,
                 _pointer(starts[lo:hi]),
                 _pointer(parameters[lo:hi]),
                 None if chunk_noise is None else _pointer(chunk_noise),
                 _pointer(flags),
                 _pointer(finals[lo:hi]),
+                None if probes is None else _pointer(probes[lo:hi]),
             )
 
         with ThreadPoolExecutor(workers) as pool:
             codes = list(pool.map(part, bounds[:-1], bounds[1:]))
         if any(codes):
             raise ToolchainError(f"native batch failed with code {max(codes)}")
-        return finals
+        return finals, probes
 
 
 def _pointer(array: np.ndarray) -> ctypes._Pointer:

@@ -179,6 +179,7 @@ class Plant:
         u: Any = None,
         p: Any = None,
         parameter_symbols: Sequence[sympy.Symbol] = (),
+        given: Mapping[sympy.Symbol, Any] | None = None,
     ) -> dict[sympy.Symbol, Any]:
         mapping: dict[sympy.Symbol, Any] = {s: z[i] for i, s in enumerate(self.states)}
         mapping.update({s: r[i] for i, s in enumerate(self.references)})
@@ -188,14 +189,22 @@ class Plant:
             mapping.update({s: p[i] for i, s in enumerate(parameter_symbols)})
         mapping.update({sympy.Symbol(n, real=True): v for n, v in self.parameters.items()})
         mapping.update({sympy.Symbol(n, real=True): v for n, v in self.overrides.items()})
+        mapping.update(given or {})
         return mapping
 
     def casadi_rates(
-        self, z: Any, u: Any, r: Any, p: Any, parameter_symbols: Sequence[sympy.Symbol]
+        self,
+        z: Any,
+        u: Any,
+        r: Any,
+        p: Any,
+        parameter_symbols: Sequence[sympy.Symbol],
+        given: Mapping[sympy.Symbol, Any] | None = None,
     ) -> Any:
         """z' on CasADi values: ``p`` holds the design's parameters in the order of
-        ``parameter_symbols``; overridden and plant-only parameters are constants."""
-        mapping = self._mapping(z, r, u, p, parameter_symbols)
+        ``parameter_symbols``; overridden and plant-only parameters are constants unless
+        ``given`` (symbol -> value) supplies them."""
+        mapping = self._mapping(z, r, u, p, parameter_symbols, given)
         return casadi.vertcat(*(sympy_to_casadi(e, mapping) for e in self.rates))
 
     def casadi_errors(self, z: Any, r: Any) -> Any:

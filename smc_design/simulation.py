@@ -50,6 +50,7 @@ from .metrics import (
     blown_up,
     compute_metrics,
 )
+from .names import symbol
 from .plants import Plant, Tracking
 from .scenario import TIME, Scenario
 
@@ -58,6 +59,7 @@ ROLLOUT_CHUNK = 500  # steps per compiled call of `ClosedLoop.run`
 __all__ = [
     "BLOW_UP",
     "ClosedLoop",
+    "LoopInputs",
     "SimulationError",
     "SimulationResult",
     "reference_signals",
@@ -240,6 +242,9 @@ class ClosedLoop:
         The simulated plant; the law's model's own plant when ``None`` (no mismatch).
     tracking
         What the metrics call the tracking error; the plant's default when ``None``.
+    inputs
+        Plant values and disturbance scales given at run time (`LoopInputs`); none when
+        ``None``.
     """
 
     def __init__(
@@ -249,9 +254,11 @@ class ClosedLoop:
         compiled: bool | None = False,
         plant: Plant | None = None,
         tracking: Tracking | None = None,
+        inputs: LoopInputs | None = None,
     ) -> None:
         self.law = law
         self.scenario = scenario
+        self.inputs = inputs or LoopInputs()
         if law.sampled and scenario.sample_time is None:
             raise DesignError(
                 "controller.discretization",
@@ -259,6 +266,7 @@ class ClosedLoop:
             )
         self.plant = law.model.plant if plant is None else plant
         self.tracking = self.plant.tracking if tracking is None else tracking
+        self.parameter_names = [*law.parameters, *self.inputs.names()]
         self.method = METHODS[scenario.integrator]
         inputs = law.model.input_names
         self.state_layout = Layout.of(
@@ -289,10 +297,15 @@ class ClosedLoop:
         self._chunks: dict[int, casadi.Function] = {}
         self._adaptive: casadi.Function | None = None
         self._step_metrics: casadi.Function | None = None
+        self._step_metrics_only: casadi.Function | None = None
 
     @classmethod
     def of(
-        cls, design: Design, scenario: Scenario | None = None, compiled: bool | None = False
+        cls,
+        design: Design,
+        scenario: Scenario | None = None,
+        compiled: bool | None = False,
+        inputs: LoopInputs | None = None,
     ) -> ClosedLoop:
         """The closed loop of a design: its law, its ``[plant]`` and ``[metrics]``."""
         scenario = scenario or design.scenario
@@ -300,12 +313,28 @@ class ClosedLoop:
             raise DesignError(
                 "scenario", "missing: the design has no [scenario] and none was given"
             )
-        return cls(design.derive(), scenario, compiled, design.plant, design.tracking)
+        return cls(design.derive(), scenario, compiled, design.plant, design.tracking, inputs)
 
     @property
     def n_state(self) -> int:
         """Length of the loop state (`state_layout`)."""
         return self.state_layout.size
+
+    @property
+    def n_parameters(self) -> int:
+        """Length of the loop's parameter vector (`parameter_names`)."""
+        return len(self.parameter_names)
+
+    def parameter_vector(self, overrides: Mapping[str, float] | None = None) -> np.ndarray:
+        """The loop's parameter vector: the law's (with ``overrides``), then the plant's
+        nominal values and disturbance scales 1 of `inputs`."""
+        plant = self.plant
+        nominal = [
+            plant.overrides.get(n, plant.parameters.get(n, self.law.parameters.get(n, math.nan)))
+            for n in self.inputs.plant
+        ]
+        scales = [1.0] * len(self.inputs.disturbance)
+        return np.concatenate([self.law.parameter_vector(overrides), nominal, scales])
 
     def _function(self, name: str, inputs: list[Any], outputs: list[Any]) -> casadi.Function:
         """A CasADi function, compiled when the loop is; the JIT's files go to a private
@@ -325,7 +354,16 @@ class ClosedLoop:
         t = casadi.SX.sym("t")
         noise = casadi.SX.sym("w", len(law.state_names))
         update = casadi.SX.sym("update")
-        p = casadi.SX.sym("p", len(law.parameters))
+        p = casadi.SX.sym("p", self.n_parameters)
+        p_law = p[: len(law.parameters)]
+        given = {
+            symbol(name): p[self.parameter_names.index(f"plant.{name}")]
+            for name in self.inputs.plant
+        }
+        scale = {
+            name: p[self.parameter_names.index(f"disturbance.{name}")]
+            for name in self.inputs.disturbance
+        }
         bounds = [sc.limits.get(n, (-math.inf, math.inf)) for n in law.model.input_names]
         low, high = casadi.DM([b[0] for b in bounds]), casadi.DM([b[1] for b in bounds])
         n_controller = self.state_layout.count("controller")
@@ -334,7 +372,9 @@ class ClosedLoop:
         def disturbance(tt: Any) -> Any:
             return casadi.vertcat(
                 *(
-                    sympy_to_casadi(sc.disturbance[n], {TIME: tt}) if n in sc.disturbance else 0.0
+                    scale.get(n, 1.0) * sympy_to_casadi(sc.disturbance[n], {TIME: tt})
+                    if n in sc.disturbance
+                    else 0.0
                     for n in law.model.input_names
                 )
             )
@@ -345,7 +385,7 @@ class ClosedLoop:
         def command(zz: Any, tt: Any, w: Any) -> tuple[Any, Any]:
             r = _reference_functions(sc, law, tt)
             u, _, c_rate = law.casadi_expressions(
-                errors(zz, tt) + w, r, p, part(zz, "controller"), dt=period
+                errors(zz, tt) + w, r, p_law, part(zz, "controller"), dt=period
             )
             return u, c_rate
 
@@ -353,7 +393,7 @@ class ClosedLoop:
             applied = casadi.fmin(casadi.fmax(u, low), high) + disturbance(tt)
             r = _reference_functions(sc, law, tt)
             plant_rates = plant.casadi_rates(
-                part(zz, "plant"), applied, r, p, law.parameter_symbols
+                part(zz, "plant"), applied, r, p_law, law.parameter_symbols, given
             )
             held = casadi.SX.zeros(self.state_layout.count("held"))
             return casadi.vertcat(plant_rates, c_rate, held)
@@ -386,7 +426,9 @@ class ClosedLoop:
         saturated = casadi.fmin(casadi.fmax(u_now, low), high)
         r_now = _reference_functions(sc, law, t)
         e_now = errors(z, t)
-        _, surfaces, _ = law.casadi_expressions(e_now, r_now, p, part(z, "controller"), dt=period)
+        _, surfaces, _ = law.casadi_expressions(
+            e_now, r_now, p_law, part(z, "controller"), dt=period
+        )
         record = casadi.vertcat(e_now, u_now, saturated, saturated + disturbance(t), surfaces)
         # the law appears in the record and in the first stage: share it
         shared_advanced, shared_record = casadi.cse([advanced, record])
@@ -409,7 +451,7 @@ class ClosedLoop:
         t = casadi.MX.sym("t", 1, samples)
         w = casadi.MX.sym("w", len(self.law.state_names), samples)
         update = casadi.MX.sym("update", 1, samples)
-        p = casadi.MX.sym("p", len(self.law.parameters))
+        p = casadi.MX.sym("p", self.n_parameters)
         states, record = accumulate(z0, t, w, update, casadi.repmat(p, 1, samples))
         return self._function("rollout", [z0, t, w, update, p], [states, record])
 
@@ -432,17 +474,21 @@ class ClosedLoop:
         hold = self.scenario.hold_steps
         return (steps % hold == 0).astype(float) if hold else np.ones(steps.size)
 
-    def noise(self, seed: int | None = None) -> np.ndarray:
-        """Measurement noise per sample (held between controller updates), (n_states, N+1)."""
+    def noise(
+        self, seed: int | None = None, levels: Mapping[str, float] | None = None
+    ) -> np.ndarray:
+        """Measurement noise per sample (held between controller updates), (n_states, N+1):
+        standard deviations ``levels`` (state name -> std), the scenario's when ``None``."""
         sc = self.scenario
+        levels = sc.noise if levels is None else levels
         n = sc.steps + 1
         out = np.zeros((len(self.law.state_names), n))
-        if not sc.noise:
+        if not levels:
             return out
         rng = np.random.default_rng(sc.noise_seed if seed is None else seed)
         hold = max(sc.hold_steps, 1)
         draws = rng.standard_normal((out.shape[0], -(-n // hold)))
-        sigma = np.array([sc.noise.get(name, 0.0) for name in self.law.state_names])[:, None]
+        sigma = np.array([levels.get(name, 0.0) for name in self.law.state_names])[:, None]
         return np.repeat(draws * sigma, hold, axis=1)[:, :n]
 
     def run(
@@ -453,7 +499,7 @@ class ClosedLoop:
     ) -> tuple[np.ndarray, np.ndarray]:
         """Raw rollout: (loop states (n_state, N+1), records (n_record, N+1)); the compiled
         rollout is built on the first call and reused."""
-        p = self.law.parameter_vector() if parameters is None else np.asarray(parameters, float)
+        p = self.parameter_vector() if parameters is None else np.asarray(parameters, float)
         z0 = self.initial_state() if initial is None else np.asarray(initial, float)
         w = self.noise() if noise is None else noise
         if isinstance(self.method, Adaptive):
@@ -527,7 +573,7 @@ class ClosedLoop:
         """CasADi's integrator of the continuous loop from a start time (the last entry of its
         parameter vector) to the start plus each of ``offsets``."""
         z, tau = casadi.SX.sym("z", self.n_state), casadi.SX.sym("tau")
-        p = casadi.SX.sym("p", len(self.law.parameters) + 1)
+        p = casadi.SX.sym("p", self.n_parameters + 1)
         ode = self.rates(z, p[-1] + tau, p[:-1])
         sc = self.scenario
         # at most this many internal steps per dt: a loop that escapes to infinity stops the
@@ -565,6 +611,15 @@ class ClosedLoop:
         is laid out by `metric_layout` (the loop state, then the accumulator); `metric_start`
         gives its first value, `accumulator` reads the result.
         """
+        if self._step_metrics_only is None:
+            step = self.step_with_probe()
+            inputs = [casadi.SX.sym(step.name_in(i), step.sparsity_in(i)) for i in range(5)]
+            self._step_metrics_only = casadi.Function("step_metrics", inputs, [step(*inputs)[0]])
+        return self._step_metrics_only
+
+    def step_with_probe(self) -> casadi.Function:
+        """`step_with_metrics` with a second output: the tracking error of this sample (what
+        `smc_design.robustness` records for its error envelope)."""
         if isinstance(self.method, Adaptive):
             raise DesignError(
                 "scenario.integrator",
@@ -576,9 +631,10 @@ class ClosedLoop:
             acc = casadi.SX.sym("acc", layout.size)
             t, update = casadi.SX.sym("t"), casadi.SX.sym("update")
             w = casadi.SX.sym("w", len(self.law.state_names))
-            p = casadi.SX.sym("p", len(self.law.parameters))
+            p = casadi.SX.sym("p", self.n_parameters)
             advanced, record = self.step(zf, t, w, update, p)
             part = self.record_layout.part
+            tracked = casadi.vertcat(*(part(record, "errors")[i] for i in self.tracked))
             updated = accumulator_step(
                 layout,
                 acc,
@@ -595,7 +651,7 @@ class ClosedLoop:
             self._step_metrics = casadi.Function(
                 "step_metrics",
                 [casadi.vertcat(zf, acc), t, w, update, p],
-                [casadi.vertcat(advanced, updated)],
+                [casadi.vertcat(advanced, updated), casadi.mmax(casadi.fabs(tracked))],
             )
         return self._step_metrics
 
@@ -711,6 +767,32 @@ class ClosedLoop:
             self.tracking,
             dict(self.plant.units),
         )
+
+
+@dataclass(frozen=True)
+class LoopInputs:
+    """Plant values and disturbance scales that are inputs of the compiled loop rather than
+    constants in it, so that one compiled loop runs many of them (`smc_design.robustness`).
+
+    They follow the law's parameters in the loop's parameter vector
+    (`ClosedLoop.parameter_names`): ``plant.<name>`` for each of `plant`,
+    ``disturbance.<input>`` for each of `disturbance`.
+
+    Attributes
+    ----------
+    plant
+        Parameter names in the plant's rates: a plant-only parameter, or a design parameter
+        whose value the plant then takes from the vector (the controller keeps its own).
+    disturbance
+        Input names whose scenario disturbance d(t) becomes scale * d(t).
+    """
+
+    plant: tuple[str, ...] = ()
+    disturbance: tuple[str, ...] = ()
+
+    def names(self) -> list[str]:
+        """Their names in the loop's parameter vector."""
+        return [f"plant.{n}" for n in self.plant] + [f"disturbance.{n}" for n in self.disturbance]
 
 
 @contextlib.contextmanager

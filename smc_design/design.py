@@ -29,6 +29,7 @@ from .plants import Plant, Tracking
 from .reaching import REACHING_LAWS, KeySpec, ReachingLaw
 from .scenario import TIME, Scenario, parse_scenario
 from .smoothing import SMOOTHING_KINDS, Smoothing
+from .uncertainty import Uncertainty, parse_uncertainty
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -65,6 +66,7 @@ _TOP_KEYS = {
     "plant",
     "metrics",
     "outer",
+    "uncertainty",
 }
 _FRACTION = re.compile(r"\s*([+-]?\d{1,12})\s*/\s*([+-]?\d{1,12})\s*\Z")
 
@@ -135,6 +137,9 @@ class Design:
         ``[controller] discretization``: ``"explicit"`` or ``"implicit"``.
     outer
         The outer layer of a cascade (``[outer]``, `smc_design.cascade.Outer`), or ``None``.
+    uncertainty
+        What a robustness study varies (``[uncertainty]``,
+        `smc_design.uncertainty.Uncertainty`), or ``None``.
 
     Examples
     --------
@@ -160,6 +165,7 @@ class Design:
     integrals: dict[str, sympy.Expr] = field(default_factory=dict)
     discretization: str = "explicit"
     outer: Outer | None = None
+    uncertainty: Uncertainty | None = None
     _cache: dict[str, ControlLaw] = field(default_factory=dict, repr=False, init=False)
 
     def derive(self) -> ControlLaw:
@@ -359,6 +365,11 @@ def _build(document: dict[str, Any], origin: str) -> Design:
         row.check_scenario(model, parameters, scenario)
     tuning = _tuning(_table(document, "tuning"), parameters, plant, model.constraints)
     tracking = _tracking(_table(document, "metrics"), model)
+    uncertainty = None
+    if "uncertainty" in document:
+        uncertainty = parse_uncertainty(
+            _table(document, "uncertainty"), plant, parameters, model.state_names, scenario
+        )
     return Design(
         name,
         description,
@@ -377,6 +388,7 @@ def _build(document: dict[str, Any], origin: str) -> Design:
         integrals,
         discretization,
         outer,
+        uncertainty,
     )
 
 

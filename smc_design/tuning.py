@@ -12,7 +12,6 @@ core; method ``ipopt`` differentiates the symbolic rollout.
 from __future__ import annotations
 
 import contextlib
-import json
 import math
 import os
 import re
@@ -36,6 +35,7 @@ from .integrators import METHODS as INTEGRATORS
 from .numbers import finite_number
 from .scenario import Scenario, parse_scenario
 from .simulation import ClosedLoop
+from .toml_writer import toml_value
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -557,27 +557,8 @@ def _scenario_lines(design: Design) -> list[str]:
     overrides = (design.tuning.get("scenarios") or [{}])[0]
     merged = {**design.document.get("scenario", {}), **overrides}
     lines = ["[scenario]                          # the first [tuning] scenario"]
-    lines += [f"{key} = {_toml(value)}" for key, value in merged.items()]
+    lines += [f"{key} = {toml_value(value)}" for key, value in merged.items()]
     return [*lines, ""]
-
-
-def _toml(value: Any) -> str:
-    """A TOML value for the data a scenario holds (numbers, strings, lists, tables)."""
-    if isinstance(value, bool):
-        return "true" if value else "false"
-    if isinstance(value, (int, float)):
-        return repr(value)
-    if isinstance(value, str):
-        return json.dumps(value)
-    if isinstance(value, list):
-        return "[" + ", ".join(_toml(v) for v in value) + "]"
-    if isinstance(value, dict):
-        items = (
-            f"{k if re.fullmatch(r'[A-Za-z0-9_-]+', k) else json.dumps(k)} = {_toml(v)}"
-            for k, v in value.items()
-        )
-        return "{ " + ", ".join(items) + " }"
-    raise DesignError("scenario", f"cannot write a value of type {type(value).__name__}")
 
 
 def _source_text(design: Design) -> str:

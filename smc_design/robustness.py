@@ -1,0 +1,619 @@
+"""Robustness studies: Monte Carlo over a design's ``[uncertainty]``, with exact certificates.
+
+`robustness` runs the samples of `smc_design.uncertainty.Uncertainty` on the compiled batch
+(the native C driver on every core), locally or on a Dask distributed cluster, and returns a
+`RobustnessResult`: per-sample metrics, P(converged by the horizon) with its exact
+Clopper-Pearson interval, the zero-failure certificate, quantiles, the error envelope and the
+worst samples as runnable design files.
+
+Reproducibility: sample ``i`` draws its values and its noise seed from
+``SeedSequence(seed, spawn_key=(i,))`` and runs on its own in the compiled loop, so the same
+seed gives bit-identical per-sample results however the samples are chunked and whichever
+scheduler or worker runs them (on machines of one platform: the loop is compiled for the
+machine it runs on).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+import hashlib
+import json
+import math
+import os
+import signal
+import threading
+import time
+from collections.abc import Callable, Iterator, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .batch import Batch
+from .certificates import (
+    check_probability,
+    clopper_pearson,
+    failure_upper_bound,
+    zero_failure_samples,
+)
+from .design import Design, load_design
+from .errors import DesignError
+from .metrics import METRIC_NAMES
+from .scenario import Scenario
+from .simulation import ClosedLoop, LoopInputs
+from .uncertainty import Draws, Uncertainty
+
+__all__ = [
+    "DEFAULT_CHUNK",
+    "ENVELOPE_POINTS",
+    "RobustnessResult",
+    "SampleRunner",
+    "robustness",
+]
+
+DEFAULT_CHUNK = 250  # samples per task: ~1 s of work, so progress and Ctrl-C stay responsive
+ENVELOPE_POINTS = 400  # tracking-error samples kept per run for the envelope figure
+MAX_WORST = 100
+
+Progress = Callable[[int, int], None]  # (samples done, samples asked)
+
+
+@dataclass(frozen=True)
+class StudySpec:
+    """What a worker needs to run samples of a study (plain data: it travels to workers)."""
+
+    document: dict[str, Any]
+    seed: int
+    compiled: bool | None = None
+
+    def key(self) -> str:
+        """A content key: workers build one runner per study."""
+        text = json.dumps([self.document, self.compiled], sort_keys=True, default=str)
+        return hashlib.sha256(text.encode()).hexdigest()
+
+
+def envelope_grid(scenario: Scenario) -> tuple[int, np.ndarray]:
+    """(stride, times): the samples of a run whose tracking error a study keeps."""
+    samples = scenario.steps + 1
+    stride = max(1, -(-samples // ENVELOPE_POINTS))
+    return stride, (np.arange(samples) * scenario.dt)[::stride]
+
+
+class SampleRunner:
+    """Runs samples of one design's uncertainty: one compiled loop per sample time.
+
+    Parameters
+    ----------
+    design
+        The design; its ``[uncertainty]`` says what varies.
+    compiled
+        JIT-compile the loop (``None``: when gcc is on the PATH).
+    threads
+        Threads of the native driver per call (every core when ``None``).
+
+    Examples
+    --------
+    >>> runner = SampleRunner(load_design("paper_nsmc"), compiled=False)
+    >>> out = runner.run(seed=0, indices=[0, 1])
+    >>> sorted(out)[:3], out["max_error"].shape
+    (['bad_time', 'chattering', 'convergence_time'], (2,))
+    """
+
+    def __init__(
+        self, design: Design, compiled: bool | None = None, threads: int | None = None
+    ) -> None:
+        if design.uncertainty is None:
+            raise DesignError(
+                "uncertainty",
+                "missing: a robustness study needs an [uncertainty] table (docs/schema.md)",
+            )
+        if design.scenario is None:  # pragma: no cover - parse_uncertainty refuses it
+            raise DesignError("scenario", "missing")
+        self.design = design
+        self.uncertainty: Uncertainty = design.uncertainty
+        self.scenario: Scenario = design.scenario
+        self.compiled, self.threads = compiled, threads
+        self.inputs = LoopInputs(
+            tuple(self.uncertainty.group("plant")), tuple(self.uncertainty.group("disturbance"))
+        )
+        self._batches: dict[float | None, Batch] = {}
+        self.stride, self.time_grid = envelope_grid(self.scenario)
+
+    def batch(self, sample_time: float | None) -> Batch:
+        """The compiled batch of one sample time (built on first use)."""
+        if sample_time not in self._batches:
+            scenario = self.scenario
+            if sample_time is not None:
+                scenario = scenario.replace(sample_time=sample_time)
+            loop = ClosedLoop.of(self.design, scenario, compiled=self.compiled, inputs=self.inputs)
+            self._batches[sample_time] = Batch(loop, threads=self.threads)
+        return self._batches[sample_time]
+
+    def run(self, seed: int, indices: Sequence[int] | np.ndarray) -> dict[str, np.ndarray]:
+        """Metrics, first bad time (inf: none), values and tracking errors of samples
+        ``indices``: keys `METRIC_NAMES`, ``bad_time``, ``values``, ``noise_seeds``,
+        ``envelope``, ``indices``."""
+        draws = self.uncertainty.draw(seed, indices)
+        names = self.uncertainty.names
+        if "sample_time" in names:
+            times = draws.column("sample_time", names)
+            groups = {float(t): np.flatnonzero(times == t) for t in np.unique(times)}
+        else:
+            groups = {None: np.arange(len(draws.indices))}
+        count = len(draws.indices)
+        out: dict[str, np.ndarray] = {n: np.full(count, np.nan) for n in METRIC_NAMES}
+        out["bad_time"] = np.full(count, np.inf)
+        out["envelope"] = np.full((count, self.time_grid.size), np.nan)
+        for sample_time, rows in groups.items():
+            batch = self.batch(sample_time)
+            starts, parameters, noise = self._arrays(batch.loop, draws, rows)
+            values, bad, probes = batch.run_accumulated(starts, parameters, noise, self.stride)
+            blew_up = np.isfinite(bad)
+            for name in METRIC_NAMES:
+                out[name][rows] = np.where(blew_up, np.nan, values[name])
+            out["bad_time"][rows] = bad
+            out["envelope"][rows] = probes
+        out["values"] = draws.values
+        out["noise_seeds"] = draws.noise_seeds
+        out["indices"] = draws.indices
+        return out
+
+    def _arrays(
+        self, loop: ClosedLoop, draws: Draws, rows: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+        """The start vectors, parameter rows and noise of some samples."""
+        names = self.uncertainty.names
+        starts = np.tile(loop.metric_start(self.scenario), (rows.size, 1))
+        plant_states = loop.plant.state_names
+        parameters = np.tile(loop.parameter_vector(), (rows.size, 1))
+        for k, name in enumerate(names):
+            group, _, item = name.partition(".")
+            column = draws.values[rows, k]
+            if group == "initial":
+                starts[:, plant_states.index(item)] = column
+            elif group in ("plant", "disturbance"):
+                parameters[:, loop.parameter_names.index(name)] = column
+        noisy = self.scenario.noise or self.uncertainty.group("noise")
+        if not noisy:
+            return starts, parameters, None
+        noise_columns = {
+            name.partition(".")[2]: k for k, name in enumerate(names) if name.startswith("noise.")
+        }
+        noise = np.empty((rows.size, self.scenario.steps + 1, len(loop.law.state_names)))
+        for j, row in enumerate(rows):
+            levels = dict(self.scenario.noise)
+            levels.update({n: float(draws.values[row, k]) for n, k in noise_columns.items()})
+            noise[j] = loop.noise(int(draws.noise_seeds[row]), levels).T
+        return starts, parameters, noise
+
+
+# -- workers: the same runner, built once per process ---------------------------------------
+
+_RUNNERS: dict[str, SampleRunner] = {}
+
+
+def run_chunk(spec: StudySpec, indices: Sequence[int], threads: int | None = None) -> dict:
+    """Run samples ``indices`` of a study in this process (a Dask task calls it on a
+    worker); the compiled runner is cached per study."""
+    key = spec.key()
+    runner = _RUNNERS.get(key)
+    if runner is None:
+        runner = SampleRunner(load_design(spec.document), spec.compiled, threads)
+        _RUNNERS.clear()  # one study at a time: compiled loops are large
+        _RUNNERS[key] = runner
+    return runner.run(spec.seed, indices)
+
+
+# -- results ---------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True, eq=False)
+class RobustnessResult:
+    """The outcome of `robustness` (the JSON keys of ``smc-design robust --json`` come from
+    `summary`).
+
+    Attributes
+    ----------
+    design
+        The design that was studied.
+    seed
+        The study's seed.
+    asked
+        Samples asked for; `completed` of them ran (fewer after a Ctrl-C).
+    indices
+        The sample numbers that ran, in order.
+    names
+        The uncertain quantities (columns of `values`).
+    values
+        (completed, quantities): each sample's values.
+    noise_seeds
+        Each sample's measurement-noise seed.
+    metrics
+        Metric name -> one value per sample (NaN: diverged, or for ``convergence_time`` not
+        converged by the end of the run).
+    bad_time
+        The time each sample blew up (inf: it did not).
+    time
+        The times of `envelope`.
+    envelope
+        (completed, len(time)): each sample's tracking error, every few samples.
+    horizon
+        Converged means: inside the band from this time on.
+    confidence
+        Of the intervals and bounds.
+    risk
+        The risk a zero-failure certificate was asked for (``None``: a sample count was).
+    interrupted
+        A Ctrl-C stopped the study; the samples that finished are kept.
+    wall_s
+        Seconds spent.
+    scheduler
+        ``"local"`` or the Dask scheduler's address.
+    """
+
+    design: Design = field(repr=False)
+    seed: int
+    asked: int
+    indices: np.ndarray
+    names: list[str]
+    values: np.ndarray
+    noise_seeds: np.ndarray
+    metrics: dict[str, np.ndarray]
+    bad_time: np.ndarray
+    time: np.ndarray
+    envelope: np.ndarray
+    horizon: float
+    confidence: float
+    risk: float | None
+    interrupted: bool
+    wall_s: float
+    scheduler: str
+
+    @property
+    def completed(self) -> int:
+        """Samples that ran."""
+        return int(self.indices.size)
+
+    @property
+    def diverged(self) -> np.ndarray:
+        """Where a sample blew up."""
+        return np.isfinite(self.bad_time)
+
+    @property
+    def converged(self) -> np.ndarray:
+        """Where a sample's tracking error stays in the band from the horizon on."""
+        settle = self.metrics["convergence_time"]
+        with np.errstate(invalid="ignore"):
+            return ~self.diverged & np.isfinite(settle) & (settle <= self.horizon + 1e-12)
+
+    @property
+    def failures(self) -> int:
+        """Samples that did not converge by the horizon (diverged ones included)."""
+        return int(self.completed - self.converged.sum())
+
+    def probability(self) -> tuple[float, float, float]:
+        """P(converged by the horizon): (estimate, Clopper-Pearson low, high)."""
+        n, k = self.completed, int(self.converged.sum())
+        low, high = clopper_pearson(k, n, self.confidence)
+        return k / n, low, high
+
+    def failure_bound(self) -> float:
+        """The exact one-sided upper bound of P(fail) at the confidence."""
+        return failure_upper_bound(self.failures, self.completed, self.confidence)
+
+    def certified(self) -> bool | None:
+        """With a risk asked: whether the study certifies P(fail) <= risk at the confidence
+        (``None`` without one)."""
+        if self.risk is None:
+            return None
+        return self.failure_bound() <= self.risk * (1 + 1e-9)
+
+    def quantiles(self, levels: Sequence[float] = (0.5, 0.9, 0.95, 0.99, 1.0)) -> dict:
+        """Quantiles of convergence time (inf where not converged by the end) and max error
+        (inf where diverged) over the samples."""
+        settle = np.where(np.isfinite(self.metrics["convergence_time"]), 0, np.inf)
+        settle = np.nan_to_num(self.metrics["convergence_time"], nan=0.0) + settle
+        settle[self.diverged] = np.inf
+        error = np.where(self.diverged, np.inf, self.metrics["max_error"])
+        out: dict[str, dict[str, float | None]] = {}
+        for name, values in (("convergence_time", settle), ("max_error", error)):
+            out[name] = {
+                f"q{round(100 * q):g}": _finite_or_none(
+                    float(np.quantile(values, q, method="inverted_cdf"))
+                )
+                for q in levels
+            }
+        return out
+
+    def worst(self, count: int = 5) -> list[int]:
+        """Positions (in `indices`) of the worst samples: diverged first (earliest), then
+        not converged by the horizon (largest max error), then the slowest to converge."""
+        settle = np.nan_to_num(self.metrics["convergence_time"], nan=np.inf)
+        error = np.nan_to_num(self.metrics["max_error"], nan=np.inf)
+        # lexsort's last key is the primary one: diverged (earliest first), then the samples
+        # not converged (largest error first), then the converged (slowest first)
+        key = np.lexsort(
+            (-error, -settle, self.converged, np.where(self.diverged, self.bad_time, np.inf))
+        )
+        return [int(i) for i in key[:count]]
+
+    def worst_design(self, position: int) -> dict[str, Any]:
+        """The design document of one sample: its initial state, plant values, disturbance
+        scales, noise and sample time written into ``[scenario]`` and ``[plant]``, the
+        ``[uncertainty]`` removed. `smc_design.simulate` of it reproduces the sample."""
+        return sample_document(
+            self.design, self.names, self.values[position], int(self.noise_seeds[position])
+        )
+
+    def summary(self) -> dict[str, Any]:
+        """The study's figures as plain data (``smc-design robust --json``)."""
+        estimate, low, high = self.probability()
+        certificate: dict[str, Any] = {
+            "failure_upper_bound": self.failure_bound(),
+            "confidence": self.confidence,
+        }
+        if self.risk is not None:
+            certificate.update(
+                risk=self.risk,
+                certified=self.certified(),
+                samples_for_zero_failures=zero_failure_samples(self.risk, self.confidence),
+            )
+        return {
+            "design": self.design.name,
+            "seed": self.seed,
+            "samples": self.asked,
+            "completed": self.completed,
+            "interrupted": self.interrupted,
+            "horizon_s": self.horizon,
+            "converged": int(self.converged.sum()),
+            "diverged": int(self.diverged.sum()),
+            "failures": self.failures,
+            "p_converged": {"estimate": estimate, "low": low, "high": high},
+            "certificate": certificate,
+            "quantiles": self.quantiles(),
+            "uncertainty": {
+                n: self.design.uncertainty.quantities[n].describe()  # type: ignore[union-attr]
+                for n in self.names
+            },
+            "wall_s": self.wall_s,
+            "scheduler": self.scheduler,
+        }
+
+    def samples_table(self) -> dict[str, np.ndarray]:
+        """Per-sample columns: index, values, noise seed, metrics, diverged, converged."""
+        columns: dict[str, np.ndarray] = {"sample": self.indices}
+        columns.update({n: self.values[:, k] for k, n in enumerate(self.names)})
+        columns["noise_seed"] = self.noise_seeds
+        columns.update(self.metrics)
+        columns["diverged"] = self.diverged
+        columns["converged"] = self.converged
+        return columns
+
+
+def _finite_or_none(value: float) -> float | None:
+    return value if math.isfinite(value) else None
+
+
+def sample_document(
+    design: Design, names: Sequence[str], values: Sequence[float], noise_seed: int
+) -> dict[str, Any]:
+    """The design document of one sample of its ``[uncertainty]`` (see
+    `RobustnessResult.worst_design`)."""
+    document = json.loads(json.dumps(design.document))
+    document.pop("uncertainty", None)
+    scenario = document.setdefault("scenario", {})
+    plant = design.plant
+    given = design.scenario.initial_blocks() if design.scenario else {}
+    blocks = {k: list(v) for k, v in {**plant.initial_defaults, **given}.items()}
+    noise = dict(design.scenario.noise) if design.scenario else {}
+    for name, value in zip(names, values):
+        group, _, item = name.partition(".")
+        value = float(value)
+        if group == "initial":
+            for key, entries in plant.initial.items():
+                if item in entries:
+                    blocks[key][entries.index(item)] = value
+                    scenario[key] = blocks[key]
+        elif group == "plant":
+            document.setdefault("plant", {}).setdefault("parameters", {})[item] = value
+        elif group == "disturbance":
+            scenario["disturbance"] = dict(scenario.get("disturbance", {}))
+            scenario["disturbance"][item] = f"{value!r}*({scenario['disturbance'][item]})"
+        elif group == "noise":
+            noise[item] = value
+        elif name == "sample_time":
+            scenario["sample_time"] = value
+    if noise:
+        scenario["noise"] = {"std": noise, "seed": noise_seed}
+    return document
+
+
+# -- running ---------------------------------------------------------------------------------
+
+
+def _chunks(count: int, size: int) -> list[np.ndarray]:
+    return [np.arange(lo, min(lo + size, count)) for lo in range(0, count, size)]
+
+
+def _run_local(
+    spec: StudySpec, chunks: list[np.ndarray], done: Callable[[dict], None], stop: list[bool]
+) -> None:
+    for indices in chunks:
+        if stop:
+            return
+        done(run_chunk(spec, indices))
+
+
+def _run_dask(
+    spec: StudySpec,
+    chunks: list[np.ndarray],
+    done: Callable[[dict], None],
+    stop: list[bool],
+    address: str,
+) -> None:
+    from .cluster import connect, each_completed
+
+    with connect(address) as client:
+        for result in each_completed(client, run_chunk, spec, chunks, stop):
+            done(result)
+
+
+def robustness(
+    design: Design | str,
+    samples: int | None = None,
+    seed: int | None = None,
+    scheduler: str | None = None,
+    risk: float | None = None,
+    confidence: float = 0.95,
+    chunk: int = DEFAULT_CHUNK,
+    progress: Progress | None = None,
+    compiled: bool | None = None,
+) -> RobustnessResult:
+    """A Monte Carlo robustness study of a design over its ``[uncertainty]``.
+
+    Parameters
+    ----------
+    design
+        A `Design`, a path or a built-in name, with an ``[uncertainty]`` table.
+    samples
+        How many samples (``[uncertainty] samples`` when ``None``); not with ``risk``.
+    seed
+        The study's seed (``[uncertainty] seed`` when ``None``).
+    scheduler
+        The address of a Dask distributed scheduler (``tcp://host:8786``), or ``None`` for
+        the local machine (also when ``DASK_SCHEDULER_ADDRESS`` is unset).
+    risk
+        Certify P(fail) <= ``risk`` at ``confidence``: the sample count is the fewest whose
+        zero failures prove it, N = ceil(ln(1/delta) / ln(1/(1 - risk))), delta =
+        1 - confidence.
+    confidence
+        Of the Clopper-Pearson interval, the failure bound and the certificate.
+    chunk
+        Samples per task.
+    progress
+        Called with (samples done, samples asked) after each chunk.
+    compiled
+        JIT-compile the loop (``None``: when gcc is on the PATH).
+
+    Returns
+    -------
+    RobustnessResult
+        On Ctrl-C, what finished (``interrupted`` true).
+
+    Examples
+    --------
+    >>> r = robustness("paper_nsmc", samples=4, compiled=False)
+    >>> r.completed, r.summary()["samples"]
+    (4, 4)
+    """
+    start = time.perf_counter()
+    design = design if isinstance(design, Design) else load_design(design)
+    runner_check = SampleRunner(design, compiled=False)  # refuses a design without the table
+    uncertainty = runner_check.uncertainty
+    confidence = check_probability(confidence, "confidence")
+    if risk is not None:
+        risk = check_probability(risk, "risk")
+        if samples is not None:
+            raise DesignError("samples", "give samples or risk (which sets the count), not both")
+        samples = zero_failure_samples(risk, confidence)
+    samples = uncertainty.samples if samples is None else samples
+    seed = uncertainty.seed if seed is None else seed
+    for name, value, low in (("samples", samples, 1), ("seed", seed, 0), ("chunk", chunk, 1)):
+        if isinstance(value, bool) or not isinstance(value, int) or value < low:
+            raise DesignError(name, f"expected an integer >= {low}, got {value!r}")
+    address = scheduler or os.environ.get("DASK_SCHEDULER_ADDRESS") or None
+    spec = StudySpec(design.document, seed, compiled)
+    if isinstance(design.source, str) and not design.source.startswith("builtin:"):
+        spec = dataclasses.replace(spec, document=_with_absolute_paths(design))
+    results: list[dict] = []
+    finished = [0]
+
+    def done(result: dict) -> None:
+        results.append(result)
+        finished[0] += len(result["indices"])
+        if progress is not None:
+            progress(finished[0], samples)
+
+    stop: list[bool] = []
+    interrupted = False
+    chunks = _chunks(samples, chunk)
+    try:
+        with _stopping_on_ctrl_c(stop):
+            if address:
+                _run_dask(spec, chunks, done, stop, address)
+            else:
+                _run_local(spec, chunks, done, stop)
+    except KeyboardInterrupt:
+        interrupted = True
+    interrupted = interrupted or bool(stop)
+    if not results:
+        if interrupted:
+            raise KeyboardInterrupt
+        raise DesignError("samples", "no sample ran")  # pragma: no cover
+    merged = _merge(results)
+    return RobustnessResult(
+        design,
+        seed,
+        samples,
+        merged["indices"],
+        uncertainty.names,
+        merged["values"],
+        merged["noise_seeds"],
+        {n: merged[n] for n in METRIC_NAMES},
+        merged["bad_time"],
+        envelope_grid(runner_check.scenario)[1],
+        merged["envelope"],
+        uncertainty.horizon,
+        confidence,
+        risk,
+        interrupted,
+        time.perf_counter() - start,
+        address or "local",
+    )
+
+
+def _merge(results: list[dict]) -> dict[str, np.ndarray]:
+    """The chunks' results in sample order (each sample once)."""
+    order = np.argsort(np.concatenate([r["indices"] for r in results]), kind="stable")
+    merged = {}
+    for key in results[0]:
+        merged[key] = np.concatenate([r[key] for r in results])[order]
+    if np.unique(merged["indices"]).size != merged["indices"].size:  # pragma: no cover
+        raise RuntimeError("a sample was counted twice")
+    return merged
+
+
+def _with_absolute_paths(design: Design) -> dict[str, Any]:
+    """The document with a relative ``[outer] design`` path made absolute, so a worker in
+    another folder reads the same file."""
+    document = json.loads(json.dumps(design.document))
+    outer = document.get("outer")
+    if isinstance(outer, dict) and isinstance(outer.get("design"), str):
+        path = Path(design.source).parent / outer["design"]
+        if path.suffix == ".toml" and path.is_file():
+            outer["design"] = str(path.resolve())
+    return document
+
+
+@contextlib.contextmanager
+def _stopping_on_ctrl_c(stop: list[bool]) -> Iterator[None]:
+    """Turn a Ctrl-C into a request to stop after the chunk that is running (the native
+    driver cannot be interrupted inside a chunk); a second Ctrl-C stops at once. Off the main
+    thread, or when SIGINT is not Python's, nothing changes."""
+    current = signal.getsignal(signal.SIGINT)
+    if threading.current_thread() is not threading.main_thread() or not callable(current):
+        yield
+        return
+
+    def record(signum: int, frame: Any) -> None:
+        if stop:
+            raise KeyboardInterrupt
+        stop.append(True)
+
+    previous = signal.signal(signal.SIGINT, record)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)

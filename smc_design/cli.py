@@ -223,6 +223,44 @@ def _cmd_tune(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+def _cmd_robust(args: argparse.Namespace) -> int:
+    from .design import load_design
+    from .robustness import ROBUSTNESS_FILES, check_worst, robustness
+
+    design = load_design(args.design)
+    check_worst(args.worst)
+    out = _output_folder(args, ROBUSTNESS_FILES)
+    if out is not None:
+        out.folder("worst").check(f"worst_{k:02d}.toml" for k in range(1, args.worst + 1))
+    bar = None if args.json else _ProgressBar()
+    result = robustness(
+        design,
+        samples=args.samples,
+        seed=args.seed,
+        scheduler=args.scheduler,
+        risk=args.risk,
+        confidence=args.confidence,
+        progress=None if bar is None else bar.count,
+    )
+    if bar is not None:
+        bar.close()
+    files = [] if out is None else [str(p) for p in result.write(out, worst=args.worst)]
+    if args.json:
+        _print_json({**result.summary(), "files": files})
+    else:
+        print(result.describe())
+        for path in files:
+            print(f"wrote {path}")
+    if result.interrupted:
+        print(
+            f"smc-design: interrupted: kept the {result.completed} of {result.asked} samples"
+            " that finished",
+            file=sys.stderr,
+        )
+        return 130
+    return EXIT_OK
+
+
 def _seconds(value: float | None) -> str:
     return "not converged" if value is None else f"{value:.3f} s"
 
@@ -230,17 +268,24 @@ def _seconds(value: float | None) -> str:
 class _ProgressBar:
     """A one-line progress bar on stderr (a line every few seconds when not a terminal)."""
 
-    def __init__(self, budget: float) -> None:
+    def __init__(self, budget: float = 0.0) -> None:
         self.budget = budget
         self.tty = sys.stderr.isatty()
         self.last = -1.0
 
     def update(self, fraction: float, best: float, runs: int) -> None:
-        filled = int(30 * fraction)
-        line = (
-            f"tune [{'#' * filled}{'.' * (30 - filled)}] {100 * fraction:3.0f}%"
-            f"  {fraction * self.budget:5.1f}/{self.budget:g} s  best {best:.6g}  {runs} runs"
+        self.show(
+            "tune",
+            fraction,
+            f"{fraction * self.budget:5.1f}/{self.budget:g} s  best {best:.6g}  {runs} runs",
         )
+
+    def count(self, done: int, total: int) -> None:
+        self.show("robust", done / total, f"{done}/{total} samples")
+
+    def show(self, label: str, fraction: float, text: str) -> None:
+        filled = int(30 * fraction)
+        line = f"{label} [{'#' * filled}{'.' * (30 - filled)}] {100 * fraction:3.0f}%  {text}"
         if self.tty:
             print("\r" + line, end="", file=sys.stderr, flush=True)
         elif fraction - self.last >= 0.1 or fraction >= 1.0:
@@ -491,6 +536,43 @@ def _build_parser() -> argparse.ArgumentParser:
     tune.add_argument("--force", action="store_true", help=_FORCE_HELP)
     tune.set_defaults(handler=_cmd_tune)
 
+    robust = commands.add_parser(
+        "robust", help="Monte Carlo robustness study over the design's [uncertainty]"
+    )
+    robust.add_argument("design", metavar="DESIGN", help="design file or built-in name")
+    count = robust.add_mutually_exclusive_group()
+    count.add_argument(
+        "--samples", type=int, metavar="N", help="samples ([uncertainty] samples by default)"
+    )
+    count.add_argument(
+        "--risk",
+        type=float,
+        metavar="EPS",
+        help="certify P(fail) <= EPS: runs N = ceil(ln(1/(1-C)) / ln(1/(1-EPS))) samples,"
+        " whose zero failures prove it at confidence C",
+    )
+    robust.add_argument(
+        "--confidence",
+        type=float,
+        default=0.95,
+        metavar="C",
+        help="of the Clopper-Pearson interval and the certificate (default 0.95)",
+    )
+    robust.add_argument("--seed", type=int, metavar="N", help="([uncertainty] seed by default)")
+    robust.add_argument(
+        "--scheduler",
+        metavar="ADDRESS",
+        help="run on the Dask scheduler at ADDRESS (default: $DASK_SCHEDULER_ADDRESS, or this"
+        " machine)",
+    )
+    robust.add_argument(
+        "--worst", type=int, default=5, metavar="K", help="write the K worst samples (default 5)"
+    )
+    robust.add_argument("--out", metavar="DIR", help="summary, samples.csv, figures, worst cases")
+    robust.add_argument("--json", action="store_true", help="one JSON object on stdout")
+    robust.add_argument("--force", action="store_true", help=_FORCE_HELP)
+    robust.set_defaults(handler=_cmd_robust)
+
     run = commands.add_parser("run", help="the whole pipeline and its report")
     run.add_argument("design", metavar="DESIGN", help="design file or built-in name")
     run.add_argument("--out", metavar="DIR", required=True, help="report, figures, C package")
@@ -560,6 +642,12 @@ _FLAGS = {
     "delta": "--delta",
     "only": "--only",
     "cap_s": "--cap",
+    "samples": "--samples",
+    "seed": "--seed",
+    "risk": "--risk",
+    "confidence": "--confidence",
+    "scheduler": "--scheduler",
+    "worst": "--worst",
 }
 # Python phrases of library messages -> the command line's words.
 _PHRASES = {"method='differential_evolution'": "--method differential_evolution"}

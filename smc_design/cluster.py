@@ -10,6 +10,7 @@ only taken from the task that finished it, so no sample is lost or counted twice
 from __future__ import annotations
 
 import contextlib
+import uuid
 from collections.abc import Callable, Iterator, Sequence
 from typing import Any
 
@@ -67,14 +68,13 @@ def each_completed(
     """
     distributed = _distributed()
     shared = client.scatter(spec, broadcast=True)
+    study = uuid.uuid4().hex[:12]  # keys unique per study: a cluster outlives studies
     futures = [
-        client.submit(
-            function, shared, chunk, threads=1, pure=False, key=f"smc-chunk-{i}-{id(spec)}"
-        )
+        client.submit(function, shared, chunk, threads=1, pure=False, key=f"smc-{study}-{i}")
         for i, chunk in enumerate(chunks)
     ]
     try:
-        for future in distributed.as_completed(futures):
+        for future in distributed.as_completed(futures, loop=client.loop):
             if stop:
                 break
             yield future.result()

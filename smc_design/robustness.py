@@ -40,22 +40,34 @@ from .certificates import (
 )
 from .design import Design, load_design
 from .errors import DesignError
+from .files import OutputFolder
 from .metrics import METRIC_NAMES
 from .scenario import Scenario
 from .simulation import ClosedLoop, LoopInputs
+from .toml_writer import toml_document
 from .uncertainty import Draws, Uncertainty
 
 __all__ = [
     "DEFAULT_CHUNK",
     "ENVELOPE_POINTS",
+    "ROBUSTNESS_FILES",
     "RobustnessResult",
     "SampleRunner",
+    "check_worst",
     "robustness",
 ]
 
 DEFAULT_CHUNK = 250  # samples per task: ~1 s of work, so progress and Ctrl-C stay responsive
 ENVELOPE_POINTS = 400  # tracking-error samples kept per run for the envelope figure
 MAX_WORST = 100
+ROBUSTNESS_FILES = (
+    "summary.json",
+    "samples.csv",
+    "envelope.png",
+    "convergence_cdf.png",
+    "failures.png",
+)
+"""What `RobustnessResult.write` puts in its folder (and ``worst/worst_NN.toml``)."""
 
 Progress = Callable[[int, int], None]  # (samples done, samples asked)
 
@@ -77,7 +89,8 @@ class StudySpec:
 def envelope_grid(scenario: Scenario) -> tuple[int, np.ndarray]:
     """(stride, times): the samples of a run whose tracking error a study keeps."""
     samples = scenario.steps + 1
-    stride = max(1, -(-samples // ENVELOPE_POINTS))
+    # ceil(steps / points): when it divides the steps, the last sample is kept
+    stride = max(1, -(-scenario.steps // ENVELOPE_POINTS))
     return stride, (np.arange(samples) * scenario.dt)[::stride]
 
 
@@ -111,6 +124,7 @@ class SampleRunner:
             )
         if design.scenario is None:  # pragma: no cover - parse_uncertainty refuses it
             raise DesignError("scenario", "missing")
+        design.uncertainty.check_horizon(design.scenario)
         self.design = design
         self.uncertainty: Uncertainty = design.uncertainty
         self.scenario: Scenario = design.scenario
@@ -329,11 +343,11 @@ class RobustnessResult:
 
     def worst(self, count: int = 5) -> list[int]:
         """Positions (in `indices`) of the worst samples: diverged first (earliest), then
-        not converged by the horizon (largest max error), then the slowest to converge."""
+        those not converged by the horizon (never converged first, then the latest to settle;
+        ties by the largest max error), then the converged ones (slowest first)."""
         settle = np.nan_to_num(self.metrics["convergence_time"], nan=np.inf)
         error = np.nan_to_num(self.metrics["max_error"], nan=np.inf)
-        # lexsort's last key is the primary one: diverged (earliest first), then the samples
-        # not converged (largest error first), then the converged (slowest first)
+        # lexsort's last key is the primary one
         key = np.lexsort(
             (-error, -settle, self.converged, np.where(self.diverged, self.bad_time, np.inf))
         )
@@ -381,6 +395,123 @@ class RobustnessResult:
             "scheduler": self.scheduler,
         }
 
+    def describe(self) -> str:
+        """The study in a few lines (what ``smc-design robust`` prints)."""
+        estimate, low, high = self.probability()
+        percent = 100 * self.confidence
+        lines = [
+            f"robust {self.design.name}: {self.completed} of {self.asked} samples"
+            f" (seed {self.seed}, {self.scheduler}, {self.wall_s:.1f} s)"
+            + (" - interrupted" if self.interrupted else ""),
+            "  uncertain     "
+            + "; ".join(
+                f"{n} {self.design.uncertainty.quantities[n].describe()}"  # type: ignore[union-attr]
+                for n in self.names
+            ),
+            f"  converged     {int(self.converged.sum())} of {self.completed} by"
+            f" {self.horizon:g} s ({self.design.tracking.describe()} from then on):"
+            f" P = {100 * estimate:.2f} %, {percent:g} % Clopper-Pearson interval"
+            f" [{100 * low:.2f} %, {100 * high:.2f} %]",
+            f"  failures      {self.failures} ({int(self.diverged.sum())} diverged):"
+            f" P(fail) <= {100 * self.failure_bound():.3g} % at {percent:g} % confidence",
+        ]
+        if self.risk is not None:
+            needed = zero_failure_samples(self.risk, self.confidence)
+            verdict = (
+                "certified"
+                if self.certified()
+                else f"NOT certified ({self.failures} failures in {self.completed} runs)"
+            )
+            lines.append(
+                f"  certificate   P(fail) <= {self.risk:g} at {percent:g} %: zero failures in"
+                f" N = ceil(ln(1/{1 - self.confidence:.3g}) / ln(1/(1 - {self.risk:g}))) ="
+                f" {needed} runs prove it: {verdict}"
+            )
+        quantiles = self.quantiles()
+        scale, unit = self.design.tracking.display
+
+        def seconds(v: float | None) -> str:
+            return "not converged" if v is None else f"{v:.3g} s"
+
+        def error(v: float | None) -> str:
+            return "diverged" if v is None else f"{v * scale:.3g} {unit}".strip()
+
+        for name, show in (("convergence_time", seconds), ("max_error", error)):
+            row = quantiles[name]
+            lines.append(
+                f"  {name.replace('_', ' '):<13} median {show(row['q50'])}, q95"
+                f" {show(row['q95'])}, q99 {show(row['q99'])}, max {show(row['q100'])}"
+            )
+        for rank, k in enumerate(self.worst(3), 1):
+            lines.append(f"  worst {rank}       sample {int(self.indices[k])}: {self._outcome(k)}")
+        return "\n".join(lines)
+
+    def _outcome(self, k: int) -> str:
+        if self.diverged[k]:
+            return f"diverged at t = {self.bad_time[k]:.4g} s"
+        scale, unit = self.design.tracking.display
+        error = f"max error {self.metrics['max_error'][k] * scale:.3g} {unit}".strip()
+        settle = self.metrics["convergence_time"][k]
+        if not self.converged[k]:
+            return f"not converged by {self.horizon:g} s, {error}"
+        return f"converged at {settle:.3g} s, {error}"
+
+    def write(self, out: OutputFolder, worst: int = 5) -> list[Path]:
+        """Write `ROBUSTNESS_FILES` and the ``worst`` worst samples as design files
+        (``worst/worst_01.toml``, ...) into ``out``; returns the paths."""
+        from .plotting import save_figure
+        from .robustness_plots import plot_robustness
+
+        check_worst(worst)
+        folder = out.folder("worst") if worst else None
+        if folder is not None:
+            folder.check(f"worst_{k:02d}.toml" for k in range(1, worst + 1))
+        out.check(ROBUSTNESS_FILES)
+        summary = {**self.summary(), "worst": self._worst_rows(worst)}
+        files = [
+            out.write_text("summary.json", json.dumps(summary, indent=2, allow_nan=False) + "\n"),
+            out.write_text("samples.csv", self._csv()),
+        ]
+        for name, figure in plot_robustness(self).items():
+            files.append(out.save(f"{name}.png", lambda path, f=figure: save_figure(f, path)))
+        for rank, k in enumerate(self.worst(worst), 1):
+            if folder is None:
+                break
+            files.append(folder.write_text(f"worst_{rank:02d}.toml", self.worst_text(k, rank)))
+        return files
+
+    def _worst_rows(self, count: int) -> list[dict[str, Any]]:
+        return [
+            {
+                "rank": rank,
+                "sample": int(self.indices[k]),
+                "outcome": self._outcome(k),
+                "values": {n: float(self.values[k, j]) for j, n in enumerate(self.names)},
+                "noise_seed": int(self.noise_seeds[k]),
+            }
+            for rank, k in enumerate(self.worst(count), 1)
+        ]
+
+    def worst_text(self, position: int, rank: int = 1) -> str:
+        """The design file of one sample, with a header saying where it came from."""
+        values = ", ".join(
+            f"{n} = {self.values[position, j]:.6g}" for j, n in enumerate(self.names)
+        )
+        header = (
+            f"# Sample {int(self.indices[position])} (worst {rank}) of the robustness study of"
+            f" {self.design.name}, seed {self.seed}: {self._outcome(position)}.\n"
+            f"# Its values: {values}.\n"
+            "# `smc-design simulate` of this file reproduces the sample.\n"
+        )
+        return header + toml_document(self.worst_design(position))
+
+    def _csv(self) -> str:
+        table = self.samples_table()
+        rows = [",".join(table)]
+        for i in range(self.completed):
+            rows.append(",".join(_csv_cell(column[i]) for column in table.values()))
+        return "\n".join(rows) + "\n"
+
     def samples_table(self) -> dict[str, np.ndarray]:
         """Per-sample columns: index, values, noise seed, metrics, diverged, converged."""
         columns: dict[str, np.ndarray] = {"sample": self.indices}
@@ -390,6 +521,22 @@ class RobustnessResult:
         columns["diverged"] = self.diverged
         columns["converged"] = self.converged
         return columns
+
+
+def check_worst(worst: Any) -> int:
+    """``worst`` as a count of worst samples to write, or a `DesignError` naming it."""
+    if isinstance(worst, bool) or not isinstance(worst, int) or not 0 <= worst <= MAX_WORST:
+        raise DesignError("worst", f"expected an integer in [0, {MAX_WORST}], got {worst!r}")
+    return worst
+
+
+def _csv_cell(value: Any) -> str:
+    if isinstance(value, (bool, np.bool_)):
+        return "true" if value else "false"
+    if isinstance(value, (int, np.integer)):
+        return str(int(value))
+    value = float(value)
+    return "" if math.isnan(value) else repr(value)
 
 
 def _finite_or_none(value: float) -> float | None:

@@ -246,6 +246,15 @@ class Uncertainty:
             values[:, k] = np.maximum(np.round(values[:, k] / self.dt), 1) * self.dt
         return Draws(indices, values, seeds)
 
+    def check_horizon(self, scenario: Scenario) -> None:
+        """Refuse a horizon beyond the run (a study checks it: a design whose scenario was
+        shortened still loads, for everything but a study)."""
+        if self.horizon > scenario.duration * (1 + 1e-12):
+            raise DesignError(
+                "uncertainty.horizon",
+                f"{self.horizon:g} s is beyond the scenario's duration {scenario.duration:g} s",
+            )
+
     def sample_times(self) -> list[float]:
         """Every sample time a draw can give (multiples of dt), or [] when it does not vary."""
         if "sample_time" not in self.quantities:
@@ -281,8 +290,8 @@ def parse_uncertainty(
     ------
     DesignError
         For an unknown key or name, a range whose lower end exceeds the upper, a negative
-        std, a sample time that can fall below dt, a sample count < 1, a horizon outside
-        (0, duration].
+        std, a sample time that can fall below dt, a sample count < 1, a horizon <= 0 (one
+        beyond the duration is refused by a study, `Uncertainty.check_horizon`).
     """
     if not isinstance(table, Mapping):
         raise DesignError("uncertainty", "expected a table")
@@ -296,11 +305,8 @@ def parse_uncertainty(
     samples = _count(table.get("samples", DEFAULT_SAMPLES), "uncertainty.samples", minimum=1)
     seed = _count(table.get("seed", 0), "uncertainty.seed", minimum=0)
     horizon = finite_number(table.get("horizon", scenario.duration), "uncertainty.horizon")
-    if not 0 < horizon <= scenario.duration:
-        raise DesignError(
-            "uncertainty.horizon",
-            f"must be in (0, {scenario.duration:g}] (the scenario's duration), got {horizon:g}",
-        )
+    if not horizon > 0:
+        raise DesignError("uncertainty.horizon", f"must be > 0 s, got {horizon:g}")
     allowed = {
         "initial": _initial_names(plant, scenario),
         "plant": _plant_names(plant, parameters),

@@ -7,12 +7,14 @@ import math
 import casadi
 import numpy as np
 import pytest
+import sympy
 from scipy.integrate import solve_ivp
 
 import smc_design
 from smc_design import DesignError, SimulationError, parse_scenario, simulate
 from smc_design.backends import CASADI
 from smc_design.models import unicycle
+from smc_design.names import symbol
 from tests import STATELESS_BUILTINS
 
 PAPER = {
@@ -22,6 +24,18 @@ PAPER = {
     "reference_pose": [2, 1, 2],
     "references": {"v_r": "2", "omega_r": "1"},
 }
+
+
+def plant_differs(design: smc_design.Design) -> bool:
+    """Whether the simulated plant, its parameter values put in, differs from the model's."""
+    plant = design.plant
+    values = {symbol(k): v for k, v in {**plant.parameters, **plant.overrides}.items()}
+    own = design.model.plant.rates
+    own_values = {symbol(k): v for k, v in design.model.plant.parameters.items()}
+    return any(
+        sympy.simplify(a.xreplace(values) - b.xreplace(own_values)) != 0
+        for a, b in zip(plant.rates, own)
+    )
 
 
 def scenario(**changes) -> smc_design.Scenario:
@@ -37,7 +51,7 @@ def test_zero_initial_error_stays_at_round_off(name):
         on_the_reference["robot_velocity"] = tuple(
             float(own.references[n]) for n in ("v_r", "omega_r")
         )
-    if design.plant.overrides or any(design.plant.parameters.values()):
+    if plant_differs(design):
         pytest.skip("its simulated plant differs from the controller's model on purpose")
     result = simulate(design, own.replace(**on_the_reference))
     errors = [result.state_names.index(n) for n in ("x_e", "y_e", "theta_e")]

@@ -412,6 +412,102 @@ def bench_startup(cap_s: float, progress: Progress) -> dict[str, Any]:
     }
 
 
+ROBUST_SAMPLES = 10_000
+
+
+def bench_robust(cap_s: float, progress: Progress) -> dict[str, Any]:
+    """`robustness` of paper_nsmc (10,000 samples of 10 s at 1 ms) on this machine, against
+    what a user scripts without it: `simulate_batch` over the same initial poses and noise
+    (the plant's speed gains cannot vary there, so the baseline does less work)."""
+    from smc_design.batch import simulate_batch
+    from smc_design.robustness import robustness
+
+    progress(f"robust: {ROBUST_SAMPLES} samples of paper_nsmc, this machine")
+    ours = robustness("paper_nsmc", samples=ROBUST_SAMPLES, seed=0)
+    design = smc_design.load_design("paper_nsmc")
+    names = ours.names
+    poses = ours.values[:, [names.index(f"initial.{n}") for n in ("x", "y", "theta")]]
+    noise = {
+        n.split(".", 1)[1]: float(ours.values[0, k])
+        for k, n in enumerate(names)
+        if n.startswith("noise.")
+    }
+    progress("robust: the same samples scripted with simulate_batch (nominal plant)")
+    start = time.perf_counter()
+    scenarios = [
+        design.scenario.replace(
+            robot_pose=tuple(float(v) for v in pose), noise=noise, noise_seed=int(seed)
+        )
+        for pose, seed in zip(poses, ours.noise_seeds)
+    ]
+    batch = simulate_batch(design, scenarios, compiled=True)
+    baseline_s = time.perf_counter() - start
+    estimate, low, high = ours.probability()
+    return {
+        "what": f"{ROBUST_SAMPLES} samples of paper_nsmc's [uncertainty], 10 s at 1 ms each",
+        "ours_s": ours.wall_s,
+        "ours_note": f"P(converged by {ours.horizon:g} s) = {estimate:.4f}"
+        f" [{low:.4f}, {high:.4f}], {ours.failures} failures; target <= 60 s",
+        "baseline": "simulate_batch scripted over the same poses and noise (nominal plant)",
+        "baseline_s": baseline_s,
+        "baseline_capped": False,
+        "baseline_diverged": int(batch.diverged.sum()),
+        "ratio": baseline_s / ours.wall_s,
+        "ratio_is_lower_bound": False,
+        "target": "ours <= 60 s",
+        "samples_per_s": ROBUST_SAMPLES / ours.wall_s,
+        "p_converged": [estimate, low, high],
+    }
+
+
+def bench_robust_cluster(cap_s: float, progress: Progress) -> dict[str, Any]:
+    """The same study on a two-worker Dask LocalCluster (started before the clock) against
+    this machine, side by side; the per-sample results must be identical."""
+    import numpy as np
+
+    from smc_design.robustness import robustness
+
+    try:
+        from distributed import LocalCluster
+    except ImportError:
+        return {
+            "what": "robust on a two-worker LocalCluster",
+            "ours_s": 0.0,
+            "ours_note": "skipped: pip install 'smc-design[cluster]'",
+            "baseline": "this machine",
+            "baseline_s": None,
+            "baseline_capped": False,
+            "ratio": None,
+            "ratio_is_lower_bound": False,
+            "target": "ours <= 1.15 x local",
+        }
+    progress(f"robust_cluster: {ROBUST_SAMPLES} samples, this machine")
+    local = robustness("paper_nsmc", samples=ROBUST_SAMPLES, seed=0)
+    with LocalCluster(
+        n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None
+    ) as cluster:
+        progress(f"robust_cluster: {ROBUST_SAMPLES} samples, two-worker LocalCluster")
+        remote = robustness(
+            "paper_nsmc", samples=ROBUST_SAMPLES, seed=0, scheduler=cluster.scheduler_address
+        )
+    same = all(
+        np.array_equal(local.metrics[n], remote.metrics[n], equal_nan=True) for n in local.metrics
+    )
+    return {
+        "what": f"{ROBUST_SAMPLES} samples of paper_nsmc on a two-worker Dask LocalCluster",
+        "ours_s": remote.wall_s,
+        "ours_note": f"{remote.wall_s / local.wall_s:.2f}x local (compilation on each worker"
+        f" included); per-sample results identical: {same}; target <= 1.15x",
+        "baseline": "the same study on this machine (native driver, 2 threads)",
+        "baseline_s": local.wall_s,
+        "baseline_capped": False,
+        "ratio": local.wall_s / remote.wall_s,
+        "ratio_is_lower_bound": False,
+        "identical": same,
+        "target": "ours <= 1.15 x baseline (ratio >= 0.87)",
+    }
+
+
 BENCHMARKS: Mapping[str, Callable[[float, Progress], dict[str, Any]]] = {
     "derive": bench_derive,
     "simulate": bench_simulate,
@@ -420,6 +516,8 @@ BENCHMARKS: Mapping[str, Callable[[float, Progress], dict[str, Any]]] = {
     "tune": tune_entry("paper_nsmc"),
     "tune_bsmc": tune_entry("paper_bsmc"),
     "tune_bsmc_wrapped": tune_entry("paper_bsmc_wrapped"),
+    "robust": bench_robust,
+    "robust_cluster": bench_robust_cluster,
 }
 
 

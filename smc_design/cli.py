@@ -219,6 +219,14 @@ def _cmd_tune(args: argparse.Namespace) -> int:
                 f"  scenario {i}: convergence time {_seconds(a['convergence_time'])} ->"
                 f" {_seconds(b['convergence_time'])}"
             )
+        if result.robust:
+            r = result.robust
+            print(
+                f"  robust: {r['risk']} over {r['samples']} [uncertainty] samples per scenario"
+                f" {r['before']['risk']:.6g} -> {r['after']['risk']:.6g}; converged by the"
+                f" horizon {100 * r['before']['p_converged']:.1f} % ->"
+                f" {100 * r['after']['p_converged']:.1f} %"
+            )
         print(f"wrote {path}")
     return EXIT_OK
 

@@ -921,7 +921,7 @@ def _tuning(
 ) -> dict[str, Any]:
     if not table:
         return {}
-    _reject_unknown(table, {"parameters", "weights", "scenarios", "run"}, "tuning")
+    _reject_unknown(table, {"parameters", "weights", "scenarios", "run", "robust"}, "tuning")
     if "run" in table and not isinstance(table["run"], bool):
         raise DesignError("tuning.run", "expected true or false (tune in `smc-design run`)")
     bounds = table.get("parameters")

@@ -105,6 +105,9 @@ class SampleRunner:
         JIT-compile the loop (``None``: when gcc is on the PATH).
     threads
         Threads of the native driver per call (every core when ``None``).
+    scenario
+        The scenario the samples vary (the design's when ``None``; robust tuning passes each
+        of its scenarios).
 
     Examples
     --------
@@ -115,7 +118,11 @@ class SampleRunner:
     """
 
     def __init__(
-        self, design: Design, compiled: bool | None = None, threads: int | None = None
+        self,
+        design: Design,
+        compiled: bool | None = None,
+        threads: int | None = None,
+        scenario: Scenario | None = None,
     ) -> None:
         if design.uncertainty is None:
             raise DesignError(
@@ -124,15 +131,16 @@ class SampleRunner:
             )
         if design.scenario is None:  # pragma: no cover - parse_uncertainty refuses it
             raise DesignError("scenario", "missing")
-        design.uncertainty.check_horizon(design.scenario)
+        self.scenario: Scenario = scenario or design.scenario
+        design.uncertainty.check_horizon(self.scenario)
         self.design = design
         self.uncertainty: Uncertainty = design.uncertainty
-        self.scenario: Scenario = design.scenario
         self.compiled, self.threads = compiled, threads
         self.inputs = LoopInputs(
             tuple(self.uncertainty.group("plant")), tuple(self.uncertainty.group("disturbance"))
         )
         self._batches: dict[float | None, Batch] = {}
+        self._prepared: dict[tuple[int, int], list[_Prepared]] = {}
         self.stride, self.time_grid = envelope_grid(self.scenario)
 
     def batch(self, sample_time: float | None) -> Batch:
@@ -145,17 +153,53 @@ class SampleRunner:
             self._batches[sample_time] = Batch(loop, threads=self.threads)
         return self._batches[sample_time]
 
+    def _groups(self, draws: Draws) -> dict[float | None, np.ndarray]:
+        """Rows of the draws per sample time (one compiled loop each)."""
+        names = self.uncertainty.names
+        if "sample_time" not in names:
+            return {None: np.arange(len(draws.indices))}
+        times = draws.column("sample_time", names)
+        return {float(t): np.flatnonzero(times == t) for t in np.unique(times)}
+
+    def evaluate(
+        self, law_rows: np.ndarray, seed: int, count: int, block: int = 256
+    ) -> tuple[dict[str, np.ndarray], np.ndarray]:
+        """Metrics and first bad times, each (candidates, count), of every row of law
+        parameters on samples 0 .. count-1 (what robust tuning minimizes over; the samples'
+        arrays are built once per seed and count)."""
+        law_rows = np.atleast_2d(np.asarray(law_rows, float))
+        key = (seed, count)
+        if key not in self._prepared:
+            draws = self.uncertainty.draw(seed, range(count))
+            self._prepared[key] = [
+                _Prepared(self.batch(t), rows, *self._arrays(self.batch(t).loop, draws, rows))
+                for t, rows in self._groups(draws).items()
+            ]
+        candidates = law_rows.shape[0]
+        metrics = {n: np.full((candidates, count), np.nan) for n in METRIC_NAMES}
+        bad_time = np.full((candidates, count), np.inf)
+        n_law = law_rows.shape[1]
+        for group in self._prepared[key]:
+            size = group.rows.size
+            for lo in range(0, candidates * size, block):
+                pairs = np.arange(lo, min(lo + block, candidates * size))
+                who, which = pairs // size, pairs % size
+                parameters = group.parameters[which].copy()
+                parameters[:, :n_law] = law_rows[who]
+                noise = None if group.noise is None else group.noise[which]
+                values, bad, _ = group.batch.run_accumulated(group.starts[which], parameters, noise)
+                blew_up = np.isfinite(bad)
+                for name in METRIC_NAMES:
+                    metrics[name][who, group.rows[which]] = np.where(blew_up, np.nan, values[name])
+                bad_time[who, group.rows[which]] = bad
+        return metrics, bad_time
+
     def run(self, seed: int, indices: Sequence[int] | np.ndarray) -> dict[str, np.ndarray]:
         """Metrics, first bad time (inf: none), values and tracking errors of samples
         ``indices``: keys `METRIC_NAMES`, ``bad_time``, ``values``, ``noise_seeds``,
         ``envelope``, ``indices``."""
         draws = self.uncertainty.draw(seed, indices)
-        names = self.uncertainty.names
-        if "sample_time" in names:
-            times = draws.column("sample_time", names)
-            groups = {float(t): np.flatnonzero(times == t) for t in np.unique(times)}
-        else:
-            groups = {None: np.arange(len(draws.indices))}
+        groups = self._groups(draws)
         count = len(draws.indices)
         out: dict[str, np.ndarray] = {n: np.full(count, np.nan) for n in METRIC_NAMES}
         out["bad_time"] = np.full(count, np.inf)
@@ -201,6 +245,17 @@ class SampleRunner:
             levels.update({n: float(draws.values[row, k]) for n, k in noise_columns.items()})
             noise[j] = loop.noise(int(draws.noise_seeds[row]), levels).T
         return starts, parameters, noise
+
+
+@dataclass(frozen=True, eq=False)
+class _Prepared:
+    """The arrays of some samples on one compiled batch (one sample time)."""
+
+    batch: Batch
+    rows: np.ndarray
+    starts: np.ndarray
+    parameters: np.ndarray
+    noise: np.ndarray | None
 
 
 # -- workers: the same runner, built once per process ---------------------------------------

@@ -28,6 +28,7 @@ from typing import Any
 import numpy as np
 
 from .batch import Batch
+from .certificates import RISK_MEASURES, risk_measure
 from .design import Design, GainConditionWarning, load_design
 from .errors import DesignError
 from .files import output_file
@@ -66,18 +67,39 @@ WITHOUT_GRADIENT = ("convergence_time", "max_error")
 DIVERGED_COST = 1e3
 SCREENING_POINTS = 128  # quasi-random points ranked to choose the gradient method's starts
 ITERATIONS_PER_START = 100  # then the gradient method restarts from the next-ranked point
-TUNING_KEYS = {"parameters", "weights", "scenarios", "run"}
+TUNING_KEYS = {"parameters", "weights", "scenarios", "run", "robust"}
+MAX_ROBUST_SAMPLES = 1000  # per scenario and candidate: beyond, one generation takes minutes
 
 Progress = Callable[[float, float, int], None]  # (fraction of budget, best objective, evaluations)
 
 
 @dataclass(frozen=True)
+class RobustSpec:
+    """``[tuning] robust``: minimize a risk measure of the cost over uncertainty samples.
+
+    Attributes
+    ----------
+    samples
+        Samples of the design's ``[uncertainty]`` per scenario, drawn once per tuning run
+        (from the tuning seed), so every candidate meets the same ones.
+    risk
+        ``"mean"`` or ``"cvar90"`` (the mean of the worst 10 % of the samples' costs), see
+        `smc_design.certificates.risk_measure`.
+    """
+
+    samples: int
+    risk: str
+
+
+@dataclass(frozen=True)
 class TuningSpec:
-    """What may move (bounds), what counts (weights), and on which scenarios."""
+    """What may move (bounds), what counts (weights), on which scenarios, and whether over
+    uncertainty samples (`robust`)."""
 
     bounds: dict[str, tuple[float, float]]
     weights: dict[str, float]
     scenarios: list[Scenario]
+    robust: RobustSpec | None = None
 
     def box(self) -> tuple[np.ndarray, np.ndarray]:
         """The lower and the upper bounds as arrays, in the order of `bounds`."""
@@ -103,6 +125,8 @@ class TuningResult:
     metrics_before: list[dict[str, float | None]] = field(default_factory=list)
     metrics_after: list[dict[str, float | None]] = field(default_factory=list)
     at_bounds: dict[str, str] = field(default_factory=dict)  # name -> "lower" | "upper"
+    # robust tuning: samples, risk, and before/after the risk and P(converged) on its samples
+    robust: dict[str, Any] | None = None
 
     def to_dict(self) -> dict[str, Any]:
         """JSON form."""
@@ -200,13 +224,44 @@ def tuning_spec(design: Design) -> TuningSpec:
                 f"{method.name} cannot be folded into the compiled tuning objective:"
                 " tune with a fixed-step method (rk4, heun, euler)",
             )
-    return TuningSpec(bounds, weights, scenarios)
+    return TuningSpec(bounds, weights, scenarios, _robust_spec(design, table.get("robust")))
+
+
+def _robust_spec(design: Design, table: Any) -> RobustSpec | None:
+    if table is None:
+        return None
+    field_name = "tuning.robust"
+    if not isinstance(table, dict):
+        raise DesignError(field_name, 'expected a table { samples = N, risk = "cvar90" }')
+    for key in table:
+        if key not in ("samples", "risk"):
+            raise DesignError(f"{field_name}.{key}", "unknown key (allowed: risk, samples)")
+    if design.uncertainty is None:
+        raise DesignError(
+            field_name, "needs the design's [uncertainty] table: it says what the samples vary"
+        )
+    samples = table.get("samples", 32)
+    if isinstance(samples, bool) or not isinstance(samples, int) or samples < 1:
+        raise DesignError(f"{field_name}.samples", f"expected an integer >= 1, got {samples!r}")
+    if samples > MAX_ROBUST_SAMPLES:
+        raise DesignError(
+            f"{field_name}.samples",
+            f"{samples} samples per candidate and scenario: at most {MAX_ROBUST_SAMPLES}",
+        )
+    risk = table.get("risk", "cvar90")
+    if risk not in RISK_MEASURES:
+        raise DesignError(
+            f"{field_name}.risk", f"unknown risk measure {risk!r} (one of: mean, cvar90)"
+        )
+    return RobustSpec(samples, risk)
 
 
 class _Objective:
-    """The objective over all scenarios for many candidate parameter vectors at once."""
+    """The objective over all scenarios for many candidate parameter vectors at once; with
+    `TuningSpec.robust`, the risk measure of each scenario's cost over the uncertainty
+    samples drawn from ``seed``."""
 
-    def __init__(self, design: Design, spec: TuningSpec) -> None:
+    def __init__(self, design: Design, spec: TuningSpec, seed: int = 0) -> None:
         self.law = design.derive()
         self.spec = spec
         self.names = list(self.law.parameters)
@@ -214,6 +269,12 @@ class _Objective:
         self.base = self.law.parameter_vector()
         self.plant, self.tracking = design.plant, design.tracking
         self.loops = [Batch(ClosedLoop.of(design, sc, compiled=None)) for sc in spec.scenarios]
+        self.seed = seed
+        self.runners = []
+        if spec.robust is not None:
+            from .robustness import SampleRunner
+
+            self.runners = [SampleRunner(design, scenario=sc) for sc in spec.scenarios]
         self.evaluations = 0
         self.best_value = math.inf
         self.best_x: np.ndarray | None = None
@@ -232,18 +293,52 @@ class _Objective:
             out.append(values)
         return out
 
+    def cost(self, values: dict[str, np.ndarray], scenario: Scenario) -> np.ndarray:
+        """The weighted metrics of runs (any shape); a diverged run costs `DIVERGED_COST`."""
+        # a run that never settles counts as settling at its end, not as diverged
+        unsettled = np.isfinite(values["itae"]) & np.isnan(values["convergence_time"])
+        settle = np.where(unsettled, scenario.duration, values["convergence_time"])
+        values = {**values, "convergence_time": settle}
+        cost = sum(w * values[k] for k, w in self.spec.weights.items() if w)
+        return np.where(np.isfinite(cost), cost, DIVERGED_COST)
+
+    def robust_metrics(self, x: np.ndarray) -> list[dict[str, np.ndarray]]:
+        """Per scenario: metric -> (candidates, samples) over the uncertainty samples."""
+        rows = self.full(np.atleast_2d(x))
+        assert self.spec.robust is not None
+        return [
+            runner.evaluate(rows, self.seed, self.spec.robust.samples)[0] for runner in self.runners
+        ]
+
+    def robust_figures(self, x: np.ndarray) -> dict[str, float]:
+        """The risk of one candidate's cost and the share of its samples converged by the
+        horizon, over every scenario's samples."""
+        assert self.spec.robust is not None
+        x = np.atleast_2d(x)
+        risks, converged = [], []
+        horizon = self.runners[0].uncertainty.horizon
+        for values, scenario in zip(self.robust_metrics(x), self.spec.scenarios):
+            risks.append(risk_measure(self.cost(values, scenario), self.spec.robust.risk)[0])
+            settle = np.nan_to_num(values["convergence_time"][0], nan=np.inf)
+            converged.append(settle <= horizon + 1e-12)
+        return {
+            "risk": float(np.mean(risks)),
+            "p_converged": float(np.mean(np.concatenate(converged))),
+        }
+
     def __call__(self, x: np.ndarray) -> np.ndarray:
         x = np.atleast_2d(x)
         total = np.zeros(len(x))
-        for values, scenario in zip(self.metrics(x), self.spec.scenarios):
-            # a run that never settles counts as settling at its end, not as diverged
-            unsettled = np.isfinite(values["itae"]) & np.isnan(values["convergence_time"])
-            settle = np.where(unsettled, scenario.duration, values["convergence_time"])
-            values = {**values, "convergence_time": settle}
-            cost = sum(w * values[k] for k, w in self.spec.weights.items() if w)
-            total += np.where(np.isfinite(cost), cost, DIVERGED_COST)
+        if self.spec.robust is not None:
+            for values, scenario in zip(self.robust_metrics(x), self.spec.scenarios):
+                total += risk_measure(self.cost(values, scenario), self.spec.robust.risk)
+            samples = self.spec.robust.samples
+        else:
+            for values, scenario in zip(self.metrics(x), self.spec.scenarios):
+                total += self.cost(values, scenario)
+            samples = 1
         total /= len(self.loops)
-        self.evaluations += len(x) * len(self.loops)
+        self.evaluations += len(x) * len(self.loops) * samples
         k = int(np.argmin(total))
         if total[k] < self.best_value:
             self.best_value, self.best_x = float(total[k]), x[k].copy()
@@ -436,6 +531,12 @@ def tune(
     if not (isinstance(budget, (int, float)) and math.isfinite(budget) and budget > 0):
         raise DesignError("budget", f"must be a positive number of seconds, got {budget!r}")
     spec = tuning_spec(design)
+    if method == "ipopt" and spec.robust is not None:
+        raise DesignError(
+            "tuning.robust",
+            "robust tuning evaluates many samples per candidate: tune it with"
+            " method='differential_evolution'",
+        )
     if method == "ipopt":
         for key in WITHOUT_GRADIENT:
             if spec.weights[key]:
@@ -444,7 +545,7 @@ def tune(
                     "has no gradient (piecewise constant in the gains): tune it with"
                     " method='differential_evolution'",
                 )
-    objective = _Objective(design, spec)
+    objective = _Objective(design, spec, seed)
     before_x = objective.base[objective.index]
     before = float(objective(before_x[None, :])[0])
     bounds = list(spec.bounds.values())
@@ -499,7 +600,21 @@ def tune(
         _scalar_metrics(objective, before_x[None, :]),
         _scalar_metrics(objective, best[None, :]),
         at_bounds,
+        _robust_report(objective, before_x, best),
     )
+
+
+def _robust_report(objective: _Objective, before: np.ndarray, after: np.ndarray) -> dict | None:
+    robust = objective.spec.robust
+    if robust is None:
+        return None
+    return {
+        "samples": robust.samples,
+        "risk": robust.risk,
+        "seed": objective.seed,
+        "before": objective.robust_figures(before),
+        "after": objective.robust_figures(after),
+    }
 
 
 def _at_bounds(values: dict[str, float], spec: TuningSpec) -> dict[str, str]:
@@ -547,10 +662,23 @@ def tuned_design_text(design: Design, result: TuningResult) -> str:
         f" {result.evaluations} closed-loop runs in {result.wall_s:.1f} s; objective"
         f" {result.objective_before:.6g} -> {result.objective_after:.6g}"
         f"{' (interrupted: best so far)' if result.interrupted else ''}.\n"
-        "# [scenario] is the first tuning scenario, so `smc-design simulate` of this file"
+        + _robust_note(result)
+        + "# [scenario] is the first tuning scenario, so `smc-design simulate` of this file"
         " reproduces its figures."
     )
     return note + "\n" + "\n".join(out) + "\n"
+
+
+def _robust_note(result: TuningResult) -> str:
+    if not result.robust:
+        return ""
+    r = result.robust
+    return (
+        f"# Robust: minimized the {r['risk']} of the cost over {r['samples']} [uncertainty]"
+        f" samples per scenario (seed {r['seed']}); on them {r['risk']}"
+        f" {r['before']['risk']:.6g} -> {r['after']['risk']:.6g}, converged"
+        f" {100 * r['before']['p_converged']:.1f} % -> {100 * r['after']['p_converged']:.1f} %.\n"
+    )
 
 
 def _scenario_lines(design: Design) -> list[str]:

@@ -402,3 +402,69 @@ def test_paper_designs_carry_an_uncertainty_table(name):
     assert {"plant.k_v", "plant.k_omega", "initial.theta"} <= set(design.uncertainty.names)
     result = robustness(design, samples=8, seed=0)
     assert result.completed == 8 and 0.0 <= result.probability()[0] <= 1.0
+
+
+# -- robust tuning --------------------------------------------------------------------------
+
+
+def robust_tuning(**robust) -> dict:
+    document = limited()
+    document["tuning"] = {
+        "parameters": {"c": [0.5, 4.0], "k": [1.0, 6.0]},
+        "weights": {"itae": 1.0, "convergence_time": 1.0},
+        "robust": {"samples": 6, "risk": "cvar90", **robust},
+    }
+    return document
+
+
+def test_robust_tuning_minimizes_the_risk_over_fixed_samples(tmp_path):
+    from smc_design.tuning import tune, write_tuned_design
+
+    source = tmp_path / "design.toml"
+    source.write_text(toml_document(robust_tuning()))
+    design = smc_design.load_design(str(source))
+    result = tune(design, generations=2, seed=4)
+    assert result.robust["samples"] == 6 and result.robust["risk"] == "cvar90"
+    assert result.objective_after <= result.objective_before
+    assert result.robust["after"]["risk"] == pytest.approx(result.objective_after)
+    # the objective of the design's gains, recomputed from an ordinary study of the same samples
+    study = robustness(design, samples=6, seed=4)
+    settle = np.where(
+        np.isnan(study.metrics["convergence_time"]), 6.0, study.metrics["convergence_time"]
+    )
+    m = study.metrics  # the weights given, and the default ones of effort and chattering
+    cost = m["itae"] + settle + 1e-3 * m["effort"] + 1e-2 * m["chattering"]
+    cost = np.where(study.diverged, 1e3, cost)
+    assert result.objective_before == pytest.approx(risk_measure(cost, "cvar90"), rel=1e-9)
+    path = write_tuned_design(design, result, tmp_path / "tuned.toml")
+    text = path.read_text()
+    assert "# Robust: minimized the cvar90 of the cost over 6 [uncertainty] samples" in text
+    again = smc_design.load_design(str(path))
+    assert again.parameters["c"] == result.parameters_after["c"]
+
+
+@pytest.mark.parametrize(
+    ("robust", "method", "words"),
+    [
+        ({"risk": "worst"}, "differential_evolution", "tuning.robust.risk: unknown risk measure"),
+        ({"samples": 0}, "differential_evolution", "tuning.robust.samples: expected an integer"),
+        ({"samples": 5000}, "differential_evolution", "at most 1000"),
+        ({"spread": 1}, "differential_evolution", "tuning.robust.spread: unknown key"),
+        ({}, "ipopt", "tuning.robust: robust tuning evaluates many samples"),
+    ],
+)
+def test_bad_robust_tuning_is_refused(robust, method, words):
+    from smc_design.tuning import tune
+
+    with pytest.raises(DesignError) as caught:
+        tune(smc_design.load_design(robust_tuning(**robust)), method=method, generations=1)
+    assert words in str(caught.value)
+
+
+def test_robust_tuning_needs_the_uncertainty_table():
+    from smc_design.tuning import tune
+
+    document = robust_tuning()
+    del document["uncertainty"]
+    with pytest.raises(DesignError, match=r"^tuning.robust: needs the design's \[uncertainty\]"):
+        tune(smc_design.load_design(document), generations=1)

@@ -50,6 +50,7 @@ from .uncertainty import Draws, Uncertainty
 __all__ = [
     "DEFAULT_CHUNK",
     "ENVELOPE_POINTS",
+    "MAX_SAMPLES",
     "ROBUSTNESS_FILES",
     "RobustnessResult",
     "SampleRunner",
@@ -60,6 +61,7 @@ __all__ = [
 DEFAULT_CHUNK = 250  # samples per task: ~1 s of work, so progress and Ctrl-C stay responsive
 ENVELOPE_POINTS = 400  # tracking-error samples kept per run for the envelope figure
 MAX_WORST = 100
+MAX_SAMPLES = 100_000  # a study keeps ~3.4 kB per sample (its envelope): 340 MB at most
 ROBUSTNESS_FILES = (
     "summary.json",
     "samples.csv",
@@ -640,12 +642,16 @@ def _chunks(count: int, size: int) -> list[np.ndarray]:
 
 
 def _run_local(
-    spec: StudySpec, chunks: list[np.ndarray], done: Callable[[dict], None], stop: list[bool]
+    runner: SampleRunner,
+    seed: int,
+    chunks: list[np.ndarray],
+    done: Callable[[dict], None],
+    stop: list[bool],
 ) -> None:
     for indices in chunks:
         if stop:
             return
-        done(run_chunk(spec, indices))
+        done(runner.run(seed, indices))
 
 
 def _run_dask(
@@ -712,19 +718,31 @@ def robustness(
     """
     start = time.perf_counter()
     design = design if isinstance(design, Design) else load_design(design)
-    runner_check = SampleRunner(design, compiled=False)  # refuses a design without the table
-    uncertainty = runner_check.uncertainty
+    runner = SampleRunner(design, compiled)  # refuses a design without the table
+    uncertainty = runner.uncertainty
     confidence = check_probability(confidence, "confidence")
     if risk is not None:
         risk = check_probability(risk, "risk")
         if samples is not None:
             raise DesignError("samples", "give samples or risk (which sets the count), not both")
         samples = zero_failure_samples(risk, confidence)
+        if samples > MAX_SAMPLES:
+            raise DesignError(
+                "risk",
+                f"certifying P(fail) <= {risk:g} at {confidence:g} takes {samples} runs: at most"
+                f" {MAX_SAMPLES} per study",
+            )
     samples = uncertainty.samples if samples is None else samples
     seed = uncertainty.seed if seed is None else seed
     for name, value, low in (("samples", samples, 1), ("seed", seed, 0), ("chunk", chunk, 1)):
         if isinstance(value, bool) or not isinstance(value, int) or value < low:
             raise DesignError(name, f"expected an integer >= {low}, got {value!r}")
+    if samples > MAX_SAMPLES:
+        raise DesignError(
+            "samples",
+            f"{samples} samples: at most {MAX_SAMPLES} per study (each keeps its error"
+            " envelope); run several studies with different seeds",
+        )
     address = scheduler or os.environ.get("DASK_SCHEDULER_ADDRESS") or None
     spec = StudySpec(design.document, seed, compiled)
     if isinstance(design.source, str) and not design.source.startswith("builtin:"):
@@ -746,7 +764,7 @@ def robustness(
             if address:
                 _run_dask(spec, chunks, done, stop, address)
             else:
-                _run_local(spec, chunks, done, stop)
+                _run_local(runner, seed, chunks, done, stop)
     except KeyboardInterrupt:
         interrupted = True
     interrupted = interrupted or bool(stop)
@@ -765,7 +783,7 @@ def robustness(
         merged["noise_seeds"],
         {n: merged[n] for n in METRIC_NAMES},
         merged["bad_time"],
-        envelope_grid(runner_check.scenario)[1],
+        runner.time_grid,
         merged["envelope"],
         uncertainty.horizon,
         confidence,

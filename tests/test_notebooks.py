@@ -18,6 +18,7 @@ def test_there_are_the_workflow_notebooks():
         "03_export_c_controller",
         "04_super_twisting",
         "05_torque_level_robot",
+        "06_robustness_study",
     ]
 
 

@@ -151,6 +151,8 @@ def test_a_design_without_the_table_is_refused():
         ({"confidence": 1.0}, "confidence"),
         ({"risk": 0.1, "samples": 10}, "samples"),
         ({"chunk": 0}, "chunk"),
+        ({"samples": 100_001}, "samples"),
+        ({"risk": 1e-7, "confidence": 0.99}, "risk"),
     ],
 )
 def test_bad_arguments_name_the_parameter(arguments, field):

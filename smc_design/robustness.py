@@ -61,6 +61,7 @@ __all__ = [
 DEFAULT_CHUNK = 250  # samples per task: ~1 s of work, so progress and Ctrl-C stay responsive
 ENVELOPE_POINTS = 400  # tracking-error samples kept per run for the envelope figure
 MAX_WORST = 100
+EXPLAINED_DIVERGENCES = 10  # diverged samples simulated again to say why
 MAX_SAMPLES = 100_000  # a study keeps ~3.4 kB per sample (its envelope): 340 MB at most
 ROBUSTNESS_FILES = (
     "summary.json",
@@ -167,12 +168,12 @@ class SampleRunner:
         self, law_rows: np.ndarray, seed: int, count: int, block: int = 256
     ) -> tuple[dict[str, np.ndarray], np.ndarray]:
         """Metrics and first bad times, each (candidates, count), of every row of law
-        parameters on samples 0 .. count-1 (what robust tuning minimizes over; the samples'
-        arrays are built once per seed and count)."""
+        parameters on samples 0 .. count-1 of the tuning stream (what robust tuning
+        minimizes over; the samples' arrays are built once per seed and count)."""
         law_rows = np.atleast_2d(np.asarray(law_rows, float))
         key = (seed, count)
         if key not in self._prepared:
-            draws = self.uncertainty.draw(seed, range(count))
+            draws = self.uncertainty.draw(seed, range(count), stream="tuning")
             self._prepared[key] = [
                 _Prepared(self.batch(t), rows, *self._arrays(self.batch(t).loop, draws, rows))
                 for t, rows in self._groups(draws).items()
@@ -322,6 +323,10 @@ class RobustnessResult:
         Seconds spent.
     scheduler
         ``"local"`` or the Dask scheduler's address.
+    divergences
+        Sample number -> why it diverged, for the first `EXPLAINED_DIVERGENCES` diverged
+        samples (each simulated again on its own): a numerical divergence of the integrator
+        says so and names a dt that works.
     """
 
     design: Design = field(repr=False)
@@ -341,6 +346,7 @@ class RobustnessResult:
     interrupted: bool
     wall_s: float
     scheduler: str
+    divergences: dict[int, str] = field(default_factory=dict)
 
     @property
     def completed(self) -> int:
@@ -440,6 +446,7 @@ class RobustnessResult:
             "horizon_s": self.horizon,
             "converged": int(self.converged.sum()),
             "diverged": int(self.diverged.sum()),
+            "divergences": {str(k): v for k, v in self.divergences.items()},
             "failures": self.failures,
             "p_converged": {"estimate": estimate, "low": low, "high": high},
             "certificate": certificate,
@@ -500,12 +507,15 @@ class RobustnessResult:
                 f" {show(row['q95'])}, q99 {show(row['q99'])}, max {show(row['q100'])}"
             )
         for rank, k in enumerate(self.worst(3), 1):
-            lines.append(f"  worst {rank}       sample {int(self.indices[k])}: {self._outcome(k)}")
+            lines.append(f"  worst {rank}       sample {int(self.indices[k])}: {self.outcome(k)}")
         return "\n".join(lines)
 
-    def _outcome(self, k: int) -> str:
+    def outcome(self, k: int) -> str:
+        """What became of the sample at position ``k``, in words (a diverged sample's reason
+        when it was examined, see `divergences`)."""
         if self.diverged[k]:
-            return f"diverged at t = {self.bad_time[k]:.4g} s"
+            reason = self.divergences.get(int(self.indices[k]))
+            return f"diverged at t = {self.bad_time[k]:.4g} s" + (f" ({reason})" if reason else "")
         scale, unit = self.design.tracking.display
         error = f"max error {self.metrics['max_error'][k] * scale:.3g} {unit}".strip()
         settle = self.metrics["convergence_time"][k]
@@ -542,7 +552,7 @@ class RobustnessResult:
             {
                 "rank": rank,
                 "sample": int(self.indices[k]),
-                "outcome": self._outcome(k),
+                "outcome": self.outcome(k),
                 "values": {n: float(self.values[k, j]) for j, n in enumerate(self.names)},
                 "noise_seed": int(self.noise_seeds[k]),
             }
@@ -556,7 +566,7 @@ class RobustnessResult:
         )
         header = (
             f"# Sample {int(self.indices[position])} (worst {rank}) of the robustness study of"
-            f" {self.design.name}, seed {self.seed}: {self._outcome(position)}.\n"
+            f" {self.design.name}, seed {self.seed}: {self.outcome(position)}.\n"
             f"# Its values: {values}.\n"
             "# `smc-design simulate` of this file reproduces the sample.\n"
         )
@@ -664,7 +674,11 @@ def _run_dask(
     from .cluster import connect, each_completed
 
     with connect(address) as client:
-        for result in each_completed(client, run_chunk, spec, chunks, stop):
+        threads = sum(w.get("nthreads", 1) for w in client.scheduler_info()["workers"].values())
+        samples = sum(len(c) for c in chunks)
+        # at least a few tasks per worker thread, so that a small study uses every worker
+        size = min(len(chunks[0]), max(10, -(-samples // (4 * max(threads, 1)))))
+        for result in each_completed(client, run_chunk, spec, _chunks(samples, size), stop):
             done(result)
 
 
@@ -773,6 +787,7 @@ def robustness(
             raise KeyboardInterrupt
         raise DesignError("samples", "no sample ran")  # pragma: no cover
     merged = _merge(results)
+    divergences = _explain_divergences(design, uncertainty.names, merged)
     return RobustnessResult(
         design,
         seed,
@@ -791,7 +806,29 @@ def robustness(
         interrupted,
         time.perf_counter() - start,
         address or "local",
+        divergences,
     )
+
+
+def _explain_divergences(
+    design: Design, names: list[str], merged: dict[str, np.ndarray]
+) -> dict[int, str]:
+    """Why the earliest diverged samples diverged: each simulated on its own, whose error
+    names the state that ran away and, for a numerical divergence, the dt that works."""
+    from .simulation import SimulationError, simulate
+
+    diverged = np.flatnonzero(np.isfinite(merged["bad_time"]))
+    earliest = diverged[np.argsort(merged["bad_time"][diverged], kind="stable")]
+    out = {}
+    for k in earliest[:EXPLAINED_DIVERGENCES]:
+        seed = int(merged["noise_seeds"][k])
+        document = sample_document(design, names, merged["values"][k], seed)
+        try:
+            simulate(load_design(document))
+        except SimulationError as exc:
+            text = str(exc)
+            out[int(merged["indices"][k])] = text.split("; ", 1)[1] if "; " in text else text
+    return out
 
 
 def _merge(results: list[dict]) -> dict[str, np.ndarray]:

@@ -43,6 +43,7 @@ __all__ = [
     "parse_uncertainty",
 ]
 
+STREAMS = {"study": (), "tuning": (1,)}  # the spawn key's tail after the sample number
 MAX_SAMPLE_TIMES = 64  # distinct sample times of one study: each compiles its own loop
 DEFAULT_SAMPLES = 1000
 GROUPS = ("initial", "plant", "disturbance", "noise", "sample_time")
@@ -228,14 +229,22 @@ class Uncertainty:
         prefix = f"{group}."
         return [n[len(prefix) :] for n in self.quantities if n.startswith(prefix)]
 
-    def draw(self, seed: int, indices: Sequence[int] | np.ndarray) -> Draws:
-        """The values of samples ``indices``: sample i's from its own generator."""
+    def draw(self, seed: int, indices: Sequence[int] | np.ndarray, stream: str = "study") -> Draws:
+        """The values of samples ``indices``: sample i's from its own generator.
+
+        ``stream`` is ``"study"`` (``SeedSequence(seed, spawn_key=(i,))``) or ``"tuning"``
+        (``spawn_key=(i, 1)``): robust tuning draws from a stream of its own, so a study
+        with the tuning's seed meets samples the tuning never saw.
+        """
+        if stream not in STREAMS:
+            raise DesignError("stream", f"unknown stream {stream!r} (one of: study, tuning)")
         indices = np.asarray(list(indices), dtype=np.int64)
         count = len(self.quantities)
         uniforms = np.empty((indices.size, count))
         seeds = np.empty(indices.size, dtype=np.int64)
         for row, index in enumerate(indices):
-            rng = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(int(index),)))
+            key = (int(index), *STREAMS[stream])
+            rng = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=key))
             uniforms[row] = rng.random(count)
             seeds[row] = rng.integers(2**63 - 1)
         values = np.empty((indices.size, count))

@@ -25,7 +25,7 @@ from smc_design.cli import main
 from smc_design.design import tomllib
 from smc_design.errors import DesignError
 from smc_design.files import OutputFolder
-from smc_design.robustness import SampleRunner, robustness
+from smc_design.robustness import SampleRunner, robustness, sample_document
 from smc_design.toml_writer import toml_document
 
 # a double integrator under an actuator limit, a disturbance and noise: the further e1(0) is
@@ -429,15 +429,24 @@ def test_robust_tuning_minimizes_the_risk_over_fixed_samples(tmp_path):
     assert result.robust["samples"] == 6 and result.robust["risk"] == "cvar90"
     assert result.objective_after <= result.objective_before
     assert result.robust["after"]["risk"] == pytest.approx(result.objective_after)
-    # the objective of the design's gains, recomputed from an ordinary study of the same samples
-    study = robustness(design, samples=6, seed=4)
-    settle = np.where(
-        np.isnan(study.metrics["convergence_time"]), 6.0, study.metrics["convergence_time"]
-    )
-    m = study.metrics  # the weights given, and the default ones of effort and chattering
-    cost = m["itae"] + settle + 1e-3 * m["effort"] + 1e-2 * m["chattering"]
-    cost = np.where(study.diverged, 1e3, cost)
-    assert result.objective_before == pytest.approx(risk_measure(cost, "cvar90"), rel=1e-9)
+    # the objective of the design's gains, recomputed by simulating each tuning sample's own
+    # design file (the tuning stream: not the samples a study with this seed meets)
+    u = design.uncertainty
+    draws = u.draw(4, range(6), stream="tuning")
+    assert not np.array_equal(draws.values, u.draw(4, range(6)).values)
+    costs = []
+    for values, seed in zip(draws.values, draws.noise_seeds):
+        document = sample_document(design, u.names, values, int(seed))
+        try:
+            m = smc_design.simulate(smc_design.load_design(document)).metrics
+        except smc_design.SimulationError:
+            costs.append(1e3)
+            continue
+        settle = 6.0 if m["convergence_time"] is None else m["convergence_time"]
+        # the weights given, and the default ones of effort and chattering
+        costs.append(m["itae"] + settle + 1e-3 * m["effort"] + 1e-2 * m["chattering"])
+    expected = risk_measure(np.array(costs), "cvar90")
+    assert result.objective_before == pytest.approx(expected, rel=1e-9)
     path = write_tuned_design(design, result, tmp_path / "tuned.toml")
     text = path.read_text()
     assert "# Robust: minimized the cvar90 of the cost over 6 [uncertainty] samples" in text

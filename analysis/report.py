@@ -202,7 +202,12 @@ def _simulate(design: smc_design.Design, out: OutputFolder, step: Step) -> None:
 def _tune(design: smc_design.Design, out: OutputFolder, step: Step) -> smc_design.Design:
     """Tune, write the tuned design, and return it: the steps after this one (bounds, the
     simulations, the C package) use the tuned gains."""
-    from smc_design.tuning import check_tuned_design, tune, write_tuned_design
+    from smc_design.tuning import (
+        check_tuned_design,
+        robust_comparison_lines,
+        tune,
+        write_tuned_design,
+    )
 
     check_tuned_design(design)
     result = tune(design, budget=60.0, seed=0)
@@ -228,6 +233,10 @@ def _tune(design: smc_design.Design, out: OutputFolder, step: Step) -> smc_desig
     step.markdown += ["", *table]
     parameters, scenarios = table[: table.index("")], table[table.index("") + 1 :]
     step.html += [_html_table(parameters), _html_table(scenarios)]
+    comparison = robust_comparison_lines(result)
+    if comparison:  # robust tuning: the design's, nominal and robust gains on fresh samples
+        step.markdown += ["", "```", *comparison, "```"]
+        step.html.append(f"<pre>{html.escape(chr(10).join(comparison))}</pre>")
     return smc_design.load_design(str(path))
 
 

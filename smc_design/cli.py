@@ -183,7 +183,7 @@ def _describe_target(target: dict[str, Any]) -> str:
 def _cmd_tune(args: argparse.Namespace) -> int:
     from .design import load_design
     from .files import output_file
-    from .tuning import check_tuned_design, tune, write_tuned_design
+    from .tuning import check_tuned_design, robust_comparison_lines, tune, write_tuned_design
 
     design = load_design(args.design)
     output_file(args.out, force=args.force)  # a bad path is refused before the budget is spent
@@ -227,6 +227,8 @@ def _cmd_tune(args: argparse.Namespace) -> int:
                 f" horizon {100 * r['before']['p_converged']:.1f} % ->"
                 f" {100 * r['after']['p_converged']:.1f} %"
             )
+            for line in robust_comparison_lines(result):
+                print(f"  {line}")
         print(f"wrote {path}")
     return EXIT_OK
 

@@ -143,7 +143,7 @@ class SampleRunner:
             tuple(self.uncertainty.group("plant")), tuple(self.uncertainty.group("disturbance"))
         )
         self._batches: dict[float | None, Batch] = {}
-        self._prepared: dict[tuple[int, int], list[_Prepared]] = {}
+        self._prepared: dict[tuple[int, int, str], list[_Prepared]] = {}
         self.stride, self.time_grid = envelope_grid(self.scenario)
 
     def batch(self, sample_time: float | None) -> Batch:
@@ -165,15 +165,20 @@ class SampleRunner:
         return {float(t): np.flatnonzero(times == t) for t in np.unique(times)}
 
     def evaluate(
-        self, law_rows: np.ndarray, seed: int, count: int, block: int = 256
+        self,
+        law_rows: np.ndarray,
+        seed: int,
+        count: int,
+        block: int = 256,
+        stream: str = "tuning",
     ) -> tuple[dict[str, np.ndarray], np.ndarray]:
         """Metrics and first bad times, each (candidates, count), of every row of law
-        parameters on samples 0 .. count-1 of the tuning stream (what robust tuning
-        minimizes over; the samples' arrays are built once per seed and count)."""
+        parameters on samples 0 .. count-1 of ``stream`` (the tuning stream: what robust
+        tuning minimizes over; the samples' arrays are built once per seed and count)."""
         law_rows = np.atleast_2d(np.asarray(law_rows, float))
-        key = (seed, count)
+        key = (seed, count, stream)
         if key not in self._prepared:
-            draws = self.uncertainty.draw(seed, range(count), stream="tuning")
+            draws = self.uncertainty.draw(seed, range(count), stream=stream)
             self._prepared[key] = [
                 _Prepared(self.batch(t), rows, *self._arrays(self.batch(t).loop, draws, rows))
                 for t, rows in self._groups(draws).items()

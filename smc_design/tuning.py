@@ -12,6 +12,7 @@ core; method ``ipopt`` differentiates the symbolic rollout.
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import math
 import os
 import re
@@ -28,7 +29,7 @@ from typing import Any
 import numpy as np
 
 from .batch import Batch
-from .certificates import RISK_MEASURES, risk_measure
+from .certificates import RISK_MEASURES, clopper_pearson, risk_measure
 from .design import Design, GainConditionWarning, load_design
 from .errors import DesignError
 from .files import output_file
@@ -44,10 +45,13 @@ else:  # pragma: no cover - Python 3.10
     import tomli as tomllib
 
 __all__ = [
+    "COMPARISON_SAMPLES",
     "METHODS",
+    "RobustSpec",
     "TuningResult",
     "TuningSpec",
     "check_tuned_design",
+    "robust_comparison_lines",
     "tune",
     "tuning_spec",
     "write_tuned_design",
@@ -69,6 +73,7 @@ SCREENING_POINTS = 128  # quasi-random points ranked to choose the gradient meth
 ITERATIONS_PER_START = 100  # then the gradient method restarts from the next-ranked point
 TUNING_KEYS = {"parameters", "weights", "scenarios", "run", "robust"}
 MAX_ROBUST_SAMPLES = 1000  # per scenario and candidate: beyond, one generation takes minutes
+COMPARISON_SAMPLES = 200  # fresh samples per scenario on which robust tuning's report compares
 
 Progress = Callable[[float, float, int], None]  # (fraction of budget, best objective, evaluations)
 
@@ -310,21 +315,36 @@ class _Objective:
             runner.evaluate(rows, self.seed, self.spec.robust.samples)[0] for runner in self.runners
         ]
 
-    def robust_figures(self, x: np.ndarray) -> dict[str, float]:
-        """The risk of one candidate's cost and the share of its samples converged by the
-        horizon, over every scenario's samples."""
+    def robust_figures(
+        self, x: np.ndarray, count: int | None = None, stream: str = "tuning"
+    ) -> list[dict[str, Any]]:
+        """Per candidate: the risk of its cost and the share of the samples converged by the
+        horizon (with its Clopper-Pearson interval), over every scenario's samples: the
+        tuning's own, or ``count`` samples of another ``stream``."""
         assert self.spec.robust is not None
         x = np.atleast_2d(x)
+        count = self.spec.robust.samples if count is None else count
+        rows = self.full(x)
         risks, converged = [], []
         horizon = self.runners[0].uncertainty.horizon
-        for values, scenario in zip(self.robust_metrics(x), self.spec.scenarios):
-            risks.append(risk_measure(self.cost(values, scenario), self.spec.robust.risk)[0])
-            settle = np.nan_to_num(values["convergence_time"][0], nan=np.inf)
+        for runner, scenario in zip(self.runners, self.spec.scenarios):
+            values, _ = runner.evaluate(rows, self.seed, count, stream=stream)
+            risks.append(risk_measure(self.cost(values, scenario), self.spec.robust.risk))
+            settle = np.nan_to_num(values["convergence_time"], nan=np.inf)
             converged.append(settle <= horizon + 1e-12)
-        return {
-            "risk": float(np.mean(risks)),
-            "p_converged": float(np.mean(np.concatenate(converged))),
-        }
+        risk = np.mean(risks, axis=0)
+        hits = np.concatenate(converged, axis=1)
+        out = []
+        for k in range(len(x)):
+            low, high = clopper_pearson(int(hits[k].sum()), hits.shape[1], 0.95)
+            out.append(
+                {
+                    "risk": float(risk[k]),
+                    "p_converged": float(hits[k].mean()),
+                    "p_converged_interval": [low, high],
+                }
+            )
+        return out
 
     def __call__(self, x: np.ndarray) -> np.ndarray:
         x = np.atleast_2d(x)
@@ -561,6 +581,15 @@ def tune(
             progress(min(used, 1.0), objective.best_value, objective.evaluations)
         return generations is None and used >= 1.0
 
+    completed = [0]  # generations finished (robust tuning's nominal comparison runs as many)
+
+    def counting(callback: Callable[..., bool]) -> Callable[..., bool]:
+        def counted(intermediate_result: Any = None) -> bool:
+            completed[0] += 1
+            return callback(intermediate_result)
+
+        return counted
+
     interrupted = False
     try:
         if method == "ipopt":
@@ -570,20 +599,14 @@ def tune(
             differential_evolution(
                 lambda x: objective(np.atleast_2d(x.T)),  # scipy passes (n_parameters, candidates)
                 bounds,
-                vectorized=True,
-                updating="deferred",
-                seed=seed,
-                popsize=12,
-                maxiter=generations or 100_000,
-                tol=0,
-                atol=0,
-                polish=False,
-                init="sobol",
-                callback=stop,
-                x0=np.clip(before_x, *spec.box()),
+                callback=counting(stop),
+                **_evolution_options(seed, generations, before_x, spec),
             )
     except KeyboardInterrupt:
         interrupted = True
+    nominal = None
+    if spec.robust is not None and not interrupted and completed[0]:
+        nominal = _nominal_optimum(design, spec, seed, completed[0], before_x)
     best = objective.best_x if objective.best_x is not None else before_x
     after = dict(zip(spec.bounds, (float(v) for v in best)))
     at_bounds = _at_bounds(after, spec)
@@ -600,20 +623,78 @@ def tune(
         _scalar_metrics(objective, before_x[None, :]),
         _scalar_metrics(objective, best[None, :]),
         at_bounds,
-        _robust_report(objective, before_x, best),
+        _robust_report(objective, before_x, best, nominal),
     )
 
 
-def _robust_report(objective: _Objective, before: np.ndarray, after: np.ndarray) -> dict | None:
+def _robust_report(
+    objective: _Objective,
+    before: np.ndarray,
+    after: np.ndarray,
+    nominal: np.ndarray | None,
+) -> dict | None:
+    """The robust tuning's figures on its own samples, and the comparison of the design's,
+    the nominally tuned and the robustly tuned gains on fresh samples (`COMPARISON_SAMPLES`
+    per scenario of the study stream)."""
     robust = objective.spec.robust
     if robust is None:
         return None
-    return {
+    own = objective.robust_figures(np.vstack([before, after]))
+    report: dict[str, Any] = {
         "samples": robust.samples,
         "risk": robust.risk,
         "seed": objective.seed,
-        "before": objective.robust_figures(before),
-        "after": objective.robust_figures(after),
+        "before": own[0],
+        "after": own[1],
+        "comparison": None,
+    }
+    if nominal is None:
+        return report
+    names = list(objective.spec.bounds)
+    fresh = objective.robust_figures(
+        np.vstack([before, nominal, after]), COMPARISON_SAMPLES, stream="study"
+    )
+    report["comparison"] = {
+        "samples": COMPARISON_SAMPLES,
+        "stream": "study",
+        "seed": objective.seed,
+        "design": fresh[0],
+        "nominal": {**fresh[1], "parameters": dict(zip(names, map(float, nominal)))},
+        "robust": fresh[2],
+    }
+    return report
+
+
+def _nominal_optimum(
+    design: Design, spec: TuningSpec, seed: int, generations: int, start: np.ndarray
+) -> np.ndarray:
+    """The gains a nominal tuning (no uncertainty samples) finds with the same search and
+    number of generations: what robust tuning is compared with."""
+    from scipy.optimize import differential_evolution
+
+    objective = _Objective(design, dataclasses.replace(spec, robust=None), seed)
+    differential_evolution(
+        lambda x: objective(np.atleast_2d(x.T)),
+        list(spec.bounds.values()),
+        **_evolution_options(seed, generations, start, spec),
+    )
+    return objective.best_x if objective.best_x is not None else start
+
+
+def _evolution_options(
+    seed: int, generations: int | None, start: np.ndarray, spec: TuningSpec
+) -> dict[str, Any]:
+    return {
+        "vectorized": True,
+        "updating": "deferred",
+        "seed": seed,
+        "popsize": 12,
+        "maxiter": generations or 100_000,
+        "tol": 0,
+        "atol": 0,
+        "polish": False,
+        "init": "sobol",
+        "x0": np.clip(start, *spec.box()),
     }
 
 
@@ -673,12 +754,38 @@ def _robust_note(result: TuningResult) -> str:
     if not result.robust:
         return ""
     r = result.robust
-    return (
+    text = (
         f"# Robust: minimized the {r['risk']} of the cost over {r['samples']} [uncertainty]"
         f" samples per scenario (seed {r['seed']}); on them {r['risk']}"
         f" {r['before']['risk']:.6g} -> {r['after']['risk']:.6g}, converged"
         f" {100 * r['before']['p_converged']:.1f} % -> {100 * r['after']['p_converged']:.1f} %.\n"
     )
+    return text + "".join(f"# {line}\n" for line in robust_comparison_lines(result))
+
+
+def robust_comparison_lines(result: TuningResult) -> list[str]:
+    """The comparison of robust tuning's report in words: the design's, the nominally tuned
+    and the robustly tuned gains on fresh samples ([] without one)."""
+    comparison = (result.robust or {}).get("comparison")
+    if not comparison:
+        return []
+    risk = result.robust["risk"]  # type: ignore[index]
+    lines = [
+        f"On {comparison['samples']} fresh [uncertainty] samples per scenario (seed"
+        f" {comparison['seed']}, not the tuning's):"
+    ]
+    for key, label in (
+        ("design", "design's gains "),
+        ("nominal", "tuned nominally"),
+        ("robust", "tuned robustly "),
+    ):
+        row = comparison[key]
+        low, high = row["p_converged_interval"]
+        lines.append(
+            f"  {label}  converged {100 * row['p_converged']:5.1f} %"
+            f" [{100 * low:.1f}, {100 * high:.1f}], {risk} {row['risk']:.4g}"
+        )
+    return lines
 
 
 def _scenario_lines(design: Design) -> list[str]:

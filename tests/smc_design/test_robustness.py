@@ -450,6 +450,7 @@ def test_robust_tuning_minimizes_the_risk_over_fixed_samples(tmp_path):
     path = write_tuned_design(design, result, tmp_path / "tuned.toml")
     text = path.read_text()
     assert "# Robust: minimized the cvar90 of the cost over 6 [uncertainty] samples" in text
+    assert "#   tuned nominally  converged" in text and "#   tuned robustly " in text
     again = smc_design.load_design(str(path))
     assert again.parameters["c"] == result.parameters_after["c"]
 
@@ -479,3 +480,27 @@ def test_robust_tuning_needs_the_uncertainty_table():
     del document["uncertainty"]
     with pytest.raises(DesignError, match=r"^tuning.robust: needs the design's \[uncertainty\]"):
         tune(smc_design.load_design(document), generations=1)
+
+
+def test_robust_tuning_compares_with_nominal_tuning_on_fresh_samples():
+    from smc_design.tuning import robust_comparison_lines, tune
+
+    design = smc_design.load_design(robust_tuning())
+    result = tune(design, generations=2, seed=4)
+    comparison = result.robust["comparison"]
+    assert comparison["samples"] == 200 and comparison["stream"] == "study"
+    # the nominal gains are what a nominal tuning with the same search finds
+    document = robust_tuning()
+    del document["tuning"]["robust"]
+    nominal = tune(smc_design.load_design(document), generations=2, seed=4)
+    assert comparison["nominal"]["parameters"] == nominal.parameters_after
+    # each row's P(converged) is that of an ordinary study of the same fresh samples
+    for key, parameters in (("design", {}), ("robust", result.parameters_after)):
+        changed = robust_tuning()
+        changed["parameters"].update(parameters)
+        study = robustness(smc_design.load_design(changed), samples=200, seed=4)
+        assert comparison[key]["p_converged"] == pytest.approx(study.converged.mean())
+        low, high = study.probability()[1:]
+        assert comparison[key]["p_converged_interval"] == pytest.approx([low, high])
+    lines = robust_comparison_lines(result)
+    assert len(lines) == 4 and "not the tuning's" in lines[0]

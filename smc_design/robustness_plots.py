@@ -380,15 +380,7 @@ def _draw_failures(result: RobustnessResult, ax: Any, chosen: list[str]) -> None
         label=f"not converged by {result.horizon:g} s ({int(late.sum())})",
     )
     if len(chosen) >= 2:
-        ax.scatter(
-            x[diverged],
-            y[diverged],
-            s=70,
-            marker="X",
-            color="darkviolet",
-            zorder=4,
-            label=f"diverged ({int(diverged.sum())})",
-        )
+        _scatter_diverged(ax, x, y, diverged)
     else:
         _diverged_marks(ax, x, diverged)
     which = (
@@ -399,6 +391,19 @@ def _draw_failures(result: RobustnessResult, ax: Any, chosen: list[str]) -> None
         f" failed, {int(diverged.sum())} diverged\nover the {which} failed from converged"
     )
     ax.legend(loc="best", fontsize=8)
+
+
+def _scatter_diverged(ax: Any, x: np.ndarray, y: np.ndarray, diverged: np.ndarray) -> None:
+    """The diverged samples of a two-quantity scatter: large violet crosses."""
+    ax.scatter(
+        x[diverged],
+        y[diverged],
+        s=70,
+        marker="X",
+        color="darkviolet",
+        zorder=4,
+        label=f"diverged ({int(diverged.sum())})",
+    )
 
 
 def _draw_colored(result: RobustnessResult, fig: Figure, ax: Any, chosen: list[str]) -> None:
@@ -428,15 +433,7 @@ def _draw_colored(result: RobustnessResult, fig: Figure, ax: Any, chosen: list[s
             fig.colorbar(points, ax=ax, label=f"max error{unit_text}")
         gone = ~known
         if gone.any():
-            ax.scatter(
-                x[gone],
-                y[gone],
-                s=70,
-                marker="X",
-                color="darkviolet",
-                zorder=4,
-                label=f"diverged ({int(gone.sum())})",
-            )
+            _scatter_diverged(ax, x, y, gone)
             ax.legend(loc="best", fontsize=8)
     else:
         x = columns[0]

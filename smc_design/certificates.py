@@ -85,9 +85,10 @@ def zero_failure_samples(risk: float, confidence: float) -> int:
     """
     risk = check_probability(risk, "risk")
     delta = 1 - check_probability(confidence, "confidence")
+    # log1p: ln(1/(1 - risk)) stays exact for a risk far below the float epsilon
+    exact = -math.log(delta) / -math.log1p(-risk)
     # a float quotient a hair above an integer must not add a run
-    exact = math.log(1 / delta) / math.log(1 / (1 - risk))
-    return max(1, math.ceil(exact - 1e-9))
+    return max(1, math.ceil(exact * (1 - 1e-12)))
 
 
 RISK_MEASURES = ("mean", "cvar90")

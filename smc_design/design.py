@@ -368,7 +368,12 @@ def _build(document: dict[str, Any], origin: str) -> Design:
     uncertainty = None
     if "uncertainty" in document:
         uncertainty = parse_uncertainty(
-            _table(document, "uncertainty"), plant, parameters, model.state_names, scenario
+            _table(document, "uncertainty"),
+            plant,
+            parameters,
+            model.state_names,
+            scenario,
+            model.constraints,
         )
     return Design(
         name,

@@ -178,6 +178,12 @@ def parse_expression(source: object, field: str, context: ExpressionContext) -> 
         raise DesignError(field, f"expression longer than {MAX_LENGTH} characters")
     if not source.strip():
         raise DesignError(field, "empty expression")
+    if "#" in source:  # Python would read the rest as a comment and drop it silently
+        raise DesignError(
+            field,
+            "'#' is not part of the expression language (a TOML comment goes after the"
+            " closing quote)",
+        )
     try:
         tree = ast.parse(source.strip(), mode="eval")
     except SyntaxError as exc:

@@ -16,7 +16,6 @@ machine it runs on).
 from __future__ import annotations
 
 import contextlib
-import dataclasses
 import hashlib
 import json
 import math
@@ -45,7 +44,7 @@ from .metrics import METRIC_NAMES
 from .scenario import Scenario
 from .simulation import ClosedLoop, LoopInputs
 from .toml_writer import toml_document
-from .uncertainty import Draws, Uncertainty
+from .uncertainty import MAX_SAMPLES, Draws, Uncertainty
 
 __all__ = [
     "DEFAULT_CHUNK",
@@ -62,7 +61,8 @@ DEFAULT_CHUNK = 250  # samples per task: ~1 s of work, so progress and Ctrl-C st
 ENVELOPE_POINTS = 400  # tracking-error samples kept per run for the envelope figure
 MAX_WORST = 100
 EXPLAINED_DIVERGENCES = 10  # diverged samples simulated again to say why
-MAX_SAMPLES = 100_000  # a study keeps ~3.4 kB per sample (its envelope): 340 MB at most
+CHUNK_BYTES = 128 * 2**20  # the noise of one chunk: long runs get smaller chunks
+TUNING_NOISE_BYTES = 2**30  # the noise robust tuning keeps for its samples
 ROBUSTNESS_FILES = (
     "summary.json",
     "samples.csv",
@@ -135,9 +135,10 @@ class SampleRunner:
         if design.scenario is None:  # pragma: no cover - parse_uncertainty refuses it
             raise DesignError("scenario", "missing")
         self.scenario: Scenario = scenario or design.scenario
-        design.uncertainty.check_horizon(self.scenario)
         self.design = design
-        self.uncertainty: Uncertainty = design.uncertainty
+        self.uncertainty: Uncertainty = design.uncertainty.for_scenario(
+            self.scenario, study=scenario is None
+        )
         self.compiled, self.threads = compiled, threads
         self.inputs = LoopInputs(
             tuple(self.uncertainty.group("plant")), tuple(self.uncertainty.group("disturbance"))
@@ -145,6 +146,16 @@ class SampleRunner:
         self._batches: dict[float | None, Batch] = {}
         self._prepared: dict[tuple[int, int, str], list[_Prepared]] = {}
         self.stride, self.time_grid = envelope_grid(self.scenario)
+
+    def bytes_per_sample(self) -> int:
+        """Memory of one sample's noise (0 without noise) and recorded error in a chunk."""
+        noisy = bool(self.scenario.noise or self.uncertainty.group("noise"))
+        states = len(self.design.model.state_names) if noisy else 0
+        return 8 * ((self.scenario.steps + 1) * states + self.time_grid.size)
+
+    def chunk_size(self, asked: int) -> int:
+        """Samples per chunk: ``asked``, fewer when a chunk's noise would pass `CHUNK_BYTES`."""
+        return max(1, min(asked, CHUNK_BYTES // max(self.bytes_per_sample(), 1)))
 
     def batch(self, sample_time: float | None) -> Batch:
         """The compiled batch of one sample time (built on first use)."""
@@ -177,6 +188,15 @@ class SampleRunner:
         tuning minimizes over; the samples' arrays are built once per seed and count)."""
         law_rows = np.atleast_2d(np.asarray(law_rows, float))
         key = (seed, count, stream)
+        if key not in self._prepared and count * self.bytes_per_sample() > TUNING_NOISE_BYTES:
+            need = count * self.bytes_per_sample() / 2**30
+            raise DesignError(
+                "tuning.robust.samples",
+                f"{count} samples of {self.scenario.steps} steps keep {need:.1f} GB of noise"
+                f" per scenario: at most {TUNING_NOISE_BYTES / 2**30:g} GB (fewer samples or a"
+                " shorter scenario)",
+            )
+        block = self.chunk_size(block)
         if key not in self._prepared:
             draws = self.uncertainty.draw(seed, range(count), stream=stream)
             self._prepared[key] = [
@@ -620,7 +640,7 @@ def sample_document(
 ) -> dict[str, Any]:
     """The design document of one sample of its ``[uncertainty]`` (see
     `RobustnessResult.worst_design`)."""
-    document = json.loads(json.dumps(design.document))
+    document = _with_absolute_paths(design)
     document.pop("uncertainty", None)
     scenario = document.setdefault("scenario", {})
     plant = design.plant
@@ -763,9 +783,7 @@ def robustness(
             " envelope); run several studies with different seeds",
         )
     address = scheduler or os.environ.get("DASK_SCHEDULER_ADDRESS") or None
-    spec = StudySpec(design.document, seed, compiled)
-    if isinstance(design.source, str) and not design.source.startswith("builtin:"):
-        spec = dataclasses.replace(spec, document=_with_absolute_paths(design))
+    spec = StudySpec(_with_absolute_paths(design), seed, compiled)
     results: list[dict] = []
     finished = [0]
 
@@ -777,7 +795,7 @@ def robustness(
 
     stop: list[bool] = []
     interrupted = False
-    chunks = _chunks(samples, chunk)
+    chunks = _chunks(samples, runner.chunk_size(chunk))
     try:
         with _stopping_on_ctrl_c(stop):
             if address:
@@ -833,6 +851,8 @@ def _explain_divergences(
         except SimulationError as exc:
             text = str(exc)
             out[int(merged["indices"][k])] = text.split("; ", 1)[1] if "; " in text else text
+        except DesignError as exc:  # best effort: the study's results stand without it
+            out[int(merged["indices"][k])] = f"its design file does not load: {exc}"
     return out
 
 
@@ -852,7 +872,8 @@ def _with_absolute_paths(design: Design) -> dict[str, Any]:
     another folder reads the same file."""
     document = json.loads(json.dumps(design.document))
     outer = document.get("outer")
-    if isinstance(outer, dict) and isinstance(outer.get("design"), str):
+    from_file = not design.source.startswith("builtin:") and Path(design.source).is_file()
+    if from_file and isinstance(outer, dict) and isinstance(outer.get("design"), str):
         path = Path(design.source).parent / outer["design"]
         if path.suffix == ".toml" and path.is_file():
             outer["design"] = str(path.resolve())

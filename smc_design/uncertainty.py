@@ -20,6 +20,7 @@ machines.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
@@ -29,6 +30,7 @@ import numpy as np
 from scipy import special, stats
 
 from .errors import DesignError
+from .models import ModelParameter
 from .numbers import finite_number
 from .plants import Plant
 from .scenario import Scenario
@@ -36,6 +38,7 @@ from .scenario import Scenario
 __all__ = [
     "DISTRIBUTIONS",
     "GROUPS",
+    "MAX_SAMPLES",
     "MAX_SAMPLE_TIMES",
     "Distribution",
     "Draws",
@@ -44,6 +47,7 @@ __all__ = [
 ]
 
 STREAMS = {"study": (), "tuning": (1,)}  # the spawn key's tail after the sample number
+MAX_SAMPLES = 100_000  # a study keeps ~3.4 kB per sample (its envelope): 340 MB at most
 MAX_SAMPLE_TIMES = 64  # distinct sample times of one study: each compiles its own loop
 DEFAULT_SAMPLES = 1000
 GROUPS = ("initial", "plant", "disturbance", "noise", "sample_time")
@@ -255,18 +259,63 @@ class Uncertainty:
             values[:, k] = np.maximum(np.round(values[:, k] / self.dt), 1) * self.dt
         return Draws(indices, values, seeds)
 
-    def check_horizon(self, scenario: Scenario) -> None:
-        """Refuse a horizon beyond the run (a study checks it: a design whose scenario was
-        shortened still loads, for everything but a study)."""
+    def for_scenario(self, scenario: Scenario, study: bool = True) -> Uncertainty:
+        """The same uncertainty on another scenario (a tuning scenario may change dt), checked
+        against it: a horizon beyond the run, a sample time below its dt or beyond its
+        duration or with too many values; in a ``study``, a disturbance scale on an input
+        the scenario does not disturb. A design whose scenario was shortened still loads:
+        only what runs the samples checks them."""
         if self.horizon > scenario.duration * (1 + 1e-12):
             raise DesignError(
                 "uncertainty.horizon",
                 f"{self.horizon:g} s is beyond the scenario's duration {scenario.duration:g} s",
             )
+        if study:
+            for name in self.group("disturbance"):
+                if name not in scenario.disturbance:
+                    raise DesignError(
+                        f"uncertainty.disturbance.{name}",
+                        f"the scenario has no disturbance on {name} to scale",
+                    )
+        other = dataclasses.replace(self, dt=scenario.dt)
+        other.check_sample_time(scenario)
+        return other
+
+    def check_sample_time(self, scenario: Scenario) -> None:
+        """Refuse a sample time that can fall below the scenario's dt, exceed its duration or
+        take more than `MAX_SAMPLE_TIMES` values on its dt grid."""
+        distribution = self.quantities.get("sample_time")
+        if distribution is None:
+            return
+        field = "uncertainty.sample_time"
+        low, high = distribution.support()
+        if not low > 0 or low < scenario.dt * (1 - 1e-9):
+            raise DesignError(
+                field,
+                f"can fall to {low:g} s, below dt = {scenario.dt:g} s (a sample time is a"
+                " multiple of dt): bound it with uniform = [low, high] or within = [low, high],"
+                " low >= dt",
+            )
+        if high > scenario.duration:
+            raise DesignError(field, f"exceeds the duration {scenario.duration:g} s")
+        count = self.sample_time_count()
+        if count > MAX_SAMPLE_TIMES:
+            raise DesignError(
+                field,
+                f"takes {count} values on the dt grid; each compiles its own loop: at most"
+                f" {MAX_SAMPLE_TIMES} (narrow the range or raise dt)",
+            )
+
+    def sample_time_count(self) -> int:
+        """How many sample times a draw can give (0 when it does not vary)."""
+        if "sample_time" not in self.quantities:
+            return 0
+        low, high = self.quantities["sample_time"].support()
+        return max(0, round(high / self.dt) - max(round(low / self.dt), 1) + 1)
 
     def sample_times(self) -> list[float]:
         """Every sample time a draw can give (multiples of dt), or [] when it does not vary."""
-        if "sample_time" not in self.quantities:
+        if not self.sample_time_count():
             return []
         low, high = self.quantities["sample_time"].support()
         first, last = max(round(low / self.dt), 1), round(high / self.dt)
@@ -279,6 +328,7 @@ def parse_uncertainty(
     parameters: Mapping[str, float],
     state_names: Sequence[str],
     scenario: Scenario | None,
+    constraints: Mapping[str, ModelParameter] | None = None,
 ) -> Uncertainty:
     """Validate an ``[uncertainty]`` table.
 
@@ -293,14 +343,18 @@ def parse_uncertainty(
     state_names
         The error states (measurement noise is added to them).
     scenario
-        The design's scenario (its disturbances, dt and duration).
+        The design's scenario (its initial blocks, dt and duration).
+    constraints
+        The model's physical constants (`smc_design.models.ModelParameter`): a plant value
+        that can leave a constant's range (a negative mass) is refused.
 
     Raises
     ------
     DesignError
         For an unknown key or name, a range whose lower end exceeds the upper, a negative
-        std, a sample time that can fall below dt, a sample count < 1, a horizon <= 0 (one
-        beyond the duration is refused by a study, `Uncertainty.check_horizon`).
+        std, draws that are not finite, a plant value outside its constant's range, a sample
+        time that can fall below dt, a sample count outside [1, `MAX_SAMPLES`], a horizon
+        <= 0 (one beyond the duration is refused by a study, `Uncertainty.for_scenario`).
     """
     if not isinstance(table, Mapping):
         raise DesignError("uncertainty", "expected a table")
@@ -312,6 +366,10 @@ def parse_uncertainty(
     if scenario is None:
         raise DesignError("scenario", "missing: [uncertainty] varies the design's [scenario]")
     samples = _count(table.get("samples", DEFAULT_SAMPLES), "uncertainty.samples", minimum=1)
+    if samples > MAX_SAMPLES:
+        raise DesignError(
+            "uncertainty.samples", f"{samples} samples: at most {MAX_SAMPLES} per study"
+        )
     seed = _count(table.get("seed", 0), "uncertainty.seed", minimum=0)
     horizon = finite_number(table.get("horizon", scenario.duration), "uncertainty.horizon")
     if not horizon > 0:
@@ -319,7 +377,9 @@ def parse_uncertainty(
     allowed = {
         "initial": _initial_names(plant, scenario),
         "plant": _plant_names(plant, parameters),
-        "disturbance": list(scenario.disturbance),
+        # any input: a scenario without a disturbance on it leaves the scale without effect,
+        # which a study refuses (`Uncertainty.for_scenario`); tuning scenarios may have one
+        "disturbance": [s.name for s in plant.inputs],
         "noise": list(state_names),
     }
     quantities: dict[str, Distribution] = {}
@@ -332,6 +392,10 @@ def parse_uncertainty(
             if name not in allowed[group]:
                 raise DesignError(field, _unknown_name(group, allowed[group]))
             quantities[f"{group}.{name}"] = _distribution(value, field)
+    if "sample_time" in table:
+        quantities["sample_time"] = _distribution(table["sample_time"], "uncertainty.sample_time")
+    for name, distribution in quantities.items():
+        _check_finite_draws(distribution, f"uncertainty.{name}")
     for name, low in _lower_limits(quantities).items():
         if quantities[name].support()[0] < low:
             raise DesignError(
@@ -339,16 +403,44 @@ def parse_uncertainty(
                 f"can fall below {low:g} ({quantities[name].describe()}): bound it with"
                 " uniform = [low, high] or within = [low, high]",
             )
-    if "sample_time" in table:
-        quantities["sample_time"] = _sample_time(table["sample_time"], scenario)
+    for name in _plant_constants(quantities, constraints or {}):
+        _check_constant(quantities[f"plant.{name}"], (constraints or {})[name], name)
     result = Uncertainty(quantities, samples, seed, horizon, scenario.dt)
-    if len(result.sample_times()) > MAX_SAMPLE_TIMES:
-        raise DesignError(
-            "uncertainty.sample_time",
-            f"takes {len(result.sample_times())} values on the dt grid; each compiles its own"
-            f" loop: at most {MAX_SAMPLE_TIMES} (narrow the range or raise dt)",
-        )
+    result.check_sample_time(scenario)
     return result
+
+
+def _check_finite_draws(distribution: Distribution, field: str) -> None:
+    """Every draw must be a finite number: try the extreme quantiles a sample can hit."""
+    u = np.array([1e-16, 0.5, 1 - 1e-16])
+    with np.errstate(all="ignore"):
+        values = distribution.from_uniform(u)
+    if not np.isfinite(values).all():
+        raise DesignError(
+            field,
+            f"cannot be sampled in floating point ({distribution.describe()}): its draws are"
+            " not all finite numbers",
+        )
+
+
+def _plant_constants(
+    quantities: Mapping[str, Distribution], constraints: Mapping[str, ModelParameter]
+) -> list[str]:
+    return [n[6:] for n in quantities if n.startswith("plant.") and n[6:] in constraints]
+
+
+def _check_constant(distribution: Distribution, constant: ModelParameter, name: str) -> None:
+    low, high = distribution.support()
+    field = f"uncertainty.plant.{name}"
+    try:
+        for end in (low, high):
+            constant.check(end, field)
+    except DesignError as exc:
+        raise DesignError(
+            field,
+            f"can leave the range of the {constant.meaning} ({distribution.describe()}):"
+            f" {exc.reason}; bound it with uniform = [low, high] or within = [low, high]",
+        ) from None
 
 
 def _count(value: Any, field: str, minimum: int) -> int:
@@ -378,7 +470,7 @@ def _unknown_name(group: str, allowed: Sequence[str]) -> str:
     kind = {
         "initial": "plant state",
         "plant": "parameter of the plant's rates",
-        "disturbance": "input with a disturbance",
+        "disturbance": "input",
         "noise": "error state",
     }[group]
     return f"unknown {kind} (one of: {', '.join(allowed)})"
@@ -387,18 +479,3 @@ def _unknown_name(group: str, allowed: Sequence[str]) -> str:
 def _lower_limits(quantities: Mapping[str, Distribution]) -> dict[str, float]:
     """Quantities that must stay at or above a value: a noise std and a scale are >= 0."""
     return {n: 0.0 for n in quantities if n.startswith(("noise.", "disturbance."))}
-
-
-def _sample_time(value: Any, scenario: Scenario) -> Distribution:
-    field = "uncertainty.sample_time"
-    distribution = _distribution(value, field)
-    low, high = distribution.support()
-    if not low > 0 or low < scenario.dt * (1 - 1e-9):
-        raise DesignError(
-            field,
-            f"can fall to {low:g} s, below dt = {scenario.dt:g} s (a sample time is a multiple"
-            " of dt): bound it with uniform = [low, high] or within = [low, high], low >= dt",
-        )
-    if high > scenario.duration:
-        raise DesignError(field, f"exceeds the duration {scenario.duration:g} s")
-    return distribution

@@ -504,3 +504,112 @@ def test_robust_tuning_compares_with_nominal_tuning_on_fresh_samples():
         assert comparison[key]["p_converged_interval"] == pytest.approx([low, high])
     lines = robust_comparison_lines(result)
     assert len(lines) == 4 and "not the tuning's" in lines[0]
+
+
+# -- what a review found (each failed before its fix) ----------------------------------------
+
+
+def turtlebot_with(uncertainty: dict) -> dict:
+    document = json.loads(json.dumps(smc_design.load_design("turtlebot3_nsmc").document))
+    document["uncertainty"] = uncertainty
+    return document
+
+
+@pytest.mark.parametrize(
+    ("quantity", "words"),
+    [
+        ({"c_v": {"normal": [0.05, 200]}}, "can leave the range of the viscous friction"),
+        ({"m": {"uniform": [-1.0, 2.0]}}, "the mass must be > 0 kg, got -1"),
+        ({"m": {"uniform": [-1e308, 1e308]}}, "cannot be sampled in floating point"),
+        ({"m": {"normal": [1, 1e-300], "within": [1.5, 2]}}, "cannot be sampled"),
+    ],
+)
+def test_a_plant_value_must_stay_a_valid_constant(quantity, words):
+    with pytest.raises(DesignError) as caught:
+        smc_design.load_design(turtlebot_with({"plant": quantity}))
+    assert words in str(caught.value) and str(caught.value).startswith("uncertainty.plant.")
+
+
+def test_too_many_samples_are_refused_when_the_table_is_read():
+    with pytest.raises(DesignError, match=r"^uncertainty.samples: .* at most 100000"):
+        smc_design.load_design(limited(samples=2**63 - 1))
+
+
+def test_a_huge_sample_time_grid_is_refused_by_its_count():
+    document = limited(sample_time={"uniform": [0.002, 5.0]})
+    document["scenario"]["dt"] = 1e-6  # 5 million values: counted, not listed
+    with pytest.raises(DesignError, match="takes 4998001 values on the dt grid"):
+        smc_design.load_design(document)
+
+
+def test_a_tiny_risk_is_refused_by_name(capsys):
+    assert zero_failure_samples(1e-17, 0.95) == pytest.approx(2.9957e17, rel=1e-4)
+    assert main(["robust", "paper_nsmc", "--risk", "1e-17"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("smc-design: error: --risk: certifying")
+
+
+def test_a_hash_in_an_expression_is_refused():
+    document = limited()
+    document["scenario"]["disturbance"] = {"u": "0.3*sin(3*t)  # D1"}
+    with pytest.raises(DesignError, match=r"scenario.disturbance.u: '#' is not part of"):
+        smc_design.load_design(document)
+
+
+def test_worst_case_files_keep_any_text_toml_can_hold(tmp_path):
+    document = limited()
+    document["description"] = 'rocket \U0001f680, tab\t, del \x7f, quote " and \\ backslash'
+    result = robustness(smc_design.load_design(document), samples=2)
+    text = result.worst_text(0)
+    assert tomllib.loads(text)["description"] == document["description"]
+
+
+def test_worst_cases_of_a_cascade_load_from_any_folder(tmp_path, monkeypatch):
+    folder = tmp_path / "designs"
+    folder.mkdir()
+    outer = smc_design.load_design("paper_nsmc").document
+    outer = {k: v for k, v in outer.items() if k not in ("tuning", "plant", "uncertainty")}
+    (folder / "outer.toml").write_text(toml_document(outer))
+    inner = json.loads(json.dumps(smc_design.load_design("turtlebot3_nsmc").document))
+    inner["outer"]["design"] = "outer.toml"
+    inner["scenario"]["duration"] = 2.0
+    inner.pop("tuning", None)
+    inner["uncertainty"] = {"plant": {"m": {"uniform": [0.9, 1.1]}}}
+    (folder / "inner.toml").write_text(toml_document(inner))
+    monkeypatch.chdir(tmp_path)
+    result = robustness("designs/inner.toml", samples=2)
+    out = tmp_path / "elsewhere"
+    out.mkdir()
+    (out / "worst.toml").write_text(result.worst_text(0))
+    monkeypatch.chdir(out)
+    again = smc_design.simulate("worst.toml")
+    assert again.metrics["max_error"] == pytest.approx(result.metrics["max_error"][0])
+
+
+def test_a_tuning_scenario_with_its_own_dt_snaps_the_sample_time_to_it():
+    document = limited(sample_time={"uniform": [0.002, 0.004]})
+    design = smc_design.load_design(document)
+    coarse = design.scenario.replace(dt=0.004)
+    with pytest.raises(DesignError, match=r"below dt = 0\.004 s"):
+        SampleRunner(design, scenario=coarse)
+    fine = design.scenario.replace(dt=0.001)
+    runner = SampleRunner(design, scenario=fine)
+    times = runner.uncertainty.draw(0, range(50)).column("sample_time", runner.uncertainty.names)
+    assert np.allclose(times / 0.001, np.round(times / 0.001)) and times.min() >= 0.002
+
+
+def test_a_disturbance_scale_needs_a_disturbance_in_the_study():
+    document = limited()
+    del document["scenario"]["disturbance"]
+    design = smc_design.load_design(document)  # loads: a tuning scenario may disturb u
+    with pytest.raises(DesignError, match=r"^uncertainty.disturbance.u: the scenario has no"):
+        robustness(design, samples=2)
+
+
+def test_long_noisy_runs_get_smaller_chunks():
+    document = limited()
+    document["scenario"]["duration"] = 200.0  # 100,001 steps of 2 states: 1.6 MB per sample
+    document["uncertainty"]["horizon"] = 100.0
+    runner = SampleRunner(smc_design.load_design(document))
+    assert runner.chunk_size(250) * runner.bytes_per_sample() <= 128 * 2**20
+    assert 1 <= runner.chunk_size(250) < 250

@@ -19,7 +19,7 @@ from .law import ControlLaw
 from .metrics import METRIC_NAMES, metrics_from_accumulator
 from .native import NativeBatch, native_available
 from .scenario import Scenario
-from .simulation import ClosedLoop, SimulationError, SimulationResult
+from .simulation import MAX_TRAJECTORY_BYTES, ClosedLoop, SimulationError, SimulationResult
 
 __all__ = ["Batch", "BatchResult", "simulate_batch"]
 
@@ -290,6 +290,9 @@ def simulate_batch(
         loop = ClosedLoop.of(design, scenario_list[indices[0]], compiled=compiled)
         batch = Batch(loop)
         trajectories = keep or isinstance(loop.method, Adaptive)
+        if trajectories:  # one chunk's runs at a time, and every kept run
+            loop.check_trajectory_memory()
+            _check_kept_memory(loop, len(indices) if keep else min(chunk, len(indices)))
         for first in range(0, len(indices), chunk):
             block = indices[first : first + chunk]
             block_scenarios = [scenario_list[i] for i in block]
@@ -319,6 +322,17 @@ def simulate_batch(
                 if keep:
                     runs[i] = result
     return BatchResult(metrics, diverged, messages, runs, time.perf_counter() - start)
+
+
+def _check_kept_memory(loop: ClosedLoop, runs: int) -> None:
+    need = runs * loop.trajectory_bytes()
+    if need > MAX_TRAJECTORY_BYTES:
+        raise DesignError(
+            "keep",
+            f"{runs} runs of {loop.scenario.steps} steps keep about {need / 2**30:.1f} GB of"
+            f" trajectories: at most {MAX_TRAJECTORY_BYTES / 2**30:g} GB (keep=False keeps"
+            " only the metrics)",
+        )
 
 
 def _parameter_rows(law: ControlLaw, parameters: Any) -> np.ndarray:

@@ -55,6 +55,8 @@ from .plants import Plant, Tracking
 from .scenario import TIME, Scenario
 
 ROLLOUT_CHUNK = 500  # steps per compiled call of `ClosedLoop.run`
+MAX_TRAJECTORY_BYTES = 2 * 2**30  # what one run's trajectories may take in memory
+TRAJECTORY_COPIES = 3  # the rollout's chunks, their joined arrays and the result's columns
 
 __all__ = [
     "BLOW_UP",
@@ -324,6 +326,25 @@ class ClosedLoop:
     def n_parameters(self) -> int:
         """Length of the loop's parameter vector (`parameter_names`)."""
         return len(self.parameter_names)
+
+    def trajectory_bytes(self) -> int:
+        """About what one run's trajectories take in memory (`run` and `result`)."""
+        per_step = self.state_layout.size + self.record_layout.size + len(self.law.state_names)
+        return 8 * TRAJECTORY_COPIES * per_step * (self.scenario.steps + 1)
+
+    def check_trajectory_memory(self) -> None:
+        """Refuse, before any work, a run whose trajectories would pass
+        `MAX_TRAJECTORY_BYTES` (batches and studies keep no trajectory: they are not
+        limited)."""
+        need = self.trajectory_bytes()
+        if need > MAX_TRAJECTORY_BYTES:
+            raise DesignError(
+                "scenario.duration",
+                f"{self.scenario.steps} steps of dt = {self.scenario.dt:g} s keep about"
+                f" {need / 2**30:.1f} GB of trajectories: at most"
+                f" {MAX_TRAJECTORY_BYTES / 2**30:g} GB per simulated run (a larger dt, a shorter"
+                " duration; `smc-design robust` and tuning keep only metrics)",
+            )
 
     def parameter_vector(self, overrides: Mapping[str, float] | None = None) -> np.ndarray:
         """The loop's parameter vector: the law's (with ``overrides``), then the plant's
@@ -870,6 +891,7 @@ def simulate(
     """
     design = _design(design)
     loop = _cached_loop(design, scenario or design.scenario)
+    loop.check_trajectory_memory()
     p = loop.law.parameter_vector(parameters)
     states, record = loop.run(p)
     try:

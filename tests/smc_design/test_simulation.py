@@ -234,3 +234,25 @@ def test_simulate_needs_a_scenario():
     )
     with pytest.raises(DesignError, match=r"^scenario: missing"):
         simulate(design)
+
+
+def test_a_run_too_long_to_keep_is_refused_before_it_starts(tmp_path, capsys):
+    """10^7 steps of paper_nsmc would keep about 4.5 GB of trajectories (it took 15 GB and
+    ended in std::bad_alloc): one line naming the duration; a batch that keeps only metrics
+    is not limited by it."""
+    from smc_design.cli import main
+    from smc_design.toml_writer import toml_document
+
+    design = smc_design.load_design("paper_nsmc")
+    with pytest.raises(DesignError, match=r"^scenario.duration: 10000000 steps .* 4.5 GB"):
+        simulate(design, design.scenario.replace(duration=10_000.0))
+    document = dict(design.document)
+    document["scenario"] = {**document["scenario"], "duration": 10_000.0}
+    path = tmp_path / "long.toml"
+    path.write_text(toml_document(document))
+    assert main(["simulate", str(path)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "scenario.duration: 10000000 steps" in err[0]
+    three_thousand = design.scenario.replace(duration=3000.0)  # 1.3 GB a run
+    with pytest.raises(DesignError, match=r"^keep: 2 runs of 3000000 steps"):
+        smc_design.simulate_batch(design, [three_thousand] * 2, keep=True)

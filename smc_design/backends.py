@@ -13,6 +13,7 @@ from dataclasses import dataclass
 from typing import Any
 
 import casadi
+import numpy as np
 import sympy
 
 from .angles import wrap
@@ -129,6 +130,23 @@ def sympy_to_casadi(expr: sympy.Expr, symbols: Mapping[sympy.Symbol, Any]) -> An
     return walk(sympy.sympify(expr))
 
 
+def _reciprocal(value: Any) -> Any:
+    """1/value; of a number as in C (1/0 = inf, never Python's ZeroDivisionError)."""
+    if isinstance(value, float):
+        return (
+            float(np.float64(1.0) / np.float64(value)) if value else math.copysign(math.inf, value)
+        )
+    return 1 / value
+
+
+def _power(base: Any, exponent: Any) -> Any:
+    """base ** exponent; of numbers as in C's pow (inf or nan, never an OverflowError)."""
+    if isinstance(base, float) and isinstance(exponent, float):
+        with np.errstate(all="ignore"):
+            return float(np.power(np.float64(base), np.float64(exponent)))
+    return base**exponent
+
+
 def _translate(node: sympy.Basic, walk: Callable[[sympy.Basic], Any], symbols: Mapping) -> Any:
     if node.is_Symbol:
         try:
@@ -147,12 +165,12 @@ def _translate(node: sympy.Basic, walk: Callable[[sympy.Basic], Any], symbols: M
     if node.is_Pow:
         base, exponent = node.args
         if exponent == -1:
-            return 1 / walk(base)
+            return _reciprocal(walk(base))
         if exponent == sympy.S.Half:
             return casadi.sqrt(walk(base))
         if exponent.is_Integer and exponent > 0:
             return casadi.power(walk(base), int(exponent))
-        return walk(base) ** walk(exponent)
+        return _power(walk(base), walk(exponent))
     if isinstance(node, wrap):
         z = walk(node.args[0])
         return z - 2 * math.pi * casadi.floor((z + math.pi) / (2 * math.pi))

@@ -15,6 +15,7 @@ from typing import Any
 import casadi
 import numpy as np
 import sympy
+from sympy.matrices.utilities import dotprodsimp
 
 from .backends import sympy_to_casadi
 from .errors import DesignError
@@ -83,7 +84,10 @@ class SurfaceRates:
         self.rates = rates
         self.drift = rates.xreplace(zero_input)
         self.decoupling_matrix = rates.jacobian(sympy.Matrix(model.inputs))
-        self.determinant = self.decoupling_matrix.det(method="berkowitz")
+        # no simplification of the products: sympy's default expands them, exponentially in
+        # a surface's factors (30 factors took 2.6 s, 100 did not end)
+        with dotprodsimp(False):
+            self.determinant = self.decoupling_matrix.det(method="berkowitz")
 
 
 def piecewise_derivative(expression: Any) -> Any:
@@ -286,6 +290,9 @@ def surface_rates(
     return SurfaceRates(model, surfaces, internal)
 
 
+MAX_FACTORED_SIZE = 2000  # nodes of det G beyond which its zero set is not factored
+
+
 def singular_factors(determinant: sympy.Expr, signals: set[sympy.Symbol]) -> tuple[sympy.Expr, ...]:
     """The factors of ``determinant``'s numerator that involve a signal and can vanish.
 
@@ -299,11 +306,16 @@ def singular_factors(determinant: sympy.Expr, signals: set[sympy.Symbol]) -> tup
     >>> singular_factors(sympy.cos(a) / rho, {a, rho})
     (cos(alpha),)
     """
-    numerator, _ = sympy.together(determinant).as_numer_denom()
-    try:
-        _, factors = sympy.factor_list(numerator)
-    except sympy.PolynomialError:  # not a polynomial in anything sympy can factor over
-        factors = [(numerator, 1)]
+    if _tree_size(determinant) > MAX_FACTORED_SIZE:
+        # factoring a large determinant (a surface of many factors) takes minutes and would
+        # only split the same zero set: keep it whole
+        factors = [(determinant, 1)]
+    else:
+        numerator, _ = sympy.together(determinant).as_numer_denom()
+        try:
+            _, factors = sympy.factor_list(numerator)
+        except sympy.PolynomialError:  # not a polynomial in anything sympy can factor over
+            factors = [(numerator, 1)]
     found: list[sympy.Expr] = []
     for factor, _multiplicity in factors:
         factor = _zero_set(factor)
@@ -314,6 +326,16 @@ def singular_factors(determinant: sympy.Expr, signals: set[sympy.Symbol]) -> tup
         if factor not in found:
             found.append(factor)
     return tuple(found)
+
+
+def _tree_size(expr: sympy.Expr) -> int:
+    """Nodes of an expression tree (stops counting past `MAX_FACTORED_SIZE`)."""
+    count = 0
+    for _ in sympy.preorder_traversal(expr):
+        count += 1
+        if count > MAX_FACTORED_SIZE:
+            break
+    return count
 
 
 def _zero_set(factor: sympy.Expr) -> sympy.Expr:
@@ -556,6 +578,7 @@ class _SamplePoints:
         return point
 
 
+@np.errstate(all="ignore")  # points where the law overflows are not counted
 def _require_authority(split: SurfaceRates, sample: _SamplePoints) -> None:
     entries = list(split.decoupling_matrix)
     values = sample.evaluate([split.determinant, *entries])
@@ -612,6 +635,7 @@ def _solve(
     return solution, [a[k, k] for k in range(n)]
 
 
+@np.errstate(all="ignore")  # points where the law overflows are not counted
 def _verify(
     model: ErrorModel,
     inputs: Mapping[str, sympy.Expr],

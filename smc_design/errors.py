@@ -33,9 +33,23 @@ class DesignError(ValueError):
     """
 
     def __init__(self, field: str, message: str) -> None:
-        self.field = field
-        self.reason = " ".join(str(message).split())
-        super().__init__(f"{field}: {self.reason}" if field else self.reason)
+        self.field = _printable(str(field))
+        self.reason = _printable(" ".join(str(message).split()))
+        super().__init__(f"{self.field}: {self.reason}" if self.field else self.reason)
+
+
+def _printable(text: str) -> str:
+    r"""``text`` with every character that is not printable escaped (a key of a design file
+    may hold a newline or a terminal escape: the message stays one line, and inert).
+
+    Examples
+    --------
+    >>> _printable("tuning.a\nb")
+    'tuning.a\\nb'
+    """
+    if text.isprintable():
+        return text
+    return "".join(c if c.isprintable() else repr(c)[1:-1] for c in text)
 
 
 def _one_line(message: str, details: str) -> str:

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import ast
 import math
+import warnings
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 
@@ -178,6 +179,13 @@ def parse_expression(source: object, field: str, context: ExpressionContext) -> 
         raise DesignError(field, f"expression longer than {MAX_LENGTH} characters")
     if not source.strip():
         raise DesignError(field, "empty expression")
+    foreign = next((c for c in source if ord(c) > 127), None)
+    if foreign is not None:  # Python would read a fullwidth x as x (NFKC): refuse, not guess
+        raise DesignError(
+            field,
+            f"character {foreign!r} (U+{ord(foreign):04X}) is not ASCII: expressions are written"
+            " in ASCII",
+        )
     if "#" in source:  # Python would read the rest as a comment and drop it silently
         raise DesignError(
             field,
@@ -185,7 +193,9 @@ def parse_expression(source: object, field: str, context: ExpressionContext) -> 
             " closing quote)",
         )
     try:
-        tree = ast.parse(source.strip(), mode="eval")
+        with warnings.catch_warnings():  # "invalid decimal literal" and the like: the parse
+            warnings.simplefilter("ignore")  # itself decides, in one line
+            tree = ast.parse(source.strip(), mode="eval")
     except SyntaxError as exc:
         raise DesignError(field, f"invalid expression ({exc.msg})") from None
     except (RecursionError, MemoryError, ValueError):

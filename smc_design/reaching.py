@@ -139,7 +139,9 @@ def _twisting_conditions(numbers: Mapping[str, Sequence[float]]) -> list[GainCon
     root = 2 * math.sqrt(bound)
     out.append(GainCondition(f"k1 > 2 sqrt(L) ({k1:g} > {root:.4g})", k1 > root))
     if k1 > root:
-        need = k1 * (5 * bound * k1 + 4 * bound**2) / (2 * k1**2 - 8 * bound)
+        # k1 (5 L k1 + 4 L^2) / (2 k1^2 - 8 L), divided through by k1^2: finite for any
+        # finite k1 (a gain of 1e308 overflowed the products)
+        need = (5 * bound + 4 * bound * (bound / k1)) / (2 - 8 * (bound / k1) / k1)
         out.append(
             GainCondition(
                 f"k2 > k1 (5 L k1 + 4 L^2)/(2 k1^2 - 8 L) ({k2:g} > {need:.4g})", k2 > need

@@ -259,7 +259,8 @@ def _initial_blocks(
             raise DesignError(
                 f"{where}.{key}", f"missing: the initial {', '.join(names)} of the run"
             )
-        blocks[key] = _vector(list(value), len(names), f"{where}.{key}")
+        value = list(value) if isinstance(value, tuple) else value  # a default is a tuple
+        blocks[key] = _vector(value, len(names), f"{where}.{key}")
     return blocks
 
 

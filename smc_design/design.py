@@ -488,7 +488,12 @@ def _integral_function(
     return FunctionSpec(build, (1,))
 
 
+MAX_PARAMETERS = 10_000
+
+
 def _parameters(table: Mapping[str, Any]) -> tuple[dict[str, float], dict[str, sympy.Symbol]]:
+    if len(table) > MAX_PARAMETERS:
+        raise DesignError("parameters", f"{len(table)} parameters: at most {MAX_PARAMETERS}")
     values: dict[str, float] = {}
     for key, value in table.items():
         check_identifier(key, f"parameters.{key}")

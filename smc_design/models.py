@@ -295,11 +295,18 @@ BUILTIN_MODELS: Mapping[str, BuiltinModel] = {
 }
 
 
+MAX_SIGNALS = {"states": 64, "inputs": 32, "references": 64}
+"""Signals a custom model may declare: the exact derivation is symbolic in all of them (200
+states and inputs took 7 s, 1000 did not end)."""
+
+
 def _names(table: Mapping[str, object], key: str, seen: dict[str, str]) -> list[str]:
     field = f"model.{key}"
     raw = table.get(key)
     if not isinstance(raw, list) or not raw:
         raise DesignError(field, "expected a non-empty list of names")
+    if len(raw) > MAX_SIGNALS[key]:
+        raise DesignError(field, f"{len(raw)} {key}: at most {MAX_SIGNALS[key]}")
     names = []
     for i, item in enumerate(raw):
         name = check_identifier(item, f"{field}[{i}]")

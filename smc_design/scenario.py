@@ -216,7 +216,7 @@ def parse_scenario(
         table.get("disturbance"), model.input_names, f"{where}.disturbance", context, required=False
     )
     limits = _limits(table.get("limits"), model, f"{where}.limits")
-    sample_time = _sample_time(table.get("sample_time"), dt, f"{where}.sample_time")
+    sample_time = _sample_time(table.get("sample_time"), dt, duration, f"{where}.sample_time")
     noise, seed = _noise(table.get("noise"), model, f"{where}.noise")
     integrator, rtol, atol = _integrator(table, where, sample_time, noise)
     return Scenario(
@@ -315,10 +315,12 @@ def _limits(table: Any, model: ErrorModel, field: str) -> dict[str, tuple[float,
     return limits
 
 
-def _sample_time(value: Any, dt: float, field: str) -> float | None:
+def _sample_time(value: Any, dt: float, duration: float, field: str) -> float | None:
     if value is None:
         return None
     sample = finite_number(value, field)
+    if sample > duration:
+        raise DesignError(field, f"{sample:g} s is longer than the run ({duration:g} s)")
     ratio = sample / dt
     if not sample > 0 or round(ratio) < 1 or abs(ratio - round(ratio)) > 1e-9 * ratio:
         raise DesignError(field, f"must be a positive multiple of dt = {dt:g} s, got {sample:g}")

@@ -157,3 +157,42 @@ def test_a_surface_of_sixty_factors_derives():
     document = mutated("paper_nsmc", ("surfaces", 1, "expr"), f"k1*x_e*{factors} - k2*y_e")
     law = smc_design.load_design(document).derive()
     assert law.derived and len(law.singular_when) >= 1
+
+
+def big_custom(states: int, inputs: int) -> dict:
+    document = json.loads(json.dumps(CUSTOM))
+    names = [f"e{i}" for i in range(states)]
+    document["model"] = {
+        "states": names,
+        "inputs": [f"u{i}" for i in range(inputs)],
+        "dynamics": [f"u{i}" if i < inputs else "0" for i in range(states)],
+    }
+    document["surfaces"] = [
+        {"expr": f"e{i}", "reaching": {"law": "constant", "k": "k"}} for i in range(inputs)
+    ]
+    document["scenario"]["initial_state"] = [0.1] * states
+    document.pop("uncertainty")
+    return document
+
+
+@pytest.mark.parametrize(
+    ("document", "words"),
+    [
+        (big_custom(1000, 1000), "model.states: 1000 states: at most 64"),
+        (big_custom(40, 40), "model.inputs: 40 inputs: at most 32"),
+        (
+            {**CUSTOM, "parameters": {f"p{i}": 1.0 for i in range(10_001)}},
+            "parameters: 10001 parameters: at most 10000",
+        ),
+        (
+            {**CUSTOM, "scenario": {**CUSTOM["scenario"], "sample_time": 1e300}},
+            "scenario.sample_time: 1e+300 s is longer than the run (1 s)",
+        ),
+    ],
+)
+def test_sizes_past_the_limits_are_refused(document, words):
+    """1000 states and inputs did not derive in minutes; a sample time of 1e300 s ended in an
+    OverflowError."""
+    with pytest.raises(DesignError) as caught:
+        smc_design.load_design(document)
+    assert str(caught.value) == words or words in str(caught.value)

@@ -64,6 +64,11 @@ def _describe_law(law: Any) -> str:
         f"    [{r.name if r is not None else 'no reaching law: explicit law'}]"
         for i, (s, r) in enumerate(zip(law.surfaces, law.reaching))
     ]
+    smoothing = law.smoothing
+    constant = "" if smoothing.constant is None else f", epsilon = {smoothing.constant}"
+    if str(smoothing.constant) in law.parameters:
+        constant += f" = {law.parameters[str(smoothing.constant)]:g}"
+    lines += [f"  smoothing   {smoothing.kind.name}{constant} ({smoothing.kind.meaning})"]
     if law.commands:
         lines += ["", "outer commands (the outer design's law, differentiated exactly):"]
         lines += [f"  {n} = {e}" for n, e in law.commands.items()]

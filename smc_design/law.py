@@ -389,6 +389,7 @@ class ControlLaw:
                 "epsilon": None
                 if self.smoothing.constant is None
                 else str(self.smoothing.constant),
+                "epsilon_is": self.smoothing.kind.meaning,
             },
             "controller_states": {n: str(e) for n, e in self.controller_states.items()},
             "commands": {n: str(e) for n, e in self.commands.items()},

@@ -27,7 +27,6 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-from scipy import special, stats
 
 from .errors import DesignError
 from .models import ModelParameter
@@ -87,6 +86,8 @@ class Distribution:
             return np.full(np.shape(u), a)
         if self.kind == "uniform":
             return a + (b - a) * u
+        from scipy import special, stats  # here: every command loads designs, few draw
+
         if self.within is None:
             return a + b * special.ndtri(u)
         low, high = ((w - a) / b for w in self.within)

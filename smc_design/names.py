@@ -1,20 +1,30 @@
 """Which names a design may declare: valid C identifiers that collide with nothing.
 
 Every declared name (states, inputs, references, parameters, the design name) ends up as a
-sympy symbol, a JSON string that ``sympy.sympify`` must read back as the same symbol, and a
-field of a generated C struct. A name is accepted only if it is safe in all three places.
+sympy symbol, in JSON strings, and as a field of a generated C struct. A name is accepted only
+if it is safe in the design language and in C. Names that sympy defines (``beta``, ``gamma``,
+``E``, ``I``, ``S``, ...) are ordinary symbols here: nothing reads design text with sympy, and
+a JSON expression is read back with the design's names as ``locals`` (`json_locals`).
 """
 
 from __future__ import annotations
 
 import keyword
 import re
+from collections.abc import Iterable
 
 import sympy
 
 from .errors import DesignError
 
-__all__ = ["C_KEYWORDS", "RESERVED_NAMES", "check_identifier", "symbol"]
+__all__ = [
+    "C_KEYWORDS",
+    "EXPRESSION_FUNCTIONS",
+    "RESERVED_NAMES",
+    "check_identifier",
+    "json_locals",
+    "symbol",
+]
 
 C_KEYWORDS = frozenset(
     "auto break case char const continue default do double else enum extern float for goto if "
@@ -31,6 +41,12 @@ _C_MACROS = frozenset(
 
 # Names with a meaning of their own inside design expressions.
 RESERVED_NAMES = frozenset({"t", "pi", "sigmoid", "sat", "T_s"})  # T_s: the sample period
+# The functions of the expression language (`smc_design.expressions`): a parameter of the
+# same name would make "sin" and "sin(x)" mean two things.
+EXPRESSION_FUNCTIONS = frozenset(
+    "sin cos tan asin acos atan atan2 sinh cosh tanh exp log sqrt abs sign wrap sig min max"
+    " sigmoid sat integral".split()
+)
 
 _IDENTIFIER = re.compile(r"[A-Za-z][A-Za-z0-9_]*\Z")
 _SURFACE_NAME = re.compile(r"s[0-9]+\Z")
@@ -80,9 +96,23 @@ def check_identifier(name: object, field: str) -> str:
         raise DesignError(
             field, f"{name!r} is reserved (t, pi, s1, s2, ..., *_dot, *_ddot, sigmoid, sat, T_s)"
         )
-    if hasattr(sympy, name) or hasattr(sympy.functions, name):
-        raise DesignError(field, f"{name!r} is a sympy name; JSON output could not be read back")
+    if name in EXPRESSION_FUNCTIONS:
+        raise DesignError(field, f"{name!r} is a function of the expression language")
     return name
+
+
+def json_locals(names: Iterable[str]) -> dict[str, sympy.Symbol]:
+    """What ``sympy.sympify`` needs to read a JSON expression of a design back as the same
+    symbols: its names (``law.state_names``, ``reference_names``, ``parameters``, ...) as real
+    symbols, so that a gain called ``beta`` or ``E`` is not read as sympy's beta or e.
+
+    Examples
+    --------
+    >>> sympy.sympify("beta*E", locals=json_locals(["beta", "E"])).free_symbols == {
+    ...     symbol("beta"), symbol("E")}
+    True
+    """
+    return {name: symbol(name) for name in names}
 
 
 def symbol(name: str) -> sympy.Symbol:

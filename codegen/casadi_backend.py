@@ -74,15 +74,15 @@ def casadi_body(
     if nc:
         # rate is written by the CasADi call; initialised so that no analyser has to know that
         body += [f"{type_name} cv[{nc}];", f"{type_name} rate[{nc}] = {{0}};"]
-    body += [f"pv[{i}] = p->{n};" for i, n in enumerate(law.parameters)]
-    if not law.parameters:
-        body.append("pv[0] = 0;")
     from .package import (  # package imports this module lazily: no cycle at load
-        c_name,
+        c_member,
         finite_or_fail,
     )
 
-    states = [c_name(n, "controller.states") for n in law.controller_states]
+    body += [f"pv[{i}] = p->{c_member(n, 'parameters')};" for i, n in enumerate(law.parameters)]
+    if not law.parameters:
+        body.append("pv[0] = 0;")
+    states = [c_member(n, "controller.states") for n in law.controller_states]
     body += [f"cv[{i}] = c->{n};" for i, n in enumerate(states)]
     body += [
         "arg[0] = x;",

@@ -86,15 +86,32 @@ def c_name(name: str, field: str) -> str:
     return name
 
 
+def c_member(name: str, field: str) -> str:
+    """The struct member of a parameter or controller state: its name and an underscore.
+
+    A design name may be anything the schema accepts (``M_PI``, ``new``, ``complex``,
+    ``linux``, ``FLT_MIN``, ...): a macro of a header the user's build includes, or a keyword
+    of C11, C++ or GNU C, would break the header. No keyword and no macro of the C and C++
+    standard headers ends in an underscore, and the schema refuses names with ``__`` or a
+    final ``_``, so the member is safe without a list of what to avoid.
+
+    Examples
+    --------
+    >>> c_member("M_PI", "parameters"), c_member("k1", "parameters")
+    ('M_PI_', 'k1_')
+    """
+    return f"{c_name(name, field)}_"
+
+
 def _names(law: smc_design.ControlLaw) -> dict[sympy.Symbol, str]:
     model = law.model
     names = {s: f"v_{c_name(s.name, 'states')}" for s in (*model.states, *law.reference_symbols)}
     names.update(
-        {sympy.Symbol(n, real=True): f"p->{c_name(n, 'parameters')}" for n in law.parameters}
+        {sympy.Symbol(n, real=True): f"p->{c_member(n, 'parameters')}" for n in law.parameters}
     )
     names.update(
         {
-            sympy.Symbol(n, real=True): f"c->{c_name(n, 'controller.states')}"
+            sympy.Symbol(n, real=True): f"c->{c_member(n, 'controller.states')}"
             for n in law.controller_states
         }
     )
@@ -134,7 +151,10 @@ def _native_body(
     body += [f"const {type_name} rate_{i} = {e};" for i, e in enumerate(expressions[n:])]
     body += finite_or_fail([f"rate_{i}" for i in range(len(rates))], law.name, upper)
     body += [f"u[{i}] = {e};" for i, e in enumerate(expressions[:n])]
-    update = [f"c->{name} += dt * rate_{i};" for i, name in enumerate(law.controller_states)]
+    update = [
+        f"c->{c_member(name, 'controller.states')} += dt * rate_{i};"
+        for i, name in enumerate(law.controller_states)
+    ]
     return body, update
 
 
@@ -242,7 +262,8 @@ def generate(
         "inputs": list(law.inputs),
         "parameters": [
             {
-                "name": check_identifier(n, "parameters"),
+                "name": c_member(check_identifier(n, "parameters"), "parameters"),
+                "design_name": n,
                 "default": repr(v),
                 "literal": literal(v, precision),
             }
@@ -253,7 +274,7 @@ def generate(
         "body": body,
         "update": update,
         "controller_states": [
-            {"name": c_name(n, "controller.states"), "rate": str(e)}
+            {"name": c_member(n, "controller.states"), "design_name": n, "rate": str(e)}
             for n, e in law.controller_states.items()
         ],
         "dt": literal(TEST_VECTOR_DT, precision),
@@ -276,6 +297,7 @@ def generate(
         "inputs": list(law.inputs),
         "parameters": dict(law.parameters),
         "controller_states": list(law.controller_states),
+        "c_members": {n: c_member(n, "members") for n in (*law.parameters, *law.controller_states)},
         "abi": "stateful: _step(p, c, x, r, dt, u)"
         if law.controller_states
         else "_step(p, x, r, u)",

@@ -86,6 +86,12 @@ def check_identifier(name: object, field: str) -> str:
             f"{shown!r} is not a valid C identifier (a letter, then letters, digits or '_',"
             f" at most {MAX_NAME_LENGTH} characters)",
         )
+    if "__" in name or name.endswith("_"):
+        raise DesignError(
+            field,
+            f"{name!r}: a name may not contain '__' or end in '_' (C and C++ reserve the first;"
+            " the generated C appends '_' to member names)",
+        )
     if name in C_KEYWORDS:
         raise DesignError(field, f"{name!r} is a C keyword")
     if name in _C_MACROS:

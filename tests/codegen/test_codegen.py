@@ -52,9 +52,66 @@ def test_manifest_lists_the_abi():
     assert manifest["inputs"] == ["v", "omega"]
     assert list(manifest["parameters"]) == ["alpha11", "alpha12", "alpha21", "alpha22", "epsilon"]
     header = package.files["paper_bsmc.h"]
-    fields = re.findall(r"paper_bsmc_real (\w+); /\* default", header)
-    assert fields == list(manifest["parameters"])
+    fields = re.findall(r"paper_bsmc_real (\w+); /\* (\w+), default", header)
+    assert fields == [(f"{n}_", n) for n in manifest["parameters"]]
+    assert manifest["c_members"] == {n: f"{n}_" for n in manifest["parameters"]}
     assert "typedef float paper_bsmc_real;" in header
+
+
+# names the schema accepts that are macros of the headers the C includes (math.h, stdio.h of
+# the test harness), of headers a user's firmware includes (limits.h, stdlib.h), or keywords
+# of C11, C++ and GNU C: each a gain of a small design
+HOSTILE_NAMES = (
+    "M_PI FP_NAN BUFSIZ SEEK_SET INT_MAX EXIT_FAILURE complex alignas noreturn new this"
+    " template operator linux typeof"
+).split()
+
+
+def hostile_design(names: list[str], stateful: bool) -> smc_design.Design:
+    document = {
+        "name": "hostile",
+        "model": {"states": ["e1", "e2"], "inputs": ["u"], "dynamics": ["e2", "u"]},
+        "parameters": {n: 1.0 + i for i, n in enumerate(names)},
+        "surfaces": [
+            {
+                "expr": " + ".join([f"{n}*e1" for n in names[:-1]] + ["e2"]),
+                "reaching": {"law": "constant", "k": names[-1]},
+            }
+        ],
+        "smoothing": {"kind": "tanh", "epsilon": 10.0},
+    }
+    if stateful:  # an integral surface: a controller state of its own in the C state struct
+        document["surfaces"][0]["expr"] += " + integral(e1)"
+    return smc_design.load_design(document)
+
+
+@pytest.mark.parametrize("stateful", [False, True])
+def test_names_that_are_macros_or_keywords_give_c_that_verifies(stateful):
+    law = hostile_design(HOSTILE_NAMES, stateful).derive()
+    for real in ("double", "float"):
+        report = verify(law, real)
+        assert report.passed, report.failures
+
+
+@pytest.mark.skipif(shutil.which("g++") is None, reason="needs g++")
+def test_the_header_compiles_as_cpp_with_the_standard_headers(tmp_path):
+    """The header is for C++ too: included after the headers a firmware uses, with every
+    name above a gain, it compiles with g++ -Wall -Wextra -Werror."""
+    package = generate(hostile_design(HOSTILE_NAMES, True).derive(), "double")
+    (tmp_path / "hostile.h").write_text(package.files["hostile.h"])
+    (tmp_path / "main.cpp").write_text(
+        "#include <climits>\n#include <cstdlib>\n#include <cstdio>\n#include <cmath>\n"
+        '#include <cfloat>\n#include "hostile.h"\n'
+        "int main() { hostile_params p; p.new_ = 2.0; p.M_PI_ = 1.0; return p.new_ > 1 ? 0 : 1; }\n"
+    )
+    built = subprocess.run(
+        ["g++", "-std=c++17", "-Wall", "-Wextra", "-Werror", "-c", "main.cpp"],
+        cwd=tmp_path,
+        capture_output=True,
+        text=True,
+        check=False,
+    )
+    assert built.returncode == 0, built.stderr
 
 
 def test_float_source_has_no_double_literal_or_function():
@@ -104,7 +161,7 @@ def test_only_validated_names_and_numbers_reach_the_c_code(tmp_path):
         package = generate(law, real)
         for file_name in ("crafted.c", "crafted.h"):
             words = identifiers(package.files[file_name])
-            allowed = C_WORDS | {"v_a1", "v_b_2", "v_w", "v_w_dot", "gain", "tiny", "big"}
+            allowed = C_WORDS | {"v_a1", "v_b_2", "v_w", "v_w_dot", "gain_", "tiny_", "big_"}
             unexpected = {
                 w
                 for w in words

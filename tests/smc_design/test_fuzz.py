@@ -16,6 +16,7 @@ import smc_design
 from smc_design.errors import DesignError
 from smc_design.expressions import ExpressionContext, parse_expression
 from smc_design.names import symbol
+from tests.smc_design.test_robustness import LIMITED
 
 SIGNALS = ("x_e", "y_e", "theta_e", "v_r", "omega_r", "k", "e1", "e2")
 CONTEXT = ExpressionContext({n: symbol(n) for n in SIGNALS})
@@ -45,17 +46,10 @@ VALUES = st.recursive(
     ),
     max_leaves=8,
 )
+# the limited double integrator of the robustness tests, shorter, with one uncertain state
 CUSTOM = {
+    **{k: v for k, v in LIMITED.items() if k not in ("plant", "scenario", "uncertainty")},
     "name": "fuzzed",
-    "model": {
-        "states": ["e1", "e2"],
-        "inputs": ["u"],
-        "references": [],
-        "dynamics": ["e2", "gain*u"],
-    },
-    "parameters": {"c": 2.0, "k": 3.0, "gain": 1.0},
-    "surfaces": [{"expr": "c*e1 + e2", "reaching": {"law": "constant", "k": "k"}}],
-    "smoothing": {"kind": "tanh", "epsilon": 20.0},
     "scenario": {"duration": 1.0, "dt": 0.01, "initial_state": [0.5, 0.0]},
     "uncertainty": {"initial": {"e1": {"uniform": [-1, 1]}}},
 }

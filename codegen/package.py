@@ -27,7 +27,14 @@ from smc_design.files import OutputFolder
 from smc_design.law import SAMPLE_PERIOD
 from smc_design.names import check_identifier
 
-from .printer import HELPERS, PRECISIONS, Precision, print_statements
+from .printer import (
+    FLOAT_TRUE_MIN,
+    HELPERS,
+    PRECISIONS,
+    Precision,
+    check_float_range,
+    print_statements,
+)
 
 __all__ = ["BACKENDS", "CPackage", "generate", "literal", "package_files", "write_package"]
 
@@ -59,7 +66,7 @@ def _environment() -> jinja2.Environment:
     )
 
 
-def literal(value: float, precision: Precision) -> str:
+def literal(value: float, precision: Precision, field: str = "parameters") -> str:
     """A C literal of ``value`` in the precision (``1.5F`` for float), always finite.
 
     Examples
@@ -69,6 +76,10 @@ def literal(value: float, precision: Precision) -> str:
     """
     if not math.isfinite(value):
         raise DesignError("parameters", f"{value!r} is not a finite number")
+    if precision.name == "float":
+        check_float_range(value, field, "the value")
+        if value and abs(value) < FLOAT_TRUE_MIN / 2:  # what (float) makes of it
+            value = 0.0
     text = repr(float(value))
     if "e" not in text and "." not in text:
         text += ".0"
@@ -265,7 +276,7 @@ def generate(
                 "name": c_member(check_identifier(n, "parameters"), "parameters"),
                 "design_name": n,
                 "default": repr(v),
-                "literal": literal(v, precision),
+                "literal": literal(v, precision, f"parameters.{n}"),
             }
             for n, v in law.parameters.items()
         ],

@@ -23,6 +23,7 @@ from sympy.codegen.ast import float32, float64, real
 from sympy.printing.c import C99CodePrinter
 
 from smc_design.angles import wrap
+from smc_design.errors import DesignError
 
 __all__ = ["HELPERS", "PRECISIONS", "Precision", "print_statements"]
 
@@ -53,6 +54,28 @@ HELPERS: Mapping[str, str] = {
 }
 
 
+FLOAT_MAX = 3.4028234663852886e38
+FLOAT_TRUE_MIN = 1.401298464324817e-45
+
+
+def check_float_range(value: float, field: str, what: str) -> None:
+    """Refuse (`DesignError` naming ``field``) a number a float build cannot hold.
+
+    Examples
+    --------
+    >>> check_float_range(1e300, "parameters.big", "the value")  # doctest: +ELLIPSIS
+    Traceback (most recent call last):
+    ...
+    smc_design.errors.DesignError: parameters.big: the value 1e+300 is beyond a float's range...
+    """
+    if abs(value) > FLOAT_MAX:
+        raise DesignError(
+            field,
+            f"{what} {value:g} is beyond a float's range (|x| <= {FLOAT_MAX:.2g}): generate the"
+            " controller with --real double",
+        )
+
+
 class _Printer(C99CodePrinter):
     """C99 printer with the toolkit's power rules and a fixed type name for casts."""
 
@@ -67,6 +90,26 @@ class _Printer(C99CodePrinter):
         self._type_name = type_name
         self._names = names
         self._helper_prefix = helper_prefix
+        self._float = precision.name == "float"
+
+    def _print_Float(self, expr: sympy.Float) -> str:
+        if self._float:
+            value = float(expr)
+            check_float_range(value, "real", "the law holds the constant")
+            if value and abs(value) < FLOAT_TRUE_MIN / 2:  # (float) of it is 0: say so
+                return self._print(sympy.Float(0.0))
+        return super()._print_Float(expr)
+
+    def _print_Rational(self, expr: sympy.Rational) -> str:
+        if self._float:  # p/q is printed as p.0F/q.0F: each must be a float too
+            for part in (expr.p, expr.q):
+                if abs(part) > FLOAT_MAX:
+                    raise DesignError(
+                        "real",
+                        f"the law holds the rational {expr} whose terms exceed a float's range"
+                        " (3.4e38): generate it with --real double",
+                    )
+        return super()._print_Rational(expr)
 
     def _print_Symbol(self, expr: sympy.Symbol) -> str:
         return self._names.get(expr, super()._print_Symbol(expr))

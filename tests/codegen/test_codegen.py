@@ -157,8 +157,11 @@ def test_only_validated_names_and_numbers_reach_the_c_code(tmp_path):
         ],
     }
     law = smc_design.load_design(document).derive()
-    for real in ("double", "float"):
-        package = generate(law, real)
+    with pytest.raises(smc_design.DesignError, match=r"^parameters.big: .* beyond a float's"):
+        generate(law, "float")
+    in_float = {**document, "parameters": {**document["parameters"], "big": 3.0e38}}
+    for real, design in (("double", document), ("float", in_float)):
+        package = generate(smc_design.load_design(design).derive(), real)
         for file_name in ("crafted.c", "crafted.h"):
             words = identifiers(package.files[file_name])
             allowed = C_WORDS | {"v_a1", "v_b_2", "v_w", "v_w_dot", "gain_", "tiny_", "big_"}
@@ -324,3 +327,40 @@ def test_verification_fails_a_c_law_that_launders_nan(monkeypatch):
     report = verify(law, "double", samples=500)
     assert not report.passed
     assert any("where the law is undefined" in f for f in report.failures)
+
+
+def test_numbers_a_float_build_cannot_hold_are_refused_by_name(tmp_path, capsys):
+    """1e300 as a float literal did not compile (-Werror=overflow); 5e-324 F was 'truncated to
+    zero' (an error too): the first is refused naming the parameter, the second is the 0 a
+    float makes of it, and the double build keeps both."""
+    from smc_design.cli import main
+    from smc_design.toml_writer import toml_document
+
+    document = {
+        "name": "literals",
+        "model": {"states": ["e1", "e2"], "inputs": ["u"], "dynamics": ["e2", "u"]},
+        "parameters": {"c": 2.0, "k": 3.0, "huge": 1e300, "tiny": 5e-324},
+        "surfaces": [
+            {
+                "expr": "c*e1 + e2 + e1/huge + tiny*e2 + 1e-50*e1",
+                "reaching": {"law": "constant", "k": "k"},
+            }
+        ],
+        "smoothing": {"kind": "tanh", "epsilon": 10.0},
+    }
+    law = smc_design.load_design(document).derive()
+    assert verify(law, "double").passed
+    with pytest.raises(smc_design.DesignError, match=r"^parameters.huge: the value 1e\+300 is"):
+        generate(law, "float")
+    del document["parameters"]["huge"]
+    document["surfaces"][0]["expr"] = "c*e1 + e2 + tiny*e2 + 1e-50*e1"
+    assert verify(smc_design.load_design(document).derive(), "float").passed
+    document["parameters"]["huge"] = -1e39
+    path = tmp_path / "literals.toml"
+    path.write_text(toml_document(document))
+    assert main(["codegen", str(path), "--real", "float", "--out", str(tmp_path / "c")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == [
+        "smc-design: error: parameters.huge: the value -1e+39 is beyond a float's range"
+        " (|x| <= 3.4e+38): generate the controller with --real double"
+    ]

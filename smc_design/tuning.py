@@ -12,6 +12,7 @@ core; method ``ipopt`` differentiates the symbolic rollout.
 from __future__ import annotations
 
 import contextlib
+import copy
 import dataclasses
 import math
 import os
@@ -283,6 +284,15 @@ class _Objective:
         self.evaluations = 0
         self.best_value = math.inf
         self.best_x: np.ndarray | None = None
+
+    def nominal(self) -> _Objective:
+        """The same objective without the uncertainty samples, on the same compiled loops
+        (robust tuning's comparison), with its own count and best point."""
+        other = copy.copy(self)
+        other.spec = dataclasses.replace(self.spec, robust=None)
+        other.runners = []
+        other.evaluations, other.best_value, other.best_x = 0, math.inf, None
+        return other
 
     def full(self, x: np.ndarray) -> np.ndarray:
         rows = np.tile(self.base, (x.shape[0], 1))
@@ -606,7 +616,7 @@ def tune(
         interrupted = True
     nominal = None
     if spec.robust is not None and not interrupted and completed[0]:
-        nominal = _nominal_optimum(design, spec, seed, completed[0], before_x)
+        nominal = _nominal_optimum(objective, completed[0], before_x)
     best = objective.best_x if objective.best_x is not None else before_x
     after = dict(zip(spec.bounds, (float(v) for v in best)))
     at_bounds = _at_bounds(after, spec)
@@ -665,14 +675,12 @@ def _robust_report(
     return report
 
 
-def _nominal_optimum(
-    design: Design, spec: TuningSpec, seed: int, generations: int, start: np.ndarray
-) -> np.ndarray:
+def _nominal_optimum(robust: _Objective, generations: int, start: np.ndarray) -> np.ndarray:
     """The gains a nominal tuning (no uncertainty samples) finds with the same search and
     number of generations: what robust tuning is compared with."""
     from scipy.optimize import differential_evolution
 
-    objective = _Objective(design, dataclasses.replace(spec, robust=None), seed)
+    objective, spec, seed = robust.nominal(), robust.spec, robust.seed
     differential_evolution(
         lambda x: objective(np.atleast_2d(x.T)),
         list(spec.bounds.values()),

@@ -19,7 +19,7 @@ __all__ = ["casadi_body"]
 
 
 def casadi_body(
-    law: smc_design.ControlLaw, precision: Precision, type_name: str, upper: str
+    law: smc_design.ControlLaw, precision: Precision, type_name: str, upper: str, threshold: str
 ) -> tuple[str, list[str], list[str]]:
     """(code placed before the ABI functions, the body of ``_step``, the controller-state
     update that follows a successful step)."""
@@ -98,7 +98,7 @@ def casadi_body(
     ]
     if singular:
         body += [
-            f"if (!(fabs{f}(det_g) > {precision.singular_threshold})) {{",
+            f"if (!(fabs{f}(det_g) > {threshold})) {{",
             f"    return {law.name}_fail(u, {upper}_ERR_SINGULAR);",
             "}",
         ]

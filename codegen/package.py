@@ -12,6 +12,7 @@ import math
 import os
 import re
 import textwrap
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from importlib import resources
 from typing import Any
@@ -22,12 +23,15 @@ import sympy
 
 import smc_design
 from smc_design.angles import wrap
+from smc_design.conditioning import determinant_scale
 from smc_design.errors import DesignError
 from smc_design.files import OutputFolder
 from smc_design.law import SAMPLE_PERIOD
 from smc_design.names import check_identifier
+from smc_design.numbers import finite_interval
 
 from .printer import (
+    FLOAT_MAX,
     FLOAT_TRUE_MIN,
     HELPERS,
     PRECISIONS,
@@ -36,7 +40,18 @@ from .printer import (
     print_statements,
 )
 
-__all__ = ["BACKENDS", "CPackage", "generate", "literal", "package_files", "write_package"]
+__all__ = [
+    "BACKENDS",
+    "CPackage",
+    "check_ranges",
+    "determinant_threshold",
+    "evaluate_rows",
+    "generate",
+    "literal",
+    "package_files",
+    "with_verification",
+    "write_package",
+]
 
 BACKENDS = ("native", "casadi")
 DEFAULT_VECTORS = 64
@@ -131,7 +146,7 @@ def _names(law: smc_design.ControlLaw) -> dict[sympy.Symbol, str]:
 
 
 def _native_body(
-    law: smc_design.ControlLaw, precision: Precision, type_name: str, upper: str
+    law: smc_design.ControlLaw, precision: Precision, type_name: str, upper: str, threshold: str
 ) -> tuple[list[str], list[str]]:
     """The statements of ``_step`` up to the outputs, and the state update after them."""
     outputs = list(law.inputs.values())
@@ -154,7 +169,7 @@ def _native_body(
     if singular:
         f = "f" if precision.name == "float" else ""
         body.append(f"const {type_name} det_g = {expressions.pop()};")
-        body.append(f"if (!(fabs{f}(det_g) > {precision.singular_threshold})) {{")
+        body.append(f"if (!(fabs{f}(det_g) > {threshold})) {{")
         body.append(f"    return {law.name}_fail(u, {upper}_ERR_SINGULAR);")
         body.append("}")
     n = len(outputs)
@@ -199,12 +214,22 @@ def _law_comment(law: smc_design.ControlLaw) -> list[str]:
     return wrapped
 
 
-def _vectors(law: smc_design.ControlLaw, count: int, seed: int = 0) -> np.ndarray:
-    """Random inputs (x, r) in the range the law is used in: states in [-1.5, 1.5], references
-    in +-[0.3, 2.5], reference rates (and second derivatives) in [-1, 1]. A law with a wrap()
-    draws the plant's angle errors (the unicycle's heading error) over the whole circle
-    [-pi, pi), so that the wrap's jump is crossed."""
+def _vectors(
+    law: smc_design.ControlLaw,
+    count: int,
+    seed: int = 0,
+    ranges: Mapping[str, tuple[float, float]] | None = None,
+) -> np.ndarray:
+    """Random inputs (x, r) in the range the law is used in.
+
+    Each state, reference, reference rate (or second derivative) and ``t`` named in
+    ``ranges`` (by default the law's `operating_ranges`, the design's ``[codegen] ranges``) is
+    uniform over its (low, high). The others: states in [-1.5, 1.5], references of magnitude
+    in [0.3, 2.5] with a random sign, reference rates (and second derivatives) in [-1, 1], t
+    in [0, 10]. A law with a wrap() draws the plant's angle errors (the unicycle's heading
+    error) over the whole circle [-pi, pi), so that the wrap's jump is crossed."""
     rng = np.random.default_rng(seed)
+    ranges = law.operating_ranges if ranges is None else ranges
     nx, nr = len(law.model.states), len(law.model.references)
     x = rng.uniform(-1.5, 1.5, (count, nx))
     if any(s.has(wrap) for s in law.surfaces):
@@ -214,7 +239,79 @@ def _vectors(law: smc_design.ControlLaw, count: int, seed: int = 0) -> np.ndarra
     rates = rng.uniform(-1.0, 1.0, (count, nr))
     second = rng.uniform(-1.0, 1.0, (count, len(law.model.reference_accelerations)))
     time = [rng.uniform(0.0, 10.0, (count, 1))] if law.uses_time else []
-    return np.hstack([x, r, rates, second, *time])
+    rows = np.hstack([x, r, rates, second, *time])
+    for column, name in enumerate([*law.state_names, *law.reference_names]):
+        if name in ranges:
+            low, high = ranges[name]
+            rows[:, column] = rng.uniform(low, high, count)
+    return rows
+
+
+def check_ranges(
+    law: smc_design.ControlLaw, ranges: Mapping[str, Any], field: str = "ranges"
+) -> dict[str, tuple[float, float]]:
+    """``ranges`` validated against the law's signals: name -> (low, high), finite, low < high.
+
+    Examples
+    --------
+    >>> law = smc_design.load_design("paper_nsmc").derive()
+    >>> check_ranges(law, {"theta_e": [-3, 3]})
+    {'theta_e': (-3.0, 3.0)}
+    >>> check_ranges(law, {"speed": [0, 1]})  # doctest: +ELLIPSIS
+    Traceback (most recent call last):
+    ...
+    smc_design.errors.DesignError: ranges.speed: not a state or reference of the law (...)
+    """
+    known = [*law.state_names, *law.reference_names]
+    checked = {}
+    for name, bounds in ranges.items():
+        where = f"{field}.{name}"
+        if name not in known:
+            raise DesignError(where, f"not a state or reference of the law ({', '.join(known)})")
+        checked[name] = finite_interval(bounds, where)
+    return checked
+
+
+def evaluate_rows(
+    law: smc_design.ControlLaw, expressions: Sequence[sympy.Expr], rows: np.ndarray
+) -> np.ndarray:
+    """Each expression of the law's signals at every row (x, r), at the design's parameters:
+    an array (rows, expressions)."""
+    import casadi
+
+    from smc_design.backends import sympy_to_casadi
+
+    nx = len(law.state_names)
+    x = casadi.SX.sym("x", nx)
+    r = casadi.SX.sym("r", rows.shape[1] - nx)
+    mapping = law.casadi_symbols(x, r, law.parameter_vector())
+    outputs = casadi.vertcat(*(sympy_to_casadi(e, mapping) for e in expressions))
+    function = casadi.Function("rows", [x, r], [outputs]).map(len(rows))
+    return np.asarray(function(rows[:, :nx].T, rows[:, nx:].T)).T.reshape(len(rows), -1)
+
+
+SCALE_POINTS = 2000
+
+
+def determinant_threshold(law: smc_design.ControlLaw, precision: Precision) -> tuple[float, float]:
+    """(threshold, scale): the C refuses where |det G| <= threshold, the precision's
+    ``singular_ratio`` times det G's typical size over the law's operating range
+    (`smc_design.conditioning.determinant_scale`, at the default parameters), so that the
+    test does not depend on the units of the surfaces and inputs."""
+    matrix = law.decoupling_matrix
+    if law.determinant is None or matrix is None:
+        return precision.singular_ratio, 1.0
+    rows = _vectors(law, SCALE_POINTS, seed=7)
+    m = matrix.rows
+    with np.errstate(all="ignore"):
+        gain = evaluate_rows(law, list(matrix), rows).T.reshape(m, m, -1)
+    scale = determinant_scale(gain)
+    if not (np.isfinite(scale) and scale > 0):
+        scale = 1.0
+    threshold = float(f"{precision.singular_ratio * scale:.3g}")
+    if precision.name == "float":
+        threshold = min(max(threshold, FLOAT_TRUE_MIN), FLOAT_MAX)
+    return threshold, scale
 
 
 def generate(
@@ -252,14 +349,18 @@ def generate(
     upper = name.upper()
     type_name = f"{name}_real"
     rows = _vectors(law, DEFAULT_VECTORS) if vectors is None else np.asarray(vectors, float)
+    threshold, scale = determinant_threshold(law, precision)
+    threshold_literal = literal(threshold, precision, "singular threshold")
     backend_code, update = "", []
     if backend == "native":
         backend_code = "\n".join(_helpers(name, type_name, precision)) + "\n"
-        body, update = _native_body(law, precision, type_name, upper)
+        body, update = _native_body(law, precision, type_name, upper, threshold_literal)
     else:
         from .casadi_backend import casadi_body
 
-        backend_code, body, update = casadi_body(law, precision, type_name, upper)
+        backend_code, body, update = casadi_body(
+            law, precision, type_name, upper, threshold_literal
+        )
     context = {
         "name": name,
         "NAME": upper,
@@ -267,7 +368,9 @@ def generate(
         "real": real,
         "c_type": precision.c_type,
         "backend": backend,
-        "threshold": precision.singular_threshold,
+        "threshold": threshold_literal,
+        "singular_ratio": f"{precision.singular_ratio:g}",
+        "determinant_scale": f"{scale:.6g}",
         "states": law.state_names,
         "references": law.reference_names,
         "inputs": list(law.inputs),
@@ -318,7 +421,8 @@ def generate(
             "ERR_SINGULAR": 2,
             "ERR_NONFINITE_OUTPUT": 3,
         },
-        "singular_threshold": precision.singular_threshold,
+        "singular_threshold": threshold_literal,
+        "determinant_scale": scale,
         "law": {n: str(e) for n, e in law.inputs.items()},
     }
     header, source, vectors_program, cmake, manifest_file = package_files(name)
@@ -330,6 +434,15 @@ def generate(
         manifest_file: json.dumps(manifest, indent=2) + "\n",
     }
     return CPackage(name, real, backend, files, manifest)
+
+
+def with_verification(package: CPackage, figures: Mapping[str, Any]) -> CPackage:
+    """The package with its manifest's ``verification`` entry set to ``figures`` (the error
+    figures of `codegen.verify.Verification.figures`)."""
+    manifest = {**package.manifest, "verification": dict(figures)}
+    files = dict(package.files)
+    files[package_files(package.name)[4]] = json.dumps(manifest, indent=2) + "\n"
+    return CPackage(package.name, package.real, package.backend, files, manifest)
 
 
 def package_files(name: str) -> tuple[str, str, str, str, str]:

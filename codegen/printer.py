@@ -35,13 +35,13 @@ class Precision:
     name: str
     c_type: str
     sympy_type: object
-    singular_threshold: str
+    singular_ratio: float  # |det G| over its typical size below which the C refuses
     format: str
 
 
 PRECISIONS: Mapping[str, Precision] = {
-    "double": Precision("double", "double", float64, "1e-12", "%.17g"),
-    "float": Precision("float", "float", float32, "1e-6F", "%.9g"),
+    "double": Precision("double", "double", float64, 1e-12, "%.17g"),
+    "float": Precision("float", "float", float32, 1e-6, "%.9g"),
 }
 MAX_PRODUCT_POWER = 4
 # The NaN-keeping helpers the printed code calls: name suffix -> C body, with {R} the real type,

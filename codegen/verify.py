@@ -15,10 +15,11 @@
 from __future__ import annotations
 
 import ctypes
+import dataclasses
 import shutil
 import subprocess
 import tempfile
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -28,7 +29,17 @@ import numpy as np
 import smc_design
 from smc_design.errors import CheckFailedError, ToolchainError
 
-from .package import TEST_VECTOR_DT, CPackage, _vectors, generate
+from .package import (
+    TEST_VECTOR_DT,
+    CPackage,
+    _vectors,
+    check_ranges,
+    determinant_threshold,
+    evaluate_rows,
+    generate,
+)
+from .printer import PRECISIONS
+from .rounding import rounding_bound
 
 __all__ = [
     "STRICT_FLAGS",
@@ -51,7 +62,6 @@ STRICT_FLAGS = [
 ]
 TOLERANCES = {"double": 1e-12, "float": 1e-4}
 SAMPLES = 10_000
-NEAR_SINGULAR = 0.05  # |det G| below this: compared for code and finiteness only
 _SHOWN_FAILURES = 3  # in the one-line message of a failed verification (all in .details)
 
 
@@ -83,7 +93,15 @@ class VerificationError(CheckFailedError):
 
 @dataclass
 class Verification:
-    """What `verify` checked and measured."""
+    """What `verify` checked and measured.
+
+    ``max_rel_err`` is the largest |C - Python| / |Python| at the well-conditioned points
+    (where the predicted rounding error, `codegen.rounding`, is within the tolerance);
+    ``ill_conditioned`` points are judged against the predicted error instead, and
+    ``bound_ratio`` is the largest measured error over the predicted one anywhere (below 1
+    when the prediction held). ``outputs`` gives these figures per command and controller
+    state, ``worst`` the input at which the error came closest to what was allowed.
+    """
 
     name: str
     real: str
@@ -92,11 +110,18 @@ class Verification:
     compared: int = 0
     near_singular: int = 0
     undefined: int = 0
+    overflow: int = 0
+    ill_conditioned: int = 0
     max_rel_err: float = float("nan")
     tolerance: float = float("nan")
+    bound_ratio: float = float("nan")
+    outputs: dict[str, dict[str, float]] = field(default_factory=dict)
+    worst: dict[str, Any] = field(default_factory=dict)
+    ranges: dict[str, list[float]] = field(default_factory=dict)
     bad_inputs_refused: bool = False
     sanitizers: str = "not run"
     cppcheck: str = "not run"
+    notes: str = ""
     warnings: str = ""
     passed: bool = False
     failures: list[str] = field(default_factory=list)
@@ -104,6 +129,63 @@ class Verification:
     def to_dict(self) -> dict[str, Any]:
         """JSON form."""
         return dict(self.__dict__)
+
+    def summary(self) -> str:
+        """One line: what was compared and how close it came.
+
+        Examples
+        --------
+        >>> Verification("demo", "float", "native", compared=10, max_rel_err=2e-6,
+        ...              tolerance=1e-4, bound_ratio=0.2, sanitizers="clean",
+        ...              cppcheck="clean").summary()  # doctest: +NORMALIZE_WHITESPACE
+        '10 random inputs compared: max relative error 2.00e-06 (tolerance 0.0001) where
+        well-conditioned, measured/predicted rounding at most 0.2; sanitizers clean; cppcheck
+        clean'
+        """
+        parts = [
+            f"{self.compared} random inputs compared: max relative error"
+            f" {self.max_rel_err:.2e} (tolerance {self.tolerance:g}) where well-conditioned,"
+            f" measured/predicted rounding at most {self.bound_ratio:.2g}"
+        ]
+        if self.ill_conditioned:
+            parts.append(
+                f"{self.ill_conditioned} ill-conditioned points judged against"
+                f" {BOUND_SAFETY:g} x their predicted error"
+            )
+        skipped = [
+            f"{count} {what}"
+            for count, what in (
+                (self.near_singular, "near singular"),
+                (self.undefined, "where the law is undefined"),
+                (self.overflow, f"beyond {self.real}'s range"),
+            )
+            if count
+        ]
+        if skipped:
+            parts.append("refused as they must be: " + ", ".join(skipped))
+        parts.append(f"sanitizers {self.sanitizers}")
+        notes = f" (notes: {self.notes})" if self.notes else ""
+        parts.append(f"cppcheck {self.cppcheck}{notes}")
+        return "; ".join(parts)
+
+    def figures(self) -> dict[str, Any]:
+        """The error figures the manifest records: what was compared where, the measured and
+        predicted errors per output, and the worst point."""
+        keys = (
+            "samples",
+            "compared",
+            "ill_conditioned",
+            "near_singular",
+            "undefined",
+            "overflow",
+            "tolerance",
+            "max_rel_err",
+            "bound_ratio",
+            "outputs",
+            "worst",
+            "ranges",
+        )
+        return {key: getattr(self, key) for key in keys}
 
     def raise_if_failed(self, what: str = "generated C") -> None:
         """Raise `VerificationError` unless the verification passed.
@@ -173,6 +255,7 @@ class _Compiled:
     def __init__(self, library: ctypes.CDLL, package: CPackage) -> None:
         self.real = ctypes.c_double if package.real == "double" else ctypes.c_float
         self.dtype = np.float64 if package.real == "double" else np.float32
+        self.real_name = package.real
         manifest = package.manifest
         self.n_x, self.n_r = len(manifest["states"]), len(manifest["references"])
         self.n_u, self.n_p = len(manifest["inputs"]), max(len(manifest["parameters"]), 1)
@@ -210,55 +293,164 @@ class _Compiled:
         return int(code), u.astype(float), state.astype(float)
 
 
+def _at(names: Sequence[str], row: np.ndarray) -> str:
+    """An input point by name, for a one-line message."""
+    return "(" + ", ".join(f"{n}={float(v):.6g}" for n, v in zip(names, row)) + ")"
+
+
+@dataclass
+class _Judged:
+    """The compared points' measured and allowed errors, (points, outputs) each."""
+
+    error: np.ndarray
+    allowed: np.ndarray
+    bound: np.ndarray
+    wanted: np.ndarray
+    rows: np.ndarray
+
+
 def _compare(
     compiled: _Compiled,
     law: smc_design.ControlLaw,
     inputs: np.ndarray,
     result: Verification,
     seed: int,
+    threshold: float,
 ) -> None:
     nx = compiled.n_x
+    names = [*law.state_names, *law.reference_names]
     states = np.random.default_rng(seed + 1).uniform(-1, 1, (len(inputs), compiled.n_c))
     if compiled.dtype == np.float32:  # the float build sees float inputs: compare on those
         inputs = inputs.astype(np.float32).astype(float)
         states = states.astype(np.float32).astype(float)
     expected, expected_next = _python_reference(law, inputs, states, TEST_VECTOR_DT)
-    conditioning = _determinants(law, inputs)
-    worst = 0.0
-    compared = 0
-    for k, (row, det) in enumerate(zip(inputs, conditioning)):
+    wanted_all = np.hstack([expected, expected_next])
+    bounds = _predicted_errors(law, compiled.real_name, inputs, states)
+    determinants = _determinants(law, inputs)
+    tiny = float(np.finfo(compiled.dtype).tiny)
+    kept: list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]] = []
+    for k, row in enumerate(inputs):
         code, u, after = compiled(row[:nx], row[nx:], states[k], TEST_VECTOR_DT)
-        wanted = np.concatenate([expected[k], expected_next[k]])
-        if code == 2:  # singular point: the C refuses, the Python law is unbounded there
+        wanted = wanted_all[k]
+        where = _at(names, row)
+        if code == 2:  # the C found det G too small: it must be, in the design's units
+            if abs(determinants[k]) > 2 * threshold:
+                result.failures.append(
+                    f"code 2 (singular) where |det G| = {abs(determinants[k]):.3g} is above the"
+                    f" threshold {threshold:.3g}, at {where}"
+                )
+            else:
+                result.near_singular += 1
             continue
         if not np.all(np.isfinite(wanted)):
             if code == 0:
                 result.failures.append(
                     f"code 0 and the command {u.tolist()} where the law is undefined"
-                    f" ({wanted.tolist()}) at {row.tolist()}"
+                    f" ({wanted.tolist()}) at {where}"
                 )
             else:
                 result.undefined += 1
             continue
+        if code == 3 and _overflows(wanted, bounds[k], compiled.dtype):
+            result.overflow += 1  # the command is beyond the C type's range: refusing is right
+            continue
         if code != 0:
-            result.failures.append(f"code {code} at a regular point {row.tolist()}")
+            result.failures.append(f"code {code} at a regular point {where}")
             continue
         if not np.all(np.isfinite(u)):
-            result.failures.append(f"non-finite output with code 0 at {row.tolist()}")
+            result.failures.append(f"non-finite output with code 0 at {where}")
             continue
-        if abs(det) < NEAR_SINGULAR:  # 1/det G amplifies rounding: checked above, not compared
-            result.near_singular += 1
-            continue
-        compared += 1
         got = np.concatenate([u, after])
-        error = float(np.max(np.abs(got - wanted) / np.maximum(np.abs(wanted), 1.0)))
-        if not np.isfinite(error):  # max() would pass over a NaN
-            result.failures.append(
-                f"mismatch {got.tolist()} vs {wanted.tolist()} at {row.tolist()}"
-            )
+        error = np.abs(got - wanted)
+        if not np.all(np.isfinite(error)):  # max() would pass over a NaN
+            result.failures.append(f"mismatch {got.tolist()} vs {wanted.tolist()} at {where}")
             continue
-        worst = max(worst, error)
-    result.compared, result.max_rel_err = compared, worst
+        allowed = np.maximum(
+            np.maximum(result.tolerance * np.abs(wanted), BOUND_SAFETY * bounds[k]), tiny
+        )
+        kept.append((error, allowed, bounds[k], wanted, row))
+    if kept:
+        judged = _Judged(*(np.array(column) for column in zip(*kept)))
+        _judge(judged, law, names, result)
+
+
+BOUND_SAFETY = 4.0  # the measured error may reach this many times the predicted rounding
+DISCRIMINATING = 1e-2  # a point tells a wrong C from rounding where it allows < 1 % of |u|
+
+
+def _judge(
+    judged: _Judged, law: smc_design.ControlLaw, names: Sequence[str], result: Verification
+) -> None:
+    """Fill the error figures of ``result`` and its failures from the compared points."""
+    error, allowed, bound, wanted = judged.error, judged.allowed, judged.bound, judged.wanted
+    magnitude = np.abs(wanted)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        relative = np.where(magnitude > 0, error / magnitude, np.where(error > 0, np.inf, 0.0))
+        predicted = np.where(magnitude > 0, bound / magnitude, np.where(bound > 0, np.inf, 0.0))
+        ratio = np.where(bound > 0, error / bound, np.where(error > 0, np.inf, 0.0))
+    conditioned = predicted <= result.tolerance  # (points, outputs)
+    well = np.all(conditioned, axis=1)
+    result.compared = len(error)
+    result.ill_conditioned = int((~well).sum())
+    result.max_rel_err = float(relative[well].max()) if well.any() else float("nan")
+    result.bound_ratio = float(ratio.max())
+    labels = [*law.inputs, *(f"{n} (next)" for n in law.controller_states)]
+    for j, label in enumerate(labels):
+        column = conditioned[:, j]
+        result.outputs[label] = {
+            "max_abs_err": float(error[:, j].max()),
+            "max_rel_err": float(relative[column, j].max()) if column.any() else float("nan"),
+            "predicted_max_rel": float(predicted[column, j].max())
+            if column.any()
+            else float("nan"),
+            "max_predicted_abs": float(bound[:, j].max()),
+            "ill_conditioned": int((~column).sum()),
+        }
+    closeness = error / allowed
+    k, j = np.unravel_index(int(np.argmax(closeness)), closeness.shape)
+    result.worst = {
+        "output": labels[j],
+        "error": float(error[k, j]),
+        "allowed": float(allowed[k, j]),
+        "value": float(wanted[k, j]),
+        "point": {n: float(v) for n, v in zip(names, judged.rows[k])},
+    }
+    if closeness[k, j] > 1:
+        result.failures.append(
+            f"{labels[j]} differs by {error[k, j]:.3g} from the Python law's {wanted[k, j]:.6g}"
+            f" (allowed {allowed[k, j]:.3g}: the tolerance {result.tolerance:g} relative, or"
+            f" {BOUND_SAFETY:g} x the predicted rounding) at {_at(names, judged.rows[k])}"
+        )
+    telling = np.all(allowed <= DISCRIMINATING * np.maximum(magnitude, 1e-300), axis=1)
+    if telling.mean() < 0.5:
+        result.failures.append(
+            f"the law is too ill-conditioned in {result.real} for the check to tell a wrong C"
+            f" from rounding at {100 * (1 - telling.mean()):.0f} % of the points: narrow"
+            " [codegen] ranges, or use --real double"
+        )
+
+
+def _overflows(wanted: np.ndarray, bound: np.ndarray, dtype: type) -> bool:
+    """Whether a value at this point may lie beyond the C type's range (code 3 is right)."""
+    largest = float(np.finfo(dtype).max)
+    return bool(np.any(np.abs(wanted) + bound >= 1e-3 * largest) or not np.all(np.isfinite(bound)))
+
+
+def _predicted_errors(
+    law: smc_design.ControlLaw, real: str, inputs: np.ndarray, states: np.ndarray
+) -> np.ndarray:
+    """The rounding bound (`codegen.rounding`) of each command and advanced state, per row;
+    doubled, since the Python reference rounds too (in double)."""
+    nx = len(law.state_names)
+    function = rounding_bound(law, real, TEST_VECTOR_DT).map(len(inputs))
+    with np.errstate(all="ignore"):
+        u_bound, c_bound = function(inputs[:, :nx].T, inputs[:, nx:].T, states.T)
+        ours = np.hstack([np.asarray(u_bound).T, np.asarray(c_bound).T])
+        if real == "double":
+            return 2 * ours
+        reference = rounding_bound(law, "double", TEST_VECTOR_DT, parameters_rounded=False)
+        du, dc = reference.map(len(inputs))(inputs[:, :nx].T, inputs[:, nx:].T, states.T)
+        return ours + np.hstack([np.asarray(du).T, np.asarray(dc).T])
 
 
 def _python_reference(
@@ -281,16 +473,8 @@ def _determinants(law: smc_design.ControlLaw, inputs: np.ndarray) -> np.ndarray:
     """det G at every input row (ones for a law without surfaces)."""
     if law.determinant is None:
         return np.ones(len(inputs))
-    import casadi
-
-    from smc_design.backends import sympy_to_casadi
-
-    nx = len(law.state_names)
-    x = casadi.SX.sym("x", nx)
-    r = casadi.SX.sym("r", inputs.shape[1] - nx)
-    mapping = law.casadi_symbols(x, r, law.parameter_vector())
-    det = casadi.Function("det", [x, r], [sympy_to_casadi(law.determinant, mapping)])
-    return np.asarray(det.map(len(inputs))(inputs[:, :nx].T, inputs[:, nx:].T)).ravel()
+    with np.errstate(all="ignore"):
+        return evaluate_rows(law, [law.determinant], inputs)[:, 0]
 
 
 def _bad_inputs_refused(compiled: _Compiled) -> bool:
@@ -360,19 +544,25 @@ def _run_sanitized(package: CPackage, folder: Path) -> str:
     return "clean (address, undefined)"
 
 
-def _cppcheck(package: CPackage, folder: Path) -> str:
+CPPCHECK_FAILING = ("error", "warning", "portability")  # style, performance: notes only
+
+
+def _cppcheck(package: CPackage, folder: Path) -> tuple[str, str]:
+    """(outcome, notes): "clean", "findings: ..." for an error, warning or portability
+    finding, or "not installed"; style and performance remarks on correct code go to the
+    notes."""
     tool = shutil.which("cppcheck")
     if tool is None:
-        return "not installed"
+        return "not installed", ""
     done = subprocess.run(
         [
             tool,
             "--std=c99",
             "--enable=warning,style,performance,portability",
-            "--error-exitcode=1",
             "--quiet",
             "--inline-suppr",
             "--suppress=missingIncludeSystem",
+            "--template={severity}|{file}:{line}: {id}: {message}",
             str(folder / f"{package.name}.c"),
             str(folder / f"{package.name}.h"),
         ],
@@ -380,7 +570,17 @@ def _cppcheck(package: CPackage, folder: Path) -> str:
         text=True,
         check=False,
     )
-    return "clean" if done.returncode == 0 else f"findings: {done.stderr.strip()[:400]}"
+    failing, notes = [], []
+    for line in done.stderr.splitlines():
+        severity, _, text = line.partition("|")
+        if not text:
+            continue
+        text = text.replace(str(folder) + "/", "")
+        (failing if severity in CPPCHECK_FAILING else notes).append(f"{severity}: {text}")
+    if done.returncode != 0 and not failing and not notes:
+        failing.append(done.stderr.strip()[:400] or f"exit code {done.returncode}")
+    outcome = "clean" if not failing else "findings: " + "; ".join(failing)[:400]
+    return outcome, "; ".join(notes)[:400]
 
 
 def verify(
@@ -389,8 +589,29 @@ def verify(
     backend: str = "native",
     samples: int = SAMPLES,
     seed: int = 1,
+    ranges: Mapping[str, tuple[float, float]] | None = None,
 ) -> Verification:
     """Generate, compile and compare the C controller of ``law`` with the Python law.
+
+    Parameters
+    ----------
+    law
+        The law to generate and verify.
+    real, backend
+        As for `codegen.generate`.
+    samples
+        Random inputs compared.
+    seed
+        Seed of the random inputs.
+    ranges
+        Where the inputs are drawn: name -> (low, high) for states, references, reference
+        rates and ``t``; by default the law's `operating_ranges` (the design's ``[codegen]
+        ranges``), the defaults of `codegen.package` for names not given.
+
+    Returns
+    -------
+    Verification
+        The figures and failures; `Verification.raise_if_failed` raises `VerificationError`.
 
     Examples
     --------
@@ -399,21 +620,30 @@ def verify(
     >>> report.passed, report.max_rel_err < 1e-12
     (True, True)
     """
+    if ranges is not None:
+        law = dataclasses.replace(law, operating_ranges=check_ranges(law, ranges))
     package = generate(law, real, backend)
     result = Verification(package.name, real, backend, samples=samples, tolerance=TOLERANCES[real])
+    result.ranges = {n: [float(lo), float(hi)] for n, (lo, hi) in law.operating_ranges.items()}
+    threshold, _ = determinant_threshold(law, PRECISIONS[real])
     with tempfile.TemporaryDirectory(prefix="smc_design_verify_") as name:
         folder = Path(name)
         compiled = _Compiled(_build_library(package, folder), package)
-        _compare(compiled, law, _vectors(law, samples, seed), result, seed)
+        _compare(compiled, law, _vectors(law, samples, seed), result, seed, threshold)
         result.bad_inputs_refused = _bad_inputs_refused(compiled)
         result.sanitizers = _run_sanitized(package, folder)
-        result.cppcheck = _cppcheck(package, folder)
-    if not result.max_rel_err <= result.tolerance:
+        result.cppcheck, result.notes = _cppcheck(package, folder)
+    if not result.max_rel_err <= result.tolerance and result.compared > result.ill_conditioned:
         result.failures.append(
-            f"max relative error {result.max_rel_err:.3g} > {result.tolerance:g}"
+            f"max relative error {result.max_rel_err:.3g} > {result.tolerance:g} where the"
+            " law is well-conditioned"
         )
-    if result.compared < max(0.8 * (samples - result.undefined), 0.25 * samples):
-        result.failures.append(f"only {result.compared} of {samples} points compared")
+    counted = samples - result.undefined - result.overflow
+    if result.compared < max(0.8 * counted, 0.25 * samples):
+        result.failures.append(
+            f"only {result.compared} of {samples} points compared ({result.near_singular} near"
+            f" singular, {result.undefined} undefined, {result.overflow} beyond {real}'s range)"
+        )
     if not result.bad_inputs_refused:
         result.failures.append("a NaN, Inf or overflowing input was not refused with zeros")
     for what, outcome in (("sanitizers", result.sanitizers), ("cppcheck", result.cppcheck)):

@@ -129,7 +129,7 @@ def _cmd_bounds(args: argparse.Namespace) -> int:
 
 
 def _cmd_codegen(args: argparse.Namespace) -> int:
-    from codegen.package import generate, write_package
+    from codegen.package import generate, with_verification, write_package
     from codegen.verify import verify
 
     from .design import load_design
@@ -139,6 +139,7 @@ def _cmd_codegen(args: argparse.Namespace) -> int:
     out = _output_folder(args, package.files)
     report = verify(law, args.real, args.backend)
     report.raise_if_failed()
+    package = with_verification(package, report.figures())
     target: dict[str, Any] = {"name": "host"}
     if args.target == "cortex-m4":
         from codegen.targets import cortex_m4
@@ -157,9 +158,7 @@ def _cmd_codegen(args: argparse.Namespace) -> int:
     else:
         print(
             f"{package.name}: {args.real}, {args.backend} backend, verified on the host:"
-            f" {report.compared} random inputs, max relative error {report.max_rel_err:.2e}"
-            f" (tolerance {report.tolerance:g}); bad inputs refused; sanitizers"
-            f" {report.sanitizers}; cppcheck {report.cppcheck}"
+            f" {report.summary()}; bad inputs refused"
         )
         if args.target == "cortex-m4":
             print(_describe_target(target))
@@ -315,6 +314,7 @@ class _ProgressBar:
 def _codegen_step(design: Any, out: OutputFolder) -> dict[str, Any]:
     """The C step of `smc-design run`: double and float, host; Cortex-M4F when installed."""
     from codegen import generate, verify, write_package
+    from codegen.package import with_verification
     from codegen.targets import cortex_m4, tools_available
 
     law = design.derive()
@@ -330,14 +330,9 @@ def _codegen_step(design: Any, out: OutputFolder) -> dict[str, Any]:
     for real in ("double", "float"):
         report = verify(law, real)
         report.raise_if_failed(f"{real} C")
-        package = generate(law, real)
+        package = with_verification(generate(law, real), report.figures())
         files = write_package(package, out.folder(real))
-        line = (
-            f"{real}: {report.compared} random inputs, max relative error"
-            f" {report.max_rel_err:.2e} (tolerance {report.tolerance:g}), sanitizers"
-            f" {report.sanitizers}, cppcheck {report.cppcheck};"
-            f" files: {', '.join(Path(f).name for f in files)}"
-        )
+        line = f"{real}: {report.summary()}; files: {', '.join(Path(f).name for f in files)}"
         build: dict[str, Any] = {"verification": report.to_dict(), "files": files}
         if real == "float" and not tools_available():
             target = cortex_m4(package, law)

@@ -18,6 +18,7 @@ import sympy
 from sympy.matrices.utilities import dotprodsimp
 
 from .backends import sympy_to_casadi
+from .conditioning import relative_determinant
 from .errors import DesignError
 from .law import SAMPLE_PERIOD, TIME_SYMBOL, ControlLaw, Verification
 from .models import ErrorModel
@@ -36,6 +37,10 @@ __all__ = [
 
 VERIFY_POINTS = 64
 VERIFY_TOLERANCE = 1e-9
+# |det G| over its typical size (smc_design.conditioning): below CONDITIONED_RATIO a point is
+# too close to singular to check the law at; nowhere above AUTHORITY_RATIO, G is singular.
+CONDITIONED_RATIO = 1e-6
+AUTHORITY_RATIO = 1e-12
 _SEED = 1458  # the paper's article number: any fixed seed makes the check reproducible
 
 
@@ -580,11 +585,10 @@ class _SamplePoints:
 
 @np.errstate(all="ignore")  # points where the law overflows are not counted
 def _require_authority(split: SurfaceRates, sample: _SamplePoints) -> None:
-    entries = list(split.decoupling_matrix)
-    values = sample.evaluate([split.determinant, *entries])
-    det, magnitude = values[0], np.abs(values[1:]).max(axis=0) ** split.decoupling_matrix.rows
-    finite = np.isfinite(det) & np.isfinite(magnitude)
-    if split.determinant == 0 or not np.any(np.abs(det[finite]) > 1e-12 * (1 + magnitude[finite])):
+    m = split.decoupling_matrix.rows
+    values = sample.evaluate([split.determinant, *split.decoupling_matrix])
+    ratio = relative_determinant(values[0], values[1:].reshape(m, m, -1))
+    if split.determinant == 0 or not np.any(ratio[np.isfinite(ratio)] > AUTHORITY_RATIO):
         raise DesignError(
             "surfaces",
             f"no control authority: det G = {split.determinant} vanishes everywhere (the inputs"
@@ -657,7 +661,7 @@ def _verify(
     residual = np.abs(drift + pushed - target)
     scale = np.abs(drift) + np.abs(np.einsum("ijn,jn->ijn", gain, law)).sum(axis=1)
     scale = scale + np.abs(target) + 1e-300
-    conditioned = np.abs(det) > 1e-6 * (1 + np.abs(gain).max(axis=(0, 1)) ** m)
+    conditioned = relative_determinant(det, gain) > CONDITIONED_RATIO
     finite = np.all(np.isfinite(values), axis=0) & conditioned
     if finite.sum() < 8:
         raise DesignError(

@@ -67,6 +67,7 @@ _TOP_KEYS = {
     "metrics",
     "outer",
     "uncertainty",
+    "codegen",
 }
 _FRACTION = re.compile(r"\s*([+-]?\d{1,12})\s*/\s*([+-]?\d{1,12})\s*\Z")
 
@@ -140,6 +141,9 @@ class Design:
     uncertainty
         What a robustness study varies (``[uncertainty]``,
         `smc_design.uncertainty.Uncertainty`), or ``None``.
+    codegen_ranges
+        ``[codegen] ranges``: where the generated C is used and verified, name -> (low,
+        high); the derived law carries them as `ControlLaw.operating_ranges`.
 
     Examples
     --------
@@ -166,6 +170,7 @@ class Design:
     discretization: str = "explicit"
     outer: Outer | None = None
     uncertainty: Uncertainty | None = None
+    codegen_ranges: dict[str, tuple[float, float]] = dataclasses.field(default_factory=dict)
     _cache: dict[str, ControlLaw] = field(default_factory=dict, repr=False, init=False)
 
     def derive(self) -> ControlLaw:
@@ -192,6 +197,8 @@ class Design:
             )
             if self.outer is not None:
                 law = dataclasses.replace(law, commands=dict(self.outer.commands))
+            if self.codegen_ranges:
+                law = dataclasses.replace(law, operating_ranges=dict(self.codegen_ranges))
             self._cache["law"] = law
         return self._cache["law"]
 
@@ -375,6 +382,7 @@ def _build(document: dict[str, Any], origin: str) -> Design:
             scenario,
             model.constraints,
         )
+    codegen_ranges = _codegen_ranges(_table(document, "codegen"), model)
     return Design(
         name,
         description,
@@ -394,7 +402,30 @@ def _build(document: dict[str, Any], origin: str) -> Design:
         discretization,
         outer,
         uncertainty,
+        codegen_ranges,
     )
+
+
+def _codegen_ranges(table: Mapping[str, Any], model: ErrorModel) -> dict[str, tuple[float, float]]:
+    """``[codegen] ranges``: the signals' (low, high) where the generated C is verified."""
+    _reject_unknown(table, {"ranges"}, "codegen")
+    ranges = table.get("ranges", {})
+    if not isinstance(ranges, Mapping):
+        raise DesignError("codegen.ranges", "expected a table of name = [low, high]")
+    symbols = [
+        *model.states,
+        *model.references,
+        *model.reference_rates,
+        *model.reference_accelerations,
+    ]
+    known = [s.name for s in symbols] + ["t"]
+    checked = {}
+    for name, bounds in ranges.items():
+        where = f"codegen.ranges.{name}"
+        if name not in known:
+            raise DesignError(where, f"not a state or reference of the model ({', '.join(known)})")
+        checked[name] = finite_interval(bounds, where)
+    return checked
 
 
 def _with_outer_parameters(

@@ -84,6 +84,11 @@ class ControlLaw:
     commands
         A cascade's outer commands (`smc_design.cascade`): ``"v_c"`` -> the outer law's
         expression that the surfaces contain; empty for other laws.
+    operating_ranges
+        Where the controller is used (the design's ``[codegen] ranges``): a state, reference,
+        reference rate, controller state or ``t`` -> (low, high). Generated C is verified and
+        its singularity threshold sized over these; names not listed keep the defaults of
+        `codegen.verify`.
 
     Examples
     --------
@@ -114,6 +119,7 @@ class ControlLaw:
     verification: Verification | None = None
     controller_states: dict[str, sympy.Expr] = field(default_factory=dict)
     commands: dict[str, sympy.Expr] = field(default_factory=dict)
+    operating_ranges: dict[str, tuple[float, float]] = field(default_factory=dict)
     _cache: dict[str, Any] = field(default_factory=dict, repr=False, init=False)
 
     # -- the signal layout shared by evaluate, CasADi and generated C ------------------------

@@ -403,6 +403,7 @@ def _judge(
             "predicted_max_rel": float(predicted[column, j].max())
             if column.any()
             else float("nan"),
+            "max_rel_err_ill": float(relative[~column, j].max()) if (~column).any() else 0.0,
             "max_predicted_abs": float(bound[:, j].max()),
             "ill_conditioned": int((~column).sum()),
         }

@@ -118,7 +118,7 @@ def test_float_source_has_no_double_literal_or_function():
     source = generate(smc_design.load_design("paper_nsmc").derive(), "float").files["paper_nsmc.c"]
     body = source.split("int paper_nsmc_step(")[1]
     assert not re.search(r"\b(sin|cos|tanh|exp|log|pow|fabs|sqrt|atan)\(", body)
-    assert not re.search(r"\d\.\d+(?![\dF])", body)  # every real literal carries F
+    assert not re.search(r"\d\.\d+(?:e[+-]?\d+)?(?![\dFe])", body)  # every literal has F
     assert "powf" not in body  # the double power law shares one log per |s|
     assert body.count("logf(fabsf(") == 2
 

@@ -140,3 +140,33 @@ def test_explicit_law_may_use_other_inputs_and_surfaces(paper_laws):
         + 15 * abs(s1) ** (9 / 5) * sig
     )
     assert u["v"] == pytest.approx(expected_v, rel=1e-12)
+
+
+def test_a_heavy_body_derives_whatever_the_units_of_g():
+    """Three-axis attitude with inertias of 1000 kg m^2: det G = 6.7e-10 / cos(theta). The
+    check used to call every point near-singular (an absolute 1e-6) and refused the design."""
+    euler = [
+        "p + sin(phi)*tan(theta)*q + cos(phi)*tan(theta)*r",
+        "cos(phi)*q - sin(phi)*r",
+        "sin(phi)/cos(theta)*q + cos(phi)/cos(theta)*r",
+    ]
+    law = design_from(
+        {
+            "name": "heavy",
+            "model": {
+                "states": ["phi", "theta", "psi", "p", "q", "r"],
+                "inputs": ["tx", "ty", "tz"],
+                "dynamics": [*euler, "tx/Jx", "ty/Jy", "tz/Jz"],
+            },
+            "parameters": {"Jx": 1000.0, "Jy": 1000.0, "Jz": 1500.0},
+            "smoothing": {"kind": "tanh", "epsilon": 20},
+            "surfaces": [
+                {"expr": f"4*{angle} + {rate}", "reaching": {"law": "exponential", "k": 5, "q": 2}}
+                for angle, rate in zip(["phi", "theta", "psi"], euler)
+            ],
+        }
+    ).derive()
+    assert law.verification.points >= 60
+    assert law.verification.max_relative_error <= 1e-9
+    jx, jy, jz, theta = (symbol(n) for n in ("Jx", "Jy", "Jz", "theta"))
+    assert sympy.simplify(law.determinant * jx * jy * jz * sympy.cos(theta)) == 1

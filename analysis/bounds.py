@@ -13,7 +13,7 @@ and the time they need to bring the tracking error under the 0.02 m tolerance.
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -30,7 +30,7 @@ from smc_design.derivation import SurfaceRates, piecewise_derivative, surface_ra
 from smc_design.errors import DesignError
 from smc_design.metrics import tracking_error
 from smc_design.reaching import to_backend
-from smc_design.scenario import TIME
+from smc_design.scenario import TIME, Scenario
 from smc_design.simulation import SimulationResult, reference_signals
 
 from .reaching_time import (
@@ -125,6 +125,7 @@ class Bounds:
     surfaces: list[SurfaceBounds]
     sliding: SlidingPhase
     simulation: SimulationResult = field(repr=False)
+    perturbations: tuple[str, ...] = ()  # what the simulated run has that the ideal law lacks
 
     def to_dict(self) -> dict[str, Any]:
         """The JSON form of ``smc-design bounds --json``."""
@@ -213,6 +214,10 @@ def _fmt(value: float | None) -> str:
     return "null" if value is None else f"{value:.4g}"
 
 
+def _joined(items: Sequence[str]) -> str:
+    return items[0] if len(items) == 1 else ", ".join(items[:-1]) + " and " + items[-1]
+
+
 def _notes(b: Bounds) -> list[str]:
     laws = {s.law for s in b.surfaces}
     notes = []
@@ -227,8 +232,7 @@ def _notes(b: Bounds) -> list[str]:
             " T <= 2 V(zeta0)^(1/2)/gamma with their P; t_bound_optimized the same estimate"
             " with P chosen to minimize it (Nelder-Mead over P > 0 with Q > 0); t_exact the"
             " exact time of the unperturbed law with sign from (s0, z = 0) to the origin"
-            " (linear in the time tau, dt = 2 |zeta1| dtau); t_sim is measured on the plant,"
-            " with the scenario's disturbances."
+            " (linear in the time tau, dt = 2 |zeta1| dtau)."
         )
     if "generalized_super_twisting" in laws:
         notes.append(
@@ -247,6 +251,17 @@ def _notes(b: Bounds) -> list[str]:
         notes.append(
             f"t_sim is the time after which the simulated |s| stays within {b.delta:g} to the"
             " end of the run."
+        )
+    if b.perturbations:
+        notes.append(
+            f"t_sim is measured with {_joined(b.perturbations)}, which t_exact, t_smoothed and"
+            " the bounds leave out: t_sim may exceed them."
+        )
+    never = [f"s{i + 1}" for i, s in enumerate(b.surfaces) if s.values.get("t_sim") is None]
+    if never:
+        notes.append(
+            f"t_sim of {', '.join(never)} is null: the simulated |s| does not stay within"
+            f" {b.delta:g} to the end of the run."
         )
     for i, s in enumerate(b.surfaces):
         if s.reaching_residual is not None and s.reaching_residual > 1e-6:
@@ -650,4 +665,21 @@ def compute_bounds(design: smc_design.Design | str, delta: float = DEFAULT_DELTA
         if design.outer is not None
         else _sliding_phase(law, result, surfaces, split),
         result,
+        _perturbations(design.scenario),
     )
+
+
+def _perturbations(scenario: Scenario | None) -> tuple[str, ...]:
+    """The parts of the simulated scenario that the reaching-time formulas leave out."""
+    if scenario is None:
+        return ()
+    found = []
+    if scenario.disturbance:
+        found.append(f"a disturbance on {', '.join(scenario.disturbance)}")
+    if scenario.limits:
+        found.append(f"actuator limits on {', '.join(scenario.limits)}")
+    if scenario.sample_time is not None:
+        found.append(f"a sample time of {scenario.sample_time:g} s")
+    if scenario.noise:
+        found.append(f"measurement noise on {', '.join(scenario.noise)}")
+    return tuple(found)

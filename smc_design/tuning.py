@@ -423,6 +423,42 @@ def _gradient_objective(objective: _Objective, spec: TuningSpec) -> tuple[Any, A
     return z, total / len(spec.scenarios)
 
 
+MAX_GRADIENT_BYTES = 2 * 2**30  # what IPOPT's taped rollout may take in memory
+
+
+def gradient_memory(design: Design, spec: TuningSpec) -> list[int]:
+    """Bytes that the reverse-mode gradient of each scenario's rollout keeps: one copy of the
+    step's inputs, outputs and every intermediate value per step (measured: 4.6 kB a step
+    for paper_nsmc, estimated 4.5 kB)."""
+    law = _smoothed_law(design.derive())
+    sizes = []
+    for scenario in spec.scenarios:
+        step = ClosedLoop(law, scenario, False, design.plant, design.tracking).step_with_metrics()
+        per_step = 8 * (step.n_instructions() + step.nnz_in() + step.nnz_out())
+        sizes.append(per_step * (scenario.steps + 1))
+    return sizes
+
+
+def _check_gradient_memory(design: Design, spec: TuningSpec) -> None:
+    sizes = gradient_memory(design, spec)
+    if sum(sizes) <= MAX_GRADIENT_BYTES:
+        return
+    i = int(np.argmax(sizes))
+    where = (
+        "scenario"
+        if design.document.get("tuning", {}).get("scenarios") is None
+        else (f"tuning.scenarios[{i}]")
+    )
+    steps = spec.scenarios[i].steps
+    raise DesignError(
+        f"{where}.duration",
+        f"IPOPT keeps every step of the rollouts for its gradient: about"
+        f" {sum(sizes) / 2**30:.1f} GB ({steps} steps here), at most"
+        f" {MAX_GRADIENT_BYTES / 2**30:.0f} GB: shorten the scenario, raise dt, or tune with"
+        " method='differential_evolution' (it keeps only metrics)",
+    )
+
+
 def _starting_points(
     objective: _Objective, start: np.ndarray, spec: TuningSpec, seed: int
 ) -> list[np.ndarray]:
@@ -575,6 +611,8 @@ def tune(
                     "has no gradient (piecewise constant in the gains): tune it with"
                     " method='differential_evolution'",
                 )
+    if method == "ipopt":
+        _check_gradient_memory(design, spec)
     objective = _Objective(design, spec, seed)
     before_x = objective.base[objective.index]
     before = float(objective(before_x[None, :])[0])

@@ -10,6 +10,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.integrate import solve_ivp
 
+import smc_design
 from analysis.bounds import SLIDING_MARGIN, compute_bounds
 from analysis.reaching_time import (
     exact_by_quadrature,
@@ -162,3 +163,30 @@ def test_cli_bounds_json(capsys, tmp_path):
     assert all(keys <= set(s) for s in payload["surfaces"])
     assert (tmp_path / "bounds.png").stat().st_size > 1000
     assert main(["bounds", "paper_pid"]) == 2
+
+
+def test_notes_say_what_the_simulation_adds_and_apply_only_where_they_hold():
+    """The ideal sign law: no 'not finite-time' note, no eq. 32 note without the double power
+    law; the disturbance t_sim is measured with is named; a null t_sim is explained."""
+    document = {
+        "name": "integrator",
+        "model": {"states": ["e1", "e2"], "inputs": ["u"], "dynamics": ["e2", "u"]},
+        "surfaces": [{"expr": "2*e1 + e2", "reaching": {"law": "exponential", "k": 2, "q": 3}}],
+        "scenario": {"duration": 3.0, "dt": 0.001, "initial_state": [1.0, 0.0]},
+    }
+    plain = compute_bounds(smc_design.load_design(document)).to_dict()
+    assert plain["surfaces"][0]["t_exact"] is not None
+    assert not any("finite-time" in n or "eq. 32" in n for n in plain["notes"])
+    assert not any("measured with" in n for n in plain["notes"])
+    document["scenario"] = {
+        **document["scenario"],
+        "disturbance": {"u": "3*sin(40*t)"},  # beyond k = 2: |s| cannot stay in the layer
+        "sample_time": 0.002,
+    }
+    disturbed = compute_bounds(smc_design.load_design(document)).to_dict()
+    assert any(
+        n.startswith("t_sim is measured with a disturbance on u and a sample time of 0.002 s")
+        for n in disturbed["notes"]
+    )
+    assert disturbed["surfaces"][0]["t_sim"] is None
+    assert any(n.startswith("t_sim of s1 is null") for n in disturbed["notes"])

@@ -294,3 +294,25 @@ def test_a_cvodes_design_is_tuned_through_a_fixed_step_tuning_scenario():
     design = smc_design.load_design({**document, "scenario": scenario, "tuning": tuning_table})
     spec = tuning_spec(design)
     assert [s.integrator for s in spec.scenarios] == ["rk4"]
+
+
+def test_ipopt_on_a_long_scenario_is_refused_by_its_memory_before_any_work(monkeypatch):
+    """IPOPT's reverse-mode gradient keeps every step of the rollout (4.6 kB a step for
+    paper_nsmc, measured): 10^6 steps would take about 8.5 GB. Refused by name up front; the
+    compiled objective is never built."""
+    import smc_design.tuning as tuning
+
+    def never(*args, **kwargs):
+        raise AssertionError("the objective was built")
+
+    monkeypatch.setattr(tuning, "_Objective", never)
+    document = nsmc_document()
+    document["scenario"]["duration"] = 1000.0
+    with pytest.raises(smc_design.DesignError) as caught:
+        tuning.tune(smc_design.load_design(document), method="ipopt", budget=10)
+    message = str(caught.value)
+    assert message.startswith("tuning.scenarios[1].duration: IPOPT keeps every step")
+    assert "about 8.5 GB (1000000 steps here), at most 2 GB" in message
+    design = smc_design.load_design(nsmc_document())
+    sizes = tuning.gradient_memory(design, tuning.tuning_spec(design))
+    assert all(40e6 < size < 50e6 for size in sizes)  # 10^4 steps: about 46 MB measured

@@ -42,7 +42,7 @@ _Pair = tuple[Any, Any]  # (value, error bound) as CasADi SX
 
 def _times(error: Any, factor: Any) -> Any:
     """error * |factor|, and 0 where error is 0 (an exact value times an infinite slope, as
-    sqrt at 0, costs nothing)."""
+    sqrt at 0, or a zero power times its infinite log, costs nothing)."""
     return casadi.if_else(error > 0, error * casadi.fabs(factor), 0)
 
 
@@ -95,13 +95,13 @@ def _power(base: _Pair, exponent: sympy.Expr, walk: Callable, u: float) -> _Pair
         slope = p * value / b
         # pow (or exp(p log|b|) in the printer's double power form) loses |p log|b|| ulps
         growth = FUNCTION_ULPS + casadi.fabs(p * casadi.log(casadi.fabs(b)))
-        return value, _times(eb, slope) + u * casadi.fabs(value) * growth
+        return value, _times(eb, slope) + u * _times(casadi.fabs(value), growth)
     q, eq = walk(exponent)
     value = b**q
     log_b = casadi.log(casadi.fabs(b))
     growth = FUNCTION_ULPS + casadi.fabs(q * log_b)
     error = _times(eb, q * value / b) + _times(eq, value * log_b)
-    return value, error + u * casadi.fabs(value) * growth
+    return value, error + u * _times(casadi.fabs(value), growth)
 
 
 def _jump_near(argument: _Pair, at: Any) -> Any:

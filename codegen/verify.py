@@ -148,9 +148,13 @@ class Verification:
             f" measured/predicted rounding at most {self.bound_ratio:.2g}"
         ]
         if self.ill_conditioned:
+            worst_ill = max(
+                (o.get("max_rel_err_ill", 0.0) for o in self.outputs.values()), default=0
+            )
             parts.append(
-                f"{self.ill_conditioned} ill-conditioned points judged against"
-                f" {BOUND_SAFETY:g} x their predicted error"
+                f"{self.ill_conditioned} ill-conditioned points (where the worst-case rounding"
+                f" predicted exceeds the tolerance) held to {BOUND_SAFETY:g} x that prediction,"
+                f" largest relative error there {worst_ill:.2e}"
             )
         skipped = [
             f"{count} {what}"
@@ -448,10 +452,13 @@ def _predicted_errors(
         u_bound, c_bound = function(inputs[:, :nx].T, inputs[:, nx:].T, states.T)
         ours = np.hstack([np.asarray(u_bound).T, np.asarray(c_bound).T])
         if real == "double":
-            return 2 * ours
-        reference = rounding_bound(law, "double", TEST_VECTOR_DT, parameters_rounded=False)
-        du, dc = reference.map(len(inputs))(inputs[:, :nx].T, inputs[:, nx:].T, states.T)
-        return ours + np.hstack([np.asarray(du).T, np.asarray(dc).T])
+            total = 2 * ours
+        else:
+            reference = rounding_bound(law, "double", TEST_VECTOR_DT, parameters_rounded=False)
+            du, dc = reference.map(len(inputs))(inputs[:, :nx].T, inputs[:, nx:].T, states.T)
+            total = ours + np.hstack([np.asarray(du).T, np.asarray(dc).T])
+    # a bound that is not a number gives no prediction there: nothing finer than "any" holds
+    return np.where(np.isnan(total), np.inf, total)
 
 
 def _python_reference(

@@ -163,7 +163,7 @@ def test_the_manifest_records_the_measured_and_predicted_errors(tmp_path, capsys
     path = tmp_path / "attitude.toml"
     path.write_text(toml_document(attitude(ranges=NEAR_VERTICAL)))
     assert main(["codegen", str(path), "--real", "float", "--out", str(tmp_path / "c")]) == 0
-    assert "ill-conditioned points judged against" in capsys.readouterr().out
+    assert "ill-conditioned points (where the worst-case rounding" in capsys.readouterr().out
     manifest = json.loads((tmp_path / "c" / "attitude.json").read_text())
     figures = manifest["verification"]
     assert figures["ranges"]["phi"] == [-1.5707, 1.5707]

@@ -28,7 +28,7 @@ from smc_design.errors import DesignError
 from smc_design.files import OutputFolder
 from smc_design.law import SAMPLE_PERIOD
 from smc_design.names import check_identifier
-from smc_design.numbers import finite_interval
+from smc_design.numbers import named_intervals
 
 from .printer import (
     FLOAT_MAX,
@@ -263,13 +263,7 @@ def check_ranges(
     smc_design.errors.DesignError: ranges.speed: not a state or reference of the law (...)
     """
     known = [*law.state_names, *law.reference_names]
-    checked = {}
-    for name, bounds in ranges.items():
-        where = f"{field}.{name}"
-        if name not in known:
-            raise DesignError(where, f"not a state or reference of the law ({', '.join(known)})")
-        checked[name] = finite_interval(bounds, where)
-    return checked
+    return named_intervals(ranges, known, field, "a state or reference of the law")
 
 
 def evaluate_rows(

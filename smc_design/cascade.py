@@ -151,19 +151,11 @@ def load_outer(
 def _limits(raw: Any, inputs: list[str]) -> dict[str, tuple[float, float]]:
     """``[outer] limits = { v = [low, high] }``: the commands are clipped to the robot's
     speeds (min/max: Lipschitz, so the inner surfaces can still differentiate them)."""
-    from .numbers import finite_interval
+    from .numbers import named_intervals
 
     if raw is None:
         return {}
-    if not isinstance(raw, Mapping):
-        raise DesignError("outer.limits", "expected a table {input = [low, high]}")
-    limits = {}
-    for name, pair in raw.items():
-        where = f"outer.limits.{name}"
-        if name not in inputs:
-            raise DesignError(where, f"not an input of the outer law (one of: {', '.join(inputs)})")
-        limits[name] = finite_interval(pair, where)
-    return limits
+    return named_intervals(raw, inputs, "outer.limits", "an input of the outer law")
 
 
 def _clipped(command: sympy.Expr, limits: tuple[float, float] | None) -> sympy.Expr:

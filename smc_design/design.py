@@ -24,7 +24,7 @@ from .expressions import ExpressionContext, FunctionSpec, parse_expression
 from .law import ControlLaw
 from .models import BUILTIN_MODELS, BuiltinModel, ErrorModel, ModelParameter, custom_model
 from .names import check_identifier, symbol
-from .numbers import finite_interval, finite_number
+from .numbers import finite_interval, finite_number, named_intervals
 from .plants import Plant, Tracking
 from .reaching import REACHING_LAWS, KeySpec, ReachingLaw
 from .scenario import TIME, Scenario, parse_scenario
@@ -409,9 +409,6 @@ def _build(document: dict[str, Any], origin: str) -> Design:
 def _codegen_ranges(table: Mapping[str, Any], model: ErrorModel) -> dict[str, tuple[float, float]]:
     """``[codegen] ranges``: the signals' (low, high) where the generated C is verified."""
     _reject_unknown(table, {"ranges"}, "codegen")
-    ranges = table.get("ranges", {})
-    if not isinstance(ranges, Mapping):
-        raise DesignError("codegen.ranges", "expected a table of name = [low, high]")
     symbols = [
         *model.states,
         *model.references,
@@ -419,13 +416,8 @@ def _codegen_ranges(table: Mapping[str, Any], model: ErrorModel) -> dict[str, tu
         *model.reference_accelerations,
     ]
     known = [s.name for s in symbols] + ["t"]
-    checked = {}
-    for name, bounds in ranges.items():
-        where = f"codegen.ranges.{name}"
-        if name not in known:
-            raise DesignError(where, f"not a state or reference of the model ({', '.join(known)})")
-        checked[name] = finite_interval(bounds, where)
-    return checked
+    what = "a state or reference of the model"
+    return named_intervals(table.get("ranges", {}), known, "codegen.ranges", what)
 
 
 def _with_outer_parameters(

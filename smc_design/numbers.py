@@ -3,11 +3,12 @@
 from __future__ import annotations
 
 import math
+from collections.abc import Collection, Mapping
 from typing import Any
 
 from .errors import DesignError
 
-__all__ = ["finite_interval", "finite_number"]
+__all__ = ["finite_interval", "finite_number", "named_intervals"]
 
 
 def finite_number(value: Any, field: str) -> float:
@@ -45,9 +46,35 @@ def finite_interval(value: Any, field: str) -> tuple[float, float]:
     ...
     smc_design.errors.DesignError: outer.limits.v: lower bound 2 is not below upper bound 1
     """
-    if not isinstance(value, list) or len(value) != 2:
+    if not isinstance(value, (list, tuple)) or len(value) != 2:
         raise DesignError(field, "expected [low, high]")
     low, high = (finite_number(v, f"{field}[{i}]") for i, v in enumerate(value))
     if not low < high:
         raise DesignError(field, f"lower bound {low:g} is not below upper bound {high:g}")
     return low, high
+
+
+def named_intervals(
+    raw: Any, known: Collection[str], field: str, what: str
+) -> dict[str, tuple[float, float]]:
+    """A table ``{name = [low, high]}`` whose names are among ``known``, each interval checked
+    by `finite_interval`; a `DesignError` names the field otherwise.
+
+    Examples
+    --------
+    >>> named_intervals({"v": [-4, 4]}, ["v", "omega"], "outer.limits", "an input")
+    {'v': (-4.0, 4.0)}
+    >>> named_intervals({"u": [0, 1]}, ["v"], "outer.limits", "an input")
+    Traceback (most recent call last):
+    ...
+    smc_design.errors.DesignError: outer.limits.u: not an input (one of: v)
+    """
+    if not isinstance(raw, Mapping):
+        raise DesignError(field, "expected a table {name = [low, high]}")
+    intervals = {}
+    for name, pair in raw.items():
+        where = f"{field}.{name}"
+        if name not in known:
+            raise DesignError(where, f"not {what} (one of: {', '.join(known)})")
+        intervals[name] = finite_interval(pair, where)
+    return intervals

@@ -21,6 +21,7 @@ from codegen import generate, verify
 from codegen.verify import VerificationError
 from smc_design.cli import main
 from smc_design.toml_writer import toml_document
+from tests import POLAR as POLAR_ROBOT
 
 needs_gcc = pytest.mark.skipif(shutil.which("gcc") is None, reason="needs gcc")
 
@@ -51,18 +52,8 @@ def attitude(inertia: float = 0.0082, ranges: dict | None = None) -> dict:
 
 NEAR_VERTICAL = {"phi": [-1.5707, 1.5707], "p": [-5, 5], "q": [-5, 5]}
 POLAR = {
-    "name": "polar",
-    "model": {
-        "states": ["rho", "alpha"],
-        "inputs": ["v", "w"],
-        "dynamics": ["-v*cos(alpha)", "-w + v*sin(alpha)/rho"],
-    },
-    "parameters": {"k": 2.0},
+    **POLAR_ROBOT,
     "smoothing": {"kind": "sat", "epsilon": 0.05},
-    "surfaces": [
-        {"expr": "rho", "reaching": {"law": "exponential", "k": "k", "q": 1.5}},
-        {"expr": "alpha", "reaching": {"law": "power_rate", "k": 3, "power": "1/2"}},
-    ],
     "codegen": {"ranges": {"alpha": [-1.5707, 1.5707], "rho": [0.01, 5.0]}},
 }
 

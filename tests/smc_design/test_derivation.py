@@ -10,22 +10,10 @@ import sympy
 
 import smc_design
 from smc_design.names import symbol
+from tests import POLAR
 from tests.conftest import design_from, reaching_residuals
 
 x_e, y_e, theta_e, v_r, omega_r = (symbol(n) for n in ("x_e", "y_e", "theta_e", "v_r", "omega_r"))
-POLAR = {
-    "name": "polar",
-    "model": {
-        "states": ["rho", "alpha"],
-        "inputs": ["v", "w"],
-        "dynamics": ["-v*cos(alpha)", "-w + v*sin(alpha)/rho"],
-    },
-    "parameters": {"k": 2.0},
-    "surfaces": [
-        {"expr": "rho", "reaching": {"law": "exponential", "k": "k", "q": 1.5}},
-        {"expr": "alpha", "reaching": {"law": "power_rate", "k": 3, "power": "1/2"}},
-    ],
-}
 
 
 @pytest.mark.parametrize("name", ["paper_nsmc", "paper_bsmc"])

@@ -28,7 +28,7 @@ from smc_design.errors import DesignError
 from smc_design.files import OutputFolder
 from smc_design.law import SAMPLE_PERIOD
 from smc_design.names import check_identifier
-from smc_design.numbers import named_intervals
+from smc_design.numbers import named_intervals, sampling_range
 
 from .printer import (
     FLOAT_MAX,
@@ -131,7 +131,9 @@ def c_member(name: str, field: str) -> str:
 
 def _names(law: smc_design.ControlLaw) -> dict[sympy.Symbol, str]:
     model = law.model
-    names = {s: f"v_{c_name(s.name, 'states')}" for s in (*model.states, *law.reference_symbols)}
+    # the trailing _ keeps a signal's local apart from the file's functions <name>_fmin, ...
+    # (a design named v with a state fmin), as no design name ends in _
+    names = {s: f"v_{c_name(s.name, 'states')}_" for s in (*model.states, *law.reference_symbols)}
     names.update(
         {sympy.Symbol(n, real=True): f"p->{c_member(n, 'parameters')}" for n in law.parameters}
     )
@@ -263,7 +265,7 @@ def check_ranges(
     smc_design.errors.DesignError: ranges.speed: not a state or reference of the law (...)
     """
     known = [*law.state_names, *law.reference_names]
-    return named_intervals(ranges, known, field, "a state or reference of the law")
+    return named_intervals(ranges, known, field, "a state or reference of the law", sampling_range)
 
 
 def evaluate_rows(
@@ -343,6 +345,10 @@ def generate(
     upper = name.upper()
     type_name = f"{name}_real"
     rows = _vectors(law, DEFAULT_VECTORS) if vectors is None else np.asarray(vectors, float)
+    if precision.name == "float":  # a float controller cannot be given what it cannot hold
+        for signal, bounds in law.operating_ranges.items():
+            for bound in bounds:
+                check_float_range(bound, f"codegen.ranges.{signal}", "the bound")
     threshold, scale = determinant_threshold(law, precision)
     threshold_literal = literal(threshold, precision, "singular threshold")
     backend_code, update = "", []
@@ -390,7 +396,9 @@ def generate(
         "law_comment": _law_comment(law),
         "count": len(rows),
         "width": rows.shape[1] if rows.size else len(law.state_names) + len(law.reference_names),
-        "vectors": [", ".join(literal(float(v), precision) for v in row) for row in rows],
+        "vectors": [
+            ", ".join(literal(float(v), precision, "vectors") for v in row) for row in rows
+        ],
         "format": precision.format,
         "promote": "(double)" if real == "float" else "",
     }

@@ -215,6 +215,34 @@ def _wrap_arguments(expressions: list[sympy.Expr]) -> list[sympy.Expr]:
     )
 
 
+_NOT_FINITE = (sympy.zoo, sympy.oo, -sympy.oo, sympy.nan)
+
+
+def _numeric_constants(expr: sympy.Expr) -> sympy.Expr:
+    """``expr`` with every constant that is not a rational (pi/4, E, log(2), sqrt(2)) as its
+    value to 20 digits: sympy's printer would write M_PI_4, M_E or M_LN2, which strict C99
+    does not define, or call a double function on a number in a float build.
+
+    Examples
+    --------
+    >>> x = sympy.Symbol("x", real=True)
+    >>> _numeric_constants(x * sympy.pi / 4 + sympy.log(2))
+    0.78539816339744830962*x + 0.69314718055994530942
+    """
+
+    def constant(node: sympy.Basic) -> bool:
+        return (
+            isinstance(node, sympy.Expr)
+            and node.is_number
+            and not node.is_Rational
+            and not node.is_Float
+            and node not in _NOT_FINITE
+            and not node.has(*_NOT_FINITE)
+        )
+
+    return expr.replace(constant, lambda node: sympy.Float(node.evalf(20), 20))
+
+
 def print_statements(
     outputs: Sequence[sympy.Expr],
     names: Mapping[sympy.Symbol, str],
@@ -254,7 +282,7 @@ def print_statements(
     >>> exprs
     ['(v_x*v_x) + (sinf(v_x)*sinf(v_x))']
     """
-    rewritten = _shared_logs(list(outputs))
+    rewritten = _shared_logs([_numeric_constants(e) for e in outputs])
     symbols = sympy.numbered_symbols(temporary_prefix, real=True)
     # Listing each wrap() argument once more as an output makes cse name it: the printed wrap
     # uses its argument twice, and a temporary keeps that to one evaluation.

@@ -110,6 +110,18 @@ def _jump_near(argument: _Pair, at: Any) -> Any:
     return casadi.if_else(casadi.logic_and(ea > 0, casadi.fabs(a - at) <= JUMP_MARGIN * ea), 1, 0)
 
 
+def _extremum(a: _Pair, b: _Pair, largest: bool) -> _Pair:
+    """max (or min) of two values: the chosen one's error, or the larger of both where
+    rounding may change which is chosen. A clip (sat) far from its edge is as exact as its
+    bound, whatever the error of what it clipped."""
+    (va, ea), (vb, eb) = a, b
+    first = va >= vb if largest else va <= vb
+    value = casadi.fmax(va, vb) if largest else casadi.fmin(va, vb)
+    close = casadi.fabs(va - vb) <= JUMP_MARGIN * (ea + eb)
+    error = casadi.if_else(close, casadi.fmax(ea, eb), casadi.if_else(first, ea, eb))
+    return value, error
+
+
 def _function(node: sympy.Basic, args: list[_Pair], u: float) -> _Pair:
     """A library function of the printer: the carried error through its partial derivatives
     (CasADi's own), and FUNCTION_ULPS roundings of the result."""
@@ -219,11 +231,16 @@ def _pair(
         return value, ez + rounding + 2 * math.pi * near
     if isinstance(node, (sympy.Min, sympy.Max)):
         pairs = [walk(a) for a in node.args]
-        combine = casadi.fmin if isinstance(node, sympy.Min) else casadi.fmax
         value, error = pairs[0]
-        for v, e in pairs[1:]:
-            value, error = combine(value, v), casadi.fmax(error, e)
+        for pair in pairs[1:]:
+            value, error = _extremum((value, error), pair, isinstance(node, sympy.Max))
         return value, error
+    if isinstance(node, sympy.atan2):
+        y, x = walk(node.args[0]), walk(node.args[1])
+        value, error = _function(node, [y, x], u)
+        # the branch cut: y within rounding of 0 where x is not positive, either side of pi
+        cut = casadi.fmin(_jump_near(y, 0), casadi.if_else(x[0] <= JUMP_MARGIN * x[1], 1, 0))
+        return value, error + 2 * math.pi * cut
     if isinstance(node, sympy.Piecewise):
         return _piecewise(node, walk)
     return _function(node, [walk(a) for a in node.args], u)

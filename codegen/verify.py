@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import ctypes
 import dataclasses
+import math
 import shutil
 import subprocess
 import tempfile
@@ -63,6 +64,17 @@ STRICT_FLAGS = [
 TOLERANCES = {"double": 1e-12, "float": 1e-4}
 SAMPLES = 10_000
 _SHOWN_FAILURES = 3  # in the one-line message of a failed verification (all in .details)
+
+
+def _json_safe(value: Any) -> Any:
+    """``value`` with every float that is not finite replaced by ``None`` (strict JSON)."""
+    if isinstance(value, float):
+        return value if math.isfinite(value) else None
+    if isinstance(value, dict):
+        return {k: _json_safe(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_json_safe(v) for v in value]
+    return value
 
 
 class VerificationError(CheckFailedError):
@@ -127,8 +139,9 @@ class Verification:
     failures: list[str] = field(default_factory=list)
 
     def to_dict(self) -> dict[str, Any]:
-        """JSON form."""
-        return dict(self.__dict__)
+        """JSON form (a figure that could not be measured, as the relative error where no
+        point is well-conditioned, is ``None``)."""
+        return _json_safe(dict(self.__dict__))
 
     def summary(self) -> str:
         """One line: what was compared and how close it came.
@@ -142,10 +155,15 @@ class Verification:
         well-conditioned, measured/predicted rounding at most 0.2; sanitizers clean; cppcheck
         clean'
         """
+        accuracy = (
+            f"max relative error {self.max_rel_err:.2e} (tolerance {self.tolerance:g}) where"
+            " well-conditioned"
+            if math.isfinite(self.max_rel_err)
+            else "no point well-conditioned"
+        )
         parts = [
-            f"{self.compared} random inputs compared: max relative error"
-            f" {self.max_rel_err:.2e} (tolerance {self.tolerance:g}) where well-conditioned,"
-            f" measured/predicted rounding at most {self.bound_ratio:.2g}"
+            f"{self.compared} random inputs compared: {accuracy}, measured/predicted rounding"
+            f" at most {self.bound_ratio:.2g}"
         ]
         if self.ill_conditioned:
             worst_ill = max(
@@ -189,7 +207,7 @@ class Verification:
             "worst",
             "ranges",
         )
-        return {key: getattr(self, key) for key in keys}
+        return _json_safe({key: getattr(self, key) for key in keys})
 
     def raise_if_failed(self, what: str = "generated C") -> None:
         """Raise `VerificationError` unless the verification passed.

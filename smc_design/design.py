@@ -24,7 +24,7 @@ from .expressions import ExpressionContext, FunctionSpec, parse_expression
 from .law import ControlLaw
 from .models import BUILTIN_MODELS, BuiltinModel, ErrorModel, ModelParameter, custom_model
 from .names import check_identifier, symbol
-from .numbers import finite_interval, finite_number, named_intervals
+from .numbers import finite_interval, finite_number, named_intervals, sampling_range
 from .plants import Plant, Tracking
 from .reaching import REACHING_LAWS, KeySpec, ReachingLaw
 from .scenario import TIME, Scenario, parse_scenario
@@ -417,7 +417,7 @@ def _codegen_ranges(table: Mapping[str, Any], model: ErrorModel) -> dict[str, tu
     ]
     known = [s.name for s in symbols] + ["t"]
     what = "a state or reference of the model"
-    return named_intervals(table.get("ranges", {}), known, "codegen.ranges", what)
+    return named_intervals(table.get("ranges", {}), known, "codegen.ranges", what, sampling_range)
 
 
 def _with_outer_parameters(

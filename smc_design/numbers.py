@@ -3,12 +3,12 @@
 from __future__ import annotations
 
 import math
-from collections.abc import Collection, Mapping
+from collections.abc import Callable, Collection, Mapping
 from typing import Any
 
 from .errors import DesignError
 
-__all__ = ["finite_interval", "finite_number", "named_intervals"]
+__all__ = ["finite_interval", "finite_number", "named_intervals", "sampling_range"]
 
 
 def finite_number(value: Any, field: str) -> float:
@@ -54,11 +54,41 @@ def finite_interval(value: Any, field: str) -> tuple[float, float]:
     return low, high
 
 
+def sampling_range(value: Any, field: str) -> tuple[float, float]:
+    """``[low, high]`` to draw uniformly from: finite, low <= high (a point is a range too), and
+    a width that is a finite number.
+
+    Examples
+    --------
+    >>> sampling_range([0, 0], "codegen.ranges.w_dot")
+    (0.0, 0.0)
+    >>> sampling_range([-1e308, 1e308], "codegen.ranges.e1")  # doctest: +ELLIPSIS
+    Traceback (most recent call last):
+    ...
+    smc_design.errors.DesignError: codegen.ranges.e1: the width 1e+308 - (-1e+308) = inf is...
+    """
+    if not isinstance(value, (list, tuple)) or len(value) != 2:
+        raise DesignError(field, "expected [low, high]")
+    low, high = (finite_number(v, f"{field}[{i}]") for i, v in enumerate(value))
+    if not low <= high:
+        raise DesignError(field, f"lower bound {low:g} is above upper bound {high:g}")
+    if not math.isfinite(high - low):
+        raise DesignError(
+            field, f"the width {high:g} - ({low:g}) = {high - low:g} is beyond a double's range"
+        )
+    return low, high
+
+
 def named_intervals(
-    raw: Any, known: Collection[str], field: str, what: str
+    raw: Any,
+    known: Collection[str],
+    field: str,
+    what: str,
+    interval: Callable[[Any, str], tuple[float, float]] = finite_interval,
 ) -> dict[str, tuple[float, float]]:
     """A table ``{name = [low, high]}`` whose names are among ``known``, each interval checked
-    by `finite_interval`; a `DesignError` names the field otherwise.
+    by ``interval`` (`finite_interval`, or `sampling_range`); a `DesignError` names the field
+    otherwise.
 
     Examples
     --------
@@ -76,5 +106,5 @@ def named_intervals(
         where = f"{field}.{name}"
         if name not in known:
             raise DesignError(where, f"not {what} (one of: {', '.join(known)})")
-        intervals[name] = finite_interval(pair, where)
+        intervals[name] = interval(pair, where)
     return intervals

@@ -164,7 +164,7 @@ def test_only_validated_names_and_numbers_reach_the_c_code(tmp_path):
         package = generate(smc_design.load_design(design).derive(), real)
         for file_name in ("crafted.c", "crafted.h"):
             words = identifiers(package.files[file_name])
-            allowed = C_WORDS | {"v_a1", "v_b_2", "v_w", "v_w_dot", "gain_", "tiny_", "big_"}
+            allowed = C_WORDS | {"v_a1_", "v_b_2_", "v_w_", "v_w_dot_", "gain_", "tiny_", "big_"}
             unexpected = {
                 w
                 for w in words
@@ -364,3 +364,27 @@ def test_numbers_a_float_build_cannot_hold_are_refused_by_name(tmp_path, capsys)
         "smc-design: error: parameters.huge: the value -1e+39 is beyond a float's range"
         " (|x| <= 3.4e+38): generate the controller with --real double"
     ]
+
+
+@needs_gcc
+@pytest.mark.parametrize("real", ["double", "float"])
+def test_constants_and_names_that_meet_the_generated_identifiers_compile(real):
+    """pi/4, E and log(2) were printed as M_PI_4, M_E and M_LN2, which strict C99 does not
+    define; a design named v with states fmin and fail had locals v_fmin, v_fail, the names of
+    the file's own functions."""
+    document = {
+        "name": "v",
+        "model": {
+            "states": ["fmin", "fail"],
+            "inputs": ["u"],
+            "dynamics": ["fail", "-sin(fmin + pi/4) - exp(1)*fmin + log(2)*u"],
+        },
+        "parameters": {"c": 2.0},
+        "smoothing": {"kind": "sat", "epsilon": 0.1},
+        "surfaces": [{"expr": "c*fmin + fail", "reaching": {"law": "exponential", "k": 2, "q": 1}}],
+    }
+    law = smc_design.load_design(document).derive()
+    report = verify(law, real, samples=2000)
+    assert report.passed, report.failures
+    body = generate(law, real).files["v.c"]
+    assert "M_PI" not in body and "M_E" not in body and "M_LN2" not in body

@@ -184,3 +184,100 @@ def test_cppcheck_style_remarks_are_notes_and_warnings_fail(tmp_path):
     )
     outcome, _ = _cppcheck(package, tmp_path)
     assert outcome.startswith("findings: error: demo.c:")
+
+
+def pendulum(**changes: object) -> dict:
+    """e1'' = -sin(e1) + u with s = c e1 + e2; ``changes`` replace top-level tables."""
+    document = {
+        "name": "pendulum",
+        "model": {"states": ["e1", "e2"], "inputs": ["u"], "dynamics": ["e2", "-sin(e1) + u"]},
+        "parameters": {"c": 2.0},
+        "smoothing": {"kind": "sat", "epsilon": 0.1},
+        "surfaces": [{"expr": "c*e1 + e2", "reaching": {"law": "exponential", "k": 2, "q": 1}}],
+    }
+    return {**document, **changes}
+
+
+@needs_gcc
+def test_a_clip_far_from_its_edge_is_exact_whatever_it_clipped():
+    """sat(s/1e-4) with gains of 1e5 and an inertia of 1e-6: s/eps carries a large rounding
+    error, but the clipped command is exactly +-1 there. Judged as ill-conditioned at every
+    point, the float build used to be refused ('too ill-conditioned at 100 %')."""
+    model = {
+        "states": ["e1", "e2"],
+        "inputs": ["u"],
+        "dynamics": ["e2", "-(g/l)*sin(e1) - bf*e2 + u/Jm"],
+    }
+    parameters = {"g": 9.81, "l": 0.01, "bf": 1e-3, "Jm": 1e-6, "c": 1e3, "k": 1e5, "q": 1e5}
+    document = pendulum(
+        model=model,
+        parameters=parameters,
+        smoothing={"kind": "sat", "epsilon": 1e-4},
+        surfaces=[{"expr": "c*e1 + e2", "reaching": {"law": "exponential", "k": "k", "q": "q"}}],
+    )
+    report = verify(smc_design.load_design(document).derive(), "float", samples=3000)
+    assert report.passed, report.failures
+    assert report.ill_conditioned < 300
+
+
+@needs_gcc
+def test_no_well_conditioned_point_is_a_null_figure_not_nan(tmp_path, capsys):
+    """Every point ill-conditioned in double (a command that cancels to 1e-9 of its terms):
+    the figures that cannot be measured are null in the manifest and in --json (NaN is not
+    JSON: --json ended in an internal error after writing the package)."""
+    document = pendulum(
+        model={
+            "states": ["e1", "e2"],
+            "inputs": ["u"],
+            "dynamics": ["e2", "(1 - cos(e1))/e1**2 + k2/(e1 - sin(e1)) + u"],
+        },
+        parameters={"k2": 1e-9, "c": 1.0},
+        smoothing={"kind": "tanh", "epsilon": 10},
+        codegen={"ranges": {"e1": [6e-4, 1.2e-3]}},
+    )
+    path = tmp_path / "cancel.toml"
+    path.write_text(toml_document(document))
+    assert main(["codegen", str(path), "--json", "--out", str(tmp_path / "c")]) == 0
+    payload = json.loads(capsys.readouterr().out)  # strict: NaN would not parse
+    assert payload["verification"]["ill_conditioned"] == payload["verification"]["compared"]
+    assert payload["verification"]["max_rel_err"] is None
+    text = (tmp_path / "c" / "pendulum.json").read_text()
+    assert "NaN" not in text and "Infinity" not in text
+    json.loads(text, parse_constant=lambda name: pytest.fail(f"{name} in the manifest"))
+
+
+def test_the_branch_cut_of_atan2_is_part_of_the_predicted_error():
+    from codegen.rounding import rounding_bound
+
+    document = pendulum(
+        model={
+            "states": ["th", "om"],
+            "inputs": ["u"],
+            "references": ["thr"],
+            "dynamics": ["om", "u"],
+        },
+        surfaces=[
+            {
+                "expr": "om + c*atan2(sin(th - thr), cos(th - thr))",
+                "reaching": {"law": "exponential", "k": 1, "q": 1},
+            }
+        ],
+    )
+    law = smc_design.load_design(document).derive()
+    bound = rounding_bound(law, "float", 1e-3)
+    r = np.array([0.0, 0.0])
+    at_cut, _ = bound(np.array([np.pi, 0.1]), r, np.zeros(0))
+    away, _ = bound(np.array([2.0, 0.1]), r, np.zeros(0))
+    assert float(at_cut) > 2 * np.pi  # either side of pi: c * 2 pi apart
+    assert float(away) < 1e-5
+
+
+def test_ranges_a_build_cannot_draw_from_are_refused_by_name():
+    huge = pendulum(codegen={"ranges": {"e1": [-1e308, 1e308]}})
+    with pytest.raises(smc_design.DesignError, match=r"^codegen\.ranges\.e1: the width"):
+        smc_design.load_design(huge)
+    beyond_float = smc_design.load_design(pendulum(codegen={"ranges": {"e1": [-1e39, 1e39]}}))
+    with pytest.raises(smc_design.DesignError, match=r"^codegen\.ranges\.e1: the bound -1e\+39"):
+        generate(beyond_float.derive(), "float")
+    held = smc_design.load_design(pendulum(codegen={"ranges": {"e2": [0.5, 0.5]}}))
+    assert held.derive().operating_ranges == {"e2": (0.5, 0.5)}

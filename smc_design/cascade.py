@@ -32,7 +32,7 @@ if TYPE_CHECKING:  # the design module imports this one
     from .law import ControlLaw
     from .models import ErrorModel
 
-__all__ = ["OUTER_STATE_PREFIX", "Outer", "command_name", "load_outer"]
+__all__ = ["OUTER_STATE_PREFIX", "Outer", "command_name", "load_outer", "outer_design_file"]
 
 OUTER_STATE_PREFIX = "outer_"
 _OUTER_KEYS = {"design", "limits"}
@@ -163,6 +163,21 @@ def _clipped(command: sympy.Expr, limits: tuple[float, float] | None) -> sympy.E
         return command
     low, high = (sympy.Float(v) for v in limits)
     return sympy.Min(sympy.Max(command, low), high)
+
+
+def outer_design_file(document: Mapping[str, Any], origin: str) -> Path | None:
+    """The file that a relative ``[outer] design`` path of ``document`` names, as an absolute
+    path (read from the folder of ``origin``, the design's own file), or ``None`` for a
+    built-in name, an absolute path, or a design not read from a file. A copy of the design
+    written elsewhere (a tuned file, a worst case) must name this file, not the relative path.
+    """
+    outer = document.get("outer")
+    source = outer.get("design") if isinstance(outer, Mapping) else None
+    if not isinstance(source, str) or origin.startswith(("builtin:", "<")):
+        return None
+    if os.path.isabs(source) or source == _resolve(source, origin):
+        return None
+    return Path(_resolve(source, origin)).resolve()
 
 
 def _resolve(source: str, origin: str) -> str:

@@ -17,7 +17,7 @@ from typing import Any
 import sympy
 
 from .backends import SYMPY
-from .cascade import Outer, load_outer
+from .cascade import Outer, load_outer, outer_design_file
 from .derivation import derive_law
 from .errors import DesignError
 from .expressions import ExpressionContext, FunctionSpec, parse_expression
@@ -383,6 +383,9 @@ def _build(document: dict[str, Any], origin: str) -> Design:
             model.constraints,
         )
     codegen_ranges = _codegen_ranges(_table(document, "codegen"), model)
+    outer_file = outer_design_file(document, origin)
+    if outer_file is not None:  # the document stands alone: copies of it load anywhere
+        document = {**document, "outer": {**document["outer"], "design": str(outer_file)}}
     return Design(
         name,
         description,

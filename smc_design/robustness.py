@@ -640,7 +640,7 @@ def sample_document(
 ) -> dict[str, Any]:
     """The design document of one sample of its ``[uncertainty]`` (see
     `RobustnessResult.worst_design`)."""
-    document = _with_absolute_paths(design)
+    document = _document_copy(design)
     document.pop("uncertainty", None)
     scenario = document.setdefault("scenario", {})
     plant = design.plant
@@ -783,7 +783,7 @@ def robustness(
             " envelope); run several studies with different seeds",
         )
     address = scheduler or os.environ.get("DASK_SCHEDULER_ADDRESS") or None
-    spec = StudySpec(_with_absolute_paths(design), seed, compiled)
+    spec = StudySpec(_document_copy(design), seed, compiled)
     results: list[dict] = []
     finished = [0]
 
@@ -867,17 +867,10 @@ def _merge(results: list[dict]) -> dict[str, np.ndarray]:
     return merged
 
 
-def _with_absolute_paths(design: Design) -> dict[str, Any]:
-    """The document with a relative ``[outer] design`` path made absolute, so a worker in
-    another folder reads the same file."""
-    document = json.loads(json.dumps(design.document))
-    outer = document.get("outer")
-    from_file = not design.source.startswith("builtin:") and Path(design.source).is_file()
-    if from_file and isinstance(outer, dict) and isinstance(outer.get("design"), str):
-        path = Path(design.source).parent / outer["design"]
-        if path.suffix == ".toml" and path.is_file():
-            outer["design"] = str(path.resolve())
-    return document
+def _document_copy(design: Design) -> dict[str, Any]:
+    """A deep copy of the design's document; its ``[outer] design`` path is already absolute
+    (`load_design`), so a worker in another folder reads the same file."""
+    return json.loads(json.dumps(design.document))
 
 
 @contextlib.contextmanager

@@ -30,6 +30,7 @@ from typing import Any
 import numpy as np
 
 from .batch import Batch
+from .cascade import outer_design_file
 from .certificates import RISK_MEASURES, clopper_pearson, risk_measure
 from .design import Design, GainConditionWarning, load_design
 from .errors import DesignError
@@ -757,11 +758,16 @@ def _at_bounds(values: dict[str, float], spec: TuningSpec) -> dict[str, str]:
     return out
 
 
-def tuned_design_text(design: Design, result: TuningResult) -> str:
+def tuned_design_text(
+    design: Design, result: TuningResult, folder: str | os.PathLike[str] | None = None
+) -> str:
     """The design file with the tuned [parameters] values, its [scenario] replaced by the first
     tuning scenario (so that ``simulate`` of the file reproduces the reported figures), and a
-    comment saying how it was tuned."""
-    lines = _source_text(design).splitlines()
+    comment saying how it was tuned. Written into ``folder``, a relative ``[outer] design``
+    path is rewritten to name the same file from there."""
+    source = _source_text(design)
+    lines = source.splitlines()
+    outer_file = outer_design_file(tomllib.loads(source), design.source)
     out: list[str] = []
     table = None
     for line in lines:
@@ -775,6 +781,10 @@ def tuned_design_text(design: Design, result: TuningResult) -> str:
         if table == "scenario" or (table or "").startswith("scenario."):
             continue
         match = re.match(r"(\s*)([A-Za-z][A-Za-z0-9_]*)(\s*=\s*)([^#]*?)(\s*#.*)?$", line)
+        if table == "outer" and match and match.group(2) == "design" and outer_file is not None:
+            moved = _path_from(outer_file, folder)
+            out.append(f"{match.group(1)}design{match.group(3)}{toml_value(moved)}")
+            continue
         if table == "parameters" and match and match.group(2) in result.parameters_after:
             name = match.group(2)
             out.append(
@@ -794,6 +804,17 @@ def tuned_design_text(design: Design, result: TuningResult) -> str:
         " reproduces its figures."
     )
     return note + "\n" + "\n".join(out) + "\n"
+
+
+def _path_from(target: Path, folder: str | os.PathLike[str] | None) -> str:
+    """``target`` as a path relative to ``folder`` (absolute without a folder, or across
+    drives)."""
+    if folder is None:
+        return str(target)
+    try:
+        return os.path.relpath(target, Path(folder).resolve())
+    except ValueError:
+        return str(target)
 
 
 def _robust_note(result: TuningResult) -> str:
@@ -871,7 +892,11 @@ def write_tuned_design(
     `smc_design.files.OutputFolder`); call `smc_design.files.output_file` before tuning to
     refuse a bad path before the budget is spent.
     """
-    text = tuned_design_text(design, result)
-    load_design(tomllib.loads(text))  # refuse to write a file the toolkit would not read
     folder, name = output_file(path, force=force)
+    text = tuned_design_text(design, result, folder.path)
+    document = tomllib.loads(text)
+    outer_file = outer_design_file(document, str(folder.path / name))
+    if outer_file is not None:  # check it as it will be read: from its own folder
+        document["outer"]["design"] = str(outer_file)
+    load_design(document)  # refuse to write a file the toolkit would not read
     return folder.write_text(name, text)

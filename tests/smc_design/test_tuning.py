@@ -316,3 +316,32 @@ def test_ipopt_on_a_long_scenario_is_refused_by_its_memory_before_any_work(monke
     design = smc_design.load_design(nsmc_document())
     sizes = tuning.gradient_memory(design, tuning.tuning_spec(design))
     assert all(40e6 < size < 50e6 for size in sizes)  # 10^4 steps: about 46 MB measured
+
+
+def test_a_cascade_whose_outer_design_is_a_relative_file_tunes_and_its_tuned_file_loads_anywhere(
+    tmp_path, monkeypatch
+):
+    """[outer] design = "outer.toml" next to the design: tuning re-loaded the bound corners
+    from a mapping and could not find outer.toml; the tuned file written in another folder
+    named a path that no longer led to it."""
+    from smc_design.tuning import TuningResult
+
+    designs = resources.files("smc_design") / "designs"
+    project, elsewhere, third = (tmp_path / n for n in ("project", "elsewhere", "third"))
+    for folder in (project, elsewhere, third):
+        folder.mkdir()
+    (project / "outer.toml").write_text((designs / "paper_nsmc.toml").read_text())
+    inner = (designs / "turtlebot3_nsmc.toml").read_text()
+    assert 'design = "paper_nsmc"' in inner
+    (project / "inner.toml").write_text(inner.replace('"paper_nsmc"', '"outer.toml"', 1))
+    monkeypatch.chdir(third)
+    design = smc_design.load_design(str(project / "inner.toml"))
+    assert design.document["outer"]["design"] == str((project / "outer.toml").resolve())
+    assert "k2" in tuning_spec(design).bounds  # the corners load
+    tuned = dict(design.parameters, k2=design.parameters["k2"] * 1.1)
+    result = TuningResult("differential_evolution", 2.0, 1.0, design.parameters, tuned, 10, 1.0, 0)
+    path = write_tuned_design(design, result, elsewhere / "tuned.toml")
+    assert 'design = "../project/outer.toml"' in path.read_text()
+    monkeypatch.chdir(tmp_path)
+    again = smc_design.load_design(str(path))
+    assert again.parameters["k2"] == pytest.approx(tuned["k2"])

@@ -212,6 +212,7 @@ def _tune(design: smc_design.Design, out: OutputFolder, step: Step) -> smc_desig
     check_tuned_design(design)
     result = tune(design, budget=60.0, seed=0)
     path = write_tuned_design(design, result, out.path / _tuned_name(design), force=out.force)
+    out.written.append(path)  # written through its own checked path: list it with the run's
     step.summary = {**result.to_dict(), "file": str(path)}
     line = (
         f"Objective {result.objective_before:.4g} -> {result.objective_after:.4g} in"
@@ -365,13 +366,9 @@ def _write_report(
         + "\n".join(body)
         + "</body></html>"
     )
-    files = [
-        str(out.write_text("report.md", "\n".join(md) + "\n")),
-        str(out.write_text("report.html", page)),
-        str(
-            out.write_text(
-                "summary.json", json.dumps(report.to_dict(), indent=2, default=str) + "\n"
-            )
-        ),
-    ]
-    return files
+    out.write_text("report.md", "\n".join(md) + "\n")
+    out.write_text("report.html", page)
+    # the summary lists every file of the run, itself included
+    report.files = [str(p) for p in out.written] + [str(out.path / "summary.json")]
+    out.write_text("summary.json", json.dumps(report.to_dict(), indent=2, default=str) + "\n")
+    return report.files

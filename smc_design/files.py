@@ -145,6 +145,7 @@ class OutputFolder:
         self.field = field
         self.force = force
         self.path = self._prepare(Path(path), working_folder)
+        self.written: list[Path] = []  # every file written here and in sub-folders, in order
 
     def _prepare(self, folder: Path, working_folder: bool) -> Path:
         shown = str(folder)
@@ -165,8 +166,11 @@ class OutputFolder:
         return folder
 
     def folder(self, name: str) -> OutputFolder:
-        """The sub-folder ``name``, under the same rules."""
-        return OutputFolder(self.path / name, force=self.force, field=self.field)
+        """The sub-folder ``name``, under the same rules; what it writes is listed in this
+        folder's `written` too."""
+        child = OutputFolder(self.path / name, force=self.force, field=self.field)
+        child.written = self.written
+        return child
 
     def _record(self) -> dict[str, str]:
         try:
@@ -246,6 +250,9 @@ class OutputFolder:
         return list(targets.values())
 
     def _remember(self, written: Mapping[str, str]) -> None:
+        self.written += [
+            self.path / name for name in written if self.path / name not in self.written
+        ]
         record = {**self._record(), **written}
         text = json.dumps(dict(sorted(record.items())), indent=1) + "\n"
         write_text_atomic(self.path / RECORD_NAME, text)

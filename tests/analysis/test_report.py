@@ -3,11 +3,13 @@
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import pytest
 
 from analysis.report import run_pipeline
 from smc_design.cli import main
+from smc_design.files import RECORD_NAME
 
 
 def test_run_writes_the_report_with_every_step(tmp_path, capsys):
@@ -23,6 +25,16 @@ def test_run_writes_the_report_with_every_step(tmp_path, capsys):
         assert (tmp_path / figure).stat().st_size > 1000
         assert figure in markdown and figure in page
     assert (tmp_path / "c" / "float" / "paper_bsmc.h").exists()
+    listed = {str(Path(f).resolve().relative_to(tmp_path.resolve())) for f in payload["files"]}
+    on_disk = {
+        str(p.relative_to(tmp_path))
+        for p in tmp_path.rglob("*")
+        if p.is_file() and p.name != RECORD_NAME
+    }
+    assert listed == on_disk  # every file the run wrote, and nothing else
+    assert payload["files"][-1].endswith("summary.json")
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    assert summary["files"] == payload["files"]
 
 
 def test_a_failing_step_is_reported_and_stops_the_rest(tmp_path):

@@ -252,7 +252,8 @@ def _vectors(
 def check_ranges(
     law: smc_design.ControlLaw, ranges: Mapping[str, Any], field: str = "ranges"
 ) -> dict[str, tuple[float, float]]:
-    """``ranges`` validated against the law's signals: name -> (low, high), finite, low < high.
+    """``ranges`` validated against the law's signals: name -> (low, high), finite, low <= high
+    (``t`` is accepted, and has no effect, for a law that does not use the time).
 
     Examples
     --------
@@ -264,7 +265,7 @@ def check_ranges(
     ...
     smc_design.errors.DesignError: ranges.speed: not a state or reference of the law (...)
     """
-    known = [*law.state_names, *law.reference_names]
+    known = [*law.state_names, *law.reference_names, *(["t"] if not law.uses_time else [])]
     return named_intervals(ranges, known, field, "a state or reference of the law", sampling_range)
 
 

@@ -42,8 +42,9 @@ _Pair = tuple[Any, Any]  # (value, error bound) as CasADi SX
 
 def _times(error: Any, factor: Any) -> Any:
     """error * |factor|, and 0 where error is 0 (an exact value times an infinite slope, as
-    sqrt at 0, or a zero power times its infinite log, costs nothing)."""
-    return casadi.if_else(error > 0, error * casadi.fabs(factor), 0)
+    sqrt at 0, or a zero power times its infinite log, costs nothing). A NaN error stays NaN:
+    no prediction there (the verification then allows anything at that point, and says so)."""
+    return casadi.if_else(error == 0, 0, error * casadi.fabs(factor))
 
 
 def _add(pairs: list[_Pair], u: float) -> _Pair:
@@ -68,10 +69,21 @@ def _mul(pairs: list[_Pair], u: float) -> _Pair:
     carried = sum(
         (_times(e, prefix[i] * suffix[i]) for i, (_, e) in enumerate(pairs)), casadi.SX(0)
     )
+    # two factors off at once: sign(s) |s|^r at s = 0 has no first-order error, but moves
+    # by |s|^r when s is off by its error
+    for i in range(n):
+        for j in range(i + 1, min(n, MAX_PAIRED_FACTORS)):
+            others = _product([casadi.fabs(v) for k, v in enumerate(values) if k not in (i, j)])
+            carried += _times(pairs[i][1], pairs[j][1] * others)
     return value, carried + (n - 1) * u * casadi.fabs(value)
 
 
+MAX_PAIRED_FACTORS = 8  # products of more factors keep first-order terms beyond the 8th
+
+
 def _product(values: list[Any]) -> Any:
+    if not values:
+        return casadi.SX(1)
     result = values[0]
     for v in values[1:]:
         result = result * v
@@ -83,7 +95,9 @@ def _power(base: _Pair, exponent: sympy.Expr, walk: Callable, u: float) -> _Pair
     if exponent.is_Integer and 0 < abs(int(exponent)) <= 4:
         k = int(exponent)
         value = casadi.power(b, k) if k > 0 else 1 / casadi.power(b, -k)
-        slope = k * (casadi.power(b, k - 1) if k > 1 else 1) if k > 0 else k * value / b
+        slope = (
+            k * (casadi.power(b, k - 1) if k > 1 else 1) if k > 0 else k / casadi.power(b, 1 - k)
+        )
         operations = abs(k) - 1 + (1 if k < 0 else 0)
         return value, _times(eb, slope) + operations * u * casadi.fabs(value)
     if exponent == sympy.S.Half:
@@ -92,16 +106,31 @@ def _power(base: _Pair, exponent: sympy.Expr, walk: Callable, u: float) -> _Pair
     if exponent.is_number:
         p = float(exponent)
         value = b**p
-        slope = p * value / b
-        # pow (or exp(p log|b|) in the printer's double power form) loses |p log|b|| ulps
-        growth = FUNCTION_ULPS + casadi.fabs(p * casadi.log(casadi.fabs(b)))
-        return value, _times(eb, slope) + u * _times(casadi.fabs(value), growth)
+        # exp(p log|b|), the printer's form when |b| has several powers, rounds p, the log and
+        # the product: each costs |p log|b|| ulps of the result
+        growth = FUNCTION_ULPS + 3 * casadi.fabs(p * casadi.log(casadi.fabs(b)))
+        return value, _carried_by_power(b, eb, p) + u * _times(casadi.fabs(value), growth)
     q, eq = walk(exponent)
     value = b**q
     log_b = casadi.log(casadi.fabs(b))
-    growth = FUNCTION_ULPS + casadi.fabs(q * log_b)
-    error = _times(eb, q * value / b) + _times(eq, value * log_b)
+    growth = FUNCTION_ULPS + 3 * casadi.fabs(q * log_b)
+    error = _carried_by_power(b, eb, q) + _times(eq, value * log_b)
     return value, error + u * _times(casadi.fabs(value), growth)
+
+
+def _carried_by_power(b: Any, eb: Any, p: Any) -> Any:
+    """How far |b|^p may move when b is off by at most eb. Where eb is small beside |b| the
+    slope |p| |b|^(p-1) eb; near b = 0, where |b|^p has no slope (p < 1) or the first-order
+    term vanishes, the exact spread of the monotone power over [|b| - eb, |b| + eb]."""
+    a = casadi.fabs(b)
+    slope = _times(eb, p * casadi.power(a, p - 1))
+    low, high = casadi.fmax(a - eb, 0), a + eb
+    rising = casadi.fmax(
+        casadi.power(high, p) - casadi.power(a, p), casadi.power(a, p) - casadi.power(low, p)
+    )
+    falling = casadi.if_else(low > 0, casadi.power(low, p) - casadi.power(a, p), casadi.inf)
+    spread = casadi.if_else(p > 0, rising, falling)
+    return casadi.if_else(eb == 0, 0, casadi.if_else(eb < 1e-3 * a, slope, spread))
 
 
 def _jump_near(argument: _Pair, at: Any) -> Any:
@@ -147,14 +176,16 @@ def _piecewise(node: sympy.Piecewise, walk: Callable) -> _Pair:
         test = _condition(condition, walk)
         value = casadi.if_else(test[0], v, value)
         error = casadi.if_else(test[0], e, error)
-    # near a condition's boundary another piece may be taken: add the largest jump
+    # near a condition's boundary another piece may be taken: its own error, and the jump
     spread = casadi.SX(0)
+    largest = casadi.SX(0)
     near = casadi.SX(0)
-    for (v, _), condition in pieces:
+    for (v, e), condition in pieces:
         spread = casadi.fmax(spread, casadi.fabs(v - value))
+        largest = casadi.fmax(largest, e)
         if condition != sympy.true:
             near = casadi.fmax(near, _condition(condition, walk)[1])
-    return value, error + casadi.if_else(near > 0, spread, 0)
+    return value, casadi.if_else(near > 0, largest + spread, error)
 
 
 def _condition(condition: sympy.Basic, walk: Callable) -> tuple[Any, Any]:

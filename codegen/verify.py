@@ -444,7 +444,9 @@ def _judge(
             f" (allowed {allowed[k, j]:.3g}: the tolerance {result.tolerance:g} relative, or"
             f" {BOUND_SAFETY:g} x the predicted rounding) at {_at(names, judged.rows[k])}"
         )
-    telling = np.all(allowed <= DISCRIMINATING * np.maximum(magnitude, 1e-300), axis=1)
+    # an exact zero with nothing allowed but the smallest number tells a wrong C too
+    floor = float(np.finfo(np.float32 if result.real == "float" else np.float64).tiny)
+    telling = np.all(allowed <= np.maximum(DISCRIMINATING * magnitude, floor), axis=1)
     if telling.mean() < 0.5:
         result.failures.append(
             f"the law is too ill-conditioned in {result.real} for the check to tell a wrong C"

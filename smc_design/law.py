@@ -86,7 +86,7 @@ class ControlLaw:
         expression that the surfaces contain; empty for other laws.
     operating_ranges
         Where the controller is used (the design's ``[codegen] ranges``): a state, reference,
-        reference rate, controller state or ``t`` -> (low, high). Generated C is verified and
+        reference rate or ``t`` -> (low, high). Generated C is verified and
         its singularity threshold sized over these; names not listed keep the defaults of
         `codegen.verify`.
 

@@ -22,7 +22,7 @@ import sys
 import threading
 import time
 import warnings
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -445,11 +445,10 @@ def _check_gradient_memory(design: Design, spec: TuningSpec) -> None:
     if sum(sizes) <= MAX_GRADIENT_BYTES:
         return
     i = int(np.argmax(sizes))
-    where = (
-        "scenario"
-        if design.document.get("tuning", {}).get("scenarios") is None
-        else (f"tuning.scenarios[{i}]")
-    )
+    overrides = design.document.get("tuning", {}).get("scenarios") or [{}]
+    # the field that sets the duration: the tuning scenario's own, or the [scenario] it keeps
+    own = isinstance(overrides[i], Mapping) and "duration" in overrides[i]
+    where = f"tuning.scenarios[{i}]" if own else "scenario"
     steps = spec.scenarios[i].steps
     raise DesignError(
         f"{where}.duration",
@@ -781,9 +780,10 @@ def tuned_design_text(
         if table == "scenario" or (table or "").startswith("scenario."):
             continue
         match = re.match(r"(\s*)([A-Za-z][A-Za-z0-9_]*)(\s*=\s*)([^#]*?)(\s*#.*)?$", line)
-        if table == "outer" and match and match.group(2) == "design" and outer_file is not None:
-            moved = _path_from(outer_file, folder)
-            out.append(f"{match.group(1)}design{match.group(3)}{toml_value(moved)}")
+        if outer_file is not None and _names_outer_design(table, line):
+            moved = toml_value(_path_from(outer_file, folder))
+            head = _OUTER_DESIGN.search(line)
+            out.append(line[: head.start(2)] + moved + line[head.end(2) :] if head else line)
             continue
         if table == "parameters" and match and match.group(2) in result.parameters_after:
             name = match.group(2)
@@ -806,6 +806,17 @@ def tuned_design_text(
     return note + "\n" + "\n".join(out) + "\n"
 
 
+# design = "..." (or '...') as a key of [outer], of an inline outer = {...}, or outer.design
+_OUTER_DESIGN = re.compile(r"""((?:^|[\s{,.])design\s*=\s*)("(?:[^"\\]|\\.)*"|'[^']*')""")
+
+
+def _names_outer_design(table: str | None, line: str) -> bool:
+    """Whether ``line`` (in ``table``) sets the ``[outer] design`` path."""
+    if table == "outer":
+        return re.match(r"\s*design\s*=", line) is not None
+    return table is None and re.match(r"\s*outer\s*(=|\.\s*design\s*=)", line) is not None
+
+
 def _path_from(target: Path, folder: str | os.PathLike[str] | None) -> str:
     """``target`` as a path relative to ``folder`` (absolute without a folder, or across
     drives)."""
@@ -815,6 +826,15 @@ def _path_from(target: Path, folder: str | os.PathLike[str] | None) -> str:
         return os.path.relpath(target, Path(folder).resolve())
     except ValueError:
         return str(target)
+
+
+def _relative_outer(document: Mapping[str, Any]) -> bool:
+    """Whether the document names its outer design by a relative file path."""
+    from .design import BUILTIN_DESIGNS
+
+    outer = document.get("outer")
+    source = outer.get("design") if isinstance(outer, Mapping) else None
+    return isinstance(source, str) and source not in BUILTIN_DESIGNS and not os.path.isabs(source)
 
 
 def _robust_note(result: TuningResult) -> str:
@@ -898,5 +918,11 @@ def write_tuned_design(
     outer_file = outer_design_file(document, str(folder.path / name))
     if outer_file is not None:  # check it as it will be read: from its own folder
         document["outer"]["design"] = str(outer_file)
+    elif _relative_outer(document):
+        raise DesignError(
+            "outer.design",
+            f"{document['outer']['design']}: the tuned file in {folder.path} would not find it;"
+            " give the outer design as a built-in name or an absolute path",
+        )
     load_design(document)  # refuse to write a file the toolkit would not read
     return folder.write_text(name, text)

@@ -281,3 +281,20 @@ def test_ranges_a_build_cannot_draw_from_are_refused_by_name():
         generate(beyond_float.derive(), "float")
     held = smc_design.load_design(pendulum(codegen={"ranges": {"e2": [0.5, 0.5]}}))
     assert held.derive().operating_ranges == {"e2": (0.5, 0.5)}
+
+
+@needs_gcc
+@pytest.mark.parametrize("law", ["-k*e1", "max(0, 3*e1)"], ids=["zero_gain", "one_sided"])
+def test_commands_that_are_exactly_zero_still_tell_a_wrong_c(law):
+    """A gain of 0, or a one-sided command (a thrust, a dead zone): where the command is
+    exactly 0 nothing but 0 is allowed, which tells a wrong C as well as any point. Such
+    points used to count as unable to, and the float build was refused as ill-conditioned."""
+    document = {
+        "name": "zeros",
+        "model": {"states": ["e1", "e2"], "inputs": ["u"], "dynamics": ["e2", "u"]},
+        "parameters": {"k": 0.0},
+        "law": {"u": law},
+    }
+    for real in ("float", "double"):
+        report = verify(smc_design.load_design(document).derive(), real, samples=1000)
+        assert report.passed, report.failures

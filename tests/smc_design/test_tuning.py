@@ -311,15 +311,26 @@ def test_ipopt_on_a_long_scenario_is_refused_by_its_memory_before_any_work(monke
     with pytest.raises(smc_design.DesignError) as caught:
         tuning.tune(smc_design.load_design(document), method="ipopt", budget=10)
     message = str(caught.value)
-    assert message.startswith("tuning.scenarios[1].duration: IPOPT keeps every step")
+    # the tuning scenarios keep [scenario]'s duration: that is the field to change
+    assert message.startswith("scenario.duration: IPOPT keeps every step")
     assert "about 8.5 GB (1000000 steps here), at most 2 GB" in message
     design = smc_design.load_design(nsmc_document())
     sizes = tuning.gradient_memory(design, tuning.tuning_spec(design))
     assert all(40e6 < size < 50e6 for size in sizes)  # 10^4 steps: about 46 MB measured
 
 
+def inline_outer(text: str) -> str:
+    """The design text with its [outer] table written as an inline table at the top."""
+    lines = text.splitlines()
+    start = lines.index("[outer]")
+    design, limits = (line.split("#")[0].strip() for line in lines[start + 1 : start + 3])
+    rest = lines[:start] + lines[start + 3 :]
+    return "\n".join([f"outer = {{ {design}, {limits} }}", *rest]) + "\n"
+
+
+@pytest.mark.parametrize("form", ["table", "inline"])
 def test_a_cascade_whose_outer_design_is_a_relative_file_tunes_and_its_tuned_file_loads_anywhere(
-    tmp_path, monkeypatch
+    tmp_path, monkeypatch, form
 ):
     """[outer] design = "outer.toml" next to the design: tuning re-loaded the bound corners
     from a mapping and could not find outer.toml; the tuned file written in another folder
@@ -333,7 +344,8 @@ def test_a_cascade_whose_outer_design_is_a_relative_file_tunes_and_its_tuned_fil
     (project / "outer.toml").write_text((designs / "paper_nsmc.toml").read_text())
     inner = (designs / "turtlebot3_nsmc.toml").read_text()
     assert 'design = "paper_nsmc"' in inner
-    (project / "inner.toml").write_text(inner.replace('"paper_nsmc"', '"outer.toml"', 1))
+    inner = inner.replace('"paper_nsmc"', '"outer.toml"', 1)
+    (project / "inner.toml").write_text(inline_outer(inner) if form == "inline" else inner)
     monkeypatch.chdir(third)
     design = smc_design.load_design(str(project / "inner.toml"))
     assert design.document["outer"]["design"] == str((project / "outer.toml").resolve())
@@ -342,6 +354,7 @@ def test_a_cascade_whose_outer_design_is_a_relative_file_tunes_and_its_tuned_fil
     result = TuningResult("differential_evolution", 2.0, 1.0, design.parameters, tuned, 10, 1.0, 0)
     path = write_tuned_design(design, result, elsewhere / "tuned.toml")
     assert 'design = "../project/outer.toml"' in path.read_text()
+    assert '"outer.toml"' not in path.read_text()
     monkeypatch.chdir(tmp_path)
     again = smc_design.load_design(str(path))
     assert again.parameters["k2"] == pytest.approx(tuned["k2"])

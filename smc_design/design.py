@@ -19,7 +19,7 @@ import sympy
 from .backends import SYMPY
 from .cascade import Outer, load_outer, outer_design_file
 from .derivation import derive_law
-from .errors import DesignError
+from .errors import DesignError, caller_stacklevel
 from .expressions import ExpressionContext, FunctionSpec, parse_expression
 from .law import ControlLaw
 from .models import BUILTIN_MODELS, BuiltinModel, ErrorModel, ModelParameter, custom_model
@@ -694,7 +694,7 @@ def _reaching(raw: Any, where: str, parameters: Mapping[str, float]) -> Reaching
         if not condition.holds:
             warnings.warn(
                 GainConditionWarning(f"{where}: the gains do not meet {condition.text}"),
-                stacklevel=2,
+                stacklevel=caller_stacklevel(),
             )
     return law
 

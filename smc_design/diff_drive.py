@@ -28,7 +28,7 @@ from typing import Any
 
 import sympy
 
-from .errors import DesignError
+from .errors import DesignError, caller_stacklevel
 from .models import ErrorModel, ModelParameter, affine_split, unicycle
 from .names import symbol
 from .plants import Plant
@@ -276,5 +276,5 @@ def warn_reference_effort(
             f" t = {times[worst]:g} s, outside the limits [{low:g}, {high:g}]: no controller"
             " tracks it there",
             ReferenceEffortWarning,
-            stacklevel=2,
+            stacklevel=caller_stacklevel(),
         )

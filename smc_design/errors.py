@@ -7,7 +7,10 @@ else is an internal error.
 
 from __future__ import annotations
 
-__all__ = ["CheckFailedError", "DesignError", "ToolchainError"]
+import sys
+from pathlib import Path
+
+__all__ = ["CheckFailedError", "DesignError", "ToolchainError", "caller_stacklevel"]
 
 
 class DesignError(ValueError):
@@ -123,3 +126,25 @@ class CheckFailedError(RuntimeError):
         self.reason = " ".join(str(message).split())
         self.details = str(details)
         super().__init__(_one_line(message, details))
+
+
+_PACKAGES = tuple(
+    str(Path(__file__).resolve().parent.parent / name)
+    for name in ("smc_design", "analysis", "codegen")
+)
+
+
+def caller_stacklevel() -> int:
+    """The ``stacklevel`` for `warnings.warn` that points at the first frame outside the
+    toolkit's packages: a warning about a design shows the user's line (their
+    ``load_design(...)``), not the toolkit's internals that noticed it.
+
+    Examples
+    --------
+    >>> caller_stacklevel() >= 1
+    True
+    """
+    level, frame = 1, sys._getframe(1)  # level 1: the frame that calls warnings.warn
+    while frame is not None and frame.f_code.co_filename.startswith(_PACKAGES):
+        level, frame = level + 1, frame.f_back
+    return level if frame is not None else 1

@@ -252,3 +252,13 @@ def test_an_asymmetric_limit_warns_on_the_side_the_reference_crosses():
         ReferenceEffortWarning, match=r"scenario\.limits\.tau_R: .* needs -0\.001[1-9]"
     ):
         smc_design.load_design(document)
+
+
+def test_a_design_warning_points_at_the_users_line():
+    """The warning names the line that loaded the design, not the toolkit's internals
+    (stacklevel=2 showed a line of smc_design/design.py)."""
+    document = builtin("turtlebot3_nsmc_voltage")
+    document["scenario"]["limits"] = {"u_R": [-5, 5], "u_L": [-5, 5]}
+    with pytest.warns(ReferenceEffortWarning) as record:
+        smc_design.load_design(document)  # the line the warning must show
+    assert {w.filename for w in record} == {__file__}

@@ -166,25 +166,21 @@ def _function(node: sympy.Basic, args: list[_Pair], u: float) -> _Pair:
 
 
 def _piecewise(node: sympy.Piecewise, walk: Callable) -> _Pair:
-    pieces = [(walk(e), c) for e, c in node.args]
-    value = None
-    error = None
-    for (v, e), condition in reversed(pieces):
-        if value is None or condition == sympy.true:
+    pieces = [(walk(e), None if c == sympy.true else _condition(c, walk)) for e, c in node.args]
+    value = error = None
+    for (v, e), test in reversed(pieces):
+        if value is None or test is None:
             value, error = v, e
-            continue
-        test = _condition(condition, walk)
-        value = casadi.if_else(test[0], v, value)
-        error = casadi.if_else(test[0], e, error)
+        else:
+            value = casadi.if_else(test[0], v, value)
+            error = casadi.if_else(test[0], e, error)
     # near a condition's boundary another piece may be taken: its own error, and the jump
-    spread = casadi.SX(0)
-    largest = casadi.SX(0)
-    near = casadi.SX(0)
-    for (v, e), condition in pieces:
+    spread = largest = near = casadi.SX(0)
+    for (v, e), test in pieces:
         spread = casadi.fmax(spread, casadi.fabs(v - value))
         largest = casadi.fmax(largest, e)
-        if condition != sympy.true:
-            near = casadi.fmax(near, _condition(condition, walk)[1])
+        if test is not None:
+            near = casadi.fmax(near, test[1])
     return value, casadi.if_else(near > 0, largest + spread, error)
 
 

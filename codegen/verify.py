@@ -35,11 +35,9 @@ from .package import (
     CPackage,
     _vectors,
     check_ranges,
-    determinant_threshold,
     evaluate_rows,
     generate,
 )
-from .printer import PRECISIONS
 from .rounding import rounding_bound
 
 __all__ = [
@@ -653,7 +651,7 @@ def verify(
     package = generate(law, real, backend)
     result = Verification(package.name, real, backend, samples=samples, tolerance=TOLERANCES[real])
     result.ranges = {n: [float(lo), float(hi)] for n, (lo, hi) in law.operating_ranges.items()}
-    threshold, _ = determinant_threshold(law, PRECISIONS[real])
+    threshold = float(package.manifest["singular_threshold"].rstrip("F"))  # as the C has it
     with tempfile.TemporaryDirectory(prefix="smc_design_verify_") as name:
         folder = Path(name)
         compiled = _Compiled(_build_library(package, folder), package)

@@ -26,7 +26,7 @@ import sympy
 
 import smc_design
 from smc_design.angles import wrap
-from smc_design.backends import sympy_to_casadi
+from smc_design.backends import COMPARISONS, sympy_to_casadi
 from smc_design.law import SAMPLE_PERIOD
 
 __all__ = ["FUNCTION_ULPS", "JUMP_MARGIN", "UNIT_ROUNDOFF", "rounding_bound"]
@@ -196,13 +196,7 @@ def _condition(condition: sympy.Basic, walk: Callable) -> tuple[Any, Any]:
             near = casadi.fmax(near, n)
         return test, near
     (lhs, el), (rhs, er) = walk(condition.lhs), walk(condition.rhs)
-    operators = {
-        sympy.LessThan: lambda a, b: a <= b,
-        sympy.StrictLessThan: lambda a, b: a < b,
-        sympy.GreaterThan: lambda a, b: a >= b,
-        sympy.StrictGreaterThan: lambda a, b: a > b,
-    }
-    test = operators[type(condition)](lhs, rhs)
+    test = COMPARISONS[type(condition)](lhs, rhs)
     return test, _jump_near((lhs - rhs, el + er), 0)
 
 

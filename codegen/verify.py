@@ -616,6 +616,7 @@ def verify(
     samples: int = SAMPLES,
     seed: int = 1,
     ranges: Mapping[str, tuple[float, float]] | None = None,
+    package: CPackage | None = None,
 ) -> Verification:
     """Generate, compile and compare the C controller of ``law`` with the Python law.
 
@@ -633,6 +634,9 @@ def verify(
         Where the inputs are drawn: name -> (low, high) for states, references, reference
         rates and ``t``; by default the law's `operating_ranges` (the design's ``[codegen]
         ranges``), the defaults of `codegen.package` for names not given.
+    package
+        The package already generated from ``law`` with ``real`` and ``backend`` (the one to
+        be shipped), so that it is not generated twice; generated here when ``None``.
 
     Returns
     -------
@@ -648,7 +652,8 @@ def verify(
     """
     if ranges is not None:
         law = dataclasses.replace(law, operating_ranges=check_ranges(law, ranges))
-    package = generate(law, real, backend)
+    if package is None or ranges is not None:  # new ranges change the threshold it holds
+        package = generate(law, real, backend)
     result = Verification(package.name, real, backend, samples=samples, tolerance=TOLERANCES[real])
     result.ranges = {n: [float(lo), float(hi)] for n, (lo, hi) in law.operating_ranges.items()}
     threshold = float(package.manifest["singular_threshold"].rstrip("F"))  # as the C has it

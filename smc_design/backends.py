@@ -18,7 +18,7 @@ import sympy
 
 from .angles import wrap
 
-__all__ = ["CASADI", "SYMPY", "Ops", "sympy_to_casadi"]
+__all__ = ["CASADI", "COMPARISONS", "SYMPY", "Ops", "sympy_to_casadi"]
 
 
 @dataclass(frozen=True)
@@ -87,7 +87,8 @@ _UNARY: Mapping[type, Callable[[Any], Any]] = {
 }
 
 
-_COMPARISONS: Mapping[type, Callable[[Any, Any], Any]] = {
+# the relations a Piecewise condition may use, for CasADi (and for codegen.rounding)
+COMPARISONS: Mapping[type, Callable[[Any, Any], Any]] = {
     sympy.LessThan: lambda a, b: a <= b,
     sympy.StrictLessThan: lambda a, b: a < b,
     sympy.GreaterThan: lambda a, b: a >= b,
@@ -185,7 +186,7 @@ def _translate(node: sympy.Basic, walk: Callable[[sympy.Basic], Any], symbols: M
             else:
                 result = casadi.if_else(walk(condition), value, result)
         return result
-    comparison = _COMPARISONS.get(type(node))
+    comparison = COMPARISONS.get(type(node))
     if comparison is not None:
         return comparison(walk(node.lhs), walk(node.rhs))
     if isinstance(node, (sympy.Min, sympy.Max)):

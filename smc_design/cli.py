@@ -137,7 +137,7 @@ def _cmd_codegen(args: argparse.Namespace) -> int:
     law = load_design(args.design).derive()
     package = generate(law, args.real, args.backend)
     out = _output_folder(args, package.files)
-    report = verify(law, args.real, args.backend)
+    report = verify(law, args.real, args.backend, package=package)
     report.raise_if_failed()
     package = with_verification(package, report.figures())
     target: dict[str, Any] = {"name": "host"}
@@ -328,9 +328,10 @@ def _codegen_step(design: Any, out: OutputFolder) -> dict[str, Any]:
             summary["html"].append(f"<p>{line}</p>")
         return summary
     for real in ("double", "float"):
-        report = verify(law, real)
+        package = generate(law, real)
+        report = verify(law, real, package=package)
         report.raise_if_failed(f"{real} C")
-        package = with_verification(generate(law, real), report.figures())
+        package = with_verification(package, report.figures())
         files = write_package(package, out.folder(real))
         line = f"{real}: {report.summary()}; files: {', '.join(Path(f).name for f in files)}"
         build: dict[str, Any] = {"verification": report.to_dict(), "files": files}

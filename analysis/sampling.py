@@ -35,16 +35,26 @@ class SampledBand:
         ``band[k][i]``: max |s_i| over the second half of the run at ``periods[k]``.
     slopes
         Per surface, the least-squares slope of log(band) against log(T): about 1 for
-        first-order SMC, 2 for super-twisting.
+        first-order SMC, 2 for super-twisting; None where fewer than two distinct sample
+        times have a band > 0 (a logarithm needs it).
+    fitted_on
+        Per surface, the sample times its slope was fitted on (those with a band > 0); empty
+        where the slope is None.
     """
 
     periods: tuple[float, ...]
     band: list[list[float]]
     slopes: list[float | None]
+    fitted_on: list[list[float]]
 
     def to_dict(self) -> dict[str, Any]:
         """JSON form."""
-        return {"periods": list(self.periods), "band": self.band, "slopes": self.slopes}
+        return {
+            "periods": list(self.periods),
+            "band": self.band,
+            "slopes": self.slopes,
+            "fitted_on": self.fitted_on,
+        }
 
     def table(self) -> str:
         """The band and the slopes as text."""
@@ -54,6 +64,10 @@ class SampledBand:
             lines.append(f"{period * 1e3:6.3g}  " + "  ".join(f"{v:12.4g}" for v in row))
         shown = "  ".join(f"{'n/a' if s is None else f'{s:.2f}':>12}" for s in self.slopes)
         lines.append(f"slope   {shown}")
+        for i, points in enumerate(self.fitted_on):
+            if points and len(points) < len(self.periods):
+                used = ", ".join(f"{p * 1e3:.3g}" for p in points)
+                lines.append(f"slope of s{i + 1} fitted on T = {used} ms only (band 0 elsewhere)")
         return "\n".join(lines)
 
 
@@ -79,7 +93,7 @@ def sampled_band(
     design
         A design with surfaces and a scenario.
     periods
-        At least two sample times, s, each > 0.
+        At least two distinct sample times, s, each > 0 (a repeated one is run once).
 
     Examples
     --------
@@ -88,9 +102,7 @@ def sampled_band(
     [2, 2]
     """
     design = design if isinstance(design, smc_design.Design) else smc_design.load_design(design)
-    periods = tuple(float(p) for p in periods)
-    if len(periods) < 2 or not all(p > 0 and math.isfinite(p) for p in periods):
-        raise smc_design.DesignError("periods", "give at least two sample times > 0")
+    periods = _distinct_periods(periods)
     if not design.surfaces:
         raise smc_design.DesignError("surfaces", "the design has no sliding surfaces")
     band = []
@@ -98,12 +110,33 @@ def sampled_band(
         result = smc_design.simulate(design, _scenario_at(design, period))
         late = result.t >= result.t[-1] / 2
         band.append([float(v) for v in np.abs(result.surfaces[late]).max(axis=0)])
-    values = np.array(band)
-    slopes: list[float | None] = []
-    for i in range(values.shape[1]):
-        column = values[:, i]
-        if np.all(column > 0):
-            slopes.append(float(np.polyfit(np.log(periods), np.log(column), 1)[0]))
-        else:
-            slopes.append(None)
-    return SampledBand(periods, band, slopes)
+    fits = [_fitted_slope(periods, column) for column in np.array(band).T]
+    return SampledBand(
+        periods, band, [slope for slope, _ in fits], [points for _, points in fits]
+    )
+
+
+def _distinct_periods(periods: Sequence[float]) -> tuple[float, ...]:
+    """The sample times in the order given, each once; at least two, each finite and > 0."""
+    values = tuple(float(p) for p in periods)
+    distinct = tuple(dict.fromkeys(values))
+    if len(distinct) < 2 or not all(p > 0 and math.isfinite(p) for p in values):
+        raise smc_design.DesignError(
+            "periods",
+            "give at least two distinct sample times > 0 (a slope needs two points),"
+            f" got {', '.join(map(repr, values)) or 'none'}",
+        )
+    return distinct
+
+
+def _fitted_slope(
+    periods: Sequence[float], column: np.ndarray
+) -> tuple[float | None, list[float]]:
+    """The slope of log(band) against log(T) over the sample times with a band > 0, and
+    those times; (None, []) where fewer than two remain."""
+    usable = column > 0
+    if usable.sum() < 2:
+        return None, []
+    logs = np.log(np.asarray(periods)[usable])
+    slope = float(np.polyfit(logs, np.log(column[usable]), 1)[0])
+    return slope, [float(p) for p in np.asarray(periods)[usable]]

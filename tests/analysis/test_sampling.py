@@ -44,4 +44,25 @@ def test_bounds_band_json_and_refusals(capsys):
     assert payload["sampled_band"]["periods"] == [0.001, 0.004]
     assert all(s == pytest.approx(2.0, abs=0.15) for s in payload["sampled_band"]["slopes"])
     assert main(["bounds", "paper_nsmc_sta", "--band", "0.001"]) == 2
-    assert "--band: give at least two sample times > 0" in capsys.readouterr().err
+    assert "--band: give at least two distinct sample times > 0" in capsys.readouterr().err
+
+
+def test_a_slope_is_never_fitted_on_one_sample_time(capsys):
+    """Two equal sample times are one point: no slope can come from them."""
+    assert main(["bounds", "paper_nsmc_sta", "--band", "0.002", "0.002"]) == 2
+    err = capsys.readouterr().err
+    assert "--band: give at least two distinct sample times > 0" in err
+    assert "0.002, 0.002" in err
+
+
+def test_a_slope_names_the_sample_times_it_was_fitted_on():
+    design = smc_design.load_design(
+        {
+            **DOUBLE_INTEGRATOR,
+            "surfaces": [{"expr": "10*e1 + e2", "reaching": {"law": "constant", "k": 2}}],
+        }
+    )
+    band = sampled_band(design, [0.001, 0.002, 0.001])
+    assert band.periods == (0.001, 0.002)
+    assert band.fitted_on == [[0.001, 0.002]]
+    assert band.to_dict()["fitted_on"] == [[0.001, 0.002]]

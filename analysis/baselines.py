@@ -14,7 +14,7 @@ import numpy as np
 from scipy.optimize import minimize
 
 import smc_design
-from smc_design.scenario import parse_scenario
+from smc_design.schema import parse_scenario
 from smc_design.simulation import ClosedLoop, SimulationError
 
 from .paper import DISTURBANCE as PAPER_DISTURBANCE

@@ -20,9 +20,9 @@ from typing import Any
 import sympy
 
 import smc_design
-from smc_design.derivation import surface_rates
-from smc_design.errors import ToolchainError
+from smc_design.core import ToolchainError
 from smc_design.models import unicycle
+from smc_design.synthesis import surface_rates
 
 __all__ = ["BENCHMARKS", "format_table", "run_benchmarks"]
 
@@ -143,8 +143,8 @@ def bench_simulate(cap_s: float, progress: Progress) -> dict[str, Any]:
     import control as ct
     import numpy as np
 
-    from smc_design.interop import unicycle_plant_iosystem
     from smc_design.simulation import ClosedLoop
+    from smc_design.synthesis import unicycle_plant_iosystem
 
     progress("simulate: smc_design.simulate(paper_nsmc), 10 s at 1 ms")
     design = smc_design.load_design("paper_nsmc")
@@ -289,7 +289,7 @@ def bench_simulate_batch(cap_s: float, progress: Progress) -> dict[str, Any]:
     plain C loop over the same generated step."""
     import numpy as np
 
-    from smc_design.batch import simulate_batch
+    from smc_design import simulate_batch
     from smc_design.simulation import ClosedLoop
 
     runs = 1000
@@ -349,7 +349,7 @@ def tune_entry(design: str) -> Callable[[float, Progress], dict[str, Any]]:
     ``[tuning]`` (for the paper designs: the issue's limits, with and without D1, D2)."""
 
     def bench_tune(cap_s: float, progress: Progress) -> dict[str, Any]:
-        from smc_design.tuning import tune
+        from smc_design.studies import tune
 
         budget = min(TUNE_BUDGET_S, cap_s)
         progress(f"tune {design}: differential evolution, {budget:g} s")
@@ -419,8 +419,8 @@ def bench_robust(cap_s: float, progress: Progress) -> dict[str, Any]:
     """`robustness` of paper_nsmc (10,000 samples of 10 s at 1 ms) on this machine, against
     what a user scripts without it: `simulate_batch` over the same initial poses and noise
     (the plant's speed gains cannot vary there, so the baseline does less work)."""
-    from smc_design.batch import simulate_batch
-    from smc_design.robustness import robustness
+    from smc_design import simulate_batch
+    from smc_design.studies import robustness
 
     progress(f"robust: {ROBUST_SAMPLES} samples of paper_nsmc, this machine")
     ours = robustness("paper_nsmc", samples=ROBUST_SAMPLES, seed=0)
@@ -465,7 +465,7 @@ def bench_robust_cluster(cap_s: float, progress: Progress) -> dict[str, Any]:
     this machine, side by side; the per-sample results must be identical."""
     import numpy as np
 
-    from smc_design.robustness import robustness
+    from smc_design.studies import robustness
 
     try:
         from distributed import LocalCluster
@@ -534,7 +534,7 @@ def run_benchmarks(
     dict
         ``{"machine": {...}, "<entry>": {... both sides and "ratio" ...}, ...}``.
     """
-    from smc_design.errors import DesignError
+    from smc_design.core import DesignError
 
     entries = {**BENCHMARKS, **(extra or {})}
     unknown = [name for name in only or [] if name not in entries]

@@ -25,13 +25,10 @@ from matplotlib.figure import Figure
 from scipy.linalg import null_space
 
 import smc_design
-from smc_design.backends import CASADI, sympy_to_casadi
-from smc_design.derivation import SurfaceRates, piecewise_derivative, surface_rates
-from smc_design.errors import DesignError
-from smc_design.metrics import tracking_error
-from smc_design.reaching import to_backend
-from smc_design.scenario import TIME, Scenario
-from smc_design.simulation import SimulationResult, reference_signals
+from smc_design.core import CASADI, DesignError, sympy_to_casadi
+from smc_design.schema import TIME, Scenario
+from smc_design.simulation import SimulationResult, reference_signals, tracking_error
+from smc_design.synthesis import SurfaceRates, piecewise_derivative, surface_rates, to_backend
 
 from .reaching_time import (
     Quantity,
@@ -77,7 +74,7 @@ class SurfaceBounds:
         }
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, kw_only=True)
 class SlidingPhase:
     """The dynamics left on s = 0, and how they explain the simulated convergence time."""
 
@@ -99,7 +96,7 @@ class SlidingPhase:
         simulated: float | None = None,
     ) -> SlidingPhase:
         """A sliding phase that cannot be predicted, and why."""
-        return cls(poles or [], slowest, None, None, None, simulated, None, note)
+        return cls(poles=poles or [], slowest_pole=slowest, reaching_end=None, error_at_reaching_end=None, predicted_convergence=None, simulated_convergence=simulated, margin=None, note=note)
 
     def to_dict(self) -> dict[str, Any]:
         """The JSON form."""
@@ -115,7 +112,7 @@ class SlidingPhase:
         }
 
 
-@dataclass(frozen=True, eq=False)
+@dataclass(frozen=True, eq=False, kw_only=True)
 class Bounds:
     """All bounds of a design, with the simulation they were checked against."""
 
@@ -483,14 +480,14 @@ def _outer_phase(
             )
         )
     return SlidingPhase(
-        [],
-        None,
-        start,
-        None,
-        None,
-        simulated,
-        None,
-        f"{assumption}, from {start:.3f} s here (the inner surfaces' t_sim); " + "; ".join(parts),
+        poles=[],
+        slowest_pole=None,
+        reaching_end=start,
+        error_at_reaching_end=None,
+        predicted_convergence=None,
+        simulated_convergence=simulated,
+        margin=None,
+        note=f"{assumption}, from {start:.3f} s here (the inner surfaces' t_sim); " + "; ".join(parts),
     )
 
 
@@ -605,7 +602,7 @@ def _sliding_phase(
             f" the boundary layer at {reaching_end:.3f} s: convergence happens during the"
             " reaching phase, which dominates; the sliding phase does not limit it"
         )
-        return SlidingPhase(poles, slowest, reaching_end, error, None, simulated, None, note)
+        return SlidingPhase(poles=poles, slowest_pole=slowest, reaching_end=reaching_end, error_at_reaching_end=error, predicted_convergence=None, simulated_convergence=simulated, margin=None, note=note)
     sliding_time = math.log(error / tracking.tolerance) / -slowest
     predicted = reaching_end + sliding_time
     margin = None if simulated is None else abs(predicted - simulated) / simulated
@@ -615,7 +612,7 @@ def _sliding_phase(
         f" {reaching_end:.3f} s + sliding {sliding_time:.3f} s (error {error:.3g}{unit} decaying at"
         f" the slowest pole): the {dominant} phase dominates"
     )
-    return SlidingPhase(poles, slowest, reaching_end, error, predicted, simulated, margin, note)
+    return SlidingPhase(poles=poles, slowest_pole=slowest, reaching_end=reaching_end, error_at_reaching_end=error, predicted_convergence=predicted, simulated_convergence=simulated, margin=margin, note=note)
 
 
 def compute_bounds(design: smc_design.Design | str, delta: float = DEFAULT_DELTA) -> Bounds:
@@ -657,15 +654,15 @@ def compute_bounds(design: smc_design.Design | str, delta: float = DEFAULT_DELTA
         else:
             smoothing += f" ({law.smoothing.constant} = {constant:g})"
     return Bounds(
-        design.name,
-        smoothing,
-        delta,
-        surfaces,
-        _outer_phase(design, result, surfaces, delta)
+        design=design.name,
+        smoothing=smoothing,
+        delta=delta,
+        surfaces=surfaces,
+        sliding=_outer_phase(design, result, surfaces, delta)
         if design.outer is not None
         else _sliding_phase(law, result, surfaces, split),
-        result,
-        _perturbations(design.scenario),
+        simulation=result,
+        perturbations=_perturbations(design.scenario),
     )
 
 

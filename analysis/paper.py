@@ -19,9 +19,9 @@ import numpy as np
 from matplotlib.figure import Figure
 
 import smc_design
-from smc_design.files import OutputFolder
-from smc_design.plotting import save_figure
-from smc_design.scenario import parse_scenario
+from smc_design.figures import save_figure
+from smc_design.output import OutputFolder
+from smc_design.schema import parse_scenario
 from smc_design.simulation import SimulationResult
 
 __all__ = ["CONTROLLERS", "PAPER_TABLE4", "PaperComparison", "run_paper"]

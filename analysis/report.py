@@ -21,9 +21,9 @@ import sympy
 from sympy.printing.mathml import MathMLPresentationPrinter
 
 import smc_design
-from smc_design.files import OutputFolder
-from smc_design.plotting import FIGURES, save_figure
-from smc_design.scenario import parse_scenario
+from smc_design.figures import FIGURES, save_figure
+from smc_design.output import OutputFolder
+from smc_design.schema import parse_scenario
 
 from .bounds import compute_bounds
 from .paper import DISTURBANCE as PAPER_DISTURBANCE
@@ -202,7 +202,7 @@ def _simulate(design: smc_design.Design, out: OutputFolder, step: Step) -> None:
 def _tune(design: smc_design.Design, out: OutputFolder, step: Step) -> smc_design.Design:
     """Tune, write the tuned design, and return it: the steps after this one (bounds, the
     simulations, the C package) use the tuned gains."""
-    from smc_design.tuning import (
+    from smc_design.studies import (
         check_tuned_design,
         robust_comparison_lines,
         tune,

@@ -1,7 +1,7 @@
 """Generate the C package of a law: header, source, test-vector program, CMake file, manifest.
 
 Only validated identifiers (design, state, input, reference and parameter names, all checked
-by ``smc_design.names.check_identifier``) and numbers reach the C text. The law's expressions
+by ``smc_design.core.names.check_identifier``) and numbers reach the C text. The law's expressions
 are printed by `codegen.printer` from the sympy tree, never copied from the design file.
 """
 
@@ -22,13 +22,13 @@ import numpy as np
 import sympy
 
 import smc_design
-from smc_design.angles import wrap
-from smc_design.conditioning import determinant_scale
-from smc_design.errors import DesignError
-from smc_design.files import OutputFolder
-from smc_design.law import SAMPLE_PERIOD
-from smc_design.names import check_identifier
-from smc_design.numbers import named_intervals, sampling_range
+from smc_design.core.angles import wrap
+from smc_design.core.errors import DesignError
+from smc_design.core.names import check_identifier
+from smc_design.core.numbers import named_intervals, sampling_range
+from smc_design.output.files import OutputFolder
+from smc_design.synthesis.conditioning import determinant_scale
+from smc_design.synthesis.law import SAMPLE_PERIOD
 
 from .printer import (
     FLOAT_MAX,
@@ -263,7 +263,7 @@ def check_ranges(
     >>> check_ranges(law, {"speed": [0, 1]})  # doctest: +ELLIPSIS
     Traceback (most recent call last):
     ...
-    smc_design.errors.DesignError: ranges.speed: not a state or reference of the law (...)
+    smc_design.core.errors.DesignError: ranges.speed: not a state or reference of the law (...)
     """
     known = [*law.state_names, *law.reference_names, *(["t"] if not law.uses_time else [])]
     return named_intervals(ranges, known, field, "a state or reference of the law", sampling_range)
@@ -276,7 +276,7 @@ def evaluate_rows(
     an array (rows, expressions)."""
     import casadi
 
-    from smc_design.backends import sympy_to_casadi
+    from smc_design.core.backends import sympy_to_casadi
 
     nx = len(law.state_names)
     x = casadi.SX.sym("x", nx)
@@ -293,7 +293,7 @@ SCALE_POINTS = 2000
 def determinant_threshold(law: smc_design.ControlLaw, precision: Precision) -> tuple[float, float]:
     """(threshold, scale): the C refuses where |det G| <= threshold, the precision's
     ``singular_ratio`` times det G's typical size over the law's operating range
-    (`smc_design.conditioning.determinant_scale`, at the default parameters), so that the
+    (`smc_design.synthesis.conditioning.determinant_scale`, at the default parameters), so that the
     test does not depend on the units of the surfaces and inputs."""
     matrix = law.decoupling_matrix
     if law.determinant is None or matrix is None:
@@ -467,7 +467,7 @@ def write_package(
 
     Every file is staged before the first is renamed into place (no half-written package); a
     file of the same name that the toolkit did not write is not replaced unless ``force``
-    (`smc_design.files.OutputFolder`). ``out`` may be the user's own firmware tree.
+    (`smc_design.output.files.OutputFolder`). ``out`` may be the user's own firmware tree.
     """
     folder = out if isinstance(out, OutputFolder) else OutputFolder(out, force=force)
     return [str(path) for path in folder.write_files(package.files)]

@@ -22,8 +22,8 @@ import sympy
 from sympy.codegen.ast import float32, float64, real
 from sympy.printing.c import C99CodePrinter
 
-from smc_design.angles import wrap
-from smc_design.errors import DesignError
+from smc_design.core.angles import wrap
+from smc_design.core.errors import DesignError
 
 __all__ = ["HELPERS", "PRECISIONS", "Precision", "print_statements"]
 
@@ -66,7 +66,7 @@ def check_float_range(value: float, field: str, what: str) -> None:
     >>> check_float_range(1e300, "parameters.big", "the value")  # doctest: +ELLIPSIS
     Traceback (most recent call last):
     ...
-    smc_design.errors.DesignError: parameters.big: the value 1e+300 is beyond a float's range...
+    smc_design.core.errors.DesignError: parameters.big: the value 1e+300 is beyond a float's range...
     """
     if abs(value) > FLOAT_MAX:
         raise DesignError(

@@ -25,9 +25,9 @@ import numpy as np
 import sympy
 
 import smc_design
-from smc_design.angles import wrap
-from smc_design.backends import COMPARISONS, sympy_to_casadi
-from smc_design.law import SAMPLE_PERIOD
+from smc_design.core.angles import wrap
+from smc_design.core.backends import COMPARISONS, sympy_to_casadi
+from smc_design.synthesis.law import SAMPLE_PERIOD
 
 __all__ = ["FUNCTION_ULPS", "JUMP_MARGIN", "UNIT_ROUNDOFF", "rounding_bound"]
 

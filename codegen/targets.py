@@ -18,7 +18,7 @@ from typing import Any
 import numpy as np
 
 import smc_design
-from smc_design.errors import ToolchainError
+from smc_design.core.errors import ToolchainError
 
 from .package import CPackage
 from .verify import STRICT_FLAGS, compile_test_vectors

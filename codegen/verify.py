@@ -28,7 +28,7 @@ from typing import Any
 import numpy as np
 
 import smc_design
-from smc_design.errors import CheckFailedError, ToolchainError
+from smc_design.core.errors import CheckFailedError, ToolchainError
 
 from .package import (
     TEST_VECTOR_DT,

@@ -11,27 +11,29 @@ Examples
 (2, 2)
 """
 
-from .derivation import derive_law, singular_factors, surface_rates
-from .design import BUILTIN_DESIGNS, Design, Surface, builtin_designs, load_design
-from .errors import CheckFailedError, DesignError, ToolchainError
-from .integrators import METHODS as INTEGRATORS
-from .law import ControlLaw, VectorizedLaw, Verification
-from .metrics import METRIC_NAMES, compute_metrics
+from . import _moved
+from .core.errors import CheckFailedError, DesignError, ToolchainError
+from .core.integrators import METHODS as INTEGRATORS
 from .models import ErrorModel, custom_model, unicycle
-from .plants import Plant, Tracking
-from .reaching import REACHING_LAWS, ReachingLaw
-from .scenario import Scenario, parse_scenario
-from .simulation import ClosedLoop, SimulationError, SimulationResult, simulate
-from .smoothing import SMOOTHING_KINDS, Smoothing
+from .models.plants import Plant, Tracking
+from .schema.design import Design, Surface, load_design
+from .schema.scenario import Scenario, parse_scenario
+from .schema.sources import BUILTIN_DESIGNS, builtin_designs
+from .simulation.loop import ClosedLoop, SimulationError, SimulationResult, simulate
+from .simulation.metrics import METRIC_NAMES, compute_metrics
+from .synthesis.derivation import derive_law, singular_factors, surface_rates
+from .synthesis.law import ControlLaw, VectorizedLaw, Verification
+from .synthesis.reaching import REACHING_LAWS, ReachingLaw
+from .synthesis.smoothing import SMOOTHING_KINDS, Smoothing
 
 # Imported on first use (PEP 562): `smc-design simulate` starts without the batch runners and
 # the tuner.
 _LAZY = {
-    "Batch": "batch",
-    "BatchResult": "batch",
-    "simulate_batch": "batch",
-    "TuningResult": "tuning",
-    "tune": "tuning",
+    "Batch": "simulation.batch",
+    "BatchResult": "simulation.batch",
+    "simulate_batch": "simulation.batch",
+    "TuningResult": "studies.tuning",
+    "tune": "studies.tuning",
 }
 
 
@@ -86,3 +88,5 @@ __all__ = [
 ]
 
 __version__ = "0.1.0"
+
+_moved.install()  # the flat layout's module paths still import

@@ -16,9 +16,9 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any, NoReturn
 
-from .errors import CheckFailedError, DesignError, ToolchainError
-from .files import OutputConflictError, OutputFolder
-from .simulation import SimulationError
+from .core.errors import CheckFailedError, DesignError, ToolchainError
+from .output.files import OutputConflictError, OutputFolder
+from .simulation.loop import SimulationError
 
 __all__ = ["main"]
 
@@ -39,7 +39,7 @@ def _print_json(payload: dict[str, Any]) -> None:
 
 
 def _cmd_derive(args: argparse.Namespace) -> int:
-    from .design import load_design
+    from .schema.design import load_design
 
     law = load_design(args.design).derive()
     if args.json:
@@ -103,7 +103,7 @@ def _describe_law(law: Any) -> str:
 def _cmd_bounds(args: argparse.Namespace) -> int:
     from analysis.bounds import compute_bounds
 
-    from .plotting import save_figure
+    from .figures.trajectories import save_figure
 
     out = _output_folder(args, ["bounds.png"])
     result = compute_bounds(args.design, delta=args.delta)
@@ -132,7 +132,7 @@ def _cmd_codegen(args: argparse.Namespace) -> int:
     from codegen.package import generate, with_verification, write_package
     from codegen.verify import verify
 
-    from .design import load_design
+    from .schema.design import load_design
 
     law = load_design(args.design).derive()
     package = generate(law, args.real, args.backend)
@@ -185,9 +185,14 @@ def _describe_target(target: dict[str, Any]) -> str:
 
 
 def _cmd_tune(args: argparse.Namespace) -> int:
-    from .design import load_design
-    from .files import output_file
-    from .tuning import check_tuned_design, robust_comparison_lines, tune, write_tuned_design
+    from .output.files import output_file
+    from .schema.design import load_design
+    from .studies.tuning import (
+        check_tuned_design,
+        robust_comparison_lines,
+        tune,
+        write_tuned_design,
+    )
 
     design = load_design(args.design)
     output_file(args.out, force=args.force)  # a bad path is refused before the budget is spent
@@ -238,8 +243,8 @@ def _cmd_tune(args: argparse.Namespace) -> int:
 
 
 def _cmd_robust(args: argparse.Namespace) -> int:
-    from .design import load_design
-    from .robustness import ROBUSTNESS_FILES, check_worst, robustness
+    from .schema.design import load_design
+    from .studies.robustness import ROBUSTNESS_FILES, check_worst, robustness
 
     design = load_design(args.design)
     check_worst(args.worst)
@@ -354,7 +359,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
     from analysis.report import run_pipeline
     from codegen.package import package_files
 
-    from .design import load_design
+    from .schema.design import load_design
 
     design = load_design(args.design)
     out = OutputFolder(args.out, force=args.force)
@@ -377,13 +382,13 @@ def _cmd_run(args: argparse.Namespace) -> int:
 
 
 def _cmd_simulate(args: argparse.Namespace) -> int:
-    from .design import load_design
-    from .simulation import simulate
+    from .schema.design import load_design
+    from .simulation.loop import simulate
 
     design = load_design(args.design)
     out = None
     if args.out:  # matplotlib is imported only when figures are asked for
-        from .plotting import FIGURES, save_figure
+        from .figures.trajectories import FIGURES, save_figure
 
         out = _output_folder(args, ["simulation.csv", *(f"{name}.png" for name in FIGURES)])
     result = simulate(design)

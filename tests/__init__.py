@@ -1,12 +1,16 @@
 """Shared test data."""
 
-import smc_design
-
-# every built-in whose law has no controller states (the PID and the super-twisting law have them)
-STATELESS_BUILTINS = tuple(
-    n
-    for n in smc_design.BUILTIN_DESIGNS
-    if not smc_design.load_design(n).derive().controller_states
+# every built-in whose law has no controller states (the PID and the super-twisting law have
+# them); a list, so that importing the tests derives nothing (test_models checks it)
+STATELESS_BUILTINS = (
+    "paper_bsmc",
+    "paper_bsmc_eq41",
+    "paper_bsmc_wrapped",
+    "paper_nsmc",
+    "paper_nsmc_eq41",
+    "pioneer3dx_nsmc",
+    "turtlebot3_nsmc",
+    "turtlebot3_nsmc_voltage",
 )
 
 # a robot in polar coordinates (distance rho, bearing alpha): det G = cos(alpha), and the model

@@ -9,7 +9,16 @@ import pytest
 import sympy
 
 import smc_design
-from smc_design.derivation import surface_rates
+from smc_design.synthesis.derivation import surface_rates
+
+
+def pytest_addoption(parser: pytest.Parser) -> None:
+    parser.addoption(
+        "--update-golden",
+        action="store_true",
+        help="rewrite the golden files of the generated C (tests/codegen/golden/) instead of"
+        " comparing with them",
+    )
 
 
 def sympy_point(law: smc_design.ControlLaw, rng: random.Random) -> dict[sympy.Symbol, sympy.Float]:

@@ -8,7 +8,7 @@ import pytest
 
 from analysis.paper import CONTROLLERS, PAPER_TABLE4, run_paper, write_paper
 from smc_design.cli import main
-from smc_design.files import RECORD_NAME
+from smc_design.output.files import RECORD_NAME
 
 
 @pytest.fixture(scope="module")

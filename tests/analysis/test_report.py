@@ -9,7 +9,7 @@ import pytest
 
 from analysis.report import run_pipeline
 from smc_design.cli import main
-from smc_design.files import RECORD_NAME
+from smc_design.output.files import RECORD_NAME
 
 
 def test_run_writes_the_report_with_every_step(tmp_path, capsys):
@@ -61,7 +61,7 @@ def test_reference_derivatives_render_with_a_dot_not_the_word():
 
 def test_run_with_tune_reports_and_exports_the_tuned_gains(tmp_path, monkeypatch):
     import smc_design
-    import smc_design.tuning as tuning
+    import smc_design.studies.tuning as tuning
 
     real_tune = tuning.tune
     monkeypatch.setattr(

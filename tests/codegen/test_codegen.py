@@ -15,7 +15,7 @@ import smc_design
 from codegen import generate, verify, write_package
 from codegen.targets import cortex_m4, tools_available
 from smc_design.cli import main
-from smc_design.files import RECORD_NAME
+from smc_design.output.files import RECORD_NAME
 from tests import STATELESS_BUILTINS
 
 STATELESS = list(STATELESS_BUILTINS)
@@ -334,7 +334,7 @@ def test_numbers_a_float_build_cannot_hold_are_refused_by_name(tmp_path, capsys)
     zero' (an error too): the first is refused naming the parameter, the second is the 0 a
     float makes of it, and the double build keeps both."""
     from smc_design.cli import main
-    from smc_design.toml_writer import toml_document
+    from smc_design.output.toml_writer import toml_document
 
     document = {
         "name": "literals",

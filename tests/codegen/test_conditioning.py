@@ -20,7 +20,7 @@ import smc_design
 from codegen import generate, verify
 from codegen.verify import VerificationError
 from smc_design.cli import main
-from smc_design.toml_writer import toml_document
+from smc_design.output.toml_writer import toml_document
 from tests import POLAR as POLAR_ROBOT
 
 needs_gcc = pytest.mark.skipif(shutil.which("gcc") is None, reason="needs gcc")

@@ -8,10 +8,10 @@ import pytest
 import sympy
 
 import smc_design
-from smc_design.angles import wrap
-from smc_design.backends import sympy_to_casadi
-from smc_design.expressions import ExpressionContext, parse_expression
-from smc_design.names import symbol
+from smc_design.core.angles import wrap
+from smc_design.core.backends import sympy_to_casadi
+from smc_design.core.expressions import ExpressionContext, parse_expression
+from smc_design.core.names import symbol
 
 ANGLES = [-10.0, -7.0, -3.0, -1.0, 0.0, 0.5, 3.0, 3.1, 4.0, 9.5, 100.0]  # not at the +-pi tie
 

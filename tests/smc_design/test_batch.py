@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 import smc_design
-from smc_design.batch import Batch, simulate_batch
-from smc_design.native import native_available
+from smc_design.simulation.batch import Batch, simulate_batch
+from smc_design.simulation.native import native_available
 
 RICH = {
     "limits": {"v": [-4, 4], "omega": [-6.2832, 6.2832]},
@@ -112,7 +112,7 @@ def test_a_run_that_turns_nan_is_reported_as_diverged():
 def test_compiling_leaves_nothing_in_the_working_directory(tmp_path, monkeypatch):
     import casadi
 
-    from smc_design.simulation import ClosedLoop
+    from smc_design.simulation.loop import ClosedLoop
 
     monkeypatch.chdir(tmp_path)
     before = casadi.GlobalOptions.getTempWorkDir()

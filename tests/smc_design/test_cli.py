@@ -11,7 +11,7 @@ import sympy
 
 import smc_design
 from smc_design.cli import main
-from smc_design.files import RECORD_NAME
+from smc_design.output.files import RECORD_NAME
 from tests import STATELESS_BUILTINS
 
 DERIVE_KEYS = {

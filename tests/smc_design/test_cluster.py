@@ -11,8 +11,8 @@ import pytest
 
 import smc_design
 from smc_design.cli import main
-from smc_design.errors import DesignError
-from smc_design.robustness import robustness
+from smc_design.core.errors import DesignError
+from smc_design.studies.robustness import robustness
 
 distributed = pytest.importorskip("distributed")
 

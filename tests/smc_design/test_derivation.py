@@ -9,7 +9,7 @@ import pytest
 import sympy
 
 import smc_design
-from smc_design.names import symbol
+from smc_design.core.names import symbol
 from tests import POLAR
 from tests.conftest import design_from, reaching_residuals
 

@@ -10,10 +10,10 @@ import sympy
 from scipy.integrate import solve_ivp
 
 import smc_design
-from smc_design.angles import wrap
-from smc_design.design import tomllib
-from smc_design.diff_drive import ReferenceEffortWarning, diff_drive
-from smc_design.names import symbol
+from smc_design.core.angles import wrap
+from smc_design.core.names import symbol
+from smc_design.models.diff_drive import ReferenceEffortWarning, diff_drive
+from smc_design.schema.design import tomllib
 
 ROBOT = {"m": 1.0, "J": 2.394e-3, "r_w": 0.033, "b": 0.08}
 MOTOR = {"k_t": 4.17e-3, "k_e": 7.19e-3, "R_a": 8.54, "n_g": 258.5}

@@ -10,10 +10,11 @@ import numpy as np
 import pytest
 
 import smc_design
-from smc_design.batch import simulate_batch
 from smc_design.cli import main
-from smc_design.integrators import METHODS, ExplicitRungeKutta
-from smc_design.metrics import (
+from smc_design.core.integrators import METHODS, ExplicitRungeKutta
+from smc_design.simulation.batch import simulate_batch
+from smc_design.simulation.loop import ClosedLoop
+from smc_design.simulation.metrics import (
     accumulator_layout,
     accumulator_start,
     accumulator_step,
@@ -21,7 +22,6 @@ from smc_design.metrics import (
     compute_metrics,
     metrics_from_accumulator,
 )
-from smc_design.simulation import ClosedLoop
 
 PENDULUM = {
     "name": "pendulum",
@@ -207,7 +207,7 @@ def test_plant_dynamics_may_add_an_unmodelled_effect_with_its_own_parameter():
 
 
 def test_the_python_control_plant_evaluates_the_one_definition():
-    from smc_design.interop import plant_iosystem
+    from smc_design.synthesis.interop import plant_iosystem
 
     design = pendulum(plant={"parameters": {"m": 2.0}})
     system = plant_iosystem(design.plant, design.parameters)
@@ -360,7 +360,7 @@ def test_the_loop_names_its_vectors():
 @pytest.fixture
 def integral_row(monkeypatch):
     """A test row with a state of its own: sdot = -k sm(s) - q z, z' = s."""
-    from smc_design.reaching import REACHING_LAWS, KeySpec, ReachingLawKind
+    from smc_design.synthesis.reaching import REACHING_LAWS, KeySpec, ReachingLawKind
 
     row = ReachingLawKind(
         "test_integral",
@@ -441,7 +441,7 @@ def test_simulate_json_does_not_import_matplotlib():
 
 
 def test_a_repeated_simulate_reuses_the_compiled_loop(monkeypatch):
-    import smc_design.simulation as simulation
+    import smc_design.simulation.loop as simulation
 
     smc_design.simulate("paper_nsmc")
     built = []

@@ -10,7 +10,7 @@ import pytest
 
 import codegen
 import smc_design
-import smc_design.tuning
+import smc_design.studies.tuning
 from smc_design.cli import EXIT_BAD_INPUT, EXIT_FAILURE, _as_flags, main
 
 # the module: the attribute codegen.verify is the function re-exported by the package
@@ -79,7 +79,7 @@ def test_cli_without_gcc_prints_one_line_and_exits_1(no_gcc, tmp_path, capsys):
 
 def test_library_errors_name_python_parameters(nsmc_law):
     with pytest.raises(smc_design.DesignError) as caught:
-        smc_design.tuning.tune(smc_design.load_design("paper_nsmc"), budget=-1)
+        smc_design.studies.tuning.tune(smc_design.load_design("paper_nsmc"), budget=-1)
     assert caught.value.field == "budget"
     with pytest.raises(smc_design.DesignError) as caught:
         codegen.generate(nsmc_law, real="half")
@@ -88,8 +88,8 @@ def test_library_errors_name_python_parameters(nsmc_law):
         codegen.generate(nsmc_law, backend="acados")
     assert caught.value.field == "backend"
     for field, run in [
-        ("method", lambda: smc_design.tuning.tune("paper_nsmc", method="newton", budget=1)),
-        ("generations", lambda: smc_design.tuning.tune("paper_nsmc", budget=1, generations=0)),
+        ("method", lambda: smc_design.studies.tuning.tune("paper_nsmc", method="newton", budget=1)),
+        ("generations", lambda: smc_design.studies.tuning.tune("paper_nsmc", budget=1, generations=0)),
     ]:
         with pytest.raises(smc_design.DesignError) as caught:
             run()

@@ -6,8 +6,8 @@ import pytest
 import sympy
 
 from smc_design import DesignError
-from smc_design.expressions import ExpressionContext, parse_expression
-from smc_design.names import symbol
+from smc_design.core.expressions import ExpressionContext, parse_expression
+from smc_design.core.names import symbol
 
 x, y = symbol("x"), symbol("y")
 CONTEXT = ExpressionContext({"x": x, "y": y})

@@ -11,7 +11,7 @@ import pytest
 import smc_design
 from codegen import generate, write_package
 from smc_design.cli import main
-from smc_design.files import RECORD_NAME, OutputConflictError, OutputFolder, output_file
+from smc_design.output.files import RECORD_NAME, OutputConflictError, OutputFolder, output_file
 
 
 @pytest.fixture(scope="module")
@@ -94,7 +94,7 @@ def test_out_the_working_folder_above_it_or_a_file_is_one_line(
 def test_cli_refuses_a_users_file_before_any_work_and_force_replaces_it(
     tmp_path, capsys, monkeypatch
 ):
-    import smc_design.simulation as simulation
+    import smc_design.simulation.loop as simulation
 
     (tmp_path / "simulation.csv").write_text("my data\n")
     (tmp_path / "notes.txt").write_text("mine")
@@ -118,7 +118,7 @@ def test_cli_refuses_a_users_file_before_any_work_and_force_replaces_it(
 def test_tune_out_that_is_not_a_regular_file_is_refused_before_the_budget(
     tmp_path, capsys, monkeypatch, kind
 ):
-    import smc_design.tuning as tuning
+    import smc_design.studies.tuning as tuning
 
     target = tmp_path / "tuned.toml"
     if kind == "fifo":

@@ -13,9 +13,9 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 import smc_design
-from smc_design.errors import DesignError
-from smc_design.expressions import ExpressionContext, parse_expression
-from smc_design.names import symbol
+from smc_design.core.errors import DesignError
+from smc_design.core.expressions import ExpressionContext, parse_expression
+from smc_design.core.names import symbol
 from tests.smc_design.test_robustness import LIMITED
 
 SIGNALS = ("x_e", "y_e", "theta_e", "v_r", "omega_r", "k", "e1", "e2")

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 import smc_design
-from smc_design.interop import unicycle_plant_iosystem
+from smc_design.synthesis.interop import unicycle_plant_iosystem
 
 SCENARIO = {
     "duration": 2.0,

@@ -9,8 +9,8 @@ import pytest
 import sympy
 
 import smc_design
+from smc_design.core.names import symbol
 from smc_design.models import unicycle
-from smc_design.names import symbol
 from tests.conftest import design_from
 
 
@@ -101,3 +101,10 @@ def test_reference_rates_are_symbols_the_dynamics_may_use():
     assert law.evaluate({"e": 0.5, "r": 0.0, "r_dot": 3.0})["u"] == pytest.approx(
         3.0 + 1.0 + 2 * 0.5
     )
+
+
+def test_the_stateless_built_ins_are_those_without_controller_states(paper_laws):
+    from tests import STATELESS_BUILTINS
+
+    derived = tuple(n for n, law in sorted(paper_laws.items()) if not law.controller_states)
+    assert derived == STATELESS_BUILTINS

@@ -10,10 +10,10 @@ import pytest
 import sympy
 
 import smc_design
-import smc_design.toml_writer
+import smc_design.output.toml_writer
 from smc_design.cli import main
-from smc_design.errors import DesignError
-from smc_design.names import json_locals
+from smc_design.core.errors import DesignError
+from smc_design.core.names import json_locals
 
 GREEK = {
     "name": "greek",
@@ -48,7 +48,7 @@ def test_names_sympy_defines_are_ordinary_gains():
 
 def test_their_json_reads_back_with_the_designs_names(tmp_path, capsys):
     path = tmp_path / "greek.toml"
-    path.write_text(smc_design.toml_writer.toml_document(GREEK))
+    path.write_text(smc_design.output.toml_writer.toml_document(GREEK))
     assert main(["derive", str(path), "--json"]) == 0
     payload = json.loads(capsys.readouterr().out)
     names = [*payload["states"], *payload["references"], *payload["parameters"]]

@@ -8,9 +8,9 @@ import casadi
 import pytest
 import sympy
 
-from smc_design.backends import CASADI
-from smc_design.reaching import REACHING_LAWS, ReachingLaw
-from smc_design.smoothing import SMOOTHING_KINDS, Smoothing
+from smc_design.core.backends import CASADI
+from smc_design.synthesis.reaching import REACHING_LAWS, ReachingLaw
+from smc_design.synthesis.smoothing import SMOOTHING_KINDS, Smoothing
 
 VALUES = {
     "constant": {"k": (2,)},

@@ -15,18 +15,18 @@ import numpy as np
 import pytest
 
 import smc_design
-from smc_design.certificates import (
+from smc_design.cli import main
+from smc_design.core.errors import DesignError
+from smc_design.output.files import OutputFolder
+from smc_design.output.toml_writer import toml_document
+from smc_design.schema.design import tomllib
+from smc_design.studies.certificates import (
     clopper_pearson,
     failure_upper_bound,
     risk_measure,
     zero_failure_samples,
 )
-from smc_design.cli import main
-from smc_design.design import tomllib
-from smc_design.errors import DesignError
-from smc_design.files import OutputFolder
-from smc_design.robustness import SampleRunner, robustness, sample_document
-from smc_design.toml_writer import toml_document
+from smc_design.studies.robustness import SampleRunner, robustness, sample_document
 
 # a double integrator under an actuator limit, a disturbance and noise: the further e1(0) is
 # from 0, the later it settles, so whether it settles by the horizon depends on e1(0)
@@ -420,7 +420,7 @@ def robust_tuning(**robust) -> dict:
 
 
 def test_robust_tuning_minimizes_the_risk_over_fixed_samples(tmp_path):
-    from smc_design.tuning import tune, write_tuned_design
+    from smc_design.studies.tuning import tune, write_tuned_design
 
     source = tmp_path / "design.toml"
     source.write_text(toml_document(robust_tuning()))
@@ -466,7 +466,7 @@ def test_robust_tuning_minimizes_the_risk_over_fixed_samples(tmp_path):
     ],
 )
 def test_bad_robust_tuning_is_refused(robust, method, words):
-    from smc_design.tuning import tune
+    from smc_design.studies.tuning import tune
 
     with pytest.raises(DesignError) as caught:
         tune(smc_design.load_design(robust_tuning(**robust)), method=method, generations=1)
@@ -474,7 +474,7 @@ def test_bad_robust_tuning_is_refused(robust, method, words):
 
 
 def test_robust_tuning_needs_the_uncertainty_table():
-    from smc_design.tuning import tune
+    from smc_design.studies.tuning import tune
 
     document = robust_tuning()
     del document["uncertainty"]
@@ -483,7 +483,7 @@ def test_robust_tuning_needs_the_uncertainty_table():
 
 
 def test_robust_tuning_compares_with_nominal_tuning_on_fresh_samples():
-    from smc_design.tuning import robust_comparison_lines, tune
+    from smc_design.studies.tuning import robust_comparison_lines, tune
 
     design = smc_design.load_design(robust_tuning())
     result = tune(design, generations=2, seed=4)

@@ -9,14 +9,14 @@ import numpy as np
 import pytest
 from matplotlib.figure import Figure
 
-from smc_design.plotting import save_figure
-from smc_design.robustness import RobustnessResult, robustness
-from smc_design.robustness_plots import (
+from smc_design.figures.robustness import (
     ROBUSTNESS_FIGURES,
     plot_robustness,
     separating_quantities,
     separation_scores,
 )
+from smc_design.figures.trajectories import save_figure
+from smc_design.studies.robustness import RobustnessResult, robustness
 
 
 @pytest.fixture(scope="module")

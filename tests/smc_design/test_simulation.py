@@ -12,9 +12,9 @@ from scipy.integrate import solve_ivp
 
 import smc_design
 from smc_design import DesignError, SimulationError, parse_scenario, simulate
-from smc_design.backends import CASADI
+from smc_design.core.backends import CASADI
+from smc_design.core.names import symbol
 from smc_design.models import unicycle
-from smc_design.names import symbol
 from tests import STATELESS_BUILTINS
 
 PAPER = {
@@ -241,7 +241,7 @@ def test_a_run_too_long_to_keep_is_refused_before_it_starts(tmp_path, capsys):
     ended in std::bad_alloc): one line naming the duration; a batch that keeps only metrics
     is not limited by it."""
     from smc_design.cli import main
-    from smc_design.toml_writer import toml_document
+    from smc_design.output.toml_writer import toml_document
 
     design = smc_design.load_design("paper_nsmc")
     with pytest.raises(DesignError, match=r"^scenario.duration: 10000000 steps .* 4.5 GB"):

@@ -19,7 +19,7 @@ from analysis.reaching_time import (
     super_twisting_reaching_time,
 )
 from smc_design.cli import main
-from smc_design.design import GainConditionWarning
+from smc_design.schema.design import GainConditionWarning
 
 PENDULUM_STA = {
     "name": "pendulum_sta",

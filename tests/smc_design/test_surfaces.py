@@ -9,7 +9,7 @@ import pytest
 import sympy
 
 import smc_design
-from smc_design.names import symbol
+from smc_design.core.names import symbol
 
 DOUBLE_INTEGRATOR = {
     "name": "terminal",
@@ -51,7 +51,7 @@ def test_a_nonsingular_terminal_surface_is_singular_where_its_rate_error_vanishe
 
 
 def test_the_sign_of_a_surface_has_derivative_zero_away_from_its_jump():
-    from smc_design.derivation import piecewise_derivative
+    from smc_design.synthesis.derivation import piecewise_derivative
 
     x = symbol("x")
     assert piecewise_derivative(sympy.diff(sympy.sign(x) * 3, x)) == 0

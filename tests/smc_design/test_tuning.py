@@ -12,7 +12,7 @@ import tomllib
 
 import smc_design
 from smc_design.cli import main
-from smc_design.tuning import (
+from smc_design.studies.tuning import (
     SCREENING_POINTS,
     _gradient_objective,
     _Objective,
@@ -278,7 +278,7 @@ def test_a_tuned_file_keeps_tables_written_after_its_scenario(tmp_path):
 
 
 def test_a_design_that_cannot_be_written_back_is_refused_before_the_budget(monkeypatch):
-    import smc_design.tuning as tuning
+    import smc_design.studies.tuning as tuning
 
     design = smc_design.load_design(
         {**smc_design.load_design("paper_nsmc").document, "name": "from_a_dict"}
@@ -300,7 +300,7 @@ def test_ipopt_on_a_long_scenario_is_refused_by_its_memory_before_any_work(monke
     """IPOPT's reverse-mode gradient keeps every step of the rollout (4.6 kB a step for
     paper_nsmc, measured): 10^6 steps would take about 8.5 GB. Refused by name up front; the
     compiled objective is never built."""
-    import smc_design.tuning as tuning
+    import smc_design.studies.tuning as tuning
 
     def never(*args, **kwargs):
         raise AssertionError("the objective was built")
@@ -335,7 +335,7 @@ def test_a_cascade_whose_outer_design_is_a_relative_file_tunes_and_its_tuned_fil
     """[outer] design = "outer.toml" next to the design: tuning re-loaded the bound corners
     from a mapping and could not find outer.toml; the tuned file written in another folder
     named a path that no longer led to it."""
-    from smc_design.tuning import TuningResult
+    from smc_design.studies.tuning import TuningResult
 
     designs = resources.files("smc_design") / "designs"
     project, elsewhere, third = (tmp_path / n for n in ("project", "elsewhere", "third"))
@@ -351,7 +351,7 @@ def test_a_cascade_whose_outer_design_is_a_relative_file_tunes_and_its_tuned_fil
     assert design.document["outer"]["design"] == str((project / "outer.toml").resolve())
     assert "k2" in tuning_spec(design).bounds  # the corners load
     tuned = dict(design.parameters, k2=design.parameters["k2"] * 1.1)
-    result = TuningResult("differential_evolution", 2.0, 1.0, design.parameters, tuned, 10, 1.0, 0)
+    result = TuningResult(method="differential_evolution", objective_before=2.0, objective_after=1.0, parameters_before=design.parameters, parameters_after=tuned, evaluations=10, wall_s=1.0, seed=0)
     path = write_tuned_design(design, result, elsewhere / "tuned.toml")
     assert 'design = "../project/outer.toml"' in path.read_text()
     assert '"outer.toml"' not in path.read_text()

@@ -1,0 +1,54 @@
+"""The language and the numbers every layer uses: errors (`errors`), identifiers (`names`),
+finite numbers and intervals (`numbers`), the safe expression language (`expressions`), angles
+on the circle (`angles`), the sympy and CasADi backends (`backends`) and the integrator
+tableaux (`integrators`). Nothing here imports another part of the toolkit.
+"""
+
+from __future__ import annotations
+
+from .angles import wrap
+from .backends import CASADI, COMPARISONS, SYMPY, Ops, sympy_to_casadi
+from .errors import CheckFailedError, DesignError, ToolchainError, caller_stacklevel
+from .expressions import BASE_FUNCTIONS, ExpressionContext, FunctionSpec, parse_expression, sig
+from .integrators import METHODS, Adaptive, ExplicitRungeKutta, Method
+from .names import (
+    C_KEYWORDS,
+    EXPRESSION_FUNCTIONS,
+    RESERVED_NAMES,
+    check_identifier,
+    json_locals,
+    symbol,
+)
+from .numbers import finite_interval, finite_number, named_intervals, sampling_range
+
+__all__ = [
+    "BASE_FUNCTIONS",
+    "CASADI",
+    "COMPARISONS",
+    "C_KEYWORDS",
+    "EXPRESSION_FUNCTIONS",
+    "METHODS",
+    "RESERVED_NAMES",
+    "SYMPY",
+    "Adaptive",
+    "CheckFailedError",
+    "DesignError",
+    "ExplicitRungeKutta",
+    "ExpressionContext",
+    "FunctionSpec",
+    "Method",
+    "Ops",
+    "ToolchainError",
+    "caller_stacklevel",
+    "check_identifier",
+    "finite_interval",
+    "finite_number",
+    "json_locals",
+    "named_intervals",
+    "parse_expression",
+    "sampling_range",
+    "sig",
+    "symbol",
+    "sympy_to_casadi",
+    "wrap",
+]

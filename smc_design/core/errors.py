@@ -1,0 +1,151 @@
+"""The exception types a user of the toolkit has to know about.
+
+`DesignError` for input the toolkit refuses, `ToolchainError` for a tool it needs that is
+missing or failed, `CheckFailedError` for a check of its own output that failed. Anything
+else is an internal error.
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+from pathlib import Path
+
+__all__ = ["CheckFailedError", "DesignError", "ToolchainError", "caller_stacklevel"]
+
+
+class DesignError(ValueError):
+    """A design file, expression or argument that the toolkit refuses.
+
+    The message is one line that starts with the offending field, for example
+    ``surfaces[1].reaching.power[0]: 9/5 must be in (0, 1)``.
+
+    Parameters
+    ----------
+    field
+        Dotted path of the offending field (``""`` when the whole input is at fault).
+    message
+        What is wrong, in one line.
+
+    Examples
+    --------
+    >>> err = DesignError("parameters.k1", "must be a finite number")
+    >>> str(err)
+    'parameters.k1: must be a finite number'
+    >>> err.field
+    'parameters.k1'
+    """
+
+    def __init__(self, field: str, message: str) -> None:
+        self.field = _printable(str(field))
+        self.reason = _printable(" ".join(str(message).split()))
+        super().__init__(f"{self.field}: {self.reason}" if self.field else self.reason)
+
+
+def _printable(text: str) -> str:
+    r"""``text`` with every character that is not printable escaped (a key of a design file
+    may hold a newline or a terminal escape: the message stays one line, and inert).
+
+    Examples
+    --------
+    >>> _printable("tuning.a\nb")
+    'tuning.a\\nb'
+    """
+    if text.isprintable():
+        return text
+    return "".join(c if c.isprintable() else repr(c)[1:-1] for c in text)
+
+
+def _one_line(message: str, details: str) -> str:
+    """``message``, then the first line of ``details`` and how many more there are."""
+    text = " ".join(str(message).split())
+    lines = [" ".join(line.split()) for line in str(details).splitlines() if line.strip()]
+    if lines:
+        text += f": {lines[0]}"
+        if len(lines) > 1:
+            text += f" (and {len(lines) - 1} more lines)"
+    return text
+
+
+class ToolchainError(RuntimeError):
+    r"""A tool the toolkit needs (a C compiler, cppcheck, the ARM cross-compiler, QEMU) is
+    missing or failed.
+
+    Not a fault of the design (that is `DesignError`) nor of the toolkit: install or repair
+    the tool. The message is one line; a tool's full output (a compiler's stderr, say) is
+    kept in `details`, and its first line ends the message.
+
+    Parameters
+    ----------
+    message
+        What is missing or what failed, in one line.
+    details
+        The tool's own output, any number of lines (``""`` when there is none).
+
+    Examples
+    --------
+    >>> err = ToolchainError("gcc is needed to verify generated C (install gcc)")
+    >>> str(err)
+    'gcc is needed to verify generated C (install gcc)'
+    >>> err = ToolchainError("generated C does not compile", "x.c:3: error: oops\n  3 | oops")
+    >>> str(err)
+    'generated C does not compile: x.c:3: error: oops (and 1 more lines)'
+    >>> err.details.splitlines()[1]
+    '  3 | oops'
+    """
+
+    def __init__(self, message: str, details: str = "") -> None:
+        self.reason = " ".join(str(message).split())
+        self.details = str(details)
+        super().__init__(_one_line(message, details))
+
+
+class CheckFailedError(RuntimeError):
+    """A check the toolkit runs on its own output failed: generated C not equal to the Python
+    law, say.
+
+    The tools worked and the input was accepted, yet the result is wrong: the output must not
+    be used. The message is one line; the full account is kept in `details`.
+
+    Parameters
+    ----------
+    message
+        What failed, in one line.
+    details
+        More, any number of lines (``""`` when there is none).
+
+    Examples
+    --------
+    >>> err = CheckFailedError("generated C failed verification: max relative error 0.1 > 1e-12")
+    >>> str(err)
+    'generated C failed verification: max relative error 0.1 > 1e-12'
+    >>> isinstance(err, ToolchainError)
+    False
+    """
+
+    def __init__(self, message: str, details: str = "") -> None:
+        self.reason = " ".join(str(message).split())
+        self.details = str(details)
+        super().__init__(_one_line(message, details))
+
+
+_PACKAGES = tuple(
+    str(Path(__file__).resolve().parents[2] / name) + os.sep
+    for name in ("smc_design", "analysis", "codegen")
+)
+
+
+def caller_stacklevel() -> int:
+    """The ``stacklevel`` for `warnings.warn` that points at the first frame outside the
+    toolkit's packages: a warning about a design shows the user's line (their
+    ``load_design(...)``), not the toolkit's internals that noticed it.
+
+    Examples
+    --------
+    >>> caller_stacklevel() >= 1
+    True
+    """
+    level, frame = 1, sys._getframe(1)  # level 1: the frame that calls warnings.warn
+    while frame is not None and frame.f_code.co_filename.startswith(_PACKAGES):
+        level, frame = level + 1, frame.f_back
+    return level if frame is not None else 1

@@ -1,0 +1,331 @@
+"""A parser for design expressions that never evaluates them.
+
+Design files are untrusted. Their expressions are read with :func:`ast.parse` (which only builds
+a syntax tree) and the tree is translated node by node into sympy, accepting numbers, declared
+names, arithmetic and a fixed set of mathematical functions. Nothing else is ever executed:
+no ``eval``, no ``sympify`` of raw text, no attribute access, no calls of anything but the
+whitelisted functions.
+"""
+
+from __future__ import annotations
+
+import ast
+import math
+import warnings
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+
+import sympy
+
+from .angles import wrap
+from .errors import DesignError
+
+__all__ = ["BASE_FUNCTIONS", "ExpressionContext", "FunctionSpec", "parse_expression", "sig"]
+
+MAX_LENGTH = 4000
+MAX_DEPTH = 200  # syntax-tree depth: a flat sum of n terms is n deep
+MAX_CALL_DEPTH = 16  # nested function calls: each one multiplies the work of differentiation
+# Integer literals and numeric powers beyond this are refused: sympy would compute them exactly
+# (10**10**10 is a denial of service, not a gain).
+MAX_INTEGER = 10**30
+MAX_NUMERIC_EXPONENT = 1000
+
+
+@dataclass(frozen=True)
+class FunctionSpec:
+    """A callable name of the expression language: how to build it and how many arguments."""
+
+    build: Callable[..., sympy.Expr]
+    arities: tuple[int, ...]
+
+
+BASE_FUNCTIONS: Mapping[str, FunctionSpec] = {
+    "sin": FunctionSpec(sympy.sin, (1,)),
+    "cos": FunctionSpec(sympy.cos, (1,)),
+    "tan": FunctionSpec(sympy.tan, (1,)),
+    "asin": FunctionSpec(sympy.asin, (1,)),
+    "acos": FunctionSpec(sympy.acos, (1,)),
+    "atan": FunctionSpec(sympy.atan, (1,)),
+    "atan2": FunctionSpec(sympy.atan2, (2,)),
+    "sinh": FunctionSpec(sympy.sinh, (1,)),
+    "cosh": FunctionSpec(sympy.cosh, (1,)),
+    "tanh": FunctionSpec(sympy.tanh, (1,)),
+    "exp": FunctionSpec(sympy.exp, (1,)),
+    "log": FunctionSpec(sympy.log, (1,)),
+    "sqrt": FunctionSpec(sympy.sqrt, (1,)),
+    "abs": FunctionSpec(sympy.Abs, (1,)),
+    "sign": FunctionSpec(sympy.sign, (1,)),
+    "wrap": FunctionSpec(wrap, (1,)),  # an angle reduced to [-pi, pi): see smc_design.core.angles
+    "sig": FunctionSpec(lambda x, p: sig(x, p), (2,)),
+    "min": FunctionSpec(lambda a, b: sympy.Min(a, b), (2,)),
+    "max": FunctionSpec(lambda a, b: sympy.Max(a, b), (2,)),
+}
+
+
+def sig(x: sympy.Expr, power: sympy.Expr) -> sympy.Expr:
+    """``sig(x, p)`` = |x|^p sgn(x), the signed power of terminal and fast terminal surfaces.
+
+    Examples
+    --------
+    >>> x = sympy.Symbol("x", real=True)
+    >>> sig(x, sympy.Rational(5, 7))
+    Abs(x)**(5/7)*sign(x)
+    >>> sig(x, x)
+    Traceback (most recent call last):
+    ...
+    ValueError: sig(x, p): the power p must be a number, got x
+    """
+    if not power.is_number or not power.is_extended_real:
+        raise ValueError(f"sig(x, p): the power p must be a number, got {power}")
+    if not power > 0:
+        raise ValueError(f"sig(x, p): the power p must be > 0, got {power}")
+    if power > MAX_NUMERIC_EXPONENT:
+        raise ValueError(f"sig(x, p): the power p must be at most {MAX_NUMERIC_EXPONENT}")
+    return sympy.Abs(x) ** power * sympy.sign(x)
+
+
+_CONSTANTS: Mapping[str, sympy.Expr] = {"pi": sympy.pi}
+
+_FORBIDDEN_WORDS = {
+    ast.Attribute: "attribute access",
+    ast.Subscript: "subscripts",
+    ast.Lambda: "lambda",
+    ast.Compare: "comparisons",
+    ast.BoolOp: "boolean operators",
+    ast.IfExp: "conditional expressions",
+    ast.NamedExpr: "assignment expressions",
+    ast.Starred: "starred arguments",
+    ast.List: "lists",
+    ast.Tuple: "tuples",
+    ast.Dict: "dicts",
+    ast.Set: "sets",
+    ast.ListComp: "comprehensions",
+    ast.GeneratorExp: "comprehensions",
+    ast.JoinedStr: "strings",
+}
+
+
+@dataclass(frozen=True)
+class ExpressionContext:
+    """What an expression may refer to.
+
+    Parameters
+    ----------
+    names
+        Declared names (states, inputs, references, ``<ref>_dot``, parameters, ``t``, ...) and
+        the sympy object each stands for.
+    functions
+        Callable names; defaults to the mathematical whitelist `BASE_FUNCTIONS`.
+
+    Examples
+    --------
+    >>> from smc_design.core.names import symbol
+    >>> ctx = ExpressionContext({"x": symbol("x")})
+    >>> parse_expression("2*sin(x)", "dynamics[0]", ctx)
+    2*sin(x)
+    """
+
+    names: Mapping[str, sympy.Expr]
+    functions: Mapping[str, FunctionSpec] = field(default_factory=lambda: dict(BASE_FUNCTIONS))
+
+    def with_names(self, extra: Mapping[str, sympy.Expr]) -> ExpressionContext:
+        """A copy that also knows ``extra``."""
+        return ExpressionContext({**self.names, **extra}, self.functions)
+
+    def with_functions(self, extra: Mapping[str, FunctionSpec]) -> ExpressionContext:
+        """A copy that may also call ``extra``."""
+        return ExpressionContext(self.names, {**self.functions, **extra})
+
+
+def parse_expression(source: object, field: str, context: ExpressionContext) -> sympy.Expr:
+    """Translate one design expression into sympy without executing it.
+
+    Parameters
+    ----------
+    source
+        The expression text (a TOML string), or a plain int/float.
+    field
+        Where it came from, for error messages (``surfaces[0].expr``).
+    context
+        The names and functions it may use.
+
+    Returns
+    -------
+    sympy.Expr
+
+    Raises
+    ------
+    DesignError
+        On a syntax error, an unknown name, a forbidden construct or a non-finite value.
+
+    Examples
+    --------
+    >>> from smc_design.core.names import symbol
+    >>> ctx = ExpressionContext({"y_e": symbol("y_e"), "v_r": symbol("v_r")})
+    >>> parse_expression("atan(v_r*y_e)", "surfaces[1].expr", ctx)
+    atan(v_r*y_e)
+    >>> parse_expression("__import__('os').system('ls')", "surfaces[1].expr", ctx)
+    Traceback (most recent call last):
+    ...
+    smc_design.core.errors.DesignError: surfaces[1].expr: attribute access not allowed
+    """
+    if isinstance(source, bool):
+        raise DesignError(field, "expected an expression, got a boolean")
+    if isinstance(source, (int, float)):
+        source = repr(source)
+    if not isinstance(source, str):
+        raise DesignError(field, f"expected an expression (string), got {type(source).__name__}")
+    if len(source) > MAX_LENGTH:
+        raise DesignError(field, f"expression longer than {MAX_LENGTH} characters")
+    if not source.strip():
+        raise DesignError(field, "empty expression")
+    foreign = next((c for c in source if ord(c) > 127), None)
+    if foreign is not None:  # Python would read a fullwidth x as x (NFKC): refuse, not guess
+        raise DesignError(
+            field,
+            f"character {foreign!r} (U+{ord(foreign):04X}) is not ASCII: expressions are written"
+            " in ASCII",
+        )
+    if "#" in source:  # Python would read the rest as a comment and drop it silently
+        raise DesignError(
+            field,
+            "'#' is not part of the expression language (a TOML comment goes after the"
+            " closing quote)",
+        )
+    try:
+        with warnings.catch_warnings():  # "invalid decimal literal" and the like: the parse
+            warnings.simplefilter("ignore")  # itself decides, in one line
+            tree = ast.parse(source.strip(), mode="eval")
+    except SyntaxError as exc:
+        raise DesignError(field, f"invalid expression ({exc.msg})") from None
+    except (RecursionError, MemoryError, ValueError):
+        raise DesignError(field, "expression nested too deeply") from None
+    expr = _Translator(field, context).visit(tree.body, 0)
+    if expr.has(sympy.zoo, sympy.oo, -sympy.oo, sympy.nan):
+        raise DesignError(field, "expression is not finite (division by zero?)")
+    _check_constants(expr, field)
+    return expr
+
+
+def _check_constants(expr: sympy.Expr, field: str) -> None:
+    """Every constant subexpression must be a real number that fits in a double."""
+    if expr.is_number:
+        if expr.is_extended_real is False or expr.has(sympy.I):
+            raise DesignError(field, f"constant {expr} is not real")
+        try:
+            value = complex(expr)
+        except (TypeError, ValueError, OverflowError):
+            raise DesignError(field, f"constant {expr} cannot be evaluated") from None
+        if not (math.isfinite(value.real) and abs(value.imag) <= 1e-12 * (1 + abs(value.real))):
+            raise DesignError(field, f"constant {expr} is not a finite real number")
+        return
+    for arg in expr.args:
+        _check_constants(arg, field)
+
+
+class _Translator:
+    def __init__(self, field: str, context: ExpressionContext) -> None:
+        self.field = field
+        self.context = context
+        self.calls = 0
+
+    def fail(self, message: str) -> DesignError:
+        return DesignError(self.field, message)
+
+    def visit(self, node: ast.AST, depth: int) -> sympy.Expr:
+        if depth > MAX_DEPTH:
+            raise self.fail("expression nested too deeply")
+        handler = getattr(self, f"visit_{type(node).__name__}", None)
+        if handler is None:
+            word = _FORBIDDEN_WORDS.get(type(node), type(node).__name__)
+            raise self.fail(f"{word} not allowed")
+        return handler(node, depth + 1)
+
+    def visit_Constant(self, node: ast.Constant, depth: int) -> sympy.Expr:
+        value = node.value
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise self.fail(f"literal {value!r} is not a number")
+        if isinstance(value, int):
+            if abs(value) > MAX_INTEGER:
+                raise self.fail("integer literal too large")
+            return sympy.Integer(value)
+        if not math.isfinite(value):
+            raise self.fail("number is not finite")
+        return sympy.Float(value)
+
+    def visit_Name(self, node: ast.Name, depth: int) -> sympy.Expr:
+        name = node.id
+        if name in self.context.names:
+            return self.context.names[name]
+        if name in _CONSTANTS:
+            return _CONSTANTS[name]
+        if name in self.context.functions:
+            raise self.fail(f"function {name!r} used without arguments")
+        known = ", ".join(sorted(self.context.names)) or "none"
+        raise self.fail(f"unknown name {name!r} (known: {known})")
+
+    def visit_UnaryOp(self, node: ast.UnaryOp, depth: int) -> sympy.Expr:
+        operand = self.visit(node.operand, depth)
+        if isinstance(node.op, ast.USub):
+            return -operand
+        if isinstance(node.op, ast.UAdd):
+            return operand
+        raise self.fail(f"operator {type(node.op).__name__} is not allowed")
+
+    def visit_BinOp(self, node: ast.BinOp, depth: int) -> sympy.Expr:
+        if isinstance(node.op, ast.BitXor):
+            raise self.fail("'^' is not a power here; write '**'")
+        left = self.visit(node.left, depth)
+        right = self.visit(node.right, depth)
+        op = node.op
+        if isinstance(op, ast.Add):
+            return left + right
+        if isinstance(op, ast.Sub):
+            return left - right
+        if isinstance(op, ast.Mult):
+            return left * right
+        if isinstance(op, ast.Div):
+            if right.is_zero:
+                raise self.fail("division by zero")
+            return left / right
+        if isinstance(op, ast.Pow):
+            return self.power(left, right)
+        raise self.fail(f"operator {type(op).__name__} is not allowed")
+
+    def power(self, base: sympy.Expr, exponent: sympy.Expr) -> sympy.Expr:
+        if exponent.is_number and base.is_number:
+            try:
+                magnitude = abs(float(exponent)) * math.log10(max(abs(complex(base)), 1e-300))
+            except (TypeError, ValueError, OverflowError):
+                raise self.fail("power of numbers could not be evaluated") from None
+            if abs(float(exponent)) > MAX_NUMERIC_EXPONENT or abs(magnitude) > 300:
+                raise self.fail("numeric power out of range")
+            if base.is_zero and exponent.is_negative:
+                raise self.fail("division by zero")
+        elif exponent.is_number and abs(float(exponent)) > MAX_NUMERIC_EXPONENT:
+            raise self.fail("exponent out of range")
+        return base**exponent
+
+    def visit_Call(self, node: ast.Call, depth: int) -> sympy.Expr:
+        if not isinstance(node.func, ast.Name):
+            word = _FORBIDDEN_WORDS.get(type(node.func), "calling this")
+            raise self.fail(f"{word} not allowed")
+        name = node.func.id
+        function = self.context.functions.get(name)
+        if function is None:
+            allowed = ", ".join(sorted(self.context.functions))
+            raise self.fail(f"unknown function {name!r} (allowed: {allowed})")
+        if node.keywords:
+            raise self.fail(f"{name}() takes no keyword arguments")
+        if len(node.args) not in function.arities:
+            counts = " or ".join(str(n) for n in function.arities)
+            raise self.fail(f"{name}() takes {counts} argument(s), got {len(node.args)}")
+        self.calls += 1
+        if self.calls > MAX_CALL_DEPTH:
+            raise self.fail(f"function calls nested more than {MAX_CALL_DEPTH} deep")
+        args = [self.visit(arg, depth) for arg in node.args]
+        self.calls -= 1
+        try:
+            return function.build(*args)
+        except ValueError as exc:  # a builder's refusal (e.g. a missing smoothing constant)
+            raise self.fail(str(exc)) from None

@@ -1,0 +1,50 @@
+"""The design file: its tables read and validated into a `Design` (`design`), `[scenario]`
+(`scenario`), `[uncertainty]` (`uncertainty`) and `[outer]`, a cascade's outer design
+(`cascade`); where a design comes from: built-ins and files (`sources`).
+"""
+
+from __future__ import annotations
+
+from .cascade import OUTER_STATE_PREFIX, Outer, command_name, load_outer, outer_design_file
+from .design import Design, GainConditionWarning, Surface, load_design
+from .scenario import INITIAL_KEYS, MAX_STEPS, SCENARIO_KEYS, TIME, Scenario, parse_scenario
+from .sources import BUILTIN_DESIGNS, MAX_FILE_BYTES, builtin_designs, builtin_text, read_source
+from .uncertainty import (
+    DISTRIBUTIONS,
+    GROUPS,
+    MAX_SAMPLE_TIMES,
+    Distribution,
+    Draws,
+    Uncertainty,
+    parse_uncertainty,
+)
+
+__all__ = [
+    "BUILTIN_DESIGNS",
+    "DISTRIBUTIONS",
+    "GROUPS",
+    "INITIAL_KEYS",
+    "MAX_FILE_BYTES",
+    "MAX_SAMPLE_TIMES",
+    "MAX_STEPS",
+    "OUTER_STATE_PREFIX",
+    "SCENARIO_KEYS",
+    "TIME",
+    "Design",
+    "Distribution",
+    "Draws",
+    "GainConditionWarning",
+    "Outer",
+    "Scenario",
+    "Surface",
+    "Uncertainty",
+    "builtin_designs",
+    "builtin_text",
+    "command_name",
+    "load_design",
+    "load_outer",
+    "outer_design_file",
+    "parse_scenario",
+    "parse_uncertainty",
+    "read_source",
+]

@@ -1,0 +1,955 @@
+"""Design files: the TOML schema of docs/schema.md, validated field by field."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import os
+import re
+import sys
+import warnings
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from typing import Any
+
+import sympy
+
+from ..core.backends import SYMPY
+from ..core.errors import DesignError, caller_stacklevel
+from ..core.expressions import ExpressionContext, FunctionSpec, parse_expression
+from ..core.names import check_identifier, symbol
+from ..core.numbers import finite_interval, finite_number, named_intervals, sampling_range
+from ..models import BUILTIN_MODELS, BuiltinModel, ErrorModel, ModelParameter, custom_model
+from ..models.plants import Plant, Tracking
+from ..synthesis.derivation import derive_law
+from ..synthesis.law import ControlLaw
+from ..synthesis.reaching import REACHING_LAWS, KeySpec, ReachingLaw
+from ..synthesis.smoothing import SMOOTHING_KINDS, Smoothing
+from .cascade import Outer, load_outer, outer_design_file
+from .scenario import TIME, Scenario, parse_scenario
+from .sources import BUILTIN_DESIGNS, builtin_designs, read_source
+from .uncertainty import Uncertainty, parse_uncertainty
+
+if sys.version_info >= (3, 11):
+    import tomllib
+else:  # pragma: no cover
+    import tomli as tomllib
+
+__all__ = [
+    "BUILTIN_DESIGNS",
+    "Design",
+    "GainConditionWarning",
+    "Surface",
+    "builtin_designs",
+    "load_design",
+]
+
+
+class GainConditionWarning(UserWarning):
+    """The gains of a reaching law do not meet a condition its guarantee needs (for example a
+    super-twisting law against its stated perturbation bound ``L``); the design still loads."""
+
+
+_TOP_KEYS = {
+    "name",
+    "description",
+    "model",
+    "parameters",
+    "smoothing",
+    "surfaces",
+    "law",
+    "controller",
+    "scenario",
+    "tuning",
+    "plant",
+    "metrics",
+    "outer",
+    "uncertainty",
+    "codegen",
+}
+_FRACTION = re.compile(r"\s*([+-]?\d{1,12})\s*/\s*([+-]?\d{1,12})\s*\Z")
+
+
+
+
+@dataclass(frozen=True)
+class Surface:
+    """A sliding surface and its reaching law (``None`` for a surface of an explicit law that
+    gives none: it is shown and simulated, the reaching analysis does not apply)."""
+
+    expr: sympy.Expr
+    reaching: ReachingLaw | None
+
+
+@dataclass(frozen=True, eq=False, kw_only=True)
+class Design:
+    """A validated design file.
+
+    Attributes
+    ----------
+    name
+        The design name (a C identifier: prefix of the generated C symbols).
+    description
+        Free text.
+    model
+        The error model.
+    parameters
+        Parameter name -> value, in file order.
+    smoothing
+        Replaces sign(s) in the reaching laws.
+    surfaces
+        One `Surface` per input (possibly none when an explicit law is given).
+    explicit_law
+        Input name -> expression of an explicit ``[law]``, or ``None`` to derive the law.
+    controller_states
+        ``[controller] states``: internal states of an explicit law, name -> d/dt.
+    scenario
+        The validated ``[scenario]``, or ``None`` when the design has none.
+    tuning
+        The ``[tuning]`` table as read.
+    source
+        Where the design came from (a path or ``builtin:<name>``).
+    document
+        The whole TOML document as parsed.
+    plant
+        The simulated plant: the model's own, with the ``[plant]`` table's changes (other
+        parameter values, other rates) applied.
+    tracking
+        What the metrics call the tracking error (``[metrics]``, or the plant's default).
+    integrals
+        The controller states that ``integral(...)`` in the surfaces introduced: name ->
+        integrand (``integral1`` = the first, in surface order).
+    discretization
+        ``[controller] discretization``: ``"explicit"`` or ``"implicit"``.
+    outer
+        The outer layer of a cascade (``[outer]``, `smc_design.schema.cascade.Outer`), or ``None``.
+    uncertainty
+        What a robustness study varies (``[uncertainty]``,
+        `smc_design.schema.uncertainty.Uncertainty`), or ``None``.
+    codegen_ranges
+        ``[codegen] ranges``: where the generated C is used and verified, name -> (low,
+        high); the derived law carries them as `ControlLaw.operating_ranges`.
+
+    Examples
+    --------
+    >>> d = load_design("paper_bsmc")
+    >>> d.name, [str(s.expr) for s in d.surfaces]
+    ('paper_bsmc', ['x_e', 'theta_e + atan(v_r*y_e)'])
+    """
+
+    name: str
+    description: str
+    model: ErrorModel
+    parameters: dict[str, float]
+    smoothing: Smoothing
+    surfaces: tuple[Surface, ...]
+    explicit_law: dict[str, sympy.Expr] | None
+    controller_states: dict[str, sympy.Expr]
+    scenario: Scenario | None
+    tuning: dict[str, Any]
+    source: str
+    document: dict[str, Any] = field(repr=False)
+    plant: Plant = field(repr=False)
+    tracking: Tracking = field(repr=False)
+    integrals: dict[str, sympy.Expr] = field(default_factory=dict)
+    discretization: str = "explicit"
+    outer: Outer | None = None
+    uncertainty: Uncertainty | None = None
+    codegen_ranges: dict[str, tuple[float, float]] = dataclasses.field(default_factory=dict)
+    _cache: dict[str, ControlLaw] = field(default_factory=dict, repr=False, init=False)
+
+    def derive(self) -> ControlLaw:
+        """The control law: derived exactly, or the explicit ``[law]`` (computed once).
+
+        Examples
+        --------
+        >>> law = load_design("paper_bsmc").derive()
+        >>> law.singular_when
+        (v_r**2*y_e**2 + v_r*x_e + 1,)
+        """
+        if "law" not in self._cache:
+            law = derive_law(
+                self.name,
+                self.model,
+                self.parameters,
+                [s.expr for s in self.surfaces],
+                [s.reaching for s in self.surfaces],
+                self.smoothing,
+                self.explicit_law,
+                self.controller_states,
+                {**(self.outer.states if self.outer else {}), **self.integrals},
+                self.discretization,
+            )
+            if self.outer is not None:
+                law = dataclasses.replace(law, commands=dict(self.outer.commands))
+            if self.codegen_ranges:
+                law = dataclasses.replace(law, operating_ranges=dict(self.codegen_ranges))
+            self._cache["law"] = law
+        return self._cache["law"]
+
+
+def load_design(source: str | os.PathLike[str] | Mapping[str, Any]) -> Design:
+    """Read and validate a design: a built-in name, a path to a TOML file, or a parsed table.
+
+    Parameters
+    ----------
+    source
+        ``"paper_nsmc"`` (a built-in, see `builtin_designs`), ``"my_design.toml"``, or a
+        mapping with the TOML structure.
+
+    Returns
+    -------
+    Design
+
+    Raises
+    ------
+    DesignError
+        With the offending field, for anything the schema does not allow.
+
+    Examples
+    --------
+    >>> load_design("paper_nsmc").parameters["k1"]
+    10.0
+    >>> load_design({"name": "x"})
+    Traceback (most recent call last):
+    ...
+    smc_design.core.errors.DesignError: model: missing (a [model] table is required)
+    """
+    if isinstance(source, Mapping):
+        return _build(dict(source), "<mapping>")
+    document, origin = _read_document(source)
+    return _build(document, origin)
+
+
+def load_design_document(
+    source: str | os.PathLike[str], field: str, allow_outer: bool = True
+) -> Design:
+    """`load_design` for a design named inside another one (``[outer] design``): its errors
+    are reported under ``field`` (``outer.design: paper_x.toml: surfaces[0].expr: ...``), and
+    with ``allow_outer=False`` it may not be a cascade itself (no ``[outer]`` table)."""
+    try:
+        document, origin = _read_document(source)
+        if not allow_outer and "outer" in document:
+            raise DesignError("outer", "a cascade cannot be the outer layer of another one")
+        return _build(document, origin)
+    except DesignError as exc:
+        raise DesignError(field, f"{os.fspath(source)}: {exc}") from None
+
+
+def _read_document(source: str | os.PathLike[str]) -> tuple[dict[str, Any], str]:
+    text, origin = read_source(source)
+    try:
+        return tomllib.loads(text), origin
+    except tomllib.TOMLDecodeError as exc:
+        raise DesignError("design", f"{origin}: invalid TOML ({exc})") from None
+    except RecursionError:
+        raise DesignError("design", f"{origin}: invalid TOML (nested too deeply)") from None
+
+
+def _table(document: Mapping[str, Any], key: str, required: bool = False) -> dict[str, Any]:
+    value = document.get(key)
+    if value is None:
+        if required:
+            raise DesignError(key, f"missing (a [{key}] table is required)")
+        return {}
+    if not isinstance(value, Mapping):
+        raise DesignError(key, f"expected a table, got {type(value).__name__}")
+    return dict(value)
+
+
+def _reject_unknown(
+    table: Mapping[str, Any], allowed: set[str] | Mapping[str, Any], where: str
+) -> None:
+    for key in table:
+        if key not in allowed:
+            prefix = f"{where}." if where else ""
+            choices = ", ".join(sorted(allowed))
+            raise DesignError(f"{prefix}{key}", f"unknown key (allowed: {choices})")
+
+
+def _build(document: dict[str, Any], origin: str) -> Design:
+    _reject_unknown(document, _TOP_KEYS, "")
+    name = check_identifier(document.get("name"), "name") if "name" in document else None
+    if name is None:
+        raise DesignError("name", "missing (the design needs a name: a C identifier)")
+    description = document.get("description", "")
+    if not isinstance(description, str):
+        raise DesignError("description", "expected a string")
+
+    model_table = _table(document, "model", required=True)
+    seen: dict[str, str] = {}
+    parameters, parameter_symbols = _parameters(_table(document, "parameters"))
+    model, row = _model(model_table, parameters, parameter_symbols, seen)
+    outer = None
+    if "outer" in document:
+        outer_model = None if row is None else row.outer
+        outer = load_outer(
+            _table(document, "outer"), model, origin, outer_model, load_design_document
+        )
+        parameters, parameter_symbols = _with_outer_parameters(outer, parameters, model)
+        model = _cascade_model(model, outer, seen)
+    for pname in parameters:
+        if pname in seen:
+            raise DesignError(
+                f"parameters.{pname}", f"{pname!r} is already declared in {seen[pname]}"
+            )
+
+    smoothing = _smoothing(_table(document, "smoothing"), parameters)
+    signal_context = ExpressionContext({**model.signal_symbols(), **parameter_symbols})
+    integrals: dict[str, sympy.Expr] = {}
+    surface_context = ExpressionContext(
+        {**{s.name: s for s in (*model.states, *model.references)}, **parameter_symbols, "t": TIME}
+    ).with_functions({"integral": _integral_function(integrals, model, seen, parameters)})
+    if outer is not None:
+        surface_context = surface_context.with_names(outer.command_symbols)
+    law_table = _table(document, "law") if "law" in document else None
+    surfaces = _surfaces(
+        document.get("surfaces"), model, surface_context, parameters, explicit=law_table is not None
+    )
+    if outer is not None:
+        surfaces = _track_outer_commands(surfaces, outer)
+    controller_names = _controller_names(
+        _table(document, "controller"), law_table, seen, parameters
+    )
+    discretization = _discretization(
+        _table(document, "controller"), surfaces, smoothing, law_table is not None
+    )
+    _check_generated_names(surfaces, integrals, seen, parameters)
+    explicit, controller_states = None, {}
+    if law_table is not None:
+        law_context = _law_context(signal_context, model, surfaces, smoothing, controller_names)
+        explicit = _explicit_law(law_table, model, law_context)
+        controller_states = {
+            name: parse_expression(text, f"controller.states.{name}", law_context)
+            for name, text in controller_names.items()
+        }
+        for state, rate in controller_states.items():
+            used = sorted(s.name for s in rate.free_symbols & set(model.inputs))
+            if used:
+                raise DesignError(
+                    f"controller.states.{state}",
+                    f"uses the input {used[0]}: a state's rate may use the states, references,"
+                    " parameters, surfaces and other controller states, not the commands",
+                )
+
+    scenario = (
+        parse_scenario(_table(document, "scenario"), model) if "scenario" in document else None
+    )
+    plant = _plant(_table(document, "plant"), model, parameter_symbols, seen)
+    if scenario is not None and row is not None and row.check_scenario is not None:
+        row.check_scenario(model, parameters, scenario)
+    tuning = _tuning(_table(document, "tuning"), parameters, plant, model.constraints)
+    tracking = _tracking(_table(document, "metrics"), model)
+    uncertainty = None
+    if "uncertainty" in document:
+        uncertainty = parse_uncertainty(
+            _table(document, "uncertainty"),
+            plant,
+            parameters,
+            model.state_names,
+            scenario,
+            model.constraints,
+        )
+    codegen_ranges = _codegen_ranges(_table(document, "codegen"), model)
+    outer_file = outer_design_file(document, origin)
+    if outer_file is not None:  # the document stands alone: copies of it load anywhere
+        document = {**document, "outer": {**document["outer"], "design": str(outer_file)}}
+    return Design(
+        name=name,
+        description=description,
+        model=model,
+        parameters=parameters,
+        smoothing=smoothing,
+        surfaces=surfaces,
+        explicit_law=explicit,
+        controller_states=controller_states,
+        scenario=scenario,
+        tuning=tuning,
+        source=origin,
+        document=document,
+        plant=plant,
+        tracking=tracking,
+        integrals=integrals,
+        discretization=discretization,
+        outer=outer,
+        uncertainty=uncertainty,
+        codegen_ranges=codegen_ranges,
+    )
+
+
+def _codegen_ranges(table: Mapping[str, Any], model: ErrorModel) -> dict[str, tuple[float, float]]:
+    """``[codegen] ranges``: the signals' (low, high) where the generated C is verified."""
+    _reject_unknown(table, {"ranges"}, "codegen")
+    symbols = [
+        *model.states,
+        *model.references,
+        *model.reference_rates,
+        *model.reference_accelerations,
+    ]
+    known = [s.name for s in symbols] + ["t"]
+    what = "a state or reference of the model"
+    return named_intervals(table.get("ranges", {}), known, "codegen.ranges", what, sampling_range)
+
+
+def _with_outer_parameters(
+    outer: Outer, parameters: dict[str, float], model: ErrorModel
+) -> tuple[dict[str, float], dict[str, sympy.Symbol]]:
+    """The outer design's parameters, then the cascade's own (which replace outer values)."""
+    for name in outer.law.parameters:
+        if name in model.constraints:
+            raise DesignError(
+                "outer.design",
+                f"its parameter {name!r} is also the {model.name} model's {name}"
+                f" ({model.constraints[name].meaning}): rename it in the outer design",
+            )
+    merged = {**outer.law.parameters, **parameters}
+    return merged, {k: symbol(k) for k in merged}
+
+
+def _cascade_model(model: ErrorModel, outer: Outer, seen: dict[str, str]) -> ErrorModel:
+    """Declare the outer commands and states; give r the second reference derivatives when
+    the outer law reads the first."""
+    for name in (*outer.commands, *outer.states):
+        if name in seen:
+            raise DesignError("outer.design", f"its {name!r} is already declared in {seen[name]}")
+        seen[name] = "outer"
+    return model.with_reference_accelerations() if outer.uses_reference_rates else model
+
+
+def _track_outer_commands(surfaces: tuple[Surface, ...], outer: Outer) -> tuple[Surface, ...]:
+    """Each inner surface must use an outer command; the placeholders become the outer law."""
+    placeholders = outer.command_symbols
+    values = {placeholders[n]: e for n, e in outer.commands.items()}
+    tracked = []
+    for i, surface in enumerate(surfaces):
+        if not surface.expr.free_symbols & set(values):
+            raise DesignError(
+                f"surfaces[{i}].expr",
+                f"does not use the outer commands ({', '.join(placeholders)}): the inner"
+                f" surfaces track them, for example {next(iter(placeholders))} - "
+                f"{next(iter(outer.law.inputs))}",
+            )
+        tracked.append(Surface(surface.expr.xreplace(values), surface.reaching))
+    return tuple(tracked)
+
+
+def _check_generated_names(
+    surfaces: tuple[Surface, ...],
+    integrals: Mapping[str, sympy.Expr],
+    seen: Mapping[str, str],
+    parameters: Mapping[str, float],
+) -> None:
+    """The controller states the toolkit names (a super-twisting row's z1, integral1) must
+    not be names the design declares, such as a [controller] state."""
+    generated = [(f"surfaces[{i}].expr", name) for i, name in enumerate(integrals)]
+    for i, surface in enumerate(surfaces):
+        if surface.reaching is not None:
+            generated += [
+                (f"surfaces[{i}].reaching.law", n) for n in surface.reaching.state_names(i)
+            ]
+    for field_name, name in generated:
+        if name in seen or name in parameters:
+            where = seen.get(name, "parameters")
+            raise DesignError(
+                field_name, f"its controller state is named {name!r}, already declared in {where}"
+            )
+
+
+def _integral_function(
+    integrals: dict[str, sympy.Expr],
+    model: ErrorModel,
+    seen: Mapping[str, str],
+    parameters: Mapping[str, float],
+) -> FunctionSpec:
+    """``integral(e)`` in a surface: a new controller state ``integral<k>`` with rate ``e``,
+    starting at 0 (integral sliding mode). ``e`` must depend on a state and contain no other
+    integral (a causal, first-order integrator)."""
+
+    def build(integrand: sympy.Expr) -> sympy.Expr:
+        taken = {symbol(n) for n in integrals}
+        if integrand.free_symbols & taken:
+            raise ValueError("integral() may not contain another integral()")
+        if not integrand.free_symbols & set(model.states):
+            raise ValueError(
+                f"integral({integrand}) must depend on a state (it integrates the error)"
+            )
+        name = f"integral{len(integrals) + 1}"
+        if name in seen or name in parameters:
+            raise ValueError(f"its state would be named {name!r}, which the design declares")
+        integrals[name] = integrand
+        return symbol(name)
+
+    return FunctionSpec(build, (1,))
+
+
+MAX_PARAMETERS = 10_000
+
+
+def _parameters(table: Mapping[str, Any]) -> tuple[dict[str, float], dict[str, sympy.Symbol]]:
+    if len(table) > MAX_PARAMETERS:
+        raise DesignError("parameters", f"{len(table)} parameters: at most {MAX_PARAMETERS}")
+    values: dict[str, float] = {}
+    for key, value in table.items():
+        check_identifier(key, f"parameters.{key}")
+        values[key] = finite_number(value, f"parameters.{key}")
+    return values, {k: symbol(k) for k in values}
+
+
+def _model(
+    table: dict[str, Any],
+    values: Mapping[str, float],
+    parameters: Mapping[str, sympy.Symbol],
+    seen: dict[str, str],
+) -> tuple[ErrorModel, BuiltinModel | None]:
+    """The model of ``[model]``, with its row of `BUILTIN_MODELS` (``None`` for a custom one)."""
+    if "builtin" in table:
+        row = BUILTIN_MODELS.get(table["builtin"]) if isinstance(table["builtin"], str) else None
+        if row is None:
+            choices = ", ".join(BUILTIN_MODELS)
+            raise DesignError(
+                "model.builtin", f"unknown model {table['builtin']!r} (built-ins: {choices})"
+            )
+        _reject_unknown(table, row.keys, "model")
+        model = row.build(table, values)
+        for s in (*model.states, *model.inputs, *model.references):
+            seen[s.name] = "model"
+        return model, row
+    _reject_unknown(table, {"states", "inputs", "references", "dynamics", "units"}, "model")
+    for key in ("states", "inputs", "dynamics"):
+        if key not in table:
+            raise DesignError(
+                f"model.{key}", "missing (custom models need states, inputs, references, dynamics)"
+            )
+    return custom_model(table, parameters, seen), None
+
+
+def _number_or_parameter(
+    value: Any, field: str, parameters: Mapping[str, float]
+) -> tuple[sympy.Expr, float]:
+    """A gain-like entry: a number, or the name of a parameter; returns (symbolic, value)."""
+    if isinstance(value, str):
+        if value not in parameters:
+            known = ", ".join(parameters) or "none declared"
+            raise DesignError(field, f"unknown parameter {value!r} (parameters: {known})")
+        return symbol(value), parameters[value]
+    number = finite_number(value, field)
+    return sympy.Float(number) if not float(number).is_integer() else sympy.Integer(
+        int(number)
+    ), number
+
+
+def _positive(value: Any, field: str, parameters: Mapping[str, float]) -> sympy.Expr:
+    expr, number = _number_or_parameter(value, field, parameters)
+    if not number > 0:
+        shown = f"{value!r} = {number:g}" if isinstance(value, str) else f"{number:g}"
+        raise DesignError(field, f"must be > 0, got {shown}")
+    return expr
+
+
+def _non_negative(value: Any, field: str, parameters: Mapping[str, float]) -> sympy.Expr:
+    expr, number = _number_or_parameter(value, field, parameters)
+    if not number >= 0:
+        raise DesignError(field, f"must be >= 0, got {number:g}")
+    return expr
+
+
+def _power(value: Any, field: str) -> sympy.Expr:
+    if isinstance(value, str):
+        match = _FRACTION.match(value)
+        if match:
+            p, q = int(match.group(1)), int(match.group(2))
+            if q == 0:
+                raise DesignError(field, f"zero denominator in {value!r}")
+            return sympy.Rational(p, q)
+        try:
+            number = float(value) if len(value) <= 40 else math.nan
+        except ValueError:
+            number = math.nan
+        if math.isnan(number):
+            shown = value if len(value) <= 40 else value[:40] + "..."
+            raise DesignError(
+                field, f"expected a number or 'p/q' (at most 12 digits each), got {shown!r}"
+            )
+    else:
+        number = finite_number(value, field)
+    if not math.isfinite(number):
+        raise DesignError(field, "must be a finite number")
+    return sympy.Rational(repr(number))
+
+
+def _smoothing(table: dict[str, Any], parameters: Mapping[str, float]) -> Smoothing:
+    if not table:
+        return Smoothing.ideal()
+    _reject_unknown(table, {"kind", "epsilon"}, "smoothing")
+    kind = SMOOTHING_KINDS.get(table.get("kind")) if isinstance(table.get("kind"), str) else None
+    if kind is None:
+        choices = ", ".join(SMOOTHING_KINDS)
+        raise DesignError(
+            "smoothing.kind", f"unknown smoothing {table.get('kind')!r} (one of: {choices})"
+        )
+    if not kind.needs_constant:
+        if "epsilon" in table:
+            raise DesignError("smoothing.epsilon", "sign takes no constant")
+        return Smoothing(kind)
+    if "epsilon" not in table:
+        raise DesignError("smoothing.epsilon", f"missing ({kind.meaning})")
+    return Smoothing(kind, _positive(table["epsilon"], "smoothing.epsilon", parameters))
+
+
+def _surfaces(
+    raw: Any,
+    model: ErrorModel,
+    context: ExpressionContext,
+    parameters: Mapping[str, float],
+    explicit: bool,
+) -> tuple[Surface, ...]:
+    count = len(model.inputs)
+    if raw is None and explicit:
+        return ()
+    if not isinstance(raw, list):
+        raise DesignError("surfaces", f"expected {count} [[surfaces]] tables, one per input")
+    if len(raw) != count:
+        raise DesignError(
+            "surfaces",
+            f"expected {count} surfaces (one per input: "
+            f"{', '.join(model.input_names)}), got {len(raw)}",
+        )
+    surfaces = []
+    for i, item in enumerate(raw):
+        where = f"surfaces[{i}]"
+        if not isinstance(item, Mapping):
+            raise DesignError(where, "expected a table with expr and reaching")
+        _reject_unknown(item, {"expr", "reaching"}, where)
+        if "expr" not in item:
+            raise DesignError(f"{where}.expr", "missing")
+        expr = parse_expression(item["expr"], f"{where}.expr", context)
+        if not expr.free_symbols & set(model.states):
+            raise DesignError(f"{where}.expr", "does not depend on any state")
+        if explicit and "reaching" not in item:
+            surfaces.append(Surface(expr, None))
+            continue
+        reaching = _reaching(item.get("reaching"), f"{where}.reaching", parameters)
+        for name in reaching.state_names(i):
+            if name in context.names:
+                raise DesignError(
+                    f"{where}.reaching.law",
+                    f"{reaching.name} names its controller state {name!r}, which the design"
+                    " already declares",
+                )
+        surfaces.append(Surface(expr, reaching))
+    return tuple(surfaces)
+
+
+def _reaching(raw: Any, where: str, parameters: Mapping[str, float]) -> ReachingLaw:
+    if not isinstance(raw, Mapping):
+        raise DesignError(where, "expected a table: { law = ..., ... }")
+    kind = REACHING_LAWS.get(raw.get("law")) if isinstance(raw.get("law"), str) else None
+    if kind is None:
+        choices = ", ".join(REACHING_LAWS)
+        raise DesignError(
+            f"{where}.law", f"unknown reaching law {raw.get('law')!r} (one of: {choices})"
+        )
+    _reject_unknown(raw, {"law", *kind.keys}, where)
+    values = {}
+    for key, spec in kind.keys.items():
+        if key not in raw:
+            if spec.optional:
+                continue
+            raise DesignError(f"{where}.{key}", f"missing ({kind.name}: sdot = {kind.formula})")
+        values[key] = _reaching_entries(raw[key], spec, f"{where}.{key}", parameters)
+    law = ReachingLaw(kind, values)
+    for condition in law.conditions(parameters):
+        if not condition.holds:
+            warnings.warn(
+                GainConditionWarning(f"{where}: the gains do not meet {condition.text}"),
+                stacklevel=caller_stacklevel(),
+            )
+    return law
+
+
+def _reaching_entries(
+    value: Any, spec: KeySpec, field: str, parameters: Mapping[str, float]
+) -> tuple[sympy.Expr, ...]:
+    if spec.count is None:
+        if isinstance(value, list):
+            raise DesignError(field, "expected a single value, not a list")
+        items, fields = [value], [field]
+    else:
+        if not isinstance(value, list) or len(value) != spec.count:
+            raise DesignError(field, f"expected a list of {spec.count} values")
+        items, fields = value, [f"{field}[{i}]" for i in range(spec.count)]
+    if spec.role == "gain":
+        return tuple(_positive(v, f, parameters) for v, f in zip(items, fields))
+    if spec.role == "bound":
+        return tuple(_non_negative(v, f, parameters) for v, f in zip(items, fields))
+    powers = []
+    for v, f, (low, high) in zip(items, fields, spec.ranges):
+        power = _power(v, f)
+        if not low < float(power) < high:
+            bound = f"({low:g}, {high:g})" if math.isfinite(high) else f"> {low:g}"
+            raise DesignError(
+                f,
+                f"{power} must be in {bound}"
+                if math.isfinite(high)
+                else f"{power} must be {bound}",
+            )
+        powers.append(power)
+    return tuple(powers)
+
+
+def _law_functions(smoothing: Smoothing) -> dict[str, FunctionSpec]:
+    def smoothed(kind: str):
+        row = SMOOTHING_KINDS[kind]
+
+        def build(x: sympy.Expr, constant: sympy.Expr | None = None) -> sympy.Expr:
+            if constant is None:
+                if smoothing.constant is None:
+                    raise ValueError(f"{kind}(x) needs [smoothing] epsilon, or write {kind}(x, c)")
+                constant = smoothing.constant
+            return row.form(x, constant, SYMPY)
+
+        return FunctionSpec(build, (1, 2))
+
+    return {"sigmoid": smoothed("sigmoid"), "sat": smoothed("sat")}
+
+
+def _controller_names(
+    table: dict[str, Any],
+    law: dict[str, Any] | None,
+    seen: dict[str, str],
+    parameters: Mapping[str, float],
+) -> dict[str, Any]:
+    """``[controller] states``: names checked and reserved; expressions parsed later."""
+    if "states" not in table:
+        return {}
+    _reject_unknown(table, {"states", "discretization"}, "controller")
+    if law is None:
+        raise DesignError("controller", "controller states need an explicit [law] that uses them")
+    states = table.get("states")
+    if not isinstance(states, Mapping) or not states:
+        raise DesignError("controller.states", 'expected a table {name = "d/dt expression"}')
+    for name in states:
+        field = f"controller.states.{name}"
+        check_identifier(name, field)
+        if name in seen or name in parameters:
+            raise DesignError(
+                field, f"{name!r} is already declared in {seen.get(name, 'parameters')}"
+            )
+        seen[name] = "controller.states"
+    return dict(states)
+
+
+DISCRETIZATIONS = ("explicit", "implicit")
+
+
+def _discretization(
+    table: Mapping[str, Any], surfaces: tuple[Surface, ...], smoothing: Smoothing, explicit: bool
+) -> str:
+    """``[controller] discretization``: how the sampled law and the C step advance. explicit
+    (default): the continuous law evaluated at each sample, its states by explicit Euler.
+    implicit: each reaching law's backward Euler update over the sample period T_s (no
+    numerical chattering), for the ideal sign law of rows that have one."""
+    _reject_unknown(table, {"states", "discretization"}, "controller")
+    value = table.get("discretization", "explicit")
+    field = "controller.discretization"
+    if value not in DISCRETIZATIONS:
+        raise DesignError(field, f"unknown discretization {value!r} (one of: explicit, implicit)")
+    if value == "explicit":
+        return value
+    if explicit or not surfaces:
+        raise DesignError(field, "implicit is an update of the reaching laws: derive the law")
+    if smoothing.kind.name != "sign":
+        raise DesignError(
+            field, f"implicit discretizes the ideal law: use sign, not {smoothing.kind.name}"
+        )
+    for i, surface in enumerate(surfaces):
+        if surface.reaching is None or surface.reaching.kind.implicit is None:
+            have = ", ".join(n for n, row in REACHING_LAWS.items() if row.implicit is not None)
+            raise DesignError(
+                f"surfaces[{i}].reaching.law",
+                f"{surface.reaching.name if surface.reaching else 'none'} has no implicit"
+                f" discretization (laws that have one: {have})",
+            )
+    return value
+
+
+def _law_context(
+    context: ExpressionContext,
+    model: ErrorModel,
+    surfaces: tuple[Surface, ...],
+    smoothing: Smoothing,
+    controller: Mapping[str, Any],
+) -> ExpressionContext:
+    """What an explicit law may use: signals, parameters, s1.., other inputs, its own states."""
+    names: dict[str, sympy.Expr] = {f"s{i + 1}": s.expr for i, s in enumerate(surfaces)}
+    names.update({u.name: u for u in model.inputs})
+    names.update({name: symbol(name) for name in controller})
+    return context.with_names(names).with_functions(_law_functions(smoothing))
+
+
+def _explicit_law(
+    table: dict[str, Any], model: ErrorModel, context: ExpressionContext
+) -> dict[str, sympy.Expr]:
+    _reject_unknown(table, set(model.input_names), "law")
+    for name in model.input_names:
+        if name not in table:
+            raise DesignError(f"law.{name}", "missing (an explicit law gives every input)")
+    parsed = {
+        name: parse_expression(table[name], f"law.{name}", context) for name in model.input_names
+    }
+    return _resolve_inputs(parsed, model)
+
+
+def _resolve_inputs(parsed: dict[str, sympy.Expr], model: ErrorModel) -> dict[str, sympy.Expr]:
+    """Substitute inputs used by other inputs' expressions (eq. 41's v uses omega)."""
+    by_symbol = {u: parsed[u.name] for u in model.inputs}
+    resolved: dict[sympy.Symbol, sympy.Expr] = {}
+
+    def resolve(u: sympy.Symbol, stack: tuple[sympy.Symbol, ...]) -> sympy.Expr:
+        if u in resolved:
+            return resolved[u]
+        if u in stack:
+            cycle = " -> ".join(s.name for s in (*stack, u))
+            raise DesignError(f"law.{u.name}", f"inputs depend on each other in a cycle ({cycle})")
+        expr = by_symbol[u]
+        used = [w for w in model.inputs if w in expr.free_symbols]
+        expr = expr.xreplace({w: resolve(w, (*stack, u)) for w in used})
+        resolved[u] = expr
+        return expr
+
+    return {u.name: resolve(u, ()) for u in model.inputs}
+
+
+def _plant(
+    table: Mapping[str, Any],
+    model: ErrorModel,
+    parameter_symbols: Mapping[str, sympy.Symbol],
+    seen: Mapping[str, str],
+) -> Plant:
+    """The simulated plant: ``parameters`` gives the plant other values of the design's
+    parameters (the controller keeps its own) or values of the plant's own parameters, used
+    by ``dynamics``, which replaces the plant's rates (same states, inputs and references)."""
+    plant = model.plant
+    if not table:
+        return plant
+    _reject_unknown(table, {"parameters", "dynamics"}, "plant")
+    values = table.get("parameters", {})
+    if not isinstance(values, Mapping):
+        raise DesignError("plant.parameters", "expected a table {name = value}")
+    numbers = {}
+    for key, value in values.items():
+        check_identifier(key, f"plant.parameters.{key}")
+        numbers[key] = finite_number(value, f"plant.parameters.{key}")
+    own = {k: v for k, v in numbers.items() if k not in parameter_symbols}
+    for key in own:
+        if key in seen or key in plant.state_names:
+            raise DesignError(f"plant.parameters.{key}", f"{key!r} is a signal, not a parameter")
+    rates = None
+    if "dynamics" in table:
+        rates = _plant_rates(
+            table["dynamics"], plant, {**parameter_symbols, **{k: symbol(k) for k in own}}
+        )
+    used = {s.name for s in (plant.rates if rates is None else rates).free_symbols}
+    for key in own:
+        if key not in used:
+            known = ", ".join(parameter_symbols) or "none declared"
+            raise DesignError(
+                f"plant.parameters.{key}",
+                f"unknown parameter {key!r}: neither a design parameter ({known}) nor used by"
+                " plant.dynamics",
+            )
+    for key, value in numbers.items():
+        if key in model.constraints:
+            model.constraints[key].check(value, f"plant.parameters.{key}")
+    overrides = {k: v for k, v in numbers.items() if k in parameter_symbols}
+    for key in overrides:
+        if key not in used:
+            raise DesignError(
+                f"plant.parameters.{key}",
+                f"{key!r} does not appear in the plant's rates: a value for the plant changes"
+                " nothing (the controller's parameters are in [parameters])",
+            )
+    return plant.with_changes(overrides=overrides, rates=rates, parameters=own)
+
+
+def _plant_rates(
+    raw: Any, plant: Plant, parameter_symbols: Mapping[str, sympy.Symbol]
+) -> sympy.Matrix:
+    count = len(plant.states)
+    if not isinstance(raw, list) or len(raw) != count:
+        raise DesignError(
+            "plant.dynamics",
+            f"expected a list of {count} expressions, d/dt of {', '.join(plant.state_names)}",
+        )
+    signals = {s.name: s for s in (*plant.states, *plant.inputs, *plant.references)}
+    context = ExpressionContext({**signals, **parameter_symbols})
+    return sympy.Matrix(
+        [parse_expression(e, f"plant.dynamics[{i}]", context) for i, e in enumerate(raw)]
+    )
+
+
+def _tracking(table: Mapping[str, Any], model: ErrorModel) -> Tracking:
+    """``[metrics]``: which error states make the tracking error, and its band."""
+    default = model.plant.tracking
+    if not table:
+        return default
+    _reject_unknown(table, {"errors", "tolerance"}, "metrics")
+    names = default.names
+    if "errors" in table:
+        raw = table["errors"]
+        if not isinstance(raw, list) or not raw:
+            raise DesignError("metrics.errors", "expected a non-empty list of state names")
+        for i, name in enumerate(raw):
+            if name in raw[:i]:
+                raise DesignError(f"metrics.errors[{i}]", f"{name!r} is listed twice")
+            if name not in model.state_names:
+                raise DesignError(
+                    f"metrics.errors[{i}]",
+                    f"{name!r} is not a state (states: {', '.join(model.state_names)})",
+                )
+        names = tuple(raw)
+    tolerance = default.tolerance
+    if "tolerance" in table:
+        tolerance = finite_number(table["tolerance"], "metrics.tolerance")
+        if not tolerance > 0:
+            raise DesignError("metrics.tolerance", f"must be > 0, got {tolerance:g}")
+    units = {model.plant.units.get(n, "") for n in names}
+    return Tracking(names, tolerance, units.pop() if len(units) == 1 else "")
+
+
+def _tuning(
+    table: dict[str, Any],
+    parameters: Mapping[str, float],
+    plant: Plant,
+    constraints: Mapping[str, ModelParameter],
+) -> dict[str, Any]:
+    if not table:
+        return {}
+    _reject_unknown(table, {"parameters", "weights", "scenarios", "run", "robust"}, "tuning")
+    if "run" in table and not isinstance(table["run"], bool):
+        raise DesignError("tuning.run", "expected true or false (tune in `smc-design run`)")
+    bounds = table.get("parameters")
+    if bounds is not None:
+        if not isinstance(bounds, Mapping) or not bounds:
+            raise DesignError(
+                "tuning.parameters", "expected a non-empty table {name = [low, high]}"
+            )
+        for key, pair in bounds.items():
+            where = f"tuning.parameters.{key}"
+            if key in plant.parameters:
+                raise DesignError(
+                    where,
+                    f"{key!r} is a parameter of the simulated plant only ([plant] parameters):"
+                    " the controller has no such gain to tune",
+                )
+            if key not in parameters:
+                raise DesignError(where, f"unknown parameter {key!r}")
+            if key in constraints:
+                raise DesignError(
+                    where,
+                    f"{key!r} is the model's {constraints[key].meaning}, not a gain: the"
+                    " controller's knowledge of the robot is not tuned (give the simulated"
+                    " robot other values in [plant] parameters)",
+                )
+            finite_interval(pair, where)
+    return table

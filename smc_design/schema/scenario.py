@@ -1,0 +1,356 @@
+"""Scenarios: what a closed-loop simulation runs (the ``[scenario]`` table), validated."""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import sympy
+
+from ..core.errors import DesignError
+from ..core.expressions import ExpressionContext, parse_expression
+from ..core.integrators import METHODS
+from ..core.names import symbol
+from ..core.numbers import finite_number
+from ..models import ErrorModel
+
+__all__ = ["INITIAL_KEYS", "MAX_STEPS", "SCENARIO_KEYS", "Scenario", "parse_scenario"]
+
+MAX_STEPS = 10_000_000
+SCENARIO_KEYS = frozenset(
+    {
+        "duration",
+        "dt",
+        "robot_pose",
+        "reference_pose",
+        "robot_velocity",
+        "initial_state",
+        "references",
+        "disturbance",
+        "limits",
+        "sample_time",
+        "noise",
+        "integrator",
+        "rtol",
+        "atol",
+    }
+)
+TIME = symbol("t")
+INITIAL_KEYS = ("robot_pose", "reference_pose", "robot_velocity", "initial_state")
+"""The scenario keys that give initial conditions; each plant takes some of them."""
+
+
+@dataclass(frozen=True, kw_only=True)
+class Scenario:
+    """A validated closed-loop scenario.
+
+    Attributes
+    ----------
+    duration, dt
+        Length of the run and the integration step (the output grid of an adaptive
+        method), in seconds.
+    robot_pose, reference_pose
+        Unicycle and diff_drive: initial [x, y, theta] of the robot and of the reference.
+    initial_state
+        Custom models: the initial error state (required).
+    references
+        Reference name -> expression in ``t``; `reference_rates` holds their derivatives.
+    disturbance
+        Input name -> expression in ``t`` added to the (saturated) command.
+    limits
+        Input name -> (low, high) actuator saturation.
+    sample_time
+        Controller period (zero-order hold), a multiple of ``dt``; ``None`` for a continuous
+        controller evaluated at every RK4 stage. A sampled controller's own states advance
+        by one explicit Euler step of this period per update, as the generated C does.
+    noise
+        State name -> standard deviation of Gaussian measurement noise, drawn per controller
+        update; `noise_seed` seeds it.
+    integrator
+        A row of `smc_design.core.integrators.METHODS` (``"rk4"`` by default).
+    rtol, atol
+        Relative and absolute tolerances of an adaptive integrator.
+    robot_velocity
+        diff_drive only: initial [v, omega] of the robot (at rest by default).
+
+    Examples
+    --------
+    >>> from smc_design.models import unicycle
+    >>> table = {"duration": 2, "dt": 0.01, "references": {"v_r": "2", "omega_r": "sin(t)"}}
+    >>> sc = parse_scenario(table, unicycle())
+    >>> sc.steps, sc.reference_rates["omega_r"]
+    (200, cos(t))
+    """
+
+    duration: float = 10.0
+    dt: float = 1e-3
+    robot_pose: tuple[float, ...] | None = None
+    reference_pose: tuple[float, ...] | None = None
+    initial_state: tuple[float, ...] | None = None
+    references: dict[str, sympy.Expr] = field(default_factory=dict)
+    disturbance: dict[str, sympy.Expr] = field(default_factory=dict)
+    limits: dict[str, tuple[float, float]] = field(default_factory=dict)
+    sample_time: float | None = None
+    noise: dict[str, float] = field(default_factory=dict)
+    noise_seed: int = 0
+    integrator: str = "rk4"
+    rtol: float = 1e-8
+    atol: float = 1e-10
+    robot_velocity: tuple[float, ...] | None = None
+
+    def initial_blocks(self) -> dict[str, tuple[float, ...]]:
+        """The initial-condition keys that are set, by name."""
+        blocks = {key: getattr(self, key) for key in INITIAL_KEYS}
+        return {k: v for k, v in blocks.items() if v is not None}
+
+    @property
+    def steps(self) -> int:
+        """Number of steps of dt."""
+        return round(self.duration / self.dt)
+
+    @property
+    def hold_steps(self) -> int:
+        """Steps of dt per controller update (0: continuous controller)."""
+        return 0 if self.sample_time is None else round(self.sample_time / self.dt)
+
+    @functools.cached_property
+    def reference_rates(self) -> dict[str, sympy.Expr]:
+        """d/dt of every reference expression."""
+        from ..synthesis.derivation import (
+            piecewise_derivative,  # min/max/sign in a reference: no deltas
+        )
+
+        return {
+            name: piecewise_derivative(sympy.diff(expr, TIME))
+            for name, expr in self.references.items()
+        }
+
+    @functools.cached_property
+    def reference_accelerations(self) -> dict[str, sympy.Expr]:
+        """d^2/dt^2 of every reference expression (a cascade's law reads them)."""
+        from ..synthesis.derivation import piecewise_derivative
+
+        return {
+            name: piecewise_derivative(sympy.diff(expr, TIME))
+            for name, expr in self.reference_rates.items()
+        }
+
+    def replace(self, **changes: Any) -> Scenario:
+        """A copy with some fields changed (not re-validated: pass valid values)."""
+        return dataclasses.replace(self, **changes)
+
+
+def _vector(value: Any, length: int, field: str) -> tuple[float, ...]:
+    if not isinstance(value, list) or len(value) != length:
+        raise DesignError(field, f"expected a list of {length} numbers")
+    return tuple(finite_number(v, f"{field}[{i}]") for i, v in enumerate(value))
+
+
+def _time_expressions(
+    table: Any, names: Sequence[str], field: str, context: ExpressionContext, required: bool
+) -> dict[str, sympy.Expr]:
+    if table is None:
+        table = {}
+    if not isinstance(table, Mapping):
+        raise DesignError(field, 'expected a table {name = "expression in t"}')
+    for key in table:
+        if key not in names:
+            raise DesignError(f"{field}.{key}", f"unknown name (one of: {', '.join(names)})")
+    if required:
+        missing = [n for n in names if n not in table]
+        if missing:
+            raise DesignError(f"{field}.{missing[0]}", "missing (every reference needs a signal)")
+    return {k: parse_expression(v, f"{field}.{k}", context) for k, v in table.items()}
+
+
+def parse_scenario(
+    table: Mapping[str, Any], model: ErrorModel, where: str = "scenario"
+) -> Scenario:
+    """Validate a ``[scenario]`` table for ``model``.
+
+    Parameters
+    ----------
+    table
+        The table as read from the design file.
+    model
+        The design's error model (names of states, inputs, references).
+    where
+        The field path of the table, for messages.
+
+    Raises
+    ------
+    DesignError
+        For unknown keys or names, non-finite numbers, dt <= 0, a sample time that is not a
+        multiple of dt, more than `MAX_STEPS` steps, and so on.
+    """
+    for key in table:
+        if key not in SCENARIO_KEYS:
+            raise DesignError(
+                f"{where}.{key}", f"unknown key (allowed: {', '.join(sorted(SCENARIO_KEYS))})"
+            )
+    duration = finite_number(table.get("duration", 10.0), f"{where}.duration")
+    dt = finite_number(table.get("dt", 1e-3), f"{where}.dt")
+    if not duration > 0:
+        raise DesignError(f"{where}.duration", "must be > 0")
+    if not dt > 0:
+        raise DesignError(f"{where}.dt", "must be > 0")
+    steps = duration / dt
+    if steps > MAX_STEPS:
+        raise DesignError(f"{where}.dt", f"{steps:.3g} steps: at most {MAX_STEPS} per run")
+    if abs(steps - round(steps)) > 1e-6 * steps:
+        raise DesignError(
+            f"{where}.duration", f"{duration:g} s is not a whole number of dt = {dt:g} s"
+        )
+
+    initial = _initial_blocks(table, model, where)
+    context = ExpressionContext({"t": TIME})
+    references = _time_expressions(
+        table.get("references"),
+        model.reference_names,
+        f"{where}.references",
+        context,
+        required=True,
+    )
+    disturbance = _time_expressions(
+        table.get("disturbance"), model.input_names, f"{where}.disturbance", context, required=False
+    )
+    limits = _limits(table.get("limits"), model, f"{where}.limits")
+    sample_time = _sample_time(table.get("sample_time"), dt, duration, f"{where}.sample_time")
+    noise, seed = _noise(table.get("noise"), model, f"{where}.noise")
+    integrator, rtol, atol = _integrator(table, where, sample_time, noise)
+    return Scenario(
+        duration=duration,
+        dt=dt,
+        robot_pose=initial.get("robot_pose"),
+        reference_pose=initial.get("reference_pose"),
+        initial_state=initial.get("initial_state"),
+        references=references,
+        disturbance=disturbance,
+        limits=limits,
+        sample_time=sample_time,
+        noise=noise,
+        noise_seed=seed,
+        integrator=integrator,
+        rtol=rtol,
+        atol=atol,
+        robot_velocity=initial.get("robot_velocity"),
+    )
+
+
+def _initial_blocks(
+    table: Mapping[str, Any], model: ErrorModel, where: str
+) -> dict[str, tuple[float, ...]]:
+    """The plant's initial-condition keys (`smc_design.models.plants.Plant.initial`): each required
+    unless the plant has a default for it (a custom model's loop that silently started from
+    zero is not what anyone asked for)."""
+    plant = model.plant
+    for key in INITIAL_KEYS:
+        if key in table and key not in plant.initial:
+            raise DesignError(
+                f"{where}.{key}",
+                f"not an initial condition of the {plant.name} plant"
+                f" (it starts from {', '.join(plant.initial)})",
+            )
+    blocks = {}
+    for key, names in plant.initial.items():
+        value = table.get(key, plant.initial_defaults.get(key))
+        if value is None:
+            raise DesignError(
+                f"{where}.{key}", f"missing: the initial {', '.join(names)} of the run"
+            )
+        value = list(value) if isinstance(value, tuple) else value  # a default is a tuple
+        blocks[key] = _vector(value, len(names), f"{where}.{key}")
+    return blocks
+
+
+def _integrator(
+    table: Mapping[str, Any], where: str, sample_time: float | None, noise: Mapping[str, float]
+) -> tuple[str, float, float]:
+    name = table.get("integrator", "rk4")
+    if not isinstance(name, str) or name not in METHODS:
+        raise DesignError(
+            f"{where}.integrator", f"unknown method {name!r} (one of: {', '.join(METHODS)})"
+        )
+    method = METHODS[name]
+    tolerances = []
+    for key, default in (("rtol", 1e-8), ("atol", 1e-10)):
+        if key in table and not method.adaptive:
+            raise DesignError(
+                f"{where}.{key}", f"only for an adaptive integrator; {name} has a fixed step"
+            )
+        value = finite_number(table.get(key, default), f"{where}.{key}")
+        if not value > 0:
+            raise DesignError(f"{where}.{key}", f"must be > 0, got {value:g}")
+        tolerances.append(value)
+    if method.adaptive and sample_time is not None:
+        raise DesignError(
+            f"{where}.integrator",
+            f"{name} integrates a continuous controller: not with sample_time (use rk4)",
+        )
+    if method.adaptive and noise:
+        raise DesignError(
+            f"{where}.integrator", f"{name} integrates a continuous loop: not with noise (use rk4)"
+        )
+    return name, tolerances[0], tolerances[1]
+
+
+def _limits(table: Any, model: ErrorModel, field: str) -> dict[str, tuple[float, float]]:
+    if table is None:
+        return {}
+    if not isinstance(table, Mapping):
+        raise DesignError(field, "expected a table {input = [low, high]}")
+    limits = {}
+    for key, pair in table.items():
+        if key not in model.input_names:
+            raise DesignError(
+                f"{field}.{key}", f"unknown input (one of: {', '.join(model.input_names)})"
+            )
+        low, high = _vector(pair, 2, f"{field}.{key}")
+        if not low < high:
+            raise DesignError(
+                f"{field}.{key}", f"lower limit {low:g} is not below upper limit {high:g}"
+            )
+        limits[key] = (low, high)
+    return limits
+
+
+def _sample_time(value: Any, dt: float, duration: float, field: str) -> float | None:
+    if value is None:
+        return None
+    sample = finite_number(value, field)
+    if sample > duration:
+        raise DesignError(field, f"{sample:g} s is longer than the run ({duration:g} s)")
+    ratio = sample / dt
+    if not sample > 0 or round(ratio) < 1 or abs(ratio - round(ratio)) > 1e-9 * ratio:
+        raise DesignError(field, f"must be a positive multiple of dt = {dt:g} s, got {sample:g}")
+    return sample
+
+
+def _noise(table: Any, model: ErrorModel, field: str) -> tuple[dict[str, float], int]:
+    if table is None:
+        return {}, 0
+    if not isinstance(table, Mapping):
+        raise DesignError(field, "expected a table { std = { state = sigma }, seed = N }")
+    for key in table:
+        if key not in ("std", "seed"):
+            raise DesignError(f"{field}.{key}", "unknown key (allowed: seed, std)")
+    seed = table.get("seed", 0)
+    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
+        raise DesignError(f"{field}.seed", "expected a non-negative integer")
+    std = table.get("std", {})
+    if not isinstance(std, Mapping):
+        raise DesignError(f"{field}.std", "expected a table {state = sigma}")
+    out = {}
+    for key, value in std.items():
+        if key not in model.state_names:
+            raise DesignError(
+                f"{field}.std.{key}", f"unknown state (one of: {', '.join(model.state_names)})"
+            )
+        sigma = finite_number(value, f"{field}.std.{key}")
+        if sigma < 0:
+            raise DesignError(f"{field}.std.{key}", "must be >= 0")
+        out[key] = sigma
+    return out, seed

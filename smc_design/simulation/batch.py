@@ -1,0 +1,350 @@
+"""Many runs of one closed loop in compiled batches: the folded CasADi rollout mapped over
+runs, or the generated step in a native C driver on every core; metrics only, or the runs.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import casadi
+import numpy as np
+
+from ..core.errors import DesignError
+from ..core.integrators import Adaptive
+from ..schema.design import Design, load_design
+from ..schema.scenario import Scenario
+from ..synthesis.law import ControlLaw
+from .loop import MAX_TRAJECTORY_BYTES, ClosedLoop, SimulationError, SimulationResult
+from .metrics import METRIC_NAMES, metrics_from_accumulator
+from .native import NativeBatch, native_available
+
+__all__ = ["Batch", "BatchResult", "simulate_batch"]
+
+
+class Batch:
+    """The batch runners of one `ClosedLoop` (compiled once, reused for every call).
+
+    Parameters
+    ----------
+    loop
+        The closed loop; its integrator must be foldable (an explicit method).
+    threads
+        Threads of the native driver (every core when ``None``).
+    """
+
+    def __init__(self, loop: ClosedLoop, threads: int | None = None) -> None:
+        self.loop = loop
+        self.threads = threads
+        self._mapped: dict[tuple[str, int], casadi.Function] = {}
+        self._native: NativeBatch | None = None
+
+    def run_metrics(
+        self, parameters: np.ndarray, scenarios: Sequence[Scenario]
+    ) -> tuple[dict[str, np.ndarray], np.ndarray]:
+        """Metrics of many runs without their trajectories: (metrics, first bad time or inf).
+
+        Compiled loops run the generated step in a native C driver on every core; otherwise
+        CasADi's folded rollout is mapped over the runs.
+        """
+        loop = self.loop
+        starts = np.stack([loop.metric_start(sc) for sc in scenarios])
+        noise = None
+        if loop.scenario.noise:
+            noise = np.stack([loop.noise(sc.noise_seed).T for sc in scenarios])
+        values, bad_time, _ = self.run_accumulated(starts, parameters, noise)
+        return values, bad_time
+
+    def run_accumulated(
+        self,
+        starts: np.ndarray,
+        parameters: np.ndarray,
+        noise: np.ndarray | None = None,
+        stride: int = 0,
+    ) -> tuple[dict[str, np.ndarray], np.ndarray, np.ndarray | None]:
+        """(metrics, first bad time or inf, tracking errors) of runs given as arrays.
+
+        Parameters
+        ----------
+        starts
+            (runs, metric_layout size): `ClosedLoop.metric_start` of each run.
+        parameters
+            (runs, n_parameters) in the order of `ClosedLoop.parameter_names`.
+        noise
+            ``None`` (no measurement noise) or (runs, samples, n_states).
+        stride
+            With ``stride`` > 0, also the tracking error at samples 0, stride, 2 stride, ...
+            of each run (runs, count); ``None`` otherwise.
+        """
+        loop = self.loop
+        parameters = np.atleast_2d(np.asarray(parameters, float))
+        if loop._jit_options and native_available():
+            finals, probes = self._run_native(starts, parameters, noise, stride)
+        else:
+            finals, probes = self._run_folded(starts, parameters, noise, stride)
+        values, bad_time = metrics_from_accumulator(
+            loop.accumulator_layout, loop.accumulator(finals.T), loop.time_grid()
+        )
+        return values, bad_time, probes
+
+    def _build_metric_rollout(self, probes: bool) -> casadi.Function:
+        loop = self.loop
+        samples = loop.scenario.steps + 1
+        za = casadi.MX.sym("za", loop.metric_layout.size)
+        ts = casadi.MX.sym("t", 1, samples)
+        ws = casadi.MX.sym("w", len(loop.law.state_names), samples)
+        us = casadi.MX.sym("update", 1, samples)
+        pm = casadi.MX.sym("p", loop.n_parameters)
+        repeated = casadi.repmat(pm, 1, samples)
+        if not probes:
+            final = loop.step_with_metrics().fold(samples)(za, ts, ws, us, repeated)
+            return loop._function("metric_rollout", [za, ts, ws, us, pm], [final])
+        every, probe = loop.step_with_probe().mapaccum(samples)(za, ts, ws, us, repeated)
+        return loop._function("probe_rollout", [za, ts, ws, us, pm], [every[:, samples - 1], probe])
+
+    def _run_folded(
+        self,
+        starts: np.ndarray,
+        parameters: np.ndarray,
+        noise: np.ndarray | None,
+        stride: int,
+    ) -> tuple[np.ndarray, np.ndarray | None]:
+        loop, count = self.loop, len(starts)
+        samples = loop.scenario.steps + 1
+        key = ("probes" if stride > 0 else "metrics", count)
+        if key not in self._mapped:
+            rollout = self._build_metric_rollout(stride > 0)
+            self._mapped[key] = rollout.map(count, "thread", 2)
+        if noise is None:
+            noise_row = np.zeros((len(loop.law.state_names), count * samples))
+        else:
+            noise_row = np.hstack(list(np.transpose(noise, (0, 2, 1))))
+        out = self._mapped[key](
+            starts.T,
+            np.tile(loop.time_grid(), count)[None, :],
+            noise_row,
+            np.tile(loop.update_flags(), count)[None, :],
+            parameters.T,
+        )
+        if stride <= 0:
+            return out.full().T, None
+        finals, probes = out
+        probes = np.asarray(probes).reshape(count, samples)[:, ::stride]
+        return np.asarray(finals).T, probes
+
+    def _run_native(
+        self,
+        starts: np.ndarray,
+        parameters: np.ndarray,
+        noise: np.ndarray | None,
+        stride: int,
+    ) -> tuple[np.ndarray, np.ndarray | None]:
+        loop = self.loop
+        if self._native is None:
+            self._native = NativeBatch(
+                loop.step_with_probe(), loop.scenario.steps + 1, loop.scenario.dt
+            )
+        return self._native.run(
+            starts, parameters, loop.update_flags(), noise, threads=self.threads, stride=stride
+        )
+
+    def run_many(
+        self, parameters: np.ndarray, scenarios: Sequence[Scenario]
+    ) -> list[tuple[np.ndarray, np.ndarray]]:
+        """Rollouts of several parameter sets and initial conditions in one compiled call
+        (one after the other for an adaptive integrator)."""
+        loop, count = self.loop, len(scenarios)
+        p = np.asarray(parameters, float)
+        if isinstance(loop.method, Adaptive):
+            return [
+                loop.run(p[k], loop.initial_state(sc), loop.noise(sc.noise_seed))
+                for k, sc in enumerate(scenarios)
+            ]
+        key = ("rollout", count)
+        if key not in self._mapped:
+            self._mapped[key] = loop.full_rollout().map(count, "thread", 2)
+        z0 = np.column_stack([loop.initial_state(sc) for sc in scenarios])
+        noise = np.hstack([loop.noise(sc.noise_seed) for sc in scenarios])
+        before, record = self._mapped[key](
+            z0, loop.time_grid()[None, :], noise, loop.update_flags()[None, :], p.T
+        )
+        n = loop.scenario.steps + 1
+        before, record = np.asarray(before), np.asarray(record)
+        out = []
+        for k in range(count):
+            states = np.hstack([z0[:, k : k + 1], before[:, k * n : (k + 1) * n - 1]])
+            out.append((states, record[:, k * n : (k + 1) * n]))
+        return out
+
+
+@dataclass(frozen=True, eq=False)
+class BatchResult:
+    """Many runs of one design: metrics per run, and the runs themselves when kept.
+
+    Attributes
+    ----------
+    metrics
+        Metric name -> array with one entry per run (NaN where a run diverged or, for
+        ``convergence_time``, did not converge).
+    diverged
+        True where a run blew up; `messages` says where and when.
+    messages
+        The divergence message of each run ('' for the others).
+    runs
+        The full `SimulationResult` of each run that did not diverge, with ``keep=True``.
+    wall_s
+        Seconds spent simulating (compilation included).
+    """
+
+    metrics: dict[str, np.ndarray]
+    diverged: np.ndarray
+    messages: list[str]
+    runs: list[SimulationResult | None]
+    wall_s: float
+
+    def __len__(self) -> int:
+        return self.diverged.size
+
+
+def _structure(scenario: Scenario) -> tuple[Any, ...]:
+    """What a compiled closed loop depends on (initial conditions and seeds excluded)."""
+    return (
+        scenario.duration,
+        scenario.dt,
+        scenario.sample_time,
+        scenario.integrator,
+        scenario.rtol,
+        scenario.atol,
+        tuple(sorted((k, str(v)) for k, v in scenario.references.items())),
+        tuple(sorted((k, str(v)) for k, v in scenario.disturbance.items())),
+        tuple(sorted(scenario.limits.items())),
+        tuple(sorted(scenario.noise.items())),
+    )
+
+
+def simulate_batch(
+    design: Design | str,
+    scenarios: Sequence[Scenario] | None = None,
+    parameters: Sequence[Mapping[str, float]] | np.ndarray | None = None,
+    keep: bool = False,
+    compiled: bool | None = None,
+    chunk: int = 100,
+) -> BatchResult:
+    """Simulate many scenarios and/or parameter sets of one design in compiled batches.
+
+    Parameters
+    ----------
+    design
+        A `Design`, a path or a built-in name.
+    scenarios
+        One scenario per run (the design's own when ``None``); runs that share dt, duration,
+        integrator, references, disturbances, limits, sampling and noise levels share one
+        compiled loop.
+    parameters
+        One parameter set per run: dicts of overrides, or an array (runs, n_parameters) in the
+        law's parameter order. If one of ``scenarios``/``parameters`` has a single entry it is
+        used for every run.
+    keep
+        Keep every run's full trajectories (memory: about 100 kB per second simulated).
+    compiled
+        JIT-compile the step (needs gcc); ``None``: when gcc is on the PATH.
+    chunk
+        Runs per compiled call (bounds the memory of one call).
+
+    Divergence is judged by one criterion (`smc_design.simulation.metrics.blown_up`) with or without
+    ``keep``; an adaptive integrator runs each run on its own, with the trajectories.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> law = load_design("paper_nsmc").derive()
+    >>> p = np.tile(law.parameter_vector(), (4, 1)); p[:, 0] = [5, 10, 20, 40]  # k1
+    >>> batch = simulate_batch("paper_nsmc", parameters=p, compiled=False)
+    >>> len(batch), bool(batch.diverged.any())
+    (4, False)
+    """
+    start = time.perf_counter()
+    design = design if isinstance(design, Design) else load_design(design)
+    law = design.derive()
+    scenario_list = list(scenarios) if scenarios is not None else [design.scenario]
+    if any(s is None for s in scenario_list):
+        raise DesignError("scenario", "missing: the design has no [scenario] and none was given")
+    p_rows = _parameter_rows(law, parameters)
+    count = max(len(scenario_list), len(p_rows))
+    for what, items in (("scenarios", scenario_list), ("parameters", p_rows)):
+        if len(items) not in (1, count):
+            raise DesignError(what, f"{len(items)} entries, expected 1 or {count}")
+    scenario_list = scenario_list * count if len(scenario_list) == 1 else scenario_list
+    p_rows = np.repeat(p_rows, count, axis=0) if len(p_rows) == 1 else p_rows
+
+    groups: dict[tuple[Any, ...], list[int]] = {}
+    for i, sc in enumerate(scenario_list):
+        groups.setdefault(_structure(sc), []).append(i)
+    metrics = {name: np.full(count, np.nan) for name in METRIC_NAMES}
+    diverged = np.zeros(count, dtype=bool)
+    messages = [""] * count
+    runs: list[SimulationResult | None] = [None] * count
+    for indices in groups.values():
+        loop = ClosedLoop.of(design, scenario_list[indices[0]], compiled=compiled)
+        batch = Batch(loop)
+        trajectories = keep or isinstance(loop.method, Adaptive)
+        if trajectories:  # one chunk's runs at a time, and every kept run
+            loop.check_trajectory_memory()
+            _check_kept_memory(loop, len(indices) if keep else min(chunk, len(indices)))
+        for first in range(0, len(indices), chunk):
+            block = indices[first : first + chunk]
+            block_scenarios = [scenario_list[i] for i in block]
+            if not trajectories:
+                values, bad_time = batch.run_metrics(p_rows[block], block_scenarios)
+                for name in METRIC_NAMES:
+                    metrics[name][block] = values[name]
+                for j, i in enumerate(block):
+                    if np.isfinite(bad_time[j]):
+                        diverged[i] = True
+                        messages[i] = (
+                            f"simulation of {law.name} diverged at t = {bad_time[j]:.4g} s"
+                        )
+                        for name in METRIC_NAMES:
+                            metrics[name][i] = np.nan
+                continue
+            outcome = batch.run_many(p_rows[block], block_scenarios)
+            for i, (states, record) in zip(block, outcome):
+                try:
+                    result = loop.result(states, record)
+                except SimulationError as exc:
+                    diverged[i], messages[i] = True, str(exc)
+                    continue
+                for name in METRIC_NAMES:
+                    value = result.metrics[name]
+                    metrics[name][i] = np.nan if value is None else value
+                if keep:
+                    runs[i] = result
+    return BatchResult(metrics, diverged, messages, runs, time.perf_counter() - start)
+
+
+def _check_kept_memory(loop: ClosedLoop, runs: int) -> None:
+    need = runs * loop.trajectory_bytes()
+    if need > MAX_TRAJECTORY_BYTES:
+        raise DesignError(
+            "keep",
+            f"{runs} runs of {loop.scenario.steps} steps keep about {need / 2**30:.1f} GB of"
+            f" trajectories: at most {MAX_TRAJECTORY_BYTES / 2**30:g} GB (keep=False keeps"
+            " only the metrics)",
+        )
+
+
+def _parameter_rows(law: ControlLaw, parameters: Any) -> np.ndarray:
+    if parameters is None:
+        return law.parameter_vector()[None, :]
+    if isinstance(parameters, np.ndarray):
+        rows = np.atleast_2d(parameters).astype(float)
+        if rows.shape[1] != len(law.parameters):
+            raise DesignError(
+                "parameters",
+                f"expected {len(law.parameters)} columns "
+                f"({', '.join(law.parameters)}), got {rows.shape[1]}",
+            )
+        return rows
+    return np.array([law.parameter_vector(overrides) for overrides in parameters])

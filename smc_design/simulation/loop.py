@@ -1,0 +1,925 @@
+"""Closed-loop simulation: a law, its plant and a scenario, compiled with CasADi.
+
+The closed loop is the plant (`smc_design.models.plants.Plant`: the unicycle integrates both poses and
+reads the errors of eq. 4 from them, a custom model integrates its error state), the law fed
+with the plant's error state (plus measurement noise), and the scenario: references, limits
+and disturbances (the plant receives sat(u) + d(t)), a continuous controller (evaluated at
+every stage) or a sampled one with zero-order hold. The integrator is a row of
+`smc_design.core.integrators.METHODS`: an explicit method is one CasADi ``mapaccum`` over the whole
+run (no Python loop per step); an adaptive method is CasADi's integrator on the dt grid.
+
+The loop's vectors have named layouts (`smc_design.simulation.layouts.Layout`): `ClosedLoop.state_layout`
+(plant, controller, held command), `ClosedLoop.record_layout` (errors, command, saturated,
+applied, surfaces) and the metric accumulator of `smc_design.simulation.metrics`.
+"""
+
+from __future__ import annotations
+
+import atexit
+import contextlib
+import functools
+import gc
+import json
+import math
+import os
+import shutil
+import sys
+import tempfile
+from collections.abc import Callable, Iterator, Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import casadi
+import numpy as np
+import sympy
+
+from ..core.backends import sympy_to_casadi
+from ..core.errors import DesignError
+from ..core.integrators import METHODS, Adaptive
+from ..core.names import symbol
+from ..models.plants import Plant, Tracking
+from ..output.files import atomic_path
+from ..schema.design import Design, load_design
+from ..schema.scenario import TIME, Scenario
+from ..synthesis.law import ControlLaw
+from .layouts import Layout
+from .metrics import (
+    BLOW_UP,
+    RECORD_BLOW_UP,
+    accumulator_layout,
+    accumulator_start,
+    accumulator_step,
+    blown_up,
+    compute_metrics,
+)
+
+ROLLOUT_CHUNK = 500  # steps per compiled call of `ClosedLoop.run`
+MAX_TRAJECTORY_BYTES = 2 * 2**30  # what one run's trajectories may take in memory
+TRAJECTORY_COPIES = 3  # the rollout's chunks, their joined arrays and the result's columns
+
+__all__ = [
+    "BLOW_UP",
+    "ClosedLoop",
+    "LoopInputs",
+    "SimulationError",
+    "SimulationResult",
+    "reference_signals",
+    "simulate",
+]
+
+
+class SimulationError(RuntimeError):
+    """A simulation that diverged; the message names the time and the state."""
+
+
+@dataclass(frozen=True, eq=False, kw_only=True)
+class SimulationResult:
+    """One closed-loop run.
+
+    Attributes
+    ----------
+    design
+        The design name.
+    scenario
+        The scenario that was run.
+    t
+        Sample times, shape (N+1,).
+    states
+        Error states, shape (N+1, n_states), in `state_names` order (angle errors wrapped).
+    inputs
+        Controller commands before saturation, (N+1, n_inputs).
+    commands
+        Commands after saturation, (N+1, n_inputs).
+    applied
+        What the plant received: saturated command plus disturbance.
+    surfaces
+        Sliding surfaces on the true error, (N+1, n_surfaces).
+    controller_states
+        The law's own states, (N+1, n_controller_states).
+    poses
+        The plant's planar poses by label (the unicycle: ``{"robot": (N+1, 3), "reference":
+        (N+1, 3)}`` of [x, y, theta]); ``None`` for a plant without poses.
+    metrics
+        ``convergence_time`` (s, ``None`` if not converged), ``max_error`` (in the tracking
+        error's unit), ``itae``, ``effort``, ``chattering`` (`smc_design.simulation.metrics`).
+    plant_states, plant_state_names
+        The plant's own states, (N+1, n_plant), and their names.
+    tracking
+        What the metrics call the tracking error (`smc_design.models.plants.Tracking`).
+    units
+        Signal name -> unit, where the plant knows it.
+
+    Examples
+    --------
+    >>> import smc_design
+    >>> r = smc_design.simulate("paper_nsmc")
+    >>> r.states.shape, round(r.metrics["convergence_time"], 3) < 2
+    ((10001, 3), True)
+    >>> r.tracking.describe()
+    'max(|x_e|, |y_e|) < 0.02 m'
+    """
+
+    design: str
+    scenario: Scenario
+    t: np.ndarray
+    states: np.ndarray
+    inputs: np.ndarray
+    commands: np.ndarray
+    applied: np.ndarray
+    surfaces: np.ndarray
+    controller_states: np.ndarray
+    poses: dict[str, np.ndarray] | None
+    state_names: list[str]
+    input_names: list[str]
+    metrics: dict[str, float | None] = field(default_factory=dict)
+    plant_states: np.ndarray | None = None
+    plant_state_names: list[str] = field(default_factory=list)
+    tracking: Tracking | None = None
+    units: Mapping[str, str] = field(default_factory=dict)
+
+    def columns(self) -> dict[str, np.ndarray]:
+        """Every recorded signal by column name, as written to CSV: the plant's own states
+        (where they are not the error states), the errors, commands, surfaces."""
+        cols: dict[str, np.ndarray] = {"t": self.t}
+        if self.plant_states is not None:
+            for i, name in enumerate(self.plant_state_names):
+                if name not in self.state_names:
+                    cols[name] = self.plant_states[:, i]
+        for i, name in enumerate(self.state_names):
+            cols[name] = self.states[:, i]
+        for i, name in enumerate(self.input_names):
+            cols[f"{name}_cmd"] = self.inputs[:, i]
+            cols[f"{name}_applied"] = self.applied[:, i]
+        for i in range(self.surfaces.shape[1]):
+            cols[f"s{i + 1}"] = self.surfaces[:, i]
+        return cols
+
+    def to_csv(self, path: str | os.PathLike[str]) -> Path:
+        """Write every signal of `columns` as CSV, atomically; returns the path."""
+        columns = self.columns()
+        header = ",".join(columns)
+        table = np.column_stack(list(columns.values()))
+        with atomic_path(path) as temporary:
+            np.savetxt(temporary, table, delimiter=",", header=header, comments="", fmt="%.10g")
+        return Path(path)
+
+    def plot(self, which: str = "all") -> Any:
+        """Figures of the run (matplotlib); see `smc_design.figures.trajectories.plot_simulation`."""
+        from ..figures.trajectories import (
+            plot_simulation,  # matplotlib only when a figure is asked for
+        )
+
+        return plot_simulation(self, which)
+
+
+def reference_signals(scenario: Scenario, law: ControlLaw) -> list[sympy.Expr]:
+    """The law's ``r`` vector as expressions in t: the scenario's references, their rates,
+    then t itself for a law that uses the time (`ControlLaw.reference_symbols`).
+
+    Examples
+    --------
+    >>> d = load_design("paper_nsmc")
+    >>> reference_signals(d.scenario, d.derive())
+    [2, 1, 0, 0]
+    """
+    names = law.model.reference_names
+    signals = [scenario.references[n] for n in names]
+    signals += [scenario.reference_rates[n] for n in names]
+    if law.model.reference_accelerations:
+        signals += [scenario.reference_accelerations[n] for n in names]
+    return signals + ([TIME] if law.uses_time else [])
+
+
+def _reference_functions(scenario: Scenario, law: ControlLaw, t: Any) -> Any:
+    """`reference_signals` at time ``t``, as one CasADi vector."""
+    return casadi.vertcat(
+        *(sympy_to_casadi(e, {TIME: t}) for e in reference_signals(scenario, law))
+    )
+
+
+@contextlib.contextmanager
+def _jit_work_directory() -> Iterator[None]:
+    """CasADi's JIT writes its C file and library to a global work directory, the current one
+    by default, and a killed process leaves them there: use one temporary folder per process
+    and restore the caller's setting afterwards."""
+    previous = casadi.GlobalOptions.getTempWorkDir()
+    casadi.GlobalOptions.setTempWorkDir(_jit_directory() + os.sep)
+    try:
+        yield
+    finally:
+        casadi.GlobalOptions.setTempWorkDir(previous)
+
+
+@functools.cache
+def _jit_directory() -> str:
+    path = tempfile.mkdtemp(prefix="smc_design_jit_")
+    atexit.register(_remove_if_empty, path)
+    return path
+
+
+def _remove_if_empty(path: str) -> None:
+    # CasADi deletes its files when its functions die, which can be after atexit: a
+    # non-empty folder is left to them (removing it would make CasADi warn on stderr).
+    gc.collect()  # functions held only by reference cycles die now, with their files
+    with contextlib.suppress(OSError):
+        os.rmdir(path)
+
+
+class ClosedLoop:
+    """The compiled closed loop of a law and a plant on one scenario structure.
+
+    Parameters, initial conditions and measurement noise are inputs of the compiled rollout, so
+    one `ClosedLoop` runs many of them (`smc_design.simulation.batch.Batch`).
+
+    Parameters
+    ----------
+    law
+        The control law.
+    scenario
+        Gives dt, the number of steps, the integrator, references, disturbances, limits,
+        sampling.
+    compiled
+        Compile the step to machine code with CasADi's JIT (needs a C compiler); ``None`` picks
+        it when gcc is on the PATH and a batch is run.
+    plant
+        The simulated plant; the law's model's own plant when ``None`` (no mismatch).
+    tracking
+        What the metrics call the tracking error; the plant's default when ``None``.
+    inputs
+        Plant values and disturbance scales given at run time (`LoopInputs`); none when
+        ``None``.
+    """
+
+    def __init__(
+        self,
+        law: ControlLaw,
+        scenario: Scenario,
+        compiled: bool | None = False,
+        plant: Plant | None = None,
+        tracking: Tracking | None = None,
+        inputs: LoopInputs | None = None,
+    ) -> None:
+        self.law = law
+        self.scenario = scenario
+        self.inputs = inputs or LoopInputs()
+        if law.sampled and scenario.sample_time is None:
+            raise DesignError(
+                "controller.discretization",
+                "an implicit law is a sampled controller: give [scenario] sample_time",
+            )
+        self.plant = law.model.plant if plant is None else plant
+        self.tracking = self.plant.tracking if tracking is None else tracking
+        self.parameter_names = [*law.parameters, *self.inputs.names()]
+        self.method = METHODS[scenario.integrator]
+        inputs = law.model.input_names
+        self.state_layout = Layout.of(
+            plant=self.plant.state_names,
+            controller=list(law.controller_states),
+            held=[f"{n}_held" for n in inputs] if scenario.hold_steps else [],
+        )
+        self.record_layout = Layout.of(
+            errors=law.state_names,
+            command=inputs,
+            saturated=[f"{n}_sat" for n in inputs],
+            applied=[f"{n}_applied" for n in inputs],
+            surfaces=[f"s{i + 1}" for i in range(len(law.surfaces))],
+        )
+        self.accumulator_layout = accumulator_layout(inputs)
+        # the vector that `step_with_metrics` advances: the loop state, then the accumulator
+        self.metric_layout = Layout(self.state_layout.blocks + self.accumulator_layout.blocks)
+        self.tracked = [law.state_names.index(n) for n in self.tracking.names]
+        self._jit_options: dict[str, Any] = {}
+        if compiled or (compiled is None and shutil.which("gcc")):
+            self._jit_options = {
+                "jit": True,
+                "compiler": "shell",
+                "jit_options": {"flags": ["-O2", "-march=native"], "verbose": False},
+            }
+        self.step, self.rates, self.record = self._build_functions()
+        self._rollout: casadi.Function | None = None
+        self._chunks: dict[int, casadi.Function] = {}
+        self._adaptive: casadi.Function | None = None
+        self._step_metrics: casadi.Function | None = None
+        self._step_metrics_only: casadi.Function | None = None
+
+    @classmethod
+    def of(
+        cls,
+        design: Design,
+        scenario: Scenario | None = None,
+        compiled: bool | None = False,
+        inputs: LoopInputs | None = None,
+    ) -> ClosedLoop:
+        """The closed loop of a design: its law, its ``[plant]`` and ``[metrics]``."""
+        scenario = scenario or design.scenario
+        if scenario is None:
+            raise DesignError(
+                "scenario", "missing: the design has no [scenario] and none was given"
+            )
+        return cls(design.derive(), scenario, compiled, design.plant, design.tracking, inputs)
+
+    @property
+    def n_state(self) -> int:
+        """Length of the loop state (`state_layout`)."""
+        return self.state_layout.size
+
+    @property
+    def n_parameters(self) -> int:
+        """Length of the loop's parameter vector (`parameter_names`)."""
+        return len(self.parameter_names)
+
+    def trajectory_bytes(self) -> int:
+        """About what one run's trajectories take in memory (`run` and `result`)."""
+        per_step = self.state_layout.size + self.record_layout.size + len(self.law.state_names)
+        return 8 * TRAJECTORY_COPIES * per_step * (self.scenario.steps + 1)
+
+    def check_trajectory_memory(self) -> None:
+        """Refuse, before any work, a run whose trajectories would pass
+        `MAX_TRAJECTORY_BYTES` (batches and studies keep no trajectory: they are not
+        limited)."""
+        need = self.trajectory_bytes()
+        if need > MAX_TRAJECTORY_BYTES:
+            raise DesignError(
+                "scenario.duration",
+                f"{self.scenario.steps} steps of dt = {self.scenario.dt:g} s keep about"
+                f" {need / 2**30:.1f} GB of trajectories: at most"
+                f" {MAX_TRAJECTORY_BYTES / 2**30:g} GB per simulated run (a larger dt, a shorter"
+                " duration; `smc-design robust` and tuning keep only metrics)",
+            )
+
+    def parameter_vector(self, overrides: Mapping[str, float] | None = None) -> np.ndarray:
+        """The loop's parameter vector: the law's (with ``overrides``), then the plant's
+        nominal values and disturbance scales 1 of `inputs`."""
+        plant = self.plant
+        nominal = [
+            plant.overrides.get(n, plant.parameters.get(n, self.law.parameters.get(n, math.nan)))
+            for n in self.inputs.plant
+        ]
+        scales = [1.0] * len(self.inputs.disturbance)
+        return np.concatenate([self.law.parameter_vector(overrides), nominal, scales])
+
+    def _function(self, name: str, inputs: list[Any], outputs: list[Any]) -> casadi.Function:
+        """A CasADi function, compiled when the loop is; the JIT's files go to a private
+        temporary folder, not the user's working directory."""
+        if not self._jit_options:
+            return casadi.Function(name, inputs, outputs)
+        with _jit_work_directory():
+            return casadi.Function(name, inputs, outputs, self._jit_options)
+
+    # -- the loop ---------------------------------------------------------------------------
+
+    def _build_functions(self) -> tuple[casadi.Function, casadi.Function, casadi.Function]:
+        """The step (z, t, w, update, p) -> (z_next, record), the continuous rates
+        (z, t, p) -> dz/dt, and the record (z, t, w, update, p) -> record."""
+        sc, law, plant, part = self.scenario, self.law, self.plant, self.state_layout.part
+        z = casadi.SX.sym("z", self.n_state)
+        t = casadi.SX.sym("t")
+        noise = casadi.SX.sym("w", len(law.state_names))
+        update = casadi.SX.sym("update")
+        p = casadi.SX.sym("p", self.n_parameters)
+        p_law = p[: len(law.parameters)]
+        given = {
+            symbol(name): p[self.parameter_names.index(f"plant.{name}")]
+            for name in self.inputs.plant
+        }
+        scale = {
+            name: p[self.parameter_names.index(f"disturbance.{name}")]
+            for name in self.inputs.disturbance
+        }
+        bounds = [sc.limits.get(n, (-math.inf, math.inf)) for n in law.model.input_names]
+        low, high = casadi.DM([b[0] for b in bounds]), casadi.DM([b[1] for b in bounds])
+        n_controller = self.state_layout.count("controller")
+        period = sc.sample_time if law.sampled else None  # the T_s of an implicit law
+
+        def disturbance(tt: Any) -> Any:
+            return casadi.vertcat(
+                *(
+                    scale.get(n, 1.0) * sympy_to_casadi(sc.disturbance[n], {TIME: tt})
+                    if n in sc.disturbance
+                    else 0.0
+                    for n in law.model.input_names
+                )
+            )
+
+        def errors(zz: Any, tt: Any) -> Any:
+            return plant.casadi_errors(part(zz, "plant"), _reference_functions(sc, law, tt))
+
+        def command(zz: Any, tt: Any, w: Any) -> tuple[Any, Any]:
+            r = _reference_functions(sc, law, tt)
+            u, _, c_rate = law.casadi_expressions(
+                errors(zz, tt) + w, r, p_law, part(zz, "controller"), dt=period
+            )
+            return u, c_rate
+
+        def loop_rates(zz: Any, tt: Any, u: Any, c_rate: Any) -> Any:
+            applied = casadi.fmin(casadi.fmax(u, low), high) + disturbance(tt)
+            r = _reference_functions(sc, law, tt)
+            plant_rates = plant.casadi_rates(
+                part(zz, "plant"), applied, r, p_law, law.parameter_symbols, given
+            )
+            held = casadi.SX.zeros(self.state_layout.count("held"))
+            return casadi.vertcat(plant_rates, c_rate, held)
+
+        def continuous(zz: Any, tt: Any) -> Any:
+            return loop_rates(zz, tt, *command(zz, tt, casadi.SX.zeros(noise.shape[0])))
+
+        fresh, c_rate_now = command(z, t, noise)
+        held_now = part(z, "held")
+        hold = casadi.if_else(update, fresh, held_now) if self.state_layout.count("held") else None
+
+        def stage_rates(zz: Any, tt: Any) -> Any:
+            if hold is not None:
+                # sampled: the controller's own states move only at its updates, below
+                return loop_rates(zz, tt, hold, casadi.SX.zeros(n_controller))
+            return loop_rates(zz, tt, *command(zz, tt, noise))
+
+        if isinstance(self.method, Adaptive):
+            advanced = z  # an adaptive method does not step on the grid: see `run`
+        else:
+            advanced = self.method.step(stage_rates, z, t, sc.dt)
+        if hold is not None:
+            # what the generated C does at each call: u from the current states, then one
+            # explicit Euler step of the states over the sample period
+            c_now = part(z, "controller")
+            c_next = casadi.if_else(update, c_now + sc.sample_time * c_rate_now, c_now)
+            advanced = casadi.vertcat(part(advanced, "plant"), c_next, hold)
+
+        u_now = hold if hold is not None else fresh
+        saturated = casadi.fmin(casadi.fmax(u_now, low), high)
+        r_now = _reference_functions(sc, law, t)
+        e_now = errors(z, t)
+        _, surfaces, _ = law.casadi_expressions(
+            e_now, r_now, p_law, part(z, "controller"), dt=period
+        )
+        record = casadi.vertcat(e_now, u_now, saturated, saturated + disturbance(t), surfaces)
+        # the law appears in the record and in the first stage: share it
+        shared_advanced, shared_record = casadi.cse([advanced, record])
+        step = casadi.Function(
+            "closed_loop_step",
+            [z, t, noise, update, p],
+            [shared_advanced, shared_record],
+            ["z", "t", "w", "update", "p"],
+            ["z_next", "record"],
+        )
+        rates = casadi.Function("closed_loop_rates", [z, t, p], [continuous(z, t)])
+        record_function = casadi.Function("closed_loop_record", [z, t, noise, update, p], [record])
+        return step, rates, record_function
+
+    def _build_rollout(self, samples: int) -> casadi.Function:
+        """All steps in one call. mapaccum maps every non-accumulated input over the steps, so
+        the parameter vector is repeated inside the function rather than passed per step."""
+        accumulate = self.step.mapaccum(samples)
+        z0 = casadi.MX.sym("z0", self.n_state)
+        t = casadi.MX.sym("t", 1, samples)
+        w = casadi.MX.sym("w", len(self.law.state_names), samples)
+        update = casadi.MX.sym("update", 1, samples)
+        p = casadi.MX.sym("p", self.n_parameters)
+        states, record = accumulate(z0, t, w, update, casadi.repmat(p, 1, samples))
+        return self._function("rollout", [z0, t, w, update, p], [states, record])
+
+    # -- running ------------------------------------------------------------------------------
+
+    def initial_state(self, scenario: Scenario | None = None) -> np.ndarray:
+        """The full initial state (plant, controller states at 0, held command at 0)."""
+        sc = scenario or self.scenario
+        plant = self.plant.initial_state(sc.initial_blocks())
+        rest = self.state_layout.count("controller") + self.state_layout.count("held")
+        return np.array(plant + [0.0] * rest)
+
+    def time_grid(self) -> np.ndarray:
+        """Sample times 0, dt, ..., duration."""
+        return np.arange(self.scenario.steps + 1) * self.scenario.dt
+
+    def update_flags(self) -> np.ndarray:
+        """1 where the sampled controller updates (every step when continuous)."""
+        steps = np.arange(self.scenario.steps + 1)
+        hold = self.scenario.hold_steps
+        return (steps % hold == 0).astype(float) if hold else np.ones(steps.size)
+
+    def noise(
+        self, seed: int | None = None, levels: Mapping[str, float] | None = None
+    ) -> np.ndarray:
+        """Measurement noise per sample (held between controller updates), (n_states, N+1):
+        standard deviations ``levels`` (state name -> std), the scenario's when ``None``."""
+        sc = self.scenario
+        levels = sc.noise if levels is None else levels
+        n = sc.steps + 1
+        out = np.zeros((len(self.law.state_names), n))
+        if not levels:
+            return out
+        rng = np.random.default_rng(sc.noise_seed if seed is None else seed)
+        hold = max(sc.hold_steps, 1)
+        draws = rng.standard_normal((out.shape[0], -(-n // hold)))
+        sigma = np.array([levels.get(name, 0.0) for name in self.law.state_names])[:, None]
+        return np.repeat(draws * sigma, hold, axis=1)[:, :n]
+
+    def run(
+        self,
+        parameters: np.ndarray | None = None,
+        initial: np.ndarray | None = None,
+        noise: np.ndarray | None = None,
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Raw rollout: (loop states (n_state, N+1), records (n_record, N+1)); the compiled
+        rollout is built on the first call and reused."""
+        p = self.parameter_vector() if parameters is None else np.asarray(parameters, float)
+        z0 = self.initial_state() if initial is None else np.asarray(initial, float)
+        w = self.noise() if noise is None else noise
+        if isinstance(self.method, Adaptive):
+            return self._run_adaptive(z0, w, p)
+        t, flags = self.time_grid(), self.update_flags()
+        after, records, z = [], [], z0
+        for start in range(0, t.size, ROLLOUT_CHUNK):
+            stop = min(start + ROLLOUT_CHUNK, t.size)
+            chunk = self._chunk(stop - start)
+            before, record = chunk(
+                z, t[None, start:stop], w[:, start:stop], flags[None, start:stop], p
+            )
+            after.append(np.asarray(before))
+            records.append(np.asarray(record))
+            z = after[-1][:, -1]
+        states = np.hstack([z0[:, None], *after])[:, :-1]
+        return states, np.hstack(records)
+
+    def _chunk(self, samples: int) -> casadi.Function:
+        """The rollout of ``samples`` steps, built once per length: CasADi builds a mapaccum of
+        a few hundred steps in a millisecond and one of 10,000 in a tenth of a second, so a run
+        is a sequence of chunks."""
+        if samples not in self._chunks:
+            self._chunks[samples] = self._build_rollout(samples)
+        return self._chunks[samples]
+
+    def full_rollout(self) -> casadi.Function:
+        """The whole run as one function (z0, t, w, update, p) -> (states, records): what the
+        batch runners map over runs."""
+        if self._rollout is None:
+            self._rollout = self._build_rollout(self.scenario.steps + 1)
+        return self._rollout
+
+    def _run_adaptive(
+        self, z0: np.ndarray, noise: np.ndarray, p: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """The continuous loop through CasADi's integrator, reported on the dt grid; the states
+        after a failure of the integrator are NaN (a divergence, named by `check_finite`)."""
+        grid = self.time_grid()
+        if self._adaptive is None:
+            self._adaptive = self._adaptive_integrator(grid[1:])
+        states = np.full((self.n_state, grid.size), np.nan)
+        states[:, 0] = z0
+        try:
+            with _quiet_casadi():
+                states[:, 1:] = np.asarray(self._adaptive(x0=z0, p=np.append(p, 0.0))["xf"])
+        except RuntimeError:
+            states[:, 1:] = self._run_adaptive_until_failure(z0, p, grid)
+            reached = states[:, 1:]
+            last = np.flatnonzero(np.isfinite(reached).all(axis=0))
+            stop = grid[last[-1] + 1] if last.size else grid[0]
+            if last.size and not self._escaping(reached[:, last[-1]], grid[last[-1] + 1], p):
+                # it stopped on a state that is not running away: the step it needed vanished
+                raise SimulationError(
+                    f"simulation of {self.law.name}: {self.method.name} could not continue"
+                    f" past t = {stop:.4g} s with a bounded state (a discontinuous law, such"
+                    " as sign() on a sliding surface, stops an error-controlled method):"
+                    " use a fixed-step integrator (rk4)"
+                ) from None
+        flags = self.update_flags()[None, :]
+        record = self.record.map(grid.size)(states, grid[None, :], noise, flags, p)
+        return states, np.asarray(record)
+
+    def _escaping(self, z: np.ndarray, t: float, p: np.ndarray) -> bool:
+        """Whether the loop at z runs away within a few steps: |z| / |dz/dt| below 10 dt."""
+        rate = np.asarray(self.rates(z, t, p)).ravel()
+        scale, speed = float(np.max(np.abs(z))), float(np.max(np.abs(rate)))
+        return blown_up(rate).any() or speed * 10 * self.scenario.dt > max(scale, 1.0)
+
+    def _adaptive_integrator(self, offsets: np.ndarray) -> casadi.Function:
+        """CasADi's integrator of the continuous loop from a start time (the last entry of its
+        parameter vector) to the start plus each of ``offsets``."""
+        z, tau = casadi.SX.sym("z", self.n_state), casadi.SX.sym("tau")
+        p = casadi.SX.sym("p", self.n_parameters + 1)
+        ode = self.rates(z, p[-1] + tau, p[:-1])
+        sc = self.scenario
+        # at most this many internal steps per dt: a loop that escapes to infinity stops the
+        # integrator quickly instead of shrinking its step for minutes
+        options = {"reltol": sc.rtol, "abstol": sc.atol, "max_num_steps": 20_000}
+        dae = {"x": z, "t": tau, "p": p, "ode": ode}
+        return casadi.integrator(
+            "closed_loop", self.method.plugin, dae, 0.0, list(offsets), options
+        )
+
+    def _run_adaptive_until_failure(
+        self, z0: np.ndarray, p: np.ndarray, grid: np.ndarray
+    ) -> np.ndarray:
+        """The grid points reached before the integrator gave up, NaN after: integrate one
+        interval at a time to find where."""
+        out = np.full((self.n_state, grid.size - 1), np.nan)
+        one_step = self._adaptive_integrator(np.array([self.scenario.dt]))
+        current = z0
+        for k in range(1, grid.size):
+            try:
+                with _quiet_casadi():
+                    step = one_step(x0=current, p=np.append(p, grid[k - 1]))
+                current = np.asarray(step["xf"]).ravel()
+            except RuntimeError:
+                break
+            out[:, k - 1] = current
+        return out
+
+    # -- metrics accumulated inside the compiled loop (batches, tuning) ---------------------
+
+    def step_with_metrics(self) -> casadi.Function:
+        """One step that also updates the metric accumulator.
+
+        Inputs ``(z_acc, t, w, update, p)``, output ``z_acc`` of the next sample, where ``z_acc``
+        is laid out by `metric_layout` (the loop state, then the accumulator); `metric_start`
+        gives its first value, `accumulator` reads the result.
+        """
+        if self._step_metrics_only is None:
+            step = self.step_with_probe()
+            inputs = [casadi.SX.sym(step.name_in(i), step.sparsity_in(i)) for i in range(5)]
+            self._step_metrics_only = casadi.Function("step_metrics", inputs, [step(*inputs)[0]])
+        return self._step_metrics_only
+
+    def step_with_probe(self) -> casadi.Function:
+        """`step_with_metrics` with a second output: the tracking error of this sample (what
+        `smc_design.studies.robustness` records for its error envelope)."""
+        if isinstance(self.method, Adaptive):
+            raise DesignError(
+                "scenario.integrator",
+                f"{self.method.name} cannot be folded into a compiled batch (tune with rk4)",
+            )
+        if self._step_metrics is None:
+            layout = self.accumulator_layout
+            zf = casadi.SX.sym("z", self.n_state)
+            acc = casadi.SX.sym("acc", layout.size)
+            t, update = casadi.SX.sym("t"), casadi.SX.sym("update")
+            w = casadi.SX.sym("w", len(self.law.state_names))
+            p = casadi.SX.sym("p", self.n_parameters)
+            advanced, record = self.step(zf, t, w, update, p)
+            part = self.record_layout.part
+            tracked = casadi.vertcat(*(part(record, "errors")[i] for i in self.tracked))
+            updated = accumulator_step(
+                layout,
+                acc,
+                part(record, "errors"),
+                part(record, "saturated"),
+                zf,
+                record,
+                t,
+                self.scenario.dt,
+                self.scenario.steps * self.scenario.dt,
+                self.tracked,
+                self.tracking.tolerance,
+            )
+            self._step_metrics = casadi.Function(
+                "step_metrics",
+                [casadi.vertcat(zf, acc), t, w, update, p],
+                [casadi.vertcat(advanced, updated), casadi.mmax(casadi.fabs(tracked))],
+            )
+        return self._step_metrics
+
+    def metric_start(self, scenario: Scenario | None = None) -> np.ndarray:
+        """The initial ``z_acc`` of `step_with_metrics` for a scenario."""
+        end = self.scenario.steps * self.scenario.dt
+        start = accumulator_start(self.accumulator_layout, self.scenario.dt, end)
+        return np.concatenate([self.initial_state(scenario), start])
+
+    def accumulator(self, z_acc: Any) -> Any:
+        """The accumulator part of ``z_acc`` values (`metric_layout`)."""
+        return z_acc[self.state_layout.size :]
+
+    # -- results ------------------------------------------------------------------------------
+
+    def check_finite(self, states: np.ndarray, record: np.ndarray) -> None:
+        """Raise `SimulationError` naming the first time and signal that blew up (the
+        criterion of `smc_design.simulation.metrics.blown_up`, the same as inside batches)."""
+        bad = blown_up(states, BLOW_UP)
+        bad_record = blown_up(record, RECORD_BLOW_UP)
+        if not bad.any() and not bad_record.any():
+            return
+        column = min(
+            np.argmax(bad.any(axis=0)) if bad.any() else states.shape[1],
+            np.argmax(bad_record.any(axis=0)) if bad_record.any() else states.shape[1],
+        )
+        t = self.time_grid()[column]
+        if bad[:, column].any():
+            row = int(np.argmax(bad[:, column]))
+            what = f"{self.state_layout.names[row]} = {states[row, column]:.3g}"
+        else:
+            row = int(np.argmax(bad_record[:, column]))
+            what = f"{self.record_layout.names[row]} = {record[row, column]:.3g}"
+        raise SimulationError(f"simulation of {self.law.name} diverged at t = {t:.4g} s: {what}")
+
+    def integrator_hint(self, states: np.ndarray, parameters: np.ndarray) -> str:
+        """Why a run blew up, when the step size is the reason: the first sample before the
+        blow-up where the closed loop's fastest mode decays faster than the integrator can
+        follow at this dt (dt |lambda| beyond its stability limit). '' when there is none (the
+        loop itself runs away), for an adaptive method, or when the controller is sampled (its
+        period, not dt, then shapes the loop)."""
+        limit = self.method.stability
+        if self.scenario.hold_steps or not math.isfinite(limit):
+            return ""
+        bad = blown_up(states).any(axis=0)
+        last = int(np.argmax(bad)) - 1 if bad.any() else states.shape[1] - 1
+        if last < 0:
+            return ""
+        modes = self._linearized_modes(parameters)
+        dt = self.scenario.dt
+        for k in np.unique(np.linspace(0, last, min(last + 1, 200)).astype(int)):
+            t = float(self.time_grid()[k])
+            eigenvalues = modes(states[:, k], t)
+            if eigenvalues is None or not eigenvalues.size:
+                continue
+            fastest = eigenvalues[np.argmax(np.abs(eigenvalues))]
+            if fastest.real < 0 and dt * abs(fastest) > limit:
+                return (
+                    f"at t = {t:.4g} s the closed loop's fastest mode decays at |lambda| ="
+                    f" {abs(fastest):.3g} 1/s, beyond what {self.method.name} follows at dt ="
+                    f" {dt:g} s (dt |lambda| < {limit:g}): a numerical divergence; use dt <"
+                    f" {limit / abs(fastest):.2g} s, or the adaptive integrator cvodes (for a"
+                    " continuous law)"
+                )
+        return ""
+
+    def _linearized_modes(
+        self, parameters: np.ndarray
+    ) -> Callable[[np.ndarray, float], np.ndarray | None]:
+        """(z, t) -> eigenvalues of d(dz/dt)/dz of the continuous closed loop (held command
+        excluded)."""
+        n = self.state_layout.size - self.state_layout.count("held")
+        zs, ts = casadi.SX.sym("z", self.n_state), casadi.SX.sym("t")
+        rates = self.rates(zs, ts, parameters)
+        jacobian = casadi.Function("jacobian", [zs, ts], [casadi.jacobian(rates[:n], zs[:n])])
+
+        def modes(z: np.ndarray, t: float) -> np.ndarray | None:
+            with np.errstate(all="ignore"):
+                a = np.asarray(jacobian(z, t))
+                return np.linalg.eigvals(a) if np.isfinite(a).all() else None
+
+        return modes
+
+    def result(self, states: np.ndarray, record: np.ndarray) -> SimulationResult:
+        """Package a rollout as a `SimulationResult` with its metrics."""
+        self.check_finite(states, record)
+        part, t = self.record_layout.part, self.time_grid()
+        errors = part(record, "errors").T
+        commands = part(record, "saturated").T
+        metrics = compute_metrics(t, errors, commands, self.tracked, self.tracking.tolerance)
+        plant_states = self.state_layout.part(states, "plant").T
+        names = self.plant.state_names
+        poses = {
+            label: plant_states[:, [names.index(n) for n in entries]]
+            for label, entries in self.plant.poses.items()
+        }
+        return SimulationResult(
+            design=self.law.name,
+            scenario=self.scenario,
+            t=t,
+            states=errors,
+            inputs=part(record, "command").T,
+            commands=commands,
+            applied=part(record, "applied").T,
+            surfaces=part(record, "surfaces").T,
+            controller_states=self.state_layout.part(states, "controller").T,
+            poses=poses or None,
+            state_names=list(self.law.state_names),
+            input_names=list(self.law.model.input_names),
+            metrics={k: _scalar(v) for k, v in metrics.items()},
+            plant_states=plant_states,
+            plant_state_names=names,
+            tracking=self.tracking,
+            units=dict(self.plant.units),
+        )
+
+
+@dataclass(frozen=True)
+class LoopInputs:
+    """Plant values and disturbance scales that are inputs of the compiled loop rather than
+    constants in it, so that one compiled loop runs many of them (`smc_design.studies.robustness`).
+
+    They follow the law's parameters in the loop's parameter vector
+    (`ClosedLoop.parameter_names`): ``plant.<name>`` for each of `plant`,
+    ``disturbance.<input>`` for each of `disturbance`.
+
+    Attributes
+    ----------
+    plant
+        Parameter names in the plant's rates: a plant-only parameter, or a design parameter
+        whose value the plant then takes from the vector (the controller keeps its own).
+    disturbance
+        Input names whose scenario disturbance d(t) becomes scale * d(t).
+    """
+
+    plant: tuple[str, ...] = ()
+    disturbance: tuple[str, ...] = ()
+
+    def names(self) -> list[str]:
+        """Their names in the loop's parameter vector."""
+        return [f"plant.{n}" for n in self.plant] + [f"disturbance.{n}" for n in self.disturbance]
+
+
+@contextlib.contextmanager
+def _quiet_casadi() -> Iterator[None]:
+    """SUNDIALS and CasADi print an integrator's failures on stdout and stderr, once per
+    internal step; the failure is reported once, as a divergence: keep both streams clean."""
+    saved = [os.dup(1), os.dup(2)]
+    sys.stdout.flush()
+    sys.stderr.flush()
+    try:
+        with (
+            open(os.devnull, "w") as sink,
+            contextlib.redirect_stdout(sink),  # CasADi's Python layer writes to sys.stdout/err
+            contextlib.redirect_stderr(sink),
+        ):
+            for fd in (1, 2):
+                os.dup2(sink.fileno(), fd)
+            yield
+    finally:
+        _flush_c_streams()  # what the C side buffered goes to the sink, not to the caller
+        for fd, copy in zip((1, 2), saved):
+            os.dup2(copy, fd)
+            os.close(copy)
+
+
+def _flush_c_streams() -> None:
+    import ctypes
+
+    with contextlib.suppress(OSError, AttributeError):
+        ctypes.CDLL(None).fflush(None)
+
+
+def _scalar(value: np.ndarray) -> float | None:
+    number = float(value)
+    return None if math.isnan(number) else number
+
+
+def _design(design: Design | str) -> Design:
+    return design if isinstance(design, Design) else load_design(design)
+
+
+def simulate(
+    design: Design | str,
+    scenario: Scenario | None = None,
+    parameters: Mapping[str, float] | None = None,
+) -> SimulationResult:
+    """Simulate the design's law in closed loop on its plant.
+
+    Parameters
+    ----------
+    design
+        A `Design`, a path or a built-in name.
+    scenario
+        What to run; the design's own ``[scenario]`` when ``None``.
+    parameters
+        Overrides of the design's parameter values (the controller's and the plant's, except
+        where the design's ``[plant]`` fixes a value for the plant).
+
+    Returns
+    -------
+    SimulationResult
+
+    Raises
+    ------
+    DesignError
+        When there is no scenario.
+    SimulationError
+        When the run diverges (the message names the time and the state).
+
+    Examples
+    --------
+    >>> r = simulate("paper_bsmc")
+    >>> r.metrics["max_error"] < 0.02
+    True
+    """
+    design = _design(design)
+    loop = _cached_loop(design, scenario or design.scenario)
+    loop.check_trajectory_memory()
+    p = loop.law.parameter_vector(parameters)
+    states, record = loop.run(p)
+    try:
+        return loop.result(states, record)
+    except SimulationError as exc:
+        hint = loop.integrator_hint(states, p)
+        if hint:
+            raise SimulationError(f"{exc}; {hint}") from None
+        raise
+
+
+_LOOPS: dict[tuple[str, str], ClosedLoop] = {}
+_LOOP_CACHE_SIZE = 8
+
+
+def _cached_loop(design: Design, scenario: Scenario | None) -> ClosedLoop:
+    """The closed loop of a design and scenario, built once per content in this process: a
+    repeated `simulate` of the same design (the same file, even loaded again) reuses the
+    compiled rollout."""
+    if scenario is None:
+        raise DesignError("scenario", "missing: the design has no [scenario] and none was given")
+    key = (json.dumps(design.document, sort_keys=True, default=str), repr(scenario))
+    loop = _LOOPS.get(key)
+    if loop is None:
+        loop = ClosedLoop.of(design, scenario)
+        if len(_LOOPS) >= _LOOP_CACHE_SIZE:
+            _LOOPS.pop(next(iter(_LOOPS)))
+        _LOOPS[key] = loop
+    return loop

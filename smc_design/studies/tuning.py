@@ -1,0 +1,928 @@
+"""Gain tuning by optimization on the real closed loop (limits, disturbances, several scenarios).
+
+The ``[tuning]`` table of a design names the parameters that may move and their bounds, the
+objective weights and the scenarios (each the design's ``[scenario]`` with some fields
+overridden). The objective is the mean over the scenarios of the weighted metrics,
+by default ``ITAE + 1e-3 effort + 1e-2 chattering`` (convergence time and max error may be
+weighted too, for the derivative-free method); a run that diverges costs `DIVERGED_COST`.
+Method ``differential_evolution`` evaluates each generation as one compiled batch on every
+core; method ``ipopt`` differentiates the symbolic rollout.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import copy
+import dataclasses
+import math
+import os
+import re
+import signal
+import sys
+import threading
+import time
+import warnings
+from collections.abc import Callable, Iterator, Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ..core.errors import DesignError
+from ..core.integrators import METHODS as INTEGRATORS
+from ..core.numbers import finite_number
+from ..output.files import output_file
+from ..output.toml_writer import toml_value
+from ..schema.cascade import outer_design_file
+from ..schema.design import Design, GainConditionWarning, load_design
+from ..schema.scenario import Scenario, parse_scenario
+from ..simulation.batch import Batch
+from ..simulation.loop import ClosedLoop
+from .certificates import RISK_MEASURES, clopper_pearson, risk_measure
+
+if sys.version_info >= (3, 11):
+    import tomllib
+else:  # pragma: no cover - Python 3.10
+    import tomli as tomllib
+
+__all__ = [
+    "COMPARISON_SAMPLES",
+    "METHODS",
+    "RobustSpec",
+    "TuningResult",
+    "TuningSpec",
+    "check_tuned_design",
+    "robust_comparison_lines",
+    "tune",
+    "tuning_spec",
+    "write_tuned_design",
+]
+
+METHODS = ("differential_evolution", "ipopt")
+ABS_SMOOTHING = 1e-4  # |z| -> sqrt(z^2 + eps^2) in the gradient method: bounded derivatives
+DEFAULT_WEIGHTS = {
+    "itae": 1.0,
+    "effort": 1e-3,
+    "chattering": 1e-2,
+    "convergence_time": 0.0,
+    "max_error": 0.0,
+}
+# Piecewise constant or a max over the run: no gradient worth following.
+WITHOUT_GRADIENT = ("convergence_time", "max_error")
+DIVERGED_COST = 1e3
+SCREENING_POINTS = 128  # quasi-random points ranked to choose the gradient method's starts
+ITERATIONS_PER_START = 100  # then the gradient method restarts from the next-ranked point
+TUNING_KEYS = {"parameters", "weights", "scenarios", "run", "robust"}
+MAX_ROBUST_SAMPLES = 1000  # per scenario and candidate: beyond, one generation takes minutes
+COMPARISON_SAMPLES = 200  # fresh samples per scenario on which robust tuning's report compares
+
+Progress = Callable[[float, float, int], None]  # (fraction of budget, best objective, evaluations)
+
+
+@dataclass(frozen=True)
+class RobustSpec:
+    """``[tuning] robust``: minimize a risk measure of the cost over uncertainty samples.
+
+    Attributes
+    ----------
+    samples
+        Samples of the design's ``[uncertainty]`` per scenario, drawn once per tuning run
+        (from the tuning seed), so every candidate meets the same ones.
+    risk
+        ``"mean"`` or ``"cvar90"`` (the mean of the worst 10 % of the samples' costs), see
+        `smc_design.studies.certificates.risk_measure`.
+    """
+
+    samples: int
+    risk: str
+
+
+@dataclass(frozen=True)
+class TuningSpec:
+    """What may move (bounds), what counts (weights), on which scenarios, and whether over
+    uncertainty samples (`robust`)."""
+
+    bounds: dict[str, tuple[float, float]]
+    weights: dict[str, float]
+    scenarios: list[Scenario]
+    robust: RobustSpec | None = None
+
+    def box(self) -> tuple[np.ndarray, np.ndarray]:
+        """The lower and the upper bounds as arrays, in the order of `bounds`."""
+        return (
+            np.array([low for low, _ in self.bounds.values()]),
+            np.array([high for _, high in self.bounds.values()]),
+        )
+
+
+@dataclass(kw_only=True)
+class TuningResult:
+    """The outcome of `tune` (the JSON keys of ``smc-design tune --json``)."""
+
+    method: str
+    objective_before: float
+    objective_after: float
+    parameters_before: dict[str, float]
+    parameters_after: dict[str, float]
+    evaluations: int
+    wall_s: float
+    seed: int
+    interrupted: bool = False
+    metrics_before: list[dict[str, float | None]] = field(default_factory=list)
+    metrics_after: list[dict[str, float | None]] = field(default_factory=list)
+    at_bounds: dict[str, str] = field(default_factory=dict)  # name -> "lower" | "upper"
+    # robust tuning: samples, risk, and before/after the risk and P(converged) on its samples
+    robust: dict[str, Any] | None = None
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON form."""
+        return dict(self.__dict__)
+
+
+def _merged(base: dict[str, Any], override: Any) -> dict[str, Any]:
+    """A tuning scenario: ``override`` over the design's scenario. One that switches to a
+    fixed-step integrator drops the adaptive method's tolerances (they have no meaning
+    there, and no TOML value could unset them)."""
+    if not isinstance(override, dict):
+        raise DesignError("tuning.scenarios", "expected a list of scenario tables")
+    merged = {**base, **override}
+    method = INTEGRATORS.get(str(merged.get("integrator", "rk4")))
+    if method is not None and not method.adaptive and "integrator" in override:
+        for key in ("rtol", "atol"):
+            if key not in override:
+                merged.pop(key, None)
+    return merged
+
+
+def _invalid_at(design: Design, name: str, value: float) -> str:
+    """Why the design is invalid with parameter ``name`` set to ``value`` ('' if it is valid):
+    a gain that must be positive, a decoupling matrix that loses authority, ..."""
+    document = {**design.document, "parameters": {**design.parameters, name: value}}
+    try:
+        with warnings.catch_warnings():  # a bound is not the design: no gain warnings for it
+            warnings.simplefilter("ignore", GainConditionWarning)
+            load_design(document).derive()
+    except DesignError as exc:
+        return str(exc)
+    return ""
+
+
+def tuning_spec(design: Design) -> TuningSpec:
+    """Validate the design's ``[tuning]`` table.
+
+    Raises
+    ------
+    DesignError
+        For a missing or empty table, an unknown key or parameter, bounds out of order or
+        violating validity (a gain's lower bound <= 0), non-positive weights, bad scenarios.
+    """
+    table = design.tuning
+    if not table or not table.get("parameters"):
+        raise DesignError(
+            "tuning.parameters",
+            "missing: name the parameters that may move,"
+            " e.g. [tuning] parameters = { k1 = [1, 100] }",
+        )
+    for key in table:
+        if key not in TUNING_KEYS:
+            raise DesignError(
+                f"tuning.{key}", f"unknown key (allowed: {', '.join(sorted(TUNING_KEYS))})"
+            )
+    bounds = {}
+    for name, pair in table["parameters"].items():
+        low, high = (float(v) for v in pair)  # checked finite and ordered at load
+        for value in (low, high, *((0.0,) if low < 0 < high else ())):
+            reason = _invalid_at(design, name, value)
+            if reason:
+                raise DesignError(
+                    f"tuning.parameters.{name}",
+                    f"{name} = {value:g} (a point of"
+                    f" the bounds) makes the design invalid: {reason}",
+                )
+        bounds[name] = (low, high)
+    weights = dict(DEFAULT_WEIGHTS)
+    for key, value in (table.get("weights") or {}).items():
+        if key not in DEFAULT_WEIGHTS:
+            raise DesignError(
+                f"tuning.weights.{key}", f"unknown metric (one of: {', '.join(DEFAULT_WEIGHTS)})"
+            )
+        weights[key] = finite_number(value, f"tuning.weights.{key}")
+        if weights[key] < 0:
+            raise DesignError(f"tuning.weights.{key}", "must be >= 0")
+    if not any(weights.values()):
+        raise DesignError("tuning.weights", "every weight is 0: the objective would be constant")
+    if design.scenario is None:
+        raise DesignError("scenario", "missing: tuning runs the design's [scenario]")
+    base = dict(design.document.get("scenario", {}))
+    overrides = table.get("scenarios") or [{}]
+    if not isinstance(overrides, list):
+        raise DesignError("tuning.scenarios", "expected a list of scenario overrides")
+    scenarios = [
+        parse_scenario(_merged(base, o), design.model, f"tuning.scenarios[{i}]")
+        for i, o in enumerate(overrides)
+    ]
+    for i, scenario in enumerate(scenarios):
+        method = INTEGRATORS[scenario.integrator]
+        if not method.foldable:
+            where = "scenario" if i == 0 and overrides == [{}] else f"tuning.scenarios[{i}]"
+            raise DesignError(
+                f"{where}.integrator",
+                f"{method.name} cannot be folded into the compiled tuning objective:"
+                " tune with a fixed-step method (rk4, heun, euler)",
+            )
+    return TuningSpec(bounds, weights, scenarios, _robust_spec(design, table.get("robust")))
+
+
+def _robust_spec(design: Design, table: Any) -> RobustSpec | None:
+    if table is None:
+        return None
+    field_name = "tuning.robust"
+    if not isinstance(table, dict):
+        raise DesignError(field_name, 'expected a table { samples = N, risk = "cvar90" }')
+    for key in table:
+        if key not in ("samples", "risk"):
+            raise DesignError(f"{field_name}.{key}", "unknown key (allowed: risk, samples)")
+    if design.uncertainty is None:
+        raise DesignError(
+            field_name, "needs the design's [uncertainty] table: it says what the samples vary"
+        )
+    samples = table.get("samples", 32)
+    if isinstance(samples, bool) or not isinstance(samples, int) or samples < 1:
+        raise DesignError(f"{field_name}.samples", f"expected an integer >= 1, got {samples!r}")
+    if samples > MAX_ROBUST_SAMPLES:
+        raise DesignError(
+            f"{field_name}.samples",
+            f"{samples} samples per candidate and scenario: at most {MAX_ROBUST_SAMPLES}",
+        )
+    risk = table.get("risk", "cvar90")
+    if risk not in RISK_MEASURES:
+        raise DesignError(
+            f"{field_name}.risk", f"unknown risk measure {risk!r} (one of: mean, cvar90)"
+        )
+    return RobustSpec(samples, risk)
+
+
+class _Objective:
+    """The objective over all scenarios for many candidate parameter vectors at once; with
+    `TuningSpec.robust`, the risk measure of each scenario's cost over the uncertainty
+    samples drawn from ``seed``."""
+
+    def __init__(self, design: Design, spec: TuningSpec, seed: int = 0) -> None:
+        self.law = design.derive()
+        self.spec = spec
+        self.names = list(self.law.parameters)
+        self.index = [self.names.index(n) for n in spec.bounds]
+        self.base = self.law.parameter_vector()
+        self.plant, self.tracking = design.plant, design.tracking
+        self.loops = [Batch(ClosedLoop.of(design, sc, compiled=None)) for sc in spec.scenarios]
+        self.seed = seed
+        self.runners = []
+        if spec.robust is not None:
+            from .robustness import SampleRunner
+
+            self.runners = [SampleRunner(design, scenario=sc) for sc in spec.scenarios]
+        self.evaluations = 0
+        self.best_value = math.inf
+        self.best_x: np.ndarray | None = None
+
+    def nominal(self) -> _Objective:
+        """The same objective without the uncertainty samples, on the same compiled loops
+        (robust tuning's comparison), with its own count and best point."""
+        other = copy.copy(self)
+        other.spec = dataclasses.replace(self.spec, robust=None)
+        other.runners = []
+        other.evaluations, other.best_value, other.best_x = 0, math.inf, None
+        return other
+
+    def full(self, x: np.ndarray) -> np.ndarray:
+        rows = np.tile(self.base, (x.shape[0], 1))
+        rows[:, self.index] = x
+        return rows
+
+    def metrics(self, x: np.ndarray) -> list[dict[str, np.ndarray]]:
+        rows = self.full(np.atleast_2d(x))
+        out = []
+        for loop, scenario in zip(self.loops, self.spec.scenarios):
+            values, bad = loop.run_metrics(rows, [scenario] * len(rows))
+            values = {k: np.where(np.isfinite(bad), np.nan, v) for k, v in values.items()}
+            out.append(values)
+        return out
+
+    def cost(self, values: dict[str, np.ndarray], scenario: Scenario) -> np.ndarray:
+        """The weighted metrics of runs (any shape); a diverged run costs `DIVERGED_COST`."""
+        # a run that never settles counts as settling at its end, not as diverged
+        unsettled = np.isfinite(values["itae"]) & np.isnan(values["convergence_time"])
+        settle = np.where(unsettled, scenario.duration, values["convergence_time"])
+        values = {**values, "convergence_time": settle}
+        cost = sum(w * values[k] for k, w in self.spec.weights.items() if w)
+        return np.where(np.isfinite(cost), cost, DIVERGED_COST)
+
+    def robust_metrics(self, x: np.ndarray) -> list[dict[str, np.ndarray]]:
+        """Per scenario: metric -> (candidates, samples) over the uncertainty samples."""
+        rows = self.full(np.atleast_2d(x))
+        assert self.spec.robust is not None
+        return [
+            runner.evaluate(rows, self.seed, self.spec.robust.samples)[0] for runner in self.runners
+        ]
+
+    def robust_figures(
+        self, x: np.ndarray, count: int | None = None, stream: str = "tuning"
+    ) -> list[dict[str, Any]]:
+        """Per candidate: the risk of its cost and the share of the samples converged by the
+        horizon (with its Clopper-Pearson interval), over every scenario's samples: the
+        tuning's own, or ``count`` samples of another ``stream``."""
+        assert self.spec.robust is not None
+        x = np.atleast_2d(x)
+        count = self.spec.robust.samples if count is None else count
+        rows = self.full(x)
+        risks, converged = [], []
+        horizon = self.runners[0].uncertainty.horizon
+        for runner, scenario in zip(self.runners, self.spec.scenarios):
+            values, _ = runner.evaluate(rows, self.seed, count, stream=stream)
+            risks.append(risk_measure(self.cost(values, scenario), self.spec.robust.risk))
+            settle = np.nan_to_num(values["convergence_time"], nan=np.inf)
+            converged.append(settle <= horizon + 1e-12)
+        risk = np.mean(risks, axis=0)
+        hits = np.concatenate(converged, axis=1)
+        out = []
+        for k in range(len(x)):
+            low, high = clopper_pearson(int(hits[k].sum()), hits.shape[1], 0.95)
+            out.append(
+                {
+                    "risk": float(risk[k]),
+                    "p_converged": float(hits[k].mean()),
+                    "p_converged_interval": [low, high],
+                }
+            )
+        return out
+
+    def __call__(self, x: np.ndarray) -> np.ndarray:
+        x = np.atleast_2d(x)
+        total = np.zeros(len(x))
+        if self.spec.robust is not None:
+            for values, scenario in zip(self.robust_metrics(x), self.spec.scenarios):
+                total += risk_measure(self.cost(values, scenario), self.spec.robust.risk)
+            samples = self.spec.robust.samples
+        else:
+            for values, scenario in zip(self.metrics(x), self.spec.scenarios):
+                total += self.cost(values, scenario)
+            samples = 1
+        total /= len(self.loops)
+        self.evaluations += len(x) * len(self.loops) * samples
+        k = int(np.argmin(total))
+        if total[k] < self.best_value:
+            self.best_value, self.best_x = float(total[k]), x[k].copy()
+        return total
+
+
+def _smoothed_law(law: Any) -> Any:
+    """The law with |z| replaced by sqrt(z^2 + eps^2), so |s|^r has a bounded derivative."""
+    import dataclasses
+
+    import sympy
+
+    def smooth(e: sympy.Expr) -> sympy.Expr:
+        return e.replace(sympy.Abs, lambda z: sympy.sqrt(z**2 + ABS_SMOOTHING**2))
+
+    return dataclasses.replace(
+        law,
+        inputs={n: smooth(e) for n, e in law.inputs.items()},
+        controller_states={n: smooth(e) for n, e in law.controller_states.items()},
+    )
+
+
+def _gradient_objective(objective: _Objective, spec: TuningSpec) -> tuple[Any, Any]:
+    """The objective as one CasADi expression of the tuned parameters scaled to [0, 1]: the
+    folded RK4 rollout of every scenario, |s| smoothed. Scaling makes gains of 1 and of 500
+    equally easy steps for the limited-memory Hessian."""
+    import casadi
+
+    law = _smoothed_law(objective.law)
+    low, high = spec.box()
+    z = casadi.MX.sym("z", len(objective.index))
+    p = casadi.MX(objective.base)
+    for k, i in enumerate(objective.index):
+        p[i] = low[k] + (high[k] - low[k]) * z[k]
+    total = 0
+    for scenario in spec.scenarios:
+        loop = ClosedLoop(law, scenario, False, objective.plant, objective.tracking)
+        samples = scenario.steps + 1
+        final = loop.step_with_metrics().fold(samples)(
+            casadi.DM(loop.metric_start(scenario)),
+            casadi.DM(loop.time_grid()[None, :]),
+            casadi.DM(loop.noise(scenario.noise_seed)),
+            casadi.DM(loop.update_flags()[None, :]),
+            casadi.repmat(p, 1, samples),
+        )
+        acc, layout = loop.accumulator(final), loop.accumulator_layout
+        total += (
+            spec.weights["itae"] * layout.part(acc, "itae")
+            + spec.weights["effort"] * layout.part(acc, "effort")
+            + spec.weights["chattering"] * layout.part(acc, "variation") / scenario.duration
+        )
+    return z, total / len(spec.scenarios)
+
+
+MAX_GRADIENT_BYTES = 2 * 2**30  # what IPOPT's taped rollout may take in memory
+
+
+def gradient_memory(design: Design, spec: TuningSpec) -> list[int]:
+    """Bytes that the reverse-mode gradient of each scenario's rollout keeps: one copy of the
+    step's inputs, outputs and every intermediate value per step (measured: 4.6 kB a step
+    for paper_nsmc, estimated 4.5 kB)."""
+    law = _smoothed_law(design.derive())
+    sizes = []
+    for scenario in spec.scenarios:
+        step = ClosedLoop(law, scenario, False, design.plant, design.tracking).step_with_metrics()
+        per_step = 8 * (step.n_instructions() + step.nnz_in() + step.nnz_out())
+        sizes.append(per_step * (scenario.steps + 1))
+    return sizes
+
+
+def _check_gradient_memory(design: Design, spec: TuningSpec) -> None:
+    sizes = gradient_memory(design, spec)
+    if sum(sizes) <= MAX_GRADIENT_BYTES:
+        return
+    i = int(np.argmax(sizes))
+    overrides = design.document.get("tuning", {}).get("scenarios") or [{}]
+    # the field that sets the duration: the tuning scenario's own, or the [scenario] it keeps
+    own = isinstance(overrides[i], Mapping) and "duration" in overrides[i]
+    where = f"tuning.scenarios[{i}]" if own else "scenario"
+    steps = spec.scenarios[i].steps
+    raise DesignError(
+        f"{where}.duration",
+        f"IPOPT keeps every step of the rollouts for its gradient: about"
+        f" {sum(sizes) / 2**30:.1f} GB ({steps} steps here), at most"
+        f" {MAX_GRADIENT_BYTES / 2**30:.0f} GB: shorten the scenario, raise dt, or tune with"
+        " method='differential_evolution' (it keeps only metrics)",
+    )
+
+
+def _starting_points(
+    objective: _Objective, start: np.ndarray, spec: TuningSpec, seed: int
+) -> list[np.ndarray]:
+    """Where the local method starts, best first (in the [0, 1] scaling): the design's own
+    parameters and a scrambled Sobol sample over the bounds, ranked by the true objective on
+    the compiled batch simulator (one batch: about a second). A local method started from
+    the design alone ends in the nearest of the objective's several basins."""
+    from scipy.stats import qmc
+
+    low, high = spec.box()
+    sample = qmc.Sobol(len(low), scramble=True, seed=seed).random(SCREENING_POINTS)
+    points = np.vstack([np.clip((start - low) / (high - low), 0.0, 1.0), sample])
+    values = objective(low + (high - low) * points)
+    return [points[i] for i in np.argsort(values, kind="stable")]
+
+
+@contextlib.contextmanager
+def _noticing_ctrl_c() -> Iterator[list[bool]]:
+    """CasADi turns a Ctrl-C inside IPOPT into a failed solve ("NonIpopt_Exception_Thrown")
+    and returns: record the key press so that the caller can stop as the user asked."""
+    pressed: list[bool] = []
+    current = signal.getsignal(signal.SIGINT)
+    # off the main thread Python cannot set handlers; an ignored SIGINT, or a handler set from
+    # C (which Python could not put back), is left as it is
+    if threading.current_thread() is not threading.main_thread() or not callable(current):
+        yield pressed
+        return
+
+    def record(signum: int, frame: Any) -> None:
+        pressed.append(True)
+        raise KeyboardInterrupt
+
+    previous = signal.signal(signal.SIGINT, record)
+    try:
+        yield pressed
+    finally:
+        signal.signal(signal.SIGINT, previous)
+
+
+def _ipopt(
+    objective: _Objective,
+    spec: TuningSpec,
+    start: np.ndarray,
+    deadline: float,
+    seed: int,
+    starts: int | None,
+    report: Callable[[], bool],
+) -> None:
+    """Gradient-based: IPOPT (limited-memory Hessian) on `_gradient_objective`, restarted from
+    `_starting_points` until the deadline or ``starts`` starts; every solution is judged by
+    the true (unsmoothed) objective."""
+    import casadi
+
+    z, total = _gradient_objective(objective, spec)
+    low, high = spec.box()
+    starting_points = _starting_points(objective, start, spec, seed)
+    report()  # the screening is done: show its best before the first, longer, local solve
+    for k, z0 in enumerate(starting_points):
+        remaining = deadline - time.perf_counter()
+        if (starts is None and remaining <= 1.0) or (starts is not None and k >= starts):
+            break
+        options = {
+            "ipopt.hessian_approximation": "limited-memory",
+            "ipopt.print_level": 0,
+            "ipopt.max_wall_time": max(remaining, 1.0) if starts is None else 1e6,
+            "ipopt.tol": 1e-8,
+            "ipopt.max_iter": ITERATIONS_PER_START,
+            "print_time": False,
+            "ipopt.sb": "yes",
+        }
+        solver = casadi.nlpsol("tune", "ipopt", {"x": z, "f": total}, options)
+        with _noticing_ctrl_c() as pressed:
+            found = solver(x0=z0, lbx=0.0, ubx=1.0)
+        stats = solver.stats()
+        objective.evaluations += (
+            stats.get("n_call_nlp_f", 0) + stats.get("n_call_nlp_grad_f", 0)
+        ) * len(spec.scenarios)
+        solution = low + (high - low) * np.clip(np.asarray(found["x"]).ravel(), 0.0, 1.0)
+        objective(solution[None, :])
+        if pressed:
+            raise KeyboardInterrupt
+        if report():
+            break
+
+
+def _scalar_metrics(objective: _Objective, x: np.ndarray) -> list[dict[str, float | None]]:
+    return [
+        {k: (None if not np.isfinite(v[0]) else float(v[0])) for k, v in m.items()}
+        for m in objective.metrics(x)
+    ]
+
+
+def tune(
+    design: Design | str,
+    method: str = "differential_evolution",
+    budget: float = 60.0,
+    seed: int = 0,
+    progress: Progress | None = None,
+    generations: int | None = None,
+) -> TuningResult:
+    """Tune the design's parameters within its ``[tuning]`` bounds.
+
+    Parameters
+    ----------
+    design
+        A `Design`, a path or a built-in name, with a ``[tuning]`` table.
+    method
+        One of `METHODS`.
+    budget
+        Wall-clock seconds (compilation included).
+    seed
+        Makes the search reproducible.
+    progress
+        Called after each generation with (fraction of budget used, best objective, runs).
+    generations
+        Stop after this many generations (differential evolution) or starts (IPOPT) instead
+        of at the time budget: with the same seed the result is then identical from run to
+        run (a time budget fits a machine-dependent number of them).
+
+    Returns
+    -------
+    TuningResult
+        ``interrupted`` is True when Ctrl-C stopped the search (the best so far is returned).
+
+    Examples
+    --------
+    >>> tuning_spec(load_design("paper_nsmc")).bounds["k1"]  # what tune("paper_nsmc") may move
+    (1.0, 50.0)
+    """
+    from scipy.optimize import differential_evolution
+
+    start = time.perf_counter()
+    design = design if isinstance(design, Design) else load_design(design)
+    if method not in METHODS:
+        raise DesignError("method", f"unknown method {method!r} (one of: {', '.join(METHODS)})")
+    if not (isinstance(budget, (int, float)) and math.isfinite(budget) and budget > 0):
+        raise DesignError("budget", f"must be a positive number of seconds, got {budget!r}")
+    spec = tuning_spec(design)
+    if method == "ipopt" and spec.robust is not None:
+        raise DesignError(
+            "tuning.robust",
+            "robust tuning evaluates many samples per candidate: tune it with"
+            " method='differential_evolution'",
+        )
+    if method == "ipopt":
+        for key in WITHOUT_GRADIENT:
+            if spec.weights[key]:
+                raise DesignError(
+                    f"tuning.weights.{key}",
+                    "has no gradient (piecewise constant in the gains): tune it with"
+                    " method='differential_evolution'",
+                )
+    if method == "ipopt":
+        _check_gradient_memory(design, spec)
+    objective = _Objective(design, spec, seed)
+    before_x = objective.base[objective.index]
+    before = float(objective(before_x[None, :])[0])
+    bounds = list(spec.bounds.values())
+
+    if generations is not None and (
+        isinstance(generations, bool) or not isinstance(generations, int) or generations < 1
+    ):
+        raise DesignError("generations", f"must be a positive integer, got {generations!r}")
+
+    def stop(intermediate_result: Any = None) -> bool:
+        used = (time.perf_counter() - start) / budget
+        if progress is not None:
+            progress(min(used, 1.0), objective.best_value, objective.evaluations)
+        return generations is None and used >= 1.0
+
+    completed = [0]  # generations finished (robust tuning's nominal comparison runs as many)
+
+    def counting(callback: Callable[..., bool]) -> Callable[..., bool]:
+        def counted(intermediate_result: Any = None) -> bool:
+            completed[0] += 1
+            return callback(intermediate_result)
+
+        return counted
+
+    interrupted = False
+    try:
+        if method == "ipopt":
+            deadline = start + budget
+            _ipopt(objective, spec, before_x, deadline, seed, generations, stop)
+        else:
+            differential_evolution(
+                lambda x: objective(np.atleast_2d(x.T)),  # scipy passes (n_parameters, candidates)
+                bounds,
+                callback=counting(stop),
+                **_evolution_options(seed, generations, before_x, spec),
+            )
+    except KeyboardInterrupt:
+        interrupted = True
+    nominal = None
+    if spec.robust is not None and not interrupted and completed[0]:
+        nominal = _nominal_optimum(objective, completed[0], before_x)
+    best = objective.best_x if objective.best_x is not None else before_x
+    after = dict(zip(spec.bounds, (float(v) for v in best)))
+    at_bounds = _at_bounds(after, spec)
+    return TuningResult(
+        method=method,
+        objective_before=before,
+        objective_after=objective.best_value if objective.best_x is not None else before,
+        parameters_before={k: float(design.parameters[k]) for k in spec.bounds},
+        parameters_after=after,
+        evaluations=objective.evaluations,
+        wall_s=time.perf_counter() - start,
+        seed=seed,
+        interrupted=interrupted,
+        metrics_before=_scalar_metrics(objective, before_x[None, :]),
+        metrics_after=_scalar_metrics(objective, best[None, :]),
+        at_bounds=at_bounds,
+        robust=_robust_report(objective, before_x, best, nominal),
+    )
+
+
+def _robust_report(
+    objective: _Objective,
+    before: np.ndarray,
+    after: np.ndarray,
+    nominal: np.ndarray | None,
+) -> dict | None:
+    """The robust tuning's figures on its own samples, and the comparison of the design's,
+    the nominally tuned and the robustly tuned gains on fresh samples (`COMPARISON_SAMPLES`
+    per scenario of the study stream)."""
+    robust = objective.spec.robust
+    if robust is None:
+        return None
+    own = objective.robust_figures(np.vstack([before, after]))
+    report: dict[str, Any] = {
+        "samples": robust.samples,
+        "risk": robust.risk,
+        "seed": objective.seed,
+        "before": own[0],
+        "after": own[1],
+        "comparison": None,
+    }
+    if nominal is None:
+        return report
+    names = list(objective.spec.bounds)
+    fresh = objective.robust_figures(
+        np.vstack([before, nominal, after]), COMPARISON_SAMPLES, stream="study"
+    )
+    report["comparison"] = {
+        "samples": COMPARISON_SAMPLES,
+        "stream": "study",
+        "seed": objective.seed,
+        "design": fresh[0],
+        "nominal": {**fresh[1], "parameters": dict(zip(names, map(float, nominal)))},
+        "robust": fresh[2],
+    }
+    return report
+
+
+def _nominal_optimum(robust: _Objective, generations: int, start: np.ndarray) -> np.ndarray:
+    """The gains a nominal tuning (no uncertainty samples) finds with the same search and
+    number of generations: what robust tuning is compared with."""
+    from scipy.optimize import differential_evolution
+
+    objective, spec, seed = robust.nominal(), robust.spec, robust.seed
+    differential_evolution(
+        lambda x: objective(np.atleast_2d(x.T)),
+        list(spec.bounds.values()),
+        **_evolution_options(seed, generations, start, spec),
+    )
+    return objective.best_x if objective.best_x is not None else start
+
+
+def _evolution_options(
+    seed: int, generations: int | None, start: np.ndarray, spec: TuningSpec
+) -> dict[str, Any]:
+    return {
+        "vectorized": True,
+        "updating": "deferred",
+        "seed": seed,
+        "popsize": 12,
+        "maxiter": generations or 100_000,
+        "tol": 0,
+        "atol": 0,
+        "polish": False,
+        "init": "sobol",
+        "x0": np.clip(start, *spec.box()),
+    }
+
+
+def _at_bounds(values: dict[str, float], spec: TuningSpec) -> dict[str, str]:
+    """The tuned parameters that ended on a bound: the optimum may lie beyond it."""
+    out = {}
+    for name, value in values.items():
+        low, high = spec.bounds[name]
+        margin = 1e-6 * (high - low)
+        if value <= low + margin:
+            out[name] = "lower"
+        elif value >= high - margin:
+            out[name] = "upper"
+    return out
+
+
+def tuned_design_text(
+    design: Design, result: TuningResult, folder: str | os.PathLike[str] | None = None
+) -> str:
+    """The design file with the tuned [parameters] values, its [scenario] replaced by the first
+    tuning scenario (so that ``simulate`` of the file reproduces the reported figures), and a
+    comment saying how it was tuned. Written into ``folder``, a relative ``[outer] design``
+    path is rewritten to name the same file from there."""
+    source = _source_text(design)
+    lines = source.splitlines()
+    outer_file = outer_design_file(tomllib.loads(source), design.source)
+    out: list[str] = []
+    table = None
+    for line in lines:
+        # [table], [table.sub] and [[array]] headers: the table a line belongs to
+        header = re.match(r"\s*\[\[?\s*([^\[\]]+?)\s*\]\]?\s*(#.*)?$", line)
+        if header:
+            table = header.group(1)
+            if table == "scenario":
+                out += _scenario_lines(design)
+                continue
+        if table == "scenario" or (table or "").startswith("scenario."):
+            continue
+        match = re.match(r"(\s*)([A-Za-z][A-Za-z0-9_]*)(\s*=\s*)([^#]*?)(\s*#.*)?$", line)
+        if outer_file is not None and _names_outer_design(table, line):
+            moved = toml_value(_path_from(outer_file, folder))
+            head = _OUTER_DESIGN.search(line)
+            out.append(line[: head.start(2)] + moved + line[head.end(2) :] if head else line)
+            continue
+        if table == "parameters" and match and match.group(2) in result.parameters_after:
+            name = match.group(2)
+            out.append(
+                f"{match.group(1)}{name}{match.group(3)}{result.parameters_after[name]!r}"
+                f"  # tuned; was {design.parameters[name]!r}"
+                + (f"; at its {result.at_bounds[name]} bound" if name in result.at_bounds else "")
+            )
+            continue
+        out.append(line)
+    note = (
+        f"# Tuned by smc-design tune: method {result.method}, seed {result.seed},"
+        f" {result.evaluations} closed-loop runs in {result.wall_s:.1f} s; objective"
+        f" {result.objective_before:.6g} -> {result.objective_after:.6g}"
+        f"{' (interrupted: best so far)' if result.interrupted else ''}.\n"
+        + _robust_note(result)
+        + "# [scenario] is the first tuning scenario, so `smc-design simulate` of this file"
+        " reproduces its figures."
+    )
+    return note + "\n" + "\n".join(out) + "\n"
+
+
+# design = "..." (or '...') as a key of [outer], of an inline outer = {...}, or outer.design
+_OUTER_DESIGN = re.compile(r"""((?:^|[\s{,.])design\s*=\s*)("(?:[^"\\]|\\.)*"|'[^']*')""")
+
+
+def _names_outer_design(table: str | None, line: str) -> bool:
+    """Whether ``line`` (in ``table``) sets the ``[outer] design`` path."""
+    if table == "outer":
+        return re.match(r"\s*design\s*=", line) is not None
+    return table is None and re.match(r"\s*outer\s*(=|\.\s*design\s*=)", line) is not None
+
+
+def _path_from(target: Path, folder: str | os.PathLike[str] | None) -> str:
+    """``target`` as a path relative to ``folder`` (absolute without a folder, or across
+    drives)."""
+    if folder is None:
+        return str(target)
+    try:
+        return os.path.relpath(target, Path(folder).resolve())
+    except ValueError:
+        return str(target)
+
+
+def _relative_outer(document: Mapping[str, Any]) -> bool:
+    """Whether the document names its outer design by a relative file path."""
+    from ..schema.design import BUILTIN_DESIGNS
+
+    outer = document.get("outer")
+    source = outer.get("design") if isinstance(outer, Mapping) else None
+    return isinstance(source, str) and source not in BUILTIN_DESIGNS and not os.path.isabs(source)
+
+
+def _robust_note(result: TuningResult) -> str:
+    if not result.robust:
+        return ""
+    r = result.robust
+    text = (
+        f"# Robust: minimized the {r['risk']} of the cost over {r['samples']} [uncertainty]"
+        f" samples per scenario (seed {r['seed']}); on them {r['risk']}"
+        f" {r['before']['risk']:.6g} -> {r['after']['risk']:.6g}, converged"
+        f" {100 * r['before']['p_converged']:.1f} % -> {100 * r['after']['p_converged']:.1f} %.\n"
+    )
+    return text + "".join(f"# {line}\n" for line in robust_comparison_lines(result))
+
+
+def robust_comparison_lines(result: TuningResult) -> list[str]:
+    """The comparison of robust tuning's report in words: the design's, the nominally tuned
+    and the robustly tuned gains on fresh samples ([] without one)."""
+    comparison = (result.robust or {}).get("comparison")
+    if not comparison:
+        return []
+    risk = result.robust["risk"]  # type: ignore[index]
+    lines = [
+        f"On {comparison['samples']} fresh [uncertainty] samples per scenario (seed"
+        f" {comparison['seed']}, not the tuning's):"
+    ]
+    for key, label in (
+        ("design", "design's gains "),
+        ("nominal", "tuned nominally"),
+        ("robust", "tuned robustly "),
+    ):
+        row = comparison[key]
+        low, high = row["p_converged_interval"]
+        lines.append(
+            f"  {label}  converged {100 * row['p_converged']:5.1f} %"
+            f" [{100 * low:.1f}, {100 * high:.1f}], {risk} {row['risk']:.4g}"
+        )
+    return lines
+
+
+def _scenario_lines(design: Design) -> list[str]:
+    overrides = (design.tuning.get("scenarios") or [{}])[0]
+    merged = {**design.document.get("scenario", {}), **overrides}
+    lines = ["[scenario]                          # the first [tuning] scenario"]
+    lines += [f"{key} = {toml_value(value)}" for key, value in merged.items()]
+    return [*lines, ""]
+
+
+def _source_text(design: Design) -> str:
+    from importlib import resources
+
+    if design.source.startswith("builtin:"):
+        name = design.source.split(":", 1)[1]
+        return (resources.files("smc_design") / "designs" / f"{name}.toml").read_text("utf-8")
+    path = Path(design.source)
+    if not path.is_file():
+        raise DesignError("design", "tuning writes a design file: load the design from a file")
+    return path.read_text(encoding="utf-8")
+
+
+def check_tuned_design(design: Design) -> None:
+    """Refuse now, before any budget is spent, a design whose tuned file could not be written
+    (not loaded from a file) or would not load again."""
+    before = dict(design.parameters)
+    probe = TuningResult(method="check", objective_before=0.0, objective_after=0.0, parameters_before=before, parameters_after=before, evaluations=0, wall_s=0.0, seed=0)
+    load_design(tomllib.loads(tuned_design_text(design, probe)))
+
+
+def write_tuned_design(
+    design: Design, result: TuningResult, path: str | os.PathLike[str], force: bool = False
+) -> Path:
+    """Write the tuned design atomically and check that it loads.
+
+    A file at ``path`` that the toolkit did not write is not replaced unless ``force`` (see
+    `smc_design.output.files.OutputFolder`); call `smc_design.output.files.output_file` before tuning to
+    refuse a bad path before the budget is spent.
+    """
+    folder, name = output_file(path, force=force)
+    text = tuned_design_text(design, result, folder.path)
+    document = tomllib.loads(text)
+    outer_file = outer_design_file(document, str(folder.path / name))
+    if outer_file is not None:  # check it as it will be read: from its own folder
+        document["outer"]["design"] = str(outer_file)
+    elif _relative_outer(document):
+        raise DesignError(
+            "outer.design",
+            f"{document['outer']['design']}: the tuned file in {folder.path} would not find it;"
+            " give the outer design as a built-in name or an absolute path",
+        )
+    load_design(document)  # refuse to write a file the toolkit would not read
+    return folder.write_text(name, text)

@@ -1,0 +1,55 @@
+"""From surfaces to a law: the reaching-law table (`reaching`), the smoothing table
+(`smoothing`), the exact derivation (`derivation`), the derived law (`law`), how close to
+singular a point is (`conditioning`) and python-control systems of a law (`interop`).
+"""
+
+from __future__ import annotations
+
+from .conditioning import ROW_PERCENTILE, determinant_scale, relative_determinant
+from .derivation import (
+    SurfaceRates,
+    derive_law,
+    law_singularities,
+    piecewise_derivative,
+    singular_factors,
+    surface_rates,
+)
+from .interop import law_iosystem, plant_iosystem, unicycle_plant_iosystem
+from .law import SAMPLE_PERIOD, ControlLaw, VectorizedLaw, Verification
+from .reaching import (
+    REACHING_LAWS,
+    GainCondition,
+    KeySpec,
+    ReachingLaw,
+    ReachingLawKind,
+    to_backend,
+)
+from .smoothing import SMOOTHING_KINDS, Smoothing, SmoothingKind
+
+__all__ = [
+    "REACHING_LAWS",
+    "ROW_PERCENTILE",
+    "SAMPLE_PERIOD",
+    "SMOOTHING_KINDS",
+    "ControlLaw",
+    "GainCondition",
+    "KeySpec",
+    "ReachingLaw",
+    "ReachingLawKind",
+    "Smoothing",
+    "SmoothingKind",
+    "SurfaceRates",
+    "VectorizedLaw",
+    "Verification",
+    "derive_law",
+    "determinant_scale",
+    "law_iosystem",
+    "law_singularities",
+    "piecewise_derivative",
+    "plant_iosystem",
+    "relative_determinant",
+    "singular_factors",
+    "surface_rates",
+    "to_backend",
+    "unicycle_plant_iosystem",
+]

@@ -1,0 +1,457 @@
+"""`ControlLaw`: a derived (or explicit) sliding mode control law and what is known about it."""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from typing import Any
+
+import casadi
+import numpy as np
+import sympy
+
+from ..core.backends import sympy_to_casadi
+from ..core.errors import DesignError
+from ..models import ErrorModel
+from .reaching import ReachingLaw
+from .smoothing import Smoothing
+
+__all__ = ["SAMPLE_PERIOD", "ControlLaw", "VectorizedLaw", "Verification"]
+
+
+SAMPLE_PERIOD = sympy.Symbol("T_s", real=True)  # the period of an implicitly discretized law
+TIME_SYMBOL = sympy.Symbol("t", real=True)  # the time, in a time-varying surface
+
+
+@dataclass(frozen=True)
+class Verification:
+    """How a derived law was checked: substituted back at random points, sdot versus R(s).
+
+    Attributes
+    ----------
+    points
+        Random points at which the check was made (non-finite or near-singular ones skipped).
+    max_relative_error
+        Largest |sdot - R(s)| / (|a| + |G u| + |R(s)|) over those points.
+    tolerance
+        The tolerance the check had to meet.
+    """
+
+    points: int
+    max_relative_error: float
+    tolerance: float
+
+
+@dataclass(frozen=True, eq=False, kw_only=True)
+class ControlLaw:
+    """A control law u(x, r, rdot; p) with its surfaces, partials and decoupling matrix.
+
+    Obtain one from ``Design.derive()``. Expressions are sympy; parameters stay symbolic and
+    take their values from `parameters` (the design's) unless overridden.
+
+    Attributes
+    ----------
+    name
+        The design name.
+    model
+        The error model the law controls.
+    inputs
+        Input name -> law expression, in input order.
+    parameters
+        Parameter name -> default value, in declaration order.
+    surfaces
+        The sliding surfaces s_i(x, r), one per input (empty for a law with none).
+    reaching
+        The reaching law of each surface.
+    smoothing
+        The function that replaces sign(s) in the law.
+    partials
+        ``"ds<i>/d<name>"`` -> the nonzero partial derivative of surface i the law uses.
+    decoupling_matrix
+        G = ds/dx * B, the matrix multiplying u in sdot = a + G u (``None`` without surfaces).
+    determinant
+        det G (``None`` without surfaces).
+    singular_when
+        The factors of det G that can vanish: the law is singular where one of them is 0.
+    drift
+        a = sdot at u = 0.
+    derived
+        True for a law derived exactly from the surfaces, False for an explicit ``[law]``.
+    verification
+        The numerical check a derived law passed (``None`` for explicit laws).
+    controller_states
+        Internal states of an explicit law (a PID's integrals): name -> d/dt, starting at 0.
+    commands
+        A cascade's outer commands (`smc_design.schema.cascade`): ``"v_c"`` -> the outer law's
+        expression that the surfaces contain; empty for other laws.
+    operating_ranges
+        Where the controller is used (the design's ``[codegen] ranges``): a state, reference,
+        reference rate or ``t`` -> (low, high). Generated C is verified and
+        its singularity threshold sized over these; names not listed keep the defaults of
+        `codegen.verify`.
+
+    Examples
+    --------
+    >>> import smc_design
+    >>> law = smc_design.load_design("paper_nsmc").derive()
+    >>> list(law.inputs)
+    ['v', 'omega']
+    >>> law.determinant
+    -k1
+    >>> u = law.evaluate({"x_e": 0.1, "y_e": 0.0, "theta_e": 0.0, "v_r": 2.0, "omega_r": 1.0})
+    >>> round(u["omega"], 12)
+    1.0
+    """
+
+    name: str
+    model: ErrorModel
+    inputs: dict[str, sympy.Expr]
+    parameters: dict[str, float]
+    surfaces: tuple[sympy.Expr, ...]
+    reaching: tuple[ReachingLaw, ...]
+    smoothing: Smoothing
+    partials: dict[str, sympy.Expr]
+    decoupling_matrix: sympy.Matrix | None
+    determinant: sympy.Expr | None
+    singular_when: tuple[sympy.Expr, ...]
+    drift: sympy.Matrix | None
+    derived: bool
+    verification: Verification | None = None
+    controller_states: dict[str, sympy.Expr] = field(default_factory=dict)
+    commands: dict[str, sympy.Expr] = field(default_factory=dict)
+    operating_ranges: dict[str, tuple[float, float]] = field(default_factory=dict)
+    _cache: dict[str, Any] = field(default_factory=dict, repr=False, init=False)
+
+    # -- the signal layout shared by evaluate, CasADi and generated C ------------------------
+
+    @property
+    def state_names(self) -> list[str]:
+        """The ``x`` vector, in order."""
+        return self.model.state_names
+
+    @property
+    def uses_time(self) -> bool:
+        """Whether the law depends on the time t (a time-varying surface): t is then the last
+        entry of ``r``."""
+        return any(
+            TIME_SYMBOL in e.free_symbols
+            for e in (*self.inputs.values(), *self.surfaces, *self.controller_states.values())
+        )
+
+    @property
+    def reference_names(self) -> list[str]:
+        """The ``r`` vector: references followed by their ``_dot`` derivatives (then the
+        ``_ddot`` ones for a model that has them, then ``t`` for a law that uses the time)."""
+        return [s.name for s in self.reference_symbols]
+
+    @property
+    def reference_symbols(self) -> list[sympy.Symbol]:
+        """The symbols of `reference_names`, in that order."""
+        model = self.model
+        references = [*model.references, *model.reference_rates, *model.reference_accelerations]
+        if self.uses_time:
+            references.append(TIME_SYMBOL)
+        return references
+
+    @property
+    def parameter_symbols(self) -> list[sympy.Symbol]:
+        """The ``p`` vector's symbols, in parameter order."""
+        return [sympy.Symbol(n, real=True) for n in self.parameters]
+
+    # -- numeric forms ------------------------------------------------------------------------
+
+    def to_casadi(self) -> casadi.Function:
+        """The law as a ``casadi.Function`` with named inputs ``x``, ``r``, ``p``.
+
+        Outputs are ``u`` (the inputs, in order) and ``s`` (the surfaces).
+
+        Examples
+        --------
+        >>> import smc_design
+        >>> f = smc_design.load_design("paper_nsmc").derive().to_casadi()
+        >>> f.name_in(), f.name_out()
+        (['x', 'r', 'p'], ['u', 's'])
+        """
+        if "casadi" not in self._cache:
+            self._cache["casadi"] = self._build_casadi()
+        return self._cache["casadi"]
+
+    @property
+    def sampled(self) -> bool:
+        """Whether the law depends on its sample period T_s (an implicit discretization)."""
+        return any(
+            SAMPLE_PERIOD in e.free_symbols
+            for e in (*self.inputs.values(), *self.controller_states.values())
+        )
+
+    def _build_casadi(self) -> casadi.Function:
+        x = casadi.SX.sym("x", len(self.state_names))
+        r = casadi.SX.sym("r", len(self.reference_names))
+        p = casadi.SX.sym("p", len(self.parameters))
+        c = casadi.SX.sym("c", len(self.controller_states))
+        if self.sampled:  # the period is an input too
+            dt = casadi.SX.sym("dt")
+            u, s, c_rate = self.casadi_expressions(x, r, p, c, dt=dt)
+            return casadi.Function(
+                self.name,
+                [x, r, p, c, dt],
+                [u, s, c_rate],
+                ["x", "r", "p", "c", "dt"],
+                ["u", "s", "c_dot"],
+            )
+        u, s, c_rate = self.casadi_expressions(x, r, p, c)
+        if self.controller_states:
+            return casadi.Function(
+                self.name, [x, r, p, c], [u, s, c_rate], ["x", "r", "p", "c"], ["u", "s", "c_dot"]
+            )
+        return casadi.Function(self.name, [x, r, p], [u, s], ["x", "r", "p"], ["u", "s"])
+
+    def casadi_expressions(
+        self, x: Any, r: Any, p: Any, c: Any = None, dt: Any = None
+    ) -> tuple[Any, Any, Any]:
+        """The law, the surfaces and the controller-state rates on CasADi vectors.
+
+        Parameters
+        ----------
+        x, r, p
+            CasADi vectors (SX or MX) of the states, references (with rates) and parameters.
+        c
+            The controller states, for a law that has them.
+        dt
+            The sample period, for a `sampled` law.
+
+        Returns
+        -------
+        tuple
+            (u, s, c_dot) as CasADi column vectors (``s``, ``c_dot`` possibly empty).
+        """
+        mapping = self.casadi_symbols(x, r, p, c=c, dt=dt)
+        kind = type(x)
+        empty = kind(0, 1)
+        u = casadi.vertcat(*(sympy_to_casadi(e, mapping) for e in self.inputs.values()))
+        surfaces = [sympy_to_casadi(e, mapping) for e in self.surfaces]
+        rates = [sympy_to_casadi(e, mapping) for e in self.controller_states.values()]
+        return (
+            u,
+            casadi.vertcat(*surfaces) if surfaces else empty,
+            casadi.vertcat(*rates) if rates else empty,
+        )
+
+    def casadi_symbols(
+        self, x: Any, r: Any, p: Any, u: Any = None, c: Any = None, dt: Any = None
+    ) -> dict[sympy.Symbol, Any]:
+        """What each sympy symbol of the law and its model stands for in CasADi.
+
+        ``x`` states, ``r`` references then their rates, ``p`` parameters (a CasADi vector or
+        numbers in parameter order), ``u`` the inputs and ``c`` the controller states, each
+        optional where not needed. The one place that lays the signals out for CasADi.
+        """
+        states, references = self.model.states, self.reference_symbols
+        mapping: dict[sympy.Symbol, Any] = {s: x[i] for i, s in enumerate(states)}
+        mapping.update({s: r[i] for i, s in enumerate(references)})
+        mapping.update({s: p[i] for i, s in enumerate(self.parameter_symbols)})
+        if u is not None:
+            mapping.update({s: u[i] for i, s in enumerate(self.model.inputs)})
+        if c is not None:
+            for i, name in enumerate(self.controller_states):
+                mapping[sympy.Symbol(name, real=True)] = c[i]
+        if dt is not None:
+            mapping[SAMPLE_PERIOD] = dt
+        return mapping
+
+    def parameter_vector(self, overrides: Mapping[str, float] | None = None) -> np.ndarray:
+        """The ``p`` vector: the design's parameter values with ``overrides`` applied."""
+        values = dict(self.parameters)
+        for name, value in (overrides or {}).items():
+            if name not in values:
+                raise DesignError("parameters", f"unknown parameter {name!r}")
+            values[name] = float(value)
+        return np.array(list(values.values()), dtype=float)
+
+    def evaluate(self, values: Mapping[str, float]) -> dict[str, float]:
+        """Evaluate the law at one point.
+
+        Parameters
+        ----------
+        values
+            Every state and reference by name; ``<ref>_dot`` entries default to 0 and
+            parameters to the design's values.
+
+        Returns
+        -------
+        dict
+            Input name -> value.
+
+        Examples
+        --------
+        >>> import smc_design
+        >>> law = smc_design.load_design("paper_bsmc").derive()
+        >>> u = law.evaluate({"x_e": 0, "y_e": 0, "theta_e": 0, "v_r": 2, "omega_r": 1})
+        >>> {k: round(v, 9) for k, v in u.items()}
+        {'v': 2.0, 'omega': 1.0}
+        """
+        x, r, p = self._vectors(values)
+        u = np.asarray(self.to_casadi()(x, r, p)[0]).ravel()
+        return dict(zip(self.inputs, (float(v) for v in u)))
+
+    def _vectors(self, values: Mapping[str, float]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        known = set(self.state_names) | set(self.reference_names) | set(self.parameters)
+        for name in values:
+            if name not in known:
+                raise DesignError("values", f"unknown name {name!r}")
+        missing = [n for n in self.state_names + self.model.reference_names if n not in values]
+        if missing:
+            raise DesignError("values", f"missing {', '.join(missing)}")
+        x = np.array([float(values[n]) for n in self.state_names])
+        r = np.array([float(values.get(n, 0.0)) for n in self.reference_names])
+        overrides = {n: values[n] for n in self.parameters if n in values}
+        return x, r, self.parameter_vector(overrides)
+
+    def vectorized(self) -> VectorizedLaw:
+        """A numpy callable evaluating the law at many points at once.
+
+        Examples
+        --------
+        >>> import numpy as np, smc_design
+        >>> f = smc_design.load_design("paper_nsmc").derive().vectorized()
+        >>> x = np.zeros((5, 3)); r = np.tile([2.0, 1.0, 0.0, 0.0], (5, 1))
+        >>> np.round(f(x, r), 9)[0]
+        array([2., 1.])
+        """
+        return VectorizedLaw(self)
+
+    def to_iosystem(self, parameters: Mapping[str, float] | None = None) -> Any:
+        """The law as a ``control.NonlinearIOSystem``; see `smc_design.synthesis.interop.law_iosystem`."""
+        from .interop import law_iosystem  # python-control only when asked for
+
+        return law_iosystem(self, dict(parameters or {}))
+
+    # -- presentation -------------------------------------------------------------------------
+
+    def inputs_in_surfaces(self) -> dict[str, sympy.Expr]:
+        """The law with each compound surface written as ``s1, s2, ...``: the form to read.
+
+        A surface that is a single state (``s1 = x_e``) keeps the state's name.
+
+        Examples
+        --------
+        >>> import smc_design
+        >>> smc_design.load_design("paper_nsmc").derive().inputs_in_surfaces()["v"].has(
+        ...     sympy.Symbol("s2", real=True))
+        True
+        """
+        names: dict[sympy.Expr, sympy.Expr] = {}
+        for i, e in enumerate(self.surfaces):
+            if not e.is_Atom:
+                s = sympy.Symbol(f"s{i + 1}", real=True)
+                # abs() stores whichever sign sympy prefers: Abs(x_e - y) may hold y - x_e
+                names.update({e: s, -e: -s})
+        return {n: e.xreplace(names) for n, e in self.inputs.items()}
+
+    def latex(self) -> str:
+        r"""The surfaces, and the law written with them, as LaTeX (one ``aligned`` environment).
+
+        Examples
+        --------
+        >>> import smc_design
+        >>> print(smc_design.load_design("paper_nsmc").derive().latex().splitlines()[1])
+        s_{1} &= \theta_{e} \\
+        """
+        lines = [rf"s_{{{i + 1}}} &= {_latex(s)} \\" for i, s in enumerate(self.surfaces)]
+        lines += [
+            rf"{_latex(sympy.Symbol(n))} &= {_latex(e)} \\"
+            for n, e in self.inputs_in_surfaces().items()
+        ]
+        return "\\begin{aligned}\n" + "\n".join(lines) + "\n\\end{aligned}"
+
+    def in_commands(self, expression: sympy.Expr) -> sympy.Expr:
+        """``expression`` with a cascade's outer commands written as ``v_c``, ``omega_c``
+        (for display: the surfaces and partials as the designer wrote them).
+
+        Examples
+        --------
+        >>> import smc_design
+        >>> law = smc_design.load_design("turtlebot3_nsmc").derive()
+        >>> [str(law.in_commands(s)) for s in law.surfaces]
+        ['-v + v_c', '-omega + omega_c']
+        """
+        names = {e: sympy.Symbol(n, real=True) for n, e in self.commands.items()}
+        return expression.xreplace(names) if names else expression
+
+    def to_dict(self) -> dict[str, Any]:
+        """The JSON form of ``smc-design derive --json`` (docs/cli.md)."""
+        matrix = self.decoupling_matrix
+        return {
+            "name": self.name,
+            "states": self.state_names,
+            "inputs": {n: str(e) for n, e in self.inputs.items()},
+            "inputs_in_surfaces": {n: str(e) for n, e in self.inputs_in_surfaces().items()},
+            "references": self.reference_names,
+            "parameters": dict(self.parameters),
+            "surfaces": [str(s) for s in self.surfaces],
+            "reaching": [None if r is None else r.to_dict() for r in self.reaching],
+            "smoothing": {
+                "kind": self.smoothing.kind.name,
+                "epsilon": None
+                if self.smoothing.constant is None
+                else str(self.smoothing.constant),
+                "epsilon_is": self.smoothing.kind.meaning,
+            },
+            "controller_states": {n: str(e) for n, e in self.controller_states.items()},
+            "commands": {n: str(e) for n, e in self.commands.items()},
+            "partials": {n: str(e) for n, e in self.partials.items()},
+            "decoupling_matrix": [[str(e) for e in row] for row in matrix.tolist()]
+            if matrix is not None
+            else None,
+            "determinant": None if self.determinant is None else str(self.determinant),
+            "singular_when": [str(e) for e in self.singular_when],
+            "derived": self.derived,
+            "verification": None
+            if self.verification is None
+            else {
+                "points": self.verification.points,
+                "max_relative_error": self.verification.max_relative_error,
+                "tolerance": self.verification.tolerance,
+            },
+        }
+
+
+class VectorizedLaw:
+    """The law evaluated on arrays: ``f(x, r, p=None)`` with rows as points.
+
+    ``x`` is (N, n_states), ``r`` is (N, n_references) with the ``_dot`` columns, ``p`` a
+    parameter vector (one for all points) or (N, n_parameters); the result is (N, n_inputs).
+    """
+
+    def __init__(self, law: ControlLaw) -> None:
+        self._law = law
+        self._function = law.to_casadi()
+        self._mapped: dict[int, casadi.Function] = {}
+
+    def __call__(self, x: Any, r: Any, p: Any = None) -> np.ndarray:
+        x = np.atleast_2d(np.asarray(x, dtype=float))
+        r = np.atleast_2d(np.asarray(r, dtype=float))
+        n = x.shape[0]
+        p = self._law.parameter_vector() if p is None else np.asarray(p, dtype=float)
+        p = np.broadcast_to(np.atleast_2d(p), (n, p.shape[-1]))
+        if r.shape[0] != n:
+            raise ValueError(f"x has {n} rows but r has {r.shape[0]}")
+        if n not in self._mapped:
+            self._mapped[n] = self._function.map(n)
+        u = self._mapped[n](x.T, r.T, p.T)[0]
+        return np.asarray(u).T.reshape(n, -1)
+
+
+def _latex(expr: sympy.Expr) -> str:
+    names = {
+        s: _latex_symbol(s.name)
+        for s in sympy.sympify(expr).free_symbols
+        if isinstance(s, sympy.Symbol)
+    }
+    return sympy.latex(expr, symbol_names=names)
+
+
+def _latex_symbol(name: str) -> str:
+    if name.endswith("_dot"):
+        return r"\dot{" + _latex_symbol(name[:-4]) + "}"
+    return sympy.latex(sympy.Symbol(name))

@@ -1,0 +1,378 @@
+"""Reaching laws sdot = R(s), as rows of one table behind a small configured object.
+
+A row may declare controller states of its own (one set per surface): then sdot = R(s, c)
+and c' = rates(s, c), and the derived law carries c as controller states, which simulation,
+bounds and code generation take from the row (named ``<state><surface number>``, e.g. ``z1``).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import sympy
+
+from ..core.backends import SYMPY, Ops
+from .smoothing import Smoothing
+
+__all__ = [
+    "REACHING_LAWS",
+    "GainCondition",
+    "KeySpec",
+    "ReachingLaw",
+    "ReachingLawKind",
+    "to_backend",
+]
+
+
+@dataclass(frozen=True)
+class KeySpec:
+    """One key of a reaching law in the design file.
+
+    Attributes
+    ----------
+    role
+        ``"gain"`` (a number or parameter name, > 0), ``"power"`` (a number or ``"p/q"``) or
+        ``"bound"`` (a number or parameter name, >= 0: a bound the design states about its
+        perturbation, checked against the gains, not used by the law).
+    count
+        ``None`` for a scalar, else the length of the list the key takes.
+    ranges
+        For powers: the open interval each entry must lie in.
+    optional
+        The key may be left out.
+    """
+
+    role: str
+    count: int | None = None
+    ranges: tuple[tuple[float, float], ...] = ()
+    optional: bool = False
+
+
+Values = Mapping[str, Sequence[Any]]
+
+
+@dataclass(frozen=True)
+class ReachingLawKind:
+    """One row of the reaching-law table.
+
+    Attributes
+    ----------
+    name
+        The design-file name (``reaching.law``).
+    keys
+        The keys the law takes, in order.
+    rate
+        ``rate(s, values, sm, ops, *c)``: R(s, c), with ``values[key]`` a list of the key's
+        entries, ``sm`` the smoothed sign of ``s``, ``ops`` the backend's operations and ``c``
+        the row's controller states (none for a first-order law).
+    formula
+        The law in words, for documentation.
+    states
+        Base names of the row's controller states (``("z",)`` gives ``z1`` on surface 1).
+    state_rates
+        ``state_rates(s, values, sm, ops, *c)``: the tuple of c', one per state.
+    conditions
+        ``conditions(numbers) -> [GainCondition]``: what the gains must satisfy for the
+        law's guarantee, with ``numbers[key]`` the key's entries as floats (optional keys
+        absent when not given).
+    implicit
+        ``implicit(s, values, T, *c) -> (R, c_rates)``: the implicit (backward Euler) update
+        of the ideal law over one sample period T, in sympy: the rate R = (s_next - s)/T that
+        the sampled command imposes, and the rates (c_next - c)/T of the states. ``None``
+        when the row has none.
+    """
+
+    name: str
+    keys: Mapping[str, KeySpec]
+    rate: Callable[..., Any]
+    formula: str
+    states: tuple[str, ...] = ()
+    state_rates: Callable[..., tuple[Any, ...]] | None = None
+    conditions: Callable[[Mapping[str, Sequence[float]]], list[GainCondition]] | None = None
+    implicit: Callable[..., tuple[Any, tuple[Any, ...]]] | None = None
+
+
+@dataclass(frozen=True)
+class GainCondition:
+    """One condition on a law's gains: its formula in words, and whether the gains meet it."""
+
+    text: str
+    holds: bool
+
+
+def _double_power(s: Any, v: Values, sm: Any, ops: Ops) -> Any:
+    (a1, a2), (r1, r2) = v["alpha"], v["power"]
+    magnitude = ops.abs(s)
+    return -a1 * magnitude**r1 * sm - a2 * magnitude**r2 * sm
+
+
+def _half(ops: Ops) -> Any:
+    return sympy.Rational(1, 2) if ops is SYMPY else 0.5
+
+
+def _super_twisting(s: Any, v: Values, sm: Any, ops: Ops, z: Any) -> Any:
+    return -v["k1"][0] * ops.abs(s) ** _half(ops) * sm + z
+
+
+def _generalized_phi1(s: Any, v: Values, sm: Any, ops: Ops) -> Any:
+    return ops.abs(s) ** _half(ops) * sm + v["k3"][0] * s
+
+
+def _generalized_phi2(s: Any, v: Values, sm: Any, ops: Ops) -> Any:
+    """phi1 * dphi1/ds = sm/2 + 3/2 k3 |s|^(1/2) sm + k3^2 s (sm in place of sgn)."""
+    k3 = v["k3"][0]
+    return sm / 2 + 3 * k3 / 2 * ops.abs(s) ** _half(ops) * sm + k3**2 * s
+
+
+def _twisting_conditions(numbers: Mapping[str, Sequence[float]]) -> list[GainCondition]:
+    """With |d/dt of the matched perturbation| <= L: k2 > L is necessary (z moves at most at
+    k2); k1 > 2 sqrt(L) and k2 > k1 (5 L k1 + 4 L^2) / (2 k1^2 - 8 L) are the sufficient
+    conditions of the quadratic Lyapunov function of Moreno and Osorio (2012)."""
+    k1, k2 = numbers["k1"][0], numbers["k2"][0]
+    if "L" not in numbers:
+        return []
+    bound = numbers["L"][0]
+    out = [GainCondition(f"k2 > L ({k2:g} > {bound:g})", k2 > bound)]
+    root = 2 * math.sqrt(bound)
+    out.append(GainCondition(f"k1 > 2 sqrt(L) ({k1:g} > {root:.4g})", k1 > root))
+    if k1 > root:
+        # k1 (5 L k1 + 4 L^2) / (2 k1^2 - 8 L), divided through by k1^2: finite for any
+        # finite k1 (a gain of 1e308 overflowed the products)
+        need = (5 * bound + 4 * bound * (bound / k1)) / (2 - 8 * (bound / k1) / k1)
+        out.append(
+            GainCondition(
+                f"k2 > k1 (5 L k1 + 4 L^2)/(2 k1^2 - 8 L) ({k2:g} > {need:.4g})", k2 > need
+            )
+        )
+    return out
+
+
+def _implicit_super_twisting(s: Any, v: Values, period: Any, z: Any) -> tuple[Any, tuple[Any, ...]]:
+    """Backward Euler of the STA with the set-valued sign (Brogliato, Polyakov and Efimov
+    2020): s_next = w - T k1 |s_next|^(1/2) g - T^2 k2 g, z_next = z - T k2 g, with
+    w = s + T z and g in Sgn(s_next). If |w| <= T^2 k2: s_next = 0, g = w/(T^2 k2), and the
+    rate is -s/T. Else g = sgn(w), |s_next|^(1/2) = (-T k1 + sqrt(T^2 k1^2 + 4 (|w| -
+    T^2 k2)))/2, and the rate (s_next - s)/T is written z - k1 |s_next|^(1/2) g - T k2 g,
+    which the implicit equation makes equal and which has no cancellation in float."""
+    k1, k2 = v["k1"][0], v["k2"][0]
+    w = s + period * z
+    inside = sympy.Abs(w) <= period**2 * k2
+    root = (-period * k1 + sympy.sqrt(period**2 * k1**2 + 4 * (sympy.Abs(w) - period**2 * k2))) / 2
+    g = sympy.Piecewise((w / (period**2 * k2), inside), (sympy.sign(w), True))
+    rate = sympy.Piecewise(
+        (-s / period, inside), (z - k1 * root * sympy.sign(w) - period * k2 * sympy.sign(w), True)
+    )
+    return rate, (-k2 * g,)
+
+
+def _generalized_conditions(numbers: Mapping[str, Sequence[float]]) -> list[GainCondition]:
+    """The generalized law's z moves at phi2 = sgn(s)/2 + ... near s = 0: at most k2/2, so the
+    super-twisting conditions apply to (k1, k2/2), its limit as k3 -> 0."""
+    halved = {**numbers, "k2": [numbers["k2"][0] / 2]}
+    return [
+        GainCondition(
+            c.text.replace("k2", "k2/2", 1) if c.text.startswith("k2") else c.text, c.holds
+        )
+        for c in _twisting_conditions(halved)
+    ]
+
+
+REACHING_LAWS: Mapping[str, ReachingLawKind] = {
+    row.name: row
+    for row in (
+        ReachingLawKind(
+            "constant",
+            {"k": KeySpec("gain")},
+            lambda s, v, sm, ops: -v["k"][0] * sm,
+            "-k sm(s)",
+        ),
+        ReachingLawKind(
+            "exponential",
+            {"k": KeySpec("gain"), "q": KeySpec("gain")},
+            lambda s, v, sm, ops: -v["k"][0] * sm - v["q"][0] * s,
+            "-k sm(s) - q s",
+        ),
+        ReachingLawKind(
+            "power_rate",
+            {"k": KeySpec("gain"), "power": KeySpec("power", None, ((0.0, 1.0),))},
+            lambda s, v, sm, ops: -v["k"][0] * ops.abs(s) ** v["power"][0] * sm,
+            "-k |s|^r sm(s), 0 < r < 1",
+        ),
+        ReachingLawKind(
+            "double_power",
+            {
+                "alpha": KeySpec("gain", 2),
+                "power": KeySpec("power", 2, ((0.0, 1.0), (1.0, math.inf))),
+            },
+            _double_power,
+            "-a1 |s|^r1 sm(s) - a2 |s|^r2 sm(s), 0 < r1 < 1 < r2",
+        ),
+        ReachingLawKind(
+            "super_twisting",
+            {"k1": KeySpec("gain"), "k2": KeySpec("gain"), "L": KeySpec("bound", optional=True)},
+            _super_twisting,
+            "-k1 |s|^(1/2) sm(s) + z, z' = -k2 sm(s)",
+            states=("z",),
+            state_rates=lambda s, v, sm, ops, z: (-v["k2"][0] * sm,),
+            conditions=_twisting_conditions,
+            implicit=_implicit_super_twisting,
+        ),
+        ReachingLawKind(
+            "generalized_super_twisting",
+            {
+                "k1": KeySpec("gain"),
+                "k2": KeySpec("gain"),
+                "k3": KeySpec("gain"),
+                "L": KeySpec("bound", optional=True),
+            },
+            lambda s, v, sm, ops, z: -v["k1"][0] * _generalized_phi1(s, v, sm, ops) + z,
+            "-k1 phi1(s) + z, z' = -k2 phi2(s); phi1 = |s|^(1/2) sm(s) + k3 s,"
+            " phi2 = phi1 dphi1/ds",
+            states=("z",),
+            state_rates=lambda s, v, sm, ops, z: (-v["k2"][0] * _generalized_phi2(s, v, sm, ops),),
+            conditions=_generalized_conditions,
+        ),
+    )
+}
+
+
+def to_backend(value: Any, symbols: Mapping[sympy.Symbol, Any] | None = None) -> Any:
+    """A gain, exponent or constant for a numeric backend: a float, or the symbol's stand-in."""
+    if not isinstance(value, sympy.Basic):
+        return value
+    if value.is_number:
+        return float(value)
+    if symbols is not None and value in symbols:
+        return symbols[value]
+    raise ValueError(f"no value given for the symbolic entry {value}")
+
+
+@dataclass(frozen=True)
+class ReachingLaw:
+    """A reaching law of the table with its gains and exponents.
+
+    Parameters
+    ----------
+    kind
+        The table row.
+    values
+        For every key of the row, its entries: gains as sympy symbols or numbers, powers as
+        sympy numbers.
+
+    Examples
+    --------
+    >>> import sympy
+    >>> s, a1, a2 = sympy.symbols("s a1 a2", real=True)
+    >>> law = ReachingLaw(REACHING_LAWS["double_power"],
+    ...                   {"alpha": (a1, a2), "power": (sympy.Rational(1, 2), 2)})
+    >>> law.rate(s)
+    -a1*sqrt(Abs(s))*sign(s) - a2*s**2*sign(s)
+    """
+
+    kind: ReachingLawKind
+    values: Mapping[str, tuple[Any, ...]]
+
+    @property
+    def name(self) -> str:
+        """The law's table name."""
+        return self.kind.name
+
+    def rate(
+        self,
+        s: Any,
+        smoothing: Smoothing | None = None,
+        ops: Ops = SYMPY,
+        symbols: Mapping[sympy.Symbol, Any] | None = None,
+        states: Sequence[Any] = (),
+    ) -> Any:
+        """R(s, c) with ``smoothing`` in place of sign (the ideal sign when ``None``).
+
+        With a backend other than sympy, numeric entries become floats and parameter symbols
+        are looked up in ``symbols`` (e.g. CasADi variables for the gains). ``states`` are the
+        row's controller states (`state_names`), in the same backend.
+        """
+        return self.kind.rate(*self._arguments(s, smoothing, ops, symbols), *states)
+
+    def state_rates(
+        self,
+        s: Any,
+        states: Sequence[Any],
+        smoothing: Smoothing | None = None,
+        ops: Ops = SYMPY,
+        symbols: Mapping[sympy.Symbol, Any] | None = None,
+    ) -> tuple[Any, ...]:
+        """d/dt of the row's controller states (empty for a first-order law)."""
+        if self.kind.state_rates is None:
+            return ()
+        return tuple(self.kind.state_rates(*self._arguments(s, smoothing, ops, symbols), *states))
+
+    def implicit_update(self, s: Any, period: Any, states: Sequence[Any] = ()) -> tuple[Any, ...]:
+        """(R, c_rates) of the row's implicit update over the period (sympy)."""
+        if self.kind.implicit is None:
+            raise ValueError(f"{self.name} has no implicit discretization")
+        return self.kind.implicit(s, self.values, period, *states)
+
+    def state_names(self, surface: int) -> tuple[str, ...]:
+        """The names of the row's controller states on surface ``surface`` (0-based).
+
+        Examples
+        --------
+        >>> ReachingLaw(REACHING_LAWS["constant"], {"k": (1,)}).state_names(0)
+        ()
+        """
+        return tuple(f"{base}{surface + 1}" for base in self.kind.states)
+
+    def _arguments(
+        self,
+        s: Any,
+        smoothing: Smoothing | None,
+        ops: Ops,
+        symbols: Mapping[sympy.Symbol, Any] | None,
+    ) -> tuple[Any, Values, Any, Ops]:
+        smoothing = smoothing or Smoothing.ideal()
+        if ops is SYMPY:
+            return s, self.values, smoothing(s, ops), ops
+        values = {k: tuple(to_backend(v, symbols) for v in vs) for k, vs in self.values.items()}
+        constant = None if smoothing.constant is None else to_backend(smoothing.constant, symbols)
+        return s, values, smoothing(s, ops, constant), ops
+
+    def numbers(self, parameters: Mapping[str, float]) -> dict[str, list[float]]:
+        """Every entry as a float, parameters replaced by their values."""
+        values = {sympy.Symbol(n, real=True): v for n, v in parameters.items()}
+        return {k: [float(to_backend(v, values)) for v in vs] for k, vs in self.values.items()}
+
+    def conditions(self, parameters: Mapping[str, float]) -> list[GainCondition]:
+        """The row's gain conditions at these parameter values (none when the row has none).
+
+        Examples
+        --------
+        >>> sta = ReachingLaw(REACHING_LAWS["super_twisting"], {"k1": (1,), "k2": (2,), "L": (3,)})
+        >>> [c.holds for c in sta.conditions({})]
+        [False, False]
+        """
+        if self.kind.conditions is None:
+            return []
+        return self.kind.conditions(self.numbers(parameters))
+
+    def gains(self) -> dict[str, tuple[Any, ...]]:
+        """The gain entries by key."""
+        return {k: self.values[k] for k, spec in self.kind.keys.items() if spec.role == "gain"}
+
+    def powers(self) -> tuple[sympy.Expr, ...]:
+        """Every exponent of the law, in key order."""
+        return tuple(
+            p for k, spec in self.kind.keys.items() if spec.role == "power" for p in self.values[k]
+        )
+
+    def to_dict(self) -> dict[str, Any]:
+        """The design-file form: ``{"law": ..., key: value-or-list}`` with numbers as strings."""
+        out: dict[str, Any] = {"law": self.name}
+        for key, spec in self.kind.keys.items():
+            if key not in self.values:  # an optional key left out
+                continue
+            entries = [str(v) for v in self.values[key]]
+            out[key] = entries if spec.count is not None else entries[0]
+        return out

@@ -1,7 +1,8 @@
 """TOML text of the data a design holds (numbers, strings, booleans, lists, tables).
 
 The toolkit writes design files back (tuned gains, the worst samples of a robustness study);
-floats are written with ``repr`` so that the file reads back to the same bits.
+floats are written with ``repr`` so that the file reads back to the same bits. `toml_item`
+gives the same text as a tomlkit item, to set into a user's file edited in place.
 """
 
 from __future__ import annotations
@@ -12,9 +13,12 @@ import re
 from collections.abc import Mapping
 from typing import Any
 
+import tomlkit
+from tomlkit.items import Item
+
 from .errors import DesignError
 
-__all__ = ["toml_document", "toml_value"]
+__all__ = ["toml_document", "toml_item", "toml_value"]
 
 _BARE_KEY = re.compile(r"[A-Za-z0-9_-]+")
 
@@ -48,6 +52,20 @@ def toml_value(value: Any) -> str:
     if isinstance(value, Mapping):
         return "{ " + ", ".join(f"{_key(k)} = {toml_value(v)}" for k, v in value.items()) + " }"
     raise DesignError("toml", f"cannot write a value of type {type(value).__name__}")
+
+
+def toml_item(value: Any) -> Item:
+    """A tomlkit item holding `toml_value`'s text of ``value`` (tables inline, floats by
+    ``repr``), to set into a parsed document without changing the rest of its text.
+
+    Examples
+    --------
+    >>> toml_item(0.1 + 0.2).as_string()
+    '0.30000000000000004'
+    >>> toml_item({"v": [-4, 4.0]}).as_string()
+    '{ v = [-4, 4.0] }'
+    """
+    return tomlkit.value(toml_value(value))
 
 
 def _is_table_array(value: Any) -> bool:

@@ -22,12 +22,15 @@ import sys
 import threading
 import time
 import warnings
-from collections.abc import Callable, Iterator, Mapping
+from collections.abc import Callable, Iterator, Mapping, MutableMapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+import tomlkit
+from tomlkit.exceptions import ParseError
+from tomlkit.items import InlineTable, Item
 
 from .batch import Batch
 from .cascade import outer_design_file
@@ -39,7 +42,7 @@ from .integrators import METHODS as INTEGRATORS
 from .numbers import finite_number
 from .scenario import Scenario, parse_scenario
 from .simulation import ClosedLoop
-from .toml_writer import toml_value
+from .toml_writer import toml_item
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -760,61 +763,197 @@ def _at_bounds(values: dict[str, float], spec: TuningSpec) -> dict[str, str]:
 def tuned_design_text(
     design: Design, result: TuningResult, folder: str | os.PathLike[str] | None = None
 ) -> str:
-    """The design file with the tuned [parameters] values, its [scenario] replaced by the first
-    tuning scenario (so that ``simulate`` of the file reproduces the reported figures), and a
-    comment saying how it was tuned. Written into ``folder``, a relative ``[outer] design``
-    path is rewritten to name the same file from there."""
-    source = _source_text(design)
-    lines = source.splitlines()
-    outer_file = outer_design_file(tomllib.loads(source), design.source)
-    out: list[str] = []
-    table = None
-    for line in lines:
-        # [table], [table.sub] and [[array]] headers: the table a line belongs to
-        header = re.match(r"\s*\[\[?\s*([^\[\]]+?)\s*\]\]?\s*(#.*)?$", line)
-        if header:
-            table = header.group(1)
-            if table == "scenario":
-                out += _scenario_lines(design)
-                continue
-        if table == "scenario" or (table or "").startswith("scenario."):
-            continue
-        match = re.match(r"(\s*)([A-Za-z][A-Za-z0-9_]*)(\s*=\s*)([^#]*?)(\s*#.*)?$", line)
-        if outer_file is not None and _names_outer_design(table, line):
-            moved = toml_value(_path_from(outer_file, folder))
-            head = _OUTER_DESIGN.search(line)
-            out.append(line[: head.start(2)] + moved + line[head.end(2) :] if head else line)
-            continue
-        if table == "parameters" and match and match.group(2) in result.parameters_after:
-            name = match.group(2)
-            out.append(
-                f"{match.group(1)}{name}{match.group(3)}{result.parameters_after[name]!r}"
-                f"  # tuned; was {design.parameters[name]!r}"
-                + (f"; at its {result.at_bounds[name]} bound" if name in result.at_bounds else "")
-            )
-            continue
-        out.append(line)
-    note = (
-        f"# Tuned by smc-design tune: method {result.method}, seed {result.seed},"
+    """The design file with the tuned values, edited in place.
+
+    The user's text is kept (comments, order, inline tables, dotted and quoted keys): each
+    tuned ``[parameters]`` value is replaced wherever it is written, with a comment
+    ``tuned; was X`` where TOML allows one; ``[scenario]`` becomes the first tuning scenario
+    (so that ``simulate`` of the file reproduces the reported figures); a relative
+    ``[outer] design`` path is rewritten to name the same file from ``folder`` (absolute
+    without one); a header comment says how the gains were tuned.
+
+    Raises
+    ------
+    DesignError
+        Naming ``parameters.<name>`` when the text would not read back (with tomllib) to
+        exactly the reported gains.
+    """
+    source = _without_tuning_note(_source_text(design))
+    plain = tomllib.loads(source)
+    document = _parsed(source, design.source)
+    own = plain.get("parameters") or {}
+    _set_parameters(document, own, design, result)
+    _set_scenario(document, plain.get("scenario"), design)
+    outer_file = outer_design_file(plain, design.source)
+    if outer_file is not None:
+        document["outer"]["design"] = toml_item(_path_from(outer_file, folder))
+    body = tomlkit.dumps(document)
+    text = _tuning_note(result) + "\n" + body + ("" if body.endswith("\n") else "\n")
+    inherited = {k: v for k, v in design.parameters.items() if k not in own}
+    _check_tuned_values(text, result, inherited)
+    return text
+
+
+_NOTE_FIRST = "# Tuned by smc-design tune:"
+_NOTE_LAST = "# [scenario] is the first tuning scenario, so `smc-design simulate` of this file"
+# what an earlier tuning put before a user's own comment on a line it rewrote
+_OUR_COMMENT = re.compile(r"^(?:tuned[;:] .*?|the first \[tuning\] scenario.*?)(?: -- |$)")
+_SCENARIO_NOTE = "the first [tuning] scenario"
+
+
+def _tuning_note(result: TuningResult) -> str:
+    """The header comment: method, seed, runs, objective before -> after, robust figures."""
+    return (
+        f"{_NOTE_FIRST} method {result.method}, seed {result.seed},"
         f" {result.evaluations} closed-loop runs in {result.wall_s:.1f} s; objective"
         f" {result.objective_before:.6g} -> {result.objective_after:.6g}"
         f"{' (interrupted: best so far)' if result.interrupted else ''}.\n"
         + _robust_note(result)
-        + "# [scenario] is the first tuning scenario, so `smc-design simulate` of this file"
-        " reproduces its figures."
+        + f"{_NOTE_LAST} reproduces its figures."
     )
-    return note + "\n" + "\n".join(out) + "\n"
 
 
-# design = "..." (or '...') as a key of [outer], of an inline outer = {...}, or outer.design
-_OUTER_DESIGN = re.compile(r"""((?:^|[\s{,.])design\s*=\s*)("(?:[^"\\]|\\.)*"|'[^']*')""")
+def _without_tuning_note(source: str) -> str:
+    """``source`` without the header comment of an earlier tuning (a tuned file tuned again
+    gets one header, this tuning's)."""
+    lines = source.splitlines(keepends=True)
+    if not lines or not lines[0].startswith(_NOTE_FIRST):
+        return source
+    for i, line in enumerate(lines):
+        if not line.startswith("#"):
+            return source
+        if line.startswith(_NOTE_LAST):
+            return "".join(lines[i + 1 :]).removeprefix("\n")
+    return source
 
 
-def _names_outer_design(table: str | None, line: str) -> bool:
-    """Whether ``line`` (in ``table``) sets the ``[outer] design`` path."""
-    if table == "outer":
-        return re.match(r"\s*design\s*=", line) is not None
-    return table is None and re.match(r"\s*outer\s*(=|\.\s*design\s*=)", line) is not None
+def _parsed(source: str, origin: str) -> tomlkit.TOMLDocument:
+    """The design's text as a tomlkit document (its comments and layout kept)."""
+    try:
+        return tomlkit.parse(source)
+    except ParseError as exc:  # tomllib read it: tomlkit should too
+        raise DesignError("design", f"{origin}: cannot edit the file in place: {exc}") from exc
+
+
+def _set_parameters(
+    document: tomlkit.TOMLDocument,
+    own: Mapping[str, Any],
+    design: Design,
+    result: TuningResult,
+) -> None:
+    """Set each tuned value in ``[parameters]``, however the table is written. A tuned
+    parameter the file does not set (an outer design's) is added when its value changed."""
+    changed = {
+        name: value
+        for name, value in result.parameters_after.items()
+        if name in own or not _same_number(value, design.parameters.get(name))
+    }
+    if not changed:
+        return
+    if "parameters" not in document:
+        document["parameters"] = tomlkit.table()
+    table = document["parameters"]
+    notes = {name: _parameter_note(name, design, result, name in own) for name in changed}
+    for name, value in changed.items():
+        _set_value(table, name, value, f"tuned; {notes[name]}")
+    if isinstance(table, InlineTable):  # no comment inside an inline table: one for its line
+        _comment_line(table, "tuned: " + ", ".join(f"{n} ({note})" for n, note in notes.items()))
+
+
+def _parameter_note(name: str, design: Design, result: TuningResult, own: bool) -> str:
+    """``was X`` (``; at its upper bound``): the comment of a tuned value, after ``tuned``."""
+    was = f"was {design.parameters[name]!r}" + ("" if own else " in the outer design")
+    bound = result.at_bounds.get(name)
+    return was + (f"; at its {bound} bound" if bound else "")
+
+
+def _set_scenario(
+    document: tomlkit.TOMLDocument, written: Mapping[str, Any] | None, design: Design
+) -> None:
+    """Make ``[scenario]`` the first tuning scenario (the design's with its overrides, as the
+    tuning ran it): changed and new keys are set in place, keys it drops are removed."""
+    overrides = ((design.tuning or {}).get("scenarios") or [{}])[0]
+    merged = _merged(dict(design.document.get("scenario") or {}), overrides)
+    written = written or {}
+    if "scenario" not in document:
+        if not merged:
+            return
+        document["scenario"] = tomlkit.table()
+    table = document["scenario"]
+    for key in [k for k in written if k not in merged]:
+        del table[key]
+    changed = [k for k, v in merged.items() if k not in written or not _same(written[k], v)]
+    for key in changed:
+        _set_value(table, key, merged[key], _SCENARIO_NOTE)
+    if isinstance(table, InlineTable) and changed:
+        _comment_line(table, f"{_SCENARIO_NOTE}: {', '.join(changed)}")
+
+
+def _same(a: Any, b: Any) -> bool:
+    """The same TOML value: type and bits (1 is not 1.0, -0.0 is not 0.0)."""
+    return repr(a) == repr(b)
+
+
+def _same_number(a: Any, b: Any) -> bool:
+    """Both numbers (not booleans) with the same bits as floats (1 is 1.0, -0.0 is not 0.0)."""
+    if any(isinstance(v, bool) or not isinstance(v, (int, float)) for v in (a, b)):
+        return False
+    try:
+        return _same(float(a), float(b))
+    except OverflowError:  # an integer beyond the double range
+        return False
+
+
+def _set_value(table: MutableMapping[str, Any], key: str, value: Any, note: str) -> None:
+    """Set ``table[key]`` (a table, an inline table or dotted keys) to ``value``, written as
+    `toml_item` writes it, with ``# note`` on its line where TOML allows a comment."""
+    item, old = toml_item(value), table.get(key)
+    if not isinstance(table, InlineTable):
+        _commented(item, old, note)
+    elif old is None and table.as_string().endswith(" }"):
+        item.trivia.trail = " "  # a new key of ``{ a = 1 }`` keeps the space before "}"
+    table[key] = item
+
+
+def _commented(item: Item, old: Any, note: str) -> None:
+    """Give ``item`` (to replace ``old``, an item or None) ``# note`` as its line comment,
+    the user's own comment of ``old`` kept after it, at the same column when it fits."""
+    previous = _user_comment(old)
+    item.trivia.comment = f"# {note}" + (f" -- {previous}" if previous else "")
+    width = 2
+    if isinstance(old, Item) and old.trivia.comment:
+        width = len(old.trivia.comment_ws) + len(old.as_string()) - len(item.as_string())
+    item.trivia.comment_ws = " " * max(2, width)
+
+
+def _comment_line(item: Item, note: str) -> None:
+    """Set ``# note`` as the line comment of ``item`` (an inline table), the user's kept."""
+    previous = _user_comment(item)
+    item.trivia.comment = f"# {note}" + (f" -- {previous}" if previous else "")
+    item.trivia.comment_ws = item.trivia.comment_ws or "  "
+
+
+def _user_comment(item: Any) -> str:
+    """The comment of ``item``'s line without its ``#`` and an earlier tuning's note."""
+    if not isinstance(item, Item) or not item.trivia.comment:
+        return ""
+    return _OUR_COMMENT.sub("", item.trivia.comment.lstrip("#").strip()).strip()
+
+
+def _check_tuned_values(text: str, result: TuningResult, inherited: Mapping[str, float]) -> None:
+    """Re-read ``text`` with tomllib and refuse it unless every tuned parameter reads back
+    exactly as reported (``inherited``: the value of one the file does not set)."""
+    try:
+        written = tomllib.loads(text).get("parameters", {})
+    except tomllib.TOMLDecodeError as exc:
+        raise DesignError("tune", f"the tuned file would not be valid TOML: {exc}") from exc
+    for name, value in result.parameters_after.items():
+        found = written.get(name, inherited.get(name))
+        if not _same_number(found, value):
+            raise DesignError(
+                f"parameters.{name}",
+                f"the tuned file would read {found!r}, the tuning found {value!r}: not written",
+            )
 
 
 def _path_from(target: Path, folder: str | os.PathLike[str] | None) -> str:
@@ -875,14 +1014,6 @@ def robust_comparison_lines(result: TuningResult) -> list[str]:
     return lines
 
 
-def _scenario_lines(design: Design) -> list[str]:
-    overrides = (design.tuning.get("scenarios") or [{}])[0]
-    merged = {**design.document.get("scenario", {}), **overrides}
-    lines = ["[scenario]                          # the first [tuning] scenario"]
-    lines += [f"{key} = {toml_value(value)}" for key, value in merged.items()]
-    return [*lines, ""]
-
-
 def _source_text(design: Design) -> str:
     from importlib import resources
 
@@ -906,7 +1037,8 @@ def check_tuned_design(design: Design) -> None:
 def write_tuned_design(
     design: Design, result: TuningResult, path: str | os.PathLike[str], force: bool = False
 ) -> Path:
-    """Write the tuned design atomically and check that it loads.
+    """Write the tuned design (`tuned_design_text`) atomically, once it has read back to the
+    reported gains and loads.
 
     A file at ``path`` that the toolkit did not write is not replaced unless ``force`` (see
     `smc_design.files.OutputFolder`); call `smc_design.files.output_file` before tuning to

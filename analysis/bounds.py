@@ -13,7 +13,7 @@ and the time they need to bring the tracking error under the 0.02 m tolerance.
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -310,6 +310,71 @@ def _settling_time(t: np.ndarray, magnitude: np.ndarray, delta: float) -> float 
     return float(t[k] + (t[k + 1] - t[k]) * (a - delta) / (a - b))
 
 
+Gains = dict[str, list[float]]  # a reaching law's gains as numbers (`ReachingLaw.numbers`)
+
+
+def _double_power_times(name: str, gains: Gains, s0: float) -> dict[str, Quantity]:
+    (a1, a2), (r1, r2) = gains["alpha"], gains["power"]
+    times = {key: Quantity(value) for key, value in paper_bounds(a1, a2, r1, r2, s0).items()}
+    return {**times, "t_exact": exact_reaching_time(name, gains, s0)}
+
+
+def _super_twisting_times(name: str, gains: Gains, s0: float) -> dict[str, Quantity]:
+    k1, k2 = gains["k1"][0], gains["k2"][0]
+    why = "t1 and t2 are the double power law's; super_twisting has a Lyapunov bound"
+    return {
+        "t1": Quantity(None, why),
+        "t2": Quantity(None, why),
+        "t_bound": Quantity(super_twisting_lyapunov_bound(k1, k2, s0)),
+        "t_bound_optimized": Quantity(super_twisting_optimized_bound(k1, k2, s0)),
+        "t_fixed": Quantity(
+            None, "super_twisting: the time grows with |s0|^(1/2): no uniform bound"
+        ),
+        "t_exact": Quantity(super_twisting_reaching_time(k1, k2, s0)),
+    }
+
+
+def _generalized_super_twisting_times(
+    name: str, gains: Gains, s0: float
+) -> dict[str, Quantity]:
+    k1, k2, k3 = (gains[k][0] for k in ("k1", "k2", "k3"))
+    why = "t1 and t2 are the double power law's; this law has a Lyapunov bound"
+    return {
+        "t1": Quantity(None, why),
+        "t2": Quantity(None, why),
+        "t_bound": Quantity(generalized_super_twisting_lyapunov_bound(k1, k2, k3, s0)),
+        "t_fixed": Quantity(None, f"{name}: the time grows with |s0|: no uniform bound"),
+        "t_exact": Quantity(generalized_super_twisting_reaching_time(k1, k2, k3, s0)),
+    }
+
+
+def _exact_time_only(name: str, gains: Gains, s0: float) -> dict[str, Quantity]:
+    why = f"t1 + t2 is the double power law's bound; {name} has its exact time only"
+    return {
+        "t1": Quantity(None, why),
+        "t2": Quantity(None, why),
+        "t_bound": Quantity(None, why),
+        "t_fixed": Quantity(
+            None,
+            f"{name}: the reaching time grows without bound with |s0|: there is no uniform"
+            " (fixed-time) bound",
+        ),
+        "t_exact": exact_reaching_time(name, gains, s0),
+    }
+
+
+TimesOfLaw = Callable[[str, Gains, float], dict[str, Quantity]]
+
+REACHING_TIMES: dict[str, TimesOfLaw] = {
+    "double_power": _double_power_times,
+    "super_twisting": _super_twisting_times,
+    "generalized_super_twisting": _generalized_super_twisting_times,
+}
+"""Reaching law -> its bounds and exact reaching time from s0 (``t1``, ``t2``, ``t_bound``,
+``t_bound_optimized``, ``t_fixed``, ``t_exact``); a law without a row has its exact time only
+(`exact_reaching_time`). A new reaching law with a bound of its own is a row here."""
+
+
 def _surface_bounds(
     law: smc_design.ControlLaw,
     index: int,
@@ -342,50 +407,9 @@ def _surface_bounds(
             str(law.in_commands(law.surfaces[index])), "none", s0, delta, values, reasons, None
         )
     gains = reaching.numbers(law.parameters)
-    if reaching.name == "super_twisting":
-        k1, k2 = gains["k1"][0], gains["k2"][0]
-        why = "t1 and t2 are the double power law's; super_twisting has a Lyapunov bound"
-        for key in ("t1", "t2"):
-            put(key, Quantity(None, why))
-        put("t_bound", Quantity(super_twisting_lyapunov_bound(k1, k2, s0)))
-        put("t_bound_optimized", Quantity(super_twisting_optimized_bound(k1, k2, s0)))
-        put(
-            "t_fixed",
-            Quantity(None, "super_twisting: the time grows with |s0|^(1/2): no uniform bound"),
-        )
-    elif reaching.name == "generalized_super_twisting":
-        why = "t1 and t2 are the double power law's; this law has a Lyapunov bound"
-        for key in ("t1", "t2"):
-            put(key, Quantity(None, why))
-        k1, k2, k3 = (gains[k][0] for k in ("k1", "k2", "k3"))
-        put("t_bound", Quantity(generalized_super_twisting_lyapunov_bound(k1, k2, k3, s0)))
-        put(
-            "t_fixed",
-            Quantity(None, f"{reaching.name}: the time grows with |s0|: no uniform bound"),
-        )
-    elif reaching.name == "double_power":
-        (a1, a2), (r1, r2) = gains["alpha"], gains["power"]
-        for key, value in paper_bounds(a1, a2, r1, r2, s0).items():
-            put(key, Quantity(value))
-    else:
-        why = f"t1 + t2 is the double power law's bound; {reaching.name} has its exact time only"
-        for key in ("t1", "t2", "t_bound"):
-            put(key, Quantity(None, why))
-        put(
-            "t_fixed",
-            Quantity(
-                None,
-                f"{reaching.name}: the reaching time grows without bound"
-                " with |s0|: there is no uniform (fixed-time) bound",
-            ),
-        )
-    if reaching.name == "super_twisting":
-        put("t_exact", Quantity(super_twisting_reaching_time(gains["k1"][0], gains["k2"][0], s0)))
-    elif reaching.name == "generalized_super_twisting":
-        k1, k2, k3 = (gains[k][0] for k in ("k1", "k2", "k3"))
-        put("t_exact", Quantity(generalized_super_twisting_reaching_time(k1, k2, k3, s0)))
-    else:
-        put("t_exact", exact_reaching_time(reaching.name, gains, s0))
+    times = REACHING_TIMES.get(reaching.name, _exact_time_only)
+    for key, quantity in times(reaching.name, gains, s0).items():
+        put(key, quantity)
     if reaching.state_names(index):
         put(
             "t_smoothed",

@@ -113,6 +113,31 @@ def _double_power_exact(a1: float, a2: float, r1: float, r2: float, s0: float) -
         return float(value)
 
 
+def _exponential_time(gains: dict[str, list[float]], s: float) -> float:
+    k, q = gains["k"][0], gains["q"][0]
+    return math.log1p(q * s / k) / q
+
+
+def _power_rate_time(gains: dict[str, list[float]], s: float) -> float:
+    k, r = gains["k"][0], gains["power"][0]
+    return s ** (1 - r) / (k * (1 - r))
+
+
+def _double_power_time(gains: dict[str, list[float]], s: float) -> float:
+    (a1, a2), (r1, r2) = gains["alpha"], gains["power"]
+    return _double_power_exact(a1, a2, r1, r2, s)
+
+
+EXACT_TIMES: dict[str, Callable[[dict[str, list[float]], float], float]] = {
+    "constant": lambda gains, s: s / gains["k"][0],
+    "exponential": _exponential_time,
+    "power_rate": _power_rate_time,
+    "double_power": _double_power_time,
+}
+"""Reaching law -> the time its ideal (sign) form takes from |s0| to 0, as a formula of its
+gains."""
+
+
 def exact_reaching_time(law: str, gains: dict[str, list[float]], s0: float) -> Quantity:
     """Time for the ideal (sign) law to bring s from s0 to exactly 0.
 
@@ -131,19 +156,10 @@ def exact_reaching_time(law: str, gains: dict[str, list[float]], s0: float) -> Q
     >>> exact_reaching_time("constant", {"k": [2.0]}, -3.0).value
     1.5
     """
-    s = abs(s0)
-    if law == "constant":
-        return Quantity(s / gains["k"][0])
-    if law == "exponential":
-        k, q = gains["k"][0], gains["q"][0]
-        return Quantity(math.log1p(q * s / k) / q)
-    if law == "power_rate":
-        k, r = gains["k"][0], gains["power"][0]
-        return Quantity(s ** (1 - r) / (k * (1 - r)))
-    if law == "double_power":
-        (a1, a2), (r1, r2) = gains["alpha"], gains["power"]
-        return Quantity(_double_power_exact(a1, a2, r1, r2, s))
-    return Quantity(None, f"no reaching-time formula for the law {law!r}")
+    formula = EXACT_TIMES.get(law)
+    if formula is None:
+        return Quantity(None, f"no reaching-time formula for the law {law!r}")
+    return Quantity(formula(gains, abs(s0)))
 
 
 def exact_by_quadrature(a1: float, a2: float, r1: float, r2: float, s0: float) -> float:

@@ -1,7 +1,8 @@
 """The ``smc-design`` command line: the composition root of the three packages.
 
 Exit codes: 0 ok, 2 for a bad design or bad arguments (one line on stderr, no traceback),
-1 for anything else. With ``--json`` stdout carries exactly one JSON object.
+1 for anything else (an output the system would not let it write, a full disk, is one line
+too). With ``--json`` stdout carries exactly one JSON object.
 """
 
 from __future__ import annotations
@@ -16,7 +17,7 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any, NoReturn
 
-from .errors import CheckFailedError, DesignError, ToolchainError
+from .errors import CheckFailedError, DesignError, OutputWriteError, ToolchainError
 from .files import OutputConflictError, OutputFolder
 from .simulation import SimulationError
 
@@ -664,7 +665,7 @@ _FLAGS = {
 _PHRASES = {"method='differential_evolution'": "--method differential_evolution"}
 
 
-def _as_flags(exc: DesignError) -> str:
+def _as_flags(exc: DesignError | OutputWriteError) -> str:
     """The message of a library error in the command line's words."""
     field = _FLAGS.get(exc.field, exc.field)
     reason = exc.reason
@@ -695,6 +696,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     except DesignError as exc:
         print(f"smc-design: error: {_as_flags(exc)}", file=sys.stderr)
         return EXIT_BAD_INPUT
+    except OutputWriteError as exc:  # a full disk: nothing half-written, run again later
+        print(f"smc-design: error: {_as_flags(exc)}", file=sys.stderr)
+        return EXIT_FAILURE
     except _UsageError as exc:
         print(f"smc-design: error: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT

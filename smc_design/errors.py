@@ -1,16 +1,24 @@
 """The exception types a user of the toolkit has to know about.
 
 `DesignError` for input the toolkit refuses, `ToolchainError` for a tool it needs that is
-missing or failed, `CheckFailedError` for a check of its own output that failed. Anything
-else is an internal error.
+missing or failed, `CheckFailedError` for a check of its own output that failed,
+`OutputWriteError` for an output file the system would not let it write (a full disk).
+Anything else is an internal error.
 """
 
 from __future__ import annotations
 
+import contextlib
 import sys
 from pathlib import Path
 
-__all__ = ["CheckFailedError", "DesignError", "ToolchainError", "caller_stacklevel"]
+__all__ = [
+    "CheckFailedError",
+    "DesignError",
+    "OutputWriteError",
+    "ToolchainError",
+    "caller_stacklevel",
+]
 
 
 class DesignError(ValueError):
@@ -128,16 +136,65 @@ class CheckFailedError(RuntimeError):
         super().__init__(_one_line(message, details))
 
 
-_PACKAGES = tuple(
-    str(Path(__file__).resolve().parent.parent / name)
-    for name in ("smc_design", "analysis", "codegen")
+class OutputWriteError(OSError):
+    """An output file or folder that the system would not let the toolkit write: no space
+    left on the device, a quota, an input/output error.
+
+    Not a fault of the design (a path that cannot be written at all, such as one in
+    ``/proc``, is a `DesignError`): free some space, or repair the device, and run again.
+    Nothing half-written is left behind and no file is replaced by a partial one. An
+    `OSError`, so ``except OSError`` still catches it; the message is one line that starts
+    with the field, as that of a `DesignError`.
+
+    Parameters
+    ----------
+    field
+        The parameter that named the folder (``"out"``).
+    path
+        The file or folder that could not be written.
+    message
+        What went wrong, in one line.
+    code
+        The ``errno`` of the failure (``None`` when unknown).
+
+    Examples
+    --------
+    >>> import errno
+    >>> err = OutputWriteError("out", "/tmp/x/a.c", "no space left on device in /tmp/x",
+    ...                        errno.ENOSPC)
+    >>> str(err)
+    'out: no space left on device in /tmp/x'
+    >>> err.errno == errno.ENOSPC, err.path.name
+    (True, 'a.c')
+    """
+
+    def __init__(self, field: str, path: str | Path, message: str, code: int | None = None) -> None:
+        super().__init__(code, " ".join(str(message).split()), str(path))
+        self.field = _printable(str(field))
+        self.path = Path(path)
+        self.reason = _printable(" ".join(str(message).split()))
+
+    def __str__(self) -> str:
+        return f"{self.field}: {self.reason}" if self.field else self.reason
+
+    def __reduce__(self) -> tuple[type, tuple[str, str, str, int | None]]:
+        return type(self), (self.field, str(self.path), self.reason, self.errno)
+
+
+_PACKAGES = (
+    *(
+        str(Path(__file__).resolve().parent.parent / n)
+        for n in ("smc_design", "analysis", "codegen")
+    ),
+    contextlib.__file__,  # a `with` of the toolkit's is not the user's line either
 )
 
 
 def caller_stacklevel() -> int:
     """The ``stacklevel`` for `warnings.warn` that points at the first frame outside the
-    toolkit's packages: a warning about a design shows the user's line (their
-    ``load_design(...)``), not the toolkit's internals that noticed it.
+    toolkit's packages (and `contextlib`, through which its context managers run): a warning
+    about a design shows the user's line (their ``load_design(...)``), not the toolkit's
+    internals that noticed it.
 
     Examples
     --------

@@ -30,7 +30,7 @@ def test_codegen_into_a_users_folder_keeps_their_files_and_its_mode(tmp_path, pa
     assert names == {"notes.txt", "main.c", RECORD_NAME, *package.files}
     assert (firmware / "notes.txt").read_text() == "my notes"
     assert stat.S_IMODE(firmware.stat().st_mode) == 0o755
-    assert not [p for p in firmware.iterdir() if p.name.endswith(".tmp")]
+    assert not [p for p in firmware.iterdir() if ".smc-tmp-" in p.name or p.name.endswith(".tmp")]
 
 
 def test_a_users_file_of_a_package_name_is_refused_unless_forced(tmp_path, package):

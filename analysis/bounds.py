@@ -26,7 +26,7 @@ from scipy.linalg import null_space
 
 import smc_design
 from smc_design.core import CASADI, DesignError, sympy_to_casadi
-from smc_design.schema import TIME, Scenario
+from smc_design.schema import TIME, Scenario, as_design
 from smc_design.simulation import SimulationResult, reference_signals, tracking_error
 from smc_design.synthesis import SurfaceRates, piecewise_derivative, surface_rates, to_backend
 
@@ -658,7 +658,7 @@ def compute_bounds(design: smc_design.Design | str, delta: float = DEFAULT_DELTA
     """
     if not delta > 0 or not math.isfinite(delta):
         raise DesignError("delta", f"must be a positive number, got {delta!r}")
-    design = design if isinstance(design, smc_design.Design) else smc_design.load_design(design)
+    design = as_design(design)
     law = design.derive()
     if not law.surfaces:
         raise DesignError("surfaces", "the design has no sliding surfaces: nothing to bound")

@@ -23,7 +23,7 @@ from sympy.printing.mathml import MathMLPresentationPrinter
 import smc_design
 from smc_design.figures import FIGURES, save_figure
 from smc_design.output import OutputFolder
-from smc_design.schema import parse_scenario
+from smc_design.schema import as_design, parse_scenario
 
 from .bounds import compute_bounds
 from .paper import DISTURBANCE as PAPER_DISTURBANCE
@@ -279,7 +279,7 @@ def run_pipeline(
     progress
         Receives one line per step.
     """
-    design = design if isinstance(design, smc_design.Design) else smc_design.load_design(design)
+    design = as_design(design)
     folder = out if isinstance(out, OutputFolder) else OutputFolder(out)
     folder.check(_report_files(design, tune))
     plan: list[tuple[str, Callable[[smc_design.Design, OutputFolder, Step], Any]]] = [

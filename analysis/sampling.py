@@ -17,6 +17,7 @@ from typing import Any
 import numpy as np
 
 import smc_design
+from smc_design.schema import as_design
 
 __all__ = ["DEFAULT_PERIODS", "SampledBand", "sampled_band"]
 
@@ -101,7 +102,7 @@ def sampled_band(
     >>> [round(s) for s in band.slopes]
     [2, 2]
     """
-    design = design if isinstance(design, smc_design.Design) else smc_design.load_design(design)
+    design = as_design(design)
     periods = _distinct_periods(periods)
     if not design.surfaces:
         raise smc_design.DesignError("surfaces", "the design has no sliding surfaces")

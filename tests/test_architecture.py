@@ -34,6 +34,19 @@ def modules() -> dict[str, Path]:
     }
 
 
+def face_names(package: str) -> set[str]:
+    """The names a package's ``__init__`` lists in ``__all__`` (empty for a module)."""
+    path = ROOT.joinpath(*package.split("."), "__init__.py")
+    if not path.is_file():
+        return set()
+    for node in ast.parse(path.read_text(encoding="utf-8")).body:
+        if isinstance(node, ast.Assign) and any(
+            isinstance(t, ast.Name) and t.id == "__all__" for t in node.targets
+        ):
+            return {e.value for e in node.value.elts if isinstance(e, ast.Constant)}
+    return set()
+
+
 def _type_checking(node: ast.AST) -> bool:
     test = getattr(node, "test", None)
     return isinstance(node, ast.If) and (
@@ -62,9 +75,13 @@ def imports(name: str, path: Path, known: set[str]) -> Iterator[tuple[str, bool]
                     parent = package.split(".")
                     parent = parent[: len(parent) - child.level + 1]
                     base = ".".join([*parent, base] if base else parent)
+                exported = face_names(base)
                 for alias in child.names:
                     full = f"{base}.{alias.name}"
-                    yield from _ours(full if full in known else base, known, inner)
+                    # a face that re-exports a name of the same name as one of its modules
+                    # (smc_design.models.unicycle) gives the name, not the module
+                    module = full in known and alias.name not in exported
+                    yield from _ours(full if module else base, known, inner)
             yield from walk(child, inner)
 
     yield from walk(tree, False)

@@ -40,6 +40,7 @@ __all__ = [
     "Design",
     "GainConditionWarning",
     "Surface",
+    "as_design",
     "builtin_designs",
     "load_design",
 ]
@@ -219,6 +220,21 @@ def load_design(source: str | os.PathLike[str] | Mapping[str, Any]) -> Design:
         return _build(dict(source), "<mapping>")
     document, origin = _read_document(source)
     return _build(document, origin)
+
+
+def as_design(design: Design | str | os.PathLike[str] | Mapping[str, Any]) -> Design:
+    """``design`` itself if it is a `Design`, else `load_design` of it: what every entry point
+    that takes "a design or where to load it from" does first.
+
+    Examples
+    --------
+    >>> as_design("paper_nsmc") is as_design(as_design("paper_nsmc"))
+    False
+    >>> design = as_design("paper_nsmc")
+    >>> as_design(design) is design
+    True
+    """
+    return design if isinstance(design, Design) else load_design(design)
 
 
 def load_design_document(

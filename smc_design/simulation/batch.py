@@ -14,7 +14,7 @@ import numpy as np
 
 from ..core.errors import DesignError
 from ..core.integrators import Adaptive
-from ..schema.design import Design, load_design
+from ..schema.design import Design, as_design
 from ..schema.scenario import Scenario
 from ..synthesis.law import ControlLaw
 from .loop import MAX_TRAJECTORY_BYTES, ClosedLoop, SimulationError, SimulationResult
@@ -259,6 +259,7 @@ def simulate_batch(
     Examples
     --------
     >>> import numpy as np
+    >>> from smc_design import load_design
     >>> law = load_design("paper_nsmc").derive()
     >>> p = np.tile(law.parameter_vector(), (4, 1)); p[:, 0] = [5, 10, 20, 40]  # k1
     >>> batch = simulate_batch("paper_nsmc", parameters=p, compiled=False)
@@ -266,7 +267,7 @@ def simulate_batch(
     (4, False)
     """
     start = time.perf_counter()
-    design = design if isinstance(design, Design) else load_design(design)
+    design = as_design(design)
     law = design.derive()
     scenario_list = list(scenarios) if scenarios is not None else [design.scenario]
     if any(s is None for s in scenario_list):

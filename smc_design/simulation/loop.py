@@ -40,7 +40,7 @@ from ..core.integrators import METHODS, Adaptive
 from ..core.names import symbol
 from ..models.plants import Plant, Tracking
 from ..output.files import atomic_path
-from ..schema.design import Design, load_design
+from ..schema.design import Design, as_design
 from ..schema.scenario import TIME, Scenario
 from ..synthesis.law import ControlLaw
 from .layouts import Layout
@@ -179,6 +179,7 @@ def reference_signals(scenario: Scenario, law: ControlLaw) -> list[sympy.Expr]:
 
     Examples
     --------
+    >>> from smc_design import load_design
     >>> d = load_design("paper_nsmc")
     >>> reference_signals(d.scenario, d.derive())
     [2, 1, 0, 0]
@@ -854,7 +855,7 @@ def _scalar(value: np.ndarray) -> float | None:
 
 
 def _design(design: Design | str) -> Design:
-    return design if isinstance(design, Design) else load_design(design)
+    return as_design(design)
 
 
 def simulate(

@@ -20,10 +20,8 @@ import hashlib
 import json
 import math
 import os
-import signal
-import threading
 import time
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -33,7 +31,7 @@ import numpy as np
 from ..core.errors import DesignError
 from ..output.files import OutputFolder
 from ..output.toml_writer import toml_document
-from ..schema.design import Design, load_design
+from ..schema.design import Design, as_design, load_design
 from ..schema.scenario import Scenario
 from ..schema.uncertainty import MAX_SAMPLES, Draws, Uncertainty
 from ..simulation.batch import Batch
@@ -45,6 +43,7 @@ from .certificates import (
     failure_upper_bound,
     zero_failure_samples,
 )
+from .interrupts import handling_ctrl_c
 
 __all__ = [
     "DEFAULT_CHUNK",
@@ -756,7 +755,7 @@ def robustness(
     (4, 4)
     """
     start = time.perf_counter()
-    design = design if isinstance(design, Design) else load_design(design)
+    design = as_design(design)
     runner = SampleRunner(design, compiled)  # refuses a design without the table
     uncertainty = runner.uncertainty
     confidence = check_probability(confidence, "confidence")
@@ -873,23 +872,13 @@ def _document_copy(design: Design) -> dict[str, Any]:
     return json.loads(json.dumps(design.document))
 
 
-@contextlib.contextmanager
-def _stopping_on_ctrl_c(stop: list[bool]) -> Iterator[None]:
+def _stopping_on_ctrl_c(stop: list[bool]) -> contextlib.AbstractContextManager[None]:
     """Turn a Ctrl-C into a request to stop after the chunk that is running (the native
-    driver cannot be interrupted inside a chunk); a second Ctrl-C stops at once. Off the main
-    thread, or when SIGINT is not Python's, nothing changes."""
-    current = signal.getsignal(signal.SIGINT)
-    if threading.current_thread() is not threading.main_thread() or not callable(current):
-        yield
-        return
+    driver cannot be interrupted inside a chunk); a second Ctrl-C stops at once."""
 
-    def record(signum: int, frame: Any) -> None:
-        if stop:
+    def press(count: int) -> None:
+        if count > 1:
             raise KeyboardInterrupt
         stop.append(True)
 
-    previous = signal.signal(signal.SIGINT, record)
-    try:
-        yield
-    finally:
-        signal.signal(signal.SIGINT, previous)
+    return handling_ctrl_c(press)

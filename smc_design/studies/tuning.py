@@ -17,9 +17,7 @@ import dataclasses
 import math
 import os
 import re
-import signal
 import sys
-import threading
 import time
 import warnings
 from collections.abc import Callable, Iterator, Mapping, MutableMapping
@@ -38,11 +36,12 @@ from ..core.numbers import finite_number
 from ..output.files import output_file
 from ..output.toml_writer import toml_item
 from ..schema.cascade import outer_design_file
-from ..schema.design import Design, GainConditionWarning, load_design
+from ..schema.design import Design, GainConditionWarning, as_design, load_design
 from ..schema.scenario import Scenario, parse_scenario
 from ..simulation.batch import Batch
 from ..simulation.loop import ClosedLoop
 from .certificates import RISK_MEASURES, clopper_pearson, risk_measure
+from .interrupts import handling_ctrl_c
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -483,22 +482,13 @@ def _noticing_ctrl_c() -> Iterator[list[bool]]:
     """CasADi turns a Ctrl-C inside IPOPT into a failed solve ("NonIpopt_Exception_Thrown")
     and returns: record the key press so that the caller can stop as the user asked."""
     pressed: list[bool] = []
-    current = signal.getsignal(signal.SIGINT)
-    # off the main thread Python cannot set handlers; an ignored SIGINT, or a handler set from
-    # C (which Python could not put back), is left as it is
-    if threading.current_thread() is not threading.main_thread() or not callable(current):
-        yield pressed
-        return
 
-    def record(signum: int, frame: Any) -> None:
+    def press(count: int) -> None:
         pressed.append(True)
         raise KeyboardInterrupt
 
-    previous = signal.signal(signal.SIGINT, record)
-    try:
+    with handling_ctrl_c(press):
         yield pressed
-    finally:
-        signal.signal(signal.SIGINT, previous)
 
 
 def _ipopt(
@@ -594,7 +584,7 @@ def tune(
     from scipy.optimize import differential_evolution
 
     start = time.perf_counter()
-    design = design if isinstance(design, Design) else load_design(design)
+    design = as_design(design)
     if method not in METHODS:
         raise DesignError("method", f"unknown method {method!r} (one of: {', '.join(METHODS)})")
     if not (isinstance(budget, (int, float)) and math.isfinite(budget) and budget > 0):
@@ -969,7 +959,7 @@ def _path_from(target: Path, folder: str | os.PathLike[str] | None) -> str:
 
 def _relative_outer(document: Mapping[str, Any]) -> bool:
     """Whether the document names its outer design by a relative file path."""
-    from ..schema.design import BUILTIN_DESIGNS
+    from ..schema.sources import BUILTIN_DESIGNS
 
     outer = document.get("outer")
     source = outer.get("design") if isinstance(outer, Mapping) else None

@@ -24,10 +24,6 @@ SCENARIO_KEYS = frozenset(
     {
         "duration",
         "dt",
-        "robot_pose",
-        "reference_pose",
-        "robot_velocity",
-        "initial_state",
         "references",
         "disturbance",
         "limits",
@@ -40,7 +36,9 @@ SCENARIO_KEYS = frozenset(
 )
 TIME = symbol("t")
 INITIAL_KEYS = ("robot_pose", "reference_pose", "robot_velocity", "initial_state")
-"""The scenario keys that give initial conditions; each plant takes some of them."""
+"""The initial-condition keys of the built-in plants. A scenario takes the keys of its own
+plant (`smc_design.models.Plant.initial`), whatever they are; one of these that its plant
+does not take is refused by name."""
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -52,10 +50,13 @@ class Scenario:
     duration, dt
         Length of the run and the integration step (the output grid of an adaptive
         method), in seconds.
-    robot_pose, reference_pose
-        Unicycle and diff_drive: initial [x, y, theta] of the robot and of the reference.
-    initial_state
-        Custom models: the initial error state (required).
+    initial
+        The start of the plant, by its own initial-condition keys
+        (`smc_design.models.Plant.initial`): ``robot_pose`` and ``reference_pose`` (initial
+        [x, y, theta] of the robot and of the reference) for the unicycle and diff_drive,
+        ``robot_velocity`` (initial [v, omega], at rest by default) for diff_drive,
+        ``initial_state`` (the error state, required) for a custom model. Each is also an
+        attribute (``scenario.robot_pose``; ``None`` where the plant does not take it).
     references
         Reference name -> expression in ``t``; `reference_rates` holds their derivatives.
     disturbance
@@ -73,8 +74,6 @@ class Scenario:
         A row of `smc_design.core.integrators.METHODS` (``"rk4"`` by default).
     rtol, atol
         Relative and absolute tolerances of an adaptive integrator.
-    robot_velocity
-        diff_drive only: initial [v, omega] of the robot (at rest by default).
 
     Examples
     --------
@@ -87,9 +86,7 @@ class Scenario:
 
     duration: float = 10.0
     dt: float = 1e-3
-    robot_pose: tuple[float, ...] | None = None
-    reference_pose: tuple[float, ...] | None = None
-    initial_state: tuple[float, ...] | None = None
+    initial: dict[str, tuple[float, ...]] = field(default_factory=dict)
     references: dict[str, sympy.Expr] = field(default_factory=dict)
     disturbance: dict[str, sympy.Expr] = field(default_factory=dict)
     limits: dict[str, tuple[float, float]] = field(default_factory=dict)
@@ -99,12 +96,15 @@ class Scenario:
     integrator: str = "rk4"
     rtol: float = 1e-8
     atol: float = 1e-10
-    robot_velocity: tuple[float, ...] | None = None
 
     def initial_blocks(self) -> dict[str, tuple[float, ...]]:
         """The initial-condition keys that are set, by name."""
-        blocks = {key: getattr(self, key) for key in INITIAL_KEYS}
-        return {k: v for k, v in blocks.items() if v is not None}
+        return dict(self.initial)
+
+    robot_pose = property(lambda self: self.initial.get("robot_pose"))
+    reference_pose = property(lambda self: self.initial.get("reference_pose"))
+    robot_velocity = property(lambda self: self.initial.get("robot_velocity"))
+    initial_state = property(lambda self: self.initial.get("initial_state"))
 
     @property
     def steps(self) -> int:
@@ -139,8 +139,21 @@ class Scenario:
         }
 
     def replace(self, **changes: Any) -> Scenario:
-        """A copy with some fields changed (not re-validated: pass valid values)."""
-        return dataclasses.replace(self, **changes)
+        """A copy with some fields or initial-condition keys changed (not re-validated: pass
+        valid values).
+
+        Examples
+        --------
+        >>> Scenario(initial={"robot_pose": (0.0, 0.0, 0.0)}).replace(
+        ...     robot_pose=(1.0, 0.0, 0.0), dt=0.01).robot_pose
+        (1.0, 0.0, 0.0)
+        """
+        fields = {f.name for f in dataclasses.fields(self)}
+        starts = {k: v for k, v in changes.items() if k not in fields}
+        own = {k: v for k, v in changes.items() if k in fields}
+        if starts:
+            own["initial"] = {**own.get("initial", self.initial), **starts}
+        return dataclasses.replace(self, **own)
 
 
 def _vector(value: Any, length: int, field: str) -> tuple[float, ...]:
@@ -186,10 +199,11 @@ def parse_scenario(
         For unknown keys or names, non-finite numbers, dt <= 0, a sample time that is not a
         multiple of dt, more than `MAX_STEPS` steps, and so on.
     """
+    allowed = SCENARIO_KEYS | set(INITIAL_KEYS) | set(model.plant.initial)
     for key in table:
-        if key not in SCENARIO_KEYS:
+        if key not in allowed:
             raise DesignError(
-                f"{where}.{key}", f"unknown key (allowed: {', '.join(sorted(SCENARIO_KEYS))})"
+                f"{where}.{key}", f"unknown key (allowed: {', '.join(sorted(allowed))})"
             )
     duration = finite_number(table.get("duration", 10.0), f"{where}.duration")
     dt = finite_number(table.get("dt", 1e-3), f"{where}.dt")
@@ -224,9 +238,7 @@ def parse_scenario(
     return Scenario(
         duration=duration,
         dt=dt,
-        robot_pose=initial.get("robot_pose"),
-        reference_pose=initial.get("reference_pose"),
-        initial_state=initial.get("initial_state"),
+        initial=initial,
         references=references,
         disturbance=disturbance,
         limits=limits,
@@ -236,7 +248,6 @@ def parse_scenario(
         integrator=integrator,
         rtol=rtol,
         atol=atol,
-        robot_velocity=initial.get("robot_velocity"),
     )
 
 

@@ -8,7 +8,14 @@ from __future__ import annotations
 from .cascade import OUTER_STATE_PREFIX, Outer, command_name, load_outer, outer_design_file
 from .design import Design, GainConditionWarning, Surface, as_design, load_design
 from .scenario import INITIAL_KEYS, MAX_STEPS, SCENARIO_KEYS, TIME, Scenario, parse_scenario
-from .sources import BUILTIN_DESIGNS, MAX_FILE_BYTES, builtin_designs, builtin_text, read_source
+from .sources import (
+    BUILTIN_DESIGNS,
+    MAX_FILE_BYTES,
+    DesignSource,
+    builtin_designs,
+    builtin_text,
+    read_source,
+)
 from .uncertainty import (
     DISTRIBUTIONS,
     GROUPS,
@@ -31,6 +38,7 @@ __all__ = [
     "SCENARIO_KEYS",
     "TIME",
     "Design",
+    "DesignSource",
     "Distribution",
     "Draws",
     "GainConditionWarning",

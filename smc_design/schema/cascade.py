@@ -26,7 +26,7 @@ import sympy
 
 from ..core.errors import DesignError
 from ..core.names import symbol
-from .sources import BUILTIN_DESIGNS
+from .sources import BUILTIN_DESIGNS, DesignSource
 
 if TYPE_CHECKING:
     from ..models import ErrorModel
@@ -179,17 +179,24 @@ def outer_design_file(document: Mapping[str, Any], origin: str) -> Path | None:
     """
     outer = document.get("outer")
     source = outer.get("design") if isinstance(outer, Mapping) else None
-    if not isinstance(source, str) or origin.startswith(("builtin:", "<")):
+    if not isinstance(source, str) or _folder_of(origin) is None:
         return None
     if os.path.isabs(source) or source == _resolve(source, origin):
         return None
     return Path(_resolve(source, origin)).resolve()
 
 
+def _folder_of(origin: str) -> Path | None:
+    """The folder of the design file ``origin`` names (None for a built-in or a mapping)."""
+    if isinstance(origin, DesignSource):
+        return origin.folder
+    return None if origin.startswith(("builtin:", "<")) else Path(origin).parent
+
+
 def _resolve(source: str, origin: str) -> str:
     if source in BUILTIN_DESIGNS or os.path.isabs(source):
         return source
-    here = Path(origin).parent if not origin.startswith(("builtin:", "<")) else Path()
+    here = _folder_of(origin) or Path()
     candidate = here / source
     return str(candidate) if candidate.is_file() else source
 

@@ -27,7 +27,7 @@ from ..synthesis.reaching import REACHING_LAWS, KeySpec, ReachingLaw
 from ..synthesis.smoothing import SMOOTHING_KINDS, Smoothing
 from .cascade import Outer, load_outer, outer_design_file
 from .scenario import TIME, Scenario, parse_scenario
-from .sources import BUILTIN_DESIGNS, builtin_designs, read_source
+from .sources import BUILTIN_DESIGNS, DesignSource, builtin_designs, read_source
 from .uncertainty import Uncertainty, parse_uncertainty
 
 if sys.version_info >= (3, 11):
@@ -148,7 +148,7 @@ class Design:
     controller_states: dict[str, sympy.Expr]
     scenario: Scenario | None
     tuning: dict[str, Any]
-    source: str
+    source: DesignSource
     document: dict[str, Any] = field(repr=False)
     plant: Plant = field(repr=False)
     tracking: Tracking = field(repr=False)
@@ -217,7 +217,7 @@ def load_design(source: str | os.PathLike[str] | Mapping[str, Any]) -> Design:
     smc_design.core.errors.DesignError: model: missing (a [model] table is required)
     """
     if isinstance(source, Mapping):
-        return _build(dict(source), "<mapping>")
+        return _build(dict(source), DesignSource.mapping())
     document, origin = _read_document(source)
     return _build(document, origin)
 
@@ -252,7 +252,7 @@ def load_design_document(
         raise DesignError(field, f"{os.fspath(source)}: {exc}") from None
 
 
-def _read_document(source: str | os.PathLike[str]) -> tuple[dict[str, Any], str]:
+def _read_document(source: str | os.PathLike[str]) -> tuple[dict[str, Any], DesignSource]:
     text, origin = read_source(source)
     try:
         return tomllib.loads(text), origin
@@ -283,7 +283,7 @@ def _reject_unknown(
             raise DesignError(f"{prefix}{key}", f"unknown key (allowed: {choices})")
 
 
-def _build(document: dict[str, Any], origin: str) -> Design:
+def _build(document: dict[str, Any], origin: DesignSource) -> Design:
     _reject_unknown(document, _TOP_KEYS, "")
     name = check_identifier(document.get("name"), "name") if "name" in document else None
     if name is None:

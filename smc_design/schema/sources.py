@@ -6,10 +6,18 @@ from __future__ import annotations
 import os
 from importlib import resources
 from pathlib import Path
+from typing import Any
 
 from ..core.errors import DesignError
 
-__all__ = ["BUILTIN_DESIGNS", "MAX_FILE_BYTES", "builtin_designs", "builtin_text", "read_source"]
+__all__ = [
+    "BUILTIN_DESIGNS",
+    "MAX_FILE_BYTES",
+    "DesignSource",
+    "builtin_designs",
+    "builtin_text",
+    "read_source",
+]
 
 MAX_FILE_BYTES = 1_000_000
 
@@ -29,6 +37,54 @@ def builtin_designs() -> list[str]:
 BUILTIN_DESIGNS = tuple(builtin_designs())
 
 
+class DesignSource(str):
+    """Where a design came from: a built-in (``builtin:<name>``), a file (its path) or a
+    mapping given in Python (``<mapping>``). It is the string it has always been (what
+    ``Design.source`` shows), with its kind as data, so that nothing parses the string.
+
+    Examples
+    --------
+    >>> source = DesignSource.builtin("paper_nsmc")
+    >>> source, source.kind, source.builtin_name, source.folder
+    ('builtin:paper_nsmc', 'builtin', 'paper_nsmc', None)
+    >>> DesignSource.file("designs/arm.toml").folder
+    PosixPath('designs')
+    """
+
+    kind: str
+    builtin_name: str | None
+    path: Path | None
+
+    @classmethod
+    def _make(cls, text: str, kind: str, name: str | None, path: Path | None) -> DesignSource:
+        source = super().__new__(cls, text)
+        source.kind, source.builtin_name, source.path = kind, name, path
+        return source
+
+    @classmethod
+    def builtin(cls, name: str) -> DesignSource:
+        """The built-in design ``name``."""
+        return cls._make(f"builtin:{name}", "builtin", name, None)
+
+    @classmethod
+    def file(cls, path: str | os.PathLike[str]) -> DesignSource:
+        """A design file at ``path``."""
+        return cls._make(str(path), "file", None, Path(path))
+
+    @classmethod
+    def mapping(cls) -> DesignSource:
+        """A mapping given in Python: no file, no folder."""
+        return cls._make("<mapping>", "mapping", None, None)
+
+    @property
+    def folder(self) -> Path | None:
+        """The folder relative paths inside the design are read from (None: not a file)."""
+        return self.path.parent if self.path is not None else None
+
+    def __reduce__(self) -> tuple[Any, ...]:
+        return (DesignSource._make, (str(self), self.kind, self.builtin_name, self.path))
+
+
 def builtin_text(name: str) -> str:
     """The text of the built-in design ``name``.
 
@@ -40,7 +96,7 @@ def builtin_text(name: str) -> str:
     return (resources.files("smc_design") / "designs" / f"{name}.toml").read_text("utf-8")
 
 
-def read_source(source: str | os.PathLike[str]) -> tuple[str, str]:
+def read_source(source: str | os.PathLike[str]) -> tuple[str, DesignSource]:
     """The text of a design and where it came from (``builtin:<name>`` or the path).
 
     Raises
@@ -50,7 +106,7 @@ def read_source(source: str | os.PathLike[str]) -> tuple[str, str]:
     """
     name = os.fspath(source)
     if name in BUILTIN_DESIGNS:
-        return builtin_text(name), f"builtin:{name}"
+        return builtin_text(name), DesignSource.builtin(name)
     file = Path(name)
     if not file.is_file():
         builtins = ", ".join(BUILTIN_DESIGNS)
@@ -60,6 +116,6 @@ def read_source(source: str | os.PathLike[str]) -> tuple[str, str]:
     if file.stat().st_size > MAX_FILE_BYTES:
         raise DesignError("design", f"{name}: larger than {MAX_FILE_BYTES} bytes")
     try:
-        return file.read_text(encoding="utf-8"), str(file)
+        return file.read_text(encoding="utf-8"), DesignSource.file(file)
     except (OSError, UnicodeDecodeError) as exc:
         raise DesignError("design", f"{name}: cannot be read ({exc})") from None

@@ -38,6 +38,7 @@ from ..output.toml_writer import toml_item
 from ..schema.cascade import outer_design_file
 from ..schema.design import Design, GainConditionWarning, as_design, load_design
 from ..schema.scenario import Scenario, parse_scenario
+from ..schema.sources import DesignSource, builtin_text
 from ..simulation.batch import Batch
 from ..simulation.loop import ClosedLoop
 from .certificates import RISK_MEASURES, clopper_pearson, risk_measure
@@ -1005,13 +1006,11 @@ def robust_comparison_lines(result: TuningResult) -> list[str]:
 
 
 def _source_text(design: Design) -> str:
-    from importlib import resources
-
-    if design.source.startswith("builtin:"):
-        name = design.source.split(":", 1)[1]
-        return (resources.files("smc_design") / "designs" / f"{name}.toml").read_text("utf-8")
-    path = Path(design.source)
-    if not path.is_file():
+    source = design.source
+    if isinstance(source, DesignSource) and source.builtin_name is not None:
+        return builtin_text(source.builtin_name)
+    path = Path(source)
+    if not isinstance(source, DesignSource) or source.kind != "file" or not path.is_file():
         raise DesignError("design", "tuning writes a design file: load the design from a file")
     return path.read_text(encoding="utf-8")
 

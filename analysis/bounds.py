@@ -96,7 +96,16 @@ class SlidingPhase:
         simulated: float | None = None,
     ) -> SlidingPhase:
         """A sliding phase that cannot be predicted, and why."""
-        return cls(poles=poles or [], slowest_pole=slowest, reaching_end=None, error_at_reaching_end=None, predicted_convergence=None, simulated_convergence=simulated, margin=None, note=note)
+        return cls(
+            poles=poles or [],
+            slowest_pole=slowest,
+            reaching_end=None,
+            error_at_reaching_end=None,
+            predicted_convergence=None,
+            simulated_convergence=simulated,
+            margin=None,
+            note=note,
+        )
 
     def to_dict(self) -> dict[str, Any]:
         """The JSON form."""
@@ -334,9 +343,7 @@ def _super_twisting_times(name: str, gains: Gains, s0: float) -> dict[str, Quant
     }
 
 
-def _generalized_super_twisting_times(
-    name: str, gains: Gains, s0: float
-) -> dict[str, Quantity]:
+def _generalized_super_twisting_times(name: str, gains: Gains, s0: float) -> dict[str, Quantity]:
     k1, k2, k3 = (gains[k][0] for k in ("k1", "k2", "k3"))
     why = "t1 and t2 are the double power law's; this law has a Lyapunov bound"
     return {
@@ -511,7 +518,8 @@ def _outer_phase(
         predicted_convergence=None,
         simulated_convergence=simulated,
         margin=None,
-        note=f"{assumption}, from {start:.3f} s here (the inner surfaces' t_sim); " + "; ".join(parts),
+        note=f"{assumption}, from {start:.3f} s here (the inner surfaces' t_sim); "
+        + "; ".join(parts),
     )
 
 
@@ -626,7 +634,16 @@ def _sliding_phase(
             f" the boundary layer at {reaching_end:.3f} s: convergence happens during the"
             " reaching phase, which dominates; the sliding phase does not limit it"
         )
-        return SlidingPhase(poles=poles, slowest_pole=slowest, reaching_end=reaching_end, error_at_reaching_end=error, predicted_convergence=None, simulated_convergence=simulated, margin=None, note=note)
+        return SlidingPhase(
+            poles=poles,
+            slowest_pole=slowest,
+            reaching_end=reaching_end,
+            error_at_reaching_end=error,
+            predicted_convergence=None,
+            simulated_convergence=simulated,
+            margin=None,
+            note=note,
+        )
     sliding_time = math.log(error / tracking.tolerance) / -slowest
     predicted = reaching_end + sliding_time
     margin = None if simulated is None else abs(predicted - simulated) / simulated
@@ -636,7 +653,16 @@ def _sliding_phase(
         f" {reaching_end:.3f} s + sliding {sliding_time:.3f} s (error {error:.3g}{unit} decaying at"
         f" the slowest pole): the {dominant} phase dominates"
     )
-    return SlidingPhase(poles=poles, slowest_pole=slowest, reaching_end=reaching_end, error_at_reaching_end=error, predicted_convergence=predicted, simulated_convergence=simulated, margin=margin, note=note)
+    return SlidingPhase(
+        poles=poles,
+        slowest_pole=slowest,
+        reaching_end=reaching_end,
+        error_at_reaching_end=error,
+        predicted_convergence=predicted,
+        simulated_convergence=simulated,
+        margin=margin,
+        note=note,
+    )
 
 
 def compute_bounds(design: smc_design.Design | str, delta: float = DEFAULT_DELTA) -> Bounds:

@@ -112,9 +112,7 @@ def sampled_band(
         late = result.t >= result.t[-1] / 2
         band.append([float(v) for v in np.abs(result.surfaces[late]).max(axis=0)])
     fits = [_fitted_slope(periods, column) for column in np.array(band).T]
-    return SampledBand(
-        periods, band, [slope for slope, _ in fits], [points for _, points in fits]
-    )
+    return SampledBand(periods, band, [slope for slope, _ in fits], [points for _, points in fits])
 
 
 def _distinct_periods(periods: Sequence[float]) -> tuple[float, ...]:
@@ -130,9 +128,7 @@ def _distinct_periods(periods: Sequence[float]) -> tuple[float, ...]:
     return distinct
 
 
-def _fitted_slope(
-    periods: Sequence[float], column: np.ndarray
-) -> tuple[float | None, list[float]]:
+def _fitted_slope(periods: Sequence[float], column: np.ndarray) -> tuple[float | None, list[float]]:
     """The slope of log(band) against log(T) over the sample times with a band > 0, and
     those times; (None, []) where fewer than two remain."""
     usable = column > 0

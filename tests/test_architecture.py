@@ -28,9 +28,7 @@ def module_name(path: Path) -> str:
 
 def modules() -> dict[str, Path]:
     return {
-        module_name(path): path
-        for package in PACKAGES
-        for path in (ROOT / package).rglob("*.py")
+        module_name(path): path for package in PACKAGES for path in (ROOT / package).rglob("*.py")
     }
 
 

@@ -79,8 +79,8 @@ class ErrorModel:
     drift, input_matrix
         f0 and B of the affine split (``dynamics == drift + input_matrix * u``).
     plant
-        The plant the model is the error state of (`smc_design.models.plants.Plant`): what the closed
-        loop integrates.
+        The plant the model is the error state of (`smc_design.models.Plant`): what the
+        closed loop integrates.
     reference_accelerations
         The symbols ``<ref>_ddot``, one per reference, when the dynamics or the surfaces use
         the references' rates (a cascade whose outer law reads ``omega_r_dot``); else empty.
@@ -151,8 +151,6 @@ def affine_split(
                 raise DesignError(f"{field}[{i}]", f"dynamics are not affine in the input {u}")
     drift = dynamics.xreplace({u: 0 for u in inputs})
     return drift, input_matrix
-
-
 
 
 def reference_rates(references: Sequence[sympy.Symbol]) -> tuple[sympy.Symbol, ...]:

@@ -1,6 +1,6 @@
 """The design file: its tables read and validated into a `Design` (`design`), `[scenario]`
 (`scenario`), `[uncertainty]` (`uncertainty`) and `[outer]`, a cascade's outer design
-(`cascade`); where a design comes from: built-ins and files (`sources`).
+(`cascade`); `[tuning]`, checked once (`tuning_table`); where a design comes from: built-ins and files (`sources`).
 """
 
 from __future__ import annotations
@@ -16,6 +16,14 @@ from .sources import (
     builtin_text,
     read_source,
 )
+from .tuning_table import (
+    DEFAULT_WEIGHTS,
+    MAX_ROBUST_SAMPLES,
+    ROBUST_KEYS,
+    TUNING_KEYS,
+    check_tuning_table,
+    merged_scenario,
+)
 from .uncertainty import (
     DISTRIBUTIONS,
     GROUPS,
@@ -27,6 +35,12 @@ from .uncertainty import (
 )
 
 __all__ = [
+    "DEFAULT_WEIGHTS",
+    "MAX_ROBUST_SAMPLES",
+    "ROBUST_KEYS",
+    "TUNING_KEYS",
+    "check_tuning_table",
+    "merged_scenario",
     "BUILTIN_DESIGNS",
     "DISTRIBUTIONS",
     "GROUPS",

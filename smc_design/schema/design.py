@@ -18,7 +18,7 @@ from ..core.backends import SYMPY
 from ..core.errors import DesignError, caller_stacklevel
 from ..core.expressions import ExpressionContext, FunctionSpec, parse_expression
 from ..core.names import check_identifier, symbol
-from ..core.numbers import finite_interval, finite_number, named_intervals, sampling_range
+from ..core.numbers import finite_number, named_intervals, sampling_range
 from ..models import BUILTIN_MODELS, BuiltinModel, ErrorModel, ModelParameter, custom_model
 from ..models.plants import Plant, Tracking
 from ..synthesis.derivation import derive_law
@@ -28,6 +28,7 @@ from ..synthesis.smoothing import SMOOTHING_KINDS, Smoothing
 from .cascade import Outer, load_outer, outer_design_file
 from .scenario import TIME, Scenario, parse_scenario
 from .sources import BUILTIN_DESIGNS, DesignSource, builtin_designs, read_source
+from .tuning_table import check_tuning_table
 from .uncertainty import Uncertainty, parse_uncertainty
 
 if sys.version_info >= (3, 11):
@@ -69,8 +70,6 @@ _TOP_KEYS = {
     "codegen",
 }
 _FRACTION = re.compile(r"\s*([+-]?\d{1,12})\s*/\s*([+-]?\d{1,12})\s*\Z")
-
-
 
 
 @dataclass(frozen=True)
@@ -939,33 +938,4 @@ def _tuning(
     plant: Plant,
     constraints: Mapping[str, ModelParameter],
 ) -> dict[str, Any]:
-    if not table:
-        return {}
-    _reject_unknown(table, {"parameters", "weights", "scenarios", "run", "robust"}, "tuning")
-    if "run" in table and not isinstance(table["run"], bool):
-        raise DesignError("tuning.run", "expected true or false (tune in `smc-design run`)")
-    bounds = table.get("parameters")
-    if bounds is not None:
-        if not isinstance(bounds, Mapping) or not bounds:
-            raise DesignError(
-                "tuning.parameters", "expected a non-empty table {name = [low, high]}"
-            )
-        for key, pair in bounds.items():
-            where = f"tuning.parameters.{key}"
-            if key in plant.parameters:
-                raise DesignError(
-                    where,
-                    f"{key!r} is a parameter of the simulated plant only ([plant] parameters):"
-                    " the controller has no such gain to tune",
-                )
-            if key not in parameters:
-                raise DesignError(where, f"unknown parameter {key!r}")
-            if key in constraints:
-                raise DesignError(
-                    where,
-                    f"{key!r} is the model's {constraints[key].meaning}, not a gain: the"
-                    " controller's knowledge of the robot is not tuned (give the simulated"
-                    " robot other values in [plant] parameters)",
-                )
-            finite_interval(pair, where)
-    return table
+    return check_tuning_table(table, parameters, plant, constraints)

@@ -1,14 +1,14 @@
 """Closed-loop simulation: a law, its plant and a scenario, compiled with CasADi.
 
-The closed loop is the plant (`smc_design.models.plants.Plant`: the unicycle integrates both poses and
-reads the errors of eq. 4 from them, a custom model integrates its error state), the law fed
+The closed loop is the plant (`smc_design.models.Plant`: the unicycle integrates both poses
+and reads the errors of eq. 4 from them, a custom model integrates its error state), the law fed
 with the plant's error state (plus measurement noise), and the scenario: references, limits
 and disturbances (the plant receives sat(u) + d(t)), a continuous controller (evaluated at
 every stage) or a sampled one with zero-order hold. The integrator is a row of
 `smc_design.core.integrators.METHODS`: an explicit method is one CasADi ``mapaccum`` over the whole
 run (no Python loop per step); an adaptive method is CasADi's integrator on the dt grid.
 
-The loop's vectors have named layouts (`smc_design.simulation.layouts.Layout`): `ClosedLoop.state_layout`
+The loop's vectors have named layouts (`smc_design.simulation.Layout`): `ClosedLoop.state_layout`
 (plant, controller, held command), `ClosedLoop.record_layout` (errors, command, saturated,
 applied, surfaces) and the metric accumulator of `smc_design.simulation.metrics`.
 """
@@ -165,7 +165,7 @@ class SimulationResult:
         return Path(path)
 
     def plot(self, which: str = "all") -> Any:
-        """Figures of the run (matplotlib); see `smc_design.figures.trajectories.plot_simulation`."""
+        """Figures of the run (matplotlib); see `smc_design.figures.plot_simulation`."""
         from ..figures.trajectories import (
             plot_simulation,  # matplotlib only when a figure is asked for
         )

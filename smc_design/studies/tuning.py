@@ -32,13 +32,13 @@ from tomlkit.items import InlineTable, Item
 
 from ..core.errors import DesignError
 from ..core.integrators import METHODS as INTEGRATORS
-from ..core.numbers import finite_number
 from ..output.files import output_file
 from ..output.toml_writer import toml_item
 from ..schema.cascade import outer_design_file
 from ..schema.design import Design, GainConditionWarning, as_design, load_design
 from ..schema.scenario import Scenario, parse_scenario
 from ..schema.sources import DesignSource, builtin_text
+from ..schema.tuning_table import DEFAULT_WEIGHTS, merged_scenario
 from ..simulation.batch import Batch
 from ..simulation.loop import ClosedLoop
 from .certificates import RISK_MEASURES, clopper_pearson, risk_measure
@@ -64,20 +64,11 @@ __all__ = [
 
 METHODS = ("differential_evolution", "ipopt")
 ABS_SMOOTHING = 1e-4  # |z| -> sqrt(z^2 + eps^2) in the gradient method: bounded derivatives
-DEFAULT_WEIGHTS = {
-    "itae": 1.0,
-    "effort": 1e-3,
-    "chattering": 1e-2,
-    "convergence_time": 0.0,
-    "max_error": 0.0,
-}
 # Piecewise constant or a max over the run: no gradient worth following.
 WITHOUT_GRADIENT = ("convergence_time", "max_error")
 DIVERGED_COST = 1e3
 SCREENING_POINTS = 128  # quasi-random points ranked to choose the gradient method's starts
 ITERATIONS_PER_START = 100  # then the gradient method restarts from the next-ranked point
-TUNING_KEYS = {"parameters", "weights", "scenarios", "run", "robust"}
-MAX_ROBUST_SAMPLES = 1000  # per scenario and candidate: beyond, one generation takes minutes
 COMPARISON_SAMPLES = 200  # fresh samples per scenario on which robust tuning's report compares
 
 Progress = Callable[[float, float, int], None]  # (fraction of budget, best objective, evaluations)
@@ -143,21 +134,6 @@ class TuningResult:
         return dict(self.__dict__)
 
 
-def _merged(base: dict[str, Any], override: Any) -> dict[str, Any]:
-    """A tuning scenario: ``override`` over the design's scenario. One that switches to a
-    fixed-step integrator drops the adaptive method's tolerances (they have no meaning
-    there, and no TOML value could unset them)."""
-    if not isinstance(override, dict):
-        raise DesignError("tuning.scenarios", "expected a list of scenario tables")
-    merged = {**base, **override}
-    method = INTEGRATORS.get(str(merged.get("integrator", "rk4")))
-    if method is not None and not method.adaptive and "integrator" in override:
-        for key in ("rtol", "atol"):
-            if key not in override:
-                merged.pop(key, None)
-    return merged
-
-
 def _invalid_at(design: Design, name: str, value: float) -> str:
     """Why the design is invalid with parameter ``name`` set to ``value`` ('' if it is valid):
     a gain that must be positive, a decoupling matrix that loses authority, ..."""
@@ -187,11 +163,6 @@ def tuning_spec(design: Design) -> TuningSpec:
             "missing: name the parameters that may move,"
             " e.g. [tuning] parameters = { k1 = [1, 100] }",
         )
-    for key in table:
-        if key not in TUNING_KEYS:
-            raise DesignError(
-                f"tuning.{key}", f"unknown key (allowed: {', '.join(sorted(TUNING_KEYS))})"
-            )
     bounds = {}
     for name, pair in table["parameters"].items():
         low, high = (float(v) for v in pair)  # checked finite and ordered at load
@@ -204,25 +175,13 @@ def tuning_spec(design: Design) -> TuningSpec:
                     f" the bounds) makes the design invalid: {reason}",
                 )
         bounds[name] = (low, high)
-    weights = dict(DEFAULT_WEIGHTS)
-    for key, value in (table.get("weights") or {}).items():
-        if key not in DEFAULT_WEIGHTS:
-            raise DesignError(
-                f"tuning.weights.{key}", f"unknown metric (one of: {', '.join(DEFAULT_WEIGHTS)})"
-            )
-        weights[key] = finite_number(value, f"tuning.weights.{key}")
-        if weights[key] < 0:
-            raise DesignError(f"tuning.weights.{key}", "must be >= 0")
-    if not any(weights.values()):
-        raise DesignError("tuning.weights", "every weight is 0: the objective would be constant")
+    weights = {**DEFAULT_WEIGHTS, **{k: float(v) for k, v in (table.get("weights") or {}).items()}}
     if design.scenario is None:
         raise DesignError("scenario", "missing: tuning runs the design's [scenario]")
     base = dict(design.document.get("scenario", {}))
     overrides = table.get("scenarios") or [{}]
-    if not isinstance(overrides, list):
-        raise DesignError("tuning.scenarios", "expected a list of scenario overrides")
     scenarios = [
-        parse_scenario(_merged(base, o), design.model, f"tuning.scenarios[{i}]")
+        parse_scenario(merged_scenario(base, o), design.model, f"tuning.scenarios[{i}]")
         for i, o in enumerate(overrides)
     ]
     for i, scenario in enumerate(scenarios):
@@ -238,26 +197,15 @@ def tuning_spec(design: Design) -> TuningSpec:
 
 
 def _robust_spec(design: Design, table: Any) -> RobustSpec | None:
+    """``[tuning] robust`` (its keys and types checked at load) against the design."""
     if table is None:
         return None
     field_name = "tuning.robust"
-    if not isinstance(table, dict):
-        raise DesignError(field_name, 'expected a table { samples = N, risk = "cvar90" }')
-    for key in table:
-        if key not in ("samples", "risk"):
-            raise DesignError(f"{field_name}.{key}", "unknown key (allowed: risk, samples)")
     if design.uncertainty is None:
         raise DesignError(
             field_name, "needs the design's [uncertainty] table: it says what the samples vary"
         )
     samples = table.get("samples", 32)
-    if isinstance(samples, bool) or not isinstance(samples, int) or samples < 1:
-        raise DesignError(f"{field_name}.samples", f"expected an integer >= 1, got {samples!r}")
-    if samples > MAX_ROBUST_SAMPLES:
-        raise DesignError(
-            f"{field_name}.samples",
-            f"{samples} samples per candidate and scenario: at most {MAX_ROBUST_SAMPLES}",
-        )
     risk = table.get("risk", "cvar90")
     if risk not in RISK_MEASURES:
         raise DesignError(
@@ -864,7 +812,7 @@ def _set_scenario(
     """Make ``[scenario]`` the first tuning scenario (the design's with its overrides, as the
     tuning ran it): changed and new keys are set in place, keys it drops are removed."""
     overrides = ((design.tuning or {}).get("scenarios") or [{}])[0]
-    merged = _merged(dict(design.document.get("scenario") or {}), overrides)
+    merged = merged_scenario(dict(design.document.get("scenario") or {}), overrides)
     written = written or {}
     if "scenario" not in document:
         if not merged:
@@ -1019,7 +967,16 @@ def check_tuned_design(design: Design) -> None:
     """Refuse now, before any budget is spent, a design whose tuned file could not be written
     (not loaded from a file) or would not load again."""
     before = dict(design.parameters)
-    probe = TuningResult(method="check", objective_before=0.0, objective_after=0.0, parameters_before=before, parameters_after=before, evaluations=0, wall_s=0.0, seed=0)
+    probe = TuningResult(
+        method="check",
+        objective_before=0.0,
+        objective_after=0.0,
+        parameters_before=before,
+        parameters_after=before,
+        evaluations=0,
+        wall_s=0.0,
+        seed=0,
+    )
     load_design(tomllib.loads(tuned_design_text(design, probe)))
 
 
@@ -1030,7 +987,7 @@ def write_tuned_design(
     reported gains and loads.
 
     A file at ``path`` that the toolkit did not write is not replaced unless ``force`` (see
-    `smc_design.output.files.OutputFolder`); call `smc_design.output.files.output_file` before tuning to
+    `smc_design.output.OutputFolder`); call `smc_design.output.output_file` before tuning to
     refuse a bad path before the budget is spent.
     """
     folder, name = output_file(path, force=force)

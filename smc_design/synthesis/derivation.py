@@ -37,8 +37,8 @@ __all__ = [
 
 VERIFY_POINTS = 64
 VERIFY_TOLERANCE = 1e-9
-# |det G| over its typical size (smc_design.synthesis.conditioning): below CONDITIONED_RATIO a point is
-# too close to singular to check the law at; nowhere above AUTHORITY_RATIO, G is singular.
+# |det G| over its typical size (smc_design.synthesis.conditioning): below CONDITIONED_RATIO a
+# point is too close to singular to check the law at; nowhere above AUTHORITY_RATIO, G is singular.
 CONDITIONED_RATIO = 1e-6
 AUTHORITY_RATIO = 1e-12
 _SEED = 1458  # the paper's article number: any fixed seed makes the check reproducible

@@ -321,7 +321,7 @@ class ControlLaw:
         return VectorizedLaw(self)
 
     def to_iosystem(self, parameters: Mapping[str, float] | None = None) -> Any:
-        """The law as a ``control.NonlinearIOSystem``; see `smc_design.synthesis.interop.law_iosystem`."""
+        """The law as a ``control.NonlinearIOSystem``; see `smc_design.synthesis.law_iosystem`."""
         from .interop import law_iosystem  # python-control only when asked for
 
         return law_iosystem(self, dict(parameters or {}))

@@ -23,7 +23,11 @@ PRECISIONS = ("double", "float")
 def golden_files(name: str, real: str) -> dict[str, str]:
     """The files of a package that are compared: what the printer and the templates emit."""
     package = generate(smc_design.load_design(name).derive(), real)
-    return {f: text for f, text in package.files.items() if f.endswith((".h", ".c")) and "test_vectors" not in f}
+    return {
+        f: text
+        for f, text in package.files.items()
+        if f.endswith((".h", ".c")) and "test_vectors" not in f
+    }
 
 
 def compare_or_update(folder: Path, files: dict[str, str], update: bool) -> list[str]:

@@ -32,6 +32,7 @@ import sympy
 
 import smc_design
 import smc_design.cli
+from smc_design.schema.design import tomllib
 from tests import STATELESS_BUILTINS
 
 PROJECT_ROOT = Path(__file__).resolve().parents[2]
@@ -630,3 +631,33 @@ def test_a_controller_state_whose_rate_uses_a_command_is_refused_by_name():
 def test_every_built_in_keeps_its_name_through_derivation(name):
     design = smc_design.load_design(name)
     assert design.name == name and design.derive().name == name
+
+
+@pytest.mark.parametrize(
+    ("tuning", "message"),
+    [
+        ({"weights": "x"}, "tuning.weights: expected a table {metric = weight}"),
+        ({"weights": {"itae": "a"}}, "tuning.weights.itae:"),
+        (
+            {"weights": {"itae": 0, "effort": 0, "chattering": 0}},
+            "tuning.weights: every weight is 0",
+        ),
+        ({"scenarios": 3}, "tuning.scenarios: expected a list of scenario tables, got int"),
+        (
+            {"scenarios": [1, 2]},
+            "tuning.scenarios[0]: expected a table of [scenario] keys, got int",
+        ),
+        ({"robust": {"samples": 10**5000}}, "tuning.robust.samples: more than 10^18 samples"),
+        ({"robust": {"samples": -(10**5000)}}, "tuning.robust.samples: expected an integer >= 1"),
+        ({"robust": {"risk": 3}}, "tuning.robust.risk: expected the name of a risk measure"),
+        ({"robust": "yes"}, "tuning.robust: expected a table"),
+        ({"run": 1}, "tuning.run: expected true or false"),
+    ],
+)
+def test_every_tuning_slot_refuses_a_wrong_type_in_one_line(tuning, message):
+    """[tuning] is checked when the design loads, once, whatever the type in each slot."""
+    document = {**tomllib.loads(NSMC), "tuning": {"parameters": {"k1": [1, 10]}, **tuning}}
+    with pytest.raises(smc_design.DesignError) as caught:
+        smc_design.load_design(document)
+    assert str(caught.value).startswith(message)
+    assert "\n" not in str(caught.value)

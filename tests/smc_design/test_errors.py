@@ -89,7 +89,10 @@ def test_library_errors_name_python_parameters(nsmc_law):
     assert caught.value.field == "backend"
     for field, run in [
         ("method", lambda: smc_design.studies.tuning.tune("paper_nsmc", method="newton", budget=1)),
-        ("generations", lambda: smc_design.studies.tuning.tune("paper_nsmc", budget=1, generations=0)),
+        (
+            "generations",
+            lambda: smc_design.studies.tuning.tune("paper_nsmc", budget=1, generations=0),
+        ),
     ]:
         with pytest.raises(smc_design.DesignError) as caught:
             run()

@@ -36,7 +36,15 @@ def result_for(
     """A tuning result as `tune` reports it, without running one."""
     before = {k: design.parameters[k] for k in after}
     return TuningResult(
-        method="differential_evolution", objective_before=2.0, objective_after=1.0, parameters_before=before, parameters_after=after, evaluations=10, wall_s=1.0, seed=0, at_bounds=at_bounds or {}
+        method="differential_evolution",
+        objective_before=2.0,
+        objective_after=1.0,
+        parameters_before=before,
+        parameters_after=after,
+        evaluations=10,
+        wall_s=1.0,
+        seed=0,
+        at_bounds=at_bounds or {},
     )
 
 
@@ -263,9 +271,7 @@ def test_a_tuned_file_tuned_again_has_one_header_and_no_stacked_notes(tmp_path):
     assert "lambda_v = 24.0                     # tuned; was 23.0 -- 1/s" in text
 
 
-def test_the_file_is_reread_and_a_value_that_does_not_read_back_is_refused(
-    tmp_path, monkeypatch
-):
+def test_the_file_is_reread_and_a_value_that_does_not_read_back_is_refused(tmp_path, monkeypatch):
     """A writer that gets one tuned value wrong (here: one ulp off) must not write the file:
     the check names the parameter."""
     import math

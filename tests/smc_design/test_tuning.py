@@ -351,7 +351,16 @@ def test_a_cascade_whose_outer_design_is_a_relative_file_tunes_and_its_tuned_fil
     assert design.document["outer"]["design"] == str((project / "outer.toml").resolve())
     assert "k2" in tuning_spec(design).bounds  # the corners load
     tuned = dict(design.parameters, k2=design.parameters["k2"] * 1.1)
-    result = TuningResult(method="differential_evolution", objective_before=2.0, objective_after=1.0, parameters_before=design.parameters, parameters_after=tuned, evaluations=10, wall_s=1.0, seed=0)
+    result = TuningResult(
+        method="differential_evolution",
+        objective_before=2.0,
+        objective_after=1.0,
+        parameters_before=design.parameters,
+        parameters_after=tuned,
+        evaluations=10,
+        wall_s=1.0,
+        seed=0,
+    )
     path = write_tuned_design(design, result, elsewhere / "tuned.toml")
     assert 'design = "../project/outer.toml"' in path.read_text()
     assert '"outer.toml"' not in path.read_text()

@@ -1,0 +1,183 @@
+"""``[tuning]``: its keys, their types and ranges, defined and checked once, when the design
+is loaded. What needs the law or a simulation (whether a bound keeps the design valid, whether
+an integrator can be folded into the compiled objective) is checked by `smc_design.tune`."""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from typing import Any
+
+from ..core.errors import DesignError
+from ..core.integrators import METHODS as INTEGRATORS
+from ..core.numbers import finite_interval, finite_number
+from ..models import ModelParameter, Plant
+
+__all__ = [
+    "DEFAULT_WEIGHTS",
+    "MAX_ROBUST_SAMPLES",
+    "ROBUST_KEYS",
+    "TUNING_KEYS",
+    "check_tuning_table",
+    "merged_scenario",
+]
+
+TUNING_KEYS = frozenset({"parameters", "weights", "scenarios", "run", "robust"})
+ROBUST_KEYS = frozenset({"samples", "risk"})
+DEFAULT_WEIGHTS = {
+    "itae": 1.0,
+    "effort": 1e-3,
+    "chattering": 1e-2,
+    "convergence_time": 0.0,
+    "max_error": 0.0,
+}
+"""The metrics the objective may weigh, and their weights when ``[tuning] weights`` does not
+give them."""
+MAX_ROBUST_SAMPLES = 1000  # per scenario and candidate: beyond, one generation takes minutes
+
+
+def check_tuning_table(
+    table: Mapping[str, Any],
+    parameters: Mapping[str, float],
+    plant: Plant,
+    constraints: Mapping[str, ModelParameter],
+) -> dict[str, Any]:
+    """The ``[tuning]`` table, checked: every key known and of its type, bounds of declared
+    gains, weights of known metrics, scenarios a list of tables, ``robust`` a table.
+
+    Raises
+    ------
+    DesignError
+        Naming the key (``tuning.weights.itae``, ``tuning.scenarios[1]``, ...).
+
+    Examples
+    --------
+    >>> from smc_design.models import unicycle
+    >>> check_tuning_table({"parameters": {"k": [1, 5]}}, {"k": 2.0}, unicycle().plant, {})
+    {'parameters': {'k': [1, 5]}}
+    >>> check_tuning_table({"weights": "x"}, {}, unicycle().plant, {})
+    Traceback (most recent call last):
+    ...
+    smc_design.core.errors.DesignError: tuning.weights: expected a table {metric = weight}...
+    """
+    if not table:
+        return {}
+    _known_keys(table, TUNING_KEYS, "tuning")
+    if "run" in table and not isinstance(table["run"], bool):
+        raise DesignError("tuning.run", "expected true or false (tune in `smc-design run`)")
+    if "parameters" in table:
+        _check_bounds(table["parameters"], parameters, plant, constraints)
+    if "weights" in table:
+        _check_weights(table["weights"])
+    if "scenarios" in table:
+        _check_scenarios(table["scenarios"])
+    if "robust" in table:
+        _check_robust(table["robust"])
+    return dict(table)
+
+
+def merged_scenario(base: Mapping[str, Any], override: Mapping[str, Any]) -> dict[str, Any]:
+    """A tuning scenario: ``override`` over the design's scenario. One that switches to a
+    fixed-step integrator drops the adaptive method's tolerances (they have no meaning
+    there, and no TOML value could unset them).
+
+    Examples
+    --------
+    >>> merged_scenario({"integrator": "cvodes", "rtol": 1e-9, "dt": 0.01}, {"integrator": "rk4"})
+    {'integrator': 'rk4', 'dt': 0.01}
+    """
+    merged = {**base, **override}
+    method = INTEGRATORS.get(str(merged.get("integrator", "rk4")))
+    if method is not None and not method.adaptive and "integrator" in override:
+        for key in ("rtol", "atol"):
+            if key not in override:
+                merged.pop(key, None)
+    return merged
+
+
+def _known_keys(table: Mapping[str, Any], allowed: frozenset[str], where: str) -> None:
+    for key in table:
+        if key not in allowed:
+            raise DesignError(
+                f"{where}.{key}", f"unknown key (allowed: {', '.join(sorted(allowed))})"
+            )
+
+
+def _check_bounds(
+    bounds: Any,
+    parameters: Mapping[str, float],
+    plant: Plant,
+    constraints: Mapping[str, ModelParameter],
+) -> None:
+    if not isinstance(bounds, Mapping) or not bounds:
+        raise DesignError("tuning.parameters", "expected a non-empty table {name = [low, high]}")
+    for key, pair in bounds.items():
+        where = f"tuning.parameters.{key}"
+        if key in plant.parameters:
+            raise DesignError(
+                where,
+                f"{key!r} is a parameter of the simulated plant only ([plant] parameters):"
+                " the controller has no such gain to tune",
+            )
+        if key not in parameters:
+            raise DesignError(where, f"unknown parameter {key!r}")
+        if key in constraints:
+            raise DesignError(
+                where,
+                f"{key!r} is the model's {constraints[key].meaning}, not a gain: the"
+                " controller's knowledge of the robot is not tuned (give the simulated"
+                " robot other values in [plant] parameters)",
+            )
+        finite_interval(pair, where)
+
+
+def _check_weights(weights: Any) -> None:
+    if not isinstance(weights, Mapping):
+        raise DesignError(
+            "tuning.weights",
+            f"expected a table {{metric = weight}} (metrics: {', '.join(DEFAULT_WEIGHTS)})",
+        )
+    for key, value in weights.items():
+        where = f"tuning.weights.{key}"
+        if key not in DEFAULT_WEIGHTS:
+            raise DesignError(where, f"unknown metric (one of: {', '.join(DEFAULT_WEIGHTS)})")
+        if finite_number(value, where) < 0:
+            raise DesignError(where, "must be >= 0")
+    if not any(float(weights.get(k, w)) for k, w in DEFAULT_WEIGHTS.items()):
+        raise DesignError("tuning.weights", "every weight is 0: the objective would be constant")
+
+
+def _check_scenarios(scenarios: Any) -> None:
+    if not isinstance(scenarios, list):
+        raise DesignError(
+            "tuning.scenarios",
+            f"expected a list of scenario tables, got {type(scenarios).__name__}",
+        )
+    for i, override in enumerate(scenarios):
+        if not isinstance(override, Mapping):
+            raise DesignError(
+                f"tuning.scenarios[{i}]",
+                f"expected a table of [scenario] keys, got {type(override).__name__}",
+            )
+
+
+def _check_robust(robust: Any) -> None:
+    where = "tuning.robust"
+    if not isinstance(robust, Mapping):
+        raise DesignError(where, 'expected a table { samples = N, risk = "cvar90" }')
+    _known_keys(robust, ROBUST_KEYS, where)
+    samples = robust.get("samples", 32)
+    if isinstance(samples, bool) or not isinstance(samples, int) or samples < 1:
+        shown = (
+            repr(samples)
+            if not isinstance(samples, int) or samples > -(10**18)
+            else "a large negative number"
+        )
+        raise DesignError(f"{where}.samples", f"expected an integer >= 1, got {shown}")
+    if samples > MAX_ROBUST_SAMPLES:
+        shown = str(samples) if samples < 10**18 else "more than 10^18"
+        raise DesignError(
+            f"{where}.samples",
+            f"{shown} samples per candidate and scenario: at most {MAX_ROBUST_SAMPLES}",
+        )
+    if not isinstance(robust.get("risk", "cvar90"), str):
+        raise DesignError(f"{where}.risk", "expected the name of a risk measure")

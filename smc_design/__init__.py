@@ -25,6 +25,7 @@ from .synthesis.derivation import derive_law, singular_factors, surface_rates
 from .synthesis.law import ControlLaw, VectorizedLaw, Verification
 from .synthesis.reaching import REACHING_LAWS, ReachingLaw
 from .synthesis.smoothing import SMOOTHING_KINDS, Smoothing
+from .synthesis.states import ControllerState
 
 # Imported on first use (PEP 562): `smc-design simulate` starts without the batch runners and
 # the tuner.
@@ -58,6 +59,7 @@ __all__ = [
     "CheckFailedError",
     "ClosedLoop",
     "ControlLaw",
+    "ControllerState",
     "Design",
     "DesignError",
     "ErrorModel",

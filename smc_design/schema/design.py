@@ -21,10 +21,11 @@ from ..core.names import check_identifier, symbol
 from ..core.numbers import finite_number, named_intervals, sampling_range
 from ..models import BUILTIN_MODELS, BuiltinModel, ErrorModel, ModelParameter, custom_model
 from ..models.plants import Plant, Tracking
-from ..synthesis.derivation import derive_law
+from ..synthesis.derivation import DerivationProblem, derive
 from ..synthesis.law import ControlLaw
 from ..synthesis.reaching import REACHING_LAWS, KeySpec, ReachingLaw
 from ..synthesis.smoothing import SMOOTHING_KINDS, Smoothing
+from ..synthesis.states import states_of
 from .cascade import Outer, load_outer, outer_design_file
 from .scenario import TIME, Scenario, parse_scenario
 from .sources import BUILTIN_DESIGNS, DesignSource, builtin_designs, read_source
@@ -158,6 +159,26 @@ class Design:
     codegen_ranges: dict[str, tuple[float, float]] = dataclasses.field(default_factory=dict)
     _cache: dict[str, ControlLaw] = field(default_factory=dict, repr=False, init=False)
 
+    def derivation_problem(self) -> DerivationProblem:
+        """What the derivation of this design needs; its states are the design's own
+        (``[controller]``, the outer law's, ``integral()``), in that order."""
+        states = (
+            *states_of(self.controller_states, "controller"),
+            *states_of(self.outer.states if self.outer else {}, "outer"),
+            *states_of(self.integrals, "integral"),
+        )
+        return DerivationProblem(
+            name=self.name,
+            model=self.model,
+            parameters=self.parameters,
+            surfaces=tuple(s.expr for s in self.surfaces),
+            reaching=tuple(s.reaching for s in self.surfaces),
+            smoothing=self.smoothing,
+            explicit=self.explicit_law,
+            states=states,
+            discretization=self.discretization,
+        )
+
     def derive(self) -> ControlLaw:
         """The control law: derived exactly, or the explicit ``[law]`` (computed once).
 
@@ -168,18 +189,7 @@ class Design:
         (v_r**2*y_e**2 + v_r*x_e + 1,)
         """
         if "law" not in self._cache:
-            law = derive_law(
-                self.name,
-                self.model,
-                self.parameters,
-                [s.expr for s in self.surfaces],
-                [s.reaching for s in self.surfaces],
-                self.smoothing,
-                self.explicit_law,
-                self.controller_states,
-                {**(self.outer.states if self.outer else {}), **self.integrals},
-                self.discretization,
-            )
+            law = derive(self.derivation_problem())
             if self.outer is not None:
                 law = dataclasses.replace(law, commands=dict(self.outer.commands))
             if self.codegen_ranges:

@@ -1,13 +1,16 @@
 """From surfaces to a law: the reaching-law table (`reaching`), the smoothing table
 (`smoothing`), the exact derivation (`derivation`), the derived law (`law`), how close to
-singular a point is (`conditioning`) and python-control systems of a law (`interop`).
+singular a point is (`conditioning`), every controller state as one kind (`states`) and
+python-control systems of a law (`interop`).
 """
 
 from __future__ import annotations
 
 from .conditioning import ROW_PERCENTILE, determinant_scale, relative_determinant
 from .derivation import (
+    DerivationProblem,
     SurfaceRates,
+    derive,
     derive_law,
     law_singularities,
     piecewise_derivative,
@@ -25,15 +28,20 @@ from .reaching import (
     to_backend,
 )
 from .smoothing import SMOOTHING_KINDS, Smoothing, SmoothingKind
+from .states import ORIGINS, ControllerState, Origin, rates_of, states_of
 
 __all__ = [
+    "ORIGINS",
     "REACHING_LAWS",
     "ROW_PERCENTILE",
     "SAMPLE_PERIOD",
     "SMOOTHING_KINDS",
     "ControlLaw",
+    "ControllerState",
+    "DerivationProblem",
     "GainCondition",
     "KeySpec",
+    "Origin",
     "ReachingLaw",
     "ReachingLawKind",
     "Smoothing",
@@ -41,14 +49,17 @@ __all__ = [
     "SurfaceRates",
     "VectorizedLaw",
     "Verification",
+    "derive",
     "derive_law",
     "determinant_scale",
     "law_iosystem",
     "law_singularities",
     "piecewise_derivative",
     "plant_iosystem",
+    "rates_of",
     "relative_determinant",
     "singular_factors",
+    "states_of",
     "surface_rates",
     "to_backend",
     "unicycle_plant_iosystem",

@@ -10,6 +10,7 @@ BSMC). The result is substituted back at random points before it is returned.
 from __future__ import annotations
 
 from collections.abc import Iterator, Mapping, Sequence
+from dataclasses import dataclass
 from typing import Any
 
 import casadi
@@ -25,6 +26,7 @@ from .conditioning import relative_determinant
 from .law import SAMPLE_PERIOD, TIME_SYMBOL, ControlLaw, Verification
 from .reaching import ReachingLaw
 from .smoothing import Smoothing
+from .states import ControllerState, rates_of, states_of
 
 __all__ = [
     "SurfaceRates",
@@ -377,21 +379,11 @@ def _cannot_vanish(factor: sympy.Expr) -> bool:
     return bool(bounded.is_zero is False)
 
 
-def derive_law(
-    name: str,
-    model: ErrorModel,
-    parameters: Mapping[str, float],
-    surfaces: Sequence[sympy.Expr],
-    reaching: Sequence[ReachingLaw | None],
-    smoothing: Smoothing,
-    explicit: Mapping[str, sympy.Expr] | None = None,
-    controller_states: Mapping[str, sympy.Expr] | None = None,
-    integrals: Mapping[str, sympy.Expr] | None = None,
-    discretization: str = "explicit",
-) -> ControlLaw:
-    """Derive the exact law for ``surfaces`` with their reaching laws (or wrap an explicit one).
+@dataclass(frozen=True, kw_only=True)
+class DerivationProblem:
+    """What the derivation needs, in one value.
 
-    Parameters
+    Attributes
     ----------
     name
         Design name.
@@ -404,28 +396,92 @@ def derive_law(
     reaching
         One reaching law per surface (``None`` for a surface of an explicit law: shown and
         simulated, not reached by construction). A law whose row has controller states adds
-        them to the law's controller states.
+        them to the law's controller states (origin ``"reaching"``).
     smoothing
         Replaces sign(s) in the reaching laws.
     explicit
         An explicit law (input name -> expression) to use instead of the derived one.
-    controller_states
-        Internal states of the explicit law: name -> d/dt expression.
-    integrals
-        Controller states inside the surfaces (``integral(...)``): name -> d/dt expression.
+    states
+        The controller states the design declares (``[controller]``, ``integral()``, an
+        outer law's), in order; the reaching laws' own come from their rows.
     discretization
         ``"implicit"``: the reaching laws' backward Euler updates over the sample period
         `SAMPLE_PERIOD` replace R(s) (the law then depends on T_s).
+    """
+
+    name: str
+    model: ErrorModel
+    parameters: Mapping[str, float]
+    surfaces: tuple[sympy.Expr, ...]
+    reaching: tuple[ReachingLaw | None, ...]
+    smoothing: Smoothing
+    explicit: Mapping[str, sympy.Expr] | None = None
+    states: tuple[ControllerState, ...] = ()
+    discretization: str = "explicit"
+
+
+def derive_law(
+    name: str,
+    model: ErrorModel,
+    parameters: Mapping[str, float],
+    surfaces: Sequence[sympy.Expr],
+    reaching: Sequence[ReachingLaw | None],
+    smoothing: Smoothing,
+    explicit: Mapping[str, sympy.Expr] | None = None,
+    controller_states: Mapping[str, sympy.Expr] | None = None,
+    integrals: Mapping[str, sympy.Expr] | None = None,
+    discretization: str = "explicit",
+) -> ControlLaw:
+    """Derive the exact law for ``surfaces`` with their reaching laws (or wrap an explicit
+    one): `derive` of the `DerivationProblem` these arguments make, ``controller_states``
+    being the explicit law's states and ``integrals`` the states inside the surfaces.
+
+    Examples
+    --------
+    >>> import smc_design
+    >>> d = smc_design.load_design("paper_bsmc")
+    >>> law = derive_law(d.name, d.model, d.parameters, [s.expr for s in d.surfaces],
+    ...                  [s.reaching for s in d.surfaces], d.smoothing)
+    >>> law.decoupling_matrix.shape
+    (2, 2)
+    """
+    states = (
+        *states_of(dict(controller_states or {}), "controller"),
+        *states_of(dict(integrals or {}), "integral"),
+    )
+    problem = DerivationProblem(
+        name=name,
+        model=model,
+        parameters=parameters,
+        surfaces=tuple(surfaces),
+        reaching=tuple(reaching),
+        smoothing=smoothing,
+        explicit=explicit,
+        states=states,
+        discretization=discretization,
+    )
+    return derive(problem)
+
+
+def derive(problem: DerivationProblem) -> ControlLaw:
+    """Derive the exact law of ``problem`` (or wrap its explicit one): sdot = a + G u, then
+    G u = R(s, c) - a solved and checked numerically.
 
     Returns
     -------
     ControlLaw
+        Its ``states`` are every controller state, collected once: the problem's, then the
+        reaching laws' own.
 
     Raises
     ------
     DesignError
         When G is singular everywhere (no control authority) or the law cannot be verified.
     """
+    name, model, parameters = problem.name, problem.model, problem.parameters
+    surfaces, reaching, smoothing = problem.surfaces, problem.reaching, problem.smoothing
+    explicit, discretization = problem.explicit, problem.discretization
+    integrals = rates_of(s for s in problem.states if s.in_surfaces)
     parameter_values = {sympy.Symbol(n, real=True): float(v) for n, v in parameters.items()}
     partials = _partials(model, surfaces)
     if not surfaces:
@@ -443,17 +499,18 @@ def derive_law(
             singular_when=(),
             drift=None,
             derived=False,
-            controller_states=dict(controller_states or {}),
+            controller_states=rates_of(problem.states),
+            states=problem.states,
         )
 
     split = SurfaceRates(model, surfaces, integrals)
-    states = {**(controller_states or {}), **(integrals or {})}
-    sample_states: list[sympy.Symbol] = [symbol(n) for n in integrals or {}]
+    collected = list(problem.states)
+    sample_states: list[sympy.Symbol] = [symbol(n) for n in integrals]
     if any(TIME_SYMBOL in x.free_symbols for x in surfaces):
         sample_states.append(TIME_SYMBOL)
     if explicit is None:
         targets, row_states = _targets(surfaces, reaching, smoothing, discretization)
-        states.update(row_states)
+        collected += states_of(row_states, "reaching")
         sample_states += [symbol(n) for n in row_states]
         if discretization == "implicit":
             sample_states.append(SAMPLE_PERIOD)
@@ -471,6 +528,7 @@ def derive_law(
         inputs = dict(zip(model.input_names, solution))
         verification = _verify(model, inputs, split, targets, sample)
         derived = True
+    states = rates_of(collected)
     singular = (
         *singular,
         *law_singularities(
@@ -493,6 +551,7 @@ def derive_law(
         derived=derived,
         verification=verification,
         controller_states=states,
+        states=tuple(collected),
     )
 
 

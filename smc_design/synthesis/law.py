@@ -15,6 +15,7 @@ from ..core.errors import DesignError
 from ..models import ErrorModel
 from .reaching import ReachingLaw
 from .smoothing import Smoothing
+from .states import ControllerState
 
 __all__ = ["SAMPLE_PERIOD", "ControlLaw", "VectorizedLaw", "Verification"]
 
@@ -118,6 +119,7 @@ class ControlLaw:
     derived: bool
     verification: Verification | None = None
     controller_states: dict[str, sympy.Expr] = field(default_factory=dict)
+    states: tuple[ControllerState, ...] = ()
     commands: dict[str, sympy.Expr] = field(default_factory=dict)
     operating_ranges: dict[str, tuple[float, float]] = field(default_factory=dict)
     _cache: dict[str, Any] = field(default_factory=dict, repr=False, init=False)

@@ -199,3 +199,36 @@ def test_a_time_varying_surface_derives_and_its_c_step_reads_t_last():
         for real in ("double", "float"):
             report = verify(law, real, samples=1000)
             assert report.passed, report.failures
+
+
+@pytest.mark.parametrize(
+    ("source", "origins"),
+    [
+        ("paper_nsmc", {}),
+        ("paper_nsmc_sta", {"z1": "reaching", "z2": "reaching"}),
+        ("paper_pid", "controller"),
+    ],
+)
+def test_every_controller_state_is_one_kind_with_its_origin(source, origins):
+    law = smc_design.load_design(source).derive()
+    assert [s.name for s in law.states] == list(law.controller_states)
+    assert {s.name: s.rate for s in law.states} == law.controller_states
+    wanted = origins if isinstance(origins, dict) else dict.fromkeys(law.controller_states, origins)
+    assert {s.name: s.origin for s in law.states} == wanted
+
+
+def test_an_integral_and_a_reaching_state_are_collected_once_in_order():
+    document = {
+        **DOUBLE_INTEGRATOR,
+        "surfaces": [
+            {
+                "expr": "e2 + 2*e1 + integral(e1)",
+                "reaching": {"law": "super_twisting", "k1": 6, "k2": 20},
+            }
+        ],
+    }
+    law = smc_design.load_design(document).derive()
+    assert [(s.origin, s.in_surfaces) for s in law.states] == [
+        ("integral", True),
+        ("reaching", False),
+    ]

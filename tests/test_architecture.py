@@ -14,7 +14,7 @@ ROOT = Path(__file__).resolve().parent.parent
 PACKAGES = ("smc_design", "analysis", "codegen")
 # a result type's .plot() imports its figures module when a figure is asked for
 ALLOWED_LAZY = {
-    ("smc_design.simulation.loop", "smc_design.figures.trajectories"),
+    ("smc_design.simulation.result", "smc_design.figures.trajectories"),
     ("smc_design.studies.robustness", "smc_design.figures.robustness"),
 }
 

@@ -1,6 +1,7 @@
 """The design file: its tables read and validated into a `Design` (`design`), `[scenario]`
-(`scenario`), `[uncertainty]` (`uncertainty`) and `[outer]`, a cascade's outer design
-(`cascade`); `[tuning]`, checked once (`tuning_table`); where a design comes from: built-ins and files (`sources`).
+(`scenario`), `[uncertainty]` (`uncertainty`), `[outer]`, a cascade's outer design
+(`cascade`), `[tuning]`, checked once (`tuning_table`), and where a design comes from:
+built-ins and files (`sources`).
 """
 
 from __future__ import annotations

@@ -1,10 +1,13 @@
-"""The closed loop: built and rolled out (`loop`), its named vector layouts (`layouts`), the
-metrics (`metrics`), many runs at once (`batch`, imported on first use through
+"""The closed loop: built and rolled out (`loop`), its result (`result`), compiled functions and
+their cache key (`compiled`), what a failed run says (`diagnostics`), its named vector layouts
+(`layouts`), the metrics (`metrics`), many runs at once (`batch`, imported on first use through
 `smc_design.simulate_batch`) and the native C driver (`native`).
 """
 
 from __future__ import annotations
 
+from .compiled import compiled_function, loop_key, quiet_casadi
+from .diagnostics import check_finite, integrator_hint
 from .layouts import Layout
 from .loop import (
     BLOW_UP,
@@ -42,8 +45,13 @@ __all__ = [
     "accumulator_start",
     "accumulator_step",
     "blown_up",
+    "check_finite",
+    "compiled_function",
     "compute_metrics",
+    "integrator_hint",
+    "loop_key",
     "metrics_from_accumulator",
+    "quiet_casadi",
     "reference_signals",
     "simulate",
     "tracking_error",

@@ -80,7 +80,7 @@ class Batch:
         """
         loop = self.loop
         parameters = np.atleast_2d(np.asarray(parameters, float))
-        if loop._jit_options and native_available():
+        if loop.jit_options and native_available():
             finals, probes = self._run_native(starts, parameters, noise, stride)
         else:
             finals, probes = self._run_folded(starts, parameters, noise, stride)
@@ -100,9 +100,9 @@ class Batch:
         repeated = casadi.repmat(pm, 1, samples)
         if not probes:
             final = loop.step_with_metrics().fold(samples)(za, ts, ws, us, repeated)
-            return loop._function("metric_rollout", [za, ts, ws, us, pm], [final])
+            return loop.function("metric_rollout", [za, ts, ws, us, pm], [final])
         every, probe = loop.step_with_probe().mapaccum(samples)(za, ts, ws, us, repeated)
-        return loop._function("probe_rollout", [za, ts, ws, us, pm], [every[:, samples - 1], probe])
+        return loop.function("probe_rollout", [za, ts, ws, us, pm], [every[:, samples - 1], probe])
 
     def _run_folded(
         self,

@@ -15,44 +15,35 @@ applied, surfaces) and the metric accumulator of `smc_design.simulation.metrics`
 
 from __future__ import annotations
 
-import atexit
-import contextlib
-import functools
-import gc
-import json
 import math
-import os
 import shutil
-import sys
-import tempfile
-from collections.abc import Callable, Iterator, Mapping
-from dataclasses import dataclass, field
-from pathlib import Path
+from collections.abc import Mapping
+from dataclasses import dataclass
 from typing import Any
 
 import casadi
 import numpy as np
-import sympy
 
 from ..core.backends import sympy_to_casadi
 from ..core.errors import DesignError
 from ..core.integrators import METHODS, Adaptive
 from ..core.names import symbol
 from ..models.plants import Plant, Tracking
-from ..output.files import atomic_path
 from ..schema.design import Design, as_design
 from ..schema.scenario import TIME, Scenario
 from ..synthesis.law import ControlLaw
+from .compiled import compiled_function, loop_key, quiet_casadi
+from .diagnostics import check_finite, integrator_hint
 from .layouts import Layout
 from .metrics import (
     BLOW_UP,
-    RECORD_BLOW_UP,
     accumulator_layout,
     accumulator_start,
     accumulator_step,
     blown_up,
     compute_metrics,
 )
+from .result import SimulationError, SimulationResult, reference_signals
 
 ROLLOUT_CHUNK = 500  # steps per compiled call of `ClosedLoop.run`
 MAX_TRAJECTORY_BYTES = 2 * 2**30  # what one run's trajectories may take in memory
@@ -69,162 +60,11 @@ __all__ = [
 ]
 
 
-class SimulationError(RuntimeError):
-    """A simulation that diverged; the message names the time and the state."""
-
-
-@dataclass(frozen=True, eq=False, kw_only=True)
-class SimulationResult:
-    """One closed-loop run.
-
-    Attributes
-    ----------
-    design
-        The design name.
-    scenario
-        The scenario that was run.
-    t
-        Sample times, shape (N+1,).
-    states
-        Error states, shape (N+1, n_states), in `state_names` order (angle errors wrapped).
-    inputs
-        Controller commands before saturation, (N+1, n_inputs).
-    commands
-        Commands after saturation, (N+1, n_inputs).
-    applied
-        What the plant received: saturated command plus disturbance.
-    surfaces
-        Sliding surfaces on the true error, (N+1, n_surfaces).
-    controller_states
-        The law's own states, (N+1, n_controller_states).
-    poses
-        The plant's planar poses by label (the unicycle: ``{"robot": (N+1, 3), "reference":
-        (N+1, 3)}`` of [x, y, theta]); ``None`` for a plant without poses.
-    metrics
-        ``convergence_time`` (s, ``None`` if not converged), ``max_error`` (in the tracking
-        error's unit), ``itae``, ``effort``, ``chattering`` (`smc_design.simulation.metrics`).
-    plant_states, plant_state_names
-        The plant's own states, (N+1, n_plant), and their names.
-    tracking
-        What the metrics call the tracking error (`smc_design.models.plants.Tracking`).
-    units
-        Signal name -> unit, where the plant knows it.
-
-    Examples
-    --------
-    >>> import smc_design
-    >>> r = smc_design.simulate("paper_nsmc")
-    >>> r.states.shape, round(r.metrics["convergence_time"], 3) < 2
-    ((10001, 3), True)
-    >>> r.tracking.describe()
-    'max(|x_e|, |y_e|) < 0.02 m'
-    """
-
-    design: str
-    scenario: Scenario
-    t: np.ndarray
-    states: np.ndarray
-    inputs: np.ndarray
-    commands: np.ndarray
-    applied: np.ndarray
-    surfaces: np.ndarray
-    controller_states: np.ndarray
-    poses: dict[str, np.ndarray] | None
-    state_names: list[str]
-    input_names: list[str]
-    metrics: dict[str, float | None] = field(default_factory=dict)
-    plant_states: np.ndarray | None = None
-    plant_state_names: list[str] = field(default_factory=list)
-    tracking: Tracking | None = None
-    units: Mapping[str, str] = field(default_factory=dict)
-
-    def columns(self) -> dict[str, np.ndarray]:
-        """Every recorded signal by column name, as written to CSV: the plant's own states
-        (where they are not the error states), the errors, commands, surfaces."""
-        cols: dict[str, np.ndarray] = {"t": self.t}
-        if self.plant_states is not None:
-            for i, name in enumerate(self.plant_state_names):
-                if name not in self.state_names:
-                    cols[name] = self.plant_states[:, i]
-        for i, name in enumerate(self.state_names):
-            cols[name] = self.states[:, i]
-        for i, name in enumerate(self.input_names):
-            cols[f"{name}_cmd"] = self.inputs[:, i]
-            cols[f"{name}_applied"] = self.applied[:, i]
-        for i in range(self.surfaces.shape[1]):
-            cols[f"s{i + 1}"] = self.surfaces[:, i]
-        return cols
-
-    def to_csv(self, path: str | os.PathLike[str]) -> Path:
-        """Write every signal of `columns` as CSV, atomically; returns the path."""
-        columns = self.columns()
-        header = ",".join(columns)
-        table = np.column_stack(list(columns.values()))
-        with atomic_path(path) as temporary:
-            np.savetxt(temporary, table, delimiter=",", header=header, comments="", fmt="%.10g")
-        return Path(path)
-
-    def plot(self, which: str = "all") -> Any:
-        """Figures of the run (matplotlib); see `smc_design.figures.plot_simulation`."""
-        from ..figures.trajectories import (
-            plot_simulation,  # matplotlib only when a figure is asked for
-        )
-
-        return plot_simulation(self, which)
-
-
-def reference_signals(scenario: Scenario, law: ControlLaw) -> list[sympy.Expr]:
-    """The law's ``r`` vector as expressions in t: the scenario's references, their rates,
-    then t itself for a law that uses the time (`ControlLaw.reference_symbols`).
-
-    Examples
-    --------
-    >>> from smc_design import load_design
-    >>> d = load_design("paper_nsmc")
-    >>> reference_signals(d.scenario, d.derive())
-    [2, 1, 0, 0]
-    """
-    names = law.model.reference_names
-    signals = [scenario.references[n] for n in names]
-    signals += [scenario.reference_rates[n] for n in names]
-    if law.model.reference_accelerations:
-        signals += [scenario.reference_accelerations[n] for n in names]
-    return signals + ([TIME] if law.uses_time else [])
-
-
 def _reference_functions(scenario: Scenario, law: ControlLaw, t: Any) -> Any:
     """`reference_signals` at time ``t``, as one CasADi vector."""
     return casadi.vertcat(
         *(sympy_to_casadi(e, {TIME: t}) for e in reference_signals(scenario, law))
     )
-
-
-@contextlib.contextmanager
-def _jit_work_directory() -> Iterator[None]:
-    """CasADi's JIT writes its C file and library to a global work directory, the current one
-    by default, and a killed process leaves them there: use one temporary folder per process
-    and restore the caller's setting afterwards."""
-    previous = casadi.GlobalOptions.getTempWorkDir()
-    casadi.GlobalOptions.setTempWorkDir(_jit_directory() + os.sep)
-    try:
-        yield
-    finally:
-        casadi.GlobalOptions.setTempWorkDir(previous)
-
-
-@functools.cache
-def _jit_directory() -> str:
-    path = tempfile.mkdtemp(prefix="smc_design_jit_")
-    atexit.register(_remove_if_empty, path)
-    return path
-
-
-def _remove_if_empty(path: str) -> None:
-    # CasADi deletes its files when its functions die, which can be after atexit: a
-    # non-empty folder is left to them (removing it would make CasADi warn on stderr).
-    gc.collect()  # functions held only by reference cycles die now, with their files
-    with contextlib.suppress(OSError):
-        os.rmdir(path)
 
 
 class ClosedLoop:
@@ -360,13 +200,14 @@ class ClosedLoop:
         scales = [1.0] * len(self.inputs.disturbance)
         return np.concatenate([self.law.parameter_vector(overrides), nominal, scales])
 
-    def _function(self, name: str, inputs: list[Any], outputs: list[Any]) -> casadi.Function:
-        """A CasADi function, compiled when the loop is; the JIT's files go to a private
-        temporary folder, not the user's working directory."""
-        if not self._jit_options:
-            return casadi.Function(name, inputs, outputs)
-        with _jit_work_directory():
-            return casadi.Function(name, inputs, outputs, self._jit_options)
+    @property
+    def jit_options(self) -> dict[str, Any]:
+        """CasADi's JIT options of this loop ({} when it is not compiled)."""
+        return self._jit_options
+
+    def function(self, name: str, inputs: list[Any], outputs: list[Any]) -> casadi.Function:
+        """A CasADi function, compiled when the loop is (`compiled_function`)."""
+        return compiled_function(name, inputs, outputs, self._jit_options)
 
     # -- the loop ---------------------------------------------------------------------------
 
@@ -477,7 +318,7 @@ class ClosedLoop:
         update = casadi.MX.sym("update", 1, samples)
         p = casadi.MX.sym("p", self.n_parameters)
         states, record = accumulate(z0, t, w, update, casadi.repmat(p, 1, samples))
-        return self._function("rollout", [z0, t, w, update, p], [states, record])
+        return self.function("rollout", [z0, t, w, update, p], [states, record])
 
     # -- running ------------------------------------------------------------------------------
 
@@ -568,7 +409,7 @@ class ClosedLoop:
         states = np.full((self.n_state, grid.size), np.nan)
         states[:, 0] = z0
         try:
-            with _quiet_casadi():
+            with quiet_casadi():
                 states[:, 1:] = np.asarray(self._adaptive(x0=z0, p=np.append(p, 0.0))["xf"])
         except RuntimeError:
             states[:, 1:] = self._run_adaptive_until_failure(z0, p, grid)
@@ -618,7 +459,7 @@ class ClosedLoop:
         current = z0
         for k in range(1, grid.size):
             try:
-                with _quiet_casadi():
+                with quiet_casadi():
                     step = one_step(x0=current, p=np.append(p, grid[k - 1]))
                 current = np.asarray(step["xf"]).ravel()
             except RuntimeError:
@@ -692,72 +533,14 @@ class ClosedLoop:
     # -- results ------------------------------------------------------------------------------
 
     def check_finite(self, states: np.ndarray, record: np.ndarray) -> None:
-        """Raise `SimulationError` naming the first time and signal that blew up (the
-        criterion of `smc_design.simulation.metrics.blown_up`, the same as inside batches)."""
-        bad = blown_up(states, BLOW_UP)
-        bad_record = blown_up(record, RECORD_BLOW_UP)
-        if not bad.any() and not bad_record.any():
-            return
-        column = min(
-            np.argmax(bad.any(axis=0)) if bad.any() else states.shape[1],
-            np.argmax(bad_record.any(axis=0)) if bad_record.any() else states.shape[1],
-        )
-        t = self.time_grid()[column]
-        if bad[:, column].any():
-            row = int(np.argmax(bad[:, column]))
-            what = f"{self.state_layout.names[row]} = {states[row, column]:.3g}"
-        else:
-            row = int(np.argmax(bad_record[:, column]))
-            what = f"{self.record_layout.names[row]} = {record[row, column]:.3g}"
-        raise SimulationError(f"simulation of {self.law.name} diverged at t = {t:.4g} s: {what}")
+        """Raise `SimulationError` naming the first time and signal that blew up
+        (`smc_design.simulation.diagnostics.check_finite`)."""
+        check_finite(self, states, record)
 
     def integrator_hint(self, states: np.ndarray, parameters: np.ndarray) -> str:
-        """Why a run blew up, when the step size is the reason: the first sample before the
-        blow-up where the closed loop's fastest mode decays faster than the integrator can
-        follow at this dt (dt |lambda| beyond its stability limit). '' when there is none (the
-        loop itself runs away), for an adaptive method, or when the controller is sampled (its
-        period, not dt, then shapes the loop)."""
-        limit = self.method.stability
-        if self.scenario.hold_steps or not math.isfinite(limit):
-            return ""
-        bad = blown_up(states).any(axis=0)
-        last = int(np.argmax(bad)) - 1 if bad.any() else states.shape[1] - 1
-        if last < 0:
-            return ""
-        modes = self._linearized_modes(parameters)
-        dt = self.scenario.dt
-        for k in np.unique(np.linspace(0, last, min(last + 1, 200)).astype(int)):
-            t = float(self.time_grid()[k])
-            eigenvalues = modes(states[:, k], t)
-            if eigenvalues is None or not eigenvalues.size:
-                continue
-            fastest = eigenvalues[np.argmax(np.abs(eigenvalues))]
-            if fastest.real < 0 and dt * abs(fastest) > limit:
-                return (
-                    f"at t = {t:.4g} s the closed loop's fastest mode decays at |lambda| ="
-                    f" {abs(fastest):.3g} 1/s, beyond what {self.method.name} follows at dt ="
-                    f" {dt:g} s (dt |lambda| < {limit:g}): a numerical divergence; use dt <"
-                    f" {limit / abs(fastest):.2g} s, or the adaptive integrator cvodes (for a"
-                    " continuous law)"
-                )
-        return ""
-
-    def _linearized_modes(
-        self, parameters: np.ndarray
-    ) -> Callable[[np.ndarray, float], np.ndarray | None]:
-        """(z, t) -> eigenvalues of d(dz/dt)/dz of the continuous closed loop (held command
-        excluded)."""
-        n = self.state_layout.size - self.state_layout.count("held")
-        zs, ts = casadi.SX.sym("z", self.n_state), casadi.SX.sym("t")
-        rates = self.rates(zs, ts, parameters)
-        jacobian = casadi.Function("jacobian", [zs, ts], [casadi.jacobian(rates[:n], zs[:n])])
-
-        def modes(z: np.ndarray, t: float) -> np.ndarray | None:
-            with np.errstate(all="ignore"):
-                a = np.asarray(jacobian(z, t))
-                return np.linalg.eigvals(a) if np.isfinite(a).all() else None
-
-        return modes
+        """Why a run blew up when the step size is the reason, or ''
+        (`smc_design.simulation.diagnostics.integrator_hint`)."""
+        return integrator_hint(self, states, parameters)
 
     def result(self, states: np.ndarray, record: np.ndarray) -> SimulationResult:
         """Package a rollout as a `SimulationResult` with its metrics."""
@@ -819,36 +602,6 @@ class LoopInputs:
         return [f"plant.{n}" for n in self.plant] + [f"disturbance.{n}" for n in self.disturbance]
 
 
-@contextlib.contextmanager
-def _quiet_casadi() -> Iterator[None]:
-    """SUNDIALS and CasADi print an integrator's failures on stdout and stderr, once per
-    internal step; the failure is reported once, as a divergence: keep both streams clean."""
-    saved = [os.dup(1), os.dup(2)]
-    sys.stdout.flush()
-    sys.stderr.flush()
-    try:
-        with (
-            open(os.devnull, "w") as sink,
-            contextlib.redirect_stdout(sink),  # CasADi's Python layer writes to sys.stdout/err
-            contextlib.redirect_stderr(sink),
-        ):
-            for fd in (1, 2):
-                os.dup2(sink.fileno(), fd)
-            yield
-    finally:
-        _flush_c_streams()  # what the C side buffered goes to the sink, not to the caller
-        for fd, copy in zip((1, 2), saved):
-            os.dup2(copy, fd)
-            os.close(copy)
-
-
-def _flush_c_streams() -> None:
-    import ctypes
-
-    with contextlib.suppress(OSError, AttributeError):
-        ctypes.CDLL(None).fflush(None)
-
-
 def _scalar(value: np.ndarray) -> float | None:
     number = float(value)
     return None if math.isnan(number) else number
@@ -906,7 +659,7 @@ def simulate(
         raise
 
 
-_LOOPS: dict[tuple[str, str], ClosedLoop] = {}
+_LOOPS: dict[str, ClosedLoop] = {}
 _LOOP_CACHE_SIZE = 8
 
 
@@ -916,7 +669,7 @@ def _cached_loop(design: Design, scenario: Scenario | None) -> ClosedLoop:
     compiled rollout."""
     if scenario is None:
         raise DesignError("scenario", "missing: the design has no [scenario] and none was given")
-    key = (json.dumps(design.document, sort_keys=True, default=str), repr(scenario))
+    key = loop_key(design.document, scenario)
     loop = _LOOPS.get(key)
     if loop is None:
         loop = ClosedLoop.of(design, scenario)

@@ -16,7 +16,6 @@ machine it runs on).
 from __future__ import annotations
 
 import contextlib
-import hashlib
 import json
 import math
 import os
@@ -35,6 +34,7 @@ from ..schema.design import Design, as_design, load_design
 from ..schema.scenario import Scenario
 from ..schema.uncertainty import MAX_SAMPLES, Draws, Uncertainty
 from ..simulation.batch import Batch
+from ..simulation.compiled import loop_key
 from ..simulation.loop import ClosedLoop, LoopInputs
 from ..simulation.metrics import METRIC_NAMES
 from .certificates import (
@@ -84,8 +84,7 @@ class StudySpec:
 
     def key(self) -> str:
         """A content key: workers build one runner per study."""
-        text = json.dumps([self.document, self.compiled], sort_keys=True, default=str)
-        return hashlib.sha256(text.encode()).hexdigest()
+        return loop_key(self.document, self.compiled)
 
 
 def envelope_grid(scenario: Scenario) -> tuple[int, np.ndarray]:

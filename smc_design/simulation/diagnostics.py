@@ -1,0 +1,90 @@
+"""What a run that went wrong says about itself: the first signal that blew up, and whether
+the integrator's step, not the loop, is the reason."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from typing import TYPE_CHECKING
+
+import casadi
+import numpy as np
+
+from .metrics import BLOW_UP, RECORD_BLOW_UP, blown_up
+from .result import SimulationError
+
+if TYPE_CHECKING:
+    from .loop import ClosedLoop
+
+__all__ = ["check_finite", "integrator_hint"]
+
+
+def check_finite(loop: ClosedLoop, states: np.ndarray, record: np.ndarray) -> None:
+    """Raise `SimulationError` naming the first time and signal that blew up (the
+    criterion of `smc_design.simulation.metrics.blown_up`, the same as inside batches)."""
+    bad = blown_up(states, BLOW_UP)
+    bad_record = blown_up(record, RECORD_BLOW_UP)
+    if not bad.any() and not bad_record.any():
+        return
+    column = min(
+        np.argmax(bad.any(axis=0)) if bad.any() else states.shape[1],
+        np.argmax(bad_record.any(axis=0)) if bad_record.any() else states.shape[1],
+    )
+    t = loop.time_grid()[column]
+    if bad[:, column].any():
+        row = int(np.argmax(bad[:, column]))
+        what = f"{loop.state_layout.names[row]} = {states[row, column]:.3g}"
+    else:
+        row = int(np.argmax(bad_record[:, column]))
+        what = f"{loop.record_layout.names[row]} = {record[row, column]:.3g}"
+    raise SimulationError(f"simulation of {loop.law.name} diverged at t = {t:.4g} s: {what}")
+
+
+def integrator_hint(loop: ClosedLoop, states: np.ndarray, parameters: np.ndarray) -> str:
+    """Why a run blew up, when the step size is the reason: the first sample before the
+    blow-up where the closed loop's fastest mode decays faster than the integrator can
+    follow at this dt (dt |lambda| beyond its stability limit). '' when there is none (the
+    loop itself runs away), for an adaptive method, or when the controller is sampled (its
+    period, not dt, then shapes the loop)."""
+    limit = loop.method.stability
+    if loop.scenario.hold_steps or not math.isfinite(limit):
+        return ""
+    bad = blown_up(states).any(axis=0)
+    last = int(np.argmax(bad)) - 1 if bad.any() else states.shape[1] - 1
+    if last < 0:
+        return ""
+    modes = _linearized_modes(loop, parameters)
+    dt = loop.scenario.dt
+    for k in np.unique(np.linspace(0, last, min(last + 1, 200)).astype(int)):
+        t = float(loop.time_grid()[k])
+        eigenvalues = modes(states[:, k], t)
+        if eigenvalues is None or not eigenvalues.size:
+            continue
+        fastest = eigenvalues[np.argmax(np.abs(eigenvalues))]
+        if fastest.real < 0 and dt * abs(fastest) > limit:
+            return (
+                f"at t = {t:.4g} s the closed loop's fastest mode decays at |lambda| ="
+                f" {abs(fastest):.3g} 1/s, beyond what {loop.method.name} follows at dt ="
+                f" {dt:g} s (dt |lambda| < {limit:g}): a numerical divergence; use dt <"
+                f" {limit / abs(fastest):.2g} s, or the adaptive integrator cvodes (for a"
+                " continuous law)"
+            )
+    return ""
+
+
+def _linearized_modes(
+    loop: ClosedLoop, parameters: np.ndarray
+) -> Callable[[np.ndarray, float], np.ndarray | None]:
+    """(z, t) -> eigenvalues of d(dz/dt)/dz of the continuous closed loop (held command
+    excluded)."""
+    n = loop.state_layout.size - loop.state_layout.count("held")
+    zs, ts = casadi.SX.sym("z", loop.n_state), casadi.SX.sym("t")
+    rates = loop.rates(zs, ts, parameters)
+    jacobian = casadi.Function("jacobian", [zs, ts], [casadi.jacobian(rates[:n], zs[:n])])
+
+    def modes(z: np.ndarray, t: float) -> np.ndarray | None:
+        with np.errstate(all="ignore"):
+            a = np.asarray(jacobian(z, t))
+            return np.linalg.eigvals(a) if np.isfinite(a).all() else None
+
+    return modes

@@ -1,0 +1,143 @@
+"""The result of one closed-loop run: its trajectories, metrics and CSV, and the error of a
+run that diverged."""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import sympy
+
+from ..models.plants import Tracking
+from ..output.files import atomic_path
+from ..schema.scenario import TIME, Scenario
+from ..synthesis.law import ControlLaw
+
+__all__ = ["SimulationError", "SimulationResult", "reference_signals"]
+
+
+class SimulationError(RuntimeError):
+    """A simulation that diverged; the message names the time and the state."""
+
+
+@dataclass(frozen=True, eq=False, kw_only=True)
+class SimulationResult:
+    """One closed-loop run.
+
+    Attributes
+    ----------
+    design
+        The design name.
+    scenario
+        The scenario that was run.
+    t
+        Sample times, shape (N+1,).
+    states
+        Error states, shape (N+1, n_states), in `state_names` order (angle errors wrapped).
+    inputs
+        Controller commands before saturation, (N+1, n_inputs).
+    commands
+        Commands after saturation, (N+1, n_inputs).
+    applied
+        What the plant received: saturated command plus disturbance.
+    surfaces
+        Sliding surfaces on the true error, (N+1, n_surfaces).
+    controller_states
+        The law's own states, (N+1, n_controller_states).
+    poses
+        The plant's planar poses by label (the unicycle: ``{"robot": (N+1, 3), "reference":
+        (N+1, 3)}`` of [x, y, theta]); ``None`` for a plant without poses.
+    metrics
+        ``convergence_time`` (s, ``None`` if not converged), ``max_error`` (in the tracking
+        error's unit), ``itae``, ``effort``, ``chattering`` (`smc_design.simulation.metrics`).
+    plant_states, plant_state_names
+        The plant's own states, (N+1, n_plant), and their names.
+    tracking
+        What the metrics call the tracking error (`smc_design.models.plants.Tracking`).
+    units
+        Signal name -> unit, where the plant knows it.
+
+    Examples
+    --------
+    >>> import smc_design
+    >>> r = smc_design.simulate("paper_nsmc")
+    >>> r.states.shape, round(r.metrics["convergence_time"], 3) < 2
+    ((10001, 3), True)
+    >>> r.tracking.describe()
+    'max(|x_e|, |y_e|) < 0.02 m'
+    """
+
+    design: str
+    scenario: Scenario
+    t: np.ndarray
+    states: np.ndarray
+    inputs: np.ndarray
+    commands: np.ndarray
+    applied: np.ndarray
+    surfaces: np.ndarray
+    controller_states: np.ndarray
+    poses: dict[str, np.ndarray] | None
+    state_names: list[str]
+    input_names: list[str]
+    metrics: dict[str, float | None] = field(default_factory=dict)
+    plant_states: np.ndarray | None = None
+    plant_state_names: list[str] = field(default_factory=list)
+    tracking: Tracking | None = None
+    units: Mapping[str, str] = field(default_factory=dict)
+
+    def columns(self) -> dict[str, np.ndarray]:
+        """Every recorded signal by column name, as written to CSV: the plant's own states
+        (where they are not the error states), the errors, commands, surfaces."""
+        cols: dict[str, np.ndarray] = {"t": self.t}
+        if self.plant_states is not None:
+            for i, name in enumerate(self.plant_state_names):
+                if name not in self.state_names:
+                    cols[name] = self.plant_states[:, i]
+        for i, name in enumerate(self.state_names):
+            cols[name] = self.states[:, i]
+        for i, name in enumerate(self.input_names):
+            cols[f"{name}_cmd"] = self.inputs[:, i]
+            cols[f"{name}_applied"] = self.applied[:, i]
+        for i in range(self.surfaces.shape[1]):
+            cols[f"s{i + 1}"] = self.surfaces[:, i]
+        return cols
+
+    def to_csv(self, path: str | os.PathLike[str]) -> Path:
+        """Write every signal of `columns` as CSV, atomically; returns the path."""
+        columns = self.columns()
+        header = ",".join(columns)
+        table = np.column_stack(list(columns.values()))
+        with atomic_path(path) as temporary:
+            np.savetxt(temporary, table, delimiter=",", header=header, comments="", fmt="%.10g")
+        return Path(path)
+
+    def plot(self, which: str = "all") -> Any:
+        """Figures of the run (matplotlib); see `smc_design.figures.plot_simulation`."""
+        from ..figures.trajectories import (
+            plot_simulation,  # matplotlib only when a figure is asked for
+        )
+
+        return plot_simulation(self, which)
+
+
+def reference_signals(scenario: Scenario, law: ControlLaw) -> list[sympy.Expr]:
+    """The law's ``r`` vector as expressions in t: the scenario's references, their rates,
+    then t itself for a law that uses the time (`ControlLaw.reference_symbols`).
+
+    Examples
+    --------
+    >>> from smc_design import load_design
+    >>> d = load_design("paper_nsmc")
+    >>> reference_signals(d.scenario, d.derive())
+    [2, 1, 0, 0]
+    """
+    names = law.model.reference_names
+    signals = [scenario.references[n] for n in names]
+    signals += [scenario.reference_rates[n] for n in names]
+    if law.model.reference_accelerations:
+        signals += [scenario.reference_accelerations[n] for n in names]
+    return signals + ([TIME] if law.uses_time else [])

@@ -12,6 +12,8 @@ import sympy
 import smc_design
 from analysis.bench import format_table, naive_derivation, run_benchmarks
 
+pytestmark = pytest.mark.slow
+
 SMALL = {
     "name": "small",
     "model": {"builtin": "unicycle"},

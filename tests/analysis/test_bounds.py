@@ -106,6 +106,7 @@ def paper_bounds_results():
     return {name: compute_bounds(name) for name in STATELESS_BUILTINS}
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", ["paper_nsmc", "paper_bsmc", "paper_bsmc_wrapped"])
 def test_simulation_enters_the_layer_when_the_smoothed_law_says(paper_bounds_results, name):
     for surface in paper_bounds_results[name].surfaces:

@@ -10,6 +10,8 @@ from analysis.paper import CONTROLLERS, PAPER_TABLE4, run_paper, write_paper
 from smc_design.cli import main
 from smc_design.output.files import RECORD_NAME
 
+pytestmark = pytest.mark.slow
+
 
 @pytest.fixture(scope="module")
 def comparison():

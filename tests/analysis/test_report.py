@@ -11,6 +11,8 @@ from analysis.report import run_pipeline
 from smc_design.cli import main
 from smc_design.output.files import RECORD_NAME
 
+pytestmark = pytest.mark.slow
+
 
 def test_run_writes_the_report_with_every_step(tmp_path, capsys):
     assert main(["run", "paper_bsmc", "--out", str(tmp_path), "--json"]) == 0

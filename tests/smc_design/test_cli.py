@@ -33,6 +33,7 @@ def derive_json(capsys, design: str) -> dict:
     return json.loads(out)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(
     "design",
     list(STATELESS_BUILTINS),
@@ -96,6 +97,7 @@ def test_bad_arguments_exit_2_with_one_line(capsys, argv):
     assert captured.err.count("\n") == 1 and captured.err.startswith("smc-design: error: ")
 
 
+@pytest.mark.slow
 def test_console_script_runs_as_a_module():
     result = subprocess.run(
         [sys.executable, "-m", "smc_design", "derive", "paper_nsmc", "--json"],

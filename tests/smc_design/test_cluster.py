@@ -14,6 +14,8 @@ from smc_design.cli import main
 from smc_design.core.errors import DesignError
 from smc_design.studies.robustness import robustness
 
+pytestmark = pytest.mark.slow
+
 distributed = pytest.importorskip("distributed")
 
 SAMPLES = 60

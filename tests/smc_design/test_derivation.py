@@ -16,6 +16,7 @@ from tests.conftest import design_from, reaching_residuals
 x_e, y_e, theta_e, v_r, omega_r = (symbol(n) for n in ("x_e", "y_e", "theta_e", "v_r", "omega_r"))
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", ["paper_nsmc", "paper_bsmc"])
 def test_exact_paper_laws_enforce_the_reaching_law(paper_laws, name):
     residuals = reaching_residuals(paper_laws[name], points=25)

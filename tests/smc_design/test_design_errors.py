@@ -529,6 +529,7 @@ def cli_subprocess_env() -> dict[str, str]:
     return env
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", list(STATELESS_BUILTINS))
 def test_builtin_design_loads_and_derives(name: str, capsys: pytest.CaptureFixture[str]) -> None:
     design = smc_design.load_design(name)
@@ -566,6 +567,7 @@ def test_cli_derive_refuses_with_one_line_and_exit_2(
     assert err.startswith(f"smc-design: error: {row.field}: "), err[:200]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(
     "row", [p for p in rows_as_params(strict_bugs=True) if p.values[0].id in SUBPROCESS_ROWS]
 )
@@ -597,6 +599,7 @@ def test_malformed_design_executes_nothing(
     assert not (tmp_path / "CANARY").exists()
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", [*smc_design.BUILTIN_DESIGNS, *VALID_BASES])
 def test_valid_design_executes_nothing(
     name: str, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
@@ -627,6 +630,7 @@ def test_a_controller_state_whose_rate_uses_a_command_is_refused_by_name():
         smc_design.load_design(design)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", smc_design.BUILTIN_DESIGNS)
 def test_every_built_in_keeps_its_name_through_derivation(name):
     design = smc_design.load_design(name)

@@ -80,6 +80,7 @@ def test_motor_constants_reproduce_the_published_stall_torque_and_no_load_speed(
     assert no_load == pytest.approx(57 * 2 * np.pi / 60, rel=0.01)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", ["turtlebot3_nsmc", "pioneer3dx_nsmc"])
 @pytest.mark.parametrize("scale", [0.7, 1.0, 1.3])
 def test_the_cascade_tracks_with_mass_and_inertia_off_by_30_percent(name, scale):
@@ -95,6 +96,7 @@ def test_the_cascade_tracks_with_mass_and_inertia_off_by_30_percent(name, scale)
     assert low <= result.commands.min() and result.commands.max() <= high
 
 
+@pytest.mark.slow
 def test_the_cascade_tracks_under_torque_disturbances():
     document = builtin("turtlebot3_nsmc")
     document["scenario"]["disturbance"] = {"tau_R": "0.02*sin(t)", "tau_L": "0.01*sin(t)"}
@@ -114,6 +116,7 @@ def test_the_inner_law_is_finite_where_an_outer_surface_is_exactly_zero():
     assert law.singular_when == ()
 
 
+@pytest.mark.slow
 def test_an_outer_law_with_states_brings_them_into_the_cascade():
     document = builtin("turtlebot3_nsmc")
     document["outer"] = {"design": "paper_nsmc_sta"}
@@ -124,6 +127,7 @@ def test_an_outer_law_with_states_brings_them_into_the_cascade():
     assert sympy.Symbol("theta_e", real=True) in law.singular_when
 
 
+@pytest.mark.slow
 def test_second_reference_derivatives_enter_r_when_the_outer_law_reads_the_first():
     law = smc_design.load_design("turtlebot3_nsmc").derive()
     assert law.reference_names[-2:] == ["v_r_ddot", "omega_r_ddot"]

@@ -82,6 +82,7 @@ def test_the_integrator_is_chosen_by_name_and_converges_to_the_same_loop(name):
     assert np.abs(result.states[::2] - base.states).max() < tolerance
 
 
+@pytest.mark.slow
 def test_the_adaptive_method_gets_through_the_stiff_case_and_equals_radau():
     from scipy.integrate import solve_ivp
 
@@ -398,6 +399,7 @@ def test_a_row_state_that_collides_with_a_declared_name_is_refused(integral_row)
         pendulum(surfaces=surfaces, parameters={**PENDULUM["parameters"], "z1": 1.0})
 
 
+@pytest.mark.slow
 @pytest.mark.skipif(not __import__("shutil").which("gcc"), reason="needs gcc")
 @pytest.mark.parametrize("backend", ["native", "casadi"])
 def test_a_row_with_controller_states_generates_verified_c(integral_row, backend):
@@ -477,6 +479,7 @@ def test_the_adaptive_method_names_where_a_loop_escapes_and_stays_quiet(capfd):
     assert captured.out == "" and captured.err == ""
 
 
+@pytest.mark.slow
 def test_an_adaptive_method_stopped_by_a_discontinuous_law_says_so():
     design = smc_design.load_design("paper_nsmc_sta")  # sign() on its surfaces
     table = {**design.document["scenario"], "integrator": "cvodes"}

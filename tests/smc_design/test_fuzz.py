@@ -79,6 +79,7 @@ def _paths(document: object, prefix: tuple = ()) -> list[tuple]:
     return out
 
 
+@pytest.mark.slow
 @FUZZ
 @given(EXPRESSIONS)
 def test_an_expression_parses_or_is_refused_in_one_line(source):
@@ -88,6 +89,7 @@ def test_an_expression_parses_or_is_refused_in_one_line(source):
         assert "\n" not in str(exc) and str(exc).startswith("surfaces[0].expr: ")
 
 
+@pytest.mark.slow
 @FUZZ
 @given(st.sampled_from(sorted(BASES)), st.data())
 def test_a_mutated_design_loads_and_derives_or_is_refused_in_one_line(base, data):
@@ -144,6 +146,7 @@ def test_a_gain_of_1e308_is_a_number_not_an_overflow():
     assert design.derive().parameters["beta11"] == 1e308
 
 
+@pytest.mark.slow
 def test_a_surface_of_sixty_factors_derives():
     """sympy's determinant expanded the product (30 factors: 2.6 s; 100 never ended) and the
     singular set factored it: neither happens now."""

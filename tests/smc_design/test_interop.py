@@ -9,6 +9,8 @@ import pytest
 import smc_design
 from smc_design.synthesis.interop import unicycle_plant_iosystem
 
+pytestmark = pytest.mark.slow
+
 SCENARIO = {
     "duration": 2.0,
     "dt": 1e-3,

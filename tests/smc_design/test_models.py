@@ -103,6 +103,7 @@ def test_reference_rates_are_symbols_the_dynamics_may_use():
     )
 
 
+@pytest.mark.slow
 def test_the_stateless_built_ins_are_those_without_controller_states(paper_laws):
     from tests import STATELESS_BUILTINS
 

@@ -57,6 +57,7 @@ def test_their_json_reads_back_with_the_designs_names(tmp_path, capsys):
     assert sympy.simplify(u - law.inputs["u"]) == 0
 
 
+@pytest.mark.slow
 @pytest.mark.skipif(shutil.which("gcc") is None, reason="needs gcc")
 def test_their_c_compiles_and_verifies():
     from codegen import verify

@@ -6,6 +6,7 @@ with 30 digits, independently of the CasADi path the toolkit verifies itself wit
 
 from __future__ import annotations
 
+import pytest
 from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 
@@ -64,6 +65,7 @@ def derived_or_skip(document: dict) -> smc_design.ControlLaw:
         raise AssertionError from exc
 
 
+@pytest.mark.slow
 @settings(max_examples=120, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(
     surfaces=unicycle_surfaces(),

@@ -28,6 +28,8 @@ from smc_design.studies.certificates import (
 )
 from smc_design.studies.robustness import SampleRunner, robustness, sample_document
 
+pytestmark = pytest.mark.slow
+
 # a double integrator under an actuator limit, a disturbance and noise: the further e1(0) is
 # from 0, the later it settles, so whether it settles by the horizon depends on e1(0)
 LIMITED = {

@@ -42,6 +42,7 @@ def scenario(**changes) -> smc_design.Scenario:
     return parse_scenario({**PAPER, **changes}, unicycle())
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", list(STATELESS_BUILTINS))
 def test_zero_initial_error_stays_at_round_off(name):
     design = smc_design.load_design(name)

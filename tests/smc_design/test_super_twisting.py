@@ -165,6 +165,7 @@ def test_the_generalized_law_derives_and_converges():
     assert np.abs(result.surfaces[result.t >= 2.0]).max() < 1e-4
 
 
+@pytest.mark.slow
 @pytest.mark.skipif(shutil.which("gcc") is None, reason="needs gcc")
 @pytest.mark.parametrize("real", ["double", "float"])
 @pytest.mark.parametrize("backend", ["native", "casadi"])
@@ -210,6 +211,7 @@ def test_the_implicit_update_has_no_numerical_chattering():
     assert sampled_band(sampled("explicit")).slopes[0] == pytest.approx(2.0, abs=0.15)
 
 
+@pytest.mark.slow
 @pytest.mark.skipif(shutil.which("gcc") is None, reason="needs gcc")
 @pytest.mark.parametrize("discretization", ["explicit", "implicit"])
 def test_the_c_step_equals_the_sampled_simulation_over_a_sequence_of_steps(

@@ -92,6 +92,7 @@ def test_an_integral_surface_adds_a_controller_state_and_removes_a_constant_offs
     assert abs(smc_design.simulate(plain).states[-1, 0]) > 10 * abs(result.states[-1, 0])
 
 
+@pytest.mark.slow
 @pytest.mark.skipif(shutil.which("gcc") is None, reason="needs gcc")
 @pytest.mark.parametrize("expr", [INTEGRAL, "e2 + b*sig(e1, 5/7)"])
 @pytest.mark.parametrize("real", ["double", "float"])
@@ -103,6 +104,7 @@ def test_terminal_and_integral_surfaces_verify_in_c(expr, real):
     assert np.isfinite(report.max_rel_err)
 
 
+@pytest.mark.slow
 def test_min_and_max_in_surfaces_and_piecewise_references():
     piecewise = smc_design.load_design(
         {
@@ -172,6 +174,7 @@ def test_sig_powers_and_metric_lists_are_bounded():
         design("e2 + e1", metrics={"errors": ["e1", "e1"]})
 
 
+@pytest.mark.slow
 def test_a_time_varying_surface_derives_and_its_c_step_reads_t_last():
     """s = e2 + c e1 - c exp(-t/tau): s(0) = 0 from e = (1, 0), so the law holds s at 0 from
     the start and e1 follows the prescribed decay."""

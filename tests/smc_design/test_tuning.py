@@ -23,6 +23,8 @@ from smc_design.studies.tuning import (
     write_tuned_design,
 )
 
+pytestmark = pytest.mark.slow
+
 
 def nsmc_document() -> dict:
     text = (resources.files("smc_design") / "designs" / "paper_nsmc.toml").read_text()

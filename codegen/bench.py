@@ -7,7 +7,6 @@ the CasADi backend, and a plain ``sympy.cse`` + ``sympy.ccode`` print of the law
 from __future__ import annotations
 
 import shutil
-import subprocess
 import tempfile
 from collections.abc import Callable
 from pathlib import Path
@@ -16,8 +15,10 @@ from typing import Any
 import sympy
 
 import smc_design
+from smc_design.errors import ToolchainError
 
-from .package import _vectors, generate, literal
+from . import toolchain
+from .package import _vectors, c_member, generate, literal
 from .printer import PRECISIONS
 from .targets import cortex_m4, tools_available
 
@@ -68,7 +69,12 @@ def _plain_source(law: smc_design.ControlLaw) -> str:
     signals = [*model.states, *model.references, *model.reference_rates]
     nx = len(model.states)
     as_c = {s: sympy.Symbol(f"x[{i}]" if i < nx else f"r[{i - nx}]") for i, s in enumerate(signals)}
-    as_c.update({sym: sympy.Symbol(f"p->{sym.name}") for sym in law.parameter_symbols})
+    as_c.update(
+        {
+            sym: sympy.Symbol(f"p->{c_member(sym.name, 'parameters')}")
+            for sym in law.parameter_symbols
+        }
+    )
     outputs = [e.xreplace(as_c) for e in law.inputs.values()]
     replacements, reduced = sympy.cse(outputs)
     lines = [
@@ -87,7 +93,7 @@ def _plain_source(law: smc_design.ControlLaw) -> str:
 def _time(folder: Path, name: str, sources: list[str], step: str, context: dict[str, Any]) -> float:
     (folder / "harness.c").write_text(_HARNESS % context)
     program = folder / f"bench_{step}"
-    subprocess.run(
+    built = toolchain.run(
         [
             "gcc",
             "-std=c99",
@@ -98,12 +104,14 @@ def _time(folder: Path, name: str, sources: list[str], step: str, context: dict[
             str(folder / "harness.c"),
             *sources,
             "-lm",
-        ],
-        check=True,
-        capture_output=True,
+        ]
     )
-    out = subprocess.run([str(program)], check=True, capture_output=True, text=True).stdout
-    return float(out.split()[0])
+    if built.returncode != 0:
+        raise ToolchainError("the c_step benchmark does not compile", built.stderr)
+    ran = toolchain.run([str(program)], tool="program")
+    if ran.returncode != 0:
+        raise ToolchainError(f"the c_step benchmark failed (exit {ran.returncode})", ran.stderr)
+    return float(ran.stdout.split()[0])
 
 
 def bench_c_step(cap_s: float, progress: Callable[[str], None]) -> dict[str, Any]:

@@ -42,18 +42,29 @@ from .printer import (
 
 __all__ = [
     "BACKENDS",
+    "RETURN_CODES",
     "CPackage",
     "check_ranges",
+    "cmake_target",
     "determinant_threshold",
     "evaluate_rows",
     "generate",
     "literal",
+    "macro_prefix",
     "package_files",
     "with_verification",
     "write_package",
 ]
 
 BACKENDS = ("native", "casadi")
+# the return codes of _step (ERR_BAD_DT: stateful laws only, which take a dt)
+RETURN_CODES = {
+    "OK": 0,
+    "ERR_NONFINITE_INPUT": 1,
+    "ERR_SINGULAR": 2,
+    "ERR_NONFINITE_OUTPUT": 3,
+    "ERR_BAD_DT": 4,
+}
 DEFAULT_VECTORS = 64
 TEST_VECTOR_DT = 1e-3  # s: the step a stateful law is advanced by when verified
 
@@ -129,6 +140,37 @@ def c_member(name: str, field: str) -> str:
     return f"{c_name(name, field)}_"
 
 
+def macro_prefix(name: str) -> str:
+    """The prefix of the header's macros: ``SMC_`` and the design name in upper case.
+
+    The design name alone would not do: a design ``X`` (or ``x``) defined ``X_OK``, which
+    <unistd.h> defines too (as ``R_OK``, ``W_OK``, ``F_OK``; ``EX_OK`` in <sysexits.h>), and
+    ``CONFIG_H`` is the include guard of many a project's own header. No C, C++ or POSIX
+    header defines a name that starts with ``SMC_``.
+
+    Examples
+    --------
+    >>> macro_prefix("X"), macro_prefix("paper_nsmc")
+    ('SMC_X', 'SMC_PAPER_NSMC')
+    """
+    return f"SMC_{c_name(name, 'name').upper()}"
+
+
+def cmake_target(name: str) -> str:
+    """The CMake library target of a package: ``smc_<name>`` (also ``smc::<name>``).
+
+    The design name alone would not do: CMake reserves ``all``, ``clean``, ``help``,
+    ``install``, ``test``, ``package`` ..., and a target named ``m``, ``pthread`` or
+    ``math`` would stand for the library of that name in the parent project's links.
+
+    Examples
+    --------
+    >>> cmake_target("all")
+    'smc_all'
+    """
+    return f"smc_{c_name(name, 'name')}"
+
+
 def _names(law: smc_design.ControlLaw) -> dict[sympy.Symbol, str]:
     model = law.model
     # the trailing _ keeps a signal's local apart from the file's functions <name>_fmin, ...
@@ -177,31 +219,37 @@ def _native_body(
     n = len(outputs)
     # rates are computed from the old state before any of it is overwritten
     body += [f"const {type_name} rate_{i} = {e};" for i, e in enumerate(expressions[n:])]
-    body += finite_or_fail([f"rate_{i}" for i in range(len(rates))], law.name, upper)
-    body += [f"u[{i}] = {e};" for i, e in enumerate(expressions[:n])]
-    update = [
-        f"c->{c_member(name, 'controller.states')} += dt * rate_{i};"
-        for i, name in enumerate(law.controller_states)
+    states = [c_member(name, "controller.states") for name in law.controller_states]
+    body += [
+        f"const {type_name} next_{i} = c->{member} + dt * rate_{i};"
+        for i, member in enumerate(states)
     ]
+    body += finite_or_fail([f"next_{i}" for i in range(len(rates))], law.name, upper)
+    body += [f"u[{i}] = {e};" for i, e in enumerate(expressions[:n])]
+    update = [f"c->{member} = next_{i};" for i, member in enumerate(states)]
     return body, update
 
 
 def finite_or_fail(values: list[str], name: str, upper: str) -> list[str]:
     """C lines that refuse the step (zeros, ERR_NONFINITE_OUTPUT) unless every C expression of
-    ``values`` is finite: a controller-state rate that is undefined must not be integrated."""
+    ``values`` is finite: the advanced controller states, c + dt * rate, each computed from the
+    old state. With c and dt finite (and dt > 0) it is finite exactly when its rate is and the
+    step does not overflow: checking the rates alone let dt = 1e308 make a state infinite."""
     if not values:
         return []
     test = " || ".join(f"!isfinite({v})" for v in values)
     return [f"if ({test}) {{", f"    return {name}_fail(u, {upper}_ERR_NONFINITE_OUTPUT);", "}"]
 
 
-def _helpers(name: str, type_name: str, precision: Precision) -> list[str]:
-    """The definitions of the printer's NaN-keeping helpers (`codegen.printer.HELPERS`)."""
+def _helpers(name: str, type_name: str, precision: Precision, code: str) -> list[str]:
+    """The definitions of the printer's NaN-keeping helpers (`codegen.printer.HELPERS`) that
+    ``code`` calls."""
     f = "f" if precision.name == "float" else ""
     one = literal(1.0, precision)
     return [
         f"static inline {type_name} {name}_{suffix}" + body.format(R=type_name, f=f, one=one)
         for suffix, body in HELPERS.items()
+        if re.search(rf"\b{name}_{suffix}\(", code)
     ]
 
 
@@ -343,7 +391,7 @@ def generate(
         raise DesignError("backend", f"unknown backend {backend!r} (one of: {', '.join(BACKENDS)})")
     precision = PRECISIONS[real]
     name = check_identifier(law.name, "name")
-    upper = name.upper()
+    upper = macro_prefix(name)
     type_name = f"{name}_real"
     rows = _vectors(law, DEFAULT_VECTORS) if vectors is None else np.asarray(vectors, float)
     if precision.name == "float":  # a float controller cannot be given what it cannot hold
@@ -354,8 +402,9 @@ def generate(
     threshold_literal = literal(threshold, precision, "singular threshold")
     backend_code, update = "", []
     if backend == "native":
-        backend_code = "\n".join(_helpers(name, type_name, precision)) + "\n"
         body, update = _native_body(law, precision, type_name, upper, threshold_literal)
+        helpers = _helpers(name, type_name, precision, "\n".join(body))
+        backend_code = "".join(f"{line}\n" for line in helpers)
     else:
         from .casadi_backend import casadi_body
 
@@ -364,7 +413,8 @@ def generate(
         )
     context = {
         "name": name,
-        "NAME": upper,
+        "PREFIX": upper,
+        "target": cmake_target(name),
         "version": smc_design.__version__,
         "real": real,
         "c_type": precision.c_type,
@@ -418,11 +468,12 @@ def generate(
         "abi": "stateful: _step(p, c, x, r, dt, u)"
         if law.controller_states
         else "_step(p, x, r, u)",
+        "macro_prefix": upper,
+        "cmake_target": cmake_target(name),
         "return_codes": {
-            "OK": 0,
-            "ERR_NONFINITE_INPUT": 1,
-            "ERR_SINGULAR": 2,
-            "ERR_NONFINITE_OUTPUT": 3,
+            code: value
+            for code, value in RETURN_CODES.items()
+            if code != "ERR_BAD_DT" or law.controller_states
         },
         "singular_threshold": threshold_literal,
         "determinant_scale": scale,

@@ -6,26 +6,37 @@ Decisions that matter on a microcontroller are made here, not in the templates:
 - when one |s| is raised to several non-integer powers (the double power law), one shared
   ``log|s|`` and an ``exp`` per power: safe at s = 0 (log 0 = -inf, exp(-inf) = 0);
 - common subexpressions shared (sympy's ``cse``);
-- ``sign``, ``Min`` and ``Max`` through helpers of the generated file (`HELPERS`) that keep a
-  NaN (or an infinity) instead of dropping it as ``(z > 0) - (z < 0)`` and ``fmin``/``fmax``
-  do: an undefined intermediate value reaches the output check and is refused, it never
-  becomes a finite command.
+- every function it prints is a row of `FUNCTIONS`, and nothing else is printed (a sympy
+  function without a row is refused);
+- the rule for undefined values: a NaN or infinite intermediate value never becomes a finite
+  command. IEEE arithmetic keeps a non-finite operand in + - * and in most of libm, but C99
+  Annex F gives finite results for some: tanh(+-inf) = +-1, atan(+-inf) = +-pi/2, exp(-inf) = 0,
+  atan2 of an infinity, pow(x, -p) of an infinite x, pow(1, NaN) = 1, pow(NaN, 0) = 1,
+  fmin/fmax(NaN, y) = y, a/inf = 0, and a comparison with NaN is false. Those functions, a
+  division by a value the step has not checked, a negative or symbolic power and a Piecewise
+  whose condition reads such a value are printed through helpers of the generated file
+  (`HELPERS`) that return the non-finite argument instead, so that it reaches the output
+  check. atan2(0, 0), which C defines as 0 but which has no value (the angle of the zero
+  vector; every derivative of atan2 divides by x^2 + y^2), is NaN there. A cube root is
+  ``pow(x, 1/3)``, NaN for x < 0 as in the Python law, never C's ``cbrt``.
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
 
 import sympy
 from sympy.codegen.ast import float32, float64, real
+from sympy.core.mul import _keep_coeff
 from sympy.printing.c import C99CodePrinter
+from sympy.printing.precedence import PRECEDENCE, precedence
 
 from smc_design.angles import wrap
 from smc_design.errors import DesignError
 
-__all__ = ["HELPERS", "PRECISIONS", "Precision", "print_statements"]
+__all__ = ["FUNCTIONS", "HELPERS", "PRECISIONS", "CFunction", "Precision", "print_statements"]
 
 
 @dataclass(frozen=True)
@@ -46,11 +57,75 @@ PRECISIONS: Mapping[str, Precision] = {
 MAX_PRODUCT_POWER = 4
 # The NaN-keeping helpers the printed code calls: name suffix -> C body, with {R} the real type,
 # {f} the function suffix ("f" for float), {one} the literal 1. A non-finite argument is
-# returned as it is, so that it reaches the output check.
+# returned as it is, so that it reaches the output check; atan2 is NaN at (0, 0). The generated
+# file defines the ones its law calls.
 HELPERS: Mapping[str, str] = {
-    "sign": "({R} z) {{ return z > 0 ? {one} : (z < 0 ? -{one} : z); }}",
+    "sign": "({R} z) {{ return !isfinite(z) ? z : (z > 0 ? {one} : (z < 0 ? -{one} : z)); }}",
     "fmin": "({R} a, {R} b) {{ return !isfinite(a) ? a : (!isfinite(b) ? b : fmin{f}(a, b)); }}",
     "fmax": "({R} a, {R} b) {{ return !isfinite(a) ? a : (!isfinite(b) ? b : fmax{f}(a, b)); }}",
+    "tanh": "({R} z) {{ return isfinite(z) ? tanh{f}(z) : z; }}",
+    "atan": "({R} z) {{ return isfinite(z) ? atan{f}(z) : z; }}",
+    "exp": "({R} z) {{ return isfinite(z) ? exp{f}(z) : z; }}",
+    "atan2": "({R} y, {R} x) {{ return !isfinite(y) ? y : (!isfinite(x) ? x"
+    " : (y == 0 && x == 0 ? NAN : atan2{f}(y, x))); }}",
+    "pow": "({R} b, {R} e) {{ return !isfinite(b) ? b : (!isfinite(e) ? e : pow{f}(b, e)); }}",
+    "div": "({R} a, {R} b) {{ return isfinite(b) ? a / b : b; }}",
+}
+
+
+class LogAbs(sympy.Function):
+    """log|z|, kept as its own function so that exp(r*log|z|) is not folded back into a pow."""
+
+    nargs = 1
+
+
+class ExpOfLog(sympy.Function):
+    """exp(r*log|z|), the printer's form of |z|**r: plain ``exp``, as exp(-inf) = 0 = |0|**r
+    is right here (the -inf is log|0|, the printer's own intermediate, not one of the law)."""
+
+    nargs = 1
+
+
+@dataclass(frozen=True)
+class CFunction:
+    """One row of `FUNCTIONS`: how a sympy function is printed.
+
+    ``c_name`` is the math.h function (its double name; float adds ``f``), or with ``helper``
+    the suffix of the `HELPERS` function of the generated file that is called instead (libm
+    gives a finite result for a non-finite argument, or the function has no value there).
+    ``internal`` rows never occur in a law: the printer's own rewriting makes them.
+    """
+
+    c_name: str
+    arity: int
+    helper: bool = False
+    internal: bool = False
+
+
+# Every function the printer prints (Piecewise and the arithmetic operators aside): a sympy
+# function without a row is refused. Pow: products up to the 4th power, sqrt for 1/2, pow for
+# other positive numbers, the pow helper for a negative or symbolic exponent.
+FUNCTIONS: Mapping[type, CFunction] = {
+    sympy.sin: CFunction("sin", 1),
+    sympy.cos: CFunction("cos", 1),
+    sympy.tan: CFunction("tan", 1),
+    sympy.asin: CFunction("asin", 1),
+    sympy.acos: CFunction("acos", 1),
+    sympy.atan: CFunction("atan", 1, helper=True),  # atan(+-inf) = +-pi/2
+    sympy.atan2: CFunction("atan2", 2, helper=True),  # finite for infinities; (0, 0) undefined
+    sympy.sinh: CFunction("sinh", 1),
+    sympy.cosh: CFunction("cosh", 1),
+    sympy.tanh: CFunction("tanh", 1, helper=True),  # tanh(+-inf) = +-1
+    sympy.exp: CFunction("exp", 1, helper=True),  # exp(-inf) = 0
+    sympy.log: CFunction("log", 1),  # log(0) = -inf, log(x < 0) = NaN: both reach the check
+    sympy.Abs: CFunction("fabs", 1),
+    sympy.sign: CFunction("sign", 1, helper=True),  # (z > 0) - (z < 0) is 0 for NaN
+    sympy.Min: CFunction("fmin", 2, helper=True),  # fmin(NaN, y) = y
+    sympy.Max: CFunction("fmax", 2, helper=True),
+    sympy.Pow: CFunction("pow", 2, helper=True),  # pow(inf, -p) = 0, pow(1, NaN) = 1
+    wrap: CFunction("floor", 1),  # z - 2 pi floor((z + pi)/(2 pi)): NaN for an infinite z
+    LogAbs: CFunction("log", 1, internal=True),  # log(fabs(z)), shared by the powers of |z|
+    ExpOfLog: CFunction("exp", 1, internal=True),
 }
 
 
@@ -77,7 +152,8 @@ def check_float_range(value: float, field: str, what: str) -> None:
 
 
 class _Printer(C99CodePrinter):
-    """C99 printer with the toolkit's power rules and a fixed type name for casts."""
+    """C99 printer with the toolkit's power rules, the rows of `FUNCTIONS` and the rule for
+    undefined values (the module's docstring)."""
 
     def __init__(
         self,
@@ -85,12 +161,25 @@ class _Printer(C99CodePrinter):
         type_name: str,
         names: Mapping[sympy.Symbol, str],
         helper_prefix: str,
+        checked: Iterable[sympy.Symbol] = (),
     ):
         super().__init__({"type_aliases": {real: precision.sympy_type}})
         self._type_name = type_name
         self._names = names
         self._helper_prefix = helper_prefix
         self._float = precision.name == "float"
+        # the symbols whose values the step has checked finite before the law (its inputs,
+        # parameters, state and dt): no helper is needed to divide by one
+        self._checked = frozenset(checked)
+
+    def _print(self, expr: object, **kwargs: object) -> str:
+        if (
+            isinstance(expr, sympy.Function)
+            and type(expr) not in FUNCTIONS
+            and not isinstance(expr, sympy.Piecewise)
+        ):
+            raise DesignError("law", f"{type(expr).__name__} has no C form in the printer ({expr})")
+        return super()._print(expr, **kwargs)
 
     def _print_Float(self, expr: sympy.Float) -> str:
         if self._float:
@@ -114,19 +203,78 @@ class _Printer(C99CodePrinter):
     def _print_Symbol(self, expr: sympy.Symbol) -> str:
         return self._names.get(expr, super()._print_Symbol(expr))
 
+    def _print_function(self, expr: sympy.Expr) -> str:
+        """A row of `FUNCTIONS`: its libm function in the precision, or its helper."""
+        row = FUNCTIONS[type(expr)]
+        name = self._helper(row.c_name) if row.helper else f"{row.c_name}{self._suffix()}"
+        return f"{name}({', '.join(self._print(a) for a in expr.args)})"
+
+    def _helper(self, suffix: str) -> str:
+        return f"{self._helper_prefix}{suffix}"
+
+    def _checked_value(self, expr: sympy.Expr) -> bool:
+        """Whether ``expr`` is a number or a value the step has checked finite."""
+        return bool(expr.is_Number) or expr in self._checked
+
+    def _divide(self, numerator: str, denominator: sympy.Expr) -> str:
+        """numerator / denominator; through the div helper unless the denominator is a number
+        or a checked value (a/inf is 0: an infinite intermediate must not vanish)."""
+        if self._checked_value(denominator):
+            return f"{numerator}/{self.parenthesize(denominator, PRECEDENCE['Atom'], strict=True)}"
+        return f"{self._helper('div')}({numerator}, {self._print(denominator)})"
+
     def _print_Pow(self, expr: sympy.Pow) -> str:
         base, exponent = expr.args
         if exponent.is_Integer and 0 < abs(int(exponent)) <= MAX_PRODUCT_POWER:
             product = "*".join([self.parenthesize(base, 50)] * abs(int(exponent)))
             if exponent > 0:
                 return f"({product})"
-            return f"({self._print(sympy.Float(1.0))}/({product}))"
+            if exponent == -1:
+                return f"({self._divide(self._print(sympy.Float(1.0)), base)})"
+            # the product may overflow to inf, and 1/inf is 0
+            return f"{self._helper('div')}({self._print(sympy.Float(1.0))}, ({product}))"
         if exponent == sympy.S.Half:
             return f"{self._ns}sqrt{self._suffix()}({self._print(base)})"
-        return super()._print_Pow(expr)
+        if exponent.is_number and exponent.is_positive:  # pow(+-inf, p > 0) is inf
+            return f"pow{self._suffix()}({self._print(base)}, {self._print(exponent)})"
+        # pow(inf, -p) = 0, pow(1, NaN) = pow(NaN, 0) = 1: the helper keeps the non-finite
+        return f"{self._helper('pow')}({self._print(base)}, {self._print(exponent)})"
 
-    def _print_sign(self, expr: sympy.Expr) -> str:
-        return f"{self._helper_prefix}sign({self._print(expr.args[0])})"
+    def _print_Mul(self, expr: sympy.Mul) -> str:
+        """sympy's product, with a division through `_divide` (sympy's own form otherwise)."""
+        if not any(
+            f.is_commutative and f.is_Pow and f.exp.is_Rational and f.exp.is_negative
+            for f in expr.args
+        ):
+            return super()._print_Mul(expr)
+        prec = precedence(expr)
+        coefficient, rest = expr.as_coeff_Mul()
+        sign = ""
+        if coefficient < 0:
+            expr, sign = _keep_coeff(-coefficient, rest), "-"
+        numerator, denominator = [], []
+        for item in expr.as_ordered_factors():
+            if (
+                item.is_commutative
+                and item.is_Pow
+                and item.exp.is_Rational
+                and item.exp.is_negative
+            ):
+                denominator.append(
+                    item.base if item.exp == -1 else sympy.Pow(item.base, -item.exp, evaluate=False)
+                )
+            else:
+                numerator.append(item)
+        numerator = numerator or [sympy.S.One]
+        if len(numerator) == 1 and sign == "-":
+            top = [self.parenthesize(numerator[0], 0.5 * (PRECEDENCE["Pow"] + PRECEDENCE["Mul"]))]
+        else:
+            top = [self.parenthesize(x, prec) for x in numerator]
+        text = sign + "*".join(top)
+        if len(denominator) == 1:
+            return self._divide(text, denominator[0])
+        below = "*".join(self.parenthesize(x, prec) for x in denominator)
+        return f"{self._helper('div')}({text}, {below})"
 
     def _print_ComplexInfinity(self, expr: sympy.Expr) -> str:
         return "NAN"  # 1/0 in a branch of a piecewise law: undefined, refused at the output
@@ -134,11 +282,25 @@ class _Printer(C99CodePrinter):
     _print_NaN = _print_ComplexInfinity  # noqa: N815 - sympy's printer naming
 
     def _print_Piecewise(self, expr: sympy.Expr) -> str:
-        """Nested ternaries, every branch real-typed (an integer branch would be an int)."""
+        """Nested ternaries, every branch real-typed (an integer branch would be an int). A
+        condition that reads an unchecked value is false for NaN: NaN unless it is finite."""
         *cases, (last, _) = expr.args
         text = self._branch(last)
         for value, condition in reversed(cases):
             text = f"(({self._print(condition)}) ? {self._branch(value)} : {text})"
+        operands: list[str] = []
+        for _, condition in cases:
+            relations = condition.atoms(sympy.core.relational.Relational)
+            if isinstance(condition, sympy.core.relational.Relational):
+                relations = {condition}
+            for relation in sorted(relations, key=sympy.default_sort_key):
+                for side in relation.args:
+                    printed = self._print(side)
+                    if not self._checked_value(side) and printed not in operands:
+                        operands.append(printed)
+        if operands:
+            finite = " && ".join(f"isfinite({o})" for o in operands)
+            text = f"(({finite}) ? {text} : NAN)"
         return text
 
     def _branch(self, value: sympy.Expr) -> str:
@@ -147,10 +309,10 @@ class _Printer(C99CodePrinter):
         return f"({self._print(value)})"
 
     def _print_Min(self, expr: sympy.Expr) -> str:
-        return self._fold(f"{self._helper_prefix}fmin", expr.args)
+        return self._fold(self._helper("fmin"), expr.args)
 
     def _print_Max(self, expr: sympy.Expr) -> str:
-        return self._fold(f"{self._helper_prefix}fmax", expr.args)
+        return self._fold(self._helper("fmax"), expr.args)
 
     def _fold(self, function: str, args: Sequence[sympy.Expr]) -> str:
         text = self._print(args[0])
@@ -173,10 +335,11 @@ class _Printer(C99CodePrinter):
         return "f" if self.type_aliases[real] == float32 else ""
 
 
-class LogAbs(sympy.Function):
-    """log|z|, kept as its own function so that exp(r*log|z|) is not folded back into a pow."""
-
-    nargs = 1
+# every other row is printed as a call of its libm function or helper
+_OWN_FORMS = (sympy.Min, sympy.Max, sympy.Pow, wrap, LogAbs)
+for _function in FUNCTIONS:
+    if _function not in _OWN_FORMS:
+        setattr(_Printer, f"_print_{_function.__name__}", _Printer._print_function)
 
 
 def _shared_logs(expressions: list[sympy.Expr]) -> list[sympy.Expr]:
@@ -194,7 +357,7 @@ def _shared_logs(expressions: list[sympy.Expr]) -> list[sympy.Expr]:
             ):
                 powers.setdefault(node.base, set()).add(node.exp)
     replacements = {
-        base**exponent: sympy.exp(exponent * LogAbs(base.args[0]))
+        base**exponent: ExpOfLog(exponent * LogAbs(base.args[0]))
         for base, exponents in powers.items()
         if len(exponents) >= 2
         for exponent in exponents
@@ -258,7 +421,9 @@ def print_statements(
     outputs
         The expressions to print.
     names
-        C name of every free symbol (validated identifiers only).
+        C name of every free symbol (validated identifiers only). Each is a value the step
+        has checked finite before the law (an input, a parameter, a controller state, dt):
+        a division by one needs no helper.
     precision
         A row of `PRECISIONS`.
     type_name
@@ -281,6 +446,9 @@ def print_statements(
     ...                                 PRECISIONS["float"], "real_t")
     >>> exprs
     ['(v_x*v_x) + (sinf(v_x)*sinf(v_x))']
+    >>> print_statements([sympy.tanh(1/x) / (1 + x**2)], {x: "v_x"}, PRECISIONS["double"],
+    ...                  "real_t", helper_prefix="demo_")[1]
+    ['demo_div(demo_tanh((1.0/v_x)), (v_x*v_x) + 1)']
     """
     rewritten = _shared_logs([_numeric_constants(e) for e in outputs])
     symbols = sympy.numbered_symbols(temporary_prefix, real=True)
@@ -291,7 +459,7 @@ def print_statements(
     reduced = reduced[: len(rewritten)]
     all_names = dict(names)
     declarations = []
-    printer = _Printer(precision, type_name, all_names, helper_prefix)
+    printer = _Printer(precision, type_name, all_names, helper_prefix, checked=names)
     for symbol, expression in replacements:
         all_names[symbol] = symbol.name
         declarations.append(f"const {type_name} {symbol.name} = {printer.doprint(expression)};")

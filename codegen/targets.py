@@ -2,7 +2,8 @@
 the float build uses no double-precision routine, and run the test-vector program on QEMU.
 
 Uses ``arm-none-eabi-gcc -mcpu=cortex-m4 -mthumb -mfpu=fpv4-sp-d16 -mfloat-abi=hard`` with
-newlib's ``rdimon.specs`` (semihosting) and ``qemu-system-arm -M mps2-an386``.
+newlib's ``rdimon.specs`` (semihosting) and ``qemu-system-arm -M mps2-an386``, each within its
+time limit (`codegen.toolchain.TIMEOUTS`).
 """
 
 from __future__ import annotations
@@ -20,6 +21,7 @@ import numpy as np
 import smc_design
 from smc_design.errors import ToolchainError
 
+from . import toolchain
 from .package import CPackage
 from .verify import STRICT_FLAGS, compile_test_vectors
 
@@ -32,7 +34,6 @@ DOUBLE_ROUTINES = re.compile(
     r"^(__aeabi_d\w+|__aeabi_[fi]2d|__aeabi_d2\w+|(sin|cos|tan|asin|acos|atan|atan2|sinh|cosh|"
     r"tanh|exp|log|pow|sqrt|fabs|fmin|fmax|floor|ceil)$)"
 )
-QEMU_TIMEOUT_S = 60
 
 
 def tools_available() -> list[str]:
@@ -51,8 +52,8 @@ def _write(package: CPackage, folder: Path) -> None:
     (folder / "link.ld").write_text(_data("cortex_m4.ld"))
 
 
-def _run(command: list[str], **kwargs: Any) -> subprocess.CompletedProcess[str]:
-    return subprocess.run(command, capture_output=True, text=True, check=False, **kwargs)
+def _run(command: list[str], tool: str | None = None) -> subprocess.CompletedProcess[str]:
+    return toolchain.run(command, tool=tool)
 
 
 def host_outputs(package: CPackage, folder: Path) -> np.ndarray:
@@ -61,7 +62,7 @@ def host_outputs(package: CPackage, folder: Path) -> np.ndarray:
     built = compile_test_vectors(package, folder, program)
     if built.returncode != 0:
         raise ToolchainError("host test-vector build failed", built.stderr)
-    return _parse(_run([str(program)]).stdout)
+    return _parse(_run([str(program)], tool="program").stdout)
 
 
 def _parse(text: str) -> np.ndarray:
@@ -156,11 +157,10 @@ def _qemu(package: CPackage, folder: Path) -> dict[str, Any]:
                 "-semihosting",
                 "-kernel",
                 str(elf),
-            ],
-            timeout=QEMU_TIMEOUT_S,
+            ]
         )
-    except subprocess.TimeoutExpired:
-        return {"ran": False, "reason": f"QEMU did not finish in {QEMU_TIMEOUT_S} s"}
+    except ToolchainError as exc:  # did not finish in its time: information, as documented
+        return {"ran": False, "reason": str(exc)}
     emulated = _parse(run.stdout)
     host = host_outputs(package, folder)
     if emulated.shape != host.shape:

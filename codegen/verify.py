@@ -4,12 +4,17 @@
   (plus ``-Wdouble-promotion`` for float);
 - >= 10,000 random inputs through ctypes against ``ControlLaw.vectorized()``: double to 1e-12,
   float to 1e-4, relative to max(|u|, 1);
-- where the Python law is undefined (NaN, or infinite), the C must refuse: a finite command
-  with code 0 there is a failure, as is any mismatch that is NaN;
+- the Python law is evaluated with the C's rule for undefined values (`codegen.strict`):
+  where it is undefined (an intermediate value NaN or infinite, atan2 at (0, 0)), the C must
+  refuse: a finite command with code 0 there is a failure, as is any mismatch that is NaN;
 - bad inputs (NaN, Inf): a nonzero code and zeros; huge finite inputs (|x| up to 1e30): a
-  finite command or a refusal with zeros, never a non-finite command with code 0;
+  finite command or a refusal with zeros, never a non-finite command with code 0; a stateful
+  law's dt that is not finite and > 0: code 4; the largest finite dt: every advanced state
+  finite, or a refusal with the state unchanged;
 - the test-vector program once more under ``-fsanitize=address,undefined``;
 - ``cppcheck`` on the output when installed.
+
+Every tool runs with its time limit (`codegen.toolchain.TIMEOUTS`).
 """
 
 from __future__ import annotations
@@ -30,7 +35,9 @@ import numpy as np
 import smc_design
 from smc_design.errors import CheckFailedError, ToolchainError
 
+from . import toolchain
 from .package import (
+    RETURN_CODES,
     TEST_VECTOR_DT,
     CPackage,
     _vectors,
@@ -39,6 +46,7 @@ from .package import (
     generate,
 )
 from .rounding import rounding_bound
+from .strict import strict_law_function
 
 __all__ = [
     "STRICT_FLAGS",
@@ -249,7 +257,7 @@ def _build_library(package: CPackage, folder: Path) -> ctypes.CDLL:
     for file_name, text in package.files.items():
         (folder / file_name).write_text(text, encoding="utf-8")
     library = folder / f"lib{package.name}.so"
-    done = subprocess.run(
+    done = toolchain.run(
         [
             _compiler(),
             *_flags(package.real),
@@ -259,10 +267,7 @@ def _build_library(package: CPackage, folder: Path) -> ctypes.CDLL:
             str(library),
             str(folder / f"{package.name}.c"),
             "-lm",
-        ],
-        capture_output=True,
-        text=True,
-        check=False,
+        ]
     )
     if done.returncode != 0:
         raise ToolchainError("generated C does not compile cleanly", done.stderr)
@@ -482,17 +487,17 @@ def _predicted_errors(
 def _python_reference(
     law: smc_design.ControlLaw, inputs: np.ndarray, states: np.ndarray, dt: float
 ) -> tuple[np.ndarray, np.ndarray]:
-    """u and the Euler-advanced controller state, from the CasADi form of the law."""
+    """u and the Euler-advanced controller state, from the CasADi form of the law with the
+    C's rule for undefined values (`codegen.strict`: NaN where the law is undefined, the
+    Python law itself everywhere else); dt is also a sampled law's period."""
     nx = len(law.state_names)
-    if not law.controller_states and not law.sampled:
-        return law.vectorized()(inputs[:, :nx], inputs[:, nx:]), np.zeros((len(inputs), 0))
-    function = law.to_casadi().map(len(inputs))
+    function = strict_law_function(law).map(len(inputs))
     p = np.tile(law.parameter_vector()[:, None], (1, len(inputs)))
-    arguments = [inputs[:, :nx].T, inputs[:, nx:].T, p, states.T]
-    if law.sampled:  # the C step's dt is the law's sample period
-        arguments.append(np.full((1, len(inputs)), dt))
-    u, _, rates = function(*arguments)
-    return np.asarray(u).T, states + dt * np.asarray(rates).T
+    with np.errstate(all="ignore"):
+        u, _, rates = function(
+            inputs[:, :nx].T, inputs[:, nx:].T, p, states.T, np.full((1, len(inputs)), dt)
+        )
+        return np.asarray(u).T, states + dt * np.asarray(rates).T
 
 
 def _determinants(law: smc_design.ControlLaw, inputs: np.ndarray) -> np.ndarray:
@@ -514,13 +519,8 @@ def _bad_inputs_refused(compiled: _Compiled) -> bool:
     for big in (1e10, 1e20, 1e30, -1e30):
         cases.append(np.concatenate([np.full(nx, big), np.full(nr, 1.0)]))
     refused = True
-    bad_states = []
-    if compiled.n_c:
-        bad_states = [(np.full(compiled.n_c, np.nan), 1e-3), (np.zeros(compiled.n_c), np.inf)]
-    for state, dt in bad_states:
-        code, u, _ = compiled(np.full(nx, 0.5), np.full(nr, 0.5), state, dt)
-        if code == 0 or np.any(u != 0):
-            refused = False
+    if compiled.n_c and not _bad_steps_refused(compiled):
+        refused = False
     for row in cases:
         code, u, _ = compiled(row[:nx], row[nx:])
         finite = bool(np.all(np.isfinite(u)))
@@ -533,11 +533,35 @@ def _bad_inputs_refused(compiled: _Compiled) -> bool:
     return refused
 
 
+def _bad_steps_refused(compiled: _Compiled) -> bool:
+    """A stateful law's bad state and dt: a NaN state is code 1, a dt that is not finite and
+    > 0 code 4, with zeros and the state unchanged; the largest finite dt (the Euler step
+    overflows where a rate is not 0) gives every command and advanced state finite, or a
+    refusal with zeros and the state unchanged."""
+    nx, nr, n = compiled.n_x, compiled.n_r, compiled.n_c
+    largest = float(np.finfo(compiled.dtype).max)
+    bad_dt = RETURN_CODES["ERR_BAD_DT"]
+    cases = [(np.full(n, np.nan), 1e-3, RETURN_CODES["ERR_NONFINITE_INPUT"])]
+    cases += [(np.zeros(n), dt, bad_dt) for dt in (np.inf, -np.inf, np.nan, 0.0, -0.0, -1e-3)]
+    cases += [(np.full(n, 0.5), largest, None), (np.full(n, -0.5), largest, None)]
+    for state, dt, wanted in cases:
+        for x in (np.full(nx, 0.5), np.full(nx, -0.7)):
+            code, u, after = compiled(x, np.full(nr, 0.5), state, dt)
+            kept = np.array_equal(after, state, equal_nan=True)
+            if wanted is not None and code != wanted:
+                return False
+            if code != 0 and (np.any(u != 0) or not kept):
+                return False
+            if code == 0 and not (np.all(np.isfinite(u)) and np.all(np.isfinite(after))):
+                return False
+    return True
+
+
 def compile_test_vectors(
     package: CPackage, folder: Path, output: Path, extra: Sequence[str] = ()
 ) -> subprocess.CompletedProcess[str]:
     """Build the package's test-vector program (written in ``folder``) with the strict flags."""
-    return subprocess.run(
+    return toolchain.run(
         [
             _compiler(),
             *_flags(package.real),
@@ -547,10 +571,7 @@ def compile_test_vectors(
             str(folder / f"{package.name}.c"),
             str(folder / f"{package.name}_test_vectors.c"),
             "-lm",
-        ],
-        capture_output=True,
-        text=True,
-        check=False,
+        ]
     )
 
 
@@ -564,7 +585,7 @@ def _run_sanitized(package: CPackage, folder: Path) -> str:
     )
     if done.returncode != 0:
         return f"failed to build with sanitizers: {done.stderr.strip()[:300]}"
-    run = subprocess.run([str(program)], capture_output=True, text=True, check=False)
+    run = toolchain.run([str(program)], tool="program")
     if run.returncode != 0 or "runtime error" in run.stderr or "AddressSanitizer" in run.stderr:
         return f"failed: {run.stderr.strip()[:300]}"
     return "clean (address, undefined)"
@@ -580,7 +601,7 @@ def _cppcheck(package: CPackage, folder: Path) -> tuple[str, str]:
     tool = shutil.which("cppcheck")
     if tool is None:
         return "not installed", ""
-    done = subprocess.run(
+    done = toolchain.run(
         [
             tool,
             "--std=c99",
@@ -591,10 +612,7 @@ def _cppcheck(package: CPackage, folder: Path) -> tuple[str, str]:
             "--template={severity}|{file}:{line}: {id}: {message}",
             str(folder / f"{package.name}.c"),
             str(folder / f"{package.name}.h"),
-        ],
-        capture_output=True,
-        text=True,
-        check=False,
+        ]
     )
     failing, notes = [], []
     for line in done.stderr.splitlines():

@@ -3,7 +3,8 @@
 CasADi's ``fold``/``map`` evaluate the generated step through a general calling machinery
 that costs about four times the arithmetic itself. Here the same generated step is compiled
 with a fixed C driver loop into a shared library, loaded with ctypes and run on every core
-(ctypes releases the GIL). Only numbers cross into C; the driver's text is fixed.
+(ctypes releases the GIL). Only numbers cross into C; the driver's text is fixed. The
+compiler runs within its time limit (`codegen.toolchain.TIMEOUTS`).
 """
 
 from __future__ import annotations
@@ -11,7 +12,6 @@ from __future__ import annotations
 import ctypes
 import os
 import shutil
-import subprocess
 import tempfile
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
@@ -104,12 +104,14 @@ class NativeBatch:
 
     @staticmethod
     def _compile(compiler: str, step: casadi.Function, folder: Path) -> ctypes.CDLL:
+        from codegen import toolchain  # the one table of tool time limits (at call time: no cycle)
+
         generator = casadi.CodeGenerator("smc_step.c", {"with_header": True})
         generator.add(step)
         generator.generate(f"{folder}/")
         (folder / "driver.c").write_text(_DRIVER)
         library = folder / "libsmcbatch.so"
-        built = subprocess.run(
+        built = toolchain.run(
             [
                 compiler,
                 "-O2",
@@ -121,10 +123,7 @@ class NativeBatch:
                 str(folder / "driver.c"),
                 str(folder / "smc_step.c"),
                 "-lm",
-            ],
-            check=False,
-            capture_output=True,
-            text=True,
+            ]
         )
         if built.returncode != 0:
             raise ToolchainError(

@@ -129,7 +129,7 @@ goto if inline int long register restrict return short signed sizeof static stru
 union unsigned void volatile while include define ifndef endif ifdef cplusplus extern isfinite
 sinf cosf tanhf expf logf fabsf sqrtf atanf atan2f fminf fmaxf sin cos tanh exp log fabs sqrt
 atan atan2 fmin fmax powf pow tan tanf asin asinf acos acosf sinh sinhf cosh coshf math h i x r u
-p det_g code C __cplusplus z a b""".split()
+p det_g code C __cplusplus z a b y e NAN""".split()
 )
 
 
@@ -168,7 +168,7 @@ def test_only_validated_names_and_numbers_reach_the_c_code(tmp_path):
             unexpected = {
                 w
                 for w in words
-                if w not in allowed and not w.startswith(("crafted", "CRAFTED", "t_"))
+                if w not in allowed and not w.startswith(("crafted", "SMC_CRAFTED", "t_"))
             }
             assert not unexpected, unexpected
             code = re.sub(r"/\*.*?\*/", " ", package.files[file_name], flags=re.S)

@@ -1,0 +1,114 @@
+"""Every external program the toolkit runs, with a time limit: the one place for both.
+
+A compiler, cppcheck or QEMU that never returns (a wedged license server, a network file
+system, a broken wrapper script) would otherwise hold ``smc-design codegen`` forever. `run`
+starts the tool in a process group of its own, and when its time in `TIMEOUTS` runs out kills
+the whole group (a compiler driver's cc1 and as, a wrapper script's children) and raises a
+one-line `ToolchainError` naming the tool and the time.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+from collections.abc import Sequence
+from pathlib import Path
+
+from smc_design.errors import ToolchainError
+
+__all__ = ["TIMEOUTS", "run", "timeout_for"]
+
+# seconds each tool may take before it is killed (docs/c_abi.md, "Tool time limits"). The
+# largest built-in law (48 kB of C) compiles in 0.2 s with gcc -O2, 0.5 s with the sanitizers,
+# and cppcheck reads it in 1.2 s: 50 times that and more for a slow or loaded machine, and a
+# hung tool ends `codegen` in about a minute. The keys are the programs' names ("program": one
+# the toolkit built itself, the test-vector and benchmark programs).
+TIMEOUTS: dict[str, float] = {
+    "gcc": 60.0,
+    "cc": 60.0,
+    "cppcheck": 60.0,
+    "arm-none-eabi-gcc": 60.0,
+    "arm-none-eabi-size": 20.0,
+    "arm-none-eabi-nm": 20.0,
+    "qemu-system-arm": 60.0,
+    "cmake": 120.0,
+    "program": 60.0,
+}
+_KILL_WAIT_S = 5.0  # for the killed group's pipes to close
+
+
+def timeout_for(tool: str) -> float:
+    """The time limit of ``tool`` (a name or a path: its file name is looked up; a tool that
+    is not in `TIMEOUTS` has the limit of a compiler).
+
+    Examples
+    --------
+    >>> timeout_for("/usr/bin/cppcheck") == TIMEOUTS["cppcheck"]
+    True
+    """
+    return TIMEOUTS.get(Path(tool).name, TIMEOUTS["gcc"])
+
+
+def run(
+    command: Sequence[str],
+    tool: str | None = None,
+    cwd: str | os.PathLike[str] | None = None,
+) -> subprocess.CompletedProcess[str]:
+    """Run ``command`` (text output captured, never raising for an exit code) within the
+    time of ``tool`` in `TIMEOUTS` (by default the command's own program; ``"program"`` for
+    one the toolkit built).
+
+    Raises
+    ------
+    ToolchainError
+        The tool is missing, or did not finish in its time (then its process group was
+        killed): ``"gcc did not finish in 60 s (killed; codegen.toolchain.TIMEOUTS)"``.
+
+    Examples
+    --------
+    >>> run(["true"]).returncode
+    0
+    """
+    name = Path(command[0]).name
+    limit = timeout_for(tool or name)
+    try:
+        process = subprocess.Popen(
+            list(command),
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            stdin=subprocess.DEVNULL,
+            text=True,
+            cwd=cwd,
+            start_new_session=True,  # its own process group, killed as a whole
+        )
+    except OSError as exc:
+        raise ToolchainError(f"{name} could not be started: {exc}") from None
+    try:
+        stdout, stderr = process.communicate(timeout=limit)
+    except subprocess.TimeoutExpired:
+        _kill_group(process)
+        raise ToolchainError(
+            f"{name} did not finish in {limit:g} s (killed; codegen.toolchain.TIMEOUTS)"
+        ) from None
+    except BaseException:  # KeyboardInterrupt: no tool outlives the toolkit
+        _kill_group(process)
+        raise
+    return subprocess.CompletedProcess(process.args, process.returncode, stdout, stderr)
+
+
+def _kill_group(process: subprocess.Popen[str]) -> None:
+    killpg = getattr(os, "killpg", None)  # POSIX; elsewhere the tool itself
+    try:
+        if killpg is None:
+            raise ProcessLookupError
+        killpg(process.pid, signal.SIGKILL)
+    except (ProcessLookupError, PermissionError):
+        process.kill()
+    try:
+        process.communicate(timeout=_KILL_WAIT_S)
+    except subprocess.TimeoutExpired:  # a child that left the group still holds the pipes
+        for stream in (process.stdout, process.stderr):
+            if stream is not None:
+                stream.close()
+        process.wait(timeout=_KILL_WAIT_S)

@@ -8,7 +8,6 @@ are printed by `codegen.printer` from the sympy tree, never copied from the desi
 from __future__ import annotations
 
 import json
-import math
 import os
 import re
 import textwrap
@@ -22,14 +21,11 @@ import numpy as np
 import sympy
 
 import smc_design
-from smc_design.core.angles import wrap
-from smc_design.core.errors import DesignError
-from smc_design.core.names import check_identifier
-from smc_design.core.numbers import named_intervals, sampling_range
-from smc_design.output.files import OutputFolder
-from smc_design.synthesis.conditioning import determinant_scale
-from smc_design.synthesis.law import SAMPLE_PERIOD
+from smc_design.core import DesignError, check_identifier, named_intervals, sampling_range, wrap
+from smc_design.output import OutputFolder
+from smc_design.synthesis import SAMPLE_PERIOD, determinant_scale
 
+from .abi import c_member, c_name, cmake_target, finite_or_fail, literal, macro_prefix
 from .printer import (
     FLOAT_MAX,
     FLOAT_TRUE_MIN,
@@ -42,18 +38,29 @@ from .printer import (
 
 __all__ = [
     "BACKENDS",
+    "RETURN_CODES",
     "CPackage",
     "check_ranges",
+    "cmake_target",
     "determinant_threshold",
     "evaluate_rows",
     "generate",
     "literal",
+    "macro_prefix",
     "package_files",
     "with_verification",
     "write_package",
 ]
 
 BACKENDS = ("native", "casadi")
+# the return codes of _step (ERR_BAD_DT: stateful laws only, which take a dt)
+RETURN_CODES = {
+    "OK": 0,
+    "ERR_NONFINITE_INPUT": 1,
+    "ERR_SINGULAR": 2,
+    "ERR_NONFINITE_OUTPUT": 3,
+    "ERR_BAD_DT": 4,
+}
 DEFAULT_VECTORS = 64
 TEST_VECTOR_DT = 1e-3  # s: the step a stateful law is advanced by when verified
 
@@ -79,54 +86,6 @@ def _environment() -> jinja2.Environment:
         keep_trailing_newline=True,
         undefined=jinja2.StrictUndefined,
     )
-
-
-def literal(value: float, precision: Precision, field: str = "parameters") -> str:
-    """A C literal of ``value`` in the precision (``1.5F`` for float), always finite.
-
-    Examples
-    --------
-    >>> literal(2.0, PRECISIONS["float"]), literal(0.1, PRECISIONS["double"])
-    ('2.0F', '0.1')
-    """
-    if not math.isfinite(value):
-        raise DesignError("parameters", f"{value!r} is not a finite number")
-    if precision.name == "float":
-        check_float_range(value, field, "the value")
-        if value and abs(value) < FLOAT_TRUE_MIN / 2:  # what (float) makes of it
-            value = 0.0
-    text = repr(float(value))
-    if "e" not in text and "." not in text:
-        text += ".0"
-    return text + ("F" if precision.name == "float" else "")
-
-
-_C_NAME = re.compile(r"[A-Za-z][A-Za-z0-9_]{0,62}\Z")
-
-
-def c_name(name: str, field: str) -> str:
-    """``name`` if it is a plain C identifier (defence in depth: the design core has already
-    refused anything else), else `DesignError`."""
-    if not isinstance(name, str) or not _C_NAME.match(name):
-        raise DesignError(field, f"{name!r} cannot appear in generated C")
-    return name
-
-
-def c_member(name: str, field: str) -> str:
-    """The struct member of a parameter or controller state: its name and an underscore.
-
-    A design name may be anything the schema accepts (``M_PI``, ``new``, ``complex``,
-    ``linux``, ``FLT_MIN``, ...): a macro of a header the user's build includes, or a keyword
-    of C11, C++ or GNU C, would break the header. No keyword and no macro of the C and C++
-    standard headers ends in an underscore, and the schema refuses names with ``__`` or a
-    final ``_``, so the member is safe without a list of what to avoid.
-
-    Examples
-    --------
-    >>> c_member("M_PI", "parameters"), c_member("k1", "parameters")
-    ('M_PI_', 'k1_')
-    """
-    return f"{c_name(name, field)}_"
 
 
 def _names(law: smc_design.ControlLaw) -> dict[sympy.Symbol, str]:
@@ -177,31 +136,26 @@ def _native_body(
     n = len(outputs)
     # rates are computed from the old state before any of it is overwritten
     body += [f"const {type_name} rate_{i} = {e};" for i, e in enumerate(expressions[n:])]
-    body += finite_or_fail([f"rate_{i}" for i in range(len(rates))], law.name, upper)
-    body += [f"u[{i}] = {e};" for i, e in enumerate(expressions[:n])]
-    update = [
-        f"c->{c_member(name, 'controller.states')} += dt * rate_{i};"
-        for i, name in enumerate(law.controller_states)
+    states = [c_member(name, "controller.states") for name in law.controller_states]
+    body += [
+        f"const {type_name} next_{i} = c->{member} + dt * rate_{i};"
+        for i, member in enumerate(states)
     ]
+    body += finite_or_fail([f"next_{i}" for i in range(len(rates))], law.name, upper)
+    body += [f"u[{i}] = {e};" for i, e in enumerate(expressions[:n])]
+    update = [f"c->{member} = next_{i};" for i, member in enumerate(states)]
     return body, update
 
 
-def finite_or_fail(values: list[str], name: str, upper: str) -> list[str]:
-    """C lines that refuse the step (zeros, ERR_NONFINITE_OUTPUT) unless every C expression of
-    ``values`` is finite: a controller-state rate that is undefined must not be integrated."""
-    if not values:
-        return []
-    test = " || ".join(f"!isfinite({v})" for v in values)
-    return [f"if ({test}) {{", f"    return {name}_fail(u, {upper}_ERR_NONFINITE_OUTPUT);", "}"]
-
-
-def _helpers(name: str, type_name: str, precision: Precision) -> list[str]:
-    """The definitions of the printer's NaN-keeping helpers (`codegen.printer.HELPERS`)."""
+def _helpers(name: str, type_name: str, precision: Precision, code: str) -> list[str]:
+    """The definitions of the printer's NaN-keeping helpers (`codegen.printer.HELPERS`) that
+    ``code`` calls."""
     f = "f" if precision.name == "float" else ""
     one = literal(1.0, precision)
     return [
         f"static inline {type_name} {name}_{suffix}" + body.format(R=type_name, f=f, one=one)
         for suffix, body in HELPERS.items()
+        if re.search(rf"\b{name}_{suffix}\(", code)
     ]
 
 
@@ -263,7 +217,7 @@ def check_ranges(
     >>> check_ranges(law, {"speed": [0, 1]})  # doctest: +ELLIPSIS
     Traceback (most recent call last):
     ...
-    smc_design.core.errors.DesignError: ranges.speed: not a state or reference of the law (...)
+    smc_design.DesignError: ranges.speed: not a state or reference of the law (...)
     """
     known = [*law.state_names, *law.reference_names, *(["t"] if not law.uses_time else [])]
     return named_intervals(ranges, known, field, "a state or reference of the law", sampling_range)
@@ -276,7 +230,7 @@ def evaluate_rows(
     an array (rows, expressions)."""
     import casadi
 
-    from smc_design.core.backends import sympy_to_casadi
+    from smc_design.core import sympy_to_casadi
 
     nx = len(law.state_names)
     x = casadi.SX.sym("x", nx)
@@ -343,7 +297,7 @@ def generate(
         raise DesignError("backend", f"unknown backend {backend!r} (one of: {', '.join(BACKENDS)})")
     precision = PRECISIONS[real]
     name = check_identifier(law.name, "name")
-    upper = name.upper()
+    upper = macro_prefix(name)
     type_name = f"{name}_real"
     rows = _vectors(law, DEFAULT_VECTORS) if vectors is None else np.asarray(vectors, float)
     if precision.name == "float":  # a float controller cannot be given what it cannot hold
@@ -354,8 +308,9 @@ def generate(
     threshold_literal = literal(threshold, precision, "singular threshold")
     backend_code, update = "", []
     if backend == "native":
-        backend_code = "\n".join(_helpers(name, type_name, precision)) + "\n"
         body, update = _native_body(law, precision, type_name, upper, threshold_literal)
+        helpers = _helpers(name, type_name, precision, "\n".join(body))
+        backend_code = "".join(f"{line}\n" for line in helpers)
     else:
         from .casadi_backend import casadi_body
 
@@ -364,7 +319,8 @@ def generate(
         )
     context = {
         "name": name,
-        "NAME": upper,
+        "PREFIX": upper,
+        "target": cmake_target(name),
         "version": smc_design.__version__,
         "real": real,
         "c_type": precision.c_type,
@@ -418,11 +374,12 @@ def generate(
         "abi": "stateful: _step(p, c, x, r, dt, u)"
         if law.controller_states
         else "_step(p, x, r, u)",
+        "macro_prefix": upper,
+        "cmake_target": cmake_target(name),
         "return_codes": {
-            "OK": 0,
-            "ERR_NONFINITE_INPUT": 1,
-            "ERR_SINGULAR": 2,
-            "ERR_NONFINITE_OUTPUT": 3,
+            code: value
+            for code, value in RETURN_CODES.items()
+            if code != "ERR_BAD_DT" or law.controller_states
         },
         "singular_threshold": threshold_literal,
         "determinant_scale": scale,

@@ -1,13 +1,13 @@
 """The language and the numbers every layer uses: errors (`errors`), identifiers (`names`),
 finite numbers and intervals (`numbers`), the safe expression language (`expressions`), angles
-on the circle (`angles`), the sympy and CasADi backends (`backends`) and the integrator
-tableaux (`integrators`). Nothing here imports another part of the toolkit.
+on the circle (`angles`), the sympy and CasADi backends (`backends`), the integrator
+tableaux (`integrators`) and the external tools with their time limits (`tools`). Nothing here imports another part of the toolkit.
 """
 
 from __future__ import annotations
 
 from .angles import wrap
-from .backends import CASADI, COMPARISONS, SYMPY, Ops, sympy_to_casadi
+from .backends import CASADI, COMPARISONS, SYMPY, Ops, sympy_to_casadi, translate_node
 from .errors import CheckFailedError, DesignError, ToolchainError, caller_stacklevel
 from .expressions import BASE_FUNCTIONS, ExpressionContext, FunctionSpec, parse_expression, sig
 from .integrators import METHODS, Adaptive, ExplicitRungeKutta, Method
@@ -20,8 +20,14 @@ from .names import (
     symbol,
 )
 from .numbers import finite_interval, finite_number, named_intervals, sampling_range
+from .tools import TIMEOUTS as TOOL_TIMEOUTS
+from .tools import run as run_tool
+from .tools import timeout_for as tool_timeout
 
 __all__ = [
+    "TOOL_TIMEOUTS",
+    "run_tool",
+    "tool_timeout",
     "BASE_FUNCTIONS",
     "CASADI",
     "COMPARISONS",
@@ -50,5 +56,6 @@ __all__ = [
     "sig",
     "symbol",
     "sympy_to_casadi",
+    "translate_node",
     "wrap",
 ]

@@ -18,7 +18,7 @@ import sympy
 
 from .angles import wrap
 
-__all__ = ["CASADI", "COMPARISONS", "SYMPY", "Ops", "sympy_to_casadi"]
+__all__ = ["CASADI", "COMPARISONS", "SYMPY", "Ops", "sympy_to_casadi", "translate_node"]
 
 
 @dataclass(frozen=True)
@@ -124,7 +124,7 @@ def sympy_to_casadi(expr: sympy.Expr, symbols: Mapping[sympy.Symbol, Any]) -> An
     def walk(node: sympy.Basic) -> Any:
         if node in cache:
             return cache[node]
-        result = _translate(node, walk, symbols)
+        result = translate_node(node, walk, symbols)
         cache[node] = result
         return result
 
@@ -148,7 +148,10 @@ def _power(base: Any, exponent: Any) -> Any:
     return base**exponent
 
 
-def _translate(node: sympy.Basic, walk: Callable[[sympy.Basic], Any], symbols: Mapping) -> Any:
+def translate_node(node: sympy.Basic, walk: Callable[[sympy.Basic], Any], symbols: Mapping) -> Any:
+    """One sympy node in CasADi, its arguments translated by ``walk``: the step of
+    `sympy_to_casadi`, for translations that wrap it (the generated C's strict NaN rule,
+    `codegen.strict`)."""
     if node.is_Symbol:
         try:
             return symbols[node]

@@ -167,7 +167,7 @@ def parse_expression(source: object, field: str, context: ExpressionContext) -> 
     >>> parse_expression("__import__('os').system('ls')", "surfaces[1].expr", ctx)
     Traceback (most recent call last):
     ...
-    smc_design.core.errors.DesignError: surfaces[1].expr: attribute access not allowed
+    smc_design.DesignError: surfaces[1].expr: attribute access not allowed
     """
     if isinstance(source, bool):
         raise DesignError(field, "expected an expression, got a boolean")

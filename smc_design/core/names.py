@@ -75,7 +75,7 @@ def check_identifier(name: object, field: str) -> str:
     >>> check_identifier("int", "parameters")
     Traceback (most recent call last):
     ...
-    smc_design.core.errors.DesignError: parameters: 'int' is a C keyword
+    smc_design.DesignError: parameters: 'int' is a C keyword
     """
     if not isinstance(name, str):
         raise DesignError(field, f"expected a name (string), got {type(name).__name__}")

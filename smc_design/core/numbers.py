@@ -21,7 +21,7 @@ def finite_number(value: Any, field: str) -> float:
     >>> finite_number(float("inf"), "parameters.k1")
     Traceback (most recent call last):
     ...
-    smc_design.core.errors.DesignError: parameters.k1: must be a finite number
+    smc_design.DesignError: parameters.k1: must be a finite number
     """
     if isinstance(value, bool) or not isinstance(value, (int, float)):
         raise DesignError(field, f"expected a number, got {type(value).__name__}")
@@ -44,7 +44,7 @@ def finite_interval(value: Any, field: str) -> tuple[float, float]:
     >>> finite_interval([2, 1], "outer.limits.v")
     Traceback (most recent call last):
     ...
-    smc_design.core.errors.DesignError: outer.limits.v: lower bound 2 is not below upper bound 1
+    smc_design.DesignError: outer.limits.v: lower bound 2 is not below upper bound 1
     """
     if not isinstance(value, (list, tuple)) or len(value) != 2:
         raise DesignError(field, "expected [low, high]")
@@ -65,7 +65,7 @@ def sampling_range(value: Any, field: str) -> tuple[float, float]:
     >>> sampling_range([-1e308, 1e308], "codegen.ranges.e1")  # doctest: +ELLIPSIS
     Traceback (most recent call last):
     ...
-    smc_design.core.errors.DesignError: codegen.ranges.e1: the width 1e+308 - (-1e+308) = inf is...
+    smc_design.DesignError: codegen.ranges.e1: the width 1e+308 - (-1e+308) = inf is...
     """
     if not isinstance(value, (list, tuple)) or len(value) != 2:
         raise DesignError(field, "expected [low, high]")
@@ -97,7 +97,7 @@ def named_intervals(
     >>> named_intervals({"u": [0, 1]}, ["v"], "outer.limits", "an input")
     Traceback (most recent call last):
     ...
-    smc_design.core.errors.DesignError: outer.limits.u: not an input (one of: v)
+    smc_design.DesignError: outer.limits.u: not an input (one of: v)
     """
     if not isinstance(raw, Mapping):
         raise DesignError(field, "expected a table {name = [low, high]}")

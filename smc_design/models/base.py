@@ -51,7 +51,7 @@ class ModelParameter:
         >>> ModelParameter("m", "mass", "kg").check(-1.0, "plant.parameters.m")
         Traceback (most recent call last):
         ...
-        smc_design.core.errors.DesignError: plant.parameters.m: the mass must be > 0 kg, got -1
+        smc_design.DesignError: plant.parameters.m: the mass must be > 0 kg, got -1
         """
         if self.positive is None:
             return

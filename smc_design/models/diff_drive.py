@@ -96,7 +96,7 @@ def check_model_parameters(
     >>> check_model_parameters("torque", {"m": -1.0, "J": 0.01, "r_w": 0.033, "b": 0.08})
     Traceback (most recent call last):
     ...
-    smc_design.core.errors.DesignError: parameters.m: the mass must be > 0 kg, got -1
+    smc_design.DesignError: parameters.m: the mass must be > 0 kg, got -1
     """
     omitted = {}
     for row in DIFF_DRIVE_PARAMETERS[actuation]:

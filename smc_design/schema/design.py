@@ -223,7 +223,7 @@ def load_design(source: str | os.PathLike[str] | Mapping[str, Any]) -> Design:
     >>> load_design({"name": "x"})
     Traceback (most recent call last):
     ...
-    smc_design.core.errors.DesignError: model: missing (a [model] table is required)
+    smc_design.DesignError: model: missing (a [model] table is required)
     """
     if isinstance(source, Mapping):
         return _build(dict(source), DesignSource.mapping())

@@ -3,7 +3,8 @@
 CasADi's ``fold``/``map`` evaluate the generated step through a general calling machinery
 that costs about four times the arithmetic itself. Here the same generated step is compiled
 with a fixed C driver loop into a shared library, loaded with ctypes and run on every core
-(ctypes releases the GIL). Only numbers cross into C; the driver's text is fixed.
+(ctypes releases the GIL). Only numbers cross into C; the driver's text is fixed. The
+compiler runs within its time limit (`smc_design.core.tools.TIMEOUTS`).
 """
 
 from __future__ import annotations
@@ -11,7 +12,6 @@ from __future__ import annotations
 import ctypes
 import os
 import shutil
-import subprocess
 import tempfile
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
@@ -20,6 +20,7 @@ import casadi
 import numpy as np
 
 from ..core.errors import ToolchainError
+from ..core.tools import run as run_tool
 
 __all__ = ["NativeBatch", "native_available"]
 
@@ -109,7 +110,7 @@ class NativeBatch:
         generator.generate(f"{folder}/")
         (folder / "driver.c").write_text(_DRIVER)
         library = folder / "libsmcbatch.so"
-        built = subprocess.run(
+        built = run_tool(
             [
                 compiler,
                 "-O2",
@@ -121,10 +122,7 @@ class NativeBatch:
                 str(folder / "driver.c"),
                 str(folder / "smc_step.c"),
                 "-lm",
-            ],
-            check=False,
-            capture_output=True,
-            text=True,
+            ]
         )
         if built.returncode != 0:
             raise ToolchainError(

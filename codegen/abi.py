@@ -1,0 +1,111 @@
+"""The C ABI's names and literals, shared by both backends (`package` prints the native law,
+`casadi_backend` wraps CasADi's): struct members, macros, the CMake target, literals of a
+precision, and the finite-or-fail check of the outputs."""
+
+from __future__ import annotations
+
+import math
+import re
+
+from smc_design.core import DesignError
+
+from .printer import FLOAT_TRUE_MIN, Precision, check_float_range
+
+__all__ = [
+    "C_NAME",
+    "c_member",
+    "c_name",
+    "cmake_target",
+    "finite_or_fail",
+    "literal",
+    "macro_prefix",
+]
+
+C_NAME = re.compile(r"[A-Za-z][A-Za-z0-9_]{0,62}\Z")  # a plain C identifier
+
+
+def literal(value: float, precision: Precision, field: str = "parameters") -> str:
+    """A C literal of ``value`` in the precision (``1.5F`` for float), always finite.
+
+    Examples
+    --------
+    >>> literal(2.0, PRECISIONS["float"]), literal(0.1, PRECISIONS["double"])
+    ('2.0F', '0.1')
+    """
+    if not math.isfinite(value):
+        raise DesignError("parameters", f"{value!r} is not a finite number")
+    if precision.name == "float":
+        check_float_range(value, field, "the value")
+        if value and abs(value) < FLOAT_TRUE_MIN / 2:  # what (float) makes of it
+            value = 0.0
+    text = repr(float(value))
+    if "e" not in text and "." not in text:
+        text += ".0"
+    return text + ("F" if precision.name == "float" else "")
+
+
+def c_name(name: str, field: str) -> str:
+    """``name`` if it is a plain C identifier (defence in depth: the design core has already
+    refused anything else), else `DesignError`."""
+    if not isinstance(name, str) or not C_NAME.match(name):
+        raise DesignError(field, f"{name!r} cannot appear in generated C")
+    return name
+
+
+def c_member(name: str, field: str) -> str:
+    """The struct member of a parameter or controller state: its name and an underscore.
+
+    A design name may be anything the schema accepts (``M_PI``, ``new``, ``complex``,
+    ``linux``, ``FLT_MIN``, ...): a macro of a header the user's build includes, or a keyword
+    of C11, C++ or GNU C, would break the header. No keyword and no macro of the C and C++
+    standard headers ends in an underscore, and the schema refuses names with ``__`` or a
+    final ``_``, so the member is safe without a list of what to avoid.
+
+    Examples
+    --------
+    >>> c_member("M_PI", "parameters"), c_member("k1", "parameters")
+    ('M_PI_', 'k1_')
+    """
+    return f"{c_name(name, field)}_"
+
+
+def macro_prefix(name: str) -> str:
+    """The prefix of the header's macros: ``SMC_`` and the design name in upper case.
+
+    The design name alone would not do: a design ``X`` (or ``x``) defined ``X_OK``, which
+    <unistd.h> defines too (as ``R_OK``, ``W_OK``, ``F_OK``; ``EX_OK`` in <sysexits.h>), and
+    ``CONFIG_H`` is the include guard of many a project's own header. No C, C++ or POSIX
+    header defines a name that starts with ``SMC_``.
+
+    Examples
+    --------
+    >>> macro_prefix("X"), macro_prefix("paper_nsmc")
+    ('SMC_X', 'SMC_PAPER_NSMC')
+    """
+    return f"SMC_{c_name(name, 'name').upper()}"
+
+
+def cmake_target(name: str) -> str:
+    """The CMake library target of a package: ``smc_<name>`` (also ``smc::<name>``).
+
+    The design name alone would not do: CMake reserves ``all``, ``clean``, ``help``,
+    ``install``, ``test``, ``package`` ..., and a target named ``m``, ``pthread`` or
+    ``math`` would stand for the library of that name in the parent project's links.
+
+    Examples
+    --------
+    >>> cmake_target("all")
+    'smc_all'
+    """
+    return f"smc_{c_name(name, 'name')}"
+
+
+def finite_or_fail(values: list[str], name: str, upper: str) -> list[str]:
+    """C lines that refuse the step (zeros, ERR_NONFINITE_OUTPUT) unless every C expression of
+    ``values`` is finite: the advanced controller states, c + dt * rate, each computed from the
+    old state. With c and dt finite (and dt > 0) it is finite exactly when its rate is and the
+    step does not overflow: checking the rates alone let dt = 1e308 make a state infinite."""
+    if not values:
+        return []
+    test = " || ".join(f"!isfinite({v})" for v in values)
+    return [f"if ({test}) {{", f"    return {name}_fail(u, {upper}_ERR_NONFINITE_OUTPUT);", "}"]

@@ -9,7 +9,7 @@ import re
 
 from smc_design.core import DesignError
 
-from .printer import FLOAT_TRUE_MIN, Precision, check_float_range
+from .precision import Precision
 
 __all__ = [
     "C_NAME",
@@ -29,19 +29,18 @@ def literal(value: float, precision: Precision, field: str = "parameters") -> st
 
     Examples
     --------
+    >>> from codegen.precision import PRECISIONS
     >>> literal(2.0, PRECISIONS["float"]), literal(0.1, PRECISIONS["double"])
     ('2.0F', '0.1')
     """
     if not math.isfinite(value):
         raise DesignError("parameters", f"{value!r} is not a finite number")
-    if precision.name == "float":
-        check_float_range(value, field, "the value")
-        if value and abs(value) < FLOAT_TRUE_MIN / 2:  # what (float) makes of it
-            value = 0.0
+    precision.check_range(value, field, "the value")
+    value = precision.stored(value)
     text = repr(float(value))
     if "e" not in text and "." not in text:
         text += ".0"
-    return text + ("F" if precision.name == "float" else "")
+    return text + precision.literal_suffix
 
 
 def c_name(name: str, field: str) -> str:

@@ -18,7 +18,7 @@ import smc_design
 from smc_design.core import ToolchainError, run_tool
 
 from .package import _vectors, c_member, generate, literal
-from .printer import PRECISIONS
+from .precision import PRECISIONS, REFERENCE
 from .targets import cortex_m4, tools_available
 
 __all__ = ["bench_c_step"]
@@ -128,7 +128,7 @@ def bench_c_step(cap_s: float, progress: Callable[[str], None]) -> dict[str, Any
     law = smc_design.load_design("paper_nsmc").derive()
     rows = _vectors(law, 256, seed=3)
     results: dict[str, float] = {}
-    for real in ("double", "float"):
+    for real in PRECISIONS:
         for backend in ("native", "casadi"):
             progress(f"c_step: {backend} {real}")
             package = generate(law, real, backend, vectors=rows)
@@ -148,7 +148,7 @@ def bench_c_step(cap_s: float, progress: Callable[[str], None]) -> dict[str, Any
                 results[f"{backend}_{real}"] = _time(
                     folder, law.name, [str(folder / f"{law.name}.c")], f"{law.name}_step", context
                 )
-                if backend == "native" and real == "double":
+                if backend == "native" and PRECISIONS[real] is REFERENCE:
                     progress("c_step: plain sympy.ccode + cse, double")
                     (folder / "plain.c").write_text(_plain_source(law))
                     results["sympy_ccode_double"] = _time(

@@ -17,7 +17,7 @@ import casadi
 import smc_design
 
 from .abi import c_member, finite_or_fail
-from .printer import Precision
+from .precision import Precision
 
 __all__ = ["casadi_body"]
 
@@ -60,7 +60,7 @@ def casadi_body(
     )
     generator.add(function)
     code = _make_static(generator.dump(), function_name)
-    f = "f" if precision.name == "float" else ""
+    f = precision.function_suffix
     body = [
         f"const {type_name} *arg[4];",
         f"{type_name} *res[3];",

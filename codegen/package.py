@@ -26,13 +26,10 @@ from smc_design.output import OutputFolder
 from smc_design.synthesis import SAMPLE_PERIOD, determinant_scale
 
 from .abi import c_member, c_name, cmake_target, finite_or_fail, literal, macro_prefix
+from .precision import precision_of
 from .printer import (
-    FLOAT_MAX,
-    FLOAT_TRUE_MIN,
     HELPERS,
-    PRECISIONS,
     Precision,
-    check_float_range,
     print_statements,
 )
 
@@ -128,7 +125,7 @@ def _native_body(
             body.append(f"const {type_name} {names[s]} = r[{i}];")
     body += declarations
     if singular:
-        f = "f" if precision.name == "float" else ""
+        f = precision.function_suffix
         body.append(f"const {type_name} det_g = {expressions.pop()};")
         body.append(f"if (!(fabs{f}(det_g) > {threshold})) {{")
         body.append(f"    return {law.name}_fail(u, {upper}_ERR_SINGULAR);")
@@ -150,7 +147,7 @@ def _native_body(
 def _helpers(name: str, type_name: str, precision: Precision, code: str) -> list[str]:
     """The definitions of the printer's NaN-keeping helpers (`codegen.printer.HELPERS`) that
     ``code`` calls."""
-    f = "f" if precision.name == "float" else ""
+    f = precision.function_suffix
     one = literal(1.0, precision)
     return [
         f"static inline {type_name} {name}_{suffix}" + body.format(R=type_name, f=f, one=one)
@@ -260,8 +257,7 @@ def determinant_threshold(law: smc_design.ControlLaw, precision: Precision) -> t
     if not (np.isfinite(scale) and scale > 0):
         scale = 1.0
     threshold = float(f"{precision.singular_ratio * scale:.3g}")
-    if precision.name == "float":
-        threshold = min(max(threshold, FLOAT_TRUE_MIN), FLOAT_MAX)
+    threshold = min(max(threshold, precision.true_min), precision.largest)
     return threshold, scale
 
 
@@ -291,19 +287,16 @@ def generate(
     >>> sorted(generate(law, "float").files)[:3]
     ['CMakeLists.txt', 'paper_nsmc.c', 'paper_nsmc.h']
     """
-    if real not in PRECISIONS:
-        raise DesignError("real", f"unknown precision {real!r} (one of: double, float)")
     if backend not in BACKENDS:
         raise DesignError("backend", f"unknown backend {backend!r} (one of: {', '.join(BACKENDS)})")
-    precision = PRECISIONS[real]
+    precision = precision_of(real)
     name = check_identifier(law.name, "name")
     upper = macro_prefix(name)
     type_name = f"{name}_real"
     rows = _vectors(law, DEFAULT_VECTORS) if vectors is None else np.asarray(vectors, float)
-    if precision.name == "float":  # a float controller cannot be given what it cannot hold
-        for signal, bounds in law.operating_ranges.items():
-            for bound in bounds:
-                check_float_range(bound, f"codegen.ranges.{signal}", "the bound")
+    for signal, bounds in law.operating_ranges.items():  # what the type cannot hold
+        for bound in bounds:
+            precision.check_range(bound, f"codegen.ranges.{signal}", "the bound")
     threshold, scale = determinant_threshold(law, precision)
     threshold_literal = literal(threshold, precision, "singular threshold")
     backend_code, update = "", []
@@ -357,7 +350,7 @@ def generate(
             ", ".join(literal(float(v), precision, "vectors") for v in row) for row in rows
         ],
         "format": precision.format,
-        "promote": "(double)" if real == "float" else "",
+        "promote": precision.promote,
     }
     environment = _environment()
     manifest = {

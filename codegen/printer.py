@@ -28,31 +28,18 @@ from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
 
 import sympy
-from sympy.codegen.ast import float32, float64, real
+from sympy.codegen.ast import real
 from sympy.core.mul import _keep_coeff
 from sympy.printing.c import C99CodePrinter
 from sympy.printing.precedence import PRECEDENCE, precedence
 
 from smc_design.core import DesignError, wrap
 
+from .precision import PRECISIONS, Precision
+
 __all__ = ["FUNCTIONS", "HELPERS", "PRECISIONS", "CFunction", "Precision", "print_statements"]
 
 
-@dataclass(frozen=True)
-class Precision:
-    """One row of the precision table."""
-
-    name: str
-    c_type: str
-    sympy_type: object
-    singular_ratio: float  # |det G| over its typical size below which the C refuses
-    format: str
-
-
-PRECISIONS: Mapping[str, Precision] = {
-    "double": Precision("double", "double", float64, 1e-12, "%.17g"),
-    "float": Precision("float", "float", float32, 1e-6, "%.9g"),
-}
 MAX_PRODUCT_POWER = 4
 # The NaN-keeping helpers the printed code calls: name suffix -> C body, with {R} the real type,
 # {f} the function suffix ("f" for float), {one} the literal 1. A non-finite argument is
@@ -128,28 +115,6 @@ FUNCTIONS: Mapping[type, CFunction] = {
 }
 
 
-FLOAT_MAX = 3.4028234663852886e38
-FLOAT_TRUE_MIN = 1.401298464324817e-45
-
-
-def check_float_range(value: float, field: str, what: str) -> None:
-    """Refuse (`DesignError` naming ``field``) a number a float build cannot hold.
-
-    Examples
-    --------
-    >>> check_float_range(1e300, "parameters.big", "the value")  # doctest: +ELLIPSIS
-    Traceback (most recent call last):
-    ...
-    smc_design.DesignError: parameters.big: the value 1e+300 is beyond a float's range...
-    """
-    if abs(value) > FLOAT_MAX:
-        raise DesignError(
-            field,
-            f"{what} {value:g} is beyond a float's range (|x| <= {FLOAT_MAX:.2g}): generate the"
-            " controller with --real double",
-        )
-
-
 class _Printer(C99CodePrinter):
     """C99 printer with the toolkit's power rules, the rows of `FUNCTIONS` and the rule for
     undefined values (the module's docstring)."""
@@ -166,7 +131,7 @@ class _Printer(C99CodePrinter):
         self._type_name = type_name
         self._names = names
         self._helper_prefix = helper_prefix
-        self._float = precision.name == "float"
+        self._precision = precision
         # the symbols whose values the step has checked finite before the law (its inputs,
         # parameters, state and dt): no helper is needed to divide by one
         self._checked = frozenset(checked)
@@ -181,22 +146,21 @@ class _Printer(C99CodePrinter):
         return super()._print(expr, **kwargs)
 
     def _print_Float(self, expr: sympy.Float) -> str:
-        if self._float:
-            value = float(expr)
-            check_float_range(value, "real", "the law holds the constant")
-            if value and abs(value) < FLOAT_TRUE_MIN / 2:  # (float) of it is 0: say so
-                return self._print(sympy.Float(0.0))
+        value = float(expr)
+        self._precision.check_range(value, "real", "the law holds the constant")
+        if self._precision.stored(value) != value:  # the type stores it as 0: say so
+            return self._print(sympy.Float(0.0))
         return super()._print_Float(expr)
 
     def _print_Rational(self, expr: sympy.Rational) -> str:
-        if self._float:  # p/q is printed as p.0F/q.0F: each must be a float too
-            for part in (expr.p, expr.q):
-                if abs(part) > FLOAT_MAX:
-                    raise DesignError(
-                        "real",
-                        f"the law holds the rational {expr} whose terms exceed a float's range"
-                        " (3.4e38): generate it with --real double",
-                    )
+        for part in (expr.p, expr.q):  # p/q is printed as p.0/q.0: each must be a real too
+            if abs(part) > self._precision.largest:
+                raise DesignError(
+                    "real",
+                    f"the law holds the rational {expr} whose terms exceed a"
+                    f" {self._precision.name}'s range ({self._precision.largest:.2g}): generate"
+                    " it with --real double",
+                )
         return super()._print_Rational(expr)
 
     def _print_Symbol(self, expr: sympy.Symbol) -> str:
@@ -331,7 +295,7 @@ class _Printer(C99CodePrinter):
         return f"log{f}(fabs{f}({self._print(expr.args[0])}))"
 
     def _suffix(self) -> str:
-        return "f" if self.type_aliases[real] == float32 else ""
+        return self._precision.function_suffix
 
 
 # every other row is printed as a call of its libm function or helper

@@ -21,16 +21,16 @@ from collections.abc import Callable, Mapping
 from typing import Any
 
 import casadi
-import numpy as np
 import sympy
 
 import smc_design
 from smc_design.core import COMPARISONS, sympy_to_casadi, wrap
 from smc_design.synthesis import SAMPLE_PERIOD
 
-__all__ = ["FUNCTION_ULPS", "JUMP_MARGIN", "UNIT_ROUNDOFF", "rounding_bound"]
+from .precision import precision_of
 
-UNIT_ROUNDOFF = {"double": 2.0**-53, "float": 2.0**-24}
+__all__ = ["FUNCTION_ULPS", "JUMP_MARGIN", "rounding_bound"]
+
 # error of one library function call, in units of u|result| (glibc's are below 1 ulp; the
 # margin covers other C libraries and the Cortex-M4's newlib)
 FUNCTION_ULPS = 4.0
@@ -294,7 +294,8 @@ def rounding_bound(
     >>> bool(np.all(np.asarray(u_bound).ravel() < 1e-5 * np.abs(u)))  # relative
     True
     """
-    u = UNIT_ROUNDOFF[real]
+    precision = precision_of(real)
+    u = precision.unit_roundoff
     nx, nr, nc = len(law.state_names), len(law.reference_names), len(law.controller_states)
     x, r, c = casadi.SX.sym("x", nx), casadi.SX.sym("r", nr), casadi.SX.sym("c", nc)
     zero = casadi.SX(0)
@@ -303,7 +304,7 @@ def rounding_bound(
         mapping[s] = (x[i], zero)
     for i, s in enumerate(law.reference_symbols):
         mapping[s] = (r[i], zero)
-    dtype = np.float32 if real == "float" else np.float64
+    dtype = precision.numpy_dtype
     for s, value in zip(law.parameter_symbols, law.parameters.values()):
         held = float(dtype(value)) if parameters_rounded else value
         mapping[s] = (casadi.SX(value), casadi.SX(abs(held - value)))

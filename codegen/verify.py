@@ -44,6 +44,7 @@ from .package import (
     evaluate_rows,
     generate,
 )
+from .precision import PRECISIONS, REFERENCE, precision_of
 from .rounding import rounding_bound
 from .strict import strict_law_function
 
@@ -66,7 +67,7 @@ STRICT_FLAGS = [
     "-Wconversion",
     "-Wshadow",
 ]
-TOLERANCES = {"double": 1e-12, "float": 1e-4}
+TOLERANCES = {name: row.tolerance for name, row in PRECISIONS.items()}  # by --real
 SAMPLES = 10_000
 _SHOWN_FAILURES = 3  # in the one-line message of a failed verification (all in .details)
 
@@ -249,7 +250,7 @@ def _compiler() -> str:
 
 
 def _flags(real: str) -> list[str]:
-    return STRICT_FLAGS + (["-Wdouble-promotion"] if real == "float" else [])
+    return [*STRICT_FLAGS, *precision_of(real).warning_flags]
 
 
 def _build_library(package: CPackage, folder: Path) -> ctypes.CDLL:
@@ -277,8 +278,9 @@ class _Compiled:
     """ctypes view of one compiled package."""
 
     def __init__(self, library: ctypes.CDLL, package: CPackage) -> None:
-        self.real = ctypes.c_double if package.real == "double" else ctypes.c_float
-        self.dtype = np.float64 if package.real == "double" else np.float32
+        precision = precision_of(package.real)
+        self.real = precision.ctypes_type
+        self.dtype = precision.numpy_dtype
         self.real_name = package.real
         manifest = package.manifest
         self.n_x, self.n_r = len(manifest["states"]), len(manifest["references"])
@@ -344,9 +346,9 @@ def _compare(
     nx = compiled.n_x
     names = [*law.state_names, *law.reference_names]
     states = np.random.default_rng(seed + 1).uniform(-1, 1, (len(inputs), compiled.n_c))
-    if compiled.dtype == np.float32:  # the float build sees float inputs: compare on those
-        inputs = inputs.astype(np.float32).astype(float)
-        states = states.astype(np.float32).astype(float)
+    # a narrower build sees its own type's inputs: compare on those
+    inputs = inputs.astype(compiled.dtype).astype(float)
+    states = states.astype(compiled.dtype).astype(float)
     expected, expected_next = _python_reference(law, inputs, states, TEST_VECTOR_DT)
     wanted_all = np.hstack([expected, expected_next])
     bounds = _predicted_errors(law, compiled.real_name, inputs, states)
@@ -447,7 +449,7 @@ def _judge(
             f" {BOUND_SAFETY:g} x the predicted rounding) at {_at(names, judged.rows[k])}"
         )
     # an exact zero with nothing allowed but the smallest number tells a wrong C too
-    floor = float(np.finfo(np.float32 if result.real == "float" else np.float64).tiny)
+    floor = float(np.finfo(precision_of(result.real).numpy_dtype).tiny)
     telling = np.all(allowed <= np.maximum(DISCRIMINATING * magnitude, floor), axis=1)
     if telling.mean() < 0.5:
         result.failures.append(
@@ -473,10 +475,12 @@ def _predicted_errors(
     with np.errstate(all="ignore"):
         u_bound, c_bound = function(inputs[:, :nx].T, inputs[:, nx:].T, states.T)
         ours = np.hstack([np.asarray(u_bound).T, np.asarray(c_bound).T])
-        if real == "double":
+        if precision_of(real) is REFERENCE:
             total = 2 * ours
         else:
-            reference = rounding_bound(law, "double", TEST_VECTOR_DT, parameters_rounded=False)
+            reference = rounding_bound(
+                law, REFERENCE.name, TEST_VECTOR_DT, parameters_rounded=False
+            )
             du, dc = reference.map(len(inputs))(inputs[:, :nx].T, inputs[:, nx:].T, states.T)
             total = ours + np.hstack([np.asarray(du).T, np.asarray(dc).T])
     # a bound that is not a number gives no prediction there: nothing finer than "any" holds
@@ -671,7 +675,9 @@ def verify(
         law = dataclasses.replace(law, operating_ranges=check_ranges(law, ranges))
     if package is None or ranges is not None:  # new ranges change the threshold it holds
         package = generate(law, real, backend)
-    result = Verification(package.name, real, backend, samples=samples, tolerance=TOLERANCES[real])
+    result = Verification(
+        package.name, real, backend, samples=samples, tolerance=precision_of(real).tolerance
+    )
     result.ranges = {n: [float(lo), float(hi)] for n, (lo, hi) in law.operating_ranges.items()}
     threshold = float(package.manifest["singular_threshold"].rstrip("F"))  # as the C has it
     with tempfile.TemporaryDirectory(prefix="smc_design_verify_") as name:

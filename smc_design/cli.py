@@ -130,59 +130,35 @@ def _cmd_bounds(args: argparse.Namespace) -> int:
 
 
 def _cmd_codegen(args: argparse.Namespace) -> int:
-    from codegen.package import generate, with_verification, write_package
-    from codegen.verify import verify
+    from codegen.build import build, write_build
+    from codegen.package import package_files
 
     from .schema.design import load_design
 
     law = load_design(args.design).derive()
-    package = generate(law, args.real, args.backend)
-    out = _output_folder(args, package.files)
-    report = verify(law, args.real, args.backend, package=package)
-    report.raise_if_failed()
-    package = with_verification(package, report.figures())
-    target: dict[str, Any] = {"name": "host"}
-    if args.target == "cortex-m4":
-        from codegen.targets import cortex_m4
-
-        target = cortex_m4(package, law)
-    files = write_package(package, out)
+    out = _output_folder(args, package_files(law.name))
+    built = build(law, args.real, args.backend, args.target)
+    files = write_build(built, out)
     payload = {
         "files": files,
         "real": args.real,
         "backend": args.backend,
-        "verification": report.to_dict(),
-        "target": target,
+        "verification": built.verification.to_dict(),
+        "target": built.report,
     }
     if args.json:
         _print_json(payload)
     else:
         print(
-            f"{package.name}: {args.real}, {args.backend} backend, verified on the host:"
-            f" {report.summary()}; bad inputs refused"
+            f"{built.package.name}: {args.real}, {args.backend} backend, verified on the host:"
+            f" {built.verification.summary()}; bad inputs refused"
         )
-        if args.target == "cortex-m4":
-            print(_describe_target(target))
+        line = built.target.line(built.report)
+        if line:
+            print(line)
         for path in files:
             print(f"wrote {path}")
     return EXIT_OK
-
-
-def _describe_target(target: dict[str, Any]) -> str:
-    if not target.get("available"):
-        return f"cortex-m4: not checked ({target.get('reason')})"
-    doubles = ", ".join(target["double_routines"]) or "none"
-    qemu = target["qemu"]
-    ran = (
-        f"QEMU mps2-an386 ran {qemu['vectors']} test vectors, max relative error"
-        f" {qemu['max_rel_err']:.2e} against the host"
-        if qemu.get("ran")
-        else f"QEMU did not run ({qemu.get('reason')})"
-    )
-    return (
-        f"cortex-m4: {target['text_bytes']} B code, {target['data_bytes']} B data,"
-        f" {target['bss_bytes']} B bss; double-precision routines: {doubles}; {ran}"
-    )
 
 
 def _cmd_tune(args: argparse.Namespace) -> int:
@@ -319,9 +295,9 @@ class _ProgressBar:
 
 def _codegen_step(design: Any, out: OutputFolder) -> dict[str, Any]:
     """The C step of `smc-design run`: double and float, host; Cortex-M4F when installed."""
-    from codegen import generate, verify, write_package
-    from codegen.package import with_verification
-    from codegen.targets import cortex_m4, tools_available
+    from codegen import generate, write_package
+    from codegen.build import build, write_build
+    from codegen.targets import tools_available
 
     law = design.derive()
     summary: dict[str, Any] = {"markdown": [], "html": [], "builds": {}}
@@ -334,18 +310,15 @@ def _codegen_step(design: Any, out: OutputFolder) -> dict[str, Any]:
             summary["html"].append(f"<p>{line}</p>")
         return summary
     for real in ("double", "float"):
-        package = generate(law, real)
-        report = verify(law, real, package=package)
-        report.raise_if_failed(f"{real} C")
-        package = with_verification(package, report.figures())
-        files = write_package(package, out.folder(real))
-        line = f"{real}: {report.summary()}; files: {', '.join(Path(f).name for f in files)}"
-        build: dict[str, Any] = {"verification": report.to_dict(), "files": files}
-        if real == "float" and not tools_available():
-            target = cortex_m4(package, law)
-            build["target"] = target
-            line += "; " + _describe_target(target)
-        summary["builds"][real] = build
+        # the float controller is the one for a microcontroller: on the Cortex-M4F as well
+        target = "cortex-m4" if real == "float" and not tools_available() else "host"
+        built = build(law, real, target=target)
+        files = write_build(built, out.folder(real))
+        line = f"{real}: {built.summary()}; files: {', '.join(Path(f).name for f in files)}"
+        entry: dict[str, Any] = {"verification": built.verification.to_dict(), "files": files}
+        if target != "host":
+            entry["target"] = built.report
+        summary["builds"][real] = entry
         summary["markdown"].append(f"- {line}")
         summary["html"].append(f"<p>{line}</p>")
     header = generate(law, "float").files[f"{law.name}.h"]
@@ -411,6 +384,22 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
         for path in files:
             print(f"wrote {path}")
     return EXIT_OK
+
+
+class _TargetNames:
+    """The rows of `codegen.targets.TARGETS` as argparse choices, read when they are asked for
+    (a command other than codegen does not import codegen)."""
+
+    def _names(self) -> list[str]:
+        from codegen.targets import TARGETS
+
+        return list(TARGETS)
+
+    def __contains__(self, name: object) -> bool:
+        return name in self._names()
+
+    def __iter__(self) -> Any:
+        return iter(self._names())
 
 
 def _output_folder(args: argparse.Namespace, names: Any) -> OutputFolder | None:
@@ -529,7 +518,7 @@ def _build_parser() -> argparse.ArgumentParser:
     gen.add_argument("--out", metavar="DIR", required=True, help="the C package directory")
     gen.add_argument("--real", choices=["double", "float"], default="double")
     gen.add_argument("--backend", choices=["native", "casadi"], default="native")
-    gen.add_argument("--target", choices=["host", "cortex-m4"], default="host")
+    gen.add_argument("--target", choices=_TargetNames(), default="host")
     gen.add_argument("--json", action="store_true", help="one JSON object on stdout")
     gen.add_argument("--force", action="store_true", help=_FORCE_HELP)
     gen.set_defaults(handler=_cmd_codegen)

@@ -1,7 +1,8 @@
 """The language and the numbers every layer uses: errors (`errors`), identifiers (`names`),
 finite numbers and intervals (`numbers`), the safe expression language (`expressions`), angles
 on the circle (`angles`), the sympy and CasADi backends (`backends`), the integrator
-tableaux (`integrators`) and the external tools with their time limits (`tools`). Nothing here imports another part of the toolkit.
+tableaux (`integrators`) and the external tools with their time limits (`tools`). Nothing
+here imports another part of the toolkit.
 """
 
 from __future__ import annotations
@@ -25,9 +26,6 @@ from .tools import run as run_tool
 from .tools import timeout_for as tool_timeout
 
 __all__ = [
-    "TOOL_TIMEOUTS",
-    "run_tool",
-    "tool_timeout",
     "BASE_FUNCTIONS",
     "CASADI",
     "COMPARISONS",
@@ -36,6 +34,7 @@ __all__ = [
     "METHODS",
     "RESERVED_NAMES",
     "SYMPY",
+    "TOOL_TIMEOUTS",
     "Adaptive",
     "CheckFailedError",
     "DesignError",
@@ -52,10 +51,12 @@ __all__ = [
     "json_locals",
     "named_intervals",
     "parse_expression",
+    "run_tool",
     "sampling_range",
     "sig",
     "symbol",
     "sympy_to_casadi",
+    "tool_timeout",
     "translate_node",
     "wrap",
 ]

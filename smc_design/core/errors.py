@@ -182,7 +182,6 @@ class OutputWriteError(OSError):
         return type(self), (self.field, str(self.path), self.reason, self.errno)
 
 
-
 # shown by their public names (smc_design.DesignError) wherever a traceback or a pickle
 # names them, whichever module defines them
 for _error in (DesignError, ToolchainError, CheckFailedError):

@@ -1,0 +1,84 @@
+"""The one way a package is built: generate the C, verify it against the Python law, record
+the verification's figures in the manifest, and run the target's check. ``smc-design
+codegen``, ``smc-design run`` and the notebooks go through `build`; `write_build` writes it."""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+from typing import Any
+
+import smc_design
+from smc_design.output import OutputFolder
+
+from .package import CPackage, generate, with_verification, write_package
+from .targets import Target, target_of
+from .verify import SAMPLES, Verification, verify
+
+__all__ = ["Build", "build", "write_build"]
+
+
+@dataclass(frozen=True, kw_only=True)
+class Build:
+    """A verified package and what its target found.
+
+    Attributes
+    ----------
+    package
+        The package, its manifest holding the verification's figures.
+    verification
+        The host verification (passed: `build` raises otherwise).
+    target
+        The target row, and ``report`` its check's report.
+    """
+
+    package: CPackage
+    verification: Verification
+    target: Target
+    report: dict[str, Any]
+
+    def summary(self) -> str:
+        """The build in one line: the verification's summary and the target's line."""
+        line = self.target.line(self.report)
+        return self.verification.summary() + (f"; {line}" if line else "")
+
+
+def build(
+    law: smc_design.ControlLaw,
+    real: str = "double",
+    backend: str = "native",
+    target: str = "host",
+    samples: int = SAMPLES,
+) -> Build:
+    """Generate, verify and check the C package of ``law``.
+
+    Raises
+    ------
+    VerificationError
+        When the C differs from the Python law (the message names the output and the point).
+    ToolchainError
+        When a tool is missing or fails, or runs past its time.
+
+    Examples
+    --------
+    >>> law = smc_design.load_design("paper_nsmc").derive()
+    >>> built = build(law, "double", samples=200)
+    >>> built.verification.passed, built.report
+    (True, {'name': 'host'})
+    """
+    row = target_of(target)
+    package = generate(law, real, backend)
+    verification = verify(law, real, backend, samples=samples, package=package)
+    verification.raise_if_failed(f"{real} C")
+    package = with_verification(package, verification.figures())
+    return Build(
+        package=package, verification=verification, target=row, report=row.run(package, law)
+    )
+
+
+def write_build(
+    built: Build, out: str | os.PathLike[str] | OutputFolder, force: bool = False
+) -> list[str]:
+    """Write the package of ``built`` (`write_package`: atomic, nothing of the user's
+    replaced)."""
+    return write_package(built.package, out, force=force)

@@ -13,6 +13,9 @@ STATELESS_BUILTINS = (
     "turtlebot3_nsmc_voltage",
 )
 
+# the double integrator e1' = e2, e2' = u: the smallest plant a sliding surface makes sense on
+DOUBLE_INTEGRATOR_MODEL = {"states": ["e1", "e2"], "inputs": ["u"], "dynamics": ["e2", "u"]}
+
 # a robot in polar coordinates (distance rho, bearing alpha): det G = cos(alpha), and the model
 # divides by rho
 POLAR = {

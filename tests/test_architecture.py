@@ -204,3 +204,25 @@ def test_subpackages_hold_two_to_eight_modules():
         if path.is_dir() and path.name != "designs" and (path / "__init__.py").exists():
             sizes[path.name] = len([p for p in path.glob("*.py") if p.name != "__init__.py"])
     assert sizes and all(2 <= n <= 8 for n in sizes.values()), sizes
+
+
+def test_the_flat_layouts_module_paths_still_import_as_the_same_modules():
+    import importlib
+    import sys
+
+    from smc_design._moved import MOVED_MODULES
+
+    for old, new in MOVED_MODULES.items():
+        sys.modules.pop(f"smc_design.{old}", None)  # imported before: ask the finder again
+        with pytest.warns(DeprecationWarning, match=f"smc_design.{old} is now smc_design.{new}"):
+            module = importlib.import_module(f"smc_design.{old}")
+        assert module is importlib.import_module(f"smc_design.{new}")
+        assert not (ROOT / "smc_design" / f"{old}.py").exists()
+
+
+def test_the_package_faces_are_what_the_old_paths_gave():
+    import smc_design.models
+    import smc_design.simulation
+
+    assert smc_design.simulation.ClosedLoop is smc_design.ClosedLoop
+    assert smc_design.models.unicycle is smc_design.unicycle

@@ -19,7 +19,7 @@ from analysis.reaching_time import (
     smoothed_reaching_time,
 )
 from smc_design.cli import main
-from tests import STATELESS_BUILTINS
+from tests import DOUBLE_INTEGRATOR_MODEL, STATELESS_BUILTINS
 
 gains = st.floats(0.5, 50)
 low_power = st.floats(0.1, 0.95)
@@ -171,7 +171,7 @@ def test_notes_say_what_the_simulation_adds_and_apply_only_where_they_hold():
     law; the disturbance t_sim is measured with is named; a null t_sim is explained."""
     document = {
         "name": "integrator",
-        "model": {"states": ["e1", "e2"], "inputs": ["u"], "dynamics": ["e2", "u"]},
+        "model": DOUBLE_INTEGRATOR_MODEL,
         "surfaces": [{"expr": "2*e1 + e2", "reaching": {"law": "exponential", "k": 2, "q": 3}}],
         "scenario": {"duration": 3.0, "dt": 0.001, "initial_state": [1.0, 0.0]},
     }

@@ -9,10 +9,11 @@ import pytest
 import smc_design
 from analysis.sampling import sampled_band
 from smc_design.cli import main
+from tests import DOUBLE_INTEGRATOR_MODEL
 
 DOUBLE_INTEGRATOR = {
     "name": "double_integrator",
-    "model": {"states": ["e1", "e2"], "inputs": ["u"], "dynamics": ["e2", "u"]},
+    "model": DOUBLE_INTEGRATOR_MODEL,
     "scenario": {
         "duration": 4.0,
         "dt": 0.001,

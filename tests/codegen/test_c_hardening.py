@@ -24,6 +24,7 @@ from codegen.verify import _build_library, _Compiled, _compiler, _flags
 from smc_design.core import TOOL_TIMEOUTS, run_tool
 from smc_design.core.angles import wrap
 from smc_design.core.errors import ToolchainError
+from tests import DOUBLE_INTEGRATOR_MODEL
 
 needs_gcc = pytest.mark.skipif(shutil.which("gcc") is None, reason="needs gcc")
 needs_cmake = pytest.mark.skipif(
@@ -343,7 +344,7 @@ def test_atan2_at_the_origin_is_refused_and_elsewhere_matches(tmp_path, backend)
     the zero vector; its derivatives divide by e1^2 + e2^2)."""
     document = {
         "name": "heading",
-        "model": {"states": ["e1", "e2"], "inputs": ["u"], "dynamics": ["e2", "u"]},
+        "model": DOUBLE_INTEGRATOR_MODEL,
         "parameters": {"k": 2.0},
         "law": {"u": "-k*atan2(e2, e1) - e1"},
     }
@@ -368,7 +369,7 @@ def test_the_verification_catches_a_c_that_launders_an_infinite_intermediate(mon
     laundering = {**codegen.package.HELPERS, "tanh": "({R} z) {{ return tanh{f}(z); }}"}
     document = {
         "name": "pole",
-        "model": {"states": ["e1", "e2"], "inputs": ["u"], "dynamics": ["e2", "u"]},
+        "model": DOUBLE_INTEGRATOR_MODEL,
         "parameters": {"k": 2.0},
         "law": {"u": "-k*tanh(1/(e1 - abs(e1))) - e2"},
     }
@@ -396,7 +397,7 @@ HOSTILE_DESIGN_NAMES = (
 def tiny_design(name: str, stateful: bool) -> dict:
     document = {
         "name": name,
-        "model": {"states": ["e1", "e2"], "inputs": ["u"], "dynamics": ["e2", "u"]},
+        "model": DOUBLE_INTEGRATOR_MODEL,
         "parameters": {"k": 2.0, "c": 3.0},
         "surfaces": [{"expr": "e2 + c*e1", "reaching": {"law": "constant", "k": "k"}}],
         "smoothing": {"kind": "tanh", "epsilon": 10.0},

@@ -16,7 +16,7 @@ from codegen import generate, verify, write_package
 from codegen.targets import cortex_m4, tools_available
 from smc_design.cli import main
 from smc_design.output.files import RECORD_NAME
-from tests import STATELESS_BUILTINS
+from tests import DOUBLE_INTEGRATOR_MODEL, STATELESS_BUILTINS
 
 STATELESS = list(STATELESS_BUILTINS)
 ALL = [*STATELESS, "paper_pid"]
@@ -70,7 +70,7 @@ HOSTILE_NAMES = (
 def hostile_design(names: list[str], stateful: bool) -> smc_design.Design:
     document = {
         "name": "hostile",
-        "model": {"states": ["e1", "e2"], "inputs": ["u"], "dynamics": ["e2", "u"]},
+        "model": DOUBLE_INTEGRATOR_MODEL,
         "parameters": {n: 1.0 + i for i, n in enumerate(names)},
         "surfaces": [
             {
@@ -338,7 +338,7 @@ def test_numbers_a_float_build_cannot_hold_are_refused_by_name(tmp_path, capsys)
 
     document = {
         "name": "literals",
-        "model": {"states": ["e1", "e2"], "inputs": ["u"], "dynamics": ["e2", "u"]},
+        "model": DOUBLE_INTEGRATOR_MODEL,
         "parameters": {"c": 2.0, "k": 3.0, "huge": 1e300, "tiny": 5e-324},
         "surfaces": [
             {

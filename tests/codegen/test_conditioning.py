@@ -21,6 +21,7 @@ from codegen import generate, verify
 from codegen.verify import VerificationError
 from smc_design.cli import main
 from smc_design.output.toml_writer import toml_document
+from tests import DOUBLE_INTEGRATOR_MODEL
 from tests import POLAR as POLAR_ROBOT
 
 needs_gcc = pytest.mark.skipif(shutil.which("gcc") is None, reason="needs gcc")
@@ -291,7 +292,7 @@ def test_commands_that_are_exactly_zero_still_tell_a_wrong_c(law):
     points used to count as unable to, and the float build was refused as ill-conditioned."""
     document = {
         "name": "zeros",
-        "model": {"states": ["e1", "e2"], "inputs": ["u"], "dynamics": ["e2", "u"]},
+        "model": DOUBLE_INTEGRATOR_MODEL,
         "parameters": {"k": 0.0},
         "law": {"u": law},
     }

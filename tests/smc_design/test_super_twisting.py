@@ -20,6 +20,7 @@ from analysis.reaching_time import (
 )
 from smc_design.cli import main
 from smc_design.schema.design import GainConditionWarning
+from tests import DOUBLE_INTEGRATOR_MODEL
 
 PENDULUM_STA = {
     "name": "pendulum_sta",
@@ -180,7 +181,7 @@ def test_the_super_twisting_c_step_equals_the_python_law(real, backend):
 
 SAMPLED = {
     "name": "sampled_sta",
-    "model": {"states": ["e1", "e2"], "inputs": ["u"], "dynamics": ["e2", "u"]},
+    "model": DOUBLE_INTEGRATOR_MODEL,
     "surfaces": [{"expr": "10*e1 + e2", "reaching": {"law": "super_twisting", "k1": 6, "k2": 20}}],
     "scenario": {
         "duration": 4.0,

@@ -10,10 +10,11 @@ import sympy
 
 import smc_design
 from smc_design.core.names import symbol
+from tests import DOUBLE_INTEGRATOR_MODEL
 
 DOUBLE_INTEGRATOR = {
     "name": "terminal",
-    "model": {"states": ["e1", "e2"], "inputs": ["u"], "dynamics": ["e2", "u"]},
+    "model": DOUBLE_INTEGRATOR_MODEL,
     "parameters": {"b": 2.0},
     "smoothing": {"kind": "tanh", "epsilon": 50},
     "scenario": {"duration": 3.0, "dt": 0.001, "initial_state": [1.0, 0.0]},

@@ -49,8 +49,11 @@ def build(
     backend: str = "native",
     target: str = "host",
     samples: int = SAMPLES,
+    what: str = "generated C",
 ) -> Build:
     """Generate, verify and check the C package of ``law``.
+
+    ``what`` names the C in the message of a failed verification.
 
     Raises
     ------
@@ -69,7 +72,7 @@ def build(
     row = target_of(target)
     package = generate(law, real, backend)
     verification = verify(law, real, backend, samples=samples, package=package)
-    verification.raise_if_failed(f"{real} C")
+    verification.raise_if_failed(what)
     package = with_verification(package, verification.figures())
     return Build(
         package=package, verification=verification, target=row, report=row.run(package, law)

@@ -286,6 +286,7 @@ def rounding_bound(
 
     Examples
     --------
+    >>> import numpy as np
     >>> law = smc_design.load_design("paper_nsmc").derive()
     >>> bound = rounding_bound(law, "float", 1e-3)
     >>> x, r = np.array([0.1, -0.2, 0.3]), np.array([2.0, 1.0, 0.0, 0.0])

@@ -312,7 +312,7 @@ def _codegen_step(design: Any, out: OutputFolder) -> dict[str, Any]:
     for real in ("double", "float"):
         # the float controller is the one for a microcontroller: on the Cortex-M4F as well
         target = "cortex-m4" if real == "float" and not tools_available() else "host"
-        built = build(law, real, target=target)
+        built = build(law, real, target=target, what=f"{real} C")
         files = write_build(built, out.folder(real))
         line = f"{real}: {built.summary()}; files: {', '.join(Path(f).name for f in files)}"
         entry: dict[str, Any] = {"verification": built.verification.to_dict(), "files": files}

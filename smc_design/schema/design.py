@@ -19,7 +19,7 @@ from ..core.errors import DesignError, caller_stacklevel
 from ..core.expressions import ExpressionContext, FunctionSpec, parse_expression
 from ..core.names import check_identifier, symbol
 from ..core.numbers import finite_number, named_intervals, sampling_range
-from ..models import BUILTIN_MODELS, BuiltinModel, ErrorModel, ModelParameter, custom_model
+from ..models import BUILTIN_MODELS, BuiltinModel, ErrorModel, custom_model
 from ..models.plants import Plant, Tracking
 from ..synthesis.derivation import DerivationProblem, derive
 from ..synthesis.law import ControlLaw
@@ -363,7 +363,7 @@ def _build(document: dict[str, Any], origin: DesignSource) -> Design:
     plant = _plant(_table(document, "plant"), model, parameter_symbols, seen)
     if scenario is not None and row is not None and row.check_scenario is not None:
         row.check_scenario(model, parameters, scenario)
-    tuning = _tuning(_table(document, "tuning"), parameters, plant, model.constraints)
+    tuning = check_tuning_table(_table(document, "tuning"), parameters, plant, model.constraints)
     tracking = _tracking(_table(document, "metrics"), model)
     uncertainty = None
     if "uncertainty" in document:
@@ -940,12 +940,3 @@ def _tracking(table: Mapping[str, Any], model: ErrorModel) -> Tracking:
             raise DesignError("metrics.tolerance", f"must be > 0, got {tolerance:g}")
     units = {model.plant.units.get(n, "") for n in names}
     return Tracking(names, tolerance, units.pop() if len(units) == 1 else "")
-
-
-def _tuning(
-    table: dict[str, Any],
-    parameters: Mapping[str, float],
-    plant: Plant,
-    constraints: Mapping[str, ModelParameter],
-) -> dict[str, Any]:
-    return check_tuning_table(table, parameters, plant, constraints)

@@ -15,6 +15,7 @@ from smc_design.cli import EXIT_BAD_INPUT, EXIT_FAILURE, _as_flags, main
 
 # the module: the attribute codegen.verify is the function re-exported by the package
 verify_module = importlib.import_module("codegen.verify")
+build_module = importlib.import_module("codegen.build")
 
 
 @pytest.fixture
@@ -179,7 +180,7 @@ def test_a_failed_verification_raises_a_check_failed_error():
 
 
 def test_cli_prints_a_failed_verification_as_one_line(monkeypatch, tmp_path, capsys):
-    monkeypatch.setattr(verify_module, "verify", failed_verification)
+    monkeypatch.setattr(build_module, "verify", failed_verification)  # what codegen builds with
     assert main(["codegen", "paper_nsmc", "--out", str(tmp_path / "c")]) == EXIT_FAILURE
     line = one_error_line(capsys)
     assert line.startswith("smc-design: error: generated C failed verification: max relative")

@@ -217,6 +217,7 @@ def test_the_flat_layouts_module_paths_still_import_as_the_same_modules():
         with pytest.warns(DeprecationWarning, match=f"smc_design.{old} is now smc_design.{new}"):
             module = importlib.import_module(f"smc_design.{old}")
         assert module is importlib.import_module(f"smc_design.{new}")
+        assert module.__spec__.name == f"smc_design.{new}"  # the module keeps its own
         assert not (ROOT / "smc_design" / f"{old}.py").exists()
 
 

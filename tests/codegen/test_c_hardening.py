@@ -26,6 +26,8 @@ from smc_design.core.angles import wrap
 from smc_design.core.errors import ToolchainError
 from tests import DOUBLE_INTEGRATOR_MODEL
 
+pytestmark = pytest.mark.slow
+
 needs_gcc = pytest.mark.skipif(shutil.which("gcc") is None, reason="needs gcc")
 needs_cmake = pytest.mark.skipif(
     shutil.which("cmake") is None or shutil.which("gcc") is None, reason="needs cmake and gcc"

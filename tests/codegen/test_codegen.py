@@ -18,6 +18,8 @@ from smc_design.cli import main
 from smc_design.output.files import RECORD_NAME
 from tests import DOUBLE_INTEGRATOR_MODEL, STATELESS_BUILTINS
 
+pytestmark = pytest.mark.slow
+
 STATELESS = list(STATELESS_BUILTINS)
 ALL = [*STATELESS, "paper_pid"]
 needs_gcc = pytest.mark.skipif(shutil.which("gcc") is None, reason="needs gcc")

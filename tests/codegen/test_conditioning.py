@@ -24,6 +24,8 @@ from smc_design.output.toml_writer import toml_document
 from tests import DOUBLE_INTEGRATOR_MODEL
 from tests import POLAR as POLAR_ROBOT
 
+pytestmark = pytest.mark.slow
+
 needs_gcc = pytest.mark.skipif(shutil.which("gcc") is None, reason="needs gcc")
 
 

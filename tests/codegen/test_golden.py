@@ -16,6 +16,8 @@ import pytest
 import smc_design
 from codegen import generate
 
+pytestmark = pytest.mark.slow
+
 GOLDEN = Path(__file__).parent / "golden"
 PRECISIONS = ("double", "float")
 

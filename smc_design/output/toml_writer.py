@@ -11,12 +11,12 @@ import json
 import math
 import re
 from collections.abc import Mapping
-from typing import Any
-
-import tomlkit
-from tomlkit.items import Item
+from typing import TYPE_CHECKING, Any
 
 from ..core.errors import DesignError
+
+if TYPE_CHECKING:
+    from tomlkit.items import Item
 
 __all__ = ["toml_document", "toml_item", "toml_value"]
 
@@ -65,6 +65,8 @@ def toml_item(value: Any) -> Item:
     >>> toml_item({"v": [-4, 4.0]}).as_string()
     '{ v = [-4, 4.0] }'
     """
+    import tomlkit  # only where a tuned file is written: `simulate` starts without it
+
     return tomlkit.value(toml_value(value))
 
 

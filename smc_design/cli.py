@@ -8,6 +8,7 @@ too). With ``--json`` stdout carries exactly one JSON object.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import os
 import shutil
@@ -670,6 +671,14 @@ def _as_flags(exc: DesignError | OutputWriteError) -> str:
     return f"{field}: {reason}" if field else reason
 
 
+def _stdout_to_devnull() -> None:
+    """Point stdout at /dev/null, so that flushing it at exit does not fail again."""
+    with contextlib.suppress(OSError, ValueError):
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+        os.close(devnull)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the command line; returns the exit code.
 
@@ -705,6 +714,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("smc-design: interrupted", file=sys.stderr)
         return 130
+    except BrokenPipeError:  # the reader stopped (`| head`): what it took is what it wanted
+        _stdout_to_devnull()
+        return EXIT_OK
     except Exception as exc:
         if os.environ.get("SMC_DESIGN_DEBUG"):
             raise

@@ -138,3 +138,19 @@ def test_simulate_divergence_exits_1_with_one_line(tmp_path, capsys):
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "diverged at t = 1.00" in err
     assert not (tmp_path / "out" / "simulation.csv").exists()
+
+
+def test_a_reader_that_stops_early_is_not_an_error():
+    """`smc-design derive ... --latex | head -1`: the pipe closes while the tool still
+    writes (64 kB, what a pipe holds), and the tool ends quietly."""
+    process = subprocess.Popen(
+        [sys.executable, "-m", "smc_design", "derive", "turtlebot3_nsmc_voltage", "--latex"],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+    )
+    first = process.stdout.readline()
+    process.stdout.close()  # as head does once it has its line
+    stderr = process.stderr.read().decode()
+    process.stderr.close()
+    assert process.wait(timeout=120) == 0, stderr
+    assert first and stderr == ""

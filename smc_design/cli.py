@@ -519,7 +519,13 @@ def _build_parser() -> argparse.ArgumentParser:
     gen.add_argument("--out", metavar="DIR", required=True, help="the C package directory")
     gen.add_argument("--real", choices=["double", "float"], default="double")
     gen.add_argument("--backend", choices=["native", "casadi"], default="native")
-    gen.add_argument("--target", choices=_TargetNames(), default="host")
+    gen.add_argument(
+        "--target",
+        choices=_TargetNames(),
+        default="host",
+        metavar="TARGET",
+        help="where the C runs, a row of codegen.targets.TARGETS: %(choices)s (default: host)",
+    )
     gen.add_argument("--json", action="store_true", help="one JSON object on stdout")
     gen.add_argument("--force", action="store_true", help=_FORCE_HELP)
     gen.set_defaults(handler=_cmd_codegen)

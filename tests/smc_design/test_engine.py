@@ -427,19 +427,22 @@ def test_an_explicit_law_needs_no_reaching_law():
         pendulum(surfaces=[{"expr": "e2 + c*e1"}])
 
 
-def test_simulate_json_does_not_import_matplotlib():
+def test_simulate_json_does_not_import_what_it_does_not_use():
+    """matplotlib (figures), tomlkit (tuned files), codegen, the tuner and Dask stay out of a
+    simulate run's start-up."""
     import subprocess
     import sys
 
+    unused = ["matplotlib", "tomlkit", "codegen", "smc_design.studies.tuning", "dask"]
     code = (
         "import contextlib, io, sys\n"
         "from smc_design.cli import main\n"
         "with contextlib.redirect_stdout(io.StringIO()):\n"
         "    assert main(['simulate', 'paper_nsmc', '--json']) == 0\n"
-        "print('matplotlib' in sys.modules)\n"
+        f"print([m for m in {unused!r} if m in sys.modules])\n"
     )
     done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
-    assert done.stdout.strip() == "False"
+    assert done.stdout.strip() == "[]"
 
 
 def test_a_repeated_simulate_reuses_the_compiled_loop(monkeypatch):

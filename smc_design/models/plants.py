@@ -61,11 +61,12 @@ class Tracking:
         Examples
         --------
         >>> Tracking(("x_e",), 0.02, "m").show(0.0123), Tracking(("q",), 0.01, "rad").show(0.5)
-        ('12.300 mm', '0.5 rad')
+        ('12.3 mm', '0.5 rad')
+        >>> Tracking(("x_e",), 0.02, "m").show(3.2e-9)  # significant digits, not "0.000 mm"
+        '3.2e-06 mm'
         """
         scale, unit = self.display
-        text = f"{value * scale:.3f}" if unit == "mm" else f"{value:.4g}"
-        return f"{text} {unit}".rstrip()
+        return f"{value * scale:.4g} {unit}".rstrip()
 
     def describe(self) -> str:
         """The convergence criterion in words."""

@@ -553,6 +553,9 @@ def tune(
                     "has no gradient (piecewise constant in the gains): tune it with"
                     " method='differential_evolution'",
                 )
+    if isinstance(seed, bool) or not isinstance(seed, int) or not 0 <= seed < 2**32:
+        shown = repr(seed) if not isinstance(seed, int) or abs(seed) < 10**18 else "a huge number"
+        raise DesignError("seed", f"expected an integer in [0, 2^32), got {shown}")
     if method == "ipopt":
         _check_gradient_memory(design, spec)
     objective = _Objective(design, spec, seed)

@@ -185,3 +185,26 @@ def test_cli_prints_a_failed_verification_as_one_line(monkeypatch, tmp_path, cap
     line = one_error_line(capsys)
     assert line.startswith("smc-design: error: generated C failed verification: max relative")
     assert not (tmp_path / "c" / "paper_nsmc.c").exists()
+
+
+@pytest.mark.parametrize(
+    ("argv", "message"),
+    [
+        (
+            ["tune", "paper_nsmc", "--out", "{tmp}/t.toml", "--seed", "-1", "--budget", "1"],
+            "smc-design: error: --seed: expected an integer in [0, 2^32), got -1",
+        ),
+        (
+            ["tune", "paper_nsmc", "--out", "{tmp}/t.toml", "--seed", "4294967296"],
+            "smc-design: error: --seed: expected an integer in [0, 2^32), got 4294967296",
+        ),
+        (
+            ["robust", "paper_nsmc", "--risk", "1e-320"],
+            "smc-design: error: --risk: 1e-320 would need",
+        ),
+    ],
+)
+def test_a_seed_or_risk_out_of_range_is_one_line(argv, message, tmp_path, capsys):
+    argv = [a.replace("{tmp}", str(tmp_path)) for a in argv]
+    assert main(argv) == 2
+    assert one_error_line(capsys).startswith(message)

@@ -74,9 +74,6 @@ def failure_upper_bound(failures: int, trials: int, confidence: float = 0.95) ->
     return float(stats.beta.ppf(confidence, failures + 1, trials - failures))
 
 
-MAX_CERTIFIED_RUNS = 1e15  # beyond, the count is no longer an exact integer in a float
-
-
 def zero_failure_samples(risk: float, confidence: float) -> int:
     """The fewest runs N whose zero failures certify P(fail) <= ``risk`` at ``confidence``:
     N = ceil(ln(1 / delta) / ln(1 / (1 - risk))), delta = 1 - confidence.
@@ -90,12 +87,11 @@ def zero_failure_samples(risk: float, confidence: float) -> int:
     delta = 1 - check_probability(confidence, "confidence")
     # log1p: ln(1/(1 - risk)) stays exact for a risk far below the float epsilon
     exact = -math.log(delta) / -math.log1p(-risk)
-    if not exact < MAX_CERTIFIED_RUNS:  # a risk of 1e-320: a count no float can hold
-        needed = f"{exact:.3g}" if math.isfinite(exact) else "more than any float counts"
+    if not math.isfinite(exact):  # a denormal risk (1e-320): a count no float holds
         raise DesignError(
             "risk",
-            f"{risk!r} would need {needed} runs without a failure (at most"
-            f" {MAX_CERTIFIED_RUNS:.0e} can be counted): certify a larger risk",
+            f"{risk!r} would need more runs without a failure than a float can count:"
+            " certify a larger risk",
         )
     # a float quotient a hair above an integer must not add a run
     return max(1, math.ceil(exact * (1 - 1e-12)))

@@ -134,6 +134,6 @@ def _fitted_slope(periods: Sequence[float], column: np.ndarray) -> tuple[float |
     usable = column > 0
     if usable.sum() < 2:
         return None, []
-    logs = np.log(np.asarray(periods)[usable])
-    slope = float(np.polyfit(logs, np.log(column[usable]), 1)[0])
-    return slope, [float(p) for p in np.asarray(periods)[usable]]
+    fitted = np.asarray(periods)[usable]
+    slope = float(np.polyfit(np.log(fitted), np.log(column[usable]), 1)[0])
+    return slope, [float(p) for p in fitted]

@@ -23,8 +23,7 @@ import smc_design
 from smc_design.core import ToolchainError, run_tool
 
 from .package import CPackage
-from .precision import precision_of
-from .verify import STRICT_FLAGS, compile_test_vectors
+from .verify import compile_test_vectors, strict_flags
 
 __all__ = [
     "ARM_FLAGS",
@@ -99,8 +98,7 @@ def cortex_m4(package: CPackage, law: smc_design.ControlLaw) -> dict[str, Any]:
     with tempfile.TemporaryDirectory(prefix="smc_design_m4_") as name:
         folder = Path(name)
         _write(package, folder)
-        flags = [*ARM_FLAGS, *STRICT_FLAGS]
-        flags += precision_of(package.real).warning_flags
+        flags = [*ARM_FLAGS, *strict_flags(package.real)]
         objects = folder / f"{package.name}.o"
         built = _run(
             [

@@ -54,6 +54,7 @@ __all__ = [
     "Verification",
     "VerificationError",
     "compile_test_vectors",
+    "strict_flags",
     "verify",
 ]
 
@@ -249,7 +250,8 @@ def _compiler() -> str:
     return compiler
 
 
-def _flags(real: str) -> list[str]:
+def strict_flags(real: str) -> list[str]:
+    """`STRICT_FLAGS` and the warnings that keep a build in its precision."""
     return [*STRICT_FLAGS, *precision_of(real).warning_flags]
 
 
@@ -260,7 +262,7 @@ def _build_library(package: CPackage, folder: Path) -> ctypes.CDLL:
     done = run_tool(
         [
             _compiler(),
-            *_flags(package.real),
+            *strict_flags(package.real),
             "-fPIC",
             "-shared",
             "-o",
@@ -567,7 +569,7 @@ def compile_test_vectors(
     return run_tool(
         [
             _compiler(),
-            *_flags(package.real),
+            *strict_flags(package.real),
             *extra,
             "-o",
             str(output),

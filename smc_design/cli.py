@@ -322,7 +322,7 @@ def _codegen_step(design: Any, out: OutputFolder) -> dict[str, Any]:
         summary["builds"][real] = entry
         summary["markdown"].append(f"- {line}")
         summary["html"].append(f"<p>{line}</p>")
-    header = generate(law, "float").files[f"{law.name}.h"]
+    header = built.package.files[f"{law.name}.h"]  # the float package's, built last
     summary["markdown"] += ["", "```c", header, "```"]
     import html as _html
 

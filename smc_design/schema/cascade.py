@@ -93,7 +93,7 @@ class Outer:
 def load_outer(
     table: Mapping[str, Any],
     model: ErrorModel,
-    origin: str,
+    origin: DesignSource,
     outer_model: str | None,
     load: Callable[..., Design],
 ) -> Outer:
@@ -107,7 +107,8 @@ def load_outer(
     model
         The inner (cascade's) model.
     origin
-        Where the cascade came from (a path, ``builtin:<name>`` or ``<mapping>``).
+        Where the cascade came from (`DesignSource`: a built-in, a file or a mapping); a
+        relative outer path is read from its folder.
     outer_model
         The model an outer design must have for this inner model (``"unicycle"`` for
         ``diff_drive``); ``None``: the model takes no outer layer.
@@ -171,7 +172,7 @@ def _clipped(command: sympy.Expr, limits: tuple[float, float] | None) -> sympy.E
     return sympy.Min(sympy.Max(command, low), high)
 
 
-def outer_design_file(document: Mapping[str, Any], origin: str) -> Path | None:
+def outer_design_file(document: Mapping[str, Any], origin: DesignSource) -> Path | None:
     """The file that a relative ``[outer] design`` path of ``document`` names, as an absolute
     path (read from the folder of ``origin``, the design's own file), or ``None`` for a
     built-in name, an absolute path, or a design not read from a file. A copy of the design
@@ -179,24 +180,17 @@ def outer_design_file(document: Mapping[str, Any], origin: str) -> Path | None:
     """
     outer = document.get("outer")
     source = outer.get("design") if isinstance(outer, Mapping) else None
-    if not isinstance(source, str) or _folder_of(origin) is None:
+    if not isinstance(source, str) or origin.folder is None:
         return None
     if os.path.isabs(source) or source == _resolve(source, origin):
         return None
     return Path(_resolve(source, origin)).resolve()
 
 
-def _folder_of(origin: str) -> Path | None:
-    """The folder of the design file ``origin`` names (None for a built-in or a mapping)."""
-    if isinstance(origin, DesignSource):
-        return origin.folder
-    return None if origin.startswith(("builtin:", "<")) else Path(origin).parent
-
-
-def _resolve(source: str, origin: str) -> str:
+def _resolve(source: str, origin: DesignSource) -> str:
     if source in BUILTIN_DESIGNS or os.path.isabs(source):
         return source
-    here = _folder_of(origin) or Path()
+    here = origin.folder or Path()
     candidate = here / source
     return str(candidate) if candidate.is_file() else source
 

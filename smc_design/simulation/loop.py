@@ -607,10 +607,6 @@ def _scalar(value: np.ndarray) -> float | None:
     return None if math.isnan(number) else number
 
 
-def _design(design: Design | str) -> Design:
-    return as_design(design)
-
-
 def simulate(
     design: Design | str,
     scenario: Scenario | None = None,
@@ -645,7 +641,7 @@ def simulate(
     >>> r.metrics["max_error"] < 0.02
     True
     """
-    design = _design(design)
+    design = as_design(design)
     loop = _cached_loop(design, scenario or design.scenario)
     loop.check_trajectory_memory()
     p = loop.law.parameter_vector(parameters)

@@ -958,12 +958,11 @@ def robust_comparison_lines(result: TuningResult) -> list[str]:
 
 def _source_text(design: Design) -> str:
     source = design.source
-    if isinstance(source, DesignSource) and source.builtin_name is not None:
+    if source.builtin_name is not None:
         return builtin_text(source.builtin_name)
-    path = Path(source)
-    if not isinstance(source, DesignSource) or source.kind != "file" or not path.is_file():
+    if source.path is None or not source.path.is_file():
         raise DesignError("design", "tuning writes a design file: load the design from a file")
-    return path.read_text(encoding="utf-8")
+    return source.path.read_text(encoding="utf-8")
 
 
 def check_tuned_design(design: Design) -> None:
@@ -996,7 +995,7 @@ def write_tuned_design(
     folder, name = output_file(path, force=force)
     text = tuned_design_text(design, result, folder.path)
     document = tomllib.loads(text)
-    outer_file = outer_design_file(document, str(folder.path / name))
+    outer_file = outer_design_file(document, DesignSource.file(folder.path / name))
     if outer_file is not None:  # check it as it will be read: from its own folder
         document["outer"]["design"] = str(outer_file)
     elif _relative_outer(document):

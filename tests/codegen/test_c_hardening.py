@@ -20,7 +20,7 @@ import sympy
 import smc_design
 from codegen import generate, printer, verify, write_package
 from codegen.package import RETURN_CODES
-from codegen.verify import _build_library, _Compiled, _compiler, _flags
+from codegen.verify import _build_library, _Compiled, _compiler, strict_flags
 from smc_design.core import TOOL_TIMEOUTS, run_tool
 from smc_design.core.angles import wrap
 from smc_design.core.errors import ToolchainError
@@ -295,7 +295,7 @@ def test_no_function_turns_an_undefined_value_into_a_command(tmp_path, backend, 
             (tmp_path / file_name).write_text(text)
     library = tmp_path / "libhostile.so"
     built = run_tool(
-        [_compiler(), *_flags(real), "-fPIC", "-shared", "-o", str(library)]
+        [_compiler(), *strict_flags(real), "-fPIC", "-shared", "-o", str(library)]
         + [str(tmp_path / f"{p.name}.c") for p in packages.values()]
         + ["-lm"]
     )

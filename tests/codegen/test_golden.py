@@ -22,9 +22,9 @@ GOLDEN = Path(__file__).parent / "golden"
 PRECISIONS = ("double", "float")
 
 
-def golden_files(name: str, real: str) -> dict[str, str]:
+def golden_files(law: smc_design.ControlLaw, real: str) -> dict[str, str]:
     """The files of a package that are compared: what the printer and the templates emit."""
-    package = generate(smc_design.load_design(name).derive(), real)
+    package = generate(law, real)
     return {
         f: text
         for f, text in package.files.items()
@@ -62,9 +62,10 @@ def compare_or_update(folder: Path, files: dict[str, str], update: bool) -> list
 
 @pytest.mark.parametrize("real", PRECISIONS)
 @pytest.mark.parametrize("name", smc_design.BUILTIN_DESIGNS)
-def test_generated_c_matches_its_golden_files(name, real, request):
+def test_generated_c_matches_its_golden_files(name, real, request, paper_laws):
     update = request.config.getoption("--update-golden")
-    problems = compare_or_update(GOLDEN / f"{name}_{real}", golden_files(name, real), update)
+    files = golden_files(paper_laws[name], real)  # each built-in derived once per session
+    problems = compare_or_update(GOLDEN / f"{name}_{real}", files, update)
     assert not problems, "the emitted C changed (refresh with --update-golden):\n" + "\n".join(
         problems
     )

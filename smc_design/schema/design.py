@@ -23,10 +23,12 @@ from ..models import BUILTIN_MODELS, BuiltinModel, ErrorModel, custom_model
 from ..models.plants import Plant, Tracking
 from ..synthesis.derivation import DerivationProblem, derive
 from ..synthesis.law import ControlLaw
+from ..synthesis.output_feedback import with_observers
 from ..synthesis.reaching import REACHING_LAWS, KeySpec, ReachingLaw
 from ..synthesis.smoothing import SMOOTHING_KINDS, Smoothing
 from ..synthesis.states import states_of
 from .cascade import Outer, load_outer, outer_design_file
+from .measurements import Sensing, parse_sensing
 from .scenario import TIME, Scenario, parse_scenario
 from .sources import BUILTIN_DESIGNS, DesignSource, builtin_designs, read_source
 from .tuning_table import check_tuning_table
@@ -69,6 +71,8 @@ _TOP_KEYS = {
     "outer",
     "uncertainty",
     "codegen",
+    "measurements",
+    "observers",
 }
 _FRACTION = re.compile(r"\s*([+-]?\d{1,12})\s*/\s*([+-]?\d{1,12})\s*\Z")
 
@@ -130,6 +134,9 @@ class Design:
     codegen_ranges
         ``[codegen] ranges``: where the generated C is used and verified, name -> (low,
         high); the derived law carries them as `ControlLaw.operating_ranges`.
+    sensing
+        ``[measurements]`` and ``[[observers]]`` (`smc_design.schema.measurements.Sensing`):
+        the law then runs on measurements and estimates; ``None`` for state feedback.
 
     Examples
     --------
@@ -157,6 +164,7 @@ class Design:
     outer: Outer | None = None
     uncertainty: Uncertainty | None = None
     codegen_ranges: dict[str, tuple[float, float]] = dataclasses.field(default_factory=dict)
+    sensing: Sensing | None = None
     _cache: dict[str, ControlLaw] = field(default_factory=dict, repr=False, init=False)
 
     def derivation_problem(self) -> DerivationProblem:
@@ -194,6 +202,8 @@ class Design:
                 law = dataclasses.replace(law, commands=dict(self.outer.commands))
             if self.codegen_ranges:
                 law = dataclasses.replace(law, operating_ranges=dict(self.codegen_ranges))
+            if self.sensing is not None:
+                law = with_observers(law, self.sensing)
             self._cache["law"] = law
         return self._cache["law"]
 
@@ -319,8 +329,17 @@ def _build(document: dict[str, Any], origin: DesignSource) -> Design:
                 f"parameters.{pname}", f"{pname!r} is already declared in {seen[pname]}"
             )
 
+    if "observers" in document and "measurements" not in document:
+        raise DesignError("observers", "observers need [measurements] outputs to read")
+    sensing = None
+    if "measurements" in document:
+        sensing = parse_sensing(
+            _table(document, "measurements"), document.get("observers"), model, parameters, seen
+        )
     smoothing = _smoothing(_table(document, "smoothing"), parameters)
     signal_context = ExpressionContext({**model.signal_symbols(), **parameter_symbols})
+    if sensing is not None:
+        signal_context = signal_context.with_names(_observer_names(sensing))
     integrals: dict[str, sympy.Expr] = {}
     surface_context = ExpressionContext(
         {**{s.name: s for s in (*model.states, *model.references)}, **parameter_symbols, "t": TIME}
@@ -399,7 +418,20 @@ def _build(document: dict[str, Any], origin: DesignSource) -> Design:
         outer=outer,
         uncertainty=uncertainty,
         codegen_ranges=codegen_ranges,
+        sensing=sensing,
     )
+
+
+def _observer_names(sensing: Sensing) -> dict[str, sympy.Expr]:
+    """What an explicit law may read of the observers: every observer state by name, and
+    ``disturbance_estimate`` when exactly one observer estimates the total disturbance."""
+    names: dict[str, sympy.Expr] = {
+        state: symbol(state) for o in sensing.observers for state in o.states
+    }
+    disturbances = [o.disturbance for o in sensing.observers if o.disturbance]
+    if len(disturbances) == 1:
+        names["disturbance_estimate"] = symbol(disturbances[0])
+    return names
 
 
 def _codegen_ranges(table: Mapping[str, Any], model: ErrorModel) -> dict[str, tuple[float, float]]:

@@ -104,7 +104,7 @@ class ClosedLoop:
         self.law = law
         self.scenario = scenario
         self.inputs = inputs or LoopInputs()
-        if law.sampled and scenario.sample_time is None:
+        if law.requires_sample_time and scenario.sample_time is None:
             raise DesignError(
                 "controller.discretization",
                 "an implicit law is a sampled controller: give [scenario] sample_time",
@@ -119,13 +119,18 @@ class ClosedLoop:
             controller=list(law.controller_states),
             held=[f"{n}_held" for n in inputs] if scenario.hold_steps else [],
         )
+        self.signal_names = law.signal_names
+        self.estimated = [n for n in law.state_names if n in law.estimates]
         self.record_layout = Layout.of(
             errors=law.state_names,
             command=inputs,
             saturated=[f"{n}_sat" for n in inputs],
             applied=[f"{n}_applied" for n in inputs],
             surfaces=[f"s{i + 1}" for i in range(len(law.surfaces))],
+            measured=[f"{n}_measured" for n in self.signal_names] if law.output_feedback else [],
+            estimation_error=[f"{n}_estimation_error" for n in self.estimated],
         )
+        self._check_noise()
         self.accumulator_layout = accumulator_layout(inputs)
         # the vector that `step_with_metrics` advances: the loop state, then the accumulator
         self.metric_layout = Layout(self.state_layout.blocks + self.accumulator_layout.blocks)
@@ -172,7 +177,7 @@ class ClosedLoop:
 
     def trajectory_bytes(self) -> int:
         """About what one run's trajectories take in memory (`run` and `result`)."""
-        per_step = self.state_layout.size + self.record_layout.size + len(self.law.state_names)
+        per_step = self.state_layout.size + self.record_layout.size + len(self.signal_names)
         return 8 * TRAJECTORY_COPIES * per_step * (self.scenario.steps + 1)
 
     def check_trajectory_memory(self) -> None:
@@ -217,7 +222,7 @@ class ClosedLoop:
         sc, law, plant, part = self.scenario, self.law, self.plant, self.state_layout.part
         z = casadi.SX.sym("z", self.n_state)
         t = casadi.SX.sym("t")
-        noise = casadi.SX.sym("w", len(law.state_names))
+        noise = casadi.SX.sym("w", len(self.signal_names))
         update = casadi.SX.sym("update")
         p = casadi.SX.sym("p", self.n_parameters)
         p_law = p[: len(law.parameters)]
@@ -232,7 +237,10 @@ class ClosedLoop:
         bounds = [sc.limits.get(n, (-math.inf, math.inf)) for n in law.model.input_names]
         low, high = casadi.DM([b[0] for b in bounds]), casadi.DM([b[1] for b in bounds])
         n_controller = self.state_layout.count("controller")
-        period = sc.sample_time if law.sampled else None  # the T_s of an implicit law
+        # the T_s of an implicit law or of an observer's Taylor terms (0: continuous observer)
+        period = (sc.sample_time or 0.0) if law.sampled else None
+        outputs = [law.state_names.index(n) for n in self.signal_names]
+        steps = [law.sensing.quantization.get(n) if law.sensing else None for n in self.signal_names]
 
         def disturbance(tt: Any) -> Any:
             return casadi.vertcat(
@@ -247,10 +255,18 @@ class ClosedLoop:
         def errors(zz: Any, tt: Any) -> Any:
             return plant.casadi_errors(part(zz, "plant"), _reference_functions(sc, law, tt))
 
+        def measure(zz: Any, tt: Any, w: Any) -> Any:
+            """What the controller reads: its outputs of the error state, plus noise, rounded
+            to each sensor's resolution."""
+            e = errors(zz, tt)
+            y = [e[i] + w[k] for k, i in enumerate(outputs)]
+            y = [v if q is None else q * casadi.floor(v / q + 0.5) for v, q in zip(y, steps)]
+            return casadi.vertcat(*y)
+
         def command(zz: Any, tt: Any, w: Any) -> tuple[Any, Any]:
             r = _reference_functions(sc, law, tt)
             u, _, c_rate = law.casadi_expressions(
-                errors(zz, tt) + w, r, p_law, part(zz, "controller"), dt=period
+                measure(zz, tt, w), r, p_law, part(zz, "controller"), dt=period
             )
             return u, c_rate
 
@@ -291,10 +307,21 @@ class ClosedLoop:
         saturated = casadi.fmin(casadi.fmax(u_now, low), high)
         r_now = _reference_functions(sc, law, t)
         e_now = errors(z, t)
-        _, surfaces, _ = law.casadi_expressions(
-            e_now, r_now, p_law, part(z, "controller"), dt=period
+        # the surfaces on the true states (an output-feedback law's own are on its estimates)
+        truth = law.state_feedback or law
+        c_truth = part(z, "controller")[: len(truth.controller_states)]
+        _, surfaces, _ = truth.casadi_expressions(e_now, r_now, p_law, c_truth, dt=period)
+        observed = []
+        if law.output_feedback:
+            c_names = list(law.controller_states)
+            c_now = part(z, "controller")
+            observed = [measure(z, t, noise)] + [
+                c_now[c_names.index(law.estimates[n])] - e_now[law.state_names.index(n)]
+                for n in self.estimated
+            ]
+        record = casadi.vertcat(
+            e_now, u_now, saturated, saturated + disturbance(t), surfaces, *observed
         )
-        record = casadi.vertcat(e_now, u_now, saturated, saturated + disturbance(t), surfaces)
         # the law appears in the record and in the first stage: share it
         shared_advanced, shared_record = casadi.cse([advanced, record])
         step = casadi.Function(
@@ -314,7 +341,7 @@ class ClosedLoop:
         accumulate = self.step.mapaccum(samples)
         z0 = casadi.MX.sym("z0", self.n_state)
         t = casadi.MX.sym("t", 1, samples)
-        w = casadi.MX.sym("w", len(self.law.state_names), samples)
+        w = casadi.MX.sym("w", len(self.signal_names), samples)
         update = casadi.MX.sym("update", 1, samples)
         p = casadi.MX.sym("p", self.n_parameters)
         states, record = accumulate(z0, t, w, update, casadi.repmat(p, 1, samples))
@@ -326,8 +353,8 @@ class ClosedLoop:
         """The full initial state (plant, controller states at 0, held command at 0)."""
         sc = scenario or self.scenario
         plant = self.plant.initial_state(sc.initial_blocks())
-        rest = self.state_layout.count("controller") + self.state_layout.count("held")
-        return np.array(plant + [0.0] * rest)
+        controller = self.law.initial_controller_states()
+        return np.array(plant + controller + [0.0] * self.state_layout.count("held"))
 
     def time_grid(self) -> np.ndarray:
         """Sample times 0, dt, ..., duration."""
@@ -342,19 +369,35 @@ class ClosedLoop:
     def noise(
         self, seed: int | None = None, levels: Mapping[str, float] | None = None
     ) -> np.ndarray:
-        """Measurement noise per sample (held between controller updates), (n_states, N+1):
-        standard deviations ``levels`` (state name -> std), the scenario's when ``None``."""
+        """Measurement noise per sample (held between controller updates), (n_signals, N+1):
+        standard deviations ``levels`` (signal name -> std), the scenario's and the
+        ``[measurements]`` noise when ``None``."""
         sc = self.scenario
-        levels = sc.noise if levels is None else levels
+        levels = self.noise_levels() if levels is None else levels
         n = sc.steps + 1
-        out = np.zeros((len(self.law.state_names), n))
+        out = np.zeros((len(self.signal_names), n))
         if not levels:
             return out
         rng = np.random.default_rng(sc.noise_seed if seed is None else seed)
         hold = max(sc.hold_steps, 1)
         draws = rng.standard_normal((out.shape[0], -(-n // hold)))
-        sigma = np.array([levels.get(name, 0.0) for name in self.law.state_names])[:, None]
+        sigma = np.array([levels.get(name, 0.0) for name in self.signal_names])[:, None]
         return np.repeat(draws * sigma, hold, axis=1)[:, :n]
+
+    def noise_levels(self) -> dict[str, float]:
+        """Signal name -> the standard deviation of its noise: the scenario's ``noise`` and the
+        sensors' (``[measurements] noise``, which wins where both name a signal)."""
+        sensing = self.law.sensing
+        return {**self.scenario.noise, **(sensing.noise if sensing else {})}
+
+    def _check_noise(self) -> None:
+        """A scenario may only add noise to what the controller reads."""
+        for name in self.scenario.noise:
+            if name not in self.signal_names:
+                raise DesignError(
+                    f"scenario.noise.std.{name}",
+                    f"{name} is not measured (the controller reads {', '.join(self.signal_names)})",
+                )
 
     def run(
         self,
@@ -495,7 +538,7 @@ class ClosedLoop:
             zf = casadi.SX.sym("z", self.n_state)
             acc = casadi.SX.sym("acc", layout.size)
             t, update = casadi.SX.sym("t"), casadi.SX.sym("update")
-            w = casadi.SX.sym("w", len(self.law.state_names))
+            w = casadi.SX.sym("w", len(self.signal_names))
             p = casadi.SX.sym("p", self.n_parameters)
             advanced, record = self.step(zf, t, w, update, p)
             part = self.record_layout.part
@@ -573,7 +616,34 @@ class ClosedLoop:
             plant_state_names=names,
             tracking=self.tracking,
             units=dict(self.plant.units),
+            controller_state_names=list(self.law.controller_states),
+            **self._observed(record, t),
         )
+
+    def _observed(self, record: np.ndarray, t: np.ndarray) -> dict[str, Any]:
+        """The result's fields of an output-feedback run: what was measured, the estimation
+        errors and their max and RMS after the settling time."""
+        if not self.law.output_feedback:
+            return {}
+        part = self.record_layout.part
+        errors = part(record, "estimation_error").T
+        settling = self.law.sensing.settling_time
+        start = t[-1] / 10 if settling is None else settling
+        after = errors[t >= start]
+        estimation = {
+            name: {
+                "max": float(np.max(np.abs(after[:, i]))) if after.size else math.nan,
+                "rms": float(np.sqrt(np.mean(after[:, i] ** 2))) if after.size else math.nan,
+            }
+            for i, name in enumerate(self.estimated)
+        }
+        return {
+            "measurements": part(record, "measured").T,
+            "measured_names": list(self.signal_names),
+            "estimation_errors": errors,
+            "estimated_names": list(self.estimated),
+            "estimation": estimation,
+        }
 
 
 @dataclass(frozen=True)

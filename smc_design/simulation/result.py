@@ -60,6 +60,20 @@ class SimulationResult:
         What the metrics call the tracking error (`smc_design.models.plants.Tracking`).
     units
         Signal name -> unit, where the plant knows it.
+    controller_state_names
+        The names of `controller_states` (reaching-law states, integrals, observer states).
+    measurements
+        What an output-feedback controller read at each sample (noise and quantization
+        included), (N+1, n_outputs); ``None`` for state feedback.
+    measured_names
+        The measured outputs, the columns of `measurements`.
+    estimation_errors
+        Estimate minus true value of each estimated state, (N+1, n_estimated).
+    estimated_names
+        The estimated states, the columns of `estimation_errors`.
+    estimation
+        Estimated state -> ``{"max": ..., "rms": ...}`` of its estimation error after the
+        settling time (``[measurements] settling_time``, else a tenth of the run).
 
     Examples
     --------
@@ -88,6 +102,29 @@ class SimulationResult:
     plant_state_names: list[str] = field(default_factory=list)
     tracking: Tracking | None = None
     units: Mapping[str, str] = field(default_factory=dict)
+    controller_state_names: list[str] = field(default_factory=list)
+    measurements: np.ndarray | None = None
+    measured_names: list[str] = field(default_factory=list)
+    estimation_errors: np.ndarray | None = None
+    estimated_names: list[str] = field(default_factory=list)
+    estimation: dict[str, dict[str, float]] = field(default_factory=dict)
+
+    def estimate(self, name: str) -> np.ndarray:
+        """The controller's estimate of state ``name`` over the run (true value plus its
+        estimation error).
+
+        Examples
+        --------
+        >>> import smc_design
+        >>> r = smc_design.simulate("pendulum_levant")
+        >>> r.estimate("e2").shape
+        (10001,)
+        """
+        if name not in self.estimated_names:
+            raise KeyError(f"{name!r} is not estimated (estimated: {self.estimated_names})")
+        i = self.estimated_names.index(name)
+        assert self.estimation_errors is not None
+        return self.states[:, self.state_names.index(name)] + self.estimation_errors[:, i]
 
     def columns(self) -> dict[str, np.ndarray]:
         """Every recorded signal by column name, as written to CSV: the plant's own states
@@ -104,6 +141,14 @@ class SimulationResult:
             cols[f"{name}_applied"] = self.applied[:, i]
         for i in range(self.surfaces.shape[1]):
             cols[f"s{i + 1}"] = self.surfaces[:, i]
+        for i, name in enumerate(self.controller_state_names):
+            cols[name] = self.controller_states[:, i]
+        if self.measurements is not None:
+            for i, name in enumerate(self.measured_names):
+                cols[f"{name}_measured"] = self.measurements[:, i]
+        for i, name in enumerate(self.estimated_names):
+            cols[f"{name}_estimate"] = self.estimate(name)
+            cols[f"{name}_estimation_error"] = self.estimation_errors[:, i]  # type: ignore[index]
         return cols
 
     def to_csv(self, path: str | os.PathLike[str]) -> Path:

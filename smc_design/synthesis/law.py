@@ -90,6 +90,20 @@ class ControlLaw:
         reference rate or ``t`` -> (low, high). Generated C is verified and
         its singularity threshold sized over these; names not listed keep the defaults of
         `codegen.verify`.
+    measured
+        An output-feedback law's ``x`` vector: the measured outputs (``[measurements]``);
+        empty for a state-feedback law, whose ``x`` is the whole error state.
+    estimates
+        Unmeasured state -> the observer state that stands for it in this law.
+    initial_states
+        Controller states that do not start at 0 (an observer's ``initial``): name -> value.
+    sensing
+        The design's sensors and observers (`smc_design.schema.measurements.Sensing`), or
+        ``None``.
+    state_feedback
+        The law before its unmeasured states were replaced by estimates (``None`` for a
+        state-feedback law): its surfaces, evaluated on the true states, are what the
+        analysis and the simulation's record use.
 
     Examples
     --------
@@ -122,6 +136,11 @@ class ControlLaw:
     states: tuple[ControllerState, ...] = ()
     commands: dict[str, sympy.Expr] = field(default_factory=dict)
     operating_ranges: dict[str, tuple[float, float]] = field(default_factory=dict)
+    measured: tuple[sympy.Symbol, ...] = ()
+    estimates: dict[str, str] = field(default_factory=dict)
+    initial_states: dict[str, float] = field(default_factory=dict)
+    sensing: Any = None
+    state_feedback: ControlLaw | None = None
     _cache: dict[str, Any] = field(default_factory=dict, repr=False, init=False)
 
     # -- the signal layout shared by evaluate, CasADi and generated C ------------------------
@@ -130,6 +149,39 @@ class ControlLaw:
     def state_names(self) -> list[str]:
         """The ``x`` vector, in order."""
         return self.model.state_names
+
+    @property
+    def signal_symbols(self) -> list[sympy.Symbol]:
+        """The symbols of the ``x`` vector the controller reads: the measured outputs of an
+        output-feedback law, else the error states."""
+        return list(self.measured) if self.measured else list(self.model.states)
+
+    @property
+    def signal_names(self) -> list[str]:
+        """The ``x`` vector the controller reads (the C ``x``), in order."""
+        return [s.name for s in self.signal_symbols]
+
+    @property
+    def output_feedback(self) -> bool:
+        """Whether the law reads measurements and estimates rather than the whole state."""
+        return bool(self.measured)
+
+    @property
+    def requires_sample_time(self) -> bool:
+        """Whether the law only exists sampled (an implicit reaching-law update): a law whose
+        period appears only in an observer's Taylor terms also runs continuously (T_s = 0)."""
+        observers = {s.name for s in self.states if s.origin == "observer"}
+        return any(
+            SAMPLE_PERIOD in e.free_symbols
+            for e in (
+                *self.inputs.values(),
+                *(r for n, r in self.controller_states.items() if n not in observers),
+            )
+        )
+
+    def initial_controller_states(self) -> list[float]:
+        """Each controller state's value at t = 0 (0 unless an observer gives it)."""
+        return [self.initial_states.get(n, 0.0) for n in self.controller_states]
 
     @property
     def uses_time(self) -> bool:
@@ -187,7 +239,7 @@ class ControlLaw:
         )
 
     def _build_casadi(self) -> casadi.Function:
-        x = casadi.SX.sym("x", len(self.state_names))
+        x = casadi.SX.sym("x", len(self.signal_symbols))
         r = casadi.SX.sym("r", len(self.reference_names))
         p = casadi.SX.sym("p", len(self.parameters))
         c = casadi.SX.sym("c", len(self.controller_states))
@@ -246,9 +298,10 @@ class ControlLaw:
 
         ``x`` states, ``r`` references then their rates, ``p`` parameters (a CasADi vector or
         numbers in parameter order), ``u`` the inputs and ``c`` the controller states, each
-        optional where not needed. The one place that lays the signals out for CasADi.
+        optional where not needed. The one place that lays the signals out for CasADi (``x`` is
+        `signal_symbols`: the measurements of an output-feedback law).
         """
-        states, references = self.model.states, self.reference_symbols
+        states, references = self.signal_symbols, self.reference_symbols
         mapping: dict[sympy.Symbol, Any] = {s: x[i] for i, s in enumerate(states)}
         mapping.update({s: r[i] for i, s in enumerate(references)})
         mapping.update({s: p[i] for i, s in enumerate(self.parameter_symbols)})
@@ -297,14 +350,15 @@ class ControlLaw:
         return dict(zip(self.inputs, (float(v) for v in u)))
 
     def _vectors(self, values: Mapping[str, float]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        known = set(self.state_names) | set(self.reference_names) | set(self.parameters)
+        signals = self.signal_names
+        known = set(signals) | set(self.reference_names) | set(self.parameters)
         for name in values:
             if name not in known:
                 raise DesignError("values", f"unknown name {name!r}")
-        missing = [n for n in self.state_names + self.model.reference_names if n not in values]
+        missing = [n for n in signals + self.model.reference_names if n not in values]
         if missing:
             raise DesignError("values", f"missing {', '.join(missing)}")
-        x = np.array([float(values[n]) for n in self.state_names])
+        x = np.array([float(values[n]) for n in signals])
         r = np.array([float(values.get(n, 0.0)) for n in self.reference_names])
         overrides = {n: values[n] for n in self.parameters if n in values}
         return x, r, self.parameter_vector(overrides)
@@ -408,6 +462,8 @@ class ControlLaw:
             "determinant": None if self.determinant is None else str(self.determinant),
             "singular_when": [str(e) for e in self.singular_when],
             "derived": self.derived,
+            "measurements": None if self.sensing is None else self.sensing.to_dict(),
+            "estimates": dict(self.estimates),
             "verification": None
             if self.verification is None
             else {

@@ -40,10 +40,11 @@ ORIGINS: Mapping[str, Origin] = {
         Origin("integral", True, "an integral() inside a surface"),
         Origin("controller", False, "a [controller] state of an explicit [law]"),
         Origin("outer", True, "a state of a cascade's outer law (outer_<name>)"),
+        Origin("observer", False, "a state of an observer or differentiator ([[observers]])"),
     )
 }
-"""Origin name -> its row. A new kind of controller state (an observer's estimates) is a row
-here and the code that makes its states."""
+"""Origin name -> its row. A new kind of controller state is a row here and the code that
+makes its states (an observer's: `smc_design.synthesis.observers`)."""
 
 
 @dataclass(frozen=True)

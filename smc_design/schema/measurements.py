@@ -1,0 +1,414 @@
+"""``[measurements]`` and ``[[observers]]``: what the controller's sensors give and what
+estimates the rest.
+
+A design without ``[measurements]`` is a state-feedback design (the whole error state is
+measured exactly). With it, the controller reads only ``outputs`` (each with optional white
+``noise`` and a ``quantization`` step), and every state the law uses that is not measured
+must be estimated by one of the observers (`smc_design.synthesis.observers.OBSERVER_KINDS`).
+"""
+
+from __future__ import annotations
+
+import math
+import warnings
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import sympy
+
+from ..core.errors import DesignError, caller_stacklevel
+from ..core.expressions import ExpressionContext, parse_expression
+from ..core.names import check_identifier, symbol
+from ..core.numbers import finite_number
+from ..models import ErrorModel
+from ..synthesis.observers import (
+    DISCRETIZATIONS,
+    OBSERVER_KINDS,
+    Observer,
+    ObserverSpec,
+    build_observer,
+    kind_gains,
+)
+
+__all__ = ["ObserverGainWarning", "Sensing", "parse_sensing"]
+
+MAX_OBSERVERS = 32
+_MEASUREMENT_KEYS = {"outputs", "noise", "quantization", "settling_time"}
+_COMMON_KEYS = {"kind", "name", "signal", "order", "estimates", "initial"}
+# these gains must be > 0; b0 only nonzero
+_POSITIVE = ("L", "omega", "epsilon", "k1", "k2")
+
+
+class ObserverGainWarning(UserWarning):
+    """An observer's gains do not meet a condition its guarantee needs (the design still
+    loads: the conditions are sufficient, not necessary)."""
+
+
+@dataclass(frozen=True)
+class Sensing:
+    """The sensors and observers of an output-feedback design.
+
+    Attributes
+    ----------
+    outputs
+        The measured signals, in the order the controller (and its C ``x`` vector) reads them.
+    noise
+        Output -> standard deviation of its white noise, drawn at each controller sample.
+    quantization
+        Output -> the sensor's resolution: the measurement is rounded to a multiple of it.
+    observers
+        The observers, in file order.
+    settling_time
+        Estimation metrics are taken after this time (s); ``None``: a tenth of the run.
+
+    Examples
+    --------
+    >>> import smc_design
+    >>> d = smc_design.load_design("pendulum_levant")
+    >>> d.sensing.outputs, [o.kind for o in d.sensing.observers]
+    (('e1',), ['levant'])
+    """
+
+    outputs: tuple[str, ...]
+    noise: dict[str, float]
+    quantization: dict[str, float]
+    observers: tuple[Observer, ...]
+    settling_time: float | None = None
+
+    def estimates(self) -> dict[str, str]:
+        """Every estimated name -> the observer state that holds it."""
+        out: dict[str, str] = {}
+        for observer in self.observers:
+            out.update(observer.estimates)
+        return out
+
+    def to_dict(self) -> dict[str, Any]:
+        """The JSON form (``derive --json``'s ``measurements``)."""
+        return {
+            "outputs": list(self.outputs),
+            "noise": dict(self.noise),
+            "quantization": dict(self.quantization),
+            "observers": [
+                {
+                    "name": o.name,
+                    "kind": o.kind,
+                    "signal": o.signal,
+                    "states": list(o.states),
+                    "rates": [str(r) for r in o.rates],
+                    "estimates": dict(o.estimates),
+                    "checks": [{"condition": c.text, "holds": c.holds} for c in o.checks],
+                }
+                for o in self.observers
+            ],
+        }
+
+
+def parse_sensing(
+    measurements: Mapping[str, Any],
+    observers: Any,
+    model: ErrorModel,
+    parameters: Mapping[str, float],
+    seen: dict[str, str],
+) -> Sensing:
+    """Validate ``[measurements]`` and ``[[observers]]`` against the model.
+
+    Parameters
+    ----------
+    measurements
+        The ``[measurements]`` table.
+    observers
+        The ``observers`` array of tables (or ``None``).
+    model
+        The design's error model.
+    parameters
+        The design's parameter values (observer gains may name them).
+    seen
+        Names declared so far (name -> where): observer states are added to it.
+
+    Returns
+    -------
+    Sensing
+    """
+    _reject(measurements, _MEASUREMENT_KEYS, "measurements")
+    outputs = _outputs(measurements.get("outputs"), model)
+    noise = _per_output(measurements.get("noise"), outputs, "measurements.noise", zero_ok=True)
+    quantization = _per_output(
+        measurements.get("quantization"), outputs, "measurements.quantization", zero_ok=False
+    )
+    settling = measurements.get("settling_time")
+    if settling is not None:
+        settling = finite_number(settling, "measurements.settling_time")
+        if settling < 0:
+            raise DesignError("measurements.settling_time", f"must be >= 0, got {settling:g}")
+    if observers is None:
+        observers = []
+    if not isinstance(observers, list) or not all(isinstance(o, Mapping) for o in observers):
+        raise DesignError("observers", "expected an array of tables ([[observers]])")
+    if len(observers) > MAX_OBSERVERS:
+        raise DesignError("observers", f"{len(observers)} observers: at most {MAX_OBSERVERS}")
+    built: list[Observer] = []
+    estimated: dict[str, str] = {}
+    for index, table in enumerate(observers):
+        observer = _observer(table, index, outputs, model, parameters, seen)
+        for name in observer.estimates:
+            if name in outputs:
+                continue  # a filtered copy of a measured signal: the law uses the measurement
+            if name in estimated:
+                raise DesignError(
+                    f"observers.{observer.name}.estimates",
+                    f"{name!r} is already estimated by observer {estimated[name]!r}",
+                )
+            estimated[name] = observer.name
+        built.append(observer)
+    return Sensing(outputs, noise, quantization, tuple(built), settling)
+
+
+def _reject(table: Mapping[str, Any], allowed: set[str], where: str) -> None:
+    for key in table:
+        if key not in allowed:
+            raise DesignError(
+                f"{where}.{key}", f"unknown key (allowed: {', '.join(sorted(allowed))})"
+            )
+
+
+def _outputs(value: Any, model: ErrorModel) -> tuple[str, ...]:
+    field = "measurements.outputs"
+    if not isinstance(value, list) or not value:
+        raise DesignError(field, "expected a non-empty list of measured signals")
+    offered = model.state_names
+    for i, name in enumerate(value):
+        if not isinstance(name, str) or name not in offered:
+            shown = name if isinstance(name, str) else type(name).__name__
+            raise DesignError(
+                f"{field}[{i}]", f"{shown!r} is not a state of the model (states: {', '.join(offered)})"
+            )
+        if name in value[:i]:
+            raise DesignError(f"{field}[{i}]", f"{name!r} is listed twice")
+    return tuple(value)
+
+
+def _per_output(
+    value: Any, outputs: Sequence[str], field: str, zero_ok: bool
+) -> dict[str, float]:
+    if value is None:
+        return {}
+    if not isinstance(value, Mapping):
+        raise DesignError(field, "expected a table {output = number}")
+    out: dict[str, float] = {}
+    for name, number in value.items():
+        if name not in outputs:
+            raise DesignError(
+                f"{field}.{name}", f"not a measured output (outputs: {', '.join(outputs)})"
+            )
+        number = finite_number(number, f"{field}.{name}")
+        if number < 0 or (number == 0 and not zero_ok):
+            raise DesignError(f"{field}.{name}", f"must be {'>=' if zero_ok else '>'} 0, got {number:g}")
+        out[name] = number
+    return out
+
+
+def _observer(
+    table: Mapping[str, Any],
+    index: int,
+    outputs: tuple[str, ...],
+    model: ErrorModel,
+    parameters: Mapping[str, float],
+    seen: dict[str, str],
+) -> Observer:
+    where = f"observers[{index}]"
+    kind_name = table.get("kind")
+    row = OBSERVER_KINDS.get(kind_name) if isinstance(kind_name, str) else None
+    if row is None:
+        raise DesignError(
+            f"{where}.kind",
+            f"unknown observer {kind_name!r} (one of: {', '.join(OBSERVER_KINDS)})",
+        )
+    name = table.get("name", f"{row.name}{index + 1}")
+    name = check_identifier(name, f"{where}.name")
+    where = f"observers.{name}"
+    order = _order(table, row, where)
+    gain_names = kind_gains(row, order)
+    _reject(table, {*_COMMON_KEYS, *gain_names, *row.options}, where)
+    signal = None
+    if row.name != "custom":
+        signal = table.get("signal")
+        if not isinstance(signal, str) or signal not in outputs:
+            raise DesignError(
+                f"{where}.signal",
+                f"{signal!r} is not a measured output (outputs: {', '.join(outputs)})",
+            )
+    gains, values = _gains(table, row, order, gain_names, where, parameters)
+    options = _options(table, row, where, model, outputs, parameters, seen)
+    count = row.states(order or 0) if row.name != "custom" else len(options["names"])
+    estimates = _estimates(table.get("estimates"), count, model, where)
+    if row.name == "sta_observer" and len(estimates) != 2:
+        raise DesignError(f"{where}.estimates", "expected [position, velocity]")
+    spec = ObserverSpec(name, row.name, signal, order, estimates, gains, values, options)
+    initial = _initial(table.get("initial"), count, where)
+    observer = build_observer(spec, model, initial)
+    for state in observer.states:
+        if row.name != "custom":
+            check_identifier(state, f"{where}.name")
+            if state in seen or state in parameters:
+                raise DesignError(
+                    f"{where}.name",
+                    f"its state {state!r} is already declared in {seen.get(state, 'parameters')}",
+                )
+        seen[state] = where
+    for check in observer.checks:
+        if not check.holds:
+            warnings.warn(
+                f"{where}: {check.text} does not hold ({check.source})",
+                ObserverGainWarning,
+                stacklevel=caller_stacklevel(),
+            )
+    return observer
+
+
+def _order(table: Mapping[str, Any], row: Any, where: str) -> int | None:
+    if not row.orders:
+        if "order" in table:
+            raise DesignError(f"{where}.order", f"{row.name} has no order")
+        return None
+    value = table.get("order", row.default_order)
+    if value is None:
+        raise DesignError(f"{where}.order", f"missing (one of {', '.join(map(str, row.orders))})")
+    if isinstance(value, bool) or not isinstance(value, int) or value not in row.orders:
+        raise DesignError(
+            f"{where}.order",
+            f"{value!r} is not an order of {row.name} (one of {', '.join(map(str, row.orders))})",
+        )
+    return value
+
+
+def _gains(
+    table: Mapping[str, Any],
+    row: Any,
+    order: int | None,
+    names: list[str],
+    where: str,
+    parameters: Mapping[str, float],
+) -> tuple[dict[str, sympy.Expr], dict[str, float]]:
+    context = ExpressionContext({n: symbol(n) for n in parameters})
+    values_of = {symbol(n): v for n, v in parameters.items()}
+    gains: dict[str, sympy.Expr] = {}
+    values: dict[str, float] = {}
+    for name in names:
+        field = f"{where}.{name}"
+        if name in table:
+            raw = table[name]
+            if isinstance(raw, bool):
+                raise DesignError(field, "expected a number or a parameter name")
+            if isinstance(raw, str):
+                expr = parse_expression(raw, field, context)
+            else:
+                number = finite_number(raw, field)
+                expr = sympy.Integer(int(number)) if number.is_integer() else sympy.Float(number)
+        else:
+            default = row.gains[name]
+            if default is None:
+                raise DesignError(field, f"missing ({row.name} needs {name})")
+            expr = default(gains, order or 0)
+        value = float(expr.xreplace(values_of))
+        if not math.isfinite(value):
+            raise DesignError(field, f"must be a finite number, got {value}")
+        if (name in _POSITIVE or name.startswith(("lambda", "alpha"))) and not value > 0:
+            raise DesignError(field, f"must be > 0, got {value:g}")
+        if name == "b0" and value == 0:
+            raise DesignError(field, "must not be 0 (the input gain of the extended state observer)")
+        gains[name], values[name] = expr, value
+    return gains, values
+
+
+def _options(
+    table: Mapping[str, Any],
+    row: Any,
+    where: str,
+    model: ErrorModel,
+    outputs: tuple[str, ...],
+    parameters: Mapping[str, float],
+    seen: dict[str, str],
+) -> dict[str, Any]:
+    options: dict[str, Any] = {}
+    if "discretization" in row.options:
+        value = table.get("discretization", "taylor")
+        if value not in DISCRETIZATIONS:
+            raise DesignError(
+                f"{where}.discretization",
+                f"unknown discretization {value!r} (one of: {', '.join(DISCRETIZATIONS)})",
+            )
+        options["discretization"] = value
+    if "input" in row.options:
+        inputs = model.input_names
+        value = table.get("input", inputs[0] if len(inputs) == 1 else None)
+        if value not in inputs:
+            raise DesignError(
+                f"{where}.input", f"{value!r} is not an input of the model (inputs: {', '.join(inputs)})"
+            )
+        options["input"] = value
+    if "use_model" in row.options:
+        value = table.get("use_model", True)
+        if not isinstance(value, bool):
+            raise DesignError(f"{where}.use_model", "expected true or false")
+        options["use_model"] = value
+    if "states" in row.options:
+        options.update(_custom_states(table.get("states"), where, model, outputs, parameters, seen))
+    return options
+
+
+def _custom_states(
+    value: Any,
+    where: str,
+    model: ErrorModel,
+    outputs: tuple[str, ...],
+    parameters: Mapping[str, float],
+    seen: dict[str, str],
+) -> dict[str, Any]:
+    field = f"{where}.states"
+    if not isinstance(value, Mapping) or not value:
+        raise DesignError(field, 'expected a table {name = "d/dt expression"}')
+    names = []
+    for name in value:
+        check_identifier(name, f"{field}.{name}")
+        if name in seen or name in parameters:
+            raise DesignError(
+                f"{field}.{name}", f"{name!r} is already declared in {seen.get(name, 'parameters')}"
+            )
+        names.append(name)
+    known = {
+        **{o: symbol(o) for o in outputs},
+        **{s.name: s for s in (*model.inputs, *model.references, *model.reference_rates)},
+        **{n: symbol(n) for n in parameters},
+        **{n: symbol(n) for n in names},
+    }
+    context = ExpressionContext(known)
+    rates = tuple(parse_expression(value[n], f"{field}.{n}", context) for n in names)
+    return {"names": tuple(names), "rates": rates}
+
+
+def _estimates(value: Any, count: int, model: ErrorModel, where: str) -> tuple[str, ...]:
+    field = f"{where}.estimates"
+    if not isinstance(value, list) or not value:
+        raise DesignError(field, "expected a list of the states it estimates (z0 first)")
+    if len(value) > count:
+        raise DesignError(field, f"{len(value)} names for {count} observer states")
+    states = model.state_names
+    for i, name in enumerate(value):
+        if not isinstance(name, str) or name not in states:
+            shown = name if isinstance(name, str) else type(name).__name__
+            raise DesignError(
+                f"{field}[{i}]", f"{shown!r} is not a state (states: {', '.join(states)})"
+            )
+        if name in value[:i]:
+            raise DesignError(f"{field}[{i}]", f"{name!r} is listed twice")
+    return tuple(value)
+
+
+def _initial(value: Any, count: int, where: str) -> tuple[float, ...] | None:
+    if value is None:
+        return None
+    field = f"{where}.initial"
+    if not isinstance(value, list) or len(value) != count:
+        raise DesignError(field, f"expected a list of {count} numbers (one per observer state)")
+    return tuple(finite_number(v, f"{field}[{i}]") for i, v in enumerate(value))

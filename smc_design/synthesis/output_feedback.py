@@ -1,0 +1,101 @@
+"""The output-feedback law: a state-feedback law evaluated on measurements and estimates.
+
+`with_observers` takes the law the derivation made (which reads the whole error state) and the
+design's sensors and observers, and returns the law the controller runs: its ``x`` vector is
+the measured outputs (`ControlLaw.signal_names`); every state it does not measure is replaced
+by the observer state that estimates it, in the commands, the surfaces, det G and the rates of
+the other controller states; the observers' states join the controller states (origin
+``"observer"``), and an observer's rate that uses a command gets the command's expression.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any
+
+import sympy
+
+from ..core.errors import DesignError
+from ..core.names import symbol
+from .law import ControlLaw
+from .states import ControllerState
+
+__all__ = ["with_observers"]
+
+
+def with_observers(law: ControlLaw, sensing: Any) -> ControlLaw:
+    """The law ``law`` run on the measurements and observers of ``sensing``.
+
+    Parameters
+    ----------
+    law
+        The state-feedback law (derived or explicit).
+    sensing
+        The design's `smc_design.schema.measurements.Sensing`.
+
+    Returns
+    -------
+    ControlLaw
+        The output-feedback law; its `ControlLaw.state_feedback` is ``law``.
+
+    Raises
+    ------
+    DesignError
+        When the law or an observer uses a state that is neither measured nor estimated.
+
+    Examples
+    --------
+    >>> import smc_design
+    >>> law = smc_design.load_design("pendulum_levant").derive()
+    >>> law.signal_names, law.estimates
+    (['e1'], {'e2': 'diff_z1'})
+    """
+    measured = set(sensing.outputs)
+    estimates = {
+        name: state for name, state in sensing.estimates().items() if name not in measured
+    }
+    replace = {symbol(name): symbol(state) for name, state in estimates.items()}
+    unknown = {s for s in law.model.states if s.name not in measured and s not in replace}
+
+    def controller(expr: sympy.Expr, field: str) -> sympy.Expr:
+        out = expr.xreplace(replace)
+        missing = sorted(s.name for s in out.free_symbols & unknown)
+        if missing:
+            raise DesignError(
+                field,
+                f"uses {missing[0]}, which is neither measured ([measurements] outputs) nor"
+                " estimated by an observer ([[observers]] estimates)",
+            )
+        return out
+
+    inputs = {n: controller(e, f"law.{n}") for n, e in law.inputs.items()}
+    by_input = {symbol(n): e for n, e in inputs.items()}
+    states = [
+        ControllerState(s.name, controller(s.rate, f"controller.states.{s.name}"), s.origin)
+        for s in law.states
+    ]
+    initial: dict[str, float] = {}
+    for observer in sensing.observers:
+        where = f"observers.{observer.name}"
+        for name, rate, start in zip(observer.states, observer.rates, observer.initial):
+            rate = controller(rate, where).xreplace(by_input)
+            states.append(ControllerState(name, rate, "observer"))
+            initial[name] = start
+    matrix = law.decoupling_matrix
+    return dataclasses.replace(
+        law,
+        inputs=inputs,
+        surfaces=tuple(s.xreplace(replace) for s in law.surfaces),
+        partials={k: v.xreplace(replace) for k, v in law.partials.items()},
+        decoupling_matrix=None if matrix is None else matrix.xreplace(replace),
+        determinant=None if law.determinant is None else law.determinant.xreplace(replace),
+        singular_when=tuple(f.xreplace(replace) for f in law.singular_when),
+        drift=None if law.drift is None else law.drift.xreplace(replace),
+        controller_states={s.name: s.rate for s in states},
+        states=tuple(states),
+        measured=tuple(symbol(n) for n in sensing.outputs),
+        estimates=estimates,
+        initial_states=initial,
+        sensing=sensing,
+        state_feedback=law,
+    )

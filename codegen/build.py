@@ -13,6 +13,7 @@ from smc_design.output import OutputFolder
 
 from .package import CPackage, generate, with_verification, write_package
 from .targets import Target, target_of
+from .trajectory import RunPoints
 from .verify import SAMPLES, Verification, verify
 
 __all__ = ["Build", "build", "write_build"]
@@ -50,10 +51,13 @@ def build(
     target: str = "host",
     samples: int = SAMPLES,
     what: str = "generated C",
+    run: RunPoints | None = None,
 ) -> Build:
     """Generate, verify and check the C package of ``law``.
 
-    ``what`` names the C in the message of a failed verification.
+    ``what`` names the C in the message of a failed verification; ``run`` are the
+    controller's updates along a simulated run, checked step by step too
+    (`codegen.trajectory.run_points`).
 
     Raises
     ------
@@ -70,8 +74,11 @@ def build(
     (True, {'name': 'host'})
     """
     row = target_of(target)
-    package = generate(law, real, backend)
-    verification = verify(law, real, backend, samples=samples, package=package)
+    if run is None:
+        package = generate(law, real, backend)
+    else:  # the test vectors (and a target's run) follow the simulated run from its start
+        package = generate(law, real, backend, vectors=run.sequence, dt=run.dt)
+    verification = verify(law, real, backend, samples=samples, package=package, run=run)
     verification.raise_if_failed(what)
     package = with_verification(package, verification.figures())
     return Build(

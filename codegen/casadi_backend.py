@@ -35,7 +35,7 @@ def casadi_body(
         )
     from .strict import strict_law_function
 
-    nx, nr, npar = len(law.state_names), len(law.reference_names), len(law.parameters)
+    nx, nr, npar = len(law.signal_names), len(law.reference_names), len(law.parameters)
     nc = len(law.controller_states)
     x = casadi.SX.sym("x", nx)
     r = casadi.SX.sym("r", nr)

@@ -86,10 +86,10 @@ def _environment() -> jinja2.Environment:
 
 
 def _names(law: smc_design.ControlLaw) -> dict[sympy.Symbol, str]:
-    model = law.model
     # the trailing _ keeps a signal's local apart from the file's functions <name>_fmin, ...
     # (a design named v with a state fmin), as no design name ends in _
-    names = {s: f"v_{c_name(s.name, 'states')}_" for s in (*model.states, *law.reference_symbols)}
+    signals = (*law.signal_symbols, *law.reference_symbols)
+    names = {s: f"v_{c_name(s.name, 'states')}_" for s in signals}
     names.update(
         {sympy.Symbol(n, real=True): f"p->{c_member(n, 'parameters')}" for n in law.parameters}
     )
@@ -117,7 +117,7 @@ def _native_body(
     )
     used = set().union(*(e.free_symbols for e in outputs + rates + extra))
     body = []
-    for i, s in enumerate(law.model.states):
+    for i, s in enumerate(law.signal_symbols):
         if s in used:
             body.append(f"const {type_name} {names[s]} = x[{i}];")
     for i, s in enumerate(law.reference_symbols):
@@ -183,17 +183,18 @@ def _vectors(
     error) over the whole circle [-pi, pi), so that the wrap's jump is crossed."""
     rng = np.random.default_rng(seed)
     ranges = law.operating_ranges if ranges is None else ranges
-    nx, nr = len(law.model.states), len(law.model.references)
+    nx, nr = len(law.signal_symbols), len(law.model.references)
     x = rng.uniform(-1.5, 1.5, (count, nx))
     if any(s.has(wrap) for s in law.surfaces):
         for angle in law.model.plant.angles:
-            x[:, law.state_names.index(angle)] = rng.uniform(-np.pi, np.pi, count)
+            if angle in law.signal_names:
+                x[:, law.signal_names.index(angle)] = rng.uniform(-np.pi, np.pi, count)
     r = rng.uniform(0.3, 2.5, (count, nr)) * rng.choice([-1.0, 1.0], (count, nr))
     rates = rng.uniform(-1.0, 1.0, (count, nr))
     second = rng.uniform(-1.0, 1.0, (count, len(law.model.reference_accelerations)))
     time = [rng.uniform(0.0, 10.0, (count, 1))] if law.uses_time else []
     rows = np.hstack([x, r, rates, second, *time])
-    for column, name in enumerate([*law.state_names, *law.reference_names]):
+    for column, name in enumerate([*law.signal_names, *law.reference_names]):
         if name in ranges:
             low, high = ranges[name]
             rows[:, column] = rng.uniform(low, high, count)
@@ -216,7 +217,7 @@ def check_ranges(
     ...
     smc_design.DesignError: ranges.speed: not a state or reference of the law (...)
     """
-    known = [*law.state_names, *law.reference_names, *(["t"] if not law.uses_time else [])]
+    known = [*law.signal_names, *law.reference_names, *(["t"] if not law.uses_time else [])]
     return named_intervals(ranges, known, field, "a state or reference of the law", sampling_range)
 
 
@@ -229,7 +230,7 @@ def evaluate_rows(
 
     from smc_design.core import sympy_to_casadi
 
-    nx = len(law.state_names)
+    nx = len(law.signal_names)
     x = casadi.SX.sym("x", nx)
     r = casadi.SX.sym("r", rows.shape[1] - nx)
     mapping = law.casadi_symbols(x, r, law.parameter_vector())
@@ -266,6 +267,7 @@ def generate(
     real: str = "double",
     backend: str = "native",
     vectors: np.ndarray | None = None,
+    dt: float = TEST_VECTOR_DT,
 ) -> CPackage:
     """The C package of ``law``.
 
@@ -280,6 +282,8 @@ def generate(
         same ABI).
     vectors
         Inputs for the test-vector program, rows (x, r); 64 random ones when ``None``.
+    dt
+        The period the test-vector program advances a stateful law's state by.
 
     Examples
     --------
@@ -321,7 +325,12 @@ def generate(
         "threshold": threshold_literal,
         "singular_ratio": f"{precision.singular_ratio:g}",
         "determinant_scale": f"{scale:.6g}",
-        "states": law.state_names,
+        "states": law.signal_names,
+        "measured": law.output_feedback,
+        "estimates": [
+            {"state": n, "member": c_member(c, "controller.states")}
+            for n, c in law.estimates.items()
+        ],
         "references": law.reference_names,
         "inputs": list(law.inputs),
         "parameters": [
@@ -338,14 +347,19 @@ def generate(
         "body": body,
         "update": update,
         "controller_states": [
-            {"name": c_member(n, "controller.states"), "design_name": n, "rate": str(e)}
+            {
+                "name": c_member(n, "controller.states"),
+                "design_name": n,
+                "rate": str(e),
+                "initial": literal(law.initial_states.get(n, 0.0), precision, "initial"),
+            }
             for n, e in law.controller_states.items()
         ],
-        "dt": literal(TEST_VECTOR_DT, precision),
+        "dt": literal(dt, precision, "dt"),
         "backend_code": backend_code,
         "law_comment": _law_comment(law),
         "count": len(rows),
-        "width": rows.shape[1] if rows.size else len(law.state_names) + len(law.reference_names),
+        "width": rows.shape[1] if rows.size else len(law.signal_names) + len(law.reference_names),
         "vectors": [
             ", ".join(literal(float(v), precision, "vectors") for v in row) for row in rows
         ],
@@ -358,11 +372,14 @@ def generate(
         "real": real,
         "backend": backend,
         "generator": f"smc-design {smc_design.__version__}",
-        "states": law.state_names,
+        "states": law.signal_names,
+        "measured": law.output_feedback,
+        "estimates": dict(law.estimates),
         "references": law.reference_names,
         "inputs": list(law.inputs),
         "parameters": dict(law.parameters),
         "controller_states": list(law.controller_states),
+        "initial_states": law.initial_controller_states(),
         "c_members": {n: c_member(n, "members") for n in (*law.parameters, *law.controller_states)},
         "abi": "stateful: _step(p, c, x, r, dt, u)"
         if law.controller_states

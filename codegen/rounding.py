@@ -297,11 +297,11 @@ def rounding_bound(
     """
     precision = precision_of(real)
     u = precision.unit_roundoff
-    nx, nr, nc = len(law.state_names), len(law.reference_names), len(law.controller_states)
+    nx, nr, nc = len(law.signal_names), len(law.reference_names), len(law.controller_states)
     x, r, c = casadi.SX.sym("x", nx), casadi.SX.sym("r", nr), casadi.SX.sym("c", nc)
     zero = casadi.SX(0)
     mapping: dict[sympy.Symbol, _Pair] = {}
-    for i, s in enumerate(law.model.states):
+    for i, s in enumerate(law.signal_symbols):
         mapping[s] = (x[i], zero)
     for i, s in enumerate(law.reference_symbols):
         mapping[s] = (r[i], zero)

@@ -131,7 +131,7 @@ def strict_law_function(law: smc_design.ControlLaw) -> casadi.Function:
     """``(x, r, p, c, dt) -> (u, det G, dc/dt)``, the law with the C's rule (`strict_casadi`);
     ``det G`` is 0 for a law without it, ``c`` and ``dc/dt`` empty for a stateless law, and
     ``dt`` is read by a sampled law only."""
-    nx, nr, npar = len(law.state_names), len(law.reference_names), len(law.parameters)
+    nx, nr, npar = len(law.signal_names), len(law.reference_names), len(law.parameters)
     nc = len(law.controller_states)
     x, r = casadi.SX.sym("x", nx), casadi.SX.sym("r", nr)
     p, c = casadi.SX.sym("p", npar), casadi.SX.sym("c", nc)

@@ -47,6 +47,7 @@ from .package import (
 from .precision import PRECISIONS, REFERENCE, precision_of
 from .rounding import rounding_bound
 from .strict import strict_law_function
+from .trajectory import RunPoints
 
 __all__ = [
     "STRICT_FLAGS",
@@ -142,6 +143,7 @@ class Verification:
     cppcheck: str = "not run"
     notes: str = ""
     warnings: str = ""
+    run: dict[str, Any] = field(default_factory=dict)
     passed: bool = False
     failures: list[str] = field(default_factory=list)
 
@@ -192,6 +194,13 @@ class Verification:
         ]
         if skipped:
             parts.append("refused as they must be: " + ", ".join(skipped))
+        if self.run:
+            parts.append(
+                f"step by step along the simulated run: {self.run['compared']} of"
+                f" {self.run['points']} updates, max relative error"
+                f" {self.run['max_rel_err']:.2e}, measured/predicted rounding at most"
+                f" {self.run['bound_ratio']:.2g}"
+            )
         parts.append(f"sanitizers {self.sanitizers}")
         notes = f" (notes: {self.notes})" if self.notes else ""
         parts.append(f"cppcheck {self.cppcheck}{notes}")
@@ -214,7 +223,10 @@ class Verification:
             "worst",
             "ranges",
         )
-        return _json_safe({key: getattr(self, key) for key in keys})
+        figures = {key: getattr(self, key) for key in keys}
+        if self.run:
+            figures["run"] = self.run
+        return _json_safe(figures)
 
     def raise_if_failed(self, what: str = "generated C") -> None:
         """Raise `VerificationError` unless the verification passed.
@@ -344,21 +356,26 @@ def _compare(
     result: Verification,
     seed: int,
     threshold: float,
+    states: np.ndarray | None = None,
+    dt: float = TEST_VECTOR_DT,
 ) -> None:
+    """Compare the C with the Python law at ``inputs`` (rows x, r) and controller ``states``
+    (random in [-1, 1] when ``None``), each advanced over ``dt``."""
     nx = compiled.n_x
-    names = [*law.state_names, *law.reference_names]
-    states = np.random.default_rng(seed + 1).uniform(-1, 1, (len(inputs), compiled.n_c))
+    names = [*law.signal_names, *law.reference_names]
+    if states is None:
+        states = np.random.default_rng(seed + 1).uniform(-1, 1, (len(inputs), compiled.n_c))
     # a narrower build sees its own type's inputs: compare on those
     inputs = inputs.astype(compiled.dtype).astype(float)
     states = states.astype(compiled.dtype).astype(float)
-    expected, expected_next = _python_reference(law, inputs, states, TEST_VECTOR_DT)
+    expected, expected_next = _python_reference(law, inputs, states, dt)
     wanted_all = np.hstack([expected, expected_next])
-    bounds = _predicted_errors(law, compiled.real_name, inputs, states)
+    bounds = _predicted_errors(law, compiled.real_name, inputs, states, dt)
     determinants = _determinants(law, inputs)
     tiny = float(np.finfo(compiled.dtype).tiny)
     kept: list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]] = []
     for k, row in enumerate(inputs):
-        code, u, after = compiled(row[:nx], row[nx:], states[k], TEST_VECTOR_DT)
+        code, u, after = compiled(row[:nx], row[nx:], states[k], dt)
         wanted = wanted_all[k]
         where = _at(names, row)
         if code == 2:  # the C found det G too small: it must be, in the design's units
@@ -461,6 +478,47 @@ def _judge(
         )
 
 
+RUN_GAP = 1e-9  # the Python law at the run's points against the simulation's own values
+
+
+def _compare_run(
+    compiled: _Compiled,
+    law: smc_design.ControlLaw,
+    run: RunPoints,
+    result: Verification,
+    threshold: float,
+) -> None:
+    """The C step by step along a simulated run: each update's (x_k, r_k, c_k, dt) in, the
+    run's u_k and c_(k+1) out (within the tolerance or the rounding bound, as at random
+    points); and the Python law at those points equal to what the simulation computed."""
+    along = Verification(result.name, result.real, result.backend, tolerance=result.tolerance)
+    _compare(compiled, law, run.inputs, along, 0, threshold, states=run.states, dt=run.dt)
+    u, advanced = _python_reference(law, run.inputs, run.states, run.dt)
+    simulated = np.hstack([run.commands, run.advanced])
+    ours = np.hstack([u, advanced])
+    scale = np.maximum(np.abs(simulated), 1.0)
+    with np.errstate(invalid="ignore"):
+        gap = float(np.max(np.abs(ours - simulated) / scale)) if ours.size else 0.0
+    result.run = {
+        "points": len(run.inputs),
+        "dt": run.dt,
+        "compared": along.compared,
+        "max_rel_err": along.max_rel_err,
+        "bound_ratio": along.bound_ratio,
+        "python_vs_simulation": gap,
+    }
+    result.failures += [f"along the simulated run: {f}" for f in along.failures]
+    if not gap <= RUN_GAP:
+        result.failures.append(
+            f"along the simulated run: the Python law differs from the simulation by {gap:.3g}"
+            f" (relative; at most {RUN_GAP:g})"
+        )
+    if along.compared < 0.9 * len(run.inputs):
+        result.failures.append(
+            f"along the simulated run: only {along.compared} of {len(run.inputs)} updates compared"
+        )
+
+
 def _overflows(wanted: np.ndarray, bound: np.ndarray, dtype: type) -> bool:
     """Whether a value at this point may lie beyond the C type's range (code 3 is right)."""
     largest = float(np.finfo(dtype).max)
@@ -468,21 +526,23 @@ def _overflows(wanted: np.ndarray, bound: np.ndarray, dtype: type) -> bool:
 
 
 def _predicted_errors(
-    law: smc_design.ControlLaw, real: str, inputs: np.ndarray, states: np.ndarray
+    law: smc_design.ControlLaw,
+    real: str,
+    inputs: np.ndarray,
+    states: np.ndarray,
+    dt: float = TEST_VECTOR_DT,
 ) -> np.ndarray:
     """The rounding bound (`codegen.rounding`) of each command and advanced state, per row;
     doubled, since the Python reference rounds too (in double)."""
-    nx = len(law.state_names)
-    function = rounding_bound(law, real, TEST_VECTOR_DT).map(len(inputs))
+    nx = len(law.signal_names)
+    function = rounding_bound(law, real, dt).map(len(inputs))
     with np.errstate(all="ignore"):
         u_bound, c_bound = function(inputs[:, :nx].T, inputs[:, nx:].T, states.T)
         ours = np.hstack([np.asarray(u_bound).T, np.asarray(c_bound).T])
         if precision_of(real) is REFERENCE:
             total = 2 * ours
         else:
-            reference = rounding_bound(
-                law, REFERENCE.name, TEST_VECTOR_DT, parameters_rounded=False
-            )
+            reference = rounding_bound(law, REFERENCE.name, dt, parameters_rounded=False)
             du, dc = reference.map(len(inputs))(inputs[:, :nx].T, inputs[:, nx:].T, states.T)
             total = ours + np.hstack([np.asarray(du).T, np.asarray(dc).T])
     # a bound that is not a number gives no prediction there: nothing finer than "any" holds
@@ -495,7 +555,7 @@ def _python_reference(
     """u and the Euler-advanced controller state, from the CasADi form of the law with the
     C's rule for undefined values (`codegen.strict`: NaN where the law is undefined, the
     Python law itself everywhere else); dt is also a sampled law's period."""
-    nx = len(law.state_names)
+    nx = len(law.signal_names)
     function = strict_law_function(law).map(len(inputs))
     p = np.tile(law.parameter_vector()[:, None], (1, len(inputs)))
     with np.errstate(all="ignore"):
@@ -640,6 +700,7 @@ def verify(
     seed: int = 1,
     ranges: Mapping[str, tuple[float, float]] | None = None,
     package: CPackage | None = None,
+    run: RunPoints | None = None,
 ) -> Verification:
     """Generate, compile and compare the C controller of ``law`` with the Python law.
 
@@ -660,6 +721,10 @@ def verify(
     package
         The package already generated from ``law`` with ``real`` and ``backend`` (the one to
         be shipped), so that it is not generated twice; generated here when ``None``.
+    run
+        The controller's updates along a simulated run of the design
+        (`codegen.trajectory.run_points`): the C is also given each (x_k, r_k, c_k, dt) and
+        must return the u_k and c_(k+1) of the run (`Verification.run`).
 
     Returns
     -------
@@ -686,6 +751,8 @@ def verify(
         folder = Path(name)
         compiled = _Compiled(_build_library(package, folder), package)
         _compare(compiled, law, _vectors(law, samples, seed), result, seed, threshold)
+        if run is not None:
+            _compare_run(compiled, law, run, result, threshold)
         result.bad_inputs_refused = _bad_inputs_refused(compiled)
         result.sanitizers = _run_sanitized(package, folder)
         result.cppcheck, result.notes = _cppcheck(package, folder)

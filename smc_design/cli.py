@@ -136,9 +136,10 @@ def _cmd_codegen(args: argparse.Namespace) -> int:
 
     from .schema.design import load_design
 
-    law = load_design(args.design).derive()
+    design = load_design(args.design)
+    law = design.derive()
     out = _output_folder(args, package_files(law.name))
-    built = build(law, args.real, args.backend, args.target)
+    built = build(law, args.real, args.backend, args.target, run=_run_points(design))
     files = write_build(built, out)
     payload = {
         "files": files,
@@ -294,6 +295,18 @@ class _ProgressBar:
             print(file=sys.stderr)
 
 
+def _run_points(design: Any) -> Any:
+    """The controller's updates along the design's run, for checking its C step by step:
+    for an output-feedback design with a sampled scenario (its observers' C is checked where
+    they run), else ``None``."""
+    from codegen.trajectory import run_points
+
+    scenario = design.scenario
+    if not design.derive().output_feedback or scenario is None or scenario.sample_time is None:
+        return None
+    return run_points(design)
+
+
 def _codegen_step(design: Any, out: OutputFolder) -> dict[str, Any]:
     """The C step of `smc-design run`: double and float, host; Cortex-M4F when installed."""
     from codegen import generate, write_package
@@ -313,7 +326,7 @@ def _codegen_step(design: Any, out: OutputFolder) -> dict[str, Any]:
     for real in ("double", "float"):
         # the float controller is the one for a microcontroller: on the Cortex-M4F as well
         target = "cortex-m4" if real == "float" and not tools_available() else "host"
-        built = build(law, real, target=target, what=f"{real} C")
+        built = build(law, real, target=target, what=f"{real} C", run=_run_points(design))
         files = write_build(built, out.folder(real))
         line = f"{real}: {built.summary()}; files: {', '.join(Path(f).name for f in files)}"
         entry: dict[str, Any] = {"verification": built.verification.to_dict(), "files": files}

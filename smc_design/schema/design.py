@@ -23,7 +23,7 @@ from ..models import BUILTIN_MODELS, BuiltinModel, ErrorModel, custom_model
 from ..models.plants import Plant, Tracking
 from ..synthesis.derivation import DerivationProblem, derive
 from ..synthesis.law import ControlLaw
-from ..synthesis.output_feedback import with_observers
+from ..estimation.output_feedback import with_observers
 from ..synthesis.reaching import REACHING_LAWS, KeySpec, ReachingLaw
 from ..synthesis.smoothing import SMOOTHING_KINDS, Smoothing
 from ..synthesis.states import states_of

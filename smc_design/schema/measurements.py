@@ -22,7 +22,7 @@ from ..core.expressions import ExpressionContext, parse_expression
 from ..core.names import check_identifier, symbol
 from ..core.numbers import finite_number
 from ..models import ErrorModel
-from ..synthesis.observers import (
+from ..estimation.observers import (
     DISCRETIZATIONS,
     OBSERVER_KINDS,
     Observer,

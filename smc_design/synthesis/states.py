@@ -44,7 +44,7 @@ ORIGINS: Mapping[str, Origin] = {
     )
 }
 """Origin name -> its row. A new kind of controller state is a row here and the code that
-makes its states (an observer's: `smc_design.synthesis.observers`)."""
+makes its states (an observer's: `smc_design.estimation.observers`)."""
 
 
 @dataclass(frozen=True)

@@ -32,9 +32,10 @@ from ..core.errors import DesignError
 from ..core.expressions import sig
 from ..core.names import symbol
 from ..models import ErrorModel
-from .law import SAMPLE_PERIOD
+from ..synthesis.law import SAMPLE_PERIOD
 
 __all__ = [
+    "DISCRETIZATIONS",
     "LEVANT_LAMBDAS",
     "OBSERVER_KINDS",
     "GainCheck",
@@ -42,6 +43,7 @@ __all__ = [
     "ObserverKind",
     "ObserverSpec",
     "build_observer",
+    "kind_gains",
     "levant_rates",
 ]
 

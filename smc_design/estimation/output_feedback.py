@@ -17,8 +17,8 @@ import sympy
 
 from ..core.errors import DesignError
 from ..core.names import symbol
-from .law import ControlLaw
-from .states import ControllerState
+from ..synthesis.law import ControlLaw
+from ..synthesis.states import ControllerState
 
 __all__ = ["with_observers"]
 

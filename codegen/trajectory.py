@@ -1,0 +1,120 @@
+"""The controller's inputs and outputs along a simulated run, for checking the C step by step.
+
+At each controller update k of `smc_design.simulate`, the controller read x_k (the
+measurements of an output-feedback law, noise and quantization included), r_k and its own state
+c_k, and produced u_k and c_(k+1). `run_points` takes these from the design's own run, so that
+`codegen.verify.verify` can give the C the same (x_k, r_k, c_k, dt) and compare what it
+returns with what the simulation did.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import casadi
+import numpy as np
+
+import smc_design
+from smc_design.core import DesignError, sympy_to_casadi
+from smc_design.schema import TIME
+from smc_design.simulation import reference_signals
+
+__all__ = ["RUN_POINTS", "RunPoints", "run_points"]
+
+RUN_POINTS = 500
+"""Controller updates of the run that are compared, evenly spread over it."""
+SEQUENCE = 64
+"""The first updates of the run, in a row: the test-vector program's inputs."""
+
+
+@dataclass(frozen=True)
+class RunPoints:
+    """Controller updates of a simulated run.
+
+    Attributes
+    ----------
+    inputs
+        (K, n_x + n_r): x_k then r_k at each update.
+    states
+        (K, n_c): the controller state c_k before the update.
+    commands
+        (K, n_u): the command u_k the simulation computed.
+    advanced
+        (K, n_c): c_(k+1), the state after the update.
+    dt
+        The controller's sample period.
+    times
+        (K,): the time of each update.
+    sequence
+        (S, n_x + n_r): the first S updates in a row, from the start: what the test-vector
+        program runs (the controller state from its initial value), on the host and on a
+        target.
+    """
+
+    inputs: np.ndarray
+    states: np.ndarray
+    commands: np.ndarray
+    advanced: np.ndarray
+    dt: float
+    times: np.ndarray
+    sequence: np.ndarray
+
+
+def run_points(design: smc_design.Design, count: int = RUN_POINTS) -> RunPoints:
+    """The controller's updates along the design's own simulated run.
+
+    Parameters
+    ----------
+    design
+        A design with a ``[scenario]`` whose controller is sampled (``sample_time``).
+    count
+        At most this many updates, evenly spread over the run.
+
+    Examples
+    --------
+    >>> points = run_points(smc_design.load_design("pendulum_levant"), count=50)
+    >>> points.inputs.shape, points.dt
+    ((50, 1), 0.001)
+    """
+    scenario = design.scenario
+    if scenario is None or scenario.sample_time is None:
+        raise DesignError(
+            "scenario.sample_time",
+            "the C is checked along the run at the controller's samples: give [scenario]"
+            " sample_time",
+        )
+    law = design.derive()
+    result = smc_design.simulate(design)
+    hold = scenario.hold_steps
+    updates = np.arange(0, len(result.t) - hold, hold)
+    chosen = updates[np.unique(np.linspace(0, len(updates) - 1, min(count, len(updates))).round().astype(int))]
+    if law.output_feedback:
+        assert result.measurements is not None
+        x = result.measurements[chosen]
+    else:
+        x = result.states[chosen]
+    t = result.t[chosen]
+    r = _references(design, law, t)
+    first = updates[:SEQUENCE]
+    x_first = result.measurements[first] if law.output_feedback else result.states[first]
+    sequence = np.hstack([x_first, _references(design, law, result.t[first])])
+    return RunPoints(
+        inputs=np.hstack([x, r]),
+        states=result.controller_states[chosen],
+        commands=result.inputs[chosen],
+        advanced=result.controller_states[chosen + hold],
+        dt=float(scenario.sample_time),
+        times=t,
+        sequence=sequence,
+    )
+
+
+def _references(design: smc_design.Design, law: smc_design.ControlLaw, t: np.ndarray) -> np.ndarray:
+    """The law's r vector at the times ``t``."""
+    assert design.scenario is not None
+    signals = reference_signals(design.scenario, law)
+    if not signals:
+        return np.zeros((len(t), 0))
+    tt = casadi.SX.sym("t")
+    function = casadi.Function("r", [tt], [casadi.vertcat(*(sympy_to_casadi(e, {TIME: tt}) for e in signals))])
+    return np.asarray(function.map(len(t))(t[None, :])).T.reshape(len(t), -1)

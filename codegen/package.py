@@ -331,6 +331,10 @@ def generate(
             {"state": n, "member": c_member(c, "controller.states")}
             for n, c in law.estimates.items()
         ],
+        "starts": [
+            {"member": c_member(c, "controller.states"), "index": law.signal_names.index(y)}
+            for c, y in law.measured_starts.items()
+        ],
         "references": law.reference_names,
         "inputs": list(law.inputs),
         "parameters": [
@@ -380,6 +384,7 @@ def generate(
         "parameters": dict(law.parameters),
         "controller_states": list(law.controller_states),
         "initial_states": law.initial_controller_states(),
+        "measured_starts": dict(law.measured_starts),
         "c_members": {n: c_member(n, "members") for n in (*law.parameters, *law.controller_states)},
         "abi": "stateful: _step(p, c, x, r, dt, u)"
         if law.controller_states

@@ -32,6 +32,7 @@ import pytest
 
 import smc_design
 import smc_design.cli
+import smc_design.estimation
 
 # The one internal name this file uses: the parser builder of the command line (the package's
 # module layout may change; only this line would follow it). argparse's own `_actions`,
@@ -346,6 +347,24 @@ def accepted_schema() -> dict[str, frozenset[str]]:
         out[f"Reaching laws > law = {law}"] = accepted(
             reaching({"law": law, PROBE: 1}), "surfaces[0].reaching"
         )
+
+    # [measurements] and [[observers]]: the observer kinds and the keys of each (at the
+    # highest order, which takes every gain)
+    def observed(table: dict[str, Any], **measurements: Any) -> dict[str, Any]:
+        return _merged(
+            UNICYCLE, measurements={"outputs": ["x_e"], **measurements}, observers=[table]
+        )
+
+    out["measurements"] = accepted(observed({"kind": "levant"}, **{PROBE: 1}), "measurements")
+    kinds = choices(observed({"kind": PROBE}), "observers[0].kind")
+    out["observers > kind ="] = kinds
+    for kind in kinds:
+        row = smc_design.estimation.OBSERVER_KINDS[kind]
+        table = {"kind": kind, "name": "o", PROBE: 1}
+        if row.orders:
+            table["order"] = max(row.orders)
+        out[f"observers > kind = {kind}"] = accepted(observed(table), "observers.o")
+    out["observers"] = frozenset().union(*(out[f"observers > kind = {k}"] for k in kinds))
 
     # the built-in models: their [model] keys and their constants
     models = builtin_models()

@@ -139,6 +139,9 @@ class Observer:
         The gain conditions of its guarantee, checked at the design's values.
     initial
         Each state's value at t = 0.
+    starts
+        State -> the measured signal it starts from (z_0 of an observer without ``initial``
+        starts at the first measurement of its signal).
     """
 
     name: str
@@ -150,6 +153,7 @@ class Observer:
     disturbance: str | None = None
     checks: tuple[GainCheck, ...] = ()
     initial: tuple[float, ...] = ()
+    starts: dict[str, str] = field(default_factory=dict)
 
     def continuous_rates(self) -> tuple[sympy.Expr, ...]:
         """The rates of the continuous-time observer (T_s = 0)."""
@@ -480,4 +484,5 @@ def build_observer(
         disturbance=disturbance,
         checks=tuple(checks),
         initial=initial if initial is not None else (0.0,) * len(states),
+        starts={states[0]: spec.signal} if initial is None and spec.signal else {},
     )

@@ -75,7 +75,9 @@ def with_observers(law: ControlLaw, sensing: Any) -> ControlLaw:
         for s in law.states
     ]
     initial: dict[str, float] = {}
+    starts: dict[str, str] = {}
     for observer in sensing.observers:
+        starts.update(observer.starts)
         where = f"observers.{observer.name}"
         for name, rate, start in zip(observer.states, observer.rates, observer.initial):
             rate = controller(rate, where).xreplace(by_input)
@@ -96,6 +98,7 @@ def with_observers(law: ControlLaw, sensing: Any) -> ControlLaw:
         measured=tuple(symbol(n) for n in sensing.outputs),
         estimates=estimates,
         initial_states=initial,
+        measured_starts=starts,
         sensing=sensing,
         state_feedback=law,
     )

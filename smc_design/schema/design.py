@@ -390,7 +390,7 @@ def _build(document: dict[str, Any], origin: DesignSource) -> Design:
             _table(document, "uncertainty"),
             plant,
             parameters,
-            model.state_names,
+            list(sensing.outputs) if sensing else model.state_names,
             scenario,
             model.constraints,
         )

@@ -229,7 +229,10 @@ def _observer(
     where = f"observers.{name}"
     order = _order(table, row, where)
     gain_names = kind_gains(row, order)
-    _reject(table, {*_COMMON_KEYS, *gain_names, *row.options}, where)
+    allowed = {*_COMMON_KEYS, *gain_names, *row.options}
+    allowed -= {"order"} if not row.orders else set()
+    allowed -= {"signal"} if row.name == "custom" else set()
+    _reject(table, allowed, where)
     signal = None
     if row.name != "custom":
         signal = table.get("signal")

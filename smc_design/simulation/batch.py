@@ -52,7 +52,7 @@ class Batch:
         loop = self.loop
         starts = np.stack([loop.metric_start(sc) for sc in scenarios])
         noise = None
-        if loop.scenario.noise:
+        if loop.noise_levels():
             noise = np.stack([loop.noise(sc.noise_seed).T for sc in scenarios])
         values, bad_time, _ = self.run_accumulated(starts, parameters, noise)
         return values, bad_time

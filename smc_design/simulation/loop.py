@@ -282,6 +282,7 @@ class ClosedLoop:
         def continuous(zz: Any, tt: Any) -> Any:
             return loop_rates(zz, tt, *command(zz, tt, casadi.SX.zeros(noise.shape[0])))
 
+        self.measurement = casadi.Function("measurement", [z, t, noise], [measure(z, t, noise)])
         fresh, c_rate_now = command(z, t, noise)
         held_now = part(z, "held")
         hold = casadi.if_else(update, fresh, held_now) if self.state_layout.count("held") else None
@@ -354,7 +355,24 @@ class ClosedLoop:
         sc = scenario or self.scenario
         plant = self.plant.initial_state(sc.initial_blocks())
         controller = self.law.initial_controller_states()
-        return np.array(plant + controller + [0.0] * self.state_layout.count("held"))
+        z0 = np.array(plant + controller + [0.0] * self.state_layout.count("held"))
+        return self.with_measured_starts(z0)
+
+    def with_measured_starts(self, z0: np.ndarray) -> np.ndarray:
+        """``z0`` (loop states, one per row or a single one) with each observer state that
+        starts from a measurement set to the first reading of its sensor (quantized, before
+        noise), read from the plant states in ``z0``."""
+        starts = self.law.measured_starts
+        if not starts:
+            return z0
+        rows = np.atleast_2d(np.array(z0, dtype=float))
+        zeros = np.zeros((len(self.signal_names), rows.shape[0]))
+        y = np.asarray(self.measurement.map(rows.shape[0])(rows.T, 0.0, zeros)).T
+        offset = self.state_layout.slice("controller").start
+        names = list(self.law.controller_states)
+        for state, signal in starts.items():
+            rows[:, offset + names.index(state)] = y[:, self.signal_names.index(signal)]
+        return rows.reshape(np.shape(z0))
 
     def time_grid(self) -> np.ndarray:
         """Sample times 0, dt, ..., duration."""

@@ -145,10 +145,15 @@ class SampleRunner:
         self._prepared: dict[tuple[int, int, str], list[_Prepared]] = {}
         self.stride, self.time_grid = envelope_grid(self.scenario)
 
+    def _noise_levels(self) -> dict[str, float]:
+        """The nominal noise of what the controller reads: the scenario's and the sensors'."""
+        sensing = self.design.sensing
+        return {**self.scenario.noise, **(sensing.noise if sensing else {})}
+
     def bytes_per_sample(self) -> int:
         """Memory of one sample's noise (0 without noise) and recorded error in a chunk."""
-        noisy = bool(self.scenario.noise or self.uncertainty.group("noise"))
-        states = len(self.design.model.state_names) if noisy else 0
+        noisy = bool(self._noise_levels() or self.uncertainty.group("noise"))
+        states = len(self.design.derive().signal_names) if noisy else 0
         return 8 * ((self.scenario.steps + 1) * states + self.time_grid.size)
 
     def chunk_size(self, asked: int) -> int:
@@ -259,15 +264,17 @@ class SampleRunner:
                 starts[:, plant_states.index(item)] = column
             elif group in ("plant", "disturbance"):
                 parameters[:, loop.parameter_names.index(name)] = column
-        noisy = self.scenario.noise or self.uncertainty.group("noise")
+        # an observer that starts from its sensor's reading reads the drawn initial state
+        starts[:, : loop.n_state] = loop.with_measured_starts(starts[:, : loop.n_state])
+        noisy = self._noise_levels() or self.uncertainty.group("noise")
         if not noisy:
             return starts, parameters, None
         noise_columns = {
             name.partition(".")[2]: k for k, name in enumerate(names) if name.startswith("noise.")
         }
-        noise = np.empty((rows.size, self.scenario.steps + 1, len(loop.law.state_names)))
+        noise = np.empty((rows.size, self.scenario.steps + 1, len(loop.signal_names)))
         for j, row in enumerate(rows):
-            levels = dict(self.scenario.noise)
+            levels = self._noise_levels()
             levels.update({n: float(draws.values[row, k]) for n, k in noise_columns.items()})
             noise[j] = loop.noise(int(draws.noise_seeds[row]), levels).T
         return starts, parameters, noise

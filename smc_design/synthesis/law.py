@@ -97,6 +97,9 @@ class ControlLaw:
         Unmeasured state -> the observer state that stands for it in this law.
     initial_states
         Controller states that do not start at 0 (an observer's ``initial``): name -> value.
+    measured_starts
+        Controller states that start at the first measurement of a signal (z_0 of an
+        observer without ``initial``): name -> the measured output.
     sensing
         The design's sensors and observers (`smc_design.schema.measurements.Sensing`), or
         ``None``.
@@ -139,6 +142,7 @@ class ControlLaw:
     measured: tuple[sympy.Symbol, ...] = ()
     estimates: dict[str, str] = field(default_factory=dict)
     initial_states: dict[str, float] = field(default_factory=dict)
+    measured_starts: dict[str, str] = field(default_factory=dict)
     sensing: Any = None
     state_feedback: ControlLaw | None = None
     _cache: dict[str, Any] = field(default_factory=dict, repr=False, init=False)

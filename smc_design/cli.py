@@ -107,24 +107,48 @@ def _cmd_bounds(args: argparse.Namespace) -> int:
 
     from .figures.trajectories import save_figure
 
-    out = _output_folder(args, ["bounds.png"])
+    observers: list[str] = []
+    if args.differentiator:  # a design without a Levant observer is refused before any work
+        from analysis.differentiators import levant_observers
+
+        observers = [o.name for o in levant_observers(args.design)]
+    out = _output_folder(args, ["bounds.png", *(f"differentiator_{n}.png" for n in observers)])
     result = compute_bounds(args.design, delta=args.delta)
     band = None
     if args.band is not None:  # --band alone: the default periods
         from analysis.sampling import DEFAULT_PERIODS, sampled_band
 
         band = sampled_band(args.design, args.band or DEFAULT_PERIODS)
+    differentiators: list[Any] = []
+    if args.differentiator:
+        from analysis.differentiators import design_differentiator_accuracy
+
+        differentiators = design_differentiator_accuracy(args.design)
     files: list[str] = []
     if out is not None:
         files.append(str(out.save("bounds.png", lambda path: save_figure(result.plot(), path))))
+        for accuracy in differentiators:
+            files.append(
+                str(
+                    out.save(
+                        f"differentiator_{accuracy.observer}.png",
+                        lambda path, a=accuracy: save_figure(a.plot(), path),
+                    )
+                )
+            )
     if args.json:
-        extra = {} if band is None else {"sampled_band": band.to_dict()}
+        extra: dict[str, Any] = {} if band is None else {"sampled_band": band.to_dict()}
+        if args.differentiator:
+            extra["differentiators"] = [a.to_dict() for a in differentiators]
         _print_json({**result.to_dict(), **extra, "files": files})
     else:
         print(result.table())
         if band is not None:
             print("\nsteady band of |s| (second half of the run) against the sample time:")
             print(band.table())
+        for accuracy in differentiators:
+            print()
+            print(accuracy.table())
         for path in files:
             print(f"wrote {path}")
     return EXIT_OK
@@ -522,7 +546,18 @@ def _build_parser() -> argparse.ArgumentParser:
         help="also measure the steady band of |s| at these sample times in s"
         " (default 0.001 0.002 0.004) and its slope",
     )
-    bounds.add_argument("--out", metavar="DIR", help="write the figure bounds.png here")
+    bounds.add_argument(
+        "--differentiator",
+        action="store_true",
+        help="also measure the accuracy of each of the design's Levant differentiators against"
+        " the sample time and the noise amplitude (Taylor and Euler updates, on a test signal at"
+        " its order and L) and in the design's closed loop, with the fitted slopes and theory's",
+    )
+    bounds.add_argument(
+        "--out",
+        metavar="DIR",
+        help="write the figure bounds.png here (and differentiator_<observer>.png)",
+    )
     bounds.add_argument("--json", action="store_true", help="one JSON object on stdout")
     bounds.add_argument("--force", action="store_true", help=_FORCE_HELP)
     bounds.set_defaults(handler=_cmd_bounds)

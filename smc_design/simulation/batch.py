@@ -94,7 +94,7 @@ class Batch:
         samples = loop.scenario.steps + 1
         za = casadi.MX.sym("za", loop.metric_layout.size)
         ts = casadi.MX.sym("t", 1, samples)
-        ws = casadi.MX.sym("w", len(loop.law.state_names), samples)
+        ws = casadi.MX.sym("w", len(loop.signal_names), samples)
         us = casadi.MX.sym("update", 1, samples)
         pm = casadi.MX.sym("p", loop.n_parameters)
         repeated = casadi.repmat(pm, 1, samples)
@@ -118,7 +118,7 @@ class Batch:
             rollout = self._build_metric_rollout(stride > 0)
             self._mapped[key] = rollout.map(count, "thread", 2)
         if noise is None:
-            noise_row = np.zeros((len(loop.law.state_names), count * samples))
+            noise_row = np.zeros((len(loop.signal_names), count * samples))
         else:
             noise_row = np.hstack(list(np.transpose(noise, (0, 2, 1))))
         out = self._mapped[key](

@@ -311,7 +311,10 @@ class ClosedLoop:
         # the surfaces on the true states (an output-feedback law's own are on its estimates)
         truth = law.state_feedback or law
         c_truth = part(z, "controller")[: len(truth.controller_states)]
-        _, surfaces, _ = truth.casadi_expressions(e_now, r_now, p_law, c_truth, dt=period)
+        mapping = truth.casadi_symbols(e_now, r_now, p_law, c=c_truth, dt=period)
+        surfaces = casadi.vertcat(
+            casadi.SX(0, 1), *(sympy_to_casadi(s, mapping) for s in truth.surfaces)
+        )
         observed = []
         if law.output_feedback:
             c_names = list(law.controller_states)

@@ -328,8 +328,13 @@ def generate(
         "states": law.signal_names,
         "measured": law.output_feedback,
         "estimates": [
-            {"state": n, "member": c_member(c, "controller.states")}
-            for n, c in law.estimates.items()
+            {
+                "state": n,
+                "member": f"c.{c_member(e.name, 'controller.states')}"
+                if isinstance(e, sympy.Symbol) and e.name in law.controller_states
+                else str(e),
+            }
+            for n, e in law.estimates.items()
         ],
         "starts": [
             {"member": c_member(c, "controller.states"), "index": law.signal_names.index(y)}
@@ -378,7 +383,7 @@ def generate(
         "generator": f"smc-design {smc_design.__version__}",
         "states": law.signal_names,
         "measured": law.output_feedback,
-        "estimates": dict(law.estimates),
+        "estimates": {n: str(e) for n, e in law.estimates.items()},
         "references": law.reference_names,
         "inputs": list(law.inputs),
         "parameters": dict(law.parameters),

@@ -472,7 +472,7 @@ def build_observer(
     states = tuple(f"{spec.name}_z{i}" for i in range(len(rates)))
     if spec.kind == "custom":
         states = tuple(str(n) for n in spec.options["names"])  # type: ignore[union-attr]
-    estimates = {name: states[i] for i, name in enumerate(spec.estimates)}
+    estimates = {name: states[i] for i, name in enumerate(spec.estimates) if name}
     disturbance = states[-1] if spec.kind == "eso" else None
     return Observer(
         name=spec.name,

@@ -48,17 +48,17 @@ def with_observers(law: ControlLaw, sensing: Any) -> ControlLaw:
     >>> import smc_design
     >>> law = smc_design.load_design("pendulum_levant").derive()
     >>> law.signal_names, law.estimates
-    (['e1'], {'e2': 'diff_z1'})
+    (['e1'], {'e2': diff_z1})
     """
     measured = set(sensing.outputs)
     estimates = {
         name: state for name, state in sensing.estimates().items() if name not in measured
     }
-    replace = {symbol(name): symbol(state) for name, state in estimates.items()}
+    replace = {symbol(name): estimate for name, estimate in estimates.items()}
     unknown = {s for s in law.model.states if s.name not in measured and s not in replace}
 
     def controller(expr: sympy.Expr, field: str) -> sympy.Expr:
-        out = expr.xreplace(replace)
+        out = _substituted(expr, replace)
         missing = sorted(s.name for s in out.free_symbols & unknown)
         if missing:
             raise DesignError(
@@ -80,19 +80,19 @@ def with_observers(law: ControlLaw, sensing: Any) -> ControlLaw:
         starts.update(observer.starts)
         where = f"observers.{observer.name}"
         for name, rate, start in zip(observer.states, observer.rates, observer.initial):
-            rate = controller(rate, where).xreplace(by_input)
+            rate = _substituted(controller(rate, where), by_input)
             states.append(ControllerState(name, rate, "observer"))
             initial[name] = start
     matrix = law.decoupling_matrix
     return dataclasses.replace(
         law,
         inputs=inputs,
-        surfaces=tuple(s.xreplace(replace) for s in law.surfaces),
-        partials={k: v.xreplace(replace) for k, v in law.partials.items()},
-        decoupling_matrix=None if matrix is None else matrix.xreplace(replace),
-        determinant=None if law.determinant is None else law.determinant.xreplace(replace),
-        singular_when=tuple(f.xreplace(replace) for f in law.singular_when),
-        drift=None if law.drift is None else law.drift.xreplace(replace),
+        surfaces=tuple(_substituted(s, replace) for s in law.surfaces),
+        partials={k: _substituted(v, replace) for k, v in law.partials.items()},
+        decoupling_matrix=None if matrix is None else matrix.applyfunc(lambda e: _substituted(e, replace)),
+        determinant=None if law.determinant is None else _substituted(law.determinant, replace),
+        singular_when=tuple(_substituted(f, replace) for f in law.singular_when),
+        drift=None if law.drift is None else law.drift.applyfunc(lambda e: _substituted(e, replace)),
         controller_states={s.name: s.rate for s in states},
         states=tuple(states),
         measured=tuple(symbol(n) for n in sensing.outputs),
@@ -102,3 +102,12 @@ def with_observers(law: ControlLaw, sensing: Any) -> ControlLaw:
         sensing=sensing,
         state_feedback=law,
     )
+
+
+def _substituted(expr: sympy.Expr, replace: dict[sympy.Expr, sympy.Expr]) -> sympy.Expr:
+    """``expr`` with ``replace`` applied, its nodes rebuilt unevaluated: the law is already
+    simplified, and re-evaluating a cascade's Min/Max saturations costs sympy seconds."""
+    if not replace or not (expr.free_symbols & set(replace)):
+        return expr
+    with sympy.evaluate(False):
+        return expr.xreplace(replace)

@@ -71,7 +71,7 @@ DIFF_DRIVE_PARAMETERS = {
 
 _UNITS = {
     **dict.fromkeys(("x", "y", "x_r", "y_r", "x_e", "y_e"), "m"),
-    **dict.fromkeys(("theta", "theta_r", "theta_e"), "rad"),
+    **dict.fromkeys(("theta", "theta_r", "theta_e", "phi_R", "phi_L"), "rad"),
     **dict.fromkeys(("v", "v_r"), "m/s"),
     **dict.fromkeys(("omega", "omega_r"), "rad/s"),
     **dict.fromkeys(ACTUATIONS["torque"], "N m"),
@@ -179,6 +179,8 @@ def diff_drive(table: Mapping[str, object], parameters: Mapping[str, float]) -> 
         tracking=base.tracking,
         units=_UNITS,
         parameters=omitted,
+        # the encoders: each wheel's angle, from its speed (v +- b omega)/r_w
+        sensors={"phi_R": (v + b * omega) / r_w, "phi_L": (v - b * omega) / r_w},
     )
     return ErrorModel(
         name="diff_drive",

@@ -117,6 +117,11 @@ class Plant:
         Parameter name -> value the plant uses instead of the controller's (model mismatch).
     parameters
         Parameter symbols that only the plant has (from ``[plant]``), with their values.
+    sensors
+        Sensor outputs the plant offers beyond its error states (``[measurements]`` may
+        measure them): name -> d/dt of the signal (an expression of the plant states and
+        parameters); each starts at 0. The differential drive's wheel angles (its encoders)
+        are ``phi_R``, ``phi_L``.
     """
 
     name: str
@@ -134,6 +139,7 @@ class Plant:
     units: Mapping[str, str] = field(default_factory=dict)
     overrides: Mapping[str, float] = field(default_factory=dict)
     parameters: Mapping[str, float] = field(default_factory=dict)
+    sensors: Mapping[str, sympy.Expr] = field(default_factory=dict)
 
     @property
     def state_names(self) -> list[str]:
@@ -207,6 +213,20 @@ class Plant:
         ``given`` (symbol -> value) supplies them."""
         mapping = self._mapping(z, r, u, p, parameter_symbols, given)
         return casadi.vertcat(*(sympy_to_casadi(e, mapping) for e in self.rates))
+
+    def casadi_sensor_rates(
+        self,
+        z: Any,
+        r: Any,
+        p: Any,
+        parameter_symbols: Sequence[sympy.Symbol],
+        given: Mapping[sympy.Symbol, Any] | None = None,
+    ) -> Any:
+        """d/dt of each of `sensors` on CasADi values (as `casadi_rates`)."""
+        mapping = self._mapping(z, r, None, p, parameter_symbols, given)
+        return casadi.vertcat(
+            casadi.SX(0, 1), *(sympy_to_casadi(e, mapping) for e in self.sensors.values())
+        )
 
     def casadi_errors(self, z: Any, r: Any) -> Any:
         """The error state e = h(z, r) on CasADi values."""

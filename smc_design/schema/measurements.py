@@ -12,7 +12,7 @@ from __future__ import annotations
 import math
 import warnings
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import sympy
@@ -34,7 +34,7 @@ from ..estimation.observers import (
 __all__ = ["ObserverGainWarning", "Sensing", "parse_sensing"]
 
 MAX_OBSERVERS = 32
-_MEASUREMENT_KEYS = {"outputs", "noise", "quantization", "settling_time"}
+_MEASUREMENT_KEYS = {"outputs", "noise", "quantization", "settling_time", "estimates"}
 _COMMON_KEYS = {"kind", "name", "signal", "order", "estimates", "initial"}
 # these gains must be > 0; b0 only nonzero
 _POSITIVE = ("L", "omega", "epsilon", "k1", "k2")
@@ -61,6 +61,10 @@ class Sensing:
         The observers, in file order.
     settling_time
         Estimation metrics are taken after this time (s); ``None``: a tenth of the run.
+    formulas
+        ``[measurements] estimates``: state -> its estimate as an expression of the
+        measurements, the observers' states, the references and the parameters (an
+        odometry pose from encoder angles, a speed from two wheel rates).
 
     Examples
     --------
@@ -75,12 +79,15 @@ class Sensing:
     quantization: dict[str, float]
     observers: tuple[Observer, ...]
     settling_time: float | None = None
+    formulas: dict[str, sympy.Expr] = field(default_factory=dict)
 
-    def estimates(self) -> dict[str, str]:
-        """Every estimated name -> the observer state that holds it."""
-        out: dict[str, str] = {}
+    def estimates(self) -> dict[str, sympy.Expr]:
+        """Every estimated name -> its estimate: the observer state that holds it, or the
+        expression of ``[measurements] estimates``."""
+        out: dict[str, sympy.Expr] = {}
         for observer in self.observers:
-            out.update(observer.estimates)
+            out.update({name: symbol(state) for name, state in observer.estimates.items()})
+        out.update(self.formulas)
         return out
 
     def to_dict(self) -> dict[str, Any]:
@@ -89,6 +96,7 @@ class Sensing:
             "outputs": list(self.outputs),
             "noise": dict(self.noise),
             "quantization": dict(self.quantization),
+            "estimates": {name: str(e) for name, e in self.formulas.items()},
             "observers": [
                 {
                     "name": o.name,
@@ -150,7 +158,8 @@ def parse_sensing(
     built: list[Observer] = []
     estimated: dict[str, str] = {}
     for index, table in enumerate(observers):
-        observer = _observer(table, index, outputs, model, parameters, seen)
+        earlier = [state for o in built for state in o.states]
+        observer = _observer(table, index, outputs, model, parameters, seen, earlier)
         for name in observer.estimates:
             if name in outputs:
                 continue  # a filtered copy of a measured signal: the law uses the measurement
@@ -161,7 +170,45 @@ def parse_sensing(
                 )
             estimated[name] = observer.name
         built.append(observer)
-    return Sensing(outputs, noise, quantization, tuple(built), settling)
+    formulas = _formulas(
+        measurements.get("estimates"), outputs, built, estimated, model, parameters
+    )
+    return Sensing(outputs, noise, quantization, tuple(built), settling, formulas)
+
+
+def _formulas(
+    value: Any,
+    outputs: tuple[str, ...],
+    observers: list[Observer],
+    estimated: Mapping[str, str],
+    model: ErrorModel,
+    parameters: Mapping[str, float],
+) -> dict[str, sympy.Expr]:
+    """``[measurements] estimates``: state -> expression, parsed and checked."""
+    if value is None:
+        return {}
+    field = "measurements.estimates"
+    if not isinstance(value, Mapping):
+        raise DesignError(field, 'expected a table {state = "expression"}')
+    names = {
+        **{o: symbol(o) for o in outputs},
+        **{state: symbol(state) for o in observers for state in o.states},
+        **{s.name: s for s in (*model.references, *model.reference_rates)},
+        **{n: symbol(n) for n in parameters},
+        "t": symbol("t"),
+    }
+    context = ExpressionContext(names)
+    out: dict[str, sympy.Expr] = {}
+    for state, text in value.items():
+        where = f"{field}.{state}"
+        if state not in model.state_names:
+            raise DesignError(where, f"not a state (states: {', '.join(model.state_names)})")
+        if state in outputs:
+            raise DesignError(where, f"{state} is measured: the law uses the measurement")
+        if state in estimated:
+            raise DesignError(where, f"{state!r} is already estimated by observer {estimated[state]!r}")
+        out[state] = parse_expression(text, where, context)
+    return out
 
 
 def _reject(table: Mapping[str, Any], allowed: set[str], where: str) -> None:
@@ -176,12 +223,14 @@ def _outputs(value: Any, model: ErrorModel) -> tuple[str, ...]:
     field = "measurements.outputs"
     if not isinstance(value, list) or not value:
         raise DesignError(field, "expected a non-empty list of measured signals")
-    offered = model.state_names
+    offered = [*model.state_names, *model.plant.sensors]
     for i, name in enumerate(value):
         if not isinstance(name, str) or name not in offered:
             shown = name if isinstance(name, str) else type(name).__name__
             raise DesignError(
-                f"{field}[{i}]", f"{shown!r} is not a state of the model (states: {', '.join(offered)})"
+                f"{field}[{i}]",
+                f"{shown!r} is neither a state nor a sensor of the model (one of:"
+                f" {', '.join(offered)})",
             )
         if name in value[:i]:
             raise DesignError(f"{field}[{i}]", f"{name!r} is listed twice")
@@ -215,6 +264,7 @@ def _observer(
     model: ErrorModel,
     parameters: Mapping[str, float],
     seen: dict[str, str],
+    earlier: list[str],
 ) -> Observer:
     where = f"observers[{index}]"
     kind_name = table.get("kind")
@@ -242,7 +292,7 @@ def _observer(
                 f"{signal!r} is not a measured output (outputs: {', '.join(outputs)})",
             )
     gains, values = _gains(table, row, order, gain_names, where, parameters)
-    options = _options(table, row, where, model, outputs, parameters, seen)
+    options = _options(table, row, where, model, outputs, parameters, seen, earlier)
     count = row.states(order or 0) if row.name != "custom" else len(options["names"])
     estimates = _estimates(table.get("estimates"), count, model, where)
     if row.name == "sta_observer" and len(estimates) != 2:
@@ -332,6 +382,7 @@ def _options(
     outputs: tuple[str, ...],
     parameters: Mapping[str, float],
     seen: dict[str, str],
+    earlier: list[str],
 ) -> dict[str, Any]:
     options: dict[str, Any] = {}
     if "discretization" in row.options:
@@ -356,7 +407,9 @@ def _options(
             raise DesignError(f"{where}.use_model", "expected true or false")
         options["use_model"] = value
     if "states" in row.options:
-        options.update(_custom_states(table.get("states"), where, model, outputs, parameters, seen))
+        options.update(
+            _custom_states(table.get("states"), where, model, outputs, parameters, seen, earlier)
+        )
     return options
 
 
@@ -367,6 +420,7 @@ def _custom_states(
     outputs: tuple[str, ...],
     parameters: Mapping[str, float],
     seen: dict[str, str],
+    earlier: list[str],
 ) -> dict[str, Any]:
     field = f"{where}.states"
     if not isinstance(value, Mapping) or not value:
@@ -383,6 +437,7 @@ def _custom_states(
         **{o: symbol(o) for o in outputs},
         **{s.name: s for s in (*model.inputs, *model.references, *model.reference_rates)},
         **{n: symbol(n) for n in parameters},
+        **{n: symbol(n) for n in earlier},  # the states of the observers declared before it
         **{n: symbol(n) for n in names},
     }
     context = ExpressionContext(known)
@@ -392,12 +447,16 @@ def _custom_states(
 
 def _estimates(value: Any, count: int, model: ErrorModel, where: str) -> tuple[str, ...]:
     field = f"{where}.estimates"
-    if not isinstance(value, list) or not value:
+    if value is None:
+        return ()  # its states serve [measurements] estimates or an explicit law
+    if not isinstance(value, list):
         raise DesignError(field, "expected a list of the states it estimates (z0 first)")
     if len(value) > count:
         raise DesignError(field, f"{len(value)} names for {count} observer states")
     states = model.state_names
     for i, name in enumerate(value):
+        if name == "":
+            continue  # z_i left internal
         if not isinstance(name, str) or name not in states:
             shown = name if isinstance(name, str) else type(name).__name__
             raise DesignError(

@@ -116,6 +116,7 @@ class ClosedLoop:
         inputs = law.model.input_names
         self.state_layout = Layout.of(
             plant=self.plant.state_names,
+            sensors=[n for n in self.plant.sensors if n in law.signal_names],
             controller=list(law.controller_states),
             held=[f"{n}_held" for n in inputs] if scenario.hold_steps else [],
         )
@@ -239,7 +240,7 @@ class ClosedLoop:
         n_controller = self.state_layout.count("controller")
         # the T_s of an implicit law or of an observer's Taylor terms (0: continuous observer)
         period = (sc.sample_time or 0.0) if law.sampled else None
-        outputs = [law.state_names.index(n) for n in self.signal_names]
+        sensors = list(self.state_layout.part(self.state_layout.names, "sensors"))
         steps = [law.sensing.quantization.get(n) if law.sensing else None for n in self.signal_names]
 
         def disturbance(tt: Any) -> Any:
@@ -258,8 +259,11 @@ class ClosedLoop:
         def measure(zz: Any, tt: Any, w: Any) -> Any:
             """What the controller reads: its outputs of the error state, plus noise, rounded
             to each sensor's resolution."""
-            e = errors(zz, tt)
-            y = [e[i] + w[k] for k, i in enumerate(outputs)]
+            e, s = errors(zz, tt), part(zz, "sensors")
+            y = [
+                (s[sensors.index(n)] if n in sensors else e[law.state_names.index(n)]) + w[k]
+                for k, n in enumerate(self.signal_names)
+            ]
             y = [v if q is None else q * casadi.floor(v / q + 0.5) for v, q in zip(y, steps)]
             return casadi.vertcat(*y)
 
@@ -276,8 +280,13 @@ class ClosedLoop:
             plant_rates = plant.casadi_rates(
                 part(zz, "plant"), applied, r, p_law, law.parameter_symbols, given
             )
+            sensor_rates = self.plant.casadi_sensor_rates(
+                part(zz, "plant"), r, p_law, law.parameter_symbols, given
+            )
+            read = [i for i, n in enumerate(self.plant.sensors) if n in sensors]
+            sensor_rates = sensor_rates[read] if read else casadi.SX(0, 1)
             held = casadi.SX.zeros(self.state_layout.count("held"))
-            return casadi.vertcat(plant_rates, c_rate, held)
+            return casadi.vertcat(plant_rates, sensor_rates, c_rate, held)
 
         def continuous(zz: Any, tt: Any) -> Any:
             return loop_rates(zz, tt, *command(zz, tt, casadi.SX.zeros(noise.shape[0])))
@@ -302,7 +311,9 @@ class ClosedLoop:
             # explicit Euler step of the states over the sample period
             c_now = part(z, "controller")
             c_next = casadi.if_else(update, c_now + sc.sample_time * c_rate_now, c_now)
-            advanced = casadi.vertcat(part(advanced, "plant"), c_next, hold)
+            advanced = casadi.vertcat(
+                part(advanced, "plant"), part(advanced, "sensors"), c_next, hold
+            )
 
         u_now = hold if hold is not None else fresh
         saturated = casadi.fmin(casadi.fmax(u_now, low), high)
@@ -317,10 +328,10 @@ class ClosedLoop:
         )
         observed = []
         if law.output_feedback:
-            c_names = list(law.controller_states)
-            c_now = part(z, "controller")
-            observed = [measure(z, t, noise)] + [
-                c_now[c_names.index(law.estimates[n])] - e_now[law.state_names.index(n)]
+            y_now = measure(z, t, noise)
+            seen = law.casadi_symbols(y_now, r_now, p_law, c=part(z, "controller"), dt=period)
+            observed = [y_now] + [
+                sympy_to_casadi(law.estimates[n], seen) - e_now[law.state_names.index(n)]
                 for n in self.estimated
             ]
         record = casadi.vertcat(
@@ -358,7 +369,8 @@ class ClosedLoop:
         sc = scenario or self.scenario
         plant = self.plant.initial_state(sc.initial_blocks())
         controller = self.law.initial_controller_states()
-        z0 = np.array(plant + controller + [0.0] * self.state_layout.count("held"))
+        sensors = [0.0] * self.state_layout.count("sensors")
+        z0 = np.array(plant + sensors + controller + [0.0] * self.state_layout.count("held"))
         return self.with_measured_starts(z0)
 
     def with_measured_starts(self, z0: np.ndarray) -> np.ndarray:

@@ -94,7 +94,8 @@ class ControlLaw:
         An output-feedback law's ``x`` vector: the measured outputs (``[measurements]``);
         empty for a state-feedback law, whose ``x`` is the whole error state.
     estimates
-        Unmeasured state -> the observer state that stands for it in this law.
+        Unmeasured state -> what stands for it in this law: an observer state, or an
+        expression of the measurements and observer states (``[measurements] estimates``).
     initial_states
         Controller states that do not start at 0 (an observer's ``initial``): name -> value.
     measured_starts
@@ -140,7 +141,7 @@ class ControlLaw:
     commands: dict[str, sympy.Expr] = field(default_factory=dict)
     operating_ranges: dict[str, tuple[float, float]] = field(default_factory=dict)
     measured: tuple[sympy.Symbol, ...] = ()
-    estimates: dict[str, str] = field(default_factory=dict)
+    estimates: dict[str, sympy.Expr] = field(default_factory=dict)
     initial_states: dict[str, float] = field(default_factory=dict)
     measured_starts: dict[str, str] = field(default_factory=dict)
     sensing: Any = None
@@ -467,7 +468,7 @@ class ControlLaw:
             "singular_when": [str(e) for e in self.singular_when],
             "derived": self.derived,
             "measurements": None if self.sensing is None else self.sensing.to_dict(),
-            "estimates": dict(self.estimates),
+            "estimates": {n: str(e) for n, e in self.estimates.items()},
             "verification": None
             if self.verification is None
             else {

@@ -177,7 +177,7 @@ def test_every_kind_is_a_row_with_its_source() -> None:
 def test_the_law_reads_only_the_measurements() -> None:
     law = smc_design.load_design(pendulum([LEVANT])).derive()
     assert law.signal_names == ["e1"]
-    assert law.estimates == {"e2": "d_z1"}
+    assert law.estimates == {"e2": symbol("d_z1")}
     used = set().union(*(e.free_symbols for e in law.inputs.values()))
     assert symbol("e2") not in used and symbol("d_z1") in used
     assert [s.origin for s in law.states] == ["observer"] * 3

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 from .observers import (
     DISCRETIZATIONS,
+    LEVANT_ACCURACY,
     LEVANT_LAMBDAS,
     OBSERVER_KINDS,
     GainCheck,
@@ -19,6 +20,7 @@ from .output_feedback import with_observers
 
 __all__ = [
     "DISCRETIZATIONS",
+    "LEVANT_ACCURACY",
     "LEVANT_LAMBDAS",
     "OBSERVER_KINDS",
     "GainCheck",

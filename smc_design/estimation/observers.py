@@ -36,6 +36,7 @@ from ..synthesis.law import SAMPLE_PERIOD
 
 __all__ = [
     "DISCRETIZATIONS",
+    "LEVANT_ACCURACY",
     "LEVANT_LAMBDAS",
     "OBSERVER_KINDS",
     "GainCheck",
@@ -49,6 +50,19 @@ __all__ = [
 
 LEVANT_LAMBDAS = (1.1, 1.5, 2.0, 3.0, 5.0, 8.0)
 """lambda_0 .. lambda_5 of Levant's recursive differentiator (2003), valid for orders <= 5."""
+
+LEVANT_ACCURACY: Mapping[int, tuple[tuple[float, ...], tuple[float, ...]]] = {
+    1: ((5.74, 3.59), (1.04, 1.40)),
+    2: ((9.1, 6.92, 4.29), (1.14, 1.91, 1.93)),
+    3: ((15.9, 16.3, 13.2, 5.83), (1.2, 3.1, 3.9, 2.8)),
+    4: ((62.0, 82.0, 72.0, 33.0, 8.3), (1.25, 5.0, 9.2, 8.3, 4.0)),
+    5: ((2.4e3, 3.1e3, 2.6e3, 1.05e3, 202.0, 20.7), (1.4, 8.5, 25.5, 32.0, 19.0, 6.2)),
+}
+"""Order n -> (mu_i sampled, mu_i with noise), i = 0..n: the accuracy constants of the
+standard gains with Taylor terms, measured by `smc-design bounds --differentiator` (its test
+signal, uniform noise): |z_i - f^(i)| <= mu_i L T^(n+1-i) sampled without noise, and
+mu_i L^(i/(n+1)) eps^((n+1-i)/(n+1)) with noise |eta| <= eps. Measured, not proven: they
+hold where |f^(n+1)| <= L, for signals like the test signal."""
 
 DISCRETIZATIONS = ("taylor", "euler")
 """How a Levant differentiator advances at a sample: ``taylor`` adds the terms
@@ -154,6 +168,31 @@ class Observer:
     checks: tuple[GainCheck, ...] = ()
     initial: tuple[float, ...] = ()
     starts: dict[str, str] = field(default_factory=dict)
+    order: int | None = None
+    values: Mapping[str, float] = field(default_factory=dict)
+    discretization: str | None = None
+
+    def accuracy_bound(self, state: str, period: float, eps: float) -> float | None:
+        """The documented bound on the estimation error of ``state`` (one of a Taylor-
+        discretized Levant differentiator's z_i) at sample period ``period`` and noise bound
+        ``eps``: mu_i L T^(n+1-i) + mu_i' L^(i/(n+1)) eps^((n+1-i)/(n+1)) with the measured
+        constants of `LEVANT_ACCURACY`; ``None`` for other kinds and for Euler.
+
+        Examples
+        --------
+        >>> o = Observer("d", "levant", "f", ("d_z0", "d_z1", "d_z2"), (), {}, order=2,
+        ...              values={"L": 100.0}, discretization="taylor")
+        >>> round(o.accuracy_bound("d_z1", 1e-3, 0.0), 6)
+        0.000692
+        """
+        if self.kind != "levant" or self.discretization != "taylor" or self.order is None:
+            return None
+        n, i = self.order, self.states.index(state)
+        sampled, noisy = LEVANT_ACCURACY[n]
+        big_l = self.values["L"]
+        return sampled[i] * big_l * period ** (n + 1 - i) + noisy[i] * big_l ** (
+            i / (n + 1)
+        ) * eps ** ((n + 1 - i) / (n + 1))
 
     def continuous_rates(self) -> tuple[sympy.Expr, ...]:
         """The rates of the continuous-time observer (T_s = 0)."""
@@ -485,4 +524,7 @@ def build_observer(
         checks=tuple(checks),
         initial=initial if initial is not None else (0.0,) * len(states),
         starts={states[0]: spec.signal} if initial is None and spec.signal else {},
+        order=spec.order,
+        values=dict(spec.values),
+        discretization=str(spec.options["discretization"]) if "discretization" in spec.options else None,
     )

@@ -23,6 +23,7 @@ from typing import Any
 
 import casadi
 import numpy as np
+import sympy
 
 from ..core.backends import sympy_to_casadi
 from ..core.errors import DesignError
@@ -653,6 +654,24 @@ class ClosedLoop:
             **self._observed(record, t),
         )
 
+    def estimation_bound(self, name: str) -> float | None:
+        """The documented bound on the estimation error of state ``name`` where a Levant
+        differentiator with Taylor terms estimates it (`Observer.accuracy_bound`): at the
+        controller's period (dt when continuous) and eps = half the sensor's quantization
+        step plus 3 standard deviations of its noise; ``None`` elsewhere."""
+        sensing = self.law.sensing
+        estimate = self.law.estimates.get(name)
+        if sensing is None or not isinstance(estimate, sympy.Symbol):
+            return None
+        levels = self.noise_levels()
+        for observer in sensing.observers:
+            if estimate.name in observer.states and observer.signal is not None:
+                signal = observer.signal
+                eps = sensing.quantization.get(signal, 0.0) / 2 + 3 * levels.get(signal, 0.0)
+                period = self.scenario.sample_time or self.scenario.dt
+                return observer.accuracy_bound(estimate.name, period, eps)
+        return None
+
     def _observed(self, record: np.ndarray, t: np.ndarray) -> dict[str, Any]:
         """The result's fields of an output-feedback run: what was measured, the estimation
         errors and their max and RMS after the settling time."""
@@ -667,6 +686,7 @@ class ClosedLoop:
             name: {
                 "max": float(np.max(np.abs(after[:, i]))) if after.size else math.nan,
                 "rms": float(np.sqrt(np.mean(after[:, i] ** 2))) if after.size else math.nan,
+                "bound": self.estimation_bound(name),
             }
             for i, name in enumerate(self.estimated)
         }

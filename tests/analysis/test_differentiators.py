@@ -280,3 +280,16 @@ def test_a_closed_loop_period_the_scenario_refuses_is_named():
     assert "\n" not in message
     with pytest.raises(smc_design.DesignError, match=r"^periods: give at least two distinct"):
         closed_loop_accuracy("pendulum_levant", periods=())
+
+
+def test_the_documented_constants_are_the_measured_ones(second_order) -> None:
+    """smc_design.estimation.LEVANT_ACCURACY (what a simulation's estimation bound uses) is
+    what this analysis measures for the second-order differentiator."""
+    from smc_design.estimation import LEVANT_ACCURACY
+
+    measured = second_order
+    sampled, noisy = LEVANT_ACCURACY[2]
+    got_sampled = measured.sampled["taylor"].mu
+    got_noisy = measured.noisy["taylor"].mu
+    assert np.allclose(got_sampled, sampled, rtol=0.1)
+    assert np.allclose(got_noisy, noisy, rtol=0.1)

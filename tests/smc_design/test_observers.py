@@ -338,3 +338,29 @@ def test_a_robustness_study_draws_sensor_noise_and_restarts_the_observer() -> No
     )
     study = robustness(smc_design.load_design(document), samples=12, compiled=False)
     assert study.failures == 0
+
+
+def test_the_estimation_error_meets_its_documented_bound() -> None:
+    """|z1 - e2| <= mu_1 L T^2 + mu_1' L^(1/3) eps^(2/3), eps = q/2 + 3 sigma (LEVANT_ACCURACY)."""
+    result = smc_design.simulate("pendulum_levant")
+    q, sigma, big_l, period = 2 * math.pi / 16384, 1e-4, 100.0, 1e-3
+    eps = q / 2 + 3 * sigma
+    bound = 6.92 * big_l * period**2 + 1.91 * big_l ** (1 / 3) * eps ** (2 / 3)
+    assert result.estimation["e2"]["bound"] == pytest.approx(bound)
+    assert result.estimation["e2"]["max"] <= bound
+    euler = pendulum([{**LEVANT, "discretization": "euler"}])
+    assert smc_design.simulate(smc_design.load_design(euler)).estimation["e2"]["bound"] is None
+
+
+def test_the_robot_tracks_the_paper_reference_from_its_encoders_alone() -> None:
+    design = smc_design.load_design("turtlebot3_encoders")
+    law = design.derive()
+    assert law.signal_names == ["phi_R", "phi_L"]
+    used = set().union(*(e.free_symbols for e in law.inputs.values()))
+    assert not used & set(law.model.states)  # no state but through the encoders
+    result = smc_design.simulate(design)
+    assert result.metrics["convergence_time"] is not None
+    assert result.metrics["max_error"] < 0.01  # m, after converging
+    counts = result.measurements / (2 * math.pi / 4096)
+    assert np.allclose(counts, np.round(counts), atol=1e-6)
+    assert result.estimation["v"]["rms"] < 0.01

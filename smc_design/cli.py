@@ -415,13 +415,34 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
         "files": files,
         "scenario": _scenario_summary(result.scenario),
     }
+    if result.estimation:
+        payload["estimation"] = result.estimation
     if args.json:
         _print_json(payload)
     else:
         print(_describe_metrics(design.name, result.metrics, result.tracking))
+        for line in _describe_estimation(result):
+            print(line)
         for path in files:
             print(f"wrote {path}")
     return EXIT_OK
+
+
+def _describe_estimation(result: Any) -> list[str]:
+    """One line per estimated state: its max and RMS estimation error after settling, and
+    the documented bound where there is one."""
+    lines = []
+    for name, figures in result.estimation.items():
+        unit = result.units.get(name, "")
+        bound = figures.get("bound")
+        held = "" if bound is None else (
+            f" (bound {bound:.3g}: {'met' if figures['max'] <= bound else 'NOT met'})"
+        )
+        lines.append(
+            f"  estimate {name}: max error {figures['max']:.3g}{' ' + unit if unit else ''},"
+            f" RMS {figures['rms']:.3g} after settling{held}"
+        )
+    return lines
 
 
 class _TargetNames:

@@ -16,7 +16,8 @@ if TYPE_CHECKING:
 
 __all__ = ["FIGURES", "plot_simulation", "save_figure"]
 
-FIGURES = ("trajectory", "errors", "inputs", "surfaces")
+FIGURES = ("trajectory", "errors", "inputs", "surfaces", "estimates")
+"""The figures of a run; ``estimates`` only for an output-feedback run."""
 
 
 def _label(name: str, units: Mapping[str, str]) -> str:
@@ -77,15 +78,46 @@ def _stacked(result: SimulationResult, rows: list[tuple[str, Any]], title: str) 
     return fig
 
 
+def _estimates(result: SimulationResult) -> Figure:
+    """Each estimated state against its estimate, and the estimation error with its
+    documented bound where there is one."""
+    names = result.estimated_names
+    fig = Figure(figsize=(10, 1.9 * len(names) + 0.6), layout="constrained")
+    axes = fig.subplots(len(names), 2, sharex=True, squeeze=False)
+    assert result.estimation_errors is not None
+    for row, name in enumerate(names):
+        truth = result.states[:, result.state_names.index(name)]
+        left, right = axes[row]
+        left.plot(result.t, truth, "C0", lw=1.2, label="true")
+        left.plot(result.t, result.estimate(name), "C1--", lw=1.0, label="estimate")
+        left.set_ylabel(_label(name, result.units))
+        left.legend(loc="best", fontsize=8)
+        right.plot(result.t, result.estimation_errors[:, row], "C3", lw=0.8)
+        bound = result.estimation.get(name, {}).get("bound")
+        if bound is not None:
+            for sign in (1, -1):
+                right.axhline(sign * bound, color="k", ls=":", lw=0.8)
+            right.text(0.99, 0.95, f"bound {bound:.3g}", transform=right.transAxes,
+                       ha="right", va="top", fontsize=8)
+        right.set_ylabel(f"{name} error")
+        for ax in (left, right):
+            ax.grid(True, alpha=0.3)
+    for ax in axes[-1]:
+        ax.set_xlabel("t [s]")
+    fig.suptitle(f"Estimates against the truth ({result.design})")
+    return fig
+
+
 def plot_simulation(result: SimulationResult, which: str = "all") -> dict[str, Figure]:
-    """The figures of a run: trajectory, errors, inputs and surfaces.
+    """The figures of a run: trajectory, errors, inputs, surfaces, and for an
+    output-feedback run the estimates against the truth.
 
     Parameters
     ----------
     result
         A simulation result.
     which
-        One of `FIGURES`, or ``"all"``.
+        One of `FIGURES`, or ``"all"`` (every figure the run has).
 
     Returns
     -------
@@ -131,8 +163,13 @@ def plot_simulation(result: SimulationResult, which: str = "all") -> dict[str, F
             or [("s", [])],
             "Sliding surfaces",
         ),
+        "estimates": lambda: _estimates(result),
     }
+    if which == "estimates" and not result.estimated_names:
+        raise ValueError("the run estimates no state (a design without [measurements])")
     names = FIGURES if which == "all" else (which,)
+    if which == "all" and not result.estimated_names:
+        names = tuple(n for n in names if n != "estimates")
     return {name: builders[name]() for name in names}
 
 

@@ -21,6 +21,7 @@ def test_there_are_the_workflow_notebooks():
         "04_super_twisting",
         "05_torque_level_robot",
         "06_robustness_study",
+        "07_output_feedback",
     ]
 
 

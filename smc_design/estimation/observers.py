@@ -256,8 +256,10 @@ def levant_rates(
     Examples
     --------
     >>> f, z0, z1 = sympy.symbols("f z0 z1", real=True)
-    >>> levant_rates(f, [z0, z1], sympy.Integer(4), [sympy.Float(1.1), sympy.Float(1.5)], True)
-    [-3.0*sqrt(Abs(-f + z0))*sign(-f + z0) + z1, -4.4*sign(-f + z0 + 3.0*sqrt(Abs(-f + z0))*sign(-f + z0) - z1)]
+    >>> rates = levant_rates(f, [z0, z1], sympy.Integer(4), [sympy.Float(1.1), sympy.Float(1.5)],
+    ...                      True)
+    >>> [float(r.subs({f: 1.0, z0: 0.75, z1: 2.0})) for r in rates]  # z0 - f = -1/4
+    [3.5, 4.4]
     """
     n = len(z) - 1
     rates: list[sympy.Expr] = []
@@ -498,7 +500,7 @@ def build_observer(
     --------
     >>> from smc_design.models import custom_model
     >>> model = custom_model({"states": ["e1", "e2"], "inputs": ["u"],
-    ...                       "dynamics": ["e2", "u"]}, {})
+    ...                       "dynamics": ["e2", "u"]}, {}, {})
     >>> spec = ObserverSpec("d", "levant", "e1", 1, ("e1", "e2"),
     ...                     {"L": sympy.Integer(4), "lambda0": sympy.Float(1.1),
     ...                      "lambda1": sympy.Float(1.5)},

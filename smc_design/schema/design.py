@@ -393,6 +393,7 @@ def _build(document: dict[str, Any], origin: DesignSource) -> Design:
             list(sensing.outputs) if sensing else model.state_names,
             scenario,
             model.constraints,
+            quantized=list(sensing.outputs) if sensing else (),
         )
     codegen_ranges = _codegen_ranges(_table(document, "codegen"), model)
     outer_file = outer_design_file(document, origin)

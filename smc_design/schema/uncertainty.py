@@ -49,7 +49,7 @@ STREAMS = {"study": (), "tuning": (1,)}  # the spawn key's tail after the sample
 MAX_SAMPLES = 100_000  # a study keeps ~3.4 kB per sample (its envelope): 340 MB at most
 MAX_SAMPLE_TIMES = 64  # distinct sample times of one study: each compiles its own loop
 DEFAULT_SAMPLES = 1000
-GROUPS = ("initial", "plant", "disturbance", "noise", "sample_time")
+GROUPS = ("initial", "plant", "disturbance", "noise", "quantization", "sample_time")
 """The kinds of uncertain quantity, in the order a sample draws them."""
 UNCERTAINTY_KEYS = ("samples", "seed", "horizon", *GROUPS)
 
@@ -330,6 +330,7 @@ def parse_uncertainty(
     state_names: Sequence[str],
     scenario: Scenario | None,
     constraints: Mapping[str, ModelParameter] | None = None,
+    quantized: Sequence[str] = (),
 ) -> Uncertainty:
     """Validate an ``[uncertainty]`` table.
 
@@ -342,12 +343,15 @@ def parse_uncertainty(
     parameters
         The design's parameter values.
     state_names
-        The error states (measurement noise is added to them).
+        What the controller reads (measurement noise is added to it): the error states, or
+        the ``[measurements] outputs``.
     scenario
         The design's scenario (its initial blocks, dt and duration).
     constraints
         The model's physical constants (`smc_design.models.ModelParameter`): a plant value
         that can leave a constant's range (a negative mass) is refused.
+    quantized
+        The measured outputs whose resolution may vary (``[measurements] outputs``).
 
     Raises
     ------
@@ -382,6 +386,7 @@ def parse_uncertainty(
         # which a study refuses (`Uncertainty.for_scenario`); tuning scenarios may have one
         "disturbance": [s.name for s in plant.inputs],
         "noise": list(state_names),
+        "quantization": list(quantized),
     }
     quantities: dict[str, Distribution] = {}
     for group in GROUPS[:-1]:
@@ -397,6 +402,13 @@ def parse_uncertainty(
         quantities["sample_time"] = _distribution(table["sample_time"], "uncertainty.sample_time")
     for name, distribution in quantities.items():
         _check_finite_draws(distribution, f"uncertainty.{name}")
+    for name, distribution in quantities.items():
+        if name.startswith("quantization.") and not distribution.support()[0] > 0:
+            raise DesignError(
+                f"uncertainty.{name}",
+                f"can reach 0 or below ({distribution.describe()}): a sensor's resolution is"
+                " > 0; bound it with uniform = [low, high] or within = [low, high], low > 0",
+            )
     for name, low in _lower_limits(quantities).items():
         if quantities[name].support()[0] < low:
             raise DesignError(
@@ -466,13 +478,15 @@ def _unknown_name(group: str, allowed: Sequence[str]) -> str:
         what = {
             "disturbance": "the scenario has no disturbance to scale",
             "plant": "the plant's rates use no parameter (give [plant] parameters and dynamics)",
+            "quantization": "the design measures nothing ([measurements] outputs)",
         }.get(group, "nothing of this kind can vary")
         return f"unknown name: {what}"
     kind = {
         "initial": "plant state",
         "plant": "parameter of the plant's rates",
         "disturbance": "input",
-        "noise": "error state",
+        "noise": "measured signal",
+        "quantization": "measured output",
     }[group]
     return f"unknown {kind} (one of: {', '.join(allowed)})"
 

@@ -205,7 +205,9 @@ class ClosedLoop:
             for n in self.inputs.plant
         ]
         scales = [1.0] * len(self.inputs.disturbance)
-        return np.concatenate([self.law.parameter_vector(overrides), nominal, scales])
+        steps = self.law.sensing.quantization if self.law.sensing else {}
+        resolution = [steps.get(n, 0.0) for n in self.inputs.quantization]
+        return np.concatenate([self.law.parameter_vector(overrides), nominal, scales, resolution])
 
     @property
     def jit_options(self) -> dict[str, Any]:
@@ -242,7 +244,13 @@ class ClosedLoop:
         # the T_s of an implicit law or of an observer's Taylor terms (0: continuous observer)
         period = (sc.sample_time or 0.0) if law.sampled else None
         sensors = list(self.state_layout.part(self.state_layout.names, "sensors"))
-        steps = [law.sensing.quantization.get(n) if law.sensing else None for n in self.signal_names]
+        steps: list[Any] = [
+            law.sensing.quantization.get(n) if law.sensing else None for n in self.signal_names
+        ]
+        for name in self.inputs.quantization:  # a resolution the loop takes at run time
+            steps[self.signal_names.index(name)] = p[
+                self.parameter_names.index(f"quantization.{name}")
+            ]
 
         def disturbance(tt: Any) -> Any:
             return casadi.vertcat(
@@ -265,7 +273,7 @@ class ClosedLoop:
                 (s[sensors.index(n)] if n in sensors else e[law.state_names.index(n)]) + w[k]
                 for k, n in enumerate(self.signal_names)
             ]
-            y = [v if q is None else q * casadi.floor(v / q + 0.5) for v, q in zip(y, steps)]
+            y = [v if q is None else _quantized(v, q) for v, q in zip(y, steps)]
             return casadi.vertcat(*y)
 
         def command(zz: Any, tt: Any, w: Any) -> tuple[Any, Any]:
@@ -292,7 +300,9 @@ class ClosedLoop:
         def continuous(zz: Any, tt: Any) -> Any:
             return loop_rates(zz, tt, *command(zz, tt, casadi.SX.zeros(noise.shape[0])))
 
-        self.measurement = casadi.Function("measurement", [z, t, noise], [measure(z, t, noise)])
+        self.measurement = casadi.Function(
+            "measurement", [z, t, noise, p], [measure(z, t, noise)]
+        )
         fresh, c_rate_now = command(z, t, noise)
         held_now = part(z, "held")
         hold = casadi.if_else(update, fresh, held_now) if self.state_layout.count("held") else None
@@ -374,16 +384,21 @@ class ClosedLoop:
         z0 = np.array(plant + sensors + controller + [0.0] * self.state_layout.count("held"))
         return self.with_measured_starts(z0)
 
-    def with_measured_starts(self, z0: np.ndarray) -> np.ndarray:
+    def with_measured_starts(
+        self, z0: np.ndarray, parameters: np.ndarray | None = None
+    ) -> np.ndarray:
         """``z0`` (loop states, one per row or a single one) with each observer state that
         starts from a measurement set to the first reading of its sensor (quantized, before
-        noise), read from the plant states in ``z0``."""
+        noise), read from the plant states in ``z0``; ``parameters`` are the loop's parameter
+        vector (one, or one per row; the nominal one when ``None``)."""
         starts = self.law.measured_starts
         if not starts:
             return z0
         rows = np.atleast_2d(np.array(z0, dtype=float))
+        p = self.parameter_vector() if parameters is None else np.asarray(parameters, float)
+        p = np.broadcast_to(np.atleast_2d(p), (rows.shape[0], self.n_parameters))
         zeros = np.zeros((len(self.signal_names), rows.shape[0]))
-        y = np.asarray(self.measurement.map(rows.shape[0])(rows.T, 0.0, zeros)).T
+        y = np.asarray(self.measurement.map(rows.shape[0])(rows.T, 0.0, zeros, p.T)).T
         offset = self.state_layout.slice("controller").start
         names = list(self.law.controller_states)
         for state, signal in starts.items():
@@ -715,14 +730,29 @@ class LoopInputs:
         whose value the plant then takes from the vector (the controller keeps its own).
     disturbance
         Input names whose scenario disturbance d(t) becomes scale * d(t).
+    quantization
+        Measured outputs whose sensor resolution is ``quantization.<output>`` in the vector
+        (an output-feedback design; 0 there: not quantized).
     """
 
     plant: tuple[str, ...] = ()
     disturbance: tuple[str, ...] = ()
+    quantization: tuple[str, ...] = ()
 
     def names(self) -> list[str]:
         """Their names in the loop's parameter vector."""
-        return [f"plant.{n}" for n in self.plant] + [f"disturbance.{n}" for n in self.disturbance]
+        return [
+            *(f"plant.{n}" for n in self.plant),
+            *(f"disturbance.{n}" for n in self.disturbance),
+            *(f"quantization.{n}" for n in self.quantization),
+        ]
+
+
+def _quantized(value: Any, step: Any) -> Any:
+    """``value`` rounded to the nearest multiple of ``step`` (a run-time step of 0: as is)."""
+    if isinstance(step, float):
+        return step * casadi.floor(value / step + 0.5)
+    return casadi.if_else(step > 0, step * casadi.floor(value / step + 0.5), value)
 
 
 def _scalar(value: np.ndarray) -> float | None:

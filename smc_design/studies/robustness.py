@@ -139,7 +139,9 @@ class SampleRunner:
         )
         self.compiled, self.threads = compiled, threads
         self.inputs = LoopInputs(
-            tuple(self.uncertainty.group("plant")), tuple(self.uncertainty.group("disturbance"))
+            tuple(self.uncertainty.group("plant")),
+            tuple(self.uncertainty.group("disturbance")),
+            tuple(self.uncertainty.group("quantization")),
         )
         self._batches: dict[float | None, Batch] = {}
         self._prepared: dict[tuple[int, int, str], list[_Prepared]] = {}
@@ -262,10 +264,14 @@ class SampleRunner:
             column = draws.values[rows, k]
             if group == "initial":
                 starts[:, plant_states.index(item)] = column
-            elif group in ("plant", "disturbance"):
+            elif group in ("plant", "disturbance", "quantization"):
                 parameters[:, loop.parameter_names.index(name)] = column
+
         # an observer that starts from its sensor's reading reads the drawn initial state
-        starts[:, : loop.n_state] = loop.with_measured_starts(starts[:, : loop.n_state])
+        # (and the drawn resolution)
+        starts[:, : loop.n_state] = loop.with_measured_starts(
+            starts[:, : loop.n_state], parameters
+        )
         noisy = self._noise_levels() or self.uncertainty.group("noise")
         if not noisy:
             return starts, parameters, None
@@ -652,6 +658,8 @@ def sample_document(
     given = design.scenario.initial_blocks() if design.scenario else {}
     blocks = {k: list(v) for k, v in {**plant.initial_defaults, **given}.items()}
     noise = dict(design.scenario.noise) if design.scenario else {}
+    sensors = design.sensing
+    measured_noise = dict(sensors.noise) if sensors else {}
     for name, value in zip(names, values):
         group, _, item = name.partition(".")
         value = float(value)
@@ -665,11 +673,20 @@ def sample_document(
         elif group == "disturbance":
             scenario["disturbance"] = dict(scenario.get("disturbance", {}))
             scenario["disturbance"][item] = f"{value!r}*({scenario['disturbance'][item]})"
+        elif group == "noise" and sensors is not None and item in measured_noise:
+            measured_noise[item] = value  # the sensors' own noise is what the loop uses
         elif group == "noise":
             noise[item] = value
+        elif group == "quantization":
+            document["measurements"]["quantization"] = {
+                **document["measurements"].get("quantization", {}),
+                item: value,
+            }
         elif name == "sample_time":
             scenario["sample_time"] = value
-    if noise:
+    if sensors is not None and measured_noise:
+        document["measurements"]["noise"] = measured_noise
+    if noise or (sensors is not None and measured_noise):
         scenario["noise"] = {"std": noise, "seed": noise_seed}
     return document
 

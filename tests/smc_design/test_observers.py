@@ -364,3 +364,41 @@ def test_the_robot_tracks_the_paper_reference_from_its_encoders_alone() -> None:
     counts = result.measurements / (2 * math.pi / 4096)
     assert np.allclose(counts, np.round(counts), atol=1e-6)
     assert result.estimation["v"]["rms"] < 0.01
+
+
+def test_a_study_varies_the_sensor_resolution_and_each_sample_replays() -> None:
+    """quantization.<output> is an uncertain quantity, and the design file of a sample (its
+    noise and resolution written into [measurements]) reproduces the study's metrics."""
+    document = pendulum(
+        [LEVANT],
+        measurements={"outputs": ["e1"], "noise": {"e1": 1e-4}, "quantization": {"e1": 1e-3}},
+        uncertainty={
+            "samples": 6,
+            "horizon": 2.5,
+            "noise": {"e1": {"uniform": [0.0, 2e-4]}},
+            "quantization": {"e1": {"uniform": [1e-4, 4e-3]}},
+        },
+    )
+    design = smc_design.load_design(document)
+    study = robustness(design, samples=6, compiled=False)
+    assert study.names == ["noise.e1", "quantization.e1"]
+    for k in range(6):
+        replayed = smc_design.load_design(study.worst_design(k))
+        assert replayed.sensing.quantization["e1"] == study.values[k, 1]
+        metrics = smc_design.simulate(replayed).metrics
+        assert metrics["itae"] == pytest.approx(study.metrics["itae"][k], rel=1e-9)
+
+
+@pytest.mark.parametrize(
+    ("quantization", "field", "words"),
+    [
+        ({"e1": {"uniform": [0.0, 1e-3]}}, "uncertainty.quantization.e1", "can reach 0 or below"),
+        ({"e2": {"uniform": [1e-4, 1e-3]}}, "uncertainty.quantization.e2", "unknown measured output"),
+    ],
+)
+def test_a_bad_uncertain_resolution_names_its_field(
+    quantization: dict[str, Any], field: str, words: str
+) -> None:
+    document = pendulum([LEVANT], uncertainty={"samples": 4, "quantization": quantization})
+    exc = refusal(document)
+    assert exc.field == field and words in exc.reason

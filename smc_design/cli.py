@@ -53,7 +53,9 @@ def _cmd_derive(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
-def _describe_law(law: Any) -> str:
+def _describe_law(controller: Any) -> str:
+    # an output-feedback law is shown as the law it derives from, then how it is run
+    law = controller.state_feedback or controller
     lines = [
         f"design {law.name} ({'derived exactly' if law.derived else 'explicit law'})",
         f"  states      {', '.join(law.state_names)}",
@@ -99,7 +101,38 @@ def _describe_law(law: Any) -> str:
             f"verified: sdot = R(s) at {v.points} random points, max relative error "
             f"{v.max_relative_error:.2e} (tolerance {v.tolerance:.0e})",
         ]
+    if controller.output_feedback:
+        lines += _describe_output_feedback(controller)
     return "\n".join(lines)
+
+
+def _describe_output_feedback(law: Any) -> list[str]:
+    """What the controller reads, what stands for the rest, and each observer."""
+    sensing = law.sensing
+    read = []
+    for name in law.signal_names:
+        facts = [f"quantization {sensing.quantization[name]:.4g}"] if name in sensing.quantization else []
+        facts += [f"noise std {sensing.noise[name]:.4g}"] if name in sensing.noise else []
+        read.append(name + (f" ({', '.join(facts)})" if facts else ""))
+    lines = ["", f"output feedback: the controller reads {', '.join(read)}; for the others:"]
+    lines += [f"  {n} <- {e}" for n, e in law.estimates.items()]
+    lines += ["the law it runs:"]
+    lines += [f"  {n} = {law.in_commands(e)}" for n, e in law.inputs.items()]
+    for observer in sensing.observers:
+        start = ", ".join(f"{s} starts at the first reading of {y}" for s, y in observer.starts.items())
+        lines += [
+            "",
+            f"observer {observer.name} ({observer.kind}"
+            + (f", signal {observer.signal}" if observer.signal else "")
+            + (f"; {start}" if start else "")
+            + "):",
+        ]
+        lines += [f"  d{n}/dt = {law.controller_states[n]}" for n in observer.states]
+        lines += [
+            f"  {'holds' if c.holds else 'DOES NOT HOLD'}: {c.text} ({c.source})"
+            for c in observer.checks
+        ]
+    return lines
 
 
 def _cmd_bounds(args: argparse.Namespace) -> int:

@@ -249,8 +249,13 @@ def levant_rates(
 ) -> list[sympy.Expr]:
     """The rates of Levant's recursive differentiator of order n = len(z) - 1 on signal f.
 
-    ``lambdas[k]`` is lambda_k (lambda_n acts on z_0). With ``taylor``, the rate of z_j holds
-    the extra terms sum_(s=2..n-j) T_s^(s-1)/s! z_(j+s), so that z + T_s rate is the update of
+    ``lambdas[k]`` is lambda_k (lambda_n acts on z_0). In the recursive form the error of
+    level i, z_i - v_(i-1), is minus the correction of level i - 1, so every correction is a
+    power of e = z_0 - f: with e_i = A_i sig(e, r_i), A_0 = r_0 = 1 and p_i = (n-i)/(n+1-i),
+    the correction of level i is -lambda_(n-i) L^(1/(n+1-i)) A_i^(p_i) sig(e, r_i p_i) (sgn
+    at the last level) and A_(i+1), r_(i+1) follow from it. This is the same law, written so
+    that one |e| and one sgn e serve every level. With ``taylor``, the rate of z_j holds the
+    extra terms sum_(s=2..n-j) T_s^(s-1)/s! z_(j+s), so that z + T_s rate is the update of
     Livne and Levant (2014).
 
     Examples
@@ -262,18 +267,17 @@ def levant_rates(
     [3.5, 4.4]
     """
     n = len(z) - 1
+    e = z[0] - f
+    scale: sympy.Expr = sympy.Integer(1)  # A_i
+    power: sympy.Expr = sympy.Integer(1)  # r_i
     rates: list[sympy.Expr] = []
-    previous = f
     for i in range(n + 1):
         k = n - i  # the gain lambda_k acts at level i
-        power = sympy.Rational(k, k + 1)
-        error = z[i] - previous
-        correction = -lambdas[k] * big_l ** sympy.Rational(1, k + 1)
-        v = correction * (sig(error, power) if k else sympy.sign(error))
-        if i < n:
-            v = v + z[i + 1]
-        rates.append(v)
-        previous = v
+        p = sympy.Rational(k, k + 1)
+        gain = lambdas[k] * big_l ** sympy.Rational(1, k + 1) * scale**p
+        correction = -gain * (sig(e, power * p) if k else sympy.sign(e))
+        rates.append(correction + (z[i + 1] if i < n else 0))
+        scale, power = gain, power * p  # e_(i+1) = -correction
     if taylor:
         t = SAMPLE_PERIOD
         rates = [

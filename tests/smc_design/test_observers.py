@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import copy
+import json
 import math
 import warnings
 from typing import Any
@@ -402,3 +403,48 @@ def test_a_bad_uncertain_resolution_names_its_field(
     document = pendulum([LEVANT], uncertainty={"samples": 4, "quantization": quantization})
     exc = refusal(document)
     assert exc.field == field and words in exc.reason
+
+
+@pytest.mark.parametrize("order", [1, 2, 3, 4, 5])
+def test_the_rates_are_levants_recursion(order: int) -> None:
+    """The closed form (every correction a power of z0 - f) against the recursion written
+    out: v_(-1) = f, v_i = -lambda_(n-i) L^(1/(n+1-i)) sig(z_i - v_(i-1), (n-i)/(n+1-i)) + z_(i+1)."""
+    lambdas = [1.1, 1.5, 2.0, 3.0, 5.0, 8.0][: order + 1]
+    big_l = 3.7
+    f = symbol("f")
+    z = [symbol(f"z{i}") for i in range(order + 1)]
+    rates = levant_rates(f, z, sympy.Float(big_l), [sympy.Float(v) for v in lambdas], False)
+    functions = sympy.lambdify([f, *z], rates, "math")
+    rng = np.random.default_rng(order)
+    for point in rng.uniform(-2, 2, (200, order + 2)):
+        fv, zv = point[0], point[1:]
+        recursion, previous = [], fv
+        for i in range(order + 1):
+            k = order - i
+            error = zv[i] - previous
+            power = k / (k + 1)
+            v = -lambdas[k] * big_l ** (1 / (k + 1)) * (
+                abs(error) ** power * math.copysign(1.0, error) if k else math.copysign(1.0, error)
+            )
+            v += zv[i + 1] if i < order else 0.0
+            recursion.append(v)
+            previous = v
+        assert functions(fv, *zv) == pytest.approx(recursion, rel=1e-9, abs=1e-12)
+
+
+def test_the_command_line_shows_the_sensors_and_the_estimates(capsys, tmp_path) -> None:  # type: ignore[no-untyped-def]
+    from smc_design.cli import main
+
+    assert main(["derive", "pendulum_levant"]) == 0
+    text = capsys.readouterr().out
+    assert "output feedback: the controller reads e1 (quantization 0.0003835, noise std 0.0001)" in text
+    assert "  e2 <- diff_z1" in text and "observer diff (levant, signal e1;" in text
+    assert main(["simulate", "pendulum_levant", "--json"]) == 0
+    payload = json.loads(capsys.readouterr().out)
+    assert set(payload["estimation"]["e2"]) == {"max", "rms", "bound"}
+    assert main(["simulate", "pendulum_levant", "--out", str(tmp_path)]) == 0
+    text = capsys.readouterr().out
+    assert "estimate e2: max error" in text and "(bound 0.0559: met)" in text
+    assert (tmp_path / "estimates.png").stat().st_size > 0
+    header = (tmp_path / "simulation.csv").read_text().splitlines()[0].split(",")
+    assert header[-5:] == ["diff_z1", "diff_z2", "e1_measured", "e2_estimate", "e2_estimation_error"]

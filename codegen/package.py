@@ -100,6 +100,9 @@ def _names(law: smc_design.ControlLaw) -> dict[sympy.Symbol, str]:
         }
     )
     names[SAMPLE_PERIOD] = "dt"  # an implicit law's period: the stateful _step's argument
+    names.update(
+        {sympy.Symbol(n, real=True): f"v_{c_name(n, 'states')}_" for n in law.formulas}
+    )
     return names
 
 
@@ -112,10 +115,11 @@ def _native_body(
     singular = law.determinant is not None and law.derived
     extra = [law.determinant] if singular else []
     names = _names(law)
+    formulas = list(law.formulas.values())
     declarations, expressions = print_statements(
         outputs + rates + extra, names, precision, type_name, helper_prefix=f"{law.name}_"
     )
-    used = set().union(*(e.free_symbols for e in outputs + rates + extra))
+    used = set().union(*(e.free_symbols for e in outputs + rates + extra + formulas))
     body = []
     for i, s in enumerate(law.signal_symbols):
         if s in used:
@@ -123,6 +127,7 @@ def _native_body(
     for i, s in enumerate(law.reference_symbols):
         if s in used:
             body.append(f"const {type_name} {names[s]} = r[{i}];")
+    body += _formula_locals(law, names, precision, type_name, upper)
     body += declarations
     if singular:
         f = precision.function_suffix
@@ -142,6 +147,32 @@ def _native_body(
     body += [f"u[{i}] = {e};" for i, e in enumerate(expressions[:n])]
     update = [f"c->{member} = next_{i};" for i, member in enumerate(states)]
     return body, update
+
+
+def _formula_locals(
+    law: smc_design.ControlLaw,
+    names: Mapping[sympy.Symbol, str],
+    precision: Precision,
+    type_name: str,
+    upper: str,
+) -> list[str]:
+    """The locals of the law's estimate formulas (``x_e_hat``), each checked finite: the law
+    reads them as values the step has checked, like its inputs."""
+    if not law.formulas:
+        return []
+    declarations, expressions = print_statements(
+        list(law.formulas.values()),
+        names,
+        precision,
+        type_name,
+        temporary_prefix="f_",
+        helper_prefix=f"{law.name}_",
+    )
+    locals_ = [names[sympy.Symbol(n, real=True)] for n in law.formulas]
+    lines = declarations + [
+        f"const {type_name} {local} = {e};" for local, e in zip(locals_, expressions)
+    ]
+    return lines + finite_or_fail(locals_, law.name, upper)
 
 
 def _helpers(name: str, type_name: str, precision: Precision, code: str) -> list[str]:
@@ -327,12 +358,13 @@ def generate(
         "determinant_scale": f"{scale:.6g}",
         "states": law.signal_names,
         "measured": law.output_feedback,
+        "sampled": law.sampled,
         "estimates": [
             {
                 "state": n,
                 "member": f"c.{c_member(e.name, 'controller.states')}"
                 if isinstance(e, sympy.Symbol) and e.name in law.controller_states
-                else str(e),
+                else f"{e} = {law.formulas.get(str(e), e)}",
             }
             for n, e in law.estimates.items()
         ],
@@ -384,6 +416,7 @@ def generate(
         "states": law.signal_names,
         "measured": law.output_feedback,
         "estimates": {n: str(e) for n, e in law.estimates.items()},
+        "formulas": {n: str(e) for n, e in law.formulas.items()},
         "references": law.reference_names,
         "inputs": list(law.inputs),
         "parameters": dict(law.parameters),

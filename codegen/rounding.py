@@ -313,6 +313,8 @@ def rounding_bound(
         mapping[sympy.Symbol(name, real=True)] = (c[i], zero)
     mapping[SAMPLE_PERIOD] = (casadi.SX(dt), casadi.SX(abs(float(dtype(dt)) - dt)))
     walk = _bound_walker(mapping, u)
+    for name, formula in law.formulas.items():  # the C's formula locals, in order
+        mapping[sympy.Symbol(name, real=True)] = walk(formula)
     commands = [walk(e)[1] for e in law.inputs.values()]
     advanced = []
     for i, rate in enumerate(law.controller_states.values()):

@@ -137,6 +137,12 @@ def strict_law_function(law: smc_design.ControlLaw) -> casadi.Function:
     p, c = casadi.SX.sym("p", npar), casadi.SX.sym("c", nc)
     dt = casadi.SX.sym("dt")
     symbols = law.casadi_symbols(x, r, p, c=c if nc else None, dt=dt)  # dt: SAMPLE_PERIOD
+    # the estimate formulas, by the same rule: the C refuses the step where one is not finite
+    defined: Any = casadi.SX(1)
+    for name, formula in law.formulas.items():
+        value = strict_casadi([formula], symbols)[0]
+        symbols[sympy.Symbol(name, real=True)] = value
+        defined = casadi.logic_and(defined, _finite(value))
     singular = law.determinant is not None and law.derived
     outputs = strict_casadi(
         [
@@ -146,6 +152,8 @@ def strict_law_function(law: smc_design.ControlLaw) -> casadi.Function:
         ],
         symbols,
     )
+    if law.formulas:
+        outputs = [casadi.if_else(defined, o, casadi.SX(math.nan)) for o in outputs]
     m = len(law.inputs)
     u, rates = outputs[:m], outputs[m : m + nc]
     det = outputs[-1] if singular else casadi.SX(0)

@@ -20,7 +20,7 @@ from ..core.names import symbol
 from ..synthesis.law import ControlLaw
 from ..synthesis.states import ControllerState
 
-__all__ = ["with_observers"]
+__all__ = ["formula_name", "with_observers"]
 
 
 def with_observers(law: ControlLaw, sensing: Any) -> ControlLaw:
@@ -54,6 +54,10 @@ def with_observers(law: ControlLaw, sensing: Any) -> ControlLaw:
     estimates = {
         name: state for name, state in sensing.estimates().items() if name not in measured
     }
+    # a formula stands in the law as a named symbol, computed once: substituting it whole
+    # would copy it into every use (and make sympy re-simplify every Min/Max around it)
+    formulas = {formula_name(n): e for n, e in sensing.formulas.items()}
+    estimates.update({n: symbol(formula_name(n)) for n in sensing.formulas})
     replace = {symbol(name): estimate for name, estimate in estimates.items()}
     unknown = {s for s in law.model.states if s.name not in measured and s not in replace}
 
@@ -99,9 +103,21 @@ def with_observers(law: ControlLaw, sensing: Any) -> ControlLaw:
         estimates=estimates,
         initial_states=initial,
         measured_starts=starts,
+        formulas=formulas,
         sensing=sensing,
         state_feedback=law,
     )
+
+
+def formula_name(state: str) -> str:
+    """The name a ``[measurements] estimates`` formula of ``state`` has in the law.
+
+    Examples
+    --------
+    >>> formula_name("x_e")
+    'x_e_hat'
+    """
+    return f"{state}_hat"
 
 
 def _substituted(expr: sympy.Expr, replace: dict[sympy.Expr, sympy.Expr]) -> sympy.Expr:

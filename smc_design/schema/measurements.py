@@ -171,7 +171,7 @@ def parse_sensing(
             estimated[name] = observer.name
         built.append(observer)
     formulas = _formulas(
-        measurements.get("estimates"), outputs, built, estimated, model, parameters
+        measurements.get("estimates"), outputs, built, estimated, model, parameters, seen
     )
     return Sensing(outputs, noise, quantization, tuple(built), settling, formulas)
 
@@ -183,6 +183,7 @@ def _formulas(
     estimated: Mapping[str, str],
     model: ErrorModel,
     parameters: Mapping[str, float],
+    seen: dict[str, str],
 ) -> dict[str, sympy.Expr]:
     """``[measurements] estimates``: state -> expression, parsed and checked."""
     if value is None:
@@ -208,6 +209,14 @@ def _formulas(
         if state in estimated:
             raise DesignError(where, f"{state!r} is already estimated by observer {estimated[state]!r}")
         out[state] = parse_expression(text, where, context)
+        name = f"{state}_hat"  # estimation.output_feedback.formula_name
+        if name in names or name in seen:
+            raise DesignError(
+                where,
+                f"its name in the law, {name!r}, is already declared in"
+                f" {seen.get(name, 'the design')}",
+            )
+        seen[name] = where
     return out
 
 

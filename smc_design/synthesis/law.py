@@ -101,6 +101,11 @@ class ControlLaw:
     measured_starts
         Controller states that start at the first measurement of a signal (z_0 of an
         observer without ``initial``): name -> the measured output.
+    formulas
+        Named estimates the law reads as symbols (``x_e_hat``, from ``[measurements]
+        estimates``): name -> its expression of the measurements, controller states,
+        references and parameters; computed once before the law (in CasADi by
+        `casadi_symbols`, in the C as checked locals).
     sensing
         The design's sensors and observers (`smc_design.schema.measurements.Sensing`), or
         ``None``.
@@ -144,6 +149,7 @@ class ControlLaw:
     estimates: dict[str, sympy.Expr] = field(default_factory=dict)
     initial_states: dict[str, float] = field(default_factory=dict)
     measured_starts: dict[str, str] = field(default_factory=dict)
+    formulas: dict[str, sympy.Expr] = field(default_factory=dict)
     sensing: Any = None
     state_feedback: ControlLaw | None = None
     _cache: dict[str, Any] = field(default_factory=dict, repr=False, init=False)
@@ -317,6 +323,9 @@ class ControlLaw:
                 mapping[sympy.Symbol(name, real=True)] = c[i]
         if dt is not None:
             mapping[SAMPLE_PERIOD] = dt
+        if c is not None:
+            for name, formula in self.formulas.items():  # in order: each may use the earlier
+                mapping[sympy.Symbol(name, real=True)] = sympy_to_casadi(formula, mapping)
         return mapping
 
     def parameter_vector(self, overrides: Mapping[str, float] | None = None) -> np.ndarray:

@@ -86,3 +86,22 @@ def test_the_observer_runs_on_the_cortex_m4f(design: smc_design.Design, points) 
     qemu = built.report["qemu"]
     assert qemu["ran"] and qemu["vectors"] == 64 and qemu["codes_match"]
     assert qemu["max_rel_err"] < 1e-5  # the run's first 64 updates, against the host build
+
+
+def test_an_undefined_estimate_formula_is_refused_by_the_c() -> None:
+    """A formula estimate is a checked local of the step: where it is not finite (log of a
+    negative number here) the C returns code 3, as the Python law is undefined there."""
+    document = {
+        "name": "formula",
+        "model": {"states": ["e1", "e2"], "inputs": ["u"], "dynamics": ["e2", "u"]},
+        "parameters": {"k": 2.0},
+        "law": {"u": "-k*e1 - e2"},
+        "measurements": {"outputs": ["e1"], "estimates": {"e2": "log(1 + e1)"}},
+    }
+    law = smc_design.load_design(document).derive()
+    assert list(law.formulas) == ["e2_hat"]
+    built = build(law, "double", samples=2000)
+    assert built.verification.passed
+    assert built.verification.undefined > 100  # e1 <= -1 of the range [-1.5, 1.5]
+    source = built.package.files["formula.c"]
+    assert "v_e2_hat_" in source and "!isfinite(v_e2_hat_)" in source

@@ -443,6 +443,8 @@ def _custom_states(
             )
         names.append(name)
     known = {
+        # a state stands for what the controller has of it: its measurement or its estimate
+        **{s.name: s for s in model.states},
         **{o: symbol(o) for o in outputs},
         **{s.name: s for s in (*model.inputs, *model.references, *model.reference_rates)},
         **{n: symbol(n) for n in parameters},

@@ -448,3 +448,21 @@ def test_the_command_line_shows_the_sensors_and_the_estimates(capsys, tmp_path) 
     assert (tmp_path / "estimates.png").stat().st_size > 0
     header = (tmp_path / "simulation.csv").read_text().splitlines()[0].split(",")
     assert header[-5:] == ["diff_z1", "diff_z2", "e1_measured", "e2_estimate", "e2_estimation_error"]
+
+
+def test_a_custom_rate_may_name_a_state_for_its_estimate() -> None:
+    """In a custom observer's rates a model state stands for what the controller has of it:
+    here e2 is the observer's own estimate xh2 (a Luenberger observer written with the model)."""
+    observer = {
+        **CUSTOM,
+        "states": {
+            "xh1": "e2 + 60*(e1 - xh1)",
+            "xh2": "g/l*sin(e1) - c*e2 + u/(m*l**2) + 900*(e1 - xh1)",
+        },
+    }
+    law = smc_design.load_design(pendulum([observer])).derive()
+    rates = dict(law.controller_states)
+    assert symbol("e2") not in rates["xh1"].free_symbols
+    assert symbol("xh2") in rates["xh1"].free_symbols
+    result = smc_design.simulate(smc_design.load_design(pendulum([observer])))
+    assert result.metrics["convergence_time"] is not None

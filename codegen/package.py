@@ -100,9 +100,7 @@ def _names(law: smc_design.ControlLaw) -> dict[sympy.Symbol, str]:
         }
     )
     names[SAMPLE_PERIOD] = "dt"  # an implicit law's period: the stateful _step's argument
-    names.update(
-        {sympy.Symbol(n, real=True): f"v_{c_name(n, 'states')}_" for n in law.formulas}
-    )
+    names.update({sympy.Symbol(n, real=True): f"v_{c_name(n, 'states')}_" for n in law.formulas})
     return names
 
 

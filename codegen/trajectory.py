@@ -87,7 +87,9 @@ def run_points(design: smc_design.Design, count: int = RUN_POINTS) -> RunPoints:
     result = smc_design.simulate(design)
     hold = scenario.hold_steps
     updates = np.arange(0, len(result.t) - hold, hold)
-    chosen = updates[np.unique(np.linspace(0, len(updates) - 1, min(count, len(updates))).round().astype(int))]
+    chosen = updates[
+        np.unique(np.linspace(0, len(updates) - 1, min(count, len(updates))).round().astype(int))
+    ]
     if law.output_feedback:
         assert result.measurements is not None
         x = result.measurements[chosen]
@@ -116,5 +118,7 @@ def _references(design: smc_design.Design, law: smc_design.ControlLaw, t: np.nda
     if not signals:
         return np.zeros((len(t), 0))
     tt = casadi.SX.sym("t")
-    function = casadi.Function("r", [tt], [casadi.vertcat(*(sympy_to_casadi(e, {TIME: tt}) for e in signals))])
+    function = casadi.Function(
+        "r", [tt], [casadi.vertcat(*(sympy_to_casadi(e, {TIME: tt}) for e in signals))]
+    )
     return np.asarray(function.map(len(t))(t[None, :])).T.reshape(len(t), -1)

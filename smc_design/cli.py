@@ -111,7 +111,11 @@ def _describe_output_feedback(law: Any) -> list[str]:
     sensing = law.sensing
     read = []
     for name in law.signal_names:
-        facts = [f"quantization {sensing.quantization[name]:.4g}"] if name in sensing.quantization else []
+        facts = (
+            [f"quantization {sensing.quantization[name]:.4g}"]
+            if name in sensing.quantization
+            else []
+        )
         facts += [f"noise std {sensing.noise[name]:.4g}"] if name in sensing.noise else []
         read.append(name + (f" ({', '.join(facts)})" if facts else ""))
     lines = ["", f"output feedback: the controller reads {', '.join(read)}; for the others:"]
@@ -119,7 +123,9 @@ def _describe_output_feedback(law: Any) -> list[str]:
     lines += ["the law it runs:"]
     lines += [f"  {n} = {law.in_commands(e)}" for n, e in law.inputs.items()]
     for observer in sensing.observers:
-        start = ", ".join(f"{s} starts at the first reading of {y}" for s, y in observer.starts.items())
+        start = ", ".join(
+            f"{s} starts at the first reading of {y}" for s, y in observer.starts.items()
+        )
         lines += [
             "",
             f"observer {observer.name} ({observer.kind}"
@@ -468,8 +474,10 @@ def _describe_estimation(result: Any) -> list[str]:
     for name, figures in result.estimation.items():
         unit = result.units.get(name, "")
         bound = figures.get("bound")
-        held = "" if bound is None else (
-            f" (bound {bound:.3g}: {'met' if figures['max'] <= bound else 'NOT met'})"
+        held = (
+            ""
+            if bound is None
+            else (f" (bound {bound:.3g}: {'met' if figures['max'] <= bound else 'NOT met'})")
         )
         lines.append(
             f"  estimate {name}: max error {figures['max']:.3g}{' ' + unit if unit else ''},"

@@ -391,7 +391,9 @@ def _high_gain(spec: ObserverSpec, model: ErrorModel) -> tuple[list[sympy.Expr],
             for a, b in zip(spec.estimates, spec.estimates[1:]):
                 _chain_rate(model, a, b, field)
             model_rate = model.dynamics[names.index(spec.estimates[-1])]
-            model_rate = model_rate.xreplace({symbol(e): z[i] for i, e in enumerate(spec.estimates)})
+            model_rate = model_rate.xreplace(
+                {symbol(e): z[i] for i, e in enumerate(spec.estimates)}
+            )
     rates = []
     for i in range(n):
         rate = spec.gains[f"alpha{i + 1}"] / epsilon ** (i + 1) * error
@@ -532,5 +534,7 @@ def build_observer(
         starts={states[0]: spec.signal} if initial is None and spec.signal else {},
         order=spec.order,
         values=dict(spec.values),
-        discretization=str(spec.options["discretization"]) if "discretization" in spec.options else None,
+        discretization=str(spec.options["discretization"])
+        if "discretization" in spec.options
+        else None,
     )

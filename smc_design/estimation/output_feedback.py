@@ -51,9 +51,7 @@ def with_observers(law: ControlLaw, sensing: Any) -> ControlLaw:
     (['e1'], {'e2': diff_z1})
     """
     measured = set(sensing.outputs)
-    estimates = {
-        name: state for name, state in sensing.estimates().items() if name not in measured
-    }
+    estimates = {name: state for name, state in sensing.estimates().items() if name not in measured}
     # a formula stands in the law as a named symbol, computed once: substituting it whole
     # would copy it into every use (and make sympy re-simplify every Min/Max around it)
     formulas = {formula_name(n): e for n, e in sensing.formulas.items()}
@@ -93,10 +91,14 @@ def with_observers(law: ControlLaw, sensing: Any) -> ControlLaw:
         inputs=inputs,
         surfaces=tuple(_substituted(s, replace) for s in law.surfaces),
         partials={k: _substituted(v, replace) for k, v in law.partials.items()},
-        decoupling_matrix=None if matrix is None else matrix.applyfunc(lambda e: _substituted(e, replace)),
+        decoupling_matrix=None
+        if matrix is None
+        else matrix.applyfunc(lambda e: _substituted(e, replace)),
         determinant=None if law.determinant is None else _substituted(law.determinant, replace),
         singular_when=tuple(_substituted(f, replace) for f in law.singular_when),
-        drift=None if law.drift is None else law.drift.applyfunc(lambda e: _substituted(e, replace)),
+        drift=None
+        if law.drift is None
+        else law.drift.applyfunc(lambda e: _substituted(e, replace)),
         controller_states={s.name: s.rate for s in states},
         states=tuple(states),
         measured=tuple(symbol(n) for n in sensing.outputs),

@@ -97,8 +97,15 @@ def _estimates(result: SimulationResult) -> Figure:
         if bound is not None:
             for sign in (1, -1):
                 right.axhline(sign * bound, color="k", ls=":", lw=0.8)
-            right.text(0.99, 0.95, f"bound {bound:.3g}", transform=right.transAxes,
-                       ha="right", va="top", fontsize=8)
+            right.text(
+                0.99,
+                0.95,
+                f"bound {bound:.3g}",
+                transform=right.transAxes,
+                ha="right",
+                va="top",
+                fontsize=8,
+            )
         right.set_ylabel(f"{name} error")
         for ax in (left, right):
             ax.grid(True, alpha=0.3)

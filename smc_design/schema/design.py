@@ -19,11 +19,11 @@ from ..core.errors import DesignError, caller_stacklevel
 from ..core.expressions import ExpressionContext, FunctionSpec, parse_expression
 from ..core.names import check_identifier, symbol
 from ..core.numbers import finite_number, named_intervals, sampling_range
+from ..estimation.output_feedback import with_observers
 from ..models import BUILTIN_MODELS, BuiltinModel, ErrorModel, custom_model
 from ..models.plants import Plant, Tracking
 from ..synthesis.derivation import DerivationProblem, derive
 from ..synthesis.law import ControlLaw
-from ..estimation.output_feedback import with_observers
 from ..synthesis.reaching import REACHING_LAWS, KeySpec, ReachingLaw
 from ..synthesis.smoothing import SMOOTHING_KINDS, Smoothing
 from ..synthesis.states import states_of

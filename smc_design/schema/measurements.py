@@ -21,7 +21,6 @@ from ..core.errors import DesignError, caller_stacklevel
 from ..core.expressions import ExpressionContext, parse_expression
 from ..core.names import check_identifier, symbol
 from ..core.numbers import finite_number
-from ..models import ErrorModel
 from ..estimation.observers import (
     DISCRETIZATIONS,
     OBSERVER_KINDS,
@@ -30,6 +29,7 @@ from ..estimation.observers import (
     build_observer,
     kind_gains,
 )
+from ..models import ErrorModel
 
 __all__ = ["ObserverGainWarning", "Sensing", "parse_sensing"]
 
@@ -207,7 +207,9 @@ def _formulas(
         if state in outputs:
             raise DesignError(where, f"{state} is measured: the law uses the measurement")
         if state in estimated:
-            raise DesignError(where, f"{state!r} is already estimated by observer {estimated[state]!r}")
+            raise DesignError(
+                where, f"{state!r} is already estimated by observer {estimated[state]!r}"
+            )
         out[state] = parse_expression(text, where, context)
         name = f"{state}_hat"  # estimation.output_feedback.formula_name
         if name in names or name in seen:
@@ -246,9 +248,7 @@ def _outputs(value: Any, model: ErrorModel) -> tuple[str, ...]:
     return tuple(value)
 
 
-def _per_output(
-    value: Any, outputs: Sequence[str], field: str, zero_ok: bool
-) -> dict[str, float]:
+def _per_output(value: Any, outputs: Sequence[str], field: str, zero_ok: bool) -> dict[str, float]:
     if value is None:
         return {}
     if not isinstance(value, Mapping):
@@ -261,7 +261,9 @@ def _per_output(
             )
         number = finite_number(number, f"{field}.{name}")
         if number < 0 or (number == 0 and not zero_ok):
-            raise DesignError(f"{field}.{name}", f"must be {'>=' if zero_ok else '>'} 0, got {number:g}")
+            raise DesignError(
+                f"{field}.{name}", f"must be {'>=' if zero_ok else '>'} 0, got {number:g}"
+            )
         out[name] = number
     return out
 
@@ -301,7 +303,7 @@ def _observer(
                 f"{signal!r} is not a measured output (outputs: {', '.join(outputs)})",
             )
     gains, values = _gains(table, row, order, gain_names, where, parameters)
-    options = _options(table, row, where, model, outputs, parameters, seen, earlier)
+    options = _options(table, row, where, _Known(model, outputs, parameters, seen, earlier))
     count = row.states(order or 0) if row.name != "custom" else len(options["names"])
     estimates = _estimates(table.get("estimates"), count, model, where)
     if row.name == "sta_observer" and len(estimates) != 2:
@@ -378,22 +380,28 @@ def _gains(
         if (name in _POSITIVE or name.startswith(("lambda", "alpha"))) and not value > 0:
             raise DesignError(field, f"must be > 0, got {value:g}")
         if name == "b0" and value == 0:
-            raise DesignError(field, "must not be 0 (the input gain of the extended state observer)")
+            raise DesignError(
+                field, "must not be 0 (the input gain of the extended state observer)"
+            )
         gains[name], values[name] = expr, value
     return gains, values
 
 
-def _options(
-    table: Mapping[str, Any],
-    row: Any,
-    where: str,
-    model: ErrorModel,
-    outputs: tuple[str, ...],
-    parameters: Mapping[str, float],
-    seen: dict[str, str],
-    earlier: list[str],
-) -> dict[str, Any]:
+@dataclass(frozen=True)
+class _Known:
+    """What an observer table may refer to: the model, the measured outputs, the
+    parameters, the names declared so far and the states of the observers before it."""
+
+    model: ErrorModel
+    outputs: tuple[str, ...]
+    parameters: Mapping[str, float]
+    seen: dict[str, str]
+    earlier: list[str]
+
+
+def _options(table: Mapping[str, Any], row: Any, where: str, known: _Known) -> dict[str, Any]:
     options: dict[str, Any] = {}
+    model = known.model
     if "discretization" in row.options:
         value = table.get("discretization", "taylor")
         if value not in DISCRETIZATIONS:
@@ -407,7 +415,8 @@ def _options(
         value = table.get("input", inputs[0] if len(inputs) == 1 else None)
         if value not in inputs:
             raise DesignError(
-                f"{where}.input", f"{value!r} is not an input of the model (inputs: {', '.join(inputs)})"
+                f"{where}.input",
+                f"{value!r} is not an input of the model (inputs: {', '.join(inputs)})",
             )
         options["input"] = value
     if "use_model" in row.options:
@@ -416,21 +425,12 @@ def _options(
             raise DesignError(f"{where}.use_model", "expected true or false")
         options["use_model"] = value
     if "states" in row.options:
-        options.update(
-            _custom_states(table.get("states"), where, model, outputs, parameters, seen, earlier)
-        )
+        options.update(_custom_states(table.get("states"), where, known))
     return options
 
 
-def _custom_states(
-    value: Any,
-    where: str,
-    model: ErrorModel,
-    outputs: tuple[str, ...],
-    parameters: Mapping[str, float],
-    seen: dict[str, str],
-    earlier: list[str],
-) -> dict[str, Any]:
+def _custom_states(value: Any, where: str, known: _Known) -> dict[str, Any]:
+    model, outputs, parameters, seen = known.model, known.outputs, known.parameters, known.seen
     field = f"{where}.states"
     if not isinstance(value, Mapping) or not value:
         raise DesignError(field, 'expected a table {name = "d/dt expression"}')
@@ -448,7 +448,7 @@ def _custom_states(
         **{o: symbol(o) for o in outputs},
         **{s.name: s for s in (*model.inputs, *model.references, *model.reference_rates)},
         **{n: symbol(n) for n in parameters},
-        **{n: symbol(n) for n in earlier},  # the states of the observers declared before it
+        **{n: symbol(n) for n in known.earlier},  # the observers' declared before it
         **{n: symbol(n) for n in names},
     }
     context = ExpressionContext(known)

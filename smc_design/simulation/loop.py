@@ -300,9 +300,7 @@ class ClosedLoop:
         def continuous(zz: Any, tt: Any) -> Any:
             return loop_rates(zz, tt, *command(zz, tt, casadi.SX.zeros(noise.shape[0])))
 
-        self.measurement = casadi.Function(
-            "measurement", [z, t, noise, p], [measure(z, t, noise)]
-        )
+        self.measurement = casadi.Function("measurement", [z, t, noise, p], [measure(z, t, noise)])
         fresh, c_rate_now = command(z, t, noise)
         held_now = part(z, "held")
         hold = casadi.if_else(update, fresh, held_now) if self.state_layout.count("held") else None

@@ -269,9 +269,7 @@ class SampleRunner:
 
         # an observer that starts from its sensor's reading reads the drawn initial state
         # (and the drawn resolution)
-        starts[:, : loop.n_state] = loop.with_measured_starts(
-            starts[:, : loop.n_state], parameters
-        )
+        starts[:, : loop.n_state] = loop.with_measured_starts(starts[:, : loop.n_state], parameters)
         noisy = self._noise_levels() or self.uncertainty.group("noise")
         if not noisy:
             return starts, parameters, None

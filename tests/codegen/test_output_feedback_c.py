@@ -59,7 +59,9 @@ def test_the_run_points_are_the_simulation(design: smc_design.Design, points) ->
 
 @pytest.mark.parametrize("real", ["double", "float"])
 def test_the_c_equals_the_simulation_step_by_step(
-    design: smc_design.Design, points, real: str  # type: ignore[no-untyped-def]
+    design: smc_design.Design,
+    points,
+    real: str,  # type: ignore[no-untyped-def]
 ) -> None:
     built = build(design.derive(), real, samples=1000, run=points)
     run = built.verification.run

@@ -18,7 +18,6 @@ from smc_design.estimation import OBSERVER_KINDS, levant_rates
 from smc_design.schema.measurements import ObserverGainWarning
 from smc_design.studies.robustness import robustness
 from smc_design.synthesis import SAMPLE_PERIOD
-
 from tests import DOUBLE_INTEGRATOR_MODEL
 
 PENDULUM_MODEL = {
@@ -36,7 +35,9 @@ def pendulum(observers: list[dict[str, Any]], **tables: Any) -> dict[str, Any]:
         "name": "pend",
         "model": PENDULUM_MODEL,
         "parameters": dict(PENDULUM_PARAMETERS),
-        "surfaces": [{"expr": "e2 + lam*e1", "reaching": {"law": "exponential", "k": "k", "q": "q"}}],
+        "surfaces": [
+            {"expr": "e2 + lam*e1", "reaching": {"law": "exponential", "k": "k", "q": "q"}}
+        ],
         "smoothing": {"kind": "sigmoid", "epsilon": 0.05},
         "measurements": {"outputs": ["e1"]},
         "observers": observers,
@@ -47,7 +48,14 @@ def pendulum(observers: list[dict[str, Any]], **tables: Any) -> dict[str, Any]:
     return document
 
 
-LEVANT = {"kind": "levant", "name": "d", "order": 2, "L": 100.0, "signal": "e1", "estimates": ["e1", "e2"]}
+LEVANT = {
+    "kind": "levant",
+    "name": "d",
+    "order": 2,
+    "L": 100.0,
+    "signal": "e1",
+    "estimates": ["e1", "e2"],
+}
 
 
 def refusal(document: dict[str, Any]) -> smc_design.DesignError:
@@ -227,11 +235,20 @@ def test_a_continuous_controller_runs_its_differentiator_without_taylor_terms() 
 
 
 STA = {"kind": "sta_observer", "name": "o", "L": 20.0, "signal": "e1", "estimates": ["e1", "e2"]}
-HIGH_GAIN = {"kind": "high_gain", "name": "o", "epsilon": 0.01, "signal": "e1", "estimates": ["e1", "e2"]}
+HIGH_GAIN = {
+    "kind": "high_gain",
+    "name": "o",
+    "epsilon": 0.01,
+    "signal": "e1",
+    "estimates": ["e1", "e2"],
+}
 CUSTOM = {
     "kind": "custom",
     "name": "o",
-    "states": {"xh1": "xh2 + 60*(e1 - xh1)", "xh2": "g/l*sin(e1) - c*xh2 + u/(m*l**2) + 900*(e1 - xh1)"},
+    "states": {
+        "xh1": "xh2 + 60*(e1 - xh1)",
+        "xh2": "g/l*sin(e1) - c*xh2 + u/(m*l**2) + 900*(e1 - xh1)",
+    },
     "estimates": ["e1", "e2"],
     "initial": [0.3, 0.0],
 }
@@ -303,7 +320,15 @@ def test_an_extended_state_observer_rejects_the_disturbance() -> None:
         "law": {"u": "-kp*e1 - kd*eso_z1 - disturbance_estimate"},
         "measurements": {"outputs": ["e1"]},
         "observers": [
-            {"kind": "eso", "name": "eso", "order": 2, "omega": 40.0, "b0": 1.0, "signal": "e1", "estimates": ["e1", "e2"]}
+            {
+                "kind": "eso",
+                "name": "eso",
+                "order": 2,
+                "omega": 40.0,
+                "b0": 1.0,
+                "signal": "e1",
+                "estimates": ["e1", "e2"],
+            }
         ],
         "scenario": {**SCENARIO, "initial_state": [1.0, 0.0], "disturbance": {"u": "0.5"}},
         "metrics": {"errors": ["e1"], "tolerance": 0.01},
@@ -315,7 +340,9 @@ def test_an_extended_state_observer_rejects_the_disturbance() -> None:
 
 def test_a_super_twisting_law_with_a_differentiator() -> None:
     """Two kinds of controller state in one law: the reaching law's z and the observer's."""
-    surfaces = [{"expr": "e2 + lam*e1", "reaching": {"law": "super_twisting", "k1": 6, "k2": 20, "L": 2}}]
+    surfaces = [
+        {"expr": "e2 + lam*e1", "reaching": {"law": "super_twisting", "k1": 6, "k2": 20, "L": 2}}
+    ]
     design = smc_design.load_design(pendulum([LEVANT], surfaces=surfaces, smoothing={}))
     law = design.derive()
     assert [s.origin for s in law.states] == ["reaching", "observer", "observer", "observer"]
@@ -394,7 +421,11 @@ def test_a_study_varies_the_sensor_resolution_and_each_sample_replays() -> None:
     ("quantization", "field", "words"),
     [
         ({"e1": {"uniform": [0.0, 1e-3]}}, "uncertainty.quantization.e1", "can reach 0 or below"),
-        ({"e2": {"uniform": [1e-4, 1e-3]}}, "uncertainty.quantization.e2", "unknown measured output"),
+        (
+            {"e2": {"uniform": [1e-4, 1e-3]}},
+            "uncertainty.quantization.e2",
+            "unknown measured output",
+        ),
     ],
 )
 def test_a_bad_uncertain_resolution_names_its_field(
@@ -408,7 +439,8 @@ def test_a_bad_uncertain_resolution_names_its_field(
 @pytest.mark.parametrize("order", [1, 2, 3, 4, 5])
 def test_the_rates_are_levants_recursion(order: int) -> None:
     """The closed form (every correction a power of z0 - f) against the recursion written
-    out: v_(-1) = f, v_i = -lambda_(n-i) L^(1/(n+1-i)) sig(z_i - v_(i-1), (n-i)/(n+1-i)) + z_(i+1)."""
+    out: v_(-1) = f,
+    v_i = -lambda_(n-i) L^(1/(n+1-i)) sig(z_i - v_(i-1), (n-i)/(n+1-i)) + z_(i+1)."""
     lambdas = [1.1, 1.5, 2.0, 3.0, 5.0, 8.0][: order + 1]
     big_l = 3.7
     f = symbol("f")
@@ -423,8 +455,14 @@ def test_the_rates_are_levants_recursion(order: int) -> None:
             k = order - i
             error = zv[i] - previous
             power = k / (k + 1)
-            v = -lambdas[k] * big_l ** (1 / (k + 1)) * (
-                abs(error) ** power * math.copysign(1.0, error) if k else math.copysign(1.0, error)
+            v = (
+                -lambdas[k]
+                * big_l ** (1 / (k + 1))
+                * (
+                    abs(error) ** power * math.copysign(1.0, error)
+                    if k
+                    else math.copysign(1.0, error)
+                )
             )
             v += zv[i + 1] if i < order else 0.0
             recursion.append(v)
@@ -437,7 +475,10 @@ def test_the_command_line_shows_the_sensors_and_the_estimates(capsys, tmp_path) 
 
     assert main(["derive", "pendulum_levant"]) == 0
     text = capsys.readouterr().out
-    assert "output feedback: the controller reads e1 (quantization 0.0003835, noise std 0.0001)" in text
+    assert (
+        "output feedback: the controller reads e1 (quantization 0.0003835, noise std 0.0001)"
+        in text
+    )
     assert "  e2 <- diff_z1" in text and "observer diff (levant, signal e1;" in text
     assert main(["simulate", "pendulum_levant", "--json"]) == 0
     payload = json.loads(capsys.readouterr().out)
@@ -447,7 +488,13 @@ def test_the_command_line_shows_the_sensors_and_the_estimates(capsys, tmp_path) 
     assert "estimate e2: max error" in text and "(bound 0.0559: met)" in text
     assert (tmp_path / "estimates.png").stat().st_size > 0
     header = (tmp_path / "simulation.csv").read_text().splitlines()[0].split(",")
-    assert header[-5:] == ["diff_z1", "diff_z2", "e1_measured", "e2_estimate", "e2_estimation_error"]
+    assert header[-5:] == [
+        "diff_z1",
+        "diff_z2",
+        "e1_measured",
+        "e2_estimate",
+        "e2_estimation_error",
+    ]
 
 
 def test_a_custom_rate_may_name_a_state_for_its_estimate() -> None:

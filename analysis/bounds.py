@@ -43,9 +43,36 @@ from .reaching_time import (
     super_twisting_reaching_time,
 )
 
-__all__ = ["DEFAULT_DELTA", "Bounds", "SlidingPhase", "SurfaceBounds", "compute_bounds"]
+__all__ = [
+    "DEFAULT_DELTA",
+    "RELATIVE_DELTA",
+    "Bounds",
+    "SlidingPhase",
+    "SurfaceBounds",
+    "compute_bounds",
+]
 
 DEFAULT_DELTA = 1e-3
+"""The band D of a surface that starts at s0 = 0 (no scale to be relative to)."""
+RELATIVE_DELTA = 1e-3
+"""By default the band is D = RELATIVE_DELTA |s0| per surface: the same band whatever the unit
+of s (an absolute 0.001 gave t_sim = 0.064 s with s in m and 0.076 s in mm for one loop)."""
+
+
+def band(delta: float | None, s0: float) -> float:
+    """The boundary layer D of a surface starting at ``s0``: ``delta`` when given (in the
+    surface's units), else `RELATIVE_DELTA` |s0| (`DEFAULT_DELTA` at s0 = 0).
+
+    Examples
+    --------
+    >>> band(None, -2.5), band(None, 0.0), band(0.01, -2.5)
+    (0.0025, 0.001, 0.01)
+    """
+    if delta is not None:
+        return delta
+    return RELATIVE_DELTA * abs(s0) if s0 != 0 else DEFAULT_DELTA
+
+
 SLIDING_MARGIN = 0.15  # the sliding-phase estimate must explain the simulation within 15 %
 
 
@@ -127,11 +154,18 @@ class Bounds:
 
     design: str
     smoothing: str
-    delta: float
+    delta: float | None  # None: the band is relative, RELATIVE_DELTA |s0| per surface
     surfaces: list[SurfaceBounds]
     sliding: SlidingPhase
     simulation: SimulationResult = field(repr=False)
     perturbations: tuple[str, ...] = ()  # what the simulated run has that the ideal law lacks
+
+    def band_text(self) -> str:
+        """The boundary layer in words: ``0.001`` given, or ``1e-3 |s0| (0.0025, 0.04)``."""
+        if self.delta is not None:
+            return f"{self.delta:g}"
+        each = ", ".join(f"{s.delta:g}" for s in self.surfaces)
+        return f"{RELATIVE_DELTA:g} |s0| ({each})"
 
     def to_dict(self) -> dict[str, Any]:
         """The JSON form of ``smc-design bounds --json``."""
@@ -139,6 +173,7 @@ class Bounds:
             "design": self.design,
             "smoothing": self.smoothing,
             "delta": self.delta,
+            "delta_relative": RELATIVE_DELTA if self.delta is None else None,
             "surfaces": [s.to_dict() for s in self.surfaces],
             "sliding_phase": self.sliding.to_dict(),
             "formulas": {k: sympy.latex(v) for k, v in double_power_bound_expressions().items()},
@@ -149,14 +184,17 @@ class Bounds:
         """A short text table."""
         keys = ("t1", "t2", "t_bound", "t_fixed", "t_exact", "t_smoothed", "t_sim")
         width = max(13, *(len(s.law) for s in self.surfaces))
-        if any(s.values.get("t_bound_optimized") is not None for s in self.surfaces):
-            keys = (*keys[:3], "t_bound_optimized", *keys[3:])
+        for key in ("t_bound_perturbed", "t_bound_optimized"):
+            if any(s.values.get(key) is not None for s in self.surfaces):
+                keys = (*keys[:3], key, *keys[3:])
         lines = [
             f"design {self.design}: reaching times in s (smoothing {self.smoothing},"
-            f" boundary layer |s| <= {self.delta:g})",
+            f" boundary layer |s| <= {self.band_text()})",
             "",
             f"{'surface':<28} {'law':<{width}} {'s0':>9} "
-            + " ".join(f"{k.replace('_optimized', '_opt'):>10}" for k in keys),
+            + " ".join(
+                f"{k.replace('_optimized', '_opt').replace('_perturbed', '_L'):>10}" for k in keys
+            ),
         ]
         for s in self.surfaces:
             shown = " ".join(f"{_fmt(s.values.get(k)):>10}" for k in keys)
@@ -181,11 +219,12 @@ class Bounds:
         for i, (ax, sb) in enumerate(zip(axes, self.surfaces)):
             magnitude = np.maximum(np.abs(result.surfaces[:, i]), 1e-12)
             ax.semilogy(result.t, magnitude, color="C0", lw=1.5, label=f"|s{i + 1}(t)| simulated")
-            ax.axhline(self.delta, color="0.4", ls=":", lw=1, label=f"delta = {self.delta:g}")
+            ax.axhline(sb.delta, color="0.4", ls=":", lw=1, label=f"delta = {sb.delta:g}")
             marks = [
                 ("t1", "C1", "--"),
                 ("t_bound", "C3", "--"),
                 ("t_bound_optimized", "C5", "--"),
+                ("t_bound_perturbed", "C6", "--"),
                 ("t_exact", "C2", "-"),
                 ("t_smoothed", "C4", "-."),
             ]
@@ -205,7 +244,7 @@ class Bounds:
                     ax.axvline(value, color=color, ls=style, lw=1.2, label=f"{key} = {value:.3g} s")
             ax.set(
                 xlim=(0, 1.6 * horizon),
-                ylim=(min(self.delta / 10, magnitude.min() * 0.5), max(abs(sb.s0), 1) * 2),
+                ylim=(min(sb.delta / 10, magnitude.min() * 0.5), max(abs(sb.s0), 1) * 2),
                 xlabel="t [s]",
                 ylabel=f"|s{i + 1}|",
                 title=f"s{i + 1} = {sb.expr} ({sb.law})",
@@ -234,11 +273,13 @@ def _notes(b: Bounds) -> list[str]:
         )
     if "super_twisting" in laws:
         notes.append(
-            "super_twisting: t_bound is the Lyapunov estimate of Moreno and Osorio (2012),"
-            " T <= 2 V(zeta0)^(1/2)/gamma with their P; t_bound_optimized the same estimate"
-            " with P chosen to minimize it (Nelder-Mead over P > 0 with Q > 0); t_exact the"
-            " exact time of the unperturbed law with sign from (s0, z = 0) to the origin"
-            " (linear in the time tau, dt = 2 |zeta1| dtau)."
+            "super_twisting: t_bound is the Lyapunov bound with the P of Moreno and Osorio"
+            " (2012) in the form free of the unit of s, T <= 2 V(zeta0)^(1/2)"
+            " (P^-1)_11^(1/2)/lambda_min(Q, P); t_bound_optimized the same with P chosen to"
+            " maximize the rate; t_bound_perturbed (t_L) the bound of the perturbed loop, every"
+            " perturbation with |d/dt| <= the design's L (P and the S-procedure multiplier"
+            " optimized); t_exact the exact time of the unperturbed law with sign from"
+            " (s0, z = 0) to the origin (linear in the time tau, dt = 2 |zeta1| dtau)."
         )
     if "generalized_super_twisting" in laws:
         notes.append(
@@ -250,12 +291,12 @@ def _notes(b: Bounds) -> list[str]:
     if b.smoothing.split()[0] != "sign":
         notes.append(
             f"with {b.smoothing} smoothing the reaching is not finite-time: t_smoothed is the"
-            f" time to enter |s| <= {b.delta:g}, t_sim the time after which the simulated |s|"
+            f" time to enter |s| <= {b.band_text()}, t_sim the time after which the simulated |s|"
             " stays there."
         )
     else:
         notes.append(
-            f"t_sim is the time after which the simulated |s| stays within {b.delta:g} to the"
+            f"t_sim is the time after which the simulated |s| stays within {b.band_text()} to the"
             " end of the run."
         )
     if b.perturbations:
@@ -267,7 +308,7 @@ def _notes(b: Bounds) -> list[str]:
     if never:
         notes.append(
             f"t_sim of {', '.join(never)} is null: the simulated |s| does not stay within"
-            f" {b.delta:g} to the end of the run."
+            f" {b.band_text()} to the end of the run."
         )
     for i, s in enumerate(b.surfaces):
         if s.reaching_residual is not None and s.reaching_residual > 1e-6:
@@ -336,11 +377,22 @@ def _super_twisting_times(name: str, gains: Gains, s0: float) -> dict[str, Quant
         "t2": Quantity(None, why),
         "t_bound": Quantity(super_twisting_lyapunov_bound(k1, k2, s0)),
         "t_bound_optimized": Quantity(super_twisting_optimized_bound(k1, k2, s0)),
+        "t_bound_perturbed": _perturbed_bound(k1, k2, s0, gains),
         "t_fixed": Quantity(
             None, "super_twisting: the time grows with |s0|^(1/2): no uniform bound"
         ),
         "t_exact": Quantity(super_twisting_reaching_time(k1, k2, s0)),
     }
+
+
+def _perturbed_bound(k1: float, k2: float, s0: float, gains: Gains) -> Quantity:
+    """The bound against the design's L (every perturbation with |d/dt| <= L), or why none."""
+    if "L" not in gains:
+        return Quantity(None, "the design states no perturbation bound L")
+    value = super_twisting_optimized_bound(k1, k2, s0, big_l=gains["L"][0])
+    if not math.isfinite(value):
+        return Quantity(None, "no quadratic Lyapunov certificate found against L")
+    return Quantity(value)
 
 
 def _generalized_super_twisting_times(name: str, gains: Gains, s0: float) -> dict[str, Quantity]:
@@ -386,7 +438,7 @@ def _surface_bounds(
     law: smc_design.ControlLaw,
     index: int,
     result: SimulationResult,
-    delta: float,
+    delta: float | None,
     residual: float | None,
 ) -> SurfaceBounds:
     reaching = law.reaching[index]
@@ -399,6 +451,7 @@ def _surface_bounds(
         if quantity.value is None:
             reasons[key] = quantity.reason
 
+    delta = band(delta, s0)
     crossing = _settling_time(result.t, np.abs(result.surfaces[:, index]), delta)
     simulated = Quantity(
         crossing,
@@ -476,7 +529,10 @@ def _reaching_residuals(
 
 
 def _outer_phase(
-    design: smc_design.Design, result: SimulationResult, surfaces: list[SurfaceBounds], delta: float
+    design: smc_design.Design,
+    result: SimulationResult,
+    surfaces: list[SurfaceBounds],
+    delta: float | None,
 ) -> SlidingPhase:
     """A cascade's sliding phase is its outer closed loop: on s = 0 the robot follows v_c,
     omega_c exactly, which is what the outer design's own bounds assume; here its surfaces
@@ -501,13 +557,14 @@ def _outer_phase(
     s = _outer_surfaces(law, result, design.parameters)[after]
     parts = []
     for i, expression in enumerate(law.surfaces):
-        settled = _settling_time(result.t[after], np.abs(s[:, i]), delta)
+        layer = band(delta, float(s[0, i]))
+        settled = _settling_time(result.t[after], np.abs(s[:, i]), layer)
         parts.append(
             f"outer s{i + 1} = {expression}: {abs(s[0, i]):.3g} at {start:.3f} s,"
             + (
-                f" inside |s| <= {delta:g} from {settled:.3f} s"
+                f" inside |s| <= {layer:g} from {settled:.3f} s"
                 if settled is not None
-                else f" not within {delta:g} by the end"
+                else f" not within {layer:g} by the end"
             )
         )
     return SlidingPhase(
@@ -665,7 +722,7 @@ def _sliding_phase(
     )
 
 
-def compute_bounds(design: smc_design.Design | str, delta: float = DEFAULT_DELTA) -> Bounds:
+def compute_bounds(design: smc_design.Design | str, delta: float | None = None) -> Bounds:
     """Reaching-time bounds of every surface of ``design``, checked against its simulation.
 
     Parameters
@@ -673,7 +730,9 @@ def compute_bounds(design: smc_design.Design | str, delta: float = DEFAULT_DELTA
     design
         A design with surfaces and a scenario (path, built-in name or `Design`).
     delta
-        Boundary-layer half width for t_smoothed and t_sim.
+        Boundary-layer half width D for t_smoothed and t_sim, in the surfaces' units; by
+        default `RELATIVE_DELTA` |s0| per surface (`band`), which does not depend on the
+        unit of s.
 
     Examples
     --------
@@ -682,10 +741,11 @@ def compute_bounds(design: smc_design.Design | str, delta: float = DEFAULT_DELTA
     >>> s["t_exact"] <= s["t_bound"] <= s["t_fixed"]
     True
     """
-    if not delta > 0 or not math.isfinite(delta):
+    if delta is not None and (not delta > 0 or not math.isfinite(delta)):
         raise DesignError("delta", f"must be a positive number, got {delta!r}")
     design = as_design(design)
-    law = design.derive()
+    # the surfaces on the true state: an output-feedback law's own are on its estimates
+    law = design.derive().state_feedback or design.derive()
     if not law.surfaces:
         raise DesignError("surfaces", "the design has no sliding surfaces: nothing to bound")
     result = smc_design.simulate(design)

@@ -13,13 +13,15 @@ For the super-twisting law s' = -k1 |s|^(1/2) sgn s + z, z' = -k2 sgn s, in the 
 zeta = (|s|^(1/2) sgn s, z) and the time tau with dt = 2 |zeta1| dtau, the loop is linear:
 dzeta/dtau = [[-k1, 1], [-2 k2, 0]] zeta. The exact time to the origin is therefore
 T = 2 * integral_0^inf |zeta1(tau)| dtau with zeta(tau) = expm(M tau) zeta0, a quadrature
-of a closed form (`super_twisting_reaching_time`). The Lyapunov estimate of Moreno and Osorio
-(2012), V = zeta' P zeta, P = [[2 k2 + k1^2/2, -k1/2], [-k1/2, 1]], gives
-T <= 2 V(zeta0)^(1/2) / gamma, gamma = lambda_min(P)^(1/2) lambda_min(Q) / lambda_max(P),
-with A'P + PA = -Q for A = [[-k1/2, 1/2], [-k2, 0]] (`super_twisting_lyapunov_bound`); the
-same estimate with P chosen by a small optimization (Nelder-Mead over P = [[p1, p3],
-[p3, 1]], P > 0 and Q > 0; the estimate does not depend on the scale of P) is far less
-conservative (`super_twisting_optimized_bound`).
+of a closed form (`super_twisting_reaching_time`). The Lyapunov function of Moreno and Osorio
+(2012), V = zeta' P zeta, P = [[2 k2 + k1^2/2, -k1/2], [-k1/2, 1]], with A'P + PA = -Q for
+A = [[-k1/2, 1/2], [-k2, 0]], gives T <= 2 V0^(1/2) (P^-1)_11^(1/2) / lambda_min(Q, P), the
+generalized eigenvalue of the pencil (Q, P): a bound free of the unit of s
+(`super_twisting_lyapunov_bound`; the lambda_min(P)^(1/2) lambda_min(Q) / lambda_max(P) form
+of earlier versions compared entries of different units, 266 s in m and 8.4e6 s in mm for
+one loop). With P (and, against a perturbation, the S-procedure multiplier) chosen to
+maximize the rate it is tighter (`super_twisting_optimized_bound`,
+`smc_design.synthesis.sta_certificate`).
 
 The generalized law (phi1 = |s|^(1/2) sgn s + k3 s, z' = -k2 phi1' phi1) is linear in the same
 way: with zeta = (phi1(s), z) and dtau = phi1'(s) dt, dzeta/dtau = [[-k1, 1], [-k2, 0]] zeta,
@@ -37,6 +39,8 @@ import mpmath
 import numpy as np
 import sympy
 from scipy.integrate import quad
+
+from smc_design.synthesis import moreno_osorio_p, sta_certificate, sta_time_bound
 
 __all__ = [
     "Quantity",
@@ -202,59 +206,37 @@ def _zeta(s0: float, z0: float) -> np.ndarray:
     return np.array([math.copysign(math.sqrt(abs(s0)), s0), z0])
 
 
-def _lyapunov_time(k1: float, k2: float, p: np.ndarray, zeta0: np.ndarray) -> float:
-    """2 V(zeta0)^(1/2) / gamma for V = zeta' p zeta; inf unless p > 0 and Q > 0."""
-    a = np.array([[-k1 / 2, 1 / 2], [-k2, 0.0]])
-    q = -(a.T @ p + p @ a)
-    p_eigen, q_eigen = np.linalg.eigvalsh(p), np.linalg.eigvalsh(q)
-    if p_eigen[0] <= 0 or q_eigen[0] <= 0:
-        return math.inf
-    gamma = math.sqrt(p_eigen[0]) * q_eigen[0] / p_eigen[-1]
-    return 2 * math.sqrt(float(zeta0 @ p @ zeta0)) / gamma
-
-
 def super_twisting_lyapunov_bound(k1: float, k2: float, s0: float, z0: float = 0.0) -> float:
-    """The reaching-time estimate of Moreno and Osorio (2012) for the unperturbed STA.
+    """The reaching-time bound of the unperturbed STA from the Lyapunov function of Moreno and
+    Osorio (2012), in the form free of the unit of s: T <= 2 V0^(1/2) (P^-1)_11^(1/2) /
+    lambda_min(Q, P) (`smc_design.synthesis.lyapunov`).
 
     Examples
     --------
-    >>> round(super_twisting_lyapunov_bound(15, 10, -10))
-    20948
+    >>> round(super_twisting_lyapunov_bound(15, 10, -10), 2)
+    7.88
     """
-    p = np.array([[2 * k2 + k1**2 / 2, -k1 / 2], [-k1 / 2, 1.0]])
-    return _lyapunov_time(k1, k2, p, _zeta(s0, z0))
+    p = moreno_osorio_p(k1, k2)
+    return sta_time_bound(k1, k2, s0, p, z0)
 
 
-def super_twisting_optimized_bound(k1: float, k2: float, s0: float, z0: float = 0.0) -> float:
-    """The same estimate with the quadratic Lyapunov matrix P chosen to minimize it.
+def super_twisting_optimized_bound(
+    k1: float, k2: float, s0: float, z0: float = 0.0, big_l: float = 0.0
+) -> float:
+    """The same bound with the Lyapunov matrix P (and, for a perturbation with
+    |d/dt| <= ``big_l``, the S-procedure multiplier) chosen to maximize the rate
+    (`smc_design.synthesis.sta_certificate`); inf where no certificate was found.
 
     Examples
     --------
     >>> t = super_twisting_optimized_bound(15, 10, -10)
     >>> exact = super_twisting_reaching_time(15, 10, -10)
-    >>> bool(exact < t < super_twisting_lyapunov_bound(15, 10, -10)), round(t, 1)
-    (True, 42.9)
+    >>> bool(exact < t < super_twisting_lyapunov_bound(15, 10, -10)), round(t, 2)
+    (True, 6.71)
     """
-    from scipy.optimize import minimize
-
-    zeta0 = _zeta(s0, z0)
-    if not np.any(zeta0):
+    if s0 == 0 and z0 == 0:
         return 0.0
-
-    def estimate(x: np.ndarray) -> float:
-        p = np.array([[x[0], x[1]], [x[1], 1.0]])
-        value = _lyapunov_time(k1, k2, p, zeta0)
-        return value if math.isfinite(value) else 1e300
-
-    start = np.array([2 * k2 + k1**2 / 2, -k1 / 2])
-    best = min(
-        (
-            minimize(estimate, x0, method="Nelder-Mead", options={"xatol": 1e-10, "fatol": 1e-12})
-            for x0 in (start, np.array([k2, 0.0]), np.array([1.0, 0.0]))
-        ),
-        key=lambda found: found.fun,
-    )
-    return float(min(best.fun, estimate(start)))
+    return sta_certificate(k1, k2, big_l).time(s0, z0)
 
 
 def super_twisting_reaching_time(k1: float, k2: float, s0: float, z0: float = 0.0) -> float:

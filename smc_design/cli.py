@@ -596,9 +596,10 @@ def _build_parser() -> argparse.ArgumentParser:
     bounds.add_argument(
         "--delta",
         type=float,
-        default=1e-3,
+        default=None,
         metavar="D",
-        help="boundary layer |s| <= D for t_smoothed and t_sim (default 1e-3)",
+        help="boundary layer |s| <= D for t_smoothed and t_sim, in the surfaces' units"
+        " (default 1e-3 |s0| per surface: the same whatever the unit of s)",
     )
     bounds.add_argument(
         "--band",

@@ -19,6 +19,7 @@ from .derivation import (
 )
 from .interop import law_iosystem, plant_iosystem, unicycle_plant_iosystem
 from .law import SAMPLE_PERIOD, ControlLaw, VectorizedLaw, Verification
+from .lyapunov import Certificate, moreno_osorio_p, sta_certificate, sta_time_bound
 from .reaching import (
     REACHING_LAWS,
     GainCondition,
@@ -36,6 +37,7 @@ __all__ = [
     "ROW_PERCENTILE",
     "SAMPLE_PERIOD",
     "SMOOTHING_KINDS",
+    "Certificate",
     "ControlLaw",
     "ControllerState",
     "DerivationProblem",
@@ -54,11 +56,14 @@ __all__ = [
     "determinant_scale",
     "law_iosystem",
     "law_singularities",
+    "moreno_osorio_p",
     "piecewise_derivative",
     "plant_iosystem",
     "rates_of",
     "relative_determinant",
     "singular_factors",
+    "sta_certificate",
+    "sta_time_bound",
     "states_of",
     "surface_rates",
     "to_backend",

@@ -15,6 +15,7 @@ from typing import Any
 import sympy
 
 from ..core.backends import SYMPY, Ops
+from .lyapunov import sta_certificate
 from .smoothing import Smoothing
 
 __all__ = [
@@ -129,24 +130,24 @@ def _generalized_phi2(s: Any, v: Values, sm: Any, ops: Ops) -> Any:
 
 def _twisting_conditions(numbers: Mapping[str, Sequence[float]]) -> list[GainCondition]:
     """With |d/dt of the matched perturbation| <= L: k2 > L is necessary (z moves at most at
-    k2); k1 > 2 sqrt(L) and k2 > k1 (5 L k1 + 4 L^2) / (2 k1^2 - 8 L) are the sufficient
-    conditions of the quadratic Lyapunov function of Moreno and Osorio (2012)."""
+    k2); sufficient is a quadratic Lyapunov function V = zeta'P zeta whose rate stays negative
+    for every such perturbation (the S-procedure, `smc_design.synthesis.lyapunov`). Both
+    are free of the unit of s: scaling s by c scales k1 by c^(1/2), k2 and L by c, and neither
+    verdict moves. (The k1 (5 L k1 + 4 L^2)/(2 k1^2 - 8 L) of earlier versions added terms of
+    different units and flipped with the unit.)"""
     k1, k2 = numbers["k1"][0], numbers["k2"][0]
     if "L" not in numbers:
         return []
     bound = numbers["L"][0]
     out = [GainCondition(f"k2 > L ({k2:g} > {bound:g})", k2 > bound)]
-    root = 2 * math.sqrt(bound)
-    out.append(GainCondition(f"k1 > 2 sqrt(L) ({k1:g} > {root:.4g})", k1 > root))
-    if k1 > root:
-        # k1 (5 L k1 + 4 L^2) / (2 k1^2 - 8 L), divided through by k1^2: finite for any
-        # finite k1 (a gain of 1e308 overflowed the products)
-        need = (5 * bound + 4 * bound * (bound / k1)) / (2 - 8 * (bound / k1) / k1)
-        out.append(
-            GainCondition(
-                f"k2 > k1 (5 L k1 + 4 L^2)/(2 k1^2 - 8 L) ({k2:g} > {need:.4g})", k2 > need
-            )
+    certificate = sta_certificate(k1, k2, bound)
+    out.append(
+        GainCondition(
+            "a quadratic Lyapunov certificate against L (V = zeta'P zeta, S-procedure: best"
+            f" rate found {certificate.rate:.3g}, needs > 0)",
+            certificate.holds,
         )
+    )
     return out
 
 

@@ -133,10 +133,73 @@ def test_a_perturbation_bound_the_gains_cannot_meet_is_a_warning_naming_the_cond
         sta(surfaces=surface("super_twisting", k1=8, k2=3, L=4))
     messages = [str(w.message) for w in record]
     assert messages[0] == "surfaces[0].reaching: the gains do not meet k2 > L (3 > 4)"
-    assert "k2 > k1 (5 L k1 + 4 L^2)/(2 k1^2 - 8 L) (3 > 18.67)" in messages[1]
+    assert messages[1].startswith(
+        "surfaces[0].reaching: the gains do not meet a quadratic Lyapunov certificate against L"
+        " (V = zeta'P zeta, S-procedure: best rate found -"
+    )
     with warnings.catch_warnings():
         warnings.simplefilter("error")
-        sta(surfaces=surface("super_twisting", k1="k1", k2="k2", L=4))  # 30 > 27.6: met
+        sta(surfaces=surface("super_twisting", k1="k1", k2="k2", L=4))  # certified
+
+
+def scaled_loop(c: float) -> smc_design.Design:
+    """The same loop with s in a unit c times smaller: surface x c, k1 x c^(1/2), k2 and L x c
+    (the loop of the issue: k1 = 8, k2 = 50 in metres)."""
+    return smc_design.load_design(
+        {
+            "name": "scaled",
+            "model": DOUBLE_INTEGRATOR_MODEL,
+            "parameters": {"c": c},
+            "surfaces": [
+                {
+                    "expr": "c*(e2 + 10*e1)",
+                    "reaching": {
+                        "law": "super_twisting",
+                        "k1": 8 * math.sqrt(c),
+                        "k2": 50 * c,
+                        "L": 30 * c,
+                    },
+                }
+            ],
+            "scenario": {
+                "duration": 0.5,
+                "dt": 1e-4,
+                "initial_state": [0.004, 0.0],
+                "disturbance": {"u": "3*sin(10*t)"},
+            },
+        }
+    )
+
+
+def test_gain_verdict_and_bounds_do_not_depend_on_the_unit_of_s():
+    """Scaling s by 10^k (k1 by 10^(k/2), k2 and L by 10^k) simulates the same loop: the gain
+    conditions, every bound and the simulated reaching time must not move."""
+    reference = None
+    for power in (-3, 0, 3, 6):
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            design = scaled_loop(10.0**power)
+        verdict = sorted(str(w.message) for w in caught if w.category is GainConditionWarning)
+        values = compute_bounds(design).surfaces[0].values
+        keys = ("t_bound", "t_bound_optimized", "t_bound_perturbed", "t_exact", "t_sim")
+        figures = [values[k] for k in keys]
+        if reference is None:
+            reference = (verdict, figures)
+            assert verdict == [] and all(v is not None for v in figures)
+            continue
+        assert verdict == reference[0]
+        assert figures == pytest.approx(reference[1], rel=1e-6)
+
+
+def test_the_coordinate_free_bound_is_the_documented_one():
+    """DESIGN.md section 8: 0.170 s for k1 = 8, k2 = 50, s0 = 0.04 (exact 0.0646 s) and 7.88 s
+    for k1 = 15, k2 = 10, s0 = -10 (exact 0.713 s), with Moreno and Osorio's P."""
+    assert super_twisting_lyapunov_bound(8, 50, 0.04) == pytest.approx(0.170, abs=5e-4)
+    assert super_twisting_lyapunov_bound(15, 10, -10) == pytest.approx(7.88, abs=5e-3)
+    assert super_twisting_reaching_time(8, 50, 0.04) == pytest.approx(0.0646, abs=5e-5)
+    metres = super_twisting_optimized_bound(8, 50, 0.04, big_l=5.0)
+    millimetres = super_twisting_optimized_bound(8 * 1000**0.5, 50e3, 40.0, big_l=5e3)
+    assert millimetres == pytest.approx(metres, rel=1e-9)
 
 
 @pytest.mark.parametrize(

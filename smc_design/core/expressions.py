@@ -74,12 +74,25 @@ def sig(x: sympy.Expr, power: sympy.Expr) -> sympy.Expr:
     Traceback (most recent call last):
     ...
     ValueError: sig(x, p): the power p must be a number, got x
+    >>> sig(x, 1 - sympy.sin(1)**2 - sympy.cos(1)**2)
+    Traceback (most recent call last):
+    ...
+    ValueError: sig(x, p): the power p must be > 0, got 0
     """
     if not power.is_number or not power.is_extended_real:
         raise ValueError(f"sig(x, p): the power p must be a number, got {power}")
-    if not power > 0:
+    value = power
+    if not isinstance(value, (sympy.Rational, sympy.Float)):
+        # a number sympy cannot order as written (1 - sin(1)**2 - cos(1)**2 is 0): its
+        # simplified form, else its value to 30 digits, decides; the power stays as written
+        value = sympy.simplify(value)
+        if not isinstance(value, (sympy.Rational, sympy.Float)):
+            value = sympy.Float(value.evalf(30))
+        if value == 0:
+            power = sympy.Integer(0)
+    if not value > 0:
         raise ValueError(f"sig(x, p): the power p must be > 0, got {power}")
-    if power > MAX_NUMERIC_EXPONENT:
+    if value > MAX_NUMERIC_EXPONENT:
         raise ValueError(f"sig(x, p): the power p must be at most {MAX_NUMERIC_EXPONENT}")
     return sympy.Abs(x) ** power * sympy.sign(x)
 

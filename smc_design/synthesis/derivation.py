@@ -312,6 +312,8 @@ def singular_factors(determinant: sympy.Expr, signals: set[sympy.Symbol]) -> tup
     >>> a, rho = sympy.symbols("alpha rho", real=True)
     >>> singular_factors(sympy.cos(a) / rho, {a, rho})
     (cos(alpha),)
+    >>> singular_factors(rho * (sympy.sin(a)**2 + sympy.cos(a)**2), {a, rho})
+    (rho,)
     """
     if _tree_size(determinant) > MAX_FACTORED_SIZE:
         # factoring a large determinant (a surface of many factors) takes minutes and would
@@ -325,7 +327,7 @@ def singular_factors(determinant: sympy.Expr, signals: set[sympy.Symbol]) -> tup
             factors = [(numerator, 1)]
     found: list[sympy.Expr] = []
     for factor, _multiplicity in factors:
-        factor = _zero_set(factor)
+        factor = _zero_set(_simplified(factor))
         if not factor.free_symbols & signals or _cannot_vanish(factor):
             continue
         if factor.could_extract_minus_sign():
@@ -333,6 +335,18 @@ def singular_factors(determinant: sympy.Expr, signals: set[sympy.Symbol]) -> tup
         if factor not in found:
             found.append(factor)
     return tuple(found)
+
+
+MAX_SIMPLIFIED_SIZE = 200  # trigsimp of a larger factor can take minutes
+
+
+def _simplified(factor: sympy.Expr) -> sympy.Expr:
+    """``factor`` with trigonometric identities applied (sin(x)^2 + cos(x)^2 is 1, not a
+    singular set), when it is small enough to simplify quickly."""
+    if _tree_size(factor) > MAX_SIMPLIFIED_SIZE or not factor.has(sympy.sin, sympy.cos):
+        return factor
+    simpler = sympy.trigsimp(factor)
+    return simpler if _tree_size(simpler) <= _tree_size(factor) else factor
 
 
 def _tree_size(expr: sympy.Expr) -> int:

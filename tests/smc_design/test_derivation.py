@@ -159,3 +159,22 @@ def test_a_heavy_body_derives_whatever_the_units_of_g():
     assert law.verification.max_relative_error <= 1e-9
     jx, jy, jz, theta = (symbol(n) for n in ("Jx", "Jy", "Jz", "theta"))
     assert sympy.simplify(law.determinant * jx * jy * jz * sympy.cos(theta)) == 1
+
+
+def test_a_factor_that_cannot_vanish_is_not_a_singular_set():
+    """sin(phi)^2 + cos(phi)^2 is 1: simplified before it is reported (it was a singular set)."""
+    design = smc_design.load_design(
+        {
+            "name": "trig",
+            "model": {
+                "states": ["e1", "phi"],
+                "inputs": ["u", "w"],
+                "dynamics": ["u*(sin(phi)**2 + cos(phi)**2)", "w*(1 + e1**2)*cos(phi)"],
+            },
+            "surfaces": [
+                {"expr": "e1", "reaching": {"law": "constant", "k": 1}},
+                {"expr": "phi", "reaching": {"law": "constant", "k": 1}},
+            ],
+        }
+    )
+    assert [str(f) for f in design.derive().singular_when] == ["cos(phi)"]

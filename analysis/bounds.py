@@ -176,7 +176,10 @@ class Bounds:
             "delta_relative": RELATIVE_DELTA if self.delta is None else None,
             "surfaces": [s.to_dict() for s in self.surfaces],
             "sliding_phase": self.sliding.to_dict(),
-            "formulas": {k: sympy.latex(v) for k, v in double_power_bound_expressions().items()},
+            # the double power law's closed forms, where a surface has that law
+            "formulas": {k: sympy.latex(v) for k, v in double_power_bound_expressions().items()}
+            if any(s.law == "double_power" for s in self.surfaces)
+            else {},
             "notes": _notes(self),
         }
 

@@ -778,3 +778,12 @@ def test_cli_contract_detects_a_changed_parser(cli_text: str) -> None:
         "smc-design simulate: flag table lacks --zz-new-flag",
         "smc-design zz-new-command: a command of the parser, not documented",
     ]
+
+
+def test_the_documented_unknown_reaching_law_message_is_the_loaders(schema_text: str) -> None:
+    """schema.md quotes the refusal of an unknown reaching law: every law of the table."""
+    document = _merged(
+        UNICYCLE, surfaces=[{"expr": "x_e", "reaching": {"law": "x"}}, {"expr": "y_e"}]
+    )
+    message = str(_refusal(document))
+    assert f"`{message}`" in schema_text

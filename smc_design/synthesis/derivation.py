@@ -662,10 +662,23 @@ def _require_authority(split: SurfaceRates, sample: _SamplePoints) -> None:
     values = sample.evaluate([split.determinant, *split.decoupling_matrix])
     ratio = relative_determinant(values[0], values[1:].reshape(m, m, -1))
     if split.determinant == 0 or not np.any(ratio[np.isfinite(ratio)] > AUTHORITY_RATIO):
+        gains = values[1:].reshape(m, m, -1)
+        ranks = [
+            int(np.linalg.matrix_rank(gains[:, :, k]))
+            for k in range(gains.shape[2])
+            if np.all(np.isfinite(gains[:, :, k]))
+        ]
+        rank = max(ranks, default=0)
+        shown = str(split.determinant)
+        shown = (
+            "0" if split.determinant == 0 else (shown if len(shown) <= 80 else "its determinant")
+        )
         raise DesignError(
             "surfaces",
-            f"no control authority: det G = {split.determinant} vanishes everywhere (the inputs"
-            " do not act on the surfaces independently)",
+            f"no control authority: det G = {shown} vanishes everywhere, G (ds/dx B, {m} x {m})"
+            f" has rank {rank} at most: the inputs do not act on the surfaces independently"
+            " (give one surface per input, each driven by a different combination of the"
+            " inputs)",
         )
 
 

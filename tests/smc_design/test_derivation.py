@@ -178,3 +178,27 @@ def test_a_factor_that_cannot_vanish_is_not_a_singular_set():
         }
     )
     assert [str(f) for f in design.derive().singular_when] == ["cos(phi)"]
+
+
+def test_dependent_surfaces_are_one_line_with_the_rank_and_the_advice():
+    """A large det G that vanishes everywhere is not printed whole (it was 5 KB)."""
+    terms = " + ".join(f"sin({k}*e1)*w" for k in range(1, 40))
+    design = smc_design.load_design(
+        {
+            "name": "dependent",
+            "model": {
+                "states": ["e1", "e2"],
+                "inputs": ["u", "w"],
+                "dynamics": [f"u + {terms}", f"u + {terms}"],
+            },
+            "surfaces": [
+                {"expr": "e1", "reaching": {"law": "constant", "k": 1}},
+                {"expr": "e2", "reaching": {"law": "constant", "k": 1}},
+            ],
+        }
+    )
+    with pytest.raises(smc_design.DesignError) as caught:
+        design.derive()
+    message = str(caught.value)
+    assert "has rank 1 at most" in message and "one surface per input" in message
+    assert len(message) < 300 and "\n" not in message

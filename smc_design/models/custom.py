@@ -95,18 +95,22 @@ def custom_model(
         else []
     )
     rates = reference_rates(references)
+    # a tracking error model's rates hold the reference's second derivative (e2' = ... - yr_ddot)
+    accelerations = tuple(symbol(f"{r.name}_ddot") for r in references)
     dynamics_raw = table.get("dynamics")
     if not isinstance(dynamics_raw, list) or len(dynamics_raw) != len(states):
         raise DesignError(
             "model.dynamics", f"expected a list of {len(states)} expressions, one per state"
         )
     names = {s.name: s for s in (*states, *inputs, *references, *rates)}
-    context = ExpressionContext({**names, **parameters})
+    context = ExpressionContext({**names, **{a.name: a for a in accelerations}, **parameters})
     dynamics = sympy.Matrix(
         [parse_expression(e, f"model.dynamics[{i}]", context) for i, e in enumerate(dynamics_raw)]
     )
+    if not dynamics.free_symbols & set(accelerations):
+        accelerations = ()
     drift, input_matrix = affine_split(dynamics, inputs, "model.dynamics")
-    plant = identity_plant(states, inputs, (*references, *rates), dynamics)
+    plant = identity_plant(states, inputs, (*references, *rates, *accelerations), dynamics)
     units = _units(table.get("units"), [*names])
     if units:
         tracked = {units.get(n, "") for n in plant.tracking.names}
@@ -124,4 +128,5 @@ def custom_model(
         drift=drift,
         input_matrix=input_matrix,
         plant=plant,
+        reference_accelerations=accelerations,
     )

@@ -362,11 +362,20 @@ def _build(document: dict[str, Any], origin: DesignSource) -> Design:
     explicit, controller_states = None, {}
     if law_table is not None:
         law_context = _law_context(signal_context, model, surfaces, smoothing, controller_names)
+        # a custom model's explicit law may read the references' second derivatives
+        accelerations = model.with_reference_accelerations().reference_accelerations
+        if row is None and not model.reference_accelerations:
+            law_context = law_context.with_names({a.name: a for a in accelerations})
         explicit = _explicit_law(law_table, model, law_context)
         controller_states = {
             name: parse_expression(text, f"controller.states.{name}", law_context)
             for name, text in controller_names.items()
         }
+        read = set().union(
+            *(e.free_symbols for e in (*explicit.values(), *controller_states.values()))
+        )
+        if row is None and read & set(accelerations) and not model.reference_accelerations:
+            model = model.with_reference_accelerations()
         for state, rate in controller_states.items():
             used = sorted(s.name for s in rate.free_symbols & set(model.inputs))
             if used:

@@ -20,7 +20,14 @@ import sympy
 from .angles import wrap
 from .errors import DesignError
 
-__all__ = ["BASE_FUNCTIONS", "ExpressionContext", "FunctionSpec", "parse_expression", "sig"]
+__all__ = [
+    "BASE_FUNCTIONS",
+    "ExpressionContext",
+    "FunctionSpec",
+    "parse_expression",
+    "rsig",
+    "sig",
+]
 
 MAX_LENGTH = 4000
 MAX_DEPTH = 200  # syntax-tree depth: a flat sum of n terms is n deep
@@ -57,6 +64,7 @@ BASE_FUNCTIONS: Mapping[str, FunctionSpec] = {
     "sign": FunctionSpec(sympy.sign, (1,)),
     "wrap": FunctionSpec(wrap, (1,)),  # an angle reduced to [-pi, pi): see smc_design.core.angles
     "sig": FunctionSpec(lambda x, p: sig(x, p), (2,)),
+    "rsig": FunctionSpec(lambda x, p, w: rsig(x, p, w), (3,)),
     "min": FunctionSpec(lambda a, b: sympy.Min(a, b), (2,)),
     "max": FunctionSpec(lambda a, b: sympy.Max(a, b), (2,)),
 }
@@ -95,6 +103,30 @@ def sig(x: sympy.Expr, power: sympy.Expr) -> sympy.Expr:
     if value > MAX_NUMERIC_EXPONENT:
         raise ValueError(f"sig(x, p): the power p must be at most {MAX_NUMERIC_EXPONENT}")
     return sympy.Abs(x) ** power * sympy.sign(x)
+
+
+def rsig(x: sympy.Expr, power: sympy.Expr, width: sympy.Expr) -> sympy.Expr:
+    """``rsig(x, p, w)``: sig(x, p) regularized within the width w around 0, where it is the
+    line w^(p-1) x through the same endpoints: continuous, and with the bounded slope
+    w^(p-1) where sig(x, p) with p < 1 has an infinite one (a terminal surface's singular
+    set, x = 0, is then no longer singular).
+
+    Examples
+    --------
+    >>> x = sympy.Symbol("x", real=True)
+    >>> f = rsig(x, sympy.Rational(1, 2), sympy.Rational(1, 100))
+    >>> f.subs(x, sympy.Rational(1, 400)), f.subs(x, 4)
+    (1/40, 2)
+    >>> rsig(x, sympy.Rational(1, 2), -1)
+    Traceback (most recent call last):
+    ...
+    ValueError: rsig(x, p, w): the width w must be > 0, got -1
+    """
+    signed = sig(x, power)
+    width = sympy.sympify(width)
+    if width.is_number and not (width.is_extended_real and width > 0):
+        raise ValueError(f"rsig(x, p, w): the width w must be > 0, got {width}")
+    return sympy.Piecewise((width ** (power - 1) * x, sympy.Abs(x) < width), (signed, True))
 
 
 _CONSTANTS: Mapping[str, sympy.Expr] = {"pi": sympy.pi}

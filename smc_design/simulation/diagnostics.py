@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import casadi
 import numpy as np
@@ -16,7 +16,10 @@ from .result import SimulationError
 if TYPE_CHECKING:
     from .loop import ClosedLoop
 
-__all__ = ["check_finite", "integrator_hint"]
+__all__ = ["SINGULAR_SET", "check_finite", "integrator_hint", "singular_terms"]
+
+SINGULAR_SET = "singular set"  # in a message: the divergence is the law's, not the step's
+SINGULAR_VALUE = 1e-12  # a base this small of a negative power: the law is singular there
 
 
 def check_finite(loop: ClosedLoop, states: np.ndarray, record: np.ndarray) -> None:
@@ -37,7 +40,64 @@ def check_finite(loop: ClosedLoop, states: np.ndarray, record: np.ndarray) -> No
     else:
         row = int(np.argmax(bad_record[:, column]))
         what = f"{loop.record_layout.names[row]} = {record[row, column]:.3g}"
+    vanishing = singular_terms(loop, states[:, max(column - 1, 0)], loop.time_grid()[column])
+    if vanishing and column == 0:
+        raise SimulationError(
+            f"simulation of {loop.law.name}: the law is singular at the initial state:"
+            f" {' and '.join(vanishing)} is in its {SINGULAR_SET} ({what}); start the run off"
+            " it, or regularize the singular term: rsig(x, p, width) in place of sig(x, p)"
+            " (docs/schema.md, expression language)"
+        )
+    if vanishing:
+        raise SimulationError(
+            f"simulation of {loop.law.name} diverged at t = {t:.4g} s on the law's"
+            f" {SINGULAR_SET}, {' and '.join(vanishing)} ({what}): not a step-size problem;"
+            " regularize the singular term: rsig(x, p, width) in place of sig(x, p)"
+        )
     raise SimulationError(f"simulation of {loop.law.name} diverged at t = {t:.4g} s: {what}")
+
+
+def singular_terms(loop: ClosedLoop, z: np.ndarray, t: float) -> list[str]:
+    """The terms of the law that vanish at the loop state ``z`` where the law divides by them
+    or raises them to a negative power (``e1 = 0`` for |e1|^(-2/5) of a terminal surface):
+    the law's singular set there. Empty when there is none."""
+    bases = _negative_power_bases(loop.law)
+    if not bases or not np.all(np.isfinite(z)):
+        return []
+    values = np.asarray(loop.law_terms(bases)(z, t, loop.parameter_vector())).ravel()
+    scale = max(1.0, float(np.max(np.abs(z))) if z.size else 1.0)
+    return [
+        f"{_zero_of(b)} = 0"
+        for b, v in zip(bases, values)
+        if np.isfinite(v) and abs(v) <= SINGULAR_VALUE * scale
+    ]
+
+
+def _negative_power_bases(law: Any) -> list[Any]:
+    """The distinct bases of negative powers in the law's commands and rates that hold a
+    signal (not a parameter alone)."""
+    import sympy
+
+    parameters = set(law.parameter_symbols)
+    found: list[Any] = []
+    for expression in (*law.inputs.values(), *law.controller_states.values()):
+        for node in sympy.preorder_traversal(expression):
+            if node.is_Pow and node.exp.is_number and node.exp.is_negative:
+                base = _zero_of(node.base)
+                if base.free_symbols - parameters and base not in found and not base.is_number:
+                    found.append(base)
+    return found
+
+
+def _zero_of(expression: Any) -> Any:
+    """What must vanish for ``expression`` to: |x|, sgn x and x^p (p > 0) vanish where x does."""
+    import sympy
+
+    while isinstance(expression, (sympy.Abs, sympy.sign)) or (
+        expression.is_Pow and expression.exp.is_positive
+    ):
+        expression = expression.args[0]
+    return expression
 
 
 def integrator_hint(loop: ClosedLoop, states: np.ndarray, parameters: np.ndarray) -> str:

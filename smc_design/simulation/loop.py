@@ -34,7 +34,7 @@ from ..schema.design import Design, as_design
 from ..schema.scenario import TIME, Scenario
 from ..synthesis.law import ControlLaw
 from .compiled import compiled_function, loop_key, quiet_casadi
-from .diagnostics import check_finite, integrator_hint
+from .diagnostics import SINGULAR_SET, check_finite, integrator_hint
 from .layouts import Layout
 from .metrics import (
     BLOW_UP,
@@ -622,6 +622,20 @@ class ClosedLoop:
 
     # -- results ------------------------------------------------------------------------------
 
+    def law_terms(self, terms: list[Any]) -> casadi.Function:
+        """(z, t, p) -> the value of each sympy expression of ``terms`` in the law's signals
+        at the loop state z, as the controller sees it (its measurements, noise-free)."""
+        law = self.law
+        z, t = casadi.SX.sym("z", self.n_state), casadi.SX.sym("t")
+        p = casadi.SX.sym("p", self.n_parameters)
+        y = self.measurement(z, t, casadi.SX.zeros(len(self.signal_names)), p)
+        r = _reference_functions(self.scenario, law, t)
+        c = self.state_layout.part(z, "controller")
+        period = (self.scenario.sample_time or 0.0) if law.sampled else None
+        mapping = law.casadi_symbols(y, r, p[: len(law.parameters)], c=c, dt=period)
+        values = [sympy_to_casadi(term, mapping) for term in terms]
+        return casadi.Function("law_terms", [z, t, p], [casadi.vertcat(*values)])
+
     def check_finite(self, states: np.ndarray, record: np.ndarray) -> None:
         """Raise `SimulationError` naming the first time and signal that blew up
         (`smc_design.simulation.diagnostics.check_finite`)."""
@@ -800,7 +814,7 @@ def simulate(
     try:
         return loop.result(states, record)
     except SimulationError as exc:
-        hint = loop.integrator_hint(states, p)
+        hint = "" if SINGULAR_SET in str(exc) else loop.integrator_hint(states, p)
         if hint:
             raise SimulationError(f"{exc}; {hint}") from None
         raise

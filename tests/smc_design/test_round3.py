@@ -69,3 +69,59 @@ def test_the_c_reads_the_second_derivative_after_the_rates():
     assert built.verification.passed
     assert built.package.manifest["references"] == ["yr", "yr_dot", "yr_ddot"]
     assert "r[2] = yr_ddot" in built.package.files["track.h"]
+
+
+def terminal(expr: str, initial: list[float], duration: float = 2.0) -> dict:
+    return {
+        "name": "terminal",
+        "model": {"states": ["e1", "e2"], "inputs": ["u"], "dynamics": ["e2", "u"]},
+        "parameters": {"a": 2.0, "beta": 1.0, "w": 0.01},
+        "surfaces": [{"expr": expr, "reaching": {"law": "exponential", "k": 1, "q": 2}}],
+        "scenario": {"duration": duration, "dt": 0.001, "initial_state": initial},
+    }
+
+
+@pytest.mark.parametrize(
+    ("expr", "initial", "zero"),
+    [
+        ("e2 + a*e1 + beta*sig(e1, 3/5)", [0.0, 0.0], "e1 = 0"),  # fast terminal, at rest
+        ("e1 + beta*sig(e2, 5/3)", [0.5, 0.0], "e2 = 0"),  # nonsingular terminal, e2 = 0
+    ],
+)
+def test_a_run_that_starts_on_the_singular_set_says_so(expr, initial, zero):
+    """It ended in 'diverged at t = 0 s: u = nan' or a dt hint before."""
+    with pytest.raises(smc_design.SimulationError) as caught:
+        smc_design.simulate(smc_design.load_design(terminal(expr, initial)))
+    message = str(caught.value)
+    assert f"the law is singular at the initial state: {zero} is in its singular set" in message
+    assert "rsig(x, p, width)" in message and "dt <" not in message and "cvodes" not in message
+
+
+@pytest.mark.parametrize(
+    ("expr", "initial"),
+    [("e2 + a*e1 + beta*rsig(e1, 3/5, w)", [0.0, 0.0]), ("e1 + beta*rsig(e2, 5/3, w)", [0.5, 0.0])],
+)
+def test_the_regularized_sig_keeps_the_law_finite(expr, initial):
+    design = smc_design.load_design(terminal(expr, initial, duration=6.0))
+    result = smc_design.simulate(design)
+    assert result.metrics["convergence_time"] is not None
+
+
+@pytest.mark.skipif(shutil.which("gcc") is None, reason="needs gcc")
+def test_the_c_of_a_regularized_terminal_surface_is_defined_at_zero(tmp_path):
+    import numpy as np
+
+    from codegen import generate
+    from codegen.build import build
+    from codegen.cortex_m4 import host_outputs
+
+    law = smc_design.load_design(terminal("e2 + a*e1 + beta*rsig(e1, 3/5, w)", [0, 0])).derive()
+    assert build(law, "float", samples=1000).verification.passed
+    points = [(0.0, 0.0), (0.0, 1.0), (1e-30, -1.0), (0.005, 0.3)]
+    package = generate(law, "double", vectors=np.array(points))
+    for name, text in package.files.items():
+        (tmp_path / name).write_text(text)
+    outputs = host_outputs(package, tmp_path)
+    assert outputs[:, 0].tolist() == [0, 0, 0, 0]  # code 0 where sig's derivative is infinite
+    expected = [law.evaluate({"e1": e1, "e2": e2})["u"] for e1, e2 in points]
+    assert outputs[:, 1] == pytest.approx(expected, rel=1e-12, abs=1e-12)

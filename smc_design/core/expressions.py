@@ -24,6 +24,7 @@ __all__ = [
     "BASE_FUNCTIONS",
     "ExpressionContext",
     "FunctionSpec",
+    "parse_condition",
     "parse_expression",
     "rsig",
     "sig",
@@ -180,6 +181,44 @@ class ExpressionContext:
     def with_functions(self, extra: Mapping[str, FunctionSpec]) -> ExpressionContext:
         """A copy that may also call ``extra``."""
         return ExpressionContext(self.names, {**self.functions, **extra})
+
+
+_COMPARISONS = {ast.Gt: 1, ast.GtE: 1, ast.Lt: -1, ast.LtE: -1}
+
+
+def parse_condition(source: object, field: str, context: ExpressionContext) -> sympy.Expr:
+    """A condition ``a > b`` (or ``<``, ``>=``, ``<=``) as the expression g that is > 0
+    exactly where it holds (a - b, or b - a); each side through `parse_expression`.
+
+    Examples
+    --------
+    >>> from smc_design.core.names import symbol
+    >>> ctx = ExpressionContext({"x": symbol("x")})
+    >>> parse_condition("abs(x) > 0.5", "fail_when", ctx)
+    Abs(x) - 0.5
+    >>> parse_condition("x < -1", "fail_when", ctx)
+    -x - 1
+    """
+    if not isinstance(source, str):
+        raise DesignError(field, 'expected a condition such as "abs(e1) > 0.5" (a string)')
+    if len(source) > MAX_LENGTH:
+        raise DesignError(field, f"longer than {MAX_LENGTH} characters")
+    try:
+        tree = ast.parse(source.strip(), mode="eval").body
+    except SyntaxError:
+        raise DesignError(field, f"not a condition: {source[:60]!r}") from None
+    if not (
+        isinstance(tree, ast.Compare) and len(tree.ops) == 1 and type(tree.ops[0]) in _COMPARISONS
+    ):
+        raise DesignError(
+            field, "expected one comparison, a > b, a < b, a >= b or a <= b (e.g. abs(e1) > 0.5)"
+        )
+    text = source.strip()
+    left = ast.get_source_segment(text, tree.left)
+    right = ast.get_source_segment(text, tree.comparators[0])
+    a = parse_expression(left, field, context)
+    b = parse_expression(right, field, context)
+    return a - b if _COMPARISONS[type(tree.ops[0])] > 0 else b - a
 
 
 def parse_expression(source: object, field: str, context: ExpressionContext) -> sympy.Expr:

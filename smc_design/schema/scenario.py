@@ -11,7 +11,7 @@ from typing import Any
 import sympy
 
 from ..core.errors import DesignError
-from ..core.expressions import ExpressionContext, parse_expression
+from ..core.expressions import ExpressionContext, parse_condition, parse_expression
 from ..core.integrators import METHODS
 from ..core.names import symbol
 from ..core.numbers import finite_number
@@ -32,8 +32,10 @@ SCENARIO_KEYS = frozenset(
         "integrator",
         "rtol",
         "atol",
+        "fail_when",
     }
 )
+MAX_FAIL_CONDITIONS = 16
 TIME = symbol("t")
 INITIAL_KEYS = ("robot_pose", "reference_pose", "robot_velocity", "initial_state")
 """The initial-condition keys of the built-in plants. A scenario takes the keys of its own
@@ -72,6 +74,10 @@ class Scenario:
         update; `noise_seed` seeds it.
     integrator
         A row of `smc_design.core.integrators.METHODS` (``"rk4"`` by default).
+    fail_when
+        Conditions that end a run as failed, condition text -> the expression g of the
+        states (plant and error) and t that is > 0 where it holds (`parse_condition`): a
+        ball touching its magnet, a joint at its stop.
     rtol, atol
         Relative and absolute tolerances of an adaptive integrator.
 
@@ -96,6 +102,7 @@ class Scenario:
     integrator: str = "rk4"
     rtol: float = 1e-8
     atol: float = 1e-10
+    fail_when: dict[str, sympy.Expr] = field(default_factory=dict)
 
     def initial_blocks(self) -> dict[str, tuple[float, ...]]:
         """The initial-condition keys that are set, by name."""
@@ -235,7 +242,9 @@ def parse_scenario(
     sample_time = _sample_time(table.get("sample_time"), dt, duration, f"{where}.sample_time")
     noise, seed = _noise(table.get("noise"), model, f"{where}.noise")
     integrator, rtol, atol = _integrator(table, where, sample_time, noise)
+    fail_when = _fail_when(table.get("fail_when"), model, f"{where}.fail_when")
     return Scenario(
+        fail_when=fail_when,
         duration=duration,
         dt=dt,
         initial=initial,
@@ -249,6 +258,26 @@ def parse_scenario(
         rtol=rtol,
         atol=atol,
     )
+
+
+def _fail_when(value: Any, model: ErrorModel, field: str) -> dict[str, sympy.Expr]:
+    """``fail_when``: one condition or a list of them, of the plant's states, the error states
+    and t."""
+    if value is None:
+        return {}
+    items = [value] if isinstance(value, str) else value
+    if not isinstance(items, list) or not items or len(items) > MAX_FAIL_CONDITIONS:
+        raise DesignError(
+            field,
+            f'expected a condition ("abs(e1) > 0.5") or a list of 1 to {MAX_FAIL_CONDITIONS}',
+        )
+    names = {s.name: s for s in (*model.plant.states, *model.states)}
+    context = ExpressionContext({**names, "t": TIME})
+    out: dict[str, sympy.Expr] = {}
+    for i, text in enumerate(items):
+        where = field if isinstance(value, str) else f"{field}[{i}]"
+        out[text if isinstance(text, str) else str(text)] = parse_condition(text, where, context)
+    return out
 
 
 def _initial_blocks(

@@ -306,6 +306,7 @@ def simulate_batch(
                         diverged[i] = True
                         messages[i] = (
                             f"simulation of {law.name} diverged at t = {bad_time[j]:.4g} s"
+                            + _failure_hint(block_scenarios[j])
                         )
                         for name in METRIC_NAMES:
                             metrics[name][i] = np.nan
@@ -349,3 +350,12 @@ def _parameter_rows(law: ControlLaw, parameters: Any) -> np.ndarray:
             )
         return rows
     return np.array([law.parameter_vector(overrides) for overrides in parameters])
+
+
+def _failure_hint(scenario: Scenario) -> str:
+    """What a metrics-only batch knows of why a run stopped where it has failure conditions:
+    one held, or the run diverged (simulate the run alone for which)."""
+    if not scenario.fail_when:
+        return ""
+    held = " or ".join(scenario.fail_when)
+    return f" (or failed: {held}, [scenario] fail_when)"

@@ -27,6 +27,15 @@ def check_finite(loop: ClosedLoop, states: np.ndarray, record: np.ndarray) -> No
     criterion of `smc_design.simulation.metrics.blown_up`, the same as inside batches)."""
     bad = blown_up(states, BLOW_UP)
     bad_record = blown_up(record, RECORD_BLOW_UP)
+    failed = loop.failed_conditions(states)
+    if failed is not None:
+        column, condition = failed
+        first_bad = np.flatnonzero(bad.any(axis=0) | bad_record.any(axis=0))
+        if not first_bad.size or column <= first_bad[0]:
+            raise SimulationError(
+                f"simulation of {loop.law.name} failed at t = {loop.time_grid()[column]:.4g} s:"
+                f" {condition} ([scenario] fail_when)"
+            )
     if not bad.any() and not bad_record.any():
         return
     column = min(

@@ -324,6 +324,9 @@ class ClosedLoop:
                 part(advanced, "plant"), part(advanced, "sensors"), c_next, hold
             )
 
+        failing = self._failing(z, t)
+        if failing is not None:  # a failed run stops: its next state is not a number
+            advanced = casadi.if_else(failing > 0, casadi.DM.nan(self.n_state, 1), advanced)
         u_now = hold if hold is not None else fresh
         saturated = casadi.fmin(casadi.fmax(u_now, low), high)
         r_now = _reference_functions(sc, law, t)
@@ -621,6 +624,41 @@ class ClosedLoop:
         return z_acc[self.state_layout.size :]
 
     # -- results ------------------------------------------------------------------------------
+
+    def _failing(self, z: Any, t: Any) -> Any:
+        """The largest of the scenario's ``fail_when`` expressions at (z, t) (> 0: failed), or
+        ``None`` without conditions."""
+        if not self.scenario.fail_when:
+            return None
+        return casadi.mmax(self._fail_values(z, t))
+
+    def _fail_values(self, z: Any, t: Any) -> Any:
+        """Each ``fail_when`` expression at (z, t), of the plant's states, the errors and t."""
+        part = self.state_layout.part
+        r = _reference_functions(self.scenario, self.law, t)
+        errors = self.plant.casadi_errors(part(z, "plant"), r)
+        mapping: dict[Any, Any] = {s: part(z, "plant")[i] for i, s in enumerate(self.plant.states)}
+        mapping.update({s: errors[i] for i, s in enumerate(self.law.model.states)})
+        mapping[symbol("t")] = t
+        conditions = self.scenario.fail_when.values()
+        return casadi.vertcat(*(sympy_to_casadi(g, mapping) for g in conditions))
+
+    def failed_conditions(self, states: np.ndarray) -> tuple[int, str] | None:
+        """(the first sample, the condition) where a ``fail_when`` condition holds along the
+        recorded ``states``, or ``None``."""
+        conditions = self.scenario.fail_when
+        if not conditions:
+            return None
+        z, t = casadi.SX.sym("z", self.n_state), casadi.SX.sym("t")
+        values = self._fail_values(z, t)
+        grid = self.time_grid()
+        function = casadi.Function("fail_when", [z, t], [values]).map(grid.size)
+        with np.errstate(invalid="ignore"):
+            held = np.asarray(function(states, grid[None, :])) > 0
+        if not held.any():
+            return None
+        column = int(np.argmax(held.any(axis=0)))
+        return column, list(conditions)[int(np.argmax(held[:, column]))]
 
     def law_terms(self, terms: list[Any]) -> casadi.Function:
         """(z, t, p) -> the value of each sympy expression of ``terms`` in the law's signals

@@ -125,3 +125,52 @@ def test_the_c_of_a_regularized_terminal_surface_is_defined_at_zero(tmp_path):
     assert outputs[:, 0].tolist() == [0, 0, 0, 0]  # code 0 where sig's derivative is infinite
     expected = [law.evaluate({"e1": e1, "e2": e2})["u"] for e1, e2 in points]
     assert outputs[:, 1] == pytest.approx(expected, rel=1e-12, abs=1e-12)
+
+
+FALLING = {
+    "name": "falling",
+    "model": {"states": ["e1", "e2"], "inputs": ["u"], "dynamics": ["e2", "9.81/0.5*sin(e1) + u"]},
+    "parameters": {"k": 0.5},
+    "law": {"u": "-k*e1"},  # too weak: the pendulum falls
+    "scenario": {
+        "duration": 3.0,
+        "dt": 0.001,
+        "initial_state": [0.3, 0.0],
+        "fail_when": "abs(e1) > 0.6",
+    },
+}
+
+
+@pytest.mark.parametrize("integrator", ["rk4", "cvodes"])
+def test_a_failure_condition_ends_the_run_with_its_reason(integrator):
+    document = {**FALLING, "scenario": {**FALLING["scenario"], "integrator": integrator}}
+    with pytest.raises(smc_design.SimulationError) as caught:
+        smc_design.simulate(smc_design.load_design(document))
+    assert str(caught.value) == (
+        "simulation of falling failed at t = 0.305 s: abs(e1) > 0.6 ([scenario] fail_when)"
+    )
+
+
+def test_a_batch_counts_a_failed_run_and_tuning_sees_it_infeasible():
+    from smc_design.simulation.batch import simulate_batch
+
+    design = smc_design.load_design(FALLING)
+    batch = simulate_batch(design, parameters=[{"k": 0.5}, {"k": 40.0}], compiled=False)
+    assert batch.diverged.tolist() == [True, False]
+
+
+@pytest.mark.parametrize(
+    ("value", "field"),
+    [
+        ("e1", "scenario.fail_when"),
+        ("abs(q) > 1", "scenario.fail_when"),
+        ([], "scenario.fail_when"),
+        (["e1 > 1", 3], "scenario.fail_when[1]"),
+        ("e1 == 1", "scenario.fail_when"),
+    ],
+)
+def test_a_bad_failure_condition_names_its_field(value, field):
+    document = {**FALLING, "scenario": {**FALLING["scenario"], "fail_when": value}}
+    with pytest.raises(smc_design.DesignError) as caught:
+        smc_design.load_design(document)
+    assert caught.value.field == field

@@ -239,7 +239,7 @@ def _cmd_tune(args: argparse.Namespace) -> int:
     design = load_design(args.design)
     output_file(args.out, force=args.force)  # a bad path is refused before the budget is spent
     check_tuned_design(design)  # and a file that could not be written back
-    bar = None if args.json else _ProgressBar(args.budget)
+    bar = None if args.json else _ProgressBar(args.budget, args.generations)
     result = tune(
         design,
         method=args.method,
@@ -329,17 +329,19 @@ def _seconds(value: float | None) -> str:
 class _ProgressBar:
     """A one-line progress bar on stderr (a line every few seconds when not a terminal)."""
 
-    def __init__(self, budget: float = 0.0) -> None:
+    def __init__(self, budget: float = 0.0, generations: int | None = None) -> None:
         self.budget = budget
+        self.generations = generations
         self.tty = sys.stderr.isatty()
         self.last = -1.0
 
     def update(self, fraction: float, best: float, runs: int) -> None:
-        self.show(
-            "tune",
-            fraction,
-            f"{fraction * self.budget:5.1f}/{self.budget:g} s  best {best:.6g}  {runs} runs",
+        done = (
+            f"generation {round(fraction * self.generations)}/{self.generations}"
+            if self.generations
+            else f"{fraction * self.budget:5.1f}/{self.budget:g} s"
         )
+        self.show("tune", fraction, f"{done}  best {best:.6g}  {runs} runs")
 
     def count(self, done: int, total: int) -> None:
         self.show("robust", done / total, f"{done}/{total} samples")

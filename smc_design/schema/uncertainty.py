@@ -396,7 +396,7 @@ def parse_uncertainty(
         for name, value in entries.items():
             field = f"uncertainty.{group}.{name}"
             if name not in allowed[group]:
-                raise DesignError(field, _unknown_name(group, allowed[group]))
+                raise DesignError(field, _unknown_name(group, allowed[group], bool(quantized)))
             quantities[f"{group}.{name}"] = _distribution(value, field)
     if "sample_time" in table:
         quantities["sample_time"] = _distribution(table["sample_time"], "uncertainty.sample_time")
@@ -473,7 +473,7 @@ def _plant_names(plant: Plant, parameters: Mapping[str, float]) -> list[str]:
     return [n for n in (*plant.parameters, *parameters) if n in used]
 
 
-def _unknown_name(group: str, allowed: Sequence[str]) -> str:
+def _unknown_name(group: str, allowed: Sequence[str], measured: bool = False) -> str:
     if not allowed:
         what = {
             "disturbance": "the scenario has no disturbance to scale",
@@ -485,7 +485,7 @@ def _unknown_name(group: str, allowed: Sequence[str]) -> str:
         "initial": "plant state",
         "plant": "parameter of the plant's rates",
         "disturbance": "input",
-        "noise": "measured signal",
+        "noise": "measured output" if measured else "error state",
         "quantization": "measured output",
     }[group]
     return f"unknown {kind} (one of: {', '.join(allowed)})"

@@ -514,7 +514,8 @@ def tune(
     seed
         Makes the search reproducible.
     progress
-        Called after each generation with (fraction of budget used, best objective, runs).
+        Called after each generation with (fraction of the work done: of the budget, or of
+        the ``generations`` when given; best objective, runs).
     generations
         Stop after this many generations (differential evolution) or starts (IPOPT) instead
         of at the time budget: with the same seed the result is then identical from run to
@@ -568,13 +569,15 @@ def tune(
     ):
         raise DesignError("generations", f"must be a positive integer, got {generations!r}")
 
+    completed = [0]  # generations finished (robust tuning's nominal comparison runs as many)
+
     def stop(intermediate_result: Any = None) -> bool:
         used = (time.perf_counter() - start) / budget
         if progress is not None:
-            progress(min(used, 1.0), objective.best_value, objective.evaluations)
+            # under a generation count the work is counted in generations, not in seconds
+            done = used if generations is None else completed[0] / generations
+            progress(min(done, 1.0), objective.best_value, objective.evaluations)
         return generations is None and used >= 1.0
-
-    completed = [0]  # generations finished (robust tuning's nominal comparison runs as many)
 
     def counting(callback: Callable[..., bool]) -> Callable[..., bool]:
         def counted(intermediate_result: Any = None) -> bool:

@@ -174,3 +174,18 @@ def test_a_bad_failure_condition_names_its_field(value, field):
     with pytest.raises(smc_design.DesignError) as caught:
         smc_design.load_design(document)
     assert caught.value.field == field
+
+
+def test_progress_under_generations_counts_generations():
+    """The bar showed a fraction of the 60 s budget under --generations."""
+    from smc_design.studies.tuning import tune
+
+    document = {**FALLING, "tuning": {"parameters": {"k": [20.0, 50.0]}}}
+    seen = []
+    tune(
+        smc_design.load_design(document),
+        generations=3,
+        seed=1,
+        progress=lambda fraction, best, runs: seen.append(fraction),
+    )
+    assert seen == pytest.approx([1 / 3, 2 / 3, 1.0])

@@ -484,7 +484,11 @@ def bench_robust_cluster(cap_s: float, progress: Progress) -> dict[str, Any]:
     progress(f"robust_cluster: {ROBUST_SAMPLES} samples, this machine")
     local = robustness("paper_nsmc", samples=ROBUST_SAMPLES, seed=0)
     with LocalCluster(
-        n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None
+        n_workers=2,
+        threads_per_worker=1,
+        processes=True,
+        dashboard_address=None,
+        host="127.0.0.1",  # nothing of the bench's cluster listens beyond this machine
     ) as cluster:
         progress(f"robust_cluster: {ROBUST_SAMPLES} samples, two-worker LocalCluster")
         remote = robustness(

@@ -10,13 +10,15 @@ only taken from the task that finished it, so no sample is lost or counted twice
 from __future__ import annotations
 
 import contextlib
+import socket
+import threading
 import uuid
 from collections.abc import Callable, Iterator, Sequence
 from typing import Any
 
 from ..core.errors import DesignError, ToolchainError
 
-__all__ = ["CONNECT_TIMEOUT_S", "connect", "each_completed"]
+__all__ = ["CONNECT_TIMEOUT_S", "SCHEMES", "check_address", "connect", "each_completed"]
 
 CONNECT_TIMEOUT_S = 5.0
 
@@ -31,27 +33,99 @@ def _distributed() -> Any:
     return distributed
 
 
+SCHEMES = ("tcp", "tls")
+"""The transports a study connects over (Dask's inproc, unix and ucx are refused by name)."""
+
+
+def check_address(address: object) -> tuple[str, str, int]:
+    """``address`` as (scheme, host, port), refused in one line naming ``scheduler`` unless it
+    is ``tcp://host:port``, ``tls://host:port`` or ``host:port`` with a port in 1..65535.
+
+    Examples
+    --------
+    >>> check_address("tcp://10.0.0.9:8786"), check_address("localhost:8786")
+    (('tcp', '10.0.0.9', 8786), ('tcp', 'localhost', 8786))
+    >>> check_address("inproc://x")
+    Traceback (most recent call last):
+    ...
+    smc_design.DesignError: scheduler: 'inproc://x': a study connects over tcp:// or tls://, not inproc://
+    """
+    if not isinstance(address, str) or not address:
+        raise DesignError("scheduler", "expected an address such as tcp://host:8786")
+    shown = repr(address) if len(address) <= 80 else repr(address[:80] + "...")
+    if any(not c.isprintable() or c.isspace() for c in address):
+        raise DesignError("scheduler", f"{shown}: an address holds no spaces or control characters")
+    scheme, separator, rest = address.rpartition("://")
+    if not separator:
+        scheme, rest = "tcp", address
+    if scheme not in SCHEMES:
+        what = f"not {scheme}://" if scheme else "give the scheme"
+        raise DesignError("scheduler", f"{shown}: a study connects over tcp:// or tls://, {what}")
+    host, colon, port_text = rest.rpartition(":")
+    if not colon or not host or "/" in rest:
+        raise DesignError("scheduler", f"{shown}: expected {scheme}://host:port")
+    if not port_text.isdigit() or not 1 <= int(port_text) <= 65535:
+        raise DesignError("scheduler", f"{shown}: the port must be a number in 1..65535")
+    return scheme, host.strip("[]"), int(port_text)
+
+
 @contextlib.contextmanager
 def connect(address: str, timeout: float = CONNECT_TIMEOUT_S) -> Iterator[Any]:
-    """A client of the scheduler at ``address``; a `DesignError` naming ``scheduler`` when it
-    does not answer within ``timeout`` seconds."""
+    """A client of the scheduler at ``address`` with at least one worker; a `DesignError`
+    naming ``scheduler`` when the address is not one (`check_address`), or when the
+    scheduler does not answer, or has no worker, within ``timeout`` seconds each (a silent
+    server or one that speaks another protocol is abandoned at the deadline)."""
+    scheme, host, port = check_address(address)
     distributed = _distributed()
-    if "://" not in address and ":" not in address:
+    try:  # a closed port or an unknown host, refused at once
+        socket.create_connection((host, port), timeout=timeout).close()
+    except OSError as exc:
         raise DesignError(
-            "scheduler", f"{address!r} is not a scheduler address (e.g. tcp://host:8786)"
-        )
-    try:
-        client = distributed.Client(address, timeout=timeout, set_as_default=False)
-    except (OSError, TimeoutError, ValueError) as exc:
-        reason = " ".join(str(exc).split()) or type(exc).__name__
-        raise DesignError(
-            "scheduler",
-            f"cannot reach a Dask scheduler at {address} within {timeout:g} s ({reason[:160]})",
+            "scheduler", f"cannot reach {address} within {timeout:g} s ({_reason(exc)})"
         ) from None
+    client = _within(
+        timeout + 1.0,
+        lambda: distributed.Client(address, timeout=timeout, set_as_default=False),
+        f"cannot reach a Dask scheduler at {address} within {timeout:g} s",
+    )
     try:
+        _within(
+            timeout + 1.0,
+            lambda: client.wait_for_workers(1, timeout=timeout),
+            f"the Dask scheduler at {address} has no worker (waited {timeout:g} s)",
+        )
         yield client
     finally:
-        client.close()
+        with contextlib.suppress(Exception):
+            client.close(timeout=timeout)
+
+
+def _reason(exc: BaseException) -> str:
+    return (" ".join(str(exc).split()) or type(exc).__name__)[:160]
+
+
+def _within(seconds: float, work: Callable[[], Any], failure: str) -> Any:
+    """``work()`` on a helper thread, given up after ``seconds``: a Dask handshake with a
+    server that never answers would otherwise hold the run for minutes."""
+    outcome: list[Any] = []
+    done = threading.Event()
+
+    def run() -> None:
+        try:
+            outcome.append((True, work()))
+        except BaseException as exc:  # the client's own errors: timeouts, refused handshakes
+            outcome.append((False, exc))
+        finally:
+            done.set()
+
+    # a daemon thread: one stuck in a handshake must not hold the interpreter at its exit
+    threading.Thread(target=run, name="smc-design-dask-connect", daemon=True).start()
+    if not done.wait(seconds):
+        raise DesignError("scheduler", f"{failure} (no answer)")
+    ok, value = outcome[0]
+    if not ok:
+        raise DesignError("scheduler", f"{failure} ({_reason(value)})") from None
+    return value
 
 
 def each_completed(
@@ -77,7 +151,15 @@ def each_completed(
         for future in distributed.as_completed(futures, loop=client.loop):
             if stop:
                 break
-            yield future.result()
+            try:
+                result = future.result()
+            except distributed.KilledWorker as exc:  # every worker that ran it died
+                raise ToolchainError(
+                    "the Dask cluster lost the workers running a chunk (KilledWorker: the"
+                    " scheduler gave up on it): start workers and run the study again",
+                    _reason(exc),
+                ) from None
+            yield result
     finally:
         pending = [f for f in futures if not f.done()]
         if pending:

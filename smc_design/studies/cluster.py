@@ -75,7 +75,7 @@ def connect(address: str, timeout: float = CONNECT_TIMEOUT_S) -> Iterator[Any]:
     naming ``scheduler`` when the address is not one (`check_address`), or when the
     scheduler does not answer, or has no worker, within ``timeout`` seconds each (a silent
     server or one that speaks another protocol is abandoned at the deadline)."""
-    scheme, host, port = check_address(address)
+    _scheme, host, port = check_address(address)
     distributed = _distributed()
     try:  # a closed port or an unknown host, refused at once
         socket.create_connection((host, port), timeout=timeout).close()

@@ -3,6 +3,7 @@ every wait (connect, handshake, first worker) is bounded by CONNECT_TIMEOUT_S.""
 
 from __future__ import annotations
 
+import contextlib
 import socket
 import threading
 
@@ -34,13 +35,18 @@ def test_a_bad_address_is_refused_before_connecting(address, words):
     assert "\n" not in str(caught.value).replace(repr(address), "")
 
 
+def _refusal(address: str) -> smc_design.DesignError:
+    """The refusal of ``connect(address)`` (2 s per wait)."""
+    with pytest.raises(smc_design.DesignError) as caught, connect(address, timeout=2.0):
+        pass
+    return caught.value
+
+
 def test_a_closed_port_is_one_line():
     with socket.socket() as probe:  # a port nobody listens on
         probe.bind(("127.0.0.1", 0))
         port = probe.getsockname()[1]
-    with pytest.raises(smc_design.DesignError, match=r"^scheduler: cannot reach tcp://127"):
-        with connect(f"tcp://127.0.0.1:{port}", timeout=2.0):
-            pass
+    assert _refusal(f"tcp://127.0.0.1:{port}").reason.startswith("cannot reach tcp://127")
 
 
 def _server(reply: bytes | None) -> tuple[socket.socket, int]:
@@ -58,10 +64,8 @@ def _server(reply: bytes | None) -> tuple[socket.socket, int]:
                 return
             held.append(connection)
             if reply is not None:
-                try:
+                with contextlib.suppress(OSError):
                     connection.sendall(reply)
-                except OSError:
-                    pass
 
     threading.Thread(target=serve, daemon=True).start()
     return server, server.getsockname()[1]
@@ -78,11 +82,9 @@ def test_a_server_that_is_no_scheduler_is_abandoned(reply):
     pytest.importorskip("distributed")
     server, port = _server(reply)
     try:
-        with pytest.raises(smc_design.DesignError) as caught:
-            with connect(f"tcp://127.0.0.1:{port}", timeout=2.0):
-                pass
-        assert caught.value.field == "scheduler"
-        assert f"cannot reach a Dask scheduler at tcp://127.0.0.1:{port}" in caught.value.reason
+        refusal = _refusal(f"tcp://127.0.0.1:{port}")
+        assert refusal.field == "scheduler"
+        assert f"cannot reach a Dask scheduler at tcp://127.0.0.1:{port}" in refusal.reason
     finally:
         server.close()
 
@@ -90,16 +92,7 @@ def test_a_server_that_is_no_scheduler_is_abandoned(reply):
 @pytest.mark.slow
 def test_a_scheduler_without_workers_is_named():
     distributed = pytest.importorskip("distributed")
-    with (
-        distributed.LocalCluster(
-            n_workers=0,
-            processes=False,
-            protocol="tcp://",
-            dashboard_address=None,
-            scheduler_port=0,
-        ) as cluster,
-        pytest.raises(smc_design.DesignError) as caught,
-    ):
-        with connect(cluster.scheduler_address, timeout=2.0):
-            pass
-    assert "has no worker" in caught.value.reason
+    with distributed.LocalCluster(
+        n_workers=0, processes=False, protocol="tcp://", dashboard_address=None, scheduler_port=0
+    ) as cluster:
+        assert "has no worker" in _refusal(cluster.scheduler_address).reason

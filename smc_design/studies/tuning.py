@@ -32,6 +32,8 @@ from tomlkit.items import InlineTable, Item
 
 from ..core.errors import DesignError
 from ..core.integrators import METHODS as INTEGRATORS
+from ..core.numbers import finite_number
+from ..models.plants import Plant
 from ..output.files import output_file
 from ..output.toml_writer import toml_item
 from ..schema.cascade import outer_design_file
@@ -101,6 +103,7 @@ class TuningSpec:
     weights: dict[str, float]
     scenarios: list[Scenario]
     robust: RobustSpec | None = None
+    plants: list[Plant] = field(default_factory=list)  # per scenario: its `plant` changes
 
     def box(self) -> tuple[np.ndarray, np.ndarray]:
         """The lower and the upper bounds as arrays, in the order of `bounds`."""
@@ -181,9 +184,21 @@ def tuning_spec(design: Design) -> TuningSpec:
     base = dict(design.document.get("scenario", {}))
     overrides = table.get("scenarios") or [{}]
     scenarios = [
-        parse_scenario(merged_scenario(base, o), design.model, f"tuning.scenarios[{i}]")
+        parse_scenario(
+            merged_scenario(base, {k: v for k, v in o.items() if k != "plant"}),
+            design.model,
+            f"tuning.scenarios[{i}]",
+        )
         for i, o in enumerate(overrides)
     ]
+    plants = [_scenario_plant(design, o.get("plant"), i) for i, o in enumerate(overrides)]
+    robust = _robust_spec(design, table.get("robust"))
+    changed = [i for i, o in enumerate(overrides) if "plant" in o]
+    if robust is not None and changed:
+        raise DesignError(
+            f"tuning.scenarios[{changed[0]}].plant",
+            "not with [tuning] robust: robust tuning varies the plant by [uncertainty] plant",
+        )
     for i, scenario in enumerate(scenarios):
         method = INTEGRATORS[scenario.integrator]
         if not method.foldable:
@@ -193,7 +208,39 @@ def tuning_spec(design: Design) -> TuningSpec:
                 f"{method.name} cannot be folded into the compiled tuning objective:"
                 " tune with a fixed-step method (rk4, heun, euler)",
             )
-    return TuningSpec(bounds, weights, scenarios, _robust_spec(design, table.get("robust")))
+    return TuningSpec(bounds, weights, scenarios, robust, plants)
+
+
+def _scenario_plant(design: Design, table: Any, index: int) -> Plant:
+    """The plant of one tuning scenario: the design's, with the scenario's ``plant =
+    { parameters = { name = value } }`` (a heavier robot, a weaker motor) applied."""
+    if table is None:
+        return design.plant
+    where = f"tuning.scenarios[{index}].plant"
+    if not isinstance(table, Mapping) or set(table) - {"parameters"} or "parameters" not in table:
+        raise DesignError(where, "expected { parameters = { name = value } }")
+    values = table["parameters"]
+    if not isinstance(values, Mapping) or not values:
+        raise DesignError(f"{where}.parameters", "expected a non-empty table { name = value }")
+    plant = design.plant
+    used = {s.name for s in plant.rates.free_symbols}
+    known = [n for n in (*plant.parameters, *design.parameters) if n in used]
+    changes: dict[str, float] = {}
+    for name, value in values.items():
+        field_name = f"{where}.parameters.{name}"
+        if name not in known:
+            raise DesignError(
+                field_name,
+                "not a parameter of the simulated plant's rates"
+                f" (one of: {', '.join(known) or 'none'})",
+            )
+        changes[name] = finite_number(value, field_name)
+        constant = design.model.constraints.get(name)
+        if constant is not None:
+            constant.check(changes[name], field_name)
+    own = {n: v for n, v in changes.items() if n in plant.parameters}
+    shared = {n: v for n, v in changes.items() if n not in plant.parameters}
+    return plant.with_changes(overrides=shared, parameters=own)
 
 
 def _robust_spec(design: Design, table: Any) -> RobustSpec | None:
@@ -226,7 +273,11 @@ class _Objective:
         self.index = [self.names.index(n) for n in spec.bounds]
         self.base = self.law.parameter_vector()
         self.plant, self.tracking = design.plant, design.tracking
-        self.loops = [Batch(ClosedLoop.of(design, sc, compiled=None)) for sc in spec.scenarios]
+        plants = spec.plants or [design.plant] * len(spec.scenarios)
+        self.loops = [
+            Batch(ClosedLoop(self.law, sc, None, plant, design.tracking))
+            for sc, plant in zip(spec.scenarios, plants)
+        ]
         self.seed = seed
         self.runners = []
         if spec.robust is not None:
@@ -356,8 +407,9 @@ def _gradient_objective(objective: _Objective, spec: TuningSpec) -> tuple[Any, A
     for k, i in enumerate(objective.index):
         p[i] = low[k] + (high[k] - low[k]) * z[k]
     total = 0
-    for scenario in spec.scenarios:
-        loop = ClosedLoop(law, scenario, False, objective.plant, objective.tracking)
+    plants = spec.plants or [objective.plant] * len(spec.scenarios)
+    for scenario, plant in zip(spec.scenarios, plants):
+        loop = ClosedLoop(law, scenario, False, plant, objective.tracking)
         samples = scenario.steps + 1
         final = loop.step_with_metrics().fold(samples)(
             casadi.DM(loop.metric_start(scenario)),
@@ -384,8 +436,9 @@ def gradient_memory(design: Design, spec: TuningSpec) -> list[int]:
     for paper_nsmc, estimated 4.5 kB)."""
     law = _smoothed_law(design.derive())
     sizes = []
-    for scenario in spec.scenarios:
-        step = ClosedLoop(law, scenario, False, design.plant, design.tracking).step_with_metrics()
+    plants = spec.plants or [design.plant] * len(spec.scenarios)
+    for scenario, plant in zip(spec.scenarios, plants):
+        step = ClosedLoop(law, scenario, False, plant, design.tracking).step_with_metrics()
         per_step = 8 * (step.n_instructions() + step.nnz_in() + step.nnz_out())
         sizes.append(per_step * (scenario.steps + 1))
     return sizes

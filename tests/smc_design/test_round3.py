@@ -189,3 +189,26 @@ def test_progress_under_generations_counts_generations():
         progress=lambda fraction, best, runs: seen.append(fraction),
     )
     assert seen == pytest.approx([1 / 3, 2 / 3, 1.0])
+
+
+def test_a_tuning_scenario_may_simulate_another_plant():
+    """`[tuning] scenarios` with `plant = { parameters = ... }`: that scenario's robot is
+    heavier, the others keep the design's (it was refused as an unknown scenario key)."""
+    from smc_design.studies.tuning import tuning_spec
+
+    design = smc_design.load_design("turtlebot3_nsmc")
+    document = {
+        **design.document,
+        "tuning": {
+            **design.document["tuning"],
+            "scenarios": [{}, {"plant": {"parameters": {"m": 1.3}}}],
+        },
+    }
+    spec = tuning_spec(smc_design.load_design(document))
+    assert [dict(p.overrides) for p in spec.plants] == [{}, {"m": 1.3}]
+    heavier = dict(
+        document, tuning={**document["tuning"], "scenarios": [{"plant": {"parameters": {"m": -1}}}]}
+    )
+    with pytest.raises(smc_design.DesignError) as caught:
+        tuning_spec(smc_design.load_design(heavier))
+    assert caught.value.field == "tuning.scenarios[0].plant.parameters.m"

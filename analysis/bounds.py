@@ -516,7 +516,13 @@ def _reaching_residuals(
     )
     reference_values = np.asarray(refs.map(result.t.size)(result.t[None, :]))
     measured = np.asarray(
-        sdot(result.states.T, reference_values, result.inputs.T, result.controller_states.T)
+        # the law's own states: an output-feedback run records its observers' after them
+        sdot(
+            result.states.T,
+            reference_values,
+            result.inputs.T,
+            result.controller_states[:, : len(law.controller_states)].T,
+        )
     )
     out: list[float | None] = []
     for i in range(len(law.surfaces)):
@@ -775,7 +781,8 @@ def compute_bounds(design: smc_design.Design | str, delta: float | None = None) 
         if design.outer is not None
         else _sliding_phase(law, result, surfaces, split),
         simulation=result,
-        perturbations=_perturbations(design.scenario),
+        perturbations=_perturbations(design.scenario)
+        + (("a law on the observers' estimates",) if design.sensing is not None else ()),
     )
 
 

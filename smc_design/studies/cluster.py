@@ -45,27 +45,31 @@ def check_address(address: object) -> tuple[str, str, int]:
     --------
     >>> check_address("tcp://10.0.0.9:8786"), check_address("localhost:8786")
     (('tcp', '10.0.0.9', 8786), ('tcp', 'localhost', 8786))
-    >>> check_address("inproc://x")
+    >>> check_address("inproc://x")  # doctest: +ELLIPSIS
     Traceback (most recent call last):
     ...
-    smc_design.DesignError: scheduler: 'inproc://x': a study connects over tcp:// or tls://, not inproc://
+    smc_design.DesignError: scheduler: 'inproc://x' is not a scheduler address: ... not inproc://
     """
     if not isinstance(address, str) or not address:
         raise DesignError("scheduler", "expected an address such as tcp://host:8786")
     shown = repr(address) if len(address) <= 80 else repr(address[:80] + "...")
+
+    def refuse(why: str) -> DesignError:
+        return DesignError("scheduler", f"{shown} is not a scheduler address: {why}")
+
     if any(not c.isprintable() or c.isspace() for c in address):
-        raise DesignError("scheduler", f"{shown}: an address holds no spaces or control characters")
+        raise refuse("an address holds no spaces or control characters")
     scheme, separator, rest = address.rpartition("://")
     if not separator:
         scheme, rest = "tcp", address
     if scheme not in SCHEMES:
-        what = f"not {scheme}://" if scheme else "give the scheme"
-        raise DesignError("scheduler", f"{shown}: a study connects over tcp:// or tls://, {what}")
+        wrong = f"not {scheme}://" if scheme else "give the scheme"
+        raise refuse(f"a study connects over tcp:// or tls://, {wrong}")
     host, colon, port_text = rest.rpartition(":")
     if not colon or not host or "/" in rest:
-        raise DesignError("scheduler", f"{shown}: expected {scheme}://host:port")
+        raise refuse(f"expected {scheme}://host:port (e.g. tcp://host:8786)")
     if not port_text.isdigit() or not 1 <= int(port_text) <= 65535:
-        raise DesignError("scheduler", f"{shown}: the port must be a number in 1..65535")
+        raise refuse("the port must be a number in 1..65535")
     return scheme, host.strip("[]"), int(port_text)
 
 
@@ -81,7 +85,8 @@ def connect(address: str, timeout: float = CONNECT_TIMEOUT_S) -> Iterator[Any]:
         socket.create_connection((host, port), timeout=timeout).close()
     except OSError as exc:
         raise DesignError(
-            "scheduler", f"cannot reach {address} within {timeout:g} s ({_reason(exc)})"
+            "scheduler",
+            f"cannot reach a Dask scheduler at {address} within {timeout:g} s ({_reason(exc)})",
         ) from None
     client = _within(
         timeout + 1.0,

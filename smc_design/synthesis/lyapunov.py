@@ -71,7 +71,7 @@ def moreno_osorio_p(k1: float, k2: float) -> np.ndarray:
     array([[132.,  -4.],
            [ -4.,   1.]])
     """
-    return np.array([[2 * k2 + k1**2 / 2, -k1 / 2], [-k1 / 2, 1.0]])
+    return np.array([[2 * k2 + k1 * k1 / 2, -k1 / 2], [-k1 / 2, 1.0]])
 
 
 def _rate(k1: float, k2: float, p: np.ndarray, big_l: float, tau: float) -> float:
@@ -124,15 +124,20 @@ def sta_certificate(k1: float, k2: float, big_l: float = 0.0) -> Certificate:
     start = start / start[1, 1]
 
     def unpack(x: np.ndarray) -> tuple[np.ndarray, float]:
-        p = np.array([[math.exp(x[0]), x[1]], [x[1], 1.0]])
-        return p, math.exp(x[2]) if gl > 0 else 0.0
+        p = np.array([[float(np.exp(x[0])), x[1]], [x[1], 1.0]])
+        return p, float(np.exp(x[2])) if gl > 0 else 0.0
 
     def objective(x: np.ndarray) -> float:
         p, tau = unpack(x)
-        value = _rate(g1, g2, p, gl, tau)
+        with np.errstate(all="ignore"):  # a gain near the float range overflows: no verdict
+            try:
+                value = _rate(g1, g2, p, gl, tau)
+            except (np.linalg.LinAlgError, OverflowError, ValueError):
+                value = -math.inf
         return -value if math.isfinite(value) else 1e300
 
-    starts = [np.array([math.log(start[0, 0]), start[0, 1], 0.0]), np.zeros(3)]
+    first = start[0, 0] if math.isfinite(start[0, 0]) and start[0, 0] > 0 else 1.0
+    starts = [np.array([math.log(first), start[0, 1], 0.0]), np.zeros(3)]
     options = {"xatol": 1e-9, "fatol": 1e-12, "maxiter": 1500}
     best = min(
         (minimize(objective, x0, method="Nelder-Mead", options=options) for x0 in starts),

@@ -140,7 +140,10 @@ def _twisting_conditions(numbers: Mapping[str, Sequence[float]]) -> list[GainCon
         return []
     bound = numbers["L"][0]
     out = [GainCondition(f"k2 > L ({k2:g} > {bound:g})", k2 > bound)]
-    certificate = sta_certificate(k1, k2, bound)
+    # past a few sqrt(k2) a larger k1 does not lower the certificate's rate (measured: 1 - L/k2
+    # from k1 = 3 sqrt(k2) to 1e6 sqrt(k2)), while the search loses double precision near
+    # k1^2/k2 = 1e12: the verdict is taken at k1 = min(k1, 1e3 sqrt(k2))
+    certificate = sta_certificate(min(k1, 1e3 * math.sqrt(k2)), k2, bound)
     out.append(
         GainCondition(
             "a quadratic Lyapunov certificate against L (V = zeta'P zeta, S-procedure: best"

@@ -46,7 +46,9 @@ def test_a_closed_port_is_one_line():
     with socket.socket() as probe:  # a port nobody listens on
         probe.bind(("127.0.0.1", 0))
         port = probe.getsockname()[1]
-    assert _refusal(f"tcp://127.0.0.1:{port}").reason.startswith("cannot reach tcp://127")
+    assert _refusal(f"tcp://127.0.0.1:{port}").reason.startswith(
+        "cannot reach a Dask scheduler at tcp://127"
+    )
 
 
 def _server(reply: bytes | None) -> tuple[socket.socket, int]:

@@ -47,7 +47,8 @@ def test_a_terminal_surface_derives_and_is_singular_where_its_law_is(expr):
 def test_a_nonsingular_terminal_surface_is_singular_where_its_rate_error_vanishes():
     law = design("e1 + b*sig(e2, 7/5)").derive()
     assert law.singular_when == (symbol("e2"),)
-    with pytest.raises(smc_design.SimulationError, match=r"diverged at t = 0 s"):
+    singular = r"singular at the initial state: e2 = 0 is in its singular set"
+    with pytest.raises(smc_design.SimulationError, match=singular):
         smc_design.simulate(design("e1 + b*sig(e2, 7/5)"))  # it starts at e2 = 0
 
 

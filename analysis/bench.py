@@ -22,6 +22,7 @@ import sympy
 import smc_design
 from smc_design.core import ToolchainError
 from smc_design.models import unicycle
+from smc_design.simulation import PORTABLE_FLAGS
 from smc_design.synthesis import surface_rates
 
 __all__ = ["BENCHMARKS", "format_table", "run_benchmarks"]
@@ -264,8 +265,7 @@ def _c_loop(loop: Any, starts: Any, parameters: Any) -> tuple[float, list[float]
         subprocess.run(
             [
                 compiler,
-                "-O2",
-                "-march=native",
+                *PORTABLE_FLAGS,  # the same code generation as ours: a fair ratio
                 "-o",
                 str(where / "loop"),
                 str(where / "main.c"),

@@ -30,11 +30,13 @@ from .metrics import (
     metrics_from_accumulator,
     tracking_error,
 )
+from .native import PORTABLE_FLAGS
 
 __all__ = [
     "BLOW_UP",
     "CONVERGENCE_TOLERANCE",
     "METRIC_NAMES",
+    "PORTABLE_FLAGS",
     "RECORD_BLOW_UP",
     "ClosedLoop",
     "Layout",

@@ -44,6 +44,7 @@ from .metrics import (
     blown_up,
     compute_metrics,
 )
+from .native import PORTABLE_FLAGS
 from .result import SimulationError, SimulationResult, reference_signals
 
 ROLLOUT_CHUNK = 500  # steps per compiled call of `ClosedLoop.run`
@@ -142,7 +143,7 @@ class ClosedLoop:
             self._jit_options = {
                 "jit": True,
                 "compiler": "shell",
-                "jit_options": {"flags": ["-O2", "-march=native"], "verbose": False},
+                "jit_options": {"flags": list(PORTABLE_FLAGS), "verbose": False},
             }
         self.step, self.rates, self.record = self._build_functions()
         self._rollout: casadi.Function | None = None

@@ -22,7 +22,12 @@ import numpy as np
 from ..core.errors import ToolchainError
 from ..core.tools import run as run_tool
 
-__all__ = ["NativeBatch", "native_available"]
+__all__ = ["PORTABLE_FLAGS", "NativeBatch", "native_available"]
+
+PORTABLE_FLAGS = ("-O2", "-ffp-contract=off")
+"""How compiled loops are built: for any x86-64 or ARM CPU (no -march=native) and without
+fused multiply-adds, so that a run gives the same bits on every worker of a cluster and the
+same as CasADi's own evaluation (a study split over machines must not depend on the CPU)."""
 
 _DRIVER = r"""
 #include <stdlib.h>
@@ -113,8 +118,7 @@ class NativeBatch:
         built = run_tool(
             [
                 compiler,
-                "-O2",
-                "-march=native",
+                *PORTABLE_FLAGS,
                 "-shared",
                 "-fPIC",
                 "-o",

@@ -16,7 +16,8 @@ the level set V = c, zeta_1^2 <= c (P^-1)_11: V' <= -(lambda / (P^-1)_11^(1/2)) 
 
 Every quantity here is invariant under a change of the unit of s (s -> c s, k1 -> c^(1/2) k1,
 k2 and L -> c k2, c L): the certificate's verdict and the time bound do not depend on it.
-At L = 0 the multiplier drops out (Q = -(A'P + PA)). DESIGN.md section 8 has the derivation.
+At L = 0 the multiplier drops out (Q = -(A'P + PA)). docs/schema.md (reaching laws,
+`super_twisting`) states the check and the bound.
 """
 
 from __future__ import annotations

@@ -192,8 +192,8 @@ def test_gain_verdict_and_bounds_do_not_depend_on_the_unit_of_s():
 
 
 def test_the_coordinate_free_bound_is_the_documented_one():
-    """DESIGN.md section 8: 0.170 s for k1 = 8, k2 = 50, s0 = 0.04 (exact 0.0646 s) and 7.88 s
-    for k1 = 15, k2 = 10, s0 = -10 (exact 0.713 s), with Moreno and Osorio's P."""
+    """With Moreno and Osorio's P: 0.170 s for k1 = 8, k2 = 50, s0 = 0.04 (exact 0.0646 s) and
+    7.88 s for k1 = 15, k2 = 10, s0 = -10 (exact 0.713 s; the README's figure)."""
     assert super_twisting_lyapunov_bound(8, 50, 0.04) == pytest.approx(0.170, abs=5e-4)
     assert super_twisting_lyapunov_bound(15, 10, -10) == pytest.approx(7.88, abs=5e-3)
     assert super_twisting_reaching_time(8, 50, 0.04) == pytest.approx(0.0646, abs=5e-5)

@@ -9,7 +9,13 @@ from __future__ import annotations
 
 from .angles import wrap
 from .backends import CASADI, COMPARISONS, SYMPY, Ops, sympy_to_casadi, translate_node
-from .errors import CheckFailedError, DesignError, ToolchainError, caller_stacklevel
+from .errors import (
+    CheckFailedError,
+    DesignError,
+    ToolchainError,
+    caller_stacklevel,
+    reject_unknown_keys,
+)
 from .expressions import BASE_FUNCTIONS, ExpressionContext, FunctionSpec, parse_expression, sig
 from .integrators import METHODS, Adaptive, ExplicitRungeKutta, Method
 from .names import (
@@ -51,6 +57,7 @@ __all__ = [
     "json_locals",
     "named_intervals",
     "parse_expression",
+    "reject_unknown_keys",
     "run_tool",
     "sampling_range",
     "sig",

@@ -11,7 +11,9 @@ from __future__ import annotations
 import contextlib
 import os
 import sys
+from collections.abc import Iterable, Mapping
 from pathlib import Path
+from typing import Any
 
 __all__ = [
     "CheckFailedError",
@@ -19,6 +21,7 @@ __all__ = [
     "OutputWriteError",
     "ToolchainError",
     "caller_stacklevel",
+    "reject_unknown_keys",
 ]
 
 
@@ -212,3 +215,23 @@ def caller_stacklevel() -> int:
     while frame is not None and frame.f_code.co_filename.startswith(_PACKAGES):
         level, frame = level + 1, frame.f_back
     return level if frame is not None else 1
+
+
+def reject_unknown_keys(table: Mapping[str, Any], allowed: Iterable[str], where: str) -> None:
+    """Refuse the first key of ``table`` that is not in ``allowed``, naming it under
+    ``where`` (the top level when ``where`` is ``""``) and listing the allowed keys, sorted.
+
+    Examples
+    --------
+    >>> reject_unknown_keys({"k": 1, "q": 2}, {"k"}, "smoothing")
+    Traceback (most recent call last):
+    ...
+    smc_design.DesignError: smoothing.q: unknown key (allowed: k)
+    """
+    known = set(allowed)
+    for key in table:
+        if key not in known:
+            prefix = f"{where}." if where else ""
+            raise DesignError(
+                f"{prefix}{key}", f"unknown key (allowed: {', '.join(sorted(known))})"
+            )

@@ -15,7 +15,7 @@ from typing import Any
 import sympy
 
 from ..core.backends import SYMPY
-from ..core.errors import DesignError, caller_stacklevel
+from ..core.errors import DesignError, caller_stacklevel, reject_unknown_keys
 from ..core.expressions import ExpressionContext, FunctionSpec, parse_expression
 from ..core.names import check_identifier, symbol
 from ..core.numbers import finite_number, named_intervals, sampling_range
@@ -292,18 +292,8 @@ def _table(document: Mapping[str, Any], key: str, required: bool = False) -> dic
     return dict(value)
 
 
-def _reject_unknown(
-    table: Mapping[str, Any], allowed: set[str] | Mapping[str, Any], where: str
-) -> None:
-    for key in table:
-        if key not in allowed:
-            prefix = f"{where}." if where else ""
-            choices = ", ".join(sorted(allowed))
-            raise DesignError(f"{prefix}{key}", f"unknown key (allowed: {choices})")
-
-
 def _build(document: dict[str, Any], origin: DesignSource) -> Design:
-    _reject_unknown(document, _TOP_KEYS, "")
+    reject_unknown_keys(document, _TOP_KEYS, "")
     name = check_identifier(document.get("name"), "name") if "name" in document else None
     if name is None:
         raise DesignError("name", "missing (the design needs a name: a C identifier)")
@@ -446,7 +436,7 @@ def _observer_names(sensing: Sensing) -> dict[str, sympy.Expr]:
 
 def _codegen_ranges(table: Mapping[str, Any], model: ErrorModel) -> dict[str, tuple[float, float]]:
     """``[codegen] ranges``: the signals' (low, high) where the generated C is verified."""
-    _reject_unknown(table, {"ranges"}, "codegen")
+    reject_unknown_keys(table, {"ranges"}, "codegen")
     symbols = [
         *model.states,
         *model.references,
@@ -576,12 +566,12 @@ def _model(
             raise DesignError(
                 "model.builtin", f"unknown model {table['builtin']!r} (built-ins: {choices})"
             )
-        _reject_unknown(table, row.keys, "model")
+        reject_unknown_keys(table, row.keys, "model")
         model = row.build(table, values)
         for s in (*model.states, *model.inputs, *model.references):
             seen[s.name] = "model"
         return model, row
-    _reject_unknown(table, {"states", "inputs", "references", "dynamics", "units"}, "model")
+    reject_unknown_keys(table, {"states", "inputs", "references", "dynamics", "units"}, "model")
     for key in ("states", "inputs", "dynamics"):
         if key not in table:
             raise DesignError(
@@ -647,7 +637,7 @@ def _power(value: Any, field: str) -> sympy.Expr:
 def _smoothing(table: dict[str, Any], parameters: Mapping[str, float]) -> Smoothing:
     if not table:
         return Smoothing.ideal()
-    _reject_unknown(table, {"kind", "epsilon"}, "smoothing")
+    reject_unknown_keys(table, {"kind", "epsilon"}, "smoothing")
     kind = SMOOTHING_KINDS.get(table.get("kind")) if isinstance(table.get("kind"), str) else None
     if kind is None:
         choices = ", ".join(SMOOTHING_KINDS)
@@ -686,7 +676,7 @@ def _surfaces(
         where = f"surfaces[{i}]"
         if not isinstance(item, Mapping):
             raise DesignError(where, "expected a table with expr and reaching")
-        _reject_unknown(item, {"expr", "reaching"}, where)
+        reject_unknown_keys(item, {"expr", "reaching"}, where)
         if "expr" not in item:
             raise DesignError(f"{where}.expr", "missing")
         expr = parse_expression(item["expr"], f"{where}.expr", context)
@@ -716,7 +706,7 @@ def _reaching(raw: Any, where: str, parameters: Mapping[str, float]) -> Reaching
         raise DesignError(
             f"{where}.law", f"unknown reaching law {raw.get('law')!r} (one of: {choices})"
         )
-    _reject_unknown(raw, {"law", *kind.keys}, where)
+    reject_unknown_keys(raw, {"law", *kind.keys}, where)
     values = {}
     for key, spec in kind.keys.items():
         if key not in raw:
@@ -789,7 +779,7 @@ def _controller_names(
     """``[controller] states``: names checked and reserved; expressions parsed later."""
     if "states" not in table:
         return {}
-    _reject_unknown(table, {"states", "discretization"}, "controller")
+    reject_unknown_keys(table, {"states", "discretization"}, "controller")
     if law is None:
         raise DesignError("controller", "controller states need an explicit [law] that uses them")
     states = table.get("states")
@@ -816,7 +806,7 @@ def _discretization(
     (default): the continuous law evaluated at each sample, its states by explicit Euler.
     implicit: each reaching law's backward Euler update over the sample period T_s (no
     numerical chattering), for the ideal sign law of rows that have one."""
-    _reject_unknown(table, {"states", "discretization"}, "controller")
+    reject_unknown_keys(table, {"states", "discretization"}, "controller")
     value = table.get("discretization", "explicit")
     field = "controller.discretization"
     if value not in DISCRETIZATIONS:
@@ -857,7 +847,7 @@ def _law_context(
 def _explicit_law(
     table: dict[str, Any], model: ErrorModel, context: ExpressionContext
 ) -> dict[str, sympy.Expr]:
-    _reject_unknown(table, set(model.input_names), "law")
+    reject_unknown_keys(table, set(model.input_names), "law")
     for name in model.input_names:
         if name not in table:
             raise DesignError(f"law.{name}", "missing (an explicit law gives every input)")
@@ -899,7 +889,7 @@ def _plant(
     plant = model.plant
     if not table:
         return plant
-    _reject_unknown(table, {"parameters", "dynamics"}, "plant")
+    reject_unknown_keys(table, {"parameters", "dynamics"}, "plant")
     values = table.get("parameters", {})
     if not isinstance(values, Mapping):
         raise DesignError("plant.parameters", "expected a table {name = value}")
@@ -960,7 +950,7 @@ def _tracking(table: Mapping[str, Any], model: ErrorModel) -> Tracking:
     default = model.plant.tracking
     if not table:
         return default
-    _reject_unknown(table, {"errors", "tolerance"}, "metrics")
+    reject_unknown_keys(table, {"errors", "tolerance"}, "metrics")
     names = default.names
     if "errors" in table:
         raw = table["errors"]

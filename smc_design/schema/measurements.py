@@ -17,7 +17,7 @@ from typing import Any
 
 import sympy
 
-from ..core.errors import DesignError, caller_stacklevel
+from ..core.errors import DesignError, caller_stacklevel, reject_unknown_keys
 from ..core.expressions import ExpressionContext, parse_expression
 from ..core.names import check_identifier, symbol
 from ..core.numbers import finite_number
@@ -138,7 +138,7 @@ def parse_sensing(
     -------
     Sensing
     """
-    _reject(measurements, _MEASUREMENT_KEYS, "measurements")
+    reject_unknown_keys(measurements, _MEASUREMENT_KEYS, "measurements")
     outputs = _outputs(measurements.get("outputs"), model)
     noise = _per_output(measurements.get("noise"), outputs, "measurements.noise", zero_ok=True)
     quantization = _per_output(
@@ -222,14 +222,6 @@ def _formulas(
     return out
 
 
-def _reject(table: Mapping[str, Any], allowed: set[str], where: str) -> None:
-    for key in table:
-        if key not in allowed:
-            raise DesignError(
-                f"{where}.{key}", f"unknown key (allowed: {', '.join(sorted(allowed))})"
-            )
-
-
 def _outputs(value: Any, model: ErrorModel) -> tuple[str, ...]:
     field = "measurements.outputs"
     if not isinstance(value, list) or not value:
@@ -293,7 +285,7 @@ def _observer(
     allowed = {*_COMMON_KEYS, *gain_names, *row.options}
     allowed -= {"order"} if not row.orders else set()
     allowed -= {"signal"} if row.name == "custom" else set()
-    _reject(table, allowed, where)
+    reject_unknown_keys(table, allowed, where)
     signal = None
     if row.name != "custom":
         signal = table.get("signal")

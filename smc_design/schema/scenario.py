@@ -10,7 +10,7 @@ from typing import Any
 
 import sympy
 
-from ..core.errors import DesignError
+from ..core.errors import DesignError, reject_unknown_keys
 from ..core.expressions import ExpressionContext, parse_condition, parse_expression
 from ..core.integrators import METHODS
 from ..core.names import symbol
@@ -207,11 +207,7 @@ def parse_scenario(
         multiple of dt, more than `MAX_STEPS` steps, and so on.
     """
     allowed = SCENARIO_KEYS | set(INITIAL_KEYS) | set(model.plant.initial)
-    for key in table:
-        if key not in allowed:
-            raise DesignError(
-                f"{where}.{key}", f"unknown key (allowed: {', '.join(sorted(allowed))})"
-            )
+    reject_unknown_keys(table, allowed, where)
     duration = finite_number(table.get("duration", 10.0), f"{where}.duration")
     dt = finite_number(table.get("dt", 1e-3), f"{where}.dt")
     if not duration > 0:

@@ -7,7 +7,7 @@ from __future__ import annotations
 from collections.abc import Mapping
 from typing import Any
 
-from ..core.errors import DesignError
+from ..core.errors import DesignError, reject_unknown_keys
 from ..core.integrators import METHODS as INTEGRATORS
 from ..core.numbers import finite_interval, finite_number
 from ..models import ModelParameter, Plant
@@ -61,7 +61,7 @@ def check_tuning_table(
     """
     if not table:
         return {}
-    _known_keys(table, TUNING_KEYS, "tuning")
+    reject_unknown_keys(table, TUNING_KEYS, "tuning")
     if "run" in table and not isinstance(table["run"], bool):
         raise DesignError("tuning.run", "expected true or false (tune in `smc-design run`)")
     if "parameters" in table:
@@ -92,14 +92,6 @@ def merged_scenario(base: Mapping[str, Any], override: Mapping[str, Any]) -> dic
             if key not in override:
                 merged.pop(key, None)
     return merged
-
-
-def _known_keys(table: Mapping[str, Any], allowed: frozenset[str], where: str) -> None:
-    for key in table:
-        if key not in allowed:
-            raise DesignError(
-                f"{where}.{key}", f"unknown key (allowed: {', '.join(sorted(allowed))})"
-            )
 
 
 def _check_bounds(
@@ -164,7 +156,7 @@ def _check_robust(robust: Any) -> None:
     where = "tuning.robust"
     if not isinstance(robust, Mapping):
         raise DesignError(where, 'expected a table { samples = N, risk = "cvar90" }')
-    _known_keys(robust, ROBUST_KEYS, where)
+    reject_unknown_keys(robust, ROBUST_KEYS, where)
     samples = robust.get("samples", 32)
     if isinstance(samples, bool) or not isinstance(samples, int) or samples < 1:
         shown = (

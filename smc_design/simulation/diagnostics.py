@@ -9,7 +9,9 @@ from typing import TYPE_CHECKING, Any
 
 import casadi
 import numpy as np
+import sympy
 
+from ..synthesis import zero_set
 from .metrics import BLOW_UP, RECORD_BLOW_UP, blown_up
 from .result import SimulationError
 
@@ -76,7 +78,7 @@ def singular_terms(loop: ClosedLoop, z: np.ndarray, t: float) -> list[str]:
     values = np.asarray(loop.law_terms(bases)(z, t, loop.parameter_vector())).ravel()
     scale = max(1.0, float(np.max(np.abs(z))) if z.size else 1.0)
     return [
-        f"{_zero_of(b)} = 0"
+        f"{b} = 0"
         for b, v in zip(bases, values)
         if np.isfinite(v) and abs(v) <= SINGULAR_VALUE * scale
     ]
@@ -85,28 +87,15 @@ def singular_terms(loop: ClosedLoop, z: np.ndarray, t: float) -> list[str]:
 def _negative_power_bases(law: Any) -> list[Any]:
     """The distinct bases of negative powers in the law's commands and rates that hold a
     signal (not a parameter alone)."""
-    import sympy
-
     parameters = set(law.parameter_symbols)
     found: list[Any] = []
     for expression in (*law.inputs.values(), *law.controller_states.values()):
         for node in sympy.preorder_traversal(expression):
             if node.is_Pow and node.exp.is_number and node.exp.is_negative:
-                base = _zero_of(node.base)
+                base = zero_set(node.base)
                 if base.free_symbols - parameters and base not in found and not base.is_number:
                     found.append(base)
     return found
-
-
-def _zero_of(expression: Any) -> Any:
-    """What must vanish for ``expression`` to: |x|, sgn x and x^p (p > 0) vanish where x does."""
-    import sympy
-
-    while isinstance(expression, (sympy.Abs, sympy.sign)) or (
-        expression.is_Pow and expression.exp.is_positive
-    ):
-        expression = expression.args[0]
-    return expression
 
 
 def integrator_hint(loop: ClosedLoop, states: np.ndarray, parameters: np.ndarray) -> str:

@@ -16,6 +16,7 @@ from .derivation import (
     piecewise_derivative,
     singular_factors,
     surface_rates,
+    zero_set,
 )
 from .interop import law_iosystem, plant_iosystem, unicycle_plant_iosystem
 from .law import SAMPLE_PERIOD, ControlLaw, VectorizedLaw, Verification
@@ -68,4 +69,5 @@ __all__ = [
     "surface_rates",
     "to_backend",
     "unicycle_plant_iosystem",
+    "zero_set",
 ]

@@ -239,7 +239,7 @@ def law_singularities(
             return []
         if base not in factors_of:
             numerator, _ = sympy.together(base).as_numer_denom()
-            numerator = _zero_set(numerator)
+            numerator = zero_set(numerator)
             if _cannot_vanish(numerator) or numerator in known or -numerator in known:
                 factors_of[base] = ()  # the common case, decided without factoring
             else:
@@ -327,7 +327,7 @@ def singular_factors(determinant: sympy.Expr, signals: set[sympy.Symbol]) -> tup
             factors = [(numerator, 1)]
     found: list[sympy.Expr] = []
     for factor, _multiplicity in factors:
-        factor = _zero_set(_simplified(factor))
+        factor = zero_set(_simplified(factor))
         if not factor.free_symbols & signals or _cannot_vanish(factor):
             continue
         if factor.could_extract_minus_sign():
@@ -359,9 +359,16 @@ def _tree_size(expr: sympy.Expr) -> int:
     return count
 
 
-def _zero_set(factor: sympy.Expr) -> sympy.Expr:
+def zero_set(factor: sympy.Expr) -> sympy.Expr:
     """The simplest expression that vanishes where ``factor`` does: |x|, sign(x) and x^p
-    (p > 0) vanish where x does."""
+    (p > 0) vanish where x does.
+
+    Examples
+    --------
+    >>> x = sympy.Symbol("x", real=True)
+    >>> zero_set(sympy.Abs(x) ** sympy.Rational(2, 5))
+    x
+    """
     while isinstance(factor, (sympy.Abs, sympy.sign)) or (factor.is_Pow and factor.exp.is_positive):
         factor = factor.args[0]
     return factor

@@ -27,7 +27,12 @@ from scipy.linalg import null_space
 import smc_design
 from smc_design.core import CASADI, DesignError, sympy_to_casadi
 from smc_design.schema import TIME, Scenario, as_design
-from smc_design.simulation import SimulationResult, reference_signals, tracking_error
+from smc_design.simulation import (
+    SimulationResult,
+    reference_signals,
+    reference_values,
+    tracking_error,
+)
 from smc_design.synthesis import SurfaceRates, piecewise_derivative, surface_rates, to_backend
 
 from .reaching_time import (
@@ -505,21 +510,15 @@ def _reaching_residuals(
     r = casadi.SX.sym("r", len(law.reference_names))
     u = casadi.SX.sym("u", len(model.inputs))
     c = casadi.SX.sym("c", len(law.controller_states))
-    t = casadi.SX.sym("t")
     mapping = law.casadi_symbols(x, r, law.parameter_vector(), u=u, c=c)
     rates = casadi.vertcat(*(sympy_to_casadi(e, mapping) for e in split.rates))
     sdot = casadi.Function("sdot", [x, r, u, c], [rates]).map(result.t.size)
-    scenario = result.scenario
-    signals = reference_signals(scenario, law)
-    refs = casadi.Function(
-        "refs", [t], [casadi.vertcat(*(sympy_to_casadi(e, {TIME: t}) for e in signals))]
-    )
-    reference_values = np.asarray(refs.map(result.t.size)(result.t[None, :]))
+    references = reference_values(result.scenario, law, result.t).T
     measured = np.asarray(
         # the law's own states: an output-feedback run records its observers' after them
         sdot(
             result.states.T,
-            reference_values,
+            references,
             result.inputs.T,
             result.controller_states[:, : len(law.controller_states)].T,
         )

@@ -11,13 +11,11 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-import casadi
 import numpy as np
 
 import smc_design
-from smc_design.core import DesignError, sympy_to_casadi
-from smc_design.schema import TIME
-from smc_design.simulation import reference_signals
+from smc_design.core import DesignError
+from smc_design.simulation import reference_values
 
 __all__ = ["RUN_POINTS", "RunPoints", "run_points"]
 
@@ -90,35 +88,15 @@ def run_points(design: smc_design.Design, count: int = RUN_POINTS) -> RunPoints:
     chosen = updates[
         np.unique(np.linspace(0, len(updates) - 1, min(count, len(updates))).round().astype(int))
     ]
-    if law.output_feedback:
-        assert result.measurements is not None
-        x = result.measurements[chosen]
-    else:
-        x = result.states[chosen]
-    t = result.t[chosen]
-    r = _references(design, law, t)
+    read = result.measurements if result.measurements is not None else result.states
+    references = reference_values(scenario, law, result.t)
     first = updates[:SEQUENCE]
-    x_first = result.measurements[first] if law.output_feedback else result.states[first]
-    sequence = np.hstack([x_first, _references(design, law, result.t[first])])
     return RunPoints(
-        inputs=np.hstack([x, r]),
+        inputs=np.hstack([read[chosen], references[chosen]]),
         states=result.controller_states[chosen],
         commands=result.inputs[chosen],
         advanced=result.controller_states[chosen + hold],
         dt=float(scenario.sample_time),
-        times=t,
-        sequence=sequence,
+        times=result.t[chosen],
+        sequence=np.hstack([read[first], references[first]]),
     )
-
-
-def _references(design: smc_design.Design, law: smc_design.ControlLaw, t: np.ndarray) -> np.ndarray:
-    """The law's r vector at the times ``t``."""
-    assert design.scenario is not None
-    signals = reference_signals(design.scenario, law)
-    if not signals:
-        return np.zeros((len(t), 0))
-    tt = casadi.SX.sym("t")
-    function = casadi.Function(
-        "r", [tt], [casadi.vertcat(*(sympy_to_casadi(e, {TIME: tt}) for e in signals))]
-    )
-    return np.asarray(function.map(len(t))(t[None, :])).T.reshape(len(t), -1)

@@ -31,6 +31,7 @@ from .metrics import (
     tracking_error,
 )
 from .native import PORTABLE_FLAGS
+from .result import reference_values
 
 __all__ = [
     "BLOW_UP",
@@ -55,6 +56,7 @@ __all__ = [
     "metrics_from_accumulator",
     "quiet_casadi",
     "reference_signals",
+    "reference_values",
     "simulate",
     "tracking_error",
 ]

@@ -9,15 +9,17 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import casadi
 import numpy as np
 import sympy
 
+from ..core.backends import sympy_to_casadi
 from ..models.plants import Tracking
 from ..output.files import atomic_path
 from ..schema.scenario import TIME, Scenario
 from ..synthesis.law import ControlLaw
 
-__all__ = ["SimulationError", "SimulationResult", "reference_signals"]
+__all__ = ["SimulationError", "SimulationResult", "reference_signals", "reference_values"]
 
 
 class SimulationError(RuntimeError):
@@ -186,3 +188,23 @@ def reference_signals(scenario: Scenario, law: ControlLaw) -> list[sympy.Expr]:
     if law.model.reference_accelerations:
         signals += [scenario.reference_accelerations[n] for n in names]
     return signals + ([TIME] if law.uses_time else [])
+
+
+def reference_values(scenario: Scenario, law: ControlLaw, times: np.ndarray) -> np.ndarray:
+    """The law's ``r`` vector (`reference_signals`) at each of ``times``: (len(times), n_r).
+
+    Examples
+    --------
+    >>> from smc_design import load_design
+    >>> d = load_design("paper_nsmc")
+    >>> reference_values(d.scenario, d.derive(), np.array([0.0, 1.0])).tolist()
+    [[2.0, 1.0, 0.0, 0.0], [2.0, 1.0, 0.0, 0.0]]
+    """
+    times = np.asarray(times, dtype=float)
+    signals = reference_signals(scenario, law)
+    if not signals:
+        return np.zeros((times.size, 0))
+    t = casadi.SX.sym("t")
+    values = casadi.vertcat(*(sympy_to_casadi(e, {TIME: t}) for e in signals))
+    function = casadi.Function("references", [t], [values]).map(times.size)
+    return np.asarray(function(times[None, :])).T.reshape(times.size, -1)

@@ -36,10 +36,12 @@ import numpy as np
 import sympy
 
 import smc_design
-from smc_design.core import DesignError, ExpressionContext, parse_expression, sympy_to_casadi
+from smc_design.core import DesignError, sympy_to_casadi
 from smc_design.estimation import DISCRETIZATIONS, LEVANT_LAMBDAS, levant_rates
 from smc_design.schema import as_design
 from smc_design.synthesis import SAMPLE_PERIOD
+
+from .sampling import log_slope
 
 if TYPE_CHECKING:
     from matplotlib.figure import Figure
@@ -703,14 +705,6 @@ def _worst(final: Any, order: int, what: str) -> list[float]:
     return [float(v) for v in values]
 
 
-def _fitted_slope(values: Sequence[float], errors: Sequence[float]) -> float | None:
-    x, y = np.asarray(values, dtype=float), np.asarray(errors, dtype=float)
-    usable = y > 0
-    if len(set(x[usable])) < 2:
-        return None
-    return float(np.polyfit(np.log(x[usable]), np.log(y[usable]), 1)[0])
-
-
 def _sweep(
     discretization: str,
     sweep: str,
@@ -720,7 +714,7 @@ def _sweep(
     big_l: float,
 ) -> AccuracySweep:
     columns = np.array(errors).T
-    slopes = [_fitted_slope(values, column) for column in columns]
+    slopes = [log_slope(values, column)[0] for column in columns]
     ratios = np.array(
         [np.divide(row, _scale(sweep, order, big_l, v)) for v, row in zip(values, errors)]
     )
@@ -889,28 +883,18 @@ def levant_observers(design: smc_design.Design | str) -> list[LevantObserver]:
     """
     design = as_design(design)
     sensing = design.sensing
-    tables = design.document.get("observers") or []
-    context = ExpressionContext(
-        {name: sympy.Float(value) for name, value in design.parameters.items()}
-    )
     found = []
-    for observer, table in zip(sensing.observers if sensing else (), tables):
-        if observer.kind != "levant":
+    for observer in sensing.observers if sensing else ():
+        if observer.kind != "levant" or observer.order is None:
             continue
-        order = int(table["order"])
-
-        def gain(key: str, default: float, table: Mapping[str, Any] = table) -> float:
-            raw = table.get(key, default)
-            field = f"observers.{table.get('name', key)}.{key}"
-            return float(parse_expression(raw, field, context))
-
+        # the observer row holds its gains evaluated at the design's parameters already
         found.append(
             LevantObserver(
                 name=observer.name,
-                order=order,
-                big_l=gain("L", math.nan),
-                lambdas=tuple(gain(f"lambda{k}", LEVANT_LAMBDAS[k]) for k in range(order + 1)),
-                discretization=str(table.get("discretization", "taylor")),
+                order=observer.order,
+                big_l=observer.values["L"],
+                lambdas=tuple(observer.values[f"lambda{k}"] for k in range(observer.order + 1)),
+                discretization=observer.discretization or "taylor",
                 estimates={
                     name: (state, observer.states.index(state))
                     for name, state in observer.estimates.items()
@@ -991,7 +975,7 @@ def closed_loop_accuracy(
                     state=state,
                     index=index,
                     max_errors=errors[name],
-                    slope=_fitted_slope(periods, errors[name]),
+                    slope=log_slope(periods, errors[name])[0],
                     theory=float(observer.order + 1 - index),
                 )
             )

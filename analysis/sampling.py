@@ -111,7 +111,7 @@ def sampled_band(
         result = smc_design.simulate(design, _scenario_at(design, period))
         late = result.t >= result.t[-1] / 2
         band.append([float(v) for v in np.abs(result.surfaces[late]).max(axis=0)])
-    fits = [_fitted_slope(periods, column) for column in np.array(band).T]
+    fits = [log_slope(periods, column) for column in np.array(band).T]
     return SampledBand(periods, band, [slope for slope, _ in fits], [points for _, points in fits])
 
 
@@ -128,12 +128,22 @@ def _distinct_periods(periods: Sequence[float]) -> tuple[float, ...]:
     return distinct
 
 
-def _fitted_slope(periods: Sequence[float], column: np.ndarray) -> tuple[float | None, list[float]]:
-    """The slope of log(band) against log(T) over the sample times with a band > 0, and
-    those times; (None, []) where fewer than two remain."""
-    usable = column > 0
-    if usable.sum() < 2:
+def log_slope(
+    x: Sequence[float], y: Sequence[float] | np.ndarray
+) -> tuple[float | None, list[float]]:
+    """The least-squares slope of log(y) against log(x) over the points with y > 0, and the
+    x it was fitted on; (None, []) where fewer than two distinct x remain.
+
+    Examples
+    --------
+    >>> slope, fitted = log_slope([1e-3, 2e-3, 4e-3], [1e-6, 4e-6, 0.0])
+    >>> round(slope, 12), fitted
+    (2.0, [0.001, 0.002])
+    """
+    values = np.asarray(y, dtype=float)
+    usable = values > 0
+    fitted = np.asarray(x, dtype=float)[usable]
+    if len(set(fitted.tolist())) < 2:
         return None, []
-    fitted = np.asarray(periods)[usable]
-    slope = float(np.polyfit(np.log(fitted), np.log(column[usable]), 1)[0])
+    slope = float(np.polyfit(np.log(fitted), np.log(values[usable]), 1)[0])
     return slope, [float(p) for p in fitted]

@@ -29,6 +29,7 @@ from ..estimation.observers import (
     build_observer,
     kind_gains,
 )
+from ..estimation.output_feedback import formula_name
 from ..models import ErrorModel
 
 __all__ = ["ObserverGainWarning", "Sensing", "parse_sensing"]
@@ -211,7 +212,7 @@ def _formulas(
                 where, f"{state!r} is already estimated by observer {estimated[state]!r}"
             )
         out[state] = parse_expression(text, where, context)
-        name = f"{state}_hat"  # estimation.output_feedback.formula_name
+        name = formula_name(state)
         if name in names or name in seen:
             raise DesignError(
                 where,

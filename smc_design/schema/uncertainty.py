@@ -43,6 +43,7 @@ __all__ = [
     "Draws",
     "Uncertainty",
     "parse_uncertainty",
+    "plant_parameter_names",
 ]
 
 STREAMS = {"study": (), "tuning": (1,)}  # the spawn key's tail after the sample number
@@ -381,7 +382,7 @@ def parse_uncertainty(
         raise DesignError("uncertainty.horizon", f"must be > 0 s, got {horizon:g}")
     allowed = {
         "initial": _initial_names(plant, scenario),
-        "plant": _plant_names(plant, parameters),
+        "plant": plant_parameter_names(plant, parameters),
         # any input: a scenario without a disturbance on it leaves the scale without effect,
         # which a study refuses (`Uncertainty.for_scenario`); tuning scenarios may have one
         "disturbance": [s.name for s in plant.inputs],
@@ -468,7 +469,16 @@ def _initial_names(plant: Plant, scenario: Scenario) -> list[str]:
     return [n for key, names in plant.initial.items() if key in given for n in names]
 
 
-def _plant_names(plant: Plant, parameters: Mapping[str, float]) -> list[str]:
+def plant_parameter_names(plant: Plant, parameters: Mapping[str, float]) -> list[str]:
+    """The parameters the simulated plant's rates use (its own, then the design's): what a
+    study or a tuning scenario may give the plant other values of.
+
+    Examples
+    --------
+    >>> from smc_design.models import unicycle
+    >>> plant_parameter_names(unicycle().plant, {"k1": 1.0})
+    []
+    """
     used = {s.name for s in plant.rates.free_symbols}
     return [n for n in (*plant.parameters, *parameters) if n in used]
 

@@ -41,6 +41,7 @@ from ..schema.design import Design, GainConditionWarning, as_design, load_design
 from ..schema.scenario import Scenario, parse_scenario
 from ..schema.sources import DesignSource, builtin_text
 from ..schema.tuning_table import DEFAULT_WEIGHTS, merged_scenario
+from ..schema.uncertainty import plant_parameter_names
 from ..simulation.batch import Batch
 from ..simulation.loop import ClosedLoop
 from .certificates import RISK_MEASURES, clopper_pearson, risk_measure
@@ -223,8 +224,7 @@ def _scenario_plant(design: Design, table: Any, index: int) -> Plant:
     if not isinstance(values, Mapping) or not values:
         raise DesignError(f"{where}.parameters", "expected a non-empty table { name = value }")
     plant = design.plant
-    used = {s.name for s in plant.rates.free_symbols}
-    known = [n for n in (*plant.parameters, *design.parameters) if n in used]
+    known = plant_parameter_names(plant, design.parameters)
     changes: dict[str, float] = {}
     for name, value in values.items():
         field_name = f"{where}.parameters.{name}"

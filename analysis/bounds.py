@@ -753,7 +753,7 @@ def compute_bounds(design: smc_design.Design | str, delta: float | None = None) 
         raise DesignError("delta", f"must be a positive number, got {delta!r}")
     design = as_design(design)
     # the surfaces on the true state: an output-feedback law's own are on its estimates
-    law = design.derive().state_feedback or design.derive()
+    law = design.derive().on_true_state
     if not law.surfaces:
         raise DesignError("surfaces", "the design has no sliding surfaces: nothing to bound")
     result = smc_design.simulate(design)

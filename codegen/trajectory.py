@@ -17,7 +17,7 @@ import smc_design
 from smc_design.core import DesignError
 from smc_design.simulation import reference_values
 
-__all__ = ["RUN_POINTS", "RunPoints", "run_points"]
+__all__ = ["RUN_POINTS", "RunPoints", "checked_run", "run_points"]
 
 RUN_POINTS = 500
 """Controller updates of the run that are compared, evenly spread over it."""
@@ -56,6 +56,22 @@ class RunPoints:
     dt: float
     times: np.ndarray
     sequence: np.ndarray
+
+
+def checked_run(design: smc_design.Design) -> RunPoints | None:
+    """The run a design's C is checked along, step by step: `run_points` for an
+    output-feedback design with a sampled scenario (its observers' C is checked where they
+    run), else ``None`` (random points check the rest).
+
+    Examples
+    --------
+    >>> checked_run(smc_design.load_design("paper_nsmc")) is None
+    True
+    """
+    scenario = design.scenario
+    if not design.derive().output_feedback or scenario is None or scenario.sample_time is None:
+        return None
+    return run_points(design)
 
 
 def run_points(design: smc_design.Design, count: int = RUN_POINTS) -> RunPoints:

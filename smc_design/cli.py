@@ -55,7 +55,7 @@ def _cmd_derive(args: argparse.Namespace) -> int:
 
 def _describe_law(controller: Any) -> str:
     # an output-feedback law is shown as the law it derives from, then how it is run
-    law = controller.state_feedback or controller
+    law = controller.on_true_state
     lines = [
         f"design {law.name} ({'derived exactly' if law.derived else 'explicit law'})",
         f"  states      {', '.join(law.state_names)}",
@@ -145,24 +145,26 @@ def _cmd_bounds(args: argparse.Namespace) -> int:
     from analysis.bounds import compute_bounds
 
     from .figures.trajectories import save_figure
+    from .schema.design import load_design
 
+    design = load_design(args.design)  # once, for every analysis below
     observers: list[str] = []
     if args.differentiator:  # a design without a Levant observer is refused before any work
         from analysis.differentiators import levant_observers
 
-        observers = [o.name for o in levant_observers(args.design)]
+        observers = [o.name for o in levant_observers(design)]
     out = _output_folder(args, ["bounds.png", *(f"differentiator_{n}.png" for n in observers)])
-    result = compute_bounds(args.design, delta=args.delta)
+    result = compute_bounds(design, delta=args.delta)
     band = None
     if args.band is not None:  # --band alone: the default periods
         from analysis.sampling import DEFAULT_PERIODS, sampled_band
 
-        band = sampled_band(args.design, args.band or DEFAULT_PERIODS)
+        band = sampled_band(design, args.band or DEFAULT_PERIODS)
     differentiators: list[Any] = []
     if args.differentiator:
         from analysis.differentiators import design_differentiator_accuracy
 
-        differentiators = design_differentiator_accuracy(args.design)
+        differentiators = design_differentiator_accuracy(design)
     files: list[str] = []
     if out is not None:
         files.append(str(out.save("bounds.png", lambda path: save_figure(result.plot(), path))))
@@ -196,13 +198,14 @@ def _cmd_bounds(args: argparse.Namespace) -> int:
 def _cmd_codegen(args: argparse.Namespace) -> int:
     from codegen.build import build, write_build
     from codegen.package import package_files
+    from codegen.trajectory import checked_run
 
     from .schema.design import load_design
 
     design = load_design(args.design)
     law = design.derive()
     out = _output_folder(args, package_files(law.name))
-    built = build(law, args.real, args.backend, args.target, run=_run_points(design))
+    built = build(law, args.real, args.backend, args.target, run=checked_run(design))
     files = write_build(built, out)
     payload = {
         "files": files,
@@ -360,23 +363,12 @@ class _ProgressBar:
             print(file=sys.stderr)
 
 
-def _run_points(design: Any) -> Any:
-    """The controller's updates along the design's run, for checking its C step by step:
-    for an output-feedback design with a sampled scenario (its observers' C is checked where
-    they run), else ``None``."""
-    from codegen.trajectory import run_points
-
-    scenario = design.scenario
-    if not design.derive().output_feedback or scenario is None or scenario.sample_time is None:
-        return None
-    return run_points(design)
-
-
 def _codegen_step(design: Any, out: OutputFolder) -> dict[str, Any]:
     """The C step of `smc-design run`: double and float, host; Cortex-M4F when installed."""
     from codegen import generate, write_package
     from codegen.build import build, write_build
     from codegen.targets import tools_available
+    from codegen.trajectory import checked_run
 
     law = design.derive()
     summary: dict[str, Any] = {"markdown": [], "html": [], "builds": {}}
@@ -388,10 +380,11 @@ def _codegen_step(design: Any, out: OutputFolder) -> dict[str, Any]:
             summary["markdown"].append(f"- {line}")
             summary["html"].append(f"<p>{line}</p>")
         return summary
+    run = checked_run(design)  # one simulated run checks both precisions' C
     for real in ("double", "float"):
         # the float controller is the one for a microcontroller: on the Cortex-M4F as well
         target = "cortex-m4" if real == "float" and not tools_available() else "host"
-        built = build(law, real, target=target, what=f"{real} C", run=_run_points(design))
+        built = build(law, real, target=target, what=f"{real} C", run=run)
         files = write_build(built, out.folder(real))
         line = f"{real}: {built.summary()}; files: {', '.join(Path(f).name for f in files)}"
         entry: dict[str, Any] = {"verification": built.verification.to_dict(), "files": files}

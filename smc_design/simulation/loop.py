@@ -169,6 +169,12 @@ class ClosedLoop:
         return cls(design.derive(), scenario, compiled, design.plant, design.tracking, inputs)
 
     @property
+    def law_period(self) -> float | None:
+        """The law's T_s: the sample time for a sampled law (an implicit update, an observer's
+        Taylor terms), 0 for such a law run continuously, ``None`` for a law without T_s."""
+        return (self.scenario.sample_time or 0.0) if self.law.sampled else None
+
+    @property
     def n_state(self) -> int:
         """Length of the loop state (`state_layout`)."""
         return self.state_layout.size
@@ -242,8 +248,7 @@ class ClosedLoop:
         bounds = [sc.limits.get(n, (-math.inf, math.inf)) for n in law.model.input_names]
         low, high = casadi.DM([b[0] for b in bounds]), casadi.DM([b[1] for b in bounds])
         n_controller = self.state_layout.count("controller")
-        # the T_s of an implicit law or of an observer's Taylor terms (0: continuous observer)
-        period = (sc.sample_time or 0.0) if law.sampled else None
+        period = self.law_period
         sensors = list(self.state_layout.part(self.state_layout.names, "sensors"))
         steps: list[Any] = [
             law.sensing.quantization.get(n) if law.sensing else None for n in self.signal_names
@@ -333,7 +338,7 @@ class ClosedLoop:
         r_now = _reference_functions(sc, law, t)
         e_now = errors(z, t)
         # the surfaces on the true states (an output-feedback law's own are on its estimates)
-        truth = law.state_feedback or law
+        truth = law.on_true_state
         c_truth = part(z, "controller")[: len(truth.controller_states)]
         mapping = truth.casadi_symbols(e_now, r_now, p_law, c=c_truth, dt=period)
         surfaces = casadi.vertcat(
@@ -670,8 +675,7 @@ class ClosedLoop:
         y = self.measurement(z, t, casadi.SX.zeros(len(self.signal_names)), p)
         r = _reference_functions(self.scenario, law, t)
         c = self.state_layout.part(z, "controller")
-        period = (self.scenario.sample_time or 0.0) if law.sampled else None
-        mapping = law.casadi_symbols(y, r, p[: len(law.parameters)], c=c, dt=period)
+        mapping = law.casadi_symbols(y, r, p[: len(law.parameters)], c=c, dt=self.law_period)
         values = [sympy_to_casadi(term, mapping) for term in terms]
         return casadi.Function("law_terms", [z, t, p], [casadi.vertcat(*values)])
 

@@ -178,6 +178,12 @@ class ControlLaw:
         return bool(self.measured)
 
     @property
+    def on_true_state(self) -> ControlLaw:
+        """The law on the whole true state: `state_feedback` for an output-feedback law
+        (its surfaces are what the analysis and the simulation's record use), else itself."""
+        return self.state_feedback or self
+
+    @property
     def requires_sample_time(self) -> bool:
         """Whether the law only exists sampled (an implicit reaching-law update): a law whose
         period appears only in an observer's Taylor terms also runs continuously (T_s = 0)."""

@@ -441,10 +441,8 @@ class ClosedLoop:
         return np.repeat(draws * sigma, hold, axis=1)[:, :n]
 
     def noise_levels(self) -> dict[str, float]:
-        """Signal name -> the standard deviation of its noise: the scenario's ``noise`` and the
-        sensors' (``[measurements] noise``, which wins where both name a signal)."""
-        sensing = self.law.sensing
-        return {**self.scenario.noise, **(sensing.noise if sensing else {})}
+        """Signal name -> the standard deviation of its noise (`noise_levels`)."""
+        return noise_levels(self.scenario, self.law.sensing)
 
     def _check_noise(self) -> None:
         """A scenario may only add noise to what the controller reads."""
@@ -801,6 +799,12 @@ class LoopInputs:
             *(f"disturbance.{n}" for n in self.disturbance),
             *(f"quantization.{n}" for n in self.quantization),
         ]
+
+
+def noise_levels(scenario: Scenario, sensing: Any) -> dict[str, float]:
+    """Signal name -> the standard deviation of its noise: the scenario's ``noise`` and the
+    sensors' (``[measurements] noise``, which wins where both name a signal)."""
+    return {**scenario.noise, **(sensing.noise if sensing else {})}
 
 
 def _quantized(value: Any, step: Any) -> Any:

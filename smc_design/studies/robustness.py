@@ -35,7 +35,7 @@ from ..schema.scenario import Scenario
 from ..schema.uncertainty import MAX_SAMPLES, Draws, Uncertainty
 from ..simulation.batch import Batch
 from ..simulation.compiled import loop_key
-from ..simulation.loop import ClosedLoop, LoopInputs
+from ..simulation.loop import ClosedLoop, LoopInputs, noise_levels
 from ..simulation.metrics import METRIC_NAMES
 from .certificates import (
     check_probability,
@@ -147,14 +147,10 @@ class SampleRunner:
         self._prepared: dict[tuple[int, int, str], list[_Prepared]] = {}
         self.stride, self.time_grid = envelope_grid(self.scenario)
 
-    def _noise_levels(self) -> dict[str, float]:
-        """The nominal noise of what the controller reads: the scenario's and the sensors'."""
-        sensing = self.design.sensing
-        return {**self.scenario.noise, **(sensing.noise if sensing else {})}
-
     def bytes_per_sample(self) -> int:
         """Memory of one sample's noise (0 without noise) and recorded error in a chunk."""
-        noisy = bool(self._noise_levels() or self.uncertainty.group("noise"))
+        nominal = noise_levels(self.scenario, self.design.sensing)
+        noisy = bool(nominal or self.uncertainty.group("noise"))
         states = len(self.design.derive().signal_names) if noisy else 0
         return 8 * ((self.scenario.steps + 1) * states + self.time_grid.size)
 
@@ -270,7 +266,7 @@ class SampleRunner:
         # an observer that starts from its sensor's reading reads the drawn initial state
         # (and the drawn resolution)
         starts[:, : loop.n_state] = loop.with_measured_starts(starts[:, : loop.n_state], parameters)
-        noisy = self._noise_levels() or self.uncertainty.group("noise")
+        noisy = loop.noise_levels() or self.uncertainty.group("noise")
         if not noisy:
             return starts, parameters, None
         noise_columns = {
@@ -278,7 +274,7 @@ class SampleRunner:
         }
         noise = np.empty((rows.size, self.scenario.steps + 1, len(loop.signal_names)))
         for j, row in enumerate(rows):
-            levels = self._noise_levels()
+            levels = loop.noise_levels()
             levels.update({n: float(draws.values[row, k]) for n, k in noise_columns.items()})
             noise[j] = loop.noise(int(draws.noise_seeds[row]), levels).T
         return starts, parameters, noise

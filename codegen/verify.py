@@ -54,6 +54,7 @@ __all__ = [
     "TOLERANCES",
     "Verification",
     "VerificationError",
+    "check_recorded",
     "compile_test_vectors",
     "strict_flags",
     "verify",
@@ -517,6 +518,58 @@ def _compare_run(
         result.failures.append(
             f"along the simulated run: only {along.compared} of {len(run.inputs)} updates compared"
         )
+
+
+class _Replay:
+    """A C that ran elsewhere (on a board in the loop), replayed: call k answers what the
+    k-th recorded step did."""
+
+    def __init__(self, real: str, n_x: int, answers: Sequence[tuple[int, np.ndarray, np.ndarray]]):
+        self.dtype = precision_of(real).numpy_dtype
+        self.real_name, self.n_x = real, n_x
+        self.n_c = len(answers[0][2]) if answers else 0
+        self._answers = iter(answers)
+
+    def __call__(
+        self, x: np.ndarray, r: np.ndarray, c: np.ndarray | None = None, dt: float = 0.0
+    ) -> tuple[int, np.ndarray, np.ndarray]:
+        return next(self._answers)
+
+
+def check_recorded(
+    law: smc_design.ControlLaw,
+    real: str,
+    inputs: np.ndarray,
+    states: np.ndarray,
+    answers: Sequence[tuple[int, np.ndarray, np.ndarray]],
+    dt: float,
+    threshold: float,
+) -> Verification:
+    """Judge what a C computed elsewhere, step by step, as `verify` judges the host's: each
+    answer ``(code, u, c_next)`` against the Python law at its inputs (rows x, r, as the C
+    received them) and states, within the tolerance or the rounding bound.
+
+    Parameters
+    ----------
+    threshold
+        The C's singular threshold on det G (the manifest's ``singular_threshold``).
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> law = smc_design.load_design("paper_nsmc").derive()
+    >>> x, r = np.array([[0.1, -0.2, 0.3]]), np.array([[2.0, 1.0, 0.0, 0.0]])
+    >>> u = law.vectorized()(x, r)[0]
+    >>> done = check_recorded(law, "double", np.hstack([x, r]), np.zeros((1, 0)),
+    ...                       [(0, u, np.zeros(0))], 1e-3, 0.0)
+    >>> done.compared, done.failures
+    (1, [])
+    """
+    result = Verification(law.name, real, "native", tolerance=precision_of(real).tolerance)
+    replay = _Replay(real, len(law.signal_names), answers)
+    _compare(replay, law, inputs, result, 0, threshold, states=states, dt=dt)  # type: ignore[arg-type]
+    result.samples = len(inputs)
+    return result
 
 
 def _overflows(wanted: np.ndarray, bound: np.ndarray, dtype: type) -> bool:

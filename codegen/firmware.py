@@ -1,0 +1,411 @@
+"""The processor-in-the-loop firmware: the generated controller and the fixed `pil_main.c`,
+built for a board, and the facts of each board as a row of `BOARDS`.
+
+A board is a compiler and its flags, a port (its serial port and timer, `pil_port_*.c`), the
+memory it has, the emulator that runs it and how its timer's ticks become instructions or
+cycles. Under ``qemu-system-arm -icount shift=10`` virtual time advances 1024 ns per
+instruction, so a timer of f Hz advances f * 1.024e-6 ticks per instruction (25.6 on the MPS2
+SysTick at 25 MHz, 16.384 on the nRF51's TIMER0 at 16 MHz): the count is exact to the
+instruction. simavr counts AVR cycles exactly; the bridge (`simavr_bridge.c`) hands them to
+the firmware. Every tool runs within its time (`smc_design.core.tools.TIMEOUTS`).
+"""
+
+from __future__ import annotations
+
+import re
+import shutil
+from collections.abc import Callable
+from dataclasses import dataclass
+from importlib import resources
+from pathlib import Path
+
+from smc_design.core import DesignError, ToolchainError, run_tool
+
+from .package import CPackage
+from .precision import precision_of
+from .verify import strict_flags
+
+__all__ = ["BOARDS", "Board", "Firmware", "board_of", "build_firmware"]
+
+ICOUNT_SHIFT = 10
+"""QEMU's ``-icount shift``: 2^10 ns of virtual time per instruction."""
+
+
+def _data(name: str) -> str:
+    return (resources.files("codegen") / "targets_data" / name).read_text("utf-8")
+
+
+def _qemu(machine: str) -> Callable[[Path], list[str]]:
+    def command(elf: Path) -> list[str]:
+        return [
+            "qemu-system-arm",
+            "-M",
+            machine,
+            "-display",
+            "none",
+            "-monitor",
+            "none",
+            "-chardev",
+            "stdio,id=pil,signal=off",
+            "-serial",
+            "chardev:pil",
+            "-icount",
+            f"shift={ICOUNT_SHIFT}",
+            "-kernel",
+            str(elf),
+        ]
+
+    return command
+
+
+@dataclass(frozen=True)
+class Board:
+    """A row of `BOARDS`: where the firmware runs and what its numbers mean.
+
+    Attributes
+    ----------
+    name
+        The ``--target`` value.
+    chip
+        The processor, in words, and the class of chips it stands for.
+    clock_hz
+        The clock the sample-rate statement assumes (the class's usual clock).
+    counts
+        What a step's count is: ``"cycles"`` (exact), ``"instructions"`` (exact; a cycle
+        count is at least this), ``"ns"`` (the host's clock).
+    ticks_per_count
+        Timer ticks per counted unit.
+    compiler, size_tool
+        The cross tools.
+    flags
+        The processor's compiler flags.
+    port
+        The port file (`pil_port.h`'s functions on this board).
+    startup
+        Start-up sources beside the port (none for a hosted build).
+    memory
+        (flash, RAM) bytes of the emulated chip; ``None`` on the host.
+    emulator
+        ``elf -> command`` that runs the firmware with its serial port on stdin and stdout.
+    reals
+        The precisions the board offers (avr-gcc's ``double`` is 32 bits: float only).
+    paint
+        Bytes of stack painted below the caller of each step (0: not measured).
+    tools
+        The programs it needs.
+    optimization
+        The optimization flag of its builds.
+    not_warned
+        Warning flags of `codegen.verify.strict_flags` that mean nothing on the board.
+    """
+
+    name: str
+    chip: str
+    clock_hz: float
+    counts: str
+    ticks_per_count: float
+    compiler: str
+    size_tool: str
+    flags: tuple[str, ...]
+    port: str
+    startup: tuple[str, ...]
+    memory: tuple[int, int] | None
+    emulator: Callable[[Path], list[str]] | None
+    reals: tuple[str, ...] = ("double", "float")
+    paint: int = 0
+    tools: tuple[str, ...] = ()
+    optimization: str = "-O2"
+    not_warned: tuple[str, ...] = ()
+
+    def missing_tools(self) -> list[str]:
+        """The programs of `tools` that are not installed."""
+        return [tool for tool in self.tools if shutil.which(tool) is None]
+
+    def check_real(self, real: str) -> None:
+        """Refuse a precision the board does not offer, naming ``real``."""
+        precision_of(real)
+        if real not in self.reals:
+            raise DesignError(
+                "real",
+                f"{self.name} offers {', '.join(self.reals)} only ({real} is not the"
+                f" {real} of a PC there: avr-gcc's double is 32 bits)",
+            )
+
+
+_ARM_LINK = ("-nostartfiles", "--specs=nano.specs", "--specs=nosys.specs")
+
+BOARDS: dict[str, Board] = {
+    row.name: row
+    for row in (
+        Board(
+            name="host",
+            chip="this machine (the software in the loop)",
+            clock_hz=0.0,
+            counts="ns",
+            ticks_per_count=1.0,
+            compiler="gcc",
+            size_tool="size",
+            flags=(),
+            port="pil_port_host.c",
+            startup=(),
+            memory=None,
+            emulator=None,
+            tools=("gcc",),
+        ),
+        Board(
+            name="cortex-m4",
+            chip="Cortex-M4F, hard float (STM32F4 class)",
+            clock_hz=168e6,
+            counts="instructions",
+            ticks_per_count=25e6 * 2**ICOUNT_SHIFT * 1e-9,
+            compiler="arm-none-eabi-gcc",
+            size_tool="arm-none-eabi-size",
+            flags=("-mcpu=cortex-m4", "-mthumb", "-mfpu=fpv4-sp-d16", "-mfloat-abi=hard"),
+            port="pil_port_cmsdk.c",
+            startup=("pil_startup_arm.c",),
+            memory=(4 << 20, 4 << 20),
+            emulator=_qemu("mps2-an386"),
+            paint=4096,
+            tools=("arm-none-eabi-gcc", "arm-none-eabi-size", "qemu-system-arm"),
+        ),
+        Board(
+            name="cortex-m0",
+            chip="Cortex-M0, no FPU: software float (RP2040, nRF51, STM32F0 class)",
+            clock_hz=48e6,
+            counts="instructions",
+            ticks_per_count=16e6 * 2**ICOUNT_SHIFT * 1e-9,
+            compiler="arm-none-eabi-gcc",
+            size_tool="arm-none-eabi-size",
+            flags=("-mcpu=cortex-m0", "-mthumb", "-mfloat-abi=soft"),
+            port="pil_port_nrf51.c",
+            startup=("pil_startup_arm.c",),
+            memory=(256 << 10, 16 << 10),
+            emulator=_qemu("microbit"),
+            paint=2048,
+            tools=("arm-none-eabi-gcc", "arm-none-eabi-size", "qemu-system-arm"),
+        ),
+        Board(
+            name="avr",
+            chip="ATmega328P, 8-bit (Arduino Uno class), float only",
+            clock_hz=16e6,
+            counts="cycles",
+            ticks_per_count=1.0,
+            compiler="avr-gcc",
+            size_tool="avr-size",
+            flags=("-mmcu=atmega328p",),
+            port="pil_port_avr.c",
+            startup=(),
+            memory=(32 << 10, 2 << 10),
+            emulator=None,  # the bridge is built first: `build_firmware`
+            reals=("float",),
+            paint=640,
+            tools=("avr-gcc", "avr-size", "gcc"),
+            optimization="-Os",
+            # double is float's 32 bits, and avr-libc's expf is a macro for exp: no promotion
+            not_warned=("-Wdouble-promotion",),
+        ),
+    )
+}
+
+
+def board_of(name: str) -> Board:
+    """The row of ``name``, or `DesignError` naming ``target``.
+
+    Examples
+    --------
+    >>> board_of("avr").counts
+    'cycles'
+    """
+    try:
+        return BOARDS[name]
+    except (KeyError, TypeError):
+        raise DesignError(
+            "target", f"unknown target {name!r} (one of: {', '.join(BOARDS)})"
+        ) from None
+
+
+@dataclass(frozen=True)
+class Firmware:
+    """A built firmware and what it costs.
+
+    Attributes
+    ----------
+    command
+        The command that runs it (its serial port on stdin and stdout).
+    controller
+        Bytes of the controller's object: ``{"flash": text + rodata + data, "ram": data + bss}``.
+    firmware
+        Bytes of the whole firmware (libm and the float routines included), same keys.
+    stack_static
+        The frame of ``<name>_step`` alone from ``-fstack-usage`` (callees not included), and
+        the qualifier gcc gives it (``static``, ``dynamic``, ``bounded``).
+    """
+
+    command: list[str]
+    controller: dict[str, int]
+    firmware: dict[str, int]
+    stack_static: tuple[int, str] | None
+
+
+def _config(package: CPackage, board: Board) -> str:
+    """pil_config.h: which controller the fixed firmware calls (a checked name and numbers)."""
+    m, name = package.manifest, package.name
+    n_x, n_r, n_u, n_c = (
+        len(m["states"]),
+        len(m["references"]),
+        len(m["inputs"]),
+        len(m["controller_states"]),
+    )
+    size = precision_of(package.real).numpy_dtype(0).itemsize
+    payload = max(4 + (1 + n_x + n_r) * size, 12 + (n_u + n_c) * size, 16)
+    lines = [
+        "/* Written by smc-design: the controller the processor-in-the-loop firmware calls. */",
+        f'#include "{name}.h"',
+        f"#define PIL_REAL {name}_real",
+        f"#define PIL_PARAMS {name}_params",
+        f"#define PIL_DEFAULT_PARAMS {name}_default_params",
+        f"#define PIL_N_X {n_x}u",
+        f"#define PIL_N_R {n_r}u",
+        f"#define PIL_N_U {n_u}u",
+        f"#define PIL_N_C {n_c}u",
+        f"#define PIL_MAX_PAYLOAD {payload}u",
+        f"#define PIL_STACK_PAINT {board.paint}",
+    ]
+    if n_c:
+        start = (
+            f"{name}_start_state(c, x)" if m.get("measured_starts") else f"{name}_init_state(c)"
+        )
+        lines += [
+            "#define PIL_HAS_STATE 1",
+            f"#define PIL_STATE {name}_state",
+            f"#define PIL_STEP_CALL(p, c, x, r, dt, u) {name}_step(p, c, x, r, dt, u)",
+            f"#define PIL_START_STATE(c, x) {start}",
+        ]
+    else:
+        lines += [
+            "#define PIL_HAS_STATE 0",
+            f"#define PIL_STEP_CALL(p, c, x, r, dt, u) {name}_step(p, x, r, u)",
+        ]
+    return "\n".join(lines) + "\n"
+
+
+def _sizes(board: Board, path: Path) -> dict[str, int]:
+    done = run_tool([board.size_tool, "-A", str(path)])
+    if done.returncode != 0:
+        raise ToolchainError(f"{board.size_tool} failed on {path.name}", done.stderr)
+    sections = {k: int(v) for k, v in re.findall(r"^(\.\w+)\S*\s+(\d+)", done.stdout, re.M)}
+    code = sum(v for k, v in sections.items() if k.startswith((".text", ".rodata", ".isr")))
+    data = sections.get(".data", 0)
+    bss = sections.get(".bss", 0)
+    return {"flash": code + data, "ram": data + bss}
+
+
+def _stack_usage(folder: Path, package: CPackage) -> tuple[int, str] | None:
+    usage = folder / f"{package.name}.su"
+    if not usage.exists():
+        return None
+    match = re.search(
+        rf":{re.escape(package.name)}_step\s+(\d+)\s+(\w+)", usage.read_text("utf-8")
+    )
+    return (int(match.group(1)), match.group(2)) if match else None
+
+
+def _compile(command: list[str], what: str) -> None:
+    done = run_tool(command)
+    if done.returncode != 0:
+        raise ToolchainError(f"{what} does not build", done.stderr)
+
+
+def build_firmware(package: CPackage, board: Board, folder: Path) -> Firmware:
+    """Build the processor-in-the-loop firmware of ``package`` for ``board`` in ``folder``.
+
+    Raises
+    ------
+    DesignError
+        When the board does not offer the package's precision.
+    ToolchainError
+        When a tool is missing or a build fails.
+    """
+    board.check_real(package.real)
+    missing = board.missing_tools()
+    if missing:
+        raise ToolchainError(f"{board.name} needs {', '.join(missing)} (not installed)")
+    for file_name, text in package.files.items():
+        (folder / file_name).write_text(text, encoding="utf-8")
+    for file_name in ("pil_main.c", "pil_port.h", board.port, *board.startup):
+        (folder / file_name).write_text(_data(file_name), encoding="utf-8")
+    (folder / "pil_config.h").write_text(_config(package, board), encoding="utf-8")
+    base = [board.compiler, *board.flags, "-std=c99", f"-I{folder}"]
+    sections = ["-ffunction-sections", "-fdata-sections"]
+    controller = folder / f"{package.name}.o"
+    _compile(
+        [
+            *base,
+            *(f for f in strict_flags(package.real) if f not in board.not_warned),
+            board.optimization,
+            *sections,
+            "-fstack-usage",
+            "-c",
+            "-o",
+            str(controller),
+            str(folder / f"{package.name}.c"),
+        ],
+        f"the controller for {board.name}",
+    )
+    elf = folder / "pil_firmware.elf"
+    link: list[str] = []
+    if board.memory is not None and board.compiler.startswith("arm"):
+        script = _data("pil_arm.ld")
+        script = script.replace("FLASH_SIZE", str(board.memory[0])).replace(
+            "RAM_SIZE", str(board.memory[1])
+        )
+        (folder / "pil.ld").write_text(script, encoding="utf-8")
+        link = [*_ARM_LINK, "-T", str(folder / "pil.ld")]
+    _compile(
+        [
+            *base,
+            board.optimization,
+            *sections,
+            "-o",
+            str(elf),
+            *(str(folder / f) for f in (*board.startup, "pil_main.c", board.port)),
+            str(controller),
+            *link,
+            "-Wl,--gc-sections",
+            "-lm",
+        ],
+        f"the processor-in-the-loop firmware for {board.name}",
+    )
+    command = _command(board, folder, elf)
+    sizes = _sizes(board, elf) if board.memory is not None else {}
+    if board.memory is not None and (
+        sizes["flash"] > board.memory[0] or sizes["ram"] + board.paint > board.memory[1]
+    ):
+        raise ToolchainError(
+            f"the firmware does not fit the {board.chip}: {sizes['flash']} B of flash"
+            f" (has {board.memory[0]}), {sizes['ram']} B of RAM and {board.paint} B of stack"
+            f" (has {board.memory[1]})"
+        )
+    return Firmware(
+        command=command,
+        controller=_sizes(board, controller) if board.memory is not None else {},
+        firmware=sizes,
+        stack_static=_stack_usage(folder, package),
+    )
+
+
+def _command(board: Board, folder: Path, elf: Path) -> list[str]:
+    if board.name == "host":
+        return [str(elf)]
+    if board.emulator is not None:
+        return board.emulator(elf)
+    bridge = folder / "simavr_bridge"
+    (folder / "simavr_bridge.c").write_text(_data("simavr_bridge.c"), encoding="utf-8")
+    done = run_tool(
+        ["gcc", "-O2", "-o", str(bridge), str(folder / "simavr_bridge.c"), "-lsimavr"]
+    )
+    if done.returncode != 0:
+        raise ToolchainError(
+            "the simavr bridge does not build (install simavr and libsimavr-dev)", done.stderr
+        )
+    return [str(bridge), str(elf), "atmega328p", str(int(board.clock_hz))]

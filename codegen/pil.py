@@ -1,0 +1,516 @@
+"""Processor in the loop: the design's scenario in closed loop with its generated controller
+running on a board (an emulated Cortex-M4F, Cortex-M0 or ATmega328P), the plant simulated on
+this machine, and the same run with the same C built for this machine (software in the loop,
+SIL) and with the design's own law.
+
+Each sample the host sends the measurement and the reference over the board's serial port and
+holds the command it answers (`codegen.link`, `smc_design.simulation.external`). The report
+judges the board's commands against the law at the very inputs the board was given, within the
+rounding bound of the precision (`codegen.rounding`), sets the metrics of the three runs side by
+side, and gives the cost of a step: instructions or cycles per call, the sample rate it fits at
+the chip's clock, the stack it used, the flash and RAM of the controller.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import tempfile
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+import smc_design
+from smc_design.core import DesignError
+from smc_design.schema import as_design
+from smc_design.simulation.external import (
+    ControllerReply,
+    ExternalRun,
+    run_external,
+    sampled,
+)
+
+from .firmware import Board, Firmware, board_of, build_firmware
+from .link import Link
+from .package import CPackage, generate
+from .verify import check_recorded
+
+__all__ = [
+    "DEFAULT_MARGIN",
+    "METRIC_TOLERANCE",
+    "PIL_FILES",
+    "PilResult",
+    "StepCost",
+    "pil",
+]
+
+DEFAULT_MARGIN = 0.5
+"""The share of the sample period kept free for the rest of the firmware (and, where the
+board counts instructions, for the cycles an instruction may take beyond one)."""
+METRIC_TOLERANCE = {"relative": 0.01, "periods": 2}
+"""How close the metrics of the board's run must be to the SIL run's: max error and effort
+within 1 %, convergence time within 1 % or two sample periods, whichever is larger."""
+PIL_FILES = ("pil.json", "pil.png", "pil_cost.png")
+REPLY_TIMEOUT = 30.0
+"""Seconds a reply may take (an emulated soft-float step takes milliseconds)."""
+
+
+@dataclass(frozen=True)
+class StepCost:
+    """What one call of ``<name>_step`` cost on the board.
+
+    Attributes
+    ----------
+    unit
+        ``"cycles"``, ``"instructions"`` or ``"ns"``.
+    per_step
+        (K,) the cost of each update.
+    clock_hz
+        The chip's clock the rate statement uses (0 on the host).
+    """
+
+    unit: str
+    per_step: np.ndarray
+    clock_hz: float
+
+    @property
+    def low(self) -> float:
+        return float(self.per_step.min())
+
+    @property
+    def mean(self) -> float:
+        return float(self.per_step.mean())
+
+    @property
+    def high(self) -> float:
+        return float(self.per_step.max())
+
+    def seconds(self) -> float | None:
+        """The longest step in seconds at the clock (at one cycle per instruction where the
+        board counts instructions: a lower bound), ``None`` on the host."""
+        if self.unit == "ns":
+            return self.high * 1e-9
+        return self.high / self.clock_hz if self.clock_hz else None
+
+    def fits(self, period: float, margin: float) -> tuple[bool, float, float]:
+        """(whether the longest step fits ``period`` with ``margin`` of it kept free, the share
+        of the period it takes, the largest sample rate it fits with the margin)."""
+        longest = self.seconds() or 0.0
+        share = longest / period
+        rate = (1.0 - margin) / longest if longest > 0 else math.inf
+        return share <= 1.0 - margin, share, rate
+
+
+@dataclass
+class _OnBoard:
+    """The board's controller, as `run_external` calls it; records each step's cost."""
+
+    link: Link
+    n_u: int
+    n_c: int
+    overhead: int
+    ticks: list[int] = field(default_factory=list)
+    stacks: list[int] = field(default_factory=list)
+    after: list[np.ndarray] = field(default_factory=list)
+    fault: Callable[[int, np.ndarray], np.ndarray] | None = None
+
+    def start(self, reading: np.ndarray) -> np.ndarray:
+        return self.link.start(reading, self.n_c)
+
+    def step(self, k: int, dt: float, reading: np.ndarray, reference: np.ndarray) -> ControllerReply:
+        if self.fault is not None:
+            reading = self.fault(k, reading)
+        reply = self.link.step(k, dt, reading, reference, self.n_u, self.n_c)
+        self.ticks.append(max(reply.ticks - self.overhead, 0))
+        self.stacks.append(reply.stack)
+        self.after.append(reply.state)
+        return ControllerReply(reply.code, reply.command, reply.state)
+
+
+@dataclass(frozen=True)
+class PilResult:
+    """A processor-in-the-loop run and its report.
+
+    Attributes
+    ----------
+    design, target, real
+        What ran where, in which precision.
+    board
+        The target's row (`codegen.firmware.BOARDS`).
+    run, sil, simulation
+        The board's run, the host C's run, and the design's own law, on the same sampled
+        scenario.
+    cost
+        The cost of each step on the board.
+    stack
+        Bytes: ``painted`` (the most the step used, callees included, measured), ``frame``
+        (its own frame, ``-fstack-usage``), ``frame_kind``.
+    sizes
+        Bytes: ``controller`` and ``firmware``, each ``{flash, ram}``.
+    check
+        The board's commands against the law at the board's own inputs, step by step and
+    margin
+        The share of the period kept free in the rate statement.
+    """
+
+    design: str
+    target: str
+    real: str
+    board: Board
+    run: ExternalRun
+    sil: ExternalRun
+    simulation: smc_design.SimulationResult
+    cost: StepCost
+    stack: dict[str, Any]
+    sizes: dict[str, dict[str, int]]
+    check: dict[str, Any]
+    margin: float = DEFAULT_MARGIN
+
+    @property
+    def deviations(self) -> dict[str, dict[str, float]]:
+        """Largest |board - SIL| and |board - simulation| of each state and command."""
+        out: dict[str, dict[str, float]] = {}
+        for label, other in (("sil", self.sil.result), ("simulation", self.simulation)):
+            mine = self.run.result
+            rows: dict[str, float] = {}
+            for i, name in enumerate(mine.state_names):
+                rows[name] = float(np.max(np.abs(mine.states[:, i] - other.states[:, i])))
+            for i, name in enumerate(mine.input_names):
+                rows[name] = float(np.max(np.abs(mine.inputs[:, i] - other.inputs[:, i])))
+            out[label] = rows
+        return out
+
+    @property
+    def metrics(self) -> dict[str, dict[str, float | None]]:
+        """The metrics of the three runs: ``target``, ``sil``, ``simulation``."""
+        return {
+            "target": dict(self.run.result.metrics),
+            "sil": dict(self.sil.result.metrics),
+            "simulation": dict(self.simulation.metrics),
+        }
+
+    @property
+    def metrics_agree(self) -> bool:
+        """Whether the board's metrics are within `METRIC_TOLERANCE` of the SIL run's."""
+        mine, other = self.run.result.metrics, self.sil.result.metrics
+        relative = METRIC_TOLERANCE["relative"]
+        for key in ("max_error", "effort"):
+            a, b = mine.get(key), other.get(key)
+            if a is None or b is None:
+                if (a is None) != (b is None):
+                    return False
+                continue
+            if abs(a - b) > relative * max(abs(b), 1e-12):
+                return False
+        a, b = mine.get("convergence_time"), other.get("convergence_time")
+        if (a is None) != (b is None):
+            return False
+        if a is not None and b is not None:
+            allowed = max(relative * b, METRIC_TOLERANCE["periods"] * self.run.sample_time)
+            return abs(a - b) <= allowed
+        return True
+
+    @property
+    def passed(self) -> bool:
+        """Every command within its rounding bound and the metrics within tolerance."""
+        return bool(self.check["passed"]) and self.metrics_agree
+
+    def fit(self) -> dict[str, Any]:
+        """The rate statement: ``fits`` the design's rate, ``share`` of its period,
+        ``max_rate_hz`` with the margin."""
+        fits, share, rate = self.cost.fits(self.run.sample_time, self.margin)
+        return {
+            "rate_hz": 1.0 / self.run.sample_time,
+            "fits": fits,
+            "share": share,
+            "max_rate_hz": rate,
+            "margin": self.margin,
+        }
+
+    def to_dict(self) -> dict[str, Any]:
+        """The report as JSON-ready data (the keys of ``smc-design pil --json``)."""
+        fit = self.fit()
+        return {
+            "design": self.design,
+            "target": self.target,
+            "chip": self.board.chip,
+            "real": self.real,
+            "sample_time": self.run.sample_time,
+            "steps": int(self.run.codes.size),
+            "passed": self.passed,
+            "check": self.check,
+            "deviation": self.deviations,
+            "metrics": _finite(self.metrics),
+            "metrics_agree": self.metrics_agree,
+            "cost": {
+                "unit": self.cost.unit,
+                "min": self.cost.low,
+                "mean": self.cost.mean,
+                "max": self.cost.high,
+                "clock_hz": self.board.clock_hz or None,
+            },
+            "fit": _finite(fit),
+            "stack": self.stack,
+            "sizes": self.sizes,
+        }
+
+    def describe(self) -> str:
+        """The report in a few lines."""
+        c, fit, check = self.cost, self.fit(), self.check
+        lines = [
+            f"{self.design} in {self.real} on {self.target} ({self.board.chip}):"
+            f" {check['steps']} steps of {self.run.sample_time * 1e3:g} ms in the loop",
+            f"  commands: {check['compared']} of {check['steps']} compared with the law at the"
+            f" target's own inputs: {'within' if check['passed'] else 'NOT within'} the"
+            f" {self.real} rounding bound (largest error {_num(check['bound_ratio'])} of the"
+            f" bound); {check['refused']} steps refused (u = 0 applied)",
+        ]
+        dev = self.deviations["sil"]
+        worst = max(dev, key=lambda k: dev[k])
+        lines.append(
+            f"  against SIL ({self.real} C on this machine): largest deviation {worst}"
+            f" {dev[worst]:.3g}; metrics {'agree' if self.metrics_agree else 'DIFFER'}"
+            " (1 %, two periods)"
+        )
+        m = self.metrics
+        for key in ("convergence_time", "max_error", "effort"):
+            row = "  ".join(f"{who} {_num(m[who].get(key))}" for who in m)
+            lines.append(f"  {key}: {row}")
+        if c.unit == "ns":
+            lines.append(f"  step: {c.low:.0f} / {c.mean:.0f} / {c.high:.0f} ns (min/mean/max)")
+        else:
+            clock = self.board.clock_hz / 1e6
+            verdict = "fits" if fit["fits"] else "does NOT fit"
+            lines.append(
+                f"  step: {c.low:.0f} / {c.mean:.0f} / {c.high:.0f} {c.unit} (min/mean/max);"
+                f" at {clock:g} MHz {verdict} {fit['rate_hz']:g} Hz with"
+                f" {fit['share'] * 100:.2g} % of the period; fits up to"
+                f" {fit['max_rate_hz']:.4g} Hz keeping {self.margin * 100:g} % free"
+                + (" (one cycle per instruction: a lower bound)" if c.unit == "instructions" else "")
+            )
+        stack = self.stack
+        frame = (
+            f"{stack['frame']} B own frame ({stack['frame_kind']})"
+            if stack.get("frame") is not None
+            else "own frame unknown"
+        )
+        painted = f"{stack['painted']} B measured" if stack.get("painted") else "not painted"
+        lines.append(f"  stack of {self.design}_step: {painted}, {frame}")
+        if self.sizes.get("controller"):
+            ctl, fw = self.sizes["controller"], self.sizes["firmware"]
+            lines.append(
+                f"  controller: {ctl['flash']} B flash, {ctl['ram']} B RAM; whole firmware"
+                f" (libm, float routines): {fw['flash']} B flash, {fw['ram']} B RAM"
+            )
+        return "\n".join(lines)
+
+    def figures(self) -> dict[str, Any]:
+        """``pil``: the three runs' states and commands; ``pil_cost``: the cost per step."""
+        from matplotlib.figure import Figure
+
+        mine, sil, sim = self.run.result, self.sil.result, self.simulation
+        rows = len(mine.state_names) + len(mine.input_names)
+        fig = Figure(figsize=(8, 1.6 * rows + 1), constrained_layout=True)
+        axes = fig.subplots(rows, 1, sharex=True, squeeze=False)[:, 0]
+        series = [(n, i, "states") for i, n in enumerate(mine.state_names)] + [
+            (n, i, "inputs") for i, n in enumerate(mine.input_names)
+        ]
+        for ax, (name, i, kind) in zip(axes, series):
+            ax.plot(sim.t, getattr(sim, kind)[:, i], lw=2.5, alpha=0.4, label="simulation")
+            ax.plot(sil.t, getattr(sil, kind)[:, i], lw=1.5, label="SIL (host C)")
+            ax.plot(mine.t, getattr(mine, kind)[:, i], "--", lw=1, label=self.target)
+            ax.set_ylabel(name)
+        axes[0].legend(loc="upper right", fontsize=8)
+        axes[0].set_title(f"{self.design} in {self.real}: {self.target} in the loop")
+        axes[-1].set_xlabel("t [s]")
+        cost = Figure(figsize=(8, 3.2), constrained_layout=True)
+        ax = cost.subplots()
+        ax.plot(self.run.times, self.cost.per_step, lw=0.8)
+        ax.set_xlabel("t [s]")
+        ax.set_ylabel(f"{self.cost.unit} per step")
+        ax.set_title(
+            f"{self.design}_step on {self.target}: min {self.cost.low:.0f}, mean"
+            f" {self.cost.mean:.0f}, max {self.cost.high:.0f} {self.cost.unit}"
+        )
+        return {"pil": fig, "pil_cost": cost}
+
+    def write(self, out: Any) -> list[Path]:
+        """Write `PIL_FILES` into ``out`` (a `smc_design.output.OutputFolder`)."""
+        from smc_design.figures import save_figure
+
+        out.check(PIL_FILES)
+        files = [
+            out.write_text(
+                "pil.json", json.dumps(self.to_dict(), indent=2, allow_nan=False) + "\n"
+            )
+        ]
+        for name, figure in self.figures().items():
+            files.append(out.save(f"{name}.png", lambda path, f=figure: save_figure(f, path)))
+        return files
+
+
+def _num(value: float | None) -> str:
+    return "-" if value is None else f"{value:.4g}"
+
+
+def _finite(data: Any) -> Any:
+    if isinstance(data, dict):
+        return {k: _finite(v) for k, v in data.items()}
+    if isinstance(data, float) and not math.isfinite(data):
+        return None
+    return data
+
+
+def _controller(
+    package: CPackage, firmware: Firmware, fault: Callable | None = None, name: str = ""
+) -> _OnBoard:
+    link = Link(
+        firmware.command,
+        "<f4" if package.real == "float" else "<f8",
+        REPLY_TIMEOUT,
+        name,
+    )
+    hello = link.hello()
+    manifest = package.manifest
+    expected = (
+        len(manifest["states"]),
+        len(manifest["references"]),
+        len(manifest["inputs"]),
+        len(manifest["controller_states"]),
+    )
+    if (hello.n_x, hello.n_r, hello.n_u, hello.n_c) != expected:
+        link.close()
+        raise DesignError("target", f"{name}: the firmware is not this design's controller")
+    return _OnBoard(link, hello.n_u, hello.n_c, hello.overhead_ticks, fault=fault)
+
+
+def _check(package: CPackage, law: smc_design.ControlLaw, run: ExternalRun, after: list) -> dict:
+    """The board's answers against the law at the board's own inputs (`verify.check_recorded`)."""
+    answers = list(zip(run.codes.tolist(), run.commands, after))
+    threshold = float(str(package.manifest["singular_threshold"]).rstrip("Ff"))
+    judged = check_recorded(
+        law,
+        package.real,
+        np.hstack([run.readings, run.references]),
+        run.states,
+        answers,
+        run.sample_time,
+        threshold,
+    )
+    refused = int(np.count_nonzero(run.codes))
+    return {
+        "steps": int(run.codes.size),
+        "compared": judged.compared,
+        "max_rel_err": _finite(judged.max_rel_err),
+        "bound_ratio": _finite(judged.bound_ratio),
+        "refused": refused,
+        "undefined": judged.undefined,
+        "failures": judged.failures[:5],
+        "passed": not judged.failures,
+    }
+
+
+def pil(
+    design: smc_design.Design | str,
+    target: str = "cortex-m4",
+    real: str = "float",
+    duration: float | None = None,
+    margin: float = DEFAULT_MARGIN,
+    progress: Callable[[str, int, int], None] | None = None,
+    fault: Callable[[int, np.ndarray], np.ndarray] | None = None,
+) -> PilResult:
+    """Run ``design``'s scenario with its generated controller on ``target`` in the loop.
+
+    Parameters
+    ----------
+    design
+        A design, a path or a built-in name; its ``[scenario]`` is what runs, sampled at its
+        ``sample_time`` (at every step ``dt`` when it has none).
+    target
+        A row of `codegen.firmware.BOARDS` (``cortex-m4``, ``cortex-m0``, ``avr``, ``host``).
+    real
+        The controller's precision (``float`` or ``double``; ``avr`` offers float only).
+    duration
+        Seconds to run (the scenario's duration when ``None``).
+    margin
+        The share of the period kept free in the rate statement (`DEFAULT_MARGIN`).
+    progress
+        ``progress(what, done, total)`` as the runs go (``what``: ``"sil"``, the target).
+    fault
+        ``(k, reading) -> reading`` applied to what the board is sent (a test's failed sensor).
+
+    Raises
+    ------
+    DesignError
+        An unknown target, a precision it does not offer, a scenario that cannot be sampled.
+    ToolchainError
+        A missing tool or a failed build; `codegen.link.LinkError` when the link fails (a
+        frame lost or corrupted, a target that stopped answering), naming the step.
+
+    Examples
+    --------
+    >>> report = pil("paper_nsmc", target="host", real="double", duration=0.2)
+    >>> report.check["passed"], report.check["refused"]
+    (True, 0)
+    """
+    design = as_design(design)
+    board = board_of(target)
+    board.check_real(real)
+    if not 0.0 <= margin < 1.0:
+        raise DesignError("margin", f"{margin!r} must be in [0, 1)")
+    if design.scenario is None:
+        raise DesignError("scenario", "missing: processor in the loop runs the design's scenario")
+    scenario = sampled(design.scenario)
+    if duration is not None:
+        if not (isinstance(duration, (int, float)) and math.isfinite(duration) and duration > 0):
+            raise DesignError("duration", f"{duration!r} must be a number of seconds > 0")
+        scenario = scenario.replace(duration=min(float(duration), scenario.duration))
+    law = design.derive()
+    package = generate(law, real)
+
+    def reporter(what: str) -> Callable[[int, int], None] | None:
+        return None if progress is None else (lambda done, total: progress(what, done, total))
+
+    with tempfile.TemporaryDirectory(prefix="smc_design_pil_") as name:
+        folder = Path(name)
+        host_folder, board_folder = folder / "sil", folder / "target"
+        host_folder.mkdir()
+        board_folder.mkdir()
+        host = build_firmware(package, board_of("host"), host_folder)
+        built = build_firmware(package, board, board_folder)
+        sil_controller = _controller(package, host, name="host")
+        try:
+            sil = run_external(design, sil_controller, scenario, reporter("sil"))
+        finally:
+            sil_controller.link.close()
+        on_board = _controller(package, built, fault, name=target)
+        try:
+            run = run_external(design, on_board, scenario, reporter(target))
+        finally:
+            on_board.link.close()
+    simulation = smc_design.simulate(design, scenario)
+    ticks = np.array(on_board.ticks, dtype=float) / board.ticks_per_count
+    cost = StepCost(board.counts, np.round(ticks), board.clock_hz)
+    frame = built.stack_static
+    stack = {
+        "painted": max(on_board.stacks) if board.paint and on_board.stacks else None,
+        "frame": frame[0] if frame else None,
+        "frame_kind": frame[1] if frame else None,
+    }
+    return PilResult(
+        design=law.name,
+        target=target,
+        real=real,
+        board=board,
+        run=run,
+        sil=sil,
+        simulation=simulation,
+        cost=cost,
+        stack=stack,
+        sizes={"controller": built.controller, "firmware": built.firmware},
+        check=_check(package, law, run, on_board.after),
+        margin=margin,
+    )

@@ -12,6 +12,7 @@ import smc_design
 from smc_design.output import OutputFolder
 
 from .package import CPackage, generate, with_verification, write_package
+from .firmware import BOARDS
 from .targets import Target, target_of
 from .trajectory import RunPoints
 from .verify import SAMPLES, Verification, verify
@@ -74,6 +75,8 @@ def build(
     (True, {'name': 'host'})
     """
     row = target_of(target)
+    if target in BOARDS:  # a precision the board does not offer is refused before any work
+        BOARDS[target].check_real(real)
     if run is None:
         package = generate(law, real, backend)
     else:  # the test vectors (and a target's run) follow the simulated run from its start

@@ -127,8 +127,8 @@ class Board:
         if real not in self.reals:
             raise DesignError(
                 "real",
-                f"{self.name} offers {', '.join(self.reals)} only ({real} is not the"
-                f" {real} of a PC there: avr-gcc's double is 32 bits)",
+                f"{self.name} offers {', '.join(self.reals)} only: its compiler's double is 32"
+                " bits, so a double build would not be double precision",
             )
 
 

@@ -170,12 +170,12 @@ class Link:
 
     def close(self) -> None:
         """End the program (closing its input first, so a firmware's host build exits)."""
+        try:
+            if self.process.stdin is not None:
+                self.process.stdin.close()
+        except OSError:
+            pass  # a target that already exited: its pipe is broken
         if self.process.poll() is None:
-            try:
-                if self.process.stdin is not None:
-                    self.process.stdin.close()
-            except OSError:
-                pass
             try:
                 os.killpg(self.process.pid, signal.SIGKILL)
             except (ProcessLookupError, PermissionError):

@@ -115,6 +115,7 @@ class _OnBoard:
     ticks: list[int] = field(default_factory=list)
     stacks: list[int] = field(default_factory=list)
     after: list[np.ndarray] = field(default_factory=list)
+    sent: list[np.ndarray] = field(default_factory=list)
     fault: Callable[[int, np.ndarray], np.ndarray] | None = None
 
     def start(self, reading: np.ndarray) -> np.ndarray:
@@ -123,6 +124,7 @@ class _OnBoard:
     def step(self, k: int, dt: float, reading: np.ndarray, reference: np.ndarray) -> ControllerReply:
         if self.fault is not None:
             reading = self.fault(k, reading)
+        self.sent.append(reading)
         reply = self.link.step(k, dt, reading, reference, self.n_u, self.n_c)
         self.ticks.append(max(reply.ticks - self.overhead, 0))
         self.stacks.append(reply.stack)
@@ -387,14 +389,14 @@ def _controller(
     return _OnBoard(link, hello.n_u, hello.n_c, hello.overhead_ticks, fault=fault)
 
 
-def _check(package: CPackage, law: smc_design.ControlLaw, run: ExternalRun, after: list) -> dict:
-    """The board's answers against the law at the board's own inputs (`verify.check_recorded`)."""
-    answers = list(zip(run.codes.tolist(), run.commands, after))
+def _check(package: CPackage, law: smc_design.ControlLaw, run: ExternalRun, board: _OnBoard) -> dict:
+    """The board's answers against the law at the inputs it was sent (`verify.check_recorded`)."""
+    answers = list(zip(run.codes.tolist(), run.commands, board.after))
     threshold = float(str(package.manifest["singular_threshold"]).rstrip("Ff"))
     judged = check_recorded(
         law,
         package.real,
-        np.hstack([run.readings, run.references]),
+        np.hstack([np.array(board.sent), run.references]),
         run.states,
         answers,
         run.sample_time,
@@ -511,6 +513,85 @@ def pil(
         cost=cost,
         stack=stack,
         sizes={"controller": built.controller, "firmware": built.firmware},
-        check=_check(package, law, run, on_board.after),
+        check=_check(package, law, run, on_board),
         margin=margin,
+    )
+
+
+def board_vectors(target: str, package: CPackage, law: smc_design.ControlLaw) -> dict[str, Any]:
+    """The check of ``codegen --target`` for a board of `codegen.firmware.BOARDS`: build the
+    firmware, run the package's 64 test-vector inputs in a row on the board and on the host
+    (the same C built here), and compare.
+
+    Returns
+    -------
+    dict
+        ``{name, available, flash, ram, controller, stack_frame, vectors, codes_match,
+        max_rel_err}``; ``available`` False with a ``reason`` when a tool is missing.
+    """
+    board = board_of(target)
+    missing = board.missing_tools()
+    if missing:
+        return {"name": target, "available": False, "reason": f"missing tools: {', '.join(missing)}"}
+    board.check_real(package.real)
+    rows = _vector_rows(law)
+    dtype = "<f4" if package.real == "float" else "<f8"
+    nx = len(package.manifest["states"])
+    n_u, n_c = len(package.manifest["inputs"]), len(package.manifest["controller_states"])
+    answers = {}
+    with tempfile.TemporaryDirectory(prefix="smc_design_board_") as name:
+        folder = Path(name)
+        built = None
+        for where, row in (("host", board_of("host")), (target, board)):
+            (folder / where).mkdir()
+            firmware = build_firmware(package, row, folder / where)
+            built = firmware if where == target else built
+            with Link(firmware.command, dtype, REPLY_TIMEOUT, where) as link:
+                link.hello()
+                link.start(rows[0, :nx], n_c)
+                replies = [
+                    link.step(k, 1e-3, row_[:nx], row_[nx:], n_u, n_c)
+                    for k, row_ in enumerate(rows)
+                ]
+            answers[where] = replies
+    host, mine = answers["host"], answers[target]
+    codes_match = all(a.code == b.code for a, b in zip(host, mine))
+    good = [(a, b) for a, b in zip(host, mine) if a.code == 0 and b.code == 0]
+    errors = [
+        float(np.max(np.abs(b.command - a.command) / np.maximum(np.abs(a.command), 1.0)))
+        for a, b in good
+    ]
+    assert built is not None  # noqa: S101 - the loop builds the target last
+    return {
+        "name": target,
+        "available": True,
+        "chip": board.chip,
+        "flash": built.firmware.get("flash"),
+        "ram": built.firmware.get("ram"),
+        "controller": built.controller,
+        "stack_frame": built.stack_static[0] if built.stack_static else None,
+        "vectors": len(rows),
+        "codes_match": codes_match,
+        "max_rel_err": max(errors, default=0.0),
+    }
+
+
+def _vector_rows(law: smc_design.ControlLaw) -> np.ndarray:
+    from .package import DEFAULT_VECTORS, _vectors
+
+    return _vectors(law, DEFAULT_VECTORS)
+
+
+def describe_board(report: dict[str, Any]) -> str:
+    """The report of `board_vectors` in one line."""
+    name = report["name"]
+    if not report.get("available"):
+        return f"{name}: not checked ({report.get('reason')})"
+    ctl = report["controller"]
+    return (
+        f"{name} ({report['chip']}): controller {ctl['flash']} B flash, {ctl['ram']} B RAM;"
+        f" firmware {report['flash']} B flash, {report['ram']} B RAM; {report['vectors']} test"
+        f" vectors on the board, codes {'match' if report['codes_match'] else 'DIFFER'}, max"
+        f" relative error {report['max_rel_err']:.2e} against the host"
+        " (`smc-design pil` for the loop, the cycles and the stack)"
     )

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
+from functools import partial
 from typing import Any
 
 import smc_design
@@ -37,6 +38,18 @@ __all__ = [
 ]
 
 Check = Callable[[CPackage, smc_design.ControlLaw], dict[str, Any]]
+
+
+def _board_check(name: str, package: CPackage, law: smc_design.ControlLaw) -> dict[str, Any]:
+    from .pil import board_vectors  # the loop's machinery only when a board is asked for
+
+    return board_vectors(name, package, law)
+
+
+def _describe_board(report: dict[str, Any]) -> str:
+    from .pil import describe_board
+
+    return describe_board(report)
 
 
 @dataclass(frozen=True)
@@ -81,6 +94,20 @@ TARGETS: Mapping[str, Target] = {
             " the test vectors run on QEMU (mps2-an386)",
             cortex_m4,
             describe_cortex_m4,
+        ),
+        Target(
+            "cortex-m0",
+            "a Cortex-M0 without FPU (software float): the processor-in-the-loop firmware"
+            " built, sized, and the test vectors run on QEMU (microbit) over its serial port",
+            partial(_board_check, "cortex-m0"),
+            _describe_board,
+        ),
+        Target(
+            "avr",
+            "an ATmega328P (Arduino Uno class), float only: the firmware built with avr-gcc,"
+            " sized, and the test vectors run in simavr over its serial port",
+            partial(_board_check, "avr"),
+            _describe_board,
         ),
     )
 }

@@ -229,6 +229,32 @@ def _cmd_codegen(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+def _cmd_pil(args: argparse.Namespace) -> int:
+    from codegen.pil import PIL_FILES, pil
+
+    from .schema.design import load_design
+
+    design = load_design(args.design)
+    out = _output_folder(args, PIL_FILES)
+    shown: dict[str, int] = {}
+
+    def progress(what: str, done: int, total: int) -> None:
+        percent = 100 * done // total
+        if not args.json and shown.get(what, -1) // 10 != percent // 10:
+            shown[what] = percent
+            _progress(f"{what}: {done}/{total} steps")
+
+    report = pil(design, args.target, args.real, args.duration, args.margin, progress)
+    files = report.write(out) if out is not None else []
+    if args.json:
+        _print_json({**report.to_dict(), "files": [str(f) for f in files]})
+    else:
+        print(report.describe())
+        for path in files:
+            print(f"wrote {path}")
+    return EXIT_OK if report.passed else EXIT_FAILURE
+
+
 def _cmd_tune(args: argparse.Namespace) -> int:
     from .output.files import output_file
     from .schema.design import load_design
@@ -291,28 +317,44 @@ def _cmd_robust(args: argparse.Namespace) -> int:
     from .schema.design import load_design
     from .studies.robustness import ROBUSTNESS_FILES, check_worst, robustness
 
+    on_c = args.controller == "c"
+    if args.real is not None and not on_c:
+        raise DesignError("real", "the C's precision: only with --controller c")
     design = load_design(args.design)
     check_worst(args.worst)
-    out = _output_folder(args, ROBUSTNESS_FILES)
+    out = _output_folder(args, (*ROBUSTNESS_FILES, "comparison.json") if on_c else ROBUSTNESS_FILES)
     if out is not None:
         out.folder("worst").check(f"worst_{k:02d}.toml" for k in range(1, args.worst + 1))
     bar = None if args.json else _ProgressBar()
-    result = robustness(
-        design,
-        samples=args.samples,
-        seed=args.seed,
-        scheduler=args.scheduler,
-        risk=args.risk,
-        confidence=args.confidence,
-        progress=None if bar is None else bar.count,
-    )
+    study = {
+        "samples": args.samples,
+        "seed": args.seed,
+        "scheduler": args.scheduler,
+        "risk": args.risk,
+        "confidence": args.confidence,
+        "progress": None if bar is None else bar.count,
+    }
+    comparison = None
+    if on_c:
+        from codegen.certify import compare_controllers
+
+        comparison = compare_controllers(design, real=args.real or "double", **study)
+        result = comparison.c
+    else:
+        result = robustness(design, **study)
     if bar is not None:
         bar.close()
     files = [] if out is None else [str(p) for p in result.write(out, worst=args.worst)]
+    if comparison is not None and out is not None:
+        text = json.dumps(comparison.summary(), indent=2, allow_nan=False) + "\n"
+        files.append(str(out.write_text("comparison.json", text)))
     if args.json:
-        _print_json({**result.summary(), "files": files})
+        extra = {} if comparison is None else {"comparison": comparison.summary()}
+        _print_json({**result.summary(), **extra, "files": files})
     else:
         print(result.describe())
+        for line in [] if comparison is None else comparison.describe():
+            print(line)
         for path in files:
             print(f"wrote {path}")
     if result.interrupted:
@@ -497,6 +539,15 @@ class _TargetNames:
         return iter(self._names())
 
 
+class _BoardNames(_TargetNames):
+    """The boards of `codegen.firmware.BOARDS` (``pil --target``), read when asked for."""
+
+    def _names(self) -> list[str]:
+        from codegen.firmware import BOARDS
+
+        return list(BOARDS)
+
+
 def _output_folder(args: argparse.Namespace, names: Any) -> OutputFolder | None:
     """The ``--out`` folder, with the files a command will write there checked before work."""
     if not args.out:
@@ -636,6 +687,41 @@ def _build_parser() -> argparse.ArgumentParser:
     gen.add_argument("--force", action="store_true", help=_FORCE_HELP)
     gen.set_defaults(handler=_cmd_codegen)
 
+    pil = commands.add_parser(
+        "pil", help="the controller on its chip in the loop: emulated, timed, sized"
+    )
+    pil.add_argument("design", metavar="DESIGN", help="design file or built-in name")
+    pil.add_argument(
+        "--target",
+        choices=_BoardNames(),
+        default="cortex-m4",
+        metavar="TARGET",
+        help="the board, a row of codegen.firmware.BOARDS: %(choices)s (default: cortex-m4)",
+    )
+    pil.add_argument(
+        "--real",
+        choices=["float", "double"],
+        default="float",
+        help="the controller's precision (default float; avr offers float only)",
+    )
+    pil.add_argument(
+        "--duration",
+        type=float,
+        metavar="S",
+        help="seconds of the scenario to run (default: all of it)",
+    )
+    pil.add_argument(
+        "--margin",
+        type=float,
+        default=0.5,
+        metavar="SHARE",
+        help="share of the sample period kept free in the rate statement (default 0.5)",
+    )
+    pil.add_argument("--out", metavar="DIR", help="write pil.json, pil.png and pil_cost.png here")
+    pil.add_argument("--json", action="store_true", help="one JSON object on stdout")
+    pil.add_argument("--force", action="store_true", help=_FORCE_HELP)
+    pil.set_defaults(handler=_cmd_pil)
+
     tune = commands.add_parser("tune", help="tune the gains by optimization")
     tune.add_argument("design", metavar="DESIGN", help="design file or built-in name")
     tune.add_argument("--out", metavar="FILE", required=True, help="the tuned design file")
@@ -686,6 +772,19 @@ def _build_parser() -> argparse.ArgumentParser:
     )
     robust.add_argument(
         "--worst", type=int, default=5, metavar="K", help="write the K worst samples (default 5)"
+    )
+    robust.add_argument(
+        "--controller",
+        choices=("law", "c"),
+        default="law",
+        help="what computes the commands: the Python law (default), or the generated C"
+        " compiled on this machine (then the law's study runs too, with the same sampling,"
+        " and the two are compared)",
+    )
+    robust.add_argument(
+        "--real",
+        choices=("double", "float"),
+        help="the C's precision (default double); only with --controller c",
     )
     robust.add_argument("--out", metavar="DIR", help="summary, samples.csv, figures, worst cases")
     robust.add_argument("--json", action="store_true", help="one JSON object on stdout")

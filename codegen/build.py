@@ -11,8 +11,8 @@ from typing import Any
 import smc_design
 from smc_design.output import OutputFolder
 
-from .package import CPackage, generate, with_verification, write_package
 from .firmware import BOARDS
+from .package import CPackage, generate, with_verification, write_package
 from .targets import Target, target_of
 from .trajectory import RunPoints
 from .verify import SAMPLES, Verification, verify

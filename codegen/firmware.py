@@ -272,9 +272,7 @@ def _config(package: CPackage, board: Board) -> str:
         f"#define PIL_STACK_PAINT {board.paint}",
     ]
     if n_c:
-        start = (
-            f"{name}_start_state(c, x)" if m.get("measured_starts") else f"{name}_init_state(c)"
-        )
+        start = f"{name}_start_state(c, x)" if m.get("measured_starts") else f"{name}_init_state(c)"
         lines += [
             "#define PIL_HAS_STATE 1",
             f"#define PIL_STATE {name}_state",
@@ -304,9 +302,7 @@ def _stack_usage(folder: Path, package: CPackage) -> tuple[int, str] | None:
     usage = folder / f"{package.name}.su"
     if not usage.exists():
         return None
-    match = re.search(
-        rf":{re.escape(package.name)}_step\s+(\d+)\s+(\w+)", usage.read_text("utf-8")
-    )
+    match = re.search(rf":{re.escape(package.name)}_step\s+(\d+)\s+(\w+)", usage.read_text("utf-8"))
     return (int(match.group(1)), match.group(2)) if match else None
 
 
@@ -401,9 +397,7 @@ def _command(board: Board, folder: Path, elf: Path) -> list[str]:
         return board.emulator(elf)
     bridge = folder / "simavr_bridge"
     (folder / "simavr_bridge.c").write_text(_data("simavr_bridge.c"), encoding="utf-8")
-    done = run_tool(
-        ["gcc", "-O2", "-o", str(bridge), str(folder / "simavr_bridge.c"), "-lsimavr"]
-    )
+    done = run_tool(["gcc", "-O2", "-o", str(bridge), str(folder / "simavr_bridge.c"), "-lsimavr"])
     if done.returncode != 0:
         raise ToolchainError(
             "the simavr bridge does not build (install simavr and libsimavr-dev)", done.stderr

@@ -11,6 +11,7 @@ fails its checksum, answers another step, or does not come is a `LinkError` nami
 
 from __future__ import annotations
 
+import contextlib
 import os
 import selectors
 import signal
@@ -132,7 +133,7 @@ class Link:
         except OSError as exc:
             raise ToolchainError(f"{name}: cannot start {command[0]} ({exc})") from None
         self._selector = selectors.DefaultSelector()
-        assert self.process.stdout is not None  # noqa: S101 - Popen was given PIPE
+        assert self.process.stdout is not None
         os.set_blocking(self.process.stdout.fileno(), False)
         self._selector.register(self.process.stdout, selectors.EVENT_READ)
         self._buffer = bytearray()
@@ -176,10 +177,8 @@ class Link:
         except OSError:
             pass  # a target that already exited: its pipe is broken
         if self.process.poll() is None:
-            try:
+            with contextlib.suppress(ProcessLookupError, PermissionError):
                 os.killpg(self.process.pid, signal.SIGKILL)
-            except (ProcessLookupError, PermissionError):
-                pass
         self.process.wait()
         self._selector.close()
         for stream in (self.process.stdout, self.process.stderr):
@@ -219,7 +218,7 @@ class Link:
 
     def _send(self, data: bytes, what: str) -> None:
         try:
-            assert self.process.stdin is not None  # noqa: S101 - Popen was given PIPE
+            assert self.process.stdin is not None
             self.process.stdin.write(data)
             self.process.stdin.flush()
         except (BrokenPipeError, OSError):
@@ -252,7 +251,7 @@ class Link:
 
     def _fill(self, count: int, what: str) -> None:
         stream = self.process.stdout
-        assert stream is not None  # noqa: S101 - Popen was given PIPE
+        assert stream is not None
         while len(self._buffer) < count:
             if not self._selector.select(self.timeout):
                 raise LinkError(

@@ -4,7 +4,7 @@ this machine, and the same run with the same C built for this machine (software 
 SIL) and with the design's own law.
 
 Each sample the host sends the measurement and the reference over the board's serial port and
-holds the command it answers (`codegen.link`, `smc_design.simulation.external`). The report
+holds the command it answers (`codegen.link`, `smc_design.studies.external`). The report
 judges the board's commands against the law at the very inputs the board was given, within the
 rounding bound of the precision (`codegen.rounding`), sets the metrics of the three runs side by
 side, and gives the cost of a step: instructions or cycles per call, the sample rate it fits at
@@ -26,12 +26,7 @@ import numpy as np
 import smc_design
 from smc_design.core import DesignError
 from smc_design.schema import as_design
-from smc_design.simulation.external import (
-    ControllerReply,
-    ExternalRun,
-    run_external,
-    sampled,
-)
+from smc_design.studies import ControllerReply, ExternalRun, run_external, sampled
 
 from .firmware import Board, Firmware, board_of, build_firmware
 from .link import Link
@@ -121,7 +116,9 @@ class _OnBoard:
     def start(self, reading: np.ndarray) -> np.ndarray:
         return self.link.start(reading, self.n_c)
 
-    def step(self, k: int, dt: float, reading: np.ndarray, reference: np.ndarray) -> ControllerReply:
+    def step(
+        self, k: int, dt: float, reading: np.ndarray, reference: np.ndarray
+    ) -> ControllerReply:
         if self.fault is not None:
             reading = self.fault(k, reading)
         self.sent.append(reading)
@@ -291,7 +288,11 @@ class PilResult:
                 f" at {clock:g} MHz {verdict} {fit['rate_hz']:g} Hz with"
                 f" {fit['share'] * 100:.2g} % of the period; fits up to"
                 f" {fit['max_rate_hz']:.4g} Hz keeping {self.margin * 100:g} % free"
-                + (" (one cycle per instruction: a lower bound)" if c.unit == "instructions" else "")
+                + (
+                    " (one cycle per instruction: a lower bound)"
+                    if c.unit == "instructions"
+                    else ""
+                )
             )
         stack = self.stack
         frame = (
@@ -345,9 +346,7 @@ class PilResult:
 
         out.check(PIL_FILES)
         files = [
-            out.write_text(
-                "pil.json", json.dumps(self.to_dict(), indent=2, allow_nan=False) + "\n"
-            )
+            out.write_text("pil.json", json.dumps(self.to_dict(), indent=2, allow_nan=False) + "\n")
         ]
         for name, figure in self.figures().items():
             files.append(out.save(f"{name}.png", lambda path, f=figure: save_figure(f, path)))
@@ -389,7 +388,9 @@ def _controller(
     return _OnBoard(link, hello.n_u, hello.n_c, hello.overhead_ticks, fault=fault)
 
 
-def _check(package: CPackage, law: smc_design.ControlLaw, run: ExternalRun, board: _OnBoard) -> dict:
+def _check(
+    package: CPackage, law: smc_design.ControlLaw, run: ExternalRun, board: _OnBoard
+) -> dict:
     """The board's answers against the law at the inputs it was sent (`verify.check_recorded`)."""
     answers = list(zip(run.codes.tolist(), run.commands, board.after))
     threshold = float(str(package.manifest["singular_threshold"]).rstrip("Ff"))
@@ -532,7 +533,11 @@ def board_vectors(target: str, package: CPackage, law: smc_design.ControlLaw) ->
     board = board_of(target)
     missing = board.missing_tools()
     if missing:
-        return {"name": target, "available": False, "reason": f"missing tools: {', '.join(missing)}"}
+        return {
+            "name": target,
+            "available": False,
+            "reason": f"missing tools: {', '.join(missing)}",
+        }
     board.check_real(package.real)
     rows = _vector_rows(law)
     dtype = "<f4" if package.real == "float" else "<f8"
@@ -561,7 +566,7 @@ def board_vectors(target: str, package: CPackage, law: smc_design.ControlLaw) ->
         float(np.max(np.abs(b.command - a.command) / np.maximum(np.abs(a.command), 1.0)))
         for a, b in good
     ]
-    assert built is not None  # noqa: S101 - the loop builds the target last
+    assert built is not None
     return {
         "name": target,
         "available": True,

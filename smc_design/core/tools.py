@@ -33,6 +33,9 @@ TIMEOUTS: dict[str, float] = {
     "arm-none-eabi-size": 20.0,
     "arm-none-eabi-nm": 20.0,
     "qemu-system-arm": 60.0,
+    "avr-gcc": 60.0,
+    "avr-size": 20.0,
+    "size": 20.0,
     "cmake": 120.0,
     "program": 60.0,
 }

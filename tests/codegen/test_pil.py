@@ -18,7 +18,7 @@ from codegen.link import Link, LinkError, crc16, frame
 from codegen.package import generate
 from codegen.pil import _controller, board_vectors, pil
 from smc_design.core import DesignError, ToolchainError
-from smc_design.simulation.external import ControllerReply, run_external, sampled
+from smc_design.studies import ControllerReply, run_external, sampled
 
 pytestmark = pytest.mark.skipif(shutil.which("gcc") is None, reason="needs gcc")
 
@@ -91,7 +91,9 @@ def test_a_corrupted_request_is_refused_by_the_target_and_named(host_firmware) -
         return reading
 
     controller.fault = corrupt
-    with pytest.raises(LinkError, match=r"step 7 was refused by the target \(it failed its checksum"):
+    with pytest.raises(
+        LinkError, match=r"step 7 was refused by the target \(it failed its checksum"
+    ):
         try:
             run_external(design, controller, _short(design))
         finally:
@@ -126,9 +128,11 @@ def test_a_corrupted_reply_is_an_error_not_a_held_command() -> None:
         "sys.stdout.buffer.write(bytes(bad)); sys.stdout.flush()\n"
         "sys.stdin.buffer.read()\n"
     )
-    with Link([sys.executable, "-c", script], "<f8", 30.0, "fake") as link:
-        with pytest.raises(LinkError, match="the reply to the greeting failed its checksum"):
-            link.hello()
+    with (
+        Link([sys.executable, "-c", script], "<f8", 30.0, "fake") as link,
+        pytest.raises(LinkError, match="the reply to the greeting failed its checksum"),
+    ):
+        link.hello()
 
 
 def test_a_target_that_exits_is_named_with_its_step(host_firmware) -> None:  # type: ignore[no-untyped-def]
@@ -170,20 +174,22 @@ def test_a_missing_emulator_is_named(monkeypatch: pytest.MonkeyPatch) -> None:
 
     real_which = shutil.which
     monkeypatch.setattr(
-        firmware.shutil, "which", lambda tool: None if tool == "qemu-system-arm" else real_which(tool)
+        firmware.shutil,
+        "which",
+        lambda tool: None if tool == "qemu-system-arm" else real_which(tool),
     )
     with pytest.raises(ToolchainError, match="cortex-m0 needs qemu-system-arm"):
         pil("paper_nsmc", "cortex-m0", "float", duration=0.01)
 
 
 def test_bad_requests_are_refused_by_name() -> None:
-    with pytest.raises(DesignError, match="^real: avr offers float only"):
+    with pytest.raises(DesignError, match=r"^real: avr offers float only"):
         pil("paper_nsmc", "avr", "double")
-    with pytest.raises(DesignError, match="^target: unknown target 'pic16'"):
+    with pytest.raises(DesignError, match=r"^target: unknown target 'pic16'"):
         pil("paper_nsmc", "pic16")
-    with pytest.raises(DesignError, match="^duration: "):
+    with pytest.raises(DesignError, match=r"^duration: "):
         pil("paper_nsmc", "host", "double", duration=-1.0)
-    with pytest.raises(DesignError, match="^margin: "):
+    with pytest.raises(DesignError, match=r"^margin: "):
         pil("paper_nsmc", "host", "double", margin=1.5)
 
 

@@ -21,8 +21,7 @@ import numpy as np
 from ..core.errors import DesignError
 from ..core.integrators import METHODS
 from ..schema import Design, Scenario
-from .loop import ClosedLoop, SimulationResult
-from .result import reference_values
+from ..simulation import ClosedLoop, SimulationResult, reference_values
 
 __all__ = ["ControllerReply", "ExternalController", "ExternalRun", "run_external", "sampled"]
 

@@ -260,6 +260,7 @@ def run_pipeline(
     tune: bool = False,
     codegen: CodegenStep | None = None,
     progress: Callable[[str], None] = lambda _: None,
+    pil: CodegenStep | None = None,
 ) -> PipelineReport:
     """Run every step, write the report, and return what happened.
 
@@ -278,6 +279,10 @@ def run_pipeline(
         ``html``, ``folder`` being the `OutputFolder` ``c/``.
     progress
         Receives one line per step.
+    pil
+        The processor-in-the-loop step (injected by the command line too, for ``run
+        --target``): ``pil(design, folder) -> summary`` with keys ``markdown``, ``html`` and
+        ``figures`` (paths relative to ``folder``, the `OutputFolder` ``pil/``).
     """
     design = as_design(design)
     folder = out if isinstance(out, OutputFolder) else OutputFolder(out)
@@ -292,6 +297,8 @@ def run_pipeline(
     plan.append(("simulate", _simulate))
     if codegen is not None:
         plan.append(("codegen", lambda d, o, s: _codegen(codegen, d, o, s)))
+    if pil is not None:
+        plan.append(("pil", lambda d, o, s: _pil(pil, d, o, s)))
     steps = []
     for name, action in plan:
         step = Step(name)
@@ -335,6 +342,14 @@ def _codegen(
     summary = codegen(design, out.folder("c"))
     step.markdown += summary.pop("markdown")
     step.html += summary.pop("html")
+    step.summary = summary
+
+
+def _pil(pil: CodegenStep, design: smc_design.Design, out: OutputFolder, step: Step) -> None:
+    summary = pil(design, out.folder("pil"))
+    step.markdown += summary.pop("markdown")
+    step.html += summary.pop("html")
+    step.figures += [f"pil/{name}" for name in summary.pop("figures")]
     step.summary = summary
 
 

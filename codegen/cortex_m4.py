@@ -57,6 +57,7 @@ def _write(package: CPackage, folder: Path) -> None:
     for file_name, text in package.files.items():
         (folder / file_name).write_text(text, encoding="utf-8")
     (folder / "startup.c").write_text(_data("startup_cortex_m4.c"))
+    (folder / "cortex_m_vectors.h").write_text(_data("cortex_m_vectors.h"))
     (folder / "link.ld").write_text(_data("cortex_m4.ld"))
 
 

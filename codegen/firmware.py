@@ -82,7 +82,7 @@ class Board:
     port
         The port file (`pil_port.h`'s functions on this board).
     startup
-        Start-up sources beside the port (none for a hosted build).
+        Start-up sources (and their headers) beside the port (none for a hosted build).
     memory
         (flash, RAM) bytes of the emulated chip; ``None`` on the host.
     emulator
@@ -134,6 +134,38 @@ class Board:
 
 _ARM_LINK = ("-nostartfiles", "--specs=nano.specs", "--specs=nosys.specs")
 
+
+def _cortex_m(
+    name: str,
+    chip: str,
+    clock_hz: float,
+    timer_hz: float,
+    flags: tuple[str, ...],
+    port: str,
+    memory: tuple[int, int],
+    machine: str,
+    paint: int,
+) -> Board:
+    """A Cortex-M board on QEMU: its timer of ``timer_hz`` counts instructions under
+    ``-icount``."""
+    return Board(
+        name=name,
+        chip=chip,
+        clock_hz=clock_hz,
+        counts="instructions",
+        ticks_per_count=timer_hz * 2**ICOUNT_SHIFT * 1e-9,
+        compiler="arm-none-eabi-gcc",
+        size_tool="arm-none-eabi-size",
+        flags=flags,
+        port=port,
+        startup=("pil_startup_arm.c", "cortex_m_vectors.h"),
+        memory=memory,
+        emulator=_qemu(machine),
+        paint=paint,
+        tools=("arm-none-eabi-gcc", "arm-none-eabi-size", "qemu-system-arm"),
+    )
+
+
 BOARDS: dict[str, Board] = {
     row.name: row
     for row in (
@@ -152,37 +184,27 @@ BOARDS: dict[str, Board] = {
             emulator=None,
             tools=("gcc",),
         ),
-        Board(
-            name="cortex-m4",
-            chip="Cortex-M4F, hard float (STM32F4 class)",
-            clock_hz=168e6,
-            counts="instructions",
-            ticks_per_count=25e6 * 2**ICOUNT_SHIFT * 1e-9,
-            compiler="arm-none-eabi-gcc",
-            size_tool="arm-none-eabi-size",
-            flags=("-mcpu=cortex-m4", "-mthumb", "-mfpu=fpv4-sp-d16", "-mfloat-abi=hard"),
-            port="pil_port_cmsdk.c",
-            startup=("pil_startup_arm.c",),
-            memory=(4 << 20, 4 << 20),
-            emulator=_qemu("mps2-an386"),
-            paint=4096,
-            tools=("arm-none-eabi-gcc", "arm-none-eabi-size", "qemu-system-arm"),
+        _cortex_m(
+            "cortex-m4",
+            "Cortex-M4F, hard float (STM32F4 class)",
+            168e6,
+            25e6,
+            ("-mcpu=cortex-m4", "-mthumb", "-mfpu=fpv4-sp-d16", "-mfloat-abi=hard"),
+            "pil_port_cmsdk.c",
+            (4 << 20, 4 << 20),
+            "mps2-an386",
+            4096,
         ),
-        Board(
-            name="cortex-m0",
-            chip="Cortex-M0, no FPU: software float (RP2040, nRF51, STM32F0 class)",
-            clock_hz=48e6,
-            counts="instructions",
-            ticks_per_count=16e6 * 2**ICOUNT_SHIFT * 1e-9,
-            compiler="arm-none-eabi-gcc",
-            size_tool="arm-none-eabi-size",
-            flags=("-mcpu=cortex-m0", "-mthumb", "-mfloat-abi=soft"),
-            port="pil_port_nrf51.c",
-            startup=("pil_startup_arm.c",),
-            memory=(256 << 10, 16 << 10),
-            emulator=_qemu("microbit"),
-            paint=2048,
-            tools=("arm-none-eabi-gcc", "arm-none-eabi-size", "qemu-system-arm"),
+        _cortex_m(
+            "cortex-m0",
+            "Cortex-M0, no FPU: software float (RP2040, nRF51, STM32F0 class)",
+            48e6,
+            16e6,
+            ("-mcpu=cortex-m0", "-mthumb", "-mfloat-abi=soft"),
+            "pil_port_nrf51.c",
+            (256 << 10, 16 << 10),
+            "microbit",
+            2048,
         ),
         Board(
             name="avr",
@@ -364,7 +386,11 @@ def build_firmware(package: CPackage, board: Board, folder: Path) -> Firmware:
             *sections,
             "-o",
             str(elf),
-            *(str(folder / f) for f in (*board.startup, "pil_main.c", board.port)),
+            *(
+                str(folder / f)
+                for f in (*board.startup, "pil_main.c", board.port)
+                if f.endswith(".c")
+            ),
             str(controller),
             *link,
             "-Wl,--gc-sections",

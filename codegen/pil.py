@@ -311,11 +311,12 @@ class PilResult:
         return "\n".join(lines)
 
     def figures(self) -> dict[str, Any]:
-        """``pil``: the three runs' states and commands; ``pil_cost``: the cost per step."""
+        """``pil``: the three runs' states and commands, and the largest difference of the
+        board's states from the others'; ``pil_cost``: the cost per step."""
         from matplotlib.figure import Figure
 
         mine, sil, sim = self.run.result, self.sil.result, self.simulation
-        rows = len(mine.state_names) + len(mine.input_names)
+        rows = len(mine.state_names) + len(mine.input_names) + 1
         fig = Figure(figsize=(8, 1.6 * rows + 1), constrained_layout=True)
         axes = fig.subplots(rows, 1, sharex=True, squeeze=False)[:, 0]
         series = [(n, i, "states") for i, n in enumerate(mine.state_names)] + [
@@ -326,6 +327,15 @@ class PilResult:
             ax.plot(sil.t, getattr(sil, kind)[:, i], lw=1.5, label="SIL (host C)")
             ax.plot(mine.t, getattr(mine, kind)[:, i], "--", lw=1, label=self.target)
             ax.set_ylabel(name)
+        # the three runs overlap to the eye: their differences say more
+        gap = axes[-1]
+        for label, other in (("SIL", sil), ("simulation", sim)):
+            states = np.max(np.abs(mine.states - other.states), axis=1)
+            gap.semilogy(
+                mine.t, np.maximum(states, 1e-18), lw=1, label=f"|{self.target} - {label}|"
+            )
+        gap.set_ylabel("largest state\ndifference")
+        gap.legend(loc="lower right", fontsize=8)
         axes[0].legend(loc="upper right", fontsize=8)
         axes[0].set_title(f"{self.design} in {self.real}: {self.target} in the loop")
         axes[-1].set_xlabel("t [s]")
@@ -351,6 +361,10 @@ class PilResult:
         for name, figure in self.figures().items():
             files.append(out.save(f"{name}.png", lambda path, f=figure: save_figure(f, path)))
         return files
+
+
+def _percent(share: float) -> str:
+    return f"{100 * share:.0f} %" if share >= 0.1 else f"{100 * share:.2g} %"
 
 
 def _num(value: float | None) -> str:

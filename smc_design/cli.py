@@ -15,6 +15,7 @@ import shutil
 import sys
 import warnings
 from collections.abc import Callable, Sequence
+from functools import partial
 from pathlib import Path
 from typing import Any, NoReturn
 
@@ -443,6 +444,27 @@ def _codegen_step(design: Any, out: OutputFolder) -> dict[str, Any]:
     return summary
 
 
+def _pil_step(
+    target: str, duration: float | None, design: Any, out: OutputFolder
+) -> dict[str, Any]:
+    """The processor-in-the-loop step of `smc-design run --target`: the float controller (the
+    one for a microcontroller) on the board, its report and figures in ``pil/``."""
+    import html as _html
+
+    from codegen.pil import PIL_FILES, pil
+
+    out.check(PIL_FILES)
+    report = pil(design, target, "float", duration)
+    files = report.write(out)
+    text = report.describe()
+    return {
+        "markdown": ["```", text, "```"],
+        "html": [f"<pre>{_html.escape(text)}</pre>"],
+        "figures": [Path(f).name for f in files if str(f).endswith(".png")],
+        **report.to_dict(),
+    }
+
+
 def _cmd_run(args: argparse.Namespace) -> int:
     from analysis.report import run_pipeline
     from codegen.package import package_files
@@ -454,12 +476,17 @@ def _cmd_run(args: argparse.Namespace) -> int:
     for real in ("double", "float"):  # the C packages of an earlier run, checked before work
         if (out.path / "c" / real).is_dir():
             out.folder("c").folder(real).check(package_files(design.name))
+    if args.target is not None and (out.path / "pil").is_dir():
+        from codegen.pil import PIL_FILES
+
+        out.folder("pil").check(PIL_FILES)
     report = run_pipeline(
         design,
         out,
         tune=args.tune or design.tuning.get("run") is True,
         codegen=_codegen_step,
         progress=lambda m: None if args.json else _progress(m),
+        pil=None if args.target is None else partial(_pil_step, args.target, args.pil_duration),
     )
     if args.json:
         _print_json(json.loads(json.dumps(report.to_dict(), default=str)))
@@ -773,6 +800,7 @@ def _build_parser() -> argparse.ArgumentParser:
     robust.add_argument(
         "--worst", type=int, default=5, metavar="K", help="write the K worst samples (default 5)"
     )
+    robust.add_argument("--out", metavar="DIR", help="summary, samples.csv, figures, worst cases")
     robust.add_argument(
         "--controller",
         choices=("law", "c"),
@@ -786,7 +814,6 @@ def _build_parser() -> argparse.ArgumentParser:
         choices=("double", "float"),
         help="the C's precision (default double); only with --controller c",
     )
-    robust.add_argument("--out", metavar="DIR", help="summary, samples.csv, figures, worst cases")
     robust.add_argument("--json", action="store_true", help="one JSON object on stdout")
     robust.add_argument("--force", action="store_true", help=_FORCE_HELP)
     robust.set_defaults(handler=_cmd_robust)
@@ -798,6 +825,19 @@ def _build_parser() -> argparse.ArgumentParser:
         "--tune",
         action="store_true",
         help="also tune the gains (60 s); [tuning] run = true asks for it too",
+    )
+    run.add_argument(
+        "--target",
+        choices=_BoardNames(),
+        metavar="TARGET",
+        help="also run the float controller on this board in the loop (`pil`) and write its"
+        " report into pil/ and the run report: %(choices)s",
+    )
+    run.add_argument(
+        "--pil-duration",
+        type=float,
+        metavar="S",
+        help="seconds of the scenario the board runs (default: all of it)",
     )
     run.add_argument("--json", action="store_true", help="one JSON object on stdout")
     run.add_argument("--force", action="store_true", help=_FORCE_HELP)

@@ -24,14 +24,14 @@
 #define PIL_REASON_LENGTH 2u
 #define PIL_REASON_TYPE 3u
 
-static uint8_t frame[PIL_MAX_PAYLOAD + 8u];
-static uint32_t last_step;
-static PIL_PARAMS params;
+static uint8_t pil_frame[PIL_MAX_PAYLOAD + 8u];
+static uint32_t pil_last_request;
+static PIL_PARAMS pil_parameters;
 #if PIL_HAS_STATE
-static PIL_STATE state;
+static PIL_STATE pil_memory;
 #endif
 
-static uint16_t crc_update(uint16_t crc, uint8_t byte) {
+static uint16_t pil_crc(uint16_t crc, uint8_t byte) {
     uint8_t bit;
     crc = (uint16_t)(crc ^ (uint16_t)((uint16_t)byte << 8));
     for (bit = 0u; bit < 8u; ++bit) {
@@ -41,36 +41,36 @@ static uint16_t crc_update(uint16_t crc, uint8_t byte) {
     return crc;
 }
 
-static void send(uint8_t type, const uint8_t *payload, uint16_t length) {
+static void pil_send(uint8_t type, const uint8_t *payload, uint16_t length) {
     uint16_t crc = 0xFFFFu;
     uint16_t i;
     port_write(0xA5u);
     port_write(0x5Au);
     port_write(type);
-    crc = crc_update(crc, type);
+    crc = pil_crc(crc, type);
     port_write((uint8_t)(length & 0xFFu));
-    crc = crc_update(crc, (uint8_t)(length & 0xFFu));
+    crc = pil_crc(crc, (uint8_t)(length & 0xFFu));
     port_write((uint8_t)(length >> 8));
-    crc = crc_update(crc, (uint8_t)(length >> 8));
+    crc = pil_crc(crc, (uint8_t)(length >> 8));
     for (i = 0u; i < length; ++i) {
         port_write(payload[i]);
-        crc = crc_update(crc, payload[i]);
+        crc = pil_crc(crc, payload[i]);
     }
     port_write((uint8_t)(crc & 0xFFu));
     port_write((uint8_t)(crc >> 8));
     port_flush();
 }
 
-static void refuse(uint8_t reason) {
+static void pil_refuse(uint8_t reason) {
     uint8_t reply[5];
-    memcpy(reply, &last_step, 4u);
+    memcpy(reply, &pil_last_request, 4u);
     reply[4] = reason;
-    send((uint8_t)'E', reply, 5u);
+    pil_send((uint8_t)'E', reply, 5u);
 }
 
-/* Wait for the two sync bytes, then read one frame into `frame`: its type, or 0 when the
- * frame is refused (the refusal is sent). */
-static uint8_t receive(uint16_t *length) {
+/* Wait for the two sync bytes, then read one pil_frame into `pil_frame`: its type, or 0 when the
+ * pil_frame is refused (the refusal is sent). */
+static uint8_t pil_receive(uint16_t *length) {
     uint16_t crc = 0xFFFFu;
     uint16_t i;
     uint16_t got;
@@ -84,24 +84,24 @@ static uint8_t receive(uint16_t *length) {
         previous = byte;
     }
     type = (uint8_t)port_read();
-    frame[0] = (uint8_t)port_read();
-    frame[1] = (uint8_t)port_read();
-    *length = (uint16_t)(frame[0] | (uint16_t)((uint16_t)frame[1] << 8));
-    crc = crc_update(crc, type);
-    crc = crc_update(crc, frame[0]);
-    crc = crc_update(crc, frame[1]);
+    pil_frame[0] = (uint8_t)port_read();
+    pil_frame[1] = (uint8_t)port_read();
+    *length = (uint16_t)(pil_frame[0] | (uint16_t)((uint16_t)pil_frame[1] << 8));
+    crc = pil_crc(crc, type);
+    crc = pil_crc(crc, pil_frame[0]);
+    crc = pil_crc(crc, pil_frame[1]);
     if (*length > PIL_MAX_PAYLOAD) {
-        refuse(PIL_REASON_LENGTH);
+        pil_refuse(PIL_REASON_LENGTH);
         return 0u;
     }
     for (i = 0u; i < *length; ++i) {
-        frame[i] = (uint8_t)port_read();
-        crc = crc_update(crc, frame[i]);
+        pil_frame[i] = (uint8_t)port_read();
+        crc = pil_crc(crc, pil_frame[i]);
     }
     got = (uint16_t)port_read();
     got = (uint16_t)(got | (uint16_t)((uint16_t)port_read() << 8));
     if (got != crc) {
-        refuse(PIL_REASON_CHECKSUM);
+        pil_refuse(PIL_REASON_CHECKSUM);
         return 0u;
     }
     return type;
@@ -109,21 +109,21 @@ static uint8_t receive(uint16_t *length) {
 
 #if PIL_STACK_PAINT > 0
 #define PIL_PATTERN 0xC5u
-/* Paint the PIL_STACK_PAINT bytes below the caller's frame, call the step there, and count
+/* Paint the PIL_STACK_PAINT bytes below the caller's pil_frame, call the step there, and count
  * the painted bytes it changed: the stack the step and every routine it calls used. */
-static volatile uint8_t *paint_base;
-static void __attribute__((noinline)) paint(void) {
+static volatile uint8_t *pil_paint_floor;
+static void __attribute__((noinline)) pil_paint(void) {
     volatile uint8_t mark = 0u;
     uintptr_t here = (uintptr_t)&mark;
     volatile uint8_t *p = (volatile uint8_t *)(here - (uintptr_t)PIL_STACK_PAINT);
-    paint_base = p;
+    pil_paint_floor = p;
     while ((uintptr_t)p < here - 32u) {
         *p = PIL_PATTERN;
         ++p;
     }
 }
-static uint16_t __attribute__((noinline)) painted_use(volatile uint8_t *top) {
-    volatile uint8_t *p = paint_base;
+static uint16_t __attribute__((noinline)) pil_painted(volatile uint8_t *top) {
+    volatile uint8_t *p = pil_paint_floor;
     while (p < top && *p == PIL_PATTERN) {
         ++p;
     }
@@ -131,7 +131,7 @@ static uint16_t __attribute__((noinline)) painted_use(volatile uint8_t *top) {
 }
 #endif
 
-static void step(uint16_t length) {
+static void pil_stepping(uint16_t length) {
     uint8_t reply[12u + (PIL_N_U + PIL_N_C) * sizeof(PIL_REAL)];
     PIL_REAL dt;
     PIL_REAL x[PIL_N_X];
@@ -143,22 +143,22 @@ static void step(uint16_t length) {
     int code;
     volatile uint8_t top = 0u;
     if (length != 4u + (1u + PIL_N_X + PIL_N_R) * sizeof(PIL_REAL)) {
-        refuse(PIL_REASON_LENGTH);
+        pil_refuse(PIL_REASON_LENGTH);
         return;
     }
-    memcpy(&k, frame, 4u);
-    memcpy(&dt, frame + 4u, sizeof(PIL_REAL));
-    memcpy(x, frame + 4u + sizeof(PIL_REAL), PIL_N_X * sizeof(PIL_REAL));
-    memcpy(r, frame + 4u + (1u + PIL_N_X) * sizeof(PIL_REAL), PIL_N_R * sizeof(PIL_REAL));
-    last_step = k;
+    memcpy(&k, pil_frame, 4u);
+    memcpy(&dt, pil_frame + 4u, sizeof(PIL_REAL));
+    memcpy(x, pil_frame + 4u + sizeof(PIL_REAL), PIL_N_X * sizeof(PIL_REAL));
+    memcpy(r, pil_frame + 4u + (1u + PIL_N_X) * sizeof(PIL_REAL), PIL_N_R * sizeof(PIL_REAL));
+    pil_last_request = k;
 #if PIL_STACK_PAINT > 0
-    paint();
+    pil_paint();
 #endif
     timer_start();
-    code = PIL_STEP_CALL(&params, &state, x, r, dt, u);
+    code = PIL_STEP_CALL(&pil_parameters, &pil_memory, x, r, dt, u);
     ticks = timer_stop();
 #if PIL_STACK_PAINT > 0
-    used = painted_use(&top);
+    used = pil_painted(&top);
 #endif
     (void)top;
     (void)dt;
@@ -169,28 +169,28 @@ static void step(uint16_t length) {
     reply[11] = 0u;
     memcpy(reply + 12u, u, PIL_N_U * sizeof(PIL_REAL));
 #if PIL_HAS_STATE
-    memcpy(reply + 12u + PIL_N_U * sizeof(PIL_REAL), &state, PIL_N_C * sizeof(PIL_REAL));
+    memcpy(reply + 12u + PIL_N_U * sizeof(PIL_REAL), &pil_memory, PIL_N_C * sizeof(PIL_REAL));
 #endif
-    send((uint8_t)'S', reply, (uint16_t)sizeof(reply));
+    pil_send((uint8_t)'S', reply, (uint16_t)sizeof(reply));
 }
 
-static void init(uint16_t length) {
+static void pil_starting(uint16_t length) {
     PIL_REAL x[PIL_N_X];
     if (length != PIL_N_X * sizeof(PIL_REAL)) {
-        refuse(PIL_REASON_LENGTH);
+        pil_refuse(PIL_REASON_LENGTH);
         return;
     }
-    memcpy(x, frame, sizeof(x));
+    memcpy(x, pil_frame, sizeof(x));
     (void)x;
 #if PIL_HAS_STATE
-    PIL_START_STATE(&state, x);
-    send((uint8_t)'I', (const uint8_t *)&state, (uint16_t)(PIL_N_C * sizeof(PIL_REAL)));
+    PIL_START_STATE(&pil_memory, x);
+    pil_send((uint8_t)'I', (const uint8_t *)&pil_memory, (uint16_t)(PIL_N_C * sizeof(PIL_REAL)));
 #else
-    send((uint8_t)'I', frame, 0u);
+    pil_send((uint8_t)'I', pil_frame, 0u);
 #endif
 }
 
-static void hello(void) {
+static void pil_greeting(void) {
     uint8_t reply[10];
     uint32_t overhead;
     timer_start();
@@ -202,23 +202,23 @@ static void hello(void) {
     reply[4] = (uint8_t)PIL_N_C;
     reply[5] = (uint8_t)PIL_VERSION;
     memcpy(reply + 6u, &overhead, 4u);
-    send((uint8_t)'H', reply, 10u);
+    pil_send((uint8_t)'H', reply, 10u);
 }
 
 int main(void) {
     port_init();
-    PIL_DEFAULT_PARAMS(&params);
+    PIL_DEFAULT_PARAMS(&pil_parameters);
     for (;;) {
         uint16_t length = 0u;
-        uint8_t type = receive(&length);
+        uint8_t type = pil_receive(&length);
         if (type == (uint8_t)'S') {
-            step(length);
+            pil_stepping(length);
         } else if (type == (uint8_t)'I') {
-            init(length);
+            pil_starting(length);
         } else if (type == (uint8_t)'H') {
-            hello();
+            pil_greeting();
         } else if (type != 0u) {
-            refuse(PIL_REASON_TYPE);
+            pil_refuse(PIL_REASON_TYPE);
         }
     }
 }

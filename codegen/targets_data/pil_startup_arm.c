@@ -31,8 +31,4 @@ void default_handler(void) {
     }
 }
 
-__attribute__((section(".isr_vector"), used)) void (*const vector_table[16])(void) = {
-    (void (*)(void))(&_estack), reset_handler, default_handler, default_handler,
-    default_handler, default_handler, default_handler, 0, 0, 0, 0, default_handler,
-    default_handler, 0, default_handler, default_handler,
-};
+#include "cortex_m_vectors.h"

@@ -1,7 +1,8 @@
 """The closed loop: built and rolled out (`loop`), its result (`result`), compiled functions and
 their cache key (`compiled`), what a failed run says (`diagnostics`), its named vector layouts
 (`layouts`), the metrics (`metrics`), many runs at once (`batch`, imported on first use through
-`smc_design.simulate_batch`) and the native C driver (`native`).
+`smc_design.simulate_batch`) and the native C driver (`native`), which also runs the loop with
+a generated C controller (`GeneratedController`).
 """
 
 from __future__ import annotations
@@ -30,7 +31,7 @@ from .metrics import (
     metrics_from_accumulator,
     tracking_error,
 )
-from .native import PORTABLE_FLAGS
+from .native import PORTABLE_FLAGS, GeneratedController
 from .result import reference_values
 
 __all__ = [
@@ -40,6 +41,7 @@ __all__ = [
     "PORTABLE_FLAGS",
     "RECORD_BLOW_UP",
     "ClosedLoop",
+    "GeneratedController",
     "Layout",
     "LoopInputs",
     "SimulationError",

@@ -1,5 +1,7 @@
 """Many runs of one closed loop in compiled batches: the folded CasADi rollout mapped over
 runs, or the generated step in a native C driver on every core; metrics only, or the runs.
+With a `GeneratedController`, the generated C controller runs the loop instead of the Python
+law (`Batch` with ``controller``, always in the native driver).
 """
 
 from __future__ import annotations
@@ -12,14 +14,16 @@ from typing import Any
 import casadi
 import numpy as np
 
-from ..core.errors import DesignError
+from ..core.backends import sympy_to_casadi
+from ..core.errors import DesignError, ToolchainError
 from ..core.integrators import Adaptive
 from ..schema.design import Design, as_design
-from ..schema.scenario import Scenario
+from ..schema.scenario import TIME, Scenario
 from ..synthesis.law import ControlLaw
 from .loop import MAX_TRAJECTORY_BYTES, ClosedLoop, SimulationError, SimulationResult
 from .metrics import METRIC_NAMES, metrics_from_accumulator
-from .native import NativeBatch, native_available
+from .native import GeneratedController, NativeBatch, NativeControllerBatch, native_available
+from .result import reference_signals
 
 __all__ = ["Batch", "BatchResult", "simulate_batch"]
 
@@ -33,13 +37,26 @@ class Batch:
         The closed loop; its integrator must be foldable (an explicit method).
     threads
         Threads of the native driver (every core when ``None``).
+    controller
+        A generated C controller that computes the command at each controller update in
+        place of the Python law (``None``: the law); the loop must be sampled, and its
+        arrays in the loop's order (`GeneratedController.check_signals`).
     """
 
-    def __init__(self, loop: ClosedLoop, threads: int | None = None) -> None:
+    def __init__(
+        self,
+        loop: ClosedLoop,
+        threads: int | None = None,
+        controller: GeneratedController | None = None,
+    ) -> None:
         self.loop = loop
         self.threads = threads
+        self.controller = controller
         self._mapped: dict[tuple[str, int], casadi.Function] = {}
         self._native: NativeBatch | None = None
+        self._controlled: NativeControllerBatch | None = None
+        if controller is not None:
+            _check_controller(loop, controller)
 
     def run_metrics(
         self, parameters: np.ndarray, scenarios: Sequence[Scenario]
@@ -77,16 +94,27 @@ class Batch:
         stride
             With ``stride`` > 0, also the tracking error at samples 0, stride, 2 stride, ...
             of each run (runs, count); ``None`` otherwise.
+
+        With a `controller`, the metrics also hold ``refused_updates``: per run, the
+        controller updates at which the C returned a nonzero code on finite inputs (its
+        command all zeros there, as the C ABI says).
         """
         loop = self.loop
         parameters = np.atleast_2d(np.asarray(parameters, float))
-        if loop.jit_options and native_available():
+        refused = None
+        if self.controller is not None:
+            finals, probes, refused = self._run_controller(
+                self.controller, starts, parameters, noise, stride
+            )
+        elif loop.jit_options and native_available():
             finals, probes = self._run_native(starts, parameters, noise, stride)
         else:
             finals, probes = self._run_folded(starts, parameters, noise, stride)
         values, bad_time = metrics_from_accumulator(
             loop.accumulator_layout, loop.accumulator(finals.T), loop.time_grid()
         )
+        if refused is not None:
+            values["refused_updates"] = refused
         return values, bad_time, probes
 
     def _build_metric_rollout(self, probes: bool) -> casadi.Function:
@@ -150,11 +178,47 @@ class Batch:
             starts, parameters, loop.update_flags(), noise, threads=self.threads, stride=stride
         )
 
+    def _run_controller(
+        self,
+        controller: GeneratedController,
+        starts: np.ndarray,
+        parameters: np.ndarray,
+        noise: np.ndarray | None,
+        stride: int,
+    ) -> tuple[np.ndarray, np.ndarray | None, np.ndarray]:
+        loop = self.loop
+        if self._controlled is None:
+            if not native_available():
+                raise ToolchainError(
+                    "the C controller runs in the native driver: no C compiler (gcc or cc) on"
+                    " the PATH"
+                )
+            layout = loop.state_layout
+            self._controlled = NativeControllerBatch(
+                _controller_read(loop),
+                _held_step(loop),
+                controller,
+                loop.scenario.steps + 1,
+                loop.scenario.dt,
+                float(loop.scenario.sample_time),  # type: ignore[arg-type]
+                {
+                    "controller": layout.slice("controller").start,
+                    "held": layout.slice("held").start,
+                },
+            )
+        return self._controlled.run(
+            starts, parameters, loop.update_flags(), noise, threads=self.threads, stride=stride
+        )
+
     def run_many(
         self, parameters: np.ndarray, scenarios: Sequence[Scenario]
     ) -> list[tuple[np.ndarray, np.ndarray]]:
         """Rollouts of several parameter sets and initial conditions in one compiled call
         (one after the other for an adaptive integrator)."""
+        if self.controller is not None:
+            raise DesignError(
+                "controller", "a C controller runs metrics only (run_accumulated), not rollouts"
+            )
         loop, count = self.loop, len(scenarios)
         p = np.asarray(parameters, float)
         if isinstance(loop.method, Adaptive):
@@ -177,6 +241,52 @@ class Batch:
             states = np.hstack([z0[:, k : k + 1], before[:, k * n : (k + 1) * n - 1]])
             out.append((states, record[:, k * n : (k + 1) * n]))
         return out
+
+
+def _check_controller(loop: ClosedLoop, controller: GeneratedController) -> None:
+    """Refuse a C controller the loop cannot run: a continuous loop (the C is sampled), an
+    integrator that does not fold, arrays in another order than the loop's."""
+    if not loop.state_layout.count("held"):
+        raise DesignError(
+            "scenario.sample_time",
+            "the C controller is sampled: give [scenario] sample_time (a robustness study"
+            " samples a continuous controller every dt)",
+        )
+    loop.step_with_probe()  # refuses an adaptive integrator, naming it
+    law = loop.law
+    controller.check_signals(
+        {
+            "states": law.signal_names,
+            "references": law.reference_names,
+            "inputs": list(law.inputs),
+            "parameters": list(law.parameters),
+            "controller_states": list(law.controller_states),
+        }
+    )
+
+
+def _controller_read(loop: ClosedLoop) -> casadi.Function:
+    """``smc_loop_read(z_acc, t, w, p) -> (y, r)``: what the controller reads at an update,
+    the measurement (`ClosedLoop.measurement`: noise and quantization included) and the
+    reference vector (`reference_signals`)."""
+    z_acc = casadi.SX.sym("z", loop.metric_layout.size)
+    t = casadi.SX.sym("t")
+    w = casadi.SX.sym("w", len(loop.signal_names))
+    p = casadi.SX.sym("p", loop.n_parameters)
+    y = loop.measurement(z_acc[: loop.n_state], t, w, p)
+    signals = reference_signals(loop.scenario, loop.law)
+    r = casadi.vertcat(casadi.SX(0, 1), *(sympy_to_casadi(e, {TIME: t}) for e in signals))
+    return casadi.Function("smc_loop_read", [z_acc, t, w, p], [y, r])
+
+
+def _held_step(loop: ClosedLoop) -> casadi.Function:
+    """``smc_loop_held(z_acc, t, w, p) -> (z_acc, probe)``: `ClosedLoop.step_with_probe` with
+    ``update`` = 0, so the command held in ``z_acc`` drives the plant and the law itself is
+    not evaluated (CasADi drops it from the function)."""
+    step = loop.step_with_probe()
+    z_acc, t, w, _, p = (casadi.SX.sym(step.name_in(i), step.sparsity_in(i)) for i in range(5))
+    advanced, probe = step(z_acc, t, w, 0.0, p)
+    return casadi.Function("smc_loop_held", [z_acc, t, w, p], [advanced, probe])
 
 
 @dataclass(frozen=True, eq=False)

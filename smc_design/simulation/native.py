@@ -5,24 +5,46 @@ that costs about four times the arithmetic itself. Here the same generated step 
 with a fixed C driver loop into a shared library, loaded with ctypes and run on every core
 (ctypes releases the GIL). Only numbers cross into C; the driver's text is fixed. The
 compiler runs within its time limit (`smc_design.core.tools.TIMEOUTS`).
+
+`NativeControllerBatch` is the same loop with a generated C controller in it
+(`GeneratedController`: the package ``codegen`` writes for the design, handed over as data):
+at each controller update the driver reads the measurement and the reference vector from a
+CasADi-generated function, calls the controller's ``_step`` and holds its command; between
+updates, and at them, the loop advances by the CasADi step with the held command injected.
+Its text is fixed too: the controller's ``_step`` is reached by its address, and the only C
+that comes with a study is what the project's code generator wrote.
 """
 
 from __future__ import annotations
 
 import ctypes
+import hashlib
+import json
 import os
 import shutil
 import tempfile
+from collections.abc import Callable, Mapping
 from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass
+from functools import partial
 from pathlib import Path
+from typing import Any
 
 import casadi
 import numpy as np
 
-from ..core.errors import ToolchainError
+from ..core.errors import DesignError, ToolchainError
+from ..core.names import check_identifier
 from ..core.tools import run as run_tool
 
-__all__ = ["PORTABLE_FLAGS", "NativeBatch", "native_available"]
+__all__ = [
+    "CONTROLLER_REALS",
+    "PORTABLE_FLAGS",
+    "GeneratedController",
+    "NativeBatch",
+    "NativeControllerBatch",
+    "native_available",
+]
 
 PORTABLE_FLAGS = ("-O2", "-ffp-contract=off")
 """How compiled loops are built: for any x86-64 or ARM CPU (no -march=native) and without
@@ -147,17 +169,11 @@ class NativeBatch:
         (runs, n_p), ``flags`` (samples,), ``noise`` None or (runs, samples, n_noise). The
         probes are ``None``, or with ``stride`` > 0 the step's second output at samples 0,
         stride, 2 stride, ... of each run (runs, count)."""
-        starts = np.ascontiguousarray(starts, dtype=float)
-        parameters = np.ascontiguousarray(parameters, dtype=float)
-        flags = np.ascontiguousarray(flags, dtype=float)
-        if noise is not None:
-            noise = np.ascontiguousarray(noise, dtype=float)
+        starts, parameters, flags, noise = _contiguous(starts, parameters, flags, noise)
         runs = starts.shape[0]
         finals = np.empty_like(starts)
         count = -(-self.samples // stride) if stride > 0 else 0
         probes = np.full((runs, count), np.nan) if count else None
-        workers = max(1, min(threads or os.cpu_count() or 1, runs))
-        bounds = np.linspace(0, runs, workers + 1).astype(int)
 
         def part(lo: int, hi: int) -> int:
             if hi <= lo:
@@ -180,12 +196,400 @@ class NativeBatch:
                 None if probes is None else _pointer(probes[lo:hi]),
             )
 
-        with ThreadPoolExecutor(workers) as pool:
-            codes = list(pool.map(part, bounds[:-1], bounds[1:]))
-        if any(codes):
-            raise ToolchainError(f"native batch failed with code {max(codes)}")
+        _over_threads(runs, threads, part, "native batch")
         return finals, probes
 
 
 def _pointer(array: np.ndarray) -> ctypes._Pointer:
     return array.ctypes.data_as(_DOUBLE_P)
+
+
+def _contiguous(
+    starts: np.ndarray, parameters: np.ndarray, flags: np.ndarray, noise: np.ndarray | None
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray | None]:
+    """The driver's inputs as contiguous doubles (what crosses into C)."""
+    convert = partial(np.ascontiguousarray, dtype=float)
+    return (
+        convert(starts),
+        convert(parameters),
+        convert(flags),
+        None if noise is None else convert(noise),
+    )
+
+
+def _over_threads(
+    runs: int, threads: int | None, part: Callable[[int, int], int], what: str
+) -> None:
+    """``part(lo, hi)`` over runs split evenly into one slice per thread (ctypes releases the
+    GIL); a nonzero code of any is a `ToolchainError`."""
+    workers = max(1, min(threads or os.cpu_count() or 1, runs))
+    bounds = np.linspace(0, runs, workers + 1).astype(int)
+    with ThreadPoolExecutor(workers) as pool:
+        codes = list(pool.map(part, bounds[:-1], bounds[1:]))
+    if any(codes):
+        raise ToolchainError(f"{what} failed with code {max(codes)}")
+
+
+# -- a generated C controller in the loop ----------------------------------------------------
+
+CONTROLLER_REALS = ("double", "float")
+"""The real types of a generated controller the driver can call."""
+
+_CONTROLLER_DRIVER = r"""
+#include <math.h>
+#include <stdlib.h>
+#include <string.h>
+#include "smc_loop_functions.h"
+
+typedef int (*any_step)(void);
+typedef int (*step_d)(const double *, const double *, const double *, double *);
+typedef int (*step_dc)(const double *, double *, const double *, const double *, double,
+                       double *);
+typedef int (*step_f)(const float *, const float *, const float *, float *);
+typedef int (*step_fc)(const float *, float *, const float *, const float *, float, float *);
+
+static int all_finite(const double *v, long n) {
+    long i;
+    for (i = 0; i < n; ++i) if (!isfinite(v[i])) return 0;
+    return 1;
+}
+
+/* One update of the generated controller: u from (x, r, c), c advanced in place (left as it
+   was, and u all zeros, on a nonzero code: the controller's own rule). A float controller
+   reads its inputs rounded to float; its outputs are exact in double. */
+static int update(any_step step, long single, long nx, long nr, long nu, long nc,
+                  const double *pd, const float *pf, const double *x, const double *r,
+                  double *c, double period, double *u, float *work) {
+    float *xf = work, *rf = work + nx, *cf = work + nx + nr, *uf = work + nx + nr + nc;
+    long i;
+    int code;
+    if (!single) {
+        if (nc) return ((step_dc)step)(pd, c, x, r, period, u);
+        return ((step_d)step)(pd, x, r, u);
+    }
+    for (i = 0; i < nx; ++i) xf[i] = (float)x[i];
+    for (i = 0; i < nr; ++i) rf[i] = (float)r[i];
+    for (i = 0; i < nc; ++i) cf[i] = (float)c[i];
+    if (nc) code = ((step_fc)step)(pf, cf, xf, rf, (float)period, uf);
+    else code = ((step_f)step)(pf, xf, rf, uf);
+    for (i = 0; i < nu; ++i) u[i] = (double)uf[i];
+    for (i = 0; i < nc; ++i) c[i] = (double)cf[i];
+    return code;
+}
+
+int smc_batch_controller(any_step step, long single, long runs, long samples, long nza,
+                         long nw, long npar, long nlaw, long stride, long nprobe, long nx,
+                         long nr, long nu, long nc, long c_at, long held_at, double dt,
+                         double period, const double *starts, const double *params,
+                         const double *noise, const double *flags, double *finals,
+                         double *probes, long *refused) {
+    casadi_int n_arg, n_res, n_iw, n_w, m_arg, m_res, m_iw, m_w;
+    long run, k, i;
+    smc_loop_read_work(&n_arg, &n_res, &n_iw, &n_w);
+    smc_loop_held_work(&m_arg, &m_res, &m_iw, &m_w);
+    if (m_arg > n_arg) n_arg = m_arg;
+    if (m_res > n_res) n_res = m_res;
+    if (m_iw > n_iw) n_iw = m_iw;
+    if (m_w > n_w) n_w = m_w;
+    const casadi_real **arg = malloc(sizeof(casadi_real *) * (size_t)(n_arg + 1));
+    casadi_real **res = malloc(sizeof(casadi_real *) * (size_t)(n_res + 1));
+    casadi_int *iw = malloc(sizeof(casadi_int) * (size_t)(n_iw + 1));
+    casadi_real *w = malloc(sizeof(casadi_real) * (size_t)(n_w + 1));
+    double *a = malloc(sizeof(double) * (size_t)nza);
+    double *b = malloc(sizeof(double) * (size_t)nza);
+    double *zeros = calloc((size_t)(nw + nlaw + 1), sizeof(double));
+    double *x = malloc(sizeof(double) * (size_t)(nx + 1));
+    double *r = malloc(sizeof(double) * (size_t)(nr + 1));
+    double *u = malloc(sizeof(double) * (size_t)(nu + 1));
+    double *c = malloc(sizeof(double) * (size_t)(nc + 1));
+    float *pf = calloc((size_t)(nlaw + 1), sizeof(float));
+    float *work = malloc(sizeof(float) * (size_t)(nx + nr + nc + nu + 1));
+    if (!arg || !res || !iw || !w || !a || !b || !zeros || !x || !r || !u || !c || !pf || !work)
+        return 1;
+    for (run = 0; run < runs; ++run) {
+        double *z = a, *next = b, *swap, t;
+        const double *p = params + run * npar;
+        const double *pd = nlaw ? p : zeros;
+        memcpy(z, starts + run * nza, sizeof(double) * (size_t)nza);
+        for (i = 0; i < nlaw; ++i) pf[i] = (float)p[i];
+        refused[run] = 0;
+        for (k = 0; k < samples; ++k) {
+            const double *wk = noise ? noise + (run * samples + k) * nw : zeros;
+            const int updating = flags[k] != 0.0;
+            t = (double)k * dt;
+            if (updating) {
+                arg[0] = z; arg[1] = &t; arg[2] = wk; arg[3] = p;
+                res[0] = x; res[1] = r;
+                if (smc_loop_read(arg, res, iw, w, 0)) return 2;
+                memcpy(c, z + c_at, sizeof(double) * (size_t)nc);
+                if (update(step, single, nx, nr, nu, nc, pd, pf, x, r, c, period, u, work)
+                    && all_finite(x, nx) && all_finite(r, nr))
+                    ++refused[run];
+                for (i = 0; i < nu; ++i) z[held_at + i] = u[i];
+            }
+            arg[0] = z; arg[1] = &t; arg[2] = wk; arg[3] = p;
+            res[0] = next;
+            res[1] = probes && k % stride == 0 ? probes + run * nprobe + k / stride : 0;
+            if (smc_loop_held(arg, res, iw, w, 0)) return 2;
+            if (updating) memcpy(next + c_at, c, sizeof(double) * (size_t)nc);
+            swap = z; z = next; next = swap;
+        }
+        memcpy(finals + run * nza, z, sizeof(double) * (size_t)nza);
+    }
+    free(arg); free(res); free(iw); free(w); free(a); free(b); free(zeros);
+    free(x); free(r); free(u); free(c); free(pf); free(work);
+    return 0;
+}
+"""
+
+_LONG_P = ctypes.POINTER(ctypes.c_long)
+
+
+@dataclass(frozen=True)
+class GeneratedController:
+    """A generated C controller as the native driver links it (plain data: it travels to a
+    study's workers).
+
+    Attributes
+    ----------
+    name
+        The design name: the controller's functions are ``<name>_step``, ...
+    real
+        Its real type, one of `CONTROLLER_REALS`.
+    files
+        ``<name>.h`` and ``<name>.c``: the package's header and source, as generated.
+    states, references, inputs
+        The order of its ``x``, ``r`` and ``u`` arrays.
+    parameters
+        Its ``_params`` struct, in order (the law's parameters).
+    controller_states
+        Its ``_state`` struct, in order (empty: the stateless ABI ``_step(p, x, r, u)``).
+
+    Examples
+    --------
+    >>> c = GeneratedController("demo", "float", {}, ("x",), (), ("u",), ("k",), ())
+    >>> c.stateful, c.label
+    (False, 'C float')
+    """
+
+    name: str
+    real: str
+    files: Mapping[str, str]
+    states: tuple[str, ...]
+    references: tuple[str, ...]
+    inputs: tuple[str, ...]
+    parameters: tuple[str, ...]
+    controller_states: tuple[str, ...]
+
+    def __post_init__(self) -> None:
+        check_identifier(self.name, "controller.name")
+        if self.real not in CONTROLLER_REALS:
+            raise DesignError(
+                "real", f"expected one of {', '.join(CONTROLLER_REALS)}, got {self.real!r}"
+            )
+
+    @classmethod
+    def of_package(cls, package: Any) -> GeneratedController:
+        """The controller of a generated package (``codegen.CPackage``: its ``name``,
+        ``real``, ``files`` and ``manifest``)."""
+        manifest, name = package.manifest, package.name
+        return cls(
+            name=name,
+            real=package.real,
+            files={
+                f"{name}.h": package.files[f"{name}.h"],
+                f"{name}.c": package.files[f"{name}.c"],
+            },
+            states=tuple(manifest["states"]),
+            references=tuple(manifest["references"]),
+            inputs=tuple(manifest["inputs"]),
+            parameters=tuple(manifest["parameters"]),
+            controller_states=tuple(manifest["controller_states"]),
+        )
+
+    @property
+    def stateful(self) -> bool:
+        """Whether it has the stateful ABI ``_step(p, c, x, r, dt, u)``."""
+        return bool(self.controller_states)
+
+    @property
+    def label(self) -> str:
+        """``"C double"`` or ``"C float"``: what a study's results call it."""
+        return f"C {self.real}"
+
+    def key(self) -> str:
+        """A content key (its name, real type and files)."""
+        text = json.dumps([self.name, self.real, sorted(self.files.items())], sort_keys=True)
+        return hashlib.sha256(text.encode()).hexdigest()
+
+    def check_signals(self, signals: Mapping[str, Any]) -> None:
+        """Refuse a controller whose arrays are not in the loop's order: ``signals`` maps
+        ``states``, ``references``, ``inputs``, ``parameters``, ``controller_states`` to the
+        loop's names (a `DesignError` naming the array)."""
+        for what, names in signals.items():
+            if tuple(names) != tuple(getattr(self, what)):
+                raise DesignError(
+                    f"controller.{what}",
+                    f"the C has {', '.join(getattr(self, what)) or 'none'}, the loop"
+                    f" {', '.join(names) or 'none'}: generate the C from this design",
+                )
+
+
+class NativeControllerBatch:
+    """The closed loop run by a generated C controller, in one shared library.
+
+    Parameters
+    ----------
+    read
+        ``smc_loop_read(z_acc, t, w, p) -> (y, r)``: what the controller reads at an update
+        (the measurement, noise and quantization included, and the reference vector).
+    held
+        ``smc_loop_held(z_acc, t, w, p) -> (z_acc, probe)``: the metric step with the
+        command held in ``z_acc`` (no update of the Python law).
+    controller
+        The generated C.
+    samples, dt
+        Samples per run and the step.
+    period
+        The controller's sample period: its ``dt`` argument.
+    offsets
+        Where the controller state and the held command start in ``z_acc``:
+        ``{"controller": i, "held": j}``.
+    """
+
+    def __init__(
+        self,
+        read: casadi.Function,
+        held: casadi.Function,
+        controller: GeneratedController,
+        samples: int,
+        dt: float,
+        period: float,
+        offsets: Mapping[str, int],
+    ) -> None:
+        compiler = shutil.which("gcc") or shutil.which("cc")
+        if compiler is None:
+            raise ToolchainError("no C compiler (gcc or cc) on the PATH")
+        self.controller = controller
+        self.samples, self.dt, self.period = samples, dt, period
+        self.n_state = held.size1_in(0)
+        self.n_noise = held.size1_in(2)
+        self.n_parameters = held.size1_in(3)
+        self.n_x, self.n_r = read.size1_out(0), read.size1_out(1)
+        self.c_at, self.held_at = int(offsets["controller"]), int(offsets["held"])
+        folder = Path(tempfile.mkdtemp(prefix="smc_design_native_"))
+        try:
+            self._library = _compile_controller_loop(compiler, read, held, controller, folder)
+        finally:
+            shutil.rmtree(folder, ignore_errors=True)  # a loaded library outlives its file
+        self._step = ctypes.cast(getattr(self._library, f"{controller.name}_step"), ctypes.c_void_p)
+        self._run = self._library.smc_batch_controller
+        self._run.restype = ctypes.c_int
+        self._run.argtypes = (
+            [ctypes.c_void_p]
+            + [ctypes.c_long] * 15
+            + [ctypes.c_double] * 2
+            + [_DOUBLE_P] * 6
+            + [_LONG_P]
+        )
+
+    def run(
+        self,
+        starts: np.ndarray,
+        parameters: np.ndarray,
+        flags: np.ndarray,
+        noise: np.ndarray | None = None,
+        threads: int | None = None,
+        stride: int = 0,
+    ) -> tuple[np.ndarray, np.ndarray | None, np.ndarray]:
+        """(final ``z_acc`` of each run, probes, refusals): as `NativeBatch.run`, and per run
+        the controller updates at which the C returned a nonzero code on finite inputs (its
+        command all zeros there). The first ``len(controller.parameters)`` entries of each
+        parameter row fill the C's ``_params``."""
+        starts, parameters, flags, noise = _contiguous(starts, parameters, flags, noise)
+        runs = starts.shape[0]
+        finals = np.empty_like(starts)
+        refused = np.zeros(runs, dtype=ctypes.c_long)
+        count = -(-self.samples // stride) if stride > 0 else 0
+        probes = np.full((runs, count), np.nan) if count else None
+        c = self.controller
+
+        def part(lo: int, hi: int) -> int:
+            if hi <= lo:
+                return 0
+            chunk_noise = None if noise is None else noise[lo:hi]
+            return self._run(
+                self._step,
+                int(c.real == "float"),
+                hi - lo,
+                self.samples,
+                self.n_state,
+                self.n_noise,
+                self.n_parameters,
+                len(c.parameters),
+                max(stride, 1),
+                count,
+                self.n_x,
+                self.n_r,
+                len(c.inputs),
+                len(c.controller_states),
+                self.c_at,
+                self.held_at,
+                self.dt,
+                self.period,
+                _pointer(starts[lo:hi]),
+                _pointer(parameters[lo:hi]),
+                None if chunk_noise is None else _pointer(chunk_noise),
+                _pointer(flags),
+                _pointer(finals[lo:hi]),
+                None if probes is None else _pointer(probes[lo:hi]),
+                refused[lo:hi].ctypes.data_as(_LONG_P),
+            )
+
+        _over_threads(runs, threads, part, "native batch with the C controller")
+        return finals, probes, refused.astype(int)
+
+
+def _compile_controller_loop(
+    compiler: str,
+    read: casadi.Function,
+    held: casadi.Function,
+    controller: GeneratedController,
+    folder: Path,
+) -> ctypes.CDLL:
+    """One shared library: the fixed driver, the CasADi functions ``read`` and ``held``, and
+    the controller's C compiled as C99, as it ships (each with `PORTABLE_FLAGS`)."""
+    generator = casadi.CodeGenerator("smc_loop_functions.c", {"with_header": True})
+    generator.add(read)
+    generator.add(held)
+    generator.generate(f"{folder}/")
+    (folder / "driver.c").write_text(_CONTROLLER_DRIVER)
+    own = folder / "controller"  # its own folder: its file names cannot meet the driver's
+    own.mkdir()
+    for file_name, text in controller.files.items():
+        (own / file_name).write_text(text, encoding="utf-8")
+    obj = folder / "controller.o"
+    source = own / f"{controller.name}.c"
+    steps = (
+        [compiler, "-std=c99", *PORTABLE_FLAGS, "-fPIC", "-c", "-o", str(obj), str(source)],
+        [
+            compiler,
+            *PORTABLE_FLAGS,
+            "-shared",
+            "-fPIC",
+            "-o",
+            str(folder / "libsmccontroller.so"),
+            str(folder / "driver.c"),
+            str(folder / "smc_loop_functions.c"),
+            str(obj),
+            "-lm",
+        ],
+    )
+    for command in steps:
+        built = run_tool(command)
+        if built.returncode != 0:
+            raise ToolchainError(
+                f"the native driver with the C controller does not compile ({compiler})",
+                built.stderr,
+            )
+    return ctypes.CDLL(str(folder / "libsmccontroller.so"))

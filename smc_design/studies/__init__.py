@@ -1,5 +1,7 @@
 """The many-run work on a design: gain tuning (`tuning`), robustness studies (`robustness`),
-their statistics (`certificates`) and the Dask side (`cluster`).
+their statistics (`certificates`), the Python law's and the generated C's studies compared
+(`comparison`), the loop with a controller outside it (`external`: the C on a board, in the
+loop) and the Dask side (`cluster`).
 """
 
 from __future__ import annotations
@@ -13,6 +15,8 @@ from .certificates import (
     zero_failure_samples,
 )
 from .cluster import CONNECT_TIMEOUT_S, connect, each_completed
+from .comparison import ControllerComparison, certificate_of
+from .external import ControllerReply, ExternalController, ExternalRun, run_external, sampled
 from .robustness import (
     DEFAULT_CHUNK,
     ENVELOPE_POINTS,
@@ -21,6 +25,7 @@ from .robustness import (
     SampleRunner,
     check_worst,
     robustness,
+    sampled_design,
 )
 from .tuning import (
     COMPARISON_SAMPLES,
@@ -41,11 +46,16 @@ __all__ = [
     "ENVELOPE_POINTS",
     "RISK_MEASURES",
     "ROBUSTNESS_FILES",
+    "ControllerComparison",
+    "ControllerReply",
+    "ExternalController",
+    "ExternalRun",
     "RobustSpec",
     "RobustnessResult",
     "SampleRunner",
     "TuningResult",
     "TuningSpec",
+    "certificate_of",
     "check_probability",
     "check_tuned_design",
     "check_worst",
@@ -56,6 +66,9 @@ __all__ = [
     "risk_measure",
     "robust_comparison_lines",
     "robustness",
+    "run_external",
+    "sampled",
+    "sampled_design",
     "tune",
     "tuning_spec",
     "write_tuned_design",

@@ -5,9 +5,10 @@ on a processor in an emulator) once per sample and held until the next.
 The loop is the design's own `ClosedLoop` on its scenario made sampled (at ``sample_time``,
 or at every step ``dt`` of a continuous scenario): at each update k it reads the measurement
 y_k (noise and quantization included) and the reference vector r_k, hands them to the
-controller, and holds the command it answers; the controller's state before the update is
-written into the loop's state, so the record (the surfaces of an integral surface, say) is that
-of the controller that ran.
+controller, and holds the command it answers. The controller's state is written into the
+loop's as the law's own loop keeps it (before the update at the update's sample, advanced from
+the next step on), so the record (the surfaces of an integral surface, say) is that of the
+controller that ran.
 """
 
 from __future__ import annotations
@@ -112,7 +113,8 @@ def sampled(scenario: Scenario) -> Scenario:
         raise DesignError(
             "scenario.integrator",
             f"{scenario.integrator} integrates a continuous controller; a controller outside"
-            " the loop is sampled: give [scenario] sample_time and a fixed-step integrator",
+            f" the loop (the generated C) is sampled (here every dt = {scenario.dt:g} s): use"
+            " rk4, or give [scenario] sample_time with a fixed-step integrator",
         )
     return scenario.replace(sample_time=scenario.dt)
 
@@ -197,6 +199,8 @@ def run_external(
             records = np.empty((record.size, times.size))
         records[:, k] = record
         z = np.asarray(z_next).ravel()
+        if k % hold == 0:
+            z[own] = state  # as in the loop of the law: advanced at the update, held after it
     return ExternalRun(
         result=loop.result(states, records),
         times=times[updates],

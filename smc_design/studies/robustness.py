@@ -6,6 +6,11 @@
 Clopper-Pearson interval, the zero-failure certificate, quantiles, the error envelope and the
 worst samples as runnable design files.
 
+With a `smc_design.simulation.GeneratedController` (``controller``), the generated C controller
+computes the command at each controller update instead of the Python law: the same samples,
+plant, disturbances, saturation, noise, sampling and metrics (a continuous controller is then
+sampled every dt, `sampled_design`).
+
 Reproducibility: sample ``i`` draws its values and its noise seed from
 ``SeedSequence(seed, spawn_key=(i,))`` and runs on its own in the compiled loop, so the same
 seed gives bit-identical per-sample results however the samples are chunked and whichever
@@ -37,12 +42,14 @@ from ..simulation.batch import Batch
 from ..simulation.compiled import loop_key
 from ..simulation.loop import ClosedLoop, LoopInputs, noise_levels
 from ..simulation.metrics import METRIC_NAMES
+from ..simulation.native import GeneratedController
 from .certificates import (
     check_probability,
     clopper_pearson,
     failure_upper_bound,
     zero_failure_samples,
 )
+from .external import sampled
 from .interrupts import handling_ctrl_c
 
 __all__ = [
@@ -54,6 +61,7 @@ __all__ = [
     "SampleRunner",
     "check_worst",
     "robustness",
+    "sampled_design",
 ]
 
 DEFAULT_CHUNK = 250  # samples per task: ~1 s of work, so progress and Ctrl-C stay responsive
@@ -81,10 +89,12 @@ class StudySpec:
     document: dict[str, Any]
     seed: int
     compiled: bool | None = None
+    controller: GeneratedController | None = None
 
     def key(self) -> str:
         """A content key: workers build one runner per study."""
-        return loop_key(self.document, self.compiled)
+        c = None if self.controller is None else self.controller.key()
+        return loop_key(self.document, self.compiled, c)
 
 
 def envelope_grid(scenario: Scenario) -> tuple[int, np.ndarray]:
@@ -109,6 +119,9 @@ class SampleRunner:
     scenario
         The scenario the samples vary (the design's when ``None``; robust tuning passes each
         of its scenarios).
+    controller
+        A generated C controller that runs the samples in place of the Python law (``None``:
+        the law); the scenario must be sampled (`sampled_design`).
 
     Examples
     --------
@@ -124,6 +137,7 @@ class SampleRunner:
         compiled: bool | None = None,
         threads: int | None = None,
         scenario: Scenario | None = None,
+        controller: GeneratedController | None = None,
     ) -> None:
         if design.uncertainty is None:
             raise DesignError(
@@ -137,7 +151,7 @@ class SampleRunner:
         self.uncertainty: Uncertainty = design.uncertainty.for_scenario(
             self.scenario, study=scenario is None
         )
-        self.compiled, self.threads = compiled, threads
+        self.compiled, self.threads, self.controller = compiled, threads, controller
         self.inputs = LoopInputs(
             tuple(self.uncertainty.group("plant")),
             tuple(self.uncertainty.group("disturbance")),
@@ -165,7 +179,7 @@ class SampleRunner:
             if sample_time is not None:
                 scenario = scenario.replace(sample_time=sample_time)
             loop = ClosedLoop.of(self.design, scenario, compiled=self.compiled, inputs=self.inputs)
-            self._batches[sample_time] = Batch(loop, threads=self.threads)
+            self._batches[sample_time] = Batch(loop, self.threads, self.controller)
         return self._batches[sample_time]
 
     def _groups(self, draws: Draws) -> dict[float | None, np.ndarray]:
@@ -226,13 +240,16 @@ class SampleRunner:
     def run(self, seed: int, indices: Sequence[int] | np.ndarray) -> dict[str, np.ndarray]:
         """Metrics, first bad time (inf: none), values and tracking errors of samples
         ``indices``: keys `METRIC_NAMES`, ``bad_time``, ``values``, ``noise_seeds``,
-        ``envelope``, ``indices``."""
+        ``envelope``, ``indices``; with a C controller also ``refused_updates`` (see
+        `smc_design.simulation.batch.Batch.run_accumulated`)."""
         draws = self.uncertainty.draw(seed, indices)
         groups = self._groups(draws)
         count = len(draws.indices)
         out: dict[str, np.ndarray] = {n: np.full(count, np.nan) for n in METRIC_NAMES}
         out["bad_time"] = np.full(count, np.inf)
         out["envelope"] = np.full((count, self.time_grid.size), np.nan)
+        if self.controller is not None:
+            out["refused_updates"] = np.zeros(count, dtype=int)
         for sample_time, rows in groups.items():
             batch = self.batch(sample_time)
             starts, parameters, noise = self._arrays(batch.loop, draws, rows)
@@ -242,6 +259,8 @@ class SampleRunner:
                 out[name][rows] = np.where(blew_up, np.nan, values[name])
             out["bad_time"][rows] = bad
             out["envelope"][rows] = probes
+            if "refused_updates" in values:
+                out["refused_updates"][rows] = values["refused_updates"]
         out["values"] = draws.values
         out["noise_seeds"] = draws.noise_seeds
         out["indices"] = draws.indices
@@ -302,7 +321,9 @@ def run_chunk(spec: StudySpec, indices: Sequence[int], threads: int | None = Non
     key = spec.key()
     runner = _RUNNERS.get(key)
     if runner is None:
-        runner = SampleRunner(load_design(spec.document), spec.compiled, threads)
+        runner = SampleRunner(
+            load_design(spec.document), spec.compiled, threads, controller=spec.controller
+        )
         _RUNNERS.clear()  # one study at a time: compiled loops are large
         _RUNNERS[key] = runner
     return runner.run(spec.seed, indices)
@@ -356,7 +377,14 @@ class RobustnessResult:
     divergences
         Sample number -> why it diverged, for the first `EXPLAINED_DIVERGENCES` diverged
         samples (each simulated again on its own): a numerical divergence of the integrator
-        says so and names a dt that works.
+        says so and names a dt that works. Empty for a C controller's study (the replay is
+        the Python law's).
+    controller
+        What computed the commands: ``"law"`` (the Python law) or ``"C double"``,
+        ``"C float"`` (the generated C, `smc_design.simulation.GeneratedController.label`).
+    refused
+        With a C controller: per sample, the controller updates at which the C refused
+        finite inputs (nonzero code, command all zeros); ``None`` for the law.
     """
 
     design: Design = field(repr=False)
@@ -377,6 +405,8 @@ class RobustnessResult:
     wall_s: float
     scheduler: str
     divergences: dict[int, str] = field(default_factory=dict)
+    controller: str = "law"
+    refused: np.ndarray | None = None
 
     @property
     def completed(self) -> int:
@@ -487,14 +517,31 @@ class RobustnessResult:
             },
             "wall_s": self.wall_s,
             "scheduler": self.scheduler,
+            "controller": self.controller_summary(),
+        }
+
+    def controller_summary(self) -> dict[str, Any]:
+        """What computed the commands: ``kind`` (`controller`), and for a C controller
+        ``refused_samples`` and ``refused_updates`` (samples where, and updates at which,
+        the C refused finite inputs: see `refused`) and ``refused_diverged`` (how many of
+        those samples diverged: a run that blew up is refused at every update after)."""
+        if self.refused is None:
+            return {"kind": self.controller}
+        refused = self.refused > 0
+        return {
+            "kind": self.controller,
+            "refused_samples": int(refused.sum()),
+            "refused_updates": int(self.refused.sum()),
+            "refused_diverged": int((refused & self.diverged).sum()),
         }
 
     def describe(self) -> str:
         """The study in a few lines (what ``smc-design robust`` prints)."""
         estimate, low, high = self.probability()
         percent = 100 * self.confidence
+        run_by = "" if self.refused is None else f" ({self.controller} controller)"
         lines = [
-            f"robust {self.design.name}: {self.completed} of {self.asked} samples"
+            f"robust {self.design.name}{run_by}: {self.completed} of {self.asked} samples"
             f" (seed {self.seed}, {self.scheduler}, {self.wall_s:.1f} s)"
             + (" - interrupted" if self.interrupted else ""),
             "  uncertain     "
@@ -509,6 +556,13 @@ class RobustnessResult:
             f"  failures      {self.failures} ({int(self.diverged.sum())} diverged):"
             f" P(fail) <= {100 * self.failure_bound():.3g} % at {percent:g} % confidence",
         ]
+        if self.refused is not None:
+            refused = self.controller_summary()
+            lines.append(
+                f"  C refused     {refused['refused_updates']} updates in"
+                f" {refused['refused_samples']} samples, {refused['refused_diverged']} of them"
+                " diverged (a nonzero code on finite inputs: the command zeros)"
+            )
         if self.risk is not None:
             needed = zero_failure_samples(self.risk, self.confidence)
             verdict = (
@@ -617,6 +671,8 @@ class RobustnessResult:
         columns.update(self.metrics)
         columns["diverged"] = self.diverged
         columns["converged"] = self.converged
+        if self.refused is not None:
+            columns["refused_updates"] = self.refused
         return columns
 
 
@@ -733,6 +789,7 @@ def robustness(
     chunk: int = DEFAULT_CHUNK,
     progress: Progress | None = None,
     compiled: bool | None = None,
+    controller: GeneratedController | None = None,
 ) -> RobustnessResult:
     """A Monte Carlo robustness study of a design over its ``[uncertainty]``.
 
@@ -759,6 +816,12 @@ def robustness(
         Called with (samples done, samples asked) after each chunk.
     compiled
         JIT-compile the loop (``None``: when gcc is on the PATH).
+    controller
+        A generated C controller (`smc_design.simulation.GeneratedController`, from
+        ``codegen.certify.generated_controller``) that computes the command at each
+        controller update instead of the Python law, in the native driver (gcc needed;
+        ``compiled=False`` is refused). A continuous controller is sampled every dt
+        (`sampled_design`): compare it with the law's study of that design.
 
     Returns
     -------
@@ -773,7 +836,13 @@ def robustness(
     """
     start = time.perf_counter()
     design = as_design(design)
-    runner = SampleRunner(design, compiled)  # refuses a design without the table
+    if controller is not None:
+        if compiled is False:
+            raise DesignError(
+                "compiled", "a C controller runs in the native driver: not with compiled=False"
+            )
+        design = sampled_design(design)
+    runner = SampleRunner(design, compiled, controller=controller)  # refuses no [uncertainty]
     uncertainty = runner.uncertainty
     confidence = check_probability(confidence, "confidence")
     if risk is not None:
@@ -799,7 +868,7 @@ def robustness(
             " envelope); run several studies with different seeds",
         )
     address = scheduler or os.environ.get("DASK_SCHEDULER_ADDRESS") or None
-    spec = StudySpec(_document_copy(design), seed, compiled)
+    spec = StudySpec(_document_copy(design), seed, compiled, controller)
     results: list[dict] = []
     finished = [0]
 
@@ -826,7 +895,9 @@ def robustness(
             raise KeyboardInterrupt
         raise DesignError("samples", "no sample ran")  # pragma: no cover
     merged = _merge(results)
-    divergences = _explain_divergences(design, uncertainty.names, merged)
+    divergences = {}
+    if controller is None:  # the replay of a sample is the Python law's
+        divergences = _explain_divergences(design, uncertainty.names, merged)
     return RobustnessResult(
         design=design,
         seed=seed,
@@ -846,7 +917,27 @@ def robustness(
         wall_s=time.perf_counter() - start,
         scheduler=address or "local",
         divergences=divergences,
+        controller="law" if controller is None else controller.label,
+        refused=merged.get("refused_updates"),
     )
+
+
+def sampled_design(design: Design) -> Design:
+    """The design with its controller sampled every dt where its ``[scenario]`` has no
+    ``sample_time`` (the design itself otherwise): how a generated C controller runs (one
+    command per update, held until the next), and so the law it is compared with.
+
+    Examples
+    --------
+    >>> sampled_design(load_design("paper_nsmc")).scenario.sample_time
+    0.001
+    """
+    scenario = design.scenario
+    if scenario is None or scenario.sample_time is not None:
+        return design
+    document = _document_copy(design)
+    document.setdefault("scenario", {})["sample_time"] = sampled(scenario).sample_time
+    return load_design(document)
 
 
 def _explain_divergences(

@@ -82,39 +82,40 @@ def _short(design: smc_design.Design) -> smc_design.Scenario:
     return sampled(design.scenario).replace(duration=0.05)
 
 
-def test_a_corrupted_request_is_refused_by_the_target_and_named(host_firmware) -> None:  # type: ignore[no-untyped-def]
+def _run_with_fault(host_firmware, fault, timeout: float = 30.0) -> None:  # type: ignore[no-untyped-def]
+    """The host firmware in the loop with ``fault(link, k)`` done before each step's request."""
     design, package, firmware = host_firmware
     controller = _controller(package, firmware, name="host")
+    controller.link.timeout = timeout
 
-    def corrupt(k: int, reading: np.ndarray) -> np.ndarray:
-        controller.link.corrupt_next = k == 7
+    def before_request(k: int, reading: np.ndarray) -> np.ndarray:
+        fault(controller.link, k)
         return reading
 
-    controller.fault = corrupt
+    controller.fault = before_request
+    try:
+        run_external(design, controller, _short(design))
+    finally:
+        controller.link.close()
+
+
+def test_a_corrupted_request_is_refused_by_the_target_and_named(host_firmware) -> None:  # type: ignore[no-untyped-def]
+    def corrupt(link: Link, k: int) -> None:
+        link.corrupt_next = k == 7
+
     with pytest.raises(
         LinkError, match=r"step 7 was refused by the target \(it failed its checksum"
     ):
-        try:
-            run_external(design, controller, _short(design))
-        finally:
-            controller.link.close()
+        _run_with_fault(host_firmware, corrupt)
 
 
 def test_a_lost_request_is_a_timeout_that_names_the_step(host_firmware) -> None:  # type: ignore[no-untyped-def]
-    design, package, firmware = host_firmware
-    controller = _controller(package, firmware, name="host")
-    controller.link.timeout = 0.5  # nothing will ever come: the verdict does not depend on time
+    def drop(link: Link, k: int) -> None:
+        link.drop_next = k == 4
 
-    def drop(k: int, reading: np.ndarray) -> np.ndarray:
-        controller.link.drop_next = k == 4
-        return reading
-
-    controller.fault = drop
+    # nothing will ever come: the verdict does not depend on how long is waited
     with pytest.raises(LinkError, match=r"no answer to step 4 within 0.5 s"):
-        try:
-            run_external(design, controller, _short(design))
-        finally:
-            controller.link.close()
+        _run_with_fault(host_firmware, drop, timeout=0.5)
 
 
 def test_a_corrupted_reply_is_an_error_not_a_held_command() -> None:
@@ -136,21 +137,13 @@ def test_a_corrupted_reply_is_an_error_not_a_held_command() -> None:
 
 
 def test_a_target_that_exits_is_named_with_its_step(host_firmware) -> None:  # type: ignore[no-untyped-def]
-    design, package, firmware = host_firmware
-    controller = _controller(package, firmware, name="host")
-
-    def kill(k: int, reading: np.ndarray) -> np.ndarray:
+    def kill(link: Link, k: int) -> None:
         if k == 3:
-            controller.link.process.kill()
-            controller.link.process.wait()
-        return reading
+            link.process.kill()
+            link.process.wait()
 
-    controller.fault = kill
     with pytest.raises(LinkError, match=r"host (exited with code -9|closed its output) at step 3"):
-        try:
-            run_external(design, controller, _short(design))
-        finally:
-            controller.link.close()
+        _run_with_fault(host_firmware, kill)
 
 
 def test_refused_steps_apply_zero_and_are_counted() -> None:
@@ -265,3 +258,56 @@ def test_codegen_target_runs_the_test_vectors_on_the_board(target: str) -> None:
     report = board_vectors(target, generate(law, "float"), law)
     assert report["available"] and report["codes_match"]
     assert report["vectors"] == 64 and report["max_rel_err"] < 1e-4
+
+
+# a pendulum whose design name and gains meet the firmware's and the headers' names: the
+# firmware's own identifiers are pil_* and never <name>_step, <name>_state, ...
+HOSTILE_PENDULUM = {
+    "name": "pil_last",
+    "description": "a pendulum with names that are C macros and keywords",
+    "model": {
+        "states": ["e1", "e2"],
+        "inputs": ["u"],
+        "references": [],
+        "dynamics": ["e2", "-INT_MAX*sin(e1) + u"],
+    },
+    "parameters": {"INT_MAX": 9.81, "M_PI": 4.0, "new": 8.0, "BUFSIZ": 0.05},
+    "surfaces": [
+        {
+            "expr": "e2 + M_PI*e1 + integral(e1)",
+            "reaching": {"law": "exponential", "k": "new", "q": 2.0},
+        }
+    ],
+    "smoothing": {"kind": "tanh", "epsilon": "BUFSIZ"},
+    "scenario": {
+        "initial_state": [0.6, 0.0],
+        "duration": 2.0,
+        "dt": 0.001,
+        "sample_time": 0.002,
+        "limits": {"u": [-40, 40]},
+    },
+}
+
+
+@pytest.mark.parametrize("target", ["host", pytest.param("avr", marks=pytest.mark.slow)])
+def test_a_pendulum_with_hostile_names_runs_in_the_loop(target: str) -> None:
+    _needs(target)
+    design = smc_design.load_design(HOSTILE_PENDULUM)
+    report = pil(design, target, "float", duration=1.0)
+    assert report.check["passed"], report.check["failures"]
+    assert report.metrics_agree
+    assert report.run.result.metrics["max_error"] == pytest.approx(
+        report.simulation.metrics["max_error"], rel=1e-3
+    )
+    assert report.run.sample_time == 0.002 and report.run.codes.size == 501
+
+
+def test_the_record_of_a_held_stateful_controller_is_the_laws() -> None:
+    """Sampled every second step, with an integral state: the C outside the loop gives the
+    record of the law's own loop (surfaces and controller states at every step, the held
+    steps included)."""
+    design = smc_design.load_design(HOSTILE_PENDULUM)
+    report = pil(design, "host", "double", duration=0.5)
+    mine, law = report.run.result, report.simulation
+    assert np.max(np.abs(mine.controller_states - law.controller_states)) < 1e-12
+    assert np.max(np.abs(mine.surfaces - law.surfaces)) < 1e-9

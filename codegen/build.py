@@ -5,7 +5,7 @@ codegen``, ``smc-design run`` and the notebooks go through `build`; `write_build
 from __future__ import annotations
 
 import os
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import smc_design
@@ -32,12 +32,15 @@ class Build:
         The host verification (passed: `build` raises otherwise).
     target
         The target row, and ``report`` its check's report.
+    files
+        The target's own files beside the package (the FMU), name -> bytes.
     """
 
     package: CPackage
     verification: Verification
     target: Target
     report: dict[str, Any]
+    files: dict[str, bytes] = field(default_factory=dict)
 
     def summary(self) -> str:
         """The build in one line: the verification's summary and the target's line."""
@@ -53,12 +56,14 @@ def build(
     samples: int = SAMPLES,
     what: str = "generated C",
     run: RunPoints | None = None,
+    sample_time: float | None = None,
 ) -> Build:
     """Generate, verify and check the C package of ``law``.
 
     ``what`` names the C in the message of a failed verification; ``run`` are the
     controller's updates along a simulated run, checked step by step too
-    (`codegen.trajectory.run_points`).
+    (`codegen.trajectory.run_points`). ``sample_time`` is the design's controller period
+    (``None``: not sampled), for a target that needs it (the FMU's communication step).
 
     Raises
     ------
@@ -84,8 +89,13 @@ def build(
     verification = verify(law, real, backend, samples=samples, package=package, run=run)
     verification.raise_if_failed(what)
     package = with_verification(package, verification.figures())
+    report = row.run(package, law, sample_time)
     return Build(
-        package=package, verification=verification, target=row, report=row.run(package, law)
+        package=package,
+        verification=verification,
+        target=row,
+        report=report,
+        files=row.extra_files(package, law, report),
     )
 
 
@@ -93,5 +103,10 @@ def write_build(
     built: Build, out: str | os.PathLike[str] | OutputFolder, force: bool = False
 ) -> list[str]:
     """Write the package of ``built`` (`write_package`: atomic, nothing of the user's
-    replaced)."""
-    return write_package(built.package, out, force=force)
+    replaced) and the target's own files beside it."""
+    folder = out if isinstance(out, OutputFolder) else OutputFolder(out, force=force)
+    folder.check(built.files)
+    written = write_package(built.package, folder, force=force)
+    for name, data in built.files.items():
+        written.append(str(folder.save(name, lambda path, d=data: path.write_bytes(d))))
+    return written

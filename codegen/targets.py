@@ -46,6 +46,28 @@ def _board_check(name: str, package: CPackage, law: smc_design.ControlLaw) -> di
     return board_vectors(name, package, law)
 
 
+def _fmu_check(
+    package: CPackage, law: smc_design.ControlLaw, sample_time: float | None
+) -> dict[str, Any]:
+    from .fmu import fmu_check  # FMU's machinery only when an FMU is asked for
+
+    return fmu_check(package, law, sample_time)
+
+
+def _fmu_files(
+    package: CPackage, law: smc_design.ControlLaw, report: dict[str, Any]
+) -> dict[str, bytes]:
+    from .fmu import fmu_files
+
+    return fmu_files(package, law, report)
+
+
+def _describe_fmu(report: dict[str, Any]) -> str:
+    from .fmu import describe_fmu
+
+    return describe_fmu(report)
+
+
 def _describe_board(report: dict[str, Any]) -> str:
     from .pil import describe_board
 
@@ -68,16 +90,45 @@ class Target:
         ``reason`` when a tool is missing); ``None``: the host verification is all.
     describe
         The report in one line (``None``: nothing to add to the verification's line).
+    timed
+        Whether ``check`` takes the design's sample time too, ``(package, law, sample_time)``
+        (``None`` for a design without a sampled scenario).
+    outputs
+        ``name -> file names``: the files the target writes beside the package for a design
+        called ``name`` (checked in the output folder before any work).
+    files
+        ``(package, law, report) -> {file name: bytes}``: those files.
     """
 
     name: str
     meaning: str
     check: Check | None = None
     describe: Callable[[dict[str, Any]], str] | None = None
+    timed: bool = False
+    outputs: Callable[[str], tuple[str, ...]] | None = None
+    files: Callable[[CPackage, smc_design.ControlLaw, dict[str, Any]], dict[str, bytes]] | None = (
+        None
+    )
 
-    def run(self, package: CPackage, law: smc_design.ControlLaw) -> dict[str, Any]:
+    def run(
+        self, package: CPackage, law: smc_design.ControlLaw, sample_time: float | None = None
+    ) -> dict[str, Any]:
         """The target's report on ``package`` (``{"name": ...}`` alone for the host)."""
-        return {"name": self.name} if self.check is None else self.check(package, law)
+        if self.check is None:
+            return {"name": self.name}
+        if self.timed:
+            return self.check(package, law, sample_time)  # type: ignore[call-arg]
+        return self.check(package, law)
+
+    def file_names(self, name: str) -> tuple[str, ...]:
+        """The files the target adds beside the package of design ``name``."""
+        return () if self.outputs is None else self.outputs(name)
+
+    def extra_files(
+        self, package: CPackage, law: smc_design.ControlLaw, report: dict[str, Any]
+    ) -> dict[str, bytes]:
+        """The target's own files for a package (`files`), or none."""
+        return {} if self.files is None else self.files(package, law, report)
 
     def line(self, report: dict[str, Any]) -> str:
         """The report in one line ('' when the target adds nothing)."""
@@ -108,6 +159,17 @@ TARGETS: Mapping[str, Target] = {
             " sized, and the test vectors run in simavr over its serial port",
             partial(_board_check, "avr"),
             _describe_board,
+        ),
+        Target(
+            "fmu",
+            "an FMI 2.0 co-simulation FMU of the controller (<name>.fmu beside the package:"
+            " sources, modelDescription.xml, this platform's binary), validated with FMPy where"
+            " it is installed",
+            _fmu_check,  # type: ignore[arg-type]
+            _describe_fmu,
+            timed=True,
+            outputs=lambda name: (f"{name}.fmu",),
+            files=_fmu_files,
         ),
     )
 }

@@ -199,14 +199,20 @@ def _cmd_bounds(args: argparse.Namespace) -> int:
 def _cmd_codegen(args: argparse.Namespace) -> int:
     from codegen.build import build, write_build
     from codegen.package import package_files
+    from codegen.targets import target_of
     from codegen.trajectory import checked_run
 
     from .schema.design import load_design
 
     design = load_design(args.design)
     law = design.derive()
-    out = _output_folder(args, package_files(law.name))
-    built = build(law, args.real, args.backend, args.target, run=checked_run(design))
+    row = target_of(args.target)
+    out = _output_folder(args, [*package_files(law.name), *row.file_names(law.name)])
+    scenario = design.scenario
+    period = None if scenario is None else scenario.sample_time or scenario.dt
+    built = build(
+        law, args.real, args.backend, args.target, run=checked_run(design), sample_time=period
+    )
     files = write_build(built, out)
     payload = {
         "files": files,

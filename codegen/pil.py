@@ -286,10 +286,10 @@ class PilResult:
             lines.append(
                 f"  step: {c.low:.0f} / {c.mean:.0f} / {c.high:.0f} {c.unit} (min/mean/max);"
                 f" at {clock:g} MHz {verdict} {fit['rate_hz']:g} Hz with"
-                f" {fit['share'] * 100:.2g} % of the period; fits up to"
+                f" {_percent(fit['share'])} of the period; fits up to"
                 f" {fit['max_rate_hz']:.4g} Hz keeping {self.margin * 100:g} % free"
                 + (
-                    " (one cycle per instruction: a lower bound)"
+                    " (at one cycle per instruction: the rate is an upper bound)"
                     if c.unit == "instructions"
                     else ""
                 )

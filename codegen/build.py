@@ -5,6 +5,7 @@ codegen``, ``smc-design run`` and the notebooks go through `build`; `write_build
 from __future__ import annotations
 
 import os
+from collections.abc import Iterable
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -17,7 +18,7 @@ from .targets import Target, target_of
 from .trajectory import RunPoints
 from .verify import SAMPLES, Verification, verify
 
-__all__ = ["Build", "build", "write_build"]
+__all__ = ["Build", "build", "check_output", "write_build"]
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -33,7 +34,8 @@ class Build:
     target
         The target row, and ``report`` its check's report.
     files
-        The target's own files beside the package (the FMU), name -> bytes.
+        The target's own files beside the package (the FMU), or instead of it (the Arduino
+        library: paths with sub-folders), path -> bytes.
     """
 
     package: CPackage
@@ -63,10 +65,14 @@ def build(
     ``what`` names the C in the message of a failed verification; ``run`` are the
     controller's updates along a simulated run, checked step by step too
     (`codegen.trajectory.run_points`). ``sample_time`` is the design's controller period
-    (``None``: not sampled), for a target that needs it (the FMU's communication step).
+    (``None``: not sampled), for a target that needs it (the FMU's communication step, the
+    Arduino sketch's sample time).
 
     Raises
     ------
+    DesignError
+        Before any work, for a precision the target does not offer or a name its files
+        cannot take (`codegen.targets.Target.refuse`).
     VerificationError
         When the C differs from the Python law (the message names the output and the point).
     ToolchainError
@@ -80,6 +86,7 @@ def build(
     (True, {'name': 'host'})
     """
     row = target_of(target)
+    row.refuse(real, law.name)
     if target in BOARDS:  # a precision the board does not offer is refused before any work
         BOARDS[target].check_real(real)
     if run is None:
@@ -103,10 +110,54 @@ def write_build(
     built: Build, out: str | os.PathLike[str] | OutputFolder, force: bool = False
 ) -> list[str]:
     """Write the package of ``built`` (`write_package`: atomic, nothing of the user's
-    replaced) and the target's own files beside it."""
+    replaced) and the target's own files beside it (or instead of it: the target's
+    ``replaces_package``), each atomically, all checked before the first is written."""
     folder = out if isinstance(out, OutputFolder) else OutputFolder(out, force=force)
-    folder.check(built.files)
-    written = write_package(built.package, folder, force=force)
-    for name, data in built.files.items():
-        written.append(str(folder.save(name, lambda path, d=data: path.write_bytes(d))))
+    check_output(folder, built.files)
+    replaced = built.target.replaces_package
+    written = [] if replaced else write_package(built.package, folder, force=force)
+    for path, data in built.files.items():
+        *parts, name = path.split("/")
+        where = folder
+        for part in parts:  # created where missing; never a link
+            where = where.folder(part)
+        written.append(str(where.save(name, lambda p, d=data: p.write_bytes(d))))
     return written
+
+
+def check_output(out: OutputFolder | None, paths: Iterable[str]) -> None:
+    """Refuse now, before any work, a path of ``paths`` (relative to ``out``, ``/`` between
+    sub-folders) that may not be written: a file of the user's there, a link or a file where
+    a sub-folder goes (`OutputFolder.check` in each sub-folder that exists; none is created).
+
+    Examples
+    --------
+    >>> import tempfile, pathlib
+    >>> root = pathlib.Path(tempfile.mkdtemp())
+    >>> (root / "src").mkdir()
+    >>> _ = (root / "src" / "law.h").write_text("mine")
+    >>> check_output(OutputFolder(root), ["library.properties", "src/law.h"])
+    Traceback (most recent call last):
+    ...
+    smc_design.output.files.OutputConflictError: out: ... not replaced; force=True replaces it
+    """
+    if out is None:
+        return
+    groups: dict[str, list[str]] = {}
+    for path in paths:
+        folder, _, name = path.rpartition("/")
+        groups.setdefault(folder, []).append(name)
+    for folder, names in groups.items():
+        where = _existing(out, folder)
+        if where is not None:
+            where.check(names)
+
+
+def _existing(out: OutputFolder, folder: str) -> OutputFolder | None:
+    """The sub-folder ``folder`` of ``out`` (``a/b``; ``""``: ``out``), or ``None`` when it
+    does not exist yet (refused when a link or a file stands there)."""
+    for part in folder.split("/") if folder else ():
+        if not os.path.lexists(out.path / part):
+            return None
+        out = out.folder(part)
+    return out

@@ -14,6 +14,7 @@ from typing import Any
 import smc_design
 from smc_design.core import DesignError
 
+from .arduino import arduino, arduino_files, describe_arduino, library_names
 from .cortex_m4 import (
     ARM_FLAGS,
     DOUBLE_ROUTINES,
@@ -23,7 +24,8 @@ from .cortex_m4 import (
     host_outputs,
     tools_available,
 )
-from .package import CPackage
+from .package import CPackage, package_files
+from .precision import precision_of
 
 __all__ = [
     "ARM_FLAGS",
@@ -98,6 +100,11 @@ class Target:
         called ``name`` (checked in the output folder before any work).
     files
         ``(package, law, report) -> {file name: bytes}``: those files.
+    reals
+        The precisions the target offers (another is refused before any work).
+    replaces_package
+        Whether the target's files stand instead of the package's five (the Arduino library
+        holds the package's C in a layout of its own, paths with sub-folders).
     """
 
     name: str
@@ -109,6 +116,27 @@ class Target:
     files: Callable[[CPackage, smc_design.ControlLaw, dict[str, Any]], dict[str, bytes]] | None = (
         None
     )
+    reals: tuple[str, ...] = ("double", "float")
+    replaces_package: bool = False
+
+    def refuse(self, real: str, name: str) -> None:
+        """Refuse, before any work, a precision the target does not offer (`DesignError`
+        naming ``real``, the rule of `codegen.firmware.Board.check_real`) or a design name
+        its files cannot take (naming ``name``)."""
+        precision_of(real)
+        if real not in self.reals:
+            raise DesignError(
+                "real",
+                f"{self.name} offers {', '.join(self.reals)} only: its compiler's double is 32"
+                " bits, so a double build would not be double precision",
+            )
+        self.file_names(name)
+
+    def output_names(self, name: str) -> list[str]:
+        """Every path written for design ``name``, relative to ``--out``: the package's five
+        (unless `replaces_package`) and the target's own."""
+        own = list(self.file_names(name))
+        return own if self.replaces_package else [*package_files(name), *own]
 
     def run(
         self, package: CPackage, law: smc_design.ControlLaw, sample_time: float | None = None
@@ -170,6 +198,19 @@ TARGETS: Mapping[str, Target] = {
             timed=True,
             outputs=lambda name: (f"{name}.fmu",),
             files=_fmu_files,
+        ),
+        Target(
+            "arduino",
+            "an Arduino library (float only) with an example sketch, instead of the package's"
+            " files: built for the Uno against the Arduino AVR core, sized, and the sketch run"
+            " in simavr over Serial",
+            arduino,  # type: ignore[arg-type]
+            describe_arduino,
+            timed=True,
+            outputs=lambda name: tuple(library_names(name)),
+            files=arduino_files,
+            reals=("float",),  # avr-gcc's double is 32 bits: the avr board's rule
+            replaces_package=True,
         ),
     )
 }

@@ -197,17 +197,18 @@ def _cmd_bounds(args: argparse.Namespace) -> int:
 
 
 def _cmd_codegen(args: argparse.Namespace) -> int:
-    from codegen.build import build, write_build
-    from codegen.package import package_files
+    from codegen.build import build, check_output, write_build
     from codegen.targets import target_of
     from codegen.trajectory import checked_run
 
     from .schema.design import load_design
 
     design = load_design(args.design)
-    law = design.derive()
     row = target_of(args.target)
-    out = _output_folder(args, [*package_files(law.name), *row.file_names(law.name)])
+    row.refuse(args.real, design.name)  # a precision or name it cannot take: before any work
+    law = design.derive()
+    out = _output_folder(args, ())
+    check_output(out, row.output_names(law.name))  # sub-folders too (the Arduino library)
     scenario = design.scenario
     period = None if scenario is None else scenario.sample_time or scenario.dt
     built = build(

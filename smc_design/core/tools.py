@@ -34,6 +34,8 @@ TIMEOUTS: dict[str, float] = {
     "arm-none-eabi-nm": 20.0,
     "qemu-system-arm": 60.0,
     "avr-gcc": 60.0,
+    "avr-g++": 60.0,
+    "avr-ar": 20.0,
     "avr-size": 20.0,
     "size": 20.0,
     "cmake": 120.0,

@@ -1,11 +1,13 @@
 """The C ABI's names and literals, shared by both backends (`package` prints the native law,
 `casadi_backend` wraps CasADi's): struct members, macros, the CMake target, literals of a
-precision, and the finite-or-fail check of the outputs."""
+precision, the refusals of ``_step`` and its one exit."""
 
 from __future__ import annotations
 
 import math
 import re
+from collections.abc import Sequence
+from dataclasses import dataclass
 
 from smc_design.core import DesignError
 
@@ -13,12 +15,14 @@ from .precision import Precision
 
 __all__ = [
     "C_NAME",
+    "Refusal",
     "c_member",
     "c_name",
     "cmake_target",
     "finite_or_fail",
     "literal",
     "macro_prefix",
+    "nested",
 ]
 
 C_NAME = re.compile(r"[A-Za-z][A-Za-z0-9_]{0,62}\Z")  # a plain C identifier
@@ -99,12 +103,61 @@ def cmake_target(name: str) -> str:
     return f"smc_{c_name(name, 'name')}"
 
 
-def finite_or_fail(values: list[str], name: str, upper: str) -> list[str]:
-    """C lines that refuse the step (zeros, ERR_NONFINITE_OUTPUT) unless every C expression of
-    ``values`` is finite: the advanced controller states, c + dt * rate, each computed from the
-    old state. With c and dt finite (and dt > 0) it is finite exactly when its rate is and the
-    step does not overflow: checking the rates alone let dt = 1e308 make a state infinite."""
+@dataclass(frozen=True)
+class Refusal:
+    """A check inside ``_step``: where ``condition`` (C) holds, the step is refused with the
+    return code ``code`` (``"ERR_SINGULAR"``: the macro without its prefix)."""
+
+    condition: str
+    code: str
+
+
+def finite_or_fail(values: list[str]) -> list[Refusal]:
+    """The refusal (ERR_NONFINITE_OUTPUT) unless every C expression of ``values`` is finite:
+    the advanced controller states, c + dt * rate, each computed from the old state. With c
+    and dt finite (and dt > 0) it is finite exactly when its rate is and the step does not
+    overflow: checking the rates alone let dt = 1e308 make a state infinite.
+
+    Examples
+    --------
+    >>> finite_or_fail(["next_0", "next_1"])
+    [Refusal(condition='!isfinite(next_0) || !isfinite(next_1)', code='ERR_NONFINITE_OUTPUT')]
+    """
     if not values:
         return []
     test = " || ".join(f"!isfinite({v})" for v in values)
-    return [f"if ({test}) {{", f"    return {name}_fail(u, {upper}_ERR_NONFINITE_OUTPUT);", "}"]
+    return [Refusal(test, "ERR_NONFINITE_OUTPUT")]
+
+
+def nested(statements: Sequence[str | Refusal], upper: str, indent: str = "    ") -> list[str]:
+    """C lines of ``statements`` in which each `Refusal` sets ``code`` and the statements after
+    it run only where it does not hold: ``_step`` has one exit (MISRA C:2012 rule 15.5).
+
+    Examples
+    --------
+    >>> print("\\n".join(nested(["a = 1;", Refusal("a > 2", "ERR_SINGULAR"), "b = a;"], "SMC_X")))
+    a = 1;
+    if (a > 2) {
+        code = SMC_X_ERR_SINGULAR;
+    } else {
+        b = a;
+    }
+    """
+    lines: list[str] = []
+    depth = 0
+    for position, statement in enumerate(statements):
+        pad = indent * depth
+        if not isinstance(statement, Refusal):
+            lines.append(pad + statement)
+            continue
+        lines += [
+            f"{pad}if ({statement.condition}) {{",
+            f"{pad}{indent}code = {upper}_{statement.code};",
+        ]
+        if position == len(statements) - 1:
+            lines.append(f"{pad}}}")
+        else:
+            lines.append(f"{pad}}} else {{")
+            depth += 1
+    lines += [indent * level + "}" for level in reversed(range(depth))]
+    return lines

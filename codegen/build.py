@@ -95,7 +95,7 @@ def build(
         package = generate(law, real, backend, vectors=run.sequence, dt=run.dt)
     verification = verify(law, real, backend, samples=samples, package=package, run=run)
     verification.raise_if_failed(what)
-    package = with_verification(package, verification.figures())
+    package = with_verification(package, verification.figures(), verification.misra)
     report = row.run(package, law, sample_time)
     return Build(
         package=package,

@@ -25,7 +25,16 @@ from smc_design.core import DesignError, check_identifier, named_intervals, samp
 from smc_design.output import OutputFolder
 from smc_design.synthesis import SAMPLE_PERIOD, determinant_scale
 
-from .abi import c_member, c_name, cmake_target, finite_or_fail, literal, macro_prefix
+from .abi import (
+    Refusal,
+    c_member,
+    c_name,
+    cmake_target,
+    finite_or_fail,
+    literal,
+    macro_prefix,
+    nested,
+)
 from .precision import precision_of
 from .printer import (
     HELPERS,
@@ -105,8 +114,8 @@ def _names(law: smc_design.ControlLaw) -> dict[sympy.Symbol, str]:
 
 
 def _native_body(
-    law: smc_design.ControlLaw, precision: Precision, type_name: str, upper: str, threshold: str
-) -> tuple[list[str], list[str]]:
+    law: smc_design.ControlLaw, precision: Precision, type_name: str, threshold: str
+) -> tuple[list[str | Refusal], list[str]]:
     """The statements of ``_step`` up to the outputs, and the state update after them."""
     outputs = list(law.inputs.values())
     rates = list(law.controller_states.values())
@@ -118,30 +127,28 @@ def _native_body(
         outputs + rates + extra, names, precision, type_name, helper_prefix=f"{law.name}_"
     )
     used = set().union(*(e.free_symbols for e in outputs + rates + extra + formulas))
-    body = []
+    body: list[str | Refusal] = []
     for i, s in enumerate(law.signal_symbols):
         if s in used:
             body.append(f"const {type_name} {names[s]} = x[{i}];")
     for i, s in enumerate(law.reference_symbols):
         if s in used:
             body.append(f"const {type_name} {names[s]} = r[{i}];")
-    body += _formula_locals(law, names, precision, type_name, upper)
+    body += _formula_locals(law, names, precision, type_name)
     body += declarations
     if singular:
         f = precision.function_suffix
         body.append(f"const {type_name} det_g = {expressions.pop()};")
-        body.append(f"if (!(fabs{f}(det_g) > {threshold})) {{")
-        body.append(f"    return {law.name}_fail(u, {upper}_ERR_SINGULAR);")
-        body.append("}")
+        body.append(Refusal(f"!(fabs{f}(det_g) > {threshold})", "ERR_SINGULAR"))
     n = len(outputs)
     # rates are computed from the old state before any of it is overwritten
     body += [f"const {type_name} rate_{i} = {e};" for i, e in enumerate(expressions[n:])]
     states = [c_member(name, "controller.states") for name in law.controller_states]
     body += [
-        f"const {type_name} next_{i} = c->{member} + dt * rate_{i};"
+        f"const {type_name} next_{i} = c->{member} + (dt * rate_{i});"
         for i, member in enumerate(states)
     ]
-    body += finite_or_fail([f"next_{i}" for i in range(len(rates))], law.name, upper)
+    body += finite_or_fail([f"next_{i}" for i in range(len(rates))])
     body += [f"u[{i}] = {e};" for i, e in enumerate(expressions[:n])]
     update = [f"c->{member} = next_{i};" for i, member in enumerate(states)]
     return body, update
@@ -152,8 +159,7 @@ def _formula_locals(
     names: Mapping[sympy.Symbol, str],
     precision: Precision,
     type_name: str,
-    upper: str,
-) -> list[str]:
+) -> list[str | Refusal]:
     """The locals of the law's estimate formulas (``x_e_hat``), each checked finite: the law
     reads them as values the step has checked, like its inputs."""
     if not law.formulas:
@@ -167,19 +173,19 @@ def _formula_locals(
         helper_prefix=f"{law.name}_",
     )
     locals_ = [names[sympy.Symbol(n, real=True)] for n in law.formulas]
-    lines = declarations + [
-        f"const {type_name} {local} = {e};" for local, e in zip(locals_, expressions)
-    ]
-    return lines + finite_or_fail(locals_, law.name, upper)
+    lines: list[str | Refusal] = [*declarations]
+    lines += [f"const {type_name} {local} = {e};" for local, e in zip(locals_, expressions)]
+    return lines + finite_or_fail(locals_)
 
 
 def _helpers(name: str, type_name: str, precision: Precision, code: str) -> list[str]:
     """The definitions of the printer's NaN-keeping helpers (`codegen.printer.HELPERS`) that
     ``code`` calls."""
     f = precision.function_suffix
-    one = literal(1.0, precision)
+    one, zero = literal(1.0, precision), literal(0.0, precision)
     return [
-        f"static inline {type_name} {name}_{suffix}" + body.format(R=type_name, f=f, one=one)
+        f"static inline {type_name} {name}_{suffix}"
+        + body.format(R=type_name, f=f, one=one, zero=zero)
         for suffix, body in HELPERS.items()
         if re.search(rf"\b{name}_{suffix}\(", code)
     ]
@@ -332,17 +338,19 @@ def generate(
             precision.check_range(bound, f"codegen.ranges.{signal}", "the bound")
     threshold, scale = determinant_threshold(law, precision)
     threshold_literal = literal(threshold, precision, "singular threshold")
-    backend_code, update = "", []
     if backend == "native":
-        body, update = _native_body(law, precision, type_name, upper, threshold_literal)
-        helpers = _helpers(name, type_name, precision, "\n".join(body))
-        backend_code = "".join(f"{line}\n" for line in helpers)
+        backend_code = ""
+        body, update = _native_body(law, precision, type_name, threshold_literal)
     else:
         from .casadi_backend import casadi_body
 
-        backend_code, body, update = casadi_body(
-            law, precision, type_name, upper, threshold_literal
-        )
+        backend_code, body, update = casadi_body(law, precision, type_name, threshold_literal)
+    # one exit: every refusal, the outputs' last, sets the code (zeros are written after)
+    outputs = finite_or_fail([f"u[{i}]" for i in range(len(law.inputs))])
+    statements = nested([*body, *outputs, *update], upper)
+    if backend == "native":
+        helpers = _helpers(name, type_name, precision, "\n".join(statements))
+        backend_code = "".join(f"{line}\n" for line in helpers)
     context = {
         "name": name,
         "PREFIX": upper,
@@ -383,14 +391,17 @@ def generate(
         ],
         "zero": literal(0.0, precision),
         "pad": " " * len(f"int {name}_step("),
-        "body": body,
-        "update": update,
+        "body": statements,
         "controller_states": [
             {
                 "name": c_member(n, "controller.states"),
                 "design_name": n,
                 "rate": str(e),
                 "initial": literal(law.initial_states.get(n, 0.0), precision, "initial"),
+                # _start_state: the first reading, or the value _init_state gives
+                "start": f"x[{law.signal_names.index(law.measured_starts[n])}]"
+                if n in law.measured_starts
+                else literal(law.initial_states.get(n, 0.0), precision, "initial"),
             }
             for n, e in law.controller_states.items()
         ],
@@ -447,10 +458,23 @@ def generate(
     return CPackage(name, real, backend, files, manifest)
 
 
-def with_verification(package: CPackage, figures: Mapping[str, Any]) -> CPackage:
+def with_verification(
+    package: CPackage, figures: Mapping[str, Any], misra: Mapping[str, Any] | None = None
+) -> CPackage:
     """The package with its manifest's ``verification`` entry set to ``figures`` (the error
-    figures of `codegen.verify.Verification.figures`)."""
+    figures of `codegen.verify.Verification.figures`) and, when given, its ``misra`` entry
+    (`codegen.verify.Verification.misra`, the MISRA C:2012 report).
+
+    Examples
+    --------
+    >>> law = smc_design.load_design("paper_nsmc").derive()
+    >>> checked = with_verification(generate(law), {"samples": 10}, {"status": "not installed"})
+    >>> checked.manifest["verification"], checked.manifest["misra"]["status"]
+    ({'samples': 10}, 'not installed')
+    """
     manifest = {**package.manifest, "verification": dict(figures)}
+    if misra is not None:
+        manifest["misra"] = dict(misra)
     files = dict(package.files)
     files[package_files(package.name)[4]] = json.dumps(manifest, indent=2) + "\n"
     return CPackage(package.name, package.real, package.backend, files, manifest)

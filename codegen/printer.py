@@ -42,20 +42,25 @@ __all__ = ["FUNCTIONS", "HELPERS", "PRECISIONS", "CFunction", "Precision", "prin
 
 MAX_PRODUCT_POWER = 4
 # The NaN-keeping helpers the printed code calls: name suffix -> C body, with {R} the real type,
-# {f} the function suffix ("f" for float), {one} the literal 1. A non-finite argument is
-# returned as it is, so that it reaches the output check; atan2 is NaN at (0, 0). The generated
-# file defines the ones its law calls.
+# {f} the function suffix ("f" for float), {one} and {zero} the literals 1 and 0. A non-finite
+# argument is returned as it is, so that it reaches the output check; atan2 is NaN at (0, 0).
+# The generated file defines the ones its law calls. Every operand of ?: and && that is an
+# operation is in parentheses, and last in a ?: (cppcheck drops the parentheses of the middle
+# operand), and a comparison is with a real literal (MISRA C:2012 12.1, 10.4).
 HELPERS: Mapping[str, str] = {
-    "sign": "({R} z) {{ return !isfinite(z) ? z : (z > 0 ? {one} : (z < 0 ? -{one} : z)); }}",
-    "fmin": "({R} a, {R} b) {{ return !isfinite(a) ? a : (!isfinite(b) ? b : fmin{f}(a, b)); }}",
-    "fmax": "({R} a, {R} b) {{ return !isfinite(a) ? a : (!isfinite(b) ? b : fmax{f}(a, b)); }}",
+    "sign": "({R} z) {{ return (!isfinite(z)) ? z"
+    " : ((z > {zero}) ? {one} : ((z < {zero}) ? -{one} : z)); }}",
+    "fmin": "({R} a, {R} b) {{ return (!isfinite(a)) ? a"
+    " : ((!isfinite(b)) ? b : fmin{f}(a, b)); }}",
+    "fmax": "({R} a, {R} b) {{ return (!isfinite(a)) ? a"
+    " : ((!isfinite(b)) ? b : fmax{f}(a, b)); }}",
     "tanh": "({R} z) {{ return isfinite(z) ? tanh{f}(z) : z; }}",
     "atan": "({R} z) {{ return isfinite(z) ? atan{f}(z) : z; }}",
     "exp": "({R} z) {{ return isfinite(z) ? exp{f}(z) : z; }}",
-    "atan2": "({R} y, {R} x) {{ return !isfinite(y) ? y : (!isfinite(x) ? x"
-    " : (y == 0 && x == 0 ? NAN : atan2{f}(y, x))); }}",
-    "pow": "({R} b, {R} e) {{ return !isfinite(b) ? b : (!isfinite(e) ? e : pow{f}(b, e)); }}",
-    "div": "({R} a, {R} b) {{ return isfinite(b) ? a / b : b; }}",
+    "atan2": "({R} y, {R} x) {{ return (!isfinite(y)) ? y : ((!isfinite(x)) ? x"
+    " : (((y == {zero}) && (x == {zero})) ? NAN : atan2{f}(y, x))); }}",
+    "pow": "({R} b, {R} e) {{ return (!isfinite(b)) ? b : ((!isfinite(e)) ? e : pow{f}(b, e)); }}",
+    "div": "({R} a, {R} b) {{ return (!isfinite(b)) ? b : (a / b); }}",
 }
 
 
@@ -152,6 +157,48 @@ class _Printer(C99CodePrinter):
             return self._print(sympy.Float(0.0))
         return super()._print_Float(expr)
 
+    def _print_Integer(self, expr: sympy.Integer) -> str:
+        """An integer as a real literal (``10.0``, ``10.0F``): the value C converts ``10`` to
+        before it multiplies a real, so the same number, but of the law's type (MISRA C:2012
+        10.3, 10.4: no int operand of a real operation)."""
+        if abs(int(expr)) > self._precision.largest:
+            raise DesignError(
+                "real",
+                f"the law holds the integer {expr}, beyond a {self._precision.name}'s range"
+                f" ({self._precision.largest:.2g}): generate it with --real double",
+            )
+        return f"{int(expr)}.0{self._get_literal_suffix(real)}"
+
+    def _print_Add(self, expr: sympy.Add, order: str | None = None) -> str:
+        """sympy's sum with every term that is itself an operation in parentheses,
+        ``a + (b*c)``: the same expression tree, its precedence explicit (MISRA C:2012 12.1)."""
+        text = ""
+        for position, term in enumerate(self._as_ordered_terms(expr, order=order)):
+            printed = self._print(term)
+            sign = " + "
+            if printed.startswith("-") and position > 0:
+                sign, printed = " - ", printed[1:]
+            if term.is_Add or _compound(printed.removeprefix("-")):
+                printed = f"({printed})"
+            text += printed if position == 0 else sign + printed
+        return text
+
+    def _print_Relational(self, expr: sympy.Expr) -> str:
+        """``lhs op rhs`` with an operand that is an operation in parentheses."""
+        lhs, rhs = (self._operand(side) for side in (expr.lhs, expr.rhs))
+        return f"{lhs} {expr.rel_op} {rhs}"
+
+    def _print_And(self, expr: sympy.Expr) -> str:
+        return " && ".join(self._operand(a) for a in sorted(expr.args, key=sympy.default_sort_key))
+
+    def _print_Or(self, expr: sympy.Expr) -> str:
+        return " || ".join(self._operand(a) for a in sorted(expr.args, key=sympy.default_sort_key))
+
+    def _operand(self, expr: sympy.Basic) -> str:
+        """``expr`` printed as an operand: in parentheses when it is an operation itself."""
+        printed = self._print(expr)
+        return f"({printed})" if _compound(printed.removeprefix("-")) else printed
+
     def _print_Rational(self, expr: sympy.Rational) -> str:
         for part in (expr.p, expr.q):  # p/q is printed as p.0/q.0: each must be a real too
             if abs(part) > self._precision.largest:
@@ -246,11 +293,20 @@ class _Printer(C99CodePrinter):
 
     def _print_Piecewise(self, expr: sympy.Expr) -> str:
         """Nested ternaries, every branch real-typed (an integer branch would be an int). A
-        condition that reads an unchecked value is false for NaN: NaN unless it is finite."""
+        condition that reads an unchecked value is false for NaN: NaN unless it is finite.
+
+        A branch that is an operation is put last, ``(!(c)) ? b : (a*x)`` for ``c ? (a*x) :
+        b`` (the same choice, NaN included), where the other branch is not one: cppcheck drops
+        the parentheses of ?:'s middle operand and would report MISRA C:2012 12.1 there."""
         *cases, (last, _) = expr.args
-        text = self._branch(last)
+        text, compound = self._branch(last), _compound(self._print(last))
         for value, condition in reversed(cases):
-            text = f"(({self._print(condition)}) ? {self._branch(value)} : {text})"
+            branch, test = self._branch(value), self._print(condition)
+            if _compound(self._print(value)) and not compound:
+                text = f"((!({test})) ? {text} : {branch})"
+            else:
+                text = f"(({test}) ? {branch} : {text})"
+            compound = False  # a ?: in the middle of another is not an operation of its own
         operands: list[str] = []
         for _, condition in cases:
             relations = condition.atoms(sympy.core.relational.Relational)
@@ -288,7 +344,7 @@ class _Printer(C99CodePrinter):
         z = self._print(expr.args[0])
         two_pi = self._print(sympy.Float(2 * math.pi, 17))
         pi = self._print(sympy.Float(math.pi, 17))
-        return f"(({z}) - {two_pi}*floor{f}((({z}) + {pi})/{two_pi}))"
+        return f"(({z}) - ({two_pi}*floor{f}((({z}) + {pi})/{two_pi})))"
 
     def _print_LogAbs(self, expr: sympy.Expr) -> str:
         f = self._suffix()
@@ -296,6 +352,30 @@ class _Printer(C99CodePrinter):
 
     def _suffix(self) -> str:
         return self._precision.function_suffix
+
+
+_BINARY = (" + ", " - ", " < ", " > ", " <= ", " >= ", " == ", " != ", " && ", " || ", " ? ")
+
+
+def _compound(text: str) -> bool:
+    """Whether printed C ``text`` is an operation at its top level (outside parentheses): a
+    product or quotient (``*``, ``/``), or a binary operator, which the printer writes
+    between spaces (a leading unary minus is not one).
+
+    Examples
+    --------
+    >>> _compound("a*b"), _compound("(a + b)"), _compound("f(a, b - c)"), _compound("-x")
+    (True, False, False, False)
+    """
+    depth = 0
+    for position, character in enumerate(text):
+        if character == "(":
+            depth += 1
+        elif character == ")":
+            depth -= 1
+        elif depth == 0 and (character in "*/" or text.startswith(_BINARY, position)):
+            return True
+    return False
 
 
 # every other row is printed as a call of its libm function or helper
@@ -369,6 +449,30 @@ def _numeric_constants(expr: sympy.Expr) -> sympy.Expr:
     return expr.replace(constant, lambda node: sympy.Float(node.evalf(20), 20))
 
 
+def _inline_conditions(
+    replacements: Sequence[tuple[sympy.Symbol, sympy.Basic]], reduced: Sequence[sympy.Basic]
+) -> tuple[list[tuple[sympy.Symbol, sympy.Basic]], list[sympy.Basic]]:
+    """``cse``'s output with every shared condition (a comparison, an And) put back where it
+    is used: as a temporary it was a real holding 1.0 or 0.0 (MISRA C:2012 10.3), and the
+    Piecewise that reads it lost the finite test of the values it compares.
+
+    Examples
+    --------
+    >>> x, t = sympy.symbols("x t_0", real=True)
+    >>> _inline_conditions([(t, x > 0)], [sympy.Piecewise((x, t), (0, True))])
+    ([], [Piecewise((x, x > 0), (0, True))])
+    """
+    conditions: dict[sympy.Symbol, sympy.Basic] = {}
+    kept = []
+    for symbol, expression in replacements:
+        expression = expression.xreplace(conditions)
+        if isinstance(expression, sympy.logic.boolalg.Boolean) and not expression.is_Atom:
+            conditions[symbol] = expression
+        else:
+            kept.append((symbol, expression))
+    return kept, [e.xreplace(conditions) for e in reduced]
+
+
 def print_statements(
     outputs: Sequence[sympy.Expr],
     names: Mapping[sympy.Symbol, str],
@@ -411,7 +515,7 @@ def print_statements(
     ['(v_x*v_x) + (sinf(v_x)*sinf(v_x))']
     >>> print_statements([sympy.tanh(1/x) / (1 + x**2)], {x: "v_x"}, PRECISIONS["double"],
     ...                  "real_t", helper_prefix="demo_")[1]
-    ['demo_div(demo_tanh((1.0/v_x)), (v_x*v_x) + 1)']
+    ['demo_div(demo_tanh((1.0/v_x)), (v_x*v_x) + 1.0)']
     """
     rewritten = _shared_logs([_numeric_constants(e) for e in outputs])
     symbols = sympy.numbered_symbols(temporary_prefix, real=True)
@@ -419,7 +523,7 @@ def print_statements(
     # uses its argument twice, and a temporary keeps that to one evaluation.
     extra = _wrap_arguments(rewritten)
     replacements, reduced = sympy.cse(rewritten + extra, symbols=symbols, optimizations="basic")
-    reduced = reduced[: len(rewritten)]
+    replacements, reduced = _inline_conditions(replacements, reduced[: len(rewritten)])
     all_names = dict(names)
     declarations = []
     printer = _Printer(precision, type_name, all_names, helper_prefix, checked=names)

@@ -12,7 +12,8 @@
   law's dt that is not finite and > 0: code 4; the largest finite dt: every advanced state
   finite, or a refusal with the state unchanged;
 - the test-vector program once more under ``-fsanitize=address,undefined``;
-- ``cppcheck`` on the output when installed.
+- ``cppcheck`` on the output when installed, and its MISRA C:2012 addon (`codegen.misra`):
+  the findings, each a documented deviation or not, are reported, never a failure.
 
 Every tool runs with its time limit (`smc_design.core.tools.TIMEOUTS`).
 """
@@ -35,6 +36,7 @@ import numpy as np
 import smc_design
 from smc_design.core import CheckFailedError, ToolchainError, run_tool
 
+from .misra import check_package, describe
 from .package import (
     RETURN_CODES,
     TEST_VECTOR_DT,
@@ -122,6 +124,7 @@ class Verification:
     ``bound_ratio`` is the largest measured error over the predicted one anywhere (below 1
     when the prediction held). ``outputs`` gives these figures per command and controller
     state, ``worst`` the input at which the error came closest to what was allowed.
+    ``misra`` is the MISRA C:2012 report of the C (`codegen.misra.MisraReport.to_dict`).
     """
 
     name: str
@@ -143,6 +146,7 @@ class Verification:
     sanitizers: str = "not run"
     cppcheck: str = "not run"
     notes: str = ""
+    misra: dict[str, Any] = field(default_factory=dict)
     warnings: str = ""
     run: dict[str, Any] = field(default_factory=dict)
     passed: bool = False
@@ -205,6 +209,8 @@ class Verification:
         parts.append(f"sanitizers {self.sanitizers}")
         notes = f" (notes: {self.notes})" if self.notes else ""
         parts.append(f"cppcheck {self.cppcheck}{notes}")
+        if self.misra:
+            parts.append(describe(self.misra))
         return "; ".join(parts)
 
     def figures(self) -> dict[str, Any]:
@@ -809,6 +815,7 @@ def verify(
         result.bad_inputs_refused = _bad_inputs_refused(compiled)
         result.sanitizers = _run_sanitized(package, folder)
         result.cppcheck, result.notes = _cppcheck(package, folder)
+        result.misra = check_package(package).to_dict()
     if not result.max_rel_err <= result.tolerance and result.compared > result.ill_conditioned:
         result.failures.append(
             f"max relative error {result.max_rel_err:.3g} > {result.tolerance:g} where the"

@@ -16,7 +16,7 @@
 
 static inline paper_bsmc_eq41_real paper_bsmc_eq41_tanh(paper_bsmc_eq41_real z) { return isfinite(z) ? tanhf(z) : z; }
 static inline paper_bsmc_eq41_real paper_bsmc_eq41_atan(paper_bsmc_eq41_real z) { return isfinite(z) ? atanf(z) : z; }
-static inline paper_bsmc_eq41_real paper_bsmc_eq41_div(paper_bsmc_eq41_real a, paper_bsmc_eq41_real b) { return isfinite(b) ? a / b : b; }
+static inline paper_bsmc_eq41_real paper_bsmc_eq41_div(paper_bsmc_eq41_real a, paper_bsmc_eq41_real b) { return (!isfinite(b)) ? b : (a / b); }
 
 
 void paper_bsmc_eq41_default_params(paper_bsmc_eq41_params *p) {
@@ -27,50 +27,49 @@ void paper_bsmc_eq41_default_params(paper_bsmc_eq41_params *p) {
     p->epsilon_ = 50.0F;
 }
 
-static int paper_bsmc_eq41_fail(paper_bsmc_eq41_real *u, int code) {
-    int i;
-    for (i = 0; i < SMC_PAPER_BSMC_EQ41_N_INPUTS; ++i) {
-        u[i] = 0.0F;
-    }
-    return code;
-}
 int paper_bsmc_eq41_step(const paper_bsmc_eq41_params *p, const paper_bsmc_eq41_real *x,
                          const paper_bsmc_eq41_real *r, paper_bsmc_eq41_real *u) {
+    int code = SMC_PAPER_BSMC_EQ41_OK;
     int i;
     for (i = 0; i < SMC_PAPER_BSMC_EQ41_N_STATES; ++i) {
         if (!isfinite(x[i])) {
-            return paper_bsmc_eq41_fail(u, SMC_PAPER_BSMC_EQ41_ERR_NONFINITE_INPUT);
+            code = SMC_PAPER_BSMC_EQ41_ERR_NONFINITE_INPUT;
         }
     }
     for (i = 0; i < SMC_PAPER_BSMC_EQ41_N_REFERENCES; ++i) {
         if (!isfinite(r[i])) {
-            return paper_bsmc_eq41_fail(u, SMC_PAPER_BSMC_EQ41_ERR_NONFINITE_INPUT);
+            code = SMC_PAPER_BSMC_EQ41_ERR_NONFINITE_INPUT;
         }
     }
     if (!isfinite(p->alpha11_) || !isfinite(p->alpha12_) || !isfinite(p->alpha21_) || !isfinite(p->alpha22_) || !isfinite(p->epsilon_)) {
-        return paper_bsmc_eq41_fail(u, SMC_PAPER_BSMC_EQ41_ERR_NONFINITE_INPUT);
+        code = SMC_PAPER_BSMC_EQ41_ERR_NONFINITE_INPUT;
     }
-    const paper_bsmc_eq41_real v_x_e_ = x[0];
-    const paper_bsmc_eq41_real v_y_e_ = x[1];
-    const paper_bsmc_eq41_real v_theta_e_ = x[2];
-    const paper_bsmc_eq41_real v_v_r_ = r[0];
-    const paper_bsmc_eq41_real v_omega_r_ = r[1];
-    const paper_bsmc_eq41_real v_v_r_dot_ = r[2];
-    const paper_bsmc_eq41_real t_0 = (1.0F/2.0F)*p->epsilon_;
-    const paper_bsmc_eq41_real t_1 = paper_bsmc_eq41_tanh(t_0*v_x_e_);
-    const paper_bsmc_eq41_real t_2 = logf(fabsf(v_x_e_));
-    const paper_bsmc_eq41_real t_3 = (v_v_r_*v_v_r_);
-    const paper_bsmc_eq41_real t_4 = (paper_bsmc_eq41_div(1.0F, t_3*(v_y_e_*v_y_e_) + 1));
-    const paper_bsmc_eq41_real t_5 = v_theta_e_ + paper_bsmc_eq41_atan(v_v_r_*v_y_e_);
-    const paper_bsmc_eq41_real t_6 = paper_bsmc_eq41_tanh(t_0*t_5);
-    const paper_bsmc_eq41_real t_7 = logf(fabsf(t_5));
-    const paper_bsmc_eq41_real t_8 = p->alpha21_*t_6*expf((7.0F/9.0F)*t_7) + p->alpha22_*t_6*expf((13.0F/5.0F)*t_7) + v_omega_r_ + t_3*t_4*sinf(v_theta_e_) + t_4*v_v_r_dot_*v_y_e_;
-    u[0] = p->alpha11_*t_1*expf((5.0F/9.0F)*t_2) + p->alpha12_*t_1*expf((9.0F/5.0F)*t_2) + t_8*v_y_e_ + v_v_r_*cosf(v_theta_e_);
-    u[1] = t_8;
-    for (i = 0; i < SMC_PAPER_BSMC_EQ41_N_INPUTS; ++i) {
-        if (!isfinite(u[i])) {
-            return paper_bsmc_eq41_fail(u, SMC_PAPER_BSMC_EQ41_ERR_NONFINITE_OUTPUT);
+    if (code == SMC_PAPER_BSMC_EQ41_OK) {
+        const paper_bsmc_eq41_real v_x_e_ = x[0];
+        const paper_bsmc_eq41_real v_y_e_ = x[1];
+        const paper_bsmc_eq41_real v_theta_e_ = x[2];
+        const paper_bsmc_eq41_real v_v_r_ = r[0];
+        const paper_bsmc_eq41_real v_omega_r_ = r[1];
+        const paper_bsmc_eq41_real v_v_r_dot_ = r[2];
+        const paper_bsmc_eq41_real t_0 = (1.0F/2.0F)*p->epsilon_;
+        const paper_bsmc_eq41_real t_1 = paper_bsmc_eq41_tanh(t_0*v_x_e_);
+        const paper_bsmc_eq41_real t_2 = logf(fabsf(v_x_e_));
+        const paper_bsmc_eq41_real t_3 = (v_v_r_*v_v_r_);
+        const paper_bsmc_eq41_real t_4 = (paper_bsmc_eq41_div(1.0F, (t_3*(v_y_e_*v_y_e_)) + 1.0F));
+        const paper_bsmc_eq41_real t_5 = v_theta_e_ + paper_bsmc_eq41_atan(v_v_r_*v_y_e_);
+        const paper_bsmc_eq41_real t_6 = paper_bsmc_eq41_tanh(t_0*t_5);
+        const paper_bsmc_eq41_real t_7 = logf(fabsf(t_5));
+        const paper_bsmc_eq41_real t_8 = (p->alpha21_*t_6*expf((7.0F/9.0F)*t_7)) + (p->alpha22_*t_6*expf((13.0F/5.0F)*t_7)) + v_omega_r_ + (t_3*t_4*sinf(v_theta_e_)) + (t_4*v_v_r_dot_*v_y_e_);
+        u[0] = (p->alpha11_*t_1*expf((5.0F/9.0F)*t_2)) + (p->alpha12_*t_1*expf((9.0F/5.0F)*t_2)) + (t_8*v_y_e_) + (v_v_r_*cosf(v_theta_e_));
+        u[1] = t_8;
+        if (!isfinite(u[0]) || !isfinite(u[1])) {
+            code = SMC_PAPER_BSMC_EQ41_ERR_NONFINITE_OUTPUT;
         }
     }
-    return SMC_PAPER_BSMC_EQ41_OK;
+    if (code != SMC_PAPER_BSMC_EQ41_OK) {
+        for (i = 0; i < SMC_PAPER_BSMC_EQ41_N_INPUTS; ++i) {
+            u[i] = 0.0F;
+        }
+    }
+    return code;
 }

@@ -17,7 +17,7 @@
 
 static inline paper_bsmc_real paper_bsmc_tanh(paper_bsmc_real z) { return isfinite(z) ? tanhf(z) : z; }
 static inline paper_bsmc_real paper_bsmc_atan(paper_bsmc_real z) { return isfinite(z) ? atanf(z) : z; }
-static inline paper_bsmc_real paper_bsmc_div(paper_bsmc_real a, paper_bsmc_real b) { return isfinite(b) ? a / b : b; }
+static inline paper_bsmc_real paper_bsmc_div(paper_bsmc_real a, paper_bsmc_real b) { return (!isfinite(b)) ? b : (a / b); }
 
 
 void paper_bsmc_default_params(paper_bsmc_params *p) {
@@ -28,55 +28,55 @@ void paper_bsmc_default_params(paper_bsmc_params *p) {
     p->epsilon_ = 50.0F;
 }
 
-static int paper_bsmc_fail(paper_bsmc_real *u, int code) {
-    int i;
-    for (i = 0; i < SMC_PAPER_BSMC_N_INPUTS; ++i) {
-        u[i] = 0.0F;
-    }
-    return code;
-}
 int paper_bsmc_step(const paper_bsmc_params *p, const paper_bsmc_real *x,
                     const paper_bsmc_real *r, paper_bsmc_real *u) {
+    int code = SMC_PAPER_BSMC_OK;
     int i;
     for (i = 0; i < SMC_PAPER_BSMC_N_STATES; ++i) {
         if (!isfinite(x[i])) {
-            return paper_bsmc_fail(u, SMC_PAPER_BSMC_ERR_NONFINITE_INPUT);
+            code = SMC_PAPER_BSMC_ERR_NONFINITE_INPUT;
         }
     }
     for (i = 0; i < SMC_PAPER_BSMC_N_REFERENCES; ++i) {
         if (!isfinite(r[i])) {
-            return paper_bsmc_fail(u, SMC_PAPER_BSMC_ERR_NONFINITE_INPUT);
+            code = SMC_PAPER_BSMC_ERR_NONFINITE_INPUT;
         }
     }
     if (!isfinite(p->alpha11_) || !isfinite(p->alpha12_) || !isfinite(p->alpha21_) || !isfinite(p->alpha22_) || !isfinite(p->epsilon_)) {
-        return paper_bsmc_fail(u, SMC_PAPER_BSMC_ERR_NONFINITE_INPUT);
+        code = SMC_PAPER_BSMC_ERR_NONFINITE_INPUT;
     }
-    const paper_bsmc_real v_x_e_ = x[0];
-    const paper_bsmc_real v_y_e_ = x[1];
-    const paper_bsmc_real v_theta_e_ = x[2];
-    const paper_bsmc_real v_v_r_ = r[0];
-    const paper_bsmc_real v_omega_r_ = r[1];
-    const paper_bsmc_real v_v_r_dot_ = r[2];
-    const paper_bsmc_real t_0 = (1.0F/2.0F)*p->epsilon_;
-    const paper_bsmc_real t_1 = paper_bsmc_tanh(t_0*v_x_e_);
-    const paper_bsmc_real t_2 = logf(fabsf(v_x_e_));
-    const paper_bsmc_real t_3 = (v_v_r_*v_v_r_);
-    const paper_bsmc_real t_4 = (paper_bsmc_div(1.0F, t_3*(v_y_e_*v_y_e_) + 1));
-    const paper_bsmc_real t_5 = t_4*v_v_r_*v_x_e_ + 1;
-    const paper_bsmc_real t_6 = v_theta_e_ + paper_bsmc_atan(v_v_r_*v_y_e_);
-    const paper_bsmc_real t_7 = paper_bsmc_tanh(t_0*t_6);
-    const paper_bsmc_real t_8 = logf(fabsf(t_6));
-    const paper_bsmc_real t_9 = paper_bsmc_div((p->alpha21_*t_7*expf((7.0F/9.0F)*t_8) + p->alpha22_*t_7*expf((13.0F/5.0F)*t_8) + v_omega_r_ + t_3*t_4*sinf(v_theta_e_) + t_4*v_v_r_dot_*v_y_e_), t_5);
-    const paper_bsmc_real det_g = t_5;
-    if (!(fabsf(det_g) > 1.54e-06F)) {
-        return paper_bsmc_fail(u, SMC_PAPER_BSMC_ERR_SINGULAR);
-    }
-    u[0] = p->alpha11_*t_1*expf((5.0F/9.0F)*t_2) + p->alpha12_*t_1*expf((9.0F/5.0F)*t_2) + t_9*v_y_e_ + v_v_r_*cosf(v_theta_e_);
-    u[1] = t_9;
-    for (i = 0; i < SMC_PAPER_BSMC_N_INPUTS; ++i) {
-        if (!isfinite(u[i])) {
-            return paper_bsmc_fail(u, SMC_PAPER_BSMC_ERR_NONFINITE_OUTPUT);
+    if (code == SMC_PAPER_BSMC_OK) {
+        const paper_bsmc_real v_x_e_ = x[0];
+        const paper_bsmc_real v_y_e_ = x[1];
+        const paper_bsmc_real v_theta_e_ = x[2];
+        const paper_bsmc_real v_v_r_ = r[0];
+        const paper_bsmc_real v_omega_r_ = r[1];
+        const paper_bsmc_real v_v_r_dot_ = r[2];
+        const paper_bsmc_real t_0 = (1.0F/2.0F)*p->epsilon_;
+        const paper_bsmc_real t_1 = paper_bsmc_tanh(t_0*v_x_e_);
+        const paper_bsmc_real t_2 = logf(fabsf(v_x_e_));
+        const paper_bsmc_real t_3 = (v_v_r_*v_v_r_);
+        const paper_bsmc_real t_4 = (paper_bsmc_div(1.0F, (t_3*(v_y_e_*v_y_e_)) + 1.0F));
+        const paper_bsmc_real t_5 = (t_4*v_v_r_*v_x_e_) + 1.0F;
+        const paper_bsmc_real t_6 = v_theta_e_ + paper_bsmc_atan(v_v_r_*v_y_e_);
+        const paper_bsmc_real t_7 = paper_bsmc_tanh(t_0*t_6);
+        const paper_bsmc_real t_8 = logf(fabsf(t_6));
+        const paper_bsmc_real t_9 = paper_bsmc_div(((p->alpha21_*t_7*expf((7.0F/9.0F)*t_8)) + (p->alpha22_*t_7*expf((13.0F/5.0F)*t_8)) + v_omega_r_ + (t_3*t_4*sinf(v_theta_e_)) + (t_4*v_v_r_dot_*v_y_e_)), t_5);
+        const paper_bsmc_real det_g = t_5;
+        if (!(fabsf(det_g) > 1.54e-06F)) {
+            code = SMC_PAPER_BSMC_ERR_SINGULAR;
+        } else {
+            u[0] = (p->alpha11_*t_1*expf((5.0F/9.0F)*t_2)) + (p->alpha12_*t_1*expf((9.0F/5.0F)*t_2)) + (t_9*v_y_e_) + (v_v_r_*cosf(v_theta_e_));
+            u[1] = t_9;
+            if (!isfinite(u[0]) || !isfinite(u[1])) {
+                code = SMC_PAPER_BSMC_ERR_NONFINITE_OUTPUT;
+            }
         }
     }
-    return SMC_PAPER_BSMC_OK;
+    if (code != SMC_PAPER_BSMC_OK) {
+        for (i = 0; i < SMC_PAPER_BSMC_N_INPUTS; ++i) {
+            u[i] = 0.0F;
+        }
+    }
+    return code;
 }

@@ -17,7 +17,7 @@
 
 static inline paper_bsmc_wrapped_real paper_bsmc_wrapped_tanh(paper_bsmc_wrapped_real z) { return isfinite(z) ? tanh(z) : z; }
 static inline paper_bsmc_wrapped_real paper_bsmc_wrapped_atan(paper_bsmc_wrapped_real z) { return isfinite(z) ? atan(z) : z; }
-static inline paper_bsmc_wrapped_real paper_bsmc_wrapped_div(paper_bsmc_wrapped_real a, paper_bsmc_wrapped_real b) { return isfinite(b) ? a / b : b; }
+static inline paper_bsmc_wrapped_real paper_bsmc_wrapped_div(paper_bsmc_wrapped_real a, paper_bsmc_wrapped_real b) { return (!isfinite(b)) ? b : (a / b); }
 
 
 void paper_bsmc_wrapped_default_params(paper_bsmc_wrapped_params *p) {
@@ -28,56 +28,56 @@ void paper_bsmc_wrapped_default_params(paper_bsmc_wrapped_params *p) {
     p->epsilon_ = 50.0;
 }
 
-static int paper_bsmc_wrapped_fail(paper_bsmc_wrapped_real *u, int code) {
-    int i;
-    for (i = 0; i < SMC_PAPER_BSMC_WRAPPED_N_INPUTS; ++i) {
-        u[i] = 0.0;
-    }
-    return code;
-}
 int paper_bsmc_wrapped_step(const paper_bsmc_wrapped_params *p, const paper_bsmc_wrapped_real *x,
                             const paper_bsmc_wrapped_real *r, paper_bsmc_wrapped_real *u) {
+    int code = SMC_PAPER_BSMC_WRAPPED_OK;
     int i;
     for (i = 0; i < SMC_PAPER_BSMC_WRAPPED_N_STATES; ++i) {
         if (!isfinite(x[i])) {
-            return paper_bsmc_wrapped_fail(u, SMC_PAPER_BSMC_WRAPPED_ERR_NONFINITE_INPUT);
+            code = SMC_PAPER_BSMC_WRAPPED_ERR_NONFINITE_INPUT;
         }
     }
     for (i = 0; i < SMC_PAPER_BSMC_WRAPPED_N_REFERENCES; ++i) {
         if (!isfinite(r[i])) {
-            return paper_bsmc_wrapped_fail(u, SMC_PAPER_BSMC_WRAPPED_ERR_NONFINITE_INPUT);
+            code = SMC_PAPER_BSMC_WRAPPED_ERR_NONFINITE_INPUT;
         }
     }
     if (!isfinite(p->alpha11_) || !isfinite(p->alpha12_) || !isfinite(p->alpha21_) || !isfinite(p->alpha22_) || !isfinite(p->epsilon_)) {
-        return paper_bsmc_wrapped_fail(u, SMC_PAPER_BSMC_WRAPPED_ERR_NONFINITE_INPUT);
+        code = SMC_PAPER_BSMC_WRAPPED_ERR_NONFINITE_INPUT;
     }
-    const paper_bsmc_wrapped_real v_x_e_ = x[0];
-    const paper_bsmc_wrapped_real v_y_e_ = x[1];
-    const paper_bsmc_wrapped_real v_theta_e_ = x[2];
-    const paper_bsmc_wrapped_real v_v_r_ = r[0];
-    const paper_bsmc_wrapped_real v_omega_r_ = r[1];
-    const paper_bsmc_wrapped_real v_v_r_dot_ = r[2];
-    const paper_bsmc_wrapped_real t_0 = (1.0/2.0)*p->epsilon_;
-    const paper_bsmc_wrapped_real t_1 = paper_bsmc_wrapped_tanh(t_0*v_x_e_);
-    const paper_bsmc_wrapped_real t_2 = log(fabs(v_x_e_));
-    const paper_bsmc_wrapped_real t_3 = (v_v_r_*v_v_r_);
-    const paper_bsmc_wrapped_real t_4 = (paper_bsmc_wrapped_div(1.0, t_3*(v_y_e_*v_y_e_) + 1));
-    const paper_bsmc_wrapped_real t_5 = t_4*v_v_r_*v_x_e_ + 1;
-    const paper_bsmc_wrapped_real t_6 = v_theta_e_ + paper_bsmc_wrapped_atan(v_v_r_*v_y_e_);
-    const paper_bsmc_wrapped_real t_7 = ((t_6) - 6.2831853071795862*floor(((t_6) + 3.1415926535897931)/6.2831853071795862));
-    const paper_bsmc_wrapped_real t_8 = paper_bsmc_wrapped_tanh(t_0*t_7);
-    const paper_bsmc_wrapped_real t_9 = log(fabs(t_7));
-    const paper_bsmc_wrapped_real t_10 = paper_bsmc_wrapped_div((p->alpha21_*t_8*exp((7.0/9.0)*t_9) + p->alpha22_*t_8*exp((13.0/5.0)*t_9) + v_omega_r_ + t_3*t_4*sin(v_theta_e_) + t_4*v_v_r_dot_*v_y_e_), t_5);
-    const paper_bsmc_wrapped_real det_g = t_5;
-    if (!(fabs(det_g) > 1.55e-12)) {
-        return paper_bsmc_wrapped_fail(u, SMC_PAPER_BSMC_WRAPPED_ERR_SINGULAR);
-    }
-    u[0] = p->alpha11_*t_1*exp((5.0/9.0)*t_2) + p->alpha12_*t_1*exp((9.0/5.0)*t_2) + t_10*v_y_e_ + v_v_r_*cos(v_theta_e_);
-    u[1] = t_10;
-    for (i = 0; i < SMC_PAPER_BSMC_WRAPPED_N_INPUTS; ++i) {
-        if (!isfinite(u[i])) {
-            return paper_bsmc_wrapped_fail(u, SMC_PAPER_BSMC_WRAPPED_ERR_NONFINITE_OUTPUT);
+    if (code == SMC_PAPER_BSMC_WRAPPED_OK) {
+        const paper_bsmc_wrapped_real v_x_e_ = x[0];
+        const paper_bsmc_wrapped_real v_y_e_ = x[1];
+        const paper_bsmc_wrapped_real v_theta_e_ = x[2];
+        const paper_bsmc_wrapped_real v_v_r_ = r[0];
+        const paper_bsmc_wrapped_real v_omega_r_ = r[1];
+        const paper_bsmc_wrapped_real v_v_r_dot_ = r[2];
+        const paper_bsmc_wrapped_real t_0 = (1.0/2.0)*p->epsilon_;
+        const paper_bsmc_wrapped_real t_1 = paper_bsmc_wrapped_tanh(t_0*v_x_e_);
+        const paper_bsmc_wrapped_real t_2 = log(fabs(v_x_e_));
+        const paper_bsmc_wrapped_real t_3 = (v_v_r_*v_v_r_);
+        const paper_bsmc_wrapped_real t_4 = (paper_bsmc_wrapped_div(1.0, (t_3*(v_y_e_*v_y_e_)) + 1.0));
+        const paper_bsmc_wrapped_real t_5 = (t_4*v_v_r_*v_x_e_) + 1.0;
+        const paper_bsmc_wrapped_real t_6 = v_theta_e_ + paper_bsmc_wrapped_atan(v_v_r_*v_y_e_);
+        const paper_bsmc_wrapped_real t_7 = ((t_6) - (6.2831853071795862*floor(((t_6) + 3.1415926535897931)/6.2831853071795862)));
+        const paper_bsmc_wrapped_real t_8 = paper_bsmc_wrapped_tanh(t_0*t_7);
+        const paper_bsmc_wrapped_real t_9 = log(fabs(t_7));
+        const paper_bsmc_wrapped_real t_10 = paper_bsmc_wrapped_div(((p->alpha21_*t_8*exp((7.0/9.0)*t_9)) + (p->alpha22_*t_8*exp((13.0/5.0)*t_9)) + v_omega_r_ + (t_3*t_4*sin(v_theta_e_)) + (t_4*v_v_r_dot_*v_y_e_)), t_5);
+        const paper_bsmc_wrapped_real det_g = t_5;
+        if (!(fabs(det_g) > 1.55e-12)) {
+            code = SMC_PAPER_BSMC_WRAPPED_ERR_SINGULAR;
+        } else {
+            u[0] = (p->alpha11_*t_1*exp((5.0/9.0)*t_2)) + (p->alpha12_*t_1*exp((9.0/5.0)*t_2)) + (t_10*v_y_e_) + (v_v_r_*cos(v_theta_e_));
+            u[1] = t_10;
+            if (!isfinite(u[0]) || !isfinite(u[1])) {
+                code = SMC_PAPER_BSMC_WRAPPED_ERR_NONFINITE_OUTPUT;
+            }
         }
     }
-    return SMC_PAPER_BSMC_WRAPPED_OK;
+    if (code != SMC_PAPER_BSMC_WRAPPED_OK) {
+        for (i = 0; i < SMC_PAPER_BSMC_WRAPPED_N_INPUTS; ++i) {
+            u[i] = 0.0;
+        }
+    }
+    return code;
 }

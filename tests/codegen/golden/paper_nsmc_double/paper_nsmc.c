@@ -27,53 +27,53 @@ void paper_nsmc_default_params(paper_nsmc_params *p) {
     p->epsilon_ = 50.0;
 }
 
-static int paper_nsmc_fail(paper_nsmc_real *u, int code) {
-    int i;
-    for (i = 0; i < SMC_PAPER_NSMC_N_INPUTS; ++i) {
-        u[i] = 0.0;
-    }
-    return code;
-}
 int paper_nsmc_step(const paper_nsmc_params *p, const paper_nsmc_real *x,
                     const paper_nsmc_real *r, paper_nsmc_real *u) {
+    int code = SMC_PAPER_NSMC_OK;
     int i;
     for (i = 0; i < SMC_PAPER_NSMC_N_STATES; ++i) {
         if (!isfinite(x[i])) {
-            return paper_nsmc_fail(u, SMC_PAPER_NSMC_ERR_NONFINITE_INPUT);
+            code = SMC_PAPER_NSMC_ERR_NONFINITE_INPUT;
         }
     }
     for (i = 0; i < SMC_PAPER_NSMC_N_REFERENCES; ++i) {
         if (!isfinite(r[i])) {
-            return paper_nsmc_fail(u, SMC_PAPER_NSMC_ERR_NONFINITE_INPUT);
+            code = SMC_PAPER_NSMC_ERR_NONFINITE_INPUT;
         }
     }
     if (!isfinite(p->k1_) || !isfinite(p->k2_) || !isfinite(p->alpha11_) || !isfinite(p->alpha12_) || !isfinite(p->alpha21_) || !isfinite(p->alpha22_) || !isfinite(p->epsilon_)) {
-        return paper_nsmc_fail(u, SMC_PAPER_NSMC_ERR_NONFINITE_INPUT);
+        code = SMC_PAPER_NSMC_ERR_NONFINITE_INPUT;
     }
-    const paper_nsmc_real v_x_e_ = x[0];
-    const paper_nsmc_real v_y_e_ = x[1];
-    const paper_nsmc_real v_theta_e_ = x[2];
-    const paper_nsmc_real v_v_r_ = r[0];
-    const paper_nsmc_real v_omega_r_ = r[1];
-    const paper_nsmc_real v_omega_r_dot_ = r[3];
-    const paper_nsmc_real t_0 = p->k2_*v_omega_r_;
-    const paper_nsmc_real t_1 = p->k1_*v_x_e_ - t_0*v_y_e_;
-    const paper_nsmc_real t_2 = (1.0/2.0)*p->epsilon_;
-    const paper_nsmc_real t_3 = paper_nsmc_tanh(t_1*t_2);
-    const paper_nsmc_real t_4 = log(fabs(t_1));
-    const paper_nsmc_real t_5 = paper_nsmc_tanh(t_2*v_theta_e_);
-    const paper_nsmc_real t_6 = log(fabs(v_theta_e_));
-    const paper_nsmc_real t_7 = p->alpha11_*t_5*exp((5.0/9.0)*t_6) + p->alpha12_*t_5*exp((9.0/5.0)*t_6) + v_omega_r_;
-    const paper_nsmc_real det_g = -p->k1_;
-    if (!(fabs(det_g) > 2.55e-11)) {
-        return paper_nsmc_fail(u, SMC_PAPER_NSMC_ERR_SINGULAR);
-    }
-    u[0] = (p->alpha21_*t_3*exp((7.0/9.0)*t_4) + p->alpha22_*t_3*exp((13.0/5.0)*t_4) + p->k1_*v_v_r_*cos(v_theta_e_) - p->k2_*v_omega_r_dot_*v_y_e_ - t_0*v_v_r_*sin(v_theta_e_) + t_7*(p->k1_*v_y_e_ + t_0*v_x_e_))/p->k1_;
-    u[1] = t_7;
-    for (i = 0; i < SMC_PAPER_NSMC_N_INPUTS; ++i) {
-        if (!isfinite(u[i])) {
-            return paper_nsmc_fail(u, SMC_PAPER_NSMC_ERR_NONFINITE_OUTPUT);
+    if (code == SMC_PAPER_NSMC_OK) {
+        const paper_nsmc_real v_x_e_ = x[0];
+        const paper_nsmc_real v_y_e_ = x[1];
+        const paper_nsmc_real v_theta_e_ = x[2];
+        const paper_nsmc_real v_v_r_ = r[0];
+        const paper_nsmc_real v_omega_r_ = r[1];
+        const paper_nsmc_real v_omega_r_dot_ = r[3];
+        const paper_nsmc_real t_0 = p->k2_*v_omega_r_;
+        const paper_nsmc_real t_1 = (p->k1_*v_x_e_) - (t_0*v_y_e_);
+        const paper_nsmc_real t_2 = (1.0/2.0)*p->epsilon_;
+        const paper_nsmc_real t_3 = paper_nsmc_tanh(t_1*t_2);
+        const paper_nsmc_real t_4 = log(fabs(t_1));
+        const paper_nsmc_real t_5 = paper_nsmc_tanh(t_2*v_theta_e_);
+        const paper_nsmc_real t_6 = log(fabs(v_theta_e_));
+        const paper_nsmc_real t_7 = (p->alpha11_*t_5*exp((5.0/9.0)*t_6)) + (p->alpha12_*t_5*exp((9.0/5.0)*t_6)) + v_omega_r_;
+        const paper_nsmc_real det_g = -p->k1_;
+        if (!(fabs(det_g) > 2.55e-11)) {
+            code = SMC_PAPER_NSMC_ERR_SINGULAR;
+        } else {
+            u[0] = ((p->alpha21_*t_3*exp((7.0/9.0)*t_4)) + (p->alpha22_*t_3*exp((13.0/5.0)*t_4)) + (p->k1_*v_v_r_*cos(v_theta_e_)) - (p->k2_*v_omega_r_dot_*v_y_e_) - (t_0*v_v_r_*sin(v_theta_e_)) + (t_7*((p->k1_*v_y_e_) + (t_0*v_x_e_))))/p->k1_;
+            u[1] = t_7;
+            if (!isfinite(u[0]) || !isfinite(u[1])) {
+                code = SMC_PAPER_NSMC_ERR_NONFINITE_OUTPUT;
+            }
         }
     }
-    return SMC_PAPER_NSMC_OK;
+    if (code != SMC_PAPER_NSMC_OK) {
+        for (i = 0; i < SMC_PAPER_NSMC_N_INPUTS; ++i) {
+            u[i] = 0.0;
+        }
+    }
+    return code;
 }

@@ -25,47 +25,46 @@ void paper_nsmc_eq41_default_params(paper_nsmc_eq41_params *p) {
     p->epsilon_ = 50.0;
 }
 
-static int paper_nsmc_eq41_fail(paper_nsmc_eq41_real *u, int code) {
-    int i;
-    for (i = 0; i < SMC_PAPER_NSMC_EQ41_N_INPUTS; ++i) {
-        u[i] = 0.0;
-    }
-    return code;
-}
 int paper_nsmc_eq41_step(const paper_nsmc_eq41_params *p, const paper_nsmc_eq41_real *x,
                          const paper_nsmc_eq41_real *r, paper_nsmc_eq41_real *u) {
+    int code = SMC_PAPER_NSMC_EQ41_OK;
     int i;
     for (i = 0; i < SMC_PAPER_NSMC_EQ41_N_STATES; ++i) {
         if (!isfinite(x[i])) {
-            return paper_nsmc_eq41_fail(u, SMC_PAPER_NSMC_EQ41_ERR_NONFINITE_INPUT);
+            code = SMC_PAPER_NSMC_EQ41_ERR_NONFINITE_INPUT;
         }
     }
     for (i = 0; i < SMC_PAPER_NSMC_EQ41_N_REFERENCES; ++i) {
         if (!isfinite(r[i])) {
-            return paper_nsmc_eq41_fail(u, SMC_PAPER_NSMC_EQ41_ERR_NONFINITE_INPUT);
+            code = SMC_PAPER_NSMC_EQ41_ERR_NONFINITE_INPUT;
         }
     }
     if (!isfinite(p->k1_) || !isfinite(p->k2_) || !isfinite(p->alpha11_) || !isfinite(p->alpha12_) || !isfinite(p->alpha21_) || !isfinite(p->alpha22_) || !isfinite(p->epsilon_)) {
-        return paper_nsmc_eq41_fail(u, SMC_PAPER_NSMC_EQ41_ERR_NONFINITE_INPUT);
+        code = SMC_PAPER_NSMC_EQ41_ERR_NONFINITE_INPUT;
     }
-    const paper_nsmc_eq41_real v_x_e_ = x[0];
-    const paper_nsmc_eq41_real v_y_e_ = x[1];
-    const paper_nsmc_eq41_real v_theta_e_ = x[2];
-    const paper_nsmc_eq41_real v_v_r_ = r[0];
-    const paper_nsmc_eq41_real v_omega_r_ = r[1];
-    const paper_nsmc_eq41_real t_0 = v_omega_r_*v_y_e_;
-    const paper_nsmc_eq41_real t_1 = p->k1_*v_x_e_ - p->k2_*t_0;
-    const paper_nsmc_eq41_real t_2 = (1.0/2.0)*p->epsilon_;
-    const paper_nsmc_eq41_real t_3 = paper_nsmc_eq41_tanh(t_1*t_2);
-    const paper_nsmc_eq41_real t_4 = log(fabs(t_1));
-    const paper_nsmc_eq41_real t_5 = paper_nsmc_eq41_tanh(t_2*v_theta_e_);
-    const paper_nsmc_eq41_real t_6 = log(fabs(v_theta_e_));
-    u[0] = t_0 + v_v_r_ + (p->alpha21_*t_3*exp((7.0/9.0)*t_4) + p->alpha22_*t_3*exp((13.0/5.0)*t_4) + p->k2_*(v_omega_r_*v_omega_r_)*v_x_e_)/p->k1_;
-    u[1] = p->alpha11_*t_5*exp((5.0/9.0)*t_6) + p->alpha12_*t_5*exp((9.0/5.0)*t_6) + v_omega_r_;
-    for (i = 0; i < SMC_PAPER_NSMC_EQ41_N_INPUTS; ++i) {
-        if (!isfinite(u[i])) {
-            return paper_nsmc_eq41_fail(u, SMC_PAPER_NSMC_EQ41_ERR_NONFINITE_OUTPUT);
+    if (code == SMC_PAPER_NSMC_EQ41_OK) {
+        const paper_nsmc_eq41_real v_x_e_ = x[0];
+        const paper_nsmc_eq41_real v_y_e_ = x[1];
+        const paper_nsmc_eq41_real v_theta_e_ = x[2];
+        const paper_nsmc_eq41_real v_v_r_ = r[0];
+        const paper_nsmc_eq41_real v_omega_r_ = r[1];
+        const paper_nsmc_eq41_real t_0 = v_omega_r_*v_y_e_;
+        const paper_nsmc_eq41_real t_1 = (p->k1_*v_x_e_) - (p->k2_*t_0);
+        const paper_nsmc_eq41_real t_2 = (1.0/2.0)*p->epsilon_;
+        const paper_nsmc_eq41_real t_3 = paper_nsmc_eq41_tanh(t_1*t_2);
+        const paper_nsmc_eq41_real t_4 = log(fabs(t_1));
+        const paper_nsmc_eq41_real t_5 = paper_nsmc_eq41_tanh(t_2*v_theta_e_);
+        const paper_nsmc_eq41_real t_6 = log(fabs(v_theta_e_));
+        u[0] = t_0 + v_v_r_ + (((p->alpha21_*t_3*exp((7.0/9.0)*t_4)) + (p->alpha22_*t_3*exp((13.0/5.0)*t_4)) + (p->k2_*(v_omega_r_*v_omega_r_)*v_x_e_))/p->k1_);
+        u[1] = (p->alpha11_*t_5*exp((5.0/9.0)*t_6)) + (p->alpha12_*t_5*exp((9.0/5.0)*t_6)) + v_omega_r_;
+        if (!isfinite(u[0]) || !isfinite(u[1])) {
+            code = SMC_PAPER_NSMC_EQ41_ERR_NONFINITE_OUTPUT;
         }
     }
-    return SMC_PAPER_NSMC_EQ41_OK;
+    if (code != SMC_PAPER_NSMC_EQ41_OK) {
+        for (i = 0; i < SMC_PAPER_NSMC_EQ41_N_INPUTS; ++i) {
+            u[i] = 0.0;
+        }
+    }
+    return code;
 }

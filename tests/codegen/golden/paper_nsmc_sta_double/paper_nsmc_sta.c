@@ -12,7 +12,7 @@
 
 #include "paper_nsmc_sta.h"
 
-static inline paper_nsmc_sta_real paper_nsmc_sta_sign(paper_nsmc_sta_real z) { return !isfinite(z) ? z : (z > 0 ? 1.0 : (z < 0 ? -1.0 : z)); }
+static inline paper_nsmc_sta_real paper_nsmc_sta_sign(paper_nsmc_sta_real z) { return (!isfinite(z)) ? z : ((z > 0.0) ? 1.0 : ((z < 0.0) ? -1.0 : z)); }
 
 
 void paper_nsmc_sta_default_params(paper_nsmc_sta_params *p) {
@@ -29,65 +29,67 @@ void paper_nsmc_sta_init_state(paper_nsmc_sta_state *c) {
     c->z2_ = 0.0;
 }
 
-static int paper_nsmc_sta_fail(paper_nsmc_sta_real *u, int code) {
-    int i;
-    for (i = 0; i < SMC_PAPER_NSMC_STA_N_INPUTS; ++i) {
-        u[i] = 0.0;
-    }
-    return code;
-}
 int paper_nsmc_sta_step(const paper_nsmc_sta_params *p, paper_nsmc_sta_state *c, const paper_nsmc_sta_real *x,
                         const paper_nsmc_sta_real *r, paper_nsmc_sta_real dt, paper_nsmc_sta_real *u) {
+    int code = SMC_PAPER_NSMC_STA_OK;
     int i;
-    if (!(dt > 0 && isfinite(dt))) {
-        return paper_nsmc_sta_fail(u, SMC_PAPER_NSMC_STA_ERR_BAD_DT);
-    }
-    if (!isfinite(c->z1_) || !isfinite(c->z2_)) {
-        return paper_nsmc_sta_fail(u, SMC_PAPER_NSMC_STA_ERR_NONFINITE_INPUT);
-    }
     for (i = 0; i < SMC_PAPER_NSMC_STA_N_STATES; ++i) {
         if (!isfinite(x[i])) {
-            return paper_nsmc_sta_fail(u, SMC_PAPER_NSMC_STA_ERR_NONFINITE_INPUT);
+            code = SMC_PAPER_NSMC_STA_ERR_NONFINITE_INPUT;
         }
     }
     for (i = 0; i < SMC_PAPER_NSMC_STA_N_REFERENCES; ++i) {
         if (!isfinite(r[i])) {
-            return paper_nsmc_sta_fail(u, SMC_PAPER_NSMC_STA_ERR_NONFINITE_INPUT);
+            code = SMC_PAPER_NSMC_STA_ERR_NONFINITE_INPUT;
         }
     }
     if (!isfinite(p->k1_) || !isfinite(p->k2_) || !isfinite(p->beta11_) || !isfinite(p->beta12_) || !isfinite(p->beta21_) || !isfinite(p->beta22_)) {
-        return paper_nsmc_sta_fail(u, SMC_PAPER_NSMC_STA_ERR_NONFINITE_INPUT);
+        code = SMC_PAPER_NSMC_STA_ERR_NONFINITE_INPUT;
     }
-    const paper_nsmc_sta_real v_x_e_ = x[0];
-    const paper_nsmc_sta_real v_y_e_ = x[1];
-    const paper_nsmc_sta_real v_theta_e_ = x[2];
-    const paper_nsmc_sta_real v_v_r_ = r[0];
-    const paper_nsmc_sta_real v_omega_r_ = r[1];
-    const paper_nsmc_sta_real v_omega_r_dot_ = r[3];
-    const paper_nsmc_sta_real t_0 = p->k2_*v_omega_r_;
-    const paper_nsmc_sta_real t_1 = paper_nsmc_sta_sign(v_theta_e_);
-    const paper_nsmc_sta_real t_2 = p->beta11_*t_1*sqrt(fabs(v_theta_e_)) + v_omega_r_ - c->z1_;
-    const paper_nsmc_sta_real t_3 = p->k1_*v_x_e_ - t_0*v_y_e_;
-    const paper_nsmc_sta_real t_4 = paper_nsmc_sta_sign(t_3);
-    const paper_nsmc_sta_real det_g = -p->k1_;
-    if (!(fabs(det_g) > 2.55e-11)) {
-        return paper_nsmc_sta_fail(u, SMC_PAPER_NSMC_STA_ERR_SINGULAR);
+    if (!isfinite(c->z1_) || !isfinite(c->z2_)) {
+        code = SMC_PAPER_NSMC_STA_ERR_NONFINITE_INPUT;
     }
-    const paper_nsmc_sta_real rate_0 = -p->beta12_*t_1;
-    const paper_nsmc_sta_real rate_1 = -p->beta22_*t_4;
-    const paper_nsmc_sta_real next_0 = c->z1_ + dt * rate_0;
-    const paper_nsmc_sta_real next_1 = c->z2_ + dt * rate_1;
-    if (!isfinite(next_0) || !isfinite(next_1)) {
-        return paper_nsmc_sta_fail(u, SMC_PAPER_NSMC_STA_ERR_NONFINITE_OUTPUT);
+    if (!((dt > 0.0) && isfinite(dt))) {
+        code = SMC_PAPER_NSMC_STA_ERR_BAD_DT;
     }
-    u[0] = (p->beta21_*t_4*sqrt(fabs(t_3)) + p->k1_*v_v_r_*cos(v_theta_e_) - p->k2_*v_omega_r_dot_*v_y_e_ - t_0*v_v_r_*sin(v_theta_e_) + t_2*(p->k1_*v_y_e_ + t_0*v_x_e_) - c->z2_)/p->k1_;
-    u[1] = t_2;
-    for (i = 0; i < SMC_PAPER_NSMC_STA_N_INPUTS; ++i) {
-        if (!isfinite(u[i])) {
-            return paper_nsmc_sta_fail(u, SMC_PAPER_NSMC_STA_ERR_NONFINITE_OUTPUT);
+    if (code == SMC_PAPER_NSMC_STA_OK) {
+        const paper_nsmc_sta_real v_x_e_ = x[0];
+        const paper_nsmc_sta_real v_y_e_ = x[1];
+        const paper_nsmc_sta_real v_theta_e_ = x[2];
+        const paper_nsmc_sta_real v_v_r_ = r[0];
+        const paper_nsmc_sta_real v_omega_r_ = r[1];
+        const paper_nsmc_sta_real v_omega_r_dot_ = r[3];
+        const paper_nsmc_sta_real t_0 = p->k2_*v_omega_r_;
+        const paper_nsmc_sta_real t_1 = paper_nsmc_sta_sign(v_theta_e_);
+        const paper_nsmc_sta_real t_2 = (p->beta11_*t_1*sqrt(fabs(v_theta_e_))) + v_omega_r_ - c->z1_;
+        const paper_nsmc_sta_real t_3 = (p->k1_*v_x_e_) - (t_0*v_y_e_);
+        const paper_nsmc_sta_real t_4 = paper_nsmc_sta_sign(t_3);
+        const paper_nsmc_sta_real det_g = -p->k1_;
+        if (!(fabs(det_g) > 2.55e-11)) {
+            code = SMC_PAPER_NSMC_STA_ERR_SINGULAR;
+        } else {
+            const paper_nsmc_sta_real rate_0 = -p->beta12_*t_1;
+            const paper_nsmc_sta_real rate_1 = -p->beta22_*t_4;
+            const paper_nsmc_sta_real next_0 = c->z1_ + (dt * rate_0);
+            const paper_nsmc_sta_real next_1 = c->z2_ + (dt * rate_1);
+            if (!isfinite(next_0) || !isfinite(next_1)) {
+                code = SMC_PAPER_NSMC_STA_ERR_NONFINITE_OUTPUT;
+            } else {
+                u[0] = ((p->beta21_*t_4*sqrt(fabs(t_3))) + (p->k1_*v_v_r_*cos(v_theta_e_)) - (p->k2_*v_omega_r_dot_*v_y_e_) - (t_0*v_v_r_*sin(v_theta_e_)) + (t_2*((p->k1_*v_y_e_) + (t_0*v_x_e_))) - c->z2_)/p->k1_;
+                u[1] = t_2;
+                if (!isfinite(u[0]) || !isfinite(u[1])) {
+                    code = SMC_PAPER_NSMC_STA_ERR_NONFINITE_OUTPUT;
+                } else {
+                    c->z1_ = next_0;
+                    c->z2_ = next_1;
+                }
+            }
         }
     }
-    c->z1_ = next_0;
-    c->z2_ = next_1;
-    return SMC_PAPER_NSMC_STA_OK;
+    if (code != SMC_PAPER_NSMC_STA_OK) {
+        for (i = 0; i < SMC_PAPER_NSMC_STA_N_INPUTS; ++i) {
+            u[i] = 0.0;
+        }
+    }
+    return code;
 }

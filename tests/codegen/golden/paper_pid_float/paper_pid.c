@@ -27,64 +27,65 @@ void paper_pid_init_state(paper_pid_state *c) {
     c->ftheta_ = 0.0F;
 }
 
-static int paper_pid_fail(paper_pid_real *u, int code) {
-    int i;
-    for (i = 0; i < SMC_PAPER_PID_N_INPUTS; ++i) {
-        u[i] = 0.0F;
-    }
-    return code;
-}
 int paper_pid_step(const paper_pid_params *p, paper_pid_state *c, const paper_pid_real *x,
                    const paper_pid_real *r, paper_pid_real dt, paper_pid_real *u) {
+    int code = SMC_PAPER_PID_OK;
     int i;
-    if (!(dt > 0 && isfinite(dt))) {
-        return paper_pid_fail(u, SMC_PAPER_PID_ERR_BAD_DT);
-    }
-    if (!isfinite(c->ix_) || !isfinite(c->iy_) || !isfinite(c->fx_) || !isfinite(c->ftheta_)) {
-        return paper_pid_fail(u, SMC_PAPER_PID_ERR_NONFINITE_INPUT);
-    }
     for (i = 0; i < SMC_PAPER_PID_N_STATES; ++i) {
         if (!isfinite(x[i])) {
-            return paper_pid_fail(u, SMC_PAPER_PID_ERR_NONFINITE_INPUT);
+            code = SMC_PAPER_PID_ERR_NONFINITE_INPUT;
         }
     }
     for (i = 0; i < SMC_PAPER_PID_N_REFERENCES; ++i) {
         if (!isfinite(r[i])) {
-            return paper_pid_fail(u, SMC_PAPER_PID_ERR_NONFINITE_INPUT);
+            code = SMC_PAPER_PID_ERR_NONFINITE_INPUT;
         }
     }
     if (!isfinite(p->kp_x_) || !isfinite(p->ki_x_) || !isfinite(p->kd_x_) || !isfinite(p->kp_y_) || !isfinite(p->ki_y_) || !isfinite(p->kp_theta_) || !isfinite(p->kd_theta_) || !isfinite(p->tau_)) {
-        return paper_pid_fail(u, SMC_PAPER_PID_ERR_NONFINITE_INPUT);
+        code = SMC_PAPER_PID_ERR_NONFINITE_INPUT;
     }
-    const paper_pid_real v_x_e_ = x[0];
-    const paper_pid_real v_y_e_ = x[1];
-    const paper_pid_real v_theta_e_ = x[2];
-    const paper_pid_real v_v_r_ = r[0];
-    const paper_pid_real v_omega_r_ = r[1];
-    const paper_pid_real t_0 = (1.0F/p->tau_);
-    const paper_pid_real t_1 = t_0*(c->fx_ - v_x_e_);
-    const paper_pid_real t_2 = t_0*(c->ftheta_ - v_theta_e_);
-    const paper_pid_real rate_0 = v_x_e_;
-    const paper_pid_real rate_1 = v_y_e_;
-    const paper_pid_real rate_2 = -t_1;
-    const paper_pid_real rate_3 = -t_2;
-    const paper_pid_real next_0 = c->ix_ + dt * rate_0;
-    const paper_pid_real next_1 = c->iy_ + dt * rate_1;
-    const paper_pid_real next_2 = c->fx_ + dt * rate_2;
-    const paper_pid_real next_3 = c->ftheta_ + dt * rate_3;
-    if (!isfinite(next_0) || !isfinite(next_1) || !isfinite(next_2) || !isfinite(next_3)) {
-        return paper_pid_fail(u, SMC_PAPER_PID_ERR_NONFINITE_OUTPUT);
+    if (!isfinite(c->ix_) || !isfinite(c->iy_) || !isfinite(c->fx_) || !isfinite(c->ftheta_)) {
+        code = SMC_PAPER_PID_ERR_NONFINITE_INPUT;
     }
-    u[0] = c->ix_*p->ki_x_ - p->kd_x_*t_1 + p->kp_x_*v_x_e_ + v_v_r_*cosf(v_theta_e_);
-    u[1] = c->iy_*p->ki_y_ - p->kd_theta_*t_2 + p->kp_theta_*sinf(v_theta_e_) + p->kp_y_*v_v_r_*v_y_e_ + v_omega_r_;
-    for (i = 0; i < SMC_PAPER_PID_N_INPUTS; ++i) {
-        if (!isfinite(u[i])) {
-            return paper_pid_fail(u, SMC_PAPER_PID_ERR_NONFINITE_OUTPUT);
+    if (!((dt > 0.0F) && isfinite(dt))) {
+        code = SMC_PAPER_PID_ERR_BAD_DT;
+    }
+    if (code == SMC_PAPER_PID_OK) {
+        const paper_pid_real v_x_e_ = x[0];
+        const paper_pid_real v_y_e_ = x[1];
+        const paper_pid_real v_theta_e_ = x[2];
+        const paper_pid_real v_v_r_ = r[0];
+        const paper_pid_real v_omega_r_ = r[1];
+        const paper_pid_real t_0 = (1.0F/p->tau_);
+        const paper_pid_real t_1 = t_0*(c->fx_ - v_x_e_);
+        const paper_pid_real t_2 = t_0*(c->ftheta_ - v_theta_e_);
+        const paper_pid_real rate_0 = v_x_e_;
+        const paper_pid_real rate_1 = v_y_e_;
+        const paper_pid_real rate_2 = -t_1;
+        const paper_pid_real rate_3 = -t_2;
+        const paper_pid_real next_0 = c->ix_ + (dt * rate_0);
+        const paper_pid_real next_1 = c->iy_ + (dt * rate_1);
+        const paper_pid_real next_2 = c->fx_ + (dt * rate_2);
+        const paper_pid_real next_3 = c->ftheta_ + (dt * rate_3);
+        if (!isfinite(next_0) || !isfinite(next_1) || !isfinite(next_2) || !isfinite(next_3)) {
+            code = SMC_PAPER_PID_ERR_NONFINITE_OUTPUT;
+        } else {
+            u[0] = (c->ix_*p->ki_x_) - (p->kd_x_*t_1) + (p->kp_x_*v_x_e_) + (v_v_r_*cosf(v_theta_e_));
+            u[1] = (c->iy_*p->ki_y_) - (p->kd_theta_*t_2) + (p->kp_theta_*sinf(v_theta_e_)) + (p->kp_y_*v_v_r_*v_y_e_) + v_omega_r_;
+            if (!isfinite(u[0]) || !isfinite(u[1])) {
+                code = SMC_PAPER_PID_ERR_NONFINITE_OUTPUT;
+            } else {
+                c->ix_ = next_0;
+                c->iy_ = next_1;
+                c->fx_ = next_2;
+                c->ftheta_ = next_3;
+            }
         }
     }
-    c->ix_ = next_0;
-    c->iy_ = next_1;
-    c->fx_ = next_2;
-    c->ftheta_ = next_3;
-    return SMC_PAPER_PID_OK;
+    if (code != SMC_PAPER_PID_OK) {
+        for (i = 0; i < SMC_PAPER_PID_N_INPUTS; ++i) {
+            u[i] = 0.0F;
+        }
+    }
+    return code;
 }

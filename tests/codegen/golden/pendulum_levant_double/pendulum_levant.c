@@ -9,9 +9,9 @@
 
 #include "pendulum_levant.h"
 
-static inline pendulum_levant_real pendulum_levant_sign(pendulum_levant_real z) { return !isfinite(z) ? z : (z > 0 ? 1.0 : (z < 0 ? -1.0 : z)); }
+static inline pendulum_levant_real pendulum_levant_sign(pendulum_levant_real z) { return (!isfinite(z)) ? z : ((z > 0.0) ? 1.0 : ((z < 0.0) ? -1.0 : z)); }
 static inline pendulum_levant_real pendulum_levant_tanh(pendulum_levant_real z) { return isfinite(z) ? tanh(z) : z; }
-static inline pendulum_levant_real pendulum_levant_div(pendulum_levant_real a, pendulum_levant_real b) { return isfinite(b) ? a / b : b; }
+static inline pendulum_levant_real pendulum_levant_div(pendulum_levant_real a, pendulum_levant_real b) { return (!isfinite(b)) ? b : (a / b); }
 
 
 void pendulum_levant_default_params(pendulum_levant_params *p) {
@@ -31,66 +31,69 @@ void pendulum_levant_init_state(pendulum_levant_state *c) {
 }
 
 void pendulum_levant_start_state(pendulum_levant_state *c, const pendulum_levant_real *x) {
-    pendulum_levant_init_state(c);
     c->diff_z0_ = x[0];
+    c->diff_z1_ = 0.0;
+    c->diff_z2_ = 0.0;
 }
 
-static int pendulum_levant_fail(pendulum_levant_real *u, int code) {
-    int i;
-    for (i = 0; i < SMC_PENDULUM_LEVANT_N_INPUTS; ++i) {
-        u[i] = 0.0;
-    }
-    return code;
-}
 int pendulum_levant_step(const pendulum_levant_params *p, pendulum_levant_state *c, const pendulum_levant_real *x,
                          const pendulum_levant_real *r, pendulum_levant_real dt, pendulum_levant_real *u) {
+    int code = SMC_PENDULUM_LEVANT_OK;
     int i;
-    if (!(dt > 0 && isfinite(dt))) {
-        return pendulum_levant_fail(u, SMC_PENDULUM_LEVANT_ERR_BAD_DT);
-    }
-    if (!isfinite(c->diff_z0_) || !isfinite(c->diff_z1_) || !isfinite(c->diff_z2_)) {
-        return pendulum_levant_fail(u, SMC_PENDULUM_LEVANT_ERR_NONFINITE_INPUT);
-    }
     for (i = 0; i < SMC_PENDULUM_LEVANT_N_STATES; ++i) {
         if (!isfinite(x[i])) {
-            return pendulum_levant_fail(u, SMC_PENDULUM_LEVANT_ERR_NONFINITE_INPUT);
+            code = SMC_PENDULUM_LEVANT_ERR_NONFINITE_INPUT;
         }
     }
     for (i = 0; i < SMC_PENDULUM_LEVANT_N_REFERENCES; ++i) {
         if (!isfinite(r[i])) {
-            return pendulum_levant_fail(u, SMC_PENDULUM_LEVANT_ERR_NONFINITE_INPUT);
+            code = SMC_PENDULUM_LEVANT_ERR_NONFINITE_INPUT;
         }
     }
     if (!isfinite(p->g_) || !isfinite(p->l_) || !isfinite(p->m_) || !isfinite(p->c_) || !isfinite(p->lam_) || !isfinite(p->k_) || !isfinite(p->q_)) {
-        return pendulum_levant_fail(u, SMC_PENDULUM_LEVANT_ERR_NONFINITE_INPUT);
+        code = SMC_PENDULUM_LEVANT_ERR_NONFINITE_INPUT;
     }
-    const pendulum_levant_real v_e1_ = x[0];
-    const pendulum_levant_real t_0 = (p->l_*p->l_);
-    const pendulum_levant_real t_1 = c->diff_z1_ + v_e1_*p->lam_;
-    const pendulum_levant_real t_2 = c->diff_z0_ - v_e1_;
-    const pendulum_levant_real t_3 = pendulum_levant_sign(t_2);
-    const pendulum_levant_real t_4 = log(fabs(t_2));
-    const pendulum_levant_real det_g = pendulum_levant_div(1, p->m_*t_0);
-    if (!(fabs(det_g) > 2e-11)) {
-        return pendulum_levant_fail(u, SMC_PENDULUM_LEVANT_ERR_SINGULAR);
+    if (!isfinite(c->diff_z0_) || !isfinite(c->diff_z1_) || !isfinite(c->diff_z2_)) {
+        code = SMC_PENDULUM_LEVANT_ERR_NONFINITE_INPUT;
     }
-    const pendulum_levant_real rate_0 = (1.0/2.0)*dt*c->diff_z2_ + c->diff_z1_ - 9.2831776672255578*t_3*exp((2.0/3.0)*t_4);
-    const pendulum_levant_real rate_1 = c->diff_z2_ - 45.702461368352481*t_3*exp((1.0/3.0)*t_4);
-    const pendulum_levant_real rate_2 = -110.00000000000001*t_3;
-    const pendulum_levant_real next_0 = c->diff_z0_ + dt * rate_0;
-    const pendulum_levant_real next_1 = c->diff_z1_ + dt * rate_1;
-    const pendulum_levant_real next_2 = c->diff_z2_ + dt * rate_2;
-    if (!isfinite(next_0) || !isfinite(next_1) || !isfinite(next_2)) {
-        return pendulum_levant_fail(u, SMC_PENDULUM_LEVANT_ERR_NONFINITE_OUTPUT);
+    if (!((dt > 0.0) && isfinite(dt))) {
+        code = SMC_PENDULUM_LEVANT_ERR_BAD_DT;
     }
-    u[0] = -p->m_*t_0*(-p->c_*c->diff_z1_ + c->diff_z1_*p->lam_ + p->g_*sin(v_e1_)/p->l_ + p->k_*pendulum_levant_tanh(0.025000000000000001*t_1) + p->q_*t_1);
-    for (i = 0; i < SMC_PENDULUM_LEVANT_N_INPUTS; ++i) {
-        if (!isfinite(u[i])) {
-            return pendulum_levant_fail(u, SMC_PENDULUM_LEVANT_ERR_NONFINITE_OUTPUT);
+    if (code == SMC_PENDULUM_LEVANT_OK) {
+        const pendulum_levant_real v_e1_ = x[0];
+        const pendulum_levant_real t_0 = (p->l_*p->l_);
+        const pendulum_levant_real t_1 = c->diff_z1_ + (v_e1_*p->lam_);
+        const pendulum_levant_real t_2 = c->diff_z0_ - v_e1_;
+        const pendulum_levant_real t_3 = pendulum_levant_sign(t_2);
+        const pendulum_levant_real t_4 = log(fabs(t_2));
+        const pendulum_levant_real det_g = pendulum_levant_div(1.0, p->m_*t_0);
+        if (!(fabs(det_g) > 2e-11)) {
+            code = SMC_PENDULUM_LEVANT_ERR_SINGULAR;
+        } else {
+            const pendulum_levant_real rate_0 = ((1.0/2.0)*dt*c->diff_z2_) + c->diff_z1_ - (9.2831776672255578*t_3*exp((2.0/3.0)*t_4));
+            const pendulum_levant_real rate_1 = c->diff_z2_ - (45.702461368352481*t_3*exp((1.0/3.0)*t_4));
+            const pendulum_levant_real rate_2 = -110.00000000000001*t_3;
+            const pendulum_levant_real next_0 = c->diff_z0_ + (dt * rate_0);
+            const pendulum_levant_real next_1 = c->diff_z1_ + (dt * rate_1);
+            const pendulum_levant_real next_2 = c->diff_z2_ + (dt * rate_2);
+            if (!isfinite(next_0) || !isfinite(next_1) || !isfinite(next_2)) {
+                code = SMC_PENDULUM_LEVANT_ERR_NONFINITE_OUTPUT;
+            } else {
+                u[0] = -p->m_*t_0*((-p->c_*c->diff_z1_) + (c->diff_z1_*p->lam_) + (p->g_*sin(v_e1_)/p->l_) + (p->k_*pendulum_levant_tanh(0.025000000000000001*t_1)) + (p->q_*t_1));
+                if (!isfinite(u[0])) {
+                    code = SMC_PENDULUM_LEVANT_ERR_NONFINITE_OUTPUT;
+                } else {
+                    c->diff_z0_ = next_0;
+                    c->diff_z1_ = next_1;
+                    c->diff_z2_ = next_2;
+                }
+            }
         }
     }
-    c->diff_z0_ = next_0;
-    c->diff_z1_ = next_1;
-    c->diff_z2_ = next_2;
-    return SMC_PENDULUM_LEVANT_OK;
+    if (code != SMC_PENDULUM_LEVANT_OK) {
+        for (i = 0; i < SMC_PENDULUM_LEVANT_N_INPUTS; ++i) {
+            u[i] = 0.0;
+        }
+    }
+    return code;
 }

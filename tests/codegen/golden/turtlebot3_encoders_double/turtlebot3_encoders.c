@@ -509,11 +509,11 @@
 
 #include "turtlebot3_encoders.h"
 
-static inline turtlebot3_encoders_real turtlebot3_encoders_sign(turtlebot3_encoders_real z) { return !isfinite(z) ? z : (z > 0 ? 1.0 : (z < 0 ? -1.0 : z)); }
-static inline turtlebot3_encoders_real turtlebot3_encoders_fmin(turtlebot3_encoders_real a, turtlebot3_encoders_real b) { return !isfinite(a) ? a : (!isfinite(b) ? b : fmin(a, b)); }
-static inline turtlebot3_encoders_real turtlebot3_encoders_fmax(turtlebot3_encoders_real a, turtlebot3_encoders_real b) { return !isfinite(a) ? a : (!isfinite(b) ? b : fmax(a, b)); }
+static inline turtlebot3_encoders_real turtlebot3_encoders_sign(turtlebot3_encoders_real z) { return (!isfinite(z)) ? z : ((z > 0.0) ? 1.0 : ((z < 0.0) ? -1.0 : z)); }
+static inline turtlebot3_encoders_real turtlebot3_encoders_fmin(turtlebot3_encoders_real a, turtlebot3_encoders_real b) { return (!isfinite(a)) ? a : ((!isfinite(b)) ? b : fmin(a, b)); }
+static inline turtlebot3_encoders_real turtlebot3_encoders_fmax(turtlebot3_encoders_real a, turtlebot3_encoders_real b) { return (!isfinite(a)) ? a : ((!isfinite(b)) ? b : fmax(a, b)); }
 static inline turtlebot3_encoders_real turtlebot3_encoders_tanh(turtlebot3_encoders_real z) { return isfinite(z) ? tanh(z) : z; }
-static inline turtlebot3_encoders_real turtlebot3_encoders_div(turtlebot3_encoders_real a, turtlebot3_encoders_real b) { return isfinite(b) ? a / b : b; }
+static inline turtlebot3_encoders_real turtlebot3_encoders_div(turtlebot3_encoders_real a, turtlebot3_encoders_real b) { return (!isfinite(b)) ? b : (a / b); }
 
 
 void turtlebot3_encoders_default_params(turtlebot3_encoders_params *p) {
@@ -551,194 +551,204 @@ void turtlebot3_encoders_init_state(turtlebot3_encoders_state *c) {
 }
 
 void turtlebot3_encoders_start_state(turtlebot3_encoders_state *c, const turtlebot3_encoders_real *x) {
-    turtlebot3_encoders_init_state(c);
     c->wr_z0_ = x[0];
+    c->wr_z1_ = 0.0;
+    c->wr_z2_ = 0.0;
     c->wl_z0_ = x[1];
+    c->wl_z1_ = 0.0;
+    c->wl_z2_ = 0.0;
+    c->odo_x_ = 0.5;
+    c->odo_y_ = 0.5;
+    c->ref_xr_ = 1.0;
+    c->ref_yr_ = 0.5;
+    c->ref_thr_ = 2.0;
 }
 
-static int turtlebot3_encoders_fail(turtlebot3_encoders_real *u, int code) {
-    int i;
-    for (i = 0; i < SMC_TURTLEBOT3_ENCODERS_N_INPUTS; ++i) {
-        u[i] = 0.0;
-    }
-    return code;
-}
 int turtlebot3_encoders_step(const turtlebot3_encoders_params *p, turtlebot3_encoders_state *c, const turtlebot3_encoders_real *x,
                              const turtlebot3_encoders_real *r, turtlebot3_encoders_real dt, turtlebot3_encoders_real *u) {
+    int code = SMC_TURTLEBOT3_ENCODERS_OK;
     int i;
-    if (!(dt > 0 && isfinite(dt))) {
-        return turtlebot3_encoders_fail(u, SMC_TURTLEBOT3_ENCODERS_ERR_BAD_DT);
-    }
-    if (!isfinite(c->wr_z0_) || !isfinite(c->wr_z1_) || !isfinite(c->wr_z2_) || !isfinite(c->wl_z0_) || !isfinite(c->wl_z1_) || !isfinite(c->wl_z2_) || !isfinite(c->odo_x_) || !isfinite(c->odo_y_) || !isfinite(c->ref_xr_) || !isfinite(c->ref_yr_) || !isfinite(c->ref_thr_)) {
-        return turtlebot3_encoders_fail(u, SMC_TURTLEBOT3_ENCODERS_ERR_NONFINITE_INPUT);
-    }
     for (i = 0; i < SMC_TURTLEBOT3_ENCODERS_N_STATES; ++i) {
         if (!isfinite(x[i])) {
-            return turtlebot3_encoders_fail(u, SMC_TURTLEBOT3_ENCODERS_ERR_NONFINITE_INPUT);
+            code = SMC_TURTLEBOT3_ENCODERS_ERR_NONFINITE_INPUT;
         }
     }
     for (i = 0; i < SMC_TURTLEBOT3_ENCODERS_N_REFERENCES; ++i) {
         if (!isfinite(r[i])) {
-            return turtlebot3_encoders_fail(u, SMC_TURTLEBOT3_ENCODERS_ERR_NONFINITE_INPUT);
+            code = SMC_TURTLEBOT3_ENCODERS_ERR_NONFINITE_INPUT;
         }
     }
     if (!isfinite(p->k1_) || !isfinite(p->k2_) || !isfinite(p->alpha11_) || !isfinite(p->alpha12_) || !isfinite(p->alpha21_) || !isfinite(p->alpha22_) || !isfinite(p->epsilon_) || !isfinite(p->m_) || !isfinite(p->J_) || !isfinite(p->r_w_) || !isfinite(p->b_) || !isfinite(p->lambda_v_) || !isfinite(p->lambda_omega_) || !isfinite(p->rho_v_) || !isfinite(p->rho_omega_) || !isfinite(p->delta_) || !isfinite(p->theta0_)) {
-        return turtlebot3_encoders_fail(u, SMC_TURTLEBOT3_ENCODERS_ERR_NONFINITE_INPUT);
+        code = SMC_TURTLEBOT3_ENCODERS_ERR_NONFINITE_INPUT;
     }
-    const turtlebot3_encoders_real v_phi_R_ = x[0];
-    const turtlebot3_encoders_real v_phi_L_ = x[1];
-    const turtlebot3_encoders_real v_v_r_ = r[0];
-    const turtlebot3_encoders_real v_omega_r_ = r[1];
-    const turtlebot3_encoders_real v_v_r_dot_ = r[2];
-    const turtlebot3_encoders_real v_omega_r_dot_ = r[3];
-    const turtlebot3_encoders_real v_omega_r_ddot_ = r[5];
-    const turtlebot3_encoders_real f_0 = (1.0/2.0)*p->r_w_;
-    const turtlebot3_encoders_real f_1 = f_0/p->b_;
-    const turtlebot3_encoders_real f_2 = f_1*(v_phi_L_ - v_phi_R_);
-    const turtlebot3_encoders_real f_3 = f_2 + c->ref_thr_ - p->theta0_;
-    const turtlebot3_encoders_real f_4 = c->odo_x_ - c->ref_xr_;
-    const turtlebot3_encoders_real f_5 = -f_2 + p->theta0_;
-    const turtlebot3_encoders_real f_6 = cos(f_5);
-    const turtlebot3_encoders_real f_7 = c->odo_y_ - c->ref_yr_;
-    const turtlebot3_encoders_real f_8 = sin(f_5);
-    const turtlebot3_encoders_real v_theta_e_hat_ = ((f_3) - 6.2831853071795862*floor(((f_3) + 3.1415926535897931)/6.2831853071795862));
-    const turtlebot3_encoders_real v_x_e_hat_ = -f_4*f_6 - f_7*f_8;
-    const turtlebot3_encoders_real v_y_e_hat_ = f_4*f_8 - f_6*f_7;
-    const turtlebot3_encoders_real v_v_hat_ = f_0*(c->wl_z1_ + c->wr_z1_);
-    const turtlebot3_encoders_real v_omega_hat_ = -f_1*(c->wl_z1_ - c->wr_z1_);
-    if (!isfinite(v_theta_e_hat_) || !isfinite(v_x_e_hat_) || !isfinite(v_y_e_hat_) || !isfinite(v_v_hat_) || !isfinite(v_omega_hat_)) {
-        return turtlebot3_encoders_fail(u, SMC_TURTLEBOT3_ENCODERS_ERR_NONFINITE_OUTPUT);
+    if (!isfinite(c->wr_z0_) || !isfinite(c->wr_z1_) || !isfinite(c->wr_z2_) || !isfinite(c->wl_z0_) || !isfinite(c->wl_z1_) || !isfinite(c->wl_z2_) || !isfinite(c->odo_x_) || !isfinite(c->odo_y_) || !isfinite(c->ref_xr_) || !isfinite(c->ref_yr_) || !isfinite(c->ref_thr_)) {
+        code = SMC_TURTLEBOT3_ENCODERS_ERR_NONFINITE_INPUT;
     }
-    const turtlebot3_encoders_real t_0 = log(fabs(v_theta_e_hat_));
-    const turtlebot3_encoders_real t_1 = exp((5.0/9.0)*t_0);
-    const turtlebot3_encoders_real t_2 = (1.0/2.0)*p->epsilon_;
-    const turtlebot3_encoders_real t_3 = turtlebot3_encoders_tanh(t_2*v_theta_e_hat_);
-    const turtlebot3_encoders_real t_4 = p->alpha11_*t_3;
-    const turtlebot3_encoders_real t_5 = exp((9.0/5.0)*t_0);
-    const turtlebot3_encoders_real t_6 = p->alpha12_*t_3;
-    const turtlebot3_encoders_real t_7 = v_omega_r_ + t_1*t_4 + t_5*t_6;
-    const turtlebot3_encoders_real t_8 = turtlebot3_encoders_fmax(-2.8399999999999999, t_7);
-    const turtlebot3_encoders_real t_9 = v_omega_hat_ - turtlebot3_encoders_fmin(2.8399999999999999, t_8);
-    const turtlebot3_encoders_real t_10 = p->lambda_omega_*t_9;
-    const turtlebot3_encoders_real t_11 = (1.0/p->delta_);
-    const turtlebot3_encoders_real t_12 = turtlebot3_encoders_fmax(-1, turtlebot3_encoders_fmin(1, -t_11*t_9));
-    const turtlebot3_encoders_real t_13 = t_7 + 2.8399999999999999;
-    const turtlebot3_encoders_real t_14 = ((isfinite(t_13)) ? ((t_13 > 0) ? 1.0 : ((t_13 < 0) ? 0.0 : (1.0/2.0))) : NAN);
-    const turtlebot3_encoders_real t_15 = t_8 - 2.8399999999999999;
-    const turtlebot3_encoders_real t_16 = ((isfinite(t_15)) ? ((t_15 < 0) ? 1.0 : ((t_15 > 0) ? 0.0 : (1.0/2.0))) : NAN);
-    const turtlebot3_encoders_real t_17 = t_14*t_16;
-    const turtlebot3_encoders_real t_18 = turtlebot3_encoders_sign(v_theta_e_hat_);
-    const turtlebot3_encoders_real t_19 = 5*p->epsilon_;
-    const turtlebot3_encoders_real t_20 = t_19*((t_3*t_3) - 1);
-    const turtlebot3_encoders_real t_21 = fabs(v_theta_e_hat_);
-    const turtlebot3_encoders_real t_22 = p->alpha11_*t_1*t_20 + p->alpha12_*t_20*t_5 - 18*t_18*t_6*exp((4.0/5.0)*t_0) - 10*((isfinite(t_21)) ? ((t_21 > 0) ? (turtlebot3_encoders_div((5.0/9.0)*t_18*t_4, pow(t_21, 4.0/9.0))) : 0.0) : NAN);
-    const turtlebot3_encoders_real t_23 = v_omega_hat_ - v_omega_r_;
-    const turtlebot3_encoders_real t_24 = t_17*t_23;
-    const turtlebot3_encoders_real t_25 = (1.0/p->k1_);
-    const turtlebot3_encoders_real t_26 = cos(v_theta_e_hat_);
-    const turtlebot3_encoders_real t_27 = t_26*v_v_r_;
-    const turtlebot3_encoders_real t_28 = sin(v_theta_e_hat_);
-    const turtlebot3_encoders_real t_29 = t_28*v_v_r_;
-    const turtlebot3_encoders_real t_30 = p->k2_*v_omega_r_;
-    const turtlebot3_encoders_real t_31 = p->k1_*v_x_e_hat_ - t_30*v_y_e_hat_;
-    const turtlebot3_encoders_real t_32 = log(fabs(t_31));
-    const turtlebot3_encoders_real t_33 = exp((7.0/9.0)*t_32);
-    const turtlebot3_encoders_real t_34 = turtlebot3_encoders_tanh(t_2*t_31);
-    const turtlebot3_encoders_real t_35 = p->alpha21_*t_34;
-    const turtlebot3_encoders_real t_36 = p->alpha22_*exp((13.0/5.0)*t_32);
-    const turtlebot3_encoders_real t_37 = p->k1_*v_y_e_hat_;
-    const turtlebot3_encoders_real t_38 = t_30*v_x_e_hat_;
-    const turtlebot3_encoders_real t_39 = t_37 + t_38;
-    const turtlebot3_encoders_real t_40 = t_25*(p->k1_*t_27 - p->k2_*v_omega_r_dot_*v_y_e_hat_ - t_29*t_30 + t_33*t_35 + t_34*t_36 + t_39*t_7);
-    const turtlebot3_encoders_real t_41 = turtlebot3_encoders_fmax(-0.22, t_40);
-    const turtlebot3_encoders_real t_42 = v_v_hat_ - turtlebot3_encoders_fmin(0.22, t_41);
-    const turtlebot3_encoders_real t_43 = p->lambda_v_*t_42;
-    const turtlebot3_encoders_real t_44 = p->rho_v_*turtlebot3_encoders_fmax(-1, turtlebot3_encoders_fmin(1, -t_11*t_42));
-    const turtlebot3_encoders_real t_45 = (1.0/p->m_);
-    const turtlebot3_encoders_real t_46 = -t_22;
-    const turtlebot3_encoders_real t_47 = (1.0/p->b_);
-    const turtlebot3_encoders_real t_48 = p->J_*t_47;
-    const turtlebot3_encoders_real t_49 = t_45*t_48*(10*v_omega_r_dot_*t_14*t_16 + 10*p->rho_omega_*t_12 - 10*t_10 - t_24*t_46);
-    const turtlebot3_encoders_real t_50 = t_40 + 0.22;
-    const turtlebot3_encoders_real t_51 = t_41 - 0.22;
-    const turtlebot3_encoders_real t_52 = t_25*((isfinite(t_50)) ? ((t_50 > 0) ? 1.0 : ((t_50 < 0) ? 0.0 : (1.0/2.0))) : NAN)*((isfinite(t_51)) ? ((t_51 < 0) ? 1.0 : ((t_51 > 0) ? 0.0 : (1.0/2.0))) : NAN);
-    const turtlebot3_encoders_real t_53 = v_omega_r_ddot_*t_52;
-    const turtlebot3_encoders_real t_54 = t_52*v_v_r_dot_*(p->k1_*t_26 - t_28*t_30);
-    const turtlebot3_encoders_real t_55 = 10*p->k1_;
-    const turtlebot3_encoders_real t_56 = t_23*t_52*(10*t_27*t_30 + t_29*t_55 - t_39*t_46);
-    const turtlebot3_encoders_real t_57 = 10*t_7;
-    const turtlebot3_encoders_real t_58 = t_19*((t_34*t_34) - 1);
-    const turtlebot3_encoders_real t_59 = p->k1_*t_58;
-    const turtlebot3_encoders_real t_60 = p->alpha21_*t_33;
-    const turtlebot3_encoders_real t_61 = turtlebot3_encoders_sign(t_31);
-    const turtlebot3_encoders_real t_62 = p->k1_*t_61;
-    const turtlebot3_encoders_real t_63 = exp((8.0/5.0)*t_32);
-    const turtlebot3_encoders_real t_64 = fabs(t_31);
-    const turtlebot3_encoders_real t_65 = turtlebot3_encoders_div((7.0/9.0)*t_35, pow(t_64, 2.0/9.0));
-    const turtlebot3_encoders_real t_66 = t_64 > 0;
-    const turtlebot3_encoders_real t_67 = t_52*(v_omega_hat_*v_y_e_hat_ + t_27 - v_v_hat_)*(26*p->alpha22_*t_34*t_62*t_63 + t_30*t_57 - t_36*t_59 - t_59*t_60 + 10*((t_66) ? (t_62*t_65) : 0.0));
-    const turtlebot3_encoders_real t_68 = t_30*t_58;
-    const turtlebot3_encoders_real t_69 = t_52*(v_omega_hat_*v_x_e_hat_ - t_29)*(26*p->alpha22_*p->k2_*v_omega_r_*t_34*t_61*t_63 + 10*p->k2_*v_omega_r_dot_ - t_36*t_68 - t_55*t_7 - t_60*t_68 - 10*((t_66) ? (-t_30*t_61*t_65) : 0.0));
-    const turtlebot3_encoders_real t_70 = p->k2_*v_y_e_hat_;
-    const turtlebot3_encoders_real t_71 = t_58*t_70;
-    const turtlebot3_encoders_real t_72 = v_omega_r_dot_*t_52*(26*p->alpha22_*p->k2_*t_34*t_61*t_63*v_y_e_hat_ + 10*p->k2_*t_28*v_v_r_ - p->k2_*t_57*v_x_e_hat_ - t_36*t_71 - 10*t_37 - 10*t_38 - t_60*t_71 - 10*((t_66) ? (-t_61*t_65*t_70) : 0.0));
-    const turtlebot3_encoders_real t_73 = p->b_/p->J_;
-    const turtlebot3_encoders_real t_74 = (1.0/2.0)*p->r_w_;
-    const turtlebot3_encoders_real t_75 = (1.0/2.0)*dt;
-    const turtlebot3_encoders_real t_76 = v_phi_R_ - c->wr_z0_;
-    const turtlebot3_encoders_real t_77 = turtlebot3_encoders_sign(t_76);
-    const turtlebot3_encoders_real t_78 = log(fabs(t_76));
-    const turtlebot3_encoders_real t_79 = v_phi_L_ - c->wl_z0_;
-    const turtlebot3_encoders_real t_80 = turtlebot3_encoders_sign(t_79);
-    const turtlebot3_encoders_real t_81 = log(fabs(t_79));
-    const turtlebot3_encoders_real t_82 = -t_47*t_74*(v_phi_L_ - v_phi_R_) + p->theta0_;
-    const turtlebot3_encoders_real t_83 = t_74*(c->wl_z1_ + c->wr_z1_);
-    const turtlebot3_encoders_real det_g = turtlebot3_encoders_div(-2*t_45*t_73, (p->r_w_*p->r_w_));
-    if (!(fabs(det_g) > 3.07e-08)) {
-        return turtlebot3_encoders_fail(u, SMC_TURTLEBOT3_ENCODERS_ERR_SINGULAR);
+    if (!((dt > 0.0) && isfinite(dt))) {
+        code = SMC_TURTLEBOT3_ENCODERS_ERR_BAD_DT;
     }
-    const turtlebot3_encoders_real rate_0 = t_75*c->wr_z2_ + 34.19951893353394*t_77*exp((2.0/3.0)*t_78) + c->wr_z1_;
-    const turtlebot3_encoders_real rate_1 = 620.27783130002061*t_77*exp((1.0/3.0)*t_78) + c->wr_z2_;
-    const turtlebot3_encoders_real rate_2 = 5500.0*t_77;
-    const turtlebot3_encoders_real rate_3 = t_75*c->wl_z2_ + 34.19951893353394*t_80*exp((2.0/3.0)*t_81) + c->wl_z1_;
-    const turtlebot3_encoders_real rate_4 = 620.27783130002061*t_80*exp((1.0/3.0)*t_81) + c->wl_z2_;
-    const turtlebot3_encoders_real rate_5 = 5500.0*t_80;
-    const turtlebot3_encoders_real rate_6 = t_83*cos(t_82);
-    const turtlebot3_encoders_real rate_7 = t_83*sin(t_82);
-    const turtlebot3_encoders_real rate_8 = v_v_r_*cos(c->ref_thr_);
-    const turtlebot3_encoders_real rate_9 = v_v_r_*sin(c->ref_thr_);
-    const turtlebot3_encoders_real rate_10 = v_omega_r_;
-    const turtlebot3_encoders_real next_0 = c->wr_z0_ + dt * rate_0;
-    const turtlebot3_encoders_real next_1 = c->wr_z1_ + dt * rate_1;
-    const turtlebot3_encoders_real next_2 = c->wr_z2_ + dt * rate_2;
-    const turtlebot3_encoders_real next_3 = c->wl_z0_ + dt * rate_3;
-    const turtlebot3_encoders_real next_4 = c->wl_z1_ + dt * rate_4;
-    const turtlebot3_encoders_real next_5 = c->wl_z2_ + dt * rate_5;
-    const turtlebot3_encoders_real next_6 = c->odo_x_ + dt * rate_6;
-    const turtlebot3_encoders_real next_7 = c->odo_y_ + dt * rate_7;
-    const turtlebot3_encoders_real next_8 = c->ref_xr_ + dt * rate_8;
-    const turtlebot3_encoders_real next_9 = c->ref_yr_ + dt * rate_9;
-    const turtlebot3_encoders_real next_10 = c->ref_thr_ + dt * rate_10;
-    if (!isfinite(next_0) || !isfinite(next_1) || !isfinite(next_2) || !isfinite(next_3) || !isfinite(next_4) || !isfinite(next_5) || !isfinite(next_6) || !isfinite(next_7) || !isfinite(next_8) || !isfinite(next_9) || !isfinite(next_10)) {
-        return turtlebot3_encoders_fail(u, SMC_TURTLEBOT3_ENCODERS_ERR_NONFINITE_OUTPUT);
-    }
-    u[0] = p->r_w_*t_48*((1.0/20.0)*p->m_*t_73*(-10*p->k2_*t_53*v_y_e_hat_ - 10*t_43 + 10*t_44 - t_49 + 10*t_54 + t_56 + t_67 + t_69 - t_72) + v_omega_r_dot_*t_17 + p->rho_omega_*t_12 - t_10 + (1.0/10.0)*t_22*t_24);
-    u[1] = p->m_*t_74*(-t_43 + t_44 - 1.0/10.0*t_49 - t_53*t_70 + t_54 + (1.0/10.0)*t_56 + (1.0/10.0)*t_67 + (1.0/10.0)*t_69 - 1.0/10.0*t_72);
-    for (i = 0; i < SMC_TURTLEBOT3_ENCODERS_N_INPUTS; ++i) {
-        if (!isfinite(u[i])) {
-            return turtlebot3_encoders_fail(u, SMC_TURTLEBOT3_ENCODERS_ERR_NONFINITE_OUTPUT);
+    if (code == SMC_TURTLEBOT3_ENCODERS_OK) {
+        const turtlebot3_encoders_real v_phi_R_ = x[0];
+        const turtlebot3_encoders_real v_phi_L_ = x[1];
+        const turtlebot3_encoders_real v_v_r_ = r[0];
+        const turtlebot3_encoders_real v_omega_r_ = r[1];
+        const turtlebot3_encoders_real v_v_r_dot_ = r[2];
+        const turtlebot3_encoders_real v_omega_r_dot_ = r[3];
+        const turtlebot3_encoders_real v_omega_r_ddot_ = r[5];
+        const turtlebot3_encoders_real f_0 = (1.0/2.0)*p->r_w_;
+        const turtlebot3_encoders_real f_1 = f_0/p->b_;
+        const turtlebot3_encoders_real f_2 = f_1*(v_phi_L_ - v_phi_R_);
+        const turtlebot3_encoders_real f_3 = f_2 + c->ref_thr_ - p->theta0_;
+        const turtlebot3_encoders_real f_4 = c->odo_x_ - c->ref_xr_;
+        const turtlebot3_encoders_real f_5 = -f_2 + p->theta0_;
+        const turtlebot3_encoders_real f_6 = cos(f_5);
+        const turtlebot3_encoders_real f_7 = c->odo_y_ - c->ref_yr_;
+        const turtlebot3_encoders_real f_8 = sin(f_5);
+        const turtlebot3_encoders_real v_theta_e_hat_ = ((f_3) - (6.2831853071795862*floor(((f_3) + 3.1415926535897931)/6.2831853071795862)));
+        const turtlebot3_encoders_real v_x_e_hat_ = (-f_4*f_6) - (f_7*f_8);
+        const turtlebot3_encoders_real v_y_e_hat_ = (f_4*f_8) - (f_6*f_7);
+        const turtlebot3_encoders_real v_v_hat_ = f_0*(c->wl_z1_ + c->wr_z1_);
+        const turtlebot3_encoders_real v_omega_hat_ = -f_1*(c->wl_z1_ - c->wr_z1_);
+        if (!isfinite(v_theta_e_hat_) || !isfinite(v_x_e_hat_) || !isfinite(v_y_e_hat_) || !isfinite(v_v_hat_) || !isfinite(v_omega_hat_)) {
+            code = SMC_TURTLEBOT3_ENCODERS_ERR_NONFINITE_OUTPUT;
+        } else {
+            const turtlebot3_encoders_real t_0 = log(fabs(v_theta_e_hat_));
+            const turtlebot3_encoders_real t_1 = exp((5.0/9.0)*t_0);
+            const turtlebot3_encoders_real t_2 = (1.0/2.0)*p->epsilon_;
+            const turtlebot3_encoders_real t_3 = turtlebot3_encoders_tanh(t_2*v_theta_e_hat_);
+            const turtlebot3_encoders_real t_4 = p->alpha11_*t_3;
+            const turtlebot3_encoders_real t_5 = exp((9.0/5.0)*t_0);
+            const turtlebot3_encoders_real t_6 = p->alpha12_*t_3;
+            const turtlebot3_encoders_real t_7 = v_omega_r_ + (t_1*t_4) + (t_5*t_6);
+            const turtlebot3_encoders_real t_8 = turtlebot3_encoders_fmax(-2.8399999999999999, t_7);
+            const turtlebot3_encoders_real t_9 = v_omega_hat_ - turtlebot3_encoders_fmin(2.8399999999999999, t_8);
+            const turtlebot3_encoders_real t_10 = p->lambda_omega_*t_9;
+            const turtlebot3_encoders_real t_11 = (1.0/p->delta_);
+            const turtlebot3_encoders_real t_12 = turtlebot3_encoders_fmax(-1.0, turtlebot3_encoders_fmin(1.0, -t_11*t_9));
+            const turtlebot3_encoders_real t_13 = t_7 + 2.8399999999999999;
+            const turtlebot3_encoders_real t_14 = ((isfinite(t_13)) ? ((t_13 > 0.0) ? 1.0 : ((t_13 < 0.0) ? 0.0 : (1.0/2.0))) : NAN);
+            const turtlebot3_encoders_real t_15 = t_8 - 2.8399999999999999;
+            const turtlebot3_encoders_real t_16 = ((isfinite(t_15)) ? ((t_15 < 0.0) ? 1.0 : ((t_15 > 0.0) ? 0.0 : (1.0/2.0))) : NAN);
+            const turtlebot3_encoders_real t_17 = t_14*t_16;
+            const turtlebot3_encoders_real t_18 = turtlebot3_encoders_sign(v_theta_e_hat_);
+            const turtlebot3_encoders_real t_19 = 5.0*p->epsilon_;
+            const turtlebot3_encoders_real t_20 = t_19*((t_3*t_3) - 1.0);
+            const turtlebot3_encoders_real t_21 = fabs(v_theta_e_hat_);
+            const turtlebot3_encoders_real t_22 = (p->alpha11_*t_1*t_20) + (p->alpha12_*t_20*t_5) - (18.0*t_18*t_6*exp((4.0/5.0)*t_0)) - (10.0*((isfinite(t_21)) ? ((t_21 > 0.0) ? (turtlebot3_encoders_div((5.0/9.0)*t_18*t_4, pow(t_21, 4.0/9.0))) : 0.0) : NAN));
+            const turtlebot3_encoders_real t_23 = v_omega_hat_ - v_omega_r_;
+            const turtlebot3_encoders_real t_24 = t_17*t_23;
+            const turtlebot3_encoders_real t_25 = (1.0/p->k1_);
+            const turtlebot3_encoders_real t_26 = cos(v_theta_e_hat_);
+            const turtlebot3_encoders_real t_27 = t_26*v_v_r_;
+            const turtlebot3_encoders_real t_28 = sin(v_theta_e_hat_);
+            const turtlebot3_encoders_real t_29 = t_28*v_v_r_;
+            const turtlebot3_encoders_real t_30 = p->k2_*v_omega_r_;
+            const turtlebot3_encoders_real t_31 = (p->k1_*v_x_e_hat_) - (t_30*v_y_e_hat_);
+            const turtlebot3_encoders_real t_32 = log(fabs(t_31));
+            const turtlebot3_encoders_real t_33 = exp((7.0/9.0)*t_32);
+            const turtlebot3_encoders_real t_34 = turtlebot3_encoders_tanh(t_2*t_31);
+            const turtlebot3_encoders_real t_35 = p->alpha21_*t_34;
+            const turtlebot3_encoders_real t_36 = p->alpha22_*exp((13.0/5.0)*t_32);
+            const turtlebot3_encoders_real t_37 = p->k1_*v_y_e_hat_;
+            const turtlebot3_encoders_real t_38 = t_30*v_x_e_hat_;
+            const turtlebot3_encoders_real t_39 = t_37 + t_38;
+            const turtlebot3_encoders_real t_40 = t_25*((p->k1_*t_27) - (p->k2_*v_omega_r_dot_*v_y_e_hat_) - (t_29*t_30) + (t_33*t_35) + (t_34*t_36) + (t_39*t_7));
+            const turtlebot3_encoders_real t_41 = turtlebot3_encoders_fmax(-0.22, t_40);
+            const turtlebot3_encoders_real t_42 = v_v_hat_ - turtlebot3_encoders_fmin(0.22, t_41);
+            const turtlebot3_encoders_real t_43 = p->lambda_v_*t_42;
+            const turtlebot3_encoders_real t_44 = p->rho_v_*turtlebot3_encoders_fmax(-1.0, turtlebot3_encoders_fmin(1.0, -t_11*t_42));
+            const turtlebot3_encoders_real t_45 = (1.0/p->m_);
+            const turtlebot3_encoders_real t_46 = -t_22;
+            const turtlebot3_encoders_real t_47 = (1.0/p->b_);
+            const turtlebot3_encoders_real t_48 = p->J_*t_47;
+            const turtlebot3_encoders_real t_49 = t_45*t_48*((10.0*v_omega_r_dot_*t_14*t_16) + (10.0*p->rho_omega_*t_12) - (10.0*t_10) - (t_24*t_46));
+            const turtlebot3_encoders_real t_50 = t_40 + 0.22;
+            const turtlebot3_encoders_real t_51 = t_41 - 0.22;
+            const turtlebot3_encoders_real t_52 = t_25*((isfinite(t_50)) ? ((t_50 > 0.0) ? 1.0 : ((t_50 < 0.0) ? 0.0 : (1.0/2.0))) : NAN)*((isfinite(t_51)) ? ((t_51 < 0.0) ? 1.0 : ((t_51 > 0.0) ? 0.0 : (1.0/2.0))) : NAN);
+            const turtlebot3_encoders_real t_53 = v_omega_r_ddot_*t_52;
+            const turtlebot3_encoders_real t_54 = t_52*v_v_r_dot_*((p->k1_*t_26) - (t_28*t_30));
+            const turtlebot3_encoders_real t_55 = 10.0*p->k1_;
+            const turtlebot3_encoders_real t_56 = t_23*t_52*((10.0*t_27*t_30) + (t_29*t_55) - (t_39*t_46));
+            const turtlebot3_encoders_real t_57 = 10.0*t_7;
+            const turtlebot3_encoders_real t_58 = t_19*((t_34*t_34) - 1.0);
+            const turtlebot3_encoders_real t_59 = p->k1_*t_58;
+            const turtlebot3_encoders_real t_60 = p->alpha21_*t_33;
+            const turtlebot3_encoders_real t_61 = turtlebot3_encoders_sign(t_31);
+            const turtlebot3_encoders_real t_62 = p->k1_*t_61;
+            const turtlebot3_encoders_real t_63 = exp((8.0/5.0)*t_32);
+            const turtlebot3_encoders_real t_64 = fabs(t_31);
+            const turtlebot3_encoders_real t_65 = turtlebot3_encoders_div((7.0/9.0)*t_35, pow(t_64, 2.0/9.0));
+            const turtlebot3_encoders_real t_67 = t_52*((v_omega_hat_*v_y_e_hat_) + t_27 - v_v_hat_)*((26.0*p->alpha22_*t_34*t_62*t_63) + (t_30*t_57) - (t_36*t_59) - (t_59*t_60) + (10.0*((isfinite(t_64)) ? ((!(t_64 > 0.0)) ? 0.0 : (t_62*t_65)) : NAN)));
+            const turtlebot3_encoders_real t_68 = t_30*t_58;
+            const turtlebot3_encoders_real t_69 = t_52*((v_omega_hat_*v_x_e_hat_) - t_29)*((26.0*p->alpha22_*p->k2_*v_omega_r_*t_34*t_61*t_63) + (10.0*p->k2_*v_omega_r_dot_) - (t_36*t_68) - (t_55*t_7) - (t_60*t_68) - (10.0*((isfinite(t_64)) ? ((!(t_64 > 0.0)) ? 0.0 : (-t_30*t_61*t_65)) : NAN)));
+            const turtlebot3_encoders_real t_70 = p->k2_*v_y_e_hat_;
+            const turtlebot3_encoders_real t_71 = t_58*t_70;
+            const turtlebot3_encoders_real t_72 = v_omega_r_dot_*t_52*((26.0*p->alpha22_*p->k2_*t_34*t_61*t_63*v_y_e_hat_) + (10.0*p->k2_*t_28*v_v_r_) - (p->k2_*t_57*v_x_e_hat_) - (t_36*t_71) - (10.0*t_37) - (10.0*t_38) - (t_60*t_71) - (10.0*((isfinite(t_64)) ? ((!(t_64 > 0.0)) ? 0.0 : (-t_61*t_65*t_70)) : NAN)));
+            const turtlebot3_encoders_real t_73 = p->b_/p->J_;
+            const turtlebot3_encoders_real t_74 = (1.0/2.0)*p->r_w_;
+            const turtlebot3_encoders_real t_75 = (1.0/2.0)*dt;
+            const turtlebot3_encoders_real t_76 = v_phi_R_ - c->wr_z0_;
+            const turtlebot3_encoders_real t_77 = turtlebot3_encoders_sign(t_76);
+            const turtlebot3_encoders_real t_78 = log(fabs(t_76));
+            const turtlebot3_encoders_real t_79 = v_phi_L_ - c->wl_z0_;
+            const turtlebot3_encoders_real t_80 = turtlebot3_encoders_sign(t_79);
+            const turtlebot3_encoders_real t_81 = log(fabs(t_79));
+            const turtlebot3_encoders_real t_82 = (-t_47*t_74*(v_phi_L_ - v_phi_R_)) + p->theta0_;
+            const turtlebot3_encoders_real t_83 = t_74*(c->wl_z1_ + c->wr_z1_);
+            const turtlebot3_encoders_real det_g = turtlebot3_encoders_div(-2.0*t_45*t_73, (p->r_w_*p->r_w_));
+            if (!(fabs(det_g) > 3.07e-08)) {
+                code = SMC_TURTLEBOT3_ENCODERS_ERR_SINGULAR;
+            } else {
+                const turtlebot3_encoders_real rate_0 = (t_75*c->wr_z2_) + (34.19951893353394*t_77*exp((2.0/3.0)*t_78)) + c->wr_z1_;
+                const turtlebot3_encoders_real rate_1 = (620.27783130002061*t_77*exp((1.0/3.0)*t_78)) + c->wr_z2_;
+                const turtlebot3_encoders_real rate_2 = 5500.0*t_77;
+                const turtlebot3_encoders_real rate_3 = (t_75*c->wl_z2_) + (34.19951893353394*t_80*exp((2.0/3.0)*t_81)) + c->wl_z1_;
+                const turtlebot3_encoders_real rate_4 = (620.27783130002061*t_80*exp((1.0/3.0)*t_81)) + c->wl_z2_;
+                const turtlebot3_encoders_real rate_5 = 5500.0*t_80;
+                const turtlebot3_encoders_real rate_6 = t_83*cos(t_82);
+                const turtlebot3_encoders_real rate_7 = t_83*sin(t_82);
+                const turtlebot3_encoders_real rate_8 = v_v_r_*cos(c->ref_thr_);
+                const turtlebot3_encoders_real rate_9 = v_v_r_*sin(c->ref_thr_);
+                const turtlebot3_encoders_real rate_10 = v_omega_r_;
+                const turtlebot3_encoders_real next_0 = c->wr_z0_ + (dt * rate_0);
+                const turtlebot3_encoders_real next_1 = c->wr_z1_ + (dt * rate_1);
+                const turtlebot3_encoders_real next_2 = c->wr_z2_ + (dt * rate_2);
+                const turtlebot3_encoders_real next_3 = c->wl_z0_ + (dt * rate_3);
+                const turtlebot3_encoders_real next_4 = c->wl_z1_ + (dt * rate_4);
+                const turtlebot3_encoders_real next_5 = c->wl_z2_ + (dt * rate_5);
+                const turtlebot3_encoders_real next_6 = c->odo_x_ + (dt * rate_6);
+                const turtlebot3_encoders_real next_7 = c->odo_y_ + (dt * rate_7);
+                const turtlebot3_encoders_real next_8 = c->ref_xr_ + (dt * rate_8);
+                const turtlebot3_encoders_real next_9 = c->ref_yr_ + (dt * rate_9);
+                const turtlebot3_encoders_real next_10 = c->ref_thr_ + (dt * rate_10);
+                if (!isfinite(next_0) || !isfinite(next_1) || !isfinite(next_2) || !isfinite(next_3) || !isfinite(next_4) || !isfinite(next_5) || !isfinite(next_6) || !isfinite(next_7) || !isfinite(next_8) || !isfinite(next_9) || !isfinite(next_10)) {
+                    code = SMC_TURTLEBOT3_ENCODERS_ERR_NONFINITE_OUTPUT;
+                } else {
+                    u[0] = p->r_w_*t_48*(((1.0/20.0)*p->m_*t_73*((-10.0*p->k2_*t_53*v_y_e_hat_) - (10.0*t_43) + (10.0*t_44) - t_49 + (10.0*t_54) + t_56 + t_67 + t_69 - t_72)) + (v_omega_r_dot_*t_17) + (p->rho_omega_*t_12) - t_10 + ((1.0/10.0)*t_22*t_24));
+                    u[1] = p->m_*t_74*(-t_43 + t_44 - (1.0/10.0*t_49) - (t_53*t_70) + t_54 + ((1.0/10.0)*t_56) + ((1.0/10.0)*t_67) + ((1.0/10.0)*t_69) - (1.0/10.0*t_72));
+                    if (!isfinite(u[0]) || !isfinite(u[1])) {
+                        code = SMC_TURTLEBOT3_ENCODERS_ERR_NONFINITE_OUTPUT;
+                    } else {
+                        c->wr_z0_ = next_0;
+                        c->wr_z1_ = next_1;
+                        c->wr_z2_ = next_2;
+                        c->wl_z0_ = next_3;
+                        c->wl_z1_ = next_4;
+                        c->wl_z2_ = next_5;
+                        c->odo_x_ = next_6;
+                        c->odo_y_ = next_7;
+                        c->ref_xr_ = next_8;
+                        c->ref_yr_ = next_9;
+                        c->ref_thr_ = next_10;
+                    }
+                }
+            }
         }
     }
-    c->wr_z0_ = next_0;
-    c->wr_z1_ = next_1;
-    c->wr_z2_ = next_2;
-    c->wl_z0_ = next_3;
-    c->wl_z1_ = next_4;
-    c->wl_z2_ = next_5;
-    c->odo_x_ = next_6;
-    c->odo_y_ = next_7;
-    c->ref_xr_ = next_8;
-    c->ref_yr_ = next_9;
-    c->ref_thr_ = next_10;
-    return SMC_TURTLEBOT3_ENCODERS_OK;
+    if (code != SMC_TURTLEBOT3_ENCODERS_OK) {
+        for (i = 0; i < SMC_TURTLEBOT3_ENCODERS_N_INPUTS; ++i) {
+            u[i] = 0.0;
+        }
+    }
+    return code;
 }

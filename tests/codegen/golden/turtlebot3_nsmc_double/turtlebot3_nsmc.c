@@ -429,11 +429,11 @@
 
 #include "turtlebot3_nsmc.h"
 
-static inline turtlebot3_nsmc_real turtlebot3_nsmc_sign(turtlebot3_nsmc_real z) { return !isfinite(z) ? z : (z > 0 ? 1.0 : (z < 0 ? -1.0 : z)); }
-static inline turtlebot3_nsmc_real turtlebot3_nsmc_fmin(turtlebot3_nsmc_real a, turtlebot3_nsmc_real b) { return !isfinite(a) ? a : (!isfinite(b) ? b : fmin(a, b)); }
-static inline turtlebot3_nsmc_real turtlebot3_nsmc_fmax(turtlebot3_nsmc_real a, turtlebot3_nsmc_real b) { return !isfinite(a) ? a : (!isfinite(b) ? b : fmax(a, b)); }
+static inline turtlebot3_nsmc_real turtlebot3_nsmc_sign(turtlebot3_nsmc_real z) { return (!isfinite(z)) ? z : ((z > 0.0) ? 1.0 : ((z < 0.0) ? -1.0 : z)); }
+static inline turtlebot3_nsmc_real turtlebot3_nsmc_fmin(turtlebot3_nsmc_real a, turtlebot3_nsmc_real b) { return (!isfinite(a)) ? a : ((!isfinite(b)) ? b : fmin(a, b)); }
+static inline turtlebot3_nsmc_real turtlebot3_nsmc_fmax(turtlebot3_nsmc_real a, turtlebot3_nsmc_real b) { return (!isfinite(a)) ? a : ((!isfinite(b)) ? b : fmax(a, b)); }
 static inline turtlebot3_nsmc_real turtlebot3_nsmc_tanh(turtlebot3_nsmc_real z) { return isfinite(z) ? tanh(z) : z; }
-static inline turtlebot3_nsmc_real turtlebot3_nsmc_div(turtlebot3_nsmc_real a, turtlebot3_nsmc_real b) { return isfinite(b) ? a / b : b; }
+static inline turtlebot3_nsmc_real turtlebot3_nsmc_div(turtlebot3_nsmc_real a, turtlebot3_nsmc_real b) { return (!isfinite(b)) ? b : (a / b); }
 
 
 void turtlebot3_nsmc_default_params(turtlebot3_nsmc_params *p) {
@@ -455,122 +455,121 @@ void turtlebot3_nsmc_default_params(turtlebot3_nsmc_params *p) {
     p->delta_ = 0.05;
 }
 
-static int turtlebot3_nsmc_fail(turtlebot3_nsmc_real *u, int code) {
-    int i;
-    for (i = 0; i < SMC_TURTLEBOT3_NSMC_N_INPUTS; ++i) {
-        u[i] = 0.0;
-    }
-    return code;
-}
 int turtlebot3_nsmc_step(const turtlebot3_nsmc_params *p, const turtlebot3_nsmc_real *x,
                          const turtlebot3_nsmc_real *r, turtlebot3_nsmc_real *u) {
+    int code = SMC_TURTLEBOT3_NSMC_OK;
     int i;
     for (i = 0; i < SMC_TURTLEBOT3_NSMC_N_STATES; ++i) {
         if (!isfinite(x[i])) {
-            return turtlebot3_nsmc_fail(u, SMC_TURTLEBOT3_NSMC_ERR_NONFINITE_INPUT);
+            code = SMC_TURTLEBOT3_NSMC_ERR_NONFINITE_INPUT;
         }
     }
     for (i = 0; i < SMC_TURTLEBOT3_NSMC_N_REFERENCES; ++i) {
         if (!isfinite(r[i])) {
-            return turtlebot3_nsmc_fail(u, SMC_TURTLEBOT3_NSMC_ERR_NONFINITE_INPUT);
+            code = SMC_TURTLEBOT3_NSMC_ERR_NONFINITE_INPUT;
         }
     }
     if (!isfinite(p->k1_) || !isfinite(p->k2_) || !isfinite(p->alpha11_) || !isfinite(p->alpha12_) || !isfinite(p->alpha21_) || !isfinite(p->alpha22_) || !isfinite(p->epsilon_) || !isfinite(p->m_) || !isfinite(p->J_) || !isfinite(p->r_w_) || !isfinite(p->b_) || !isfinite(p->lambda_v_) || !isfinite(p->lambda_omega_) || !isfinite(p->rho_v_) || !isfinite(p->rho_omega_) || !isfinite(p->delta_)) {
-        return turtlebot3_nsmc_fail(u, SMC_TURTLEBOT3_NSMC_ERR_NONFINITE_INPUT);
+        code = SMC_TURTLEBOT3_NSMC_ERR_NONFINITE_INPUT;
     }
-    const turtlebot3_nsmc_real v_x_e_ = x[0];
-    const turtlebot3_nsmc_real v_y_e_ = x[1];
-    const turtlebot3_nsmc_real v_theta_e_ = x[2];
-    const turtlebot3_nsmc_real v_v_ = x[3];
-    const turtlebot3_nsmc_real v_omega_ = x[4];
-    const turtlebot3_nsmc_real v_v_r_ = r[0];
-    const turtlebot3_nsmc_real v_omega_r_ = r[1];
-    const turtlebot3_nsmc_real v_v_r_dot_ = r[2];
-    const turtlebot3_nsmc_real v_omega_r_dot_ = r[3];
-    const turtlebot3_nsmc_real v_omega_r_ddot_ = r[5];
-    const turtlebot3_nsmc_real t_0 = log(fabs(v_theta_e_));
-    const turtlebot3_nsmc_real t_1 = exp((5.0/9.0)*t_0);
-    const turtlebot3_nsmc_real t_2 = (1.0/2.0)*p->epsilon_;
-    const turtlebot3_nsmc_real t_3 = turtlebot3_nsmc_tanh(t_2*v_theta_e_);
-    const turtlebot3_nsmc_real t_4 = p->alpha11_*t_3;
-    const turtlebot3_nsmc_real t_5 = exp((9.0/5.0)*t_0);
-    const turtlebot3_nsmc_real t_6 = p->alpha12_*t_3;
-    const turtlebot3_nsmc_real t_7 = v_omega_r_ + t_1*t_4 + t_5*t_6;
-    const turtlebot3_nsmc_real t_8 = turtlebot3_nsmc_fmax(-2.8399999999999999, t_7);
-    const turtlebot3_nsmc_real t_9 = v_omega_ - turtlebot3_nsmc_fmin(2.8399999999999999, t_8);
-    const turtlebot3_nsmc_real t_10 = p->lambda_omega_*t_9;
-    const turtlebot3_nsmc_real t_11 = (1.0/p->delta_);
-    const turtlebot3_nsmc_real t_12 = turtlebot3_nsmc_fmax(-1, turtlebot3_nsmc_fmin(1, -t_11*t_9));
-    const turtlebot3_nsmc_real t_13 = t_7 + 2.8399999999999999;
-    const turtlebot3_nsmc_real t_14 = ((isfinite(t_13)) ? ((t_13 > 0) ? 1.0 : ((t_13 < 0) ? 0.0 : (1.0/2.0))) : NAN);
-    const turtlebot3_nsmc_real t_15 = t_8 - 2.8399999999999999;
-    const turtlebot3_nsmc_real t_16 = ((isfinite(t_15)) ? ((t_15 < 0) ? 1.0 : ((t_15 > 0) ? 0.0 : (1.0/2.0))) : NAN);
-    const turtlebot3_nsmc_real t_17 = t_14*t_16;
-    const turtlebot3_nsmc_real t_18 = turtlebot3_nsmc_sign(v_theta_e_);
-    const turtlebot3_nsmc_real t_19 = 5*p->epsilon_;
-    const turtlebot3_nsmc_real t_20 = t_19*((t_3*t_3) - 1);
-    const turtlebot3_nsmc_real t_21 = fabs(v_theta_e_);
-    const turtlebot3_nsmc_real t_22 = p->alpha11_*t_1*t_20 + p->alpha12_*t_20*t_5 - 18*t_18*t_6*exp((4.0/5.0)*t_0) - 10*((isfinite(t_21)) ? ((t_21 > 0) ? (turtlebot3_nsmc_div((5.0/9.0)*t_18*t_4, pow(t_21, 4.0/9.0))) : 0.0) : NAN);
-    const turtlebot3_nsmc_real t_23 = v_omega_ - v_omega_r_;
-    const turtlebot3_nsmc_real t_24 = t_17*t_23;
-    const turtlebot3_nsmc_real t_25 = (1.0/p->k1_);
-    const turtlebot3_nsmc_real t_26 = cos(v_theta_e_);
-    const turtlebot3_nsmc_real t_27 = t_26*v_v_r_;
-    const turtlebot3_nsmc_real t_28 = sin(v_theta_e_);
-    const turtlebot3_nsmc_real t_29 = t_28*v_v_r_;
-    const turtlebot3_nsmc_real t_30 = p->k2_*v_omega_r_;
-    const turtlebot3_nsmc_real t_31 = p->k1_*v_x_e_ - t_30*v_y_e_;
-    const turtlebot3_nsmc_real t_32 = log(fabs(t_31));
-    const turtlebot3_nsmc_real t_33 = exp((7.0/9.0)*t_32);
-    const turtlebot3_nsmc_real t_34 = turtlebot3_nsmc_tanh(t_2*t_31);
-    const turtlebot3_nsmc_real t_35 = p->alpha21_*t_34;
-    const turtlebot3_nsmc_real t_36 = p->alpha22_*exp((13.0/5.0)*t_32);
-    const turtlebot3_nsmc_real t_37 = p->k1_*v_y_e_;
-    const turtlebot3_nsmc_real t_38 = t_30*v_x_e_;
-    const turtlebot3_nsmc_real t_39 = t_37 + t_38;
-    const turtlebot3_nsmc_real t_40 = t_25*(p->k1_*t_27 - p->k2_*v_omega_r_dot_*v_y_e_ - t_29*t_30 + t_33*t_35 + t_34*t_36 + t_39*t_7);
-    const turtlebot3_nsmc_real t_41 = turtlebot3_nsmc_fmax(-0.22, t_40);
-    const turtlebot3_nsmc_real t_42 = v_v_ - turtlebot3_nsmc_fmin(0.22, t_41);
-    const turtlebot3_nsmc_real t_43 = p->lambda_v_*t_42;
-    const turtlebot3_nsmc_real t_44 = p->rho_v_*turtlebot3_nsmc_fmax(-1, turtlebot3_nsmc_fmin(1, -t_11*t_42));
-    const turtlebot3_nsmc_real t_45 = (1.0/p->m_);
-    const turtlebot3_nsmc_real t_46 = -t_22;
-    const turtlebot3_nsmc_real t_47 = p->J_/p->b_;
-    const turtlebot3_nsmc_real t_48 = t_45*t_47*(10*v_omega_r_dot_*t_14*t_16 + 10*p->rho_omega_*t_12 - 10*t_10 - t_24*t_46);
-    const turtlebot3_nsmc_real t_49 = t_40 + 0.22;
-    const turtlebot3_nsmc_real t_50 = t_41 - 0.22;
-    const turtlebot3_nsmc_real t_51 = t_25*((isfinite(t_49)) ? ((t_49 > 0) ? 1.0 : ((t_49 < 0) ? 0.0 : (1.0/2.0))) : NAN)*((isfinite(t_50)) ? ((t_50 < 0) ? 1.0 : ((t_50 > 0) ? 0.0 : (1.0/2.0))) : NAN);
-    const turtlebot3_nsmc_real t_52 = v_omega_r_ddot_*t_51;
-    const turtlebot3_nsmc_real t_53 = t_51*v_v_r_dot_*(p->k1_*t_26 - t_28*t_30);
-    const turtlebot3_nsmc_real t_54 = 10*p->k1_;
-    const turtlebot3_nsmc_real t_55 = t_23*t_51*(10*t_27*t_30 + t_29*t_54 - t_39*t_46);
-    const turtlebot3_nsmc_real t_56 = 10*t_7;
-    const turtlebot3_nsmc_real t_57 = t_19*((t_34*t_34) - 1);
-    const turtlebot3_nsmc_real t_58 = p->k1_*t_57;
-    const turtlebot3_nsmc_real t_59 = p->alpha21_*t_33;
-    const turtlebot3_nsmc_real t_60 = turtlebot3_nsmc_sign(t_31);
-    const turtlebot3_nsmc_real t_61 = p->k1_*t_60;
-    const turtlebot3_nsmc_real t_62 = exp((8.0/5.0)*t_32);
-    const turtlebot3_nsmc_real t_63 = fabs(t_31);
-    const turtlebot3_nsmc_real t_64 = turtlebot3_nsmc_div((7.0/9.0)*t_35, pow(t_63, 2.0/9.0));
-    const turtlebot3_nsmc_real t_65 = t_63 > 0;
-    const turtlebot3_nsmc_real t_66 = t_51*(v_omega_*v_y_e_ + t_27 - v_v_)*(26*p->alpha22_*t_34*t_61*t_62 + t_30*t_56 - t_36*t_58 - t_58*t_59 + 10*((t_65) ? (t_61*t_64) : 0.0));
-    const turtlebot3_nsmc_real t_67 = t_30*t_57;
-    const turtlebot3_nsmc_real t_68 = t_51*(v_omega_*v_x_e_ - t_29)*(26*p->alpha22_*p->k2_*v_omega_r_*t_34*t_60*t_62 + 10*p->k2_*v_omega_r_dot_ - t_36*t_67 - t_54*t_7 - t_59*t_67 - 10*((t_65) ? (-t_30*t_60*t_64) : 0.0));
-    const turtlebot3_nsmc_real t_69 = p->k2_*v_y_e_;
-    const turtlebot3_nsmc_real t_70 = t_57*t_69;
-    const turtlebot3_nsmc_real t_71 = v_omega_r_dot_*t_51*(26*p->alpha22_*p->k2_*t_34*t_60*t_62*v_y_e_ + 10*p->k2_*t_28*v_v_r_ - p->k2_*t_56*v_x_e_ - t_36*t_70 - 10*t_37 - 10*t_38 - t_59*t_70 - 10*((t_65) ? (-t_60*t_64*t_69) : 0.0));
-    const turtlebot3_nsmc_real t_72 = p->b_/p->J_;
-    const turtlebot3_nsmc_real det_g = turtlebot3_nsmc_div(-2*t_45*t_72, (p->r_w_*p->r_w_));
-    if (!(fabs(det_g) > 3.07e-08)) {
-        return turtlebot3_nsmc_fail(u, SMC_TURTLEBOT3_NSMC_ERR_SINGULAR);
-    }
-    u[0] = p->r_w_*t_47*((1.0/20.0)*p->m_*t_72*(-10*p->k2_*t_52*v_y_e_ - 10*t_43 + 10*t_44 - t_48 + 10*t_53 + t_55 + t_66 + t_68 - t_71) + v_omega_r_dot_*t_17 + p->rho_omega_*t_12 - t_10 + (1.0/10.0)*t_22*t_24);
-    u[1] = (1.0/2.0)*p->m_*p->r_w_*(-t_43 + t_44 - 1.0/10.0*t_48 - t_52*t_69 + t_53 + (1.0/10.0)*t_55 + (1.0/10.0)*t_66 + (1.0/10.0)*t_68 - 1.0/10.0*t_71);
-    for (i = 0; i < SMC_TURTLEBOT3_NSMC_N_INPUTS; ++i) {
-        if (!isfinite(u[i])) {
-            return turtlebot3_nsmc_fail(u, SMC_TURTLEBOT3_NSMC_ERR_NONFINITE_OUTPUT);
+    if (code == SMC_TURTLEBOT3_NSMC_OK) {
+        const turtlebot3_nsmc_real v_x_e_ = x[0];
+        const turtlebot3_nsmc_real v_y_e_ = x[1];
+        const turtlebot3_nsmc_real v_theta_e_ = x[2];
+        const turtlebot3_nsmc_real v_v_ = x[3];
+        const turtlebot3_nsmc_real v_omega_ = x[4];
+        const turtlebot3_nsmc_real v_v_r_ = r[0];
+        const turtlebot3_nsmc_real v_omega_r_ = r[1];
+        const turtlebot3_nsmc_real v_v_r_dot_ = r[2];
+        const turtlebot3_nsmc_real v_omega_r_dot_ = r[3];
+        const turtlebot3_nsmc_real v_omega_r_ddot_ = r[5];
+        const turtlebot3_nsmc_real t_0 = log(fabs(v_theta_e_));
+        const turtlebot3_nsmc_real t_1 = exp((5.0/9.0)*t_0);
+        const turtlebot3_nsmc_real t_2 = (1.0/2.0)*p->epsilon_;
+        const turtlebot3_nsmc_real t_3 = turtlebot3_nsmc_tanh(t_2*v_theta_e_);
+        const turtlebot3_nsmc_real t_4 = p->alpha11_*t_3;
+        const turtlebot3_nsmc_real t_5 = exp((9.0/5.0)*t_0);
+        const turtlebot3_nsmc_real t_6 = p->alpha12_*t_3;
+        const turtlebot3_nsmc_real t_7 = v_omega_r_ + (t_1*t_4) + (t_5*t_6);
+        const turtlebot3_nsmc_real t_8 = turtlebot3_nsmc_fmax(-2.8399999999999999, t_7);
+        const turtlebot3_nsmc_real t_9 = v_omega_ - turtlebot3_nsmc_fmin(2.8399999999999999, t_8);
+        const turtlebot3_nsmc_real t_10 = p->lambda_omega_*t_9;
+        const turtlebot3_nsmc_real t_11 = (1.0/p->delta_);
+        const turtlebot3_nsmc_real t_12 = turtlebot3_nsmc_fmax(-1.0, turtlebot3_nsmc_fmin(1.0, -t_11*t_9));
+        const turtlebot3_nsmc_real t_13 = t_7 + 2.8399999999999999;
+        const turtlebot3_nsmc_real t_14 = ((isfinite(t_13)) ? ((t_13 > 0.0) ? 1.0 : ((t_13 < 0.0) ? 0.0 : (1.0/2.0))) : NAN);
+        const turtlebot3_nsmc_real t_15 = t_8 - 2.8399999999999999;
+        const turtlebot3_nsmc_real t_16 = ((isfinite(t_15)) ? ((t_15 < 0.0) ? 1.0 : ((t_15 > 0.0) ? 0.0 : (1.0/2.0))) : NAN);
+        const turtlebot3_nsmc_real t_17 = t_14*t_16;
+        const turtlebot3_nsmc_real t_18 = turtlebot3_nsmc_sign(v_theta_e_);
+        const turtlebot3_nsmc_real t_19 = 5.0*p->epsilon_;
+        const turtlebot3_nsmc_real t_20 = t_19*((t_3*t_3) - 1.0);
+        const turtlebot3_nsmc_real t_21 = fabs(v_theta_e_);
+        const turtlebot3_nsmc_real t_22 = (p->alpha11_*t_1*t_20) + (p->alpha12_*t_20*t_5) - (18.0*t_18*t_6*exp((4.0/5.0)*t_0)) - (10.0*((isfinite(t_21)) ? ((t_21 > 0.0) ? (turtlebot3_nsmc_div((5.0/9.0)*t_18*t_4, pow(t_21, 4.0/9.0))) : 0.0) : NAN));
+        const turtlebot3_nsmc_real t_23 = v_omega_ - v_omega_r_;
+        const turtlebot3_nsmc_real t_24 = t_17*t_23;
+        const turtlebot3_nsmc_real t_25 = (1.0/p->k1_);
+        const turtlebot3_nsmc_real t_26 = cos(v_theta_e_);
+        const turtlebot3_nsmc_real t_27 = t_26*v_v_r_;
+        const turtlebot3_nsmc_real t_28 = sin(v_theta_e_);
+        const turtlebot3_nsmc_real t_29 = t_28*v_v_r_;
+        const turtlebot3_nsmc_real t_30 = p->k2_*v_omega_r_;
+        const turtlebot3_nsmc_real t_31 = (p->k1_*v_x_e_) - (t_30*v_y_e_);
+        const turtlebot3_nsmc_real t_32 = log(fabs(t_31));
+        const turtlebot3_nsmc_real t_33 = exp((7.0/9.0)*t_32);
+        const turtlebot3_nsmc_real t_34 = turtlebot3_nsmc_tanh(t_2*t_31);
+        const turtlebot3_nsmc_real t_35 = p->alpha21_*t_34;
+        const turtlebot3_nsmc_real t_36 = p->alpha22_*exp((13.0/5.0)*t_32);
+        const turtlebot3_nsmc_real t_37 = p->k1_*v_y_e_;
+        const turtlebot3_nsmc_real t_38 = t_30*v_x_e_;
+        const turtlebot3_nsmc_real t_39 = t_37 + t_38;
+        const turtlebot3_nsmc_real t_40 = t_25*((p->k1_*t_27) - (p->k2_*v_omega_r_dot_*v_y_e_) - (t_29*t_30) + (t_33*t_35) + (t_34*t_36) + (t_39*t_7));
+        const turtlebot3_nsmc_real t_41 = turtlebot3_nsmc_fmax(-0.22, t_40);
+        const turtlebot3_nsmc_real t_42 = v_v_ - turtlebot3_nsmc_fmin(0.22, t_41);
+        const turtlebot3_nsmc_real t_43 = p->lambda_v_*t_42;
+        const turtlebot3_nsmc_real t_44 = p->rho_v_*turtlebot3_nsmc_fmax(-1.0, turtlebot3_nsmc_fmin(1.0, -t_11*t_42));
+        const turtlebot3_nsmc_real t_45 = (1.0/p->m_);
+        const turtlebot3_nsmc_real t_46 = -t_22;
+        const turtlebot3_nsmc_real t_47 = p->J_/p->b_;
+        const turtlebot3_nsmc_real t_48 = t_45*t_47*((10.0*v_omega_r_dot_*t_14*t_16) + (10.0*p->rho_omega_*t_12) - (10.0*t_10) - (t_24*t_46));
+        const turtlebot3_nsmc_real t_49 = t_40 + 0.22;
+        const turtlebot3_nsmc_real t_50 = t_41 - 0.22;
+        const turtlebot3_nsmc_real t_51 = t_25*((isfinite(t_49)) ? ((t_49 > 0.0) ? 1.0 : ((t_49 < 0.0) ? 0.0 : (1.0/2.0))) : NAN)*((isfinite(t_50)) ? ((t_50 < 0.0) ? 1.0 : ((t_50 > 0.0) ? 0.0 : (1.0/2.0))) : NAN);
+        const turtlebot3_nsmc_real t_52 = v_omega_r_ddot_*t_51;
+        const turtlebot3_nsmc_real t_53 = t_51*v_v_r_dot_*((p->k1_*t_26) - (t_28*t_30));
+        const turtlebot3_nsmc_real t_54 = 10.0*p->k1_;
+        const turtlebot3_nsmc_real t_55 = t_23*t_51*((10.0*t_27*t_30) + (t_29*t_54) - (t_39*t_46));
+        const turtlebot3_nsmc_real t_56 = 10.0*t_7;
+        const turtlebot3_nsmc_real t_57 = t_19*((t_34*t_34) - 1.0);
+        const turtlebot3_nsmc_real t_58 = p->k1_*t_57;
+        const turtlebot3_nsmc_real t_59 = p->alpha21_*t_33;
+        const turtlebot3_nsmc_real t_60 = turtlebot3_nsmc_sign(t_31);
+        const turtlebot3_nsmc_real t_61 = p->k1_*t_60;
+        const turtlebot3_nsmc_real t_62 = exp((8.0/5.0)*t_32);
+        const turtlebot3_nsmc_real t_63 = fabs(t_31);
+        const turtlebot3_nsmc_real t_64 = turtlebot3_nsmc_div((7.0/9.0)*t_35, pow(t_63, 2.0/9.0));
+        const turtlebot3_nsmc_real t_66 = t_51*((v_omega_*v_y_e_) + t_27 - v_v_)*((26.0*p->alpha22_*t_34*t_61*t_62) + (t_30*t_56) - (t_36*t_58) - (t_58*t_59) + (10.0*((isfinite(t_63)) ? ((!(t_63 > 0.0)) ? 0.0 : (t_61*t_64)) : NAN)));
+        const turtlebot3_nsmc_real t_67 = t_30*t_57;
+        const turtlebot3_nsmc_real t_68 = t_51*((v_omega_*v_x_e_) - t_29)*((26.0*p->alpha22_*p->k2_*v_omega_r_*t_34*t_60*t_62) + (10.0*p->k2_*v_omega_r_dot_) - (t_36*t_67) - (t_54*t_7) - (t_59*t_67) - (10.0*((isfinite(t_63)) ? ((!(t_63 > 0.0)) ? 0.0 : (-t_30*t_60*t_64)) : NAN)));
+        const turtlebot3_nsmc_real t_69 = p->k2_*v_y_e_;
+        const turtlebot3_nsmc_real t_70 = t_57*t_69;
+        const turtlebot3_nsmc_real t_71 = v_omega_r_dot_*t_51*((26.0*p->alpha22_*p->k2_*t_34*t_60*t_62*v_y_e_) + (10.0*p->k2_*t_28*v_v_r_) - (p->k2_*t_56*v_x_e_) - (t_36*t_70) - (10.0*t_37) - (10.0*t_38) - (t_59*t_70) - (10.0*((isfinite(t_63)) ? ((!(t_63 > 0.0)) ? 0.0 : (-t_60*t_64*t_69)) : NAN)));
+        const turtlebot3_nsmc_real t_72 = p->b_/p->J_;
+        const turtlebot3_nsmc_real det_g = turtlebot3_nsmc_div(-2.0*t_45*t_72, (p->r_w_*p->r_w_));
+        if (!(fabs(det_g) > 3.07e-08)) {
+            code = SMC_TURTLEBOT3_NSMC_ERR_SINGULAR;
+        } else {
+            u[0] = p->r_w_*t_47*(((1.0/20.0)*p->m_*t_72*((-10.0*p->k2_*t_52*v_y_e_) - (10.0*t_43) + (10.0*t_44) - t_48 + (10.0*t_53) + t_55 + t_66 + t_68 - t_71)) + (v_omega_r_dot_*t_17) + (p->rho_omega_*t_12) - t_10 + ((1.0/10.0)*t_22*t_24));
+            u[1] = (1.0/2.0)*p->m_*p->r_w_*(-t_43 + t_44 - (1.0/10.0*t_48) - (t_52*t_69) + t_53 + ((1.0/10.0)*t_55) + ((1.0/10.0)*t_66) + ((1.0/10.0)*t_68) - (1.0/10.0*t_71));
+            if (!isfinite(u[0]) || !isfinite(u[1])) {
+                code = SMC_TURTLEBOT3_NSMC_ERR_NONFINITE_OUTPUT;
+            }
         }
     }
-    return SMC_TURTLEBOT3_NSMC_OK;
+    if (code != SMC_TURTLEBOT3_NSMC_OK) {
+        for (i = 0; i < SMC_TURTLEBOT3_NSMC_N_INPUTS; ++i) {
+            u[i] = 0.0;
+        }
+    }
+    return code;
 }

@@ -434,11 +434,11 @@
 
 #include "turtlebot3_nsmc_voltage.h"
 
-static inline turtlebot3_nsmc_voltage_real turtlebot3_nsmc_voltage_sign(turtlebot3_nsmc_voltage_real z) { return !isfinite(z) ? z : (z > 0 ? 1.0F : (z < 0 ? -1.0F : z)); }
-static inline turtlebot3_nsmc_voltage_real turtlebot3_nsmc_voltage_fmin(turtlebot3_nsmc_voltage_real a, turtlebot3_nsmc_voltage_real b) { return !isfinite(a) ? a : (!isfinite(b) ? b : fminf(a, b)); }
-static inline turtlebot3_nsmc_voltage_real turtlebot3_nsmc_voltage_fmax(turtlebot3_nsmc_voltage_real a, turtlebot3_nsmc_voltage_real b) { return !isfinite(a) ? a : (!isfinite(b) ? b : fmaxf(a, b)); }
+static inline turtlebot3_nsmc_voltage_real turtlebot3_nsmc_voltage_sign(turtlebot3_nsmc_voltage_real z) { return (!isfinite(z)) ? z : ((z > 0.0F) ? 1.0F : ((z < 0.0F) ? -1.0F : z)); }
+static inline turtlebot3_nsmc_voltage_real turtlebot3_nsmc_voltage_fmin(turtlebot3_nsmc_voltage_real a, turtlebot3_nsmc_voltage_real b) { return (!isfinite(a)) ? a : ((!isfinite(b)) ? b : fminf(a, b)); }
+static inline turtlebot3_nsmc_voltage_real turtlebot3_nsmc_voltage_fmax(turtlebot3_nsmc_voltage_real a, turtlebot3_nsmc_voltage_real b) { return (!isfinite(a)) ? a : ((!isfinite(b)) ? b : fmaxf(a, b)); }
 static inline turtlebot3_nsmc_voltage_real turtlebot3_nsmc_voltage_tanh(turtlebot3_nsmc_voltage_real z) { return isfinite(z) ? tanhf(z) : z; }
-static inline turtlebot3_nsmc_voltage_real turtlebot3_nsmc_voltage_div(turtlebot3_nsmc_voltage_real a, turtlebot3_nsmc_voltage_real b) { return isfinite(b) ? a / b : b; }
+static inline turtlebot3_nsmc_voltage_real turtlebot3_nsmc_voltage_div(turtlebot3_nsmc_voltage_real a, turtlebot3_nsmc_voltage_real b) { return (!isfinite(b)) ? b : (a / b); }
 
 
 void turtlebot3_nsmc_voltage_default_params(turtlebot3_nsmc_voltage_params *p) {
@@ -464,153 +464,152 @@ void turtlebot3_nsmc_voltage_default_params(turtlebot3_nsmc_voltage_params *p) {
     p->delta_ = 0.05F;
 }
 
-static int turtlebot3_nsmc_voltage_fail(turtlebot3_nsmc_voltage_real *u, int code) {
-    int i;
-    for (i = 0; i < SMC_TURTLEBOT3_NSMC_VOLTAGE_N_INPUTS; ++i) {
-        u[i] = 0.0F;
-    }
-    return code;
-}
 int turtlebot3_nsmc_voltage_step(const turtlebot3_nsmc_voltage_params *p, const turtlebot3_nsmc_voltage_real *x,
                                  const turtlebot3_nsmc_voltage_real *r, turtlebot3_nsmc_voltage_real *u) {
+    int code = SMC_TURTLEBOT3_NSMC_VOLTAGE_OK;
     int i;
     for (i = 0; i < SMC_TURTLEBOT3_NSMC_VOLTAGE_N_STATES; ++i) {
         if (!isfinite(x[i])) {
-            return turtlebot3_nsmc_voltage_fail(u, SMC_TURTLEBOT3_NSMC_VOLTAGE_ERR_NONFINITE_INPUT);
+            code = SMC_TURTLEBOT3_NSMC_VOLTAGE_ERR_NONFINITE_INPUT;
         }
     }
     for (i = 0; i < SMC_TURTLEBOT3_NSMC_VOLTAGE_N_REFERENCES; ++i) {
         if (!isfinite(r[i])) {
-            return turtlebot3_nsmc_voltage_fail(u, SMC_TURTLEBOT3_NSMC_VOLTAGE_ERR_NONFINITE_INPUT);
+            code = SMC_TURTLEBOT3_NSMC_VOLTAGE_ERR_NONFINITE_INPUT;
         }
     }
     if (!isfinite(p->k1_) || !isfinite(p->k2_) || !isfinite(p->alpha11_) || !isfinite(p->alpha12_) || !isfinite(p->alpha21_) || !isfinite(p->alpha22_) || !isfinite(p->epsilon_) || !isfinite(p->m_) || !isfinite(p->J_) || !isfinite(p->r_w_) || !isfinite(p->b_) || !isfinite(p->n_g_) || !isfinite(p->R_a_) || !isfinite(p->k_t_) || !isfinite(p->k_e_) || !isfinite(p->lambda_v_) || !isfinite(p->lambda_omega_) || !isfinite(p->rho_v_) || !isfinite(p->rho_omega_) || !isfinite(p->delta_)) {
-        return turtlebot3_nsmc_voltage_fail(u, SMC_TURTLEBOT3_NSMC_VOLTAGE_ERR_NONFINITE_INPUT);
+        code = SMC_TURTLEBOT3_NSMC_VOLTAGE_ERR_NONFINITE_INPUT;
     }
-    const turtlebot3_nsmc_voltage_real v_x_e_ = x[0];
-    const turtlebot3_nsmc_voltage_real v_y_e_ = x[1];
-    const turtlebot3_nsmc_voltage_real v_theta_e_ = x[2];
-    const turtlebot3_nsmc_voltage_real v_v_ = x[3];
-    const turtlebot3_nsmc_voltage_real v_omega_ = x[4];
-    const turtlebot3_nsmc_voltage_real v_v_r_ = r[0];
-    const turtlebot3_nsmc_voltage_real v_omega_r_ = r[1];
-    const turtlebot3_nsmc_voltage_real v_v_r_dot_ = r[2];
-    const turtlebot3_nsmc_voltage_real v_omega_r_dot_ = r[3];
-    const turtlebot3_nsmc_voltage_real v_omega_r_ddot_ = r[5];
-    const turtlebot3_nsmc_voltage_real t_0 = p->k_e_*p->k_t_/p->R_a_;
-    const turtlebot3_nsmc_voltage_real t_1 = 2*t_0;
-    const turtlebot3_nsmc_voltage_real t_2 = (1.0F/p->J_);
-    const turtlebot3_nsmc_voltage_real t_3 = (p->n_g_*p->n_g_);
-    const turtlebot3_nsmc_voltage_real t_4 = turtlebot3_nsmc_voltage_div(1.0F, (p->r_w_*p->r_w_));
-    const turtlebot3_nsmc_voltage_real t_5 = (p->b_*p->b_)*v_omega_*t_2*t_3*t_4;
-    const turtlebot3_nsmc_voltage_real t_6 = logf(fabsf(v_theta_e_));
-    const turtlebot3_nsmc_voltage_real t_7 = expf((5.0F/9.0F)*t_6);
-    const turtlebot3_nsmc_voltage_real t_8 = (1.0F/2.0F)*p->epsilon_;
-    const turtlebot3_nsmc_voltage_real t_9 = turtlebot3_nsmc_voltage_tanh(t_8*v_theta_e_);
-    const turtlebot3_nsmc_voltage_real t_10 = p->alpha11_*t_9;
-    const turtlebot3_nsmc_voltage_real t_11 = p->alpha12_*expf((9.0F/5.0F)*t_6);
-    const turtlebot3_nsmc_voltage_real t_12 = v_omega_r_ + t_10*t_7 + t_11*t_9;
-    const turtlebot3_nsmc_voltage_real t_13 = turtlebot3_nsmc_voltage_fmax(-1.5F, t_12);
-    const turtlebot3_nsmc_voltage_real t_14 = v_omega_ - turtlebot3_nsmc_voltage_fmin(1.5F, t_13);
-    const turtlebot3_nsmc_voltage_real t_15 = (1.0F/p->delta_);
-    const turtlebot3_nsmc_voltage_real t_16 = p->rho_omega_*turtlebot3_nsmc_voltage_fmax(-1, turtlebot3_nsmc_voltage_fmin(1, -t_14*t_15));
-    const turtlebot3_nsmc_voltage_real t_17 = t_12 + 1.5F;
-    const turtlebot3_nsmc_voltage_real t_18 = ((isfinite(t_17)) ? ((t_17 > 0) ? 1.0F : ((t_17 < 0) ? 0.0F : (1.0F/2.0F))) : NAN);
-    const turtlebot3_nsmc_voltage_real t_19 = t_13 - 1.5F;
-    const turtlebot3_nsmc_voltage_real t_20 = ((isfinite(t_19)) ? ((t_19 < 0) ? 1.0F : ((t_19 > 0) ? 0.0F : (1.0F/2.0F))) : NAN);
-    const turtlebot3_nsmc_voltage_real t_21 = t_18*t_20;
-    const turtlebot3_nsmc_voltage_real t_22 = v_omega_r_dot_*t_21;
-    const turtlebot3_nsmc_voltage_real t_23 = v_omega_ - v_omega_r_;
-    const turtlebot3_nsmc_voltage_real t_24 = turtlebot3_nsmc_voltage_sign(v_theta_e_);
-    const turtlebot3_nsmc_voltage_real t_25 = expf((4.0F/5.0F)*t_6);
-    const turtlebot3_nsmc_voltage_real t_26 = p->alpha11_*t_7;
-    const turtlebot3_nsmc_voltage_real t_27 = (t_9*t_9) - 1;
-    const turtlebot3_nsmc_voltage_real t_28 = 5*p->epsilon_;
-    const turtlebot3_nsmc_voltage_real t_29 = t_27*t_28;
-    const turtlebot3_nsmc_voltage_real t_30 = fabsf(v_theta_e_);
-    const turtlebot3_nsmc_voltage_real t_31 = ((isfinite(t_30)) ? ((t_30 > 0) ? (turtlebot3_nsmc_voltage_div((5.0F/9.0F)*t_10*t_24, powf(t_30, 4.0F/9.0F))) : 0.0F) : NAN);
-    const turtlebot3_nsmc_voltage_real t_32 = 18*p->alpha12_*t_24*t_25*t_9 - t_11*t_29 - t_26*t_29 + 10*t_31;
-    const turtlebot3_nsmc_voltage_real t_33 = 20*t_0;
-    const turtlebot3_nsmc_voltage_real t_34 = (1.0F/p->m_);
-    const turtlebot3_nsmc_voltage_real t_35 = t_3*t_34*t_4;
-    const turtlebot3_nsmc_voltage_real t_36 = t_35*v_v_;
-    const turtlebot3_nsmc_voltage_real t_37 = (1.0F/p->k1_);
-    const turtlebot3_nsmc_voltage_real t_38 = cosf(v_theta_e_);
-    const turtlebot3_nsmc_voltage_real t_39 = t_38*v_v_r_;
-    const turtlebot3_nsmc_voltage_real t_40 = p->k2_*v_omega_r_dot_;
-    const turtlebot3_nsmc_voltage_real t_41 = sinf(v_theta_e_);
-    const turtlebot3_nsmc_voltage_real t_42 = t_41*v_v_r_;
-    const turtlebot3_nsmc_voltage_real t_43 = p->k2_*v_omega_r_;
-    const turtlebot3_nsmc_voltage_real t_44 = p->k1_*v_x_e_ - t_43*v_y_e_;
-    const turtlebot3_nsmc_voltage_real t_45 = logf(fabsf(t_44));
-    const turtlebot3_nsmc_voltage_real t_46 = expf((7.0F/9.0F)*t_45);
-    const turtlebot3_nsmc_voltage_real t_47 = turtlebot3_nsmc_voltage_tanh(t_44*t_8);
-    const turtlebot3_nsmc_voltage_real t_48 = p->alpha21_*t_47;
-    const turtlebot3_nsmc_voltage_real t_49 = p->alpha22_*expf((13.0F/5.0F)*t_45);
-    const turtlebot3_nsmc_voltage_real t_50 = p->k1_*v_y_e_;
-    const turtlebot3_nsmc_voltage_real t_51 = t_43*v_x_e_;
-    const turtlebot3_nsmc_voltage_real t_52 = t_50 + t_51;
-    const turtlebot3_nsmc_voltage_real t_53 = t_37*(p->k1_*t_39 + t_12*t_52 - t_40*v_y_e_ - t_42*t_43 + t_46*t_48 + t_47*t_49);
-    const turtlebot3_nsmc_voltage_real t_54 = turtlebot3_nsmc_voltage_fmax(-0.15F, t_53);
-    const turtlebot3_nsmc_voltage_real t_55 = v_v_ - turtlebot3_nsmc_voltage_fmin(0.15F, t_54);
-    const turtlebot3_nsmc_voltage_real t_56 = p->lambda_v_*t_55;
-    const turtlebot3_nsmc_voltage_real t_57 = p->rho_v_*turtlebot3_nsmc_voltage_fmax(-1, turtlebot3_nsmc_voltage_fmin(1, -t_15*t_55));
-    const turtlebot3_nsmc_voltage_real t_58 = -t_14;
-    const turtlebot3_nsmc_voltage_real t_59 = -t_27*t_28;
-    const turtlebot3_nsmc_voltage_real t_60 = 18*p->alpha12_*t_24*t_25*t_9 + t_11*t_59 + t_26*t_59 + 10*t_31;
-    const turtlebot3_nsmc_voltage_real t_61 = 10*t_22 + t_33*t_5;
-    const turtlebot3_nsmc_voltage_real t_62 = p->J_/p->b_;
-    const turtlebot3_nsmc_voltage_real t_63 = t_34*t_62;
-    const turtlebot3_nsmc_voltage_real t_64 = 10*p->k2_;
-    const turtlebot3_nsmc_voltage_real t_65 = t_53 + 0.15F;
-    const turtlebot3_nsmc_voltage_real t_66 = t_54 - 0.15F;
-    const turtlebot3_nsmc_voltage_real t_67 = t_37*((isfinite(t_65)) ? ((t_65 > 0) ? 1.0F : ((t_65 < 0) ? 0.0F : (1.0F/2.0F))) : NAN)*((isfinite(t_66)) ? ((t_66 < 0) ? 1.0F : ((t_66 > 0) ? 0.0F : (1.0F/2.0F))) : NAN);
-    const turtlebot3_nsmc_voltage_real t_68 = v_omega_r_ddot_*t_67;
-    const turtlebot3_nsmc_voltage_real t_69 = t_67*v_v_r_dot_*(p->k1_*t_38 - t_41*t_43);
-    const turtlebot3_nsmc_voltage_real t_70 = 10*p->k1_;
-    const turtlebot3_nsmc_voltage_real t_71 = 10*t_39*t_43 + t_42*t_70;
-    const turtlebot3_nsmc_voltage_real t_72 = t_23*t_67;
-    const turtlebot3_nsmc_voltage_real t_73 = 10*t_12;
-    const turtlebot3_nsmc_voltage_real t_74 = (t_47*t_47) - 1;
-    const turtlebot3_nsmc_voltage_real t_75 = t_28*t_74;
-    const turtlebot3_nsmc_voltage_real t_76 = p->k1_*t_75;
-    const turtlebot3_nsmc_voltage_real t_77 = p->alpha21_*t_46;
-    const turtlebot3_nsmc_voltage_real t_78 = turtlebot3_nsmc_voltage_sign(t_44);
-    const turtlebot3_nsmc_voltage_real t_79 = p->k1_*t_78;
-    const turtlebot3_nsmc_voltage_real t_80 = expf((8.0F/5.0F)*t_45);
-    const turtlebot3_nsmc_voltage_real t_81 = 26*p->alpha22_*t_47*t_80;
-    const turtlebot3_nsmc_voltage_real t_82 = fabsf(t_44);
-    const turtlebot3_nsmc_voltage_real t_83 = turtlebot3_nsmc_voltage_div((7.0F/9.0F)*t_48, powf(t_82, 2.0F/9.0F));
-    const turtlebot3_nsmc_voltage_real t_84 = t_82 > 0;
-    const turtlebot3_nsmc_voltage_real t_85 = t_67*(v_omega_*v_y_e_ + t_39 - v_v_)*(t_43*t_73 - t_49*t_76 - t_76*t_77 + t_79*t_81 + 10*((t_84) ? (t_79*t_83) : 0.0F));
-    const turtlebot3_nsmc_voltage_real t_86 = t_12*t_70;
-    const turtlebot3_nsmc_voltage_real t_87 = -t_28*t_74;
-    const turtlebot3_nsmc_voltage_real t_88 = t_43*t_77;
-    const turtlebot3_nsmc_voltage_real t_89 = t_49*t_87;
-    const turtlebot3_nsmc_voltage_real t_90 = t_43*t_78;
-    const turtlebot3_nsmc_voltage_real t_91 = 10*((t_84) ? (-t_83*t_90) : 0.0F);
-    const turtlebot3_nsmc_voltage_real t_92 = t_67*(v_omega_*v_x_e_ - t_42);
-    const turtlebot3_nsmc_voltage_real t_93 = 10*t_50;
-    const turtlebot3_nsmc_voltage_real t_94 = 10*t_51;
-    const turtlebot3_nsmc_voltage_real t_95 = p->k2_*t_73*v_x_e_;
-    const turtlebot3_nsmc_voltage_real t_96 = p->k2_*v_y_e_;
-    const turtlebot3_nsmc_voltage_real t_97 = t_77*t_96;
-    const turtlebot3_nsmc_voltage_real t_98 = t_78*t_96;
-    const turtlebot3_nsmc_voltage_real t_99 = 10*((t_84) ? (-t_83*t_98) : 0.0F);
-    const turtlebot3_nsmc_voltage_real t_100 = v_omega_r_dot_*t_67;
-    const turtlebot3_nsmc_voltage_real t_101 = p->b_*t_2;
-    const turtlebot3_nsmc_voltage_real t_102 = turtlebot3_nsmc_voltage_div(p->R_a_*p->r_w_, p->k_t_*p->n_g_);
-    const turtlebot3_nsmc_voltage_real t_103 = t_49*t_75;
-    const turtlebot3_nsmc_voltage_real det_g = turtlebot3_nsmc_voltage_div(-2*(p->k_t_*p->k_t_)*t_101*t_35, (p->R_a_*p->R_a_));
-    if (!(fabsf(det_g) > 0.000489F)) {
-        return turtlebot3_nsmc_voltage_fail(u, SMC_TURTLEBOT3_NSMC_VOLTAGE_ERR_SINGULAR);
-    }
-    u[0] = -t_102*t_62*(p->lambda_omega_*t_14 - 1.0F/20.0F*p->m_*t_101*(-t_100*(t_42*t_64 + t_81*t_98 + t_87*t_97 + t_89*t_96 - t_93 - t_94 - t_95 - t_99) + t_33*t_36 - 10*t_56 + 10*t_57 - t_63*(10*p->lambda_omega_*t_58 + 10*p->rho_omega_*turtlebot3_nsmc_voltage_fmax(-1, turtlebot3_nsmc_voltage_fmin(1, t_15*t_58)) - t_21*t_23*t_60 + t_61) - t_64*t_68*v_y_e_ + 10*t_69 + t_72*(-t_52*t_60 + t_71) + t_85 + t_92*(10*t_40 + t_43*t_89 + t_81*t_90 - t_86 + t_87*t_88 - t_91)) - t_1*t_5 - t_16 + (1.0F/10.0F)*t_18*t_20*t_23*t_32 - t_22);
-    u[1] = (1.0F/2.0F)*p->m_*t_102*(t_1*t_36 - 1.0F/10.0F*t_100*(26*p->alpha22_*p->k2_*t_47*t_78*t_80*v_y_e_ + 10*p->k2_*t_41*v_v_r_ - t_103*t_96 - t_75*t_97 - t_93 - t_94 - t_95 - t_99) - t_56 + t_57 - 1.0F/10.0F*t_63*(-10*p->lambda_omega_*t_14 + 10*t_16 - t_21*t_23*t_32 + t_61) - t_68*t_96 + t_69 + (1.0F/10.0F)*t_72*(-t_32*t_52 + t_71) + (1.0F/10.0F)*t_85 + (1.0F/10.0F)*t_92*(26*p->alpha22_*p->k2_*v_omega_r_*t_47*t_78*t_80 + 10*p->k2_*v_omega_r_dot_ - t_103*t_43 - t_75*t_88 - t_86 - t_91));
-    for (i = 0; i < SMC_TURTLEBOT3_NSMC_VOLTAGE_N_INPUTS; ++i) {
-        if (!isfinite(u[i])) {
-            return turtlebot3_nsmc_voltage_fail(u, SMC_TURTLEBOT3_NSMC_VOLTAGE_ERR_NONFINITE_OUTPUT);
+    if (code == SMC_TURTLEBOT3_NSMC_VOLTAGE_OK) {
+        const turtlebot3_nsmc_voltage_real v_x_e_ = x[0];
+        const turtlebot3_nsmc_voltage_real v_y_e_ = x[1];
+        const turtlebot3_nsmc_voltage_real v_theta_e_ = x[2];
+        const turtlebot3_nsmc_voltage_real v_v_ = x[3];
+        const turtlebot3_nsmc_voltage_real v_omega_ = x[4];
+        const turtlebot3_nsmc_voltage_real v_v_r_ = r[0];
+        const turtlebot3_nsmc_voltage_real v_omega_r_ = r[1];
+        const turtlebot3_nsmc_voltage_real v_v_r_dot_ = r[2];
+        const turtlebot3_nsmc_voltage_real v_omega_r_dot_ = r[3];
+        const turtlebot3_nsmc_voltage_real v_omega_r_ddot_ = r[5];
+        const turtlebot3_nsmc_voltage_real t_0 = p->k_e_*p->k_t_/p->R_a_;
+        const turtlebot3_nsmc_voltage_real t_1 = 2.0F*t_0;
+        const turtlebot3_nsmc_voltage_real t_2 = (1.0F/p->J_);
+        const turtlebot3_nsmc_voltage_real t_3 = (p->n_g_*p->n_g_);
+        const turtlebot3_nsmc_voltage_real t_4 = turtlebot3_nsmc_voltage_div(1.0F, (p->r_w_*p->r_w_));
+        const turtlebot3_nsmc_voltage_real t_5 = (p->b_*p->b_)*v_omega_*t_2*t_3*t_4;
+        const turtlebot3_nsmc_voltage_real t_6 = logf(fabsf(v_theta_e_));
+        const turtlebot3_nsmc_voltage_real t_7 = expf((5.0F/9.0F)*t_6);
+        const turtlebot3_nsmc_voltage_real t_8 = (1.0F/2.0F)*p->epsilon_;
+        const turtlebot3_nsmc_voltage_real t_9 = turtlebot3_nsmc_voltage_tanh(t_8*v_theta_e_);
+        const turtlebot3_nsmc_voltage_real t_10 = p->alpha11_*t_9;
+        const turtlebot3_nsmc_voltage_real t_11 = p->alpha12_*expf((9.0F/5.0F)*t_6);
+        const turtlebot3_nsmc_voltage_real t_12 = v_omega_r_ + (t_10*t_7) + (t_11*t_9);
+        const turtlebot3_nsmc_voltage_real t_13 = turtlebot3_nsmc_voltage_fmax(-1.5F, t_12);
+        const turtlebot3_nsmc_voltage_real t_14 = v_omega_ - turtlebot3_nsmc_voltage_fmin(1.5F, t_13);
+        const turtlebot3_nsmc_voltage_real t_15 = (1.0F/p->delta_);
+        const turtlebot3_nsmc_voltage_real t_16 = p->rho_omega_*turtlebot3_nsmc_voltage_fmax(-1.0F, turtlebot3_nsmc_voltage_fmin(1.0F, -t_14*t_15));
+        const turtlebot3_nsmc_voltage_real t_17 = t_12 + 1.5F;
+        const turtlebot3_nsmc_voltage_real t_18 = ((isfinite(t_17)) ? ((t_17 > 0.0F) ? 1.0F : ((t_17 < 0.0F) ? 0.0F : (1.0F/2.0F))) : NAN);
+        const turtlebot3_nsmc_voltage_real t_19 = t_13 - 1.5F;
+        const turtlebot3_nsmc_voltage_real t_20 = ((isfinite(t_19)) ? ((t_19 < 0.0F) ? 1.0F : ((t_19 > 0.0F) ? 0.0F : (1.0F/2.0F))) : NAN);
+        const turtlebot3_nsmc_voltage_real t_21 = t_18*t_20;
+        const turtlebot3_nsmc_voltage_real t_22 = v_omega_r_dot_*t_21;
+        const turtlebot3_nsmc_voltage_real t_23 = v_omega_ - v_omega_r_;
+        const turtlebot3_nsmc_voltage_real t_24 = turtlebot3_nsmc_voltage_sign(v_theta_e_);
+        const turtlebot3_nsmc_voltage_real t_25 = expf((4.0F/5.0F)*t_6);
+        const turtlebot3_nsmc_voltage_real t_26 = p->alpha11_*t_7;
+        const turtlebot3_nsmc_voltage_real t_27 = (t_9*t_9) - 1.0F;
+        const turtlebot3_nsmc_voltage_real t_28 = 5.0F*p->epsilon_;
+        const turtlebot3_nsmc_voltage_real t_29 = t_27*t_28;
+        const turtlebot3_nsmc_voltage_real t_30 = fabsf(v_theta_e_);
+        const turtlebot3_nsmc_voltage_real t_31 = ((isfinite(t_30)) ? ((t_30 > 0.0F) ? (turtlebot3_nsmc_voltage_div((5.0F/9.0F)*t_10*t_24, powf(t_30, 4.0F/9.0F))) : 0.0F) : NAN);
+        const turtlebot3_nsmc_voltage_real t_32 = (18.0F*p->alpha12_*t_24*t_25*t_9) - (t_11*t_29) - (t_26*t_29) + (10.0F*t_31);
+        const turtlebot3_nsmc_voltage_real t_33 = 20.0F*t_0;
+        const turtlebot3_nsmc_voltage_real t_34 = (1.0F/p->m_);
+        const turtlebot3_nsmc_voltage_real t_35 = t_3*t_34*t_4;
+        const turtlebot3_nsmc_voltage_real t_36 = t_35*v_v_;
+        const turtlebot3_nsmc_voltage_real t_37 = (1.0F/p->k1_);
+        const turtlebot3_nsmc_voltage_real t_38 = cosf(v_theta_e_);
+        const turtlebot3_nsmc_voltage_real t_39 = t_38*v_v_r_;
+        const turtlebot3_nsmc_voltage_real t_40 = p->k2_*v_omega_r_dot_;
+        const turtlebot3_nsmc_voltage_real t_41 = sinf(v_theta_e_);
+        const turtlebot3_nsmc_voltage_real t_42 = t_41*v_v_r_;
+        const turtlebot3_nsmc_voltage_real t_43 = p->k2_*v_omega_r_;
+        const turtlebot3_nsmc_voltage_real t_44 = (p->k1_*v_x_e_) - (t_43*v_y_e_);
+        const turtlebot3_nsmc_voltage_real t_45 = logf(fabsf(t_44));
+        const turtlebot3_nsmc_voltage_real t_46 = expf((7.0F/9.0F)*t_45);
+        const turtlebot3_nsmc_voltage_real t_47 = turtlebot3_nsmc_voltage_tanh(t_44*t_8);
+        const turtlebot3_nsmc_voltage_real t_48 = p->alpha21_*t_47;
+        const turtlebot3_nsmc_voltage_real t_49 = p->alpha22_*expf((13.0F/5.0F)*t_45);
+        const turtlebot3_nsmc_voltage_real t_50 = p->k1_*v_y_e_;
+        const turtlebot3_nsmc_voltage_real t_51 = t_43*v_x_e_;
+        const turtlebot3_nsmc_voltage_real t_52 = t_50 + t_51;
+        const turtlebot3_nsmc_voltage_real t_53 = t_37*((p->k1_*t_39) + (t_12*t_52) - (t_40*v_y_e_) - (t_42*t_43) + (t_46*t_48) + (t_47*t_49));
+        const turtlebot3_nsmc_voltage_real t_54 = turtlebot3_nsmc_voltage_fmax(-0.15F, t_53);
+        const turtlebot3_nsmc_voltage_real t_55 = v_v_ - turtlebot3_nsmc_voltage_fmin(0.15F, t_54);
+        const turtlebot3_nsmc_voltage_real t_56 = p->lambda_v_*t_55;
+        const turtlebot3_nsmc_voltage_real t_57 = p->rho_v_*turtlebot3_nsmc_voltage_fmax(-1.0F, turtlebot3_nsmc_voltage_fmin(1.0F, -t_15*t_55));
+        const turtlebot3_nsmc_voltage_real t_58 = -t_14;
+        const turtlebot3_nsmc_voltage_real t_59 = -t_27*t_28;
+        const turtlebot3_nsmc_voltage_real t_60 = (18.0F*p->alpha12_*t_24*t_25*t_9) + (t_11*t_59) + (t_26*t_59) + (10.0F*t_31);
+        const turtlebot3_nsmc_voltage_real t_61 = (10.0F*t_22) + (t_33*t_5);
+        const turtlebot3_nsmc_voltage_real t_62 = p->J_/p->b_;
+        const turtlebot3_nsmc_voltage_real t_63 = t_34*t_62;
+        const turtlebot3_nsmc_voltage_real t_64 = 10.0F*p->k2_;
+        const turtlebot3_nsmc_voltage_real t_65 = t_53 + 0.15F;
+        const turtlebot3_nsmc_voltage_real t_66 = t_54 - 0.15F;
+        const turtlebot3_nsmc_voltage_real t_67 = t_37*((isfinite(t_65)) ? ((t_65 > 0.0F) ? 1.0F : ((t_65 < 0.0F) ? 0.0F : (1.0F/2.0F))) : NAN)*((isfinite(t_66)) ? ((t_66 < 0.0F) ? 1.0F : ((t_66 > 0.0F) ? 0.0F : (1.0F/2.0F))) : NAN);
+        const turtlebot3_nsmc_voltage_real t_68 = v_omega_r_ddot_*t_67;
+        const turtlebot3_nsmc_voltage_real t_69 = t_67*v_v_r_dot_*((p->k1_*t_38) - (t_41*t_43));
+        const turtlebot3_nsmc_voltage_real t_70 = 10.0F*p->k1_;
+        const turtlebot3_nsmc_voltage_real t_71 = (10.0F*t_39*t_43) + (t_42*t_70);
+        const turtlebot3_nsmc_voltage_real t_72 = t_23*t_67;
+        const turtlebot3_nsmc_voltage_real t_73 = 10.0F*t_12;
+        const turtlebot3_nsmc_voltage_real t_74 = (t_47*t_47) - 1.0F;
+        const turtlebot3_nsmc_voltage_real t_75 = t_28*t_74;
+        const turtlebot3_nsmc_voltage_real t_76 = p->k1_*t_75;
+        const turtlebot3_nsmc_voltage_real t_77 = p->alpha21_*t_46;
+        const turtlebot3_nsmc_voltage_real t_78 = turtlebot3_nsmc_voltage_sign(t_44);
+        const turtlebot3_nsmc_voltage_real t_79 = p->k1_*t_78;
+        const turtlebot3_nsmc_voltage_real t_80 = expf((8.0F/5.0F)*t_45);
+        const turtlebot3_nsmc_voltage_real t_81 = 26.0F*p->alpha22_*t_47*t_80;
+        const turtlebot3_nsmc_voltage_real t_82 = fabsf(t_44);
+        const turtlebot3_nsmc_voltage_real t_83 = turtlebot3_nsmc_voltage_div((7.0F/9.0F)*t_48, powf(t_82, 2.0F/9.0F));
+        const turtlebot3_nsmc_voltage_real t_85 = t_67*((v_omega_*v_y_e_) + t_39 - v_v_)*((t_43*t_73) - (t_49*t_76) - (t_76*t_77) + (t_79*t_81) + (10.0F*((isfinite(t_82)) ? ((!(t_82 > 0.0F)) ? 0.0F : (t_79*t_83)) : NAN)));
+        const turtlebot3_nsmc_voltage_real t_86 = t_12*t_70;
+        const turtlebot3_nsmc_voltage_real t_87 = -t_28*t_74;
+        const turtlebot3_nsmc_voltage_real t_88 = t_43*t_77;
+        const turtlebot3_nsmc_voltage_real t_89 = t_49*t_87;
+        const turtlebot3_nsmc_voltage_real t_90 = t_43*t_78;
+        const turtlebot3_nsmc_voltage_real t_91 = 10.0F*((isfinite(t_82)) ? ((!(t_82 > 0.0F)) ? 0.0F : (-t_83*t_90)) : NAN);
+        const turtlebot3_nsmc_voltage_real t_92 = t_67*((v_omega_*v_x_e_) - t_42);
+        const turtlebot3_nsmc_voltage_real t_93 = 10.0F*t_50;
+        const turtlebot3_nsmc_voltage_real t_94 = 10.0F*t_51;
+        const turtlebot3_nsmc_voltage_real t_95 = p->k2_*t_73*v_x_e_;
+        const turtlebot3_nsmc_voltage_real t_96 = p->k2_*v_y_e_;
+        const turtlebot3_nsmc_voltage_real t_97 = t_77*t_96;
+        const turtlebot3_nsmc_voltage_real t_98 = t_78*t_96;
+        const turtlebot3_nsmc_voltage_real t_99 = 10.0F*((isfinite(t_82)) ? ((!(t_82 > 0.0F)) ? 0.0F : (-t_83*t_98)) : NAN);
+        const turtlebot3_nsmc_voltage_real t_100 = v_omega_r_dot_*t_67;
+        const turtlebot3_nsmc_voltage_real t_101 = p->b_*t_2;
+        const turtlebot3_nsmc_voltage_real t_102 = turtlebot3_nsmc_voltage_div(p->R_a_*p->r_w_, p->k_t_*p->n_g_);
+        const turtlebot3_nsmc_voltage_real t_103 = t_49*t_75;
+        const turtlebot3_nsmc_voltage_real det_g = turtlebot3_nsmc_voltage_div(-2.0F*(p->k_t_*p->k_t_)*t_101*t_35, (p->R_a_*p->R_a_));
+        if (!(fabsf(det_g) > 0.000489F)) {
+            code = SMC_TURTLEBOT3_NSMC_VOLTAGE_ERR_SINGULAR;
+        } else {
+            u[0] = -t_102*t_62*((p->lambda_omega_*t_14) - (1.0F/20.0F*p->m_*t_101*((-t_100*((t_42*t_64) + (t_81*t_98) + (t_87*t_97) + (t_89*t_96) - t_93 - t_94 - t_95 - t_99)) + (t_33*t_36) - (10.0F*t_56) + (10.0F*t_57) - (t_63*((10.0F*p->lambda_omega_*t_58) + (10.0F*p->rho_omega_*turtlebot3_nsmc_voltage_fmax(-1.0F, turtlebot3_nsmc_voltage_fmin(1.0F, t_15*t_58))) - (t_21*t_23*t_60) + t_61)) - (t_64*t_68*v_y_e_) + (10.0F*t_69) + (t_72*((-t_52*t_60) + t_71)) + t_85 + (t_92*((10.0F*t_40) + (t_43*t_89) + (t_81*t_90) - t_86 + (t_87*t_88) - t_91)))) - (t_1*t_5) - t_16 + ((1.0F/10.0F)*t_18*t_20*t_23*t_32) - t_22);
+            u[1] = (1.0F/2.0F)*p->m_*t_102*((t_1*t_36) - (1.0F/10.0F*t_100*((26.0F*p->alpha22_*p->k2_*t_47*t_78*t_80*v_y_e_) + (10.0F*p->k2_*t_41*v_v_r_) - (t_103*t_96) - (t_75*t_97) - t_93 - t_94 - t_95 - t_99)) - t_56 + t_57 - (1.0F/10.0F*t_63*((-10.0F*p->lambda_omega_*t_14) + (10.0F*t_16) - (t_21*t_23*t_32) + t_61)) - (t_68*t_96) + t_69 + ((1.0F/10.0F)*t_72*((-t_32*t_52) + t_71)) + ((1.0F/10.0F)*t_85) + ((1.0F/10.0F)*t_92*((26.0F*p->alpha22_*p->k2_*v_omega_r_*t_47*t_78*t_80) + (10.0F*p->k2_*v_omega_r_dot_) - (t_103*t_43) - (t_75*t_88) - t_86 - t_91)));
+            if (!isfinite(u[0]) || !isfinite(u[1])) {
+                code = SMC_TURTLEBOT3_NSMC_VOLTAGE_ERR_NONFINITE_OUTPUT;
+            }
         }
     }
-    return SMC_TURTLEBOT3_NSMC_VOLTAGE_OK;
+    if (code != SMC_TURTLEBOT3_NSMC_VOLTAGE_OK) {
+        for (i = 0; i < SMC_TURTLEBOT3_NSMC_VOLTAGE_N_INPUTS; ++i) {
+            u[i] = 0.0F;
+        }
+    }
+    return code;
 }

@@ -25,7 +25,7 @@ from .package import CPackage
 from .precision import precision_of
 from .verify import strict_flags
 
-__all__ = ["BOARDS", "Board", "Firmware", "board_of", "build_firmware"]
+__all__ = ["BOARDS", "Board", "Firmware", "board_of", "build_firmware", "refuse_precision"]
 
 ICOUNT_SHIFT = 10
 """QEMU's ``-icount shift``: 2^10 ns of virtual time per instruction."""
@@ -123,13 +123,24 @@ class Board:
 
     def check_real(self, real: str) -> None:
         """Refuse a precision the board does not offer, naming ``real``."""
-        precision_of(real)
-        if real not in self.reals:
-            raise DesignError(
-                "real",
-                f"{self.name} offers {', '.join(self.reals)} only: its compiler's double is 32"
-                " bits, so a double build would not be double precision",
-            )
+        refuse_precision(self.name, self.reals, real)
+
+
+def refuse_precision(target: str, reals: tuple[str, ...], real: str) -> None:
+    """`DesignError` naming ``real`` when ``target`` offers only ``reals`` (a compiler whose
+    double is 32 bits offers float alone).
+
+    Examples
+    --------
+    >>> refuse_precision("avr", ("float",), "float")
+    """
+    precision_of(real)
+    if real not in reals:
+        raise DesignError(
+            "real",
+            f"{target} offers {', '.join(reals)} only: its compiler's double is 32 bits, so a"
+            " double build would not be double precision",
+        )
 
 
 _ARM_LINK = ("-nostartfiles", "--specs=nano.specs", "--specs=nosys.specs")

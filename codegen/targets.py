@@ -24,8 +24,8 @@ from .cortex_m4 import (
     host_outputs,
     tools_available,
 )
+from .firmware import refuse_precision
 from .package import CPackage, package_files
-from .precision import precision_of
 
 __all__ = [
     "ARM_FLAGS",
@@ -123,13 +123,7 @@ class Target:
         """Refuse, before any work, a precision the target does not offer (`DesignError`
         naming ``real``, the rule of `codegen.firmware.Board.check_real`) or a design name
         its files cannot take (naming ``name``)."""
-        precision_of(real)
-        if real not in self.reals:
-            raise DesignError(
-                "real",
-                f"{self.name} offers {', '.join(self.reals)} only: its compiler's double is 32"
-                " bits, so a double build would not be double precision",
-            )
+        refuse_precision(self.name, self.reals, real)
         self.file_names(name)
 
     def output_names(self, name: str) -> list[str]:

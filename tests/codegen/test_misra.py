@@ -212,10 +212,11 @@ def test_an_addon_that_is_missing_or_did_not_run_is_not_clean(
 # -- the manifest and the reports -------------------------------------------------------------
 
 
+# the report reaches the manifest in `build` for every package alike; two of each kind (a
+# stateless and a stateful law, each precision) show it, the findings of all are checked above
 @needs_gcc
 @pytest.mark.slow
-@pytest.mark.parametrize("real", PRECISIONS)
-@pytest.mark.parametrize("name", smc_design.BUILTIN_DESIGNS)
+@pytest.mark.parametrize(("name", "real"), [("paper_nsmc", "double"), ("paper_nsmc_sta", "float")])
 def test_every_manifest_holds_the_misra_report(misra, paper_laws, name, real):
     built = build(paper_laws[name], real, samples=200)
     manifest = json.loads(built.package.files[f"{name}.json"])

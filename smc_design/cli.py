@@ -913,6 +913,9 @@ _FLAGS = {
     "confidence": "--confidence",
     "scheduler": "--scheduler",
     "worst": "--worst",
+    "target": "--target",
+    "duration": "--duration",
+    "margin": "--margin",
 }
 # Python phrases of library messages -> the command line's words.
 _PHRASES = {"method='differential_evolution'": "--method differential_evolution"}

@@ -208,6 +208,13 @@ def test_cli_pil_json_and_files(tmp_path) -> None:  # type: ignore[no-untyped-de
         capture_output=True, text=True, check=False,
     )  # fmt: skip
     assert refused.returncode == 2 and "--real: avr offers float only" in refused.stderr
+    for flag, value, said in (("--duration", "0", "> 0"), ("--margin", "1", "[0, 1)")):
+        bad = subprocess.run(
+            [sys.executable, "-m", "smc_design.cli", "pil", "paper_nsmc", "--target", "host",
+             flag, value],
+            capture_output=True, text=True, check=False,
+        )  # fmt: skip
+        assert bad.returncode == 2 and f"error: {flag}: " in bad.stderr and said in bad.stderr
 
 
 BOARD_RUNS = [

@@ -291,10 +291,11 @@ def _notes(b: Bounds) -> list[str]:
         )
     if "generalized_super_twisting" in laws:
         notes.append(
-            "generalized_super_twisting: t_bound is a quadratic Lyapunov estimate in"
-            " zeta = (phi1(s), z), P chosen to minimize it, the k3 s term left out"
-            " (conservative); t_exact the exact time of the unperturbed law (dtau = phi1'(s) dt"
-            " makes the loop linear)."
+            "generalized_super_twisting: t_bound is a quadratic Lyapunov bound in"
+            " zeta = (phi1(s), z) free of the unit of s (lambda_min(Q, P), exponential decay at"
+            " rate lambda k3 while V is large, then the V^(1/2) phase), P chosen to minimize it;"
+            " t_exact the exact time of the unperturbed law (dtau = phi1'(s) dt makes the loop"
+            " linear)."
         )
     if b.smoothing.split()[0] != "sign":
         notes.append(

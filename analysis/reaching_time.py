@@ -302,19 +302,36 @@ def generalized_super_twisting_reaching_time(
 def generalized_super_twisting_lyapunov_bound(
     k1: float, k2: float, k3: float, s0: float, z0: float = 0.0
 ) -> float:
-    """A reaching-time bound of the unperturbed generalized STA from a quadratic Lyapunov
-    function of zeta = (phi1(s), z): dzeta/dt = phi1'(s) A zeta with A = [[-k1, 1], [-k2, 0]],
-    phi1'(s) >= 1/(2 |zeta|), so V' <= -lambda_min(Q)/(2 lambda_max(P)^(1/2)) V^(1/2) and
-    T <= 4 lambda_max(P)^(1/2) V(zeta0)^(1/2) / lambda_min(Q), with P chosen to minimize it
-    (Nelder-Mead over P = [[p1, p3], [p3, 1]], P > 0 and Q = -(A'P + PA) > 0). The k3 s term
-    only speeds the loop up and is left out: conservative.
+    """A reaching-time bound of the unperturbed generalized STA, free of the unit of s.
+
+    With zeta = (phi1(s), z), dzeta/dt = phi1'(s) A zeta, A = [[-k1, 1], [-k2, 0]], and
+    V = zeta'P zeta (A'P + PA = -Q < 0): V' = -phi1' zeta'Q zeta <= -phi1' lambda_min(Q, P) V
+    (the least generalized eigenvalue of the pencil). Two lower bounds of phi1' = 1/(2|s|^(1/2))
+    + k3 hold: k3, and 1/(2|zeta1|) with |zeta1|^2 <= (P^-1)_11 V on the level set. So V decays
+    at least exponentially (rate lambda k3) down to V* = 1/(4 (P^-1)_11 k3^2), and from there
+    as V' <= -lambda V^(1/2)/(2 (P^-1)_11^(1/2)):
+
+        T <= (ln(V0/V*) + 2)/(lambda k3)         where V0 > V*,
+        T <= 4 ((P^-1)_11 V0)^(1/2)/lambda       otherwise (and for k3 = 0),
+
+    with P = [[p1, p3], [p3, 1]] chosen to minimize it (Nelder-Mead over P > 0, Q > 0). Every
+    term is invariant under a change of the unit of s (s -> c s, k1 -> c^(1/2) k1, k2 -> c k2,
+    k3 -> c^(-1/2) k3): the same loop gets the same bound in any unit. (Earlier versions used
+    lambda_max(P)^(1/2) V0^(1/2)/lambda_min(Q), which compares entries of different units:
+    61.95 s for k1 = 8, k2 = 30, k3 = 2, s0 = 3, and 57,994 s for the same loop in
+    thousandths; this form gives 0.60 s in both, exact 0.34 s.)
 
     Examples
     --------
     >>> t = generalized_super_twisting_lyapunov_bound(8, 30, 2, 3.0)
-    >>> bool(t > generalized_super_twisting_reaching_time(8, 30, 2, 3.0))
+    >>> bool(generalized_super_twisting_reaching_time(8, 30, 2, 3.0) < t < 0.61)
+    True
+    >>> c = 1e3  # the same loop with s in thousandths
+    >>> bool(abs(generalized_super_twisting_lyapunov_bound(8 * c**0.5, 30 * c, 2 / c**0.5,
+    ...                                                    3.0 * c) - t) < 1e-9 * t)
     True
     """
+    from scipy.linalg import eigh
     from scipy.optimize import minimize
 
     zeta0 = np.array([math.copysign(math.sqrt(abs(s0)) + k3 * abs(s0), s0), z0])
@@ -325,10 +342,14 @@ def generalized_super_twisting_lyapunov_bound(
     def estimate(x: np.ndarray) -> float:
         p = np.array([[x[0], x[1]], [x[1], 1.0]])
         q = -(a.T @ p + p @ a)
-        p_eigen, q_eigen = np.linalg.eigvalsh(p), np.linalg.eigvalsh(q)
-        if p_eigen[0] <= 0 or q_eigen[0] <= 0:
+        if np.linalg.eigvalsh(p)[0] <= 0 or np.linalg.eigvalsh(q)[0] <= 0:
             return 1e300
-        return 4 * math.sqrt(p_eigen[-1]) * math.sqrt(float(zeta0 @ p @ zeta0)) / q_eigen[0]
+        rate = float(eigh(q, p, eigvals_only=True)[0])
+        spread = float(np.linalg.inv(p)[0, 0])
+        v0 = float(zeta0 @ p @ zeta0)
+        if k3 > 0 and v0 * 4 * spread * k3**2 > 1:
+            return (math.log(v0 * 4 * spread * k3**2) + 2) / (rate * k3)
+        return 4 * math.sqrt(spread * v0) / rate
 
     starts = (np.array([k2 + k1**2 / 2, -k1 / 2]), np.array([k2, 0.0]), np.array([2 * k2, -1.0]))
     found = [

@@ -364,3 +364,27 @@ def test_the_generalized_law_has_an_exact_reaching_time_additive_along_a_run():
     values = bounds.surfaces[0].values
     assert values["t_exact"] == pytest.approx(exact(8, 30, 2, 3.0))
     assert values["t_bound"] > values["t_exact"]  # the Lyapunov estimate bounds it
+
+
+@pytest.mark.parametrize(
+    ("k1", "k2", "k3", "s0"),
+    [
+        (8, 30, 2, 3.0),
+        (6, 20, 1e-9, 2.0),
+        (15, 10, 0.5, -10.0),
+        (8, 30, 0.0, 3.0),
+    ],
+)
+def test_the_generalized_bound_bounds_the_exact_time_in_any_unit_of_s(k1, k2, k3, s0):
+    """The generalized STA's Lyapunov bound is at least its exact time, and the same loop with
+    s in other units (s -> c s, k1 -> c^(1/2) k1, k2 -> c k2, k3 -> c^(-1/2) k3) gets the same
+    bound and the same exact time."""
+    from analysis.reaching_time import generalized_super_twisting_lyapunov_bound as bound
+    from analysis.reaching_time import generalized_super_twisting_reaching_time as exact
+
+    t_bound, t_exact = bound(k1, k2, k3, s0), exact(k1, k2, k3, s0)
+    assert t_exact < t_bound
+    for c in (1e-3, 1e3, 1e6):
+        scaled = (k1 * c**0.5, k2 * c, k3 / c**0.5, s0 * c)
+        assert bound(*scaled) == pytest.approx(t_bound, rel=1e-7)
+        assert exact(*scaled) == pytest.approx(t_exact, rel=1e-7)

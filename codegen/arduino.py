@@ -575,8 +575,9 @@ def _flat(library: CPackage) -> CPackage:
 def _driver() -> Path:
     """The simavr driver (`targets_data/simavr_sketch.c`), built once per process."""
     folder = _cache()
-    text = (resources.files("codegen") / "targets_data" / "simavr_sketch.c").read_text("utf-8")
-    (folder / "simavr_sketch.c").write_text(text, encoding="utf-8")
+    for name in ("simavr_sketch.c", "simavr_common.h"):
+        text = (resources.files("codegen") / "targets_data" / name).read_text("utf-8")
+        (folder / name).write_text(text, encoding="utf-8")
     program = folder / "simavr_sketch"
     done = run_tool(["gcc", "-O2", "-o", str(program), str(folder / "simavr_sketch.c"), "-lsimavr"])
     if done.returncode != 0:

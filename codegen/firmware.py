@@ -433,7 +433,8 @@ def _command(board: Board, folder: Path, elf: Path) -> list[str]:
     if board.emulator is not None:
         return board.emulator(elf)
     bridge = folder / "simavr_bridge"
-    (folder / "simavr_bridge.c").write_text(_data("simavr_bridge.c"), encoding="utf-8")
+    for name in ("simavr_bridge.c", "simavr_common.h"):
+        (folder / name).write_text(_data(name), encoding="utf-8")
     done = run_tool(["gcc", "-O2", "-o", str(bridge), str(folder / "simavr_bridge.c"), "-lsimavr"])
     if done.returncode != 0:
         raise ToolchainError(

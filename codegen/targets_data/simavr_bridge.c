@@ -21,6 +21,8 @@
 #include <simavr/sim_avr.h>
 #include <simavr/sim_elf.h>
 
+#include "simavr_common.h"
+
 #define GPIOR0_ADDRESS 0x3E
 #define GPIOR1_ADDRESS 0x4A
 
@@ -82,24 +84,8 @@ static uint8_t counter_read(struct avr_t *avr, avr_io_addr_t addr, void *param) 
     return byte;
 }
 
-/* simavr's messages (its loader's among them) would mix with the firmware's bytes on stdout */
-static void to_stderr(struct avr_t *avr, const int level, const char *format, va_list ap) {
-    (void)avr;
-    if (level <= LOG_ERROR) {
-        vfprintf(stderr, format, ap);
-    }
-}
-
-/* simavr sleeps in real time while the core sleeps; here a sleeping core waits for input */
-static void no_sleep(struct avr_t *avr, avr_cycle_count_t how_long) {
-    (void)avr;
-    (void)how_long;
-}
-
 int main(int argc, char **argv) {
-    elf_firmware_t firmware;
     avr_t *avr;
-    uint32_t flags = 0;
     avr_irq_t *input;
     uint8_t incoming[256];
     size_t incoming_length = 0, incoming_next = 0;
@@ -107,25 +93,10 @@ int main(int argc, char **argv) {
         fprintf(stderr, "usage: %s FIRMWARE.elf MCU FREQUENCY_HZ\n", argv[0]);
         return 3;
     }
-    avr_global_logger_set(to_stderr);
-    memset(&firmware, 0, sizeof(firmware));
-    if (elf_read_firmware(argv[1], &firmware) != 0) {
-        fprintf(stderr, "cannot read the firmware %s\n", argv[1]);
-        return 3;
-    }
-    avr = avr_make_mcu_by_name(argv[2]);
+    avr = made_avr(argv[1], argv[2], argv[3]);
     if (avr == NULL) {
-        fprintf(stderr, "simavr has no MCU %s\n", argv[2]);
         return 3;
     }
-    avr_init(avr);
-    avr_load_firmware(avr, &firmware);
-    avr->frequency = (uint32_t)strtoul(argv[3], NULL, 10);
-    avr->sleep = no_sleep;
-    avr->log = 0;
-    avr_ioctl(avr, AVR_IOCTL_UART_GET_FLAGS('0'), &flags);
-    flags &= ~AVR_UART_FLAG_STDIO;
-    avr_ioctl(avr, AVR_IOCTL_UART_SET_FLAGS('0'), &flags);
     avr_irq_register_notify(avr_io_getirq(avr, AVR_IOCTL_UART_GETIRQ('0'), UART_IRQ_OUTPUT),
                             uart_output, NULL);
     avr_irq_register_notify(avr_io_getirq(avr, AVR_IOCTL_UART_GETIRQ('0'), UART_IRQ_OUT_XON),

@@ -18,6 +18,8 @@
 #include <simavr/sim_avr.h>
 #include <simavr/sim_elf.h>
 
+#include "simavr_common.h"
+
 static int in_flight;        /* a byte handed to the USART, not yet taken */
 static int printed;          /* the sketch has printed something */
 static long answers;         /* lines printed that are not comments */
@@ -51,18 +53,6 @@ static void uart_xon(struct avr_irq_t *irq, uint32_t value, void *param) {
     in_flight = 0;
 }
 
-static void to_stderr(struct avr_t *avr, const int level, const char *format, va_list ap) {
-    (void)avr;
-    if (level <= LOG_ERROR) {
-        vfprintf(stderr, format, ap);
-    }
-}
-
-static void no_sleep(struct avr_t *avr, avr_cycle_count_t how_long) {
-    (void)avr;
-    (void)how_long;
-}
-
 static char *read_file(const char *path, size_t *length) {
     FILE *file = fopen(path, "rb");
     char *text = NULL;
@@ -91,9 +81,7 @@ static char *read_file(const char *path, size_t *length) {
 }
 
 int main(int argc, char **argv) {
-    elf_firmware_t firmware;
     avr_t *avr;
-    uint32_t flags = 0;
     avr_irq_t *input;
     char *lines;
     size_t length = 0, next = 0;
@@ -108,26 +96,11 @@ int main(int argc, char **argv) {
         fprintf(stderr, "cannot read the lines %s\n", argv[4]);
         return 3;
     }
-    avr_global_logger_set(to_stderr);
-    memset(&firmware, 0, sizeof(firmware));
-    if (elf_read_firmware(argv[1], &firmware) != 0) {
-        fprintf(stderr, "cannot read the firmware %s\n", argv[1]);
-        return 3;
-    }
-    avr = avr_make_mcu_by_name(argv[2]);
+    avr = made_avr(argv[1], argv[2], argv[3]);
     if (avr == NULL) {
-        fprintf(stderr, "simavr has no MCU %s\n", argv[2]);
         return 3;
     }
-    avr_init(avr);
-    avr_load_firmware(avr, &firmware);
-    avr->frequency = (uint32_t)strtoul(argv[3], NULL, 10);
-    avr->sleep = no_sleep;
-    avr->log = 0;
     limit = (avr_cycle_count_t)(strtod(argv[5], NULL) * avr->frequency);
-    avr_ioctl(avr, AVR_IOCTL_UART_GET_FLAGS('0'), &flags);
-    flags &= ~AVR_UART_FLAG_STDIO;
-    avr_ioctl(avr, AVR_IOCTL_UART_SET_FLAGS('0'), &flags);
     avr_irq_register_notify(avr_io_getirq(avr, AVR_IOCTL_UART_GETIRQ('0'), UART_IRQ_OUTPUT),
                             uart_output, NULL);
     avr_irq_register_notify(avr_io_getirq(avr, AVR_IOCTL_UART_GETIRQ('0'), UART_IRQ_OUT_XON),

@@ -31,18 +31,16 @@ import tempfile
 from collections.abc import Sequence
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import replace
-from importlib import resources
 from pathlib import Path
 from typing import Any
 
-import jinja2
 import numpy as np
 
 import smc_design
 from smc_design.core import DesignError, ToolchainError, run_tool
 
 from .abi import literal, macro_prefix
-from .package import CPackage, package_files
+from .package import CPackage, codegen_data, package_files, template_environment
 from .precision import precision_of
 
 __all__ = [
@@ -113,8 +111,6 @@ SIM_LINES = 16
 """Lines of test inputs the sketch is given over Serial in simavr."""
 SIM_SECONDS = 10
 """Simulated seconds the sketch may take to answer them all."""
-REPLY_TIMEOUT = 30.0
-"""Seconds the host build may take to answer a step (`codegen.link.Link`)."""
 SHADOWED_HEADERS = frozenset(
     # the C standard's, avr-libc's top-level, the AVR core's and its libraries', the IDE's
     # bundled libraries': the builder puts src/ on the -I path and picks a library by the name
@@ -295,16 +291,7 @@ def _sketch(package: CPackage, sketch: dict[str, Any]) -> str:
     m, name = package.manifest, package.name
     n_x, n_r = len(m["states"]), len(m["references"])
     precision = precision_of(package.real)
-    environment = jinja2.Environment(
-        loader=jinja2.FunctionLoader(
-            lambda file: (resources.files("codegen") / "templates_arduino" / file).read_text(
-                "utf-8"
-            )
-        ),
-        autoescape=False,
-        keep_trailing_newline=True,
-        undefined=jinja2.StrictUndefined,
-    )
+    environment = template_environment("templates_arduino")
     prefix = macro_prefix(name)
     context = {
         "name": name,
@@ -576,8 +563,7 @@ def _driver() -> Path:
     """The simavr driver (`targets_data/simavr_sketch.c`), built once per process."""
     folder = _cache()
     for name in ("simavr_sketch.c", "simavr_common.h"):
-        text = (resources.files("codegen") / "targets_data" / name).read_text("utf-8")
-        (folder / name).write_text(text, encoding="utf-8")
+        (folder / name).write_text(codegen_data("targets_data", name), encoding="utf-8")
     program = folder / "simavr_sketch"
     done = run_tool(["gcc", "-O2", "-o", str(program), str(folder / "simavr_sketch.c"), "-lsimavr"])
     if done.returncode != 0:
@@ -615,7 +601,7 @@ def _simulate(
     inputs stepped by the host build of the same C (`codegen.link`, from the same start and
     with dt the sample time)."""
     from .firmware import board_of, build_firmware
-    from .link import Link
+    from .pil import firmware_answers
 
     if shutil.which("gcc") is None:
         return {"ran": False, "reason": "missing: gcc (the simavr driver is built with it)"}
@@ -642,16 +628,13 @@ def _simulate(
             "ran": False,
             "reason": f"{len(answers)} of {len(rows)} lines answered: {reason[0]}",
         }
-    m = library.manifest
-    nx, n_u, n_c = len(m["states"]), len(m["inputs"]), len(m["controller_states"])
-    dt = m["sketch"]["sample_time"]
     host = folder / "host"
     host.mkdir()
-    firmware = build_firmware(_flat(library), board_of("host"), host)
-    with Link(firmware.command, "<f4", REPLY_TIMEOUT, "host") as link:
-        link.hello()
-        link.start(rows[0, :nx], n_c)
-        replies = [link.step(k, dt, row[:nx], row[nx:], n_u, n_c) for k, row in enumerate(rows)]
+    package = _flat(library)
+    firmware = build_firmware(package, board_of("host"), host)
+    replies = firmware_answers(
+        package, firmware, rows, "host", library.manifest["sketch"]["sample_time"]
+    )
     codes = [int(a[0]) for a in answers]
     codes_match = codes == [reply.code for reply in replies]
     errors = [

@@ -12,7 +12,6 @@ from typing import Any
 import smc_design
 from smc_design.output import OutputFolder
 
-from .firmware import BOARDS
 from .package import CPackage, generate, with_verification, write_package
 from .targets import Target, target_of
 from .trajectory import RunPoints
@@ -87,8 +86,6 @@ def build(
     """
     row = target_of(target)
     row.refuse(real, law.name)
-    if target in BOARDS:  # a precision the board does not offer is refused before any work
-        BOARDS[target].check_real(real)
     if run is None:
         package = generate(law, real, backend)
     else:  # the test vectors (and a target's run) follow the simulated run from its start

@@ -13,7 +13,6 @@ import re
 import shutil
 import subprocess
 import tempfile
-from importlib import resources
 from pathlib import Path
 from typing import Any
 
@@ -22,7 +21,7 @@ import numpy as np
 import smc_design
 from smc_design.core import ToolchainError, run_tool
 
-from .package import CPackage
+from .package import CPackage, codegen_data
 from .verify import compile_test_vectors, strict_flags
 
 __all__ = [
@@ -50,7 +49,7 @@ def tools_available() -> list[str]:
 
 
 def _data(name: str) -> str:
-    return (resources.files("codegen") / "targets_data" / name).read_text("utf-8")
+    return codegen_data("targets_data", name)
 
 
 def _write(package: CPackage, folder: Path) -> None:

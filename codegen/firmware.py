@@ -16,12 +16,11 @@ import re
 import shutil
 from collections.abc import Callable
 from dataclasses import dataclass
-from importlib import resources
 from pathlib import Path
 
 from smc_design.core import DesignError, ToolchainError, run_tool
 
-from .package import CPackage
+from .package import CPackage, codegen_data
 from .precision import precision_of
 from .verify import strict_flags
 
@@ -32,11 +31,42 @@ ICOUNT_SHIFT = 10
 
 
 def _data(name: str) -> str:
-    return (resources.files("codegen") / "targets_data" / name).read_text("utf-8")
+    return codegen_data("targets_data", name)
 
 
-def _qemu(machine: str) -> Callable[[Path], list[str]]:
-    def command(elf: Path) -> list[str]:
+Runner = Callable[[Path, Path], list[str]]
+"""``(elf, folder) -> command``: how a board runs a built firmware (serial port on stdin and
+stdout); ``folder`` is the build's, for a runner that builds a program of its own."""
+
+
+def _hosted(elf: Path, folder: Path) -> list[str]:
+    """The host build is a program: it runs itself."""
+    del folder
+    return [str(elf)]
+
+
+def _simavr(mcu: str, clock_hz: float) -> Runner:
+    """The firmware in simavr, through smc-design's bridge (built here against libsimavr)."""
+
+    def command(elf: Path, folder: Path) -> list[str]:
+        bridge = folder / "simavr_bridge"
+        for name in ("simavr_bridge.c", "simavr_common.h"):
+            (folder / name).write_text(_data(name), encoding="utf-8")
+        source = str(folder / "simavr_bridge.c")
+        done = run_tool(["gcc", "-O2", "-o", str(bridge), source, "-lsimavr"])
+        if done.returncode != 0:
+            raise ToolchainError(
+                "the simavr bridge does not build (install simavr and libsimavr-dev)",
+                done.stderr,
+            )
+        return [str(bridge), str(elf), mcu, str(int(clock_hz))]
+
+    return command
+
+
+def _qemu(machine: str) -> Runner:
+    def command(elf: Path, folder: Path) -> list[str]:
+        del folder
         return [
             "qemu-system-arm",
             "-M",
@@ -86,7 +116,7 @@ class Board:
     memory
         (flash, RAM) bytes of the emulated chip; ``None`` on the host.
     emulator
-        ``elf -> command`` that runs the firmware with its serial port on stdin and stdout.
+        How the built firmware runs, its serial port on stdin and stdout (`Runner`).
     reals
         The precisions the board offers (avr-gcc's ``double`` is 32 bits: float only).
     paint
@@ -97,6 +127,9 @@ class Board:
         The optimization flag of its builds.
     not_warned
         Warning flags of `codegen.verify.strict_flags` that mean nothing on the board.
+    link_script
+        The linker script of a board without a C runtime's own (its ``FLASH_SIZE`` and
+        ``RAM_SIZE`` are the row's `memory`), linked with newlib-nano and no start files.
     """
 
     name: str
@@ -110,12 +143,13 @@ class Board:
     port: str
     startup: tuple[str, ...]
     memory: tuple[int, int] | None
-    emulator: Callable[[Path], list[str]] | None
+    emulator: Runner
     reals: tuple[str, ...] = ("double", "float")
     paint: int = 0
     tools: tuple[str, ...] = ()
     optimization: str = "-O2"
     not_warned: tuple[str, ...] = ()
+    link_script: str | None = None
 
     def missing_tools(self) -> list[str]:
         """The programs of `tools` that are not installed."""
@@ -172,6 +206,7 @@ def _cortex_m(
         startup=("pil_startup_arm.c", "cortex_m_vectors.h"),
         memory=memory,
         emulator=_qemu(machine),
+        link_script="pil_arm.ld",
         paint=paint,
         tools=("arm-none-eabi-gcc", "arm-none-eabi-size", "qemu-system-arm"),
     )
@@ -192,7 +227,7 @@ BOARDS: dict[str, Board] = {
             port="pil_port_host.c",
             startup=(),
             memory=None,
-            emulator=None,
+            emulator=_hosted,
             tools=("gcc",),
         ),
         _cortex_m(
@@ -229,7 +264,7 @@ BOARDS: dict[str, Board] = {
             port="pil_port_avr.c",
             startup=(),
             memory=(32 << 10, 2 << 10),
-            emulator=None,  # the bridge is built first: `build_firmware`
+            emulator=_simavr("atmega328p", 16e6),
             reals=("float",),
             paint=640,
             tools=("avr-gcc", "avr-size", "gcc"),
@@ -383,8 +418,8 @@ def build_firmware(package: CPackage, board: Board, folder: Path) -> Firmware:
     )
     elf = folder / "pil_firmware.elf"
     link: list[str] = []
-    if board.memory is not None and board.compiler.startswith("arm"):
-        script = _data("pil_arm.ld")
+    if board.link_script is not None and board.memory is not None:
+        script = _data(board.link_script)
         script = script.replace("FLASH_SIZE", str(board.memory[0])).replace(
             "RAM_SIZE", str(board.memory[1])
         )
@@ -409,7 +444,7 @@ def build_firmware(package: CPackage, board: Board, folder: Path) -> Firmware:
         ],
         f"the processor-in-the-loop firmware for {board.name}",
     )
-    command = _command(board, folder, elf)
+    command = board.emulator(elf, folder)
     sizes = _sizes(board, elf) if board.memory is not None else {}
     if board.memory is not None and (
         sizes["flash"] > board.memory[0] or sizes["ram"] + board.paint > board.memory[1]
@@ -425,19 +460,3 @@ def build_firmware(package: CPackage, board: Board, folder: Path) -> Firmware:
         firmware=sizes,
         stack_static=_stack_usage(folder, package),
     )
-
-
-def _command(board: Board, folder: Path, elf: Path) -> list[str]:
-    if board.name == "host":
-        return [str(elf)]
-    if board.emulator is not None:
-        return board.emulator(elf)
-    bridge = folder / "simavr_bridge"
-    for name in ("simavr_bridge.c", "simavr_common.h"):
-        (folder / name).write_text(_data(name), encoding="utf-8")
-    done = run_tool(["gcc", "-O2", "-o", str(bridge), str(folder / "simavr_bridge.c"), "-lsimavr"])
-    if done.returncode != 0:
-        raise ToolchainError(
-            "the simavr bridge does not build (install simavr and libsimavr-dev)", done.stderr
-        )
-    return [str(bridge), str(elf), "atmega328p", str(int(board.clock_hz))]

@@ -23,16 +23,13 @@ import uuid
 import xml.etree.ElementTree as ET
 import zipfile
 from dataclasses import dataclass
-from importlib import resources
 from pathlib import Path
 from typing import Any
-
-import jinja2
 
 import smc_design
 from smc_design.core import ToolchainError, run_tool
 
-from .package import CPackage
+from .package import CPackage, codegen_data, template_environment
 from .precision import precision_of
 
 __all__ = [
@@ -51,7 +48,7 @@ _SAMPLE_TIME = 1e-3  # s: the communication step of a design without a sampled s
 
 
 def _template(name: str) -> str:
-    return (resources.files("codegen") / "templates_fmu" / name).read_text("utf-8")
+    return codegen_data("templates_fmu", name)
 
 
 def platform_folder() -> str:
@@ -204,16 +201,19 @@ def model_description(package: CPackage, law: smc_design.ControlLaw, sample_time
 
 def _wrapper(package: CPackage, law: smc_design.ControlLaw, sample_time: float) -> str:
     _, numbers = _variables(package)
-    environment = jinja2.Environment(undefined=jinja2.StrictUndefined, keep_trailing_newline=True)
-    return environment.from_string(_template("fmu.c.j2")).render(
-        name=package.name,
-        version=smc_design.__version__,
-        guid=_guid(package),
-        sampled=law.sampled,
-        period=repr(sample_time),
-        first_dt=repr(sample_time),
-        starts=bool(package.manifest.get("measured_starts")),
-        **numbers,
+    return (
+        template_environment("templates_fmu")
+        .get_template("fmu.c.j2")
+        .render(
+            name=package.name,
+            version=smc_design.__version__,
+            guid=_guid(package),
+            sampled=law.sampled,
+            period=repr(sample_time),
+            first_dt=repr(sample_time),
+            starts=bool(package.manifest.get("measured_starts")),
+            **numbers,
+        )
     )
 
 

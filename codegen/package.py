@@ -48,12 +48,14 @@ __all__ = [
     "CPackage",
     "check_ranges",
     "cmake_target",
+    "codegen_data",
     "determinant_threshold",
     "evaluate_rows",
     "generate",
     "literal",
     "macro_prefix",
     "package_files",
+    "template_environment",
     "with_verification",
     "write_package",
 ]
@@ -81,11 +83,32 @@ class CPackage:
     files: dict[str, str]
     manifest: dict[str, Any]
 
+    @property
+    def lengths(self) -> tuple[int, int, int, int]:
+        """(n_x, n_r, n_u, n_c): the lengths of x, r, u and the controller's state."""
+        m = self.manifest
+        return (
+            len(m["states"]),
+            len(m["references"]),
+            len(m["inputs"]),
+            len(m["controller_states"]),
+        )
 
-def _environment() -> jinja2.Environment:
-    loader = jinja2.FunctionLoader(
-        lambda name: (resources.files("codegen") / "templates" / name).read_text("utf-8")
-    )
+    @property
+    def singular_threshold(self) -> float:
+        """The C's threshold on |det G|, as the C holds it (the manifest's literal)."""
+        return float(str(self.manifest["singular_threshold"]).rstrip("Ff"))
+
+
+def codegen_data(folder: str, name: str) -> str:
+    """The text of ``codegen/<folder>/<name>`` (templates and fixed sources ship there)."""
+    return (resources.files("codegen") / folder / name).read_text("utf-8")
+
+
+def template_environment(folder: str = "templates") -> jinja2.Environment:
+    """The jinja2 environment of the templates in ``codegen/<folder>``: no escaping (the text
+    is C, XML is written by ElementTree), trailing newlines kept, an undefined name an error."""
+    loader = jinja2.FunctionLoader(lambda name: codegen_data(folder, name))
     return jinja2.Environment(
         loader=loader,
         autoescape=False,
@@ -416,7 +439,7 @@ def generate(
         "format": precision.format,
         "promote": precision.promote,
     }
-    environment = _environment()
+    environment = template_environment()
     manifest = {
         "name": name,
         "real": real,

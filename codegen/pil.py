@@ -31,6 +31,7 @@ from smc_design.studies import ControllerReply, ExternalRun, run_external, sampl
 from .firmware import Board, Firmware, board_of, build_firmware
 from .link import Link
 from .package import CPackage, generate
+from .precision import precision_of
 from .verify import check_recorded
 
 __all__ = [
@@ -39,6 +40,9 @@ __all__ = [
     "PIL_FILES",
     "PilResult",
     "StepCost",
+    "board_vectors",
+    "describe_board",
+    "firmware_answers",
     "pil",
 ]
 
@@ -379,24 +383,17 @@ def _finite(data: Any) -> Any:
     return data
 
 
+def _wire(package: CPackage) -> np.dtype:
+    """The package's real type as its bytes cross the link (the boards are little-endian)."""
+    return np.dtype(precision_of(package.real).numpy_dtype).newbyteorder("<")
+
+
 def _controller(
     package: CPackage, firmware: Firmware, fault: Callable | None = None, name: str = ""
 ) -> _OnBoard:
-    link = Link(
-        firmware.command,
-        "<f4" if package.real == "float" else "<f8",
-        REPLY_TIMEOUT,
-        name,
-    )
+    link = Link(firmware.command, _wire(package), REPLY_TIMEOUT, name)
     hello = link.hello()
-    manifest = package.manifest
-    expected = (
-        len(manifest["states"]),
-        len(manifest["references"]),
-        len(manifest["inputs"]),
-        len(manifest["controller_states"]),
-    )
-    if (hello.n_x, hello.n_r, hello.n_u, hello.n_c) != expected:
+    if (hello.n_x, hello.n_r, hello.n_u, hello.n_c) != package.lengths:
         link.close()
         raise DesignError("target", f"{name}: the firmware is not this design's controller")
     return _OnBoard(link, hello.n_u, hello.n_c, hello.overhead_ticks, fault=fault)
@@ -407,7 +404,6 @@ def _check(
 ) -> dict:
     """The board's answers against the law at the inputs it was sent (`verify.check_recorded`)."""
     answers = list(zip(run.codes.tolist(), run.commands, board.after))
-    threshold = float(str(package.manifest["singular_threshold"]).rstrip("Ff"))
     judged = check_recorded(
         law,
         package.real,
@@ -415,7 +411,7 @@ def _check(
         run.states,
         answers,
         run.sample_time,
-        threshold,
+        package.singular_threshold,
     )
     refused = int(np.count_nonzero(run.codes))
     return {
@@ -554,33 +550,20 @@ def board_vectors(target: str, package: CPackage, law: smc_design.ControlLaw) ->
         }
     board.check_real(package.real)
     rows = _vector_rows(law)
-    dtype = "<f4" if package.real == "float" else "<f8"
-    nx = len(package.manifest["states"])
-    n_u, n_c = len(package.manifest["inputs"]), len(package.manifest["controller_states"])
-    answers = {}
     with tempfile.TemporaryDirectory(prefix="smc_design_board_") as name:
         folder = Path(name)
-        built = None
-        for where, row in (("host", board_of("host")), (target, board)):
-            (folder / where).mkdir()
-            firmware = build_firmware(package, row, folder / where)
-            built = firmware if where == target else built
-            with Link(firmware.command, dtype, REPLY_TIMEOUT, where) as link:
-                link.hello()
-                link.start(rows[0, :nx], n_c)
-                replies = [
-                    link.step(k, 1e-3, row_[:nx], row_[nx:], n_u, n_c)
-                    for k, row_ in enumerate(rows)
-                ]
-            answers[where] = replies
-    host, mine = answers["host"], answers[target]
+        (folder / "host").mkdir()
+        (folder / "board").mkdir()
+        host_build = build_firmware(package, board_of("host"), folder / "host")
+        built = build_firmware(package, board, folder / "board")
+        host = firmware_answers(package, host_build, rows, "host")
+        mine = firmware_answers(package, built, rows, target)
     codes_match = all(a.code == b.code for a, b in zip(host, mine))
     good = [(a, b) for a, b in zip(host, mine) if a.code == 0 and b.code == 0]
     errors = [
         float(np.max(np.abs(b.command - a.command) / np.maximum(np.abs(a.command), 1.0)))
         for a, b in good
     ]
-    assert built is not None
     return {
         "name": target,
         "available": True,
@@ -593,6 +576,33 @@ def board_vectors(target: str, package: CPackage, law: smc_design.ControlLaw) ->
         "codes_match": codes_match,
         "max_rel_err": max(errors, default=0.0),
     }
+
+
+def firmware_answers(
+    package: CPackage, firmware: Firmware, rows: np.ndarray, name: str, dt: float = 1e-3
+) -> list[ControllerReply]:
+    """A built firmware's answers to ``rows`` (x, r) in a row, from the state the first row
+    starts, each step advanced by ``dt``.
+
+    Examples
+    --------
+    >>> import tempfile, pathlib, smc_design
+    >>> from codegen.firmware import board_of, build_firmware
+    >>> from codegen.package import generate
+    >>> package = generate(smc_design.load_design("paper_nsmc").derive())
+    >>> with tempfile.TemporaryDirectory() as folder:
+    ...     host = build_firmware(package, board_of("host"), pathlib.Path(folder))
+    ...     replies = firmware_answers(package, host, np.array([[0.1, 0, 0, 2, 1, 0, 0]]), "host")
+    >>> replies[0].code
+    0
+    """
+    on_board = _controller(package, firmware, name=name)
+    n_x = package.lengths[0]
+    try:
+        on_board.start(rows[0, :n_x])
+        return [on_board.step(k, dt, row[:n_x], row[n_x:]) for k, row in enumerate(rows)]
+    finally:
+        on_board.link.close()
 
 
 def _vector_rows(law: smc_design.ControlLaw) -> np.ndarray:

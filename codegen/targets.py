@@ -24,7 +24,7 @@ from .cortex_m4 import (
     host_outputs,
     tools_available,
 )
-from .firmware import refuse_precision
+from .firmware import BOARDS, refuse_precision
 from .package import CPackage, package_files
 
 __all__ = [
@@ -181,6 +181,7 @@ TARGETS: Mapping[str, Target] = {
             " sized, and the test vectors run in simavr over its serial port",
             partial(_board_check, "avr"),
             _describe_board,
+            reals=BOARDS["avr"].reals,
         ),
         Target(
             "fmu",

@@ -805,7 +805,7 @@ def verify(
         package.name, real, backend, samples=samples, tolerance=precision_of(real).tolerance
     )
     result.ranges = {n: [float(lo), float(hi)] for n, (lo, hi) in law.operating_ranges.items()}
-    threshold = float(package.manifest["singular_threshold"].rstrip("F"))  # as the C has it
+    threshold = package.singular_threshold  # as the C has it
     with tempfile.TemporaryDirectory(prefix="smc_design_verify_") as name:
         folder = Path(name)
         compiled = _Compiled(_build_library(package, folder), package)

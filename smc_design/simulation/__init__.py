@@ -16,6 +16,7 @@ from .loop import (
     LoopInputs,
     SimulationError,
     SimulationResult,
+    cached_loop,
     reference_signals,
     simulate,
 )
@@ -50,6 +51,7 @@ __all__ = [
     "accumulator_start",
     "accumulator_step",
     "blown_up",
+    "cached_loop",
     "check_finite",
     "compiled_function",
     "compute_metrics",

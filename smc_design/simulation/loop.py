@@ -57,6 +57,7 @@ __all__ = [
     "LoopInputs",
     "SimulationError",
     "SimulationResult",
+    "cached_loop",
     "reference_signals",
     "simulate",
 ]
@@ -854,7 +855,7 @@ def simulate(
     True
     """
     design = as_design(design)
-    loop = _cached_loop(design, scenario or design.scenario)
+    loop = cached_loop(design, scenario or design.scenario)
     loop.check_trajectory_memory()
     p = loop.law.parameter_vector(parameters)
     states, record = loop.run(p)
@@ -871,10 +872,19 @@ _LOOPS: dict[str, ClosedLoop] = {}
 _LOOP_CACHE_SIZE = 8
 
 
-def _cached_loop(design: Design, scenario: Scenario | None) -> ClosedLoop:
+def cached_loop(design: Design, scenario: Scenario | None) -> ClosedLoop:
     """The closed loop of a design and scenario, built once per content in this process: a
     repeated `simulate` of the same design (the same file, even loaded again) reuses the
-    compiled rollout."""
+    compiled rollout, and a run with a controller outside the loop
+    (`smc_design.studies.run_external`) its functions.
+
+    Examples
+    --------
+    >>> from smc_design.schema import load_design
+    >>> design = load_design("paper_nsmc")
+    >>> cached_loop(design, design.scenario) is cached_loop(design, design.scenario)
+    True
+    """
     if scenario is None:
         raise DesignError("scenario", "missing: the design has no [scenario] and none was given")
     key = loop_key(design.document, scenario)

@@ -22,7 +22,7 @@ import numpy as np
 from ..core.errors import DesignError
 from ..core.integrators import METHODS
 from ..schema import Design, Scenario
-from ..simulation import ClosedLoop, SimulationResult, reference_values
+from ..simulation import SimulationResult, cached_loop, reference_values
 
 __all__ = ["ControllerReply", "ExternalController", "ExternalRun", "run_external", "sampled"]
 
@@ -162,7 +162,7 @@ def run_external(
     ((501, 3), 0)
     """
     scenario = sampled(scenario or design.scenario or _missing())
-    loop = ClosedLoop.of(design, scenario)
+    loop = cached_loop(design, scenario)  # its functions, not its state, are used: shared
     p = loop.parameter_vector()
     z = loop.initial_state()
     noise = loop.noise()

@@ -318,12 +318,7 @@ class Firmware:
 def _config(package: CPackage, board: Board) -> str:
     """pil_config.h: which controller the fixed firmware calls (a checked name and numbers)."""
     m, name = package.manifest, package.name
-    n_x, n_r, n_u, n_c = (
-        len(m["states"]),
-        len(m["references"]),
-        len(m["inputs"]),
-        len(m["controller_states"]),
-    )
+    n_x, n_r, n_u, n_c = package.lengths
     size = precision_of(package.real).numpy_dtype(0).itemsize
     payload = max(4 + (1 + n_x + n_r) * size, 12 + (n_u + n_c) * size, 16)
     lines = [

@@ -6,6 +6,7 @@ take every row.
 
 from __future__ import annotations
 
+import importlib
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from functools import partial
@@ -42,38 +43,14 @@ __all__ = [
 Check = Callable[[CPackage, smc_design.ControlLaw], dict[str, Any]]
 
 
-def _board_check(name: str, package: CPackage, law: smc_design.ControlLaw) -> dict[str, Any]:
-    from .pil import board_vectors  # the loop's machinery only when a board is asked for
+def _later(module: str, name: str) -> Callable[..., Any]:
+    """``codegen.<module>.<name>``, imported when first called: a target's machinery (the
+    loop, FMPy's checks) only when that target is asked for."""
 
-    return board_vectors(name, package, law)
+    def call(*args: Any) -> Any:
+        return getattr(importlib.import_module(f".{module}", __package__), name)(*args)
 
-
-def _fmu_check(
-    package: CPackage, law: smc_design.ControlLaw, sample_time: float | None
-) -> dict[str, Any]:
-    from .fmu import fmu_check  # FMU's machinery only when an FMU is asked for
-
-    return fmu_check(package, law, sample_time)
-
-
-def _fmu_files(
-    package: CPackage, law: smc_design.ControlLaw, report: dict[str, Any]
-) -> dict[str, bytes]:
-    from .fmu import fmu_files
-
-    return fmu_files(package, law, report)
-
-
-def _describe_fmu(report: dict[str, Any]) -> str:
-    from .fmu import describe_fmu
-
-    return describe_fmu(report)
-
-
-def _describe_board(report: dict[str, Any]) -> str:
-    from .pil import describe_board
-
-    return describe_board(report)
+    return call
 
 
 @dataclass(frozen=True)
@@ -172,15 +149,15 @@ TARGETS: Mapping[str, Target] = {
             "cortex-m0",
             "a Cortex-M0 without FPU (software float): the processor-in-the-loop firmware"
             " built, sized, and the test vectors run on QEMU (microbit) over its serial port",
-            partial(_board_check, "cortex-m0"),
-            _describe_board,
+            partial(_later("pil", "board_vectors"), "cortex-m0"),
+            _later("pil", "describe_board"),
         ),
         Target(
             "avr",
             "an ATmega328P (Arduino Uno class), float only: the firmware built with avr-gcc,"
             " sized, and the test vectors run in simavr over its serial port",
-            partial(_board_check, "avr"),
-            _describe_board,
+            partial(_later("pil", "board_vectors"), "avr"),
+            _later("pil", "describe_board"),
             reals=BOARDS["avr"].reals,
         ),
         Target(
@@ -188,11 +165,11 @@ TARGETS: Mapping[str, Target] = {
             "an FMI 2.0 co-simulation FMU of the controller (<name>.fmu beside the package:"
             " sources, modelDescription.xml, this platform's binary), validated with FMPy where"
             " it is installed",
-            _fmu_check,  # type: ignore[arg-type]
-            _describe_fmu,
+            _later("fmu", "fmu_check"),
+            _later("fmu", "describe_fmu"),
             timed=True,
             outputs=lambda name: (f"{name}.fmu",),
-            files=_fmu_files,
+            files=_later("fmu", "fmu_files"),
         ),
         Target(
             "arduino",

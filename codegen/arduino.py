@@ -40,7 +40,7 @@ import smc_design
 from smc_design.core import DesignError, ToolchainError, run_tool
 
 from .abi import literal, macro_prefix
-from .package import CPackage, codegen_data, package_files, template_environment
+from .package import CPackage, _vectors, package_files, template_environment
 from .precision import precision_of
 
 __all__ = [
@@ -195,12 +195,9 @@ def library_package(package: CPackage, period: float | None = None) -> CPackage:
     >>> library.manifest["sketch"]
     {'sample_time': 0.002, 'sample_us': 2000, 'baud': 115200}
     """
-    if package.real != "float":
-        raise DesignError(
-            "real",
-            f"an Arduino library is float only, not {package.real}: avr-gcc's double is 32"
-            " bits, so a double build would not be double precision",
-        )
+    from .firmware import refuse_precision
+
+    refuse_precision("arduino", ("float",), package.real)
     names = library_names(package.name)
     period = DEFAULT_PERIOD if period is None else period
     sketch = {"sample_time": float(period), "sample_us": _microseconds(period), "baud": BAUD}
@@ -513,7 +510,7 @@ def arduino(
         folder = Path(name)
         elf = build_sketch(library, folder)
         sizes = _sizes(elf)
-        simulated = _simulate(library, law, elf, folder)
+        simulated = _simulate(package, library, law, elf, folder)
     version = run_tool(["avr-gcc", "-dumpversion"]).stdout.strip()
     return {
         "name": "arduino",
@@ -551,33 +548,17 @@ def arduino_files(
     return {path: text.encode("utf-8") for path, text in library.files.items()}
 
 
-def _flat(library: CPackage) -> CPackage:
-    """The library's C as a plain package (header and source at the top)."""
-    header, source = package_files(library.name)[:2]
-    files = {header: library.files[f"src/{header}"], source: library.files[f"src/{source}"]}
-    return replace(library, files=files)
-
-
 @functools.lru_cache(maxsize=1)
 def _driver() -> Path:
     """The simavr driver (`targets_data/simavr_sketch.c`), built once per process."""
-    folder = _cache()
-    for name in ("simavr_sketch.c", "simavr_common.h"):
-        (folder / name).write_text(codegen_data("targets_data", name), encoding="utf-8")
-    program = folder / "simavr_sketch"
-    done = run_tool(["gcc", "-O2", "-o", str(program), str(folder / "simavr_sketch.c"), "-lsimavr"])
-    if done.returncode != 0:
-        raise ToolchainError(
-            "the simavr driver does not build (install simavr and libsimavr-dev)", done.stderr
-        )
-    return program
+    from .firmware import simavr_program
+
+    return simavr_program("simavr_sketch.c", _cache(), "driver")
 
 
 def _rows(law: smc_design.ControlLaw) -> np.ndarray:
     """`SIM_LINES` test inputs, each a multiple of 2^-10: exact in float and in a short
     decimal, so that the sketch's strtod and the host read the same numbers."""
-    from .package import _vectors
-
     return np.round(_vectors(law, SIM_LINES) * 1024.0) / 1024.0
 
 
@@ -595,7 +576,7 @@ def _answers(text: str) -> list[list[float]]:
 
 
 def _simulate(
-    library: CPackage, law: smc_design.ControlLaw, elf: Path, folder: Path
+    package: CPackage, library: CPackage, law: smc_design.ControlLaw, elf: Path, folder: Path
 ) -> dict[str, Any]:
     """The sketch in simavr, fed `SIM_LINES` lines over Serial one at a time, and the same
     inputs stepped by the host build of the same C (`codegen.link`, from the same start and
@@ -630,7 +611,6 @@ def _simulate(
         }
     host = folder / "host"
     host.mkdir()
-    package = _flat(library)
     firmware = build_firmware(package, board_of("host"), host)
     replies = firmware_answers(
         package, firmware, rows, "host", library.manifest["sketch"]["sample_time"]

@@ -106,6 +106,7 @@ def controller_robustness(
         if real is not None:
             raise DesignError("real", "only with the C controller (controller='c')")
         return robustness(design, **study)
+    design = sampled_design(as_design(design))  # the study's own: its law derived once
     c = generated_controller(design, real or "double")
     return robustness(design, controller=c, **study)
 

@@ -24,7 +24,15 @@ from .package import CPackage, codegen_data
 from .precision import precision_of
 from .verify import strict_flags
 
-__all__ = ["BOARDS", "Board", "Firmware", "board_of", "build_firmware", "refuse_precision"]
+__all__ = [
+    "BOARDS",
+    "Board",
+    "Firmware",
+    "board_of",
+    "build_firmware",
+    "refuse_precision",
+    "simavr_program",
+]
 
 ICOUNT_SHIFT = 10
 """QEMU's ``-icount shift``: 2^10 ns of virtual time per instruction."""
@@ -49,19 +57,25 @@ def _simavr(mcu: str, clock_hz: float) -> Runner:
     """The firmware in simavr, through smc-design's bridge (built here against libsimavr)."""
 
     def command(elf: Path, folder: Path) -> list[str]:
-        bridge = folder / "simavr_bridge"
-        for name in ("simavr_bridge.c", "simavr_common.h"):
-            (folder / name).write_text(_data(name), encoding="utf-8")
-        source = str(folder / "simavr_bridge.c")
-        done = run_tool(["gcc", "-O2", "-o", str(bridge), source, "-lsimavr"])
-        if done.returncode != 0:
-            raise ToolchainError(
-                "the simavr bridge does not build (install simavr and libsimavr-dev)",
-                done.stderr,
-            )
+        bridge = simavr_program("simavr_bridge.c", folder, "bridge")
         return [str(bridge), str(elf), mcu, str(int(clock_hz))]
 
     return command
+
+
+def simavr_program(source: str, folder: Path, what: str) -> Path:
+    """One of smc-design's simavr drivers (``targets_data/<source>``, with its
+    ``simavr_common.h``) built in ``folder`` against libsimavr; the program's path. ``what``
+    names it in the error ("bridge", "driver")."""
+    for name in (source, "simavr_common.h"):
+        (folder / name).write_text(_data(name), encoding="utf-8")
+    program = folder / Path(source).stem
+    done = run_tool(["gcc", "-O2", "-o", str(program), str(folder / source), "-lsimavr"])
+    if done.returncode != 0:
+        raise ToolchainError(
+            f"the simavr {what} does not build (install simavr and libsimavr-dev)", done.stderr
+        )
+    return program
 
 
 def _qemu(machine: str) -> Runner:

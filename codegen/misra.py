@@ -249,8 +249,7 @@ class MisraReport:
 
 
 def _order(finding: Finding) -> tuple[int, int, str, int]:
-    major, minor = finding.rule.split(".")
-    return int(major), int(minor), finding.file, finding.line
+    return (*_rule_key(finding.rule), finding.file, finding.line)
 
 
 def _rule_key(rule: str) -> tuple[int, int]:
@@ -285,8 +284,12 @@ def parse_findings(xml_text: str) -> list[Finding]:
     >>> parse_findings(text)
     [Finding(rule='15.5', file='law.c', line=42, column=13, message='misra violation')]
     """
+    return _findings(_results(xml_text))
+
+
+def _findings(root: ElementTree.Element) -> list[Finding]:
     findings = []
-    for error in _errors(xml_text):
+    for error in _errors(root):
         match = _RULE.match(error.get("id", ""))
         if match is None:
             continue
@@ -300,27 +303,31 @@ def parse_findings(xml_text: str) -> list[Finding]:
     return findings
 
 
-def _errors(xml_text: str) -> list[ElementTree.Element]:
+def _results(xml_text: str) -> ElementTree.Element:
+    """cppcheck's XML (version 2), parsed once; `ValueError` when it is not that."""
     try:
         root = ElementTree.fromstring(xml_text)
     except ElementTree.ParseError as exc:
         raise ValueError(f"cppcheck output: not XML ({exc})") from None
-    errors = root.find("errors")
-    if root.tag != "results" or errors is None:
+    if root.tag != "results" or root.find("errors") is None:
         raise ValueError("cppcheck output: no <results><errors> (not --xml version 2)")
-    return list(errors.iter("error"))
+    return root
 
 
-def _version(xml_text: str) -> str:
-    element = ElementTree.fromstring(xml_text).find("cppcheck")
+def _errors(root: ElementTree.Element) -> list[ElementTree.Element]:
+    return list(root.find("errors").iter("error"))  # type: ignore[union-attr]
+
+
+def _version(root: ElementTree.Element) -> str:
+    element = root.find("cppcheck")
     return "" if element is None else element.get("version", "")
 
 
-def _tool_errors(xml_text: str) -> list[str]:
+def _tool_errors(root: ElementTree.Element) -> list[str]:
     """cppcheck's own errors (a file it could not parse, an addon that failed)."""
     return [
         f"{e.get('id')}: {e.get('msg')}"
-        for e in _errors(xml_text)
+        for e in _errors(root)
         if e.get("severity") == "error" and not _RULE.match(e.get("id", ""))
     ]
 
@@ -466,8 +473,8 @@ def check_files(folder: Path, names: Sequence[str]) -> MisraReport:
     if _MISSING_ADDON in done.stdout + done.stderr:
         return MisraReport("addon not installed", files=tuple(names), seconds=seconds)
     try:
-        found = parse_findings(done.stderr)
-        version, problems = _version(done.stderr), _tool_errors(done.stderr)
+        root = _results(done.stderr)
+        found, version, problems = _findings(root), _version(root), _tool_errors(root)
     except ValueError as exc:
         return MisraReport(f"failed: {exc}", files=tuple(names), seconds=seconds)
     probed = [f for f in found if Path(f.file) == probe]

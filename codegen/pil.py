@@ -30,7 +30,7 @@ from smc_design.studies import ControllerReply, ExternalRun, run_external, sampl
 
 from .firmware import Board, Firmware, board_of, build_firmware
 from .link import Link
-from .package import CPackage, generate
+from .package import DEFAULT_VECTORS, CPackage, _vectors, generate
 from .precision import precision_of
 from .verify import check_recorded
 
@@ -606,8 +606,6 @@ def firmware_answers(
 
 
 def _vector_rows(law: smc_design.ControlLaw) -> np.ndarray:
-    from .package import DEFAULT_VECTORS, _vectors
-
     return _vectors(law, DEFAULT_VECTORS)
 
 

@@ -14,16 +14,20 @@ from typing import Any
 import casadi
 import numpy as np
 
-from ..core.backends import sympy_to_casadi
 from ..core.errors import DesignError, ToolchainError
 from ..core.integrators import Adaptive
 from ..schema.design import Design, as_design
-from ..schema.scenario import TIME, Scenario
+from ..schema.scenario import Scenario
 from ..synthesis.law import ControlLaw
-from .loop import MAX_TRAJECTORY_BYTES, ClosedLoop, SimulationError, SimulationResult
+from .loop import (
+    MAX_TRAJECTORY_BYTES,
+    ClosedLoop,
+    SimulationError,
+    SimulationResult,
+    reference_vector,
+)
 from .metrics import METRIC_NAMES, metrics_from_accumulator
 from .native import GeneratedController, NativeBatch, NativeControllerBatch, native_available
-from .result import reference_signals
 
 __all__ = ["Batch", "BatchResult", "simulate_batch"]
 
@@ -268,14 +272,13 @@ def _check_controller(loop: ClosedLoop, controller: GeneratedController) -> None
 def _controller_read(loop: ClosedLoop) -> casadi.Function:
     """``smc_loop_read(z_acc, t, w, p) -> (y, r)``: what the controller reads at an update,
     the measurement (`ClosedLoop.measurement`: noise and quantization included) and the
-    reference vector (`reference_signals`)."""
+    reference vector (`reference_vector`)."""
     z_acc = casadi.SX.sym("z", loop.metric_layout.size)
     t = casadi.SX.sym("t")
     w = casadi.SX.sym("w", len(loop.signal_names))
     p = casadi.SX.sym("p", loop.n_parameters)
     y = loop.measurement(z_acc[: loop.n_state], t, w, p)
-    signals = reference_signals(loop.scenario, loop.law)
-    r = casadi.vertcat(casadi.SX(0, 1), *(sympy_to_casadi(e, {TIME: t}) for e in signals))
+    r = casadi.vertcat(casadi.SX(0, 1), reference_vector(loop.scenario, loop.law, t))
     return casadi.Function("smc_loop_read", [z_acc, t, w, p], [y, r])
 
 

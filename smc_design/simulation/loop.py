@@ -59,12 +59,14 @@ __all__ = [
     "SimulationResult",
     "cached_loop",
     "reference_signals",
+    "reference_vector",
     "simulate",
 ]
 
 
-def _reference_functions(scenario: Scenario, law: ControlLaw, t: Any) -> Any:
-    """`reference_signals` at time ``t``, as one CasADi vector."""
+def reference_vector(scenario: Scenario, law: ControlLaw, t: Any) -> Any:
+    """`reference_signals` at time ``t`` (a CasADi symbol or number), as one CasADi vector
+    (0 x 1 for a law without references)."""
     return casadi.vertcat(
         *(sympy_to_casadi(e, {TIME: t}) for e in reference_signals(scenario, law))
     )
@@ -270,7 +272,7 @@ class ClosedLoop:
             )
 
         def errors(zz: Any, tt: Any) -> Any:
-            return plant.casadi_errors(part(zz, "plant"), _reference_functions(sc, law, tt))
+            return plant.casadi_errors(part(zz, "plant"), reference_vector(sc, law, tt))
 
         def measure(zz: Any, tt: Any, w: Any) -> Any:
             """What the controller reads: its outputs of the error state, plus noise, rounded
@@ -284,7 +286,7 @@ class ClosedLoop:
             return casadi.vertcat(*y)
 
         def command(zz: Any, tt: Any, w: Any) -> tuple[Any, Any]:
-            r = _reference_functions(sc, law, tt)
+            r = reference_vector(sc, law, tt)
             u, _, c_rate = law.casadi_expressions(
                 measure(zz, tt, w), r, p_law, part(zz, "controller"), dt=period
             )
@@ -292,7 +294,7 @@ class ClosedLoop:
 
         def loop_rates(zz: Any, tt: Any, u: Any, c_rate: Any) -> Any:
             applied = casadi.fmin(casadi.fmax(u, low), high) + disturbance(tt)
-            r = _reference_functions(sc, law, tt)
+            r = reference_vector(sc, law, tt)
             plant_rates = plant.casadi_rates(
                 part(zz, "plant"), applied, r, p_law, law.parameter_symbols, given
             )
@@ -336,7 +338,7 @@ class ClosedLoop:
             advanced = casadi.if_else(failing > 0, casadi.DM.nan(self.n_state, 1), advanced)
         u_now = hold if hold is not None else fresh
         saturated = casadi.fmin(casadi.fmax(u_now, low), high)
-        r_now = _reference_functions(sc, law, t)
+        r_now = reference_vector(sc, law, t)
         e_now = errors(z, t)
         # the surfaces on the true states (an output-feedback law's own are on its estimates)
         truth = law.on_true_state
@@ -640,7 +642,7 @@ class ClosedLoop:
     def _fail_values(self, z: Any, t: Any) -> Any:
         """Each ``fail_when`` expression at (z, t), of the plant's states, the errors and t."""
         part = self.state_layout.part
-        r = _reference_functions(self.scenario, self.law, t)
+        r = reference_vector(self.scenario, self.law, t)
         errors = self.plant.casadi_errors(part(z, "plant"), r)
         mapping: dict[Any, Any] = {s: part(z, "plant")[i] for i, s in enumerate(self.plant.states)}
         mapping.update({s: errors[i] for i, s in enumerate(self.law.model.states)})
@@ -672,7 +674,7 @@ class ClosedLoop:
         z, t = casadi.SX.sym("z", self.n_state), casadi.SX.sym("t")
         p = casadi.SX.sym("p", self.n_parameters)
         y = self.measurement(z, t, casadi.SX.zeros(len(self.signal_names)), p)
-        r = _reference_functions(self.scenario, law, t)
+        r = reference_vector(self.scenario, law, t)
         c = self.state_layout.part(z, "controller")
         mapping = law.casadi_symbols(y, r, p[: len(law.parameters)], c=c, dt=self.law_period)
         values = [sympy_to_casadi(term, mapping) for term in terms]

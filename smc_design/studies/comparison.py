@@ -9,6 +9,7 @@ the samples, and the samples whose verdict (converged by the horizon or not) dif
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 from typing import Any
@@ -17,7 +18,7 @@ import numpy as np
 
 from ..core.errors import DesignError
 from ..simulation.metrics import METRIC_NAMES
-from .robustness import RobustnessResult
+from .robustness import RobustnessResult, _finite_or_none
 
 __all__ = ["ControllerComparison", "certificate_of"]
 
@@ -83,7 +84,7 @@ class ControllerComparison:
                 "design", f"the studies differ: {self.law.design.name} and {self.c.design.name}"
             )
 
-    @property
+    @functools.cached_property
     def samples(self) -> np.ndarray:
         """The sample numbers both studies ran (all of them unless one was interrupted)."""
         return np.intersect1d(self.law.indices, self.c.indices)
@@ -171,7 +172,3 @@ class ControllerComparison:
             + f"; max |convergence time difference| {settled}, max |max error difference|"
             f" {errors}",
         ]
-
-
-def _finite_or_none(value: float) -> float | None:
-    return value if math.isfinite(value) else None

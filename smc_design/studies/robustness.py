@@ -259,7 +259,7 @@ class SampleRunner:
                 out[name][rows] = np.where(blew_up, np.nan, values[name])
             out["bad_time"][rows] = bad
             out["envelope"][rows] = probes
-            if "refused_updates" in values:
+            if self.controller is not None:
                 out["refused_updates"][rows] = values["refused_updates"]
         out["values"] = draws.values
         out["noise_seeds"] = draws.noise_seeds
@@ -285,16 +285,16 @@ class SampleRunner:
         # an observer that starts from its sensor's reading reads the drawn initial state
         # (and the drawn resolution)
         starts[:, : loop.n_state] = loop.with_measured_starts(starts[:, : loop.n_state], parameters)
-        noisy = loop.noise_levels() or self.uncertainty.group("noise")
-        if not noisy:
+        nominal = loop.noise_levels()
+        if not (nominal or self.uncertainty.group("noise")):
             return starts, parameters, None
         noise_columns = {
             name.partition(".")[2]: k for k, name in enumerate(names) if name.startswith("noise.")
         }
         noise = np.empty((rows.size, self.scenario.steps + 1, len(loop.signal_names)))
         for j, row in enumerate(rows):
-            levels = loop.noise_levels()
-            levels.update({n: float(draws.values[row, k]) for n, k in noise_columns.items()})
+            drawn = {n: float(draws.values[row, k]) for n, k in noise_columns.items()}
+            levels = {**nominal, **drawn}
             noise[j] = loop.noise(int(draws.noise_seeds[row]), levels).T
         return starts, parameters, noise
 

@@ -23,7 +23,7 @@ import json
 import os
 import shutil
 import tempfile
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from functools import partial
@@ -114,47 +114,18 @@ class NativeBatch:
     """
 
     def __init__(self, step: casadi.Function, samples: int, dt: float) -> None:
-        compiler = shutil.which("gcc") or shutil.which("cc")
-        if compiler is None:
-            raise ToolchainError("no C compiler (gcc or cc) on the PATH")
         self.samples, self.dt = samples, dt
         self.n_state = step.size1_in(0)
         self.n_noise = step.size1_in(2)
         self.n_parameters = step.size1_in(4)
-        folder = Path(tempfile.mkdtemp(prefix="smc_design_native_"))
-        try:
-            self._library = self._compile(compiler, step, folder)
-        finally:
-            shutil.rmtree(folder, ignore_errors=True)  # a loaded library outlives its file
+        self._library = _loaded(
+            lambda compiler, folder: _shared_library(
+                compiler, folder, [step], "smc_step.c", _DRIVER, [], "the native batch driver"
+            )
+        )
         self._run = self._library.smc_batch
         self._run.restype = ctypes.c_int
         self._run.argtypes = [ctypes.c_long] * 7 + [ctypes.c_double] + [_DOUBLE_P] * 6
-
-    @staticmethod
-    def _compile(compiler: str, step: casadi.Function, folder: Path) -> ctypes.CDLL:
-        generator = casadi.CodeGenerator("smc_step.c", {"with_header": True})
-        generator.add(step)
-        generator.generate(f"{folder}/")
-        (folder / "driver.c").write_text(_DRIVER)
-        library = folder / "libsmcbatch.so"
-        built = run_tool(
-            [
-                compiler,
-                *PORTABLE_FLAGS,
-                "-shared",
-                "-fPIC",
-                "-o",
-                str(library),
-                str(folder / "driver.c"),
-                str(folder / "smc_step.c"),
-                "-lm",
-            ]
-        )
-        if built.returncode != 0:
-            raise ToolchainError(
-                f"the native batch driver does not compile ({compiler})", built.stderr
-            )
-        return ctypes.CDLL(str(library))
 
     def run(
         self,
@@ -467,9 +438,6 @@ class NativeControllerBatch:
         period: float,
         offsets: Mapping[str, int],
     ) -> None:
-        compiler = shutil.which("gcc") or shutil.which("cc")
-        if compiler is None:
-            raise ToolchainError("no C compiler (gcc or cc) on the PATH")
         self.controller = controller
         self.samples, self.dt, self.period = samples, dt, period
         self.n_state = held.size1_in(0)
@@ -477,11 +445,11 @@ class NativeControllerBatch:
         self.n_parameters = held.size1_in(3)
         self.n_x, self.n_r = read.size1_out(0), read.size1_out(1)
         self.c_at, self.held_at = int(offsets["controller"]), int(offsets["held"])
-        folder = Path(tempfile.mkdtemp(prefix="smc_design_native_"))
-        try:
-            self._library = _compile_controller_loop(compiler, read, held, controller, folder)
-        finally:
-            shutil.rmtree(folder, ignore_errors=True)  # a loaded library outlives its file
+        self._library = _loaded(
+            lambda compiler, folder: _compile_controller_loop(
+                compiler, read, held, controller, folder
+            )
+        )
         self._step = ctypes.cast(getattr(self._library, f"{controller.name}_step"), ctypes.c_void_p)
         self._run = self._library.smc_batch_controller
         self._run.restype = ctypes.c_int
@@ -556,40 +524,80 @@ def _compile_controller_loop(
     held: casadi.Function,
     controller: GeneratedController,
     folder: Path,
-) -> ctypes.CDLL:
+) -> Path:
     """One shared library: the fixed driver, the CasADi functions ``read`` and ``held``, and
     the controller's C compiled as C99, as it ships (each with `PORTABLE_FLAGS`)."""
-    generator = casadi.CodeGenerator("smc_loop_functions.c", {"with_header": True})
-    generator.add(read)
-    generator.add(held)
-    generator.generate(f"{folder}/")
-    (folder / "driver.c").write_text(_CONTROLLER_DRIVER)
     own = folder / "controller"  # its own folder: its file names cannot meet the driver's
     own.mkdir()
     for file_name, text in controller.files.items():
         (own / file_name).write_text(text, encoding="utf-8")
     obj = folder / "controller.o"
     source = own / f"{controller.name}.c"
-    steps = (
-        [compiler, "-std=c99", *PORTABLE_FLAGS, "-fPIC", "-c", "-o", str(obj), str(source)],
+    what = "the native driver with the C controller"
+    command = [compiler, "-std=c99", *PORTABLE_FLAGS, "-fPIC", "-c", "-o", str(obj), str(source)]
+    built = run_tool(command)
+    if built.returncode != 0:
+        raise ToolchainError(f"{what} does not compile ({compiler})", built.stderr)
+    return _shared_library(
+        compiler,
+        folder,
+        [read, held],
+        "smc_loop_functions.c",
+        _CONTROLLER_DRIVER,
+        [obj],
+        what,
+    )
+
+
+def _compiler() -> str:
+    compiler = shutil.which("gcc") or shutil.which("cc")
+    if compiler is None:
+        raise ToolchainError("no C compiler (gcc or cc) on the PATH")
+    return compiler
+
+
+def _loaded(build: Callable[[str, Path], Path]) -> ctypes.CDLL:
+    """The shared library ``build(compiler, folder)`` makes in a private folder, loaded; the
+    folder is removed (a loaded library outlives its file)."""
+    compiler = _compiler()
+    folder = Path(tempfile.mkdtemp(prefix="smc_design_native_"))
+    try:
+        return ctypes.CDLL(str(build(compiler, folder)))
+    finally:
+        shutil.rmtree(folder, ignore_errors=True)
+
+
+def _shared_library(
+    compiler: str,
+    folder: Path,
+    functions: Sequence[casadi.Function],
+    module: str,
+    driver: str,
+    objects: Sequence[Path],
+    what: str,
+) -> Path:
+    """``functions`` generated by CasADi into ``module`` (with its header), compiled with the
+    fixed ``driver`` and ``objects`` into one shared library with `PORTABLE_FLAGS`."""
+    generator = casadi.CodeGenerator(module, {"with_header": True})
+    for function in functions:
+        generator.add(function)
+    generator.generate(f"{folder}/")
+    (folder / "driver.c").write_text(driver)
+    library = folder / "libsmcnative.so"
+    built = run_tool(
         [
             compiler,
             *PORTABLE_FLAGS,
             "-shared",
             "-fPIC",
             "-o",
-            str(folder / "libsmccontroller.so"),
+            str(library),
             str(folder / "driver.c"),
-            str(folder / "smc_loop_functions.c"),
-            str(obj),
+            str(folder / module),
+            *(str(o) for o in objects),
             "-lm",
-        ],
+        ]
     )
-    for command in steps:
-        built = run_tool(command)
-        if built.returncode != 0:
-            raise ToolchainError(
-                f"the native driver with the C controller does not compile ({compiler})",
-                built.stderr,
-            )
-    return ctypes.CDLL(str(folder / "libsmccontroller.so"))
+    if built.returncode != 0:
+        raise ToolchainError(f"{what} does not compile ({compiler})", built.stderr)
+    return library

@@ -338,12 +338,17 @@ def singular_factors(determinant: sympy.Expr, signals: set[sympy.Symbol]) -> tup
 
 
 MAX_SIMPLIFIED_SIZE = 200  # trigsimp of a larger factor can take minutes
+MAX_SIMPLIFIED_TRIG = 4
+"""Distinct sin and cos terms a factor may hold to be simplified: trigsimp's search grows
+combinatorially with them (a random 150-node factor with many ran for over ten minutes)."""
 
 
 def _simplified(factor: sympy.Expr) -> sympy.Expr:
     """``factor`` with trigonometric identities applied (sin(x)^2 + cos(x)^2 is 1, not a
     singular set), when it is small enough to simplify quickly."""
     if _tree_size(factor) > MAX_SIMPLIFIED_SIZE or not factor.has(sympy.sin, sympy.cos):
+        return factor
+    if len(factor.atoms(sympy.sin, sympy.cos)) > MAX_SIMPLIFIED_TRIG:
         return factor
     simpler = sympy.trigsimp(factor)
     return simpler if _tree_size(simpler) <= _tree_size(factor) else factor

@@ -54,7 +54,13 @@ def test_the_python_law_outside_the_loop_is_the_simulation() -> None:
     simulated = smc_design.simulate(design, scenario)
     assert np.max(np.abs(outside.result.states - simulated.states)) < 1e-12
     assert np.max(np.abs(outside.result.inputs - simulated.inputs)) < 1e-9
-    assert outside.result.metrics == pytest.approx(simulated.metrics, rel=1e-9, abs=1e-12)
+    # A metric the short run never reaches (a convergence time) is None in both runs.
+    assert outside.result.metrics.keys() == simulated.metrics.keys()
+    for name, value in simulated.metrics.items():
+        if value is None:
+            assert outside.result.metrics[name] is None, name
+        else:
+            assert outside.result.metrics[name] == pytest.approx(value, rel=1e-9, abs=1e-12), name
 
 
 @pytest.mark.parametrize("name", ["paper_nsmc", "paper_nsmc_sta", "pendulum_levant"])

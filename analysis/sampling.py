@@ -4,11 +4,16 @@ A sliding mode controller run at a sample period T with zero-order hold cannot k
 first-order SMC keeps |s| = O(T), the super-twisting law O(T^2) (its command is continuous
 and its integral state moves by T k2 per sample). `sampled_band` runs the design's scenario
 with ``sample_time = T`` for each T (the controller's own states stepped like the generated
-C: explicit Euler over T) and fits log(band) against log(T).
+C: explicit Euler over T) and fits log(band) against log(T). For a design whose reaching laws
+have an implicit update, ``compare=True`` measures the same under each discretization of
+``[controller] discretization``: the explicit law (O(T^2) for super-twisting, with numerical
+chattering), the implicit update (smooth, but s settles near T d: O(T)) and the implicit update
+with the one-step perturbation estimate (smooth and O(T^2)).
 """
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -18,8 +23,9 @@ import numpy as np
 
 import smc_design
 from smc_design.schema import as_design
+from smc_design.synthesis import LAW_DISCRETIZATIONS
 
-__all__ = ["DEFAULT_PERIODS", "SampledBand", "sampled_band"]
+__all__ = ["DEFAULT_PERIODS", "SampledBand", "discretization_variants", "sampled_band"]
 
 DEFAULT_PERIODS = (0.001, 0.002, 0.004)
 
@@ -41,24 +47,53 @@ class SampledBand:
     fitted_on
         Per surface, the sample times its slope was fitted on (those with a band > 0); empty
         where the slope is None.
+    discretization
+        The design's ``[controller] discretization`` the band above was measured with.
+    others
+        The same measurement under each other discretization the design admits (name ->
+        its band), when asked for (``compare``); empty otherwise.
     """
 
     periods: tuple[float, ...]
     band: list[list[float]]
     slopes: list[float | None]
     fitted_on: list[list[float]]
+    discretization: str = "explicit"
+    others: dict[str, SampledBand] = dataclasses.field(default_factory=dict)
 
     def to_dict(self) -> dict[str, Any]:
-        """JSON form."""
-        return {
+        """JSON form; ``discretizations`` holds every measured discretization, the design's
+        own included, when others were measured."""
+        out: dict[str, Any] = {
             "periods": list(self.periods),
             "band": self.band,
             "slopes": self.slopes,
             "fitted_on": self.fitted_on,
+            "discretization": self.discretization,
         }
+        if self.others:
+            out["discretizations"] = {
+                name: {"band": b.band, "slopes": b.slopes, "fitted_on": b.fitted_on}
+                for name, b in self.measured().items()
+            }
+        return out
+
+    def measured(self) -> dict[str, SampledBand]:
+        """Every measured discretization, in the order of `LAW_DISCRETIZATIONS`."""
+        bands = {self.discretization: self, **self.others}
+        return {name: bands[name] for name in LAW_DISCRETIZATIONS if name in bands}
 
     def table(self) -> str:
-        """The band and the slopes as text."""
+        """The band and the slopes as text (one table per discretization measured)."""
+        if not self.others:
+            return self._own_table()
+        return "\n\n".join(
+            f"[controller] discretization = {name!r}"
+            f"{' (the design)' if name == self.discretization else ''}:\n{band._own_table()}"
+            for name, band in self.measured().items()
+        )
+
+    def _own_table(self) -> str:
         surfaces = len(self.slopes)
         lines = ["T [ms]  " + "  ".join(f"{f'max |s{i + 1}|':>12}" for i in range(surfaces))]
         for period, row in zip(self.periods, self.band):
@@ -85,7 +120,9 @@ def _scenario_at(design: smc_design.Design, period: float) -> smc_design.Scenari
 
 
 def sampled_band(
-    design: smc_design.Design | str, periods: Sequence[float] = DEFAULT_PERIODS
+    design: smc_design.Design | str,
+    periods: Sequence[float] = DEFAULT_PERIODS,
+    compare: bool = False,
 ) -> SampledBand:
     """Run the design's scenario at each sample time and measure the steady band of |s|.
 
@@ -95,6 +132,10 @@ def sampled_band(
         A design with surfaces and a scenario.
     periods
         At least two distinct sample times, s, each > 0 (a repeated one is run once).
+    compare
+        Also measure the band under every other ``[controller] discretization`` the design
+        admits (`discretization_variants`: a derived law whose reaching laws all have an
+        implicit update, with the ideal sign), in `SampledBand.others`.
 
     Examples
     --------
@@ -106,6 +147,39 @@ def sampled_band(
     periods = _distinct_periods(periods)
     if not design.surfaces:
         raise smc_design.DesignError("surfaces", "the design has no sliding surfaces")
+    own = _band_of(design, periods)
+    others = (
+        {name: _band_of(d, periods) for name, d in discretization_variants(design).items()}
+        if compare
+        else {}
+    )
+    return dataclasses.replace(own, discretization=design.discretization, others=others)
+
+
+def discretization_variants(design: smc_design.Design) -> dict[str, smc_design.Design]:
+    """The design under each other ``[controller] discretization`` it admits, by name (empty
+    for an explicit ``[law]``, a smoothed sign or a reaching law without implicit update: the
+    schema refuses those, and its refusal is the test).
+
+    Examples
+    --------
+    >>> sorted(discretization_variants(smc_design.load_design("paper_nsmc")))
+    []
+    """
+    out = {}
+    for name in LAW_DISCRETIZATIONS:
+        if name == design.discretization:
+            continue
+        controller = dict(design.document.get("controller", {}), discretization=name)
+        try:
+            out[name] = smc_design.load_design({**design.document, "controller": controller})
+        except smc_design.DesignError:
+            return {}
+    return out
+
+
+def _band_of(design: smc_design.Design, periods: tuple[float, ...]) -> SampledBand:
+    """The band of one design at each period and its slopes."""
     band = []
     for period in periods:
         result = smc_design.simulate(design, _scenario_at(design, period))

@@ -160,7 +160,7 @@ def _cmd_bounds(args: argparse.Namespace) -> int:
     if args.band is not None:  # --band alone: the default periods
         from analysis.sampling import DEFAULT_PERIODS, sampled_band
 
-        band = sampled_band(design, args.band or DEFAULT_PERIODS)
+        band = sampled_band(design, args.band or DEFAULT_PERIODS, compare=True)
     differentiators: list[Any] = []
     if args.differentiator:
         from analysis.differentiators import design_differentiator_accuracy

@@ -24,7 +24,13 @@ from ..models import BUILTIN_MODELS, BuiltinModel, ErrorModel, custom_model
 from ..models.plants import Plant, Tracking
 from ..synthesis.derivation import DerivationProblem, derive
 from ..synthesis.law import ControlLaw
-from ..synthesis.reaching import REACHING_LAWS, KeySpec, ReachingLaw
+from ..synthesis.reaching import (
+    LAW_DISCRETIZATIONS,
+    REACHING_LAWS,
+    KeySpec,
+    ReachingLaw,
+    estimate_state_names,
+)
 from ..synthesis.smoothing import SMOOTHING_KINDS, Smoothing
 from ..synthesis.states import states_of
 from .cascade import Outer, load_outer, outer_design_file
@@ -125,7 +131,8 @@ class Design:
         The controller states that ``integral(...)`` in the surfaces introduced: name ->
         integrand (``integral1`` = the first, in surface order).
     discretization
-        ``[controller] discretization``: ``"explicit"`` or ``"implicit"``.
+        ``[controller] discretization``: ``"explicit"``, ``"implicit"`` or
+        ``"implicit_estimate"`` (`LAW_DISCRETIZATIONS`).
     outer
         The outer layer of a cascade (``[outer]``, `smc_design.schema.cascade.Outer`), or ``None``.
     uncertainty
@@ -185,7 +192,12 @@ class Design:
             explicit=self.explicit_law,
             states=states,
             discretization=self.discretization,
+            limits=dict(self.scenario.limits) if self.scenario and self._predicts() else {},
         )
+
+    def _predicts(self) -> bool:
+        """Whether the law predicts s with the actuator's limits (the estimate's update)."""
+        return LAW_DISCRETIZATIONS[self.discretization].estimate
 
     def derive(self) -> ControlLaw:
         """The control law: derived exactly, or the explicit ``[law]`` (computed once).
@@ -348,7 +360,7 @@ def _build(document: dict[str, Any], origin: DesignSource) -> Design:
     discretization = _discretization(
         _table(document, "controller"), surfaces, smoothing, law_table is not None
     )
-    _check_generated_names(surfaces, integrals, seen, parameters)
+    _check_generated_names(surfaces, integrals, seen, parameters, discretization)
     explicit, controller_states = None, {}
     if law_table is not None:
         law_context = _law_context(signal_context, model, surfaces, smoothing, controller_names)
@@ -495,15 +507,19 @@ def _check_generated_names(
     integrals: Mapping[str, sympy.Expr],
     seen: Mapping[str, str],
     parameters: Mapping[str, float],
+    discretization: str = "explicit",
 ) -> None:
-    """The controller states the toolkit names (a super-twisting row's z1, integral1) must
-    not be names the design declares, such as a [controller] state."""
+    """The controller states the toolkit names (a super-twisting row's z1, integral1, the
+    estimate's s1_pred) must not be names the design declares, such as a [controller]
+    state."""
     generated = [(f"surfaces[{i}].expr", name) for i, name in enumerate(integrals)]
     for i, surface in enumerate(surfaces):
         if surface.reaching is not None:
             generated += [
                 (f"surfaces[{i}].reaching.law", n) for n in surface.reaching.state_names(i)
             ]
+        if LAW_DISCRETIZATIONS[discretization].estimate:
+            generated += [("controller.discretization", n) for n in estimate_state_names(i)]
     for field_name, name in generated:
         if name in seen or name in parameters:
             where = seen.get(name, "parameters")
@@ -796,28 +812,31 @@ def _controller_names(
     return dict(states)
 
 
-DISCRETIZATIONS = ("explicit", "implicit")
+DISCRETIZATIONS = tuple(LAW_DISCRETIZATIONS)
 
 
 def _discretization(
     table: Mapping[str, Any], surfaces: tuple[Surface, ...], smoothing: Smoothing, explicit: bool
 ) -> str:
-    """``[controller] discretization``: how the sampled law and the C step advance. explicit
-    (default): the continuous law evaluated at each sample, its states by explicit Euler.
-    implicit: each reaching law's backward Euler update over the sample period T_s (no
-    numerical chattering), for the ideal sign law of rows that have one."""
+    """``[controller] discretization``: how the sampled law and the C step advance, a row of
+    `LAW_DISCRETIZATIONS`. explicit (default): the continuous law evaluated at each sample,
+    its states by explicit Euler. implicit: each reaching law's backward Euler update over the
+    sample period T_s (no numerical chattering), for the ideal sign law of rows that have one;
+    implicit_estimate: the same with the one-step estimate of the perturbation of s."""
     reject_unknown_keys(table, {"states", "discretization"}, "controller")
     value = table.get("discretization", "explicit")
     field = "controller.discretization"
-    if value not in DISCRETIZATIONS:
-        raise DesignError(field, f"unknown discretization {value!r} (one of: explicit, implicit)")
+    if not isinstance(value, str) or value not in LAW_DISCRETIZATIONS:
+        raise DesignError(
+            field, f"unknown discretization {value!r} (one of: {', '.join(DISCRETIZATIONS)})"
+        )
     if value == "explicit":
         return value
     if explicit or not surfaces:
-        raise DesignError(field, "implicit is an update of the reaching laws: derive the law")
+        raise DesignError(field, f"{value} is an update of the reaching laws: derive the law")
     if smoothing.kind.name != "sign":
         raise DesignError(
-            field, f"implicit discretizes the ideal law: use sign, not {smoothing.kind.name}"
+            field, f"{value} discretizes the ideal law: use sign, not {smoothing.kind.name}"
         )
     for i, surface in enumerate(surfaces):
         if surface.reaching is None or surface.reaching.kind.implicit is None:

@@ -22,7 +22,9 @@ from .interop import law_iosystem, plant_iosystem, unicycle_plant_iosystem
 from .law import SAMPLE_PERIOD, ControlLaw, VectorizedLaw, Verification
 from .lyapunov import Certificate, moreno_osorio_p, sta_certificate, sta_time_bound
 from .reaching import (
+    LAW_DISCRETIZATIONS,
     REACHING_LAWS,
+    Discretization,
     GainCondition,
     KeySpec,
     ReachingLaw,
@@ -33,6 +35,7 @@ from .smoothing import SMOOTHING_KINDS, Smoothing, SmoothingKind
 from .states import ORIGINS, ControllerState, Origin, rates_of, states_of
 
 __all__ = [
+    "LAW_DISCRETIZATIONS",
     "ORIGINS",
     "REACHING_LAWS",
     "ROW_PERCENTILE",
@@ -42,6 +45,7 @@ __all__ = [
     "ControlLaw",
     "ControllerState",
     "DerivationProblem",
+    "Discretization",
     "GainCondition",
     "KeySpec",
     "Origin",

@@ -9,6 +9,8 @@ BSMC). The result is substituted back at random points before it is returned.
 
 from __future__ import annotations
 
+import dataclasses
+import math
 from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -24,7 +26,12 @@ from ..core.names import symbol
 from ..models import ErrorModel
 from .conditioning import relative_determinant
 from .law import SAMPLE_PERIOD, TIME_SYMBOL, ControlLaw, Verification
-from .reaching import ReachingLaw
+from .reaching import (
+    LAW_DISCRETIZATIONS,
+    ReachingLaw,
+    estimate_state_names,
+    with_disturbance_estimate,
+)
 from .smoothing import Smoothing
 from .states import ControllerState, rates_of, states_of
 
@@ -431,8 +438,15 @@ class DerivationProblem:
         The controller states the design declares (``[controller]``, ``integral()``, an
         outer law's), in order; the reaching laws' own come from their rows.
     discretization
-        ``"implicit"``: the reaching laws' backward Euler updates over the sample period
-        `SAMPLE_PERIOD` replace R(s) (the law then depends on T_s).
+        A row of `LAW_DISCRETIZATIONS`. ``"implicit"``: the reaching laws' backward Euler
+        updates over the sample period `SAMPLE_PERIOD` replace R(s) (the law then depends on
+        T_s); ``"implicit_estimate"``: the same with the one-step perturbation estimate
+        (`with_disturbance_estimate`, two more states per surface).
+    limits
+        Input name -> (low, high): the actuator's limits (``[scenario] limits``). With
+        ``"implicit_estimate"`` the prediction of s applies them to the command, so a
+        saturated command's deficit is not taken for a perturbation (without them the
+        estimate winds up while the actuator saturates).
     """
 
     name: str
@@ -444,6 +458,7 @@ class DerivationProblem:
     explicit: Mapping[str, sympy.Expr] | None = None
     states: tuple[ControllerState, ...] = ()
     discretization: str = "explicit"
+    limits: Mapping[str, tuple[float, float]] = dataclasses.field(default_factory=dict)
 
 
 def derive_law(
@@ -538,7 +553,7 @@ def derive(problem: DerivationProblem) -> ControlLaw:
         targets, row_states = _targets(surfaces, reaching, smoothing, discretization)
         collected += states_of(row_states, "reaching")
         sample_states += [symbol(n) for n in row_states]
-        if discretization == "implicit":
+        if LAW_DISCRETIZATIONS[discretization].implicit:
             sample_states.append(SAMPLE_PERIOD)
     sample = _SamplePoints(model, parameter_values, sample_states)
     _require_authority(split, sample)
@@ -554,6 +569,9 @@ def derive(problem: DerivationProblem) -> ControlLaw:
         inputs = dict(zip(model.input_names, solution))
         verification = _verify(model, inputs, split, targets, sample)
         derived = True
+        if problem.limits and LAW_DISCRETIZATIONS[discretization].estimate:
+            row_states.update(_saturated_predictions(split, inputs, surfaces, problem.limits))
+            collected = [*problem.states, *states_of(row_states, "reaching")]
     states = rates_of(collected)
     singular = (
         *singular,
@@ -595,7 +613,17 @@ def _targets(
             raise DesignError(f"surfaces[{i}].reaching", "missing (needed to derive the law)")
         names = law.state_names(i)
         c = [symbol(n) for n in names]
-        if discretization == "implicit":
+        row = LAW_DISCRETIZATIONS[discretization]
+        if row.estimate:
+            extra = estimate_state_names(i)
+            rate, state_rates = with_disturbance_estimate(
+                surface,
+                law.implicit_update(surface, SAMPLE_PERIOD, c),
+                SAMPLE_PERIOD,
+                *(symbol(n) for n in extra),
+            )
+            names = (*names, *extra)
+        elif row.implicit:
             rate, state_rates = law.implicit_update(surface, SAMPLE_PERIOD, c)
         else:
             rate, state_rates = (
@@ -605,6 +633,37 @@ def _targets(
         rates.append(rate)
         states.update(zip(names, state_rates))
     return sympy.Matrix(rates), states
+
+
+def _saturated_predictions(
+    split: SurfaceRates,
+    inputs: Mapping[str, sympy.Expr],
+    surfaces: Sequence[sympy.Expr],
+    limits: Mapping[str, tuple[float, float]],
+) -> dict[str, sympy.Expr]:
+    """The rates of the estimate's predictions with the command the actuator applies:
+    p_next = s + T (a + G sat(u)), each input clipped to its limits (the rest as commanded).
+    Without limits this is s + T v, since the law makes a + G u = v."""
+    applied = sympy.Matrix(
+        [_clipped(expr, *limits[name]) if name in limits else expr for name, expr in inputs.items()]
+    )
+    rates = split.drift + split.decoupling_matrix * applied
+    out = {}
+    for i, surface in enumerate(surfaces):
+        name = estimate_state_names(i)[0]
+        prediction = symbol(name)
+        out[name] = (surface + SAMPLE_PERIOD * rates[i] - prediction) / SAMPLE_PERIOD
+    return out
+
+
+def _clipped(expr: sympy.Expr, low: float, high: float) -> sympy.Expr:
+    """expr held within [low, high], unevaluated (sympy would compare a Piecewise law with
+    the bounds, and a relation on a Piecewise becomes an ITE no backend prints)."""
+    if math.isfinite(low):
+        expr = sympy.Max(expr, sympy.Float(low), evaluate=False)
+    if math.isfinite(high):
+        expr = sympy.Min(expr, sympy.Float(high), evaluate=False)
+    return expr
 
 
 def _partials(model: ErrorModel, surfaces: Sequence[sympy.Expr]) -> dict[str, sympy.Expr]:

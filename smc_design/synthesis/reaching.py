@@ -19,12 +19,16 @@ from .lyapunov import sta_certificate
 from .smoothing import Smoothing
 
 __all__ = [
+    "LAW_DISCRETIZATIONS",
     "REACHING_LAWS",
+    "Discretization",
     "GainCondition",
     "KeySpec",
     "ReachingLaw",
     "ReachingLawKind",
+    "estimate_state_names",
     "to_backend",
+    "with_disturbance_estimate",
 ]
 
 
@@ -170,6 +174,120 @@ def _implicit_super_twisting(s: Any, v: Values, period: Any, z: Any) -> tuple[An
         (-s / period, inside), (z - k1 * root * sympy.sign(w) - period * k2 * sympy.sign(w), True)
     )
     return rate, (-k2 * g,)
+
+
+def with_disturbance_estimate(
+    s: Any,
+    update: tuple[Any, tuple[Any, ...]],
+    period: Any,
+    prediction: Any,
+    primed: Any,
+) -> tuple[Any, tuple[Any, ...]]:
+    """An implicit update with the one-step estimate of the perturbation of s (sympy).
+
+    The implicit super-twisting update settles at s ~ T d for a perturbation d of sdot: its
+    integral state cancels d one sample late. The estimate removes that lag. The update
+    predicts the next sample of s, p = s + T v from the commanded rate v; at the next sample
+    d_hat = (s - p)/T is the perturbation over the last period, and the command is
+    v = R - d_hat with (R, z_rate) the implicit update. The loop is then the implicit update
+    perturbed by T (d_k - d_{k-1}) = O(L T^2) instead of T d_k: the band of s is O(L T^2)
+    again while the command stays that of the implicit law (no numerical chattering).
+    ``primed`` is 0 before the first sample (no prediction yet: d_hat = 0) and 1 after; both
+    extra states advance by explicit Euler over T to their next values, as every controller
+    state of a sampled law does. Our own derivation of the idea of Seeber and Andritsch
+    (Automatica 173, 2025): it assumes the command is applied (a saturated actuator's deficit
+    enters d_hat).
+
+    Parameters
+    ----------
+    s
+        The surface.
+    update
+        (R, state rates) of the row's implicit update.
+    period
+        The sample period T.
+    prediction, primed
+        The two states the estimate adds (`estimate_state_names`).
+
+    Returns
+    -------
+    tuple
+        The commanded rate v and the rates of the row's states followed by those of
+        ``prediction`` and ``primed``.
+
+    Examples
+    --------
+    >>> import sympy
+    >>> s, r, T, p, q = sympy.symbols("s R T p q", real=True)
+    >>> v, rates = with_disturbance_estimate(s, (r, ()), T, p, q)
+    >>> v
+    R - q*(-p + s)/T
+    >>> sympy.simplify(p + T * rates[0] - (s + T * v))
+    0
+    """
+    rate, state_rates = update
+    commanded = rate - primed * (s - prediction) / period
+    return commanded, (
+        *state_rates,
+        (s + period * commanded - prediction) / period,
+        (1 - primed) / period,
+    )
+
+
+def estimate_state_names(surface: int) -> tuple[str, str]:
+    """The two controller states the disturbance estimate adds on surface ``surface``
+    (0-based): the prediction of s and the flag that it exists.
+
+    Examples
+    --------
+    >>> estimate_state_names(0)
+    ('s1_pred', 's1_primed')
+    """
+    return f"s{surface + 1}_pred", f"s{surface + 1}_primed"
+
+
+@dataclass(frozen=True)
+class Discretization:
+    """One row of ``[controller] discretization``: how the sampled law updates its reaching
+    laws.
+
+    Attributes
+    ----------
+    name
+        The design file's value.
+    implicit
+        The reaching laws' implicit (backward Euler) update replaces R(s) (the law then
+        depends on the sample period T_s).
+    estimate
+        The update subtracts the one-step estimate of the perturbation of s
+        (`with_disturbance_estimate`).
+    summary
+        One line for the docs and errors.
+    """
+
+    name: str
+    implicit: bool
+    estimate: bool
+    summary: str
+
+
+LAW_DISCRETIZATIONS: Mapping[str, Discretization] = {
+    row.name: row
+    for row in (
+        Discretization(
+            "explicit", False, False, "the continuous law at each sample, its states by Euler"
+        ),
+        Discretization(
+            "implicit", True, False, "the reaching laws' backward Euler update (band O(T))"
+        ),
+        Discretization(
+            "implicit_estimate",
+            True,
+            True,
+            "the implicit update with the one-step perturbation estimate (band O(T^2))",
+        ),
+    )
+}
 
 
 def _generalized_conditions(numbers: Mapping[str, Sequence[float]]) -> list[GainCondition]:

@@ -275,9 +275,52 @@ def test_the_implicit_update_has_no_numerical_chattering():
     assert sampled_band(sampled("explicit")).slopes[0] == pytest.approx(2.0, abs=0.15)
 
 
+def test_the_disturbance_estimate_restores_the_second_order_band_without_chattering():
+    """The implicit update holds s near T d (band O(T)); with the one-step estimate the band
+    is O(T^2) again and the command as smooth as the implicit law's."""
+    from analysis.sampling import sampled_band
+
+    band = sampled_band(sampled("implicit_estimate"), compare=True)
+    measured = band.measured()
+    assert list(measured) == ["explicit", "implicit", "implicit_estimate"]
+    slopes = {name: b.slopes[0] for name, b in measured.items()}
+    assert slopes["explicit"] == pytest.approx(2.0, abs=0.15)
+    assert slopes["implicit"] == pytest.approx(1.0, abs=0.1)
+    assert slopes["implicit_estimate"] == pytest.approx(2.0, abs=0.15)
+    for k in range(len(band.periods)):
+        assert measured["implicit_estimate"].band[k][0] < measured["implicit"].band[k][0] / 50
+        assert measured["implicit_estimate"].band[k][0] < measured["explicit"].band[k][0] / 5
+    runs = {d: smc_design.simulate(sampled(d)) for d in ("explicit", "implicit_estimate")}
+    late = runs["explicit"].t >= 2.0
+    steps = {d: np.abs(np.diff(r.inputs[late, 0])).max() for d, r in runs.items()}
+    assert steps["implicit_estimate"] < steps["explicit"] / 10
+    payload = band.to_dict()
+    assert payload["discretization"] == "implicit_estimate"
+    assert set(payload["discretizations"]) == set(measured)
+
+
+def test_the_estimate_does_not_wind_up_while_the_actuator_saturates():
+    """The prediction of s applies the [scenario] limits, so a saturated command's deficit
+    is not taken for a perturbation: the loop converges as the implicit one does, to an
+    O(T^2) band (without the limits in the prediction it diverged: |s| about 40)."""
+    scenario = {**SAMPLED["scenario"], "initial_state": [1.0, 0.0], "limits": {"u": [-3, 3]}}
+    runs = {
+        d: smc_design.simulate(sampled(d, scenario=scenario))
+        for d in ("implicit", "implicit_estimate")
+    }
+    late = runs["implicit"].t >= 3.0
+    assert runs["implicit"].metrics["convergence_time"] is not None
+    assert runs["implicit_estimate"].metrics["convergence_time"] is not None
+    implicit, estimate = (np.abs(runs[d].surfaces[late]).max() for d in runs)
+    assert estimate < implicit / 50
+    rates = sampled("implicit_estimate", scenario=scenario).derive().controller_states
+    assert {"s1_pred", "s1_primed"} <= set(rates)
+    assert "Min(3.0" in str(rates["s1_pred"]) or "Max(-3.0" in str(rates["s1_pred"])
+
+
 @pytest.mark.slow
 @pytest.mark.skipif(shutil.which("gcc") is None, reason="needs gcc")
-@pytest.mark.parametrize("discretization", ["explicit", "implicit"])
+@pytest.mark.parametrize("discretization", ["explicit", "implicit", "implicit_estimate"])
 def test_the_c_step_equals_the_sampled_simulation_over_a_sequence_of_steps(
     tmp_path, discretization
 ):
@@ -292,7 +335,7 @@ def test_the_c_step_equals_the_sampled_simulation_over_a_sequence_of_steps(
     compiled = _Compiled(_build_library(package, tmp_path), package)
     period = design.scenario.sample_time
     hold = round(period / design.scenario.dt)
-    state = np.zeros(1)
+    state = np.zeros(len(design.derive().controller_states))
     compared = 0
     for k in range(0, result.t.size - 1, hold):
         assert result.controller_states[k] == pytest.approx(state, rel=1e-9, abs=1e-12)
@@ -306,7 +349,24 @@ def test_the_c_step_equals_the_sampled_simulation_over_a_sequence_of_steps(
 @pytest.mark.parametrize(
     ("changes", "field", "message"),
     [
-        ({"controller": {"discretization": "tustin"}}, "controller.discretization", "unknown"),
+        (
+            {"controller": {"discretization": "tustin"}},
+            "controller.discretization",
+            "unknown discretization 'tustin' .one of: explicit, implicit, implicit_estimate.",
+        ),
+        (
+            {"controller": {"discretization": "implicit_estimate"}, "parameters": {"s1_pred": 1}},
+            "controller.discretization",
+            "its controller state is named 's1_pred', already declared in parameters",
+        ),
+        (
+            {
+                "controller": {"discretization": "implicit_estimate"},
+                "smoothing": {"kind": "sat", "epsilon": 0.1},
+            },
+            "controller.discretization",
+            "implicit_estimate discretizes the ideal law: use sign, not sat",
+        ),
         (
             {
                 "controller": {"discretization": "implicit"},

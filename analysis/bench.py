@@ -284,6 +284,9 @@ def _c_loop(loop: Any, starts: Any, parameters: Any) -> tuple[float, list[float]
     return float(done.stderr.strip()), [float(v) for v in done.stdout.split()]
 
 
+BATCH_RUNS = 1000
+
+
 def bench_simulate_batch(cap_s: float, progress: Progress) -> dict[str, Any]:
     """1000 paper_nsmc runs of 10 s (random gains and initial poses): compiled batch against a
     plain C loop over the same generated step."""
@@ -292,7 +295,7 @@ def bench_simulate_batch(cap_s: float, progress: Progress) -> dict[str, Any]:
     from smc_design import simulate_batch
     from smc_design.simulation import ClosedLoop
 
-    runs = 1000
+    runs = BATCH_RUNS
     design = smc_design.load_design("paper_nsmc")
     law = design.derive()
     rng = np.random.default_rng(7)
@@ -383,6 +386,9 @@ def tune_entry(design: str) -> Callable[[float, Progress], dict[str, Any]]:
     return bench_tune
 
 
+STARTUP_REPEATS = 5
+
+
 def bench_startup(cap_s: float, progress: Progress) -> dict[str, Any]:
     """`smc-design simulate paper_nsmc --json` end to end in a fresh process, against a fresh
     interpreter that only imports sympy, casadi and numpy (the floor of any tool built on them)."""
@@ -394,11 +400,12 @@ def bench_startup(cap_s: float, progress: Progress) -> dict[str, Any]:
 
     command = [sys.executable, "-m", "smc_design", "simulate", "paper_nsmc", "--json"]
     imports = [sys.executable, "-c", "import sympy, casadi, numpy"]
-    progress("startup: smc-design simulate paper_nsmc --json, 5 fresh processes")
+    repeats = STARTUP_REPEATS
+    progress(f"startup: smc-design simulate paper_nsmc --json, {repeats} fresh processes")
     run(command)  # the first run warms the file cache, not counted
-    ours = statistics.median(run(command) for _ in range(5))
-    progress("startup: python -c 'import sympy, casadi, numpy', 5 fresh processes")
-    baseline = statistics.median(run(imports) for _ in range(5))
+    ours = statistics.median(run(command) for _ in range(repeats))
+    progress(f"startup: python -c 'import sympy, casadi, numpy', {repeats} fresh processes")
+    baseline = statistics.median(run(imports) for _ in range(repeats))
     return {
         "what": "CLI start-up: simulate paper_nsmc --json end to end, fresh process",
         "ours_s": ours,

@@ -41,3 +41,27 @@ def test_capped_baseline_is_a_lower_bound():
     assert entry["baseline_s"] == 0.2
     assert entry["ratio"] == entry["baseline_s"] / entry["ours_s"]
     assert ">=" in format_table(results)
+
+
+def test_every_entry_runs_at_a_tiny_size(monkeypatch, capsys):
+    """`smc-design bench` runs every entry, c_step included, through the CLI: an entry whose
+    harness stops compiling or whose result lost a key fails here, not in a user's hands."""
+    import json
+
+    from analysis import bench
+    from codegen import bench as c_bench
+    from smc_design.cli import main
+
+    for name, value in {"BATCH_RUNS": 8, "STARTUP_REPEATS": 1, "ROBUST_SAMPLES": 16}.items():
+        monkeypatch.setattr(bench, name, value)
+    monkeypatch.setattr(bench, "TUNE_BUDGET_S", 0.5)
+    monkeypatch.setattr(c_bench, "CALLS", 1000)
+    assert main(["bench", "--cap", "1", "--json"]) == 0
+    results = json.loads(capsys.readouterr().out)
+    assert set(results) == {"machine", "c_step", *bench.BENCHMARKS}
+    for name, entry in results.items():
+        if name != "machine":
+            assert {"ours_s", "baseline_s", "ratio"} <= set(entry), name
+    assert results["robust_cluster"]["identical"] is True
+    assert main(["bench", "--cap", "1", "--only", "derive"]) == 0
+    assert "derive" in capsys.readouterr().out

@@ -59,8 +59,13 @@ def blown_up(values: np.ndarray, limit: float = BLOW_UP) -> np.ndarray:
 
 def _casadi_blown_up(values: Any, limit: float) -> Any:
     """1 when any entry is NaN, infinite or beyond ``limit``: `blown_up` in CasADi. NaN fails
-    every comparison, so |z| <= limit is false exactly where `blown_up` is true."""
-    return casadi.logic_not(casadi.mmin(casadi.fabs(values) <= limit))
+    every comparison, so |z| <= limit is false exactly where `blown_up` is true. A chain of
+    ands, not the min of 0/1 values: the same truth value without a call of fmin per entry."""
+    within = casadi.fabs(values) <= limit
+    held = within[0] if within.numel() else casadi.SX(1)
+    for k in range(1, within.numel()):
+        held = casadi.logic_and(held, within[k])
+    return casadi.logic_not(held)
 
 
 def tracking_error(errors: np.ndarray, tracked: Sequence[int]) -> np.ndarray:

@@ -284,6 +284,55 @@ def _c_loop(loop: Any, starts: Any, parameters: Any) -> tuple[float, list[float]
     return float(done.stderr.strip()), [float(v) for v in done.stdout.split()]
 
 
+FLOOR_RUNS = 4
+
+
+def compiled_step_s(design: smc_design.Design, runs: int | None = None) -> float:
+    """Seconds of one compiled loop step (RK4, the law at each stage, the metrics), measured
+    on one core: the design's scenario run ``runs`` times in the native driver, best of 3."""
+    import numpy as np
+
+    from smc_design.simulation import ClosedLoop, NativeBatch
+
+    runs = runs or FLOOR_RUNS
+    loop = ClosedLoop(design.derive(), design.scenario, compiled=True)
+    samples = loop.scenario.steps + 1
+    native = NativeBatch(loop.step_with_metrics(), samples, loop.scenario.dt)
+    starts = np.tile(loop.metric_start(design.scenario), (runs, 1))
+    parameters = np.tile(loop.law.parameter_vector(), (runs, 1))
+    flags = loop.update_flags()
+    best = float("inf")
+    for _ in range(3):
+        start = time.perf_counter()
+        native.run(starts, parameters, flags, threads=1)
+        best = min(best, time.perf_counter() - start)
+    return best / (runs * samples)
+
+
+def floor_fields(steps: float, step_s: float, cores: int, ours_s: float) -> dict[str, Any]:
+    """The compute floor of ``steps`` loop steps at ``step_s`` each on ``cores``, and how far
+    ``ours_s`` is above it.
+
+    Examples
+    --------
+    >>> floor_fields(1e8, 5e-7, 2, 30.0)["floor_ratio"]
+    1.2
+    """
+    floor_s = steps * step_s / cores
+    return {
+        "floor_s": floor_s,
+        "floor_ratio": ours_s / floor_s,
+        "floor_note": f"{steps:.3g} steps x {step_s * 1e9:.0f} ns (one compiled step, measured"
+        f" on one core) / {cores} cores = {floor_s:.3g} s; ours {ours_s / floor_s:.2f}x the floor",
+    }
+
+
+def _cores() -> int:
+    import os
+
+    return os.cpu_count() or 1
+
+
 BATCH_RUNS = 1000
 
 
@@ -340,6 +389,9 @@ def bench_simulate_batch(cap_s: float, progress: Progress) -> dict[str, Any]:
         "ratio": None if c_s is None else c_s / batch.wall_s,
         "ratio_is_lower_bound": False,
         "target": "ours <= 10 s",
+        **floor_fields(
+            runs * (design.scenario.steps + 1), compiled_step_s(design), _cores(), batch.wall_s
+        ),
     }
 
 
@@ -464,6 +516,12 @@ def bench_robust(cap_s: float, progress: Progress) -> dict[str, Any]:
         "target": "ours <= 60 s",
         "samples_per_s": ROBUST_SAMPLES / ours.wall_s,
         "p_converged": [estimate, low, high],
+        **floor_fields(
+            ROBUST_SAMPLES * (design.scenario.steps + 1),
+            compiled_step_s(design),
+            _cores(),
+            ours.wall_s,
+        ),
     }
 
 
@@ -498,8 +556,13 @@ def bench_robust_cluster(cap_s: float, progress: Progress) -> dict[str, Any]:
         host="127.0.0.1",  # nothing of the bench's cluster listens beyond this machine
     ) as cluster:
         progress(f"robust_cluster: {ROBUST_SAMPLES} samples, two-worker LocalCluster")
+        chunks: list[int] = []
         remote = robustness(
-            "paper_nsmc", samples=ROBUST_SAMPLES, seed=0, scheduler=cluster.scheduler_address
+            "paper_nsmc",
+            samples=ROBUST_SAMPLES,
+            seed=0,
+            scheduler=cluster.scheduler_address,
+            progress=lambda done, asked: chunks.append(done),
         )
     same = all(
         np.array_equal(local.metrics[n], remote.metrics[n], equal_nan=True) for n in local.metrics
@@ -516,6 +579,10 @@ def bench_robust_cluster(cap_s: float, progress: Progress) -> dict[str, Any]:
         "ratio_is_lower_bound": False,
         "identical": same,
         "target": "ours <= 1.15 x baseline (ratio >= 0.87)",
+        "chunks": len(chunks),
+        # what a chunk costs beyond its work (scheduling, transfer, each worker's compile):
+        # the cluster's extra time spread over its chunks, so a user can size chunks
+        "overhead_per_chunk_s": (remote.wall_s - local.wall_s) / max(len(chunks), 1),
     }
 
 

@@ -2,10 +2,14 @@
 
 Three builds of the same law, same flags (gcc -O2), one harness: this toolkit's native printer,
 the CasADi backend, and a plain ``sympy.cse`` + ``sympy.ccode`` print of the law (no checks).
+Each build is a shared library with the same timing loop, all loaded in one process and run in
+turn, repetition after repetition, so that a change of the machine's load meets every build.
 """
 
 from __future__ import annotations
 
+import ctypes
+import math
 import shutil
 import tempfile
 from collections.abc import Callable
@@ -24,9 +28,9 @@ from .targets import cortex_m4, tools_available
 __all__ = ["bench_c_step"]
 
 CALLS = 1_000_000
+REPEATS = 7
 _HARNESS = r"""
 #define _POSIX_C_SOURCE 199309L
-#include <stdio.h>
 #include <time.h>
 #include "%(name)s.h"
 #include "%(name)s_bench_inputs.h"
@@ -34,31 +38,54 @@ _HARNESS = r"""
 int plain_step(const %(name)s_params *p, const %(name)s_real *x, const %(name)s_real *r,
                %(name)s_real *u);
 
-int main(void) {
+volatile %(name)s_real bench_sink;
+
+/* One repetition: ns per call over `calls` calls cycling the inputs. */
+double bench_once(long calls) {
     %(name)s_params p;
     %(name)s_real u[%(n_u)d], sink = 0;
     long k;
-    int repeat;
-    double best = 1e300;
     struct timespec t0, t1;
     %(name)s_default_params(&p);
-    for (repeat = 0; repeat < 7; ++repeat) {  /* best of 7: the least disturbed run */
-        double ns;
-        clock_gettime(CLOCK_MONOTONIC, &t0);
-        for (k = 0; k < %(calls)d; ++k) {
-            const %(name)s_real *row = inputs[k %% %(rows)d];
-            STEP(&p, row, row + %(n_x)d, u);
-            sink += u[0];
-        }
-        clock_gettime(CLOCK_MONOTONIC, &t1);
-        ns = ((double)(t1.tv_sec - t0.tv_sec) * 1e9 + (double)(t1.tv_nsec - t0.tv_nsec))
-             / %(calls)d.0;
-        if (ns < best) best = ns;
+    clock_gettime(CLOCK_MONOTONIC, &t0);
+    for (k = 0; k < calls; ++k) {
+        const %(name)s_real *row = inputs[k %% %(rows)d];
+        STEP(&p, row, row + %(n_x)d, u);
+        sink += u[0];
     }
-    printf("%%.6f %%g\n", best, (double)sink);
-    return 0;
+    clock_gettime(CLOCK_MONOTONIC, &t1);
+    bench_sink = sink;
+    return ((double)(t1.tv_sec - t0.tv_sec) * 1e9 + (double)(t1.tv_nsec - t0.tv_nsec))
+           / (double)calls;
 }
 """
+
+_CALLED = ("pow", "exp", "expm1", "log", "log1p", "tanh", "sqrt", "sin", "cos", "sincos")
+"""The costly libm functions whose calls per step are counted (double builds)."""
+
+
+def _wrappers() -> str:
+    """C that counts each call of a `_CALLED` function (linked with ``-Wl,--wrap=``)."""
+    lines = [f"long bench_calls[{len(_CALLED)}];"]
+    for k, name in enumerate(_CALLED):
+        if name == "sincos":
+            lines.append(
+                "void __real_sincos(double, double *, double *);\n"
+                "void __wrap_sincos(double x, double *s, double *c)"
+                f" {{ ++bench_calls[{k}]; __real_sincos(x, s, c); }}"
+            )
+        elif name == "pow":
+            lines.append(
+                "double __real_pow(double, double);\n"
+                f"double __wrap_pow(double a, double b) {{ ++bench_calls[{k}];"
+                " return __real_pow(a, b); }"
+            )
+        else:
+            lines.append(
+                f"double __real_{name}(double);\n"
+                f"double __wrap_{name}(double a) {{ ++bench_calls[{k}]; return __real_{name}(a); }}"
+            )
+    return "\n".join(lines) + "\n"
 
 
 def _plain_source(law: smc_design.ControlLaw) -> str:
@@ -89,28 +116,80 @@ def _plain_source(law: smc_design.ControlLaw) -> str:
     return "\n".join(lines) + "\n"
 
 
-def _time(folder: Path, name: str, sources: list[str], step: str, context: dict[str, Any]) -> float:
-    (folder / "harness.c").write_text(_HARNESS % context)
-    program = folder / f"bench_{step}"
+def _library(
+    folder: Path, sources: list[str], step: str, context: dict[str, Any], counted: bool = False
+) -> Path:
+    """A shared library of one build with its timing loop (`_HARNESS`) around ``step``;
+    ``counted``: every call of a `_CALLED` function counted in ``bench_calls`` instead."""
+    (folder / f"harness_{step}.c").write_text(_HARNESS % context)
+    library = folder / f"bench_{step}{'_counted' if counted else ''}.so"
+    extra: list[str] = []
+    if counted:
+        (folder / "wrappers.c").write_text(_wrappers())
+        extra = [str(folder / "wrappers.c"), *(f"-Wl,--wrap={name}" for name in _CALLED)]
     built = run_tool(
         [
             "gcc",
             "-std=c99",
             "-O2",
+            "-fPIC",
+            "-shared",
             f"-DSTEP={step}",
             "-o",
-            str(program),
-            str(folder / "harness.c"),
+            str(library),
+            str(folder / f"harness_{step}.c"),
             *sources,
+            *extra,
             "-lm",
         ]
     )
     if built.returncode != 0:
         raise ToolchainError("the c_step benchmark does not compile", built.stderr)
-    ran = run_tool([str(program)], tool="program")
-    if ran.returncode != 0:
-        raise ToolchainError(f"the c_step benchmark failed (exit {ran.returncode})", ran.stderr)
-    return float(ran.stdout.split()[0])
+    return library
+
+
+def _interleaved(libraries: dict[str, Path]) -> dict[str, float]:
+    """Best ns per call of each build, the builds' repetitions interleaved in one process
+    (one after the other they meet different loads on a shared machine: the ratio then
+    measures the load, not the code). Each library is loaded on its own (RTLD_LOCAL), so the
+    builds' equal symbol names do not meet."""
+    loaded = {}
+    for key, path in libraries.items():
+        function = ctypes.CDLL(str(path)).bench_once
+        function.restype, function.argtypes = ctypes.c_double, [ctypes.c_long]
+        loaded[key] = function
+    best = dict.fromkeys(loaded, math.inf)
+    for _ in range(REPEATS):
+        for key, function in loaded.items():
+            best[key] = min(best[key], function(CALLS))
+    return best
+
+
+def calls_per_step(library: Path, rows: int) -> dict[str, float]:
+    """The calls of each `_CALLED` function per step of a ``counted`` `_library`, over one
+    pass through its ``rows`` inputs (what runs, after the compiler's own merging such as
+    sin and cos into sincos; zero counts left out)."""
+    loaded = ctypes.CDLL(str(library))
+    loaded.bench_once.restype, loaded.bench_once.argtypes = ctypes.c_double, [ctypes.c_long]
+    counts = (ctypes.c_long * len(_CALLED)).in_dll(loaded, "bench_calls")
+    loaded.bench_once(rows)
+    return {name: counts[k] / rows for k, name in enumerate(_CALLED) if counts[k]}
+
+
+def law_counts(law: smc_design.ControlLaw) -> dict[str, float]:
+    """The same count in the law's own expressions (shared subexpressions once, as
+    ``sympy.cse`` finds them): a power with a non-integer exponent counts as pow, except
+    square roots."""
+    replacements, reduced = sympy.cse(list(law.inputs.values()))
+    nodes = [*reduced, *(expr for _, expr in replacements)]
+    out = dict.fromkeys(_CALLED, 0.0)
+    for expr in nodes:
+        for node in sympy.preorder_traversal(expr):
+            if isinstance(node, sympy.Pow) and not node.exp.is_Integer:
+                out["sqrt" if node.exp == sympy.Rational(1, 2) else "pow"] += 1
+            elif isinstance(node, sympy.Function) and node.func.__name__ in out:
+                out[node.func.__name__] += 1
+    return {name: count for name, count in out.items() if count}
 
 
 def bench_c_step(cap_s: float, progress: Callable[[str], None]) -> dict[str, Any]:
@@ -127,13 +206,16 @@ def bench_c_step(cap_s: float, progress: Callable[[str], None]) -> dict[str, Any
         }
     law = smc_design.load_design("paper_nsmc").derive()
     rows = _vectors(law, 256, seed=3)
-    results: dict[str, float] = {}
-    for real in PRECISIONS:
-        for backend in ("native", "casadi"):
-            progress(f"c_step: {backend} {real}")
-            package = generate(law, real, backend, vectors=rows)
-            with tempfile.TemporaryDirectory() as name:
-                folder = Path(name)
+    libraries: dict[str, Path] = {}
+    counts: dict[str, dict[str, float]] = {"law": law_counts(law)}
+    with tempfile.TemporaryDirectory() as name:
+        for real in PRECISIONS:
+            for backend in ("native", "casadi"):
+                progress(f"c_step: build {backend} {real}")
+                key = f"{backend}_{real}"
+                folder = Path(name) / key
+                folder.mkdir()
+                package = generate(law, real, backend, vectors=rows)
                 for file_name, text in package.files.items():
                     (folder / file_name).write_text(text)
                 precision = PRECISIONS[real]
@@ -144,20 +226,20 @@ def bench_c_step(cap_s: float, progress: Callable[[str], None]) -> dict[str, Any
                     f"static const {law.name}_real inputs[{len(rows)}][{rows.shape[1]}] = "
                     f"{{\n{body}\n}};\n"
                 )
-                context = {"name": law.name, "n_u": 2, "n_x": 3, "rows": len(rows), "calls": CALLS}
-                results[f"{backend}_{real}"] = _time(
-                    folder, law.name, [str(folder / f"{law.name}.c")], f"{law.name}_step", context
-                )
+                context = {"name": law.name, "n_u": 2, "n_x": 3, "rows": len(rows)}
+                sources = [str(folder / f"{law.name}.c")]
+                libraries[key] = _library(folder, sources, f"{law.name}_step", context)
+                if real == "double":
+                    counted = _library(folder, sources, f"{law.name}_step", context, True)
+                    counts[backend] = calls_per_step(counted, len(rows))
                 if backend == "native" and PRECISIONS[real] is REFERENCE:
-                    progress("c_step: plain sympy.ccode + cse, double")
+                    progress("c_step: build plain sympy.ccode + cse, double")
                     (folder / "plain.c").write_text(_plain_source(law))
-                    results["sympy_ccode_double"] = _time(
-                        folder,
-                        law.name,
-                        [str(folder / "plain.c"), str(folder / f"{law.name}.c")],
-                        "plain_step",
-                        context,
+                    libraries["sympy_ccode_double"] = _library(
+                        folder, [str(folder / "plain.c"), *sources], "plain_step", context
                     )
+        progress(f"c_step: {len(libraries)} builds interleaved, best of {REPEATS} x {CALLS}")
+        results = _interleaved(libraries)
     size: dict[str, Any] = {}
     if not tools_available():
         progress("c_step: Cortex-M4F code size (float, native and casadi)")
@@ -170,7 +252,7 @@ def bench_c_step(cap_s: float, progress: Callable[[str], None]) -> dict[str, Any
     ours, casadi_ns = results["native_double"], results["casadi_double"]
     return {
         "what": "ns per paper_nsmc _step call (gcc -O2, 256 random inputs cycled, one harness,"
-        " best of 7 repetitions of 1e6 calls)",
+        f" the builds' repetitions interleaved in one process, best of {REPEATS} x {CALLS})",
         "ours_s": ours * 1e-9,
         "ours_note": f"native double {ours:.1f} ns, float {results['native_float']:.1f} ns",
         "baseline": "CasADi backend (Function.generate behind the same ABI)",
@@ -180,5 +262,6 @@ def bench_c_step(cap_s: float, progress: Callable[[str], None]) -> dict[str, Any
         "ratio_is_lower_bound": False,
         "ns_per_step": results,
         "cortex_m4_float": size,
+        "calls_per_step": counts,
         "target": "native <= 0.75x CasADi's time",
     }

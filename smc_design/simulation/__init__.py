@@ -32,7 +32,7 @@ from .metrics import (
     metrics_from_accumulator,
     tracking_error,
 )
-from .native import PORTABLE_FLAGS, GeneratedController
+from .native import PORTABLE_FLAGS, GeneratedController, NativeBatch
 from .result import reference_values
 
 __all__ = [
@@ -45,6 +45,7 @@ __all__ = [
     "GeneratedController",
     "Layout",
     "LoopInputs",
+    "NativeBatch",
     "SimulationError",
     "SimulationResult",
     "accumulator_layout",

@@ -63,5 +63,13 @@ def test_every_entry_runs_at_a_tiny_size(monkeypatch, capsys):
         if name != "machine":
             assert {"ours_s", "baseline_s", "ratio"} <= set(entry), name
     assert results["robust_cluster"]["identical"] is True
+    assert results["robust_cluster"]["chunks"] >= 1
+    for heavy in ("robust", "simulate_batch"):
+        entry = results[heavy]
+        assert entry["floor_ratio"] == pytest.approx(entry["ours_s"] / entry["floor_s"])
+    calls = results["c_step"]["calls_per_step"]
+    assert calls["law"]["tanh"] == 2  # paper_nsmc's two sigmoid terms
+    assert calls["casadi"]["pow"] == calls["law"]["pow"] == 4
+    assert "pow" not in calls["native"]  # the printer's shared log and exp instead
     assert main(["bench", "--cap", "1", "--only", "derive"]) == 0
     assert "derive" in capsys.readouterr().out

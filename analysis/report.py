@@ -214,10 +214,13 @@ def _tune(design: smc_design.Design, out: OutputFolder, step: Step) -> smc_desig
     path = write_tuned_design(design, result, out.path / _tuned_name(design), force=out.force)
     out.written.append(path)  # written through its own checked path: list it with the run's
     step.summary = {**result.to_dict(), "file": str(path)}
+    ended = ""
+    if result.budget_ended:  # the 60 s budget, inside a generation too (robust tuning)
+        ended = f", the budget ended the search after {result.generations} generations"
     line = (
         f"Objective {result.objective_before:.4g} -> {result.objective_after:.4g} in"
-        f" {result.evaluations} runs ({result.method}); tuned design: {path.name}. The steps"
-        " below use the tuned parameters."
+        f" {result.evaluations} runs ({result.method}{ended}); tuned design: {path.name}. The"
+        " steps below use the tuned parameters."
     )
     step.markdown.append(line)
     step.html.append(f"<p>{html.escape(line)}</p>")

@@ -291,7 +291,15 @@ def _cmd_tune(args: argparse.Namespace) -> int:
     if args.json:
         _print_json({**result.to_dict(), "file": str(path)})
     else:
-        state = "interrupted; wrote the best design found so far" if result.interrupted else "done"
+        state = "done"
+        if result.interrupted:
+            state = "interrupted; wrote the best design found so far"
+        elif result.budget_ended:
+            unit = "start" if result.method == "ipopt" else "generation"
+            state = (
+                f"the {args.budget:g} s budget ended the search after {result.generations}"
+                f" {unit}{'' if result.generations == 1 else 's'}"
+            )
         print(
             f"tune {design.name}: {state}: objective {result.objective_before:.6g} ->"
             f" {result.objective_after:.6g}"
@@ -323,7 +331,7 @@ def _cmd_tune(args: argparse.Namespace) -> int:
 
 def _cmd_robust(args: argparse.Namespace) -> int:
     from .schema.design import load_design
-    from .studies.robustness import ROBUSTNESS_FILES, check_worst, robustness
+    from .studies.robustness import ROBUSTNESS_FILES, check_study_size, check_worst, robustness
 
     on_c = args.controller == "c"
     if args.real is not None and not on_c:
@@ -333,6 +341,8 @@ def _cmd_robust(args: argparse.Namespace) -> int:
     out = _output_folder(args, (*ROBUSTNESS_FILES, "comparison.json") if on_c else ROBUSTNESS_FILES)
     if out is not None:
         out.folder("worst").check(f"worst_{k:02d}.toml" for k in range(1, args.worst + 1))
+    # a study past the work bound is refused before any work (before a C controller is made)
+    check_study_size(design, args.samples, args.risk, args.confidence)
     bar = None if args.json else _ProgressBar()
     study = {
         "samples": args.samples,

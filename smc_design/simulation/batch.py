@@ -59,6 +59,8 @@ class Batch:
         self._mapped: dict[tuple[str, int], casadi.Function] = {}
         self._native: NativeBatch | None = None
         self._controlled: NativeControllerBatch | None = None
+        self._conditions: casadi.Function | None = None
+        self._conditions_native: NativeBatch | None = None
         if controller is not None:
             _check_controller(loop, controller)
 
@@ -120,6 +122,102 @@ class Batch:
         if refused is not None:
             values["refused_updates"] = refused
         return values, bad_time, probes
+
+    def failure_conditions(
+        self, starts: np.ndarray, parameters: np.ndarray, noise: np.ndarray | None = None
+    ) -> np.ndarray:
+        """Per run (given as the arrays of `run_accumulated`), the position in the
+        scenario's ``fail_when`` of the condition that ended it, -1 where none did (it ran to
+        its end, or blew up before a condition held), as `ClosedLoop.check_finite` judges a
+        single run: the runs again, with a step that also keeps the first condition that held
+        and when (`_condition_step`). Their other numbers are not touched. The Python law's
+        loop only: not with a `controller`."""
+        loop = self.loop
+        count = len(starts)
+        if not loop.scenario.fail_when or not count:
+            return np.full(count, -1)
+        if self.controller is not None:
+            raise DesignError(
+                "controller", "the failure conditions of a C controller's runs are not replayed"
+            )
+        kept = np.tile([0.0, np.inf], (count, 1))  # no condition yet, held at no time
+        extended = np.hstack([np.asarray(starts, float), kept])
+        parameters = np.atleast_2d(np.asarray(parameters, float))
+        finals = self._condition_finals(extended, parameters, noise)
+        size = loop.metric_layout.size
+        _, bad_time = metrics_from_accumulator(
+            loop.accumulator_layout, loop.accumulator(finals[:, :size].T), loop.time_grid()
+        )
+        which, held = finals[:, size], finals[:, size + 1]
+        return np.where((which > 0) & (held <= bad_time), which - 1, -1).astype(int)
+
+    def _condition_step(self) -> casadi.Function:
+        """`ClosedLoop.step_with_probe` on ``(z_acc, which, when)``: also keeps the first
+        ``fail_when`` condition that held (1 + its position; 0: none yet) and the time it
+        did. The loop's own numbers are those of its step."""
+        if self._conditions is None:
+            loop = self.loop
+            step = loop.step_with_probe()
+            z_acc = casadi.SX.sym("z", loop.metric_layout.size)
+            kept = casadi.SX.sym("kept", 2)
+            t, update = casadi.SX.sym("t"), casadi.SX.sym("update")
+            w = casadi.SX.sym("w", len(loop.signal_names))
+            p = casadi.SX.sym("p", loop.n_parameters)
+            advanced, probe = step(z_acc, t, w, update, p)
+            values = loop.fail_values(z_acc[: loop.n_state], t)
+            which: Any = casadi.SX(0)
+            for i in reversed(range(values.numel())):  # the first in order that holds
+                which = casadi.if_else(values[i] > 0, i + 1, which)
+            fresh = casadi.logic_and(kept[0] == 0, which > 0)
+            now = casadi.vertcat(
+                casadi.if_else(fresh, which, kept[0]), casadi.if_else(fresh, t, kept[1])
+            )
+            self._conditions = casadi.Function(
+                "step_metrics",
+                [casadi.vertcat(z_acc, kept), t, w, update, p],
+                [casadi.vertcat(advanced, now), probe],
+            )
+        return self._conditions
+
+    def _condition_finals(
+        self, starts: np.ndarray, parameters: np.ndarray, noise: np.ndarray | None
+    ) -> np.ndarray:
+        """The final ``(z_acc, which, when)`` of runs of `_condition_step`: in the native
+        driver when the loop is compiled, else CasADi's fold mapped over the runs."""
+        loop, step = self.loop, self._condition_step()
+        samples = loop.scenario.steps + 1
+        if loop.jit_options and native_available():
+            if self._conditions_native is None:
+                self._conditions_native = NativeBatch(step, samples, loop.scenario.dt)
+            finals, _ = self._conditions_native.run(
+                starts, parameters, loop.update_flags(), noise, threads=self.threads
+            )
+            return finals
+        count = len(starts)
+        key = ("conditions", count)
+        if key not in self._mapped:
+            inputs = [casadi.SX.sym(step.name_in(i), step.sparsity_in(i)) for i in range(5)]
+            one = casadi.Function("conditions", inputs, [step(*inputs)[0]])
+            za = casadi.MX.sym("za", step.size1_in(0))
+            ts = casadi.MX.sym("t", 1, samples)
+            ws = casadi.MX.sym("w", len(loop.signal_names), samples)
+            us = casadi.MX.sym("update", 1, samples)
+            pm = casadi.MX.sym("p", loop.n_parameters)
+            final = one.fold(samples)(za, ts, ws, us, casadi.repmat(pm, 1, samples))
+            rollout = loop.function("condition_rollout", [za, ts, ws, us, pm], [final])
+            self._mapped[key] = rollout.map(count, "thread", 2)
+        if noise is None:
+            noise_row = np.zeros((len(loop.signal_names), count * samples))
+        else:
+            noise_row = np.hstack(list(np.transpose(noise, (0, 2, 1))))
+        out = self._mapped[key](
+            starts.T,
+            np.tile(loop.time_grid(), count)[None, :],
+            noise_row,
+            np.tile(loop.update_flags(), count)[None, :],
+            parameters.T,
+        )
+        return out.full().T
 
     def _build_metric_rollout(self, probes: bool) -> casadi.Function:
         loop = self.loop

@@ -48,6 +48,9 @@ from .native import PORTABLE_FLAGS
 from .result import SimulationError, SimulationResult, reference_signals
 
 ROLLOUT_CHUNK = 500  # steps per compiled call of `ClosedLoop.run`
+# samples per call of an adaptive integrator (and of the record after it): a run of up to this
+# many steps is one call over its grid; a longer one keeps no more than its arrays
+ADAPTIVE_CHUNK = 100_000
 MAX_TRAJECTORY_BYTES = 2 * 2**30  # what one run's trajectories may take in memory
 TRAJECTORY_COPIES = 3  # the rollout's chunks, their joined arrays and the result's columns
 
@@ -151,7 +154,8 @@ class ClosedLoop:
         self.step, self.rates, self.record = self._build_functions()
         self._rollout: casadi.Function | None = None
         self._chunks: dict[int, casadi.Function] = {}
-        self._adaptive: casadi.Function | None = None
+        self._adaptive: dict[int, casadi.Function] = {}  # samples of a call -> integrator
+        self._record_maps: dict[int, casadi.Function] = {}
         self._step_metrics: casadi.Function | None = None
         self._step_metrics_only: casadi.Function | None = None
 
@@ -463,7 +467,8 @@ class ClosedLoop:
         noise: np.ndarray | None = None,
     ) -> tuple[np.ndarray, np.ndarray]:
         """Raw rollout: (loop states (n_state, N+1), records (n_record, N+1)); the compiled
-        rollout is built on the first call and reused."""
+        rollout is built on the first call and reused. A run that an adaptive integrator
+        gives up on ends one sample (of NaN) after the last it reached."""
         p = self.parameter_vector() if parameters is None else np.asarray(parameters, float)
         z0 = self.initial_state() if initial is None else np.asarray(initial, float)
         w = self.noise() if noise is None else noise
@@ -501,22 +506,32 @@ class ClosedLoop:
     def _run_adaptive(
         self, z0: np.ndarray, noise: np.ndarray, p: np.ndarray
     ) -> tuple[np.ndarray, np.ndarray]:
-        """The continuous loop through CasADi's integrator, reported on the dt grid; the states
-        after a failure of the integrator are NaN (a divergence, named by `check_finite`)."""
+        """The continuous loop through CasADi's integrator, reported on the dt grid, in calls
+        of at most `ADAPTIVE_CHUNK` samples (a run of one call is the integrator's single call
+        over its grid). A run the integrator gives up on is kept to the last sample it
+        reached and one sample of NaN after it (a divergence, named by `check_finite`):
+        nothing of the grid beyond is stored."""
         grid = self.time_grid()
-        if self._adaptive is None:
-            self._adaptive = self._adaptive_integrator(grid[1:])
-        states = np.full((self.n_state, grid.size), np.nan)
+        states = np.empty((self.n_state, grid.size))
         states[:, 0] = z0
-        try:
-            with quiet_casadi():
-                states[:, 1:] = np.asarray(self._adaptive(x0=z0, p=np.append(p, 0.0))["xf"])
-        except RuntimeError:
-            states[:, 1:] = self._run_adaptive_until_failure(z0, p, grid)
-            reached = states[:, 1:]
-            last = np.flatnonzero(np.isfinite(reached).all(axis=0))
+        reached, failed = 0, False
+        while reached < grid.size - 1 and not failed:
+            count = min(ADAPTIVE_CHUNK, grid.size - 1 - reached)
+            try:
+                with quiet_casadi():
+                    step = self._adaptive_call(count)(
+                        x0=states[:, reached], p=np.append(p, grid[reached])
+                    )
+                states[:, reached + 1 : reached + 1 + count] = np.asarray(step["xf"])
+                reached += count
+            except RuntimeError:
+                reached, failed = self._adaptive_steps(states, p, grid, reached, count)
+        if failed:
+            states = states[:, : reached + 2].copy()
+            states[:, -1] = np.nan
+            last = np.flatnonzero(np.isfinite(states[:, 1:]).all(axis=0))
             stop = grid[last[-1] + 1] if last.size else grid[0]
-            if last.size and not self._escaping(reached[:, last[-1]], grid[last[-1] + 1], p):
+            if last.size and not self._escaping(states[:, last[-1] + 1], stop, p):
                 # it stopped on a state that is not running away: the step it needed vanished
                 raise SimulationError(
                     f"simulation of {self.law.name}: {self.method.name} could not continue"
@@ -524,9 +539,44 @@ class ClosedLoop:
                     " as sign() on a sliding surface, stops an error-controlled method):"
                     " use a fixed-step integrator (rk4)"
                 ) from None
-        flags = self.update_flags()[None, :]
-        record = self.record.map(grid.size)(states, grid[None, :], noise, flags, p)
-        return states, np.asarray(record)
+        return states, self._adaptive_record(states, noise, p)
+
+    def _adaptive_call(self, count: int) -> casadi.Function:
+        """The integrator over ``count`` samples of dt from a start time (built once)."""
+        if count not in self._adaptive:
+            self._adaptive[count] = self._adaptive_integrator(self.time_grid()[1 : count + 1])
+        return self._adaptive[count]
+
+    def _adaptive_steps(
+        self, states: np.ndarray, p: np.ndarray, grid: np.ndarray, reached: int, count: int
+    ) -> tuple[int, bool]:
+        """Samples ``reached + 1 .. reached + count`` one dt at a time into ``states``, until
+        the integrator gives up: (the last sample reached, whether it gave up)."""
+        one_step = self._adaptive_call(1)
+        for k in range(reached + 1, reached + count + 1):
+            try:
+                with quiet_casadi():
+                    step = one_step(x0=states[:, k - 1], p=np.append(p, grid[k - 1]))
+            except RuntimeError:
+                return k - 1, True
+            states[:, k] = np.asarray(step["xf"]).ravel()
+        return reached + count, False
+
+    def _adaptive_record(self, states: np.ndarray, noise: np.ndarray, p: np.ndarray) -> np.ndarray:
+        """The record of the samples in ``states``, `ADAPTIVE_CHUNK` samples a call."""
+        columns = states.shape[1]
+        grid, flags = self.time_grid(), self.update_flags()
+        record = np.empty((self.record_layout.size, columns))
+        for lo in range(0, columns, ADAPTIVE_CHUNK):
+            hi = min(lo + ADAPTIVE_CHUNK, columns)
+            if hi - lo not in self._record_maps:
+                self._record_maps[hi - lo] = self.record.map(hi - lo)
+            record[:, lo:hi] = np.asarray(
+                self._record_maps[hi - lo](
+                    states[:, lo:hi], grid[None, lo:hi], noise[:, lo:hi], flags[None, lo:hi], p
+                )
+            )
+        return record
 
     def _escaping(self, z: np.ndarray, t: float, p: np.ndarray) -> bool:
         """Whether the loop at z runs away within a few steps: |z| / |dz/dt| below 10 dt."""
@@ -548,24 +598,6 @@ class ClosedLoop:
         return casadi.integrator(
             "closed_loop", self.method.plugin, dae, 0.0, list(offsets), options
         )
-
-    def _run_adaptive_until_failure(
-        self, z0: np.ndarray, p: np.ndarray, grid: np.ndarray
-    ) -> np.ndarray:
-        """The grid points reached before the integrator gave up, NaN after: integrate one
-        interval at a time to find where."""
-        out = np.full((self.n_state, grid.size - 1), np.nan)
-        one_step = self._adaptive_integrator(np.array([self.scenario.dt]))
-        current = z0
-        for k in range(1, grid.size):
-            try:
-                with quiet_casadi():
-                    step = one_step(x0=current, p=np.append(p, grid[k - 1]))
-                current = np.asarray(step["xf"]).ravel()
-            except RuntimeError:
-                break
-            out[:, k - 1] = current
-        return out
 
     # -- metrics accumulated inside the compiled loop (batches, tuning) ---------------------
 
@@ -637,9 +669,9 @@ class ClosedLoop:
         ``None`` without conditions."""
         if not self.scenario.fail_when:
             return None
-        return casadi.mmax(self._fail_values(z, t))
+        return casadi.mmax(self.fail_values(z, t))
 
-    def _fail_values(self, z: Any, t: Any) -> Any:
+    def fail_values(self, z: Any, t: Any) -> Any:
         """Each ``fail_when`` expression at (z, t), of the plant's states, the errors and t."""
         part = self.state_layout.part
         r = reference_vector(self.scenario, self.law, t)
@@ -652,20 +684,22 @@ class ClosedLoop:
 
     def failed_conditions(self, states: np.ndarray) -> tuple[int, str] | None:
         """(the first sample, the condition) where a ``fail_when`` condition holds along the
-        recorded ``states``, or ``None``."""
+        recorded ``states`` (the first samples of the grid: a failed adaptive run keeps only
+        those it reached), or ``None``; `ADAPTIVE_CHUNK` samples at a time."""
         conditions = self.scenario.fail_when
         if not conditions:
             return None
         z, t = casadi.SX.sym("z", self.n_state), casadi.SX.sym("t")
-        values = self._fail_values(z, t)
+        function = casadi.Function("fail_when", [z, t], [self.fail_values(z, t)])
         grid = self.time_grid()
-        function = casadi.Function("fail_when", [z, t], [values]).map(grid.size)
-        with np.errstate(invalid="ignore"):
-            held = np.asarray(function(states, grid[None, :])) > 0
-        if not held.any():
-            return None
-        column = int(np.argmax(held.any(axis=0)))
-        return column, list(conditions)[int(np.argmax(held[:, column]))]
+        for lo in range(0, states.shape[1], ADAPTIVE_CHUNK):
+            hi = min(lo + ADAPTIVE_CHUNK, states.shape[1])
+            with np.errstate(invalid="ignore"):
+                held = np.asarray(function.map(hi - lo)(states[:, lo:hi], grid[None, lo:hi])) > 0
+            if held.any():
+                column = int(np.argmax(held.any(axis=0)))
+                return lo + column, list(conditions)[int(np.argmax(held[:, column]))]
+        return None
 
     def law_terms(self, terms: list[Any]) -> casadi.Function:
         """(z, t, p) -> the value of each sympy expression of ``terms`` in the law's signals

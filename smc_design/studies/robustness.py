@@ -25,6 +25,7 @@ import json
 import math
 import os
 import time
+import warnings
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -56,9 +57,12 @@ __all__ = [
     "DEFAULT_CHUNK",
     "ENVELOPE_POINTS",
     "MAX_SAMPLES",
+    "MAX_STUDY_STEPS",
     "ROBUSTNESS_FILES",
     "RobustnessResult",
     "SampleRunner",
+    "WorstCaseWarning",
+    "check_study_size",
     "check_worst",
     "robustness",
     "sampled_design",
@@ -70,6 +74,7 @@ MAX_WORST = 100
 EXPLAINED_DIVERGENCES = 10  # diverged samples simulated again to say why
 CHUNK_BYTES = 128 * 2**20  # the noise of one chunk: long runs get smaller chunks
 TUNING_NOISE_BYTES = 2**30  # the noise robust tuning keeps for its samples
+MAX_STUDY_STEPS = 10**9  # closed-loop steps of a study (samples x steps per run): minutes here
 ROBUSTNESS_FILES = (
     "summary.json",
     "samples.csv",
@@ -80,6 +85,12 @@ ROBUSTNESS_FILES = (
 """What `RobustnessResult.write` puts in its folder (and ``worst/worst_NN.toml``)."""
 
 Progress = Callable[[int, int], None]  # (samples done, samples asked)
+
+
+class WorstCaseWarning(UserWarning):
+    """A worst sample whose values no design file the loader reads can hold (a disturbance
+    scale whose product with the scenario's disturbance is beyond a double): its file is not
+    written."""
 
 
 @dataclass(frozen=True)
@@ -197,10 +208,13 @@ class SampleRunner:
         count: int,
         block: int = 256,
         stream: str = "tuning",
+        between: Callable[[], None] | None = None,
     ) -> tuple[dict[str, np.ndarray], np.ndarray]:
         """Metrics and first bad times, each (candidates, count), of every row of law
         parameters on samples 0 .. count-1 of ``stream`` (the tuning stream: what robust
-        tuning minimizes over; the samples' arrays are built once per seed and count)."""
+        tuning minimizes over; the samples' arrays are built once per seed and count).
+        ``between`` is called before each block of runs (robust tuning checks its time
+        budget there: it may raise to stop the evaluation)."""
         law_rows = np.atleast_2d(np.asarray(law_rows, float))
         key = (seed, count, stream)
         if key not in self._prepared and count * self.bytes_per_sample() > TUNING_NOISE_BYTES:
@@ -225,6 +239,8 @@ class SampleRunner:
         for group in self._prepared[key]:
             size = group.rows.size
             for lo in range(0, candidates * size, block):
+                if between is not None:
+                    between()
                 pairs = np.arange(lo, min(lo + block, candidates * size))
                 who, which = pairs // size, pairs % size
                 parameters = group.parameters[which].copy()
@@ -240,7 +256,10 @@ class SampleRunner:
     def run(self, seed: int, indices: Sequence[int] | np.ndarray) -> dict[str, np.ndarray]:
         """Metrics, first bad time (inf: none), values and tracking errors of samples
         ``indices``: keys `METRIC_NAMES`, ``bad_time``, ``values``, ``noise_seeds``,
-        ``envelope``, ``indices``; with a C controller also ``refused_updates`` (see
+        ``envelope``, ``indices``, ``failed_by`` (the position in the scenario's
+        ``fail_when`` of the condition that ended the sample, -1 where none did; the law's
+        samples that stopped are run again for it, `Batch.failure_conditions`, which
+        changes no other number); with a C controller also ``refused_updates`` (see
         `smc_design.simulation.batch.Batch.run_accumulated`)."""
         draws = self.uncertainty.draw(seed, indices)
         groups = self._groups(draws)
@@ -248,6 +267,7 @@ class SampleRunner:
         out: dict[str, np.ndarray] = {n: np.full(count, np.nan) for n in METRIC_NAMES}
         out["bad_time"] = np.full(count, np.inf)
         out["envelope"] = np.full((count, self.time_grid.size), np.nan)
+        out["failed_by"] = np.full(count, -1)
         if self.controller is not None:
             out["refused_updates"] = np.zeros(count, dtype=int)
         for sample_time, rows in groups.items():
@@ -259,12 +279,32 @@ class SampleRunner:
                 out[name][rows] = np.where(blew_up, np.nan, values[name])
             out["bad_time"][rows] = bad
             out["envelope"][rows] = probes
+            out["failed_by"][rows] = self._failed_by(batch, starts, parameters, noise, bad)
             if self.controller is not None:
                 out["refused_updates"][rows] = values["refused_updates"]
         out["values"] = draws.values
         out["noise_seeds"] = draws.noise_seeds
         out["indices"] = draws.indices
         return out
+
+    def _failed_by(
+        self,
+        batch: Batch,
+        starts: np.ndarray,
+        parameters: np.ndarray,
+        noise: np.ndarray | None,
+        bad: np.ndarray,
+    ) -> np.ndarray:
+        """Per sample, the ``fail_when`` condition that ended it (its position, -1: none): the
+        samples that stopped run again (`Batch.failure_conditions`); none for a C
+        controller (the replay would be the Python law's)."""
+        which = np.full(bad.size, -1)
+        stopped = np.flatnonzero(np.isfinite(bad))
+        if not self.scenario.fail_when or self.controller is not None or not stopped.size:
+            return which
+        again = None if noise is None else noise[stopped]
+        which[stopped] = batch.failure_conditions(starts[stopped], parameters[stopped], again)
+        return which
 
     def _arrays(
         self, loop: ClosedLoop, draws: Draws, rows: np.ndarray
@@ -385,6 +425,10 @@ class RobustnessResult:
     refused
         With a C controller: per sample, the controller updates at which the C refused
         finite inputs (nonzero code, command all zeros); ``None`` for the law.
+    failed_by
+        Per sample, the position in `conditions` (the scenario's ``fail_when``) of the
+        condition that ended it, -1 where none did; ``None`` for a C controller's study (its
+        samples are not run again by the law). See `failure_tally`.
     """
 
     design: Design = field(repr=False)
@@ -407,6 +451,7 @@ class RobustnessResult:
     divergences: dict[int, str] = field(default_factory=dict)
     controller: str = "law"
     refused: np.ndarray | None = None
+    failed_by: np.ndarray | None = None
 
     @property
     def completed(self) -> int:
@@ -429,6 +474,36 @@ class RobustnessResult:
     def failures(self) -> int:
         """Samples that did not converge by the horizon (diverged ones included)."""
         return int(self.completed - self.converged.sum())
+
+    @property
+    def conditions(self) -> list[str]:
+        """The scenario's ``fail_when`` conditions, in order (what `failed_by` counts)."""
+        scenario = self.design.scenario
+        return list(scenario.fail_when) if scenario is not None else []
+
+    def failure_tally(self) -> dict[str, Any]:
+        """The failures by cause, adding up to `failures`: ``fail_when`` (condition -> the
+        samples it ended, every condition of the scenario; ``None`` for a C controller's
+        study), ``diverged`` (the other samples that stopped: they blew up; for a C
+        controller every stopped sample) and ``not_converged`` (ran to the end, outside the
+        band at the horizon).
+
+        Examples
+        --------
+        >>> r = robustness("paper_nsmc", samples=4, compiled=False)
+        >>> r.failure_tally()["fail_when"]
+        {}
+        """
+        stopped = int(self.diverged.sum())
+        not_converged = int((~self.converged & ~self.diverged).sum())
+        if self.failed_by is None:
+            return {"fail_when": None, "diverged": stopped, "not_converged": not_converged}
+        counts = {c: int((self.failed_by == i).sum()) for i, c in enumerate(self.conditions)}
+        return {
+            "fail_when": counts,
+            "diverged": stopped - sum(counts.values()),
+            "not_converged": not_converged,
+        }
 
     def probability(self) -> tuple[float, float, float]:
         """P(converged by the horizon): (estimate, Clopper-Pearson low, high)."""
@@ -508,6 +583,7 @@ class RobustnessResult:
             "diverged": int(self.diverged.sum()),
             "divergences": {str(k): v for k, v in self.divergences.items()},
             "failures": self.failures,
+            "failure_tally": self.failure_tally(),
             "p_converged": {"estimate": estimate, "low": low, "high": high},
             "certificate": certificate,
             "quantiles": self.quantiles(),
@@ -556,6 +632,7 @@ class RobustnessResult:
             f"  failures      {self.failures} ({int(self.diverged.sum())} diverged):"
             f" P(fail) <= {100 * self.failure_bound():.3g} % at {percent:g} % confidence",
         ]
+        lines += self._tally_lines()
         if self.refused is not None:
             refused = self.controller_summary()
             lines.append(
@@ -594,11 +671,30 @@ class RobustnessResult:
             lines.append(f"  worst {rank}       sample {int(self.indices[k])}: {self.outcome(k)}")
         return "\n".join(lines)
 
+    def _tally_lines(self) -> list[str]:
+        """The report's line of the ``fail_when`` tally ([] without conditions)."""
+        tally = self.failure_tally()
+        if not self.conditions:
+            return []
+        if tally["fail_when"] is None:
+            return [
+                "  failed when   not told apart from divergence in a C controller's study"
+                " ([scenario] fail_when)"
+            ]
+        counts = ", ".join(f"{c}: {n}" for c, n in tally["fail_when"].items())
+        return [
+            f"  failed when   {counts} ([scenario] fail_when); {tally['diverged']} diverged"
+            f" otherwise, {tally['not_converged']} not converged"
+        ]
+
     def outcome(self, k: int) -> str:
         """What became of the sample at position ``k``, in words (a diverged sample's reason
-        when it was examined, see `divergences`)."""
+        when it was examined, see `divergences`, or the ``fail_when`` condition that ended
+        it)."""
         if self.diverged[k]:
             reason = self.divergences.get(int(self.indices[k]))
+            if not reason and self.failed_by is not None and self.failed_by[k] >= 0:
+                reason = f"failed: {self.conditions[self.failed_by[k]]} ([scenario] fail_when)"
             return f"diverged at t = {self.bad_time[k]:.4g} s" + (f" ({reason})" if reason else "")
         scale, unit = self.design.tracking.display
         error = f"max error {self.metrics['max_error'][k] * scale:.3g} {unit}".strip()
@@ -609,7 +705,12 @@ class RobustnessResult:
 
     def write(self, out: OutputFolder, worst: int = 5) -> list[Path]:
         """Write `ROBUSTNESS_FILES` and the ``worst`` worst samples as design files
-        (``worst/worst_01.toml``, ...) into ``out``; returns the paths."""
+        (``worst/worst_01.toml``, ...) into ``out``; returns the paths.
+
+        A worst sample whose design file the loader would refuse (a value no design file
+        holds: a disturbance scale whose product with the scenario's disturbance is beyond a
+        double) is not written: a `WorstCaseWarning` says so, and its row in
+        ``summary.json`` has ``file`` null and ``not_written`` the loader's reason."""
         from ..figures.robustness import plot_robustness
         from ..figures.trajectories import save_figure
 
@@ -618,30 +719,57 @@ class RobustnessResult:
         if folder is not None:
             folder.check(f"worst_{k:02d}.toml" for k in range(1, worst + 1))
         out.check(ROBUSTNESS_FILES)
-        summary = {**self.summary(), "worst": self._worst_rows(worst)}
+        positions = self.worst(worst)
+        refusals = [self.worst_refusal(k) for k in positions]
+        summary = {**self.summary(), "worst": self._worst_rows(worst, refusals)}
         files = [
             out.write_text("summary.json", json.dumps(summary, indent=2, allow_nan=False) + "\n"),
             out.write_text("samples.csv", self._csv()),
         ]
         for name, figure in plot_robustness(self).items():
             files.append(out.save(f"{name}.png", lambda path, f=figure: save_figure(f, path)))
-        for rank, k in enumerate(self.worst(worst), 1):
+        for rank, (k, refusal) in enumerate(zip(positions, refusals), 1):
             if folder is None:
                 break
-            files.append(folder.write_text(f"worst_{rank:02d}.toml", self.worst_text(k, rank)))
+            name = f"worst_{rank:02d}.toml"
+            if refusal:
+                warnings.warn(
+                    WorstCaseWarning(
+                        f"worst/{name} not written: sample {int(self.indices[k])}'s values do"
+                        f" not fit in a design file ({refusal}); they are in summary.json"
+                    ),
+                    stacklevel=2,
+                )
+                continue
+            files.append(folder.write_text(name, self.worst_text(k, rank)))
         return files
 
-    def _worst_rows(self, count: int) -> list[dict[str, Any]]:
-        return [
-            {
+    def worst_refusal(self, position: int) -> str:
+        """Why the loader refuses the design file of the sample at ``position``
+        (`worst_design`), '' when it reads it: a value no design file holds (a disturbance
+        scale times a disturbance beyond a double) cannot be written faithfully."""
+        try:
+            load_design(self.worst_design(position))
+        except DesignError as exc:
+            return str(exc)
+        return ""
+
+    def _worst_rows(self, count: int, refusals: Sequence[str] = ()) -> list[dict[str, Any]]:
+        rows = []
+        for rank, k in enumerate(self.worst(count), 1):
+            refusal = refusals[rank - 1] if rank <= len(refusals) else ""
+            row = {
                 "rank": rank,
                 "sample": int(self.indices[k]),
                 "outcome": self.outcome(k),
                 "values": {n: float(self.values[k, j]) for j, n in enumerate(self.names)},
                 "noise_seed": int(self.noise_seeds[k]),
+                "file": None if refusal else f"worst/worst_{rank:02d}.toml",
             }
-            for rank, k in enumerate(self.worst(count), 1)
-        ]
+            if refusal:
+                row["not_written"] = refusal
+            rows.append(row)
+        return rows
 
     def worst_text(self, position: int, rank: int = 1) -> str:
         """The design file of one sample, with a header saying where it came from."""
@@ -847,26 +975,12 @@ def robustness(
     confidence = check_probability(confidence, "confidence")
     if risk is not None:
         risk = check_probability(risk, "risk")
-        if samples is not None:
-            raise DesignError("samples", "give samples or risk (which sets the count), not both")
-        samples = zero_failure_samples(risk, confidence)
-        if samples > MAX_SAMPLES:
-            raise DesignError(
-                "risk",
-                f"certifying P(fail) <= {risk:g} at {confidence:g} takes {samples} runs: at most"
-                f" {MAX_SAMPLES} per study",
-            )
-    samples = uncertainty.samples if samples is None else samples
+    samples, where = _study_samples(uncertainty, samples, risk, confidence)
     seed = uncertainty.seed if seed is None else seed
-    for name, value, low in (("samples", samples, 1), ("seed", seed, 0), ("chunk", chunk, 1)):
+    for name, value, low in (("seed", seed, 0), ("chunk", chunk, 1)):
         if isinstance(value, bool) or not isinstance(value, int) or value < low:
             raise DesignError(name, f"expected an integer >= {low}, got {value!r}")
-    if samples > MAX_SAMPLES:
-        raise DesignError(
-            "samples",
-            f"{samples} samples: at most {MAX_SAMPLES} per study (each keeps its error"
-            " envelope); run several studies with different seeds",
-        )
+    _check_work(samples, runner.scenario.steps, where)
     address = scheduler or os.environ.get("DASK_SCHEDULER_ADDRESS") or None
     spec = StudySpec(_document_copy(design), seed, compiled, controller)
     results: list[dict] = []
@@ -919,7 +1033,83 @@ def robustness(
         divergences=divergences,
         controller="law" if controller is None else controller.label,
         refused=merged.get("refused_updates"),
+        failed_by=merged["failed_by"] if controller is None else None,
     )
+
+
+def check_study_size(
+    design: Design | str,
+    samples: int | None = None,
+    risk: float | None = None,
+    confidence: float = 0.95,
+) -> None:
+    """Refuse, before any work, a study of ``design`` that `robustness` would refuse for its
+    size: more than `MAX_SAMPLES` samples, or more than `MAX_STUDY_STEPS` closed-loop steps
+    (samples x steps per run); the `DesignError` names ``samples``, ``risk`` (which set
+    the count) or ``uncertainty.samples``. What `smc-design robust` checks before it
+    generates a C controller.
+
+    Examples
+    --------
+    >>> check_study_size("paper_nsmc", samples=100_000)  # 10^4 steps each: within the bound
+    >>> check_study_size("paper_nsmc", samples=200_000)  # doctest: +ELLIPSIS
+    Traceback (most recent call last):
+    ...
+    smc_design.DesignError: samples: 200000 samples: at most 100000 per study ...
+    """
+    design = as_design(design)
+    if design.uncertainty is None or design.scenario is None:
+        raise DesignError(
+            "uncertainty",
+            "missing: a robustness study needs an [uncertainty] table (docs/schema.md)",
+        )
+    confidence = check_probability(confidence, "confidence")
+    if risk is not None:
+        risk = check_probability(risk, "risk")
+    count, where = _study_samples(design.uncertainty, samples, risk, confidence)
+    _check_work(count, design.scenario.steps, where)
+
+
+def _study_samples(
+    uncertainty: Uncertainty, samples: int | None, risk: float | None, confidence: float
+) -> tuple[int, str]:
+    """The study's sample count and the field that set it (``samples``, ``risk`` or
+    ``uncertainty.samples``), checked against `MAX_SAMPLES`."""
+    if risk is not None:
+        if samples is not None:
+            raise DesignError("samples", "give samples or risk (which sets the count), not both")
+        count = zero_failure_samples(risk, confidence)
+        if count > MAX_SAMPLES:
+            raise DesignError(
+                "risk",
+                f"certifying P(fail) <= {risk:g} at {confidence:g} takes {count} runs: at most"
+                f" {MAX_SAMPLES} per study",
+            )
+        return count, "risk"
+    if samples is None:
+        return uncertainty.samples, "uncertainty.samples"
+    if isinstance(samples, bool) or not isinstance(samples, int) or samples < 1:
+        raise DesignError("samples", f"expected an integer >= 1, got {samples!r}")
+    if samples > MAX_SAMPLES:
+        raise DesignError(
+            "samples",
+            f"{samples} samples: at most {MAX_SAMPLES} per study (each keeps its error"
+            " envelope); run several studies with different seeds",
+        )
+    return samples, "samples"
+
+
+def _check_work(samples: int, steps: int, where: str) -> None:
+    """Refuse a study of more than `MAX_STUDY_STEPS` closed-loop steps, naming the field that
+    set its sample count."""
+    if samples * steps > MAX_STUDY_STEPS:
+        raise DesignError(
+            where,
+            f"{samples} samples of {steps} steps are {samples * steps:.3g} closed-loop steps:"
+            f" at most {MAX_STUDY_STEPS:.0e} closed-loop steps per study (fewer samples, a"
+            " shorter [scenario] duration or a larger dt; or several studies with different"
+            " seeds)",
+        )
 
 
 def sampled_design(design: Design) -> Design:

@@ -54,6 +54,7 @@ else:  # pragma: no cover - Python 3.10
 
 __all__ = [
     "COMPARISON_SAMPLES",
+    "GROUP_STEPS",
     "METHODS",
     "RobustSpec",
     "TuningResult",
@@ -73,8 +74,18 @@ DIVERGED_COST = 1e3
 SCREENING_POINTS = 128  # quasi-random points ranked to choose the gradient method's starts
 ITERATIONS_PER_START = 100  # then the gradient method restarts from the next-ranked point
 COMPARISON_SAMPLES = 200  # fresh samples per scenario on which robust tuning's report compares
+# closed-loop steps of one group of candidates: under a time budget a generation is evaluated
+# in groups of about this many steps (a second or two here), the budget checked between them
+# and between the blocks of runs inside one, and the best of the groups done is kept
+GROUP_STEPS = 2**22
+_clock = time.perf_counter  # what the budget is measured with (a test gives its own)
 
 Progress = Callable[[float, float, int], None]  # (fraction of budget, best objective, evaluations)
+
+
+class _BudgetSpentError(Exception):
+    """The time budget ran out inside the search (between two groups or blocks of runs of an
+    objective evaluation): `tune` stops and returns the best found so far."""
 
 
 @dataclass(frozen=True)
@@ -132,6 +143,10 @@ class TuningResult:
     at_bounds: dict[str, str] = field(default_factory=dict)  # name -> "lower" | "upper"
     # robust tuning: samples, risk, and before/after the risk and P(converged) on its samples
     robust: dict[str, Any] | None = None
+    # the time budget ended the search (at a generation's end or inside one), after this many
+    # generations (differential evolution) or starts (IPOPT) completed
+    budget_ended: bool = False
+    generations: int = 0
 
     def to_dict(self) -> dict[str, Any]:
         """JSON form."""
@@ -287,6 +302,21 @@ class _Objective:
         self.evaluations = 0
         self.best_value = math.inf
         self.best_x: np.ndarray | None = None
+        self.deadline: float | None = None  # the budget's end (`check_budget`); None: none
+
+    def check_budget(self) -> None:
+        """Raise `_BudgetSpentError` once the deadline has passed (nothing without one)."""
+        if self.deadline is not None and _clock() >= self.deadline:
+            raise _BudgetSpentError
+
+    def group_size(self) -> int:
+        """Candidates per group under a deadline: about `GROUP_STEPS` closed-loop steps (one
+        candidate is a run per scenario, per sample with ``[tuning] robust``), and enough
+        runs per compiled call for every core."""
+        samples = self.spec.robust.samples if self.spec.robust is not None else 1
+        per_candidate = samples * sum(sc.steps + 1 for sc in self.spec.scenarios)
+        every_core = -(-(os.cpu_count() or 1) // samples)
+        return max(1, every_core, GROUP_STEPS // per_candidate)
 
     def nominal(self) -> _Objective:
         """The same objective without the uncertainty samples, on the same compiled loops
@@ -295,6 +325,7 @@ class _Objective:
         other.spec = dataclasses.replace(self.spec, robust=None)
         other.runners = []
         other.evaluations, other.best_value, other.best_x = 0, math.inf, None
+        other.deadline = None
         return other
 
     def full(self, x: np.ndarray) -> np.ndarray:
@@ -306,6 +337,7 @@ class _Objective:
         rows = self.full(np.atleast_2d(x))
         out = []
         for loop, scenario in zip(self.loops, self.spec.scenarios):
+            self.check_budget()
             values, bad = loop.run_metrics(rows, [scenario] * len(rows))
             values = {k: np.where(np.isfinite(bad), np.nan, v) for k, v in values.items()}
             out.append(values)
@@ -325,7 +357,8 @@ class _Objective:
         rows = self.full(np.atleast_2d(x))
         assert self.spec.robust is not None
         return [
-            runner.evaluate(rows, self.seed, self.spec.robust.samples)[0] for runner in self.runners
+            runner.evaluate(rows, self.seed, self.spec.robust.samples, between=self.check_budget)[0]
+            for runner in self.runners
         ]
 
     def robust_figures(
@@ -360,7 +393,16 @@ class _Objective:
         return out
 
     def __call__(self, x: np.ndarray) -> np.ndarray:
+        """The objective of each row of ``x``. Under a `deadline`, in groups (`group_size`):
+        `_BudgetSpentError` past the deadline, the best of the groups evaluated in full kept."""
         x = np.atleast_2d(x)
+        if self.deadline is None:
+            return self._evaluate(x)
+        size = self.group_size()
+        return np.concatenate([self._evaluate(x[lo : lo + size]) for lo in range(0, len(x), size)])
+
+    def _evaluate(self, x: np.ndarray) -> np.ndarray:
+        self.check_budget()
         total = np.zeros(len(x))
         if self.spec.robust is not None:
             for values, scenario in zip(self.robust_metrics(x), self.spec.scenarios):
@@ -501,10 +543,12 @@ def _ipopt(
     seed: int,
     starts: int | None,
     report: Callable[[], bool],
-) -> None:
+    completed: list[int],
+) -> bool:
     """Gradient-based: IPOPT (limited-memory Hessian) on `_gradient_objective`, restarted from
     `_starting_points` until the deadline or ``starts`` starts; every solution is judged by
-    the true (unsmoothed) objective."""
+    the true (unsmoothed) objective, whatever the budget. Counts the starts done in
+    ``completed``; returns whether the deadline ended the search."""
     import casadi
 
     z, total = _gradient_objective(objective, spec)
@@ -512,9 +556,11 @@ def _ipopt(
     starting_points = _starting_points(objective, start, spec, seed)
     report()  # the screening is done: show its best before the first, longer, local solve
     for k, z0 in enumerate(starting_points):
-        remaining = deadline - time.perf_counter()
-        if (starts is None and remaining <= 1.0) or (starts is not None and k >= starts):
-            break
+        remaining = deadline - _clock()
+        if starts is None and remaining <= 1.0:
+            return True
+        if starts is not None and k >= starts:
+            return False
         options = {
             "ipopt.hessian_approximation": "limited-memory",
             "ipopt.print_level": 0,
@@ -532,11 +578,15 @@ def _ipopt(
             stats.get("n_call_nlp_f", 0) + stats.get("n_call_nlp_grad_f", 0)
         ) * len(spec.scenarios)
         solution = low + (high - low) * np.clip(np.asarray(found["x"]).ravel(), 0.0, 1.0)
+        kept, objective.deadline = objective.deadline, None  # a solution is always judged
         objective(solution[None, :])
+        objective.deadline = kept
+        completed[0] += 1
         if pressed:
             raise KeyboardInterrupt
         if report():
-            break
+            return True
+    return False
 
 
 def _scalar_metrics(objective: _Objective, x: np.ndarray) -> list[dict[str, float | None]]:
@@ -586,7 +636,7 @@ def tune(
     """
     from scipy.optimize import differential_evolution
 
-    start = time.perf_counter()
+    start = _clock()
     design = as_design(design)
     if method not in METHODS:
         raise DesignError("method", f"unknown method {method!r} (one of: {', '.join(METHODS)})")
@@ -623,14 +673,16 @@ def tune(
         raise DesignError("generations", f"must be a positive integer, got {generations!r}")
 
     completed = [0]  # generations finished (robust tuning's nominal comparison runs as many)
+    ended = [False]  # the time budget ended the search
 
     def stop(intermediate_result: Any = None) -> bool:
-        used = (time.perf_counter() - start) / budget
+        used = (_clock() - start) / budget
         if progress is not None:
             # under a generation count the work is counted in generations, not in seconds
             done = used if generations is None else completed[0] / generations
             progress(min(done, 1.0), objective.best_value, objective.evaluations)
-        return generations is None and used >= 1.0
+        ended[0] = generations is None and used >= 1.0
+        return ended[0]
 
     def counting(callback: Callable[..., bool]) -> Callable[..., bool]:
         def counted(intermediate_result: Any = None) -> bool:
@@ -640,10 +692,14 @@ def tune(
         return counted
 
     interrupted = False
+    if generations is None:  # the budget is checked inside the generations too
+        objective.deadline = start + budget
     try:
         if method == "ipopt":
             deadline = start + budget
-            _ipopt(objective, spec, before_x, deadline, seed, generations, stop)
+            ended[0] = _ipopt(
+                objective, spec, before_x, deadline, seed, generations, stop, completed
+            )
         else:
             differential_evolution(
                 lambda x: objective(np.atleast_2d(x.T)),  # scipy passes (n_parameters, candidates)
@@ -653,6 +709,9 @@ def tune(
             )
     except KeyboardInterrupt:
         interrupted = True
+    except _BudgetSpentError:  # inside a generation: the best of what was evaluated in full
+        ended[0] = True
+    objective.deadline = None
     nominal = None
     if spec.robust is not None and not interrupted and completed[0]:
         nominal = _nominal_optimum(objective, completed[0], before_x)
@@ -666,13 +725,15 @@ def tune(
         parameters_before={k: float(design.parameters[k]) for k in spec.bounds},
         parameters_after=after,
         evaluations=objective.evaluations,
-        wall_s=time.perf_counter() - start,
+        wall_s=_clock() - start,
         seed=seed,
         interrupted=interrupted,
         metrics_before=_scalar_metrics(objective, before_x[None, :]),
         metrics_after=_scalar_metrics(objective, best[None, :]),
         at_bounds=at_bounds,
         robust=_robust_report(objective, before_x, best, nominal),
+        budget_ended=ended[0] and not interrupted,
+        generations=completed[0],
     )
 
 
@@ -688,7 +749,11 @@ def _robust_report(
     robust = objective.spec.robust
     if robust is None:
         return None
-    own = objective.robust_figures(np.vstack([before, after]))
+    if np.array_equal(before, after):  # nothing better found (a budget spent at once): once
+        figures = objective.robust_figures(before[None, :])[0]
+        own = [figures, dict(figures)]
+    else:
+        own = objective.robust_figures(np.vstack([before, after]))
     report: dict[str, Any] = {
         "samples": robust.samples,
         "risk": robust.risk,

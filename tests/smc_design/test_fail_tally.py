@@ -1,0 +1,162 @@
+"""Issue 25: a robustness study tallies its failures by `[scenario] fail_when` condition, apart
+from the samples that diverged otherwise and those that did not converge; the per-sample
+results are those of the study without the tally. Each test failed before its fix."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+import smc_design
+from smc_design.cli import main
+from smc_design.output.files import OutputFolder
+from smc_design.output.toml_writer import toml_document
+from smc_design.simulation.batch import Batch
+from smc_design.studies.robustness import robustness, sample_document
+
+# e1'' = u + q e1^3 with |u| <= 2: a sample far from 0 escapes. Escaping upwards, "e1 > 4"
+# (from the start) or "e2 > 3" ends it; downwards it runs away, usually past 1e8 (diverged)
+# between two samples, sometimes seen below -1e6 first
+ESCAPING = {
+    "name": "escaping",
+    "model": {"states": ["e1", "e2"], "inputs": ["u"], "dynamics": ["e2", "u + q*e1**3"]},
+    "parameters": {"c": 2.0, "k": 1.5, "q": 0.2},
+    "surfaces": [{"expr": "c*e1 + e2", "reaching": {"law": "constant", "k": "k"}}],
+    "smoothing": {"kind": "tanh", "epsilon": 20.0},
+    "plant": {"parameters": {"q": 0.2}},
+    "scenario": {
+        "duration": 3.0,
+        "dt": 0.002,
+        "initial_state": [0.5, 0.0],
+        "limits": {"u": [-2.0, 2.0]},
+        "fail_when": ["e1 > 4", "e2 > 3", "e1 < -1e6"],
+    },
+    "uncertainty": {
+        "samples": 40,
+        "horizon": 2.5,
+        "initial": {"e1": {"uniform": [-3.0, 4.5]}, "e2": {"normal": [0, 0.3]}},
+        "plant": {"q": {"uniform": [0.0, 0.5]}},
+    },
+}
+CONDITIONS = ESCAPING["scenario"]["fail_when"]
+
+
+@pytest.fixture(scope="module")
+def design():
+    return smc_design.load_design(ESCAPING)
+
+
+@pytest.fixture(scope="module")
+def study(design):
+    return robustness(design, samples=40, seed=1)
+
+
+def replayed(design, result) -> list[str]:
+    """What each sample's own design file simulates to: its condition, "diverged", or
+    "ran" (to the end)."""
+    outcomes = []
+    for k in range(result.completed):
+        document = sample_document(
+            design, result.names, result.values[k], int(result.noise_seeds[k])
+        )
+        try:
+            smc_design.simulate(smc_design.load_design(document))
+        except smc_design.SimulationError as exc:
+            text = str(exc)
+            if "([scenario] fail_when)" in text:
+                outcomes.append(text.split(" s: ", 1)[1].removesuffix(" ([scenario] fail_when)"))
+            else:
+                outcomes.append("diverged")
+            continue
+        outcomes.append("ran")
+    return outcomes
+
+
+def test_a_study_tallies_its_failures_by_condition(design, study):
+    """Before: every stopped sample was only 'diverged'."""
+    outcomes = replayed(design, study)
+    tally = study.failure_tally()
+    assert tally["fail_when"] == {c: outcomes.count(c) for c in CONDITIONS}
+    assert tally["diverged"] == outcomes.count("diverged")
+    assert tally["not_converged"] == int((~study.converged & ~study.diverged).sum())
+    # every kind occurs in this study, and together they are the failures
+    assert all(tally["fail_when"].values()) and tally["diverged"] and tally["not_converged"]
+    assert sum(tally["fail_when"].values()) + tally["diverged"] + tally["not_converged"] == (
+        study.failures
+    )
+    for k in range(study.completed):
+        by = study.failed_by[k]
+        assert (CONDITIONS[by] if by >= 0 else None) == (
+            outcomes[k] if outcomes[k] in CONDITIONS else None
+        )
+
+
+def test_the_tally_is_in_the_summary_and_the_report(study):
+    summary = json.loads(json.dumps(study.summary(), allow_nan=False))
+    assert summary["failure_tally"] == study.failure_tally()
+    text = study.describe()
+    line = next(li for li in text.splitlines() if li.startswith("  failed when"))
+    for condition, count in study.failure_tally()["fail_when"].items():
+        assert f"{condition}: {count}" in line
+    assert f"{study.failure_tally()['diverged']} diverged otherwise" in line
+
+
+def test_the_tally_is_in_summary_json_and_the_json_output(design, tmp_path, capsys):
+    source = tmp_path / "escaping.toml"
+    source.write_text(toml_document(ESCAPING))
+    out = tmp_path / "out"
+    arguments = ["robust", str(source), "--samples", "40", "--seed", "1", "--worst", "2"]
+    assert main([*arguments, "--out", str(out), "--json"]) == 0
+    payload = json.loads(capsys.readouterr().out)
+    written = json.loads((out / "summary.json").read_text())
+    tally = payload["failure_tally"]
+    assert written["failure_tally"] == tally
+    assert set(tally["fail_when"]) == set(CONDITIONS)
+    assert (
+        sum(tally["fail_when"].values()) + tally["diverged"] + tally["not_converged"]
+        == (payload["failures"])
+    )
+
+
+def test_the_per_sample_results_are_those_without_the_tally(design, study, monkeypatch):
+    """The tally replays the samples that stopped on their own: it changes no per-sample
+    number (the same study with the replay turned off gives the same bits)."""
+
+    def untold(self, starts, parameters, noise=None):
+        return np.full(len(starts), -1)
+
+    monkeypatch.setattr(Batch, "failure_conditions", untold)
+    plain = robustness(design, samples=40, seed=1)
+    assert (plain.failed_by == -1).all()
+    for name, values in study.metrics.items():
+        assert np.array_equal(values, plain.metrics[name], equal_nan=True), name
+    assert np.array_equal(study.bad_time, plain.bad_time)
+    assert np.array_equal(study.envelope, plain.envelope, equal_nan=True)
+    assert np.array_equal(study.values, plain.values)
+
+
+def test_the_worst_cases_still_replay_with_their_condition(design, study, tmp_path):
+    files = study.write(OutputFolder(tmp_path), worst=3)
+    assert len([f for f in files if f.suffix == ".toml"]) == 3
+    for rank, k in enumerate(study.worst(3), 1):
+        assert study.diverged[k]  # stopped samples come first
+        path = tmp_path / "worst" / f"worst_{rank:02d}.toml"
+        with pytest.raises(smc_design.SimulationError) as caught:
+            smc_design.simulate(str(path))
+        by = study.failed_by[k]
+        if by >= 0:
+            assert f": {CONDITIONS[by]} ([scenario] fail_when)" in str(caught.value)
+            assert CONDITIONS[by] in study.outcome(k)
+        else:
+            assert "fail_when" not in str(caught.value)
+
+
+def test_a_study_without_conditions_tallies_none():
+    document = json.loads(json.dumps(ESCAPING))
+    del document["scenario"]["fail_when"]
+    result = robustness(smc_design.load_design(document), samples=10, seed=1)
+    assert result.failure_tally()["fail_when"] == {}
+    assert result.failure_tally()["diverged"] == int(result.diverged.sum())
+    assert "failed when" not in result.describe()

@@ -17,7 +17,7 @@ from __future__ import annotations
 
 import math
 import shutil
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from typing import Any
 
@@ -154,6 +154,7 @@ class ClosedLoop:
         self.step, self.rates, self.record = self._build_functions()
         self._rollout: casadi.Function | None = None
         self._chunks: dict[int, casadi.Function] = {}
+        self._buffers: dict[int, tuple[Any, Callable[[], None]]] = {}
         self._adaptive: dict[int, casadi.Function] = {}  # samples of a call -> integrator
         self._record_maps: dict[int, casadi.Function] = {}
         self._step_metrics: casadi.Function | None = None
@@ -475,18 +476,34 @@ class ClosedLoop:
         if isinstance(self.method, Adaptive):
             return self._run_adaptive(z0, w, p)
         t, flags = self.time_grid(), self.update_flags()
-        after, records, z = [], [], z0
+        # sample-major (samples, n) blocks are what CasADi reads and writes column-major for
+        # an (n, samples) matrix: each chunk reads and fills its rows in place
+        noise_rows = np.ascontiguousarray(np.asarray(w, dtype=float).T)
+        after = np.empty((t.size, self.n_state))
+        records = np.empty((t.size, self.record_layout.size))
+        parameters = np.ascontiguousarray(p, dtype=float)
+        z = np.ascontiguousarray(z0, dtype=float)
         for start in range(0, t.size, ROLLOUT_CHUNK):
             stop = min(start + ROLLOUT_CHUNK, t.size)
-            chunk = self._chunk(stop - start)
-            before, record = chunk(
-                z, t[None, start:stop], w[:, start:stop], flags[None, start:stop], p
-            )
-            after.append(np.asarray(before))
-            records.append(np.asarray(record))
-            z = after[-1][:, -1]
-        states = np.hstack([z0[:, None], *after])[:, :-1]
-        return states, np.hstack(records)
+            buffer, evaluate = self._chunk_buffer(stop - start)
+            arguments = (z, t[start:stop], noise_rows[start:stop], flags[start:stop], parameters)
+            for i, argument in enumerate(arguments):
+                buffer.set_arg(i, memoryview(argument))
+            buffer.set_res(0, memoryview(after[start:stop]))
+            buffer.set_res(1, memoryview(records[start:stop]))
+            evaluate()
+            z = after[stop - 1].copy()
+        states = np.empty((self.n_state, t.size))
+        states[:, 0] = z0
+        states[:, 1:] = after[:-1].T
+        return states, np.ascontiguousarray(records.T)
+
+    def _chunk_buffer(self, samples: int) -> tuple[Any, Callable[[], None]]:
+        """`_chunk` of ``samples`` with its CasADi buffer (arguments and results bound to
+        numpy memory: no conversion through CasADi matrices), built once per length."""
+        if samples not in self._buffers:
+            self._buffers[samples] = self._chunk(samples).buffer()
+        return self._buffers[samples]
 
     def _chunk(self, samples: int) -> casadi.Function:
         """The rollout of ``samples`` steps, built once per length: CasADi builds a mapaccum of

@@ -19,15 +19,21 @@ from ..core.integrators import Adaptive
 from ..schema.design import Design, as_design
 from ..schema.scenario import Scenario
 from ..synthesis.law import ControlLaw
+from . import native
 from .loop import (
     MAX_TRAJECTORY_BYTES,
     ClosedLoop,
+    SeededNoise,
     SimulationError,
     SimulationResult,
     reference_vector,
 )
 from .metrics import METRIC_NAMES, metrics_from_accumulator
 from .native import GeneratedController, NativeBatch, NativeControllerBatch, native_available
+
+Noise = np.ndarray | SeededNoise | None
+"""The noise of runs: none, an array (runs, samples, n_signals), or seeded
+(`ClosedLoop.seeded_noise`: the native driver draws it in C, any other path as an array)."""
 
 __all__ = ["Batch", "BatchResult", "simulate_batch"]
 
@@ -75,8 +81,8 @@ class Batch:
         loop = self.loop
         starts = np.stack([loop.metric_start(sc) for sc in scenarios])
         noise = None
-        if loop.noise_levels():
-            noise = np.stack([loop.noise(sc.noise_seed).T for sc in scenarios])
+        if levels := loop.noise_levels():
+            noise = loop.seeded_noise([sc.noise_seed for sc in scenarios], [levels] * len(starts))
         values, bad_time, _ = self.run_accumulated(starts, parameters, noise)
         return values, bad_time
 
@@ -84,7 +90,7 @@ class Batch:
         self,
         starts: np.ndarray,
         parameters: np.ndarray,
-        noise: np.ndarray | None = None,
+        noise: Noise = None,
         stride: int = 0,
     ) -> tuple[dict[str, np.ndarray], np.ndarray, np.ndarray | None]:
         """(metrics, first bad time or inf, tracking errors) of runs given as arrays.
@@ -96,7 +102,10 @@ class Batch:
         parameters
             (runs, n_parameters) in the order of `ClosedLoop.parameter_names`.
         noise
-            ``None`` (no measurement noise) or (runs, samples, n_states).
+            ``None`` (no measurement noise), (runs, samples, n_states), or a `SeededNoise`:
+            the native driver draws each run's in C where it can
+            (`NativeBatch.draws_noise`), otherwise it is drawn here as the array, the same
+            numbers.
         stride
             With ``stride`` > 0, also the tracking error at samples 0, stride, 2 stride, ...
             of each run (runs, count); ``None`` otherwise.
@@ -110,12 +119,12 @@ class Batch:
         refused = None
         if self.controller is not None:
             finals, probes, refused = self._run_controller(
-                self.controller, starts, parameters, noise, stride
+                self.controller, starts, parameters, _noise_array(noise), stride
             )
         elif loop.jit_options and native_available():
             finals, probes = self._run_native(starts, parameters, noise, stride)
         else:
-            finals, probes = self._run_folded(starts, parameters, noise, stride)
+            finals, probes = self._run_folded(starts, parameters, _noise_array(noise), stride)
         values, bad_time = metrics_from_accumulator(
             loop.accumulator_layout, loop.accumulator(finals.T), loop.time_grid()
         )
@@ -124,7 +133,7 @@ class Batch:
         return values, bad_time, probes
 
     def failure_conditions(
-        self, starts: np.ndarray, parameters: np.ndarray, noise: np.ndarray | None = None
+        self, starts: np.ndarray, parameters: np.ndarray, noise: Noise = None
     ) -> np.ndarray:
         """Per run (given as the arrays of `run_accumulated`), the position in the
         scenario's ``fail_when`` of the condition that ended it, -1 where none did (it ran to
@@ -180,7 +189,7 @@ class Batch:
         return self._conditions
 
     def _condition_finals(
-        self, starts: np.ndarray, parameters: np.ndarray, noise: np.ndarray | None
+        self, starts: np.ndarray, parameters: np.ndarray, noise: Noise
     ) -> np.ndarray:
         """The final ``(z_acc, which, when)`` of runs of `_condition_step`: in the native
         driver when the loop is compiled, else CasADi's fold mapped over the runs."""
@@ -189,10 +198,11 @@ class Batch:
         if loop.jit_options and native_available():
             if self._conditions_native is None:
                 self._conditions_native = NativeBatch(step, samples, loop.scenario.dt)
-            finals, _ = self._conditions_native.run(
-                starts, parameters, loop.update_flags(), noise, threads=self.threads
+            finals, _ = _on_native(
+                self._conditions_native, loop, starts, parameters, noise, self.threads, 0
             )
             return finals
+        noise = _noise_array(noise)
         count = len(starts)
         key = ("conditions", count)
         if key not in self._mapped:
@@ -268,7 +278,7 @@ class Batch:
         self,
         starts: np.ndarray,
         parameters: np.ndarray,
-        noise: np.ndarray | None,
+        noise: Noise,
         stride: int,
     ) -> tuple[np.ndarray, np.ndarray | None]:
         loop = self.loop
@@ -276,9 +286,7 @@ class Batch:
             self._native = NativeBatch(
                 loop.step_with_probe(), loop.scenario.steps + 1, loop.scenario.dt
             )
-        return self._native.run(
-            starts, parameters, loop.update_flags(), noise, threads=self.threads, stride=stride
-        )
+        return _on_native(self._native, loop, starts, parameters, noise, self.threads, stride)
 
     def _run_controller(
         self,
@@ -343,6 +351,30 @@ class Batch:
             states = np.hstack([z0[:, k : k + 1], before[:, k * n : (k + 1) * n - 1]])
             out.append((states, record[:, k * n : (k + 1) * n]))
         return out
+
+
+def _noise_array(noise: Noise) -> np.ndarray | None:
+    """The noise as an array (runs, samples, n_signals), drawn here when seeded."""
+    return noise.array() if isinstance(noise, SeededNoise) else noise
+
+
+def _on_native(
+    driver: NativeBatch,
+    loop: ClosedLoop,
+    starts: np.ndarray,
+    parameters: np.ndarray,
+    noise: Noise,
+    threads: int | None,
+    stride: int,
+) -> tuple[np.ndarray, np.ndarray | None]:
+    """Runs on a native driver: seeded noise drawn in its C where it draws noise (and
+    `native.DRAW_NOISE`), else handed over as an array."""
+    flags = loop.update_flags()
+    if isinstance(noise, SeededNoise) and driver.draws_noise and native.DRAW_NOISE:
+        return driver.run_drawn(
+            starts, parameters, flags, noise.seeds, noise.sigmas, noise.hold, threads, stride
+        )
+    return driver.run(starts, parameters, flags, _noise_array(noise), threads, stride)
 
 
 def _check_controller(loop: ClosedLoop, controller: GeneratedController) -> None:

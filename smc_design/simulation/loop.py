@@ -17,7 +17,7 @@ from __future__ import annotations
 
 import math
 import shutil
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -58,6 +58,7 @@ __all__ = [
     "BLOW_UP",
     "ClosedLoop",
     "LoopInputs",
+    "SeededNoise",
     "SimulationError",
     "SimulationResult",
     "cached_loop",
@@ -439,14 +440,30 @@ class ClosedLoop:
         sc = self.scenario
         levels = self.noise_levels() if levels is None else levels
         n = sc.steps + 1
-        out = np.zeros((len(self.signal_names), n))
         if not levels:
-            return out
-        rng = np.random.default_rng(sc.noise_seed if seed is None else seed)
-        hold = max(sc.hold_steps, 1)
-        draws = rng.standard_normal((out.shape[0], -(-n // hold)))
-        sigma = np.array([levels.get(name, 0.0) for name in self.signal_names])[:, None]
-        return np.repeat(draws * sigma, hold, axis=1)[:, :n]
+            return np.zeros((len(self.signal_names), n))
+        seed = sc.noise_seed if seed is None else seed
+        return held_noise(seed, self._noise_sigma(levels), max(sc.hold_steps, 1), n)
+
+    def seeded_noise(
+        self, seeds: Sequence[int] | np.ndarray, levels: Sequence[Mapping[str, float]]
+    ) -> SeededNoise:
+        """The noise of runs as `noise` draws it, not drawn yet: run r's is
+        ``noise(seeds[r], levels[r])`` (each ``levels[r]`` non-empty). `SeededNoise.array`
+        draws it here; the native driver draws each run's in C, the same numbers."""
+        if not all(levels):
+            raise ValueError("seeded noise needs the levels of every run (noise() draws none)")
+        sigmas = np.array([self._noise_sigma(row) for row in levels], dtype=float)
+        return SeededNoise(
+            np.asarray(seeds, dtype=np.int64),
+            sigmas.reshape(len(levels), len(self.signal_names)),
+            max(self.scenario.hold_steps, 1),
+            self.scenario.steps + 1,
+        )
+
+    def _noise_sigma(self, levels: Mapping[str, float]) -> np.ndarray:
+        """The standard deviation of each signal's noise (0 where ``levels`` has none)."""
+        return np.array([levels.get(name, 0.0) for name in self.signal_names], dtype=float)
 
     def noise_levels(self) -> dict[str, float]:
         """Signal name -> the standard deviation of its noise (`noise_levels`)."""
@@ -853,6 +870,59 @@ class LoopInputs:
             *(f"disturbance.{n}" for n in self.disturbance),
             *(f"quantization.{n}" for n in self.quantization),
         ]
+
+
+@dataclass(frozen=True, eq=False)
+class SeededNoise:
+    """The measurement noise of runs given by what draws it (`ClosedLoop.seeded_noise`).
+
+    Run r's noise is `held_noise` of ``seeds[r]`` and ``sigmas[r]``: numpy's
+    ``default_rng(seeds[r]).standard_normal((n_signals, ceil(samples / hold)))`` times the
+    signals' standard deviations, each draw held for ``hold`` samples. `array` draws it in
+    Python; the native driver draws each run's in C with numpy's own sampler on the same
+    generator (`smc_design.simulation.native.NativeBatch.run_drawn`): the same numbers
+    without the (runs, samples, n_signals) array.
+
+    Attributes
+    ----------
+    seeds
+        (runs,) the noise seed of each run.
+    sigmas
+        (runs, n_signals) the standard deviation of each signal's noise (0: none).
+    hold
+        Samples per draw (the scenario's steps per controller update, 1 when continuous).
+    samples
+        Samples per run.
+    """
+
+    seeds: np.ndarray
+    sigmas: np.ndarray
+    hold: int
+    samples: int
+
+    def __len__(self) -> int:
+        return self.seeds.size
+
+    def __getitem__(self, rows: Any) -> SeededNoise:
+        """The noise of some runs (an index array or a slice)."""
+        return SeededNoise(self.seeds[rows], self.sigmas[rows], self.hold, self.samples)
+
+    def array(self) -> np.ndarray:
+        """(runs, samples, n_signals): every run's noise, drawn here."""
+        out = np.empty((len(self), self.samples, self.sigmas.shape[1]))
+        for r in range(len(self)):
+            out[r] = held_noise(int(self.seeds[r]), self.sigmas[r], self.hold, self.samples).T
+        return out
+
+
+def held_noise(seed: int, sigma: np.ndarray, hold: int, samples: int) -> np.ndarray:
+    """(n_signals, samples) measurement noise: ``standard_normal((n_signals, draws))`` of
+    ``default_rng(seed)``, draws = ceil(samples / hold), times ``sigma`` (one standard
+    deviation per signal), each draw held for ``hold`` samples (what the native driver's
+    ``smc_batch_drawn`` computes, operation for operation)."""
+    rng = np.random.default_rng(seed)
+    draws = rng.standard_normal((sigma.size, -(-samples // hold)))
+    return np.repeat(draws * sigma[:, None], hold, axis=1)[:, :samples]
 
 
 def noise_levels(scenario: Scenario, sensing: Any) -> dict[str, float]:

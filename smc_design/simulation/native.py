@@ -6,6 +6,14 @@ with a fixed C driver loop into a shared library, loaded with ctypes and run on 
 (ctypes releases the GIL). Only numbers cross into C; the driver's text is fixed. The
 compiler runs within its time limit (`smc_design.core.tools.TIMEOUTS`).
 
+The driver can also draw each run's measurement noise itself (`NativeBatch.run_drawn`): it
+calls numpy's own normal sampler, ``random_standard_normal_fill`` of the static library numpy
+ships (``numpy/random/lib/libnpyrandom.a``), on each run's numpy generator, so a study hands
+over a seed and the noise levels per run instead of a (runs, samples, n_noise) array, with
+the same numbers. Where that library is missing, or does not link, load, or give numpy's
+numbers, the driver is built without it (`NativeBatch.draws_noise` false) and the noise
+stays an array drawn in Python.
+
 `NativeControllerBatch` is the same loop with a generated C controller in it
 (`GeneratedController`: the package ``codegen`` writes for the design, handed over as data):
 at each controller update the driver reads the measurement and the reference vector from a
@@ -18,6 +26,7 @@ that comes with a study is what the project's code generator wrote.
 from __future__ import annotations
 
 import ctypes
+import functools
 import hashlib
 import json
 import os
@@ -39,11 +48,13 @@ from ..core.tools import run as run_tool
 
 __all__ = [
     "CONTROLLER_REALS",
+    "DRAW_NOISE",
     "PORTABLE_FLAGS",
     "GeneratedController",
     "NativeBatch",
     "NativeControllerBatch",
     "native_available",
+    "numpy_random_library",
 ]
 
 PORTABLE_FLAGS = (
@@ -100,12 +111,135 @@ int smc_batch(long runs, long samples, long nza, long nw, long npar, long stride
 }
 """
 
+_SAMPLER = r"""
+#include <stdint.h>
+
+/* numpy's normal sampler (numpy/random/distributions.h, in numpy's libnpyrandom.a): n
+   standard normals from a bit generator into out, as Generator.standard_normal fills an
+   array (npy_intp is intptr_t) */
+struct bitgen;
+void random_standard_normal_fill(struct bitgen *bitgen_state, intptr_t n, double *out);
+"""
+
+_SAMPLER_CHECK = r"""
+void smc_normal_fill(void *generator, intptr_t n, double *out) {
+    random_standard_normal_fill((struct bitgen *)generator, n, out);
+}
+"""
+
+_DRAWN_DRIVER = r"""
+/* smc_batch with each run's noise drawn here: run r's (nw, draws) standard normals from its
+   generator generators[r] in numpy's row-major order (draws = ceil(samples / hold)), signal
+   i's times sigmas[r * nw + i], each held for hold samples (ClosedLoop.noise, operation for
+   operation). Each caller (one per thread) takes the next run from *next_run until none is
+   left: a run is computed the same whichever thread takes it. */
+int smc_batch_drawn(long runs, long samples, long nza, long nw, long npar, long stride,
+                    long nprobe, long hold, double dt, const double *starts,
+                    const double *params, void *const *generators, const double *sigmas,
+                    const double *flags, double *finals, double *probes, long *next_run) {
+    casadi_int sz_arg, sz_res, sz_iw, sz_w;
+    long r, k, i, draws = (samples + hold - 1) / hold;
+    int code = 0;
+    step_metrics_work(&sz_arg, &sz_res, &sz_iw, &sz_w);
+    const casadi_real **arg = malloc(sizeof(casadi_real *) * (size_t)(sz_arg + 1));
+    casadi_real **res = malloc(sizeof(casadi_real *) * (size_t)(sz_res + 1));
+    casadi_int *iw = malloc(sizeof(casadi_int) * (size_t)(sz_iw + 1));
+    casadi_real *w = malloc(sizeof(casadi_real) * (size_t)(sz_w + 1));
+    double *a = malloc(sizeof(double) * (size_t)nza);
+    double *b = malloc(sizeof(double) * (size_t)nza);
+    double *normals = malloc(sizeof(double) * (size_t)(nw * draws + 1));
+    double *noise = calloc((size_t)(nw + 1), sizeof(double));
+    if (!arg || !res || !iw || !w || !a || !b || !normals || !noise) code = 1;
+    while (!code && (r = __atomic_fetch_add(next_run, 1, __ATOMIC_RELAXED)) < runs) {
+        double *x = a, *y = b, *swap, t;
+        const double *sigma = sigmas + r * nw;
+        random_standard_normal_fill((struct bitgen *)generators[r], (intptr_t)(nw * draws),
+                                    normals);
+        memcpy(x, starts + r * nza, sizeof(double) * (size_t)nza);
+        for (k = 0; k < samples; ++k) {
+            if (k % hold == 0)
+                for (i = 0; i < nw; ++i) noise[i] = normals[i * draws + k / hold] * sigma[i];
+            t = (double)k * dt;
+            arg[0] = x;
+            arg[1] = &t;
+            arg[2] = noise;
+            arg[3] = flags + k;
+            arg[4] = params + r * npar;
+            res[0] = y;
+            res[1] = probes && k % stride == 0 ? probes + r * nprobe + k / stride : 0;
+            if (step_metrics(arg, res, iw, w, 0)) {
+                code = 2;
+                break;
+            }
+            swap = x; x = y; y = swap;
+        }
+        memcpy(finals + r * nza, x, sizeof(double) * (size_t)nza);
+    }
+    free(arg); free(res); free(iw); free(w); free(a); free(b); free(normals); free(noise);
+    return code;
+}
+"""
+
+DRAW_NOISE = True
+"""Whether a study's noise is drawn in the native driver where it can be (`NativeBatch.run_drawn`);
+False: always drawn in Python and handed over as an array (the same numbers, slower)."""
+
+_CHECK_DRAWS = 1 << 16  # normals compared with numpy's before a driver draws any noise
 _DOUBLE_P = ctypes.POINTER(ctypes.c_double)
+_VOID_PP = ctypes.POINTER(ctypes.c_void_p)
+_LONG_P = ctypes.POINTER(ctypes.c_long)
 
 
 def native_available() -> bool:
     """Whether a C compiler is on the PATH."""
     return shutil.which("gcc") is not None or shutil.which("cc") is not None
+
+
+def numpy_random_library() -> Path | None:
+    """numpy's static library of its samplers (``numpy/random/lib/libnpyrandom.a``, shipped
+    for code that calls them from C), or ``None`` where this numpy has none."""
+    path = Path(np.__file__).parent / "random" / "lib" / "libnpyrandom.a"
+    return path if path.is_file() else None
+
+
+class _SamplerLinkError(Exception):
+    """numpy's sampler does not link here."""
+
+
+@functools.cache
+def _sampler_works(archive: Path) -> bool:
+    """Whether numpy's normal sampler in ``archive`` links into a shared library, loads and
+    gives numpy's normals bit for bit (`_draws_like_numpy`): checked once per process, with
+    the flags of every compiled loop. A compiler that is missing or hangs is the
+    `ToolchainError` any native build meets."""
+
+    def build(compiler: str, folder: Path) -> Path:
+        (folder / "sampler.c").write_text(_SAMPLER + _SAMPLER_CHECK)
+        library = folder / "libsmcsampler.so"
+        sources = [str(folder / "sampler.c"), str(archive)]
+        command = [compiler, *PORTABLE_FLAGS, "-shared", "-fPIC", "-o", str(library)]
+        if run_tool([*command, *sources, "-lm"]).returncode != 0:
+            raise _SamplerLinkError
+        return library
+
+    try:
+        library = _loaded(build)
+    except (_SamplerLinkError, OSError):  # no such archive here, or it lacks the sampler
+        return False
+    return _draws_like_numpy(library)
+
+
+def _draws_like_numpy(library: ctypes.CDLL) -> bool:
+    """Whether the library's sampler gives numpy's normals, bit for bit (`_CHECK_DRAWS` of
+    one seed: the ziggurat's wedges and tails, which call exp and log, included)."""
+    fill = library.smc_normal_fill
+    fill.restype = None
+    fill.argtypes = [ctypes.c_void_p, ctypes.c_ssize_t, _DOUBLE_P]
+    generator = np.random.default_rng(20260)
+    out = np.empty(_CHECK_DRAWS)
+    fill(generator.bit_generator.ctypes.bit_generator, out.size, _pointer(out))
+    expected = np.random.default_rng(20260).standard_normal(out.size)
+    return bool(np.array_equal(out.view(np.uint64), expected.view(np.uint64)))
 
 
 class NativeBatch:
@@ -119,6 +253,12 @@ class NativeBatch:
         scalar, is recorded every ``stride`` samples when asked).
     samples, dt
         Samples per run and the step.
+
+    Attributes
+    ----------
+    draws_noise
+        Whether `run_drawn` can draw the noise in C: numpy's ``libnpyrandom.a``
+        (`numpy_random_library`) linked, its sampler checked to give numpy's normals.
     """
 
     def __init__(self, step: casadi.Function, samples: int, dt: float) -> None:
@@ -126,11 +266,22 @@ class NativeBatch:
         self.n_state = step.size1_in(0)
         self.n_noise = step.size1_in(2)
         self.n_parameters = step.size1_in(4)
-        self._library = _loaded(
-            lambda compiler, folder: _shared_library(
-                compiler, folder, [step], "smc_step.c", _DRIVER, [], "the native batch driver"
+
+        def build(driver: str, objects: Sequence[Path]) -> ctypes.CDLL:
+            return _loaded(
+                lambda compiler, folder: _shared_library(
+                    compiler,
+                    folder,
+                    [step],
+                    "smc_step.c",
+                    driver,
+                    objects,
+                    "the native batch driver",
+                )
             )
-        )
+
+        self._library, self._drawn = _with_numpy_draws(build)
+        self.draws_noise = self._drawn is not None
         self._run = self._library.smc_batch
         self._run.restype = ctypes.c_int
         self._run.argtypes = [ctypes.c_long] * 7 + [ctypes.c_double] + [_DOUBLE_P] * 6
@@ -177,6 +328,94 @@ class NativeBatch:
 
         _over_threads(runs, threads, part, "native batch")
         return finals, probes
+
+    def run_drawn(
+        self,
+        starts: np.ndarray,
+        parameters: np.ndarray,
+        flags: np.ndarray,
+        seeds: Sequence[int] | np.ndarray,
+        sigmas: np.ndarray,
+        hold: int,
+        threads: int | None = None,
+        stride: int = 0,
+    ) -> tuple[np.ndarray, np.ndarray | None]:
+        """As `run`, with each run's noise drawn in C (only where `draws_noise`): run r's is
+        ``numpy.random.default_rng(seeds[r]).standard_normal((n_noise, ceil(samples /
+        hold)))`` times ``sigmas[r]`` (n_noise standard deviations), each draw held for
+        ``hold`` samples: `smc_design.simulation.loop.held_noise`, the same numbers. The
+        threads take the runs one at a time, the next run to whichever is free."""
+        if self._drawn is None:
+            raise ToolchainError("this native driver draws no noise (numpy's libnpyrandom.a)")
+        starts, parameters, flags, sigmas = _contiguous(starts, parameters, flags, sigmas)
+        runs = starts.shape[0]
+        if sigmas.shape != (runs, self.n_noise) or len(seeds) != runs or hold < 1:
+            raise ValueError(
+                f"{runs} runs need {runs} seeds, sigmas ({runs}, {self.n_noise}) and a hold"
+                f" >= 1: got {len(seeds)}, {sigmas.shape}, {hold}"
+            )
+        finals = np.empty_like(starts)
+        count = -(-self.samples // stride) if stride > 0 else 0
+        probes = np.full((runs, count), np.nan) if count else None
+        if not runs:
+            return finals, probes
+        # the generators the C draws from: alive (in this list) until every thread is done
+        generators = [np.random.default_rng(int(seed)).bit_generator for seed in seeds]
+        pointers = (ctypes.c_void_p * runs)(*(g.ctypes.bit_generator.value for g in generators))
+        next_run = ctypes.c_long(0)
+        workers = max(1, min(threads or os.cpu_count() or 1, runs))
+        drawn = self._drawn
+
+        def part(_: int) -> int:
+            return drawn(
+                runs,
+                self.samples,
+                self.n_state,
+                self.n_noise,
+                self.n_parameters,
+                max(stride, 1),
+                count,
+                hold,
+                self.dt,
+                _pointer(starts),
+                _pointer(parameters),
+                pointers,
+                _pointer(sigmas),
+                _pointer(flags),
+                _pointer(finals),
+                None if probes is None else _pointer(probes),
+                ctypes.byref(next_run),
+            )
+
+        with ThreadPoolExecutor(workers) as pool:
+            codes = list(pool.map(part, range(workers)))
+        del generators
+        if any(codes):
+            raise ToolchainError(f"native batch failed with code {max(codes)}")
+        return finals, probes
+
+
+def _with_numpy_draws(
+    build: Callable[[str, Sequence[Path]], ctypes.CDLL],
+) -> tuple[ctypes.CDLL, Any]:
+    """(library, its ``smc_batch_drawn`` or ``None``): ``build(driver, objects)`` with the
+    drawing driver and numpy's ``libnpyrandom.a`` where its sampler works here
+    (`_sampler_works`), else with the plain driver alone."""
+    archive = numpy_random_library()
+    if archive is None or not _sampler_works(archive):
+        return build(_DRIVER, []), None
+    library = build(_DRIVER + _SAMPLER + _DRAWN_DRIVER, [archive])
+    drawn = library.smc_batch_drawn
+    drawn.restype = ctypes.c_int
+    drawn.argtypes = (
+        [ctypes.c_long] * 8
+        + [ctypes.c_double]
+        + [_DOUBLE_P] * 2
+        + [_VOID_PP]
+        + [_DOUBLE_P] * 4
+        + [_LONG_P]
+    )
+    return library, drawn
 
 
 def _pointer(array: np.ndarray) -> ctypes._Pointer:
@@ -320,8 +559,6 @@ int smc_batch_controller(any_step step, long single, long runs, long samples, lo
     return 0;
 }
 """
-
-_LONG_P = ctypes.POINTER(ctypes.c_long)
 
 
 @dataclass(frozen=True)
@@ -585,7 +822,8 @@ def _shared_library(
     what: str,
 ) -> Path:
     """``functions`` generated by CasADi into ``module`` (with its header), compiled with the
-    fixed ``driver`` and ``objects`` into one shared library with `PORTABLE_FLAGS`."""
+    fixed ``driver`` and ``objects`` (object files or static libraries) into one shared
+    library with `PORTABLE_FLAGS`."""
     generator = casadi.CodeGenerator(module, {"with_header": True})
     for function in functions:
         generator.add(function)

@@ -41,7 +41,7 @@ from ..schema.scenario import Scenario
 from ..schema.uncertainty import MAX_SAMPLES, Draws, Uncertainty
 from ..simulation.batch import Batch
 from ..simulation.compiled import loop_key
-from ..simulation.loop import ClosedLoop, LoopInputs, noise_levels
+from ..simulation.loop import ClosedLoop, LoopInputs, SeededNoise, noise_levels
 from ..simulation.metrics import METRIC_NAMES
 from ..simulation.native import GeneratedController
 from .certificates import (
@@ -228,10 +228,13 @@ class SampleRunner:
         block = self.chunk_size(block)
         if key not in self._prepared:
             draws = self.uncertainty.draw(seed, range(count), stream=stream)
-            self._prepared[key] = [
-                _Prepared(self.batch(t), rows, *self._arrays(self.batch(t).loop, draws, rows))
-                for t, rows in self._groups(draws).items()
-            ]
+            prepared = self._prepared[key] = []
+            for t, rows in self._groups(draws).items():
+                batch = self.batch(t)
+                starts, parameters, noise = self._arrays(batch.loop, draws, rows)
+                # drawn once, here: every candidate reads the same noise of a sample
+                array = None if noise is None else noise.array()
+                prepared.append(_Prepared(batch, rows, starts, parameters, array))
         candidates = law_rows.shape[0]
         metrics = {n: np.full((candidates, count), np.nan) for n in METRIC_NAMES}
         bad_time = np.full((candidates, count), np.inf)
@@ -292,7 +295,7 @@ class SampleRunner:
         batch: Batch,
         starts: np.ndarray,
         parameters: np.ndarray,
-        noise: np.ndarray | None,
+        noise: SeededNoise | None,
         bad: np.ndarray,
     ) -> np.ndarray:
         """Per sample, the ``fail_when`` condition that ended it (its position, -1: none): the
@@ -308,8 +311,10 @@ class SampleRunner:
 
     def _arrays(
         self, loop: ClosedLoop, draws: Draws, rows: np.ndarray
-    ) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
-        """The start vectors, parameter rows and noise of some samples."""
+    ) -> tuple[np.ndarray, np.ndarray, SeededNoise | None]:
+        """The start vectors, parameter rows and noise of some samples (seeded: each
+        sample's seed and levels, drawn by the native driver in C or as an array,
+        `Batch.run_accumulated`)."""
         names = self.uncertainty.names
         starts = np.tile(loop.metric_start(self.scenario), (rows.size, 1))
         plant_states = loop.plant.state_names
@@ -331,12 +336,11 @@ class SampleRunner:
         noise_columns = {
             name.partition(".")[2]: k for k, name in enumerate(names) if name.startswith("noise.")
         }
-        noise = np.empty((rows.size, self.scenario.steps + 1, len(loop.signal_names)))
-        for j, row in enumerate(rows):
-            drawn = {n: float(draws.values[row, k]) for n, k in noise_columns.items()}
-            levels = {**nominal, **drawn}
-            noise[j] = loop.noise(int(draws.noise_seeds[row]), levels).T
-        return starts, parameters, noise
+        levels = [
+            {**nominal, **{n: float(draws.values[row, k]) for n, k in noise_columns.items()}}
+            for row in rows
+        ]
+        return starts, parameters, loop.seeded_noise(draws.noise_seeds[rows], levels)
 
 
 @dataclass(frozen=True, eq=False)

@@ -12,7 +12,9 @@ import contextlib
 import json
 import os
 import shutil
+import signal
 import sys
+import threading
 import warnings
 from collections.abc import Callable, Sequence
 from functools import partial
@@ -950,6 +952,29 @@ def _stdout_to_devnull() -> None:
         os.close(devnull)
 
 
+class _Terminated(BaseException):
+    """SIGTERM (``timeout``, a job scheduler, ``kill``): unwound like Ctrl-C, so a tool the
+    toolkit runs in its own process group is killed with it and temporaries are removed."""
+
+
+@contextlib.contextmanager
+def _terminated_as_exception() -> Any:
+    """Within the block, SIGTERM raises `_Terminated` (only in the main thread, where Python
+    runs signal handlers; the previous handler comes back after)."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def terminate(signum: int, frame: Any) -> None:
+        raise _Terminated
+
+    previous = signal.signal(signal.SIGTERM, terminate)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the command line; returns the exit code.
 
@@ -958,6 +983,16 @@ def main(argv: Sequence[str] | None = None) -> int:
     >>> main(["derive", "no_such_design"])
     2
     """
+    try:
+        with _terminated_as_exception():
+            return _dispatch(argv)
+    except _Terminated:
+        print("smc-design: terminated", file=sys.stderr)
+        return 128 + signal.SIGTERM
+
+
+def _dispatch(argv: Sequence[str] | None) -> int:
+    """Parse and run one command; every failure one line and its exit code."""
     try:
         args = _build_parser().parse_args(argv)
         handler: Callable[[argparse.Namespace], int] = args.handler

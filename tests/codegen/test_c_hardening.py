@@ -592,3 +592,33 @@ def test_every_tool_the_toolkit_runs_has_a_time_limit():
 
     for tool in (*TOOLS, "gcc", "cc", "cppcheck", "program"):
         assert 0 < TOOL_TIMEOUTS[tool] <= 120
+
+
+def test_a_terminated_codegen_kills_its_compiler_and_leaves_no_temporary(tmp_path):
+    """SIGTERM (``timeout``, a job scheduler) unwinds like Ctrl-C: the tool running in its own
+    process group is killed (an orphaned cppcheck ran on for 50 minutes before), exit 143."""
+    import signal
+    import subprocess
+    import sys
+
+    folder, pid_file = tmp_path / "bin", tmp_path / "gcc.pid"
+    fake_tool(folder, "gcc", pid_file)
+    env = {**os.environ, "PATH": f"{folder}{os.pathsep}{os.environ['PATH']}"}
+    out = tmp_path / "c"
+    process = subprocess.Popen(
+        [sys.executable, "-m", "smc_design", "codegen", "paper_nsmc", "--out", str(out)],
+        env=env,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    deadline = time.monotonic() + 120  # the event is the fake compiler's start
+    while not (pid_file.exists() and pid_file.read_text().strip()):
+        assert process.poll() is None, process.stderr.read()
+        assert time.monotonic() < deadline, "the compiler never started"
+        time.sleep(0.05)
+    process.send_signal(signal.SIGTERM)
+    _, err = process.communicate(timeout=60)
+    assert process.returncode == 128 + signal.SIGTERM
+    assert err.strip().splitlines()[-1] == "smc-design: terminated"
+    assert_gone(pid_file)
+    assert not [p for p in out.rglob("*") if p.name.startswith(".")]

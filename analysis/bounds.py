@@ -610,6 +610,29 @@ def _outer_surfaces(
     return np.asarray(surfaces.map(len(result.t))(result.states.T, result.t[None, :])).T
 
 
+def _references_at_start(scenario: Scenario, law: smc_design.ControlLaw) -> tuple[list[float], str]:
+    """The law's ``r`` at t = 0, and ``""``; or, where a signal is not a finite real number
+    there (the rate 1/(2 sqrt(t)) of 2 + sqrt(t)), what it is.
+
+    Examples
+    --------
+    >>> design = smc_design.load_design("paper_nsmc")
+    >>> _references_at_start(design.scenario, design.derive())
+    ([2.0, 1.0, 0.0, 0.0], '')
+    """
+    values = []
+    for name, signal in zip(law.reference_names, reference_signals(scenario, law)):
+        value = sympy.sympify(signal).subs(TIME, 0)
+        try:
+            number = complex(value)
+        except (TypeError, ValueError):  # zoo, a symbol left over
+            number = complex(math.nan)
+        if not (math.isfinite(number.real) and number.imag == 0):
+            return [], f"{name} = {signal} is not a finite real number"
+        values.append(number.real)
+    return values, ""
+
+
 def _sliding_phase(
     law: smc_design.ControlLaw,
     result: SimulationResult,
@@ -649,7 +672,12 @@ def _sliding_phase(
         return np.asarray(dynamics(state, signals, equivalent)).ravel()
 
     scenario = result.scenario
-    r0 = [float(sympy.sympify(e).subs(TIME, 0)) for e in reference_signals(scenario, law)]
+    r0, undefined = _references_at_start(scenario, law)
+    if undefined:
+        return SlidingPhase.unavailable(
+            f"not linearized at t = 0, where {undefined}",
+            simulated=result.metrics["convergence_time"],
+        )
     system = control.nlsys(
         update, None, inputs=law.reference_names, states=law.state_names, outputs=law.state_names
     )

@@ -44,8 +44,11 @@ from .printer import (
 
 __all__ = [
     "BACKENDS",
+    "MAX_C_PARAMETERS",
+    "MAX_LAW_NODES",
     "RETURN_CODES",
     "CPackage",
+    "check_law_size",
     "check_ranges",
     "cmake_target",
     "codegen_data",
@@ -71,6 +74,9 @@ RETURN_CODES = {
 }
 DEFAULT_VECTORS = 64
 TEST_VECTOR_DT = 1e-3  # s: the step a stateful law is advanced by when verified
+# The work of a package (printing, compiling, cppcheck, the verification) before any is done:
+MAX_LAW_NODES = 100_000  # nodes of the law's formulas: about 20 s here; 370,000 took minutes
+MAX_C_PARAMETERS = 256  # cppcheck's analysis of the step's finite test of 500 took over 60 s
 
 
 @dataclass(frozen=True)
@@ -98,6 +104,50 @@ class CPackage:
     def singular_threshold(self) -> float:
         """The C's threshold on |det G|, as the C holds it (the manifest's literal)."""
         return float(str(self.manifest["singular_threshold"]).rstrip("Ff"))
+
+
+def check_law_size(law: smc_design.ControlLaw) -> None:
+    """Refuse, before any work, a law whose C package would take minutes to generate and
+    verify: more than `MAX_C_PARAMETERS` parameters, or formulas (the inputs, the controller
+    states' rates, det G, the estimates) of more than `MAX_LAW_NODES` nodes in all.
+
+    Raises
+    ------
+    DesignError
+        Naming ``parameters``, or ``surfaces`` (a derived law: its size comes from the
+        surfaces and the model) or ``law`` (an explicit one).
+
+    Examples
+    --------
+    >>> check_law_size(smc_design.load_design("paper_nsmc").derive())
+    """
+    if len(law.parameters) > MAX_C_PARAMETERS:
+        raise DesignError(
+            "parameters",
+            f"{len(law.parameters)} parameters: at most {MAX_C_PARAMETERS} in generated C (each"
+            " is a member of the parameter struct the step tests)",
+        )
+    formulas = [*law.inputs.values(), *law.controller_states.values(), *law.formulas.values()]
+    if law.determinant is not None:
+        formulas.append(law.determinant)
+    nodes = _nodes(formulas, MAX_LAW_NODES)
+    if nodes > MAX_LAW_NODES:
+        raise DesignError(
+            "surfaces" if law.derived else "law",
+            f"the law's formulas have more than {MAX_LAW_NODES} nodes: too large to generate"
+            " and verify as C (fewer coupled inputs, or simpler surfaces and dynamics)",
+        )
+
+
+def _nodes(expressions: Sequence[sympy.Expr], limit: int) -> int:
+    """Nodes of the expression trees, counted until past ``limit``."""
+    count = 0
+    for expression in expressions:
+        for _ in sympy.preorder_traversal(expression):
+            count += 1
+            if count > limit:
+                return count
+    return count
 
 
 def codegen_data(folder: str, name: str) -> str:
@@ -351,6 +401,7 @@ def generate(
     """
     if backend not in BACKENDS:
         raise DesignError("backend", f"unknown backend {backend!r} (one of: {', '.join(BACKENDS)})")
+    check_law_size(law)
     precision = precision_of(real)
     name = check_identifier(law.name, "name")
     upper = macro_prefix(name)

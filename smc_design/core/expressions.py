@@ -33,6 +33,12 @@ __all__ = [
 MAX_LENGTH = 4000
 MAX_DEPTH = 200  # syntax-tree depth: a flat sum of n terms is n deep
 MAX_CALL_DEPTH = 16  # nested function calls: each one multiplies the work of differentiation
+# The work of what follows the parse (derivatives, det G and where it vanishes, CasADi, the C
+# printer, cppcheck) grows with these, each recursing along the expression or multiplying it:
+MAX_TREE_DEPTH = 64  # depth of the sympy expression: 129 ended in a RecursionError
+MAX_CALLS = 64  # function calls in one expression: a sum of 150 took minutes to derive
+MAX_FACTORS = 32  # factors of one product: its derivative has n^2; 64 took minutes in codegen
+MAX_SYMBOLIC_POWERS = 8  # x**y nested in x**y (x_e**x_e**...): 25 took 40 s to derive
 # Integer literals and numeric powers beyond this are refused: sympy would compute them exactly
 # (10**10**10 is a denial of service, not a gain).
 MAX_INTEGER = 10**30
@@ -285,10 +291,57 @@ def parse_expression(source: object, field: str, context: ExpressionContext) -> 
     except (RecursionError, MemoryError, ValueError):
         raise DesignError(field, "expression nested too deeply") from None
     expr = _Translator(field, context).visit(tree.body, 0)
+    if tree_depth(expr) > MAX_TREE_DEPTH:
+        raise DesignError(
+            field, f"expression nested more than {MAX_TREE_DEPTH} deep (as a formula tree)"
+        )
     if expr.has(sympy.zoo, sympy.oo, -sympy.oo, sympy.nan):
         raise DesignError(field, "expression is not finite (division by zero?)")
     _check_constants(expr, field)
     return expr
+
+
+def tree_depth(expr: sympy.Basic) -> int:
+    """The depth of ``expr`` as a tree (a symbol or a number is 1).
+
+    Examples
+    --------
+    >>> x = sympy.Symbol("x")
+    >>> tree_depth(x), tree_depth(x + 1), tree_depth(sympy.sin(x + 1) * 2)
+    (1, 2, 4)
+    """
+    return _longest_path(expr, lambda node: 1)
+
+
+def symbolic_power_height(expr: sympy.Basic) -> int:
+    """How many powers whose exponent is not a number are nested in one another in ``expr``
+    (``x**y``: 1, ``x**(y**x)``: 2): the towers whose derivatives grow without bound.
+
+    Examples
+    --------
+    >>> x, y = sympy.symbols("x y", positive=True)
+    >>> symbolic_power_height(x**2 + y), symbolic_power_height(x ** (y**x) + x**y)
+    (0, 2)
+    """
+    return _longest_path(expr, lambda node: int(node.is_Pow and not node.exp.is_number))
+
+
+def _longest_path(expr: sympy.Basic, weight: Callable[[sympy.Basic], int]) -> int:
+    """The largest sum of ``weight`` along a path from ``expr`` down to a leaf, found without
+    recursion (a deep tree is what this guards against) and visiting a shared subexpression
+    once."""
+    found: dict[sympy.Basic, int] = {}
+    stack: list[tuple[sympy.Basic, bool]] = [(expr, False)]
+    while stack:
+        node, below_done = stack.pop()
+        if node in found:
+            continue
+        if below_done or not node.args:
+            found[node] = weight(node) + max((found[a] for a in node.args), default=0)
+        else:
+            stack.append((node, True))
+            stack.extend((a, False) for a in node.args if a not in found)
+    return found[expr]
 
 
 def _check_constants(expr: sympy.Expr, field: str) -> None:
@@ -311,7 +364,8 @@ class _Translator:
     def __init__(self, field: str, context: ExpressionContext) -> None:
         self.field = field
         self.context = context
-        self.calls = 0
+        self.calls = 0  # the calls open around the node being read (their nesting)
+        self.total_calls = 0  # every call read so far
 
     def fail(self, message: str) -> DesignError:
         return DesignError(self.field, message)
@@ -367,14 +421,23 @@ class _Translator:
         if isinstance(op, ast.Sub):
             return left - right
         if isinstance(op, ast.Mult):
-            return left * right
+            return self.product(left * right)
         if isinstance(op, ast.Div):
             if right.is_zero:
                 raise self.fail("division by zero")
-            return left / right
+            return self.product(left / right)
         if isinstance(op, ast.Pow):
-            return self.power(left, right)
+            return self.product(self.power(left, right))
         raise self.fail(f"operator {type(op).__name__} is not allowed")
+
+    def product(self, expr: sympy.Expr) -> sympy.Expr:
+        """``expr``, if it is not a product of more than `MAX_FACTORS` factors that are not
+        numbers (sympy flattens (a*b)*(c*d), and a power of a product distributes)."""
+        if expr.is_Mul:
+            factors = sum(1 for f in expr.args if not f.is_number)
+            if factors > MAX_FACTORS:
+                raise self.fail(f"a product of more than {MAX_FACTORS} factors")
+        return expr
 
     def power(self, base: sympy.Expr, exponent: sympy.Expr) -> sympy.Expr:
         if exponent.is_number and base.is_number:
@@ -388,6 +451,13 @@ class _Translator:
                 raise self.fail("division by zero")
         elif exponent.is_number and abs(float(exponent)) > MAX_NUMERIC_EXPONENT:
             raise self.fail("exponent out of range")
+        elif not exponent.is_number:
+            height = 1 + max(symbolic_power_height(base), symbolic_power_height(exponent))
+            if height > MAX_SYMBOLIC_POWERS:
+                raise self.fail(
+                    "powers with a non-numeric exponent (x**y**z...) nested more than"
+                    f" {MAX_SYMBOLIC_POWERS} deep"
+                )
         return base**exponent
 
     def visit_Call(self, node: ast.Call, depth: int) -> sympy.Expr:
@@ -405,8 +475,11 @@ class _Translator:
             counts = " or ".join(str(n) for n in function.arities)
             raise self.fail(f"{name}() takes {counts} argument(s), got {len(node.args)}")
         self.calls += 1
+        self.total_calls += 1
         if self.calls > MAX_CALL_DEPTH:
             raise self.fail(f"function calls nested more than {MAX_CALL_DEPTH} deep")
+        if self.total_calls > MAX_CALLS:
+            raise self.fail(f"more than {MAX_CALLS} function calls in one expression")
         args = [self.visit(arg, depth) for arg in node.args]
         self.calls -= 1
         try:

@@ -8,7 +8,7 @@ import os
 import re
 import sys
 import warnings
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -291,6 +291,33 @@ def _read_document(source: str | os.PathLike[str]) -> tuple[dict[str, Any], Desi
         raise DesignError("design", f"{origin}: invalid TOML ({exc})") from None
     except RecursionError:
         raise DesignError("design", f"{origin}: invalid TOML (nested too deeply)") from None
+    except ValueError:  # tomllib converts integers with int(), which refuses 4301+ digits
+        raise DesignError("design", f"{origin}: {_long_integer(text)}") from None
+
+
+_DIGITS = re.compile(r"[0-9][0-9_]*")
+
+
+def _long_integer(text: str) -> str:
+    """Where ``text`` holds an integer of more digits than Python converts
+    (`sys.get_int_max_str_digits`, 4300 by default), as a message naming its line and key.
+
+    Examples
+    --------
+    >>> _long_integer("name = 'x'\\nk1 = " + "9" * 5000)  # doctest: +ELLIPSIS
+    'line 2 (k1 = 99999999...): an integer of 5000 digits: at most 4300 (and beyond 309...'
+    """
+    limit = getattr(sys, "get_int_max_str_digits", lambda: 0)() or 4300
+    for number, line in enumerate(text.splitlines(), 1):
+        for match in _DIGITS.finditer(line):
+            digits = len(match.group().replace("_", ""))
+            if digits > limit:
+                key = line[: match.start()].strip().rstrip("=").strip()[:40]
+                return (
+                    f"line {number} ({key} = {match.group()[:8]}...): an integer of {digits}"
+                    f" digits: at most {limit} (and beyond 309 it is not a finite number)"
+                )
+    return "invalid TOML (a number that cannot be read)"
 
 
 def _table(document: Mapping[str, Any], key: str, required: bool = False) -> dict[str, Any]:
@@ -354,6 +381,7 @@ def _build(document: dict[str, Any], origin: DesignSource) -> Design:
     )
     if outer is not None:
         surfaces = _track_outer_commands(surfaces, outer)
+    _check_derivation_size(surfaces, model)
     controller_names = _controller_names(
         _table(document, "controller"), law_table, seen, parameters
     )
@@ -612,10 +640,17 @@ def _number_or_parameter(
 
 
 def _positive(value: Any, field: str, parameters: Mapping[str, float]) -> sympy.Expr:
+    """A gain-like entry > 0, and at least the smallest normal double (2.2e-308): the
+    reciprocal of a subnormal one (a reaching time, a boundary layer's slope) overflows."""
     expr, number = _number_or_parameter(value, field, parameters)
+    shown = f"{value!r} = {number:g}" if isinstance(value, str) else f"{number:g}"
     if not number > 0:
-        shown = f"{value!r} = {number:g}" if isinstance(value, str) else f"{number:g}"
         raise DesignError(field, f"must be > 0, got {shown}")
+    if number < sys.float_info.min:
+        raise DesignError(
+            field,
+            f"{shown} is below 2.2e-308, the smallest normal double: its reciprocal overflows",
+        )
     return expr
 
 
@@ -711,6 +746,55 @@ def _surfaces(
                 )
         surfaces.append(Surface(expr, reaching))
     return tuple(surfaces)
+
+
+MAX_DETERMINANT_TERMS = 120
+"""Products in det G's expansion (Bregman's bound on the permanent of G's pattern): 5 inputs
+acting on every surface give 5! = 120; 6 (720) took 40 s to derive, minutes to print as C."""
+MAX_DETERMINANT_FUNCTIONS = 64
+"""Distinct function terms (sin(x), abs(s), ...) of the surfaces and of the input matrix
+rows they see: where det G vanishes is factored over them; 128 took minutes."""
+
+
+def _check_derivation_size(surfaces: Sequence[Surface], model: ErrorModel) -> None:
+    """Refuse, before the derivation, surfaces whose det G would take minutes: too many
+    coupled inputs (`MAX_DETERMINANT_TERMS`) or function terms (`MAX_DETERMINANT_FUNCTIONS`)."""
+    if not surfaces:
+        return
+    reached, functions = _pattern_of_g(surfaces, model)
+    terms = math.prod(math.factorial(r) ** (1 / r) for r in reached if r)
+    if terms > MAX_DETERMINANT_TERMS * (1 + 1e-9):  # 5!^(1/5) five times is 120 in floats
+        raise DesignError(
+            "surfaces",
+            f"the inputs are coupled through G = ds/dx B ({max(reached)} on one surface): det G"
+            f" has up to {terms:.0f} products, at most {MAX_DETERMINANT_TERMS} (the exact"
+            " law grows with them): decouple the surfaces, or give fewer inputs to each",
+        )
+    if len(functions) > MAX_DETERMINANT_FUNCTIONS:
+        raise DesignError(
+            "surfaces",
+            f"{len(functions)} distinct function terms in the surfaces and the input"
+            f" matrix they see: at most {MAX_DETERMINANT_FUNCTIONS} (where det G vanishes is"
+            " found over them)",
+        )
+
+
+def _pattern_of_g(
+    surfaces: Sequence[Surface], model: ErrorModel
+) -> tuple[list[int], set[sympy.Expr]]:
+    """G = ds/dx B read structurally, without computing it: per surface the number of inputs
+    it sees (those in the rows of B of the states it uses), and the function terms of the
+    surfaces and of those rows."""
+    rows = model.input_matrix.tolist()
+    index = {s: k for k, s in enumerate(model.states)}
+    reached: list[int] = []
+    functions: set[sympy.Expr] = set()
+    for surface in surfaces:
+        used = [rows[index[s]] for s in surface.expr.free_symbols if s in index]
+        reached.append(sum(1 for j in range(len(model.inputs)) if any(r[j] != 0 for r in used)))
+        functions |= surface.expr.atoms(sympy.Function)
+        functions |= {f for row in used for entry in row for f in entry.atoms(sympy.Function)}
+    return reached, functions
 
 
 def _reaching(raw: Any, where: str, parameters: Mapping[str, float]) -> ReachingLaw:

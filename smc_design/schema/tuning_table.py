@@ -4,6 +4,7 @@ an integrator can be folded into the compiled objective) is checked by `smc_desi
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping
 from typing import Any
 
@@ -14,9 +15,11 @@ from ..models import ModelParameter, Plant
 
 __all__ = [
     "DEFAULT_WEIGHTS",
+    "MAX_CANDIDATE_STEPS",
     "MAX_ROBUST_SAMPLES",
     "ROBUST_KEYS",
     "TUNING_KEYS",
+    "check_candidate_steps",
     "check_tuning_table",
     "merged_scenario",
 ]
@@ -33,6 +36,10 @@ DEFAULT_WEIGHTS = {
 """The metrics the objective may weigh, and their weights when ``[tuning] weights`` does not
 give them."""
 MAX_ROBUST_SAMPLES = 1000  # per scenario and candidate: beyond, one generation takes minutes
+MAX_CANDIDATE_STEPS = 5_000_000
+"""Closed-loop steps of one tuning candidate (each scenario's duration/dt, times the robust
+samples): about 2.5 s of one core here (robust tuning of 200 samples over two 10 s scenarios
+is 4e6); a generation evaluates 15 candidates per tuned gain."""
 
 
 def check_tuning_table(
@@ -40,9 +47,11 @@ def check_tuning_table(
     parameters: Mapping[str, float],
     plant: Plant,
     constraints: Mapping[str, ModelParameter],
+    scenario: Mapping[str, Any] | None = None,
 ) -> dict[str, Any]:
     """The ``[tuning]`` table, checked: every key known and of its type, bounds of declared
-    gains, weights of known metrics, scenarios a list of tables, ``robust`` a table.
+    gains, weights of known metrics, scenarios a list of tables, ``robust`` a table; with the
+    design's ``scenario`` table, a candidate's work within `MAX_CANDIDATE_STEPS`.
 
     Raises
     ------
@@ -72,6 +81,8 @@ def check_tuning_table(
         _check_scenarios(table["scenarios"])
     if "robust" in table:
         _check_robust(table["robust"])
+    if isinstance(scenario, Mapping):
+        check_candidate_steps(table, scenario)
     return dict(table)
 
 
@@ -150,6 +161,55 @@ def _check_scenarios(scenarios: Any) -> None:
                 f"tuning.scenarios[{i}]",
                 f"expected a table of [scenario] keys, got {type(override).__name__}",
             )
+
+
+def check_candidate_steps(table: Mapping[str, Any], scenario: Mapping[str, Any]) -> None:
+    """Refuse a tuning whose candidates each run more than `MAX_CANDIDATE_STEPS` steps,
+    naming the longest scenario's field (a value that is not a number is left to the check
+    of the scenario itself). Called when tuning starts (`smc_design.studies.tuning_spec`):
+    a design with a long [scenario] still loads and simulates."""
+    overrides = table.get("scenarios") or [{}]
+    robust = table.get("robust")
+    samples = robust.get("samples", 32) if isinstance(robust, Mapping) else 1
+    steps = [_steps(merged_scenario(scenario, o)) for o in overrides]
+    total = sum(steps) * samples
+    if not total > MAX_CANDIDATE_STEPS:
+        return
+    longest = max(range(len(steps)), key=steps.__getitem__)
+    override = overrides[longest]
+    key = "duration" if "duration" in override or "dt" not in override else "dt"
+    where = f"tuning.scenarios[{longest}].{key}" if key in override else f"scenario.{key}"
+    times = f", times {samples} [tuning] robust samples" if robust is not None else ""
+    shown = f"{total:.0f}" if total < 1e15 else f"{total:.3g}"
+    raise DesignError(
+        where,
+        f"a tuning candidate runs {shown} closed-loop steps (its scenarios' duration/dt"
+        f"{times}): at most {MAX_CANDIDATE_STEPS:.0e} (a shorter run or a larger dt"
+        f"{', or fewer samples' if robust is not None else ''})",
+    )
+
+
+def _steps(scenario: Mapping[str, Any]) -> float:
+    """duration/dt of a scenario table; 0 where either is not a positive finite number (the
+    scenario's own check refuses it by name).
+
+    Examples
+    --------
+    >>> _steps({"duration": 2, "dt": 0.01}), _steps({"duration": "x"}), _steps({"dt": 10**400})
+    (200.0, 0.0, 0.0)
+    """
+    values = []
+    for value in (scenario.get("duration", 10.0), scenario.get("dt", 1e-3)):
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            return 0.0
+        try:
+            values.append(float(value))
+        except OverflowError:  # an integer beyond a double
+            return 0.0
+    duration, dt = values
+    if not (math.isfinite(duration) and math.isfinite(dt) and duration > 0 and dt > 0):
+        return 0.0
+    return duration / dt
 
 
 def _check_robust(robust: Any) -> None:

@@ -216,18 +216,25 @@ class Batch:
             final = one.fold(samples)(za, ts, ws, us, casadi.repmat(pm, 1, samples))
             rollout = loop.function("condition_rollout", [za, ts, ws, us, pm], [final])
             self._mapped[key] = rollout.map(count, "thread", 2)
+        out = self._mapped[key](*self._mapped_arguments(starts, parameters, noise))
+        return out.full().T
+
+    def _mapped_arguments(
+        self, starts: np.ndarray, parameters: np.ndarray, noise: np.ndarray | None
+    ) -> tuple[np.ndarray, ...]:
+        """The arguments of a rollout mapped over the runs: each run's samples side by side."""
+        loop, count = self.loop, len(starts)
         if noise is None:
-            noise_row = np.zeros((len(loop.signal_names), count * samples))
+            noise_row = np.zeros((len(loop.signal_names), count * (loop.scenario.steps + 1)))
         else:
             noise_row = np.hstack(list(np.transpose(noise, (0, 2, 1))))
-        out = self._mapped[key](
+        return (
             starts.T,
             np.tile(loop.time_grid(), count)[None, :],
             noise_row,
             np.tile(loop.update_flags(), count)[None, :],
             parameters.T,
         )
-        return out.full().T
 
     def _build_metric_rollout(self, probes: bool) -> casadi.Function:
         loop = self.loop
@@ -257,17 +264,7 @@ class Batch:
         if key not in self._mapped:
             rollout = self._build_metric_rollout(stride > 0)
             self._mapped[key] = rollout.map(count, "thread", 2)
-        if noise is None:
-            noise_row = np.zeros((len(loop.signal_names), count * samples))
-        else:
-            noise_row = np.hstack(list(np.transpose(noise, (0, 2, 1))))
-        out = self._mapped[key](
-            starts.T,
-            np.tile(loop.time_grid(), count)[None, :],
-            noise_row,
-            np.tile(loop.update_flags(), count)[None, :],
-            parameters.T,
-        )
+        out = self._mapped[key](*self._mapped_arguments(starts, parameters, noise))
         if stride <= 0:
             return out.full().T, None
         finals, probes = out

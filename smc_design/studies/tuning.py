@@ -40,7 +40,7 @@ from ..schema.cascade import outer_design_file
 from ..schema.design import Design, GainConditionWarning, as_design, load_design
 from ..schema.scenario import Scenario, parse_scenario
 from ..schema.sources import DesignSource, builtin_text
-from ..schema.tuning_table import DEFAULT_WEIGHTS, merged_scenario
+from ..schema.tuning_table import DEFAULT_WEIGHTS, check_candidate_steps, merged_scenario
 from ..schema.uncertainty import plant_parameter_names
 from ..simulation.batch import Batch
 from ..simulation.loop import ClosedLoop
@@ -198,6 +198,7 @@ def tuning_spec(design: Design) -> TuningSpec:
     if design.scenario is None:
         raise DesignError("scenario", "missing: tuning runs the design's [scenario]")
     base = dict(design.document.get("scenario", {}))
+    check_candidate_steps(table, base)
     overrides = table.get("scenarios") or [{}]
     scenarios = [
         parse_scenario(

@@ -344,10 +344,12 @@ def singular_factors(determinant: sympy.Expr, signals: set[sympy.Symbol]) -> tup
     return tuple(found)
 
 
-MAX_SIMPLIFIED_SIZE = 200  # trigsimp of a larger factor can take minutes
-MAX_SIMPLIFIED_TRIG = 4
+MAX_SIMPLIFIED_SIZE = 60  # trigsimp of a larger factor can take minutes
+MAX_SIMPLIFIED_TRIG = 2
 """Distinct sin and cos terms a factor may hold to be simplified: trigsimp's search grows
-combinatorially with them (a random 150-node factor with many ran for over ten minutes)."""
+combinatorially with them (a random 150-node factor with many ran for over ten minutes, and
+one with four of them under 200 nodes held the property test for forty); one sin and one cos
+of the same angle is the identity this is for."""
 
 
 def _simplified(factor: sympy.Expr) -> sympy.Expr:

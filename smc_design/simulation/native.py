@@ -75,38 +75,83 @@ _DRIVER = r"""
 #include <string.h>
 #include "smc_step.h"
 
+/* The work vectors of step_metrics and the loop state's two buffers, for one caller. */
+struct smc_work {
+    const casadi_real **arg;
+    casadi_real **res;
+    casadi_int *iw;
+    casadi_real *w;
+    double *a, *b;
+};
+
+static int smc_work_new(struct smc_work *s, long nza) {
+    casadi_int sz_arg, sz_res, sz_iw, sz_w;
+    step_metrics_work(&sz_arg, &sz_res, &sz_iw, &sz_w);
+    s->arg = malloc(sizeof(casadi_real *) * (size_t)(sz_arg + 1));
+    s->res = malloc(sizeof(casadi_real *) * (size_t)(sz_res + 1));
+    s->iw = malloc(sizeof(casadi_int) * (size_t)(sz_iw + 1));
+    s->w = malloc(sizeof(casadi_real) * (size_t)(sz_w + 1));
+    s->a = malloc(sizeof(double) * (size_t)nza);
+    s->b = malloc(sizeof(double) * (size_t)nza);
+    return s->arg && s->res && s->iw && s->w && s->a && s->b;
+}
+
+static void smc_work_free(struct smc_work *s) {
+    free(s->arg); free(s->res); free(s->iw); free(s->w); free(s->a); free(s->b);
+}
+
+/* The noise of sample k of a run. */
+typedef const double *(*smc_noise_at)(long k, void *source);
+
+/* One run of the step from start, the noise of sample k from noise_at(k, source), the probe
+   of every stride-th sample into probes (when not 0), the final state into final; 2 when the
+   step failed. */
+static int smc_run(struct smc_work *s, long nza, long samples, long stride, double dt,
+                   const double *start, const double *p, const double *flags,
+                   smc_noise_at noise_at, void *source, double *probes, double *final) {
+    double *x = s->a, *y = s->b, *swap, t;
+    long k;
+    memcpy(x, start, sizeof(double) * (size_t)nza);
+    for (k = 0; k < samples; ++k) {
+        t = (double)k * dt;
+        s->arg[0] = x;
+        s->arg[1] = &t;
+        s->arg[2] = noise_at(k, source);
+        s->arg[3] = flags + k;
+        s->arg[4] = p;
+        s->res[0] = y;
+        s->res[1] = probes && k % stride == 0 ? probes + k / stride : 0;
+        if (step_metrics(s->arg, s->res, s->iw, s->w, 0)) return 2;
+        swap = x; x = y; y = swap;
+    }
+    memcpy(final, x, sizeof(double) * (size_t)nza);
+    return 0;
+}
+
+/* A run's noise given as an array (samples, nw), or zeros. */
+struct smc_array_noise { const double *rows; long nw; const double *zeros; };
+
+static const double *smc_array_noise_at(long k, void *source) {
+    const struct smc_array_noise *n = source;
+    return n->rows ? n->rows + k * n->nw : n->zeros;
+}
+
 int smc_batch(long runs, long samples, long nza, long nw, long npar, long stride,
               long nprobe, double dt, const double *starts, const double *params,
               const double *noise, const double *flags, double *finals, double *probes) {
-    casadi_int sz_arg, sz_res, sz_iw, sz_w;
-    long r, k;
-    step_metrics_work(&sz_arg, &sz_res, &sz_iw, &sz_w);
-    const casadi_real **arg = malloc(sizeof(casadi_real *) * (size_t)(sz_arg + 1));
-    casadi_real **res = malloc(sizeof(casadi_real *) * (size_t)(sz_res + 1));
-    casadi_int *iw = malloc(sizeof(casadi_int) * (size_t)(sz_iw + 1));
-    casadi_real *w = malloc(sizeof(casadi_real) * (size_t)(sz_w + 1));
-    double *a = malloc(sizeof(double) * (size_t)nza);
-    double *b = malloc(sizeof(double) * (size_t)nza);
+    struct smc_work s;
+    long r;
     double *zeros = calloc((size_t)(nw + 1), sizeof(double));
-    if (!arg || !res || !iw || !w || !a || !b || !zeros) return 1;
+    if (!smc_work_new(&s, nza) || !zeros) return 1;
     for (r = 0; r < runs; ++r) {
-        double *x = a, *y = b, *swap, t;
-        memcpy(x, starts + r * nza, sizeof(double) * (size_t)nza);
-        for (k = 0; k < samples; ++k) {
-            t = (double)k * dt;
-            arg[0] = x;
-            arg[1] = &t;
-            arg[2] = noise ? noise + (r * samples + k) * nw : zeros;
-            arg[3] = flags + k;
-            arg[4] = params + r * npar;
-            res[0] = y;
-            res[1] = probes && k % stride == 0 ? probes + r * nprobe + k / stride : 0;
-            if (step_metrics(arg, res, iw, w, 0)) return 2;
-            swap = x; x = y; y = swap;
-        }
-        memcpy(finals + r * nza, x, sizeof(double) * (size_t)nza);
+        struct smc_array_noise source = {noise ? noise + r * samples * nw : 0, nw, zeros};
+        if (smc_run(&s, nza, samples, stride, dt, starts + r * nza, params + r * npar, flags,
+                    smc_array_noise_at, &source, probes ? probes + r * nprobe : 0,
+                    finals + r * nza))
+            return 2;
     }
-    free(arg); free(res); free(iw); free(w); free(a); free(b); free(zeros);
+    smc_work_free(&s);
+    free(zeros);
     return 0;
 }
 """
@@ -133,49 +178,43 @@ _DRAWN_DRIVER = r"""
    i's times sigmas[r * nw + i], each held for hold samples (ClosedLoop.noise, operation for
    operation). Each caller (one per thread) takes the next run from *next_run until none is
    left: a run is computed the same whichever thread takes it. */
+/* A run's noise drawn from its generator: normals (nw, draws), each held hold samples. */
+struct smc_drawn_noise {
+    const double *normals, *sigma;
+    double *noise;
+    long nw, draws, hold;
+};
+
+static const double *smc_drawn_noise_at(long k, void *source) {
+    struct smc_drawn_noise *n = source;
+    long i;
+    if (k % n->hold == 0)
+        for (i = 0; i < n->nw; ++i)
+            n->noise[i] = n->normals[i * n->draws + k / n->hold] * n->sigma[i];
+    return n->noise;
+}
+
 int smc_batch_drawn(long runs, long samples, long nza, long nw, long npar, long stride,
                     long nprobe, long hold, double dt, const double *starts,
                     const double *params, void *const *generators, const double *sigmas,
                     const double *flags, double *finals, double *probes, long *next_run) {
-    casadi_int sz_arg, sz_res, sz_iw, sz_w;
-    long r, k, i, draws = (samples + hold - 1) / hold;
+    struct smc_work s;
+    long r, draws = (samples + hold - 1) / hold;
     int code = 0;
-    step_metrics_work(&sz_arg, &sz_res, &sz_iw, &sz_w);
-    const casadi_real **arg = malloc(sizeof(casadi_real *) * (size_t)(sz_arg + 1));
-    casadi_real **res = malloc(sizeof(casadi_real *) * (size_t)(sz_res + 1));
-    casadi_int *iw = malloc(sizeof(casadi_int) * (size_t)(sz_iw + 1));
-    casadi_real *w = malloc(sizeof(casadi_real) * (size_t)(sz_w + 1));
-    double *a = malloc(sizeof(double) * (size_t)nza);
-    double *b = malloc(sizeof(double) * (size_t)nza);
     double *normals = malloc(sizeof(double) * (size_t)(nw * draws + 1));
     double *noise = calloc((size_t)(nw + 1), sizeof(double));
-    if (!arg || !res || !iw || !w || !a || !b || !normals || !noise) code = 1;
+    if (!smc_work_new(&s, nza) || !normals || !noise) code = 1;
     while (!code && (r = __atomic_fetch_add(next_run, 1, __ATOMIC_RELAXED)) < runs) {
-        double *x = a, *y = b, *swap, t;
-        const double *sigma = sigmas + r * nw;
+        struct smc_drawn_noise source = {normals, sigmas + r * nw, noise, nw, draws, hold};
         random_standard_normal_fill((struct bitgen *)generators[r], (intptr_t)(nw * draws),
                                     normals);
-        memcpy(x, starts + r * nza, sizeof(double) * (size_t)nza);
-        for (k = 0; k < samples; ++k) {
-            if (k % hold == 0)
-                for (i = 0; i < nw; ++i) noise[i] = normals[i * draws + k / hold] * sigma[i];
-            t = (double)k * dt;
-            arg[0] = x;
-            arg[1] = &t;
-            arg[2] = noise;
-            arg[3] = flags + k;
-            arg[4] = params + r * npar;
-            res[0] = y;
-            res[1] = probes && k % stride == 0 ? probes + r * nprobe + k / stride : 0;
-            if (step_metrics(arg, res, iw, w, 0)) {
-                code = 2;
-                break;
-            }
-            swap = x; x = y; y = swap;
-        }
-        memcpy(finals + r * nza, x, sizeof(double) * (size_t)nza);
+        code = smc_run(&s, nza, samples, stride, dt, starts + r * nza, params + r * npar,
+                       flags, smc_drawn_noise_at, &source, probes ? probes + r * nprobe : 0,
+                       finals + r * nza);
     }
-    free(arg); free(res); free(iw); free(w); free(a); free(b); free(normals); free(noise);
+    smc_work_free(&s);
+    free(normals);
+    free(noise);
     return code;
 }
 """

@@ -22,6 +22,7 @@ from smc_design.simulation.batch import Batch, simulate_batch
 from smc_design.simulation.loop import ClosedLoop
 from smc_design.simulation.native import NativeBatch, native_available, numpy_random_library
 from smc_design.studies.robustness import robustness
+from tests.smc_design.test_fail_tally import ESCAPING as FAIL_TALLY_ESCAPING
 
 needs_gcc = pytest.mark.skipif(not native_available(), reason="needs a C compiler")
 needs_numpy_library = pytest.mark.skipif(
@@ -48,24 +49,14 @@ SENSED = pendulum(
 # e1'' = u + q e1^3 under |u| <= 2, read with noise by a controller at 250 Hz: a sample far
 # from 0 escapes, and its fail_when condition is found by a replay of the stopped samples
 ESCAPING = {
+    **FAIL_TALLY_ESCAPING,
     "name": "escaping_noisy",
-    "model": {"states": ["e1", "e2"], "inputs": ["u"], "dynamics": ["e2", "u + q*e1**3"]},
-    "parameters": {"c": 2.0, "k": 1.5, "q": 0.2},
-    "surfaces": [{"expr": "c*e1 + e2", "reaching": {"law": "constant", "k": "k"}}],
-    "smoothing": {"kind": "tanh", "epsilon": 20.0},
-    "plant": {"parameters": {"q": 0.2}},
     "scenario": {
-        "duration": 3.0,
-        "dt": 0.002,
-        "initial_state": [0.5, 0.0],
-        "limits": {"u": [-2.0, 2.0]},
+        **FAIL_TALLY_ESCAPING["scenario"],
         "noise": {"std": {"e1": 0.002}, "seed": 5},
-        "fail_when": ["e1 > 4", "e2 > 3", "e1 < -1e6"],
     },
     "uncertainty": {
-        "horizon": 2.5,
-        "initial": {"e1": {"uniform": [-3.0, 4.5]}, "e2": {"normal": [0, 0.3]}},
-        "plant": {"q": {"uniform": [0.0, 0.5]}},
+        **{k: v for k, v in FAIL_TALLY_ESCAPING["uncertainty"].items() if k != "samples"},
         "noise": {"e2": {"uniform": [0.0, 0.05]}},
         "sample_time": {"uniform": [0.002, 0.01]},  # five sample times: holds of 1 to 5
     },

@@ -118,6 +118,7 @@ def piecewise_derivative(expression: Any) -> Any:
     >>> piecewise_derivative(sympy.diff(sympy.Abs(x) ** sympy.Rational(5, 7) * sympy.sign(x), x))
     5*sign(x)**2/(7*Abs(x)**(2/7))
     """
+    expression = _read_as_real(expression)
     # d max(a, b) = a' H(a - b) + b' H(b - a): the step read as 1 where its argument is > 0
     steps = expression.atoms(sympy.DiracDelta, sympy.Heaviside)
     if steps:
@@ -130,6 +131,23 @@ def piecewise_derivative(expression: Any) -> Any:
             }
         )
     return guard_removable(expression)
+
+
+def _read_as_real(expression: Any) -> Any:
+    """The derivative of a real expression: sympy differentiates |f| and sign(f) of an f it
+    cannot prove real (``(x + 2)**1.01``, complex for x < -2) as if f were complex, with
+    re(f), im(f) and an unevaluated d sign(f)/dx. Every signal is real, and the law is only
+    defined where f is, so re(f) = f, im(f) = 0 and d sign(f)/dx = 0 away from its jump."""
+    if expression.has(sympy.re, sympy.im, sympy.conjugate):  # replace(): nested ones too
+        expression = (
+            expression.replace(sympy.re, lambda a: a)
+            .replace(sympy.conjugate, lambda a: a)
+            .replace(sympy.im, lambda a: sympy.S.Zero)
+        )
+    jumps = [d for d in expression.atoms(sympy.Derivative) if isinstance(d.expr, sympy.sign)]
+    if jumps:
+        expression = expression.xreplace({d: sympy.S.Zero for d in jumps})
+    return expression
 
 
 def guard_removable(expression: Any) -> Any:
@@ -227,7 +245,8 @@ def law_singularities(
     ``divisors``, det G and the elimination's pivots, whose zeros those are): the bases
     of negative powers and the arguments of log that can vanish (|e1|^(-2/7) of a terminal
     surface, a 1/rho of the model), each ``f`` read as ``f = 0``. A candidate not already
-    known is kept only if it survives cancellation (a removable sin(a)/sin(a) is not one).
+    known is kept only if it survives cancellation (a removable sin(a)/sin(a) is not one);
+    in an expression past `MAX_FACTORED_SIZE` nodes every candidate is kept.
 
     Examples
     --------
@@ -260,6 +279,11 @@ def law_singularities(
                 candidates += new_factors(base)
         if not candidates:
             continue  # the common case: every denominator is det G's or cannot vanish
+        if _tree_size(expression) > MAX_FACTORED_SIZE:
+            # cancelling a law this large takes seconds per input (a cascade's outer law
+            # differentiated): its candidates are kept, a removable one at worst reported
+            found += [f for f in dict.fromkeys(candidates) if f not in found]
+            continue
         _, denominator = sympy.fraction(sympy.cancel(sympy.together(expression)))
         logs = [n.args[0] for n in sympy.preorder_traversal(expression) if isinstance(n, sympy.log)]
         confirmed = {f for base in (denominator, *logs) for f in singular_factors(base, signals)}

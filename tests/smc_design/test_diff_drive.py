@@ -116,6 +116,26 @@ def test_the_inner_law_is_finite_where_an_outer_surface_is_exactly_zero():
     assert law.singular_when == ()
 
 
+def test_an_outer_surface_with_a_power_of_a_base_of_either_sign_is_differentiated(tmp_path):
+    """(x_e + 2)^1.01 is complex for x_e < -2: sympy differentiated |s| and sign(s) of it as of
+    a complex s (re, im, an unevaluated d sign/dx), which ended in an internal error."""
+    outer = tmp_path / "outer_power.toml"
+    text = (resources.files("smc_design") / "designs" / "paper_nsmc.toml").read_text()
+    surface = 'expr = "k1*x_e - k2*omega_r*y_e"'
+    assert surface in text
+    powered = 'expr = "k1*((x_e + 2)**1.01 - 2**1.01) - k2*omega_r*y_e"'
+    outer.write_text(text.replace(surface, powered))
+    document = edited(lambda d: d["outer"].update(design=str(outer)))
+    document["scenario"]["duration"] = 10.0
+    design = smc_design.load_design(document)
+    law = design.derive()
+    assert law.singular_when == (symbol("x_e") + 2,)  # (x_e + 2)^(-0.99) in the inner law
+    result = smc_design.simulate(design)
+    late = result.surfaces[len(result.t) // 2 :]
+    assert np.abs(late).max() < 1e-8  # the inner surfaces reach zero as the law says
+    assert result.metrics["max_error"] < 0.05
+
+
 @pytest.mark.slow
 def test_an_outer_law_with_states_brings_them_into_the_cascade():
     document = builtin("turtlebot3_nsmc")

@@ -250,11 +250,13 @@ def bench_c_step(cap_s: float, progress: Callable[[str], None]) -> dict[str, Any
                 "double_routines": report["double_routines"],
             }
     ours, casadi_ns = results["native_double"], results["casadi_double"]
+    share = {real: results[f"native_{real}"] / results[f"casadi_{real}"] for real in PRECISIONS}
     return {
         "what": "ns per paper_nsmc _step call (gcc -O2, 256 random inputs cycled, one harness,"
         f" the builds' repetitions interleaved in one process, best of {REPEATS} x {CALLS})",
         "ours_s": ours * 1e-9,
-        "ours_note": f"native double {ours:.1f} ns, float {results['native_float']:.1f} ns",
+        "ours_note": f"native double {ours:.1f} ns ({share['double']:.2f}x CasADi's), float"
+        f" {results['native_float']:.1f} ns ({share['float']:.2f}x CasADi's)",
         "baseline": "CasADi backend (Function.generate behind the same ABI)",
         "baseline_s": casadi_ns * 1e-9,
         "baseline_capped": False,
@@ -263,5 +265,6 @@ def bench_c_step(cap_s: float, progress: Callable[[str], None]) -> dict[str, Any
         "ns_per_step": results,
         "cortex_m4_float": size,
         "calls_per_step": counts,
-        "target": "native <= 0.75x CasADi's time",
+        "time_share": share,
+        "target": "native <= 0.5x CasADi's time (double and float)",
     }

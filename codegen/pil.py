@@ -49,9 +49,14 @@ __all__ = [
 DEFAULT_MARGIN = 0.5
 """The share of the sample period kept free for the rest of the firmware (and, where the
 board counts instructions, for the cycles an instruction may take beyond one)."""
-METRIC_TOLERANCE = {"relative": 0.01, "periods": 2}
+METRIC_TOLERANCE = {"relative": 0.01, "periods": 2, "rounding_spread": 2}
 """How close the metrics of the board's run must be to the SIL run's: max error and effort
-within 1 %, convergence time within 1 % or two sample periods, whichever is larger."""
+within 1 %, convergence time within 1 % or two sample periods, or, whichever is larger,
+within twice the metric's own spread between the SIL run and the simulation (float C against
+the double law): a chattering loop's largest steady-state error moves by a few percent when
+one libm's last bits differ from another's (pendulum_levant: 3.5 % between SIL and the
+simulation, 2.1 % between two float libms), while the commands stay within their rounding
+bound at every step."""
 PIL_FILES = ("pil.json", "pil.png", "pil_cost.png")
 REPLY_TIMEOUT = 30.0
 """Seconds a reply may take (an emulated soft-float step takes milliseconds)."""
@@ -200,21 +205,26 @@ class PilResult:
         """Whether the board's metrics are within `METRIC_TOLERANCE` of the SIL run's."""
         mine, other = self.run.result.metrics, self.sil.result.metrics
         relative = METRIC_TOLERANCE["relative"]
-        for key in ("max_error", "effort"):
+        for key in ("max_error", "effort", "convergence_time"):
             a, b = mine.get(key), other.get(key)
             if a is None or b is None:
                 if (a is None) != (b is None):
                     return False
                 continue
-            if abs(a - b) > relative * max(abs(b), 1e-12):
+            allowed = max(relative * abs(b), self._rounding_spread(key))
+            if key == "convergence_time":
+                allowed = max(allowed, METRIC_TOLERANCE["periods"] * self.run.sample_time)
+            if not abs(a - b) <= max(allowed, 1e-12 * relative):
                 return False
-        a, b = mine.get("convergence_time"), other.get("convergence_time")
-        if (a is None) != (b is None):
-            return False
-        if a is not None and b is not None:
-            allowed = max(relative * b, METRIC_TOLERANCE["periods"] * self.run.sample_time)
-            return abs(a - b) <= allowed
         return True
+
+    def _rounding_spread(self, key: str) -> float:
+        """`METRIC_TOLERANCE`'s allowance from how far the metric moves between the SIL run
+        and the simulation (0 where either has none)."""
+        sil, law = self.sil.result.metrics.get(key), self.simulation.metrics.get(key)
+        if sil is None or law is None:
+            return 0.0
+        return METRIC_TOLERANCE["rounding_spread"] * abs(sil - law)
 
     @property
     def passed(self) -> bool:

@@ -7,7 +7,7 @@ from __future__ import annotations
 import ctypes
 import sys
 from collections.abc import Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 from sympy.codegen.ast import float32, float64
@@ -47,6 +47,10 @@ class Precision:
         Compiler warnings that keep a build in this type (no silent promotion to double).
     promote
         The cast that widens a value for printf's ``%g`` (a float is promoted; a double is not).
+    helpers
+        Bodies of printer helpers (`codegen.printer.HELPERS`, same placeholders) that this
+        type defines its own way: float's tanh from one ``expf`` (libm's ``tanhf`` goes through
+        ``expm1f`` and costs about three ``expf``).
     """
 
     name: str
@@ -64,6 +68,7 @@ class Precision:
     true_min: float
     warning_flags: tuple[str, ...] = ()
     promote: str = ""
+    helpers: Mapping[str, str] = field(default_factory=dict)
 
     def check_range(self, value: float, field: str, what: str) -> None:
         """Refuse (`DesignError` naming ``field``) a number this type cannot hold.
@@ -88,6 +93,33 @@ class Precision:
         literal the compiler would call 'truncated to zero' is written as 0)."""
         return 0.0 if value and abs(value) < self.true_min / 2 else value
 
+
+# tanh of a float: (1 - e)/(1 + e) with e = expf(-2|z|) from |z| = 0.55 on, e = 0 from 9.1 on
+# (tanh rounds to 1 from 9.01 on, and expf would return subnormals beyond, which cost a
+# hundred cycles each on x86); below, an odd polynomial (a least-squares fit in relative
+# error, 1.2 u), and z itself below 2^-12, where tanh z rounds to z. Measured over every 13th
+# positive float against the double tanh (tests/codegen/test_float_functions.py): at most
+# 2.7 u (2^-24 |tanh z|), as glibc's tanhf; odd, tanh(-0) = -0.
+FLOAT_TANH = (
+    "({R} z) {{\n"
+    "    {R} t = z;\n"
+    "    if (isfinite(z) != 0) {{\n"
+    "        const {R} a = fabsf(z);\n"
+    "        if (a >= 0.55F) {{\n"
+    "            const {R} e = (a < 9.1F) ? expf(-2.0F * a) : 0.0F;\n"
+    "            const {R} m = (1.0F - e) / (1.0F + e);\n"
+    "            t = (z < 0.0F) ? -m : m;\n"
+    "        }} else if (a >= 2.44140625e-4F) {{\n"
+    "            const {R} w = z * z;\n"
+    "            t = z + ((z * w) * (-0.333333164F + (w * (0.13332586F + (w * (-0.0538523197F"
+    " + (w * (0.0210717097F + (w * -0.00627427828F)))))))));\n"
+    "        }} else {{\n"
+    "            t = z;\n"
+    "        }}\n"
+    "    }}\n"
+    "    return t;\n"
+    "}}"
+)
 
 PRECISIONS: Mapping[str, Precision] = {
     row.name: row
@@ -123,6 +155,7 @@ PRECISIONS: Mapping[str, Precision] = {
             true_min=1.401298464324817e-45,
             warning_flags=("-Wdouble-promotion",),
             promote="(double)",
+            helpers={"tanh": FLOAT_TANH},
         ),
     )
 }

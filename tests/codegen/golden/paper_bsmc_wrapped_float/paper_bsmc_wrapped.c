@@ -15,7 +15,23 @@
 
 #include "paper_bsmc_wrapped.h"
 
-static inline paper_bsmc_wrapped_real paper_bsmc_wrapped_tanh(paper_bsmc_wrapped_real z) { return isfinite(z) ? tanhf(z) : z; }
+static paper_bsmc_wrapped_real paper_bsmc_wrapped_tanh(paper_bsmc_wrapped_real z) {
+    paper_bsmc_wrapped_real t = z;
+    if (isfinite(z) != 0) {
+        const paper_bsmc_wrapped_real a = fabsf(z);
+        if (a >= 0.55F) {
+            const paper_bsmc_wrapped_real e = (a < 9.1F) ? expf(-2.0F * a) : 0.0F;
+            const paper_bsmc_wrapped_real m = (1.0F - e) / (1.0F + e);
+            t = (z < 0.0F) ? -m : m;
+        } else if (a >= 2.44140625e-4F) {
+            const paper_bsmc_wrapped_real w = z * z;
+            t = z + ((z * w) * (-0.333333164F + (w * (0.13332586F + (w * (-0.0538523197F + (w * (0.0210717097F + (w * -0.00627427828F)))))))));
+        } else {
+            t = z;
+        }
+    }
+    return t;
+}
 static inline paper_bsmc_wrapped_real paper_bsmc_wrapped_atan(paper_bsmc_wrapped_real z) { return isfinite(z) ? atanf(z) : z; }
 static inline paper_bsmc_wrapped_real paper_bsmc_wrapped_div(paper_bsmc_wrapped_real a, paper_bsmc_wrapped_real b) { return (!isfinite(b)) ? b : (a / b); }
 

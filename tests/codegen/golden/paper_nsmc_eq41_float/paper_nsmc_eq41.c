@@ -12,7 +12,23 @@
 
 #include "paper_nsmc_eq41.h"
 
-static inline paper_nsmc_eq41_real paper_nsmc_eq41_tanh(paper_nsmc_eq41_real z) { return isfinite(z) ? tanhf(z) : z; }
+static paper_nsmc_eq41_real paper_nsmc_eq41_tanh(paper_nsmc_eq41_real z) {
+    paper_nsmc_eq41_real t = z;
+    if (isfinite(z) != 0) {
+        const paper_nsmc_eq41_real a = fabsf(z);
+        if (a >= 0.55F) {
+            const paper_nsmc_eq41_real e = (a < 9.1F) ? expf(-2.0F * a) : 0.0F;
+            const paper_nsmc_eq41_real m = (1.0F - e) / (1.0F + e);
+            t = (z < 0.0F) ? -m : m;
+        } else if (a >= 2.44140625e-4F) {
+            const paper_nsmc_eq41_real w = z * z;
+            t = z + ((z * w) * (-0.333333164F + (w * (0.13332586F + (w * (-0.0538523197F + (w * (0.0210717097F + (w * -0.00627427828F)))))))));
+        } else {
+            t = z;
+        }
+    }
+    return t;
+}
 
 
 void paper_nsmc_eq41_default_params(paper_nsmc_eq41_params *p) {

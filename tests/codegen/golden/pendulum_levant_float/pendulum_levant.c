@@ -10,7 +10,23 @@
 #include "pendulum_levant.h"
 
 static inline pendulum_levant_real pendulum_levant_sign(pendulum_levant_real z) { return (!isfinite(z)) ? z : ((z > 0.0F) ? 1.0F : ((z < 0.0F) ? -1.0F : z)); }
-static inline pendulum_levant_real pendulum_levant_tanh(pendulum_levant_real z) { return isfinite(z) ? tanhf(z) : z; }
+static pendulum_levant_real pendulum_levant_tanh(pendulum_levant_real z) {
+    pendulum_levant_real t = z;
+    if (isfinite(z) != 0) {
+        const pendulum_levant_real a = fabsf(z);
+        if (a >= 0.55F) {
+            const pendulum_levant_real e = (a < 9.1F) ? expf(-2.0F * a) : 0.0F;
+            const pendulum_levant_real m = (1.0F - e) / (1.0F + e);
+            t = (z < 0.0F) ? -m : m;
+        } else if (a >= 2.44140625e-4F) {
+            const pendulum_levant_real w = z * z;
+            t = z + ((z * w) * (-0.333333164F + (w * (0.13332586F + (w * (-0.0538523197F + (w * (0.0210717097F + (w * -0.00627427828F)))))))));
+        } else {
+            t = z;
+        }
+    }
+    return t;
+}
 static inline pendulum_levant_real pendulum_levant_div(pendulum_levant_real a, pendulum_levant_real b) { return (!isfinite(b)) ? b : (a / b); }
 
 

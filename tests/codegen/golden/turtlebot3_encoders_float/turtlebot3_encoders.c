@@ -512,7 +512,23 @@
 static inline turtlebot3_encoders_real turtlebot3_encoders_sign(turtlebot3_encoders_real z) { return (!isfinite(z)) ? z : ((z > 0.0F) ? 1.0F : ((z < 0.0F) ? -1.0F : z)); }
 static inline turtlebot3_encoders_real turtlebot3_encoders_fmin(turtlebot3_encoders_real a, turtlebot3_encoders_real b) { return (!isfinite(a)) ? a : ((!isfinite(b)) ? b : fminf(a, b)); }
 static inline turtlebot3_encoders_real turtlebot3_encoders_fmax(turtlebot3_encoders_real a, turtlebot3_encoders_real b) { return (!isfinite(a)) ? a : ((!isfinite(b)) ? b : fmaxf(a, b)); }
-static inline turtlebot3_encoders_real turtlebot3_encoders_tanh(turtlebot3_encoders_real z) { return isfinite(z) ? tanhf(z) : z; }
+static turtlebot3_encoders_real turtlebot3_encoders_tanh(turtlebot3_encoders_real z) {
+    turtlebot3_encoders_real t = z;
+    if (isfinite(z) != 0) {
+        const turtlebot3_encoders_real a = fabsf(z);
+        if (a >= 0.55F) {
+            const turtlebot3_encoders_real e = (a < 9.1F) ? expf(-2.0F * a) : 0.0F;
+            const turtlebot3_encoders_real m = (1.0F - e) / (1.0F + e);
+            t = (z < 0.0F) ? -m : m;
+        } else if (a >= 2.44140625e-4F) {
+            const turtlebot3_encoders_real w = z * z;
+            t = z + ((z * w) * (-0.333333164F + (w * (0.13332586F + (w * (-0.0538523197F + (w * (0.0210717097F + (w * -0.00627427828F)))))))));
+        } else {
+            t = z;
+        }
+    }
+    return t;
+}
 static inline turtlebot3_encoders_real turtlebot3_encoders_div(turtlebot3_encoders_real a, turtlebot3_encoders_real b) { return (!isfinite(b)) ? b : (a / b); }
 
 

@@ -567,6 +567,9 @@ def bench_robust_cluster(cap_s: float, progress: Progress) -> dict[str, Any]:
     same = all(
         np.array_equal(local.metrics[n], remote.metrics[n], equal_nan=True) for n in local.metrics
     )
+    timings = remote.chunk_seconds if remote.chunk_seconds is not None else np.zeros((1, 2))
+    workers = 2
+    busy_s = float(timings.sum())
     return {
         "what": f"{ROBUST_SAMPLES} samples of paper_nsmc on a two-worker Dask LocalCluster",
         "ours_s": remote.wall_s,
@@ -580,9 +583,12 @@ def bench_robust_cluster(cap_s: float, progress: Progress) -> dict[str, Any]:
         "identical": same,
         "target": "ours <= 1.15 x baseline (ratio >= 0.87)",
         "chunks": len(chunks),
-        # what a chunk costs beyond its work (scheduling, transfer, each worker's compile):
-        # the cluster's extra time spread over its chunks, so a user can size chunks
-        "overhead_per_chunk_s": (remote.wall_s - local.wall_s) / max(len(chunks), 1),
+        "chunk_compute_s": float(np.median(timings[:, 1])),
+        "worker_setup_s": float(timings[:, 0].sum()) / workers,
+        # what a chunk costs beyond its work on the worker (scheduling, transfer, a worker
+        # idle at the end): the workers' time not spent in a task, over the chunks, so a
+        # user can size chunks for a real cluster
+        "overhead_per_chunk_s": max(workers * remote.wall_s - busy_s, 0.0) / max(len(chunks), 1),
     }
 
 

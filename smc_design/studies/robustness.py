@@ -362,6 +362,7 @@ _RUNNERS: dict[str, SampleRunner] = {}
 def run_chunk(spec: StudySpec, indices: Sequence[int], threads: int | None = None) -> dict:
     """Run samples ``indices`` of a study in this process (a Dask task calls it on a
     worker); the compiled runner is cached per study."""
+    start = time.perf_counter()
     key = spec.key()
     runner = _RUNNERS.get(key)
     if runner is None:
@@ -370,7 +371,16 @@ def run_chunk(spec: StudySpec, indices: Sequence[int], threads: int | None = Non
         )
         _RUNNERS.clear()  # one study at a time: compiled loops are large
         _RUNNERS[key] = runner
-    return runner.run(spec.seed, indices)
+    ready = time.perf_counter()
+    result = runner.run(spec.seed, indices)
+    result[CHUNK_SECONDS] = np.array([ready - start, time.perf_counter() - ready])
+    return result
+
+
+CHUNK_SECONDS = "chunk_seconds"
+"""The key of a worker's chunk result that holds its seconds of setup (loading the design, on
+the worker's first chunk of a study) and of running the samples (the first chunk's includes
+compiling the loop)."""
 
 
 # -- results ---------------------------------------------------------------------------------
@@ -433,6 +443,11 @@ class RobustnessResult:
         Per sample, the position in `conditions` (the scenario's ``fail_when``) of the
         condition that ended it, -1 where none did; ``None`` for a C controller's study (its
         samples are not run again by the law). See `failure_tally`.
+    chunk_seconds
+        On a Dask cluster, (chunks, 2) in the order they finished: each chunk's seconds of
+        setup on its worker (loading the design: its first chunk of the study only) and of
+        running its samples (compiling the loop included in the worker's first); ``None``
+        for a local study.
     """
 
     design: Design = field(repr=False)
@@ -456,6 +471,7 @@ class RobustnessResult:
     controller: str = "law"
     refused: np.ndarray | None = None
     failed_by: np.ndarray | None = None
+    chunk_seconds: np.ndarray | None = None
 
     @property
     def completed(self) -> int:
@@ -990,7 +1006,11 @@ def robustness(
     results: list[dict] = []
     finished = [0]
 
+    timings: list[np.ndarray] = []
+
     def done(result: dict) -> None:
+        if CHUNK_SECONDS in result:
+            timings.append(result.pop(CHUNK_SECONDS))
         results.append(result)
         finished[0] += len(result["indices"])
         if progress is not None:
@@ -1038,6 +1058,7 @@ def robustness(
         controller="law" if controller is None else controller.label,
         refused=merged.get("refused_updates"),
         failed_by=merged["failed_by"] if controller is None else None,
+        chunk_seconds=np.array(timings) if timings else None,
     )
 
 

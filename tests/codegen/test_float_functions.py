@@ -45,7 +45,10 @@ int main(void) {
                                 nextafterf(special[k], INFINITY)};
         int j;
         for (j = 0; j < 3; ++j) {
-            if (relative_error(edges[j]) > worst) { worst = relative_error(edges[j]); at = edges[j]; }
+            if (relative_error(edges[j]) > worst) {
+                worst = relative_error(edges[j]);
+                at = edges[j];
+            }
         }
     }
     printf("%%.9g %%.9g %%d %%d %%d %%d %%d\n", worst / ldexp(1.0, -24), (double)at, odd,

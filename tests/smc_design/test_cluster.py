@@ -59,6 +59,11 @@ def test_a_local_cluster_gives_the_same_numbers_bit_for_bit(cluster, local):
     assert remote.scheduler == cluster.scheduler_address
     assert_same(remote, local)
     assert remote.summary()["p_converged"] == local.summary()["p_converged"]
+    # each chunk's setup and run on its worker, for sizing chunks (the bench's overhead)
+    chunks = -(-SAMPLES // 7)
+    assert remote.chunk_seconds.shape == (chunks, 2) and local.chunk_seconds is None
+    assert (remote.chunk_seconds >= 0).all() and (remote.chunk_seconds[:, 1] > 0).all()
+    assert remote.chunk_seconds.sum() <= 2 * remote.wall_s  # two workers' time at most
 
 
 def test_the_scheduler_comes_from_the_environment(cluster, local, monkeypatch):

@@ -7,6 +7,7 @@ Every entry reports both sides and their ratio; a baseline that hits its time ca
 
 from __future__ import annotations
 
+import importlib
 import platform
 import signal
 import statistics
@@ -533,7 +534,7 @@ def bench_robust_cluster(cap_s: float, progress: Progress) -> dict[str, Any]:
     from smc_design.studies import robustness
 
     try:
-        from distributed import LocalCluster
+        from distributed import Client, LocalCluster
     except ImportError:
         return {
             "what": "robust on a two-worker LocalCluster",
@@ -555,6 +556,10 @@ def bench_robust_cluster(cap_s: float, progress: Progress) -> dict[str, Any]:
         dashboard_address=None,
         host="127.0.0.1",  # nothing of the bench's cluster listens beyond this machine
     ) as cluster:
+        # the workers import the toolkit before the clock, as this process has: a study then
+        # costs them what it costs here (its loading and compilation are on the clock)
+        with Client(cluster) as client:
+            client.run(importlib.import_module, "smc_design.studies.robustness")
         progress(f"robust_cluster: {ROBUST_SAMPLES} samples, two-worker LocalCluster")
         chunks: list[int] = []
         remote = robustness(
@@ -571,7 +576,8 @@ def bench_robust_cluster(cap_s: float, progress: Progress) -> dict[str, Any]:
     workers = 2
     busy_s = float(timings.sum())
     return {
-        "what": f"{ROBUST_SAMPLES} samples of paper_nsmc on a two-worker Dask LocalCluster",
+        "what": f"{ROBUST_SAMPLES} samples of paper_nsmc on a two-worker Dask LocalCluster"
+        " (started, the toolkit imported on its workers, before the clock)",
         "ours_s": remote.wall_s,
         "ours_note": f"{remote.wall_s / local.wall_s:.2f}x local (compilation on each worker"
         f" included); per-sample results identical: {same}; target <= 1.15x",

@@ -256,14 +256,27 @@ def _helpers(name: str, type_name: str, precision: Precision, code: str) -> list
     ``code`` calls."""
     f = precision.function_suffix
     one, zero = literal(1.0, precision), literal(0.0, precision)
-    # a type's own body (float's tanh, a dozen lines) is not asked to be inlined: at each of
-    # a law's calls it would grow a microcontroller's code by 200 bytes
-    return [
-        f"static {'' if suffix in precision.helpers else 'inline '}{type_name} {name}_{suffix}"
-        + precision.helpers.get(suffix, body).format(R=type_name, f=f, one=one, zero=zero)
-        for suffix, body in HELPERS.items()
-        if re.search(rf"\b{name}_{suffix}\(", code)
-    ]
+    lines = []
+    for suffix, body in HELPERS.items():
+        if not re.search(rf"\b{name}_{suffix}\(", code):
+            continue
+        library = f"static inline {type_name} {name}_{suffix}" + body.format(
+            R=type_name, f=f, one=one, zero=zero
+        )
+        own = precision.helpers.get(suffix)
+        if own is None:
+            lines.append(library)
+            continue
+        # a type's own body (a dozen lines) is not asked to be inlined: at each of a law's
+        # calls it would grow a microcontroller's code by 200 bytes
+        own = f"static {type_name} {name}_{suffix}" + own.format(
+            R=type_name, f=f, one=one, zero=zero
+        )
+        if precision.library_when:
+            lines += [f"#if {precision.library_when}", library, "#else", own, "#endif"]
+        else:
+            lines.append(own)
+    return lines
 
 
 def _law_comment(law: smc_design.ControlLaw) -> list[str]:

@@ -51,6 +51,10 @@ class Precision:
         Bodies of printer helpers (`codegen.printer.HELPERS`, same placeholders) that this
         type defines its own way: float's tanh from one ``expf`` (libm's ``tanhf`` goes through
         ``expm1f`` and costs about three ``expf``).
+    library_when
+        A preprocessor condition under which those give way to the library's function again
+        (``defined(__AVR__)``: avr-libc's tanh is written in assembly and is the faster
+        there), empty for none.
     """
 
     name: str
@@ -69,6 +73,7 @@ class Precision:
     warning_flags: tuple[str, ...] = ()
     promote: str = ""
     helpers: Mapping[str, str] = field(default_factory=dict)
+    library_when: str = ""
 
     def check_range(self, value: float, field: str, what: str) -> None:
         """Refuse (`DesignError` naming ``field``) a number this type cannot hold.
@@ -156,6 +161,7 @@ PRECISIONS: Mapping[str, Precision] = {
             warning_flags=("-Wdouble-promotion",),
             promote="(double)",
             helpers={"tanh": FLOAT_TANH},
+            library_when="defined(__AVR__)",
         ),
     )
 }

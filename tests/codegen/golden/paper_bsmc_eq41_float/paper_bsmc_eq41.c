@@ -14,6 +14,9 @@
 
 #include "paper_bsmc_eq41.h"
 
+#if defined(__AVR__)
+static inline paper_bsmc_eq41_real paper_bsmc_eq41_tanh(paper_bsmc_eq41_real z) { return isfinite(z) ? tanhf(z) : z; }
+#else
 static paper_bsmc_eq41_real paper_bsmc_eq41_tanh(paper_bsmc_eq41_real z) {
     paper_bsmc_eq41_real t = z;
     if (isfinite(z) != 0) {
@@ -31,6 +34,7 @@ static paper_bsmc_eq41_real paper_bsmc_eq41_tanh(paper_bsmc_eq41_real z) {
     }
     return t;
 }
+#endif
 static inline paper_bsmc_eq41_real paper_bsmc_eq41_atan(paper_bsmc_eq41_real z) { return isfinite(z) ? atanf(z) : z; }
 static inline paper_bsmc_eq41_real paper_bsmc_eq41_div(paper_bsmc_eq41_real a, paper_bsmc_eq41_real b) { return (!isfinite(b)) ? b : (a / b); }
 

@@ -15,6 +15,9 @@
 
 #include "paper_bsmc_wrapped.h"
 
+#if defined(__AVR__)
+static inline paper_bsmc_wrapped_real paper_bsmc_wrapped_tanh(paper_bsmc_wrapped_real z) { return isfinite(z) ? tanhf(z) : z; }
+#else
 static paper_bsmc_wrapped_real paper_bsmc_wrapped_tanh(paper_bsmc_wrapped_real z) {
     paper_bsmc_wrapped_real t = z;
     if (isfinite(z) != 0) {
@@ -32,6 +35,7 @@ static paper_bsmc_wrapped_real paper_bsmc_wrapped_tanh(paper_bsmc_wrapped_real z
     }
     return t;
 }
+#endif
 static inline paper_bsmc_wrapped_real paper_bsmc_wrapped_atan(paper_bsmc_wrapped_real z) { return isfinite(z) ? atanf(z) : z; }
 static inline paper_bsmc_wrapped_real paper_bsmc_wrapped_div(paper_bsmc_wrapped_real a, paper_bsmc_wrapped_real b) { return (!isfinite(b)) ? b : (a / b); }
 

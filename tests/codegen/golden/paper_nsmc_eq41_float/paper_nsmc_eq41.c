@@ -12,6 +12,9 @@
 
 #include "paper_nsmc_eq41.h"
 
+#if defined(__AVR__)
+static inline paper_nsmc_eq41_real paper_nsmc_eq41_tanh(paper_nsmc_eq41_real z) { return isfinite(z) ? tanhf(z) : z; }
+#else
 static paper_nsmc_eq41_real paper_nsmc_eq41_tanh(paper_nsmc_eq41_real z) {
     paper_nsmc_eq41_real t = z;
     if (isfinite(z) != 0) {
@@ -29,6 +32,7 @@ static paper_nsmc_eq41_real paper_nsmc_eq41_tanh(paper_nsmc_eq41_real z) {
     }
     return t;
 }
+#endif
 
 
 void paper_nsmc_eq41_default_params(paper_nsmc_eq41_params *p) {

@@ -14,6 +14,9 @@
 
 #include "paper_nsmc.h"
 
+#if defined(__AVR__)
+static inline paper_nsmc_real paper_nsmc_tanh(paper_nsmc_real z) { return isfinite(z) ? tanhf(z) : z; }
+#else
 static paper_nsmc_real paper_nsmc_tanh(paper_nsmc_real z) {
     paper_nsmc_real t = z;
     if (isfinite(z) != 0) {
@@ -31,6 +34,7 @@ static paper_nsmc_real paper_nsmc_tanh(paper_nsmc_real z) {
     }
     return t;
 }
+#endif
 
 
 void paper_nsmc_default_params(paper_nsmc_params *p) {

@@ -10,6 +10,9 @@
 #include "pendulum_levant.h"
 
 static inline pendulum_levant_real pendulum_levant_sign(pendulum_levant_real z) { return (!isfinite(z)) ? z : ((z > 0.0F) ? 1.0F : ((z < 0.0F) ? -1.0F : z)); }
+#if defined(__AVR__)
+static inline pendulum_levant_real pendulum_levant_tanh(pendulum_levant_real z) { return isfinite(z) ? tanhf(z) : z; }
+#else
 static pendulum_levant_real pendulum_levant_tanh(pendulum_levant_real z) {
     pendulum_levant_real t = z;
     if (isfinite(z) != 0) {
@@ -27,6 +30,7 @@ static pendulum_levant_real pendulum_levant_tanh(pendulum_levant_real z) {
     }
     return t;
 }
+#endif
 static inline pendulum_levant_real pendulum_levant_div(pendulum_levant_real a, pendulum_levant_real b) { return (!isfinite(b)) ? b : (a / b); }
 
 

@@ -432,6 +432,9 @@
 static inline pioneer3dx_nsmc_real pioneer3dx_nsmc_sign(pioneer3dx_nsmc_real z) { return (!isfinite(z)) ? z : ((z > 0.0F) ? 1.0F : ((z < 0.0F) ? -1.0F : z)); }
 static inline pioneer3dx_nsmc_real pioneer3dx_nsmc_fmin(pioneer3dx_nsmc_real a, pioneer3dx_nsmc_real b) { return (!isfinite(a)) ? a : ((!isfinite(b)) ? b : fminf(a, b)); }
 static inline pioneer3dx_nsmc_real pioneer3dx_nsmc_fmax(pioneer3dx_nsmc_real a, pioneer3dx_nsmc_real b) { return (!isfinite(a)) ? a : ((!isfinite(b)) ? b : fmaxf(a, b)); }
+#if defined(__AVR__)
+static inline pioneer3dx_nsmc_real pioneer3dx_nsmc_tanh(pioneer3dx_nsmc_real z) { return isfinite(z) ? tanhf(z) : z; }
+#else
 static pioneer3dx_nsmc_real pioneer3dx_nsmc_tanh(pioneer3dx_nsmc_real z) {
     pioneer3dx_nsmc_real t = z;
     if (isfinite(z) != 0) {
@@ -449,6 +452,7 @@ static pioneer3dx_nsmc_real pioneer3dx_nsmc_tanh(pioneer3dx_nsmc_real z) {
     }
     return t;
 }
+#endif
 static inline pioneer3dx_nsmc_real pioneer3dx_nsmc_div(pioneer3dx_nsmc_real a, pioneer3dx_nsmc_real b) { return (!isfinite(b)) ? b : (a / b); }
 
 

@@ -512,6 +512,9 @@
 static inline turtlebot3_encoders_real turtlebot3_encoders_sign(turtlebot3_encoders_real z) { return (!isfinite(z)) ? z : ((z > 0.0F) ? 1.0F : ((z < 0.0F) ? -1.0F : z)); }
 static inline turtlebot3_encoders_real turtlebot3_encoders_fmin(turtlebot3_encoders_real a, turtlebot3_encoders_real b) { return (!isfinite(a)) ? a : ((!isfinite(b)) ? b : fminf(a, b)); }
 static inline turtlebot3_encoders_real turtlebot3_encoders_fmax(turtlebot3_encoders_real a, turtlebot3_encoders_real b) { return (!isfinite(a)) ? a : ((!isfinite(b)) ? b : fmaxf(a, b)); }
+#if defined(__AVR__)
+static inline turtlebot3_encoders_real turtlebot3_encoders_tanh(turtlebot3_encoders_real z) { return isfinite(z) ? tanhf(z) : z; }
+#else
 static turtlebot3_encoders_real turtlebot3_encoders_tanh(turtlebot3_encoders_real z) {
     turtlebot3_encoders_real t = z;
     if (isfinite(z) != 0) {
@@ -529,6 +532,7 @@ static turtlebot3_encoders_real turtlebot3_encoders_tanh(turtlebot3_encoders_rea
     }
     return t;
 }
+#endif
 static inline turtlebot3_encoders_real turtlebot3_encoders_div(turtlebot3_encoders_real a, turtlebot3_encoders_real b) { return (!isfinite(b)) ? b : (a / b); }
 
 

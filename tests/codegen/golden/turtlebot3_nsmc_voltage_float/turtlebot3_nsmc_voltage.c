@@ -437,6 +437,9 @@
 static inline turtlebot3_nsmc_voltage_real turtlebot3_nsmc_voltage_sign(turtlebot3_nsmc_voltage_real z) { return (!isfinite(z)) ? z : ((z > 0.0F) ? 1.0F : ((z < 0.0F) ? -1.0F : z)); }
 static inline turtlebot3_nsmc_voltage_real turtlebot3_nsmc_voltage_fmin(turtlebot3_nsmc_voltage_real a, turtlebot3_nsmc_voltage_real b) { return (!isfinite(a)) ? a : ((!isfinite(b)) ? b : fminf(a, b)); }
 static inline turtlebot3_nsmc_voltage_real turtlebot3_nsmc_voltage_fmax(turtlebot3_nsmc_voltage_real a, turtlebot3_nsmc_voltage_real b) { return (!isfinite(a)) ? a : ((!isfinite(b)) ? b : fmaxf(a, b)); }
+#if defined(__AVR__)
+static inline turtlebot3_nsmc_voltage_real turtlebot3_nsmc_voltage_tanh(turtlebot3_nsmc_voltage_real z) { return isfinite(z) ? tanhf(z) : z; }
+#else
 static turtlebot3_nsmc_voltage_real turtlebot3_nsmc_voltage_tanh(turtlebot3_nsmc_voltage_real z) {
     turtlebot3_nsmc_voltage_real t = z;
     if (isfinite(z) != 0) {
@@ -454,6 +457,7 @@ static turtlebot3_nsmc_voltage_real turtlebot3_nsmc_voltage_tanh(turtlebot3_nsmc
     }
     return t;
 }
+#endif
 static inline turtlebot3_nsmc_voltage_real turtlebot3_nsmc_voltage_div(turtlebot3_nsmc_voltage_real a, turtlebot3_nsmc_voltage_real b) { return (!isfinite(b)) ? b : (a / b); }
 
 

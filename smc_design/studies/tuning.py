@@ -847,12 +847,12 @@ def tuned_design_text(
     document = _parsed(source, design.source)
     own = plain.get("parameters") or {}
     _set_parameters(document, own, design, result)
-    _set_scenario(document, plain.get("scenario"), design)
+    left = _set_scenario(document, plain.get("scenario"), design)
     outer_file = outer_design_file(plain, design.source)
     if outer_file is not None:
         document["outer"]["design"] = toml_item(_path_from(outer_file, folder))
     body = tomlkit.dumps(document)
-    text = _tuning_note(result) + "\n" + body + ("" if body.endswith("\n") else "\n")
+    text = _tuning_note(result, left) + "\n" + body + ("" if body.endswith("\n") else "\n")
     inherited = {k: v for k, v in design.parameters.items() if k not in own}
     _check_tuned_values(text, result, inherited)
     return text
@@ -861,19 +861,27 @@ def tuned_design_text(
 _NOTE_FIRST = "# Tuned by smc-design tune:"
 _NOTE_LAST = "# [scenario] is the first tuning scenario, so `smc-design simulate` of this file"
 # what an earlier tuning put before a user's own comment on a line it rewrote
-_OUR_COMMENT = re.compile(r"^(?:tuned[;:] .*?|the first \[tuning\] scenario.*?)(?: -- |$)")
+_OUR_COMMENT = re.compile(
+    r"^(?:tuned[;:] .*?|the first \[tuning\] scenario.*?|as this scenario ran: .*?)(?: -- |$)"
+)
 _SCENARIO_NOTE = "the first [tuning] scenario"
+_KEPT_NOTE = "as this scenario ran: [scenario] is the first one's now"
+_NOTE_KEPT = "# [scenario] is the design's own"
 
 
-def _tuning_note(result: TuningResult) -> str:
-    """The header comment: method, seed, runs, objective before -> after, robust figures."""
+def _tuning_note(result: TuningResult, left: str | None = None) -> str:
+    """The header comment: method, seed, runs, objective before -> after, robust figures,
+    and whether ``[scenario]`` is the first tuning scenario (``left``: why it is not)."""
+    last = f"{_NOTE_LAST} reproduces its figures."
+    if left is not None:
+        last = f"{_NOTE_KEPT}, not the first tuning scenario: {left}."
     return (
         f"{_NOTE_FIRST} method {result.method}, seed {result.seed},"
         f" {result.evaluations} closed-loop runs in {result.wall_s:.1f} s; objective"
         f" {result.objective_before:.6g} -> {result.objective_after:.6g}"
         f"{' (interrupted: best so far)' if result.interrupted else ''}.\n"
         + _robust_note(result)
-        + f"{_NOTE_LAST} reproduces its figures."
+        + last
     )
 
 
@@ -886,7 +894,7 @@ def _without_tuning_note(source: str) -> str:
     for i, line in enumerate(lines):
         if not line.startswith("#"):
             return source
-        if line.startswith(_NOTE_LAST):
+        if line.startswith((_NOTE_LAST, _NOTE_KEPT)):
             return "".join(lines[i + 1 :]).removeprefix("\n")
     return source
 
@@ -931,14 +939,75 @@ def _parameter_note(name: str, design: Design, result: TuningResult, own: bool) 
     return was + (f"; at its {bound} bound" if bound else "")
 
 
+_TUNING_ONLY = ("plant",)
+"""Keys of a tuning scenario that ``[scenario]`` has no place for."""
+_ABSENT = {"limits": {}, "disturbance": {}, "noise": {}}
+"""A scenario key's absence written out, for a later tuning scenario that must not inherit
+what the first one made ``[scenario]``'s (its limits, say)."""
+
+
 def _set_scenario(
     document: tomlkit.TOMLDocument, written: Mapping[str, Any] | None, design: Design
-) -> None:
+) -> str | None:
     """Make ``[scenario]`` the first tuning scenario (the design's with its overrides, as the
-    tuning ran it): changed and new keys are set in place, keys it drops are removed."""
-    overrides = ((design.tuning or {}).get("scenarios") or [{}])[0]
-    merged = merged_scenario(dict(design.document.get("scenario") or {}), overrides)
-    written = written or {}
+    tuning ran it): changed and new keys are set in place, keys it drops are removed. Every
+    later tuning scenario keeps what it ran: a key it took from the old ``[scenario]`` and
+    the first one changed is written into it. Returns why ``[scenario]`` was left as it is
+    (a first scenario's plant change, or a key a later one could not be kept without), else
+    ``None``."""
+    scenarios = list((design.tuning or {}).get("scenarios") or [{}])
+    moved = [k for k in scenarios[0] if k in _TUNING_ONLY]
+    if moved:
+        return f"the first tuning scenario's {moved[0]} = {{ ... }} has no place in it"
+    base = dict(design.document.get("scenario") or {})
+    merged = merged_scenario(base, scenarios[0])
+    kept: list[dict[str, Any]] = []
+    for position, other in enumerate(scenarios[1:], start=1):
+        keep = _keeping(base, merged, other)
+        if isinstance(keep, str):
+            return f"tuning scenario {position} would take the first one's {keep}"
+        kept.append(keep)
+    _rewrite_scenario(document, written or {}, merged)
+    for position, keep in enumerate(kept, start=1):
+        for key, value in keep.items():
+            _set_value(document["tuning"]["scenarios"][position], key, value, _KEPT_NOTE)
+    return None
+
+
+def _keeping(
+    base: Mapping[str, Any], merged: Mapping[str, Any], other: Mapping[str, Any]
+) -> dict[str, Any] | str:
+    """The keys to write into tuning scenario ``other`` so that it runs over ``merged`` what
+    it ran over ``base``, or the key that cannot be kept that way (no TOML value means its
+    absence: ``sample_time``, ``fail_when``)."""
+    before = _present(merged_scenario(dict(base), dict(other)))
+    after = _present(merged_scenario(dict(merged), dict(other)))
+    keep: dict[str, Any] = {}
+    for key in {**before, **after}:
+        if key in before and key in after and _same(before[key], after[key]):
+            continue
+        if key in before:
+            keep[key] = before[key]
+        elif key in _ABSENT:
+            keep[key] = _ABSENT[key]
+        else:
+            return key
+    kept = _present(merged_scenario(dict(merged), {**other, **keep}))
+    for key in {**before, **kept}:
+        if key not in before or key not in kept or not _same(before[key], kept[key]):
+            return key
+    return keep
+
+
+def _present(scenario: Mapping[str, Any]) -> dict[str, Any]:
+    """``scenario`` without the keys written as their absence (``limits = {}``)."""
+    return {k: v for k, v in scenario.items() if not (k in _ABSENT and v == _ABSENT[k])}
+
+
+def _rewrite_scenario(
+    document: tomlkit.TOMLDocument, written: Mapping[str, Any], merged: Mapping[str, Any]
+) -> None:
+    """``[scenario]`` edited in place into ``merged``."""
     if "scenario" not in document:
         if not merged:
             return

@@ -176,10 +176,61 @@ def test_scenario_becomes_the_first_tuning_scenario_in_place(tmp_path):
     tuned_text = tuned_design_text(design, result_for(design, {"k1": 7.5}))
     tuned = smc_design.load_design(tomllib.loads(tuned_text))
     assert tuned.scenario == tuning_spec(design).scenarios[0]
+    # the second scenario runs what it ran: it had taken duration, limits, references from
+    # [scenario], which the first one's are now
+    assert tuning_spec(tuned).scenarios == tuning_spec(design).scenarios
+    assert "duration = 10.0  # as this scenario ran: [scenario] is the first one's now" in tuned_text
     assert "duration = 2.0  # the first [tuning] scenario" in tuned_text
     assert "# the first [tuning] scenario -- constant speeds" in tuned_text
     assert "# the paper scenario of its section 5" in tuned_text  # the header's comment
     assert tuned_text.count("robot_pose = [1, 1, -1]") == 1
+
+
+def with_tuning_scenarios(*scenarios: str) -> str:
+    start = NSMC.index("scenarios = [")
+    end = NSMC.index("]\n", NSMC.index("disturbance", start)) + 2
+    return NSMC[:start] + "scenarios = [" + ", ".join(scenarios) + "]\n" + NSMC[end:]
+
+
+def test_later_tuning_scenarios_keep_what_they_ran_when_tuned_again(tmp_path):
+    """Only the first scenario has limits: the second ran without; [scenario] taking the
+    first's limits must not give them to the second (it would, re-tuning the file)."""
+    text = with_tuning_scenarios(
+        "{ limits = { v = [-4, 4], omega = [-6.3, 6.3] } }", '{ disturbance = { v = "0.2" } }'
+    )
+    design = design_file(tmp_path, text)
+    path = write_tuned_design(design, result_for(design, {"k1": 7.5}), tmp_path / "t.toml")
+    tuned = smc_design.load_design(str(path))
+    assert tuned.scenario.limits and not tuning_spec(design).scenarios[1].limits
+    assert tuning_spec(tuned).scenarios == tuning_spec(design).scenarios
+    again = write_tuned_design(tuned, result_for(tuned, {"k1": 8.5}), tmp_path / "t2.toml")
+    assert tuning_spec(smc_design.load_design(str(again))).scenarios == tuning_spec(
+        design
+    ).scenarios
+    assert tomllib.loads(path.read_text())["tuning"]["scenarios"][1]["limits"] == {}
+
+
+@pytest.mark.parametrize(
+    ("first", "reason"),
+    [
+        ("{ plant = { parameters = { k_v = 0.9 } } }", "plant = { ... } has no place in it"),
+        ("{ sample_time = 0.01 }", "tuning scenario 1 would take the first one's sample_time"),
+    ],
+)
+def test_a_first_scenario_that_scenario_cannot_hold_leaves_it_and_says_why(tmp_path, first, reason):
+    """A plant change has no [scenario] key, and a later scenario could not be kept from
+    inheriting a sample time (no TOML value means 'continuous'): the file keeps its own
+    [scenario] (a plant change made tune refuse the design before it started)."""
+    design = design_file(tmp_path, with_tuning_scenarios(first, "{}"))
+    check_tuned_design(design)
+    path = write_tuned_design(design, result_for(design, {"k1": 7.5}), tmp_path / "t.toml")
+    tuned = smc_design.load_design(str(path))
+    assert tuned.scenario == design.scenario
+    assert tuning_spec(tuned).scenarios == tuning_spec(design).scenarios
+    header = path.read_text().splitlines()[1]
+    assert header.startswith("# [scenario] is the design's own") and reason in header
+    again = write_tuned_design(tuned, result_for(tuned, {"k1": 8.5}), tmp_path / "t2.toml")
+    assert again.read_text().count("# [scenario] is the design's own") == 1  # one header
 
 
 def test_an_inline_scenario_is_edited_in_place(tmp_path):

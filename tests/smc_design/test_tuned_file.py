@@ -179,7 +179,8 @@ def test_scenario_becomes_the_first_tuning_scenario_in_place(tmp_path):
     # the second scenario runs what it ran: it had taken duration, limits, references from
     # [scenario], which the first one's are now
     assert tuning_spec(tuned).scenarios == tuning_spec(design).scenarios
-    assert "duration = 10.0  # as this scenario ran: [scenario] is the first one's now" in tuned_text
+    kept = "duration = 10.0  # as this scenario ran: [scenario] is the first one's now"
+    assert kept in tuned_text
     assert "duration = 2.0  # the first [tuning] scenario" in tuned_text
     assert "# the first [tuning] scenario -- constant speeds" in tuned_text
     assert "# the paper scenario of its section 5" in tuned_text  # the header's comment
@@ -204,9 +205,9 @@ def test_later_tuning_scenarios_keep_what_they_ran_when_tuned_again(tmp_path):
     assert tuned.scenario.limits and not tuning_spec(design).scenarios[1].limits
     assert tuning_spec(tuned).scenarios == tuning_spec(design).scenarios
     again = write_tuned_design(tuned, result_for(tuned, {"k1": 8.5}), tmp_path / "t2.toml")
-    assert tuning_spec(smc_design.load_design(str(again))).scenarios == tuning_spec(
-        design
-    ).scenarios
+    assert (
+        tuning_spec(smc_design.load_design(str(again))).scenarios == tuning_spec(design).scenarios
+    )
     assert tomllib.loads(path.read_text())["tuning"]["scenarios"][1]["limits"] == {}
 
 

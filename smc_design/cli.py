@@ -11,6 +11,7 @@ import argparse
 import contextlib
 import json
 import os
+import re
 import shutil
 import signal
 import sys
@@ -34,9 +35,29 @@ class _UsageError(Exception):
     pass
 
 
+ECHOED_CHARACTERS = 40
+"""How much of a bad argument a usage error repeats (a 4,301-digit --seed was echoed whole)."""
+
+
 class _Parser(argparse.ArgumentParser):
     def error(self, message: str) -> NoReturn:  # one line, exit 2, as for a bad design
-        raise _UsageError(f"{self.prog}: {message}")
+        raise _UsageError(f"{self.prog}: {_shortened(message)}")
+
+
+def _shortened(message: str) -> str:
+    """``message`` with each quoted value past `ECHOED_CHARACTERS` cut, its length said.
+
+    Examples
+    --------
+    >>> _shortened("--seed: invalid int value: '" + "1" * 100 + "'")[-24:]
+    "1...' (100 characters)"
+    """
+
+    def cut(found: re.Match[str]) -> str:
+        value = found.group(1)
+        return f"'{value[:ECHOED_CHARACTERS]}...' ({len(value)} characters)"
+
+    return re.sub(rf"'([^']{{{ECHOED_CHARACTERS + 1},}})'", cut, message)
 
 
 def _print_json(payload: dict[str, Any]) -> None:

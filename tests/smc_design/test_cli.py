@@ -33,6 +33,20 @@ def derive_json(capsys, design: str) -> dict:
     return json.loads(out)
 
 
+@pytest.mark.parametrize(
+    "argv",
+    [
+        ["robust", "paper_nsmc", "--seed", "1" * 4301],  # past Python's int digits
+        ["tune", "paper_nsmc", "--budget", "x" * 5000, "--out", "t.toml"],
+    ],
+)
+def test_a_huge_bad_argument_is_not_echoed_whole(capsys, argv):
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and len(err) < 200
+    assert f"({len(argv[3])} characters)" in err and argv[2] in err
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize(
     "design",

@@ -12,19 +12,17 @@ fails its checksum, answers another step, or does not come is a `LinkError` nami
 from __future__ import annotations
 
 import contextlib
-import ctypes
 import os
 import selectors
 import signal
 import struct
 import subprocess
-import sys
 from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
 
-from smc_design.core import ToolchainError
+from smc_design.core import ToolchainError, die_with_parent
 
 __all__ = [
     "REFUSALS",
@@ -39,15 +37,6 @@ __all__ = [
 SYNC = b"\xa5\x5a"
 REFUSALS = {1: "it failed its checksum", 2: "its length is wrong", 3: "its type is unknown"}
 """The firmware's reasons for refusing a request (``E`` frames)."""
-
-
-def _die_with_parent() -> None:
-    """In the child, before it runs the emulator: on Linux, be killed when this process dies.
-    An emulated board waiting on its serial port spins for ever; a host killed outright (not
-    interrupted: then `Link.close` ends it) must not leave it spinning."""
-    if sys.platform.startswith("linux"):
-        with contextlib.suppress(OSError, AttributeError):
-            ctypes.CDLL(None).prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG
 
 
 class LinkError(ToolchainError):
@@ -140,7 +129,9 @@ class Link:
                 stdout=subprocess.PIPE,
                 stderr=subprocess.PIPE,
                 start_new_session=True,
-                preexec_fn=_die_with_parent,  # one libc call in the child, no Python state
+                # an emulated board waiting on its serial port spins for ever: killed with
+                # this process if it dies outright (interrupted, `Link.close` ends it)
+                preexec_fn=die_with_parent(),
             )
         except OSError as exc:
             raise ToolchainError(f"{name}: cannot start {command[0]} ({exc})") from None

@@ -28,6 +28,7 @@ from .names import (
 )
 from .numbers import finite_interval, finite_number, named_intervals, sampling_range
 from .tools import TIMEOUTS as TOOL_TIMEOUTS
+from .tools import die_with_parent
 from .tools import run as run_tool
 from .tools import timeout_for as tool_timeout
 
@@ -52,6 +53,7 @@ __all__ = [
     "ToolchainError",
     "caller_stacklevel",
     "check_identifier",
+    "die_with_parent",
     "finite_interval",
     "finite_number",
     "json_locals",

@@ -5,20 +5,25 @@ A compiler, cppcheck or QEMU that never returns (a wedged license server, a netw
 system, a broken wrapper script) would otherwise hold ``smc-design codegen`` forever. `run`
 starts the tool in a process group of its own, and when its time in `TIMEOUTS` runs out kills
 the whole group (a compiler driver's cc1 and as, a wrapper script's children) and raises a
-one-line `ToolchainError` naming the tool and the time.
+one-line `ToolchainError` naming the tool and the time. On Linux each tool is also killed when
+the toolkit itself dies outright (SIGKILL, an out-of-memory kill), which no handler of the
+toolkit sees: a cppcheck of a killed codegen ran on for 50 minutes.
 """
 
 from __future__ import annotations
 
+import ctypes
+import functools
 import os
 import signal
 import subprocess
-from collections.abc import Sequence
+import sys
+from collections.abc import Callable, Sequence
 from pathlib import Path
 
 from .errors import ToolchainError
 
-__all__ = ["TIMEOUTS", "run", "timeout_for"]
+__all__ = ["TIMEOUTS", "die_with_parent", "run", "timeout_for"]
 
 # seconds each tool may take before it is killed (docs/c_abi.md, "Tool time limits"). The
 # largest built-in law (48 kB of C) compiles in 0.2 s with gcc -O2, 0.5 s with the sanitizers,
@@ -56,6 +61,33 @@ def timeout_for(tool: str) -> float:
     return TIMEOUTS.get(Path(tool).name, TIMEOUTS["gcc"])
 
 
+_PR_SET_PDEATHSIG = 1
+
+
+@functools.cache
+def _prctl() -> Callable[..., int] | None:
+    """libc's prctl, looked up in this process (so that the child of a fork only calls it)."""
+    if not sys.platform.startswith("linux"):
+        return None
+    try:
+        return ctypes.CDLL(None, use_errno=True).prctl
+    except (OSError, AttributeError):
+        return None
+
+
+def die_with_parent() -> Callable[[], None] | None:
+    """A ``preexec_fn`` that has the child killed (SIGKILL) when this process dies, or
+    ``None`` where the system has no such request (not Linux)."""
+    prctl = _prctl()
+    if prctl is None:
+        return None
+
+    def request() -> None:  # in the child between fork and exec: one libc call
+        prctl(_PR_SET_PDEATHSIG, signal.SIGKILL)
+
+    return request
+
+
 def run(
     command: Sequence[str],
     tool: str | None = None,
@@ -87,6 +119,7 @@ def run(
             text=True,
             cwd=cwd,
             start_new_session=True,  # its own process group, killed as a whole
+            preexec_fn=die_with_parent(),
         )
     except OSError as exc:
         raise ToolchainError(f"{name} could not be started: {exc}") from None

@@ -8,6 +8,7 @@ import json
 import os
 import shutil
 import stat
+import sys
 import time
 from pathlib import Path
 
@@ -622,3 +623,31 @@ def test_a_terminated_codegen_kills_its_compiler_and_leaves_no_temporary(tmp_pat
     assert err.strip().splitlines()[-1] == "smc-design: terminated"
     assert_gone(pid_file)
     assert not [p for p in out.rglob("*") if p.name.startswith(".")]
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="PR_SET_PDEATHSIG is Linux's")
+def test_a_killed_codegen_takes_its_running_tool_with_it(tmp_path):
+    """SIGKILL (an out-of-memory kill, ``kill -9``) reaches no handler of the toolkit: the
+    tool it runs is killed by the system with it instead of running on, orphaned."""
+    import signal
+    import subprocess
+
+    folder, pid_file = tmp_path / "bin", tmp_path / "gcc.pid"
+    folder.mkdir()
+    tool = folder / "gcc"  # the tool itself (not a child of it) waits for ever
+    tool.write_text(f'#!/bin/sh\necho $$ > "{pid_file}"\nexec sleep 1000\n')
+    tool.chmod(tool.stat().st_mode | stat.S_IXUSR)
+    env = {**os.environ, "PATH": f"{folder}{os.pathsep}{os.environ['PATH']}"}
+    process = subprocess.Popen(
+        [sys.executable, "-m", "smc_design", "codegen", "paper_nsmc", "--out", str(tmp_path / "c")],
+        env=env,
+        stderr=subprocess.DEVNULL,
+    )
+    deadline = time.monotonic() + 120  # the event is the fake compiler's start
+    while not (pid_file.exists() and pid_file.read_text().strip()):
+        assert process.poll() is None, "codegen ended before its compiler started"
+        assert time.monotonic() < deadline, "the compiler never started"
+        time.sleep(0.05)
+    process.send_signal(signal.SIGKILL)
+    process.wait(timeout=60)
+    assert_gone(pid_file)

@@ -310,6 +310,26 @@ def compiled_step_s(design: smc_design.Design, runs: int | None = None) -> float
     return best / (runs * samples)
 
 
+FLOOR_SAMPLES = 24
+
+
+def study_step_s(design: smc_design.Design, samples: int | None = None) -> float:
+    """Seconds of one closed-loop step of the design's robustness study as it runs (each
+    sample's plant, noise drawn and added, the metrics), measured on one core: ``samples``
+    samples through the study's own runner with one thread, best of 3."""
+    from smc_design.studies.robustness import SampleRunner
+
+    samples = samples or FLOOR_SAMPLES
+    runner = SampleRunner(design, threads=1)
+    runner.run(0, range(2))  # compiled before the clock
+    best = float("inf")
+    for _ in range(3):
+        start = time.perf_counter()
+        runner.run(0, range(samples))
+        best = min(best, time.perf_counter() - start)
+    return best / (samples * (runner.scenario.steps + 1))
+
+
 def floor_fields(steps: float, step_s: float, cores: int, ours_s: float) -> dict[str, Any]:
     """The compute floor of ``steps`` loop steps at ``step_s`` each on ``cores``, and how far
     ``ours_s`` is above it.
@@ -517,12 +537,15 @@ def bench_robust(cap_s: float, progress: Progress) -> dict[str, Any]:
         "target": "ours <= 60 s",
         "samples_per_s": ROBUST_SAMPLES / ours.wall_s,
         "p_converged": [estimate, low, high],
+        # the study's own step: noise drawn and added, and each sample's plant, cost it
+        # about a fifth more than the nominal loop's (nominal_step_ns)
         **floor_fields(
             ROBUST_SAMPLES * (design.scenario.steps + 1),
-            compiled_step_s(design),
+            study_step_s(design),
             _cores(),
             ours.wall_s,
         ),
+        "nominal_step_ns": compiled_step_s(design) * 1e9,
     }
 
 

@@ -212,12 +212,15 @@ def _guarded_magnitude(node: sympy.Expr) -> sympy.Expr | None:
 
 
 def _vanishes_smoothly(factor: sympy.Expr, argument: sympy.Expr) -> bool:
-    """True when ``factor`` is Lipschitz (no sign, |.|, fractional power) and numerically 0 at
-    three random points where ``argument`` = 0 (on the manifold, solved for a symbol in
-    which ``argument`` is linear)."""
+    """True when ``factor`` is Lipschitz (no sign, |.|, fractional power of a base that can
+    vanish: sqrt(x**2 + 1) is smooth) and numerically 0 at three random points where
+    ``argument`` = 0 (on the manifold, solved for a symbol in which ``argument`` is linear)."""
     if not factor.free_symbols or factor.has(sympy.sign, sympy.Abs, sympy.Piecewise):
         return False
-    if any(p.exp.is_Rational and not p.exp.is_Integer for p in factor.atoms(sympy.Pow)):
+    if any(
+        p.exp.is_Rational and not p.exp.is_Integer and not _cannot_vanish(p.base)
+        for p in factor.atoms(sympy.Pow)
+    ):
         return False
     for x in sorted(argument.free_symbols, key=lambda s: s.name):
         slope = argument.diff(x)

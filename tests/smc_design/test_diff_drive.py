@@ -136,6 +136,27 @@ def test_an_outer_surface_with_a_power_of_a_base_of_either_sign_is_differentiate
     assert result.metrics["max_error"] < 0.05
 
 
+def test_a_smooth_root_in_an_outer_surface_keeps_the_law_finite_on_it(tmp_path):
+    """sqrt(x_e^2 + 1) in s2: the |s2|^(-2/9) tanh(eps s2 / 2) of the differentiated outer law
+    is bounded (the tanh's sqrt cannot vanish, so it is smooth); it was left unguarded, NaN
+    at s2 = 0 exactly, and s2 = 0 reported as singular. x_e = 0 is (the outer law divides
+    by ds2/dx_e there)."""
+    outer = tmp_path / "outer_root.toml"
+    text = (resources.files("smc_design") / "designs" / "paper_nsmc.toml").read_text()
+    surface = 'expr = "k1*x_e - k2*omega_r*y_e"'
+    outer.write_text(text.replace(surface, 'expr = "k1*(sqrt(x_e**2 + 1) - 1) - k2*omega_r*y_e"'))
+    document = edited(lambda d: d["outer"].update(design=str(outer)))
+    law = smc_design.load_design(document).derive()
+    assert law.singular_when == (symbol("x_e"),)
+    point = {"x_e": 0.05, "theta_e": 0.01, "v": 0.1, "omega": 0.1, "v_r": 0.15, "omega_r": 0.15}
+    on_s2 = (np.sqrt(0.05**2 + 1) - 1) / (10 * 0.15)  # k1 = 1, k2 = 10 (turtlebot3_nsmc)
+    at_zero = law.evaluate({**point, "y_e": on_s2})
+    near_zero = law.evaluate({**point, "y_e": on_s2 + 1e-12})
+    assert all(np.isfinite(list(at_zero.values())))
+    for name in at_zero:
+        assert at_zero[name] == pytest.approx(near_zero[name], rel=1e-6)
+
+
 @pytest.mark.slow
 def test_an_outer_law_with_states_brings_them_into_the_cascade():
     document = builtin("turtlebot3_nsmc")

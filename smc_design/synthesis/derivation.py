@@ -371,23 +371,44 @@ def singular_factors(determinant: sympy.Expr, signals: set[sympy.Symbol]) -> tup
     return tuple(found)
 
 
-MAX_SIMPLIFIED_SIZE = 60  # trigsimp of a larger factor can take minutes
-MAX_SIMPLIFIED_TRIG = 2
-"""Distinct sin and cos terms a factor may hold to be simplified: trigsimp's search grows
-combinatorially with them (a random 150-node factor with many ran for over ten minutes, and
-one with four of them under 200 nodes held the property test for forty); one sin and one cos
-of the same angle is the identity this is for."""
+MAX_SIMPLIFIED_SIZE = 60
+"""Nodes of a factor past which it is not simplified (its expansion would grow with it)."""
+MAX_SIMPLIFIED_POWER = 4
+"""The largest integer power a simplified factor may hold (expanding (a + b)^n grows with n)."""
 
 
 def _simplified(factor: sympy.Expr) -> sympy.Expr:
-    """``factor`` with trigonometric identities applied (sin(x)^2 + cos(x)^2 is 1, not a
-    singular set), when it is small enough to simplify quickly."""
+    """``factor`` with sin(x)^2 written 1 - cos(x)^2 and expanded, where both sin(x) and
+    cos(x) occur, when that is shorter (sin(x)^2 + cos(x)^2 is 1, not a singular set). The
+    one identity, not sympy's trigsimp: its search grew combinatorially with the sin and cos
+    terms (a random factor of four under 60 nodes held the property test for over ten
+    minutes); this is one substitution and one bounded expansion."""
     if _tree_size(factor) > MAX_SIMPLIFIED_SIZE or not factor.has(sympy.sin, sympy.cos):
         return factor
-    if len(factor.atoms(sympy.sin, sympy.cos)) > MAX_SIMPLIFIED_TRIG:
+    angles = {s.args[0] for s in factor.atoms(sympy.sin)} & {
+        c.args[0] for c in factor.atoms(sympy.cos)
+    }
+    powers = [p.exp for p in factor.atoms(sympy.Pow)]
+    if not angles or any(not (e.is_Integer and abs(e) <= MAX_SIMPLIFIED_POWER) for e in powers):
         return factor
-    simpler = sympy.trigsimp(factor)
-    return simpler if _tree_size(simpler) <= _tree_size(factor) else factor
+
+    def pythagorean(power: sympy.Pow) -> sympy.Expr:
+        cos = sympy.cos(power.base.args[0])
+        return (1 - cos**2) ** (power.exp // 2) * power.base ** (power.exp % 2)
+
+    simpler = sympy.expand(
+        factor.replace(
+            lambda e: (
+                e.is_Pow
+                and isinstance(e.base, sympy.sin)
+                and e.base.args[0] in angles
+                and e.exp.is_Integer
+                and e.exp >= 2
+            ),
+            pythagorean,
+        )
+    )
+    return simpler if _tree_size(simpler) < _tree_size(factor) else factor
 
 
 def _tree_size(expr: sympy.Expr) -> int:

@@ -317,7 +317,7 @@ def study_step_s(design: smc_design.Design, samples: int | None = None) -> float
     """Seconds of one closed-loop step of the design's robustness study as it runs (each
     sample's plant, noise drawn and added, the metrics), measured on one core: ``samples``
     samples through the study's own runner with one thread, best of 3."""
-    from smc_design.studies.robustness import SampleRunner
+    from smc_design.studies import SampleRunner
 
     samples = samples or FLOOR_SAMPLES
     runner = SampleRunner(design, threads=1)

@@ -49,9 +49,26 @@ def _time_cap(seconds: float):
     signal.setitimer(signal.ITIMER_REAL, seconds)
     try:
         yield
+    except SystemError as exc:
+        # the alarm went off in a C extension's call (CasADi's DM.__array__ in the
+        # python-control baseline): CPython reports its exception as that call's SystemError
+        if _caused_by_cap(exc):
+            raise _CapReachedError from None
+        raise
     finally:
         signal.setitimer(signal.ITIMER_REAL, 0)
         signal.signal(signal.SIGALRM, previous)
+
+
+def _caused_by_cap(exc: BaseException | None) -> bool:
+    """Whether ``exc`` or an exception it was raised from is the cap's."""
+    seen = set()
+    while exc is not None and id(exc) not in seen:
+        if isinstance(exc, _CapReachedError):
+            return True
+        seen.add(id(exc))
+        exc = exc.__cause__ or exc.__context__
+    return False
 
 
 def _import_time() -> float:

@@ -43,6 +43,26 @@ def test_capped_baseline_is_a_lower_bound():
     assert ">=" in format_table(results)
 
 
+def test_a_cap_reached_inside_a_c_extension_is_the_cap():
+    """The alarm can go off while CasADi's DM.__array__ runs for python-control: CPython then
+    raises a SystemError from the cap's exception, which ended the bench in an internal error
+    (seen once in three whole-suite runs)."""
+    from analysis import bench
+
+    def extension_call():
+        try:
+            raise bench._CapReachedError
+        except bench._CapReachedError as cap:
+            raise SystemError(
+                "<function DM.__array__> returned a result with an exception set"
+            ) from cap
+
+    with pytest.raises(bench._CapReachedError), bench._time_cap(60):
+        extension_call()
+    with pytest.raises(SystemError), bench._time_cap(60):  # another SystemError is not the cap's
+        raise SystemError("a C extension's own")
+
+
 def test_every_entry_runs_at_a_tiny_size(monkeypatch, capsys):
     """`smc-design bench` runs every entry, c_step included, through the CLI: an entry whose
     harness stops compiling or whose result lost a key fails here, not in a user's hands."""

@@ -109,23 +109,44 @@ def _reason(exc: BaseException) -> str:
     return (" ".join(str(exc).split()) or type(exc).__name__)[:160]
 
 
+_KEPT: list[Any] = []
+"""What a failed or given-up connection left (a client that connected after the deadline, an
+exception whose traceback holds a half-built client), kept for the life of the process: a
+Dask Client collected at an arbitrary moment closes its event loop from its __del__, and
+when that moment falls inside another cluster's start in the same thread (LocalCluster after
+a bad address, in one notebook) it waits for ever on the lock that start holds."""
+_KEPT_LOCK = threading.Lock()
+
+
 def _within(seconds: float, work: Callable[[], Any], failure: str) -> Any:
     """``work()`` on a helper thread, given up after ``seconds``: a Dask handshake with a
     server that never answers would otherwise hold the run for minutes."""
     outcome: list[Any] = []
+    given_up: list[bool] = []
     done = threading.Event()
 
     def run() -> None:
         try:
-            outcome.append((True, work()))
+            result = (True, work())
         except BaseException as exc:  # the client's own errors: timeouts, refused handshakes
-            outcome.append((False, exc))
-        finally:
-            done.set()
+            result = (False, exc)
+        with _KEPT_LOCK:
+            outcome.append(result)
+            late = bool(given_up)
+            if late or not result[0]:
+                _KEPT.append(result)
+        if late and result[0] and hasattr(result[1], "close"):
+            with contextlib.suppress(Exception):  # closed here, not by a collection
+                result[1].close()
+        done.set()
 
     # a daemon thread: one stuck in a handshake must not hold the interpreter at its exit
     threading.Thread(target=run, name="smc-design-dask-connect", daemon=True).start()
-    if not done.wait(seconds):
+    answered = done.wait(seconds)
+    with _KEPT_LOCK:
+        if not answered and not outcome:
+            given_up.append(True)
+    if not outcome:
         raise DesignError("scheduler", f"{failure} (no answer)")
     ok, value = outcome[0]
     if not ok:

@@ -21,7 +21,14 @@ import numpy as np
 import sympy
 
 import smc_design
-from smc_design.core import DesignError, check_identifier, named_intervals, sampling_range, wrap
+from smc_design.core import (
+    DesignError,
+    check_identifier,
+    named_intervals,
+    sampling_range,
+    tree_size,
+    wrap,
+)
 from smc_design.output import OutputFolder
 from smc_design.synthesis import SAMPLE_PERIOD, determinant_scale
 
@@ -130,24 +137,13 @@ def check_law_size(law: smc_design.ControlLaw) -> None:
     formulas = [*law.inputs.values(), *law.controller_states.values(), *law.formulas.values()]
     if law.determinant is not None:
         formulas.append(law.determinant)
-    nodes = _nodes(formulas, MAX_LAW_NODES)
+    nodes = tree_size(formulas, MAX_LAW_NODES)
     if nodes > MAX_LAW_NODES:
         raise DesignError(
             "surfaces" if law.derived else "law",
             f"the law's formulas have more than {MAX_LAW_NODES} nodes: too large to generate"
             " and verify as C (fewer coupled inputs, or simpler surfaces and dynamics)",
         )
-
-
-def _nodes(expressions: Sequence[sympy.Expr], limit: int) -> int:
-    """Nodes of the expression trees, counted until past ``limit``."""
-    count = 0
-    for expression in expressions:
-        for _ in sympy.preorder_traversal(expression):
-            count += 1
-            if count > limit:
-                return count
-    return count
 
 
 def codegen_data(folder: str, name: str) -> str:
@@ -256,26 +252,28 @@ def _helpers(name: str, type_name: str, precision: Precision, code: str) -> list
     ``code`` calls."""
     f = precision.function_suffix
     one, zero = literal(1.0, precision), literal(0.0, precision)
+
+    def defined(qualifier: str, suffix: str, body: str) -> str:
+        return f"{qualifier} {type_name} {name}_{suffix}" + body.format(
+            R=type_name, f=f, one=one, zero=zero
+        )
+
     lines = []
     for suffix, body in HELPERS.items():
         if not re.search(rf"\b{name}_{suffix}\(", code):
             continue
-        library = f"static inline {type_name} {name}_{suffix}" + body.format(
-            R=type_name, f=f, one=one, zero=zero
-        )
         own = precision.helpers.get(suffix)
         if own is None:
-            lines.append(library)
+            lines.append(defined("static inline", suffix, body))
             continue
         # a type's own body (a dozen lines) is not asked to be inlined: at each of a law's
         # calls it would grow a microcontroller's code by 200 bytes
-        own = f"static {type_name} {name}_{suffix}" + own.format(
-            R=type_name, f=f, one=one, zero=zero
-        )
+        mine = defined("static", suffix, own)
         if precision.library_when:
-            lines += [f"#if {precision.library_when}", library, "#else", own, "#endif"]
+            library = defined("static inline", suffix, body)
+            lines += [f"#if {precision.library_when}", library, "#else", mine, "#endif"]
         else:
-            lines.append(own)
+            lines.append(mine)
     return lines
 
 

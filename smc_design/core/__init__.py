@@ -16,7 +16,14 @@ from .errors import (
     caller_stacklevel,
     reject_unknown_keys,
 )
-from .expressions import BASE_FUNCTIONS, ExpressionContext, FunctionSpec, parse_expression, sig
+from .expressions import (
+    BASE_FUNCTIONS,
+    ExpressionContext,
+    FunctionSpec,
+    parse_expression,
+    sig,
+    tree_size,
+)
 from .integrators import METHODS, Adaptive, ExplicitRungeKutta, Method
 from .names import (
     C_KEYWORDS,
@@ -67,5 +74,6 @@ __all__ = [
     "sympy_to_casadi",
     "tool_timeout",
     "translate_node",
+    "tree_size",
     "wrap",
 ]

@@ -12,7 +12,7 @@ from __future__ import annotations
 import ast
 import math
 import warnings
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass, field
 
 import sympy
@@ -28,6 +28,7 @@ __all__ = [
     "parse_expression",
     "rsig",
     "sig",
+    "tree_size",
 ]
 
 MAX_LENGTH = 4000
@@ -486,3 +487,24 @@ class _Translator:
             return function.build(*args)
         except ValueError as exc:  # a builder's refusal (e.g. a missing smoothing constant)
             raise self.fail(str(exc)) from None
+
+
+def tree_size(expressions: sympy.Basic | Iterable[sympy.Basic], limit: int) -> int:
+    """Nodes of one expression tree or of several, counted only until past ``limit`` (the
+    size checks ask whether a tree is too large, and a huge one is not walked whole).
+
+    Examples
+    --------
+    >>> x = sympy.Symbol("x")
+    >>> tree_size(x + 1, 100), tree_size([x + 1, x], 100), tree_size(x + 1, 1)
+    (3, 4, 2)
+    """
+    if isinstance(expressions, sympy.Basic):
+        expressions = [expressions]
+    count = 0
+    for expression in expressions:
+        for _ in sympy.preorder_traversal(expression):
+            count += 1
+            if count > limit:
+                return count
+    return count

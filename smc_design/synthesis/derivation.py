@@ -22,6 +22,7 @@ from sympy.matrices.utilities import dotprodsimp
 
 from ..core.backends import sympy_to_casadi
 from ..core.errors import DesignError
+from ..core.expressions import tree_size
 from ..core.names import symbol
 from ..models import ErrorModel
 from .conditioning import relative_determinant
@@ -282,7 +283,7 @@ def law_singularities(
                 candidates += new_factors(base)
         if not candidates:
             continue  # the common case: every denominator is det G's or cannot vanish
-        if _tree_size(expression) > MAX_FACTORED_SIZE:
+        if tree_size(expression, MAX_FACTORED_SIZE) > MAX_FACTORED_SIZE:
             # cancelling a law this large takes seconds per input (a cascade's outer law
             # differentiated): its candidates are kept, a removable one at worst reported
             found += [f for f in dict.fromkeys(candidates) if f not in found]
@@ -349,7 +350,7 @@ def singular_factors(determinant: sympy.Expr, signals: set[sympy.Symbol]) -> tup
     >>> singular_factors(rho * (sympy.sin(a)**2 + sympy.cos(a)**2), {a, rho})
     (rho,)
     """
-    if _tree_size(determinant) > MAX_FACTORED_SIZE:
+    if tree_size(determinant, MAX_FACTORED_SIZE) > MAX_FACTORED_SIZE:
         # factoring a large determinant (a surface of many factors) takes minutes and would
         # only split the same zero set: keep it whole
         factors = [(determinant, 1)]
@@ -383,7 +384,9 @@ def _simplified(factor: sympy.Expr) -> sympy.Expr:
     one identity, not sympy's trigsimp: its search grew combinatorially with the sin and cos
     terms (a random factor of four under 60 nodes held the property test for over ten
     minutes); this is one substitution and one bounded expansion."""
-    if _tree_size(factor) > MAX_SIMPLIFIED_SIZE or not factor.has(sympy.sin, sympy.cos):
+    if tree_size(factor, MAX_SIMPLIFIED_SIZE) > MAX_SIMPLIFIED_SIZE or not factor.has(
+        sympy.sin, sympy.cos
+    ):
         return factor
     angles = {s.args[0] for s in factor.atoms(sympy.sin)} & {
         c.args[0] for c in factor.atoms(sympy.cos)
@@ -408,17 +411,8 @@ def _simplified(factor: sympy.Expr) -> sympy.Expr:
             pythagorean,
         )
     )
-    return simpler if _tree_size(simpler) < _tree_size(factor) else factor
-
-
-def _tree_size(expr: sympy.Expr) -> int:
-    """Nodes of an expression tree (stops counting past `MAX_FACTORED_SIZE`)."""
-    count = 0
-    for _ in sympy.preorder_traversal(expr):
-        count += 1
-        if count > MAX_FACTORED_SIZE:
-            break
-    return count
+    shorter = tree_size(simpler, MAX_FACTORED_SIZE) < tree_size(factor, MAX_FACTORED_SIZE)
+    return simpler if shorter else factor
 
 
 def zero_set(factor: sympy.Expr) -> sympy.Expr:

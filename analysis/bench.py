@@ -147,13 +147,17 @@ def bench_derive(cap_s: float, progress: Progress) -> dict[str, Any]:
     }
 
 
-def _median_time(action: Callable[[], Any], repeats: int) -> float:
+def _times(action: Callable[[], Any], repeats: int) -> list[float]:
     times = []
     for _ in range(repeats):
         start = time.perf_counter()
         action()
         times.append(time.perf_counter() - start)
-    return statistics.median(times)
+    return times
+
+
+def _median_time(action: Callable[[], Any], repeats: int) -> float:
+    return statistics.median(_times(action, repeats))
 
 
 def bench_simulate(cap_s: float, progress: Progress) -> dict[str, Any]:
@@ -319,11 +323,7 @@ def compiled_step_s(design: smc_design.Design, runs: int | None = None) -> float
     starts = np.tile(loop.metric_start(design.scenario), (runs, 1))
     parameters = np.tile(loop.law.parameter_vector(), (runs, 1))
     flags = loop.update_flags()
-    best = float("inf")
-    for _ in range(3):
-        start = time.perf_counter()
-        native.run(starts, parameters, flags, threads=1)
-        best = min(best, time.perf_counter() - start)
+    best = min(_times(lambda: native.run(starts, parameters, flags, threads=1), 3))
     return best / (runs * samples)
 
 
@@ -339,11 +339,7 @@ def study_step_s(design: smc_design.Design, samples: int | None = None) -> float
     samples = samples or FLOOR_SAMPLES
     runner = SampleRunner(design, threads=1)
     runner.run(0, range(2))  # compiled before the clock
-    best = float("inf")
-    for _ in range(3):
-        start = time.perf_counter()
-        runner.run(0, range(samples))
-        best = min(best, time.perf_counter() - start)
+    best = min(_times(lambda: runner.run(0, range(samples)), 3))
     return best / (samples * (runner.scenario.steps + 1))
 
 

@@ -474,13 +474,24 @@ def _contiguous(
     )
 
 
+_SLICES_PER_THREAD = 32
+"""Slices of the runs per thread in `_over_threads`: the threads take them one at a time."""
+
+
 def _over_threads(
     runs: int, threads: int | None, part: Callable[[int, int], int], what: str
 ) -> None:
-    """``part(lo, hi)`` over runs split evenly into one slice per thread (ctypes releases the
-    GIL); a nonzero code of any is a `ToolchainError`."""
+    """``part(lo, hi)`` over runs cut into `_SLICES_PER_THREAD` slices per thread, each taken
+    by whichever thread is free (ctypes releases the GIL); a nonzero code of any is a
+    `ToolchainError`.
+
+    Runs differ in cost (a run that blew up steps through NaN quickly), so one slice per
+    thread left a thread idle for most of a robust tuning block; a run is computed the same
+    in whichever slice and thread it falls.
+    """
     workers = max(1, min(threads or os.cpu_count() or 1, runs))
-    bounds = np.linspace(0, runs, workers + 1).astype(int)
+    size = max(1, -(-runs // (workers * _SLICES_PER_THREAD))) if workers > 1 else max(runs, 1)
+    bounds = [*range(0, runs, size), runs]
     with ThreadPoolExecutor(workers) as pool:
         codes = list(pool.map(part, bounds[:-1], bounds[1:]))
     if any(codes):

@@ -124,3 +124,27 @@ def test_compiling_leaves_nothing_in_the_working_directory(tmp_path, monkeypatch
     Batch(loop).run_metrics(design.derive().parameter_vector()[None, :], [scenario])
     assert list(tmp_path.iterdir()) == []
     assert casadi.GlobalOptions.getTempWorkDir() == before
+
+
+@pytest.mark.parametrize("runs", [0, 1, 3, 64, 1001])
+@pytest.mark.parametrize("threads", [1, 2, 5])
+def test_the_threads_take_every_run_once_in_small_slices(runs, threads):
+    """Runs differ in cost (a blown-up run steps through NaN fast): the native driver's runs
+    are handed out in slices to whichever thread is free, each run in exactly one slice, so
+    a batch's numbers do not depend on the threads."""
+    import threading
+
+    from smc_design.simulation import native
+
+    taken, lock = [], threading.Lock()
+
+    def part(lo: int, hi: int) -> int:
+        with lock:
+            taken.append((lo, hi))
+        return 0
+
+    native._over_threads(runs, threads, part, "test")
+    covered = sorted(i for lo, hi in taken for i in range(lo, hi))
+    assert covered == list(range(runs))
+    if threads > 1 and runs >= 64:
+        assert len(taken) >= 2 * threads  # more slices than threads: none waits on the other

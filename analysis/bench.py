@@ -562,6 +562,55 @@ def bench_robust(cap_s: float, progress: Progress) -> dict[str, Any]:
     }
 
 
+ROBUST_TUNE_SAMPLES = 16
+
+
+def robust_tuning_design() -> smc_design.Design:
+    """paper_nsmc tuned robustly as the README's robust tuning example: its ``[tuning]`` with
+    ``convergence_time = 1`` in the weights and ``robust = {samples = 16, risk = "cvar90"}``."""
+    document = smc_design.load_design("paper_nsmc").document
+    tuning = dict(document["tuning"])
+    tuning["weights"] = {**tuning["weights"], "convergence_time": 1.0}
+    tuning["robust"] = {"samples": ROBUST_TUNE_SAMPLES, "risk": "cvar90"}
+    return smc_design.load_design({**document, "tuning": tuning})
+
+
+def bench_robust_tune(cap_s: float, progress: Progress) -> dict[str, Any]:
+    """Robust tuning's objective: the second generation of `tune` (differential evolution,
+    seed 0) of `robust_tuning_design`, timed from the end of the first to the end of the
+    second (the search's own work: no compilation, no report), against a robustness study of
+    as many samples."""
+    from smc_design.studies import robustness, tune
+
+    design = robust_tuning_design()
+    marks: list[tuple[float, int]] = []
+
+    def mark(_: float, __: float, runs: int) -> None:
+        marks.append((time.perf_counter(), runs))
+
+    progress(f"robust_tune: paper_nsmc, {ROBUST_TUNE_SAMPLES} samples per candidate, 2 generations")
+    result = tune(design, generations=2, seed=0, progress=mark)
+    (t1, runs1), (t2, runs2) = marks[0], marks[-1]
+    runs, ours_s = runs2 - runs1, t2 - t1
+    progress(f"robust_tune: a robustness study of {runs} samples")
+    study = robustness(design, samples=runs, seed=0)
+    steps = runs * (design.scenario.steps + 1)
+    return {
+        "what": f"robust tuning of paper_nsmc ({ROBUST_TUNE_SAMPLES} samples per candidate and"
+        f" scenario, cvar90): one generation of differential evolution, {runs} runs of 10 s",
+        "ours_s": ours_s,
+        "ours_note": f"generation 2 of tune --generations 2 ({result.evaluations} runs,"
+        f" {result.wall_s:.1f} s in all)",
+        "baseline": f"robustness study of {runs} samples (the same number of runs)",
+        "baseline_s": study.wall_s,
+        "baseline_capped": False,
+        "ratio": study.wall_s / ours_s,
+        "ratio_is_lower_bound": False,
+        "runs": runs,
+        **floor_fields(steps, study_step_s(design), _cores(), ours_s),
+    }
+
+
 def bench_robust_cluster(cap_s: float, progress: Progress) -> dict[str, Any]:
     """The same study on a two-worker Dask LocalCluster (started before the clock) against
     this machine, side by side; the per-sample results must be identical."""
@@ -643,6 +692,7 @@ BENCHMARKS: Mapping[str, Callable[[float, Progress], dict[str, Any]]] = {
     "tune_bsmc": tune_entry("paper_bsmc"),
     "tune_bsmc_wrapped": tune_entry("paper_bsmc_wrapped"),
     "robust": bench_robust,
+    "robust_tune": bench_robust_tune,
     "robust_cluster": bench_robust_cluster,
 }
 
@@ -707,6 +757,8 @@ def format_table(results: Mapping[str, Any]) -> str:
             base = f"{'>= ' if entry['baseline_capped'] else ''}{entry['baseline_s']:.3g} s"
             ratio = f"{'>= ' if entry['ratio_is_lower_bound'] else ''}{entry['ratio']:.3g}x"
         note = entry.get("ours_note", "")
+        if "floor_ratio" in entry:
+            note = f"{entry['floor_ratio']:.2f}x its floor; {note}"
         if "import_s" in entry:
             note = f"import {entry['import_s']:.2f} s (excluded), cold {entry['ours_cold_s']:.3f} s"
         ours = (

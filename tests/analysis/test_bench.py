@@ -72,7 +72,8 @@ def test_every_entry_runs_at_a_tiny_size(monkeypatch, capsys):
     from codegen import bench as c_bench
     from smc_design.cli import main
 
-    for name, value in {"BATCH_RUNS": 8, "STARTUP_REPEATS": 1, "ROBUST_SAMPLES": 16}.items():
+    tiny = {"BATCH_RUNS": 8, "STARTUP_REPEATS": 1, "ROBUST_SAMPLES": 16, "ROBUST_TUNE_SAMPLES": 1}
+    for name, value in tiny.items():
         monkeypatch.setattr(bench, name, value)
     monkeypatch.setattr(bench, "TUNE_BUDGET_S", 0.5)
     monkeypatch.setattr(c_bench, "CALLS", 1000)
@@ -84,7 +85,8 @@ def test_every_entry_runs_at_a_tiny_size(monkeypatch, capsys):
             assert {"ours_s", "baseline_s", "ratio"} <= set(entry), name
     assert results["robust_cluster"]["identical"] is True
     assert results["robust_cluster"]["chunks"] >= 1
-    for heavy in ("robust", "simulate_batch"):
+    assert results["robust_tune"]["runs"] > 0
+    for heavy in ("robust", "simulate_batch", "robust_tune"):
         entry = results[heavy]
         assert entry["floor_ratio"] == pytest.approx(entry["ours_s"] / entry["floor_s"])
     calls = results["c_step"]["calls_per_step"]

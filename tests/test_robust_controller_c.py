@@ -14,6 +14,7 @@ from codegen.certify import compare_controllers, controller_robustness, generate
 from smc_design.cli import main
 from smc_design.simulation import GeneratedController
 from smc_design.studies import ControllerComparison, SampleRunner, robustness, sampled_design
+from tests.smc_design.test_robustness_drawn_noise import SENSED
 
 pytestmark = [
     pytest.mark.slow,  # C compilation and studies (docs/architecture.md, "Tests")
@@ -201,3 +202,37 @@ def test_a_local_cluster_runs_the_c_bit_for_bit():
         assert np.array_equal(local.metrics[name], remote.metrics[name], equal_nan=True), name
     assert np.array_equal(local.refused, remote.refused)
     assert remote.controller == "C float"
+
+
+@pytest.mark.parametrize("real", ["double", "float"])
+def test_the_c_controllers_noise_drawn_in_c_is_the_python_noise(monkeypatch, real):
+    """Each sample's noise is drawn in the driver (numpy's sampler on the sample's own
+    generator), not built as a (runs, samples, signals) array in Python: the study's numbers
+    and refusals are those of the array, bit for bit (paper_nsmc_sta: a stateful C law;
+    pendulum_levant: 1 kHz updates on a 0.5 ms step, its noise held, its encoder quantized)."""
+    from smc_design.simulation import native
+    from smc_design.simulation.native import NativeControllerBatch
+
+    if native.numpy_random_library() is None:
+        pytest.skip("this numpy ships no libnpyrandom.a: the noise is always drawn in Python")
+    drawn_runs: list[int] = []
+    run_drawn = NativeControllerBatch.run_drawn
+
+    def counted(self, starts, *args, **kwargs):
+        drawn_runs.append(len(starts))
+        return run_drawn(self, starts, *args, **kwargs)
+
+    monkeypatch.setattr(NativeControllerBatch, "run_drawn", counted)
+    for name, samples in (("paper_nsmc_sta", 12), (SENSED, 10)):
+        study = {"real": real, "samples": samples, "seed": 4, "chunk": 5}
+        drawn = controller_robustness(name, **study)
+        assert sum(drawn_runs) >= samples
+        monkeypatch.setattr(native, "DRAW_NOISE", False)
+        given = controller_robustness(name, **study)
+        monkeypatch.setattr(native, "DRAW_NOISE", True)
+        for metric in drawn.metrics:
+            assert np.array_equal(drawn.metrics[metric], given.metrics[metric], equal_nan=True)
+        assert np.array_equal(drawn.bad_time, given.bad_time)
+        assert np.array_equal(drawn.envelope, given.envelope, equal_nan=True)
+        assert np.array_equal(drawn.refused, given.refused)
+        drawn_runs.clear()

@@ -119,7 +119,7 @@ class Batch:
         refused = None
         if self.controller is not None:
             finals, probes, refused = self._run_controller(
-                self.controller, starts, parameters, _noise_array(noise), stride
+                self.controller, starts, parameters, noise, stride
             )
         elif loop.jit_options and native_available():
             finals, probes = self._run_native(starts, parameters, noise, stride)
@@ -290,7 +290,7 @@ class Batch:
         controller: GeneratedController,
         starts: np.ndarray,
         parameters: np.ndarray,
-        noise: np.ndarray | None,
+        noise: Noise,
         stride: int,
     ) -> tuple[np.ndarray, np.ndarray | None, np.ndarray]:
         loop = self.loop
@@ -313,9 +313,19 @@ class Batch:
                     "held": layout.slice("held").start,
                 },
             )
-        return self._controlled.run(
-            starts, parameters, loop.update_flags(), noise, threads=self.threads, stride=stride
-        )
+        driver, flags = self._controlled, loop.update_flags()
+        if isinstance(noise, SeededNoise) and driver.draws_noise and native.DRAW_NOISE:
+            return driver.run_drawn(
+                starts,
+                parameters,
+                flags,
+                noise.seeds,
+                noise.sigmas,
+                noise.hold,
+                self.threads,
+                stride,
+            )
+        return driver.run(starts, parameters, flags, _noise_array(noise), self.threads, stride)
 
     def run_many(
         self, parameters: np.ndarray, scenarios: Sequence[Scenario]

@@ -70,7 +70,41 @@ same as CasADi's own evaluation (a study split over machines must not depend on 
 The other three change no value: sqrt without errno is inlined, and CasADi's small helpers
 (fabs, sq) are inlined into the step of a shared library (1.17x per step, measured)."""
 
-_DRIVER = r"""
+_NOISE_SOURCE = r"""
+/* The noise of sample k of a run. */
+typedef const double *(*smc_noise_at)(long k, void *source);
+
+/* A run's noise given as an array (samples, nw), or zeros. */
+struct smc_array_noise { const double *rows; long nw; const double *zeros; };
+
+static const double *smc_array_noise_at(long k, void *source) {
+    const struct smc_array_noise *n = source;
+    return n->rows ? n->rows + k * n->nw : n->zeros;
+}
+"""
+
+_DRAWN_NOISE = r"""
+/* A run's noise drawn from its generator: (nw, draws) standard normals in numpy's row-major
+   order (draws = ceil(samples / hold)), signal i's times sigma[i], each held for hold samples
+   (ClosedLoop.noise, operation for operation). */
+struct smc_drawn_noise {
+    const double *normals, *sigma;
+    double *noise;
+    long nw, draws, hold;
+};
+
+static const double *smc_drawn_noise_at(long k, void *source) {
+    struct smc_drawn_noise *n = source;
+    long i;
+    if (k % n->hold == 0)
+        for (i = 0; i < n->nw; ++i)
+            n->noise[i] = n->normals[i * n->draws + k / n->hold] * n->sigma[i];
+    return n->noise;
+}
+"""
+
+_DRIVER = (
+    r"""
 #include <stdlib.h>
 #include <string.h>
 #include "smc_step.h"
@@ -100,9 +134,9 @@ static void smc_work_free(struct smc_work *s) {
     free(s->arg); free(s->res); free(s->iw); free(s->w); free(s->a); free(s->b);
 }
 
-/* The noise of sample k of a run. */
-typedef const double *(*smc_noise_at)(long k, void *source);
-
+"""
+    + _NOISE_SOURCE
+    + r"""
 /* One run of the step from start, the noise of sample k from noise_at(k, source), the probe
    of every stride-th sample into probes (when not 0), the final state into final; 2 when the
    step failed. */
@@ -128,14 +162,6 @@ static int smc_run(struct smc_work *s, long nza, long samples, long stride, doub
     return 0;
 }
 
-/* A run's noise given as an array (samples, nw), or zeros. */
-struct smc_array_noise { const double *rows; long nw; const double *zeros; };
-
-static const double *smc_array_noise_at(long k, void *source) {
-    const struct smc_array_noise *n = source;
-    return n->rows ? n->rows + k * n->nw : n->zeros;
-}
-
 int smc_batch(long runs, long samples, long nza, long nw, long npar, long stride,
               long nprobe, double dt, const double *starts, const double *params,
               const double *noise, const double *flags, double *finals, double *probes) {
@@ -155,6 +181,7 @@ int smc_batch(long runs, long samples, long nza, long nw, long npar, long stride
     return 0;
 }
 """
+)
 
 _SAMPLER = r"""
 #include <stdint.h>
@@ -172,28 +199,12 @@ void smc_normal_fill(void *generator, intptr_t n, double *out) {
 }
 """
 
-_DRAWN_DRIVER = r"""
-/* smc_batch with each run's noise drawn here: run r's (nw, draws) standard normals from its
-   generator generators[r] in numpy's row-major order (draws = ceil(samples / hold)), signal
-   i's times sigmas[r * nw + i], each held for hold samples (ClosedLoop.noise, operation for
-   operation). Each caller (one per thread) takes the next run from *next_run until none is
-   left: a run is computed the same whichever thread takes it. */
-/* A run's noise drawn from its generator: normals (nw, draws), each held hold samples. */
-struct smc_drawn_noise {
-    const double *normals, *sigma;
-    double *noise;
-    long nw, draws, hold;
-};
-
-static const double *smc_drawn_noise_at(long k, void *source) {
-    struct smc_drawn_noise *n = source;
-    long i;
-    if (k % n->hold == 0)
-        for (i = 0; i < n->nw; ++i)
-            n->noise[i] = n->normals[i * n->draws + k / n->hold] * n->sigma[i];
-    return n->noise;
-}
-
+_DRAWN_DRIVER = (
+    _DRAWN_NOISE
+    + r"""
+/* smc_batch with each run's noise drawn here (smc_drawn_noise): run r's from its generator
+   generators[r], times sigmas[r * nw + i]. Each caller (one per thread) takes the next run
+   from *next_run until none is left: a run is computed the same whichever thread takes it. */
 int smc_batch_drawn(long runs, long samples, long nza, long nw, long npar, long stride,
                     long nprobe, long hold, double dt, const double *starts,
                     const double *params, void *const *generators, const double *sigmas,
@@ -218,6 +229,7 @@ int smc_batch_drawn(long runs, long samples, long nza, long nw, long npar, long 
     return code;
 }
 """
+)
 
 DRAW_NOISE = True
 """Whether a study's noise is drawn in the native driver where it can be (`NativeBatch.run_drawn`);
@@ -319,7 +331,18 @@ class NativeBatch:
                 )
             )
 
-        self._library, self._drawn = _with_numpy_draws(build)
+        self._library, self._drawn = _with_numpy_draws(
+            build, _DRIVER, _DRAWN_DRIVER, "smc_batch_drawn"
+        )
+        if self._drawn is not None:
+            self._drawn.argtypes = (
+                [ctypes.c_long] * 8
+                + [ctypes.c_double]
+                + [_DOUBLE_P] * 2
+                + [_VOID_PP]
+                + [_DOUBLE_P] * 4
+                + [_LONG_P]
+            )
         self.draws_noise = self._drawn is not None
         self._run = self._library.smc_batch
         self._run.restype = ctypes.c_int
@@ -384,28 +407,15 @@ class NativeBatch:
         hold)))`` times ``sigmas[r]`` (n_noise standard deviations), each draw held for
         ``hold`` samples: `smc_design.simulation.loop.held_noise`, the same numbers. The
         threads take the runs one at a time, the next run to whichever is free."""
-        if self._drawn is None:
-            raise ToolchainError("this native driver draws no noise (numpy's libnpyrandom.a)")
         starts, parameters, flags, sigmas = _contiguous(starts, parameters, flags, sigmas)
         runs = starts.shape[0]
-        if sigmas.shape != (runs, self.n_noise) or len(seeds) != runs or hold < 1:
-            raise ValueError(
-                f"{runs} runs need {runs} seeds, sigmas ({runs}, {self.n_noise}) and a hold"
-                f" >= 1: got {len(seeds)}, {sigmas.shape}, {hold}"
-            )
+        _check_draws(self._drawn, runs, self.n_noise, seeds, sigmas, hold)
         finals = np.empty_like(starts)
         count = -(-self.samples // stride) if stride > 0 else 0
         probes = np.full((runs, count), np.nan) if count else None
-        if not runs:
-            return finals, probes
-        # the generators the C draws from: alive (in this list) until every thread is done
-        generators = [np.random.default_rng(int(seed)).bit_generator for seed in seeds]
-        pointers = (ctypes.c_void_p * runs)(*(g.ctypes.bit_generator.value for g in generators))
-        next_run = ctypes.c_long(0)
-        workers = max(1, min(threads or os.cpu_count() or 1, runs))
         drawn = self._drawn
 
-        def part(_: int) -> int:
+        def part(pointers: Any, next_run: Any) -> int:
             return drawn(
                 runs,
                 self.samples,
@@ -423,37 +433,64 @@ class NativeBatch:
                 _pointer(flags),
                 _pointer(finals),
                 None if probes is None else _pointer(probes),
-                ctypes.byref(next_run),
+                next_run,
             )
 
-        with ThreadPoolExecutor(workers) as pool:
-            codes = list(pool.map(part, range(workers)))
-        del generators
-        if any(codes):
-            raise ToolchainError(f"native batch failed with code {max(codes)}")
+        _drawn_over_threads(seeds, threads, part, "native batch")
         return finals, probes
 
 
+def _check_draws(
+    drawn: Any, runs: int, n_noise: int, seeds: Sequence[int] | np.ndarray, sigmas: Any, hold: int
+) -> None:
+    """Refuse to draw without a drawing driver, or with seeds, sigmas or hold that do not fit
+    the runs."""
+    if drawn is None:
+        raise ToolchainError("this native driver draws no noise (numpy's libnpyrandom.a)")
+    if sigmas.shape != (runs, n_noise) or len(seeds) != runs or hold < 1:
+        raise ValueError(
+            f"{runs} runs need {runs} seeds, sigmas ({runs}, {n_noise}) and a hold"
+            f" >= 1: got {len(seeds)}, {sigmas.shape}, {hold}"
+        )
+
+
+def _drawn_over_threads(
+    seeds: Sequence[int] | np.ndarray,
+    threads: int | None,
+    part: Callable[[Any, Any], int],
+    what: str,
+) -> None:
+    """``part(generators, next_run)`` once per thread: the C array of the runs' numpy bit
+    generators (seeded ``seeds``) and the counter from which each thread takes its next run;
+    a nonzero code of any is a `ToolchainError`."""
+    runs = len(seeds)
+    if not runs:
+        return
+    # the generators the C draws from: alive (in this list) until every thread is done
+    generators = [np.random.default_rng(int(seed)).bit_generator for seed in seeds]
+    pointers = (ctypes.c_void_p * runs)(*(g.ctypes.bit_generator.value for g in generators))
+    next_run = ctypes.c_long(0)
+    workers = max(1, min(threads or os.cpu_count() or 1, runs))
+    with ThreadPoolExecutor(workers) as pool:
+        codes = list(pool.map(lambda _: part(pointers, ctypes.byref(next_run)), range(workers)))
+    del generators
+    if any(codes):
+        raise ToolchainError(f"{what} failed with code {max(codes)}")
+
+
 def _with_numpy_draws(
-    build: Callable[[str, Sequence[Path]], ctypes.CDLL],
+    build: Callable[[str, Sequence[Path]], ctypes.CDLL], plain: str, drawing: str, name: str
 ) -> tuple[ctypes.CDLL, Any]:
-    """(library, its ``smc_batch_drawn`` or ``None``): ``build(driver, objects)`` with the
-    drawing driver and numpy's ``libnpyrandom.a`` where its sampler works here
-    (`_sampler_works`), else with the plain driver alone."""
+    """(library, its function ``name`` or ``None``): ``build(driver, objects)`` with the
+    ``plain`` driver, ``drawing`` (which defines ``name``) and numpy's ``libnpyrandom.a``
+    where its sampler works here (`_sampler_works`), else with the plain driver alone. The
+    caller gives the function its argument types."""
     archive = numpy_random_library()
     if archive is None or not _sampler_works(archive):
-        return build(_DRIVER, []), None
-    library = build(_DRIVER + _SAMPLER + _DRAWN_DRIVER, [archive])
-    drawn = library.smc_batch_drawn
+        return build(plain, []), None
+    library = build(plain + _SAMPLER + drawing, [archive])
+    drawn = getattr(library, name)
     drawn.restype = ctypes.c_int
-    drawn.argtypes = (
-        [ctypes.c_long] * 8
-        + [ctypes.c_double]
-        + [_DOUBLE_P] * 2
-        + [_VOID_PP]
-        + [_DOUBLE_P] * 4
-        + [_LONG_P]
-    )
     return library, drawn
 
 
@@ -503,7 +540,8 @@ def _over_threads(
 CONTROLLER_REALS = ("double", "float")
 """The real types of a generated controller the driver can call."""
 
-_CONTROLLER_DRIVER = r"""
+_CONTROLLER_DRIVER = (
+    r"""
 #include <math.h>
 #include <stdlib.h>
 #include <string.h>
@@ -545,70 +583,158 @@ static int update(any_step step, long single, long nx, long nr, long nu, long nc
     return code;
 }
 
-int smc_batch_controller(any_step step, long single, long runs, long samples, long nza,
-                         long nw, long npar, long nlaw, long stride, long nprobe, long nx,
-                         long nr, long nu, long nc, long c_at, long held_at, double dt,
-                         double period, const double *starts, const double *params,
-                         const double *noise, const double *flags, double *finals,
-                         double *probes, long *refused) {
+"""
+    + _NOISE_SOURCE
+    + r"""
+/* What every run of a batch shares: the controller, the loop's sizes, its update flags. */
+struct smc_controller_loop {
+    any_step step;
+    long single, samples, nza, nw, npar, nlaw, stride, nprobe, nx, nr, nu, nc, c_at, held_at;
+    double dt, period;
+    const double *flags;
+};
+
+/* One caller's work: the CasADi functions' work vectors, the loop state's two buffers and
+   the controller's arrays. */
+struct smc_controller_work {
+    const casadi_real **arg;
+    casadi_real **res;
+    casadi_int *iw;
+    casadi_real *w;
+    double *a, *b, *zeros, *x, *r, *u, *c;
+    float *pf, *work;
+};
+
+static int controller_work_new(struct smc_controller_work *s,
+                               const struct smc_controller_loop *L) {
     casadi_int n_arg, n_res, n_iw, n_w, m_arg, m_res, m_iw, m_w;
-    long run, k, i;
     smc_loop_read_work(&n_arg, &n_res, &n_iw, &n_w);
     smc_loop_held_work(&m_arg, &m_res, &m_iw, &m_w);
     if (m_arg > n_arg) n_arg = m_arg;
     if (m_res > n_res) n_res = m_res;
     if (m_iw > n_iw) n_iw = m_iw;
     if (m_w > n_w) n_w = m_w;
-    const casadi_real **arg = malloc(sizeof(casadi_real *) * (size_t)(n_arg + 1));
-    casadi_real **res = malloc(sizeof(casadi_real *) * (size_t)(n_res + 1));
-    casadi_int *iw = malloc(sizeof(casadi_int) * (size_t)(n_iw + 1));
-    casadi_real *w = malloc(sizeof(casadi_real) * (size_t)(n_w + 1));
-    double *a = malloc(sizeof(double) * (size_t)nza);
-    double *b = malloc(sizeof(double) * (size_t)nza);
-    double *zeros = calloc((size_t)(nw + nlaw + 1), sizeof(double));
-    double *x = malloc(sizeof(double) * (size_t)(nx + 1));
-    double *r = malloc(sizeof(double) * (size_t)(nr + 1));
-    double *u = malloc(sizeof(double) * (size_t)(nu + 1));
-    double *c = malloc(sizeof(double) * (size_t)(nc + 1));
-    float *pf = calloc((size_t)(nlaw + 1), sizeof(float));
-    float *work = malloc(sizeof(float) * (size_t)(nx + nr + nc + nu + 1));
-    if (!arg || !res || !iw || !w || !a || !b || !zeros || !x || !r || !u || !c || !pf || !work)
-        return 1;
-    for (run = 0; run < runs; ++run) {
-        double *z = a, *next = b, *swap, t;
-        const double *p = params + run * npar;
-        const double *pd = nlaw ? p : zeros;
-        memcpy(z, starts + run * nza, sizeof(double) * (size_t)nza);
-        for (i = 0; i < nlaw; ++i) pf[i] = (float)p[i];
-        refused[run] = 0;
-        for (k = 0; k < samples; ++k) {
-            const double *wk = noise ? noise + (run * samples + k) * nw : zeros;
-            const int updating = flags[k] != 0.0;
-            t = (double)k * dt;
-            if (updating) {
-                arg[0] = z; arg[1] = &t; arg[2] = wk; arg[3] = p;
-                res[0] = x; res[1] = r;
-                if (smc_loop_read(arg, res, iw, w, 0)) return 2;
-                memcpy(c, z + c_at, sizeof(double) * (size_t)nc);
-                if (update(step, single, nx, nr, nu, nc, pd, pf, x, r, c, period, u, work)
-                    && all_finite(x, nx) && all_finite(r, nr))
-                    ++refused[run];
-                for (i = 0; i < nu; ++i) z[held_at + i] = u[i];
-            }
-            arg[0] = z; arg[1] = &t; arg[2] = wk; arg[3] = p;
-            res[0] = next;
-            res[1] = probes && k % stride == 0 ? probes + run * nprobe + k / stride : 0;
-            if (smc_loop_held(arg, res, iw, w, 0)) return 2;
-            if (updating) memcpy(next + c_at, c, sizeof(double) * (size_t)nc);
-            swap = z; z = next; next = swap;
+    s->arg = malloc(sizeof(casadi_real *) * (size_t)(n_arg + 1));
+    s->res = malloc(sizeof(casadi_real *) * (size_t)(n_res + 1));
+    s->iw = malloc(sizeof(casadi_int) * (size_t)(n_iw + 1));
+    s->w = malloc(sizeof(casadi_real) * (size_t)(n_w + 1));
+    s->a = malloc(sizeof(double) * (size_t)L->nza);
+    s->b = malloc(sizeof(double) * (size_t)L->nza);
+    s->zeros = calloc((size_t)(L->nw + L->nlaw + 1), sizeof(double));
+    s->x = malloc(sizeof(double) * (size_t)(L->nx + 1));
+    s->r = malloc(sizeof(double) * (size_t)(L->nr + 1));
+    s->u = malloc(sizeof(double) * (size_t)(L->nu + 1));
+    s->c = malloc(sizeof(double) * (size_t)(L->nc + 1));
+    s->pf = calloc((size_t)(L->nlaw + 1), sizeof(float));
+    s->work = malloc(sizeof(float) * (size_t)(L->nx + L->nr + L->nc + L->nu + 1));
+    return s->arg && s->res && s->iw && s->w && s->a && s->b && s->zeros && s->x && s->r
+           && s->u && s->c && s->pf && s->work;
+}
+
+static void controller_work_free(struct smc_controller_work *s) {
+    free(s->arg); free(s->res); free(s->iw); free(s->w); free(s->a); free(s->b);
+    free(s->zeros); free(s->x); free(s->r); free(s->u); free(s->c); free(s->pf);
+    free(s->work);
+}
+
+/* One run from start with parameters p, the noise of sample k from noise_at(k, source): the
+   final state into final, the probe of every stride-th sample into probes (when not 0), the
+   updates the C refused on finite inputs into *refused; 2 when a loop function failed. */
+static int controller_run(const struct smc_controller_loop *L, struct smc_controller_work *s,
+                          const double *start, const double *p, smc_noise_at noise_at,
+                          void *source, double *probes, double *final, long *refused) {
+    double *z = s->a, *next = s->b, *swap, t;
+    const double *pd = L->nlaw ? p : s->zeros;
+    long k, i;
+    memcpy(z, start, sizeof(double) * (size_t)L->nza);
+    for (i = 0; i < L->nlaw; ++i) s->pf[i] = (float)p[i];
+    *refused = 0;
+    for (k = 0; k < L->samples; ++k) {
+        const double *wk = noise_at(k, source);
+        const int updating = L->flags[k] != 0.0;
+        t = (double)k * L->dt;
+        if (updating) {
+            s->arg[0] = z; s->arg[1] = &t; s->arg[2] = wk; s->arg[3] = p;
+            s->res[0] = s->x; s->res[1] = s->r;
+            if (smc_loop_read(s->arg, s->res, s->iw, s->w, 0)) return 2;
+            memcpy(s->c, z + L->c_at, sizeof(double) * (size_t)L->nc);
+            if (update(L->step, L->single, L->nx, L->nr, L->nu, L->nc, pd, s->pf, s->x, s->r,
+                       s->c, L->period, s->u, s->work)
+                && all_finite(s->x, L->nx) && all_finite(s->r, L->nr))
+                ++*refused;
+            for (i = 0; i < L->nu; ++i) z[L->held_at + i] = s->u[i];
         }
-        memcpy(finals + run * nza, z, sizeof(double) * (size_t)nza);
+        s->arg[0] = z; s->arg[1] = &t; s->arg[2] = wk; s->arg[3] = p;
+        s->res[0] = next;
+        s->res[1] = probes && k % L->stride == 0 ? probes + k / L->stride : 0;
+        if (smc_loop_held(s->arg, s->res, s->iw, s->w, 0)) return 2;
+        if (updating) memcpy(next + L->c_at, s->c, sizeof(double) * (size_t)L->nc);
+        swap = z; z = next; next = swap;
     }
-    free(arg); free(res); free(iw); free(w); free(a); free(b); free(zeros);
-    free(x); free(r); free(u); free(c); free(pf); free(work);
+    memcpy(final, z, sizeof(double) * (size_t)L->nza);
     return 0;
 }
+
+int smc_batch_controller(any_step step, long single, long runs, long samples, long nza,
+                         long nw, long npar, long nlaw, long stride, long nprobe, long nx,
+                         long nr, long nu, long nc, long c_at, long held_at, double dt,
+                         double period, const double *starts, const double *params,
+                         const double *noise, const double *flags, double *finals,
+                         double *probes, long *refused) {
+    const struct smc_controller_loop L = {step, single, samples, nza, nw, npar, nlaw, stride,
+                                          nprobe, nx, nr, nu, nc, c_at, held_at, dt, period,
+                                          flags};
+    struct smc_controller_work s;
+    long run;
+    int code = controller_work_new(&s, &L) ? 0 : 1;
+    for (run = 0; !code && run < runs; ++run) {
+        struct smc_array_noise source = {noise ? noise + run * samples * nw : 0, nw, s.zeros};
+        code = controller_run(&L, &s, starts + run * nza, params + run * npar,
+                              smc_array_noise_at, &source, probes ? probes + run * nprobe : 0,
+                              finals + run * nza, refused + run);
+    }
+    controller_work_free(&s);
+    return code;
+}
 """
+)
+
+
+_CONTROLLER_DRAWN_DRIVER = (
+    _DRAWN_NOISE
+    + r"""
+/* smc_batch_controller with each run's noise drawn here (smc_drawn_noise), as
+   smc_batch_drawn: each caller (one per thread) takes the next run from *next_run. */
+int smc_batch_controller_drawn(any_step step, long single, long runs, long samples, long nza,
+                               long nw, long npar, long nlaw, long stride, long nprobe,
+                               long nx, long nr, long nu, long nc, long c_at, long held_at,
+                               long hold, double dt, double period, const double *starts,
+                               const double *params, void *const *generators,
+                               const double *sigmas, const double *flags, double *finals,
+                               double *probes, long *refused, long *next_run) {
+    const struct smc_controller_loop L = {step, single, samples, nza, nw, npar, nlaw, stride,
+                                          nprobe, nx, nr, nu, nc, c_at, held_at, dt, period,
+                                          flags};
+    struct smc_controller_work s;
+    long run, draws = (samples + hold - 1) / hold;
+    double *normals = malloc(sizeof(double) * (size_t)(nw * draws + 1));
+    double *noise = calloc((size_t)(nw + 1), sizeof(double));
+    int code = controller_work_new(&s, &L) && normals && noise ? 0 : 1;
+    while (!code && (run = __atomic_fetch_add(next_run, 1, __ATOMIC_RELAXED)) < runs) {
+        struct smc_drawn_noise source = {normals, sigmas + run * nw, noise, nw, draws, hold};
+        random_standard_normal_fill((struct bitgen *)generators[run], (intptr_t)(nw * draws),
+                                    normals);
+        code = controller_run(&L, &s, starts + run * nza, params + run * npar,
+                              smc_drawn_noise_at, &source, probes ? probes + run * nprobe : 0,
+                              finals + run * nza, refused + run);
+    }
+    controller_work_free(&s);
+    free(normals);
+    free(noise);
+    return code;
+}
+"""
+)
 
 
 @dataclass(frozen=True)
@@ -740,11 +866,28 @@ class NativeControllerBatch:
         self.n_parameters = held.size1_in(3)
         self.n_x, self.n_r = read.size1_out(0), read.size1_out(1)
         self.c_at, self.held_at = int(offsets["controller"]), int(offsets["held"])
-        self._library = _loaded(
-            lambda compiler, folder: _compile_controller_loop(
-                compiler, read, held, controller, folder
+
+        def build(driver: str, objects: Sequence[Path]) -> ctypes.CDLL:
+            return _loaded(
+                lambda compiler, folder: _compile_controller_loop(
+                    compiler, read, held, controller, folder, driver, objects
+                )
             )
+
+        self._library, self._drawn = _with_numpy_draws(
+            build, _CONTROLLER_DRIVER, _CONTROLLER_DRAWN_DRIVER, "smc_batch_controller_drawn"
         )
+        if self._drawn is not None:
+            self._drawn.argtypes = (
+                [ctypes.c_void_p]
+                + [ctypes.c_long] * 16
+                + [ctypes.c_double] * 2
+                + [_DOUBLE_P] * 2
+                + [_VOID_PP]
+                + [_DOUBLE_P] * 4
+                + [_LONG_P] * 2
+            )
+        self.draws_noise = self._drawn is not None
         self._step = ctypes.cast(getattr(self._library, f"{controller.name}_step"), ctypes.c_void_p)
         self._run = self._library.smc_batch_controller
         self._run.restype = ctypes.c_int
@@ -775,29 +918,13 @@ class NativeControllerBatch:
         refused = np.zeros(runs, dtype=ctypes.c_long)
         count = -(-self.samples // stride) if stride > 0 else 0
         probes = np.full((runs, count), np.nan) if count else None
-        c = self.controller
 
         def part(lo: int, hi: int) -> int:
             if hi <= lo:
                 return 0
             chunk_noise = None if noise is None else noise[lo:hi]
             return self._run(
-                self._step,
-                int(c.real == "float"),
-                hi - lo,
-                self.samples,
-                self.n_state,
-                self.n_noise,
-                self.n_parameters,
-                len(c.parameters),
-                max(stride, 1),
-                count,
-                self.n_x,
-                self.n_r,
-                len(c.inputs),
-                len(c.controller_states),
-                self.c_at,
-                self.held_at,
+                *self._sizes(hi - lo, stride, count),
                 self.dt,
                 self.period,
                 _pointer(starts[lo:hi]),
@@ -812,6 +939,72 @@ class NativeControllerBatch:
         _over_threads(runs, threads, part, "native batch with the C controller")
         return finals, probes, refused.astype(int)
 
+    def run_drawn(
+        self,
+        starts: np.ndarray,
+        parameters: np.ndarray,
+        flags: np.ndarray,
+        seeds: Sequence[int] | np.ndarray,
+        sigmas: np.ndarray,
+        hold: int,
+        threads: int | None = None,
+        stride: int = 0,
+    ) -> tuple[np.ndarray, np.ndarray | None, np.ndarray]:
+        """As `run`, with each run's noise drawn in C (only where `draws_noise`) as
+        `NativeBatch.run_drawn` draws it: the same numbers as `run` given
+        `smc_design.simulation.loop.held_noise` of each seed, without the (runs, samples,
+        n_noise) array."""
+        starts, parameters, flags, sigmas = _contiguous(starts, parameters, flags, sigmas)
+        runs = starts.shape[0]
+        _check_draws(self._drawn, runs, self.n_noise, seeds, sigmas, hold)
+        finals = np.empty_like(starts)
+        refused = np.zeros(runs, dtype=ctypes.c_long)
+        count = -(-self.samples // stride) if stride > 0 else 0
+        probes = np.full((runs, count), np.nan) if count else None
+        drawn = self._drawn
+
+        def part(generators: Any, next_run: Any) -> int:
+            return drawn(
+                *self._sizes(runs, stride, count),
+                hold,
+                self.dt,
+                self.period,
+                _pointer(starts),
+                _pointer(parameters),
+                generators,
+                _pointer(sigmas),
+                _pointer(flags),
+                _pointer(finals),
+                None if probes is None else _pointer(probes),
+                refused.ctypes.data_as(_LONG_P),
+                next_run,
+            )
+
+        _drawn_over_threads(seeds, threads, part, "native batch with the C controller")
+        return finals, probes, refused.astype(int)
+
+    def _sizes(self, runs: int, stride: int, count: int) -> tuple[Any, ...]:
+        """The drivers' leading arguments: the C's step, whether it is float, and the sizes."""
+        c = self.controller
+        return (
+            self._step,
+            int(c.real == "float"),
+            runs,
+            self.samples,
+            self.n_state,
+            self.n_noise,
+            self.n_parameters,
+            len(c.parameters),
+            max(stride, 1),
+            count,
+            self.n_x,
+            self.n_r,
+            len(c.inputs),
+            len(c.controller_states),
+            self.c_at,
+            self.held_at,
+        )
+
 
 def _compile_controller_loop(
     compiler: str,
@@ -819,9 +1012,12 @@ def _compile_controller_loop(
     held: casadi.Function,
     controller: GeneratedController,
     folder: Path,
+    driver: str,
+    objects: Sequence[Path],
 ) -> Path:
-    """One shared library: the fixed driver, the CasADi functions ``read`` and ``held``, and
-    the controller's C compiled as C99, as it ships (each with `PORTABLE_FLAGS`)."""
+    """One shared library: the ``driver``, the CasADi functions ``read`` and ``held``, the
+    controller's C compiled as C99, as it ships, and ``objects`` (each with
+    `PORTABLE_FLAGS`)."""
     own = folder / "controller"  # its own folder: its file names cannot meet the driver's
     own.mkdir()
     for file_name, text in controller.files.items():
@@ -838,8 +1034,8 @@ def _compile_controller_loop(
         folder,
         [read, held],
         "smc_loop_functions.c",
-        _CONTROLLER_DRIVER,
-        [obj],
+        driver,
+        [obj, *objects],
         what,
     )
 

@@ -109,7 +109,11 @@ def write_build(
     """Write the package of ``built`` (`write_package`: atomic, nothing of the user's
     replaced) and the target's own files beside it (or instead of it: the target's
     ``replaces_package``), each atomically, all checked before the first is written."""
-    folder = out if isinstance(out, OutputFolder) else OutputFolder(out, force=force)
+    folder = (
+        out
+        if isinstance(out, OutputFolder)
+        else OutputFolder(out, force=force, owner=built.package.name)
+    )
     check_output(folder, built.files)
     replaced = built.target.replaces_package
     written = [] if replaced else write_package(built.package, folder, force=force)

@@ -588,5 +588,7 @@ def write_package(
     file of the same name that the toolkit did not write is not replaced unless ``force``
     (`smc_design.output.files.OutputFolder`). ``out`` may be the user's own firmware tree.
     """
-    folder = out if isinstance(out, OutputFolder) else OutputFolder(out, force=force)
+    folder = (
+        out if isinstance(out, OutputFolder) else OutputFolder(out, force=force, owner=package.name)
+    )
     return [str(path) for path in folder.write_files(package.files)]

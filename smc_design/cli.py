@@ -230,7 +230,8 @@ def _cmd_codegen(args: argparse.Namespace) -> int:
     row = target_of(args.target)
     row.refuse(args.real, design.name)  # a precision or name it cannot take: before any work
     law = design.derive()
-    out = _output_folder(args, ())
+    # a package per folder: another design's CMakeLists.txt is not replaced (owner)
+    out = _output_folder(args, (), owner=law.name)
     check_output(out, row.output_names(law.name))  # sub-folders too (the Arduino library)
     scenario = design.scenario
     period = None if scenario is None else scenario.sample_time or scenario.dt
@@ -615,11 +616,14 @@ class _BoardNames(_TargetNames):
         return list(BOARDS)
 
 
-def _output_folder(args: argparse.Namespace, names: Any) -> OutputFolder | None:
-    """The ``--out`` folder, with the files a command will write there checked before work."""
+def _output_folder(
+    args: argparse.Namespace, names: Any, owner: str | None = None
+) -> OutputFolder | None:
+    """The ``--out`` folder, with the files a command will write there checked before work
+    (``owner``: see `OutputFolder`)."""
     if not args.out:
         return None
-    out = OutputFolder(args.out, force=args.force)
+    out = OutputFolder(args.out, force=args.force, owner=owner)
     out.check(names)
     return out
 

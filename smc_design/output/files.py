@@ -54,7 +54,7 @@ import secrets
 import stat
 import warnings
 from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from enum import Enum
 from pathlib import Path
 from typing import Any
@@ -376,18 +376,24 @@ def _lstat(folder: int, name: str) -> os.stat_result | None:
 
 @dataclass(frozen=True)
 class _Stamp:
-    """What the record keeps of a file: its size (None in records of older versions) and
-    its SHA-256."""
+    """What the record keeps of a file: its size (None in records of older versions), its
+    SHA-256, and the owner it was written for (None: any, or an older version's record)."""
 
     size: int | None
     sha256: str
+    owner: str | None = None
 
     def to_json(self) -> Any:
-        return self.sha256 if self.size is None else {"size": self.size, "sha256": self.sha256}
+        if self.size is None:
+            return self.sha256
+        entry: dict[str, Any] = {"size": self.size, "sha256": self.sha256}
+        if self.owner is not None:
+            entry["owner"] = self.owner
+        return entry
 
     @staticmethod
-    def of_bytes(data: bytes) -> _Stamp:
-        return _Stamp(len(data), hashlib.sha256(data).hexdigest())
+    def of_bytes(data: bytes, owner: str | None = None) -> _Stamp:
+        return _Stamp(len(data), hashlib.sha256(data).hexdigest(), owner)
 
 
 def _stamps(value: Any) -> tuple[_Stamp, ...]:
@@ -398,9 +404,9 @@ def _stamps(value: Any) -> tuple[_Stamp, ...]:
     if isinstance(value, str):
         return (_Stamp(None, value),)
     if isinstance(value, dict):
-        size, digest = value.get("size"), value.get("sha256")
+        size, digest, owner = value.get("size"), value.get("sha256"), value.get("owner")
         if type(size) is int and size >= 0 and isinstance(digest, str):
-            return (_Stamp(size, digest),)
+            return (_Stamp(size, digest, owner if isinstance(owner, str) else None),)
     return ()
 
 
@@ -487,18 +493,25 @@ def _stamp_of(folder: int, name: str, limit: int) -> _Stamp | None:
         os.close(handle)
 
 
-def _matches(folder: int, name: str, info: os.stat_result, stamps: Sequence[_Stamp]) -> bool:
-    """Whether the file ``name`` holds one of the recorded contents: sizes first, then (only
-    for a size that fits) the digest."""
+def _matching(
+    folder: int, name: str, info: os.stat_result, stamps: Sequence[_Stamp]
+) -> list[_Stamp]:
+    """The recorded stamps whose content the file ``name`` holds (none: it is not the
+    toolkit's): sizes first, then (only for a size that fits) the digest."""
     fitting = [s for s in stamps if s.size in (None, info.st_size)]
     if not fitting or (
         all(s.size is None for s in fitting) and info.st_size > _OLD_RECORD_HASH_LIMIT
     ):
-        return False
+        return []
     actual = _stamp_of(folder, name, info.st_size)
-    return actual is not None and any(
-        s.sha256 == actual.sha256 and s.size in (None, actual.size) for s in fitting
-    )
+    if actual is None:
+        return []
+    return [s for s in fitting if s.sha256 == actual.sha256 and s.size in (None, actual.size)]
+
+
+def _matches(folder: int, name: str, info: os.stat_result, stamps: Sequence[_Stamp]) -> bool:
+    """Whether the file ``name`` holds one of the recorded contents."""
+    return bool(_matching(folder, name, info, stamps))
 
 
 def _identity(info: os.stat_result) -> tuple[int, int, int, int]:
@@ -587,6 +600,11 @@ class OutputFolder:
         The parameter name used in error messages.
     working_folder
         Allow the working folder itself (for a single named file, such as a tuned design).
+    owner
+        Whom the files are written for (a C package's design name): a file the toolkit wrote
+        here for another owner is not replaced unless ``force`` (two designs' packages in
+        one folder would share ``CMakeLists.txt``; the record keeps each file's owner).
+        ``None``: files of any owner are replaced.
 
     Raises
     ------
@@ -623,9 +641,11 @@ class OutputFolder:
         force: bool = False,
         field: str = "out",
         working_folder: bool = False,
+        owner: str | None = None,
     ) -> None:
         self.field = field
         self.force = force
+        self.owner = owner
         self.path = self._prepare(Path(path), working_folder)
         self.written: list[Path] = []  # every file written here and in sub-folders, in order
         self._root = self.path
@@ -716,6 +736,7 @@ class OutputFolder:
             self._refuse_folder(folder, name)
         child = object.__new__(OutputFolder)
         child.field, child.force, child.path = self.field, self.force, self.path / name
+        child.owner = self.owner
         child.written = self.written
         child._root, child._parts = self._root, (*self._parts, name)
         child._warned = False
@@ -813,11 +834,28 @@ class OutputFolder:
         if not stat.S_ISREG(info.st_mode):
             raise DesignError(self.field, f"{target} exists and is not a regular file")
         stamps = record.get(name, ())
-        if stamps and _matches(folder, name, info, stamps):
+        matching = _matching(folder, name, info, stamps) if stamps else []
+        other = self._other_owner(matching)
+        if matching and other is None:
             return _Checked(name, _State.OURS, stamps=stamps)
         if self.force:
             return _Checked(name, _State.FORCED, identity=_identity(info))
+        if other is not None:
+            raise OutputConflictError(
+                self.field,
+                target,
+                f"was written for {other}, not {self.owner}: one package per folder (name"
+                " another folder); force=True replaces it",
+            )
         raise OutputConflictError(self.field, target)
+
+    def _other_owner(self, matching: Sequence[_Stamp]) -> str | None:
+        """The owner the file was written for, when it is another than this folder's (None:
+        the same, no owner either side, or an older record that kept none)."""
+        owners = {s.owner for s in matching}
+        if self.owner is None or None in owners or self.owner in owners or not owners:
+            return None
+        return sorted(o for o in owners if o is not None)[0]
 
     def _still_there(self, folder: int, checked: _Checked) -> bool:
         """Whether the file checked still stands at its name (False: none stands there);
@@ -850,7 +888,8 @@ class OutputFolder:
             checked = self._check_one(folder, name, self._read_record(folder))
             with _temporary(folder, name, self.path) as temporary:
                 yield temporary.path
-                staged = _Staged(checked, temporary, _seal(folder, temporary))
+                stamp = replace(_seal(folder, temporary), owner=self.owner)
+                staged = _Staged(checked, temporary, stamp)
                 self._commit(folder, [staged])
 
     def write_text(self, name: str, text: str) -> Path:
@@ -883,7 +922,7 @@ class OutputFolder:
             temporary = stack.enter_context(_temporary(folder, checked.name, self.path))
             data = text.encode("utf-8")
             _write_all(temporary.fd, data)
-        return _Staged(checked, temporary, _Stamp.of_bytes(data))
+        return _Staged(checked, temporary, _Stamp.of_bytes(data, self.owner))
 
     def _commit(self, folder: int, staged: Sequence[_Staged]) -> None:
         """Put staged files in place. Each is recorded (beside the entry it replaces) before

@@ -52,6 +52,45 @@ def test_an_edited_generated_file_is_the_users_now(tmp_path, package):
     assert (tmp_path / "paper_nsmc.h").read_text().endswith("/* my change */\n")
 
 
+def test_another_designs_package_in_the_folder_is_not_replaced(tmp_path, package):
+    """Two packages in one firmware folder would share CMakeLists.txt: the second design's
+    replaced the first's build silently (and a design named pend_test_vectors replaced
+    pend's test program). Refused unless forced; the same design again replaces its own."""
+    other = generate(smc_design.load_design("paper_bsmc").derive())
+    write_package(package, tmp_path)
+    first = (tmp_path / "CMakeLists.txt").read_text()
+    with pytest.raises(OutputConflictError, match="written for paper_nsmc, not paper_bsmc"):
+        write_package(other, tmp_path)
+    assert (tmp_path / "CMakeLists.txt").read_text() == first
+    assert not (tmp_path / "paper_bsmc.c").exists()  # refused before the first file
+    write_package(package, tmp_path)  # its own: replaced
+    record = json.loads((tmp_path / RECORD_NAME).read_text())
+    assert record["CMakeLists.txt"]["owner"] == "paper_nsmc"
+    write_package(other, tmp_path, force=True)
+    assert "smc_paper_bsmc" in (tmp_path / "CMakeLists.txt").read_text()
+
+
+def test_a_design_whose_source_is_another_designs_test_program_is_refused(tmp_path, capsys):
+    document = json.loads(json.dumps(smc_design.load_design("pendulum_levant").document))
+    (tmp_path / "pend.toml").write_text(_toml({**document, "name": "pend"}))
+    (tmp_path / "clash.toml").write_text(_toml({**document, "name": "pend_test_vectors"}))
+    out = str(tmp_path / "c")
+    assert main(["codegen", str(tmp_path / "pend.toml"), "--out", out]) == 0
+    program = (tmp_path / "c" / "pend_test_vectors.c").read_text()
+    capsys.readouterr()
+    assert main(["codegen", str(tmp_path / "clash.toml"), "--out", out]) == 2
+    err = capsys.readouterr().err
+    assert "pend_test_vectors.c was written for pend, not pend_test_vectors" in err
+    assert "--force replaces it" in err
+    assert (tmp_path / "c" / "pend_test_vectors.c").read_text() == program
+
+
+def _toml(document: dict) -> str:
+    import tomlkit
+
+    return tomlkit.dumps(document)
+
+
 def test_not_a_regular_file_is_never_written_over_even_forced(tmp_path):
     (tmp_path / "data.csv").mkdir()
     os.mkfifo(tmp_path / "pipe.csv")

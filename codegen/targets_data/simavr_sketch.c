@@ -1,10 +1,12 @@
 /*
  * smc-design's driver of an Arduino sketch in simavr: runs the firmware (ELF), feeds the lines
  * of a text file to its USART0, one line at a time, and writes everything the sketch prints to
- * stdout. The first line goes once the sketch has printed something (its Serial is up), each
- * next one once the sketch has answered the one before with a line that does not start with
- * '#' (its comments). Unlike simavr_bridge.c it never waits for the host: the sketch's timer
- * runs on while nothing comes in.
+ * stdout. The first line goes once the sketch has printed the last line of its banner ("# out:
+ * ...", sketch.ino.j2's setup): a line fed while setup() still prints overran the Uno's 64-byte
+ * receive buffer and reached the sketch garbled. Each next line goes once the sketch has
+ * answered the one before with a line that does not start with '#' (its comments). Unlike
+ * simavr_bridge.c it never waits for the host: the sketch's timer runs on while nothing comes
+ * in.
  *
  * Usage: simavr_sketch FIRMWARE.elf MCU FREQUENCY_HZ LINES SECONDS
  * Exit codes: 0 when every line is answered, 2 when the firmware crashes or stops, 3 on bad
@@ -21,7 +23,10 @@
 #include "simavr_common.h"
 
 static int in_flight;        /* a byte handed to the USART, not yet taken */
-static int printed;          /* the sketch has printed something */
+static int ready;            /* the sketch has printed its banner's last line */
+static char start[8];        /* the first characters of the line being printed */
+static size_t start_length;
+static const char BANNER_END[] = "# out:";
 static long answers;         /* lines printed that are not comments */
 static int line_has_text;    /* the line being printed has a character other than CR */
 static int line_is_comment;  /* ... and its first one is '#' */
@@ -31,14 +36,21 @@ static void uart_output(struct avr_irq_t *irq, uint32_t value, void *param) {
     (void)irq;
     (void)param;
     putchar(c);
-    printed = 1;
     if (c == '\n') {
         if (line_has_text && !line_is_comment) {
             answers++;
         }
+        if (start_length >= sizeof BANNER_END - 1
+            && memcmp(start, BANNER_END, sizeof BANNER_END - 1) == 0) {
+            ready = 1;
+        }
         line_has_text = 0;
         line_is_comment = 0;
+        start_length = 0;
     } else if (c != '\r') {
+        if (start_length < sizeof start) {
+            start[start_length++] = c;
+        }
         if (!line_has_text) {
             line_is_comment = c == '#';
         }
@@ -112,7 +124,7 @@ int main(int argc, char **argv) {
             fflush(stdout);
             return 0;
         }
-        if (printed && !in_flight && next < length && answers >= fed) {
+        if (ready && !in_flight && next < length && answers >= fed) {
             in_flight = 1;
             if (lines[next] == '\n') {
                 fed++;

@@ -206,7 +206,12 @@ def test_the_flags_are_platform_txt_s() -> None:
     assert set(CPP_FLAGS) <= set(flags["cpp"].split())
 
 
-@pytest.mark.parametrize(("design", "period"), [("paper_nsmc", 0.001), (PENDULUM, 0.002)])
+# turtlebot3_nsmc: a line of 7 numbers longer than the Uno's 64-byte receive buffer, which
+# reached the sketch garbled while its banner was still printing (0 of 16 lines answered)
+@pytest.mark.parametrize(
+    ("design", "period"),
+    [("paper_nsmc", 0.001), (PENDULUM, 0.002), ("turtlebot3_nsmc", 0.001)],
+)
 def test_the_library_builds_for_the_uno_and_its_sketch_answers_like_the_host(
     design: object, period: float
 ) -> None:

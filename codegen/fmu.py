@@ -27,7 +27,7 @@ from pathlib import Path
 from typing import Any
 
 import smc_design
-from smc_design.core import ToolchainError, run_tool
+from smc_design.core import DesignError, ToolchainError, run_tool
 
 from .package import CPackage, codegen_data, template_environment
 from .precision import precision_of
@@ -39,12 +39,43 @@ __all__ = [
     "describe_fmu",
     "fmu_check",
     "fmu_files",
+    "fmu_names",
     "platform_folder",
 ]
 
 FMU_CODE = "controller.code"
 """The integer output holding the last return code (a dotted name no design can use)."""
 _SAMPLE_TIME = 1e-3  # s: the communication step of a design without a sampled scenario
+
+
+_GLUE_HEADER = "smc_fmi2.h"  # the FMI 2.0 declarations every FMU's sources/ holds
+
+
+def fmu_names(name: str) -> tuple[str, ...]:
+    """The files ``codegen --target fmu`` writes beside the package of design ``name``.
+
+    Raises
+    ------
+    DesignError
+        Naming ``name``, when the design's header would be the FMU's ``sources/smc_fmi2.h``
+        (on a case-insensitive file system too).
+
+    Examples
+    --------
+    >>> fmu_names("paper_nsmc")
+    ('paper_nsmc.fmu',)
+    >>> fmu_names("smc_fmi2")  # doctest: +ELLIPSIS
+    Traceback (most recent call last):
+    ...
+    smc_design.DesignError: name: 'smc_fmi2' cannot name an FMU: ...
+    """
+    if f"{name}.h".lower() == _GLUE_HEADER:
+        raise DesignError(
+            "name",
+            f"{name!r} cannot name an FMU: its header would be the FMU's own"
+            f" sources/{_GLUE_HEADER} (the FMI 2.0 declarations): rename the design",
+        )
+    return (f"{name}.fmu",)
 
 
 def _template(name: str) -> str:
@@ -274,7 +305,7 @@ def build_fmu(
         f"sources/{package.name}.c": package.files[f"{package.name}.c"].encode(),
         f"sources/{package.name}.h": package.files[f"{package.name}.h"].encode(),
         f"sources/{package.name}_fmu.c": _wrapper(package, law, period).encode(),
-        "sources/smc_fmi2.h": _template("smc_fmi2.h").encode(),
+        f"sources/{_GLUE_HEADER}": _template(_GLUE_HEADER).encode(),
         f"documentation/{package.name}.json": package.files[f"{package.name}.json"].encode(),
     }
     with tempfile.TemporaryDirectory(prefix="smc_design_fmu_") as name:

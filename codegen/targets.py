@@ -168,7 +168,7 @@ TARGETS: Mapping[str, Target] = {
             _later("fmu", "fmu_check"),
             _later("fmu", "describe_fmu"),
             timed=True,
-            outputs=lambda name: (f"{name}.fmu",),
+            outputs=_later("fmu", "fmu_names"),
             files=_later("fmu", "fmu_files"),
         ),
         Target(

@@ -3,8 +3,10 @@
  * Interface, co-simulation) that an smc-design FMU implements, declared as the standard
  * defines them (fmi-standard.org), so that the FMU's sources build without other headers.
  */
-#ifndef SMC_FMI2_H
-#define SMC_FMI2_H
+/* The guard ends in "_H_": a design's header guard, SMC_<NAME>_H, can never be it (a design
+   called fmi2 met this header's guard and lost its own declarations). */
+#ifndef SMC_FMI2_H_
+#define SMC_FMI2_H_
 
 #include <stddef.h>
 
@@ -59,4 +61,4 @@ typedef struct {
 }
 #endif
 
-#endif
+#endif /* SMC_FMI2_H_ */

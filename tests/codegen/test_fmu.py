@@ -170,3 +170,39 @@ def test_codegen_target_fmu_writes_the_fmu_beside_the_package(tmp_path) -> None:
     assert zipfile.is_zipfile(out / "paper_nsmc.fmu")
     assert (out / "notes.txt").read_text() == "mine"
     assert "valid by FMPy" in built.summary()
+
+
+# a double integrator without [parameters]: the wrapper's set_parameter had nothing to set
+# and its unused arguments stopped the build (-Werror)
+NO_PARAMETERS = {
+    "name": "no_parameters",
+    "model": {"states": ["e1", "e2"], "inputs": ["u"], "dynamics": ["e2", "u"]},
+    "surfaces": [{"expr": "e2 + 2*e1", "reaching": {"law": "exponential", "k": 1, "q": 2}}],
+}
+
+
+@pytest.mark.parametrize("name", ["no_parameters", "fmi2", "FMI2"])
+def test_a_design_without_parameters_or_named_like_the_fmi_header_builds(name, tmp_path) -> None:  # type: ignore[no-untyped-def]
+    """``fmi2`` gave the design's header the guard of the FMU's smc_fmi2.h (SMC_FMI2_H): the
+    design's declarations vanished (unknown type name 'fmi2_params')."""
+    design = smc_design.load_design({**NO_PARAMETERS, "name": name})
+    law, path = _fmu(design, "double", tmp_path, 1e-3)
+    assert not validation.validate_fmu(str(path))
+    result = fmpy.simulate_fmu(
+        str(path),
+        stop_time=0.003,
+        output_interval=1e-3,
+        start_values={"e1": 0.5, "e2": 0.0},
+        output=["u"],
+    )
+    expected = law.evaluate({"e1": 0.5, "e2": 0.0})["u"]
+    assert result["u"][-1] == pytest.approx(expected, rel=1e-12)
+
+
+def test_a_design_whose_header_would_be_the_fmi_header_is_refused_by_name() -> None:
+    from codegen.targets import TARGETS
+
+    for name in ("smc_fmi2", "SMC_FMI2"):
+        with pytest.raises(smc_design.DesignError, match=r"name: .* cannot name an FMU"):
+            TARGETS["fmu"].refuse("double", name)
+    TARGETS["host"].refuse("double", "smc_fmi2")  # only the FMU has that header

@@ -616,6 +616,14 @@ class _BoardNames(_TargetNames):
         return list(BOARDS)
 
 
+def _path_text(text: str) -> str:
+    """An ``--out`` path as typed: refused when empty (or blank), which no command can write
+    to (``--out ""`` ended in an internal error, or wrote nothing, or the working folder)."""
+    if not text.strip():
+        raise argparse.ArgumentTypeError("empty: name a folder (or a file for tune)")
+    return text
+
+
 def _output_folder(
     args: argparse.Namespace, names: Any, owner: str | None = None
 ) -> OutputFolder | None:
@@ -735,6 +743,7 @@ def _build_parser() -> argparse.ArgumentParser:
     )
     bounds.add_argument(
         "--out",
+        type=_path_text,
         metavar="DIR",
         help="write the figure bounds.png here (and differentiator_<observer>.png)",
     )
@@ -744,7 +753,9 @@ def _build_parser() -> argparse.ArgumentParser:
 
     gen = commands.add_parser("codegen", help="generate, compile and verify the C controller")
     gen.add_argument("design", metavar="DESIGN", help="design file or built-in name")
-    gen.add_argument("--out", metavar="DIR", required=True, help="the C package directory")
+    gen.add_argument(
+        "--out", type=_path_text, metavar="DIR", required=True, help="the C package directory"
+    )
     gen.add_argument("--real", choices=["double", "float"], default="double")
     gen.add_argument("--backend", choices=["native", "casadi"], default="native")
     gen.add_argument(
@@ -788,14 +799,21 @@ def _build_parser() -> argparse.ArgumentParser:
         metavar="SHARE",
         help="share of the sample period kept free in the rate statement (default 0.5)",
     )
-    pil.add_argument("--out", metavar="DIR", help="write pil.json, pil.png and pil_cost.png here")
+    pil.add_argument(
+        "--out",
+        type=_path_text,
+        metavar="DIR",
+        help="write pil.json, pil.png and pil_cost.png here",
+    )
     pil.add_argument("--json", action="store_true", help="one JSON object on stdout")
     pil.add_argument("--force", action="store_true", help=_FORCE_HELP)
     pil.set_defaults(handler=_cmd_pil)
 
     tune = commands.add_parser("tune", help="tune the gains by optimization")
     tune.add_argument("design", metavar="DESIGN", help="design file or built-in name")
-    tune.add_argument("--out", metavar="FILE", required=True, help="the tuned design file")
+    tune.add_argument(
+        "--out", type=_path_text, metavar="FILE", required=True, help="the tuned design file"
+    )
     tune.add_argument(
         "--method", default="differential_evolution", choices=["differential_evolution", "ipopt"]
     )
@@ -844,7 +862,9 @@ def _build_parser() -> argparse.ArgumentParser:
     robust.add_argument(
         "--worst", type=int, default=5, metavar="K", help="write the K worst samples (default 5)"
     )
-    robust.add_argument("--out", metavar="DIR", help="summary, samples.csv, figures, worst cases")
+    robust.add_argument(
+        "--out", type=_path_text, metavar="DIR", help="summary, samples.csv, figures, worst cases"
+    )
     robust.add_argument(
         "--controller",
         choices=("law", "c"),
@@ -864,7 +884,9 @@ def _build_parser() -> argparse.ArgumentParser:
 
     run = commands.add_parser("run", help="the whole pipeline and its report")
     run.add_argument("design", metavar="DESIGN", help="design file or built-in name")
-    run.add_argument("--out", metavar="DIR", required=True, help="report, figures, C package")
+    run.add_argument(
+        "--out", type=_path_text, metavar="DIR", required=True, help="report, figures, C package"
+    )
     run.add_argument(
         "--tune",
         action="store_true",
@@ -889,13 +911,15 @@ def _build_parser() -> argparse.ArgumentParser:
 
     sim = commands.add_parser("simulate", help="closed-loop simulation of the design's scenario")
     sim.add_argument("design", metavar="DESIGN", help="design file or built-in name")
-    sim.add_argument("--out", metavar="DIR", help="write CSV and PNG figures here")
+    sim.add_argument("--out", type=_path_text, metavar="DIR", help="write CSV and PNG figures here")
     sim.add_argument("--json", action="store_true", help="one JSON object on stdout")
     sim.add_argument("--force", action="store_true", help=_FORCE_HELP)
     sim.set_defaults(handler=_cmd_simulate)
 
     paper = commands.add_parser("paper", help="the paper's Table 4 and Figs. 4-7")
-    paper.add_argument("--out", metavar="DIR", required=True, help="write table4.* and fig*.png")
+    paper.add_argument(
+        "--out", type=_path_text, metavar="DIR", required=True, help="write table4.* and fig*.png"
+    )
     paper.add_argument("--json", action="store_true", help="one JSON object on stdout")
     paper.add_argument("--force", action="store_true", help=_FORCE_HELP)
     paper.set_defaults(handler=_cmd_paper)

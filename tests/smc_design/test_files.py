@@ -200,3 +200,24 @@ def test_out_below_a_file_is_one_line(tmp_path, capsys):
     assert main(["simulate", "paper_nsmc", "--out", str(tmp_path / "plain" / "sub")]) == 2
     err = capsys.readouterr().err.strip()
     assert err.startswith("smc-design: error: --out: cannot create") and "\n" not in err
+
+
+@pytest.mark.parametrize(
+    "command",
+    [
+        ["codegen", "paper_nsmc"],
+        ["simulate", "paper_nsmc"],
+        ["run", "paper_nsmc"],
+        ["tune", "paper_nsmc"],
+        ["pil", "paper_nsmc"],
+        ["bounds", "paper_nsmc"],
+        ["robust", "paper_nsmc"],
+        ["paper"],
+    ],
+)
+@pytest.mark.parametrize("out", ["", "  "])
+def test_an_empty_out_is_a_usage_error_of_every_command(command, out, capsys):
+    """``--out ""`` ended codegen in an internal error; simulate, pil and bounds wrote
+    nothing and run took it for the working folder."""
+    assert main([*command, "--out", out]) == 2
+    assert "--out: empty: name a folder" in capsys.readouterr().err

@@ -51,7 +51,9 @@ import json
 import os
 import re
 import secrets
+import signal
 import stat
+import threading
 import warnings
 from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, replace
@@ -237,15 +239,60 @@ class _Temporary:
 def _temporary(folder: int, name: str, shown: Path) -> Iterator[_Temporary]:
     """A new temporary for ``name`` in the folder open as ``folder``, removed on the way out
     (it is gone already once renamed into place)."""
-    temporary_file, handle = _create_temporary(folder, name)
+    held = _hold_signals()
+    try:
+        temporary_file, handle = _create_temporary(folder, name)
+    except BaseException:
+        _release_signals(held)
+        raise
     temporary = _Temporary(temporary_file, shown / temporary_file, handle)
     try:
+        # a Ctrl-C that came while the file was made is raised here, where it is removed
+        _release_signals(held)
         yield temporary
     finally:
         with contextlib.suppress(OSError):
             os.unlink(temporary_file, dir_fd=folder)
         for fd in temporary.fds:
             os.close(fd)
+
+
+_HELD_SIGNALS = tuple(
+    getattr(signal, name) for name in ("SIGINT", "SIGTERM") if hasattr(signal, name)
+)
+
+
+def _hold_signals() -> tuple[dict[int, Any], list[int]] | None:
+    """Hold Ctrl-C and SIGTERM: their handlers are replaced by one that notes them (the
+    handlers before and the list of what came; None outside the main thread, where Python
+    runs no handler). One that came between a temporary's creation and the block that
+    removes it left the file behind (1 interrupted codegen in 10). A signal mask would not
+    do: the process's other threads take the signal for it."""
+    if threading.current_thread() is not threading.main_thread() or any(
+        signal.getsignal(number) is None for number in _HELD_SIGNALS
+    ):
+        return None  # (a handler set outside Python could not be put back)
+    came: list[int] = []
+    before = {}
+    try:
+        for number in _HELD_SIGNALS:
+            before[number] = signal.signal(number, lambda number, _: came.append(number))
+    except (ValueError, OSError):  # pragma: no cover - an embedding that owns the signals
+        _release_signals((before, []))
+        return None
+    return before, came
+
+
+def _release_signals(held: tuple[dict[int, Any], list[int]] | None) -> None:
+    """Put back the handlers `_hold_signals` replaced and raise again what came meanwhile:
+    its handler runs now (Ctrl-C's KeyboardInterrupt at the caller's next instruction)."""
+    if held is None:
+        return
+    before, came = held
+    for number, handler in before.items():
+        signal.signal(number, handler)
+    for number in dict.fromkeys(came):
+        signal.raise_signal(number)
 
 
 def _create_temporary(folder: int, name: str) -> tuple[str, int]:

@@ -525,3 +525,29 @@ def test_simulate_keeps_a_figure_the_user_saves_while_it_draws(tmp_path, capsys,
     assert "trajectory.png appeared while smc-design was writing" in one_line_error(capsys)
     assert (out / "trajectory.png").read_bytes() == b"the user's figure"
     assert leftovers(out) == []
+
+
+@pytest.mark.parametrize("what", ["write", "open"])
+def test_ctrl_c_as_a_temporary_is_made_leaves_none(tmp_path, monkeypatch, what):
+    """A Ctrl-C between a temporary's creation and the block that removes it left a 0-byte
+    .<name>.smc-tmp-* behind (1 interrupted codegen in 10): held until that block runs."""
+    import signal
+
+    from smc_design.output import files
+
+    made = files._create_temporary
+
+    def interrupted(folder, name):
+        made_now = made(folder, name)
+        os.kill(os.getpid(), signal.SIGINT)  # arrives while the temporary is being made
+        return made_now
+
+    folder = files.OutputFolder(tmp_path) if what == "write" else None
+    monkeypatch.setattr(files, "_create_temporary", interrupted)
+    with pytest.raises(KeyboardInterrupt):
+        if folder is not None:
+            folder.write_text("law.txt", "u = -k*s")
+        else:
+            files.OutputFolder(tmp_path)  # its write check makes a temporary too
+    assert not [p.name for p in tmp_path.iterdir() if files.is_temporary_name(p.name)]
+    assert not (tmp_path / "law.txt").exists()

@@ -1041,9 +1041,13 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 
 def _dispatch(argv: Sequence[str] | None) -> int:
-    """Parse and run one command; every failure one line and its exit code."""
+    """Parse and run one command; every failure one line and its exit code (and, with
+    ``--json``, the error as the one JSON object on stdout)."""
+    words = list(sys.argv[1:] if argv is None else argv)
+    fail = partial(_failed, "--json" in words)
     try:
-        args = _build_parser().parse_args(argv)
+        args = _build_parser().parse_args(words)
+        fail = partial(_failed, bool(getattr(args, "json", False)))
         handler: Callable[[argparse.Namespace], int] = args.handler
         with warnings.catch_warnings():
             warnings.showwarning = _one_line_warning
@@ -1052,35 +1056,43 @@ def _dispatch(argv: Sequence[str] | None) -> int:
             warnings.filterwarnings("ignore", category=RuntimeWarning)
             return handler(args)
     except DesignError as exc:
-        print(f"smc-design: error: {_as_flags(exc)}", file=sys.stderr)
-        return EXIT_BAD_INPUT
+        return fail(EXIT_BAD_INPUT, _as_flags(exc))
     except OutputWriteError as exc:  # a full disk: nothing half-written, run again later
-        print(f"smc-design: error: {_as_flags(exc)}", file=sys.stderr)
-        return EXIT_FAILURE
+        return fail(EXIT_FAILURE, _as_flags(exc))
     except _UsageError as exc:
-        print(f"smc-design: error: {exc}", file=sys.stderr)
-        return EXIT_BAD_INPUT
+        return fail(EXIT_BAD_INPUT, str(exc))
     except SimulationError as exc:
-        print(f"smc-design: error: {exc}", file=sys.stderr)
-        return EXIT_FAILURE
+        return fail(EXIT_FAILURE, str(exc))
     except (ToolchainError, CheckFailedError) as exc:  # a tool, or the C it made, failed
-        print(f"smc-design: error: {' '.join(str(exc).split())}", file=sys.stderr)
-        return EXIT_FAILURE
+        return fail(EXIT_FAILURE, " ".join(str(exc).split()))
     except KeyboardInterrupt:
-        print("smc-design: interrupted", file=sys.stderr)
-        return 130
+        return fail(130, "interrupted", line="smc-design: interrupted")
     except BrokenPipeError:  # the reader stopped (`| head`): what it took is what it wanted
         _stdout_to_devnull()
         return EXIT_OK
     except Exception as exc:
         if os.environ.get("SMC_DESIGN_DEBUG"):
             raise
-        print(
-            f"smc-design: internal error: {type(exc).__name__}: {exc}"
-            " (set SMC_DESIGN_DEBUG=1 for a traceback)",
-            file=sys.stderr,
-        )
-        return EXIT_FAILURE
+        message = f"{type(exc).__name__}: {exc} (set SMC_DESIGN_DEBUG=1 for a traceback)"
+        line = f"smc-design: internal error: {message}"
+        return fail(EXIT_FAILURE, message, line=line, kind="internal error")
+
+
+_KINDS = {EXIT_BAD_INPUT: "bad input", EXIT_FAILURE: "failure", 130: "interrupted"}
+
+
+def _failed(
+    as_json: bool, code: int, message: str, *, line: str | None = None, kind: str | None = None
+) -> int:
+    """Report a failure: its line on stderr (``smc-design: error: <message>`` unless
+    ``line``), and with ``as_json`` the error as stdout's one JSON object (``kind`` by the
+    exit code unless given); returns ``code``."""
+    print(line or f"smc-design: error: {message}", file=sys.stderr)
+    if as_json:
+        error = {"exit": code, "kind": kind or _KINDS[code], "message": message}
+        with contextlib.suppress(BrokenPipeError):
+            _print_json({"error": error})
+    return code
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -107,7 +107,8 @@ def test_derive_text_and_latex(capsys):
 def test_bad_arguments_exit_2_with_one_line(capsys, argv):
     assert main(argv) == 2
     captured = capsys.readouterr()
-    assert captured.out == ""
+    # stdout: nothing, or with --json the error as its one object
+    assert captured.out == "" or json.loads(captured.out)["error"]["exit"] == 2
     assert captured.err.count("\n") == 1 and captured.err.startswith("smc-design: error: ")
 
 
@@ -168,3 +169,20 @@ def test_a_reader_that_stops_early_is_not_an_error():
     process.stderr.close()
     assert process.wait(timeout=120) == 0, stderr
     assert first and stderr == ""
+
+
+@pytest.mark.parametrize(
+    ("argv", "code", "kind"),
+    [
+        (["codegen", "no_such_design", "--out", "x", "--json"], 2, "bad input"),
+        (["derive", "paper_nsmc", "--json", "--no-such-flag"], 2, "bad input"),
+        (["robust", "paper_nsmc", "--json", "--samples", "0"], 2, "bad input"),
+    ],
+)
+def test_a_failure_with_json_is_the_one_json_object_on_stdout(argv, code, kind, capsys):
+    """A script that parses stdout met an empty string when a --json command failed."""
+    assert main(argv) == code
+    out, err = capsys.readouterr()
+    error = json.loads(out)["error"]
+    assert error["exit"] == code and error["kind"] == kind
+    assert err.strip() == f"smc-design: error: {error['message']}"

@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import math
 import re
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
 from smc_design.core import DesignError
@@ -15,9 +15,11 @@ from .precision import Precision
 
 __all__ = [
     "C_NAME",
+    "SIGNIFICANT_CHARACTERS",
     "Refusal",
     "c_member",
     "c_name",
+    "check_significant",
     "cmake_target",
     "finite_or_fail",
     "literal",
@@ -26,6 +28,60 @@ __all__ = [
 ]
 
 C_NAME = re.compile(r"[A-Za-z][A-Za-z0-9_]{0,62}\Z")  # a plain C identifier
+
+
+SIGNIFICANT_CHARACTERS = 63
+"""The initial characters of an identifier or macro name that C99 guarantees significant
+(5.2.4.1); MISRA C:2012 rules 5.2, 5.4 and 5.5 want names distinct within them."""
+
+_C_COMMENT_OR_STRING = re.compile(r'/\*.*?\*/|//[^\n]*|"(?:\\.|[^"\\\n])*"', re.DOTALL)
+_C_IDENTIFIER = re.compile(r"\b[A-Za-z_][A-Za-z0-9_]*\b")
+
+
+def check_significant(texts: Sequence[str], names: Mapping[str, str]) -> None:
+    """Refuse generated C in which two identifiers agree in their first
+    `SIGNIFICANT_CHARACTERS` characters (a compiler may take them as one), naming the
+    longest design name both contain, from ``names`` (name -> its field).
+
+    Examples
+    --------
+    >>> check_significant(["int a_step(void);"], {"a": "name"})
+    >>> long = "e" * 62
+    >>> check_significant([f"double v_{long}1_, v_{long}2_;"], {f"{long}1": "model.states"})
+    Traceback (most recent call last):
+    ...
+    smc_design.DesignError: model.states: 'eeeeeeeeeeeeeeeeeeeeeeeeeeeeeeeeeeeeeeee...' (63 characters) ...
+    """
+    seen: dict[str, str] = {}
+    code = "\n".join(_C_COMMENT_OR_STRING.sub(" ", text) for text in texts)
+    for identifier in sorted(set(_C_IDENTIFIER.findall(code))):
+        head = identifier[:SIGNIFICANT_CHARACTERS]
+        other = seen.setdefault(head, identifier)
+        if other == identifier:
+            continue
+        # macros hold the names in upper case
+        inside = [n for n in names if _holds(identifier, n) and _holds(other, n)] or [
+            n for n in names if _holds(identifier, n) or _holds(other, n)
+        ]
+        culprit = max(inside, key=len, default="")
+        field = names.get(culprit, "name")
+        shown = culprit if len(culprit) <= 40 else culprit[:40] + "..."
+        raise DesignError(
+            field,
+            f"{shown!r} ({len(culprit)} characters) is too long for the C: the generated"
+            f" {_abridged(other)} and {_abridged(identifier)} agree in their first"
+            f" {SIGNIFICANT_CHARACTERS} characters, which a C99 compiler may take as one name"
+            " (MISRA C:2012 rules 5.2, 5.4): shorten it",
+        )
+
+
+def _holds(identifier: str, name: str) -> bool:
+    return name in identifier or name.upper() in identifier
+
+
+def _abridged(identifier: str) -> str:
+    """A long identifier by its start and its end (where two that agree differ)."""
+    return identifier if len(identifier) <= 40 else f"{identifier[:12]}...{identifier[-24:]}"
 
 
 def literal(value: float, precision: Precision, field: str = "parameters") -> str:

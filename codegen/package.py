@@ -36,6 +36,7 @@ from .abi import (
     Refusal,
     c_member,
     c_name,
+    check_significant,
     cmake_target,
     finite_or_fail,
     literal,
@@ -535,14 +536,30 @@ def generate(
         "law": {n: str(e) for n, e in law.inputs.items()},
     }
     header, source, vectors_program, cmake, manifest_file = package_files(name)
+    header_text = environment.get_template("header.h.j2").render(context)
+    source_text = environment.get_template("source.c.j2").render(context)
+    check_significant([header_text, source_text], _name_fields(law))
     files = {
-        header: environment.get_template("header.h.j2").render(context),
-        source: environment.get_template("source.c.j2").render(context),
+        header: header_text,
+        source: source_text,
         vectors_program: environment.get_template("test_vectors.c.j2").render(context),
         cmake: environment.get_template("CMakeLists.txt.j2").render(context),
         manifest_file: json.dumps(manifest, indent=2) + "\n",
     }
     return CPackage(name, real, backend, files, manifest)
+
+
+def _name_fields(law: smc_design.ControlLaw) -> dict[str, str]:
+    """Each name of the law that reaches the C, and the field it comes from (longer names
+    first where one is another's part does not matter: `check_significant` takes the
+    longest)."""
+    fields = {n: "model.states" for n in law.signal_names}
+    fields.update({n: "model.references" for n in law.reference_names})
+    fields.update({n: "model.inputs" for n in law.inputs})
+    fields.update({n: "parameters" for n in law.parameters})
+    fields.update({n: "controller.states" for n in law.controller_states})
+    fields[law.name] = "name"
+    return fields
 
 
 def with_verification(

@@ -75,6 +75,41 @@ def test_a_hostile_design_has_no_undocumented_finding(misra, stateful):
         assert report.undocumented == (), undocumented(report)
 
 
+def _long_names(design: int, signal: int) -> dict:
+    """A double integrator under super-twisting whose design name has ``design``
+    characters and whose states and gains ``signal`` (each pair differing in its last)."""
+    e1, e2 = "e" * (signal - 1) + "1", "e" * (signal - 1) + "2"
+    k1, k2 = "k" * (signal - 1) + "1", "k" * (signal - 1) + "2"
+    return {
+        "name": "a" * design,
+        "model": {"states": [e1, e2], "inputs": ["u"], "dynamics": [e2, "u"]},
+        "parameters": {k1: 8.0, k2: 30.0},
+        "surfaces": [
+            {"expr": f"{e2} + 2*{e1}", "reaching": {"law": "super_twisting", "k1": k1, "k2": k2}}
+        ],
+    }
+
+
+@pytest.mark.parametrize(
+    ("design", "signal", "field"), [(63, 10, "name"), (20, 63, "model.states")]
+)
+def test_names_too_long_for_distinct_c_identifiers_are_refused_by_field(design, signal, field):
+    """Names of 63 characters (the schema's most) made identifiers that agree in their first
+    63 (SMC_<NAME>_ERR_NONFINITE_INPUT and _OUTPUT; v_<state>_): 9 undocumented MISRA
+    findings (5.2, 5.4) of a valid design."""
+    law = smc_design.load_design(_long_names(design, signal)).derive()
+    with pytest.raises(smc_design.DesignError, match=f"^{field}: .* too long for the C"):
+        generate(law)
+
+
+@pytest.mark.slow
+def test_the_longest_names_the_c_takes_have_no_misra_finding(misra):
+    law = smc_design.load_design(_long_names(40, 60)).derive()
+    for real in PRECISIONS:
+        report = check_package(generate(law, real))
+        assert report.status == "checked" and not report.counts(), undocumented(report)
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("name", ["paper_nsmc", "paper_nsmc_sta"])
 def test_the_casadi_backend_deviates_only_inside_casadis_code(misra, paper_laws, name):

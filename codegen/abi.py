@@ -48,9 +48,10 @@ def check_significant(texts: Sequence[str], names: Mapping[str, str]) -> None:
     >>> check_significant(["int a_step(void);"], {"a": "name"})
     >>> long = "e" * 62
     >>> check_significant([f"double v_{long}1_, v_{long}2_;"], {f"{long}1": "model.states"})
+    ... # doctest: +ELLIPSIS
     Traceback (most recent call last):
     ...
-    smc_design.DesignError: model.states: 'eeeeeeeeeeeeeeeeeeeeeeeeeeeeeeeeeeeeeeee...' (63 characters) ...
+    smc_design.DesignError: model.states: 'eeee...' (63 characters) is too long for the C: ...
     """
     seen: dict[str, str] = {}
     code = "\n".join(_C_COMMENT_OR_STRING.sub(" ", text) for text in texts)

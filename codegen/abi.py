@@ -85,18 +85,35 @@ def _abridged(identifier: str) -> str:
     return identifier if len(identifier) <= 40 else f"{identifier[:12]}...{identifier[-24:]}"
 
 
-def literal(value: float, precision: Precision, field: str = "parameters") -> str:
+def literal(
+    value: float, precision: Precision, field: str = "parameters", nonzero: bool = False
+) -> str:
     """A C literal of ``value`` in the precision (``1.5F`` for float), always finite.
+
+    A value below the type's smallest number is written as 0, or with ``nonzero`` (a gain,
+    a period) refused naming ``field``: a gain of 1e-300 in float became 0.0F silently, and
+    the check then compared no point.
 
     Examples
     --------
     >>> from codegen.precision import PRECISIONS
     >>> literal(2.0, PRECISIONS["float"]), literal(0.1, PRECISIONS["double"])
     ('2.0F', '0.1')
+    >>> literal(1e-300, PRECISIONS["float"], "parameters.lam", nonzero=True)
+    Traceback (most recent call last):
+    ...
+    smc_design.DesignError: parameters.lam: the value 1e-300 is below a float's smallest ...
     """
     if not math.isfinite(value):
         raise DesignError("parameters", f"{value!r} is not a finite number")
     precision.check_range(value, field, "the value")
+    if nonzero and value and not precision.stored(value):
+        raise DesignError(
+            field,
+            f"the value {value:g} is below a {precision.name}'s smallest number"
+            f" ({precision.true_min:.2g}): it would be 0 in the C; generate the controller"
+            " with --real double, or rescale",
+        )
     value = precision.stored(value)
     text = repr(float(value))
     if "e" not in text and "." not in text:

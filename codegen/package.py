@@ -473,7 +473,7 @@ def generate(
                 "name": c_member(check_identifier(n, "parameters"), "parameters"),
                 "design_name": n,
                 "default": repr(v),
-                "literal": literal(v, precision, f"parameters.{n}"),
+                "literal": literal(v, precision, f"parameters.{n}", nonzero=True),
             }
             for n, v in law.parameters.items()
         ],

@@ -481,7 +481,7 @@ def _judge(
         result.failures.append(
             f"the law is too ill-conditioned in {result.real} for the check to tell a wrong C"
             f" from rounding at {100 * (1 - telling.mean()):.0f} % of the points: narrow"
-            " [codegen] ranges, or use --real double"
+            " [codegen] ranges" + (", or use --real double" if result.real != "double" else "")
         )
 
 

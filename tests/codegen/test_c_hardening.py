@@ -651,3 +651,23 @@ def test_a_killed_codegen_takes_its_running_tool_with_it(tmp_path):
     process.send_signal(signal.SIGKILL)
     process.wait(timeout=60)
     assert_gone(pid_file)
+
+
+def _scaled(lam: float, surface: str = "e2 + e1/lam") -> smc_design.ControlLaw:
+    return smc_design.load_design(
+        {
+            "name": "scaled",
+            "model": DOUBLE_INTEGRATOR_MODEL,
+            "parameters": {"lam": lam},
+            "surfaces": [{"expr": surface, "reaching": {"law": "exponential", "k": 1, "q": 2}}],
+        }
+    ).derive()
+
+
+def test_a_gain_a_float_would_hold_as_zero_is_refused_by_name():
+    """lam = 1e-300 was written 0.0F: the float C divided by zero, and the check compared
+    none of its points without naming the parameter."""
+    law = _scaled(1e-300)
+    with pytest.raises(smc_design.DesignError, match=r"^parameters\.lam: .* below a float's"):
+        generate(law, "float")
+    assert "1e-300" in generate(law, "double").files["scaled.c"]

@@ -268,6 +268,11 @@ def levant_rates(
     """
     n = len(z) - 1
     e = z[0] - f
+    # numbers in 30 digits: an integer L left L^(1/(k+1)) a radical, and the powers of
+    # products of radicals over the levels took sympy minutes (L = 50 did not derive; 100
+    # did); each gain is then the double nearest its value
+    big_l = _precise(big_l)
+    lambdas = [_precise(g) for g in lambdas]
     scale: sympy.Expr = sympy.Integer(1)  # A_i
     power: sympy.Expr = sympy.Integer(1)  # r_i
     rates: list[sympy.Expr] = []
@@ -275,7 +280,8 @@ def levant_rates(
         k = n - i  # the gain lambda_k acts at level i
         p = sympy.Rational(k, k + 1)
         gain = lambdas[k] * big_l ** sympy.Rational(1, k + 1) * scale**p
-        correction = -gain * (sig(e, power * p) if k else sympy.sign(e))
+        shown = sympy.Float(gain, 15) if gain.is_number else gain
+        correction = -shown * (sig(e, power * p) if k else sympy.sign(e))
         rates.append(correction + (z[i + 1] if i < n else 0))
         scale, power = gain, power * p  # e_(i+1) = -correction
     if taylor:
@@ -289,6 +295,12 @@ def levant_rates(
             for j, rate in enumerate(rates)
         ]
     return rates
+
+
+def _precise(value: sympy.Expr) -> sympy.Expr:
+    """A number as a sympy Float of 30 digits (a gain named by a parameter stays its
+    symbol)."""
+    return sympy.Float(value, 30) if value.is_number else value
 
 
 def _levant(spec: ObserverSpec, model: ErrorModel) -> tuple[list[sympy.Expr], list[GainCheck]]:

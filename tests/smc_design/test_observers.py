@@ -513,3 +513,26 @@ def test_a_custom_rate_may_name_a_state_for_its_estimate() -> None:
     assert symbol("xh2") in rates["xh1"].free_symbols
     result = smc_design.simulate(smc_design.load_design(pendulum([observer])))
     assert result.metrics["convergence_time"] is not None
+
+
+@pytest.mark.parametrize("big_l", [50.0, 400.0, 7.0])
+def test_a_levant_observer_of_any_l_derives_with_numeric_gains(big_l: float) -> None:
+    """L = 50 or 400 (pendulum_levant's 100 otherwise) left L^(1/3) a radical whose powers
+    sympy expanded over the levels for minutes: derive never ended. The gains are numbers."""
+    from importlib import resources
+
+    from smc_design.schema.design import tomllib
+
+    text = (resources.files("smc_design") / "designs" / "pendulum_levant.toml").read_text()
+    document = tomllib.loads(text)
+    document["observers"][0]["L"] = big_l
+    law = smc_design.load_design(document).derive()
+    rates = [law.controller_states[n] for n in law.controller_states if n.startswith("diff_z")]
+    radicals = [
+        a for r in rates for a in sympy.preorder_traversal(r) if a.is_Pow and a.base.is_number
+    ]
+    assert radicals == []
+    last = rates[-1]  # z_2' = -lambda_0 L sign(z_0 - e1) (+ its Taylor terms: none)
+    assert float(last.coeff(sympy.sign(symbol("diff_z0") - symbol("e1")))) == pytest.approx(
+        -1.1 * big_l, rel=1e-15
+    )

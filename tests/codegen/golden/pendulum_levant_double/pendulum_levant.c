@@ -70,8 +70,8 @@ int pendulum_levant_step(const pendulum_levant_params *p, pendulum_levant_state 
         if (!(fabs(det_g) > 2e-11)) {
             code = SMC_PENDULUM_LEVANT_ERR_SINGULAR;
         } else {
-            const pendulum_levant_real rate_0 = ((1.0/2.0)*dt*c->diff_z2_) + c->diff_z1_ - (9.2831776672255578*t_3*exp((2.0/3.0)*t_4));
-            const pendulum_levant_real rate_1 = c->diff_z2_ - (45.702461368352481*t_3*exp((1.0/3.0)*t_4));
+            const pendulum_levant_real rate_0 = ((1.0/2.0)*dt*c->diff_z2_) + c->diff_z1_ - (9.2831776672255586*t_3*exp((2.0/3.0)*t_4));
+            const pendulum_levant_real rate_1 = c->diff_z2_ - (45.702461368352473*t_3*exp((1.0/3.0)*t_4));
             const pendulum_levant_real rate_2 = -110.00000000000001*t_3;
             const pendulum_levant_real next_0 = c->diff_z0_ + (dt * rate_0);
             const pendulum_levant_real next_1 = c->diff_z1_ + (dt * rate_1);

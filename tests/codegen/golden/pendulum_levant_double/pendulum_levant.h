@@ -68,7 +68,7 @@ void pendulum_levant_default_params(pendulum_levant_params *p);
 
 /* The controller's internal states (its integrals and filters), in manifest order. */
 typedef struct {
-    pendulum_levant_real diff_z0_; /* diff_z0: d/dt = T_s*diff_z2/2 + diff_z1 - 2.0*10**(2/3)*Abs(diff_z0 - e1)**(2/3)*sign(diff_z0 - e1) */
+    pendulum_levant_real diff_z0_; /* diff_z0: d/dt = T_s*diff_z2/2 + diff_z1 - 9.28317766722556*Abs(diff_z0 - e1)**(2/3)*sign(diff_z0 - e1) */
     pendulum_levant_real diff_z1_; /* diff_z1: d/dt = diff_z2 - 45.7024613683525*Abs(diff_z0 - e1)**(1/3)*sign(diff_z0 - e1) */
     pendulum_levant_real diff_z2_; /* diff_z2: d/dt = -110.0*sign(diff_z0 - e1) */
 } pendulum_levant_state;

@@ -699,11 +699,11 @@ int turtlebot3_encoders_step(const turtlebot3_encoders_params *p, turtlebot3_enc
             if (!(fabs(det_g) > 3.07e-08)) {
                 code = SMC_TURTLEBOT3_ENCODERS_ERR_SINGULAR;
             } else {
-                const turtlebot3_encoders_real rate_0 = (t_75*c->wr_z2_) + (34.19951893353394*t_77*exp((2.0/3.0)*t_78)) + c->wr_z1_;
-                const turtlebot3_encoders_real rate_1 = (620.27783130002061*t_77*exp((1.0/3.0)*t_78)) + c->wr_z2_;
+                const turtlebot3_encoders_real rate_0 = (t_75*c->wr_z2_) + (34.199518933533938*t_77*exp((2.0/3.0)*t_78)) + c->wr_z1_;
+                const turtlebot3_encoders_real rate_1 = (620.27783130002058*t_77*exp((1.0/3.0)*t_78)) + c->wr_z2_;
                 const turtlebot3_encoders_real rate_2 = 5500.0*t_77;
-                const turtlebot3_encoders_real rate_3 = (t_75*c->wl_z2_) + (34.19951893353394*t_80*exp((2.0/3.0)*t_81)) + c->wl_z1_;
-                const turtlebot3_encoders_real rate_4 = (620.27783130002061*t_80*exp((1.0/3.0)*t_81)) + c->wl_z2_;
+                const turtlebot3_encoders_real rate_3 = (t_75*c->wl_z2_) + (34.199518933533938*t_80*exp((2.0/3.0)*t_81)) + c->wl_z1_;
+                const turtlebot3_encoders_real rate_4 = (620.27783130002058*t_80*exp((1.0/3.0)*t_81)) + c->wl_z2_;
                 const turtlebot3_encoders_real rate_5 = 5500.0*t_80;
                 const turtlebot3_encoders_real rate_6 = t_83*cos(t_82);
                 const turtlebot3_encoders_real rate_7 = t_83*sin(t_82);

@@ -90,11 +90,11 @@ void turtlebot3_encoders_default_params(turtlebot3_encoders_params *p);
 
 /* The controller's internal states (its integrals and filters), in manifest order. */
 typedef struct {
-    turtlebot3_encoders_real wr_z0_; /* wr_z0: d/dt = T_s*wr_z2/2 + wr_z1 - 20.0*5**(1/3)*Abs(phi_R - wr_z0)**(2/3)*sign(-phi_R + wr_z0) */
-    turtlebot3_encoders_real wr_z1_; /* wr_z1: d/dt = wr_z2 - 438.60266073193*sqrt(2)*Abs(phi_R - wr_z0)**(1/3)*sign(-phi_R + wr_z0) */
+    turtlebot3_encoders_real wr_z0_; /* wr_z0: d/dt = T_s*wr_z2/2 + wr_z1 - 34.1995189335339*Abs(phi_R - wr_z0)**(2/3)*sign(-phi_R + wr_z0) */
+    turtlebot3_encoders_real wr_z1_; /* wr_z1: d/dt = wr_z2 - 620.277831300021*Abs(phi_R - wr_z0)**(1/3)*sign(-phi_R + wr_z0) */
     turtlebot3_encoders_real wr_z2_; /* wr_z2: d/dt = -5500.0*sign(-phi_R + wr_z0) */
-    turtlebot3_encoders_real wl_z0_; /* wl_z0: d/dt = T_s*wl_z2/2 + wl_z1 - 20.0*5**(1/3)*Abs(phi_L - wl_z0)**(2/3)*sign(-phi_L + wl_z0) */
-    turtlebot3_encoders_real wl_z1_; /* wl_z1: d/dt = wl_z2 - 438.60266073193*sqrt(2)*Abs(phi_L - wl_z0)**(1/3)*sign(-phi_L + wl_z0) */
+    turtlebot3_encoders_real wl_z0_; /* wl_z0: d/dt = T_s*wl_z2/2 + wl_z1 - 34.1995189335339*Abs(phi_L - wl_z0)**(2/3)*sign(-phi_L + wl_z0) */
+    turtlebot3_encoders_real wl_z1_; /* wl_z1: d/dt = wl_z2 - 620.277831300021*Abs(phi_L - wl_z0)**(1/3)*sign(-phi_L + wl_z0) */
     turtlebot3_encoders_real wl_z2_; /* wl_z2: d/dt = -5500.0*sign(-phi_L + wl_z0) */
     turtlebot3_encoders_real odo_x_; /* odo_x: d/dt = r_w*(wl_z1 + wr_z1)*cos(theta0 + r_w*(-phi_L + phi_R)/(2*b))/2 */
     turtlebot3_encoders_real odo_y_; /* odo_y: d/dt = r_w*(wl_z1 + wr_z1)*sin(theta0 + r_w*(-phi_L + phi_R)/(2*b))/2 */

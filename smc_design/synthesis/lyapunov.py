@@ -146,9 +146,14 @@ def sta_certificate(k1: float, k2: float, big_l: float = 0.0) -> Certificate:
     )
     p, tau = unpack(best.x)
     rate = -float(best.fun) if best.fun < 1e299 else -math.inf
-    # back in the design's unit: zeta = D zeta_scaled, D = diag(c^-1/2, c^-1)
-    d = np.diag([c**0.5, c])
-    return Certificate(d @ p @ d, tau / c**3 if gl > 0 else 0.0, rate)
+    # back in the design's unit: zeta = D zeta_scaled, D = diag(c^-1/2, c^-1); in numpy
+    # floats, so that gains at the ends of the float range give 0 or inf entries (tau / c^3
+    # in Python floats raised ZeroDivisionError for k2 = 1e150, OverflowError for 1e-110)
+    with np.errstate(over="ignore", under="ignore", divide="ignore", invalid="ignore"):
+        scale = np.float64(c)
+        d = np.diag([np.sqrt(scale), scale])
+        tau_design = float(np.float64(tau) / scale**3) if gl > 0 else 0.0
+        return Certificate(d @ p @ d, tau_design, rate)
 
 
 def sta_time_bound(

@@ -448,3 +448,43 @@ def test_the_generalized_bound_bounds_the_exact_time_in_any_unit_of_s(k1, k2, k3
         scaled = (k1 * c**0.5, k2 * c, k3 / c**0.5, s0 * c)
         assert bound(*scaled) == pytest.approx(t_bound, rel=1e-7)
         assert exact(*scaled) == pytest.approx(t_exact, rel=1e-7)
+
+
+@pytest.mark.parametrize(
+    "reaching",
+    [
+        {"law": "super_twisting", "k1": 1, "k2": 1e150, "L": 1},
+        {"law": "super_twisting", "k1": 1e-110, "k2": 1e-110, "L": 1},
+        {"law": "super_twisting", "k1": 1e-75, "k2": 1e-150, "L": 1e-151},
+        {"law": "generalized_super_twisting", "k1": 1e-200, "k2": 1e-300, "k3": 1e200, "L": 1e-300},
+    ],
+)
+def test_gains_at_the_ends_of_the_float_range_derive_with_a_verdict(reaching):
+    """The certificate's tau / c^3 in Python floats ended derive in an internal error
+    (ZeroDivisionError for k2 = 1e150, OverflowError for 1e-110)."""
+    from smc_design.synthesis import sta_certificate
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # a gain condition that fails is a warning
+        design = smc_design.load_design(
+            {
+                "name": "extreme",
+                "model": {"states": ["e1", "e2"], "inputs": ["u"], "dynamics": ["e2", "u"]},
+                "surfaces": [{"expr": "e2 + e1", "reaching": reaching}],
+            }
+        )
+        verification = design.derive().verification
+    assert verification.max_relative_error <= verification.tolerance
+    if reaching["law"] == "super_twisting":
+        certificate = sta_certificate(reaching["k1"], reaching["k2"], reaching["L"])
+        assert not math.isnan(certificate.rate)
+
+
+def test_the_certificate_is_free_of_the_unit_of_s_down_to_1e_minus_150():
+    """k1 = 1, k2 = 1, L = 0.1 with s in units 1e150 times smaller: the same verdict."""
+    from smc_design.synthesis import sta_certificate
+
+    unit = sta_certificate(1.0, 1.0, 0.1)
+    small = sta_certificate(1e-75, 1e-150, 1e-151)
+    assert unit.holds == small.holds
+    assert small.rate / unit.rate == pytest.approx(1.0, rel=1e-6)

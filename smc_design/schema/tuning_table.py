@@ -130,7 +130,30 @@ def _check_bounds(
                 " controller's knowledge of the robot is not tuned (give the simulated"
                 " robot other values in [plant] parameters)",
             )
-        finite_interval(pair, where)
+        low, high = finite_interval(pair, where)
+        _check_searchable(low, high, where)
+
+
+_SEARCHABLE_WIDTH = 1e-9
+"""The narrowest tuning range, relative to its largest end: narrower, a search cannot place
+its candidates inside it (the floats there are a handful)."""
+
+
+def _check_searchable(low: float, high: float, where: str) -> None:
+    """Refuse a range whose width is not a finite number, or too narrow to search."""
+    width = high - low
+    if not math.isfinite(width):
+        raise DesignError(
+            where,
+            f"[{low:g}, {high:g}]: its width overflows (wider than the largest float):"
+            " name a range the search can scale",
+        )
+    if width < _SEARCHABLE_WIDTH * max(abs(low), abs(high)):
+        raise DesignError(
+            where,
+            f"[{low!r}, {high!r}] is narrower than {_SEARCHABLE_WIDTH:g} of its ends: too few"
+            " floats to search between; fix the parameter in [parameters] instead",
+        )
 
 
 def _check_weights(weights: Any) -> None:

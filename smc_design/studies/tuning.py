@@ -350,7 +350,17 @@ class _Objective:
         unsettled = np.isfinite(values["itae"]) & np.isnan(values["convergence_time"])
         settle = np.where(unsettled, scenario.duration, values["convergence_time"])
         values = {**values, "convergence_time": settle}
-        cost = sum(w * values[k] for k, w in self.spec.weights.items() if w)
+        used = [k for k, w in self.spec.weights.items() if w]
+        with np.errstate(over="ignore", invalid="ignore"):
+            cost = sum(self.spec.weights[k] * values[k] for k in used)
+        finite = np.all([np.isfinite(values[k]) for k in used], axis=0)
+        if np.any(finite & ~np.isfinite(cost)):  # not a diverged run: the weights overflow
+            largest = max(self.spec.weights[k] for k in used)
+            raise DesignError(
+                "tuning.weights",
+                f"the weighted sum overflows for runs whose metrics are finite (weights up to"
+                f" {largest:g}): scale the weights down",
+            )
         return np.where(np.isfinite(cost), cost, DIVERGED_COST)
 
     def robust_metrics(self, x: np.ndarray) -> list[dict[str, np.ndarray]]:

@@ -78,6 +78,10 @@ def test_interruption_keeps_the_best_so_far():
         ({"parameters": {"k1": [1, 10]}, "weights": {"itae": -1}}, "tuning.weights.itae"),
         ({"parameters": {"k1": [1, 10]}, "scenarios": [{"dt": 0}]}, "tuning.scenarios[0].dt"),
         ({"parameters": {"k1": [1, 10]}, "method": "x"}, "tuning.method"),
+        # a range scipy cannot scale the design's gain into (an internal error), or one whose
+        # width overflows (every gain then lay "at its lower bound")
+        ({"parameters": {"k1": [1, 1.0000000000000002]}}, "tuning.parameters.k1"),
+        ({"parameters": {"alpha11": [-1e308, 1e308]}}, "tuning.parameters.alpha11"),
     ],
 )
 def test_bad_tuning_tables_name_the_field(tuning, field):
@@ -369,3 +373,16 @@ def test_a_cascade_whose_outer_design_is_a_relative_file_tunes_and_its_tuned_fil
     monkeypatch.chdir(tmp_path)
     again = smc_design.load_design(str(path))
     assert again.parameters["k2"] == pytest.approx(tuned["k2"])
+
+
+def test_weights_whose_sum_overflows_are_refused_not_taken_for_a_divergence():
+    """Weights of 1e308 made the cost of finite runs inf, which counted as a diverged run:
+    "objective 1000 -> 1000" with nothing tuned."""
+    document = nsmc_document()
+    document["tuning"] = {
+        **document["tuning"],
+        "weights": {"itae": 1e308, "effort": 1e308},
+        "scenarios": [{"duration": 1.0}],
+    }
+    with pytest.raises(smc_design.DesignError, match=r"^tuning.weights: .* overflows"):
+        tune(smc_design.load_design(document), generations=1)

@@ -391,7 +391,9 @@ def _build(document: dict[str, Any], origin: DesignSource) -> Design:
     _check_generated_names(surfaces, integrals, seen, parameters, discretization)
     explicit, controller_states = None, {}
     if law_table is not None:
-        law_context = _law_context(signal_context, model, surfaces, smoothing, controller_names)
+        law_context = _law_context(
+            signal_context, model, surfaces, smoothing, controller_names, parameters
+        )
         # a custom model's explicit law may read the references' second derivatives
         accelerations = model.with_reference_accelerations().reference_accelerations
         if row is None and not model.reference_accelerations:
@@ -854,7 +856,11 @@ def _reaching_entries(
     return tuple(powers)
 
 
-def _law_functions(smoothing: Smoothing) -> dict[str, FunctionSpec]:
+def _law_functions(
+    smoothing: Smoothing, parameters: Mapping[str, float]
+) -> dict[str, FunctionSpec]:
+    values = {symbol(name): sympy.Float(value) for name, value in parameters.items()}
+
     def smoothed(kind: str):
         row = SMOOTHING_KINDS[kind]
 
@@ -863,11 +869,29 @@ def _law_functions(smoothing: Smoothing) -> dict[str, FunctionSpec]:
                 if smoothing.constant is None:
                     raise ValueError(f"{kind}(x) needs [smoothing] epsilon, or write {kind}(x, c)")
                 constant = smoothing.constant
+            _check_smoothing_constant(kind, constant, values)
             return row.form(x, constant, SYMPY)
 
         return FunctionSpec(build, (1, 2))
 
     return {"sigmoid": smoothed("sigmoid"), "sat": smoothed("sat")}
+
+
+def _check_smoothing_constant(
+    kind: str, constant: sympy.Expr, values: Mapping[sympy.Symbol, sympy.Expr]
+) -> None:
+    """Refuse a boundary layer's constant that is not > 0 at the design's parameters: a
+    negative one flipped the feedback's sign silently (sat(s1, -1) is sat(-s1, 1)), a zero
+    one divided by zero."""
+    value = sympy.sympify(constant).xreplace(values)
+    if not value.is_number:
+        return  # it reads a signal: the law's own evaluation judges it
+    number = complex(value.evalf(30))
+    if not (number.imag == 0 and number.real > 0 and math.isfinite(number.real)):
+        shown = constant if value == constant else f"{constant} = {number.real:g}"
+        raise ValueError(
+            f"{kind}(x, c): the constant c must be > 0 (the boundary layer's width), got {shown}"
+        )
 
 
 def _controller_names(
@@ -939,12 +963,13 @@ def _law_context(
     surfaces: tuple[Surface, ...],
     smoothing: Smoothing,
     controller: Mapping[str, Any],
+    parameters: Mapping[str, float],
 ) -> ExpressionContext:
     """What an explicit law may use: signals, parameters, s1.., other inputs, its own states."""
     names: dict[str, sympy.Expr] = {f"s{i + 1}": s.expr for i, s in enumerate(surfaces)}
     names.update({u.name: u for u in model.inputs})
     names.update({name: symbol(name) for name in controller})
-    return context.with_names(names).with_functions(_law_functions(smoothing))
+    return context.with_names(names).with_functions(_law_functions(smoothing, parameters))
 
 
 def _explicit_law(

@@ -77,3 +77,34 @@ def test_surfaces_are_named_in_the_law_whatever_sign_abs_stores():
         assert all(a.args[0].is_Symbol for a in expr.atoms(sympy.Abs)), expr
         back = expr.xreplace({s2: law.surfaces[1]})
         assert sympy.simplify(back - law.inputs[name]) == 0
+
+
+def _explicit(u: str) -> dict:
+    return {
+        "name": "explicit_sat",
+        "model": {"states": ["e1", "e2"], "inputs": ["u"], "dynamics": ["e2", "u"]},
+        "parameters": {"kp": 4.0, "ki": 1.0},
+        "surfaces": [{"expr": "e2 + 2*e1"}],
+        "law": {"u": u},
+    }
+
+
+@pytest.mark.parametrize(
+    ("u", "shown"),
+    [
+        ("-kp*e1 + sat(s1, -1)", "got -1"),
+        ("-kp*e1 + sat(s1, 0)", "got 0"),
+        ("-kp*e1 + sat(s1, ki - 1)", "got ki - 1 = 0"),
+        ("-kp*e1 - sigmoid(s1, -50)", "got -50"),
+    ],
+)
+def test_a_boundary_layer_constant_that_is_not_positive_is_refused(u, shown):
+    """sat(s1, -1) derived Max(-1, Min(1, -s1)): the feedback's sign flipped silently; a zero
+    constant divided by zero (u = inf at t = 0)."""
+    with pytest.raises(smc_design.DesignError, match=rf"^law\.u: .* must be > 0 .*{shown}$"):
+        smc_design.load_design(_explicit(u))
+
+
+def test_a_positive_constant_named_by_a_parameter_is_the_laws_width():
+    law = smc_design.load_design(_explicit("-kp*e1 - sat(s1, ki)")).derive()
+    assert law.evaluate({"e1": 0.0, "e2": 0.5})["u"] == pytest.approx(-0.5)

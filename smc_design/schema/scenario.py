@@ -17,7 +17,7 @@ from ..core.names import symbol
 from ..core.numbers import finite_number
 from ..models import ErrorModel
 
-__all__ = ["INITIAL_KEYS", "MAX_STEPS", "SCENARIO_KEYS", "Scenario", "parse_scenario"]
+__all__ = ["INITIAL_KEYS", "MAX_STEPS", "RTOL_RANGE", "SCENARIO_KEYS", "Scenario", "parse_scenario"]
 
 MAX_STEPS = 10_000_000
 SCENARIO_KEYS = frozenset(
@@ -302,6 +302,12 @@ def _initial_blocks(
     return blocks
 
 
+RTOL_RANGE = (1e-14, 0.1)
+"""The relative tolerances an adaptive integrator is given: above a tenth its steps mean
+nothing (rtol = 1e300 ran and reported a max error 40 times the true one), below 1e-14 no
+double can meet them."""
+
+
 def _integrator(
     table: Mapping[str, Any], where: str, sample_time: float | None, noise: Mapping[str, float]
 ) -> tuple[str, float, float]:
@@ -320,6 +326,13 @@ def _integrator(
         value = finite_number(table.get(key, default), f"{where}.{key}")
         if not value > 0:
             raise DesignError(f"{where}.{key}", f"must be > 0, got {value:g}")
+        if key == "rtol" and not RTOL_RANGE[0] <= value <= RTOL_RANGE[1]:
+            raise DesignError(
+                f"{where}.rtol",
+                f"must be within [{RTOL_RANGE[0]:g}, {RTOL_RANGE[1]:g}], got {value:g}: above,"
+                " the integrator accepts steps off by more than a tenth (a meaningless run);"
+                " below, more digits than a double holds (the run stops at its first step)",
+            )
         tolerances.append(value)
     if method.adaptive and sample_time is not None:
         raise DesignError(

@@ -318,6 +318,16 @@ def test_one_divergence_criterion_for_single_runs_and_batches():
             "scenario.rtol",
         ),
         ({"scenario": {**PENDULUM["scenario"], "rtol": 1e-6}}, "scenario.rtol"),
+        # rtol = 1e300 ran and reported a max error 40 times rk4's; 1e-300 stopped at once
+        # with the loop blamed
+        (
+            {"scenario": {**PENDULUM["scenario"], "integrator": "cvodes", "rtol": 1e300}},
+            "scenario.rtol",
+        ),
+        (
+            {"scenario": {**PENDULUM["scenario"], "integrator": "cvodes", "rtol": 1e-300}},
+            "scenario.rtol",
+        ),
         (
             {"scenario": {**PENDULUM["scenario"], "integrator": "cvodes", "sample_time": 0.01}},
             "scenario.integrator",

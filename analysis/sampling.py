@@ -25,7 +25,13 @@ import smc_design
 from smc_design.schema import as_design
 from smc_design.synthesis import LAW_DISCRETIZATIONS
 
-__all__ = ["DEFAULT_PERIODS", "SampledBand", "discretization_variants", "sampled_band"]
+__all__ = [
+    "DEFAULT_PERIODS",
+    "MIN_UPDATES",
+    "SampledBand",
+    "discretization_variants",
+    "sampled_band",
+]
 
 DEFAULT_PERIODS = (0.001, 0.002, 0.004)
 
@@ -107,6 +113,11 @@ class SampledBand:
         return "\n".join(lines)
 
 
+MIN_UPDATES = 20
+"""The fewest controller updates a run of the band may have (its steady band is read over
+the run's second half)."""
+
+
 def _scenario_at(design: smc_design.Design, period: float) -> smc_design.Scenario:
     """The design's scenario with the controller sampled at ``period`` (dt divides it)."""
     table = dict(design.document["scenario"])
@@ -116,7 +127,14 @@ def _scenario_at(design: smc_design.Design, period: float) -> smc_design.Scenari
     table.pop("integrator", None)  # a sampled loop steps with the fixed-step default
     table.pop("rtol", None)
     table.pop("atol", None)
-    return smc_design.parse_scenario(table, design.model)
+    try:
+        return smc_design.parse_scenario(table, design.model)
+    except smc_design.DesignError as exc:  # the period made it: name the period, not the scenario
+        raise smc_design.DesignError(
+            "periods",
+            f"the sample time {period:g} s does not fit the scenario (run at dt = {dt:g} s:"
+            f" {exc.field}: {exc.reason}); choose sample times that divide its duration",
+        ) from None
 
 
 def sampled_band(
@@ -147,6 +165,14 @@ def sampled_band(
     periods = _distinct_periods(periods)
     if not design.surfaces:
         raise smc_design.DesignError("surfaces", "the design has no sliding surfaces")
+    duration = design.scenario.duration if design.scenario is not None else None
+    for period in periods:  # the band is read over the run's second half
+        if duration is not None and period > duration / MIN_UPDATES:
+            raise smc_design.DesignError(
+                "periods",
+                f"the sample time {period:g} s leaves fewer than {MIN_UPDATES} controller"
+                f" updates in the {duration:g} s run: no steady band to measure",
+            )
     own = _band_of(design, periods)
     others = (
         {name: _band_of(d, periods) for name, d in discretization_variants(design).items()}

@@ -67,3 +67,27 @@ def test_a_slope_names_the_sample_times_it_was_fitted_on():
     assert band.periods == (0.001, 0.002)
     assert band.fitted_on == [[0.001, 0.002]]
     assert band.to_dict()["fitted_on"] == [[0.001, 0.002]]
+
+
+@pytest.mark.parametrize(
+    ("periods", "words"),
+    [
+        (["0.0015", "0.003"], "--band: the sample time 0.0015 s does not fit the scenario"),
+        (["1e-300", "0.001"], "--band: the sample time 1e-300 s does not fit the scenario"),
+        (["0.001", "5"], "--band: the sample time 5 s leaves fewer than 20 controller updates"),
+        (["0.001", "4.0"], "--band: the sample time 4 s leaves fewer than 20 controller"),
+    ],
+)
+def test_a_sample_time_that_does_not_fit_names_band(tmp_path, capsys, periods, words):
+    """These named scenario.duration, scenario.dt and scenario.sample_time, which the user
+    never set; a period as long as the run gave a 'slope' from one controller update."""
+    design = {
+        **DOUBLE_INTEGRATOR,
+        "surfaces": [{"expr": "10*e1 + e2", "reaching": {"law": "constant", "k": 2}}],
+    }
+    import tomlkit
+
+    path = tmp_path / "double_integrator.toml"
+    path.write_text(tomlkit.dumps(design))
+    assert main(["bounds", str(path), "--band", *periods]) == 2
+    assert words in capsys.readouterr().err

@@ -56,16 +56,34 @@ def check_finite(loop: ClosedLoop, states: np.ndarray, record: np.ndarray) -> No
         raise SimulationError(
             f"simulation of {loop.law.name}: the law is singular at the initial state:"
             f" {' and '.join(vanishing)} is in its {SINGULAR_SET} ({what}); start the run off"
-            " it, or regularize the singular term: rsig(x, p, width) in place of sig(x, p)"
-            " (docs/schema.md, expression language)"
+            f" it{_remedy(loop, ', or ')}"
         )
     if vanishing:
         raise SimulationError(
             f"simulation of {loop.law.name} diverged at t = {t:.4g} s on the law's"
-            f" {SINGULAR_SET}, {' and '.join(vanishing)} ({what}): not a step-size problem;"
-            " regularize the singular term: rsig(x, p, width) in place of sig(x, p)"
+            f" {SINGULAR_SET}, {' and '.join(vanishing)} ({what}): not a step-size"
+            f" problem{_remedy(loop, '; ')}"
         )
     raise SimulationError(f"simulation of {loop.law.name} diverged at t = {t:.4g} s: {what}")
+
+
+def _remedy(loop: ClosedLoop, joint: str) -> str:
+    """What to change in the design, after ``joint``: rsig for a surface's signed power of
+    another than a whole exponent (its derivative is unbounded, or vanishes, at 0); nothing
+    more for a singular set that comes from the decoupling matrix or the model
+    (``det G = x_e``), where rsig does not apply."""
+    fractional = any(
+        power.exp.is_number and not power.exp.is_integer
+        for surface in loop.law.surfaces
+        for power in sympy.preorder_traversal(surface)
+        if isinstance(power, sympy.Pow) and isinstance(power.base, sympy.Abs)
+    )
+    if not fractional:
+        return " (it comes from the decoupling matrix G or the model, not a surface's power)"
+    return (
+        f"{joint}regularize the singular term: rsig(x, p, width) in place of sig(x, p)"
+        " (docs/schema.md, expression language)"
+    )
 
 
 def singular_terms(loop: ClosedLoop, z: np.ndarray, t: float) -> list[str]:

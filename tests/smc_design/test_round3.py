@@ -212,3 +212,30 @@ def test_a_tuning_scenario_may_simulate_another_plant():
     with pytest.raises(smc_design.DesignError) as caught:
         tuning_spec(smc_design.load_design(heavier))
     assert caught.value.field == "tuning.scenarios[0].plant.parameters.m"
+
+
+def test_a_decoupling_matrix_singular_at_the_start_is_not_told_to_use_rsig():
+    """det G = x_e = 0 at the start pose was told to 'regularize the singular term: rsig(x, p,
+    width) in place of sig(x, p)' in a design without sig."""
+    design = {
+        "name": "uni_sing",
+        "model": {"builtin": "unicycle"},
+        "parameters": {"k": 1.0, "q": 2.0},
+        "surfaces": [
+            {"expr": "x_e", "reaching": {"law": "exponential", "k": "k", "q": "q"}},
+            {"expr": "y_e", "reaching": {"law": "exponential", "k": "k", "q": "q"}},
+        ],
+        "smoothing": {"kind": "tanh", "epsilon": 20},
+        "scenario": {
+            "duration": 2.0,
+            "dt": 0.001,
+            "robot_pose": [0, 0, 0],
+            "reference_pose": [0, 1, 0],
+            "references": {"v_r": "1", "omega_r": "0"},
+        },
+    }
+    with pytest.raises(smc_design.SimulationError) as caught:
+        smc_design.simulate(smc_design.load_design(design))
+    message = str(caught.value)
+    assert "x_e = 0 is in its singular set" in message
+    assert "rsig" not in message and "decoupling matrix G or the model" in message

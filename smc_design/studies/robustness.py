@@ -162,6 +162,13 @@ class SampleRunner:
         self.uncertainty: Uncertainty = design.uncertainty.for_scenario(
             self.scenario, study=scenario is None
         )
+        if not self.uncertainty.names and not noise_levels(self.scenario, design.sensing):
+            raise DesignError(
+                "uncertainty",
+                "varies nothing (no initial, plant, disturbance, noise, quantization or"
+                " sample_time entry, and no measurement noise): every sample would be the same"
+                " run, which an interval would count as independent ones",
+            )
         self.compiled, self.threads, self.controller = compiled, threads, controller
         self.inputs = LoopInputs(
             tuple(self.uncertainty.group("plant")),

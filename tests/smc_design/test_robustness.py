@@ -615,3 +615,17 @@ def test_long_noisy_runs_get_smaller_chunks():
     runner = SampleRunner(smc_design.load_design(document))
     assert runner.chunk_size(250) * runner.bytes_per_sample() <= 128 * 2**20
     assert 1 <= runner.chunk_size(250) < 250
+
+
+def test_an_uncertainty_that_varies_nothing_is_refused_unless_noise_varies_the_runs():
+    """An empty [uncertainty] ran N identical samples and gave a Clopper-Pearson interval as
+    if they were independent; with measurement noise each sample is its own run."""
+    from smc_design.studies import robustness
+
+    document = json.loads(json.dumps(smc_design.load_design("paper_nsmc").document))
+    document["uncertainty"] = {"samples": 4}
+    with pytest.raises(smc_design.DesignError, match=r"^uncertainty: varies nothing"):
+        robustness(smc_design.load_design(document), samples=4)
+    document["scenario"]["noise"] = {"std": {"x_e": 0.001}, "seed": 1}
+    study = robustness(smc_design.load_design(document), samples=4, compiled=False)
+    assert len(set(study.metrics["itae"].tolist())) == 4

@@ -251,7 +251,7 @@ def test_the_text_output(capsys, monkeypatch):
 def test_bounds_differentiator_refuses_a_design_without_a_levant_observer(capsys):
     assert main(["bounds", "paper_nsmc", "--differentiator", "--json"]) == 2
     captured = capsys.readouterr()
-    assert captured.out == ""
+    assert json.loads(captured.out)["error"]["exit"] == 2  # --json: the error is stdout's object
     assert captured.err.startswith("smc-design: error: observers: paper_nsmc has no [[observers]]")
     assert captured.err.count("\n") == 1
 

@@ -163,7 +163,7 @@ def test_the_command_line_refuses_the_study_in_one_line(no_runs, tmp_path, capsy
     source.write_text(toml_document(LONG))
     assert main(["robust", str(source), "--samples", "100000", "--json"]) == 2
     captured = capsys.readouterr()
-    assert captured.out == ""
+    assert json.loads(captured.out)["error"]["exit"] == 2  # --json: the error is stdout's object
     lines = captured.err.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith("smc-design: error: --samples: 100000 samples")
     assert "at most 1e+09 closed-loop steps per study" in lines[0]

@@ -105,10 +105,22 @@ def read_source(source: str | os.PathLike[str]) -> tuple[str, DesignSource]:
         On ``design``: no such file or built-in, a file over `MAX_FILE_BYTES`, unreadable.
     """
     name = os.fspath(source)
-    if name in BUILTIN_DESIGNS:
-        return builtin_text(name), DesignSource.builtin(name)
     file = Path(name)
+    if name in BUILTIN_DESIGNS:
+        if file.is_file():  # the built-in was read in its place, silently
+            raise DesignError(
+                "design",
+                f"{name!r} is a built-in design and a file here: write ./{name} for the file,"
+                " or rename it",
+            )
+        return builtin_text(name), DesignSource.builtin(name)
     if not file.is_file():
+        if file.is_dir():
+            raise DesignError("design", f"{name} is a folder, not a design file")
+        if file.exists():
+            raise DesignError(
+                "design", f"{name} is not a regular file (a FIFO, a device): not read"
+            )
         builtins = ", ".join(BUILTIN_DESIGNS)
         raise DesignError(
             "design", f"no such file or built-in design {name!r} (built-ins: {builtins})"
@@ -116,6 +128,8 @@ def read_source(source: str | os.PathLike[str]) -> tuple[str, DesignSource]:
     if file.stat().st_size > MAX_FILE_BYTES:
         raise DesignError("design", f"{name}: larger than {MAX_FILE_BYTES} bytes")
     try:
-        return file.read_text(encoding="utf-8"), DesignSource.file(file)
+        text = file.read_text(encoding="utf-8")
     except (OSError, UnicodeDecodeError) as exc:
         raise DesignError("design", f"{name}: cannot be read ({exc})") from None
+    # a byte order mark (Windows editors write one): not part of the TOML
+    return text.removeprefix("\ufeff"), DesignSource.file(file)

@@ -665,3 +665,28 @@ def test_every_tuning_slot_refuses_a_wrong_type_in_one_line(tuning, message):
         smc_design.load_design(document)
     assert str(caught.value).startswith(message)
     assert "\n" not in str(caught.value)
+
+
+def test_a_design_argument_that_is_not_a_design_file_says_what_it_is(tmp_path, monkeypatch):
+    """A folder or a FIFO was 'no such file or built-in design'; a local file named like a
+    built-in was ignored for the built-in; a byte order mark was 'invalid TOML (line 1,
+    column 1)'."""
+    import os
+
+    from smc_design.schema.sources import builtin_text
+
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "adir").mkdir()
+    os.mkfifo(tmp_path / "fifo")
+    (tmp_path / "paper_nsmc").write_text(builtin_text("paper_nsmc"))
+    (tmp_path / "bom.toml").write_text("\ufeff" + builtin_text("paper_pid"), encoding="utf-8")
+    for name, words in (
+        ("adir", "design: adir is a folder, not a design file"),
+        ("fifo", "design: fifo is not a regular file"),
+        ("paper_nsmc", "design: 'paper_nsmc' is a built-in design and a file here"),
+    ):
+        with pytest.raises(smc_design.DesignError) as caught:
+            smc_design.load_design(name)
+        assert str(caught.value).startswith(words)
+    assert smc_design.load_design("./paper_nsmc").name == "paper_nsmc"
+    assert smc_design.load_design("bom.toml").name == "paper_pid"

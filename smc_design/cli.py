@@ -235,9 +235,15 @@ def _cmd_codegen(args: argparse.Namespace) -> int:
     check_output(out, row.output_names(law.name))  # sub-folders too (the Arduino library)
     scenario = design.scenario
     period = None if scenario is None else scenario.sample_time or scenario.dt
-    built = build(
-        law, args.real, args.backend, args.target, run=checked_run(design), sample_time=period
-    )
+    try:
+        built = build(
+            law, args.real, args.backend, args.target, run=checked_run(design), sample_time=period
+        )
+    except DesignError as exc:
+        if exc.field != "scenario.sample_time" or scenario is None or scenario.sample_time:
+            raise
+        # without a sample_time the target's period is the scenario's dt: name that
+        raise DesignError("scenario.dt", f"{exc.reason} (no sample_time: the dt)") from None
     files = write_build(built, out)
     payload = {
         "files": files,

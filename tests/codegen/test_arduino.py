@@ -304,3 +304,24 @@ def test_a_file_or_a_link_where_a_sub_folder_goes_is_refused(tmp_path: Path) -> 
     assert [p.name for p in (tmp_path / "a").iterdir()] == ["src"]
     check_output(OutputFolder(tmp_path / "c"), names)  # a new folder: nothing to refuse
     assert [p.name for p in (tmp_path / "c").iterdir()] == []
+
+
+def test_a_period_from_dt_that_the_sketch_cannot_keep_names_dt(tmp_path: Path, capsys) -> None:  # type: ignore[no-untyped-def]
+    """Without a sample_time the sketch runs at the scenario's dt; the refusal named
+    scenario.sample_time, which the design does not have."""
+    import tomlkit
+
+    from smc_design.cli import main
+
+    _needs_arduino()
+    document = json.loads(json.dumps(smc_design.load_design("paper_nsmc").document))
+    document["scenario"].update({"dt": 5e-7, "duration": 0.01})
+    source = tmp_path / "fast.toml"
+    source.write_text(tomlkit.dumps(document))
+    out = str(tmp_path / "out")
+    assert (
+        main(["codegen", str(source), "--target", "arduino", "--real", "float", "--out", out]) == 2
+    )
+    assert "error: scenario.dt: 5e-07 s: the Arduino sketch keeps a whole number" in (
+        capsys.readouterr().err
+    )

@@ -400,6 +400,8 @@ class _Translator:
             return _CONSTANTS[name]
         if name in self.context.functions:
             raise self.fail(f"function {name!r} used without arguments")
+        if name.lower() in ("nan", "inf", "infinity"):  # TOML's nan and inf, written as text
+            raise self.fail(f"{name} is not a finite number: an expression holds finite ones")
         known = ", ".join(sorted(self.context.names)) or "none"
         raise self.fail(f"unknown name {name!r} (known: {known})")
 

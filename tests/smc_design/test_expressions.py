@@ -57,3 +57,10 @@ def test_long_flat_sums_and_moderate_nesting_are_accepted():
 def test_everything_else_is_refused_naming_the_field(text, message):
     with pytest.raises(DesignError, match=rf"^surfaces\[0\]\.expr: .*{message}"):
         parse_expression(text, "surfaces[0].expr", CONTEXT)
+
+
+@pytest.mark.parametrize("text", ["nan", "x + inf", "-Infinity*y", float("nan")])
+def test_nan_and_inf_are_not_finite_numbers_not_unknown_names(text):
+    """`w = nan` in [law] was 'unknown name 'nan'', as if a name were missing."""
+    with pytest.raises(DesignError, match=r"^f: .*not (a )?finite"):
+        parse_expression(text, "f", CONTEXT)

@@ -1114,7 +1114,8 @@ def _study_samples(
         if count > MAX_SAMPLES:
             raise DesignError(
                 "risk",
-                f"certifying P(fail) <= {risk:g} at {confidence:g} takes {count} runs: at most"
+                f"certifying P(fail) <= {risk:g} at {confidence:g} takes {float(count):.3g} runs:"
+                " at most"
                 f" {MAX_SAMPLES} per study",
             )
         return count, "risk"

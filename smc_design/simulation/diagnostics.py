@@ -22,6 +22,7 @@ __all__ = ["SINGULAR_SET", "check_finite", "integrator_hint", "singular_terms"]
 
 SINGULAR_SET = "singular set"  # in a message: the divergence is the law's, not the step's
 SINGULAR_VALUE = 1e-12  # a base this small of a negative power: the law is singular there
+HINT_WINDOW = 50  # samples before a blow-up in which a step-size cause is looked for
 
 
 def check_finite(loop: ClosedLoop, states: np.ndarray, record: np.ndarray) -> None:
@@ -117,11 +118,13 @@ def _negative_power_bases(law: Any) -> list[Any]:
 
 
 def integrator_hint(loop: ClosedLoop, states: np.ndarray, parameters: np.ndarray) -> str:
-    """Why a run blew up, when the step size is the reason: the first sample before the
-    blow-up where the closed loop's fastest mode decays faster than the integrator can
-    follow at this dt (dt |lambda| beyond its stability limit). '' when there is none (the
-    loop itself runs away), for an adaptive method, or when the controller is sampled (its
-    period, not dt, then shapes the loop)."""
+    """Why a run blew up, when the step size is the reason: the last sample, of the
+    `HINT_WINDOW` before the blow-up, where the closed loop's fastest mode decays faster than
+    the integrator can follow at this dt (dt |lambda| beyond its stability limit). '' when
+    there is none (the loop itself runs away), for an adaptive method, or when the
+    controller is sampled (its period, not dt, then shapes the loop). A stiff start long
+    before the blow-up is not its cause: RK4 came through it (it was named, and its dt
+    followed, when a reference's jump at t = 1 s made the loop run away)."""
     limit = loop.method.stability
     if loop.scenario.hold_steps or not math.isfinite(limit):
         return ""
@@ -131,7 +134,7 @@ def integrator_hint(loop: ClosedLoop, states: np.ndarray, parameters: np.ndarray
         return ""
     modes = _linearized_modes(loop, parameters)
     dt = loop.scenario.dt
-    for k in np.unique(np.linspace(0, last, min(last + 1, 200)).astype(int)):
+    for k in range(last, max(last - HINT_WINDOW, -1), -1):
         t = float(loop.time_grid()[k])
         eigenvalues = modes(states[:, k], t)
         if eigenvalues is None or not eigenvalues.size:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import math
 
 import casadi
@@ -257,3 +258,17 @@ def test_a_run_too_long_to_keep_is_refused_before_it_starts(tmp_path, capsys):
     three_thousand = design.scenario.replace(duration=3000.0)  # 1.3 GB a run
     with pytest.raises(DesignError, match=r"^keep: 2 runs of 3000000 steps"):
         smc_design.simulate_batch(design, [three_thousand] * 2, keep=True)
+
+
+def test_the_step_size_hint_is_taken_just_before_the_blow_up():
+    """omega_r jumping from -1 to 1 at t = 1 s makes paper_nsmc run away at 1.001 s; the hint
+    named the stiff start at t = 0 s, which RK4 had come through."""
+    document = json.loads(json.dumps(smc_design.load_design("paper_nsmc").document))
+    document["scenario"].update(
+        {"duration": 1.2, "references": {"v_r": "2", "omega_r": "sign(t - 1)"}}
+    )
+    with pytest.raises(smc_design.SimulationError) as caught:
+        smc_design.simulate(smc_design.load_design(document))
+    message = str(caught.value)
+    assert "diverged at t = 1.001 s" in message
+    assert "at t = 1 s the closed loop's fastest mode" in message

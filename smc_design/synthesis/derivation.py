@@ -840,6 +840,26 @@ def _solve(
     return solution, [a[k, k] for k in range(n)]
 
 
+@np.errstate(all="ignore")
+def _refuse_undefined_model(model: ErrorModel, sample: _SamplePoints) -> None:
+    """Name the model's own dynamics when they, not the law, are undefined at most of the
+    verification's points (sqrt(e1 - 2) over e1 in [-1, 1]: the refusal named the surfaces)."""
+    rows = [*model.drift, *model.input_matrix]  # f(x) and g(x) of f + g u
+    values = sample.evaluate(rows)
+    width = len(model.drift)
+    for k, row in enumerate(values):
+        undefined = int(np.sum(~np.isfinite(row)))
+        i = k if k < width else (k - width) // len(model.inputs)
+        if undefined > VERIFY_POINTS // 2:
+            raise DesignError(
+                f"model.dynamics[{i}]",
+                f"{model.dynamics[i]} is not finite at {undefined} of {VERIFY_POINTS} random"
+                " points of the states (a root of a negative, a log of a number <= 0, a division"
+                " by 0):"
+                " the law cannot be derived and checked where the model is undefined",
+            )
+
+
 @np.errstate(all="ignore")  # points where the law overflows are not counted
 def _verify(
     model: ErrorModel,
@@ -865,6 +885,7 @@ def _verify(
     conditioned = relative_determinant(det, gain) > CONDITIONED_RATIO
     finite = np.all(np.isfinite(values), axis=0) & conditioned
     if finite.sum() < 8:
+        _refuse_undefined_model(model, sample)
         raise DesignError(
             "surfaces",
             "the derived law could not be verified: it is not finite, or G is near-singular,"

@@ -202,3 +202,15 @@ def test_dependent_surfaces_are_one_line_with_the_rank_and_the_advice():
     message = str(caught.value)
     assert "has rank 1 at most" in message and "one surface per input" in message
     assert len(message) < 300 and "\n" not in message
+
+
+def test_a_model_undefined_at_most_states_is_named_not_the_surfaces():
+    """sqrt(e1 - 2) in the dynamics, undefined over the points the law is checked at, was
+    'surfaces: the derived law could not be verified'."""
+    design = {
+        "name": "undefined_model",
+        "model": {"states": ["e1", "e2"], "inputs": ["u"], "dynamics": ["e2 + sqrt(e1 - 2)", "u"]},
+        "surfaces": [{"expr": "e2 + e1", "reaching": {"law": "exponential", "k": 1, "q": 2}}],
+    }
+    with pytest.raises(smc_design.DesignError, match=r"^model\.dynamics\[0\]: .* is not finite"):
+        smc_design.load_design(design).derive()

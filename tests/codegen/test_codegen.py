@@ -334,8 +334,9 @@ def test_verification_fails_a_c_law_that_launders_nan(monkeypatch):
 
 def test_numbers_a_float_build_cannot_hold_are_refused_by_name(tmp_path, capsys):
     """1e300 as a float literal did not compile (-Werror=overflow); 5e-324 F was 'truncated to
-    zero' (an error too): the first is refused naming the parameter, the second is the 0 a
-    float makes of it, and the double build keeps both."""
+    zero' (an error too): both are refused naming the parameter (a gain written as 0.0F
+    silently changed the law: lam = 1e-300 in e1/lam divided by zero), and the double build
+    keeps both; a constant of the expression below a float's range is the 0 a float makes."""
     from smc_design.cli import main
     from smc_design.output.toml_writer import toml_document
 
@@ -357,6 +358,10 @@ def test_numbers_a_float_build_cannot_hold_are_refused_by_name(tmp_path, capsys)
         generate(law, "float")
     del document["parameters"]["huge"]
     document["surfaces"][0]["expr"] = "c*e1 + e2 + tiny*e2 + 1e-50*e1"
+    with pytest.raises(smc_design.DesignError, match=r"^parameters.tiny: the value 4.94066e-324"):
+        generate(smc_design.load_design(document).derive(), "float")
+    del document["parameters"]["tiny"]
+    document["surfaces"][0]["expr"] = "c*e1 + e2 + 1e-50*e1"
     assert verify(smc_design.load_design(document).derive(), "float").passed
     document["parameters"]["huge"] = -1e39
     path = tmp_path / "literals.toml"

@@ -363,9 +363,7 @@ class NativeBatch:
         stride, 2 stride, ... of each run (runs, count)."""
         starts, parameters, flags, noise = _contiguous(starts, parameters, flags, noise)
         runs = starts.shape[0]
-        finals = np.empty_like(starts)
-        count = -(-self.samples // stride) if stride > 0 else 0
-        probes = np.full((runs, count), np.nan) if count else None
+        finals, count, probes = _outputs(starts, self.samples, stride)
 
         def part(lo: int, hi: int) -> int:
             if hi <= lo:
@@ -410,9 +408,7 @@ class NativeBatch:
         starts, parameters, flags, sigmas = _contiguous(starts, parameters, flags, sigmas)
         runs = starts.shape[0]
         _check_draws(self._drawn, runs, self.n_noise, seeds, sigmas, hold)
-        finals = np.empty_like(starts)
-        count = -(-self.samples // stride) if stride > 0 else 0
-        probes = np.full((runs, count), np.nan) if count else None
+        finals, count, probes = _outputs(starts, self.samples, stride)
         drawn = self._drawn
 
         def part(pointers: Any, next_run: Any) -> int:
@@ -438,6 +434,16 @@ class NativeBatch:
 
         _drawn_over_threads(seeds, threads, part, "native batch")
         return finals, probes
+
+
+def _outputs(
+    starts: np.ndarray, samples: int, stride: int
+) -> tuple[np.ndarray, int, np.ndarray | None]:
+    """A batch's final states (shaped as ``starts``), the probes per run every ``stride``
+    samples (0: none) and their array (runs, count), NaN until written, or None."""
+    count = -(-samples // stride) if stride > 0 else 0
+    probes = np.full((starts.shape[0], count), np.nan) if count else None
+    return np.empty_like(starts), count, probes
 
 
 def _check_draws(
@@ -914,10 +920,8 @@ class NativeControllerBatch:
         parameter row fill the C's ``_params``."""
         starts, parameters, flags, noise = _contiguous(starts, parameters, flags, noise)
         runs = starts.shape[0]
-        finals = np.empty_like(starts)
+        finals, count, probes = _outputs(starts, self.samples, stride)
         refused = np.zeros(runs, dtype=ctypes.c_long)
-        count = -(-self.samples // stride) if stride > 0 else 0
-        probes = np.full((runs, count), np.nan) if count else None
 
         def part(lo: int, hi: int) -> int:
             if hi <= lo:
@@ -957,10 +961,8 @@ class NativeControllerBatch:
         starts, parameters, flags, sigmas = _contiguous(starts, parameters, flags, sigmas)
         runs = starts.shape[0]
         _check_draws(self._drawn, runs, self.n_noise, seeds, sigmas, hold)
-        finals = np.empty_like(starts)
+        finals, count, probes = _outputs(starts, self.samples, stride)
         refused = np.zeros(runs, dtype=ctypes.c_long)
-        count = -(-self.samples // stride) if stride > 0 else 0
-        probes = np.full((runs, count), np.nan) if count else None
         drawn = self._drawn
 
         def part(generators: Any, next_run: Any) -> int:

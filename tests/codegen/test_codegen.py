@@ -158,10 +158,12 @@ def test_only_validated_names_and_numbers_reach_the_c_code(tmp_path):
             }
         ],
     }
-    law = smc_design.load_design(document).derive()
+    # in float: gains the type holds (1e-300 and 5e-324 would be 0: refused by name)
+    floats = {**document["parameters"], "gain": 1e-30, "tiny": 1e-40}
+    law = smc_design.load_design({**document, "parameters": floats}).derive()
     with pytest.raises(smc_design.DesignError, match=r"^parameters.big: .* beyond a float's"):
         generate(law, "float")
-    in_float = {**document, "parameters": {**document["parameters"], "big": 3.0e38}}
+    in_float = {**document, "parameters": {**floats, "big": 3.0e38}}
     for real, design in (("double", document), ("float", in_float)):
         package = generate(smc_design.load_design(design).derive(), real)
         for file_name in ("crafted.c", "crafted.h"):

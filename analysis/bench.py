@@ -563,15 +563,20 @@ def bench_robust(cap_s: float, progress: Progress) -> dict[str, Any]:
 
 
 ROBUST_TUNE_SAMPLES = 16
+ROBUST_TUNE_DURATION: float | None = None  # s; None: the design's 10 s (a test shortens it)
 
 
 def robust_tuning_design() -> smc_design.Design:
     """paper_nsmc tuned robustly as the README's robust tuning example: its ``[tuning]`` with
     ``convergence_time = 1`` in the weights and ``robust = {samples = 16, risk = "cvar90"}``."""
-    document = smc_design.load_design("paper_nsmc").document
+    document = dict(smc_design.load_design("paper_nsmc").document)
     tuning = dict(document["tuning"])
     tuning["weights"] = {**tuning["weights"], "convergence_time": 1.0}
     tuning["robust"] = {"samples": ROBUST_TUNE_SAMPLES, "risk": "cvar90"}
+    if ROBUST_TUNE_DURATION is not None:
+        document["scenario"] = {**document["scenario"], "duration": ROBUST_TUNE_DURATION}
+        horizon = min(document["uncertainty"]["horizon"], ROBUST_TUNE_DURATION)
+        document["uncertainty"] = {**document["uncertainty"], "horizon": horizon}
     return smc_design.load_design({**document, "tuning": tuning})
 
 
@@ -597,7 +602,8 @@ def bench_robust_tune(cap_s: float, progress: Progress) -> dict[str, Any]:
     steps = runs * (design.scenario.steps + 1)
     return {
         "what": f"robust tuning of paper_nsmc ({ROBUST_TUNE_SAMPLES} samples per candidate and"
-        f" scenario, cvar90): one generation of differential evolution, {runs} runs of 10 s",
+        f" scenario, cvar90): one generation of differential evolution, {runs} runs of"
+        f" {design.scenario.duration:g} s",
         "ours_s": ours_s,
         "ours_note": f"generation 2 of tune --generations 2 ({result.evaluations} runs,"
         f" {result.wall_s:.1f} s in all)",

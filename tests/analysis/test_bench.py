@@ -76,6 +76,7 @@ def test_every_entry_runs_at_a_tiny_size(monkeypatch, capsys):
     for name, value in tiny.items():
         monkeypatch.setattr(bench, name, value)
     monkeypatch.setattr(bench, "TUNE_BUDGET_S", 0.5)
+    monkeypatch.setattr(bench, "ROBUST_TUNE_DURATION", 1.0)
     monkeypatch.setattr(c_bench, "CALLS", 1000)
     assert main(["bench", "--cap", "1", "--json"]) == 0
     results = json.loads(capsys.readouterr().out)

@@ -14,7 +14,7 @@ from codegen.certify import compare_controllers, controller_robustness, generate
 from smc_design.cli import main
 from smc_design.simulation import GeneratedController
 from smc_design.studies import ControllerComparison, SampleRunner, robustness, sampled_design
-from tests.smc_design.test_robustness_drawn_noise import SENSED
+from tests.smc_design.test_robustness_drawn_noise import SENSED, runs_drawn
 
 pytestmark = [
     pytest.mark.slow,  # C compilation and studies (docs/architecture.md, "Tests")
@@ -215,14 +215,7 @@ def test_the_c_controllers_noise_drawn_in_c_is_the_python_noise(monkeypatch, rea
 
     if native.numpy_random_library() is None:
         pytest.skip("this numpy ships no libnpyrandom.a: the noise is always drawn in Python")
-    drawn_runs: list[int] = []
-    run_drawn = NativeControllerBatch.run_drawn
-
-    def counted(self, starts, *args, **kwargs):
-        drawn_runs.append(len(starts))
-        return run_drawn(self, starts, *args, **kwargs)
-
-    monkeypatch.setattr(NativeControllerBatch, "run_drawn", counted)
+    drawn_runs = runs_drawn(monkeypatch, NativeControllerBatch)
     for name, samples in (("paper_nsmc_sta", 12), (SENSED, 10)):
         study = {"real": real, "samples": samples, "seed": 4, "chunk": 5}
         drawn = controller_robustness(name, **study)

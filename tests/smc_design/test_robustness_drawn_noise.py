@@ -167,18 +167,23 @@ def test_a_sampler_that_draws_other_numbers_is_not_used(monkeypatch, sensed_batc
 # -- whole studies, C noise against Python noise ------------------------------------------
 
 
-@pytest.fixture
-def drawn_in_c(monkeypatch) -> list[int]:
-    """The runs of each call of `NativeBatch.run_drawn` (the noise drawn in C)."""
+def runs_drawn(monkeypatch, driver: type) -> list[int]:
+    """The runs of each call of ``driver.run_drawn`` (the noise drawn in C), from now on."""
     calls: list[int] = []
-    run_drawn = NativeBatch.run_drawn
+    run_drawn = driver.run_drawn
 
     def counted(self, starts, *args, **kwargs):
         calls.append(len(starts))
         return run_drawn(self, starts, *args, **kwargs)
 
-    monkeypatch.setattr(NativeBatch, "run_drawn", counted)
+    monkeypatch.setattr(driver, "run_drawn", counted)
     return calls
+
+
+@pytest.fixture
+def drawn_in_c(monkeypatch) -> list[int]:
+    """The runs of each call of `NativeBatch.run_drawn`."""
+    return runs_drawn(monkeypatch, NativeBatch)
 
 
 def assert_same(a, b) -> None:

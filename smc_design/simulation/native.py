@@ -406,8 +406,7 @@ class NativeBatch:
         ``hold`` samples: `smc_design.simulation.loop.held_noise`, the same numbers. The
         threads take the runs one at a time, the next run to whichever is free."""
         starts, parameters, flags, sigmas = _contiguous(starts, parameters, flags, sigmas)
-        runs = starts.shape[0]
-        _check_draws(self._drawn, runs, self.n_noise, seeds, sigmas, hold)
+        runs = _checked_draws(self._drawn, self.n_noise, starts, seeds, sigmas, hold)
         finals, count, probes = _outputs(starts, self.samples, stride)
         drawn = self._drawn
 
@@ -446,11 +445,17 @@ def _outputs(
     return np.empty_like(starts), count, probes
 
 
-def _check_draws(
-    drawn: Any, runs: int, n_noise: int, seeds: Sequence[int] | np.ndarray, sigmas: Any, hold: int
-) -> None:
-    """Refuse to draw without a drawing driver, or with seeds, sigmas or hold that do not fit
-    the runs."""
+def _checked_draws(
+    drawn: Any,
+    n_noise: int,
+    starts: np.ndarray,
+    seeds: Sequence[int] | np.ndarray,
+    sigmas: np.ndarray,
+    hold: int,
+) -> int:
+    """The number of runs (rows of ``starts``); refuses to draw without a drawing driver, or
+    with seeds, sigmas or hold that do not fit the runs."""
+    runs = starts.shape[0]
     if drawn is None:
         raise ToolchainError("this native driver draws no noise (numpy's libnpyrandom.a)")
     if sigmas.shape != (runs, n_noise) or len(seeds) != runs or hold < 1:
@@ -458,6 +463,7 @@ def _check_draws(
             f"{runs} runs need {runs} seeds, sigmas ({runs}, {n_noise}) and a hold"
             f" >= 1: got {len(seeds)}, {sigmas.shape}, {hold}"
         )
+    return runs
 
 
 def _drawn_over_threads(
@@ -959,8 +965,7 @@ class NativeControllerBatch:
         `smc_design.simulation.loop.held_noise` of each seed, without the (runs, samples,
         n_noise) array."""
         starts, parameters, flags, sigmas = _contiguous(starts, parameters, flags, sigmas)
-        runs = starts.shape[0]
-        _check_draws(self._drawn, runs, self.n_noise, seeds, sigmas, hold)
+        runs = _checked_draws(self._drawn, self.n_noise, starts, seeds, sigmas, hold)
         finals, count, probes = _outputs(starts, self.samples, stride)
         refused = np.zeros(runs, dtype=ctypes.c_long)
         drawn = self._drawn

@@ -18,7 +18,13 @@ from .result import SimulationError
 if TYPE_CHECKING:
     from .loop import ClosedLoop
 
-__all__ = ["SINGULAR_SET", "check_finite", "integrator_hint", "singular_terms"]
+__all__ = [
+    "SINGULAR_SET",
+    "check_finite",
+    "integrator_hint",
+    "singular_terms",
+    "undefined_model",
+]
 
 SINGULAR_SET = "singular set"  # in a message: the divergence is the law's, not the step's
 SINGULAR_VALUE = 1e-12  # a base this small of a negative power: the law is singular there
@@ -52,6 +58,18 @@ def check_finite(loop: ClosedLoop, states: np.ndarray, record: np.ndarray) -> No
     else:
         row = int(np.argmax(bad_record[:, column]))
         what = f"{loop.record_layout.names[row]} = {record[row, column]:.3g}"
+    undefined = undefined_model(loop, _last_finite(states, column), t)
+    if undefined and column == 0:
+        raise SimulationError(
+            f"simulation of {loop.law.name}: the model is undefined at the initial state"
+            f" (scenario.initial_state): {undefined} ({what}); start the run where the model"
+            " is defined"
+        )
+    if undefined:
+        raise SimulationError(
+            f"simulation of {loop.law.name} diverged at t = {t:.4g} s, where the model is"
+            f" undefined: {undefined} ({what}); not a step-size problem"
+        )
     vanishing = singular_terms(loop, states[:, max(column - 1, 0)], loop.time_grid()[column])
     if vanishing and column == 0:
         raise SimulationError(
@@ -85,6 +103,46 @@ def _remedy(loop: ClosedLoop, joint: str) -> str:
         f"{joint}regularize the singular term: rsig(x, p, width) in place of sig(x, p)"
         " (docs/schema.md, expression language)"
     )
+
+
+def _last_finite(states: np.ndarray, column: int) -> np.ndarray:
+    """The loop state at ``column`` when it is finite (a command that blew up from a finite
+    state), else the one before it."""
+    z = states[:, column]
+    return z if np.all(np.isfinite(z)) else states[:, max(column - 1, 0)]
+
+
+@np.errstate(all="ignore")  # the model's values are looked at, not warned about
+def undefined_model(loop: ClosedLoop, z: np.ndarray, t: float) -> str:
+    """The first row of the model's own dynamics (its drift f0 or input matrix B, as the
+    law uses them) that is not finite at the loop state ``z``, with the states' values
+    there: a log of a number <= 0, a root of a negative, a division by 0 of the model, not of
+    the law. Empty when the model is finite at ``z``.
+
+    Examples
+    --------
+    >>> from smc_design import ClosedLoop, load_design
+    >>> design = load_design("pendulum_levant")
+    >>> loop = ClosedLoop(design.derive(), design.scenario, compiled=False)
+    >>> undefined_model(loop, loop.initial_state(), 0.0)
+    ''
+    """
+    model = loop.law.model
+    if not np.all(np.isfinite(z)):
+        return ""
+    rows = [*model.drift, *model.input_matrix]
+    terms = loop.model_terms([*rows, *model.states])(z, t, loop.parameter_vector())
+    values = np.asarray(terms).ravel()
+    width = len(model.drift)
+    for k, value in enumerate(values[: len(rows)]):
+        if not np.isfinite(value):
+            i = k if k < width else (k - width) // len(model.inputs)
+            at = ", ".join(f"{s} = {v:.6g}" for s, v in zip(model.states, values[len(rows) :]))
+            return (
+                f"model.dynamics[{i}] = {model.dynamics[i]} is {value:.3g} at {at} (a log of a"
+                " number <= 0, a root of a negative, a division by 0)"
+            )
+    return ""
 
 
 def singular_terms(loop: ClosedLoop, z: np.ndarray, t: float) -> list[str]:

@@ -738,6 +738,15 @@ class ClosedLoop:
     def law_terms(self, terms: list[Any]) -> casadi.Function:
         """(z, t, p) -> the value of each sympy expression of ``terms`` in the law's signals
         at the loop state z, as the controller sees it (its measurements, noise-free)."""
+        return self._terms("law_terms", terms, true_states=False)
+
+    def model_terms(self, terms: list[Any]) -> casadi.Function:
+        """(z, t, p) -> the value of each sympy expression of ``terms`` at the loop state z,
+        with the model's states at their true values (the plant's errors), not as the
+        controller estimates them."""
+        return self._terms("model_terms", terms, true_states=True)
+
+    def _terms(self, name: str, terms: list[Any], true_states: bool) -> casadi.Function:
         law = self.law
         z, t = casadi.SX.sym("z", self.n_state), casadi.SX.sym("t")
         p = casadi.SX.sym("p", self.n_parameters)
@@ -745,8 +754,11 @@ class ClosedLoop:
         r = reference_vector(self.scenario, law, t)
         c = self.state_layout.part(z, "controller")
         mapping = law.casadi_symbols(y, r, p[: len(law.parameters)], c=c, dt=self.law_period)
+        if true_states:
+            errors = self.plant.casadi_errors(self.state_layout.part(z, "plant"), r)
+            mapping.update({s: errors[i] for i, s in enumerate(law.model.states)})
         values = [sympy_to_casadi(term, mapping) for term in terms]
-        return casadi.Function("law_terms", [z, t, p], [casadi.vertcat(*values)])
+        return casadi.Function(name, [z, t, p], [casadi.vertcat(*values)])
 
     def check_finite(self, states: np.ndarray, record: np.ndarray) -> None:
         """Raise `SimulationError` naming the first time and signal that blew up

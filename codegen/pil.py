@@ -25,7 +25,7 @@ import numpy as np
 
 import smc_design
 from smc_design.core import DesignError
-from smc_design.schema import as_design
+from smc_design.schema import Scenario, as_design
 from smc_design.studies import ControllerReply, ExternalRun, run_external, sampled
 
 from .firmware import Board, Firmware, board_of, build_firmware
@@ -44,6 +44,7 @@ __all__ = [
     "describe_board",
     "firmware_answers",
     "pil",
+    "pil_scenario",
 ]
 
 DEFAULT_MARGIN = 0.5
@@ -436,6 +437,47 @@ def _check(
     }
 
 
+def pil_scenario(
+    design: smc_design.Design,
+    target: str,
+    real: str,
+    duration: float | None,
+    field_name: str = "duration",
+    margin: float = DEFAULT_MARGIN,
+) -> Scenario:
+    """The scenario `pil` runs ``design``'s controller in on ``target``, checked before any
+    work: the target offers ``real``, the scenario can be sampled, ``duration`` (named
+    ``field_name``) is a number of seconds > 0 no longer than the scenario, the ``margin``
+    is in [0, 1).
+
+    Examples
+    --------
+    >>> import smc_design
+    >>> pil_scenario(smc_design.load_design("paper_nsmc"), "host", "double", 0.5).duration
+    0.5
+    >>> pil_scenario(smc_design.load_design("paper_nsmc"), "host", "double", 11.0)
+    Traceback (most recent call last):
+    smc_design.DesignError: duration: 11.0 s is longer than the scenario (scenario.duration = 10 s)
+    """
+    board_of(target).check_real(real)
+    if not 0.0 <= margin < 1.0:
+        raise DesignError("margin", f"{margin!r} must be in [0, 1)")
+    if design.scenario is None:
+        raise DesignError("scenario", "missing: processor in the loop runs the design's scenario")
+    scenario = sampled(design.scenario)
+    if duration is None:
+        return scenario
+    if not (isinstance(duration, (int, float)) and math.isfinite(duration) and duration > 0):
+        raise DesignError(field_name, f"{duration!r} must be a number of seconds > 0")
+    if duration > scenario.duration:
+        raise DesignError(
+            field_name,
+            f"{duration!r} s is longer than the scenario (scenario.duration ="
+            f" {scenario.duration:g} s)",
+        )
+    return scenario.replace(duration=float(duration))
+
+
 def pil(
     design: smc_design.Design | str,
     target: str = "cortex-m4",
@@ -481,16 +523,7 @@ def pil(
     """
     design = as_design(design)
     board = board_of(target)
-    board.check_real(real)
-    if not 0.0 <= margin < 1.0:
-        raise DesignError("margin", f"{margin!r} must be in [0, 1)")
-    if design.scenario is None:
-        raise DesignError("scenario", "missing: processor in the loop runs the design's scenario")
-    scenario = sampled(design.scenario)
-    if duration is not None:
-        if not (isinstance(duration, (int, float)) and math.isfinite(duration) and duration > 0):
-            raise DesignError("duration", f"{duration!r} must be a number of seconds > 0")
-        scenario = scenario.replace(duration=min(float(duration), scenario.duration))
+    scenario = pil_scenario(design, target, real, duration, margin=margin)
     law = design.derive()
     package = generate(law, real)
 

@@ -268,11 +268,12 @@ def _cmd_codegen(args: argparse.Namespace) -> int:
 
 
 def _cmd_pil(args: argparse.Namespace) -> int:
-    from codegen.pil import PIL_FILES, pil
+    from codegen.pil import PIL_FILES, pil, pil_scenario
 
     from .schema.design import load_design
 
     design = load_design(args.design)
+    pil_scenario(design, args.target, args.real, args.duration, margin=args.margin)
     out = _output_folder(args, PIL_FILES)
     shown: dict[str, int] = {}
 
@@ -519,6 +520,10 @@ def _cmd_run(args: argparse.Namespace) -> int:
     from .schema.design import load_design
 
     design = load_design(args.design)
+    if args.target is not None:  # the board's run comes last: its arguments checked first
+        from codegen.pil import pil_scenario
+
+        pil_scenario(design, args.target, "float", args.pil_duration, "pil_duration")
     out = OutputFolder(args.out, force=args.force)
     for real in ("double", "float"):  # the C packages of an earlier run, checked before work
         if (out.path / "c" / real).is_dir():
@@ -982,6 +987,7 @@ _FLAGS = {
     "worst": "--worst",
     "target": "--target",
     "duration": "--duration",
+    "pil_duration": "--pil-duration",
     "margin": "--margin",
 }
 # Python phrases of library messages -> the command line's words.

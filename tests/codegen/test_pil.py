@@ -190,6 +190,29 @@ def test_bad_requests_are_refused_by_name() -> None:
         pil("paper_nsmc", "host", "double", duration=-1.0)
     with pytest.raises(DesignError, match=r"^margin: "):
         pil("paper_nsmc", "host", "double", margin=1.5)
+    longer = r"^duration: 10.5 s is longer than the scenario \(scenario.duration = 10 s\)"
+    with pytest.raises(DesignError, match=longer):
+        pil("paper_nsmc", "host", "double", duration=10.5)
+
+
+@pytest.mark.parametrize(
+    ("arguments", "message"),
+    [
+        (["pil", "paper_nsmc", "--target", "host", "--duration", "20"], "--duration: 20.0 s is"),
+        (["run", "paper_nsmc", "--target", "host", "--pil-duration", "20"], "--pil-duration: 20.0"),
+        (["run", "paper_nsmc", "--target", "host", "--pil-duration", "-1"], "--pil-duration: -1.0"),
+        (["pil", "paper_nsmc", "--target", "host", "--margin", "1.5"], "--margin: 1.5 must be"),
+    ],
+)
+def test_a_board_run_longer_than_the_scenario_is_refused_before_any_work(
+    tmp_path, capsys, arguments, message
+) -> None:  # type: ignore[no-untyped-def]
+    from smc_design.cli import main
+
+    out = tmp_path / "out"
+    assert main([*arguments, "--out", str(out)]) == 2
+    assert message in capsys.readouterr().err
+    assert not out.exists()  # refused before the run made its folder
 
 
 def test_cli_pil_json_and_files(tmp_path) -> None:  # type: ignore[no-untyped-def]

@@ -11,6 +11,7 @@ from typing import Any
 
 import smc_design
 from smc_design.output import OutputFolder
+from smc_design.output.files import signals_held
 
 from .package import CPackage, generate, with_verification, write_package
 from .targets import Target, target_of
@@ -108,7 +109,8 @@ def write_build(
 ) -> list[str]:
     """Write the package of ``built`` (`write_package`: atomic, nothing of the user's
     replaced) and the target's own files beside it (or instead of it: the target's
-    ``replaces_package``), each atomically, all checked before the first is written."""
+    ``replaces_package``), each atomically, all checked before the first is written; Ctrl-C
+    and SIGTERM wait for the last (`smc_design.output.files.signals_held`)."""
     folder = (
         out
         if isinstance(out, OutputFolder)
@@ -116,13 +118,14 @@ def write_build(
     )
     check_output(folder, built.files)
     replaced = built.target.replaces_package
-    written = [] if replaced else write_package(built.package, folder, force=force)
-    for path, data in built.files.items():
-        *parts, name = path.split("/")
-        where = folder
-        for part in parts:  # created where missing; never a link
-            where = where.folder(part)
-        written.append(str(where.save(name, lambda p, d=data: p.write_bytes(d))))
+    with signals_held():  # the package and its target's files are new together, or not
+        written = [] if replaced else write_package(built.package, folder, force=force)
+        for path, data in built.files.items():
+            *parts, name = path.split("/")
+            where = folder
+            for part in parts:  # created where missing; never a link
+                where = where.folder(part)
+            written.append(str(where.save(name, lambda p, d=data: p.write_bytes(d))))
     return written
 
 

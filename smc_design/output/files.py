@@ -71,6 +71,7 @@ except ImportError:  # pragma: no cover - not POSIX: temporaries are never taken
 __all__ = [
     "RECORD_LIMIT",
     "RECORD_NAME",
+    "REPORT_OWNER",
     "OutputConflictError",
     "OutputFolder",
     "OutputWriteError",
@@ -78,12 +79,14 @@ __all__ = [
     "atomic_path",
     "is_temporary_name",
     "output_file",
+    "signals_held",
     "temporary_name",
     "write_text_atomic",
 ]
 
 RECORD_NAME = ".smc-design-files.json"
 RECORD_LIMIT = 1 << 20  # bytes: a record larger than 1 MiB is not read
+REPORT_OWNER = ""  # the owner recorded for a command's results: no design name is empty
 _OLD_RECORD_HASH_LIMIT = 1 << 30  # a file recorded by digest alone is hashed up to 1 GiB
 _TEMPORARY_MARK = ".smc-tmp-"
 _TEMPORARY_PATTERN = re.compile(r"\..+\.smc-tmp-[0-9a-f]{8}", re.DOTALL)
@@ -281,6 +284,24 @@ def _hold_signals() -> tuple[dict[int, Any], list[int]] | None:
         _release_signals((before, []))
         return None
     return before, came
+
+
+@contextlib.contextmanager
+def signals_held() -> Iterator[None]:
+    """Ctrl-C and SIGTERM wait for the block's end, then are raised: for writes that belong
+    together (a package and the FMU built from it), so a signal does not leave one new
+    beside the other old. Blocks nest.
+
+    Examples
+    --------
+    >>> with signals_held():
+    ...     pass
+    """
+    held = _hold_signals()
+    try:
+        yield
+    finally:
+        _release_signals(held)
 
 
 def _release_signals(held: tuple[dict[int, Any], list[int]] | None) -> None:
@@ -651,7 +672,11 @@ class OutputFolder:
         Whom the files are written for (a C package's design name): a file the toolkit wrote
         here for another owner is not replaced unless ``force`` (two designs' packages in
         one folder would share ``CMakeLists.txt``; the record keeps each file's owner).
-        ``None``: files of any owner are replaced.
+        ``None``: a command's own results (a report, a figure, a PIL report), recorded as
+        such (`REPORT_OWNER`): they do not replace a package's file nor a package theirs
+        (a design named ``pil`` has the manifest ``pil.json``, the name of the PIL
+        report). A file recorded by an older version, without an owner, is replaced by
+        either.
 
     Raises
     ------
@@ -891,8 +916,9 @@ class OutputFolder:
             raise OutputConflictError(
                 self.field,
                 target,
-                f"was written for {other}, not {self.owner}: one package per folder (name"
-                " another folder); force=True replaces it",
+                f"was written {_whose(other, self._stamp_owner)}: one package per folder,"
+                " apart from the commands' reports (name another folder); force=True"
+                " replaces it",
             )
         raise OutputConflictError(self.field, target)
 
@@ -900,9 +926,14 @@ class OutputFolder:
         """The owner the file was written for, when it is another than this folder's (None:
         the same, no owner either side, or an older record that kept none)."""
         owners = {s.owner for s in matching}
-        if self.owner is None or None in owners or self.owner in owners or not owners:
+        if not owners or None in owners or self._stamp_owner in owners:
             return None
         return sorted(o for o in owners if o is not None)[0]
+
+    @property
+    def _stamp_owner(self) -> str:
+        """The owner recorded with the files written here (`REPORT_OWNER` without one)."""
+        return REPORT_OWNER if self.owner is None else self.owner
 
     def _still_there(self, folder: int, checked: _Checked) -> bool:
         """Whether the file checked still stands at its name (False: none stands there);
@@ -935,7 +966,7 @@ class OutputFolder:
             checked = self._check_one(folder, name, self._read_record(folder))
             with _temporary(folder, name, self.path) as temporary:
                 yield temporary.path
-                stamp = replace(_seal(folder, temporary), owner=self.owner)
+                stamp = replace(_seal(folder, temporary), owner=self._stamp_owner)
                 staged = _Staged(checked, temporary, stamp)
                 self._commit(folder, [staged])
 
@@ -969,17 +1000,23 @@ class OutputFolder:
             temporary = stack.enter_context(_temporary(folder, checked.name, self.path))
             data = text.encode("utf-8")
             _write_all(temporary.fd, data)
-        return _Staged(checked, temporary, _Stamp.of_bytes(data, self.owner))
+        return _Staged(checked, temporary, _Stamp.of_bytes(data, self._stamp_owner))
 
     def _commit(self, folder: int, staged: Sequence[_Staged]) -> None:
         """Put staged files in place. Each is recorded (beside the entry it replaces) before
-        its rename, and the record is settled afterwards whatever happened."""
+        its rename, and the record is settled afterwards whatever happened.
+
+        Ctrl-C and SIGTERM are held from the first rename to the settled record: one that
+        came between two renames left a package half old, half new, and the file renamed
+        just before it out of the record, so the next run refused it. A file whose rename
+        failed keeps both stamps (it stands there old or new, as the failure left it)."""
         for item in staged:  # all checked again before the first rename
             self._still_there(folder, item.checked)
         before = self._read_record(folder)
         pending = {i.name: (*before.get(i.name, ()), i.stamp) for i in staged}
         self._write_record(folder, {**before, **pending})
         done: dict[str, tuple[_Stamp, ...]] = {}
+        held = _hold_signals()
         try:
             for item in staged:
                 with self._translated(item.name):
@@ -988,7 +1025,8 @@ class OutputFolder:
                 self._note_written(item.name)
         finally:
             with contextlib.suppress(OSError, DesignError):  # the pending record vouches
-                self._write_record(folder, {**before, **done})
+                self._write_record(folder, {**before, **pending, **done})
+            _release_signals(held)
 
     def _put(self, folder: int, item: _Staged) -> None:
         """Rename one staged file into place: over the file checked, or onto a free name."""
@@ -1020,6 +1058,15 @@ def _seal(folder: int, temporary: _Temporary) -> _Stamp:
     if not _same_file(now, info):
         raise FileNotFoundError(errno.ENOENT, "the temporary was replaced", str(temporary.path))
     return _digest(handle, info.st_size)
+
+
+def _whose(other: str, mine: str) -> str:
+    """Whom a file was written for (``other``) and whom for it would be now (``mine``)."""
+    if other == REPORT_OWNER:
+        return f"as a command's report, not for {mine}'s C package"
+    if mine == REPORT_OWNER:
+        return f"for {other}'s C package, not as this command's report"
+    return f"for {other}, not {mine}"
 
 
 def _stat_or_none(path: Path) -> os.stat_result | None:

@@ -70,6 +70,33 @@ def test_another_designs_package_in_the_folder_is_not_replaced(tmp_path, package
     assert "smc_paper_bsmc" in (tmp_path / "CMakeLists.txt").read_text()
 
 
+def test_a_package_file_and_a_commands_report_of_one_name_do_not_replace_each_other(tmp_path):
+    """A design named pil has the manifest pil.json, the PIL report's name: `pil --out`
+    replaced the package's manifest silently, and `codegen` the report."""
+    manifest = json.dumps({"name": "pil"})
+    package_first, report_first = tmp_path / "a", tmp_path / "b"
+    OutputFolder(package_first, owner="pil").write_text("pil.json", manifest)
+    with pytest.raises(OutputConflictError, match="written for pil's C package, not as this"):
+        OutputFolder(package_first).write_text("pil.json", "{}")
+    assert (package_first / "pil.json").read_text() == manifest
+    OutputFolder(report_first).write_text("pil.json", "{}")
+    with pytest.raises(OutputConflictError, match="as a command's report, not for pil's C"):
+        OutputFolder(report_first, owner="pil").write_text("pil.json", manifest)
+    assert (report_first / "pil.json").read_text() == "{}"
+    OutputFolder(report_first).write_text("pil.json", "[]")  # a report replaces its own
+    OutputFolder(report_first, owner="pil", force=True).write_text("pil.json", manifest)
+    assert (report_first / "pil.json").read_text() == manifest
+
+
+def test_files_an_older_version_recorded_without_an_owner_are_replaced_by_either(tmp_path):
+    OutputFolder(tmp_path).write_text("pil.json", "{}")
+    record = json.loads((tmp_path / RECORD_NAME).read_text())
+    del record["pil.json"]["owner"]  # as the version before owners wrote it
+    (tmp_path / RECORD_NAME).write_text(json.dumps(record))
+    OutputFolder(tmp_path, owner="pil").write_text("pil.json", "[]")
+    assert (tmp_path / "pil.json").read_text() == "[]"
+
+
 def test_a_design_whose_source_is_another_designs_test_program_is_refused(tmp_path, capsys):
     document = json.loads(json.dumps(smc_design.load_design("pendulum_levant").document))
     (tmp_path / "pend.toml").write_text(_toml({**document, "name": "pend"}))

@@ -223,7 +223,7 @@ def test_the_record_keeps_sizes_and_older_records_are_still_read(tmp_path):
     folder = OutputFolder(tmp_path)
     folder.write_text("a.txt", "12345")
     entry = json.loads((tmp_path / RECORD_NAME).read_text())["a.txt"]
-    assert entry == {"size": 5, "sha256": hashlib.sha256(b"12345").hexdigest()}
+    assert entry == {"size": 5, "sha256": hashlib.sha256(b"12345").hexdigest(), "owner": ""}
     old = {"a.txt": hashlib.sha256(b"12345").hexdigest()}  # a record of an older version
     (tmp_path / RECORD_NAME).write_text(json.dumps(old))
     folder.write_text("a.txt", "678")
@@ -551,3 +551,70 @@ def test_ctrl_c_as_a_temporary_is_made_leaves_none(tmp_path, monkeypatch, what):
             files.OutputFolder(tmp_path)  # its write check makes a temporary too
     assert not [p.name for p in tmp_path.iterdir() if files.is_temporary_name(p.name)]
     assert not (tmp_path / "law.txt").exists()
+
+
+@pytest.mark.parametrize("number", ["SIGINT", "SIGTERM"])
+@pytest.mark.slow
+def test_a_signal_between_a_packages_renames_leaves_it_whole_and_recorded(
+    tmp_path, monkeypatch, capsys, number
+):
+    """A Ctrl-C or a kill (SIGTERM) between two renames of a package left it half old, half
+    new, and the file renamed before it out of the record: every later run was refused.
+    Held until the record is settled: the package is the new one, whole, and the next run
+    writes into it."""
+    import signal
+
+    from smc_design.output import files
+
+    out = tmp_path / "firmware"
+    assert main(["codegen", "paper_nsmc", "--out", str(out)]) == 0
+    old = {p.name: p.read_bytes() for p in out.iterdir() if not p.name.startswith(".")}
+    real_replace, renamed = files.os.replace, []
+
+    def replace(source, target, **kwargs):
+        real_replace(source, target, **kwargs)
+        if target == RECORD_NAME:
+            return
+        renamed.append(target)
+        if len(renamed) == 1:
+            os.kill(os.getpid(), getattr(signal, number))  # between the first and second
+
+    monkeypatch.setattr(files.os, "replace", replace)
+    text = (Path(smc_design.__file__).parent / "designs" / "paper_nsmc.toml").read_text()
+    design = tmp_path / "paper_nsmc.toml"  # the same package, other numbers
+    design.write_text(text.replace("k1 = 10", "k1 = 12", 1))
+    assert main(["codegen", str(design), "--out", str(out)]) == (130 if number == "SIGINT" else 143)
+    assert len(renamed) > 1  # the signal waited for the other renames
+    monkeypatch.setattr(files.os, "replace", real_replace)
+    new = {p.name: p.read_bytes() for p in out.iterdir() if not p.name.startswith(".")}
+    changed = [name for name in old if new[name] != old[name]]
+    assert "paper_nsmc.c" in changed and "paper_nsmc.json" in changed  # new, both of them
+    capsys.readouterr()
+    assert main(["codegen", "paper_nsmc", "--out", str(out)]) == 0  # not refused
+    assert not [p.name for p in out.iterdir() if files.is_temporary_name(p.name)]
+
+
+@pytest.mark.slow
+def test_a_kill_after_the_package_waits_for_the_fmu_built_from_it(tmp_path, monkeypatch):
+    """A SIGTERM after the package was in place and before its FMU was written left the new
+    package beside the old FMU: the two are written with the signals held."""
+    import signal
+
+    pytest.importorskip("fmpy")
+    out = tmp_path / "firmware"
+    assert main(["codegen", "paper_nsmc", "--target", "fmu", "--out", str(out)]) == 0
+    old_fmu = (out / "paper_nsmc.fmu").read_bytes()
+    real_replace = files.os.replace
+
+    def replace(source, target, **kwargs):
+        real_replace(source, target, **kwargs)
+        if target == "paper_nsmc.json":  # the package's last file
+            os.kill(os.getpid(), signal.SIGTERM)
+
+    monkeypatch.setattr(files.os, "replace", replace)
+    text = (Path(smc_design.__file__).parent / "designs" / "paper_nsmc.toml").read_text()
+    design = tmp_path / "paper_nsmc.toml"
+    design.write_text(text.replace("k1 = 10", "k1 = 12", 1))
+    assert main(["codegen", str(design), "--target", "fmu", "--out", str(out)]) == 143
+    assert (out / "paper_nsmc.fmu").read_bytes() != old_fmu  # the new one, with the package
+    assert '"k1": 12' in (out / "paper_nsmc.json").read_text()

@@ -10,8 +10,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import smc_design
-from smc_design.output import OutputFolder
-from smc_design.output.files import signals_held
+from smc_design.output import OutputFolder, signals_held
 
 from .package import CPackage, generate, with_verification, write_package
 from .targets import Target, target_of

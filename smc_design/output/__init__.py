@@ -10,6 +10,7 @@ from .files import (
     OutputFolder,
     atomic_path,
     output_file,
+    signals_held,
     write_text_atomic,
 )
 from .toml_writer import toml_document, toml_value
@@ -20,6 +21,7 @@ __all__ = [
     "OutputFolder",
     "atomic_path",
     "output_file",
+    "signals_held",
     "toml_document",
     "toml_value",
     "write_text_atomic",

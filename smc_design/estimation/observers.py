@@ -22,7 +22,7 @@ nonlinear feedback control", Int. J. Robust Nonlinear Control 24 (2014).
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -509,6 +509,30 @@ def kind_gains(kind: ObserverKind, order: int | None) -> list[str]:
     return names
 
 
+DOUBLE_MAX = float(np.finfo(float).max)
+
+
+def _refuse_gains_beyond_a_double(spec: ObserverSpec, rates: Sequence[sympy.Expr]) -> None:
+    """Refuse by name an observer whose gains, at the design's values, are beyond a double
+    (omega = 1e200 makes an ESO's omega^3 = 1e600): the run filled the observer with nan
+    and blamed the simulation."""
+    values = {
+        gain: sympy.Float(spec.values[name])
+        for name, gain in spec.gains.items()
+        if gain is not None and not gain.is_number and name in spec.values
+    }
+    for rate in rates:
+        numbers = [abs(a) for a in rate.xreplace(values).atoms(sympy.Number) if a.is_finite]
+        largest = max(numbers, default=sympy.Integer(0))
+        if largest > DOUBLE_MAX:
+            shown = ", ".join(f"{k} = {v:.4g}" for k, v in spec.values.items())
+            raise DesignError(
+                f"observers.{spec.name}",
+                f"its gains at the design's values ({shown}) are beyond a double: a"
+                f" coefficient of its rates is {sympy.Float(largest, 3)} (at most 1.8e308)",
+            )
+
+
 def build_observer(
     spec: ObserverSpec, model: ErrorModel, initial: tuple[float, ...] | None = None
 ) -> Observer:
@@ -528,6 +552,7 @@ def build_observer(
     """
     row = OBSERVER_KINDS[spec.kind]
     rates, checks = row.build(spec, model)
+    _refuse_gains_beyond_a_double(spec, rates)
     states = tuple(f"{spec.name}_z{i}" for i in range(len(rates)))
     if spec.kind == "custom":
         states = tuple(str(n) for n in spec.options["names"])  # type: ignore[union-attr]

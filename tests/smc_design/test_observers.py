@@ -536,3 +536,32 @@ def test_a_levant_observer_of_any_l_derives_with_numeric_gains(big_l: float) -> 
     assert float(last.coeff(sympy.sign(symbol("diff_z0") - symbol("e1")))) == pytest.approx(
         -1.1 * big_l, rel=1e-15
     )
+
+
+ESO = {"kind": "eso", "name": "o", "omega": 1e200, "b0": 20.0, "signal": "e1"}
+
+
+@pytest.mark.parametrize(
+    ("observer", "parameters"),
+    [
+        ({**ESO, "estimates": ["e1", "e2"]}, {}),  # omega^3 = 1e600
+        ({**HIGH_GAIN, "epsilon": 1e-200}, {}),  # alpha_2 / epsilon^2
+        ({**HIGH_GAIN, "epsilon": "eps"}, {"eps": 1e-200}),  # a gain named by a parameter
+        ({**LEVANT, "name": "o", "L": 1.7e308}, {}),  # lambda_0 L
+    ],
+    ids=["eso", "high_gain", "high_gain-parameter", "levant"],
+)
+def test_gains_beyond_a_double_are_refused_by_the_observers_name(
+    observer: dict[str, Any], parameters: dict[str, float]
+) -> None:
+    """An ESO of omega = 1e200 ran, filled its states with nan and the run 'diverged at
+    t = 0.001 s'. Its gains are beyond a double at the design's values: refused by name."""
+    document = pendulum([observer], parameters={**PENDULUM_PARAMETERS, **parameters})
+    error = refusal(document)
+    assert error.field == "observers.o"
+    assert "are beyond a double" in error.reason
+
+
+def test_large_gains_a_double_holds_are_not_refused() -> None:
+    document = pendulum([{**ESO, "omega": 1e100, "estimates": ["e1", "e2"]}])
+    smc_design.load_design(document).derive()  # 3e300: held (how well it runs is the step's)

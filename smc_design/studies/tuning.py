@@ -1163,7 +1163,11 @@ def _source_text(design: Design) -> str:
         return builtin_text(source.builtin_name)
     if source.path is None or not source.path.is_file():
         raise DesignError("design", "tuning writes a design file: load the design from a file")
-    return source.path.read_text(encoding="utf-8")
+    try:
+        text = source.path.read_text(encoding="utf-8")
+    except (OSError, UnicodeDecodeError) as exc:
+        raise DesignError("design", f"{source.path}: cannot be read ({exc})") from None
+    return text.removeprefix("\ufeff")  # as the loader reads it (a Windows editor's mark)
 
 
 def check_tuned_design(design: Design) -> None:

@@ -690,3 +690,19 @@ def test_a_design_argument_that_is_not_a_design_file_says_what_it_is(tmp_path, m
         assert str(caught.value).startswith(words)
     assert smc_design.load_design("./paper_nsmc").name == "paper_nsmc"
     assert smc_design.load_design("bom.toml").name == "paper_pid"
+
+
+def test_a_design_file_with_a_byte_order_mark_is_tuned(tmp_path):
+    """`tune` read the file again for the tuned copy without the loader's care for the mark:
+    'internal error: TOMLDecodeError: Invalid statement (at line 1, column 1)'."""
+    from smc_design.schema.sources import builtin_text
+    from smc_design.studies.tuning import check_tuned_design, tuned_design_text, tune
+
+    (tmp_path / "bom.toml").write_text("\ufeff" + builtin_text("paper_nsmc"), encoding="utf-8")
+    design = smc_design.load_design(str(tmp_path / "bom.toml"))
+    check_tuned_design(design)
+    result = tune(design, generations=1, seed=1)
+    text = tuned_design_text(design, result)
+    assert not text.startswith("\ufeff")
+    (tmp_path / "tuned.toml").write_text(text, encoding="utf-8")
+    assert smc_design.load_design(str(tmp_path / "tuned.toml")).name == "paper_nsmc"

@@ -45,7 +45,13 @@ from .metrics import (
     compute_metrics,
 )
 from .native import PORTABLE_FLAGS
-from .result import SimulationError, SimulationResult, reference_signals
+from .result import (
+    SimulationError,
+    SimulationResult,
+    check_columns,
+    column_sources,
+    reference_signals,
+)
 
 ROLLOUT_CHUNK = 500  # steps per compiled call of `ClosedLoop.run`
 # samples per call of an adaptive integrator (and of the record after it): a run of up to this
@@ -139,6 +145,18 @@ class ClosedLoop:
             surfaces=[f"s{i + 1}" for i in range(len(law.surfaces))],
             measured=[f"{n}_measured" for n in self.signal_names] if law.output_feedback else [],
             estimation_error=[f"{n}_estimation_error" for n in self.estimated],
+        )
+        feedback = law.output_feedback
+        check_columns(
+            column_sources(
+                self.plant.state_names,
+                law.state_names,
+                inputs,
+                len(law.surfaces),
+                law.controller_states,
+                self.signal_names if feedback else [],
+                self.estimated if feedback else [],
+            )
         )
         self._check_noise()
         self.accumulator_layout = accumulator_layout(inputs)

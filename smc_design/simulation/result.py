@@ -4,7 +4,7 @@ run that diverged."""
 from __future__ import annotations
 
 import os
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -14,12 +14,21 @@ import numpy as np
 import sympy
 
 from ..core.backends import sympy_to_casadi
+from ..core.errors import DesignError
 from ..models.plants import Tracking
 from ..output.files import atomic_path
 from ..schema.scenario import TIME, Scenario
 from ..synthesis.law import ControlLaw
 
-__all__ = ["SimulationError", "SimulationResult", "reference_signals", "reference_values"]
+__all__ = [
+    "Column",
+    "SimulationError",
+    "SimulationResult",
+    "check_columns",
+    "column_sources",
+    "reference_signals",
+    "reference_values",
+]
 
 
 class SimulationError(RuntimeError):
@@ -131,27 +140,31 @@ class SimulationResult:
     def columns(self) -> dict[str, np.ndarray]:
         """Every recorded signal by column name, as written to CSV: the plant's own states
         (where they are not the error states), the errors, commands, surfaces."""
-        cols: dict[str, np.ndarray] = {"t": self.t}
+        plant = self.plant_state_names if self.plant_states is not None else []
+        measured = self.measured_names if self.measurements is not None else []
+        values: list[np.ndarray] = [self.t]
         if self.plant_states is not None:
-            for i, name in enumerate(self.plant_state_names):
-                if name not in self.state_names:
-                    cols[name] = self.plant_states[:, i]
-        for i, name in enumerate(self.state_names):
-            cols[name] = self.states[:, i]
-        for i, name in enumerate(self.input_names):
-            cols[f"{name}_cmd"] = self.inputs[:, i]
-            cols[f"{name}_applied"] = self.applied[:, i]
-        for i in range(self.surfaces.shape[1]):
-            cols[f"s{i + 1}"] = self.surfaces[:, i]
-        for i, name in enumerate(self.controller_state_names):
-            cols[name] = self.controller_states[:, i]
+            own = [i for i, n in enumerate(plant) if n not in self.state_names]
+            values += [self.plant_states[:, i] for i in own]
+        values += list(self.states.T)
+        for i in range(len(self.input_names)):
+            values += [self.inputs[:, i], self.applied[:, i]]
+        values += list(self.surfaces.T)
+        values += list(self.controller_states.T)[: len(self.controller_state_names)]
         if self.measurements is not None:
-            for i, name in enumerate(self.measured_names):
-                cols[f"{name}_measured"] = self.measurements[:, i]
+            values += list(self.measurements.T)[: len(measured)]
         for i, name in enumerate(self.estimated_names):
-            cols[f"{name}_estimate"] = self.estimate(name)
-            cols[f"{name}_estimation_error"] = self.estimation_errors[:, i]  # type: ignore[index]
-        return cols
+            values += [self.estimate(name), self.estimation_errors[:, i]]  # type: ignore[index]
+        names = column_sources(
+            plant,
+            self.state_names,
+            self.input_names,
+            self.surfaces.shape[1],
+            self.controller_state_names,
+            measured,
+            self.estimated_names,
+        )
+        return {column.name: value for column, value in zip(names, values)}
 
     def to_csv(self, path: str | os.PathLike[str]) -> Path:
         """Write every signal of `columns` as CSV, atomically; returns the path."""
@@ -169,6 +182,76 @@ class SimulationResult:
         )
 
         return plot_simulation(self, which)
+
+
+@dataclass(frozen=True)
+class Column:
+    """A column of a simulation's CSV: its name, what it holds, and the design field that
+    names it where the design declares the name (``None``: the toolkit derives it)."""
+
+    name: str
+    holds: str
+    declared_in: str | None = None
+
+
+def column_sources(
+    plant_state_names: Sequence[str],
+    state_names: Sequence[str],
+    input_names: Sequence[str],
+    surfaces: int,
+    controller_state_names: Sequence[str],
+    measured_names: Sequence[str],
+    estimated_names: Sequence[str],
+) -> list[Column]:
+    """The columns of `SimulationResult.columns`, in order: the time, the plant's own states
+    (where they are not error states), the states, each input's command and applied command,
+    the surfaces, the controller states, the measurements, the estimates and their errors.
+
+    Examples
+    --------
+    >>> [c.name for c in column_sources([], ["e1", "e2"], ["u"], 1, [], ["e1"], [])]
+    ['t', 'e1', 'e2', 'u_cmd', 'u_applied', 's1', 'e1_measured']
+    """
+    columns = [Column("t", "the time")]
+    columns += [
+        Column(n, f"the plant's state {n}", "model")
+        for n in plant_state_names
+        if n not in state_names
+    ]
+    columns += [Column(n, f"the state {n}", "model.states") for n in state_names]
+    for n in input_names:
+        columns += [
+            Column(f"{n}_cmd", f"input {n}'s command"),
+            Column(f"{n}_applied", f"input {n}'s applied command"),
+        ]
+    columns += [Column(f"s{i + 1}", f"surface {i + 1}") for i in range(surfaces)]
+    columns += [
+        Column(n, f"the controller state {n}", "controller") for n in controller_state_names
+    ]
+    columns += [Column(f"{n}_measured", f"the measurement of {n}") for n in measured_names]
+    for n in estimated_names:
+        columns += [
+            Column(f"{n}_estimate", f"the estimate of {n}"),
+            Column(f"{n}_estimation_error", f"the estimation error of {n}"),
+        ]
+    return columns
+
+
+def check_columns(columns: Sequence[Column]) -> None:
+    """Refuse names that would give two signals one CSV column (a state named ``u_applied``
+    beside input ``u``: its column held the applied command, silently), naming the field
+    that declares the name."""
+    seen: dict[str, Column] = {}
+    for column in columns:
+        first = seen.setdefault(column.name, column)
+        if first is column:
+            continue
+        declared = column if column.declared_in is not None else first
+        raise DesignError(
+            declared.declared_in or "model",
+            f"{column.name!r} would be both {first.holds} and {column.holds} in the"
+            " simulation's CSV columns: name it otherwise",
+        )
 
 
 def reference_signals(scenario: Scenario, law: ControlLaw) -> list[sympy.Expr]:

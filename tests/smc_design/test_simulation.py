@@ -272,3 +272,49 @@ def test_the_step_size_hint_is_taken_just_before_the_blow_up():
     message = str(caught.value)
     assert "diverged at t = 1.001 s" in message
     assert "at t = 1 s the closed loop's fastest mode" in message
+
+
+@pytest.mark.parametrize(
+    ("states", "words"),
+    [
+        (
+            ["u_applied", "e2"],
+            "'u_applied' would be both the state u_applied and input u's applied",
+        ),
+        (["u_cmd", "e2"], "'u_cmd' would be both the state u_cmd and input u's command"),
+    ],
+)
+def test_a_state_named_like_a_csv_column_is_refused_by_its_field(states, words):
+    """A state named u_applied beside input u: its CSV column held the applied command,
+    silently (the columns were a dict by name)."""
+    first, second = states
+    design = smc_design.load_design(
+        {
+            "name": "clash",
+            "model": {"states": states, "inputs": ["u"], "dynamics": [second, "u"]},
+            "parameters": {"lam": 2.0},
+            "surfaces": [
+                {
+                    "expr": f"{second} + lam*{first}",
+                    "reaching": {"law": "exponential", "k": 2, "q": 3},
+                }
+            ],
+            "scenario": {"duration": 0.1, "dt": 0.001, "initial_state": [0.5, 0.0]},
+        }
+    )
+    with pytest.raises(smc_design.DesignError, match=words) as caught:
+        smc_design.simulate(design)
+    assert caught.value.field == "model.states"
+
+
+def test_the_csv_has_one_column_per_signal_with_its_values(tmp_path):
+    result = smc_design.simulate(smc_design.load_design("pendulum_levant"))
+    path = result.to_csv(tmp_path / "run.csv")
+    header = path.read_text().splitlines()[0].split(",")
+    assert len(header) == len(set(header)) == len(result.columns())
+    table = np.loadtxt(path, delimiter=",", skiprows=1)
+    assert np.allclose(table[:, header.index("e1")], result.states[:, 0], rtol=1e-9, atol=1e-12)
+    assert np.allclose(table[:, header.index("u_applied")], result.applied[:, 0], rtol=1e-9)
+    assert np.allclose(
+        table[:, header.index("e2_estimate")], result.estimate("e2"), rtol=1e-9, atol=1e-12
+    )

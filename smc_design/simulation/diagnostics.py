@@ -13,7 +13,7 @@ import sympy
 
 from ..synthesis import zero_set
 from .metrics import BLOW_UP, RECORD_BLOW_UP, blown_up
-from .result import SimulationError
+from .result import SimulationError, reference_vector
 
 if TYPE_CHECKING:
     from .loop import ClosedLoop
@@ -24,6 +24,7 @@ __all__ = [
     "integrator_hint",
     "singular_terms",
     "undefined_model",
+    "undefined_references",
 ]
 
 SINGULAR_SET = "singular set"  # in a message: the divergence is the law's, not the step's
@@ -58,6 +59,13 @@ def check_finite(loop: ClosedLoop, states: np.ndarray, record: np.ndarray) -> No
     else:
         row = int(np.argmax(bad_record[:, column]))
         what = f"{loop.record_layout.names[row]} = {record[row, column]:.3g}"
+    references = undefined_references(loop, t)
+    if references:
+        raise SimulationError(
+            f"simulation of {loop.law.name} diverged at t = {t:.4g} s, where a reference is"
+            f" undefined: {references} ({what}); a reference and the rates the law uses must"
+            " be finite over the run"
+        )
     undefined = undefined_model(loop, _last_finite(states, column), t)
     if undefined and column == 0:
         raise SimulationError(
@@ -110,6 +118,32 @@ def _last_finite(states: np.ndarray, column: int) -> np.ndarray:
     state), else the one before it."""
     z = states[:, column]
     return z if np.all(np.isfinite(z)) else states[:, max(column - 1, 0)]
+
+
+@np.errstate(all="ignore")
+def undefined_references(loop: ClosedLoop, t: float) -> str:
+    """The references (and their rates) the law reads that are not finite at time ``t``,
+    each with the scenario field that gives it (``sqrt(t)``: its rates are infinite at
+    t = 0); empty when all are finite."""
+    symbols = loop.law.reference_symbols
+    if not symbols:
+        return ""
+    time = casadi.SX.sym("t")
+    values = casadi.Function("r", [time], [reference_vector(loop.scenario, loop.law, time)])
+    bad = [
+        f"{s} = {v:.3g} (scenario.references.{_reference_of(str(s))})"
+        for s, v in zip(symbols, np.asarray(values(t)).ravel())
+        if not np.isfinite(v)
+    ]
+    return ", ".join(bad)
+
+
+def _reference_of(name: str) -> str:
+    """The reference a rate's symbol is of (``w_ddot`` -> ``w``)."""
+    for suffix in ("_ddot", "_dot"):
+        if name.endswith(suffix):
+            return name.removesuffix(suffix)
+    return name
 
 
 @np.errstate(all="ignore")  # the model's values are looked at, not warned about

@@ -51,6 +51,7 @@ from .result import (
     check_columns,
     column_sources,
     reference_signals,
+    reference_vector,
 )
 
 ROLLOUT_CHUNK = 500  # steps per compiled call of `ClosedLoop.run`
@@ -72,14 +73,6 @@ __all__ = [
     "reference_vector",
     "simulate",
 ]
-
-
-def reference_vector(scenario: Scenario, law: ControlLaw, t: Any) -> Any:
-    """`reference_signals` at time ``t`` (a CasADi symbol or number), as one CasADi vector
-    (0 x 1 for a law without references)."""
-    return casadi.vertcat(
-        *(sympy_to_casadi(e, {TIME: t}) for e in reference_signals(scenario, law))
-    )
 
 
 class ClosedLoop:

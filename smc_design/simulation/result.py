@@ -28,6 +28,7 @@ __all__ = [
     "column_sources",
     "reference_signals",
     "reference_values",
+    "reference_vector",
 ]
 
 
@@ -252,6 +253,14 @@ def check_columns(columns: Sequence[Column]) -> None:
             f"{column.name!r} would be both {first.holds} and {column.holds} in the"
             " simulation's CSV columns: name it otherwise",
         )
+
+
+def reference_vector(scenario: Scenario, law: ControlLaw, t: Any) -> Any:
+    """`reference_signals` at time ``t`` (a CasADi symbol or number), as one CasADi vector
+    (0 x 1 for a law without references)."""
+    return casadi.vertcat(
+        *(sympy_to_casadi(e, {TIME: t}) for e in reference_signals(scenario, law))
+    )
 
 
 def reference_signals(scenario: Scenario, law: ControlLaw) -> list[sympy.Expr]:

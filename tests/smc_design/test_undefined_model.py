@@ -48,3 +48,34 @@ def test_an_output_feedback_model_is_evaluated_at_the_true_state_not_the_estimat
     design = smc_design.load_design("pendulum_levant")
     loop = smc_design.ClosedLoop(design.derive(), design.scenario, compiled=False)
     assert undefined_model(loop, loop.initial_state(), 0.0) == ""
+
+
+def test_a_reference_undefined_at_the_start_is_named_not_the_initial_state():
+    """A reference sqrt(t) has infinite rates at t = 0: the run blamed the model at the
+    initial state, where the field at fault is scenario.references.w."""
+    design = smc_design.load_design(
+        {
+            "name": "tracking",
+            "model": {
+                "states": ["e1", "e2"],
+                "inputs": ["u"],
+                "references": ["w"],
+                "dynamics": ["e2", "u - w_ddot"],
+            },
+            "parameters": {"lam": 4.0},
+            "surfaces": [
+                {"expr": "e2 + lam*e1", "reaching": {"law": "exponential", "k": 3, "q": 8}}
+            ],
+            "scenario": {
+                "duration": 1.0,
+                "dt": 0.001,
+                "initial_state": [0.4, 0.0],
+                "references": {"w": "sqrt(t)"},
+            },
+        }
+    )
+    words = (
+        r"at t = 0 s, where a reference is undefined: .*w_ddot = -?inf \(scenario.references.w\)"
+    )
+    with pytest.raises(smc_design.SimulationError, match=words):
+        smc_design.simulate(design)

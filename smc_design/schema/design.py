@@ -735,6 +735,12 @@ def _surfaces(
         expr = parse_expression(item["expr"], f"{where}.expr", context)
         if not expr.free_symbols & set(model.states):
             raise DesignError(f"{where}.expr", "does not depend on any state")
+        if expr.is_extended_real is False:  # sympy proves it for every real value
+            raise DesignError(
+                f"{where}.expr",
+                f"{expr} is not real for any real states and parameters (a root or a log of a"
+                " negative number): a sliding surface is a real function of the states",
+            )
         if explicit and "reaching" not in item:
             surfaces.append(Surface(expr, None))
             continue

@@ -68,6 +68,8 @@ def test_the_sign_of_a_surface_has_derivative_zero_away_from_its_jump():
         ("e2 + sig(e1)", r"sig\(\) takes 2 argument"),
         ("e2 + integral(e1 + integral(e1))", "may not contain another integral"),
         ("e2 + integral(b)", "must depend on a state"),
+        ("sqrt(-e1**2 - 1)", "is not real for any real states"),  # was an internal error
+        ("e2 + log(-abs(e1) - 1)", "is not real for any real states"),
     ],
 )
 def test_bad_surface_functions_are_one_line_naming_the_field(expr, message):

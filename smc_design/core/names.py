@@ -16,10 +16,12 @@ from collections.abc import Iterable
 import sympy
 
 from .errors import DesignError
+from .expressions import BASE_FUNCTIONS
 
 __all__ = [
     "C_KEYWORDS",
     "EXPRESSION_FUNCTIONS",
+    "JSON_TEXT_NAMES",
     "RESERVED_NAMES",
     "check_identifier",
     "json_locals",
@@ -43,9 +45,12 @@ _C_MACROS = frozenset(
 RESERVED_NAMES = frozenset({"t", "pi", "sigmoid", "sat", "T_s"})  # T_s: the sample period
 # The functions of the expression language (`smc_design.core.expressions`): a parameter of the
 # same name would make "sin" and "sin(x)" mean two things.
-EXPRESSION_FUNCTIONS = frozenset(
-    "sin cos tan asin acos atan atan2 sinh cosh tanh exp log sqrt abs sign wrap sig min max"
-    " sigmoid sat integral".split()
+EXPRESSION_FUNCTIONS = frozenset(BASE_FUNCTIONS) | {"sigmoid", "sat", "integral"}
+# What the law's JSON text calls or what sympy's parser inserts when it reads it back
+# (`json_locals`): a parameter named Abs, Max or Integer made the text unreadable.
+JSON_TEXT_NAMES = frozenset(
+    "Abs Max Min Piecewise Heaviside DiracDelta clip floor ceiling Mod Integer Float Rational"
+    " Symbol Function".split()
 )
 
 _IDENTIFIER = re.compile(r"[A-Za-z][A-Za-z0-9_]*\Z")
@@ -104,6 +109,13 @@ def check_identifier(name: object, field: str) -> str:
         )
     if name in EXPRESSION_FUNCTIONS:
         raise DesignError(field, f"{name!r} is a function of the expression language")
+    if name in JSON_TEXT_NAMES:
+        raise DesignError(
+            field,
+            f"{name!r} is a name of sympy's text of the law (a function or a number:"
+            " Abs, Max, Min, Piecewise, Integer, Float, ...): the JSON law could not be read"
+            " back",
+        )
     return name
 
 

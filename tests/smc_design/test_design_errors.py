@@ -706,3 +706,36 @@ def test_a_design_file_with_a_byte_order_mark_is_tuned(tmp_path):
     assert not text.startswith("\ufeff")
     (tmp_path / "tuned.toml").write_text(text, encoding="utf-8")
     assert smc_design.load_design(str(tmp_path / "tuned.toml")).name == "paper_nsmc"
+
+
+@pytest.mark.parametrize("name", ["Abs", "Max", "Min", "Integer", "Float", "clip", "rsig"])
+def test_a_name_the_json_law_uses_is_refused(name):
+    """A parameter named Abs, Max or Min broke reading the JSON law back where the law calls
+    them, and Integer or Float always (sympy's parser inserts them); rsig, a function of the
+    expression language, was accepted as a name although the docs refused it."""
+    document = {
+        "name": "clash",
+        "model": {"states": ["e1", "e2"], "inputs": ["u"], "dynamics": ["e2", "u"]},
+        "parameters": {name: 2.0},
+        "surfaces": [{"expr": f"e2 + {name}*e1", "reaching": {"law": "constant", "k": 1}}],
+    }
+    with pytest.raises(smc_design.DesignError) as caught:
+        smc_design.load_design(document)
+    assert caught.value.field == f"parameters.{name}"
+
+
+@pytest.mark.parametrize("name", ["paper_nsmc", "pendulum_levant", "paper_nsmc_sta"])
+def test_the_json_law_reads_back_as_the_same_expressions(name):
+    import json
+
+    import sympy
+
+    from smc_design.core import json_locals
+
+    law = smc_design.load_design(name).derive()
+    data = json.loads(json.dumps(law.to_dict()))
+    names = [*data["states"], *data["references"], *data["parameters"]]
+    names += [*data["controller_states"], *law.signal_names]
+    for key, text in data["inputs"].items():
+        back = sympy.sympify(text, locals=json_locals(names))
+        assert back == law.inputs[key]

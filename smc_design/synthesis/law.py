@@ -365,9 +365,27 @@ class ControlLaw:
         >>> {k: round(v, 9) for k, v in u.items()}
         {'v': 2.0, 'omega': 1.0}
         """
+        self._check_stateless("evaluate")
         x, r, p = self._vectors(values)
         u = np.asarray(self.to_casadi()(x, r, p)[0]).ravel()
         return dict(zip(self.inputs, (float(v) for v in u)))
+
+    def _check_stateless(self, method: str) -> None:
+        """`evaluate` and `vectorized` take the law's x, r and p only: refuse, by name, a law
+        whose command also depends on its controller states or its sample period."""
+        if self.controller_states:
+            raise DesignError(
+                "law",
+                f"{method}() is for a law without controller states; this one has"
+                f" {', '.join(self.controller_states)}: use to_casadi(), whose inputs are x, r,"
+                " p and c",
+            )
+        if self.sampled:
+            raise DesignError(
+                "law",
+                f"{method}() is for a continuous law; this one is implicit (it depends on its"
+                " sample period T_s): use to_casadi(), whose inputs are x, r, p and dt",
+            )
 
     def _vectors(self, values: Mapping[str, float]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         signals = self.signal_names
@@ -502,6 +520,7 @@ class VectorizedLaw:
     """
 
     def __init__(self, law: ControlLaw) -> None:
+        law._check_stateless("vectorized")
         self._law = law
         self._function = law.to_casadi()
         self._mapped: dict[int, casadi.Function] = {}

@@ -214,3 +214,12 @@ def test_a_model_undefined_at_most_states_is_named_not_the_surfaces():
     }
     with pytest.raises(smc_design.DesignError, match=r"^model\.dynamics\[0\]: .* is not finite"):
         smc_design.load_design(design).derive()
+
+
+@pytest.mark.parametrize("method", ["evaluate", "vectorized"])
+def test_a_law_with_controller_states_is_sent_to_to_casadi_by_name(method):
+    """evaluate() and vectorized() of a super-twisting law leaked CasADi's 'Incorrect number
+    of inputs: Expected 4, got 3'."""
+    law = smc_design.load_design("paper_nsmc_sta").derive()
+    with pytest.raises(smc_design.DesignError, match=r"^law: .*has z1, z2: use to_casadi\(\)"):
+        law.evaluate({}) if method == "evaluate" else law.vectorized()

@@ -689,6 +689,7 @@ class ClosedLoop:
                 self.scenario.steps * self.scenario.dt,
                 self.tracked,
                 self.tracking.tolerance,
+                self._failing(zf, t),
             )
             self._step_metrics = casadi.Function(
                 "step_metrics",

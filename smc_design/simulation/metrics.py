@@ -171,9 +171,12 @@ def accumulator_step(
     end: float,
     tracking: Sequence[int],
     tolerance: float,
+    failing: Any = None,
 ) -> Any:
     """One sample's contribution to the accumulator (CasADi): the same definitions as
-    `compute_metrics` and `blown_up`, so that batches and single runs cannot disagree."""
+    `compute_metrics` and `blown_up`, so that batches and single runs cannot disagree.
+    ``failing`` (> 0: a ``fail_when`` condition holds at this sample) stops the run here,
+    as a single run reports it, not at the next sample, where its state is not a number."""
     part = layout.part
     tracked = casadi.vertcat(*(errors[i] for i in tracking))
     error = casadi.mmax(casadi.fabs(tracked))
@@ -183,6 +186,8 @@ def accumulator_step(
     bad = casadi.logic_or(
         _casadi_blown_up(state, BLOW_UP), _casadi_blown_up(record, RECORD_BLOW_UP)
     )
+    if failing is not None:
+        bad = casadi.logic_or(bad, failing > 0)
     first_bad = part(acc, "first_bad")
     pieces = {
         "itae": part(acc, "itae")

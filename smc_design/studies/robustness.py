@@ -656,7 +656,7 @@ class RobustnessResult:
             f" {self.horizon:g} s ({self.design.tracking.describe()} from then on):"
             f" P = {100 * estimate:.2f} %, {percent:g} % Clopper-Pearson interval"
             f" [{100 * low:.2f} %, {100 * high:.2f} %]",
-            f"  failures      {self.failures} ({int(self.diverged.sum())} diverged):"
+            f"  failures      {self.failures} ({self._stopped()}):"
             f" P(fail) <= {100 * self.failure_bound():.3g} % at {percent:g} % confidence",
         ]
         lines += self._tally_lines()
@@ -714,15 +714,26 @@ class RobustnessResult:
             f" otherwise, {tally['not_converged']} not converged"
         ]
 
+    def _stopped(self) -> str:
+        """How many runs stopped early, and why where that is known: ``7 diverged``, or
+        ``5 failed a fail_when condition, 2 diverged``."""
+        stopped = int(self.diverged.sum())
+        if self.failed_by is None or not self.conditions:
+            return f"{stopped} diverged"
+        failed = int((self.failed_by >= 0).sum())
+        return f"{failed} failed a fail_when condition, {stopped - failed} diverged"
+
     def outcome(self, k: int) -> str:
         """What became of the sample at position ``k``, in words (a diverged sample's reason
         when it was examined, see `divergences`, or the ``fail_when`` condition that ended
         it)."""
         if self.diverged[k]:
+            when = f"t = {self.bad_time[k]:.4g} s"
+            if self.failed_by is not None and self.failed_by[k] >= 0:
+                condition = self.conditions[self.failed_by[k]]
+                return f"failed at {when}: {condition} ([scenario] fail_when)"
             reason = self.divergences.get(int(self.indices[k]))
-            if not reason and self.failed_by is not None and self.failed_by[k] >= 0:
-                reason = f"failed: {self.conditions[self.failed_by[k]]} ([scenario] fail_when)"
-            return f"diverged at t = {self.bad_time[k]:.4g} s" + (f" ({reason})" if reason else "")
+            return f"diverged at {when}" + (f" ({reason})" if reason else "")
         scale, unit = self.design.tracking.display
         error = f"max error {self.metrics['max_error'][k] * scale:.3g} {unit}".strip()
         settle = self.metrics["convergence_time"][k]

@@ -696,7 +696,7 @@ def test_a_design_file_with_a_byte_order_mark_is_tuned(tmp_path):
     """`tune` read the file again for the tuned copy without the loader's care for the mark:
     'internal error: TOMLDecodeError: Invalid statement (at line 1, column 1)'."""
     from smc_design.schema.sources import builtin_text
-    from smc_design.studies.tuning import check_tuned_design, tuned_design_text, tune
+    from smc_design.studies.tuning import check_tuned_design, tune, tuned_design_text
 
     (tmp_path / "bom.toml").write_text("\ufeff" + builtin_text("paper_nsmc"), encoding="utf-8")
     design = smc_design.load_design(str(tmp_path / "bom.toml"))

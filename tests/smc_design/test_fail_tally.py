@@ -160,3 +160,21 @@ def test_a_study_without_conditions_tallies_none():
     assert result.failure_tally()["fail_when"] == {}
     assert result.failure_tally()["diverged"] == int(result.diverged.sum())
     assert "failed when" not in result.describe()
+
+
+def test_a_failed_sample_stops_where_its_own_run_says_and_is_called_failed(design, study):
+    """A batch put a fail_when stop one dt late (the first sample whose state is not a
+    number), and a study's line read 'diverged at t = 0.001 s (simulation of pend failed at
+    t = 0 s ...)'. The time is the condition's, and the outcome says failed."""
+    failed = [k for k in range(study.completed) if study.failed_by[k] >= 0]
+    assert failed
+    for k in failed[:5]:
+        document = sample_document(design, study.names, study.values[k], int(study.noise_seeds[k]))
+        with pytest.raises(smc_design.SimulationError) as caught:
+            smc_design.simulate(smc_design.load_design(document))
+        alone = float(str(caught.value).split("failed at t = ")[1].split(" s")[0])
+        assert study.bad_time[k] == pytest.approx(alone, abs=1e-3 * design.scenario.dt)
+        assert study.outcome(k).startswith(f"failed at t = {study.bad_time[k]:.4g} s: ")
+    stopped = int(study.diverged.sum())
+    line = f"({len(failed)} failed a fail_when condition, {stopped - len(failed)} diverged)"
+    assert line in study.describe()

@@ -27,7 +27,7 @@ from smc_design.schema import as_design, parse_scenario
 
 from .bounds import compute_bounds
 from .paper import DISTURBANCE as PAPER_DISTURBANCE
-from .sampling import sampled_band
+from .sampling import DEFAULT_PERIODS, MIN_UPDATES, sampled_band
 
 __all__ = ["PipelineReport", "Step", "run_pipeline"]
 
@@ -75,20 +75,22 @@ class PipelineReport:
 
 
 class _Presentation(MathMLPresentationPrinter):
-    """sympy's presentation MathML, with ``v_r_dot`` shown as v_r under a dot (as the LaTeX
-    of `ControlLaw.latex` does) instead of "v r dot"."""
+    """sympy's presentation MathML, with ``v_r_dot`` shown as v_r under a dot and ``w_ddot``
+    under two (as the LaTeX of `ControlLaw.latex` does) instead of "v r dot"."""
 
     def _print_Symbol(self, sym: sympy.Symbol, style: str = "plain") -> Any:  # noqa: N802
-        if not sym.name.endswith("_dot"):
+        accents = {"_ddot": "\u00a8", "_dot": "\u02d9"}  # diaeresis, dot above
+        suffix = next((s for s in accents if sym.name.endswith(s)), None)
+        if suffix is None:
             return super()._print_Symbol(sym, style)
-        plain = self._print_Symbol(sympy.Symbol(sym.name[:-4]), style)
+        plain = self._print_Symbol(sympy.Symbol(sym.name.removesuffix(suffix)), style)
         # the dot goes on the base letter: v_r -> (v dotted)_r
         base = plain.firstChild if plain.tagName in ("msub", "msubsup") else plain
         over = self.dom.createElement("mover")
         over.setAttribute("accent", "true")
         over.appendChild(base.cloneNode(True))
         dot = self.dom.createElement("mo")
-        dot.appendChild(self.dom.createTextNode("\u02d9"))
+        dot.appendChild(self.dom.createTextNode(accents[suffix]))
         over.appendChild(dot)
         if base is plain:
             return over
@@ -160,16 +162,36 @@ def _derive(design: smc_design.Design, out: OutputFolder, step: Step) -> None:
 
 def _bounds(design: smc_design.Design, out: OutputFolder, step: Step) -> None:
     result = compute_bounds(design)
-    band = sampled_band(design)
-    step.summary = {**result.to_dict(), "sampled_band": band.to_dict()}
+    periods = _band_periods(design)
+    band = sampled_band(design, periods) if len(periods) >= 2 else None
+    step.summary = {
+        **result.to_dict(),
+        "sampled_band": None if band is None else band.to_dict(),
+    }
     out.save("bounds.png", lambda path: save_figure(result.plot(), path))
     step.figures.append("bounds.png")
-    text = (
-        f"{result.table()}\n\nsteady band of |s| (second half of the run) against the"
-        f" controller's sample time:\n{band.table()}"
-    )
+    if band is None:
+        shown = ", ".join(f"{p * 1000:g}" for p in DEFAULT_PERIODS)
+        duration = design.scenario.duration if design.scenario is not None else 0.0
+        measured = (
+            f"steady band of |s| not measured: the {duration:g} s run is too short for"
+            f" {MIN_UPDATES} controller updates at two of the sample times {shown} ms"
+        )
+    else:
+        measured = (
+            "steady band of |s| (second half of the run) against the controller's sample"
+            f" time:\n{band.table()}"
+        )
+    text = f"{result.table()}\n\n{measured}"
     step.markdown += ["```", text, "```"]
     step.html.append(f"<pre>{html.escape(text)}</pre>")
+
+
+def _band_periods(design: smc_design.Design) -> tuple[float, ...]:
+    """The default sample times of the steady band that leave the run `MIN_UPDATES`
+    updates (a run of 1 ms has none: its report goes on without the band)."""
+    duration = design.scenario.duration if design.scenario is not None else 0.0
+    return tuple(p for p in DEFAULT_PERIODS if p <= duration / MIN_UPDATES)
 
 
 def _simulate(design: smc_design.Design, out: OutputFolder, step: Step) -> None:

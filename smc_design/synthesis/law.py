@@ -549,6 +549,15 @@ def _latex(expr: sympy.Expr) -> str:
 
 
 def _latex_symbol(name: str) -> str:
+    """A symbol's LaTeX, with the rates of a reference as accents (``w_ddot``: \\ddot{w}).
+
+    Examples
+    --------
+    >>> print(*(_latex_symbol(n) for n in ("w_dot", "w_ddot", "v_r_dot")))
+    \\dot{w} \\ddot{w} \\dot{v_{r}}
+    """
+    if name.endswith("_ddot"):
+        return r"\ddot{" + _latex_symbol(name[:-5]) + "}"
     if name.endswith("_dot"):
         return r"\dot{" + _latex_symbol(name[:-4]) + "}"
     return sympy.latex(sympy.Symbol(name))

@@ -61,6 +61,41 @@ def test_reference_derivatives_render_with_a_dot_not_the_word():
     assert '<msub><mover accent="true"><mi>v</mi><mo>&#729;</mo></mover><mi>r</mi></msub>' in text
 
 
+def test_second_derivatives_of_references_render_with_two_dots():
+    import sympy
+
+    from analysis.report import _mathml
+
+    text = _mathml(sympy.Symbol("w_ddot", real=True))
+    assert "ddot" not in text and '<mover accent="true"><mi>w</mi><mo>&#168;</mo></mover>' in text
+    law = sympy.Symbol("w_ddot", real=True)
+    from smc_design.synthesis.law import _latex_symbol
+
+    assert _latex_symbol(law.name) == r"\ddot{w}"  # was w_{\dot{d}}
+
+
+def test_a_run_too_short_for_the_steady_band_reports_without_it(tmp_path):
+    """A valid 1 ms scenario failed the bounds step on the band's sample times ('periods:
+    ... fewer than 20 controller updates') and every later step was skipped."""
+    import smc_design
+
+    document = smc_design.load_design("pendulum_levant").document
+    short = {
+        **document,
+        "name": "brief",
+        "measurements": None,
+        "observers": None,
+        "scenario": {**document["scenario"], "duration": 0.001, "dt": 0.0005},
+    }
+    short = {k: v for k, v in short.items() if v is not None}
+    short["scenario"].pop("sample_time")
+    report = run_pipeline(smc_design.load_design(short), tmp_path, codegen=lambda d, o: {})
+    assert [s.error for s in report.steps[:3]] == ["", "", ""]
+    assert report.steps[1].summary["sampled_band"] is None
+    text = (tmp_path / "report.md").read_text()
+    assert "steady band of |s| not measured: the 0.001 s run is too short" in text
+
+
 def test_run_with_tune_reports_and_exports_the_tuned_gains(tmp_path, monkeypatch):
     import smc_design
     import smc_design.studies.tuning as tuning

@@ -95,21 +95,21 @@ def check_finite(loop: ClosedLoop, states: np.ndarray, record: np.ndarray) -> No
 
 
 def _remedy(loop: ClosedLoop, joint: str) -> str:
-    """What to change in the design, after ``joint``: rsig for a surface's signed power of
-    another than a whole exponent (its derivative is unbounded, or vanishes, at 0); nothing
+    """What to change in the design, after ``joint``: rsig for a surface's power (signed or
+    plain, ``e1**(1/3)``) of another than a whole exponent (its derivative is unbounded, or vanishes, at 0); nothing
     more for a singular set that comes from the decoupling matrix or the model
     (``det G = x_e``), where rsig does not apply."""
     fractional = any(
-        power.exp.is_number and not power.exp.is_integer
+        power.exp.is_number and not power.exp.is_integer and power.base.free_symbols
         for surface in loop.law.surfaces
         for power in sympy.preorder_traversal(surface)
-        if isinstance(power, sympy.Pow) and isinstance(power.base, sympy.Abs)
+        if isinstance(power, sympy.Pow)
     )
     if not fractional:
         return " (it comes from the decoupling matrix G or the model, not a surface's power)"
     return (
-        f"{joint}regularize the singular term: rsig(x, p, width) in place of sig(x, p)"
-        " (docs/schema.md, expression language)"
+        f"{joint}regularize the singular term: rsig(x, p, width) in place of sig(x, p) or a"
+        " fractional power x**p (docs/schema.md, expression language)"
     )
 
 

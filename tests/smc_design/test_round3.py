@@ -239,3 +239,24 @@ def test_a_decoupling_matrix_singular_at_the_start_is_not_told_to_use_rsig():
     message = str(caught.value)
     assert "x_e = 0 is in its singular set" in message
     assert "rsig" not in message and "decoupling matrix G or the model" in message
+
+
+def test_a_plain_fractional_power_of_a_surface_is_told_to_use_rsig():
+    """e1**(1/3) in a surface is singular at e1 = 0 as sig(e1, 1/3) is: the message said
+    the set came 'from the decoupling matrix G or the model, not a surface's power'."""
+    design = smc_design.load_design(
+        {
+            "name": "cube_root",
+            "model": {"states": ["e1", "e2"], "inputs": ["u"], "dynamics": ["e2", "u"]},
+            "parameters": {"lam": 2.0},
+            "surfaces": [
+                {"expr": "e2 + lam*e1**(1/3)", "reaching": {"law": "exponential", "k": 2, "q": 3}}
+            ],
+            "scenario": {"duration": 0.5, "dt": 0.001, "initial_state": [0.0, 0.0]},
+        }
+    )
+    with pytest.raises(smc_design.SimulationError) as caught:
+        smc_design.simulate(design)
+    message = str(caught.value)
+    assert "singular at the initial state: e1 = 0" in message
+    assert "rsig(x, p, width) in place of sig(x, p) or a fractional power x**p" in message

@@ -788,12 +788,35 @@ def _require_authority(split: SurfaceRates, sample: _SamplePoints) -> None:
         shown = (
             "0" if split.determinant == 0 else (shown if len(shown) <= 80 else "its determinant")
         )
+        _refuse_underflowing_determinant(split.determinant, shown, sample)
         raise DesignError(
             "surfaces",
             f"no control authority: det G = {shown} vanishes everywhere, G (ds/dx B, {m} x {m})"
             f" has rank {rank} at most: the inputs do not act on the surfaces independently"
             " (give one surface per input, each driven by a different combination of the"
             " inputs)",
+        )
+
+
+UNDERFLOW = 1e-290  # |det G| below this at the design's values is lost in a double's range
+
+
+def _refuse_underflowing_determinant(
+    determinant: sympy.Expr, shown: str, sample: _SamplePoints
+) -> None:
+    """Name the scale, not the structure, when det G is not 0 but below a double's range at
+    the design's values (l = 1e200 in 1/(l**2 m)): it read 'vanishes everywhere ... give one
+    surface per input'."""
+    if determinant == 0:
+        return
+    exact = sympy.Abs(determinant.xreplace(sample.point(0))).evalf(30)
+    if exact.is_positive and exact < UNDERFLOW:
+        raise DesignError(
+            "surfaces",
+            f"no control authority in double precision: det G = {shown} is"
+            f" {sympy.Float(exact, 3)} at the design's values, beyond a double's range (its"
+            " smallest is 2.2e-308): the parameters' scale, not the surfaces; choose units in"
+            " which the model's numbers are nearer 1",
         )
 
 

@@ -223,3 +223,19 @@ def test_a_law_with_controller_states_is_sent_to_to_casadi_by_name(method):
     law = smc_design.load_design("paper_nsmc_sta").derive()
     with pytest.raises(smc_design.DesignError, match=r"^law: .*has z1, z2: use to_casadi\(\)"):
         law.evaluate({}) if method == "evaluate" else law.vectorized()
+
+
+def test_a_determinant_below_a_doubles_range_names_the_scale_not_the_surfaces():
+    """l = 1e200 makes det G = 1/(l**2 m) = 8e-401: 'vanishes everywhere ... give one
+    surface per input' blamed the surfaces."""
+    design = smc_design.load_design(
+        {
+            "name": "long_arm",
+            "model": {"states": ["e1", "e2"], "inputs": ["u"], "dynamics": ["e2", "u/(m*l**2)"]},
+            "parameters": {"m": 1.2, "l": 1e200, "lam": 2.0},
+            "surfaces": [{"expr": "e2 + lam*e1", "reaching": {"law": "constant", "k": 1}}],
+        }
+    )
+    with pytest.raises(smc_design.DesignError, match="in double precision: det G = ") as caught:
+        design.derive()
+    assert "8.33E-401" in str(caught.value) and "one surface per input" not in str(caught.value)

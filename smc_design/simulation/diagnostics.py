@@ -96,9 +96,9 @@ def check_finite(loop: ClosedLoop, states: np.ndarray, record: np.ndarray) -> No
 
 def _remedy(loop: ClosedLoop, joint: str) -> str:
     """What to change in the design, after ``joint``: rsig for a surface's power (signed or
-    plain, ``e1**(1/3)``) of another than a whole exponent (its derivative is unbounded, or vanishes, at 0); nothing
-    more for a singular set that comes from the decoupling matrix or the model
-    (``det G = x_e``), where rsig does not apply."""
+    plain, ``e1**(1/3)``) of another than a whole exponent (its derivative is unbounded, or
+    vanishes, at 0); nothing more for a singular set that comes from the decoupling matrix
+    or the model (``det G = x_e``), where rsig does not apply."""
     fractional = any(
         power.exp.is_number and not power.exp.is_integer and power.base.free_symbols
         for surface in loop.law.surfaces

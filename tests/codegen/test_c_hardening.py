@@ -671,3 +671,69 @@ def test_a_gain_a_float_would_hold_as_zero_is_refused_by_name():
     with pytest.raises(smc_design.DesignError, match=r"^parameters\.lam: .* below a float's"):
         generate(law, "float")
     assert "1e-300" in generate(law, "double").files["scaled.c"]
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("law_kind", ["stateless", "super_twisting"])
+def test_the_headers_usage_of_a_design_without_references_is_iso_c_and_r_may_be_null(
+    tmp_path, law_kind
+):
+    """The usage comment declared r[<PREFIX>_N_REFERENCES], an array of length 0 that
+    gcc -std=c99 -pedantic rejects, and said r must not be NULL where c_abi.md says a
+    design without references may pass a null pointer."""
+    if _compiler() is None:
+        pytest.skip("no C compiler")
+    reaching = (
+        {"law": "constant", "k": 2}
+        if law_kind == "stateless"
+        else {"law": "super_twisting", "k1": 3, "k2": 2}
+    )
+    law = smc_design.load_design(
+        {
+            "name": "norefs",
+            "model": DOUBLE_INTEGRATOR_MODEL,
+            "parameters": {"lam": 2.0},
+            "surfaces": [{"expr": "e2 + lam*e1", "reaching": reaching}],
+        }
+    ).derive()
+    write_package(generate(law), tmp_path)
+    header = (tmp_path / "norefs.h").read_text()
+    assert "r[1], u[SMC_NOREFS_N_INPUTS]" in header and "r[SMC_NOREFS_N_REFERENCES]" not in header
+    stateful = bool(law.controller_states)
+    call = (
+        "norefs_state c; norefs_init_state(&c); code = norefs_step(&p, &c, x, NULL, 0.001, u);"
+        if stateful
+        else "code = norefs_step(&p, x, NULL, u);"
+    )
+    (tmp_path / "main.c").write_text(
+        '#include "norefs.h"\n#include <stddef.h>\n#include <stdio.h>\n'
+        "int main(void) {\n  norefs_params p; norefs_real x[SMC_NOREFS_N_STATES] = {0.5, 0.0};"
+        " norefs_real r[1]; norefs_real u[SMC_NOREFS_N_INPUTS]; int code;\n"
+        f"  (void)r; norefs_default_params(&p); {call}\n"
+        '  printf("%d %.17g\\n", code, (double)u[0]); return code;\n}\n'
+    )
+    program = tmp_path / "main"
+    built = run_tool(
+        [
+            _compiler(),
+            "-std=c99",
+            "-pedantic",
+            "-Wall",
+            "-Werror",
+            "-o",
+            str(program),
+            str(tmp_path / "main.c"),
+            str(tmp_path / "norefs.c"),
+            "-lm",
+        ]
+    )
+    assert built.returncode == 0, built.stderr
+    ran = run_tool([str(program)])
+    assert ran.returncode == 0, ran.stdout
+    expected = law.to_casadi()(
+        [0.5, 0.0],
+        [],
+        law.parameter_vector(),
+        *([[0.0] * len(law.controller_states)] if stateful else []),
+    )[0]
+    assert float(ran.stdout.split()[1]) == pytest.approx(float(expected), rel=1e-12)

@@ -10,7 +10,7 @@
  *     pendulum_levant_default_params(&p);        (then change any field you tune)
  *     pendulum_levant_state c;                   (the controller's own memory: one per controller)
  *     pendulum_levant_init_state(&c);
- *     pendulum_levant_real x[SMC_PENDULUM_LEVANT_N_STATES], r[SMC_PENDULUM_LEVANT_N_REFERENCES], u[SMC_PENDULUM_LEVANT_N_INPUTS];
+ *     pendulum_levant_real x[SMC_PENDULUM_LEVANT_N_STATES], r[1], u[SMC_PENDULUM_LEVANT_N_INPUTS];   (no reference: r is not read)
  *     ... fill x and r as listed below, every sample ...
  *     if (pendulum_levant_step(&p, &c, x, r, dt, u) != SMC_PENDULUM_LEVANT_OK) { u is all zeros: stop }
  *     (dt > 0: the sample period, seconds since the previous call, the same at every call:
@@ -84,7 +84,7 @@ void pendulum_levant_start_state(pendulum_levant_state *c, const pendulum_levant
 /* Evaluate the control law once from x, r and the state c, write u, then advance c by dt
  * (explicit Euler). Returns SMC_PENDULUM_LEVANT_OK, with every command and every state finite, or an
  * error code: then u is all zeros and c is unchanged. dt must be finite and > 0
- * (SMC_PENDULUM_LEVANT_ERR_BAD_DT). No argument may be NULL. */
+ * (SMC_PENDULUM_LEVANT_ERR_BAD_DT). Only r may be NULL (it is not read). */
 int pendulum_levant_step(const pendulum_levant_params *p, pendulum_levant_state *c, const pendulum_levant_real *x,
                          const pendulum_levant_real *r, pendulum_levant_real dt, pendulum_levant_real *u);
 

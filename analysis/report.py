@@ -9,6 +9,7 @@ and as presentation MathML in the HTML (rendered offline by the browser: no netw
 from __future__ import annotations
 
 import html
+import re
 import json
 import time
 import traceback
@@ -29,7 +30,7 @@ from .bounds import compute_bounds
 from .paper import DISTURBANCE as PAPER_DISTURBANCE
 from .sampling import DEFAULT_PERIODS, MIN_UPDATES, sampled_band
 
-__all__ = ["PipelineReport", "Step", "run_pipeline"]
+__all__ = ["PipelineReport", "Step", "markdown_text", "run_pipeline"]
 
 CodegenStep = Callable[[smc_design.Design, OutputFolder], dict[str, Any]]
 
@@ -185,6 +186,24 @@ def _bounds(design: smc_design.Design, out: OutputFolder, step: Step) -> None:
     text = f"{result.table()}\n\n{measured}"
     step.markdown += ["```", text, "```"]
     step.html.append(f"<pre>{html.escape(text)}</pre>")
+
+
+_MARKDOWN_SPECIAL = re.compile(r"([\\`*_\[\]$|])")  # emphasis, code, links, math, tables
+_CONTROL = re.compile(r"[\x00-\x08\x0b-\x1f\x7f]")
+
+
+def markdown_text(text: str) -> str:
+    """A design's own text as plain Markdown: no control characters, HTML shown as text and
+    Markdown's and math's marks escaped (a description's ``<script>`` or ``$$...$$`` was
+    written into report.md as it came; report.html escapes it).
+
+    Examples
+    --------
+    >>> print(markdown_text("gain <k> in $$x$$, *not* bold"))
+    gain &lt;k&gt; in \\$\\$x\\$\\$, \\*not\\* bold
+    """
+    plain = _CONTROL.sub("", text)
+    return _MARKDOWN_SPECIAL.sub(r"\\\1", html.escape(plain, quote=False))
 
 
 def _band_periods(design: smc_design.Design) -> tuple[float, ...]:
@@ -381,7 +400,7 @@ def _pil(pil: CodegenStep, design: smc_design.Design, out: OutputFolder, step: S
 def _write_report(
     design: smc_design.Design, out: OutputFolder, report: PipelineReport
 ) -> list[str]:
-    md = [f"# {design.name}", "", design.description, ""]
+    md = [f"# {design.name}", "", markdown_text(design.description), ""]
     body = [f"<h1>{html.escape(design.name)}</h1><p>{html.escape(design.description)}</p>"]
     for step in report.steps:
         status = "" if step.ok else " (FAILED)"

@@ -122,3 +122,20 @@ def test_run_with_tune_reports_and_exports_the_tuned_gains(tmp_path, monkeypatch
     assert report.steps[3].summary["nominal"]["itae"] == pytest.approx(nominal["itae"])
     text = (tmp_path / "run" / "report.md").read_text()
     assert "| parameter | before | after |" in text
+
+
+def test_the_markdown_report_shows_a_designs_description_as_text(tmp_path):
+    """A description's <script>, $$...$$ and a NUL byte went into report.md as they came."""
+    import smc_design
+
+    document = {
+        **smc_design.load_design("paper_pid").document,
+        "description": "PID <script>alert(1)</script> $$\\input{/etc/passwd}$$ *x*\x00",
+    }
+    run_pipeline(smc_design.load_design(document), tmp_path, codegen=lambda d, o: {})
+    text = (tmp_path / "report.md").read_text()
+    assert "<script>" not in text and "\x00" not in text and "$$\\input" not in text
+    assert (
+        "PID &lt;script&gt;alert(1)&lt;/script&gt; \\$\\$\\\\input{/etc/passwd}\\$\\$ \\*x\\*"
+        in text
+    )

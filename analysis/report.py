@@ -9,8 +9,8 @@ and as presentation MathML in the HTML (rendered offline by the browser: no netw
 from __future__ import annotations
 
 import html
-import re
 import json
+import re
 import time
 import traceback
 from collections.abc import Callable

@@ -210,7 +210,12 @@ class Bounds:
         lines += [""] + [f"note: {n}" for n in _notes(self)]
         sp = self.sliding
         lines += ["", f"sliding phase: {sp.note}"]
-        if sp.predicted_convergence is not None:
+        if sp.predicted_convergence is not None and sp.simulated_convergence is None:
+            lines.append(
+                f"  predicted convergence {sp.predicted_convergence:.3f} s; the simulated run"
+                " did not converge to the tolerance within the scenario"
+            )
+        elif sp.predicted_convergence is not None:
             lines.append(
                 f"  predicted convergence {sp.predicted_convergence:.3f} s, simulated"
                 f" {_fmt(sp.simulated_convergence)} s (relative margin {_fmt(sp.margin)})"

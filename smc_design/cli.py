@@ -93,7 +93,10 @@ def _describe_law(controller: Any) -> str:
         for i, (s, r) in enumerate(zip(law.surfaces, law.reaching))
     ]
     smoothing = law.smoothing
-    constant = "" if smoothing.constant is None else f", epsilon = {smoothing.constant}"
+    shown = smoothing.constant
+    if shown is not None and shown.is_number:
+        shown = f"{float(shown):g}"  # a number as the design wrote it, not 15 digits
+    constant = "" if shown is None else f", epsilon = {shown}"
     if str(smoothing.constant) in law.parameters:
         constant += f" = {law.parameters[str(smoothing.constant)]:g}"
     lines += [f"  smoothing   {smoothing.kind.name}{constant} ({smoothing.kind.meaning})"]

@@ -195,7 +195,9 @@ _COMPARISONS = {ast.Gt: 1, ast.GtE: 1, ast.Lt: -1, ast.LtE: -1}
 
 def parse_condition(source: object, field: str, context: ExpressionContext) -> sympy.Expr:
     """A condition ``a > b`` (or ``<``, ``>=``, ``<=``) as the expression g that is > 0
-    exactly where it holds (a - b, or b - a); each side through `parse_expression`.
+    exactly where it holds: a - b or b - a for a strict one; for ``>=`` and ``<=``, 1 where
+    a - b (or b - a) is >= 0 and -1 elsewhere, so that equality holds too. Each side goes
+    through `parse_expression`.
 
     Examples
     --------
@@ -205,6 +207,8 @@ def parse_condition(source: object, field: str, context: ExpressionContext) -> s
     Abs(x) - 0.5
     >>> parse_condition("x < -1", "fail_when", ctx)
     -x - 1
+    >>> parse_condition("x >= 0.5", "fail_when", ctx)
+    Piecewise((1, x - 0.5 >= 0), (-1, True))
     """
     if not isinstance(source, str):
         raise DesignError(field, 'expected a condition such as "abs(e1) > 0.5" (a string)')
@@ -225,7 +229,11 @@ def parse_condition(source: object, field: str, context: ExpressionContext) -> s
     right = ast.get_source_segment(text, tree.comparators[0])
     a = parse_expression(left, field, context)
     b = parse_expression(right, field, context)
-    return a - b if _COMPARISONS[type(tree.ops[0])] > 0 else b - a
+    operator = type(tree.ops[0])
+    g = a - b if _COMPARISONS[operator] > 0 else b - a
+    if operator in (ast.GtE, ast.LtE):
+        return sympy.Piecewise((1, sympy.GreaterThan(g, 0)), (-1, True))
+    return g
 
 
 def parse_expression(source: object, field: str, context: ExpressionContext) -> sympy.Expr:

@@ -178,3 +178,35 @@ def test_a_failed_sample_stops_where_its_own_run_says_and_is_called_failed(desig
     stopped = int(study.diverged.sum())
     line = f"({len(failed)} failed a fail_when condition, {stopped - len(failed)} diverged)"
     assert line in study.describe()
+
+
+@pytest.mark.parametrize(
+    ("condition", "start", "at"),
+    [
+        ("e1 >= 0.5", 0.5, "0"),  # holds at the start, with equality
+        ("e1 > 0.5", 0.5, None),  # does not
+        ("t >= 0.25", 0.0, "0.25"),  # on the grid exactly, not a step later
+        ("t > 0.25", 0.0, "0.252"),
+        ("0.5 <= e1", 0.5, "0"),
+    ],
+)
+def test_a_non_strict_condition_holds_at_equality(condition, start, at):
+    """fail_when read >= and <= as > and <: 'e1 >= 0.5' from e1 = 0.5 ran to the end."""
+    design = smc_design.load_design(
+        {
+            **ESCAPING,
+            "scenario": {
+                "duration": 0.5,
+                "dt": 0.002,
+                "initial_state": [start, 0.0],
+                "fail_when": condition,
+            },
+        }
+    )
+    if at is None:
+        smc_design.simulate(design)
+        return
+    with pytest.raises(smc_design.SimulationError, match=rf"failed at t = {at} s: {condition} "):
+        smc_design.simulate(design)
+    batch = smc_design.simulate_batch(design, parameters=[{}])
+    assert batch.diverged[0] and f"at t = {at} s" in batch.messages[0]

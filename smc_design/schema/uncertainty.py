@@ -94,6 +94,21 @@ class Distribution:
         low, high = ((w - a) / b for w in self.within)
         return stats.truncnorm.ppf(u, low, high, loc=a, scale=b)
 
+    @property
+    def varies(self) -> bool:
+        """Whether its draws differ: a uniform of some width, a normal of std > 0 (within a
+        truncation of some width); not a plain number.
+
+        Examples
+        --------
+        >>> Distribution("uniform", (0.3, 0.3)).varies, Distribution("normal", (1.0, 0.1)).varies
+        (False, True)
+        """
+        low, high = self.support()
+        if self.kind == "normal":
+            return self.values[1] > 0 and low < high
+        return self.kind == "uniform" and low < high
+
     def support(self) -> tuple[float, float]:
         """The smallest and the largest value it can take."""
         if self.kind in ("fixed", "uniform"):

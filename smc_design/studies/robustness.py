@@ -162,12 +162,17 @@ class SampleRunner:
         self.uncertainty: Uncertainty = design.uncertainty.for_scenario(
             self.scenario, study=scenario is None
         )
-        if not self.uncertainty.names and not noise_levels(self.scenario, design.sensing):
+        if not self._varies(design):
+            fixed = self.uncertainty.names
+            what = (
+                f"its entries ({', '.join(fixed)}) are fixed values or have no spread"
+                if fixed
+                else "no initial, plant, disturbance, noise, quantization or sample_time entry"
+            )
             raise DesignError(
                 "uncertainty",
-                "varies nothing (no initial, plant, disturbance, noise, quantization or"
-                " sample_time entry, and no measurement noise): every sample would be the same"
-                " run, which an interval would count as independent ones",
+                f"varies nothing ({what}, and no measurement noise): every sample would be"
+                " the same run, which an interval would count as independent ones",
             )
         self.compiled, self.threads, self.controller = compiled, threads, controller
         self.inputs = LoopInputs(
@@ -178,6 +183,15 @@ class SampleRunner:
         self._batches: dict[float | None, Batch] = {}
         self._prepared: dict[tuple[int, int, str], list[_Prepared]] = {}
         self.stride, self.time_grid = envelope_grid(self.scenario)
+
+    def _varies(self, design: Design) -> bool:
+        """Whether the samples differ: a distribution with some spread, or measurement
+        noise (the scenario's, or an uncertain noise level that can be > 0)."""
+        quantities = self.uncertainty.quantities
+        noisy = bool(noise_levels(self.scenario, design.sensing)) or any(
+            quantities[f"noise.{n}"].support()[1] > 0 for n in self.uncertainty.group("noise")
+        )
+        return noisy or any(d.varies for d in quantities.values())
 
     def bytes_per_sample(self) -> int:
         """Memory of one sample's noise (0 without noise) and recorded error in a chunk."""

@@ -608,6 +608,27 @@ def test_a_disturbance_scale_needs_a_disturbance_in_the_study():
         robustness(design, samples=2)
 
 
+@pytest.mark.parametrize(
+    "uncertain",
+    [
+        {"plant": {"m": 10.0}},  # a fixed value
+        {"initial": {"x": {"uniform": [0.3, 0.3]}}},  # no width
+        {"initial": {"x": {"normal": [0.3, 0.0]}}},  # no spread
+        {"plant": {"m": {"uniform": [2.0, 2.0]}}, "noise": {"x_e": 0}},  # and no noise
+    ],
+    ids=["fixed", "zero-width", "zero-std", "no-noise"],
+)
+def test_an_uncertainty_whose_entries_have_no_spread_is_refused(uncertain):
+    """An [uncertainty] of fixed values or zero-width distributions certified 459 copies of
+    one run as if they were independent samples."""
+    from smc_design.studies import robustness
+
+    document = json.loads(json.dumps(smc_design.load_design("turtlebot3_nsmc").document))
+    document["uncertainty"] = {"samples": 4, **uncertain}
+    with pytest.raises(smc_design.DesignError, match=r"^uncertainty: varies nothing \(its entries"):
+        robustness(smc_design.load_design(document), samples=4)
+
+
 def test_long_noisy_runs_get_smaller_chunks():
     document = limited()
     document["scenario"]["duration"] = 200.0  # 100,001 steps of 2 states: 1.6 MB per sample

@@ -9,6 +9,7 @@ the samples, and the samples whose verdict (converged by the horizon or not) dif
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import math
 from dataclasses import dataclass
@@ -131,7 +132,15 @@ class ControllerComparison:
     def agree(self) -> bool:
         """Whether both studies give every sample the same verdict (and so the same
         certificate)."""
-        return not self.verdicts_differ and self.law.failures == self.c.failures
+        law, c = self.common
+        return not self.verdicts_differ and law.failures == c.failures
+
+    @functools.cached_property
+    def common(self) -> tuple[RobustnessResult, RobustnessResult]:
+        """The two studies on the samples both finished (`samples`): themselves unless one
+        was interrupted. A Ctrl-C in the C's study compared the law's failures over all its
+        samples with the C's over fewer: 'DIFFERENT verdict on 13250 of 13250 samples'."""
+        return _restricted(self.law, self.samples), _restricted(self.c, self.samples)
 
     def summary(self) -> dict[str, Any]:
         """The comparison as plain data (``smc-design robust --controller c --json``, key
@@ -140,9 +149,10 @@ class ControllerComparison:
         ``undefined_in_one`` (metric -> samples), ``verdicts_differ`` and ``agree``; ``c``
         also has the C's refusals (`RobustnessResult.controller_summary`)."""
         refusals = {k: v for k, v in self.c.controller_summary().items() if k != "kind"}
+        law, c = self.common
         return {
-            "law": certificate_of(self.law),
-            "c": {**certificate_of(self.c), **refusals},
+            "law": certificate_of(law),
+            "c": {**certificate_of(c), **refusals},
             "samples": int(self.samples.size),
             "max_difference": {n: _finite_or_none(self.difference(n)) for n in METRIC_NAMES},
             "undefined_in_one": {n: self.undefined_in_one(n) for n in METRIC_NAMES},
@@ -153,7 +163,7 @@ class ControllerComparison:
     def describe(self) -> list[str]:
         """The lines ``smc-design robust --controller c`` prints after the C's study: the
         law's certificate, and how far the two are apart."""
-        law, percent = self.law, 100 * self.law.confidence
+        law, percent = self.common[0], 100 * self.law.confidence
         scale, unit = law.design.tracking.display
         certified = law.certified()
         verdict = "" if certified is None else ("; certified" if certified else "; NOT certified")
@@ -172,3 +182,26 @@ class ControllerComparison:
             + f"; max |convergence time difference| {settled}, max |max error difference|"
             f" {errors}",
         ]
+
+
+def _restricted(result: RobustnessResult, samples: np.ndarray) -> RobustnessResult:
+    """``result`` on the sample numbers ``samples`` only (for its certificate: the
+    per-sample arrays cut to them; its envelope, of all its samples, is kept)."""
+    if np.array_equal(result.indices, samples):
+        return result
+    rows = np.searchsorted(result.indices, samples)
+
+    def cut(values: np.ndarray | None) -> np.ndarray | None:
+        return None if values is None else np.asarray(values)[rows]
+
+    return dataclasses.replace(
+        result,
+        indices=result.indices[rows],
+        values=result.values[rows],
+        noise_seeds=result.noise_seeds[rows],
+        metrics={name: values[rows] for name, values in result.metrics.items()},
+        bad_time=result.bad_time[rows],
+        divergences={k: v for k, v in result.divergences.items() if k in set(samples.tolist())},
+        refused=cut(result.refused),
+        failed_by=cut(result.failed_by),
+    )

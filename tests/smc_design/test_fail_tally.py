@@ -210,3 +210,21 @@ def test_a_non_strict_condition_holds_at_equality(condition, start, at):
         smc_design.simulate(design)
     batch = smc_design.simulate_batch(design, parameters=[{}])
     assert batch.diverged[0] and f"at t = {at} s" in batch.messages[0]
+
+
+def test_a_c_study_cut_short_is_compared_on_the_samples_both_finished(study):
+    """A Ctrl-C in the C's study (after the law's had finished) printed 'DIFFERENT verdict
+    on 13250 of 13250 samples': the law's failures were counted over all its samples."""
+    from smc_design.studies.comparison import ControllerComparison, _restricted
+
+    first = study.indices[:15]
+    cut = _restricted(study, first)
+    assert cut.completed == 15 and cut.failures < study.failures  # failures were dropped
+    comparison = ControllerComparison(law=study, c=cut)
+    summary = comparison.summary()
+    assert comparison.agree and summary["agree"]
+    assert summary["law"]["failures"] == summary["c"]["failures"] == cut.failures
+    assert summary["law"]["completed"] == 15
+    lines = comparison.describe()
+    assert lines[0].startswith(f"  law           failures {cut.failures} (")
+    assert "the same verdict on 15 of 15 samples" in lines[1]

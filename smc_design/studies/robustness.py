@@ -746,7 +746,9 @@ class RobustnessResult:
             if self.failed_by is not None and self.failed_by[k] >= 0:
                 condition = self.conditions[self.failed_by[k]]
                 return f"failed at {when}: {condition} ([scenario] fail_when)"
-            reason = self.divergences.get(int(self.indices[k]))
+            reason = self.divergences.get(int(self.indices[k]), "")
+            if reason.startswith(("diverged at ", "failed at ")):
+                return reason  # the sample's own run, which says when and what
             return f"diverged at {when}" + (f" ({reason})" if reason else "")
         scale, unit = self.design.tracking.display
         error = f"max error {self.metrics['max_error'][k] * scale:.3g} {unit}".strip()
@@ -1203,9 +1205,8 @@ def _explain_divergences(
         document = sample_document(design, names, merged["values"][k], seed)
         try:
             simulate(load_design(document))
-        except SimulationError as exc:
-            text = str(exc)
-            out[int(merged["indices"][k])] = text.split("; ", 1)[1] if "; " in text else text
+        except SimulationError as exc:  # "diverged at ...: x = ...; why" without the name
+            out[int(merged["indices"][k])] = str(exc).removeprefix(f"simulation of {design.name} ")
         except DesignError as exc:  # best effort: the study's results stand without it
             out[int(merged["indices"][k])] = f"its design file does not load: {exc}"
     return out

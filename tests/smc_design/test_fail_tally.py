@@ -228,3 +228,15 @@ def test_a_c_study_cut_short_is_compared_on_the_samples_both_finished(study):
     lines = comparison.describe()
     assert lines[0].startswith(f"  law           failures {cut.failures} (")
     assert "the same verdict on 15 of 15 samples" in lines[1]
+
+
+def test_a_studys_divergences_say_what_each_samples_own_run_says(design, study):
+    """divergences kept only what followed the first '; ' of the sample's own message, which
+    dropped the fail_when condition wherever a step-size hint followed it."""
+    assert study.divergences
+    for sample, reason in study.divergences.items():
+        k = int(np.flatnonzero(study.indices == sample)[0])
+        assert reason.startswith(("diverged at t = ", "failed at t = ")), reason
+        if study.failed_by[k] >= 0:
+            assert reason.startswith(f"failed at t = {study.bad_time[k]:.4g} s: ")
+            assert CONDITIONS[study.failed_by[k]] in reason

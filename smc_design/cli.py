@@ -831,9 +831,10 @@ def _build_parser() -> argparse.ArgumentParser:
     tune.add_argument(
         "--method", default="differential_evolution", choices=["differential_evolution", "ipopt"]
     )
-    tune.add_argument("--budget", type=float, default=60.0, metavar="SECONDS")
+    limit = tune.add_mutually_exclusive_group()  # the search ends at one or the other
+    limit.add_argument("--budget", type=float, default=60.0, metavar="SECONDS")
     tune.add_argument("--seed", type=int, default=0, metavar="N")
-    tune.add_argument(
+    limit.add_argument(
         "--generations",
         type=int,
         metavar="N",

@@ -186,3 +186,15 @@ def test_a_failure_with_json_is_the_one_json_object_on_stdout(argv, code, kind, 
     error = json.loads(out)["error"]
     assert error["exit"] == code and error["kind"] == kind
     assert err.strip() == f"smc-design: error: {error['message']}"
+
+
+def test_tune_refuses_a_budget_with_a_number_of_generations(tmp_path, capsys):
+    """--budget with --generations was accepted and the budget silently ignored (the docs
+    say 'Not with --generations')."""
+    out = tmp_path / "tuned.toml"
+    assert (
+        main(["tune", "paper_nsmc", "--out", str(out), "--budget", "0.3", "--generations", "5"])
+        == 2
+    )
+    assert "argument --generations: not allowed with argument --budget" in capsys.readouterr().err
+    assert not out.exists()

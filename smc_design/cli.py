@@ -373,7 +373,9 @@ def _cmd_robust(args: argparse.Namespace) -> int:
     design = load_design(args.design)
     check_worst(args.worst)
     out = _output_folder(args, (*ROBUSTNESS_FILES, "comparison.json") if on_c else ROBUSTNESS_FILES)
-    if out is not None:
+    if out is not None and args.worst and os.path.lexists(out.path / "worst"):
+        # checked where it stands (a link, a file, the user's own worst_01.toml); not made
+        # before the study has something to write into it
         out.folder("worst").check(f"worst_{k:02d}.toml" for k in range(1, args.worst + 1))
     # a study past the work bound is refused before any work (before a C controller is made)
     check_study_size(design, args.samples, args.risk, args.confidence)

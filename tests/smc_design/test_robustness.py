@@ -650,3 +650,17 @@ def test_an_uncertainty_that_varies_nothing_is_refused_unless_noise_varies_the_r
     document["scenario"]["noise"] = {"std": {"x_e": 0.001}, "seed": 1}
     study = robustness(smc_design.load_design(document), samples=4, compiled=False)
     assert len(set(study.metrics["itae"].tolist())) == 4
+
+
+def test_the_worst_folder_is_made_only_when_worst_cases_are_written(tmp_path, capsys):
+    """`--worst 0` (and a study stopped before it wrote) left an empty worst/ behind: the
+    folder was made by the check before any work."""
+    out = tmp_path / "study"
+    assert main(["robust", "paper_nsmc", "--samples", "3", "--worst", "0", "--out", str(out)]) == 0
+    assert out.is_dir() and not (out / "worst").exists()
+    (out / "worst").mkdir()
+    (out / "worst" / "worst_01.toml").write_text("# mine\n")
+    capsys.readouterr()
+    assert main(["robust", "paper_nsmc", "--samples", "3", "--out", str(out)]) == 2
+    assert "worst_01.toml exists and smc-design did not write it" in capsys.readouterr().err
+    assert (out / "worst" / "worst_01.toml").read_text() == "# mine\n"

@@ -8,7 +8,7 @@ from typing import Any
 
 from .errors import DesignError
 
-__all__ = ["finite_interval", "finite_number", "named_intervals", "sampling_range"]
+__all__ = ["finite_interval", "finite_number", "named_intervals", "sampling_range", "shown_apart"]
 
 
 def finite_number(value: Any, field: str) -> float:
@@ -108,3 +108,21 @@ def named_intervals(
             raise DesignError(where, f"not {what} (one of: {', '.join(known)})")
         intervals[name] = interval(pair, where)
     return intervals
+
+
+def shown_apart(a: float, b: float) -> tuple[str, str]:
+    """Two different numbers printed with as many digits as it takes to tell them apart (a
+    message "4 s is beyond the duration 4 s" hid 4.0000001).
+
+    Examples
+    --------
+    >>> shown_apart(4.0000001, 4.0)
+    ('4.0000001', '4')
+    >>> shown_apart(2.5, 3.0)
+    ('2.5', '3')
+    """
+    for digits in range(6, 18):
+        left, right = f"{a:.{digits}g}", f"{b:.{digits}g}"
+        if left != right or a == b:
+            return left, right
+    return repr(a), repr(b)

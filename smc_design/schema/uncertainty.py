@@ -29,7 +29,7 @@ from typing import Any
 import numpy as np
 
 from ..core.errors import DesignError
-from ..core.numbers import finite_number
+from ..core.numbers import finite_number, shown_apart
 from ..models import ModelParameter
 from ..models.plants import Plant
 from .scenario import Scenario
@@ -283,9 +283,10 @@ class Uncertainty:
         the scenario does not disturb. A design whose scenario was shortened still loads:
         only what runs the samples checks them."""
         if self.horizon > scenario.duration * (1 + 1e-12):
+            horizon, duration = shown_apart(self.horizon, scenario.duration)
             raise DesignError(
                 "uncertainty.horizon",
-                f"{self.horizon:g} s is beyond the scenario's duration {scenario.duration:g} s",
+                f"{horizon} s is beyond the scenario's duration {duration} s",
             )
         if study:
             for name in self.group("disturbance"):

@@ -345,10 +345,7 @@ def _cmd_tune(args: argparse.Namespace) -> int:
             note = f" (at its {side} bound: the optimum may lie beyond)" if side else ""
             print(f"  {name}: {result.parameters_before[name]:g} -> {value:.6g}{note}")
         for i, (a, b) in enumerate(zip(result.metrics_before, result.metrics_after)):
-            print(
-                f"  scenario {i}: convergence time {_seconds(a['convergence_time'])} ->"
-                f" {_seconds(b['convergence_time'])}"
-            )
+            print(f"  scenario {i}: convergence time {_settled(a)} -> {_settled(b)}")
         if result.robust:
             r = result.robust
             print(
@@ -421,7 +418,12 @@ def _cmd_robust(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
-def _seconds(value: float | None) -> str:
+def _settled(metrics: dict[str, float | None]) -> str:
+    """A tuning scenario's convergence time in words: a run that diverged (or failed) has
+    no metric at all, one that ran but did not settle has the others."""
+    if all(value is None for value in metrics.values()):
+        return "diverged"
+    value = metrics["convergence_time"]
     return "not converged" if value is None else f"{value:.3f} s"
 
 

@@ -198,3 +198,14 @@ def test_tune_refuses_a_budget_with_a_number_of_generations(tmp_path, capsys):
     )
     assert "argument --generations: not allowed with argument --budget" in capsys.readouterr().err
     assert not out.exists()
+
+
+def test_tune_says_diverged_for_a_run_without_any_metric():
+    """Every candidate diverging printed 'convergence time not converged -> not converged'."""
+    from smc_design.cli import _settled
+
+    diverged = dict.fromkeys(smc_design.METRIC_NAMES)
+    ran = {**diverged, "itae": 1.0, "max_error": 0.1}
+    assert _settled(diverged) == "diverged"
+    assert _settled(ran) == "not converged"
+    assert _settled({**ran, "convergence_time": 1.25}) == "1.250 s"

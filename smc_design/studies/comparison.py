@@ -190,6 +190,7 @@ def _restricted(result: RobustnessResult, samples: np.ndarray) -> RobustnessResu
     if np.array_equal(result.indices, samples):
         return result
     rows = np.searchsorted(result.indices, samples)
+    kept = set(samples.tolist())
 
     def cut(values: np.ndarray | None) -> np.ndarray | None:
         return None if values is None else np.asarray(values)[rows]
@@ -201,7 +202,7 @@ def _restricted(result: RobustnessResult, samples: np.ndarray) -> RobustnessResu
         noise_seeds=result.noise_seeds[rows],
         metrics={name: values[rows] for name, values in result.metrics.items()},
         bad_time=result.bad_time[rows],
-        divergences={k: v for k, v in result.divergences.items() if k in set(samples.tolist())},
+        divergences={k: v for k, v in result.divergences.items() if k in kept},
         refused=cut(result.refused),
         failed_by=cut(result.failed_by),
     )

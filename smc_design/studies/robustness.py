@@ -699,8 +699,10 @@ class RobustnessResult:
         def seconds(v: float | None) -> str:
             return "not converged" if v is None else f"{v:.3g} s"
 
+        lost = "stopped" if self.conditions else "diverged"  # a fail_when stop is no blow-up
+
         def error(v: float | None) -> str:
-            return "diverged" if v is None else f"{v * scale:.3g} {unit}".strip()
+            return lost if v is None else f"{v * scale:.3g} {unit}".strip()
 
         for name, show in (("convergence_time", seconds), ("max_error", error)):
             row = quantiles[name]

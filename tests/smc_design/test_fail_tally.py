@@ -178,6 +178,7 @@ def test_a_failed_sample_stops_where_its_own_run_says_and_is_called_failed(desig
     stopped = int(study.diverged.sum())
     line = f"({len(failed)} failed a fail_when condition, {stopped - len(failed)} diverged)"
     assert line in study.describe()
+    assert "max, stopped" not in study.describe() and ", max stopped" in study.describe()
 
 
 @pytest.mark.parametrize(

@@ -12,6 +12,7 @@ import json
 import os
 import sys
 import tempfile
+import threading
 from collections.abc import Iterator, Mapping
 from typing import Any
 
@@ -27,7 +28,7 @@ def compiled_function(
     go to a private temporary folder, not the user's working directory."""
     if not jit_options:
         return casadi.Function(name, inputs, outputs)
-    with _jit_work_directory():
+    with _JIT_LOCK, _jit_work_directory():  # the work directory is CasADi's global setting
         return casadi.Function(name, inputs, outputs, dict(jit_options))
 
 
@@ -45,6 +46,9 @@ def loop_key(document: Mapping[str, Any], *structure: Any) -> str:
     """
     text = json.dumps([document, [repr(s) for s in structure]], sort_keys=True, default=str)
     return hashlib.sha256(text.encode()).hexdigest()
+
+
+_JIT_LOCK = threading.Lock()
 
 
 @contextlib.contextmanager

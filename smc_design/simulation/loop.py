@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import math
 import shutil
+import threading
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -167,6 +168,9 @@ class ClosedLoop:
         self._rollout: casadi.Function | None = None
         self._chunks: dict[int, casadi.Function] = {}
         self._buffers: dict[int, tuple[Any, Callable[[], None]]] = {}
+        # runs from several threads take turns: a chunk's CasADi buffer is bound to one
+        # run's numpy memory at a time (two at once mixed their numbers, or crashed)
+        self._running = threading.RLock()
         self._adaptive: dict[int, casadi.Function] = {}  # samples of a call -> integrator
         self._record_maps: dict[int, casadi.Function] = {}
         self._step_metrics: casadi.Function | None = None
@@ -501,8 +505,14 @@ class ClosedLoop:
         p = self.parameter_vector() if parameters is None else np.asarray(parameters, float)
         z0 = self.initial_state() if initial is None else np.asarray(initial, float)
         w = self.noise() if noise is None else noise
-        if isinstance(self.method, Adaptive):
-            return self._run_adaptive(z0, w, p)
+        with self._running:
+            if isinstance(self.method, Adaptive):
+                return self._run_adaptive(z0, w, p)
+            return self._run_fixed(z0, w, p)
+
+    def _run_fixed(
+        self, z0: np.ndarray, w: np.ndarray, p: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
         t, flags = self.time_grid(), self.update_flags()
         # sample-major (samples, n) blocks are what CasADi reads and writes column-major for
         # an (n, samples) matrix: each chunk reads and fills its rows in place
@@ -1017,6 +1027,7 @@ def simulate(
 
 _LOOPS: dict[str, ClosedLoop] = {}
 _LOOP_CACHE_SIZE = 8
+_LOOPS_LOCK = threading.Lock()
 
 
 def cached_loop(design: Design, scenario: Scenario | None) -> ClosedLoop:
@@ -1035,10 +1046,11 @@ def cached_loop(design: Design, scenario: Scenario | None) -> ClosedLoop:
     if scenario is None:
         raise DesignError("scenario", "missing: the design has no [scenario] and none was given")
     key = loop_key(design.document, scenario)
-    loop = _LOOPS.get(key)
-    if loop is None:
-        loop = ClosedLoop.of(design, scenario)
-        if len(_LOOPS) >= _LOOP_CACHE_SIZE:
-            _LOOPS.pop(next(iter(_LOOPS)))
-        _LOOPS[key] = loop
+    with _LOOPS_LOCK:  # one build per content, also when threads ask at once
+        loop = _LOOPS.get(key)
+        if loop is None:
+            loop = ClosedLoop.of(design, scenario)
+            if len(_LOOPS) >= _LOOP_CACHE_SIZE:
+                _LOOPS.pop(next(iter(_LOOPS)))
+            _LOOPS[key] = loop
     return loop

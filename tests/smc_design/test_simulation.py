@@ -318,3 +318,20 @@ def test_the_csv_has_one_column_per_signal_with_its_values(tmp_path):
     assert np.allclose(
         table[:, header.index("e2_estimate")], result.estimate("e2"), rtol=1e-9, atol=1e-12
     )
+
+
+@pytest.mark.parametrize("name", ["pendulum_levant", "paper_pid"])
+def test_simulate_from_several_threads_gives_the_sequential_results(name):
+    """The cached loop's CasADi buffers were bound to one run's memory at a time, but shared
+    by every thread: 16-25 of 120 concurrent runs differed, some 'diverged at t = 0 s', and
+    the process sometimes aborted (munmap_chunk)."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    design = smc_design.load_design(name)
+    design = smc_design.load_design(
+        {**design.document, "scenario": {**design.document["scenario"], "duration": 0.5}}
+    )
+    expected = simulate(design).states
+    with ThreadPoolExecutor(4) as pool:
+        runs = list(pool.map(lambda _: simulate(design).states, range(16)))
+    assert all(np.array_equal(states, expected) for states in runs)

@@ -23,6 +23,7 @@ from __future__ import annotations
 import ctypes
 import dataclasses
 import math
+import numbers
 import shutil
 import subprocess
 import tempfile
@@ -34,7 +35,7 @@ from typing import Any
 import numpy as np
 
 import smc_design
-from smc_design.core import CheckFailedError, ToolchainError, run_tool
+from smc_design.core import CheckFailedError, DesignError, ToolchainError, run_tool
 
 from .misra import check_package, describe
 from .package import (
@@ -751,6 +752,40 @@ def _cppcheck(package: CPackage, folder: Path) -> tuple[str, str]:
     return outcome, "; ".join(notes)[:400]
 
 
+def _check_arguments(
+    law: smc_design.ControlLaw,
+    real: str,
+    backend: str,
+    samples: int,
+    seed: int,
+    package: CPackage | None,
+) -> None:
+    """Refuse by name what `verify` cannot check as asked: a package of another law,
+    precision or backend (a float package checked as double passed with every point
+    'ill-conditioned'), a number of samples or a seed that is not a whole number >= 1
+    (>= 0)."""
+    precision_of(real)
+    if isinstance(samples, bool) or not isinstance(samples, numbers.Integral) or samples < 1:
+        raise DesignError("samples", f"expected a whole number >= 1, got {samples!r}")
+    if isinstance(seed, bool) or not isinstance(seed, numbers.Integral) or seed < 0:
+        raise DesignError("seed", f"expected a whole number >= 0, got {seed!r}")
+    if package is None:
+        return
+    if not isinstance(package, CPackage):
+        raise DesignError("package", f"expected a CPackage, got {type(package).__name__}")
+    for name, asked, made in (
+        ("name", law.name, package.name),
+        ("real", real, package.real),
+        ("backend", backend, package.backend),
+    ):
+        if asked != made:
+            raise DesignError(
+                "package",
+                f"was generated with {name} {made!r}, not the {asked!r} it is checked as:"
+                " pass the law, real and backend it was generated from",
+            )
+
+
 def verify(
     law: smc_design.ControlLaw,
     real: str = "double",
@@ -797,6 +832,7 @@ def verify(
     >>> report.passed, report.max_rel_err < 1e-12
     (True, True)
     """
+    _check_arguments(law, real, backend, samples, seed, package)
     if ranges is not None:
         law = dataclasses.replace(law, operating_ranges=check_ranges(law, ranges))
     if package is None or ranges is not None:  # new ranges change the threshold it holds

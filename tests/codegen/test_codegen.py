@@ -398,3 +398,28 @@ def test_constants_and_names_that_meet_the_generated_identifiers_compile(real):
     assert report.passed, report.failures
     body = generate(law, real).files["v.c"]
     assert "M_PI" not in body and "M_E" not in body and "M_LN2" not in body
+
+
+@pytest.mark.parametrize(
+    ("arguments", "field"),
+    [
+        ({"package": "float"}, "package"),  # a float package checked as double passed
+        ({"package": "casadi"}, "package"),
+        ({"samples": 0}, "samples"),
+        ({"samples": 1.5}, "samples"),
+        ({"seed": -1}, "seed"),
+    ],
+)
+def test_verify_refuses_what_it_cannot_check_as_asked(arguments, field):
+    """verify(law, package=generate(law, real="float")) passed with max error nan, every
+    point counted ill-conditioned, and reported the package as double; samples=0 was a
+    CasADi 'Degenerate map'."""
+    law = smc_design.load_design("paper_pid").derive()
+    if "package" in arguments:
+        made = arguments["package"]
+        arguments = {
+            "package": generate(law, **({"real": made} if made == "float" else {"backend": made}))
+        }
+    with pytest.raises(smc_design.DesignError) as caught:
+        verify(law, **arguments)
+    assert caught.value.field == field

@@ -323,6 +323,32 @@ def _vectors(
     return rows
 
 
+MAX_VECTORS = 10_000  # rows of a test-vector program: its C array is compiled in
+
+
+def _given_vectors(law: smc_design.ControlLaw, vectors: Any) -> np.ndarray:
+    """The caller's test-vector inputs as an (N, n_x + n_r) array of finite numbers, N in
+    [1, `MAX_VECTORS`] (a row too short made the program read past it; an empty array, a C
+    array of length 0)."""
+    width = len(law.signal_names) + len(law.reference_names)
+    try:
+        rows = np.array(vectors, dtype=float)
+    except (TypeError, ValueError):
+        raise DesignError(
+            "vectors", f"expected rows of {width} numbers (x, then r), got {type(vectors).__name__}"
+        ) from None
+    if rows.ndim != 2 or rows.shape[1] != width or not 1 <= rows.shape[0] <= MAX_VECTORS:
+        raise DesignError(
+            "vectors",
+            f"expected 1 to {MAX_VECTORS} rows of {width} numbers ({', '.join(law.signal_names)}"
+            f"{', ' if law.reference_names else ''}{', '.join(law.reference_names)}), got an"
+            f" array of shape {rows.shape}",
+        )
+    if not np.all(np.isfinite(rows)):
+        raise DesignError("vectors", "every entry must be a finite number")
+    return rows
+
+
 def check_ranges(
     law: smc_design.ControlLaw, ranges: Mapping[str, Any], field: str = "ranges"
 ) -> dict[str, tuple[float, float]]:
@@ -420,7 +446,7 @@ def generate(
     name = check_identifier(law.name, "name")
     upper = macro_prefix(name)
     type_name = f"{name}_real"
-    rows = _vectors(law, DEFAULT_VECTORS) if vectors is None else np.asarray(vectors, float)
+    rows = _vectors(law, DEFAULT_VECTORS) if vectors is None else _given_vectors(law, vectors)
     for signal, bounds in law.operating_ranges.items():  # what the type cannot hold
         for bound in bounds:
             precision.check_range(bound, f"codegen.ranges.{signal}", "the bound")

@@ -423,3 +423,18 @@ def test_verify_refuses_what_it_cannot_check_as_asked(arguments, field):
     with pytest.raises(smc_design.DesignError) as caught:
         verify(law, **arguments)
     assert caught.value.field == field
+
+
+@pytest.mark.parametrize(
+    "vectors",
+    [np.zeros((3, 1)), np.zeros((0, 7)), np.zeros(7), [[float("nan")] * 7], "rows"],
+    ids=["narrow", "empty", "one-dimensional", "nan", "text"],
+)
+def test_generate_refuses_test_vectors_of_the_wrong_shape(vectors):
+    """A row of 1 number for a law of 7 inputs made the test program read past its rows; an
+    empty array made a C array of length 0; NaN named 'parameters'."""
+    law = smc_design.load_design("paper_pid").derive()
+    with pytest.raises(smc_design.DesignError) as caught:
+        generate(law, vectors=vectors)
+    assert caught.value.field == "vectors"
+    generate(law, vectors=[tuple(range(7)), tuple(range(7))])  # rows as documented

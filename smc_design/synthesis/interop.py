@@ -13,6 +13,8 @@ import casadi
 import numpy as np
 import sympy
 
+from ..core.errors import DesignError
+
 if TYPE_CHECKING:
     import control
 
@@ -25,8 +27,10 @@ __all__ = ["law_iosystem", "plant_iosystem", "unicycle_plant_iosystem"]
 def law_iosystem(
     law: ControlLaw, parameters: dict[str, float] | None = None
 ) -> control.NonlinearIOSystem:
-    """The law as an I/O system: inputs are the states and references (with ``_dot`` rates),
-    outputs the control inputs, states the law's controller states (none for an SMC).
+    """The law as an I/O system: inputs are the states (an output-feedback law's
+    measurements) and references (with ``_dot`` rates), outputs the control inputs, states
+    the law's controller states (none for an SMC; an observer's, run continuously). An
+    implicit law (sampled by nature) is refused.
 
     Examples
     --------
@@ -37,12 +41,20 @@ def law_iosystem(
     """
     import control
 
+    if law.requires_sample_time:
+        raise DesignError(
+            "law",
+            "to_iosystem() takes a continuous law; this one's update is implicit (it needs its"
+            " sample period T_s): use to_casadi(), whose inputs are x, r, p, c and dt",
+        )
     p = law.parameter_vector(parameters)
-    nx, nr = len(law.state_names), len(law.reference_names)
+    nx, nr = len(law.signal_names), len(law.reference_names)
     x = casadi.SX.sym("x", nx)
     r = casadi.SX.sym("r", nr)
     c = casadi.SX.sym("c", len(law.controller_states))
-    u, _, c_rate = law.casadi_expressions(x, r, casadi.DM(p), c)
+    # a law with Taylor terms of its period (an observer's) runs continuously at T_s = 0
+    dt = casadi.DM(0.0) if law.sampled else None
+    u, _, c_rate = law.casadi_expressions(x, r, casadi.DM(p), c, dt=dt)
     function = casadi.Function("law", [x, r, c], [u, c_rate])
 
     def split(signals: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -56,7 +68,7 @@ def law_iosystem(
         xs, rs = split(np.asarray(signals, float))
         return np.asarray(function(xs, rs, np.asarray(state, float))[1]).ravel()
 
-    inputs = law.state_names + law.reference_names
+    inputs = law.signal_names + law.reference_names  # an output-feedback law's measurements
     outputs = list(law.inputs)
     if law.controller_states:
         return control.nlsys(

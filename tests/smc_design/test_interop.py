@@ -52,3 +52,23 @@ def test_law_iosystem_evaluates_the_law():
     signals = [point.get(n, 0.0) for n in system.input_labels]
     u = system.output(0.0, [], signals)
     assert list(u) == pytest.approx(list(law.evaluate(point).values()), rel=1e-12)
+
+
+def test_an_implicit_law_is_refused_and_an_observers_law_runs_continuously():
+    """to_iosystem() of an implicit super-twisting law or of a Levant output-feedback law
+    raised 'ValueError: no CasADi symbol given for T_s'."""
+    import json
+
+    document = json.loads(json.dumps(smc_design.load_design("paper_nsmc_sta").document))
+    document["controller"] = {"discretization": "implicit"}
+    document["smoothing"] = {"kind": "sign"}
+    implicit = smc_design.load_design(document).derive()
+    with pytest.raises(smc_design.DesignError, match=r"^law: to_iosystem\(\) takes a continuous"):
+        implicit.to_iosystem()
+    law = smc_design.load_design("pendulum_levant").derive()
+    system = law.to_iosystem()
+    assert system.input_labels == ["e1"] and system.nstates == len(law.controller_states)
+    state, reading = np.array([0.29, -0.1, 0.5]), np.array([0.3])
+    function = law.to_casadi()
+    expected = function(reading, [], law.parameter_vector(), state, 0.0)[0]
+    assert np.allclose(system.output(0.0, state, reading), np.asarray(expected).ravel())

@@ -3,12 +3,22 @@
 from __future__ import annotations
 
 import math
+import numbers
 from collections.abc import Callable, Collection, Mapping
 from typing import Any
 
+import numpy as np
+
 from .errors import DesignError
 
-__all__ = ["finite_interval", "finite_number", "named_intervals", "sampling_range", "shown_apart"]
+__all__ = [
+    "finite_interval",
+    "finite_number",
+    "named_intervals",
+    "plain_number",
+    "sampling_range",
+    "shown_apart",
+]
 
 
 def finite_number(value: Any, field: str) -> float:
@@ -23,7 +33,7 @@ def finite_number(value: Any, field: str) -> float:
     ...
     smc_design.DesignError: parameters.k1: must be a finite number
     """
-    if isinstance(value, bool) or not isinstance(value, (int, float)):
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, numbers.Real):
         raise DesignError(field, f"expected a number, got {type(value).__name__}")
     try:
         number = float(value)
@@ -126,3 +136,18 @@ def shown_apart(a: float, b: float) -> tuple[str, str]:
         if left != right or a == b:
             return left, right
     return repr(a), repr(b)
+
+
+def plain_number(value: Any) -> Any:
+    """A numpy number as the Python number it holds (np.int64(3) -> 3, np.float32(0.5) ->
+    0.5), anything else as it is: the checks of an argument (an integer >= 1, a number of
+    seconds) then take numpy's numbers as they take Python's, and what is kept is plain.
+
+    Examples
+    --------
+    >>> plain_number(np.int64(3)), plain_number("3")
+    (3, '3')
+    """
+    if isinstance(value, (np.integer, np.floating)):
+        return value.item()
+    return value

@@ -12,6 +12,7 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
+import numpy as np
 import sympy
 
 from ..core.backends import SYMPY
@@ -248,9 +249,29 @@ def load_design(source: str | os.PathLike[str] | Mapping[str, Any]) -> Design:
     smc_design.DesignError: model: missing (a [model] table is required)
     """
     if isinstance(source, Mapping):
-        return _build(dict(source), DesignSource.mapping())
+        return _build(_plain(source), DesignSource.mapping())
+    if not isinstance(source, (str, os.PathLike)):
+        raise DesignError(
+            "design",
+            f"expected a built-in name, a path or a table (a mapping), got {type(source).__name__}",
+        )
     document, origin = _read_document(source)
     return _build(document, origin)
+
+
+def _plain(value: Any) -> Any:
+    """A table given from Python as TOML would give it: numpy numbers as Python numbers
+    (np.int64(3), np.float32(0.5) were refused as 'expected a number'), numpy arrays and
+    tuples as lists, tables as dicts; anything else as it is (the schema judges it)."""
+    if isinstance(value, Mapping):
+        return {key: _plain(item) for key, item in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_plain(item) for item in value]
+    if isinstance(value, np.ndarray):
+        return _plain(value.tolist())
+    if isinstance(value, np.generic):
+        return value.item()
+    return value
 
 
 def as_design(design: Design | str | os.PathLike[str] | Mapping[str, Any]) -> Design:

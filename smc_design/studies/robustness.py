@@ -34,6 +34,7 @@ from typing import Any
 import numpy as np
 
 from ..core.errors import DesignError
+from ..core.numbers import plain_number
 from ..output.files import OutputFolder
 from ..output.toml_writer import toml_document
 from ..schema.design import Design, as_design, load_design
@@ -862,6 +863,7 @@ class RobustnessResult:
 
 def check_worst(worst: Any) -> int:
     """``worst`` as a count of worst samples to write, or a `DesignError` naming it."""
+    worst = plain_number(worst)
     if isinstance(worst, bool) or not isinstance(worst, int) or not 0 <= worst <= MAX_WORST:
         raise DesignError("worst", f"expected an integer in [0, {MAX_WORST}], got {worst!r}")
     return worst
@@ -1032,7 +1034,8 @@ def robustness(
     if risk is not None:
         risk = check_probability(risk, "risk")
     samples, where = _study_samples(uncertainty, samples, risk, confidence)
-    seed = uncertainty.seed if seed is None else seed
+    seed = uncertainty.seed if seed is None else plain_number(seed)
+    chunk = plain_number(chunk)
     for name, value, low in (("seed", seed, 0), ("chunk", chunk, 1)):
         if isinstance(value, bool) or not isinstance(value, int) or value < low:
             raise DesignError(name, f"expected an integer >= {low}, got {value!r}")
@@ -1150,6 +1153,7 @@ def _study_samples(
         return count, "risk"
     if samples is None:
         return uncertainty.samples, "uncertainty.samples"
+    samples = plain_number(samples)
     if isinstance(samples, bool) or not isinstance(samples, int) or samples < 1:
         raise DesignError("samples", f"expected an integer >= 1, got {samples!r}")
     if samples > MAX_SAMPLES:

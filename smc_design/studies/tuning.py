@@ -32,7 +32,7 @@ from tomlkit.items import InlineTable, Item
 
 from ..core.errors import DesignError
 from ..core.integrators import METHODS as INTEGRATORS
-from ..core.numbers import finite_number
+from ..core.numbers import finite_number, plain_number
 from ..models.plants import Plant
 from ..output.files import output_file
 from ..output.toml_writer import toml_item
@@ -651,7 +651,10 @@ def tune(
     design = as_design(design)
     if method not in METHODS:
         raise DesignError("method", f"unknown method {method!r} (one of: {', '.join(METHODS)})")
-    if not (isinstance(budget, (int, float)) and math.isfinite(budget) and budget > 0):
+    budget, seed, generations = (plain_number(v) for v in (budget, seed, generations))
+    if isinstance(budget, bool) or not (
+        isinstance(budget, (int, float)) and math.isfinite(budget) and budget > 0
+    ):
         raise DesignError("budget", f"must be a positive number of seconds, got {budget!r}")
     spec = tuning_spec(design)
     if method == "ipopt" and spec.robust is not None:

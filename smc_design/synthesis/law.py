@@ -12,6 +12,7 @@ import sympy
 
 from ..core.backends import sympy_to_casadi
 from ..core.errors import DesignError
+from ..core.numbers import finite_number
 from ..models import ErrorModel
 from .reaching import ReachingLaw
 from .smoothing import Smoothing
@@ -337,10 +338,14 @@ class ControlLaw:
     def parameter_vector(self, overrides: Mapping[str, float] | None = None) -> np.ndarray:
         """The ``p`` vector: the design's parameter values with ``overrides`` applied."""
         values = dict(self.parameters)
+        if overrides is not None and not isinstance(overrides, Mapping):
+            raise DesignError(
+                "parameters", f"expected name -> value, got {type(overrides).__name__}"
+            )
         for name, value in (overrides or {}).items():
             if name not in values:
                 raise DesignError("parameters", f"unknown parameter {name!r}")
-            values[name] = float(value)
+            values[name] = finite_number(value, f"parameters.{name}")
         return np.array(list(values.values()), dtype=float)
 
     def evaluate(self, values: Mapping[str, float]) -> dict[str, float]:

@@ -739,3 +739,45 @@ def test_the_json_law_reads_back_as_the_same_expressions(name):
     for key, text in data["inputs"].items():
         back = sympy.sympify(text, locals=json_locals(names))
         assert back == law.inputs[key]
+
+
+def test_numpy_numbers_are_numbers_in_a_table_and_in_arguments():
+    """np.int64 and np.float32 parameter values were refused as 'expected a number, got
+    float32', and generations=np.int64(1) as 'must be a positive integer'."""
+    import json
+
+    import numpy as np
+
+    from smc_design.studies.robustness import robustness
+
+    document = json.loads(json.dumps(smc_design.load_design("paper_pid").document))
+    document["parameters"]["kp_x"] = np.float32(30.5)
+    document["scenario"]["duration"] = np.int64(1)
+    document["scenario"]["robot_pose"] = np.array(document["scenario"]["robot_pose"])
+    design = smc_design.load_design(document)
+    assert design.parameters["kp_x"] == 30.5 and design.scenario.duration == 1.0
+    result = smc_design.simulate(design, parameters={"kp_x": np.int64(31)})
+    assert result.metrics["itae"] > 0
+    study = robustness(
+        smc_design.load_design("paper_nsmc"), samples=np.int64(2), seed=np.int64(1), compiled=False
+    )
+    assert study.completed == 2 and json.dumps(study.summary(), allow_nan=False)
+
+
+@pytest.mark.parametrize(
+    ("call", "field"),
+    [
+        (lambda: smc_design.load_design([1]), "design"),
+        (lambda: smc_design.load_design(None), "design"),
+        (lambda: smc_design.simulate("paper_pid", parameters={"kp_x": None}), "parameters.kp_x"),
+        (lambda: smc_design.simulate("paper_pid", parameters={"kp_x": "5"}), "parameters.kp_x"),
+        (lambda: smc_design.simulate("paper_pid", parameters=[1.0]), "parameters"),
+    ],
+    ids=["list", "none", "none-value", "text-value", "list-of-values"],
+)
+def test_misused_entry_points_raise_a_design_error_naming_the_argument(call, field):
+    """A list or None as a design, None or a list as a parameter value raised TypeError or
+    AttributeError from inside; a string value was taken silently."""
+    with pytest.raises(smc_design.DesignError) as caught:
+        call()
+    assert caught.value.field == field

@@ -206,6 +206,8 @@ def parse_scenario(
         For unknown keys or names, non-finite numbers, dt <= 0, a sample time that is not a
         multiple of dt, more than `MAX_STEPS` steps, and so on.
     """
+    if not isinstance(table, Mapping):
+        raise DesignError(where, f"expected a table, got {type(table).__name__}")
     allowed = SCENARIO_KEYS | set(INITIAL_KEYS) | set(model.plant.initial)
     reject_unknown_keys(table, allowed, where)
     duration = finite_number(table.get("duration", 10.0), f"{where}.duration")

@@ -16,6 +16,7 @@ import numpy as np
 
 from ..core.errors import DesignError, ToolchainError
 from ..core.integrators import Adaptive
+from ..core.numbers import plain_number
 from ..schema.design import Design, as_design
 from ..schema.scenario import Scenario
 from ..synthesis.law import ControlLaw
@@ -519,11 +520,23 @@ def simulate_batch(
     start = time.perf_counter()
     design = as_design(design)
     law = design.derive()
+    if isinstance(scenarios, Scenario):  # one scenario where a list of them is asked
+        scenarios = [scenarios]
     scenario_list = list(scenarios) if scenarios is not None else [design.scenario]
     if any(s is None for s in scenario_list):
         raise DesignError("scenario", "missing: the design has no [scenario] and none was given")
+    if not all(isinstance(s, Scenario) for s in scenario_list):
+        raise DesignError("scenarios", "expected Scenario objects (smc_design.parse_scenario)")
+    chunk = plain_number(chunk)
+    if isinstance(chunk, bool) or not isinstance(chunk, int) or chunk < 1:
+        raise DesignError("chunk", f"expected a whole number >= 1 of runs per call, got {chunk!r}")
     p_rows = _parameter_rows(law, parameters)
     count = max(len(scenario_list), len(p_rows))
+    if count == 0 or not len(scenario_list) or not len(p_rows):
+        raise DesignError(
+            "scenarios" if not len(scenario_list) else "parameters",
+            "empty: give at least one run (one scenario or one set of parameters)",
+        )
     for what, items in (("scenarios", scenario_list), ("parameters", p_rows)):
         if len(items) not in (1, count):
             raise DesignError(what, f"{len(items)} entries, expected 1 or {count}")

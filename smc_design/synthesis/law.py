@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import numbers
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any
@@ -393,6 +394,11 @@ class ControlLaw:
             )
 
     def _vectors(self, values: Mapping[str, float]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        if not isinstance(values, Mapping):
+            raise DesignError("values", f"expected name -> value, got {type(values).__name__}")
+        for name, value in values.items():
+            if isinstance(value, (bool, np.bool_)) or not isinstance(value, numbers.Real):
+                raise DesignError(f"values.{name}", f"expected a number, got {value!r}")
         signals = self.signal_names
         known = set(signals) | set(self.reference_names) | set(self.parameters)
         for name in values:
@@ -530,14 +536,29 @@ class VectorizedLaw:
         self._function = law.to_casadi()
         self._mapped: dict[int, casadi.Function] = {}
 
-    def __call__(self, x: Any, r: Any, p: Any = None) -> np.ndarray:
+    def __call__(self, x: Any, r: Any = None, p: Any = None) -> np.ndarray:
+        law = self._law
         x = np.atleast_2d(np.asarray(x, dtype=float))
-        r = np.atleast_2d(np.asarray(r, dtype=float))
         n = x.shape[0]
-        p = self._law.parameter_vector() if p is None else np.asarray(p, dtype=float)
+        widths = {"x": len(law.signal_names), "r": len(law.reference_names)}
+        r = np.zeros((n, widths["r"])) if r is None else np.atleast_2d(np.asarray(r, float))
+        p = law.parameter_vector() if p is None else np.asarray(p, dtype=float)
+        for name, array in (("x", x), ("r", r)):
+            if array.ndim != 2 or array.shape[1] != widths[name] or array.shape[0] != n or not n:
+                raise DesignError(
+                    name,
+                    f"expected (N >= 1, {widths[name]}) with x's N = {n} rows, got an array"
+                    f" of shape {array.shape}",
+                )
+        if (
+            p.shape[-1] != len(law.parameters)
+            or p.ndim > 2
+            or (p.ndim == 2 and len(p) not in (1, n))
+        ):
+            raise DesignError(
+                "p", f"expected {len(law.parameters)} parameters (or N rows of them), got {p.shape}"
+            )
         p = np.broadcast_to(np.atleast_2d(p), (n, p.shape[-1]))
-        if r.shape[0] != n:
-            raise ValueError(f"x has {n} rows but r has {r.shape[0]}")
         if n not in self._mapped:
             self._mapped[n] = self._function.map(n)
         u = self._mapped[n](x.T, r.T, p.T)[0]

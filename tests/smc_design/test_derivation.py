@@ -5,6 +5,7 @@ from __future__ import annotations
 import dataclasses
 import math
 
+import numpy as np
 import pytest
 import sympy
 
@@ -239,3 +240,39 @@ def test_a_determinant_below_a_doubles_range_names_the_scale_not_the_surfaces():
     with pytest.raises(smc_design.DesignError, match="in double precision: det G = ") as caught:
         design.derive()
     assert "8.33E-401" in str(caught.value) and "one surface per input" not in str(caught.value)
+
+
+@pytest.mark.parametrize(
+    ("arguments", "field"),
+    [
+        ((np.zeros((5, 2)), np.zeros((5, 4))), "x"),
+        ((np.zeros((5, 3)), np.zeros((4, 4))), "r"),
+        ((np.zeros((0, 3)), np.zeros((0, 4))), "x"),
+        ((np.zeros((5, 3)), np.zeros((5, 4)), np.zeros(3)), "p"),
+    ],
+    ids=["x-columns", "r-rows", "no-rows", "p-length"],
+)
+def test_the_vectorized_law_names_a_wrong_shape(arguments, field):
+    """Wrong shapes reached CasADi ('dimension mismatch', 'Degenerate map')."""
+    f = smc_design.load_design("paper_nsmc").derive().vectorized()
+    with pytest.raises(smc_design.DesignError) as caught:
+        f(*arguments)
+    assert caught.value.field == field
+
+
+@pytest.mark.parametrize(
+    ("values", "field"),
+    [(None, "values"), ([0.1, 0.0], "values"), ({"e1": None, "e2": 0.0}, "values.e1")],
+)
+def test_evaluate_names_values_that_are_not_numbers_by_name(values, field):
+    law = smc_design.load_design(
+        {
+            "name": "di",
+            "model": {"states": ["e1", "e2"], "inputs": ["u"], "dynamics": ["e2", "u"]},
+            "surfaces": [{"expr": "e2 + e1", "reaching": {"law": "constant", "k": 1}}],
+        }
+    ).derive()
+    with pytest.raises(smc_design.DesignError) as caught:
+        law.evaluate(values)
+    assert caught.value.field == field
+    assert law.vectorized()([[0.5, 0.0]]).shape == (1, 1)  # r may be left out without references

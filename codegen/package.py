@@ -439,6 +439,10 @@ def generate(
     >>> sorted(generate(law, "float").files)[:3]
     ['CMakeLists.txt', 'paper_nsmc.c', 'paper_nsmc.h']
     """
+    if not isinstance(law, smc_design.ControlLaw):
+        raise DesignError(
+            "law", f"expected a ControlLaw (design.derive()), got {type(law).__name__}"
+        )
     if backend not in BACKENDS:
         raise DesignError("backend", f"unknown backend {backend!r} (one of: {', '.join(BACKENDS)})")
     check_law_size(law)
@@ -631,6 +635,12 @@ def write_package(
     file of the same name that the toolkit did not write is not replaced unless ``force``
     (`smc_design.output.files.OutputFolder`). ``out`` may be the user's own firmware tree.
     """
+    if not isinstance(package, CPackage):
+        raise DesignError(
+            "package", f"expected a CPackage (generate), got {type(package).__name__}"
+        )
+    if not isinstance(out, (OutputFolder, str, os.PathLike)):
+        raise DesignError("out", f"expected a folder (a path), got {type(out).__name__}")
     folder = (
         out if isinstance(out, OutputFolder) else OutputFolder(out, force=force, owner=package.name)
     )

@@ -760,9 +760,11 @@ class RobustnessResult:
             return f"not converged by {self.horizon:g} s, {error}"
         return f"converged at {settle:.3g} s, {error}"
 
-    def write(self, out: OutputFolder, worst: int = 5) -> list[Path]:
+    def write(self, out: OutputFolder | str | os.PathLike[str], worst: int = 5) -> list[Path]:
         """Write `ROBUSTNESS_FILES` and the ``worst`` worst samples as design files
-        (``worst/worst_01.toml``, ...) into ``out``; returns the paths.
+        (``worst/worst_01.toml``, ...) into ``out`` (an `OutputFolder`, or a folder's path:
+        its files of those names that smc-design did not write are refused); returns the
+        paths.
 
         A worst sample whose design file the loader would refuse (a value no design file
         holds: a disturbance scale whose product with the scenario's disturbance is beyond a
@@ -771,7 +773,9 @@ class RobustnessResult:
         from ..figures.robustness import plot_robustness
         from ..figures.trajectories import save_figure
 
-        check_worst(worst)
+        worst = check_worst(worst)
+        if not isinstance(out, OutputFolder):
+            out = OutputFolder(out)
         folder = out.folder("worst") if worst else None
         if folder is not None:
             folder.check(f"worst_{k:02d}.toml" for k in range(1, worst + 1))

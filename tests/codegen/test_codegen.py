@@ -438,3 +438,14 @@ def test_generate_refuses_test_vectors_of_the_wrong_shape(vectors):
         generate(law, vectors=vectors)
     assert caught.value.field == "vectors"
     generate(law, vectors=[tuple(range(7)), tuple(range(7))])  # rows as documented
+
+
+def test_generate_and_write_package_name_an_argument_of_the_wrong_kind(tmp_path):
+    """A Design given for its law, or a dict for a package, raised AttributeError inside."""
+    design = smc_design.load_design("paper_pid")
+    with pytest.raises(smc_design.DesignError, match=r"^law: expected a ControlLaw"):
+        generate(design)
+    with pytest.raises(smc_design.DesignError, match=r"^package: expected a CPackage"):
+        write_package({}, tmp_path)
+    with pytest.raises(smc_design.DesignError, match=r"^out: expected a folder"):
+        write_package(generate(design.derive()), None)

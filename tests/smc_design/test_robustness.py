@@ -664,3 +664,12 @@ def test_the_worst_folder_is_made_only_when_worst_cases_are_written(tmp_path, ca
     assert main(["robust", "paper_nsmc", "--samples", "3", "--out", str(out)]) == 2
     assert "worst_01.toml exists and smc-design did not write it" in capsys.readouterr().err
     assert (out / "worst" / "worst_01.toml").read_text() == "# mine\n"
+
+
+def test_a_study_writes_into_a_folder_given_by_its_path(tmp_path):
+    """write('folder') raised AttributeError: 'str' object has no attribute 'folder'."""
+    from smc_design.studies import robustness
+
+    study = robustness(smc_design.load_design("paper_nsmc"), samples=2, compiled=False)
+    files = study.write(str(tmp_path / "study"), worst=1)
+    assert (tmp_path / "study" / "summary.json").exists() and len(files) >= 2

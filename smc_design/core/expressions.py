@@ -218,6 +218,8 @@ def parse_condition(source: object, field: str, context: ExpressionContext) -> s
         tree = ast.parse(source.strip(), mode="eval").body
     except SyntaxError:
         raise DesignError(field, f"not a condition: {source[:60]!r}") from None
+    except (RecursionError, MemoryError, ValueError):  # as parse_expression: 3900 minus signs
+        raise DesignError(field, "condition nested too deeply") from None
     if not (
         isinstance(tree, ast.Compare) and len(tree.ops) == 1 and type(tree.ops[0]) in _COMPARISONS
     ):
@@ -356,17 +358,39 @@ def _longest_path(expr: sympy.Basic, weight: Callable[[sympy.Basic], int]) -> in
 def _check_constants(expr: sympy.Expr, field: str) -> None:
     """Every constant subexpression must be a real number that fits in a double."""
     if expr.is_number:
-        if expr.is_extended_real is False or expr.has(sympy.I):
-            raise DesignError(field, f"constant {expr} is not real")
-        try:
-            value = complex(expr)
-        except (TypeError, ValueError, OverflowError):
-            raise DesignError(field, f"constant {expr} cannot be evaluated") from None
+        shown = _shown_constant(expr)
+        try:  # (wrap(1e308): its floor needs more digits than sympy's evaluation will take)
+            not_real = expr.is_extended_real is False or expr.has(sympy.I)
+            value = 0j if not_real else complex(expr)
+        except (TypeError, ValueError, OverflowError, ArithmeticError, sympy.PrecisionExhausted):
+            raise DesignError(field, f"constant {shown} cannot be evaluated") from None
+        if not_real:
+            raise DesignError(field, f"constant {shown} is not real")
         if not (math.isfinite(value.real) and abs(value.imag) <= 1e-12 * (1 + abs(value.real))):
-            raise DesignError(field, f"constant {expr} is not a finite real number")
+            raise DesignError(field, f"constant {shown} is not a finite real number")
         return
     for arg in expr.args:
         _check_constants(arg, field)
+
+
+def _real_number(number: sympy.Expr) -> bool:
+    """Whether a numeric sympy expression is a real number (sqrt(-1), acos(2), log(-1) are
+    not: float() of them raised TypeError)."""
+    try:
+        float(number)
+    except (TypeError, ValueError, OverflowError, ArithmeticError):
+        return False
+    return True
+
+
+def _shown_constant(expr: sympy.Expr) -> str:
+    """A constant as a message shows it: sympy's text, short (sinh(1e300) evaluates to a
+    Float whose formatting raised decimal.InvalidOperation)."""
+    try:
+        text = str(expr)
+    except (ArithmeticError, ValueError):
+        text = "the constant"
+    return text if len(text) <= 60 else text[:57] + "..."
 
 
 class _Translator:
@@ -460,6 +484,8 @@ class _Translator:
                 raise self.fail("numeric power out of range")
             if base.is_zero and exponent.is_negative:
                 raise self.fail("division by zero")
+        elif exponent.is_number and not _real_number(exponent):
+            raise self.fail(f"the exponent {exponent} is not a real number")
         elif exponent.is_number and abs(float(exponent)) > MAX_NUMERIC_EXPONENT:
             raise self.fail("exponent out of range")
         elif not exponent.is_number:

@@ -781,3 +781,32 @@ def test_misused_entry_points_raise_a_design_error_naming_the_argument(call, fie
     with pytest.raises(smc_design.DesignError) as caught:
         call()
     assert caught.value.field == field
+
+
+@pytest.mark.parametrize(
+    ("field", "text", "words"),
+    [
+        ("surface", "e2 + e1**sqrt(-1)", "the exponent I is not a real number"),
+        ("surface", "e2 + e1**acos(2)", "is not a real number"),
+        ("surface", "e2 + sinh(1e300)*e1", "is not a finite real number"),
+        ("surface", "e2 + wrap(1e308) + e1", "cannot be evaluated"),
+        ("fail_when", "-" * 3900 + "e1 > 0.6", "condition nested too deeply"),
+    ],
+    ids=["complex-exponent", "acos-exponent", "huge-sinh", "huge-wrap", "deep-condition"],
+)
+def test_hostile_constants_and_conditions_are_one_line_refusals(field, text, words):
+    """Each was an internal error: TypeError (complex to float), decimal.InvalidOperation
+    (formatting the message), PrecisionExhausted, RecursionError."""
+    document = {
+        "name": "hostile",
+        "model": {"states": ["e1", "e2"], "inputs": ["u"], "dynamics": ["e2", "u"]},
+        "surfaces": [{"expr": "e2 + e1", "reaching": {"law": "constant", "k": 1}}],
+        "scenario": {"duration": 1.0, "dt": 0.001, "initial_state": [0.1, 0.0]},
+    }
+    if field == "surface":
+        document["surfaces"][0]["expr"] = text
+    else:
+        document["scenario"]["fail_when"] = text
+    with pytest.raises(smc_design.DesignError, match=words) as caught:
+        smc_design.load_design(document)
+    assert "\n" not in str(caught.value)

@@ -190,9 +190,11 @@ def outer_design_file(document: Mapping[str, Any], origin: DesignSource) -> Path
 def _resolve(source: str, origin: DesignSource) -> str:
     if source in BUILTIN_DESIGNS or os.path.isabs(source):
         return source
-    here = origin.folder or Path()
-    candidate = here / source
-    return str(candidate) if candidate.is_file() else source
+    if origin.folder is None:  # a table given from Python: the working folder's
+        return source
+    # relative to the design file's own folder, as documented: a file of that name in the
+    # working folder was read in its place where none stood beside the design
+    return str(origin.folder / source)
 
 
 def _require_continuous(law: ControlLaw, source: str) -> None:

@@ -301,7 +301,9 @@ def load_design_document(
             raise DesignError("outer", "a cascade cannot be the outer layer of another one")
         return _build(document, origin)
     except DesignError as exc:
-        raise DesignError(field, f"{os.fspath(source)}: {exc}") from None
+        shown = os.fspath(source)
+        shown = shown if len(shown) <= 80 else shown[:77] + "..."
+        raise DesignError(field, f"{shown}: {exc}") from None
 
 
 def _read_document(source: str | os.PathLike[str]) -> tuple[dict[str, Any], DesignSource]:

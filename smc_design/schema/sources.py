@@ -105,6 +105,14 @@ def read_source(source: str | os.PathLike[str]) -> tuple[str, DesignSource]:
         On ``design``: no such file or built-in, a file over `MAX_FILE_BYTES`, unreadable.
     """
     name = os.fspath(source)
+    try:
+        return _read_source(name)
+    except OSError as exc:  # a name longer than the system allows, a folder without access
+        shown = name if len(name) <= 60 else name[:57] + "..."
+        raise DesignError("design", f"{shown}: cannot be read ({exc.strerror})") from None
+
+
+def _read_source(name: str) -> tuple[str, DesignSource]:
     file = Path(name)
     if name in BUILTIN_DESIGNS:
         if file.is_file():  # the built-in was read in its place, silently

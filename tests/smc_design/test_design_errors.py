@@ -810,3 +810,32 @@ def test_hostile_constants_and_conditions_are_one_line_refusals(field, text, wor
     with pytest.raises(smc_design.DesignError, match=words) as caught:
         smc_design.load_design(document)
     assert "\n" not in str(caught.value)
+
+
+def test_an_outer_design_is_found_beside_the_design_file_not_in_the_working_folder(
+    tmp_path, monkeypatch
+):
+    """An [outer] design missing beside the design file was read from the working folder
+    (a file of that name there was taken in its place); the docs say relative to the file."""
+    from smc_design.schema.sources import builtin_text
+
+    text = builtin_text("turtlebot3_nsmc")
+    assert 'design = "paper_nsmc"' in text
+    (tmp_path / "designs").mkdir()
+    (tmp_path / "work").mkdir()
+    design = tmp_path / "designs" / "robot.toml"
+    design.write_text(text.replace('design = "paper_nsmc"', 'design = "outer.toml"', 1))
+    (tmp_path / "work" / "outer.toml").write_text(builtin_text("paper_nsmc"))
+    monkeypatch.chdir(tmp_path / "work")
+    with pytest.raises(smc_design.DesignError, match=r"^outer.design: .*no such file"):
+        smc_design.load_design(str(design))
+    (tmp_path / "designs" / "outer.toml").write_text(builtin_text("paper_nsmc"))
+    assert smc_design.load_design(str(design)).name == "turtlebot3_nsmc"
+
+
+def test_a_path_longer_than_the_system_allows_is_a_one_line_refusal(tmp_path):
+    """'a' * 300 + '.toml' was 'internal error: OSError: [Errno 36] File name too long'."""
+    with pytest.raises(
+        smc_design.DesignError, match=r"^design: .*\.\.\.: cannot be read \(File name too long\)"
+    ):
+        smc_design.load_design(str(tmp_path / ("a" * 300 + ".toml")))

@@ -40,6 +40,8 @@ MAX_TREE_DEPTH = 64  # depth of the sympy expression: 129 ended in a RecursionEr
 MAX_CALLS = 64  # function calls in one expression: a sum of 150 took minutes to derive
 MAX_FACTORS = 32  # factors of one product: its derivative has n^2; 64 took minutes in codegen
 MAX_SYMBOLIC_POWERS = 8  # x**y nested in x**y (x_e**x_e**...): 25 took 40 s to derive
+MAX_SIGNED_POWER_NESTING = 3  # sig(sig(...)): 16 deep did not derive (2^16 terms)
+_SIGNED_POWERS = frozenset({"sig", "rsig"})
 # Integer literals and numeric powers beyond this are refused: sympy would compute them exactly
 # (10**10**10 is a denial of service, not a gain).
 MAX_INTEGER = 10**30
@@ -130,6 +132,8 @@ def rsig(x: sympy.Expr, power: sympy.Expr, width: sympy.Expr) -> sympy.Expr:
     ...
     ValueError: rsig(x, p, w): the width w must be > 0, got -1
     """
+    if sympy.sympify(x).has(sympy.Piecewise):  # its condition would hold a Piecewise
+        raise ValueError("rsig() may not contain another rsig()")
     signed = sig(x, power)
     width = sympy.sympify(width)
     if width.is_number and not (width.is_extended_real and width > 0):
@@ -398,6 +402,7 @@ class _Translator:
         self.field = field
         self.context = context
         self.calls = 0  # the calls open around the node being read (their nesting)
+        self.signed_powers = 0  # the sig() and rsig() calls open around it
         self.total_calls = 0  # every call read so far
 
     def fail(self, message: str) -> DesignError:
@@ -513,12 +518,20 @@ class _Translator:
             raise self.fail(f"{name}() takes {counts} argument(s), got {len(node.args)}")
         self.calls += 1
         self.total_calls += 1
+        signed = name in _SIGNED_POWERS
+        self.signed_powers += signed
         if self.calls > MAX_CALL_DEPTH:
             raise self.fail(f"function calls nested more than {MAX_CALL_DEPTH} deep")
+        if self.signed_powers > MAX_SIGNED_POWER_NESTING:
+            raise self.fail(
+                f"sig() and rsig() nested more than {MAX_SIGNED_POWER_NESTING} deep (each level"
+                " doubles the terms of the law's derivatives)"
+            )
         if self.total_calls > MAX_CALLS:
             raise self.fail(f"more than {MAX_CALLS} function calls in one expression")
         args = [self.visit(arg, depth) for arg in node.args]
         self.calls -= 1
+        self.signed_powers -= signed
         try:
             return function.build(*args)
         except ValueError as exc:  # a builder's refusal (e.g. a missing smoothing constant)

@@ -350,9 +350,12 @@ def singular_factors(determinant: sympy.Expr, signals: set[sympy.Symbol]) -> tup
     >>> singular_factors(rho * (sympy.sin(a)**2 + sympy.cos(a)**2), {a, rho})
     (rho,)
     """
-    if tree_size(determinant, MAX_FACTORED_SIZE) > MAX_FACTORED_SIZE:
-        # factoring a large determinant (a surface of many factors) takes minutes and would
-        # only split the same zero set: keep it whole
+    if tree_size(determinant, MAX_FACTORED_SIZE) > MAX_FACTORED_SIZE or _hard_to_factor(
+        determinant
+    ):
+        # factoring a large determinant (a surface of many factors), one of high degree
+        # ((e1 + 1)**1000) or of functions nested in functions (atan2 of atan2 ...) takes
+        # minutes and would only split the same zero set: keep it whole
         factors = [(determinant, 1)]
     else:
         numerator, _ = sympy.together(determinant).as_numer_denom()
@@ -370,6 +373,29 @@ def singular_factors(determinant: sympy.Expr, signals: set[sympy.Symbol]) -> tup
         if factor not in found:
             found.append(factor)
     return tuple(found)
+
+
+MAX_FACTORED_POWER = 24
+"""The largest integer power in a determinant that is factored (a degree-1000 polynomial took
+minutes; 24 factors in well under a second)."""
+MAX_FACTORED_NESTING = 3
+"""Functions nested in functions that a determinant may hold to be factored (8 nested atan2
+took 38 s, 16 did not end)."""
+
+
+def _hard_to_factor(expr: sympy.Expr) -> bool:
+    """Whether factoring ``expr`` could take minutes although its tree is small: a large
+    integer power, or functions nested deeper than `MAX_FACTORED_NESTING`."""
+    for power in expr.atoms(sympy.Pow):
+        if power.exp.is_Integer and abs(int(power.exp)) > MAX_FACTORED_POWER:
+            return True
+    return _function_nesting(expr) > MAX_FACTORED_NESTING
+
+
+def _function_nesting(expr: sympy.Basic) -> int:
+    """How many applied functions (sin, atan2, Abs, ...) are nested at the deepest point."""
+    inner = max((_function_nesting(arg) for arg in expr.args), default=0)
+    return inner + isinstance(expr, sympy.Function)
 
 
 MAX_SIMPLIFIED_SIZE = 60

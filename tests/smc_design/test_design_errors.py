@@ -839,3 +839,44 @@ def test_a_path_longer_than_the_system_allows_is_a_one_line_refusal(tmp_path):
         smc_design.DesignError, match=r"^design: .*\.\.\.: cannot be read \(File name too long\)"
     ):
         smc_design.load_design(str(tmp_path / ("a" * 300 + ".toml")))
+
+
+@pytest.mark.parametrize(
+    ("surface", "words"),
+    [
+        ("e2 + rsig(rsig(e1, 0.5, 0.1), 0.5, 0.1)", r"rsig\(\) may not contain another rsig"),
+        ("e2 + sig(sig(sig(sig(e1, 0.7), 0.7), 0.7), 0.7)", "nested more than 3 deep"),
+    ],
+    ids=["rsig-in-rsig", "sig-4-deep"],
+)
+def test_signed_powers_nested_past_what_derives_are_refused(surface, words):
+    """rsig(rsig(...)) was 'internal error: cannot translate ITE to CasADi' (4 deep: no end);
+    sig nested 16 deep did not derive (each level doubles the derivative's terms)."""
+    document = {
+        "name": "nested",
+        "model": {"states": ["e1", "e2"], "inputs": ["u"], "dynamics": ["e2", "u"]},
+        "surfaces": [{"expr": surface, "reaching": {"law": "constant", "k": 1}}],
+    }
+    with pytest.raises(smc_design.DesignError, match=words) as caught:
+        smc_design.load_design(document)
+    assert caught.value.field == "surfaces[0].expr"
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize(
+    "surface",
+    [
+        "e2*((e1 + 1)**1000 + 1) + e1",  # det G of degree 1000: factoring did not end
+        "e2*(e1**999 + e1**998 + 3) + e1",
+        "e2*atan2(atan2(atan2(atan2(atan2(e1, e2 + 2), e2 + 2), e2 + 2), e2 + 2), e2 + 2) + e1",
+    ],
+    ids=["degree-1000", "degree-999", "nested-atan2"],
+)
+def test_a_determinant_hard_to_factor_is_kept_whole_and_the_law_derives(surface):
+    document = {
+        "name": "hard",
+        "model": {"states": ["e1", "e2"], "inputs": ["u"], "dynamics": ["e2", "u"]},
+        "surfaces": [{"expr": surface, "reaching": {"law": "constant", "k": 1}}],
+    }
+    law = smc_design.load_design(document).derive()
+    assert law.verification is not None and law.verification.points > 0

@@ -30,7 +30,7 @@ from .bounds import compute_bounds
 from .paper import DISTURBANCE as PAPER_DISTURBANCE
 from .sampling import DEFAULT_PERIODS, MIN_UPDATES, sampled_band
 
-__all__ = ["PipelineReport", "Step", "markdown_text", "run_pipeline"]
+__all__ = ["PipelineReport", "Step", "markdown_text", "plain_text", "run_pipeline"]
 
 CodegenStep = Callable[[smc_design.Design, OutputFolder], dict[str, Any]]
 
@@ -189,21 +189,40 @@ def _bounds(design: smc_design.Design, out: OutputFolder, step: Step) -> None:
 
 
 _MARKDOWN_SPECIAL = re.compile(r"([\\`*_\[\]$|])")  # emphasis, code, links, math, tables
-_CONTROL = re.compile(r"[\x00-\x08\x0b-\x1f\x7f]")
+_BLOCK_MARK = re.compile(r"^(\s*)([#>+\-=])")  # a heading, a quote, a list, a rule
+_NUMBERED = re.compile(r"^(\s*\d+)([.)])")  # a numbered list
+# control characters (a line break among them) and the marks that turn text's direction
+_CONTROL = re.compile(r"[\x00-\x1f\x7f\u200e\u200f\u202a-\u202e\u2066-\u2069]")
+
+
+def plain_text(text: str) -> str:
+    """A design's own text as one line of plain characters: line breaks and tabs as spaces,
+    other control characters and direction overrides (U+202E) dropped.
+
+    Examples
+    --------
+    >>> plain_text("one\\r\\n## two\\x00\\u202e")
+    'one  ## two'
+    """
+    return _CONTROL.sub("", re.sub(r"[\t\n\r\v\f]", " ", text))
 
 
 def markdown_text(text: str) -> str:
-    """A design's own text as plain Markdown: no control characters, HTML shown as text and
-    Markdown's and math's marks escaped (a description's ``<script>`` or ``$$...$$`` was
-    written into report.md as it came; report.html escapes it).
+    """A design's own text as one Markdown paragraph of plain text: HTML shown as text,
+    Markdown's and math's marks escaped, and no line of its own (a description's
+    ``<script>``, ``$$...$$`` or a line ``## Heading`` was written into report.md as it came;
+    report.html escapes it).
 
     Examples
     --------
     >>> print(markdown_text("gain <k> in $$x$$, *not* bold"))
     gain &lt;k&gt; in \\$\\$x\\$\\$, \\*not\\* bold
+    >>> print(markdown_text("# one\\n## two"), markdown_text("1. first"))
+    \\# one ## two 1\\. first
     """
-    plain = _CONTROL.sub("", text)
-    return _MARKDOWN_SPECIAL.sub(r"\\\1", html.escape(plain, quote=False))
+    escaped = _MARKDOWN_SPECIAL.sub(r"\\\1", html.escape(plain_text(text), quote=False))
+    escaped = _BLOCK_MARK.sub(r"\1\\\2", escaped, count=1)
+    return _NUMBERED.sub(r"\1\\\2", escaped, count=1)
 
 
 def _band_periods(design: smc_design.Design) -> tuple[float, ...]:
@@ -401,7 +420,8 @@ def _write_report(
     design: smc_design.Design, out: OutputFolder, report: PipelineReport
 ) -> list[str]:
     md = [f"# {design.name}", "", markdown_text(design.description), ""]
-    body = [f"<h1>{html.escape(design.name)}</h1><p>{html.escape(design.description)}</p>"]
+    shown = html.escape(plain_text(design.description))
+    body = [f"<h1>{html.escape(design.name)}</h1><p>{shown}</p>"]
     for step in report.steps:
         status = "" if step.ok else " (FAILED)"
         md += [f"## {step.name}{status}", ""]

@@ -139,3 +139,20 @@ def test_the_markdown_report_shows_a_designs_description_as_text(tmp_path):
         "PID &lt;script&gt;alert(1)&lt;/script&gt; \\$\\$\\\\input{/etc/passwd}\\$\\$ \\*x\\*"
         in text
     )
+
+
+def test_a_description_cannot_start_a_block_of_its_own_in_either_report(tmp_path):
+    """Its line breaks passed, so '## Heading' became a heading of report.md; report.html
+    kept a NUL, a CR and a right-to-left override."""
+    import smc_design
+
+    document = {
+        **smc_design.load_design("paper_pid").document,
+        "description": "# Title\r\n## Heading\n- item\u202e\x00",
+    }
+    run_pipeline(smc_design.load_design(document), tmp_path, codegen=lambda d, o: {})
+    markdown = (tmp_path / "report.md").read_text()
+    assert "\\# Title  ## Heading - item" in markdown
+    assert not any(line.startswith("## Heading") for line in markdown.splitlines())
+    page = (tmp_path / "report.html").read_text()
+    assert not any(c in page for c in "\x00\r\u202e") and "# Title  ## Heading - item" in page

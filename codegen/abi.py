@@ -115,8 +115,11 @@ def literal(
             " with --real double, or rescale",
         )
     value = precision.stored(value)
-    text = repr(float(value))
-    if "e" not in text and "." not in text:
+    # the shortest decimal of the value rounded once to the type: the compiler reads it back
+    # to exactly that number (a double's digits were rounded again: 1 + 2^-24 became the
+    # float above, not 1, round-half-even's)
+    text = str(precision.numpy_dtype(value))
+    if "e" not in text and "." not in text and "inf" not in text:
         text += ".0"
     return text + precision.literal_suffix
 

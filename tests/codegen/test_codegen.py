@@ -449,3 +449,25 @@ def test_generate_and_write_package_name_an_argument_of_the_wrong_kind(tmp_path)
         write_package({}, tmp_path)
     with pytest.raises(smc_design.DesignError, match=r"^out: expected a folder"):
         write_package(generate(design.derive()), None)
+
+
+def test_a_float_parameter_literal_is_the_value_rounded_once():
+    """1 + 2^-24 (halfway between two floats) was written with a double's digits,
+    1.0000000596046448F, which the compiler rounds up: 1 ulp from float32(1 + 2^-24) = 1."""
+    from codegen.abi import literal
+    from codegen.precision import PRECISIONS
+
+    halfway = 1.0000000596046448
+    assert float(np.float32(halfway)) == 1.0
+    assert literal(halfway, PRECISIONS["float"]) == "1.0F"
+    assert literal(1 / 3, PRECISIONS["float"]) == "0.33333334F"  # the float's shortest digits
+    assert literal(1 / 3, PRECISIONS["double"]) == repr(1 / 3)
+    law = smc_design.load_design(
+        {
+            "name": "halfway",
+            "model": {"states": ["e1", "e2"], "inputs": ["u"], "dynamics": ["e2", "u"]},
+            "parameters": {"odd": halfway},
+            "surfaces": [{"expr": "e2 + odd*e1", "reaching": {"law": "constant", "k": 1}}],
+        }
+    ).derive()
+    assert "p->odd_ = 1.0F;" in generate(law, "float").files["halfway.c"]

@@ -9,6 +9,7 @@ from typing import TYPE_CHECKING, Any
 
 from matplotlib.figure import Figure
 
+from ..core.errors import DesignError
 from ..output.files import atomic_path
 
 if TYPE_CHECKING:
@@ -139,7 +140,7 @@ def plot_simulation(result: SimulationResult, which: str = "all") -> dict[str, F
     ['errors', 'inputs', 'surfaces', 'trajectory']
     """
     if which != "all" and which not in FIGURES:
-        raise ValueError(f"unknown figure {which!r} (one of: all, {', '.join(FIGURES)})")
+        raise DesignError("which", f"unknown figure {which!r} (one of: all, {', '.join(FIGURES)})")
     builders = {
         "trajectory": lambda: _trajectory(result),
         "errors": lambda: _stacked(
@@ -173,7 +174,7 @@ def plot_simulation(result: SimulationResult, which: str = "all") -> dict[str, F
         "estimates": lambda: _estimates(result),
     }
     if which == "estimates" and not result.estimated_names:
-        raise ValueError("the run estimates no state (a design without [measurements])")
+        raise DesignError("which", "the run estimates no state (a design without [measurements])")
     names = FIGURES if which == "all" else (which,)
     if which == "all" and not result.estimated_names:
         names = tuple(n for n in names if n != "estimates")

@@ -335,3 +335,22 @@ def test_simulate_from_several_threads_gives_the_sequential_results(name):
     with ThreadPoolExecutor(4) as pool:
         runs = list(pool.map(lambda _: simulate(design).states, range(16)))
     assert all(np.array_equal(states, expected) for states in runs)
+
+
+def test_a_figure_the_run_does_not_have_is_a_design_error_naming_which():
+    """plot('nope') and plot('estimates') of a state-feedback run raised a bare ValueError."""
+    result = simulate(
+        smc_design.load_design(
+            {
+                **smc_design.load_design("paper_pid").document,
+                "scenario": {
+                    **smc_design.load_design("paper_pid").document["scenario"],
+                    "duration": 0.2,
+                },
+            }
+        )
+    )
+    for which in ("nope", "estimates"):
+        with pytest.raises(DesignError) as caught:
+            result.plot(which)
+        assert caught.value.field == "which"

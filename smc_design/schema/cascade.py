@@ -182,8 +182,10 @@ def outer_design_file(document: Mapping[str, Any], origin: DesignSource) -> Path
     source = outer.get("design") if isinstance(outer, Mapping) else None
     if not isinstance(source, str) or origin.folder is None:
         return None
-    if os.path.isabs(source) or source == _resolve(source, origin):
+    if os.path.isabs(source) or source in BUILTIN_DESIGNS:
         return None
+    # (a design named from the working folder, "jackal.toml", has the folder "."; its
+    # resolved name was the relative path itself, taken for absolute: copies lost the outer)
     return Path(_resolve(source, origin)).resolve()
 
 

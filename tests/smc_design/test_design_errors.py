@@ -880,3 +880,16 @@ def test_a_determinant_hard_to_factor_is_kept_whole_and_the_law_derives(surface)
     }
     law = smc_design.load_design(document).derive()
     assert law.verification is not None and law.verification.points > 0
+
+
+def test_a_cascade_named_from_its_own_folder_keeps_its_outer_path_absolute(tmp_path, monkeypatch):
+    """Named 'robot.toml' from its folder (origin '.'), a relative [outer] design was kept
+    relative in the document: worst cases and tuned files written elsewhere lost it."""
+    from smc_design.schema.sources import builtin_text
+
+    text = builtin_text("turtlebot3_nsmc").replace('design = "paper_nsmc"', 'design = "outer.toml"')
+    (tmp_path / "robot.toml").write_text(text)
+    (tmp_path / "outer.toml").write_text(builtin_text("paper_nsmc"))
+    monkeypatch.chdir(tmp_path)
+    design = smc_design.load_design("robot.toml")
+    assert design.document["outer"]["design"] == str((tmp_path / "outer.toml").resolve())

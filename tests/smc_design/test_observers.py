@@ -565,3 +565,13 @@ def test_gains_beyond_a_double_are_refused_by_the_observers_name(
 def test_large_gains_a_double_holds_are_not_refused() -> None:
     document = pendulum([{**ESO, "omega": 1e100, "estimates": ["e1", "e2"]}])
     smc_design.load_design(document).derive()  # 3e300: held (how well it runs is the step's)
+
+
+def test_a_settling_time_beyond_the_run_is_refused_by_its_field() -> None:
+    """A settling time of 5 s in a 2 s run measured no estimation error: max and RMS were
+    nan, and `simulate --json` ended in an internal error (NaN is not JSON)."""
+    document = pendulum([LEVANT])
+    document["measurements"] = {**document["measurements"], "settling_time": 5.0}
+    with pytest.raises(smc_design.DesignError) as caught:
+        smc_design.simulate(smc_design.load_design(document))
+    assert caught.value.field == "measurements.settling_time"

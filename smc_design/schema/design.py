@@ -373,10 +373,19 @@ def _build(document: dict[str, Any], origin: DesignSource) -> Design:
         outer = load_outer(
             _table(document, "outer"), model, origin, outer_model, load_design_document
         )
+        own = set(parameters)
         parameters, parameter_symbols = _with_outer_parameters(outer, parameters, model)
         model = _cascade_model(model, outer, seen)
+    else:
+        own = set(parameters)
     for pname in parameters:
         if pname in seen:
+            if pname not in own:  # the outer design's parameter, not this file's
+                raise DesignError(
+                    "outer.design",
+                    f"its parameter {pname!r} is also a name of this design (declared in"
+                    f" {seen[pname]}): rename it in the outer design",
+                )
             raise DesignError(
                 f"parameters.{pname}", f"{pname!r} is already declared in {seen[pname]}"
             )

@@ -893,3 +893,18 @@ def test_a_cascade_named_from_its_own_folder_keeps_its_outer_path_absolute(tmp_p
     monkeypatch.chdir(tmp_path)
     design = smc_design.load_design("robot.toml")
     assert design.document["outer"]["design"] == str((tmp_path / "outer.toml").resolve())
+
+
+def test_an_outer_parameter_named_like_a_cascade_name_is_blamed_on_the_outer_design(tmp_path):
+    """An outer design's parameter tau_R (the cascade's input) was reported as the cascade's
+    own 'parameters.tau_R: already declared in model', a table that does not declare it."""
+    from smc_design.schema.sources import builtin_text
+
+    outer = builtin_text("paper_nsmc").replace("[parameters]\n", "[parameters]\ntau_R = 1.0\n", 1)
+    (tmp_path / "outer.toml").write_text(outer)
+    robot = builtin_text("turtlebot3_nsmc").replace(
+        'design = "paper_nsmc"', 'design = "outer.toml"'
+    )
+    (tmp_path / "robot.toml").write_text(robot)
+    with pytest.raises(smc_design.DesignError, match=r"^outer.design: its parameter 'tau_R'"):
+        smc_design.load_design(str(tmp_path / "robot.toml"))

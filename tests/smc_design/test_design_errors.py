@@ -900,7 +900,7 @@ def test_an_outer_parameter_named_like_a_cascade_name_is_blamed_on_the_outer_des
     own 'parameters.tau_R: already declared in model', a table that does not declare it."""
     from smc_design.schema.sources import builtin_text
 
-    outer = builtin_text("paper_nsmc").replace("[parameters]\n", "[parameters]\ntau_R = 1.0\n", 1)
+    outer = builtin_text("paper_nsmc").replace("k1 = 10", "tau_R = 1.0\nk1 = 10", 1)
     (tmp_path / "outer.toml").write_text(outer)
     robot = builtin_text("turtlebot3_nsmc").replace(
         'design = "paper_nsmc"', 'design = "outer.toml"'

@@ -962,7 +962,7 @@ def closed_loop_accuracy(
             ) from None
         result = smc_design.simulate(sampled)
         for name, values in result.estimation.items():
-            errors.setdefault(name, []).append(values["max"])
+            errors.setdefault(name, []).append(math.nan if values["max"] is None else values["max"])
     rows = []
     for observer in observers:
         for name, (state, index) in observer.estimates.items():

@@ -596,6 +596,11 @@ def _describe_estimation(result: Any) -> list[str]:
     lines = []
     for name, figures in result.estimation.items():
         unit = result.units.get(name, "")
+        if figures["max"] is None:
+            lines.append(
+                f"  estimate {name}: not measured (the settling time is beyond the run's end)"
+            )
+            continue
         bound = figures.get("bound")
         held = (
             ""

@@ -30,7 +30,6 @@ from ..core.backends import sympy_to_casadi
 from ..core.errors import DesignError
 from ..core.integrators import METHODS, Adaptive
 from ..core.names import symbol
-from ..core.numbers import shown_apart
 from ..models.plants import Plant, Tracking
 from ..schema.design import Design, as_design
 from ..schema.scenario import TIME, Scenario
@@ -154,7 +153,6 @@ class ClosedLoop:
             )
         )
         self._check_noise()
-        self._check_settling_time()
         self.accumulator_layout = accumulator_layout(inputs)
         # the vector that `step_with_metrics` advances: the loop state, then the accumulator
         self.metric_layout = Layout(self.state_layout.blocks + self.accumulator_layout.blocks)
@@ -177,19 +175,6 @@ class ClosedLoop:
         self._record_maps: dict[int, casadi.Function] = {}
         self._step_metrics: casadi.Function | None = None
         self._step_metrics_only: casadi.Function | None = None
-
-    def _check_settling_time(self) -> None:
-        """The estimation error is measured after the sensing's settling time: one beyond the
-        run measured nothing (its max and RMS were nan, and `simulate --json` failed)."""
-        sensing = self.law.sensing
-        settling = None if sensing is None else sensing.settling_time
-        if settling is not None and settling > self.scenario.duration * (1 + 1e-12):
-            shown, duration = shown_apart(settling, self.scenario.duration)
-            raise DesignError(
-                "measurements.settling_time",
-                f"{shown} s is beyond the scenario's duration {duration} s: no estimation error"
-                " would be measured after it",
-            )
 
     @classmethod
     def of(
@@ -872,8 +857,9 @@ class ClosedLoop:
         after = errors[t >= start]
         estimation = {
             name: {
-                "max": float(np.max(np.abs(after[:, i]))) if after.size else math.nan,
-                "rms": float(np.sqrt(np.mean(after[:, i] ** 2))) if after.size else math.nan,
+                # None: the settling time is beyond the run (a shortened one), nothing after it
+                "max": float(np.max(np.abs(after[:, i]))) if after.size else None,
+                "rms": float(np.sqrt(np.mean(after[:, i] ** 2))) if after.size else None,
                 "bound": self.estimation_bound(name),
             }
             for i, name in enumerate(self.estimated)

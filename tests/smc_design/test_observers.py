@@ -567,11 +567,14 @@ def test_large_gains_a_double_holds_are_not_refused() -> None:
     smc_design.load_design(document).derive()  # 3e300: held (how well it runs is the step's)
 
 
-def test_a_settling_time_beyond_the_run_is_refused_by_its_field() -> None:
-    """A settling time of 5 s in a 2 s run measured no estimation error: max and RMS were
-    nan, and `simulate --json` ended in an internal error (NaN is not JSON)."""
+def test_a_settling_time_beyond_the_run_measures_nothing_and_says_so() -> None:
+    """A settling time of 5 s in a 2 s run gave max and RMS of nan, and `simulate --json`
+    ended in an internal error (NaN is not JSON). A shortened run (pil --duration, a test)
+    may end before the settling time: nothing is measured, None, null in JSON."""
+    import json as _json
+
     document = pendulum([LEVANT])
     document["measurements"] = {**document["measurements"], "settling_time": 5.0}
-    with pytest.raises(smc_design.DesignError) as caught:
-        smc_design.simulate(smc_design.load_design(document))
-    assert caught.value.field == "measurements.settling_time"
+    result = smc_design.simulate(smc_design.load_design(document))
+    assert result.estimation["e2"]["max"] is None and result.estimation["e2"]["rms"] is None
+    assert _json.dumps(result.estimation, allow_nan=False)

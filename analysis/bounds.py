@@ -13,7 +13,6 @@ and the time they need to bring the tracking error under the 0.02 m tolerance.
 from __future__ import annotations
 
 import math
-import numbers
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
@@ -26,7 +25,7 @@ from matplotlib.figure import Figure
 from scipy.linalg import null_space
 
 import smc_design
-from smc_design.core import CASADI, DesignError, sympy_to_casadi
+from smc_design.core import CASADI, DesignError, is_real, sympy_to_casadi
 from smc_design.schema import TIME, Scenario, as_design
 from smc_design.simulation import (
     SimulationResult,
@@ -784,12 +783,7 @@ def compute_bounds(design: smc_design.Design | str, delta: float | None = None) 
     >>> s["t_exact"] <= s["t_bound"] <= s["t_fixed"]
     True
     """
-    if delta is not None and (
-        isinstance(delta, bool)
-        or not isinstance(delta, numbers.Real)
-        or not delta > 0
-        or not math.isfinite(delta)
-    ):
+    if delta is not None and (not is_real(delta) or not delta > 0 or not math.isfinite(delta)):
         raise DesignError("delta", f"must be a positive number, got {delta!r}")
     design = as_design(design)
     # the surfaces on the true state: an output-feedback law's own are on its estimates

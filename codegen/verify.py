@@ -23,7 +23,6 @@ from __future__ import annotations
 import ctypes
 import dataclasses
 import math
-import numbers
 import shutil
 import subprocess
 import tempfile
@@ -35,7 +34,7 @@ from typing import Any
 import numpy as np
 
 import smc_design
-from smc_design.core import CheckFailedError, DesignError, ToolchainError, run_tool
+from smc_design.core import CheckFailedError, DesignError, ToolchainError, run_tool, whole_number
 
 from .misra import check_package, describe
 from .package import (
@@ -765,10 +764,8 @@ def _check_arguments(
     'ill-conditioned'), a number of samples or a seed that is not a whole number >= 1
     (>= 0)."""
     precision_of(real)
-    if isinstance(samples, bool) or not isinstance(samples, numbers.Integral) or samples < 1:
-        raise DesignError("samples", f"expected a whole number >= 1, got {samples!r}")
-    if isinstance(seed, bool) or not isinstance(seed, numbers.Integral) or seed < 0:
-        raise DesignError("seed", f"expected a whole number >= 0, got {seed!r}")
+    whole_number(samples, "samples", 1)
+    whole_number(seed, "seed", 0)
     if package is None:
         return
     if not isinstance(package, CPackage):

@@ -33,7 +33,14 @@ from .names import (
     json_locals,
     symbol,
 )
-from .numbers import finite_interval, finite_number, named_intervals, sampling_range
+from .numbers import (
+    finite_interval,
+    finite_number,
+    is_real,
+    named_intervals,
+    sampling_range,
+    whole_number,
+)
 from .tools import TIMEOUTS as TOOL_TIMEOUTS
 from .tools import die_with_parent
 from .tools import run as run_tool
@@ -63,6 +70,7 @@ __all__ = [
     "die_with_parent",
     "finite_interval",
     "finite_number",
+    "is_real",
     "json_locals",
     "named_intervals",
     "parse_expression",
@@ -75,5 +83,6 @@ __all__ = [
     "tool_timeout",
     "translate_node",
     "tree_size",
+    "whole_number",
     "wrap",
 ]

@@ -14,10 +14,12 @@ from .errors import DesignError
 __all__ = [
     "finite_interval",
     "finite_number",
+    "is_real",
     "named_intervals",
     "plain_number",
     "sampling_range",
     "shown_apart",
+    "whole_number",
 ]
 
 
@@ -33,7 +35,7 @@ def finite_number(value: Any, field: str) -> float:
     ...
     smc_design.DesignError: parameters.k1: must be a finite number
     """
-    if isinstance(value, (bool, np.bool_)) or not isinstance(value, numbers.Real):
+    if not is_real(value):
         raise DesignError(field, f"expected a number, got {type(value).__name__}")
     try:
         number = float(value)
@@ -150,4 +152,34 @@ def plain_number(value: Any) -> Any:
     """
     if isinstance(value, (np.integer, np.floating)):
         return value.item()
+    return value
+
+
+def is_real(value: Any) -> bool:
+    """Whether ``value`` is a real number, Python's or numpy's (a bool is not).
+
+    Examples
+    --------
+    >>> is_real(np.float32(0.5)), is_real(True), is_real("1")
+    (True, False, False)
+    """
+    return isinstance(value, numbers.Real) and not isinstance(value, (bool, np.bool_))
+
+
+def whole_number(value: Any, field: str, low: int) -> int:
+    """``value`` as a Python int if it is a whole number >= ``low`` (numpy's too), else
+    `DesignError` naming ``field``.
+
+    Examples
+    --------
+    >>> whole_number(np.int64(3), "samples", 1)
+    3
+    >>> whole_number(0, "samples", 1)
+    Traceback (most recent call last):
+    ...
+    smc_design.DesignError: samples: expected an integer >= 1, got 0
+    """
+    value = plain_number(value)
+    if isinstance(value, bool) or not isinstance(value, int) or value < low:
+        raise DesignError(field, f"expected an integer >= {low}, got {value!r}")
     return value

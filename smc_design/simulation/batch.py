@@ -16,7 +16,7 @@ import numpy as np
 
 from ..core.errors import DesignError, ToolchainError
 from ..core.integrators import Adaptive
-from ..core.numbers import plain_number
+from ..core.numbers import whole_number
 from ..schema.design import Design, as_design
 from ..schema.scenario import Scenario
 from ..synthesis.law import ControlLaw
@@ -527,12 +527,10 @@ def simulate_batch(
         raise DesignError("scenario", "missing: the design has no [scenario] and none was given")
     if not all(isinstance(s, Scenario) for s in scenario_list):
         raise DesignError("scenarios", "expected Scenario objects (smc_design.parse_scenario)")
-    chunk = plain_number(chunk)
-    if isinstance(chunk, bool) or not isinstance(chunk, int) or chunk < 1:
-        raise DesignError("chunk", f"expected a whole number >= 1 of runs per call, got {chunk!r}")
+    chunk = whole_number(chunk, "chunk", 1)
     p_rows = _parameter_rows(law, parameters)
     count = max(len(scenario_list), len(p_rows))
-    if count == 0 or not len(scenario_list) or not len(p_rows):
+    if not len(scenario_list) or not len(p_rows):
         raise DesignError(
             "scenarios" if not len(scenario_list) else "parameters",
             "empty: give at least one run (one scenario or one set of parameters)",

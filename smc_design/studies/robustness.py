@@ -34,7 +34,7 @@ from typing import Any
 import numpy as np
 
 from ..core.errors import DesignError
-from ..core.numbers import plain_number
+from ..core.numbers import plain_number, whole_number
 from ..output.files import OutputFolder
 from ..output.toml_writer import toml_document
 from ..schema.design import Design, as_design, load_design
@@ -1038,11 +1038,8 @@ def robustness(
     if risk is not None:
         risk = check_probability(risk, "risk")
     samples, where = _study_samples(uncertainty, samples, risk, confidence)
-    seed = uncertainty.seed if seed is None else plain_number(seed)
-    chunk = plain_number(chunk)
-    for name, value, low in (("seed", seed, 0), ("chunk", chunk, 1)):
-        if isinstance(value, bool) or not isinstance(value, int) or value < low:
-            raise DesignError(name, f"expected an integer >= {low}, got {value!r}")
+    seed = whole_number(uncertainty.seed if seed is None else seed, "seed", 0)
+    chunk = whole_number(chunk, "chunk", 1)
     _check_work(samples, runner.scenario.steps, where)
     address = scheduler or os.environ.get("DASK_SCHEDULER_ADDRESS") or None
     spec = StudySpec(_document_copy(design), seed, compiled, controller)
@@ -1157,9 +1154,7 @@ def _study_samples(
         return count, "risk"
     if samples is None:
         return uncertainty.samples, "uncertainty.samples"
-    samples = plain_number(samples)
-    if isinstance(samples, bool) or not isinstance(samples, int) or samples < 1:
-        raise DesignError("samples", f"expected an integer >= 1, got {samples!r}")
+    samples = whole_number(samples, "samples", 1)
     if samples > MAX_SAMPLES:
         raise DesignError(
             "samples",

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import numbers
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any
@@ -13,7 +12,7 @@ import sympy
 
 from ..core.backends import sympy_to_casadi
 from ..core.errors import DesignError
-from ..core.numbers import finite_number
+from ..core.numbers import finite_number, is_real
 from ..models import ErrorModel
 from .reaching import ReachingLaw
 from .smoothing import Smoothing
@@ -397,7 +396,7 @@ class ControlLaw:
         if not isinstance(values, Mapping):
             raise DesignError("values", f"expected name -> value, got {type(values).__name__}")
         for name, value in values.items():
-            if isinstance(value, (bool, np.bool_)) or not isinstance(value, numbers.Real):
+            if not is_real(value):
                 raise DesignError(f"values.{name}", f"expected a number, got {value!r}")
         signals = self.signal_names
         known = set(signals) | set(self.reference_names) | set(self.parameters)

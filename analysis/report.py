@@ -173,7 +173,7 @@ def _bounds(design: smc_design.Design, out: OutputFolder, step: Step) -> None:
     step.figures.append("bounds.png")
     if band is None:
         shown = ", ".join(f"{p * 1000:g}" for p in DEFAULT_PERIODS)
-        duration = design.scenario.duration if design.scenario is not None else 0.0
+        duration = _duration(design)
         measured = (
             f"steady band of |s| not measured: the {duration:g} s run is too short for"
             f" {MIN_UPDATES} controller updates at two of the sample times {shown} ms"
@@ -228,8 +228,11 @@ def markdown_text(text: str) -> str:
 def _band_periods(design: smc_design.Design) -> tuple[float, ...]:
     """The default sample times of the steady band that leave the run `MIN_UPDATES`
     updates (a run of 1 ms has none: its report goes on without the band)."""
-    duration = design.scenario.duration if design.scenario is not None else 0.0
-    return tuple(p for p in DEFAULT_PERIODS if p <= duration / MIN_UPDATES)
+    return tuple(p for p in DEFAULT_PERIODS if p <= _duration(design) / MIN_UPDATES)
+
+
+def _duration(design: smc_design.Design) -> float:
+    return design.scenario.duration if design.scenario is not None else 0.0
 
 
 def _simulate(design: smc_design.Design, out: OutputFolder, step: Step) -> None:

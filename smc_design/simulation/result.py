@@ -144,16 +144,15 @@ class SimulationResult:
         plant = self.plant_state_names if self.plant_states is not None else []
         measured = self.measured_names if self.measurements is not None else []
         values: list[np.ndarray] = [self.t]
-        if self.plant_states is not None:
-            own = [i for i, n in enumerate(plant) if n not in self.state_names]
-            values += [self.plant_states[:, i] for i in own]
+        values += [
+            self.plant_states[:, i] for i, n in enumerate(plant) if n not in self.state_names
+        ]  # type: ignore[index]
         values += list(self.states.T)
         for i in range(len(self.input_names)):
             values += [self.inputs[:, i], self.applied[:, i]]
         values += list(self.surfaces.T)
         values += list(self.controller_states.T)[: len(self.controller_state_names)]
-        if self.measurements is not None:
-            values += list(self.measurements.T)[: len(measured)]
+        values += [self.measurements[:, i] for i in range(len(measured))]  # type: ignore[index]
         for i, name in enumerate(self.estimated_names):
             values += [self.estimate(name), self.estimation_errors[:, i]]  # type: ignore[index]
         names = column_sources(
@@ -165,7 +164,7 @@ class SimulationResult:
             measured,
             self.estimated_names,
         )
-        return {column.name: value for column, value in zip(names, values)}
+        return {column.name: value for column, value in zip(names, values, strict=True)}
 
     def to_csv(self, path: str | os.PathLike[str]) -> Path:
         """Write every signal of `columns` as CSV, atomically; returns the path."""

@@ -465,7 +465,7 @@ def test_a_float_parameter_literal_is_the_value_rounded_once():
     law = smc_design.load_design(
         {
             "name": "halfway",
-            "model": {"states": ["e1", "e2"], "inputs": ["u"], "dynamics": ["e2", "u"]},
+            "model": DOUBLE_INTEGRATOR_MODEL,
             "parameters": {"odd": halfway},
             "surfaces": [{"expr": "e2 + odd*e1", "reaching": {"law": "constant", "k": 1}}],
         }

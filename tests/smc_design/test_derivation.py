@@ -11,7 +11,7 @@ import sympy
 
 import smc_design
 from smc_design.core.names import symbol
-from tests import POLAR
+from tests import DOUBLE_INTEGRATOR_MODEL, POLAR
 from tests.conftest import design_from, reaching_residuals
 
 x_e, y_e, theta_e, v_r, omega_r = (symbol(n) for n in ("x_e", "y_e", "theta_e", "v_r", "omega_r"))
@@ -268,7 +268,7 @@ def test_evaluate_names_values_that_are_not_numbers_by_name(values, field):
     law = smc_design.load_design(
         {
             "name": "di",
-            "model": {"states": ["e1", "e2"], "inputs": ["u"], "dynamics": ["e2", "u"]},
+            "model": DOUBLE_INTEGRATOR_MODEL,
             "surfaces": [{"expr": "e2 + e1", "reaching": {"law": "constant", "k": 1}}],
         }
     ).derive()

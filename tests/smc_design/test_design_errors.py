@@ -33,7 +33,7 @@ import sympy
 import smc_design
 import smc_design.cli
 from smc_design.schema.design import tomllib
-from tests import STATELESS_BUILTINS
+from tests import DOUBLE_INTEGRATOR_MODEL, STATELESS_BUILTINS
 
 PROJECT_ROOT = Path(__file__).resolve().parents[2]
 CANARY = "@CANARY@"
@@ -715,7 +715,7 @@ def test_a_name_the_json_law_uses_is_refused(name):
     expression language, was accepted as a name although the docs refused it."""
     document = {
         "name": "clash",
-        "model": {"states": ["e1", "e2"], "inputs": ["u"], "dynamics": ["e2", "u"]},
+        "model": DOUBLE_INTEGRATOR_MODEL,
         "parameters": {name: 2.0},
         "surfaces": [{"expr": f"e2 + {name}*e1", "reaching": {"law": "constant", "k": 1}}],
     }
@@ -799,7 +799,7 @@ def test_hostile_constants_and_conditions_are_one_line_refusals(field, text, wor
     (formatting the message), PrecisionExhausted, RecursionError."""
     document = {
         "name": "hostile",
-        "model": {"states": ["e1", "e2"], "inputs": ["u"], "dynamics": ["e2", "u"]},
+        "model": DOUBLE_INTEGRATOR_MODEL,
         "surfaces": [{"expr": "e2 + e1", "reaching": {"law": "constant", "k": 1}}],
         "scenario": {"duration": 1.0, "dt": 0.001, "initial_state": [0.1, 0.0]},
     }
@@ -854,7 +854,7 @@ def test_signed_powers_nested_past_what_derives_are_refused(surface, words):
     sig nested 16 deep did not derive (each level doubles the derivative's terms)."""
     document = {
         "name": "nested",
-        "model": {"states": ["e1", "e2"], "inputs": ["u"], "dynamics": ["e2", "u"]},
+        "model": DOUBLE_INTEGRATOR_MODEL,
         "surfaces": [{"expr": surface, "reaching": {"law": "constant", "k": 1}}],
     }
     with pytest.raises(smc_design.DesignError, match=words) as caught:
@@ -875,7 +875,7 @@ def test_signed_powers_nested_past_what_derives_are_refused(surface, words):
 def test_a_determinant_hard_to_factor_is_kept_whole_and_the_law_derives(surface):
     document = {
         "name": "hard",
-        "model": {"states": ["e1", "e2"], "inputs": ["u"], "dynamics": ["e2", "u"]},
+        "model": DOUBLE_INTEGRATOR_MODEL,
         "surfaces": [{"expr": surface, "reaching": {"law": "constant", "k": 1}}],
     }
     law = smc_design.load_design(document).derive()

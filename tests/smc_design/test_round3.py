@@ -8,6 +8,7 @@ import shutil
 import pytest
 
 import smc_design
+from tests import DOUBLE_INTEGRATOR_MODEL
 
 TRACKING = {
     "name": "track",
@@ -74,7 +75,7 @@ def test_the_c_reads_the_second_derivative_after_the_rates():
 def terminal(expr: str, initial: list[float], duration: float = 2.0) -> dict:
     return {
         "name": "terminal",
-        "model": {"states": ["e1", "e2"], "inputs": ["u"], "dynamics": ["e2", "u"]},
+        "model": DOUBLE_INTEGRATOR_MODEL,
         "parameters": {"a": 2.0, "beta": 1.0, "w": 0.01},
         "surfaces": [{"expr": expr, "reaching": {"law": "exponential", "k": 1, "q": 2}}],
         "scenario": {"duration": duration, "dt": 0.001, "initial_state": initial},
@@ -247,7 +248,7 @@ def test_a_plain_fractional_power_of_a_surface_is_told_to_use_rsig():
     design = smc_design.load_design(
         {
             "name": "cube_root",
-            "model": {"states": ["e1", "e2"], "inputs": ["u"], "dynamics": ["e2", "u"]},
+            "model": DOUBLE_INTEGRATOR_MODEL,
             "parameters": {"lam": 2.0},
             "surfaces": [
                 {"expr": "e2 + lam*e1**(1/3)", "reaching": {"law": "exponential", "k": 2, "q": 3}}

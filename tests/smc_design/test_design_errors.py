@@ -510,6 +510,11 @@ def recorded_code_execution(monkeypatch: pytest.MonkeyPatch) -> Iterator[list[st
 
     sympify_module = importlib.import_module("sympy.core.sympify")
     parser_module = importlib.import_module("sympy.parsing.sympy_parser")
+    # the libraries the toolkit imports only when a design needs them (scipy.optimize for a
+    # super-twisting certificate), imported before the block: their first import execs their
+    # own code, which is neither the design's nor sympy's (a worker of `pytest -n` that
+    # reached this test first recorded it, and its exec ran in the recorder's frame)
+    importlib.import_module("scipy.optimize")
     with monkeypatch.context() as patch:
         patch.setattr(builtins, "eval", exec_recorder("eval", builtins.eval))
         patch.setattr(builtins, "exec", exec_recorder("exec", builtins.exec))

@@ -24,6 +24,7 @@ import smc_design
 from smc_design.core import ToolchainError
 from smc_design.models import unicycle
 from smc_design.simulation import PORTABLE_FLAGS
+from smc_design.simulation.libm_floor import LibmFloor, step_libm_floor
 from smc_design.synthesis import surface_rates
 
 __all__ = ["BENCHMARKS", "format_table", "run_benchmarks"]
@@ -343,22 +344,71 @@ def study_step_s(design: smc_design.Design, samples: int | None = None) -> float
     return best / (samples * (runner.scenario.steps + 1))
 
 
-def floor_fields(steps: float, step_s: float, cores: int, ours_s: float) -> dict[str, Any]:
+def study_libm_floor(design: smc_design.Design) -> LibmFloor:
+    """The libm floor of one step of the design's robustness study (`codegen.libm_floor`):
+    its nominal sample's run, with the scenario's noise, through the study's own step."""
+    from smc_design.studies import SampleRunner
+
+    loop = SampleRunner(design, threads=1).batch(None).loop
+    return _loop_libm_floor(loop, loop.step_with_probe())
+
+
+def compiled_libm_floor(design: smc_design.Design) -> LibmFloor:
+    """The libm floor of one step of the design's nominal compiled loop (`compiled_step_s`'s
+    step)."""
+    from smc_design.simulation import ClosedLoop
+
+    loop = ClosedLoop(design.derive(), design.scenario, compiled=True)
+    return _loop_libm_floor(loop, loop.step_with_metrics())
+
+
+def _loop_libm_floor(loop: Any, step: Any) -> LibmFloor:
+    scenario = loop.scenario
+    noise = loop.noise().T if loop.noise_levels() else None
+    start = loop.metric_start(scenario)
+    return step_libm_floor(
+        step, start, loop.parameter_vector(), loop.update_flags(), scenario.dt, noise
+    )
+
+
+def floor_fields(
+    steps: float, step_s: float, cores: int, ours_s: float, libm: LibmFloor | None = None
+) -> dict[str, Any]:
     """The compute floor of ``steps`` loop steps at ``step_s`` each on ``cores``, and how far
-    ``ours_s`` is above it.
+    ``ours_s`` is above it; with ``libm``, also the floor of the libm calls alone (the same
+    steps at ``libm.step_s``).
 
     Examples
     --------
     >>> floor_fields(1e8, 5e-7, 2, 30.0)["floor_ratio"]
     1.2
+    >>> libm = LibmFloor(1, {"pow": 16}, {"pow": 3e-7})
+    >>> floor_fields(1e8, 5e-7, 2, 30.0, libm)["libm_floor_s"]
+    15.0
     """
     floor_s = steps * step_s / cores
-    return {
+    fields = {
         "floor_s": floor_s,
         "floor_ratio": ours_s / floor_s,
         "floor_note": f"{steps:.3g} steps x {step_s * 1e9:.0f} ns (one compiled step, measured"
         f" on one core) / {cores} cores = {floor_s:.3g} s; ours {ours_s / floor_s:.2f}x the floor",
     }
+    if libm is not None:
+        libm_s = steps * libm.step_s / cores
+        fields.update(
+            {
+                "libm_floor_s": libm_s,
+                "libm_floor_ratio": ours_s / libm_s,
+                "libm_step_ns": libm.step_s * 1e9,
+                "libm_calls_per_step": libm.calls_per_step,
+            }
+        )
+        fields["floor_note"] += (
+            f"; the step's libm calls alone ({libm.summary()}, replayed with their own"
+            f" arguments) {libm.step_s * 1e9:.0f} ns: {libm_s:.3g} s, ours"
+            f" {ours_s / libm_s:.2f}x that"
+        )
+    return fields
 
 
 def _cores() -> int:
@@ -424,7 +474,11 @@ def bench_simulate_batch(cap_s: float, progress: Progress) -> dict[str, Any]:
         "ratio_is_lower_bound": False,
         "target": "ours <= 10 s",
         **floor_fields(
-            runs * (design.scenario.steps + 1), compiled_step_s(design), _cores(), batch.wall_s
+            runs * (design.scenario.steps + 1),
+            compiled_step_s(design),
+            _cores(),
+            batch.wall_s,
+            compiled_libm_floor(design),
         ),
     }
 
@@ -557,6 +611,7 @@ def bench_robust(cap_s: float, progress: Progress) -> dict[str, Any]:
             study_step_s(design),
             _cores(),
             ours.wall_s,
+            study_libm_floor(design),
         ),
         "nominal_step_ns": compiled_step_s(design) * 1e9,
     }
@@ -613,7 +668,7 @@ def bench_robust_tune(cap_s: float, progress: Progress) -> dict[str, Any]:
         "ratio": study.wall_s / ours_s,
         "ratio_is_lower_bound": False,
         "runs": runs,
-        **floor_fields(steps, study_step_s(design), _cores(), ours_s),
+        **floor_fields(steps, study_step_s(design), _cores(), ours_s, study_libm_floor(design)),
     }
 
 
@@ -763,6 +818,8 @@ def format_table(results: Mapping[str, Any]) -> str:
             base = f"{'>= ' if entry['baseline_capped'] else ''}{entry['baseline_s']:.3g} s"
             ratio = f"{'>= ' if entry['ratio_is_lower_bound'] else ''}{entry['ratio']:.3g}x"
         note = entry.get("ours_note", "")
+        if "libm_floor_s" in entry:
+            note = f"libm floor {entry['libm_floor_s']:.3g} s; {note}"
         if "floor_ratio" in entry:
             note = f"{entry['floor_ratio']:.2f}x its floor; {note}"
         if "import_s" in entry:

@@ -13,6 +13,7 @@ import math
 import shutil
 import tempfile
 from collections.abc import Callable
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -20,6 +21,13 @@ import sympy
 
 import smc_design
 from smc_design.core import ToolchainError, run_tool
+from smc_design.simulation.libm_floor import (
+    LIBM_FUNCTIONS,
+    LibmFloor,
+    link_flags,
+    recorder_source,
+    replay,
+)
 
 from .package import _vectors, c_member, generate, literal
 from .precision import PRECISIONS, REFERENCE
@@ -60,33 +68,6 @@ double bench_once(long calls) {
 }
 """
 
-_CALLED = ("pow", "exp", "expm1", "log", "log1p", "tanh", "sqrt", "sin", "cos", "sincos")
-"""The costly libm functions whose calls per step are counted (double builds)."""
-
-
-def _wrappers() -> str:
-    """C that counts each call of a `_CALLED` function (linked with ``-Wl,--wrap=``)."""
-    lines = [f"long bench_calls[{len(_CALLED)}];"]
-    for k, name in enumerate(_CALLED):
-        if name == "sincos":
-            lines.append(
-                "void __real_sincos(double, double *, double *);\n"
-                "void __wrap_sincos(double x, double *s, double *c)"
-                f" {{ ++bench_calls[{k}]; __real_sincos(x, s, c); }}"
-            )
-        elif name == "pow":
-            lines.append(
-                "double __real_pow(double, double);\n"
-                f"double __wrap_pow(double a, double b) {{ ++bench_calls[{k}];"
-                " return __real_pow(a, b); }"
-            )
-        else:
-            lines.append(
-                f"double __real_{name}(double);\n"
-                f"double __wrap_{name}(double a) {{ ++bench_calls[{k}]; return __real_{name}(a); }}"
-            )
-    return "\n".join(lines) + "\n"
-
 
 def _plain_source(law: smc_design.ControlLaw) -> str:
     """The same law printed the naive way, sympy.cse + sympy.ccode, into the same signature."""
@@ -120,13 +101,13 @@ def _library(
     folder: Path, sources: list[str], step: str, context: dict[str, Any], counted: bool = False
 ) -> Path:
     """A shared library of one build with its timing loop (`_HARNESS`) around ``step``;
-    ``counted``: every call of a `_CALLED` function counted in ``bench_calls`` instead."""
+    ``counted``: its libm calls counted and recorded too (`smc_design.simulation.libm_floor`)."""
     (folder / f"harness_{step}.c").write_text(_HARNESS % context)
     library = folder / f"bench_{step}{'_counted' if counted else ''}.so"
     extra: list[str] = []
     if counted:
-        (folder / "wrappers.c").write_text(_wrappers())
-        extra = [str(folder / "wrappers.c"), *(f"-Wl,--wrap={name}" for name in _CALLED)]
+        (folder / "recorder.c").write_text(recorder_source())
+        extra = [str(folder / "recorder.c"), *link_flags()]
     built = run_tool(
         [
             "gcc",
@@ -148,32 +129,48 @@ def _library(
     return library
 
 
-def _interleaved(libraries: dict[str, Path]) -> dict[str, float]:
+def _interleaved(
+    libraries: dict[str, Path], recorded: dict[str, tuple[ctypes.CDLL, int]]
+) -> tuple[dict[str, float], dict[str, LibmFloor]]:
     """Best ns per call of each build, the builds' repetitions interleaved in one process
     (one after the other they meet different loads on a shared machine: the ratio then
-    measures the load, not the code). Each library is loaded on its own (RTLD_LOCAL), so the
-    builds' equal symbol names do not meet."""
+    measures the load, not the code), and with them the replay of each ``recorded`` build's
+    libm calls (`_recorded`: the library and its steps), the best of its passes per function.
+    Each library is loaded on its own (RTLD_LOCAL), so the builds' equal symbol names do not
+    meet."""
     loaded = {}
     for key, path in libraries.items():
         function = ctypes.CDLL(str(path)).bench_once
         function.restype, function.argtypes = ctypes.c_double, [ctypes.c_long]
         loaded[key] = function
     best = dict.fromkeys(loaded, math.inf)
+    floors: dict[str, LibmFloor] = {}
     for _ in range(REPEATS):
         for key, function in loaded.items():
             best[key] = min(best[key], function(CALLS))
-    return best
+        for key, (library, steps) in recorded.items():
+            once = replay(library, steps, repeats=1)
+            if key in floors:
+                kept = floors[key].seconds
+                once = replace(once, seconds={f: min(s, kept[f]) for f, s in once.seconds.items()})
+            floors[key] = once
+    return best, floors
 
 
-def calls_per_step(library: Path, rows: int) -> dict[str, float]:
-    """The calls of each `_CALLED` function per step of a ``counted`` `_library`, over one
-    pass through its ``rows`` inputs (what runs, after the compiler's own merging such as
-    sin and cos into sincos; zero counts left out)."""
+LIBM_PASSES = 40
+"""Passes through the inputs whose libm calls are recorded for the replay."""
+
+
+def _recorded(library: Path, rows: int) -> tuple[ctypes.CDLL, int]:
+    """A ``counted`` `_library` loaded, with the libm calls of `LIBM_PASSES` passes through
+    its ``rows`` inputs recorded (what runs, after the compiler's own merging such as sin
+    and cos into sincos), and the steps that made them."""
     loaded = ctypes.CDLL(str(library))
     loaded.bench_once.restype, loaded.bench_once.argtypes = ctypes.c_double, [ctypes.c_long]
-    counts = (ctypes.c_long * len(_CALLED)).in_dll(loaded, "bench_calls")
-    loaded.bench_once(rows)
-    return {name: counts[k] / rows for k, name in enumerate(_CALLED) if counts[k]}
+    loaded.smc_libm_record(1)
+    loaded.bench_once(rows * LIBM_PASSES)
+    loaded.smc_libm_record(0)
+    return loaded, rows * LIBM_PASSES
 
 
 def law_counts(law: smc_design.ControlLaw) -> dict[str, float]:
@@ -182,7 +179,7 @@ def law_counts(law: smc_design.ControlLaw) -> dict[str, float]:
     square roots."""
     replacements, reduced = sympy.cse(list(law.inputs.values()))
     nodes = [*reduced, *(expr for _, expr in replacements)]
-    out = dict.fromkeys(_CALLED, 0.0)
+    out = dict.fromkeys(LIBM_FUNCTIONS, 0.0)
     for expr in nodes:
         for node in sympy.preorder_traversal(expr):
             if isinstance(node, sympy.Pow) and not node.exp.is_Integer:
@@ -208,6 +205,7 @@ def bench_c_step(cap_s: float, progress: Callable[[str], None]) -> dict[str, Any
     rows = _vectors(law, 256, seed=3)
     libraries: dict[str, Path] = {}
     counts: dict[str, dict[str, float]] = {"law": law_counts(law)}
+    recorded: dict[str, tuple[ctypes.CDLL, int]] = {}
     with tempfile.TemporaryDirectory() as name:
         for real in PRECISIONS:
             for backend in ("native", "casadi"):
@@ -231,15 +229,24 @@ def bench_c_step(cap_s: float, progress: Callable[[str], None]) -> dict[str, Any
                 libraries[key] = _library(folder, sources, f"{law.name}_step", context)
                 if real == "double":
                     counted = _library(folder, sources, f"{law.name}_step", context, True)
-                    counts[backend] = calls_per_step(counted, len(rows))
+                    recorded[backend] = _recorded(counted, len(rows))
                 if backend == "native" and PRECISIONS[real] is REFERENCE:
                     progress("c_step: build plain sympy.ccode + cse, double")
                     (folder / "plain.c").write_text(_plain_source(law))
                     libraries["sympy_ccode_double"] = _library(
                         folder, [str(folder / "plain.c"), *sources], "plain_step", context
                     )
-        progress(f"c_step: {len(libraries)} builds interleaved, best of {REPEATS} x {CALLS}")
-        results = _interleaved(libraries)
+        progress(
+            f"c_step: {len(libraries)} builds and the double builds' libm calls alone,"
+            f" interleaved, best of {REPEATS} x {CALLS}"
+        )
+        try:
+            results, floors = _interleaved(libraries, recorded)
+        finally:
+            for library, _ in recorded.values():
+                library.smc_libm_forget()
+    counts.update({backend: floor.calls_per_step for backend, floor in floors.items()})
+    libm_ns = {backend: floor.step_s * 1e9 for backend, floor in floors.items()}
     size: dict[str, Any] = {}
     if not tools_available():
         progress("c_step: Cortex-M4F code size (float, native and casadi)")
@@ -255,7 +262,8 @@ def bench_c_step(cap_s: float, progress: Callable[[str], None]) -> dict[str, Any
         "what": "ns per paper_nsmc _step call (gcc -O2, 256 random inputs cycled, one harness,"
         f" the builds' repetitions interleaved in one process, best of {REPEATS} x {CALLS})",
         "ours_s": ours * 1e-9,
-        "ours_note": f"native double {ours:.1f} ns ({share['double']:.2f}x CasADi's), float"
+        "ours_note": f"native double {ours:.1f} ns ({share['double']:.2f}x CasADi's; its libm"
+        f" calls alone {libm_ns['native']:.1f} ns, {libm_ns['native'] / casadi_ns:.2f}x), float"
         f" {results['native_float']:.1f} ns ({share['float']:.2f}x CasADi's)",
         "baseline": "CasADi backend (Function.generate behind the same ABI)",
         "baseline_s": casadi_ns * 1e-9,
@@ -265,6 +273,10 @@ def bench_c_step(cap_s: float, progress: Callable[[str], None]) -> dict[str, Any
         "ns_per_step": results,
         "cortex_m4_float": size,
         "calls_per_step": counts,
+        "libm_ns_per_step": libm_ns,
+        # the native double step's libm calls alone, against CasADi's whole step: no code
+        # that makes these calls can take a smaller share
+        "libm_share": libm_ns["native"] / casadi_ns,
         "time_share": share,
         "target": "native <= 0.5x CasADi's time (double and float)",
     }

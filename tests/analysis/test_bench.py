@@ -90,9 +90,17 @@ def test_every_entry_runs_at_a_tiny_size(monkeypatch, capsys):
     for heavy in ("robust", "simulate_batch", "robust_tune"):
         entry = results[heavy]
         assert entry["floor_ratio"] == pytest.approx(entry["ours_s"] / entry["floor_s"])
+        assert entry["libm_floor_ratio"] == pytest.approx(entry["ours_s"] / entry["libm_floor_s"])
+        # RK4 with the law at each of its four stages: paper_nsmc's four powers each time
+        assert entry["libm_calls_per_step"]["pow"] == 16, heavy
+        assert entry["libm_calls_per_step"]["tanh"] == 8, heavy
     calls = results["c_step"]["calls_per_step"]
     assert calls["law"]["tanh"] == 2  # paper_nsmc's two sigmoid terms
     assert calls["casadi"]["pow"] == calls["law"]["pow"] == 4
     assert "pow" not in calls["native"]  # the printer's shared log and exp instead
+    c_step = results["c_step"]
+    assert set(c_step["libm_ns_per_step"]) == {"native", "casadi"}
+    native_libm_s = c_step["libm_ns_per_step"]["native"] * 1e-9
+    assert c_step["libm_share"] == pytest.approx(native_libm_s / c_step["baseline_s"])
     assert main(["bench", "--cap", "1", "--only", "derive"]) == 0
     assert "derive" in capsys.readouterr().out

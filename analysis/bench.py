@@ -24,7 +24,7 @@ import smc_design
 from smc_design.core import ToolchainError
 from smc_design.models import unicycle
 from smc_design.simulation import PORTABLE_FLAGS
-from smc_design.simulation.libm_floor import LibmFloor, step_libm_floor
+from smc_design.studies import LibmFloor, step_libm_floor
 from smc_design.synthesis import surface_rates
 
 __all__ = ["BENCHMARKS", "format_table", "run_benchmarks"]

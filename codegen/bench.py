@@ -21,7 +21,7 @@ import sympy
 
 import smc_design
 from smc_design.core import ToolchainError, run_tool
-from smc_design.simulation.libm_floor import (
+from smc_design.studies import (
     LIBM_FUNCTIONS,
     LibmFloor,
     link_flags,
@@ -101,7 +101,7 @@ def _library(
     folder: Path, sources: list[str], step: str, context: dict[str, Any], counted: bool = False
 ) -> Path:
     """A shared library of one build with its timing loop (`_HARNESS`) around ``step``;
-    ``counted``: its libm calls counted and recorded too (`smc_design.simulation.libm_floor`)."""
+    ``counted``: its libm calls counted and recorded too (`smc_design.studies.libm_floor`)."""
     (folder / f"harness_{step}.c").write_text(_HARNESS % context)
     library = folder / f"bench_{step}{'_counted' if counted else ''}.so"
     extra: list[str] = []

@@ -2,8 +2,7 @@
 their cache key (`compiled`), what a failed run says (`diagnostics`), its named vector layouts
 (`layouts`), the metrics (`metrics`), many runs at once (`batch`, imported on first use through
 `smc_design.simulate_batch`) and the native C driver (`native`), which also runs the loop with
-a generated C controller (`GeneratedController`). The bench's `libm_floor`, what a compiled
-step's libm calls alone cost, is imported where it is used.
+a generated C controller (`GeneratedController`).
 """
 
 from __future__ import annotations

@@ -1,7 +1,8 @@
 """The many-run work on a design: gain tuning (`tuning`), robustness studies (`robustness`),
 their statistics (`certificates`), the Python law's and the generated C's studies compared
 (`comparison`), the loop with a controller outside it (`external`: the C on a board, in the
-loop) and the Dask side (`cluster`).
+loop), the Dask side (`cluster`) and what a study's compiled step spends in libm
+(`libm_floor`, for the bench).
 """
 
 from __future__ import annotations
@@ -17,6 +18,14 @@ from .certificates import (
 from .cluster import CONNECT_TIMEOUT_S, connect, each_completed
 from .comparison import ControllerComparison, certificate_of
 from .external import ControllerReply, ExternalController, ExternalRun, run_external, sampled
+from .libm_floor import (
+    LIBM_FUNCTIONS,
+    LibmFloor,
+    link_flags,
+    recorder_source,
+    replay,
+    step_libm_floor,
+)
 from .robustness import (
     DEFAULT_CHUNK,
     ENVELOPE_POINTS,
@@ -44,12 +53,14 @@ __all__ = [
     "CONNECT_TIMEOUT_S",
     "DEFAULT_CHUNK",
     "ENVELOPE_POINTS",
+    "LIBM_FUNCTIONS",
     "RISK_MEASURES",
     "ROBUSTNESS_FILES",
     "ControllerComparison",
     "ControllerReply",
     "ExternalController",
     "ExternalRun",
+    "LibmFloor",
     "RobustSpec",
     "RobustnessResult",
     "SampleRunner",
@@ -63,12 +74,16 @@ __all__ = [
     "connect",
     "each_completed",
     "failure_upper_bound",
+    "link_flags",
+    "recorder_source",
+    "replay",
     "risk_measure",
     "robust_comparison_lines",
     "robustness",
     "run_external",
     "sampled",
     "sampled_design",
+    "step_libm_floor",
     "tune",
     "tuning_spec",
     "write_tuned_design",

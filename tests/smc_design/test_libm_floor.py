@@ -9,7 +9,7 @@ import casadi
 import numpy as np
 import pytest
 
-from smc_design.simulation.libm_floor import LIBM_FUNCTIONS, LibmFloor, step_libm_floor
+from smc_design.studies import LIBM_FUNCTIONS, LibmFloor, step_libm_floor
 
 pytestmark = pytest.mark.skipif(shutil.which("gcc") is None, reason="gcc not installed")
 

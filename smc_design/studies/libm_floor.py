@@ -26,7 +26,7 @@ import numpy as np
 
 from ..core.errors import ToolchainError
 from ..core.tools import run as run_tool
-from .native import PORTABLE_FLAGS
+from ..simulation import PORTABLE_FLAGS
 
 __all__ = [
     "LIBM_FUNCTIONS",

@@ -208,7 +208,7 @@ def bench_simulate(cap_s: float, progress: Progress) -> dict[str, Any]:
         "ours_s": ours_s,
         "ours_note": (
             "simulate() of the same design repeated (the compiled rollout reused), median of 5;"
-            f" the rollout alone {rollout_s * 1e3:.1f} ms; target repeat <= 30 ms"
+            f" the rollout alone {rollout_s * 1e3:.1f} ms; target repeat <= 20 ms"
         ),
         "repeat_s": ours_s,
         "ours_rollout_s": rollout_s,
@@ -218,7 +218,7 @@ def bench_simulate(cap_s: float, progress: Progress) -> dict[str, Any]:
         "max_state_difference": difference,
         "ratio": baseline_s / ours_s,
         "ratio_is_lower_bound": capped,
-        "target": "ratio >= 300, repeat_s <= 0.030",
+        "target": "ratio >= 300, repeat_s <= 0.020",
     }
 
 
@@ -594,14 +594,14 @@ def bench_robust(cap_s: float, progress: Progress) -> dict[str, Any]:
         "what": f"{ROBUST_SAMPLES} samples of paper_nsmc's [uncertainty], 10 s at 1 ms each",
         "ours_s": ours.wall_s,
         "ours_note": f"P(converged by {ours.horizon:g} s) = {estimate:.4f}"
-        f" [{low:.4f}, {high:.4f}], {ours.failures} failures; target <= 60 s",
+        f" [{low:.4f}, {high:.4f}], {ours.failures} failures; target <= 15 s",
         "baseline": "simulate_batch scripted over the same poses and noise (nominal plant)",
         "baseline_s": baseline_s,
         "baseline_capped": False,
         "baseline_diverged": int(batch.diverged.sum()),
         "ratio": baseline_s / ours.wall_s,
         "ratio_is_lower_bound": False,
-        "target": "ours <= 60 s",
+        "target": "ours <= 15 s",
         "samples_per_s": ROBUST_SAMPLES / ours.wall_s,
         "p_converged": [estimate, low, high],
         # the study's own step: noise drawn and added, and each sample's plant, cost it

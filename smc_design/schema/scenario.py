@@ -146,21 +146,33 @@ class Scenario:
         }
 
     def replace(self, **changes: Any) -> Scenario:
-        """A copy with some fields or initial-condition keys changed (not re-validated: pass
-        valid values).
+        """A copy with some fields or initial-condition keys changed, its numbers checked as
+        `parse_scenario` checks them.
+
+        Raises
+        ------
+        DesignError
+            Naming the field (``scenario.dt``): a step or duration that is not > 0 or not a
+            whole number of steps, a sample time that is not a multiple of dt, limits out
+            of order, a negative noise level, an initial condition of another length than
+            the one it replaces, and so on.
 
         Examples
         --------
         >>> Scenario(initial={"robot_pose": (0.0, 0.0, 0.0)}).replace(
         ...     robot_pose=(1.0, 0.0, 0.0), dt=0.01).robot_pose
         (1.0, 0.0, 0.0)
+        >>> Scenario().replace(dt=0)
+        Traceback (most recent call last):
+        ...
+        smc_design.DesignError: scenario.dt: must be > 0
         """
         fields = {f.name for f in dataclasses.fields(self)}
         starts = {k: v for k, v in changes.items() if k not in fields}
         own = {k: v for k, v in changes.items() if k in fields}
         if starts:
             own["initial"] = {**own.get("initial", self.initial), **starts}
-        return dataclasses.replace(self, **own)
+        return _checked(dataclasses.replace(self, **own), self)
 
 
 def _vector(value: Any, length: int, field: str) -> tuple[float, ...]:
@@ -210,19 +222,7 @@ def parse_scenario(
         raise DesignError(where, f"expected a table, got {type(table).__name__}")
     allowed = SCENARIO_KEYS | set(INITIAL_KEYS) | set(model.plant.initial)
     reject_unknown_keys(table, allowed, where)
-    duration = finite_number(table.get("duration", 10.0), f"{where}.duration")
-    dt = finite_number(table.get("dt", 1e-3), f"{where}.dt")
-    if not duration > 0:
-        raise DesignError(f"{where}.duration", "must be > 0")
-    if not dt > 0:
-        raise DesignError(f"{where}.dt", "must be > 0")
-    steps = duration / dt
-    if steps > MAX_STEPS:
-        raise DesignError(f"{where}.dt", f"{steps:.3g} steps: at most {MAX_STEPS} per run")
-    if abs(steps - round(steps)) > 1e-6 * steps:
-        raise DesignError(
-            f"{where}.duration", f"{duration:g} s is not a whole number of dt = {dt:g} s"
-        )
+    duration, dt = _timing(table.get("duration", 10.0), table.get("dt", 1e-3), where)
 
     initial = _initial_blocks(table, model, where)
     context = ExpressionContext({"t": TIME})
@@ -256,6 +256,63 @@ def parse_scenario(
         rtol=rtol,
         atol=atol,
     )
+
+
+def _timing(duration: Any, dt: Any, where: str) -> tuple[float, float]:
+    """The run's duration and step: finite, > 0, a whole number of at most `MAX_STEPS`
+    steps."""
+    duration = finite_number(duration, f"{where}.duration")
+    dt = finite_number(dt, f"{where}.dt")
+    if not duration > 0:
+        raise DesignError(f"{where}.duration", "must be > 0")
+    if not dt > 0:
+        raise DesignError(f"{where}.dt", "must be > 0")
+    steps = duration / dt
+    if steps > MAX_STEPS:
+        raise DesignError(f"{where}.dt", f"{steps:.3g} steps: at most {MAX_STEPS} per run")
+    if abs(steps - round(steps)) > 1e-6 * steps:
+        raise DesignError(
+            f"{where}.duration", f"{duration:g} s is not a whole number of dt = {dt:g} s"
+        )
+    return duration, dt
+
+
+def _checked(scenario: Scenario, before: Scenario, where: str = "scenario") -> Scenario:
+    """``scenario`` (``before`` with fields replaced) when its numbers are what
+    `parse_scenario` accepts; the initial conditions keep their lengths (the plant, which
+    says them, is not known here)."""
+    _timing(scenario.duration, scenario.dt, where)
+    if scenario.sample_time is not None:
+        _sample_time(scenario.sample_time, scenario.dt, scenario.duration, f"{where}.sample_time")
+    for key, vector in scenario.initial.items():
+        length = len(before.initial[key]) if key in before.initial else None
+        if not isinstance(vector, (list, tuple)) or length not in (None, len(vector)):
+            raise DesignError(f"{where}.{key}", f"expected a list of {length or 'some'} numbers")
+        [finite_number(v, f"{where}.{key}[{i}]") for i, v in enumerate(vector)]
+    for key, pair in scenario.limits.items():
+        low, high = _vector(list(pair), 2, f"{where}.limits.{key}")
+        if not low < high:
+            raise DesignError(
+                f"{where}.limits.{key}", f"lower limit {low:g} is not below upper limit {high:g}"
+            )
+    for key, sigma in scenario.noise.items():
+        if not finite_number(sigma, f"{where}.noise.std.{key}") >= 0:
+            raise DesignError(f"{where}.noise.std.{key}", "must be >= 0")
+    seed = scenario.noise_seed
+    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
+        raise DesignError(f"{where}.noise.seed", "expected a non-negative integer")
+    table = {"integrator": scenario.integrator}
+    if METHODS.get(scenario.integrator) is not None and METHODS[scenario.integrator].adaptive:
+        table.update(rtol=scenario.rtol, atol=scenario.atol)
+    _integrator(table, where, scenario.sample_time, scenario.noise)
+    for group in ("references", "disturbance", "fail_when"):
+        for key, expr in getattr(scenario, group).items():
+            if not isinstance(expr, sympy.Basic):
+                raise DesignError(
+                    f"{where}.{group}.{key}",
+                    f"expected a sympy expression, got {type(expr).__name__}",
+                )
+    return scenario
 
 
 def _fail_when(value: Any, model: ErrorModel, field: str) -> dict[str, sympy.Expr]:

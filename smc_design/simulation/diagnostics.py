@@ -11,6 +11,7 @@ import casadi
 import numpy as np
 import sympy
 
+from ..core.integrators import ExplicitRungeKutta
 from ..synthesis import zero_set
 from .metrics import BLOW_UP, RECORD_BLOW_UP, blown_up
 from .result import SimulationError, reference_vector
@@ -25,6 +26,7 @@ __all__ = [
     "singular_terms",
     "undefined_model",
     "undefined_references",
+    "undefined_within_step",
 ]
 
 SINGULAR_SET = "singular set"  # in a message: the divergence is the law's, not the step's
@@ -67,6 +69,16 @@ def check_finite(loop: ClosedLoop, states: np.ndarray, record: np.ndarray) -> No
             " be finite over the run"
         )
     undefined = undefined_model(loop, _last_finite(states, column), t)
+    if not undefined and column > 0:
+        before = loop.time_grid()[column - 1]
+        undefined = undefined_within_step(loop, states[:, column - 1], before)
+        if undefined:
+            raise SimulationError(
+                f"simulation of {loop.law.name} diverged at t = {t:.4g} s ({what}): the model"
+                f" is undefined at a stage of the integrator's step from t = {before:.4g} s:"
+                f" {undefined}; the loop reaches the edge of where the model is defined, or"
+                " the step overshoots it (a smaller dt tells which)"
+            )
     if undefined and column == 0:
         raise SimulationError(
             f"simulation of {loop.law.name}: the model is undefined at the initial state"
@@ -177,6 +189,37 @@ def undefined_model(loop: ClosedLoop, z: np.ndarray, t: float) -> str:
                 " number <= 0, a root of a negative, a division by 0)"
             )
     return ""
+
+
+@np.errstate(all="ignore")
+def undefined_within_step(loop: ClosedLoop, z: np.ndarray, t: float) -> str:
+    """`undefined_model` at the stage states of the integrator's step from the finite loop
+    state ``z`` at ``t`` (the continuous loop's rates, without noise): the first stage where
+    the model is undefined (a root of a state that the step overshoots below 0), or empty.
+
+    Examples
+    --------
+    >>> from smc_design import ClosedLoop, load_design
+    >>> design = load_design("pendulum_levant")
+    >>> loop = ClosedLoop(design.derive(), design.scenario, compiled=False)
+    >>> undefined_within_step(loop, loop.initial_state(), 0.0)
+    ''
+    """
+    method = loop.method
+    if not isinstance(method, ExplicitRungeKutta) or not np.all(np.isfinite(z)):
+        return ""
+    p = loop.parameter_vector()
+    found: list[str] = []
+
+    def rates(stage: np.ndarray, at: float) -> np.ndarray:
+        if not found:
+            text = undefined_model(loop, stage, at)
+            if text:
+                found.append(text)
+        return np.asarray(loop.rates(stage, at, p)).ravel()
+
+    method.step(rates, np.asarray(z, float), t, loop.scenario.dt)
+    return found[0] if found else ""
 
 
 def singular_terms(loop: ClosedLoop, z: np.ndarray, t: float) -> list[str]:

@@ -354,3 +354,35 @@ def test_a_figure_the_run_does_not_have_is_a_design_error_naming_which():
         with pytest.raises(DesignError) as caught:
             result.plot(which)
         assert caught.value.field == "which"
+
+
+@pytest.mark.parametrize(
+    ("changes", "field"),
+    [
+        ({"dt": 0}, "scenario.dt"),
+        ({"dt": float("nan")}, "scenario.dt"),
+        ({"duration": -1.0}, "scenario.duration"),
+        ({"dt": 0.003}, "scenario.duration"),  # 10 s is not a whole number of 3 ms
+        ({"sample_time": 0.0015}, "scenario.sample_time"),
+        ({"robot_pose": (1.0, 2.0)}, "scenario.robot_pose"),
+        ({"robot_pose": (1.0, float("inf"), 0.0)}, "scenario.robot_pose[1]"),
+        ({"limits": {"v": (1.0, -1.0)}}, "scenario.limits.v"),
+        ({"noise": {"x_e": -0.1}}, "scenario.noise.std.x_e"),
+        ({"noise_seed": -1}, "scenario.noise.seed"),
+        ({"integrator": "euler2"}, "scenario.integrator"),
+        ({"references": {"v_r": "2"}}, "scenario.references.v_r"),
+    ],
+)
+def test_a_replaced_scenario_is_checked_as_a_parsed_one(changes, field):
+    """Scenario.replace(dt=0) gave a scenario whose first use ended in ZeroDivisionError."""
+    scenario = smc_design.load_design("paper_nsmc").scenario
+    with pytest.raises(DesignError) as caught:
+        scenario.replace(**changes)
+    assert caught.value.field == field
+
+
+def test_a_valid_replacement_keeps_every_other_field():
+    scenario = smc_design.load_design("paper_nsmc").scenario
+    changed = scenario.replace(dt=0.002, robot_pose=(0.5, 0.5, 0.0), sample_time=0.004)
+    assert (changed.dt, changed.robot_pose, changed.sample_time) == (0.002, (0.5, 0.5, 0.0), 0.004)
+    assert changed.references == scenario.references and changed.steps == 5000

@@ -79,3 +79,15 @@ def test_a_reference_undefined_at_the_start_is_named_not_the_initial_state():
     )
     with pytest.raises(smc_design.SimulationError, match=words):
         smc_design.simulate(design)
+
+
+def test_a_model_undefined_between_two_samples_is_named_at_the_stage():
+    """From e1 = 2 the loop drives e1 through 1, where log(e1 - 1) ends: the samples before
+    are finite, and the run only said "diverged at t = 0.294 s: e2 = nan"."""
+    words = (
+        r"diverged at t = 0.294 s \(e2 = nan\): the model is undefined at a stage of the"
+        r" integrator's step from t = 0.293 s: model.dynamics\[1\] = u \+ log\(e1 - 1\) is nan"
+        r" at e1 = 0.99\d+, e2 = -3.5\d+"
+    )
+    with pytest.raises(smc_design.SimulationError, match=words):
+        smc_design.simulate(log_model(2.0, duration=3.0))

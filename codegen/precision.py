@@ -5,11 +5,14 @@ that nothing else asks which precision it is."""
 from __future__ import annotations
 
 import ctypes
+import math
 import sys
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 
+import mpmath
 import numpy as np
+import sympy
 from sympy.codegen.ast import float32, float64
 
 from smc_design.core import DesignError
@@ -92,6 +95,27 @@ class Precision:
                 f"{what} {value:g} is beyond a {self.name}'s range (|x| <= {self.largest:.2g}):"
                 " generate the controller with --real double",
             )
+
+    def nearest(self, number: sympy.Float) -> float:
+        """The value of this type nearest to ``number`` (a sympy Float of any precision),
+        rounded once, half to even, from its exact binary value: through a double first, a
+        number just below the midpoint of two floats could round up (1 + 2^-24 - 2^-40 to
+        the float above 1).
+
+        Examples
+        --------
+        >>> import sympy
+        >>> PRECISIONS["float"].nearest(sympy.Float("1.00000005960464", 30))
+        1.0
+        >>> PRECISIONS["float"].nearest(sympy.Float("1.0000000596046448", 30)) > 1.0
+        True
+        """
+        value = float(number)
+        bits = np.finfo(self.numpy_dtype).nmant + 1
+        if not math.isfinite(value) or abs(value) < float(np.finfo(self.numpy_dtype).tiny):
+            return float(self.numpy_dtype(value))  # 0, subnormals and beyond: as stored
+        with mpmath.workprec(bits):
+            return float(+mpmath.mpf(number._mpf_))
 
     def stored(self, value: float) -> float:
         """``value`` as this type stores it when it is below its smallest number: 0 (a

@@ -23,7 +23,6 @@ Decisions that matter on a microcontroller are made here, not in the templates:
 
 from __future__ import annotations
 
-import math
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
 
@@ -35,6 +34,7 @@ from sympy.printing.precedence import PRECEDENCE, precedence
 
 from smc_design.core import DesignError, wrap
 
+from .abi import literal
 from .precision import PRECISIONS, Precision
 
 __all__ = ["FUNCTIONS", "HELPERS", "PRECISIONS", "CFunction", "Precision", "print_statements"]
@@ -151,11 +151,10 @@ class _Printer(C99CodePrinter):
         return super()._print(expr, **kwargs)
 
     def _print_Float(self, expr: sympy.Float) -> str:
-        value = float(expr)
-        self._precision.check_range(value, "real", "the law holds the constant")
-        if self._precision.stored(value) != value:  # the type stores it as 0: say so
-            return self._print(sympy.Float(0.0))
-        return super()._print_Float(expr)
+        """The constant rounded once to the type, in the shortest digits that read back to
+        it (`literal`): sympy's own digits were rounded again by the compiler."""
+        self._precision.check_range(float(expr), "real", "the law holds the constant")
+        return literal(self._precision.nearest(expr), self._precision, "real")
 
     def _print_Integer(self, expr: sympy.Integer) -> str:
         """An integer as a real literal (``10.0``, ``10.0F``): the value C converts ``10`` to
@@ -342,8 +341,8 @@ class _Printer(C99CodePrinter):
     def _print_wrap(self, expr: sympy.Expr) -> str:
         f = self._suffix()
         z = self._print(expr.args[0])
-        two_pi = self._print(sympy.Float(2 * math.pi, 17))
-        pi = self._print(sympy.Float(math.pi, 17))
+        two_pi = self._print(sympy.Float((2 * sympy.pi).evalf(30), 30))
+        pi = self._print(sympy.Float(sympy.pi.evalf(30), 30))
         return f"(({z}) - ({two_pi}*floor{f}((({z}) + {pi})/{two_pi})))"
 
     def _print_LogAbs(self, expr: sympy.Expr) -> str:

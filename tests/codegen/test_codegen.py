@@ -471,3 +471,28 @@ def test_a_float_parameter_literal_is_the_value_rounded_once():
         }
     ).derive()
     assert "p->odd_ = 1.0F;" in generate(law, "float").files["halfway.c"]
+
+
+@pytest.mark.parametrize(
+    ("text", "real", "expected"),
+    [
+        # just below the midpoint between 1 and the float above it: 1 (sympy's nine digits,
+        # 1.00000006, made the compiler round up)
+        ("1.00000005960464", "float", "1.0F"),
+        ("1.0000000596046448", "float", "1.0000001F"),  # just above it
+        ("0.1", "float", "0.1F"),
+        ("0.1", "double", "0.1"),
+        ("0.10000000000000002", "double", "0.10000000000000002"),
+    ],
+)
+def test_a_constant_is_rounded_once_to_the_build_type(text, real, expected):
+    import sympy
+
+    from codegen import printer
+    from codegen.precision import PRECISIONS
+
+    x = sympy.Symbol("x", real=True)
+    c_text = printer._Printer(PRECISIONS[real], "r", {x: "x"}, "h").doprint(
+        sympy.Float(text, 30) * x
+    )
+    assert c_text == f"{expected}*x"

@@ -59,7 +59,7 @@ int paper_bsmc_wrapped_step(const paper_bsmc_wrapped_params *p, const paper_bsmc
         const paper_bsmc_wrapped_real t_4 = (paper_bsmc_wrapped_div(1.0, (t_3*(v_y_e_*v_y_e_)) + 1.0));
         const paper_bsmc_wrapped_real t_5 = (t_4*v_v_r_*v_x_e_) + 1.0;
         const paper_bsmc_wrapped_real t_6 = v_theta_e_ + paper_bsmc_wrapped_atan(v_v_r_*v_y_e_);
-        const paper_bsmc_wrapped_real t_7 = ((t_6) - (6.2831853071795862*floor(((t_6) + 3.1415926535897931)/6.2831853071795862)));
+        const paper_bsmc_wrapped_real t_7 = ((t_6) - (6.283185307179586*floor(((t_6) + 3.141592653589793)/6.283185307179586)));
         const paper_bsmc_wrapped_real t_8 = paper_bsmc_wrapped_tanh(t_0*t_7);
         const paper_bsmc_wrapped_real t_9 = log(fabs(t_7));
         const paper_bsmc_wrapped_real t_10 = paper_bsmc_wrapped_div(((p->alpha21_*t_8*exp((7.0/9.0)*t_9)) + (p->alpha22_*t_8*exp((13.0/5.0)*t_9)) + v_omega_r_ + (t_3*t_4*sin(v_theta_e_)) + (t_4*v_v_r_dot_*v_y_e_)), t_5);

@@ -79,7 +79,7 @@ int paper_bsmc_wrapped_step(const paper_bsmc_wrapped_params *p, const paper_bsmc
         const paper_bsmc_wrapped_real t_4 = (paper_bsmc_wrapped_div(1.0F, (t_3*(v_y_e_*v_y_e_)) + 1.0F));
         const paper_bsmc_wrapped_real t_5 = (t_4*v_v_r_*v_x_e_) + 1.0F;
         const paper_bsmc_wrapped_real t_6 = v_theta_e_ + paper_bsmc_wrapped_atan(v_v_r_*v_y_e_);
-        const paper_bsmc_wrapped_real t_7 = ((t_6) - (6.28318531F*floorf(((t_6) + 3.14159265F)/6.28318531F)));
+        const paper_bsmc_wrapped_real t_7 = ((t_6) - (6.2831855F*floorf(((t_6) + 3.1415927F)/6.2831855F)));
         const paper_bsmc_wrapped_real t_8 = paper_bsmc_wrapped_tanh(t_0*t_7);
         const paper_bsmc_wrapped_real t_9 = logf(fabsf(t_7));
         const paper_bsmc_wrapped_real t_10 = paper_bsmc_wrapped_div(((p->alpha21_*t_8*expf((7.0F/9.0F)*t_9)) + (p->alpha22_*t_8*expf((13.0F/5.0F)*t_9)) + v_omega_r_ + (t_3*t_4*sinf(v_theta_e_)) + (t_4*v_v_r_dot_*v_y_e_)), t_5);

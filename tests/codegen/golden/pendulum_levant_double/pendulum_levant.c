@@ -70,8 +70,8 @@ int pendulum_levant_step(const pendulum_levant_params *p, pendulum_levant_state 
         if (!(fabs(det_g) > 2e-11)) {
             code = SMC_PENDULUM_LEVANT_ERR_SINGULAR;
         } else {
-            const pendulum_levant_real rate_0 = ((1.0/2.0)*dt*c->diff_z2_) + c->diff_z1_ - (9.2831776672255586*t_3*exp((2.0/3.0)*t_4));
-            const pendulum_levant_real rate_1 = c->diff_z2_ - (45.702461368352473*t_3*exp((1.0/3.0)*t_4));
+            const pendulum_levant_real rate_0 = ((1.0/2.0)*dt*c->diff_z2_) + c->diff_z1_ - (9.283177667225559*t_3*exp((2.0/3.0)*t_4));
+            const pendulum_levant_real rate_1 = c->diff_z2_ - (45.70246136835247*t_3*exp((1.0/3.0)*t_4));
             const pendulum_levant_real rate_2 = -110.00000000000001*t_3;
             const pendulum_levant_real next_0 = c->diff_z0_ + (dt * rate_0);
             const pendulum_levant_real next_1 = c->diff_z1_ + (dt * rate_1);
@@ -79,7 +79,7 @@ int pendulum_levant_step(const pendulum_levant_params *p, pendulum_levant_state 
             if (!isfinite(next_0) || !isfinite(next_1) || !isfinite(next_2)) {
                 code = SMC_PENDULUM_LEVANT_ERR_NONFINITE_OUTPUT;
             } else {
-                u[0] = -p->m_*t_0*((-p->c_*c->diff_z1_) + (c->diff_z1_*p->lam_) + (p->g_*sin(v_e1_)/p->l_) + (p->k_*pendulum_levant_tanh(0.025000000000000001*t_1)) + (p->q_*t_1));
+                u[0] = -p->m_*t_0*((-p->c_*c->diff_z1_) + (c->diff_z1_*p->lam_) + (p->g_*sin(v_e1_)/p->l_) + (p->k_*pendulum_levant_tanh(0.025*t_1)) + (p->q_*t_1));
                 if (!isfinite(u[0])) {
                     code = SMC_PENDULUM_LEVANT_ERR_NONFINITE_OUTPUT;
                 } else {

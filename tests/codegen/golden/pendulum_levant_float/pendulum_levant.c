@@ -90,8 +90,8 @@ int pendulum_levant_step(const pendulum_levant_params *p, pendulum_levant_state 
         if (!(fabsf(det_g) > 2e-05F)) {
             code = SMC_PENDULUM_LEVANT_ERR_SINGULAR;
         } else {
-            const pendulum_levant_real rate_0 = ((1.0F/2.0F)*dt*c->diff_z2_) + c->diff_z1_ - (9.28317767F*t_3*expf((2.0F/3.0F)*t_4));
-            const pendulum_levant_real rate_1 = c->diff_z2_ - (45.7024614F*t_3*expf((1.0F/3.0F)*t_4));
+            const pendulum_levant_real rate_0 = ((1.0F/2.0F)*dt*c->diff_z2_) + c->diff_z1_ - (9.283177F*t_3*expf((2.0F/3.0F)*t_4));
+            const pendulum_levant_real rate_1 = c->diff_z2_ - (45.70246F*t_3*expf((1.0F/3.0F)*t_4));
             const pendulum_levant_real rate_2 = -110.0F*t_3;
             const pendulum_levant_real next_0 = c->diff_z0_ + (dt * rate_0);
             const pendulum_levant_real next_1 = c->diff_z1_ + (dt * rate_1);

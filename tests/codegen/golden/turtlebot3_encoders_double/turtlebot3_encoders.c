@@ -604,7 +604,7 @@ int turtlebot3_encoders_step(const turtlebot3_encoders_params *p, turtlebot3_enc
         const turtlebot3_encoders_real f_6 = cos(f_5);
         const turtlebot3_encoders_real f_7 = c->odo_y_ - c->ref_yr_;
         const turtlebot3_encoders_real f_8 = sin(f_5);
-        const turtlebot3_encoders_real v_theta_e_hat_ = ((f_3) - (6.2831853071795862*floor(((f_3) + 3.1415926535897931)/6.2831853071795862)));
+        const turtlebot3_encoders_real v_theta_e_hat_ = ((f_3) - (6.283185307179586*floor(((f_3) + 3.141592653589793)/6.283185307179586)));
         const turtlebot3_encoders_real v_x_e_hat_ = (-f_4*f_6) - (f_7*f_8);
         const turtlebot3_encoders_real v_y_e_hat_ = (f_4*f_8) - (f_6*f_7);
         const turtlebot3_encoders_real v_v_hat_ = f_0*(c->wl_z1_ + c->wr_z1_);
@@ -620,14 +620,14 @@ int turtlebot3_encoders_step(const turtlebot3_encoders_params *p, turtlebot3_enc
             const turtlebot3_encoders_real t_5 = exp((9.0/5.0)*t_0);
             const turtlebot3_encoders_real t_6 = p->alpha12_*t_3;
             const turtlebot3_encoders_real t_7 = v_omega_r_ + (t_1*t_4) + (t_5*t_6);
-            const turtlebot3_encoders_real t_8 = turtlebot3_encoders_fmax(-2.8399999999999999, t_7);
-            const turtlebot3_encoders_real t_9 = v_omega_hat_ - turtlebot3_encoders_fmin(2.8399999999999999, t_8);
+            const turtlebot3_encoders_real t_8 = turtlebot3_encoders_fmax(-2.84, t_7);
+            const turtlebot3_encoders_real t_9 = v_omega_hat_ - turtlebot3_encoders_fmin(2.84, t_8);
             const turtlebot3_encoders_real t_10 = p->lambda_omega_*t_9;
             const turtlebot3_encoders_real t_11 = (1.0/p->delta_);
             const turtlebot3_encoders_real t_12 = turtlebot3_encoders_fmax(-1.0, turtlebot3_encoders_fmin(1.0, -t_11*t_9));
-            const turtlebot3_encoders_real t_13 = t_7 + 2.8399999999999999;
+            const turtlebot3_encoders_real t_13 = t_7 + 2.84;
             const turtlebot3_encoders_real t_14 = ((isfinite(t_13)) ? ((t_13 > 0.0) ? 1.0 : ((t_13 < 0.0) ? 0.0 : (1.0/2.0))) : NAN);
-            const turtlebot3_encoders_real t_15 = t_8 - 2.8399999999999999;
+            const turtlebot3_encoders_real t_15 = t_8 - 2.84;
             const turtlebot3_encoders_real t_16 = ((isfinite(t_15)) ? ((t_15 < 0.0) ? 1.0 : ((t_15 > 0.0) ? 0.0 : (1.0/2.0))) : NAN);
             const turtlebot3_encoders_real t_17 = t_14*t_16;
             const turtlebot3_encoders_real t_18 = turtlebot3_encoders_sign(v_theta_e_hat_);
@@ -699,11 +699,11 @@ int turtlebot3_encoders_step(const turtlebot3_encoders_params *p, turtlebot3_enc
             if (!(fabs(det_g) > 3.07e-08)) {
                 code = SMC_TURTLEBOT3_ENCODERS_ERR_SINGULAR;
             } else {
-                const turtlebot3_encoders_real rate_0 = (t_75*c->wr_z2_) + (34.199518933533938*t_77*exp((2.0/3.0)*t_78)) + c->wr_z1_;
-                const turtlebot3_encoders_real rate_1 = (620.27783130002058*t_77*exp((1.0/3.0)*t_78)) + c->wr_z2_;
+                const turtlebot3_encoders_real rate_0 = (t_75*c->wr_z2_) + (34.19951893353394*t_77*exp((2.0/3.0)*t_78)) + c->wr_z1_;
+                const turtlebot3_encoders_real rate_1 = (620.2778313000206*t_77*exp((1.0/3.0)*t_78)) + c->wr_z2_;
                 const turtlebot3_encoders_real rate_2 = 5500.0*t_77;
-                const turtlebot3_encoders_real rate_3 = (t_75*c->wl_z2_) + (34.199518933533938*t_80*exp((2.0/3.0)*t_81)) + c->wl_z1_;
-                const turtlebot3_encoders_real rate_4 = (620.27783130002058*t_80*exp((1.0/3.0)*t_81)) + c->wl_z2_;
+                const turtlebot3_encoders_real rate_3 = (t_75*c->wl_z2_) + (34.19951893353394*t_80*exp((2.0/3.0)*t_81)) + c->wl_z1_;
+                const turtlebot3_encoders_real rate_4 = (620.2778313000206*t_80*exp((1.0/3.0)*t_81)) + c->wl_z2_;
                 const turtlebot3_encoders_real rate_5 = 5500.0*t_80;
                 const turtlebot3_encoders_real rate_6 = t_83*cos(t_82);
                 const turtlebot3_encoders_real rate_7 = t_83*sin(t_82);

@@ -624,7 +624,7 @@ int turtlebot3_encoders_step(const turtlebot3_encoders_params *p, turtlebot3_enc
         const turtlebot3_encoders_real f_6 = cosf(f_5);
         const turtlebot3_encoders_real f_7 = c->odo_y_ - c->ref_yr_;
         const turtlebot3_encoders_real f_8 = sinf(f_5);
-        const turtlebot3_encoders_real v_theta_e_hat_ = ((f_3) - (6.28318531F*floorf(((f_3) + 3.14159265F)/6.28318531F)));
+        const turtlebot3_encoders_real v_theta_e_hat_ = ((f_3) - (6.2831855F*floorf(((f_3) + 3.1415927F)/6.2831855F)));
         const turtlebot3_encoders_real v_x_e_hat_ = (-f_4*f_6) - (f_7*f_8);
         const turtlebot3_encoders_real v_y_e_hat_ = (f_4*f_8) - (f_6*f_7);
         const turtlebot3_encoders_real v_v_hat_ = f_0*(c->wl_z1_ + c->wr_z1_);
@@ -719,11 +719,11 @@ int turtlebot3_encoders_step(const turtlebot3_encoders_params *p, turtlebot3_enc
             if (!(fabsf(det_g) > 0.0307F)) {
                 code = SMC_TURTLEBOT3_ENCODERS_ERR_SINGULAR;
             } else {
-                const turtlebot3_encoders_real rate_0 = (t_75*c->wr_z2_) + (34.1995189F*t_77*expf((2.0F/3.0F)*t_78)) + c->wr_z1_;
-                const turtlebot3_encoders_real rate_1 = (620.277831F*t_77*expf((1.0F/3.0F)*t_78)) + c->wr_z2_;
+                const turtlebot3_encoders_real rate_0 = (t_75*c->wr_z2_) + (34.19952F*t_77*expf((2.0F/3.0F)*t_78)) + c->wr_z1_;
+                const turtlebot3_encoders_real rate_1 = (620.27783F*t_77*expf((1.0F/3.0F)*t_78)) + c->wr_z2_;
                 const turtlebot3_encoders_real rate_2 = 5500.0F*t_77;
-                const turtlebot3_encoders_real rate_3 = (t_75*c->wl_z2_) + (34.1995189F*t_80*expf((2.0F/3.0F)*t_81)) + c->wl_z1_;
-                const turtlebot3_encoders_real rate_4 = (620.277831F*t_80*expf((1.0F/3.0F)*t_81)) + c->wl_z2_;
+                const turtlebot3_encoders_real rate_3 = (t_75*c->wl_z2_) + (34.19952F*t_80*expf((2.0F/3.0F)*t_81)) + c->wl_z1_;
+                const turtlebot3_encoders_real rate_4 = (620.27783F*t_80*expf((1.0F/3.0F)*t_81)) + c->wl_z2_;
                 const turtlebot3_encoders_real rate_5 = 5500.0F*t_80;
                 const turtlebot3_encoders_real rate_6 = t_83*cosf(t_82);
                 const turtlebot3_encoders_real rate_7 = t_83*sinf(t_82);

@@ -546,8 +546,8 @@ int turtlebot3_nsmc_voltage_step(const turtlebot3_nsmc_voltage_params *p, const 
         const turtlebot3_nsmc_voltage_real t_51 = t_43*v_x_e_;
         const turtlebot3_nsmc_voltage_real t_52 = t_50 + t_51;
         const turtlebot3_nsmc_voltage_real t_53 = t_37*((p->k1_*t_39) + (t_12*t_52) - (t_40*v_y_e_) - (t_42*t_43) + (t_46*t_48) + (t_47*t_49));
-        const turtlebot3_nsmc_voltage_real t_54 = turtlebot3_nsmc_voltage_fmax(-0.14999999999999999, t_53);
-        const turtlebot3_nsmc_voltage_real t_55 = v_v_ - turtlebot3_nsmc_voltage_fmin(0.14999999999999999, t_54);
+        const turtlebot3_nsmc_voltage_real t_54 = turtlebot3_nsmc_voltage_fmax(-0.15, t_53);
+        const turtlebot3_nsmc_voltage_real t_55 = v_v_ - turtlebot3_nsmc_voltage_fmin(0.15, t_54);
         const turtlebot3_nsmc_voltage_real t_56 = p->lambda_v_*t_55;
         const turtlebot3_nsmc_voltage_real t_57 = p->rho_v_*turtlebot3_nsmc_voltage_fmax(-1.0, turtlebot3_nsmc_voltage_fmin(1.0, -t_15*t_55));
         const turtlebot3_nsmc_voltage_real t_58 = -t_14;
@@ -557,8 +557,8 @@ int turtlebot3_nsmc_voltage_step(const turtlebot3_nsmc_voltage_params *p, const 
         const turtlebot3_nsmc_voltage_real t_62 = p->J_/p->b_;
         const turtlebot3_nsmc_voltage_real t_63 = t_34*t_62;
         const turtlebot3_nsmc_voltage_real t_64 = 10.0*p->k2_;
-        const turtlebot3_nsmc_voltage_real t_65 = t_53 + 0.14999999999999999;
-        const turtlebot3_nsmc_voltage_real t_66 = t_54 - 0.14999999999999999;
+        const turtlebot3_nsmc_voltage_real t_65 = t_53 + 0.15;
+        const turtlebot3_nsmc_voltage_real t_66 = t_54 - 0.15;
         const turtlebot3_nsmc_voltage_real t_67 = t_37*((isfinite(t_65)) ? ((t_65 > 0.0) ? 1.0 : ((t_65 < 0.0) ? 0.0 : (1.0/2.0))) : NAN)*((isfinite(t_66)) ? ((t_66 < 0.0) ? 1.0 : ((t_66 > 0.0) ? 0.0 : (1.0/2.0))) : NAN);
         const turtlebot3_nsmc_voltage_real t_68 = v_omega_r_ddot_*t_67;
         const turtlebot3_nsmc_voltage_real t_69 = t_67*v_v_r_dot_*((p->k1_*t_38) - (t_41*t_43));

@@ -289,10 +289,10 @@ def _notes(b: Bounds) -> list[str]:
             "super_twisting: t_bound is the Lyapunov bound with the P of Moreno and Osorio"
             " (2012) in the form free of the unit of s, T <= 2 V(zeta0)^(1/2)"
             " (P^-1)_11^(1/2)/lambda_min(Q, P); t_bound_optimized the same with P chosen to"
-            " maximize the rate; t_bound_perturbed (t_L) the bound of the perturbed loop, every"
-            " perturbation with |d/dt| <= the design's L (P and the S-procedure multiplier"
-            " optimized); t_exact the exact time of the unperturbed law with sign from"
-            " (s0, z = 0) to the origin (linear in the time tau, dt = 2 |zeta1| dtau)."
+            " minimize it from (s0, z = 0); t_bound_perturbed (t_L) the bound of the perturbed"
+            " loop, every perturbation with |d/dt| <= the design's L (P and the S-procedure"
+            " multiplier optimized); t_exact the exact time of the unperturbed law with sign"
+            " from (s0, z = 0) to the origin (linear in the time tau, dt = 2 |zeta1| dtau)."
         )
     if "generalized_super_twisting" in laws:
         notes.append(

@@ -20,7 +20,7 @@ generalized eigenvalue of the pencil (Q, P): a bound free of the unit of s
 (`super_twisting_lyapunov_bound`; the lambda_min(P)^(1/2) lambda_min(Q) / lambda_max(P) form
 of earlier versions compared entries of different units, 266 s in m and 8.4e6 s in mm for
 one loop). With P (and, against a perturbation, the S-procedure multiplier) chosen to
-maximize the rate it is tighter (`super_twisting_optimized_bound`,
+minimize the bound from the start it is tighter (`super_twisting_optimized_bound`,
 `smc_design.synthesis.sta_certificate`).
 
 The generalized law (phi1 = |s|^(1/2) sgn s + k3 s, z' = -k2 phi1' phi1) is linear in the same
@@ -224,19 +224,25 @@ def super_twisting_optimized_bound(
     k1: float, k2: float, s0: float, z0: float = 0.0, big_l: float = 0.0
 ) -> float:
     """The same bound with the Lyapunov matrix P (and, for a perturbation with
-    |d/dt| <= ``big_l``, the S-procedure multiplier) chosen to maximize the rate
-    (`smc_design.synthesis.sta_certificate`); inf where no certificate was found.
+    |d/dt| <= ``big_l``, the S-procedure multiplier) chosen to minimize it from (s0, z0)
+    (`smc_design.synthesis.sta_certificate` with ``start``); inf where no certificate was
+    found.
 
     Examples
     --------
     >>> t = super_twisting_optimized_bound(15, 10, -10)
     >>> exact = super_twisting_reaching_time(15, 10, -10)
     >>> bool(exact < t < super_twisting_lyapunov_bound(15, 10, -10)), round(t, 2)
-    (True, 6.71)
+    (True, 5.13)
     """
     if s0 == 0 and z0 == 0:
         return 0.0
-    return sta_certificate(k1, k2, big_l).time(s0, z0)
+    # the P of the least time from this start; the P of the largest rate where that search
+    # found no certificate (the rate's search decides the verdict)
+    return min(
+        sta_certificate(k1, k2, big_l, (s0, z0)).time(s0, z0),
+        sta_certificate(k1, k2, big_l).time(s0, z0),
+    )
 
 
 def super_twisting_reaching_time(k1: float, k2: float, s0: float, z0: float = 0.0) -> float:

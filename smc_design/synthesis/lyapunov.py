@@ -101,11 +101,16 @@ def _scaled(k1: float, k2: float, big_l: float) -> tuple[float, float, float, fl
 
 
 @functools.lru_cache(maxsize=256)
-def sta_certificate(k1: float, k2: float, big_l: float = 0.0) -> Certificate:
-    """The best quadratic certificate found for gains k1, k2 against |rho| <= L: P and tau
-    that maximize the rate (a convex problem in (P, tau) for the verdict; searched from
-    Moreno and Osorio's P). A certificate that fails (``holds`` false) means none was found,
-    not that the loop diverges.
+def sta_certificate(
+    k1: float, k2: float, big_l: float = 0.0, start: tuple[float, float] | None = None
+) -> Certificate:
+    """The best quadratic certificate found for gains k1, k2 against |rho| <= L (searched
+    from Moreno and Osorio's P). Without ``start``: P and tau that maximize the rate (the
+    verdict: whether any certificate holds). With ``start`` = (s0, z0): those that minimize
+    the time bound from it, 2 V0^(1/2) / rate, whose V0 = zeta0'P zeta0 depends on P too (the
+    P of the largest rate gave a bound about 30 % above the least, 6.71 s against 5.13 s for
+    k1 = 15, k2 = 10, s0 = -10). A certificate that fails (``holds`` false) means none was
+    found, not that the loop diverges.
 
     Examples
     --------
@@ -115,14 +120,23 @@ def sta_certificate(k1: float, k2: float, big_l: float = 0.0) -> Certificate:
     >>> millimetres = sta_certificate(8.0 * 1000**0.5, 50e3, 5e3).time(40.0)
     >>> round(metres, 4), abs(millimetres / metres - 1) < 1e-9
     (0.1263, True)
+    >>> round(sta_certificate(15.0, 10.0, start=(-10.0, 0.0)).time(-10.0), 3)
+    5.133
     """
     if not (k1 > 0 and k2 > 0 and big_l >= 0) or not all(map(math.isfinite, (k1, k2, big_l))):
         return Certificate(np.eye(2), 0.0, -math.inf)
     from scipy.optimize import minimize
 
     g1, g2, gl, c = _scaled(k1, k2, big_l)
-    start = moreno_osorio_p(g1, g2)
-    start = start / start[1, 1]
+    # back in the design's unit: zeta = D zeta_scaled, D = diag(c^-1/2, c^-1); in numpy
+    # floats, so that gains at the ends of the float range give 0 or inf entries (tau / c^3
+    # in Python floats raised ZeroDivisionError for k2 = 1e150, OverflowError for 1e-110)
+    with np.errstate(over="ignore", under="ignore", divide="ignore", invalid="ignore"):
+        scale = np.float64(c)
+        d = np.diag([np.sqrt(scale), scale])
+    direction = None if start is None else _direction(d, *start)
+    initial = moreno_osorio_p(g1, g2)
+    initial = initial / initial[1, 1]
 
     def unpack(x: np.ndarray) -> tuple[np.ndarray, float]:
         p = np.array([[float(np.exp(x[0])), x[1]], [x[1], 1.0]])
@@ -133,27 +147,32 @@ def sta_certificate(k1: float, k2: float, big_l: float = 0.0) -> Certificate:
         with np.errstate(all="ignore"):  # a gain near the float range overflows: no verdict
             try:
                 value = _rate(g1, g2, p, gl, tau)
+                if direction is not None and value > 0:
+                    value /= math.sqrt(float(direction @ p @ direction))
             except (np.linalg.LinAlgError, OverflowError, ValueError):
                 value = -math.inf
         return -value if math.isfinite(value) else 1e300
 
-    first = start[0, 0] if math.isfinite(start[0, 0]) and start[0, 0] > 0 else 1.0
-    starts = [np.array([math.log(first), start[0, 1], 0.0]), np.zeros(3)]
+    first = initial[0, 0] if math.isfinite(initial[0, 0]) and initial[0, 0] > 0 else 1.0
+    starts = [np.array([math.log(first), initial[0, 1], 0.0]), np.zeros(3)]
     options = {"xatol": 1e-9, "fatol": 1e-12, "maxiter": 1500}
     best = min(
         (minimize(objective, x0, method="Nelder-Mead", options=options) for x0 in starts),
         key=lambda found: found.fun,
     )
     p, tau = unpack(best.x)
-    rate = -float(best.fun) if best.fun < 1e299 else -math.inf
-    # back in the design's unit: zeta = D zeta_scaled, D = diag(c^-1/2, c^-1); in numpy
-    # floats, so that gains at the ends of the float range give 0 or inf entries (tau / c^3
-    # in Python floats raised ZeroDivisionError for k2 = 1e150, OverflowError for 1e-110)
+    rate = _rate(g1, g2, p, gl, tau) if best.fun < 1e299 else -math.inf
     with np.errstate(over="ignore", under="ignore", divide="ignore", invalid="ignore"):
-        scale = np.float64(c)
-        d = np.diag([np.sqrt(scale), scale])
         tau_design = float(np.float64(tau) / scale**3) if gl > 0 else 0.0
         return Certificate(d @ p @ d, tau_design, rate)
+
+
+def _direction(d: np.ndarray, s0: float, z0: float) -> np.ndarray | None:
+    """The unit vector of zeta0 = (|s0|^(1/2) sgn s0, z0) in the search's unit (D zeta0), or
+    None at the origin."""
+    zeta = d @ np.array([math.copysign(math.sqrt(abs(s0)), s0), z0])
+    norm = float(np.linalg.norm(zeta))
+    return zeta / norm if norm > 0 and math.isfinite(norm) else None
 
 
 def sta_time_bound(

@@ -488,3 +488,33 @@ def test_the_certificate_is_free_of_the_unit_of_s_down_to_1e_minus_150():
     small = sta_certificate(1e-75, 1e-150, 1e-151)
     assert unit.holds == small.holds
     assert small.rate / unit.rate == pytest.approx(1.0, rel=1e-6)
+
+
+@pytest.mark.parametrize(
+    ("k1", "k2", "s0", "big_l"), [(15, 10, -10, 0), (15, 10, -10, 2), (8, 50, 0.04, 5)]
+)
+def test_the_optimized_bound_is_the_least_over_p_from_the_start(k1, k2, s0, big_l):
+    """The search maximized the rate alone, whose V0 = zeta0'P zeta0 grows with P: 6.71 s for
+    k1 = 15, k2 = 10, s0 = -10, where a P of the same form proves 5.13 s. Its bound is now
+    the least a direct search over P (and tau) from many starts finds, and no higher than
+    the largest rate's."""
+    from scipy.optimize import minimize
+
+    from smc_design.synthesis import Certificate, sta_certificate
+    from smc_design.synthesis.lyapunov import _rate
+
+    ours = super_twisting_optimized_bound(k1, k2, s0, big_l=big_l)
+
+    def bound(x):
+        p = np.array([[np.exp(x[0]), x[1]], [x[1], 1.0]])
+        rate = _rate(k1, k2, p, big_l, float(np.exp(x[2])) if big_l else 0.0)
+        return Certificate(p, 0.0, rate).time(s0) if rate > 0 else 1e300
+
+    rng = np.random.default_rng(1)
+    starts = np.column_stack(
+        [rng.uniform(-2, 8, 40), rng.uniform(-20, 20, 40), rng.uniform(-8, 4, 40)]
+    )
+    direct = min(minimize(bound, x0, method="Nelder-Mead").fun for x0 in starts)
+    assert ours <= direct * (1 + 1e-6)
+    assert ours <= sta_certificate(k1, k2, big_l).time(s0)
+    assert ours > super_twisting_reaching_time(k1, k2, s0)  # still a bound of the exact time

@@ -638,6 +638,11 @@ def _references_at_start(scenario: Scenario, law: smc_design.ControlLaw) -> tupl
     return values, ""
 
 
+ZERO_POLE = 1e-9
+"""A pole of the sliding dynamics' linearization this close to 0 (relative to the largest, or
+1 1/s) is a pole at 0: inconclusive, not unstable."""
+
+
 def _sliding_phase(
     law: smc_design.ControlLaw,
     result: SimulationResult,
@@ -709,9 +714,23 @@ def _sliding_phase(
     slowest = max(p.real for p in poles)
     reach = [s.values.get("t_sim") for s in surfaces]
     simulated = result.metrics["convergence_time"]
-    if slowest >= 0:
+    scale = max([1.0, *(abs(p) for p in poles)])
+    if abs(slowest) <= ZERO_POLE * scale:
+        # Lyapunov's first method says nothing here: e1' = -2 |e1|^(5/3) sgn e1 on a surface
+        # with sig(e1, 5/3) converges, slower than any exponential
         return SlidingPhase.unavailable(
-            "the sliding dynamics are not asymptotically stable at the origin",
+            "the linearization at the origin has a pole at 0: it does not tell whether the"
+            " sliding dynamics converge (a power of the state above 1 on the surface, such as"
+            " sig(e1, 5/3), converges slower than any exponential); no prediction of the"
+            " sliding phase",
+            poles,
+            slowest,
+            simulated,
+        )
+    if slowest > 0:
+        return SlidingPhase.unavailable(
+            "the sliding dynamics are unstable at the origin (a pole of the linearization in"
+            " the right half-plane)",
             poles,
             slowest,
             simulated,

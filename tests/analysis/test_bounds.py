@@ -191,3 +191,29 @@ def test_notes_say_what_the_simulation_adds_and_apply_only_where_they_hold():
     )
     assert disturbed["surfaces"][0]["t_sim"] is None
     assert any(n.startswith("t_sim of s1 is null") for n in disturbed["notes"])
+
+
+@pytest.mark.parametrize(
+    ("surface", "words", "start"),
+    [
+        # on s = 0, e1' = -2 |e1|^(5/3) sgn e1: it converges, slower than any exponential;
+        # the zero pole was read as "not asymptotically stable"
+        ("e2 + 2*sig(e1, 5/3)", "has a pole at 0: it does not tell whether", [0.5, 0.0]),
+        ("e2 - e1", "unstable at the origin", [0.01, 0.0]),  # e1' = e1 on s = 0
+    ],
+)
+def test_the_sliding_phase_tells_an_inconclusive_linearization_from_an_unstable_one(
+    surface, words, start
+):
+    design = smc_design.load_design(
+        {
+            "name": "sliding",
+            "model": DOUBLE_INTEGRATOR_MODEL,
+            "smoothing": {"kind": "sat", "epsilon": 0.05},
+            "surfaces": [{"expr": surface, "reaching": {"law": "exponential", "k": 2, "q": 5}}],
+            "scenario": {"duration": 2.0, "dt": 0.001, "initial_state": start},
+        }
+    )
+    note = compute_bounds(design).sliding.note
+    assert words in note
+    assert "not asymptotically stable" not in note

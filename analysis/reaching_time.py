@@ -252,13 +252,23 @@ def super_twisting_reaching_time(k1: float, k2: float, s0: float, z0: float = 0.
     --------
     >>> round(super_twisting_reaching_time(1, 1, 0, 1), 6)  # z0 = 1 drives s away first
     1.87774
+    >>> super_twisting_reaching_time(-3, 6, 1.0)  # gains that do not converge
+    inf
     """
+    if not _converging(k1, k2, s0, z0):
+        return math.inf
     zeta0 = _zeta(s0, z0)
     if not np.any(zeta0):
         return 0.0
     return _linear_reaching_time(
         np.array([[-k1, 1.0], [-2 * k2, 0.0]]), zeta0, lambda zeta1: 2 * abs(zeta1)
     )
+
+
+def _converging(k1: float, k2: float, s0: float, z0: float) -> bool:
+    """Whether the gains make the loop converge (its linear form is Hurwitz: k1, k2 > 0) and
+    the start is finite: otherwise the time is infinite (a negative gain gave -0.86 s)."""
+    return k1 > 0 and k2 > 0 and all(map(math.isfinite, (k1, k2, s0, z0)))
 
 
 def _linear_reaching_time(
@@ -291,6 +301,8 @@ def generalized_super_twisting_reaching_time(
     >>> abs(g - super_twisting_reaching_time(6, 10, 2.0)) < 1e-6  # k3 -> 0: the STA, k2/2
     True
     """
+    if not (_converging(k1, k2, s0, z0) and k3 >= 0 and math.isfinite(k3)):
+        return math.inf
     root = math.sqrt(abs(s0))
     zeta0 = np.array([math.copysign(root + k3 * abs(s0), s0), z0])
     if not np.any(zeta0):

@@ -13,7 +13,7 @@ import json
 import re
 import time
 import traceback
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -22,6 +22,7 @@ import sympy
 from sympy.printing.mathml import MathMLPresentationPrinter
 
 import smc_design
+from smc_design.core import DesignError
 from smc_design.figures import FIGURES, save_figure
 from smc_design.output import OutputFolder
 from smc_design.schema import as_design, parse_scenario
@@ -405,18 +406,33 @@ def _report_files(design: smc_design.Design, tune: bool) -> list[str]:
 def _codegen(
     codegen: CodegenStep, design: smc_design.Design, out: OutputFolder, step: Step
 ) -> None:
-    summary = codegen(design, out.folder("c"))
+    summary = _step_summary(codegen(design, out.folder("c")), "codegen", ("markdown", "html"))
     step.markdown += summary.pop("markdown")
     step.html += summary.pop("html")
     step.summary = summary
 
 
 def _pil(pil: CodegenStep, design: smc_design.Design, out: OutputFolder, step: Step) -> None:
-    summary = pil(design, out.folder("pil"))
+    keys = ("markdown", "html", "figures")
+    summary = _step_summary(pil(design, out.folder("pil")), "pil", keys)
     step.markdown += summary.pop("markdown")
     step.html += summary.pop("html")
     step.figures += [f"pil/{name}" for name in summary.pop("figures")]
     step.summary = summary
+
+
+def _step_summary(summary: Any, name: str, keys: tuple[str, ...]) -> dict[str, Any]:
+    """An injected step's summary as the pipeline takes it: a dict whose ``keys`` are lists
+    of lines (or figure names), or `DesignError` naming the step (a string summary ended
+    in an AttributeError of the pipeline's own)."""
+    lists = isinstance(summary, Mapping) and all(isinstance(summary.get(k), list) for k in keys)
+    if not lists:
+        raise DesignError(
+            name,
+            f"the step returned {type(summary).__name__}: expected a dict with the lists"
+            f" {', '.join(keys)} (docs/api.md, run_pipeline)",
+        )
+    return dict(summary)
 
 
 def _write_report(

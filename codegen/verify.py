@@ -835,7 +835,7 @@ def verify(
     if package is None or ranges is not None:  # new ranges change the threshold it holds
         package = generate(law, real, backend)
     result = Verification(
-        package.name, real, backend, samples=samples, tolerance=precision_of(real).tolerance
+        package.name, real, backend, samples=int(samples), tolerance=precision_of(real).tolerance
     )
     result.ranges = {n: [float(lo), float(hi)] for n, (lo, hi) in law.operating_ranges.items()}
     threshold = package.singular_threshold  # as the C has it

@@ -18,7 +18,24 @@ import sympy
 
 from .angles import wrap
 
-__all__ = ["CASADI", "COMPARISONS", "SYMPY", "Ops", "sympy_to_casadi", "translate_node"]
+__all__ = [
+    "CASADI",
+    "COMPARISONS",
+    "SYMPY",
+    "MissingSymbolError",
+    "Ops",
+    "sympy_to_casadi",
+    "translate_node",
+]
+
+
+class MissingSymbolError(ValueError):
+    """An expression holds a symbol that the translation was given no CasADi value for
+    (``symbol``): a caller that knows where the value comes from names that field."""
+
+    def __init__(self, symbol: sympy.Symbol) -> None:
+        super().__init__(f"no CasADi symbol given for {symbol}")
+        self.symbol = symbol
 
 
 @dataclass(frozen=True)
@@ -156,7 +173,7 @@ def translate_node(node: sympy.Basic, walk: Callable[[sympy.Basic], Any], symbol
         try:
             return symbols[node]
         except KeyError:
-            raise ValueError(f"no CasADi symbol given for {node}") from None
+            raise MissingSymbolError(node) from None
     if node in (sympy.zoo, sympy.nan, sympy.oo, -sympy.oo):
         # 1/0 of a piecewise expression (a zero branch of G): undefined there, as in C
         return float("nan") if node in (sympy.zoo, sympy.nan) else float(node)

@@ -8,7 +8,7 @@ a generated C controller (`GeneratedController`).
 from __future__ import annotations
 
 from .compiled import compiled_function, loop_key, quiet_casadi
-from .diagnostics import check_finite, integrator_hint
+from .diagnostics import ResolutionWarning, check_finite, integrator_hint
 from .layouts import Layout
 from .loop import (
     BLOW_UP,
@@ -46,6 +46,7 @@ __all__ = [
     "Layout",
     "LoopInputs",
     "NativeBatch",
+    "ResolutionWarning",
     "SimulationError",
     "SimulationResult",
     "accumulator_layout",

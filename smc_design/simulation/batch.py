@@ -599,15 +599,29 @@ def _check_kept_memory(loop: ClosedLoop, runs: int) -> None:
 
 
 def _parameter_rows(law: ControlLaw, parameters: Any) -> np.ndarray:
+    """One row of law parameters per entry: a single dict of overrides is one entry (used for
+    every run), as a single vector is; every value finite, as `simulate` requires."""
     if parameters is None:
         return law.parameter_vector()[None, :]
+    if isinstance(parameters, Mapping):
+        parameters = [parameters]
     if isinstance(parameters, np.ndarray):
-        rows = np.atleast_2d(parameters).astype(float)
-        if rows.shape[1] != len(law.parameters):
+        try:
+            rows = np.atleast_2d(parameters).astype(float)
+        except (TypeError, ValueError) as exc:
+            raise DesignError("parameters", f"expected an array of numbers ({exc})") from None
+        if rows.ndim != 2 or rows.shape[1] != len(law.parameters):
             raise DesignError(
                 "parameters",
                 f"expected {len(law.parameters)} columns "
-                f"({', '.join(law.parameters)}), got {rows.shape[1]}",
+                f"({', '.join(law.parameters)}), got an array of shape {rows.shape}",
+            )
+        bad = np.argwhere(~np.isfinite(rows))
+        if bad.size:
+            row, column = (int(i) for i in bad[0])
+            raise DesignError(
+                f"parameters[{row}][{column}]",
+                f"{list(law.parameters)[column]} = {rows[row, column]}: must be a finite number",
             )
         return rows
     return np.array([law.parameter_vector(overrides) for overrides in parameters])

@@ -21,12 +21,14 @@ if TYPE_CHECKING:
 
 __all__ = [
     "SINGULAR_SET",
+    "ResolutionWarning",
     "check_finite",
     "integrator_hint",
     "singular_terms",
     "undefined_model",
     "undefined_references",
     "undefined_within_step",
+    "unresolved_reaching",
 ]
 
 SINGULAR_SET = "singular set"  # in a message: the divergence is the law's, not the step's
@@ -104,6 +106,52 @@ def check_finite(loop: ClosedLoop, states: np.ndarray, record: np.ndarray) -> No
             f" problem{_remedy(loop, '; ')}"
         )
     raise SimulationError(f"simulation of {loop.law.name} diverged at t = {t:.4g} s: {what}")
+
+
+class ResolutionWarning(UserWarning):
+    """A run whose step cannot resolve its reaching law: its numbers are the step's, not the
+    loop's (one step at the start carries s past the surface)."""
+
+
+@np.errstate(all="ignore")
+def unresolved_reaching(
+    design: Any, law: Any, surfaces_at_start: np.ndarray, parameters: np.ndarray, period: float
+) -> list[str]:
+    """Per surface whose reaching law, at the start, moves s in one controller period by more
+    than its distance to the surface (|R(s0)| T > |s0|), what that means in words: such a run
+    resolves neither the reaching nor the sliding mode (a switching gain of 1e6 at 1 ms gave
+    a max error 280 times the loop's, with no other sign). Empty when every surface is
+    resolved.
+
+    Examples
+    --------
+    >>> from smc_design import load_design
+    >>> design = load_design("paper_nsmc")
+    >>> law = design.derive()
+    >>> unresolved_reaching(design, law, np.array([3.0, 7.2]), law.parameter_vector(), 1e-3)
+    []
+    """
+    values = {sympy.Symbol(n, real=True): float(v) for n, v in zip(law.parameters, parameters)}
+    s = sympy.Symbol("s", real=True)
+    found = []
+    for i, (surface, s0) in enumerate(zip(design.surfaces, surfaces_at_start)):
+        if surface.reaching is None or not np.isfinite(s0) or s0 == 0:
+            continue
+        states = [0.0] * len(surface.reaching.kind.states)  # a law's own states start at 0
+        rate = surface.reaching.rate(s, design.smoothing, states=states)
+        try:
+            value = abs(float(rate.xreplace(values).subs(s, float(s0))))
+        except (TypeError, ValueError):
+            continue
+        if math.isfinite(value) and value * period > abs(s0):
+            found.append(
+                f"surfaces[{i}].reaching: one step of {period:g} s at the start moves s{i + 1}"
+                f" by |R(s0)| T = {value * period:.3g}, past the surface (|s0| = {abs(s0):.3g}):"
+                " the run resolves neither the reaching nor the sliding mode, and its numbers"
+                f" are the step's; take a period below {abs(s0) / value:.3g} s, a smoothing with"
+                " a boundary layer, or smaller gains"
+            )
+    return found
 
 
 def _remedy(loop: ClosedLoop, joint: str) -> str:

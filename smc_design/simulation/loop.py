@@ -18,6 +18,7 @@ from __future__ import annotations
 import math
 import shutil
 import threading
+import warnings
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -27,15 +28,22 @@ import numpy as np
 import sympy
 
 from ..core.backends import sympy_to_casadi
-from ..core.errors import DesignError
+from ..core.errors import DesignError, caller_stacklevel
 from ..core.integrators import METHODS, Adaptive
 from ..core.names import symbol
+from ..core.numbers import finite_number
 from ..models.plants import Plant, Tracking
 from ..schema.design import Design, as_design
 from ..schema.scenario import TIME, Scenario
 from ..synthesis.law import ControlLaw
 from .compiled import compiled_function, loop_key, quiet_casadi
-from .diagnostics import SINGULAR_SET, check_finite, integrator_hint
+from .diagnostics import (
+    SINGULAR_SET,
+    ResolutionWarning,
+    check_finite,
+    integrator_hint,
+    unresolved_reaching,
+)
 from .layouts import Layout
 from .metrics import (
     BLOW_UP,
@@ -228,8 +236,17 @@ class ClosedLoop:
             )
 
     def parameter_vector(self, overrides: Mapping[str, float] | None = None) -> np.ndarray:
-        """The loop's parameter vector: the law's (with ``overrides``), then the plant's
-        nominal values and disturbance scales 1 of `inputs`."""
+        """The loop's parameter vector (`parameter_names`): the law's, then the plant's
+        nominal values, disturbance scales 1 and sensor resolutions of `inputs`; ``overrides``
+        may set any of them by its name there (``k``, ``plant.m``, ``disturbance.u``,
+        ``quantization.e1``).
+
+        Raises
+        ------
+        DesignError
+            Naming ``parameters`` for a name that is not in `parameter_names`, or
+            ``parameters.<name>`` for a value that is not a finite number.
+        """
         plant = self.plant
         nominal = [
             plant.overrides.get(n, plant.parameters.get(n, self.law.parameters.get(n, math.nan)))
@@ -238,7 +255,17 @@ class ClosedLoop:
         scales = [1.0] * len(self.inputs.disturbance)
         steps = self.law.sensing.quantization if self.law.sensing else {}
         resolution = [steps.get(n, 0.0) for n in self.inputs.quantization]
-        return np.concatenate([self.law.parameter_vector(overrides), nominal, scales, resolution])
+        overrides = dict(overrides or {})
+        run_time = {n: overrides.pop(n) for n in list(overrides) if n not in self.law.parameters}
+        vector = np.concatenate([self.law.parameter_vector(overrides), nominal, scales, resolution])
+        for name, value in run_time.items():
+            if name not in self.parameter_names:
+                raise DesignError(
+                    "parameters",
+                    f"unknown parameter {name!r} (one of: {', '.join(self.parameter_names)})",
+                )
+            vector[self.parameter_names.index(name)] = finite_number(value, f"parameters.{name}")
+        return vector
 
     @property
     def jit_options(self) -> dict[str, Any]:
@@ -1013,17 +1040,26 @@ def simulate(
     True
     """
     design = as_design(design)
+    if scenario is not None and not isinstance(scenario, Scenario):
+        raise DesignError(
+            "scenario",
+            f"expected a Scenario (smc_design.parse_scenario), got {type(scenario).__name__}",
+        )
     loop = cached_loop(design, scenario or design.scenario)
     loop.check_trajectory_memory()
     p = loop.law.parameter_vector(parameters)
     states, record = loop.run(p)
     try:
-        return loop.result(states, record)
+        result = loop.result(states, record)
     except SimulationError as exc:
         hint = "" if SINGULAR_SET in str(exc) else loop.integrator_hint(states, p)
         if hint:
             raise SimulationError(f"{exc}; {hint}") from None
         raise
+    period = loop.scenario.sample_time or loop.scenario.dt
+    for message in unresolved_reaching(design, loop.law, result.surfaces[0], p, period):
+        warnings.warn(ResolutionWarning(message), stacklevel=caller_stacklevel())
+    return result
 
 
 _LOOPS: dict[str, ClosedLoop] = {}

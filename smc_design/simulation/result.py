@@ -131,9 +131,16 @@ class SimulationResult:
         >>> r = smc_design.simulate("pendulum_levant")
         >>> r.estimate("e2").shape
         (10001,)
+
+        Raises
+        ------
+        DesignError
+            Naming ``name`` when the run has no estimate of that state (a measured state, a
+            state-feedback run).
         """
         if name not in self.estimated_names:
-            raise KeyError(f"{name!r} is not estimated (estimated: {self.estimated_names})")
+            known = ", ".join(self.estimated_names) or "none: the law reads every state"
+            raise DesignError("name", f"{name!r} is not an estimated state (estimated: {known})")
         i = self.estimated_names.index(name)
         assert self.estimation_errors is not None
         return self.states[:, self.state_names.index(name)] + self.estimation_errors[:, i]
@@ -167,13 +174,26 @@ class SimulationResult:
         return {column.name: value for column, value in zip(names, values, strict=True)}
 
     def to_csv(self, path: str | os.PathLike[str]) -> Path:
-        """Write every signal of `columns` as CSV, atomically; returns the path."""
+        """Write every signal of `columns` as CSV, atomically; returns the path.
+
+        Raises
+        ------
+        DesignError
+            Naming ``path`` when it cannot be written (a folder, a missing folder, no
+            permission); nothing is left of the attempt.
+        """
         columns = self.columns()
         header = ",".join(columns)
         table = np.column_stack(list(columns.values()))
-        with atomic_path(path) as temporary:
-            np.savetxt(temporary, table, delimiter=",", header=header, comments="", fmt="%.10g")
-        return Path(path)
+        target = Path(path)
+        if target.is_dir():
+            raise DesignError("path", f"{target} is a folder: name a file for the CSV")
+        try:
+            with atomic_path(target) as temporary:
+                np.savetxt(temporary, table, delimiter=",", header=header, comments="", fmt="%.10g")
+        except OSError as exc:
+            raise DesignError("path", f"cannot write {target}: {exc.strerror or exc}") from None
+        return target
 
     def plot(self, which: str = "all") -> Any:
         """Figures of the run (matplotlib); see `smc_design.figures.plot_simulation`."""

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from collections.abc import Iterator, Mapping, Sequence
+from collections.abc import Iterable, Iterator, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -314,10 +314,16 @@ def _unbounded_bases(
 
 def surface_rates(
     model: ErrorModel,
-    surfaces: Sequence[sympy.Expr],
+    surfaces: Sequence[Any],
     internal: Mapping[str, sympy.Expr] | None = None,
 ) -> SurfaceRates:
-    """sdot = a + G u of ``surfaces`` along ``model``.
+    """sdot = a + G u of ``surfaces`` along ``model``: sympy expressions, or a design's
+    surface rows (``Design.surfaces``, their ``expr``).
+
+    Raises
+    ------
+    DesignError
+        Naming ``surfaces`` for an entry that is neither.
 
     Examples
     --------
@@ -329,13 +335,21 @@ def surface_rates(
     [ 0,  -1],
     [-1, y_e]])
     """
-    return SurfaceRates(model, surfaces, internal)
+    expressions = [getattr(s, "expr", s) for s in surfaces]
+    for i, expr in enumerate(expressions):
+        if not isinstance(expr, sympy.Expr):
+            raise DesignError(
+                f"surfaces[{i}]", f"expected a sympy expression, got {type(expr).__name__}"
+            )
+    return SurfaceRates(model, expressions, internal)
 
 
 MAX_FACTORED_SIZE = 2000  # nodes of det G beyond which its zero set is not factored
 
 
-def singular_factors(determinant: sympy.Expr, signals: set[sympy.Symbol]) -> tuple[sympy.Expr, ...]:
+def singular_factors(
+    determinant: sympy.Expr, signals: Iterable[sympy.Symbol]
+) -> tuple[sympy.Expr, ...]:
     """The factors of ``determinant``'s numerator that involve a signal and can vanish.
 
     Factors of parameters alone are left out (their values are checked numerically), as are
@@ -350,6 +364,7 @@ def singular_factors(determinant: sympy.Expr, signals: set[sympy.Symbol]) -> tup
     >>> singular_factors(rho * (sympy.sin(a)**2 + sympy.cos(a)**2), {a, rho})
     (rho,)
     """
+    signals = set(signals)  # any collection of symbols (a model's tuple of states)
     if tree_size(determinant, MAX_FACTORED_SIZE) > MAX_FACTORED_SIZE or _hard_to_factor(
         determinant
     ):

@@ -13,6 +13,7 @@ import casadi
 import numpy as np
 import sympy
 
+from ..core.backends import MissingSymbolError
 from ..core.errors import DesignError
 
 if TYPE_CHECKING:
@@ -107,9 +108,15 @@ def plant_iosystem(
     r = casadi.SX.sym("r", len(plant.references))
     values = dict(parameters or {})
     symbols = [sympy.Symbol(n, real=True) for n in values]
-    rates = casadi.Function(
-        "rates", [z, u, r], [plant.casadi_rates(z, u, r, list(values.values()), symbols)]
-    )
+    try:
+        plant_rates = plant.casadi_rates(z, u, r, list(values.values()), symbols)
+    except MissingSymbolError as missing:
+        raise DesignError(
+            "parameters",
+            f"the plant's rates use the design parameter {missing.symbol}: give its value"
+            " (parameters={name: value}, a design's parameters)",
+        ) from None
+    rates = casadi.Function("rates", [z, u, r], [plant_rates])
     errors = casadi.Function("errors", [z, r], [plant.casadi_errors(z, r)])
 
     def update(t: float, state: np.ndarray, signals: np.ndarray, params: Any) -> np.ndarray:

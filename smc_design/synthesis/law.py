@@ -398,6 +398,13 @@ class ControlLaw:
         for name, value in values.items():
             if not is_real(value):
                 raise DesignError(f"values.{name}", f"expected a number, got {value!r}")
+            try:
+                float(value)
+            except OverflowError:
+                raise DesignError(
+                    f"values.{name}",
+                    f"an integer of {len(str(abs(value)))} digits is beyond a double's range",
+                ) from None
         signals = self.signal_names
         known = set(signals) | set(self.reference_names) | set(self.parameters)
         for name in values:
@@ -522,6 +529,15 @@ class ControlLaw:
         }
 
 
+def _real_array(value: Any, field: str) -> np.ndarray:
+    """``value`` as an array of doubles, or `DesignError` naming ``field`` (strings, None,
+    numbers beyond a double)."""
+    try:
+        return np.asarray(value, dtype=float)
+    except (TypeError, ValueError, OverflowError) as exc:
+        raise DesignError(field, f"expected an array of numbers ({exc})") from None
+
+
 class VectorizedLaw:
     """The law evaluated on arrays: ``f(x, r, p=None)`` with rows as points.
 
@@ -537,11 +553,11 @@ class VectorizedLaw:
 
     def __call__(self, x: Any, r: Any = None, p: Any = None) -> np.ndarray:
         law = self._law
-        x = np.atleast_2d(np.asarray(x, dtype=float))
+        x = np.atleast_2d(_real_array(x, "x"))
         n = x.shape[0]
         widths = {"x": len(law.signal_names), "r": len(law.reference_names)}
-        r = np.zeros((n, widths["r"])) if r is None else np.atleast_2d(np.asarray(r, float))
-        p = law.parameter_vector() if p is None else np.asarray(p, dtype=float)
+        r = np.zeros((n, widths["r"])) if r is None else np.atleast_2d(_real_array(r, "r"))
+        p = law.parameter_vector() if p is None else _real_array(p, "p")
         for name, array in (("x", x), ("r", r)):
             if array.ndim != 2 or array.shape[1] != widths[name] or array.shape[0] != n or not n:
                 raise DesignError(

@@ -302,25 +302,50 @@ def _generalized_conditions(numbers: Mapping[str, Sequence[float]]) -> list[Gain
     ]
 
 
+# the rates are named functions, not lambdas, so that a design (which holds its row) pickles
+def _constant(s: Any, v: Values, sm: Any, ops: Ops) -> Any:
+    return -v["k"][0] * sm
+
+
+def _exponential(s: Any, v: Values, sm: Any, ops: Ops) -> Any:
+    return -v["k"][0] * sm - v["q"][0] * s
+
+
+def _power_rate(s: Any, v: Values, sm: Any, ops: Ops) -> Any:
+    return -v["k"][0] * ops.abs(s) ** v["power"][0] * sm
+
+
+def _twisting_state_rate(s: Any, v: Values, sm: Any, ops: Ops, z: Any) -> tuple[Any]:
+    return (-v["k2"][0] * sm,)
+
+
+def _generalized_rate(s: Any, v: Values, sm: Any, ops: Ops, z: Any) -> Any:
+    return -v["k1"][0] * _generalized_phi1(s, v, sm, ops) + z
+
+
+def _generalized_state_rate(s: Any, v: Values, sm: Any, ops: Ops, z: Any) -> tuple[Any]:
+    return (-v["k2"][0] * _generalized_phi2(s, v, sm, ops),)
+
+
 REACHING_LAWS: Mapping[str, ReachingLawKind] = {
     row.name: row
     for row in (
         ReachingLawKind(
             "constant",
             {"k": KeySpec("gain")},
-            lambda s, v, sm, ops: -v["k"][0] * sm,
+            _constant,
             "-k sm(s)",
         ),
         ReachingLawKind(
             "exponential",
             {"k": KeySpec("gain"), "q": KeySpec("gain")},
-            lambda s, v, sm, ops: -v["k"][0] * sm - v["q"][0] * s,
+            _exponential,
             "-k sm(s) - q s",
         ),
         ReachingLawKind(
             "power_rate",
             {"k": KeySpec("gain"), "power": KeySpec("power", None, ((0.0, 1.0),))},
-            lambda s, v, sm, ops: -v["k"][0] * ops.abs(s) ** v["power"][0] * sm,
+            _power_rate,
             "-k |s|^r sm(s), 0 < r < 1",
         ),
         ReachingLawKind(
@@ -338,7 +363,7 @@ REACHING_LAWS: Mapping[str, ReachingLawKind] = {
             _super_twisting,
             "-k1 |s|^(1/2) sm(s) + z, z' = -k2 sm(s)",
             states=("z",),
-            state_rates=lambda s, v, sm, ops, z: (-v["k2"][0] * sm,),
+            state_rates=_twisting_state_rate,
             conditions=_twisting_conditions,
             implicit=_implicit_super_twisting,
         ),
@@ -350,11 +375,11 @@ REACHING_LAWS: Mapping[str, ReachingLawKind] = {
                 "k3": KeySpec("gain"),
                 "L": KeySpec("bound", optional=True),
             },
-            lambda s, v, sm, ops, z: -v["k1"][0] * _generalized_phi1(s, v, sm, ops) + z,
+            _generalized_rate,
             "-k1 phi1(s) + z, z' = -k2 phi2(s); phi1 = |s|^(1/2) sm(s) + k3 s,"
             " phi2 = phi1 dphi1/ds",
             states=("z",),
-            state_rates=lambda s, v, sm, ops, z: (-v["k2"][0] * _generalized_phi2(s, v, sm, ops),),
+            state_rates=_generalized_state_rate,
             conditions=_generalized_conditions,
         ),
     )

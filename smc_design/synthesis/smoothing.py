@@ -36,14 +36,31 @@ class SmoothingKind:
     meaning: str
 
 
+# the forms are named functions, not lambdas, so that a design (which holds its row) pickles
+def _sign(s: Any, c: Any, ops: Ops) -> Any:
+    return ops.sign(s)
+
+
+def _saturation(s: Any, c: Any, ops: Ops) -> Any:
+    return ops.max(-1, ops.min(1, s / c))
+
+
+def _sigmoid(s: Any, c: Any, ops: Ops) -> Any:
+    return ops.tanh(c * s / 2)
+
+
+def _tanh(s: Any, c: Any, ops: Ops) -> Any:
+    return ops.tanh(c * s)
+
+
 SMOOTHING_KINDS: Mapping[str, SmoothingKind] = {
     row.name: row
     for row in (
-        SmoothingKind("sign", False, lambda s, c, ops: ops.sign(s), "none: the ideal switching"),
+        SmoothingKind("sign", False, _sign, "none: the ideal switching"),
         SmoothingKind(
             "sat",
             True,
-            lambda s, c, ops: ops.max(-1, ops.min(1, s / c)),
+            _saturation,
             "boundary layer width delta: sat(s) = clip(s/delta, -1, 1)",
         ),
         # The paper's (1-exp(-eps s))/(1+exp(-eps s)) is exactly tanh(eps s/2); this form
@@ -51,10 +68,10 @@ SMOOTHING_KINDS: Mapping[str, SmoothingKind] = {
         SmoothingKind(
             "sigmoid",
             True,
-            lambda s, c, ops: ops.tanh(c * s / 2),
+            _sigmoid,
             "slope eps: (1-exp(-eps s))/(1+exp(-eps s)) = tanh(eps s/2)",
         ),
-        SmoothingKind("tanh", True, lambda s, c, ops: ops.tanh(c * s), "slope eta: tanh(eta s)"),
+        SmoothingKind("tanh", True, _tanh, "slope eta: tanh(eta s)"),
     )
 }
 

@@ -386,3 +386,34 @@ def test_a_valid_replacement_keeps_every_other_field():
     changed = scenario.replace(dt=0.002, robot_pose=(0.5, 0.5, 0.0), sample_time=0.004)
     assert (changed.dt, changed.robot_pose, changed.sample_time) == (0.002, (0.5, 0.5, 0.0), 0.004)
     assert changed.references == scenario.references and changed.steps == 5000
+
+
+def test_a_step_that_cannot_resolve_the_reaching_law_is_warned_about():
+    """k = 1e6 with sign at dt = 1 ms: one step moves s by 1000 from |s0| = 3.5, and the run
+    reported a max error 280 times the loop's with exit code 0 and no word."""
+    from smc_design.simulation import ResolutionWarning
+
+    def pendulum(k: float) -> smc_design.Design:
+        return smc_design.load_design(
+            {
+                "name": "stiff",
+                "model": {
+                    "states": ["e1", "e2"],
+                    "inputs": ["u"],
+                    "dynamics": ["e2", "-9.81/0.5*sin(e1) + u/(2*0.25)"],
+                },
+                "parameters": {"c": 3.0, "k": k},
+                "surfaces": [
+                    {"expr": "e2 + c*e1", "reaching": {"law": "exponential", "k": "k", "q": 5}}
+                ],
+                "scenario": {"duration": 0.2, "dt": 0.001, "initial_state": [1.0, 0.5]},
+            }
+        )
+
+    with pytest.warns(ResolutionWarning, match=r"moves s1 by \|R\(s0\)\| T = 1e\+03"):
+        smc_design.simulate(pendulum(1e6))
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", ResolutionWarning)
+        smc_design.simulate(pendulum(10.0))  # 0.01 per step: resolved

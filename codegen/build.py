@@ -85,7 +85,7 @@ def build(
     (True, {'name': 'host'})
     """
     row = target_of(target)
-    row.refuse(real, law.name)
+    row.refuse(real, law.name, law)
     if run is None:
         package = generate(law, real, backend)
     else:  # the test vectors (and a target's run) follow the simulated run from its start

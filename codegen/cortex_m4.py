@@ -21,6 +21,7 @@ import numpy as np
 import smc_design
 from smc_design.core import ToolchainError, run_tool
 
+from .firmware import check_board_name
 from .package import CPackage, codegen_data
 from .verify import compile_test_vectors, strict_flags
 
@@ -86,7 +87,14 @@ def cortex_m4(package: CPackage, law: smc_design.ControlLaw) -> dict[str, Any]:
     dict
         ``{name, text_bytes, data_bytes, bss_bytes, double_routines, qemu: {ran, max_rel_err,
         vectors}}`` (``ran`` False with a ``reason`` when a tool is missing or QEMU fails).
+
+    Raises
+    ------
+    DesignError
+        Naming ``name`` for a design named like one of the build's own files
+        (`codegen.firmware.check_board_name`).
     """
+    check_board_name(package.name)
     missing = tools_available()
     if missing:
         return {

@@ -16,6 +16,7 @@ import re
 import shutil
 from collections.abc import Callable
 from dataclasses import dataclass
+from importlib import resources
 from pathlib import Path
 
 from smc_design.core import DesignError, ToolchainError, run_tool
@@ -26,10 +27,12 @@ from .verify import strict_flags
 
 __all__ = [
     "BOARDS",
+    "BOARD_FILE_STEMS",
     "Board",
     "Firmware",
     "board_of",
     "build_firmware",
+    "check_board_name",
     "refuse_precision",
     "simavr_program",
 ]
@@ -172,6 +175,42 @@ class Board:
     def check_real(self, real: str) -> None:
         """Refuse a precision the board does not offer, naming ``real``."""
         refuse_precision(self.name, self.reals, real)
+
+
+BOARD_FILE_STEMS = frozenset(
+    # the fixed sources of every board build (targets_data/*.c, *.h), the generated
+    # pil_config.h, and the name the Cortex-M4 check writes its start-up file under
+    {
+        Path(entry.name).stem
+        for entry in (resources.files("codegen") / "targets_data").iterdir()
+        if Path(entry.name).suffix in (".c", ".h")
+    }
+    | {"pil_config", "startup"}
+)
+"""Design names a board build cannot take: its ``<name>.c``, ``<name>.h`` and ``<name>.o``
+would be one of the build's own files, in the same folder (a design named ``pil_port`` ended
+in "unknown type name 'pil_port_real'" from the toolkit's own temporary files)."""
+
+
+def check_board_name(name: str) -> None:
+    """Refuse, before any work, a design name that is one of `BOARD_FILE_STEMS`
+    (`DesignError` naming ``name``).
+
+    Examples
+    --------
+    >>> check_board_name("pendulum")
+    >>> check_board_name("pil_port")  # doctest: +ELLIPSIS
+    Traceback (most recent call last):
+    ...
+    smc_design.DesignError: name: 'pil_port' cannot be built for a board: ...
+    """
+    if name in BOARD_FILE_STEMS:
+        raise DesignError(
+            "name",
+            f"{name!r} cannot be built for a board: {name}.c and {name}.h would be files of"
+            " the board build's own (pil_main, pil_port, pil_config, the ports and start-up"
+            " files): rename the design",
+        )
 
 
 def refuse_precision(target: str, reals: tuple[str, ...], real: str) -> None:
@@ -400,6 +439,7 @@ def build_firmware(package: CPackage, board: Board, folder: Path) -> Firmware:
         When a tool is missing or a build fails.
     """
     board.check_real(package.real)
+    check_board_name(package.name)
     missing = board.missing_tools()
     if missing:
         raise ToolchainError(f"{board.name} needs {', '.join(missing)} (not installed)")

@@ -28,7 +28,7 @@ from smc_design.core import DesignError
 from smc_design.schema import Scenario, as_design
 from smc_design.studies import ControllerReply, ExternalRun, run_external, sampled
 
-from .firmware import Board, Firmware, board_of, build_firmware
+from .firmware import Board, Firmware, board_of, build_firmware, check_board_name
 from .link import Link
 from .package import DEFAULT_VECTORS, CPackage, _vectors, generate
 from .precision import precision_of
@@ -460,6 +460,7 @@ def pil_scenario(
     smc_design.DesignError: duration: 11.0 s is longer than the scenario (scenario.duration = 10 s)
     """
     board_of(target).check_real(real)
+    check_board_name(design.name)
     if not 0.0 <= margin < 1.0:
         raise DesignError("margin", f"{margin!r} must be in [0, 1)")
     if design.scenario is None:

@@ -25,7 +25,7 @@ from .cortex_m4 import (
     host_outputs,
     tools_available,
 )
-from .firmware import BOARDS, refuse_precision
+from .firmware import BOARDS, check_board_name, refuse_precision
 from .package import CPackage, package_files
 
 __all__ = [
@@ -82,6 +82,12 @@ class Target:
     replaces_package
         Whether the target's files stand instead of the package's five (the Arduino library
         holds the package's C in a layout of its own, paths with sub-folders).
+    board
+        Whether the target builds the package beside a board's own files (`refuse` then
+        refuses a design named like one of them).
+    reserved_variables
+        Names the target's variables may not take (the FMU's ``time``: FMI tools name the
+        independent variable so).
     """
 
     name: str
@@ -95,13 +101,36 @@ class Target:
     )
     reals: tuple[str, ...] = ("double", "float")
     replaces_package: bool = False
+    board: bool = False
+    reserved_variables: frozenset[str] = frozenset()
 
-    def refuse(self, real: str, name: str) -> None:
+    def refuse(self, real: str, name: str, law: smc_design.ControlLaw | None = None) -> None:
         """Refuse, before any work, a precision the target does not offer (`DesignError`
-        naming ``real``, the rule of `codegen.firmware.Board.check_real`) or a design name
-        its files cannot take (naming ``name``)."""
+        naming ``real``, the rule of `codegen.firmware.Board.check_real`), a design name
+        its files cannot take (naming ``name``: for a board, one of its build's own files,
+        `codegen.firmware.check_board_name`) or, given the ``law``, a signal or parameter
+        named like one of `reserved_variables` (naming the field that declares it)."""
         refuse_precision(self.name, self.reals, real)
+        if self.board:
+            check_board_name(name)
         self.file_names(name)
+        if law is not None and self.reserved_variables:
+            model = law.model
+            groups = {
+                "model.states": law.signal_names,
+                "model.references": model.reference_names,
+                "model.inputs": model.input_names,
+                "parameters": list(law.parameters),
+            }
+            for field, names in groups.items():
+                taken = sorted(set(names) & self.reserved_variables)
+                if taken:
+                    raise DesignError(
+                        field,
+                        f"{taken[0]!r} cannot name a variable of the {self.name}: its tools"
+                        f" take {taken[0]!r} for the independent variable (FMPy cannot feed"
+                        " it): rename it",
+                    )
 
     def output_names(self, name: str) -> list[str]:
         """Every path written for design ``name``, relative to ``--out``: the package's five
@@ -144,6 +173,7 @@ TARGETS: Mapping[str, Target] = {
             " the test vectors run on QEMU (mps2-an386)",
             cortex_m4,
             describe_cortex_m4,
+            board=True,
         ),
         Target(
             "cortex-m0",
@@ -151,6 +181,7 @@ TARGETS: Mapping[str, Target] = {
             " built, sized, and the test vectors run on QEMU (microbit) over its serial port",
             partial(_later("pil", "board_vectors"), "cortex-m0"),
             _later("pil", "describe_board"),
+            board=True,
         ),
         Target(
             "avr",
@@ -159,6 +190,7 @@ TARGETS: Mapping[str, Target] = {
             partial(_later("pil", "board_vectors"), "avr"),
             _later("pil", "describe_board"),
             reals=BOARDS["avr"].reals,
+            board=True,
         ),
         Target(
             "fmu",
@@ -170,6 +202,7 @@ TARGETS: Mapping[str, Target] = {
             timed=True,
             outputs=_later("fmu", "fmu_names"),
             files=_later("fmu", "fmu_files"),
+            reserved_variables=frozenset({"time"}),
         ),
         Target(
             "arduino",

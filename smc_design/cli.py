@@ -465,6 +465,7 @@ def _codegen_step(design: Any, out: OutputFolder) -> dict[str, Any]:
     """The C step of `smc-design run`: double and float, host; Cortex-M4F when installed."""
     from codegen import generate, write_package
     from codegen.build import build, write_build
+    from codegen.firmware import BOARD_FILE_STEMS
     from codegen.targets import tools_available
     from codegen.trajectory import checked_run
 
@@ -479,12 +480,20 @@ def _codegen_step(design: Any, out: OutputFolder) -> dict[str, Any]:
             summary["html"].append(f"<p>{line}</p>")
         return summary
     run = checked_run(design)  # one simulated run checks both precisions' C
+    # a design named like a board build's own file is built for the host only, and says so
+    boardable = law.name not in BOARD_FILE_STEMS
     for real in ("double", "float"):
         # the float controller is the one for a microcontroller: on the Cortex-M4F as well
-        target = "cortex-m4" if real == "float" and not tools_available() else "host"
+        on_board = real == "float" and not tools_available()
+        target = "cortex-m4" if on_board and boardable else "host"
         built = build(law, real, target=target, what=f"{real} C", run=run)
         files = write_build(built, out.folder(real))
         line = f"{real}: {built.summary()}; files: {', '.join(Path(f).name for f in files)}"
+        if on_board and not boardable:
+            line += (
+                f" (not built for the Cortex-M4F: {law.name}.c would be a file of the board"
+                " build's own; rename the design for it)"
+            )
         entry: dict[str, Any] = {"verification": built.verification.to_dict(), "files": files}
         if target != "host":
             entry["target"] = built.report
@@ -531,7 +540,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
         from codegen.pil import pil_scenario
 
         pil_scenario(design, args.target, "float", args.pil_duration, "pil_duration")
-    out = OutputFolder(args.out, force=args.force)
+    out = _opened(OutputFolder(args.out, force=args.force))
     for real in ("double", "float"):  # the C packages of an earlier run, checked before work
         if (out.path / "c" / real).is_dir():
             out.folder("c").folder(real).check(package_files(design.name))
@@ -654,9 +663,23 @@ def _output_folder(
     (``owner``: see `OutputFolder`)."""
     if not args.out:
         return None
-    out = OutputFolder(args.out, force=args.force, owner=owner)
+    out = _opened(OutputFolder(args.out, force=args.force, owner=owner))
     out.check(names)
     return out
+
+
+_OPENED: list[OutputFolder] = []
+
+
+def _opened(folder: OutputFolder) -> OutputFolder:
+    """``folder``, kept so that a command that fails removes the empty folders it made."""
+    _OPENED.append(folder)
+    return folder
+
+
+def _remove_unused_folders() -> None:
+    while _OPENED:
+        _OPENED.pop().remove_if_unused()
 
 
 def _scenario_summary(scenario: Any) -> dict[str, Any]:
@@ -1057,12 +1080,19 @@ def main(argv: Sequence[str] | None = None) -> int:
     >>> main(["derive", "no_such_design"])
     2
     """
+    _OPENED.clear()
+    code = 128 + signal.SIGTERM
     try:
         with _terminated_as_exception():
-            return _dispatch(argv)
+            code = _dispatch(argv)
+            return code
     except _Terminated:
         print("smc-design: terminated", file=sys.stderr)
-        return 128 + signal.SIGTERM
+        return code
+    finally:
+        if code != EXIT_OK:
+            _remove_unused_folders()
+        _OPENED.clear()
 
 
 def _dispatch(argv: Sequence[str] | None) -> int:

@@ -718,6 +718,7 @@ class OutputFolder:
         self.field = field
         self.force = force
         self.owner = owner
+        self.created: list[Path] = []  # the folders made for this one, outermost first
         self.path = self._prepare(Path(path), working_folder)
         self.written: list[Path] = []  # every file written here and in sub-folders, in order
         self._root = self.path
@@ -746,12 +747,36 @@ class OutputFolder:
         return folder
 
     def _create(self, folder: Path) -> None:
+        missing = [folder]
+        while not missing[-1].parent.exists() and missing[-1].parent != missing[-1]:
+            missing.append(missing[-1].parent)
         try:
             folder.mkdir(parents=True, exist_ok=True)
+            self.created = missing[::-1]
         except OSError as exc:
             if exc.errno in _NO_SPACE:
                 raise _write_failure(self.field, folder, None, exc) from exc
             raise DesignError(self.field, f"cannot create {folder}: {_reason(exc)}") from None
+
+    def remove_if_unused(self) -> None:
+        """Remove the folders this one made (``--out`` and its missing parents) while they
+        are empty, innermost first: a command refused after the check leaves no empty tree
+        behind. A folder that holds anything, the user's or ours, stays.
+
+        Examples
+        --------
+        >>> import tempfile, pathlib
+        >>> root = pathlib.Path(tempfile.mkdtemp())
+        >>> OutputFolder(root / "a" / "b").remove_if_unused()
+        >>> sorted(p.name for p in root.iterdir())
+        []
+        """
+        for folder in reversed(self.created):
+            try:
+                folder.rmdir()
+            except OSError:  # not empty (or gone): leave it and everything above it
+                return
+        self.created = []
 
     def _open(self) -> None:
         """Refuse a folder that cannot be written, and remove abandoned temporaries."""

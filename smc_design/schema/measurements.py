@@ -19,7 +19,7 @@ import sympy
 
 from ..core.errors import DesignError, caller_stacklevel, reject_unknown_keys
 from ..core.expressions import ExpressionContext, parse_expression
-from ..core.names import check_identifier, symbol
+from ..core.names import MAX_NAME_LENGTH, check_identifier, symbol
 from ..core.numbers import finite_number
 from ..estimation.observers import (
     DISCRETIZATIONS,
@@ -306,6 +306,13 @@ def _observer(
     observer = build_observer(spec, model, initial)
     for state in observer.states:
         if row.name != "custom":
+            if len(state) > MAX_NAME_LENGTH:
+                raise DesignError(
+                    f"{where}.name",
+                    f"a name of {len(name)} characters: its state {state[:12]}...{state[-8:]}"
+                    f" would have {len(state)} (at most {MAX_NAME_LENGTH}); use at most"
+                    f" {MAX_NAME_LENGTH - (len(state) - len(name))}",
+                )
             check_identifier(state, f"{where}.name")
             if state in seen or state in parameters:
                 raise DesignError(

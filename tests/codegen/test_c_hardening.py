@@ -737,3 +737,71 @@ def test_the_headers_usage_of_a_design_without_references_is_iso_c_and_r_may_be_
         *([[0.0] * len(law.controller_states)] if stateful else []),
     )[0]
     assert float(ran.stdout.split()[1]) == pytest.approx(float(expected), rel=1e-12)
+
+
+def _named(name: str) -> dict:
+    from tests import DOUBLE_INTEGRATOR_MODEL
+
+    return {
+        "name": name,
+        "model": DOUBLE_INTEGRATOR_MODEL,
+        "parameters": {"lam": 2.0},
+        "smoothing": {"kind": "sat", "epsilon": 0.1},
+        "surfaces": [{"expr": "e2 + lam*e1", "reaching": {"law": "exponential", "k": 2, "q": 3}}],
+        "scenario": {"duration": 0.2, "dt": 0.001, "sample_time": 0.002, "initial_state": [1, 0]},
+    }
+
+
+@pytest.mark.parametrize(
+    "name", ["pil_port", "pil_main", "pil_config", "cortex_m_vectors", "startup"]
+)
+def test_a_design_named_like_a_board_builds_own_file_is_refused_for_boards_before_any_work(
+    name, tmp_path, capsys
+):
+    """Its <name>.c and <name>.h were the build's own pil_port.h ..., in one folder: the
+    build ended in "unknown type name 'pil_port_real'" from the toolkit's temporary files."""
+    from codegen.targets import TARGETS
+    from smc_design.cli import main
+
+    path = tmp_path / f"{name}.toml"
+    path.write_text(json_to_toml(_named(name)))
+    for target in ("cortex-m4", "cortex-m0", "avr"):
+        with pytest.raises(smc_design.DesignError, match="cannot be built for a board"):
+            TARGETS[target].refuse("float", name)
+    TARGETS["host"].refuse("float", name)  # the host C is fine
+    out = tmp_path / "new" / "out"
+    assert (
+        main(["codegen", str(path), "--out", str(out), "--target", "avr", "--real", "float"]) == 2
+    )
+    assert "cannot be built for a board" in capsys.readouterr().err
+    assert not (tmp_path / "new").exists()  # a refused command leaves no empty folders
+    assert main(["pil", str(path), "--target", "host", "--duration", "0.1"]) == 2
+
+
+def json_to_toml(document: dict) -> str:
+    from smc_design.output.toml_writer import toml_document
+
+    return toml_document(document)
+
+
+def test_an_observer_name_too_long_for_its_states_says_so():
+    design = json.loads(json.dumps(smc_design.load_design("pendulum_levant").document))
+    design["observers"][0]["name"] = "o" * 61
+    with pytest.raises(
+        smc_design.DesignError, match=r"its state .* would have 64 \(at most 63\); use at most 60"
+    ):
+        smc_design.load_design(design)
+
+
+def test_an_fmu_variable_named_time_is_refused_naming_its_field():
+    from codegen.build import build
+
+    document = _named("timed")
+    document["model"] = {"states": ["time", "e2"], "inputs": ["u"], "dynamics": ["e2", "u"]}
+    document["surfaces"][0]["expr"] = "e2 + lam*time"
+    law = smc_design.load_design(document).derive()
+    with pytest.raises(
+        smc_design.DesignError, match="'time' cannot name a variable of the fmu"
+    ) as caught:
+        build(law, "double", target="fmu")
+    assert caught.value.field == "model.states"

@@ -108,6 +108,9 @@ def check_finite(loop: ClosedLoop, states: np.ndarray, record: np.ndarray) -> No
     raise SimulationError(f"simulation of {loop.law.name} diverged at t = {t:.4g} s: {what}")
 
 
+JUMP_PROBE = 1e-9  # where R is read beside the surface, relative to |s0|
+
+
 class ResolutionWarning(UserWarning):
     """A run whose step cannot resolve its reaching law: its numbers are the step's, not the
     loop's (one step at the start carries s past the surface)."""
@@ -117,11 +120,13 @@ class ResolutionWarning(UserWarning):
 def unresolved_reaching(
     design: Any, law: Any, surfaces_at_start: np.ndarray, parameters: np.ndarray, period: float
 ) -> list[str]:
-    """Per surface whose reaching law, at the start, moves s in one controller period by more
-    than its distance to the surface (|R(s0)| T > |s0|), what that means in words: such a run
-    resolves neither the reaching nor the sliding mode (a switching gain of 1e6 at 1 ms gave
-    a max error 280 times the loop's, with no other sign). Empty when every surface is
-    resolved.
+    """Per surface whose reaching law switches by more in one controller period than the
+    surface's distance at the start, what that means in words. The jump of R at s = 0 (k of
+    a constant or exponential law with sign; 0 where a boundary layer or a power of |s| makes
+    R continuous there) moves a sampled s by about J T per period around the surface: with
+    J T > |s0| the band is wider than the start, and the run resolves neither the reaching
+    nor the sliding mode (a switching gain of 1e6 at 1 ms gave a max error 280 times the
+    loop's, with no other sign). Empty when every surface is resolved.
 
     Examples
     --------
@@ -138,18 +143,21 @@ def unresolved_reaching(
         if surface.reaching is None or not np.isfinite(s0) or s0 == 0:
             continue
         states = [0.0] * len(surface.reaching.kind.states)  # a law's own states start at 0
-        rate = surface.reaching.rate(s, design.smoothing, states=states)
+        rate = surface.reaching.rate(s, design.smoothing, states=states).xreplace(values)
+        near = JUMP_PROBE * abs(float(s0))  # just beside the surface: R's jump there
         try:
-            value = abs(float(rate.xreplace(values).subs(s, float(s0))))
+            jump = (abs(float(rate.subs(s, near))) + abs(float(rate.subs(s, -near)))) / 2
         except (TypeError, ValueError):
             continue
-        if math.isfinite(value) and value * period > abs(s0):
+        if math.isfinite(jump) and jump * period > abs(s0):
             found.append(
-                f"surfaces[{i}].reaching: one step of {period:g} s at the start moves s{i + 1}"
-                f" by |R(s0)| T = {value * period:.3g}, past the surface (|s0| = {abs(s0):.3g}):"
-                " the run resolves neither the reaching nor the sliding mode, and its numbers"
-                f" are the step's; take a period below {abs(s0) / value:.3g} s, a smoothing with"
-                " a boundary layer, or smaller gains"
+                f"surfaces[{i}].reaching: the law switches s{i + 1}'s rate by {jump:.3g} at the"
+                f" surface, so one period of {period:g} s moves s{i + 1} by about"
+                f" {jump * period:.3g} around it, more than its distance at the start"
+                f" (|s0| = {abs(s0):.3g}): the run resolves neither the reaching nor the"
+                " sliding mode, and its numbers are the step's; take a period below"
+                f" {abs(s0) / jump:.3g} s, a smoothing with a boundary layer, or a smaller"
+                " switching gain"
             )
     return found
 

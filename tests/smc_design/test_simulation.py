@@ -410,7 +410,7 @@ def test_a_step_that_cannot_resolve_the_reaching_law_is_warned_about():
             }
         )
 
-    with pytest.warns(ResolutionWarning, match=r"moves s1 by \|R\(s0\)\| T = 1e\+03"):
+    with pytest.warns(ResolutionWarning, match=r"moves s1 by about 1e\+03 around it"):
         smc_design.simulate(pendulum(1e6))
     import warnings
 

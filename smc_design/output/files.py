@@ -24,9 +24,11 @@ The rules in detail:
 - A file is recorded before it is renamed into place, together with the entry it replaces,
   so that a failure or a kill at any moment leaves every file the toolkit put in place
   recorded as its own: the run after it is not refused.
-- Temporaries are named ``.<name>.smc-tmp-<8 hex digits>`` (`is_temporary_name`), held under
-  an advisory lock while they are written and removed whatever fails. Those a killed run
-  left behind (unlocked) are removed when the folder is opened next; nothing else is.
+- Temporaries are named ``.<name>.smc-tmp-<nonce><tag>`` (`is_temporary_name`: 8 hex digits
+  each, the tag a hash of the name and the nonce, so that a user's file of that shape is not
+  taken for one), held under an advisory lock while they are written and removed whatever
+  fails. Those a killed run left behind (unlocked) are removed when the folder is opened
+  next; nothing else is.
 - A new file is renamed into place with a rename that refuses to replace
   (``renameat2(RENAME_NOREPLACE)``, else a hard link then an unlink), so a file the user
   saves under that name while the toolkit works is kept and the write refused. Where neither
@@ -89,7 +91,7 @@ RECORD_LIMIT = 1 << 20  # bytes: a record larger than 1 MiB is not read
 REPORT_OWNER = ""  # the owner recorded for a command's results: no design name is empty
 _OLD_RECORD_HASH_LIMIT = 1 << 30  # a file recorded by digest alone is hashed up to 1 GiB
 _TEMPORARY_MARK = ".smc-tmp-"
-_TEMPORARY_PATTERN = re.compile(r"\..+\.smc-tmp-[0-9a-f]{8}", re.DOTALL)
+_TEMPORARY_PATTERN = re.compile(r"\.(.+)\.smc-tmp-([0-9a-f]{8})([0-9a-f]{8})", re.DOTALL)
 _NAME_MAX = 255  # bytes of one file name on every common filesystem
 
 _O_NOFOLLOW = getattr(os, "O_NOFOLLOW", 0)
@@ -161,16 +163,28 @@ class RecordIgnoredWarning(UserWarning):
 
 
 def is_temporary_name(name: str) -> bool:
-    """Whether ``name`` is a temporary of the toolkit: ``.<name>.smc-tmp-<8 hex digits>``.
+    """Whether ``name`` is a temporary of the toolkit: ``.<name>.smc-tmp-<nonce><tag>``, 8
+    hex digits each, the tag the first 8 of SHA-256 of the name and the nonce. A file of the
+    user's that only looks like one (``.notes.smc-tmp-deadbeef``) is not taken for one, and
+    so never removed: a name alone could not tell them apart.
 
     Examples
     --------
-    >>> is_temporary_name(".model.c.smc-tmp-0a1b2c3d")
+    >>> is_temporary_name(temporary_name("model.c"))
     True
-    >>> is_temporary_name(".model.c.8du45kwu"), is_temporary_name("model.c.smc-tmp-0a1b2c3d")
-    (False, False)
+    >>> is_temporary_name(".model.c.smc-tmp-0a1b2c3d")
+    False
+    >>> is_temporary_name(".notes.smc-tmp-" + "0" * 16)  # the shape, not the toolkit's tag
+    False
     """
-    return _TEMPORARY_PATTERN.fullmatch(name) is not None
+    match = _TEMPORARY_PATTERN.fullmatch(name)
+    return match is not None and match.group(3) == _temporary_tag(*match.group(1, 2))
+
+
+def _temporary_tag(stem: str, nonce: str) -> str:
+    """The 8 hex digits that mark ``.<stem>.smc-tmp-<nonce>`` as the toolkit's."""
+    text = f"smc-design temporary\0{stem}\0{nonce}".encode("utf-8", "surrogateescape")
+    return hashlib.sha256(text).hexdigest()[:8]
 
 
 def temporary_name(name: str) -> str:
@@ -184,9 +198,10 @@ def temporary_name(name: str) -> str:
     >>> len(temporary_name("x" * 255).encode())
     255
     """
-    suffix = f"{_TEMPORARY_MARK}{secrets.token_hex(4)}"
-    stem = os.fsencode(name)[: _NAME_MAX - 1 - len(suffix)]
-    return f".{os.fsdecode(stem)}{suffix}"
+    nonce = secrets.token_hex(4)
+    room = _NAME_MAX - 1 - len(_TEMPORARY_MARK) - 16
+    stem = os.fsdecode(os.fsencode(name)[:room])
+    return f".{stem}{_TEMPORARY_MARK}{nonce}{_temporary_tag(stem, nonce)}"
 
 
 @contextlib.contextmanager

@@ -29,7 +29,7 @@ from smc_design.core.errors import OutputWriteError
 from smc_design.output import files
 from smc_design.output.files import RECORD_NAME, OutputConflictError, OutputFolder, output_file
 
-TEMPORARY = re.compile(r"\..+\.smc-tmp-[0-9a-f]{8}", re.DOTALL)
+TEMPORARY = re.compile(r"\..+\.smc-tmp-[0-9a-f]{16}", re.DOTALL)
 
 
 @contextlib.contextmanager
@@ -375,6 +375,9 @@ def test_temporaries_of_a_killed_run_are_removed_when_the_folder_is_opened_next(
     out.mkdir()
     users = [".paper_nsmc.c.8du45kwu", ".bounds.png.6wluiq49.tmp", "notes.smc-tmp-0a1b2c3d"]
     users += [".x.smc-tmp-0a1b2c3d.bak", ".y.smc-tmp-0A1B2C3D"]
+    # names of the temporaries' shape that the toolkit did not make (their tag is wrong):
+    # every command had removed them when it opened the folder
+    users += [".notes.smc-tmp-deadbeef", ".paper_nsmc.c.smc-tmp-0a1b2c3d4e5f6a7b"]
     for name in users:  # the user's, however they look: never removed
         (out / name).write_text("mine")
     child = subprocess.Popen(

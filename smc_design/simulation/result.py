@@ -3,6 +3,7 @@ run that diverged."""
 
 from __future__ import annotations
 
+import errno
 import os
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
@@ -192,6 +193,8 @@ class SimulationResult:
             with atomic_path(target) as temporary:
                 np.savetxt(temporary, table, delimiter=",", header=header, comments="", fmt="%.10g")
         except OSError as exc:
+            if exc.errno not in _CANNOT_WRITE_THERE:
+                raise  # a full disk, an I/O error: the caller's to report (OutputWriteError)
             raise DesignError("path", f"cannot write {target}: {exc.strerror or exc}") from None
         return target
 
@@ -202,6 +205,14 @@ class SimulationResult:
         )
 
         return plot_simulation(self, which)
+
+
+_CANNOT_WRITE_THERE = frozenset(
+    {errno.ENOENT, errno.EACCES, errno.EPERM, errno.EISDIR, errno.ENOTDIR, errno.EROFS}
+    | {errno.ENAMETOOLONG}
+)
+"""The errors of a path that cannot take a CSV at all (a `DesignError` naming it); others, a
+full disk first, are raised as they came."""
 
 
 @dataclass(frozen=True)

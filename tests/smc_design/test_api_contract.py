@@ -153,3 +153,19 @@ def test_a_pipeline_step_that_returns_no_summary_dict_names_the_step(tmp_path):
     report = run_pipeline(PENDULUM, tmp_path / "out", codegen=lambda design, folder: "done")
     step = {s.name: s for s in report.steps}["codegen"]
     assert not step.ok and "codegen: the step returned str" in step.error
+
+
+def test_a_full_disk_under_a_csv_is_not_taken_for_a_bad_path(tmp_path, monkeypatch):
+    """simulate --out on a full disk said "path: cannot write .simulation.csv.smc-tmp-...",
+    exit 2 (bad input), where the folder's own rule says --out: no space left, exit 1."""
+    import errno
+
+    result = smc_design.simulate(smc_design.load_design(PENDULUM))
+
+    def full(*args, **kwargs):
+        raise OSError(errno.ENOSPC, "No space left on device")
+
+    monkeypatch.setattr(np, "savetxt", full)
+    with pytest.raises(OSError) as caught:
+        result.to_csv(tmp_path / "run.csv")
+    assert not isinstance(caught.value, DesignError) and caught.value.errno == errno.ENOSPC

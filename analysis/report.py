@@ -22,7 +22,7 @@ import sympy
 from sympy.printing.mathml import MathMLPresentationPrinter
 
 import smc_design
-from smc_design.core import DesignError
+from smc_design.core import DesignError, raise_if_signalled
 from smc_design.figures import FIGURES, save_figure
 from smc_design.output import OutputFolder
 from smc_design.schema import as_design, parse_scenario
@@ -376,10 +376,13 @@ def run_pipeline(
             if isinstance(changed, smc_design.Design):
                 design = changed
         except Exception as exc:  # a failing step is reported in the report, not fatal
+            # unless it is a Ctrl-C or SIGTERM that CasADi turned into another exception
+            raise_if_signalled()
             step.ok = False
             step.error = f"{type(exc).__name__}: {exc}"
             step.summary.setdefault("traceback", traceback.format_exc(limit=3))
         step.seconds = time.perf_counter() - start
+        raise_if_signalled()  # one that CasADi swallowed: the run stops between its steps
         progress(
             f"run {design.name}: {name} {'done' if step.ok else 'FAILED: ' + step.error}"
             f" ({step.seconds:.1f} s)"

@@ -11,21 +11,24 @@ Examples
 (2, 2)
 """
 
-from . import _moved
-from .core.errors import CheckFailedError, DesignError, ToolchainError
-from .core.integrators import METHODS as INTEGRATORS
-from .models import ErrorModel, custom_model, unicycle
-from .models.plants import Plant, Tracking
-from .schema.design import Design, Surface, load_design
-from .schema.scenario import Scenario, parse_scenario
-from .schema.sources import BUILTIN_DESIGNS, builtin_designs
-from .simulation.loop import ClosedLoop, SimulationError, SimulationResult, simulate
-from .simulation.metrics import METRIC_NAMES, compute_metrics
-from .synthesis.derivation import derive_law, singular_factors, surface_rates
-from .synthesis.law import ControlLaw, VectorizedLaw, Verification
-from .synthesis.reaching import REACHING_LAWS, ReachingLaw
-from .synthesis.smoothing import SMOOTHING_KINDS, Smoothing
-from .synthesis.states import ControllerState
+from ._startup import interrupted_quietly
+
+with interrupted_quietly():  # smc-design's own start: a Ctrl-C in it is one line
+    from . import _moved
+    from .core.errors import CheckFailedError, DesignError, ToolchainError
+    from .core.integrators import METHODS as INTEGRATORS
+    from .models import ErrorModel, custom_model, unicycle
+    from .models.plants import Plant, Tracking
+    from .schema.design import Design, Surface, load_design
+    from .schema.scenario import Scenario, parse_scenario
+    from .schema.sources import BUILTIN_DESIGNS, builtin_designs
+    from .simulation.loop import ClosedLoop, SimulationError, SimulationResult, simulate
+    from .simulation.metrics import METRIC_NAMES, compute_metrics
+    from .synthesis.derivation import derive_law, singular_factors, surface_rates
+    from .synthesis.law import ControlLaw, VectorizedLaw, Verification
+    from .synthesis.reaching import REACHING_LAWS, ReachingLaw
+    from .synthesis.smoothing import SMOOTHING_KINDS, Smoothing
+    from .synthesis.states import ControllerState
 
 # Imported on first use (PEP 562): `smc-design simulate` starts without the batch runners and
 # the tuner.

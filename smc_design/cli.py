@@ -22,7 +22,16 @@ from functools import partial
 from pathlib import Path
 from typing import Any, NoReturn
 
-from .core.errors import CheckFailedError, DesignError, OutputWriteError, ToolchainError
+from .core.errors import (
+    CheckFailedError,
+    DesignError,
+    OutputWriteError,
+    Terminated,
+    ToolchainError,
+    forget_signals,
+    note_signal,
+    raise_if_signalled,
+)
 from .output.files import OutputConflictError, OutputFolder
 from .simulation.loop import SimulationError
 
@@ -1049,27 +1058,37 @@ def _stdout_to_devnull() -> None:
         os.close(devnull)
 
 
-class _Terminated(BaseException):
-    """SIGTERM (``timeout``, a job scheduler, ``kill``): unwound like Ctrl-C, so a tool the
-    toolkit runs in its own process group is killed with it and temporaries are removed."""
-
-
 @contextlib.contextmanager
 def _terminated_as_exception() -> Any:
-    """Within the block, SIGTERM raises `_Terminated` (only in the main thread, where Python
-    runs signal handlers; the previous handler comes back after)."""
+    """Within the block, SIGTERM (``timeout``, a job scheduler, ``kill``) raises `Terminated`
+    and Ctrl-C `KeyboardInterrupt`, each noted first (`note_signal`): unwound alike, so a tool
+    the toolkit runs in its own process group is killed with it and temporaries are removed,
+    and one that a C extension swallowed or turned into another exception is still known
+    (only in the main thread, where Python runs signal handlers; the previous handlers come
+    back after)."""
     if threading.current_thread() is not threading.main_thread():
         yield
         return
 
     def terminate(signum: int, frame: Any) -> None:
-        raise _Terminated
+        note_signal(signum)
+        raise Terminated
 
+    def interrupt(signum: int, frame: Any) -> None:
+        note_signal(signum)
+        raise KeyboardInterrupt
+
+    forget_signals()
     previous = signal.signal(signal.SIGTERM, terminate)
+    before = signal.getsignal(signal.SIGINT)
+    if before is signal.default_int_handler:  # an ignored SIGINT (a background job) stays so
+        signal.signal(signal.SIGINT, interrupt)
     try:
         yield
     finally:
         signal.signal(signal.SIGTERM, previous)
+        if before is signal.default_int_handler:
+            signal.signal(signal.SIGINT, before)
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -1086,7 +1105,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         with _terminated_as_exception():
             code = _dispatch(argv)
             return code
-    except _Terminated:
+    except Terminated:
         print("smc-design: terminated", file=sys.stderr)
         return code
     finally:
@@ -1109,7 +1128,15 @@ def _dispatch(argv: Sequence[str] | None) -> int:
             # numpy's overflow/invalid notes on a run that diverged say nothing the one-line
             # error does not: only the toolkit's own warnings reach the user
             warnings.filterwarnings("ignore", category=RuntimeWarning)
-            return handler(args)
+            try:
+                code = handler(args)
+            except Exception:
+                # a Ctrl-C or SIGTERM that CasADi turned into NotImplementedError or
+                # ImportError (its overload resolution, an import it was in) is the signal
+                raise_if_signalled()
+                raise
+            raise_if_signalled()  # one it swallowed: the command went on; it is still one
+            return code
     except DesignError as exc:
         return fail(EXIT_BAD_INPUT, _as_flags(exc))
     except OutputWriteError as exc:  # a full disk: nothing half-written, run again later
@@ -1129,6 +1156,7 @@ def _dispatch(argv: Sequence[str] | None) -> int:
         if os.environ.get("SMC_DESIGN_DEBUG"):
             raise
         message = f"{type(exc).__name__}: {exc} (set SMC_DESIGN_DEBUG=1 for a traceback)"
+        message = " ".join(message.split())  # one line (CasADi's errors hold several)
         line = f"smc-design: internal error: {message}"
         return fail(EXIT_FAILURE, message, line=line, kind="internal error")
 

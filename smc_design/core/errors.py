@@ -3,13 +3,17 @@
 `DesignError` for input the toolkit refuses, `ToolchainError` for a tool it needs that is
 missing or failed, `CheckFailedError` for a check of its own output that failed,
 `OutputWriteError` for an output file the system would not let it write (a full disk).
-Anything else is an internal error.
+Anything else is an internal error. And `Terminated`, SIGTERM raised as Ctrl-C raises
+`KeyboardInterrupt`, with the signals a command was sent noted (`note_signal`), so that one
+a C extension swallowed or turned into another exception is still taken for what it was
+(`raise_if_signalled`).
 """
 
 from __future__ import annotations
 
 import contextlib
 import os
+import signal
 import sys
 from collections.abc import Iterable, Mapping
 from pathlib import Path
@@ -19,10 +23,66 @@ __all__ = [
     "CheckFailedError",
     "DesignError",
     "OutputWriteError",
+    "Terminated",
     "ToolchainError",
     "caller_stacklevel",
+    "forget_signals",
+    "note_signal",
+    "raise_if_signalled",
     "reject_unknown_keys",
+    "signalled",
 ]
+
+
+class Terminated(BaseException):
+    """SIGTERM (``timeout``, a job scheduler, ``kill``), raised where Python noticed it: a
+    `BaseException`, as `KeyboardInterrupt`, so that no handler of errors takes it."""
+
+
+_NOTED: list[int] = []
+
+
+def note_signal(number: int) -> None:
+    """Note that the process was sent signal ``number`` (a signal handler's first act)."""
+    _NOTED.append(number)
+
+
+def signalled() -> int | None:
+    """The first signal noted since `forget_signals`, or None.
+
+    Examples
+    --------
+    >>> forget_signals(); signalled() is None
+    True
+    """
+    return _NOTED[0] if _NOTED else None
+
+
+def forget_signals() -> None:
+    """Forget the noted signals (a command's start)."""
+    _NOTED.clear()
+
+
+def raise_if_signalled() -> None:
+    """Raise `Terminated` (SIGTERM) or `KeyboardInterrupt` (another signal) if one was noted:
+    the interrupt that a C extension caught (CasADi's overload resolution took it for a type
+    mismatch and went on, or raised NotImplementedError or ImportError in its place).
+
+    Examples
+    --------
+    >>> forget_signals(); note_signal(signal.SIGTERM)
+    >>> try:
+    ...     raise_if_signalled()
+    ... except Terminated:
+    ...     print("terminated")
+    terminated
+    >>> forget_signals()
+    """
+    number = signalled()
+    if number == signal.SIGTERM:
+        raise Terminated
+    if number is not None:
+        raise KeyboardInterrupt
 
 
 class DesignError(ValueError):

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import signal
 import subprocess
 import sys
 
@@ -209,3 +210,85 @@ def test_tune_says_diverged_for_a_run_without_any_metric():
     assert _settled(diverged) == "diverged"
     assert _settled(ran) == "not converged"
     assert _settled({**ran, "convergence_time": 1.25}) == "1.250 s"
+
+
+def _handler_that(monkeypatch, what):
+    """Make `derive` do ``what`` (a callable of the parsed arguments) instead of its work."""
+    from smc_design import cli
+
+    build = cli._build_parser
+
+    def parser():
+        built = build()
+        derive = built._subparsers._group_actions[0].choices["derive"]
+        derive.set_defaults(handler=what)
+        return built
+
+    monkeypatch.setattr(cli, "_build_parser", parser)
+
+
+@pytest.mark.parametrize(
+    ("number", "code", "line"),
+    [(signal.SIGINT, 130, "interrupted"), (signal.SIGTERM, 143, "terminated")],
+)
+def test_a_signal_that_casadi_turned_into_another_error_is_the_signal(
+    monkeypatch, capsys, number, code, line
+):
+    """SWIG's overload resolution took a Ctrl-C for a type mismatch: "internal error:
+    NotImplementedError: Wrong number or type of arguments for function 'Function_call'",
+    exit 1, or a run that went on and exited 0."""
+    from smc_design.core import note_signal
+
+    def swallowed_then_failed(args):
+        note_signal(number)
+        raise NotImplementedError("Wrong number or type of arguments for function 'Function_call'")
+
+    _handler_that(monkeypatch, swallowed_then_failed)
+    assert main(["derive", "paper_nsmc"]) == code
+    assert capsys.readouterr().err.strip().endswith(f"smc-design: {line}")
+
+    def swallowed(args):
+        note_signal(number)
+        return 0
+
+    _handler_that(monkeypatch, swallowed)
+    assert main(["derive", "paper_nsmc"]) == code
+    assert main(["derive", "paper_nsmc", "--json"]) == code  # the next command starts afresh
+    from smc_design.core import signalled
+
+    _handler_that(monkeypatch, lambda args: 0)
+    assert main(["derive", "paper_nsmc"]) == 0 and signalled() is None
+
+
+def test_a_pipeline_step_failing_under_a_signal_stops_the_run_without_a_report(tmp_path):
+    import smc_design
+    from analysis.report import run_pipeline
+    from smc_design.core import Terminated, forget_signals, note_signal
+
+    def codegen(design, folder):
+        note_signal(signal.SIGTERM)
+        raise NotImplementedError("Wrong number or type of arguments")
+
+    forget_signals()
+    try:
+        with pytest.raises(Terminated):
+            run_pipeline(smc_design.load_design("paper_bsmc"), tmp_path / "out", codegen=codegen)
+    finally:
+        forget_signals()
+    assert not (tmp_path / "out" / "report.md").exists()
+
+
+def test_a_ctrl_c_while_the_command_line_loads_is_one_line(monkeypatch, capsys):
+    """A Ctrl-C 0.7 s after `smc-design run` started printed Python's traceback of the
+    import it stopped."""
+    from smc_design._startup import interrupted_quietly
+
+    monkeypatch.setattr(sys, "argv", ["/usr/local/bin/smc-design", "run", "paper_nsmc"])
+    with pytest.raises(SystemExit) as caught, interrupted_quietly():
+        raise KeyboardInterrupt
+    assert caught.value.code == 130
+    assert capsys.readouterr().err == "smc-design: interrupted\n"
+    monkeypatch.setattr(sys, "argv", ["my_script.py"])  # a user's script: as it came
+    monkeypatch.setattr(sys, "orig_argv", ["python", "my_script.py"], raising=False)
+    with pytest.raises(KeyboardInterrupt), interrupted_quietly():
+        raise KeyboardInterrupt

@@ -306,8 +306,32 @@ def load_design_document(
         raise DesignError(field, f"{shown}: {exc}") from None
 
 
+MAX_KEY_PARTS = 64
+"""The most parts a dotted key or table header may have (``a.b.c`` has 3): tomllib takes
+time and memory quadratic in them (a 120 kB line of 60,000 parts took 82 s and 21 GB)."""
+
+
+_KEY_PART = r"""(?:[A-Za-z0-9_-]+|"[^"\n]*"|'[^'\n]*')"""
+_DOTTED = re.compile(rf"{_KEY_PART}(?:[ \t]*\.[ \t]*{_KEY_PART})+")  # linear: no nested choice
+
+
+def _refuse_long_dotted_keys(text: str, origin: DesignSource) -> None:
+    """Refuse, before the TOML parser sees it, a dotted key (bare or quoted parts, in a
+    table, a header or an inline table) of more than `MAX_KEY_PARTS` parts; one pass over
+    the text (a sentence of as many dotted words is refused too: no design has one)."""
+    for chain in _DOTTED.finditer(text):
+        parts = chain.group().count(".") + 1
+        if parts > MAX_KEY_PARTS:
+            line = text.count("\n", 0, chain.start()) + 1
+            raise DesignError(
+                "design",
+                f"{origin}: line {line}: a dotted key of {parts} parts (at most {MAX_KEY_PARTS})",
+            )
+
+
 def _read_document(source: str | os.PathLike[str]) -> tuple[dict[str, Any], DesignSource]:
     text, origin = read_source(source)
+    _refuse_long_dotted_keys(text, origin)
     try:
         return tomllib.loads(text), origin
     except tomllib.TOMLDecodeError as exc:

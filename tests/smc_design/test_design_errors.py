@@ -913,3 +913,32 @@ def test_an_outer_parameter_named_like_a_cascade_name_is_blamed_on_the_outer_des
     (tmp_path / "robot.toml").write_text(robot)
     with pytest.raises(smc_design.DesignError, match=r"^outer.design: its parameter 'tau_R'"):
         smc_design.load_design(str(tmp_path / "robot.toml"))
+
+
+@pytest.mark.parametrize(
+    "line",
+    [
+        ".".join(["a"] * 5000) + " = 1",  # a bare dotted key
+        ".".join(['"a"'] * 5000) + " = 1",  # quoted parts
+        "x = {" + " . ".join(["a"] * 5000) + " = 1}",  # inside an inline table, spaced
+        "[" + ".".join(["a"] * 5000) + "]",  # a table header
+    ],
+)
+def test_a_dotted_key_of_thousands_of_parts_is_refused_before_the_toml_parser(tmp_path, line):
+    """tomllib takes time and memory quadratic in a key's parts: 60,000 of them (a 120 kB
+    file, within the size limit) took 82 s and 21 GB."""
+    path = tmp_path / "d.toml"
+    path.write_text(f'name = "d"\n[parameters]\n{line}\n')
+    with pytest.raises(smc_design.DesignError, match=r"line 3: a dotted key of 5000 parts"):
+        smc_design.load_design(path)
+
+
+def test_dotted_keys_of_a_few_parts_still_read(tmp_path):
+    text = (
+        'name = "d"\nmodel.builtin = "unicycle"\n'
+        '[[surfaces]]\nexpr = "theta_e"\nreaching.law = "constant"\nreaching.k = 2\n'
+        '[[surfaces]]\nexpr = "x_e"\nreaching = { law = "exponential", k = 1, q = 2 }\n'
+    )
+    path = tmp_path / "d.toml"
+    path.write_text(text)
+    assert smc_design.load_design(path).surfaces[0].reaching.name == "constant"

@@ -550,10 +550,15 @@ def _cmd_run(args: argparse.Namespace) -> int:
 
         pil_scenario(design, args.target, "float", args.pil_duration, "pil_duration")
     out = _opened(OutputFolder(args.out, force=args.force))
-    for real in ("double", "float"):  # the C packages of an earlier run, checked before work
-        if (out.path / "c" / real).is_dir():
-            out.folder("c").folder(real).check(package_files(design.name))
-    if args.target is not None and (out.path / "pil").is_dir():
+    # the C packages of an earlier run, checked before work; and whatever stands at c/,
+    # c/double, c/float, pil/ (a link, a file) refused now, not after the steps (lexists:
+    # a link is there even when it leads nowhere)
+    if os.path.lexists(out.path / "c"):
+        c = out.folder("c")
+        for real in ("double", "float"):
+            if os.path.lexists(out.path / "c" / real):
+                c.folder(real).check(package_files(design.name))
+    if args.target is not None and os.path.lexists(out.path / "pil"):
         from codegen.pil import PIL_FILES
 
         out.folder("pil").check(PIL_FILES)

@@ -621,3 +621,23 @@ def test_a_kill_after_the_package_waits_for_the_fmu_built_from_it(tmp_path, monk
     assert main(["codegen", str(design), "--target", "fmu", "--out", str(out)]) == 143
     assert (out / "paper_nsmc.fmu").read_bytes() != old_fmu  # the new one, with the package
     assert '"k1": 12' in (out / "paper_nsmc.json").read_text()
+
+
+@pytest.mark.parametrize("what", ["link", "file"])
+def test_run_refuses_what_stands_at_its_c_folders_before_any_step(tmp_path, capsys, what):
+    """A link at c/ or a file at c/double was found only by the codegen step, after every
+    other step had run: exit 1 and a report saying codegen FAILED."""
+    out = tmp_path / "out"
+    if what == "link":
+        (tmp_path / "elsewhere").mkdir()
+        out.mkdir()
+        (out / "c").symlink_to(tmp_path / "elsewhere")
+    else:
+        (out / "c").mkdir(parents=True)
+        (out / "c" / "double").write_text("mine")
+    assert main(["run", "paper_nsmc", "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert "symbolic link" in err or "exists and is not a folder" in err
+    assert not (out / "report.md").exists()
+    if what == "link":
+        assert not list((tmp_path / "elsewhere").iterdir())

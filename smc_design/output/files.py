@@ -1050,23 +1050,24 @@ class OutputFolder:
         came between two renames left a package half old, half new, and the file renamed
         just before it out of the record, so the next run refused it. A file whose rename
         failed keeps both stamps (it stands there old or new, as the failure left it)."""
-        for item in staged:  # all checked again before the first rename
-            self._still_there(folder, item.checked)
-        before = self._read_record(folder)
-        pending = {i.name: (*before.get(i.name, ()), i.stamp) for i in staged}
-        self._write_record(folder, {**before, **pending})
-        done: dict[str, tuple[_Stamp, ...]] = {}
-        held = _hold_signals()
-        try:
-            for item in staged:
-                with self._translated(item.name):
-                    self._put(folder, item)
-                done[item.name] = (item.stamp,)
-                self._note_written(item.name)
-        finally:
-            with contextlib.suppress(OSError, DesignError):  # the pending record vouches
-                self._write_record(folder, {**before, **pending, **done})
-            _release_signals(held)
+        with _folder_locked(folder):
+            for item in staged:  # all checked again before the first rename
+                self._still_there(folder, item.checked)
+            before = self._read_record(folder)
+            pending = {i.name: (*before.get(i.name, ()), i.stamp) for i in staged}
+            self._write_record(folder, {**before, **pending})
+            done: dict[str, tuple[_Stamp, ...]] = {}
+            held = _hold_signals()
+            try:
+                for item in staged:
+                    with self._translated(item.name):
+                        self._put(folder, item)
+                    done[item.name] = (item.stamp,)
+                    self._note_written(item.name)
+            finally:
+                with contextlib.suppress(OSError, DesignError):  # the pending record vouches
+                    self._write_record(folder, {**before, **pending, **done})
+                _release_signals(held)
 
     def _put(self, folder: int, item: _Staged) -> None:
         """Rename one staged file into place: over the file checked, or onto a free name."""
@@ -1081,6 +1082,22 @@ class OutputFolder:
     def _note_written(self, name: str) -> None:
         if self.path / name not in self.written:
             self.written.append(self.path / name)
+
+
+@contextlib.contextmanager
+def _folder_locked(folder: int) -> Iterator[None]:
+    """The folder open as ``folder`` locked (advisory ``flock``, exclusive) for one commit:
+    two writers into one folder read, change and write its record in turn (one had written
+    its own over the other's entries, and the next run refused a file the toolkit wrote).
+    A system that cannot lock a folder commits unlocked, as before."""
+    # a descriptor of its own: a lock belongs to an open file, which a dup would share
+    handle = os.open(".", _FOLDER_FLAGS, dir_fd=folder)
+    try:
+        with contextlib.suppress(OSError):
+            fcntl.flock(handle, fcntl.LOCK_EX)
+        yield
+    finally:
+        os.close(handle)  # and the lock with it
 
 
 def _seal(folder: int, temporary: _Temporary) -> _Stamp:

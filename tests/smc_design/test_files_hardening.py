@@ -641,3 +641,35 @@ def test_run_refuses_what_stands_at_its_c_folders_before_any_step(tmp_path, caps
     assert not (out / "report.md").exists()
     if what == "link":
         assert not list((tmp_path / "elsewhere").iterdir())
+
+
+RECORD_RACER = textwrap.dedent(
+    """
+    import sys
+    from smc_design.output.files import OutputFolder
+
+    folder = OutputFolder(sys.argv[1])
+    for i in range(150):
+        folder.write_text(sys.argv[2] + ".txt", sys.argv[2] + " " + str(i) + "\\n")
+    """
+)
+
+
+def test_two_writers_into_one_folder_keep_each_others_record(tmp_path):
+    """The record was read, changed and written without a lock: one writer's entries were
+    written over by the other's, and the next write of a file the toolkit had written was
+    refused as the user's."""
+    out = tmp_path / "out"
+    out.mkdir()
+    writers = [
+        subprocess.Popen(
+            [sys.executable, "-c", RECORD_RACER, str(out), tag],
+            cwd=Path(smc_design.__file__).parent.parent,
+            stderr=subprocess.PIPE,
+        )
+        for tag in ("a", "b")
+    ]
+    errors = [w.communicate()[1].decode() for w in writers]
+    assert [w.returncode for w in writers] == [0, 0], errors
+    OutputFolder(out).write_text("a.txt", "again")  # still the toolkit's own: not refused
+    OutputFolder(out).write_text("b.txt", "again")

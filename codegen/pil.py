@@ -476,7 +476,10 @@ def pil_scenario(
             f"{duration!r} s is longer than the scenario (scenario.duration ="
             f" {scenario.duration:g} s)",
         )
-    return scenario.replace(duration=float(duration))
+    try:
+        return scenario.replace(duration=float(duration))
+    except DesignError as exc:  # a duration the scenario cannot take is the argument's fault
+        raise DesignError(field_name, f"{exc.reason} (the scenario's)") from None
 
 
 def pil(

@@ -300,12 +300,13 @@ def parse_expression(source: object, field: str, context: ExpressionContext) -> 
     try:
         with warnings.catch_warnings():  # "invalid decimal literal" and the like: the parse
             warnings.simplefilter("ignore")  # itself decides, in one line
-            tree = ast.parse(source.strip(), mode="eval")
+            text = source.strip()
+            tree = ast.parse(text, mode="eval")
     except SyntaxError as exc:
         raise DesignError(field, f"invalid expression ({exc.msg})") from None
     except (RecursionError, MemoryError, ValueError):
         raise DesignError(field, "expression nested too deeply") from None
-    expr = _Translator(field, context).visit(tree.body, 0)
+    expr = _Translator(field, context, text).visit(tree.body, 0)
     if tree_depth(expr) > MAX_TREE_DEPTH:
         raise DesignError(
             field, f"expression nested more than {MAX_TREE_DEPTH} deep (as a formula tree)"
@@ -397,10 +398,18 @@ def _shown_constant(expr: sympy.Expr) -> str:
     return text if len(text) <= 60 else text[:57] + "..."
 
 
+def _nonzero_literal(source: str, node: ast.Constant) -> bool:
+    """Whether the literal of ``node`` in ``source`` writes a nonzero number (``1e-400``,
+    which a double holds as 0)."""
+    text = ast.get_source_segment(source, node) or ""
+    return any(c in "123456789" for c in text.lower().split("e")[0])
+
+
 class _Translator:
-    def __init__(self, field: str, context: ExpressionContext) -> None:
+    def __init__(self, field: str, context: ExpressionContext, source: str = "") -> None:
         self.field = field
         self.context = context
+        self.source = source
         self.calls = 0  # the calls open around the node being read (their nesting)
         self.signed_powers = 0  # the sig() and rsig() calls open around it
         self.total_calls = 0  # every call read so far
@@ -427,6 +436,8 @@ class _Translator:
             return sympy.Integer(value)
         if not math.isfinite(value):
             raise self.fail("number is not finite")
+        if value == 0 and _nonzero_literal(self.source, node):
+            raise self.fail("number is below a double's smallest (it would be 0)")
         return sympy.Float(value)
 
     def visit_Name(self, node: ast.Name, depth: int) -> sympy.Expr:

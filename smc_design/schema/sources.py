@@ -113,6 +113,8 @@ def read_source(source: str | os.PathLike[str]) -> tuple[str, DesignSource]:
 
 
 def _read_source(name: str) -> tuple[str, DesignSource]:
+    if not name.strip():  # Path("") is the working folder
+        raise DesignError("design", "empty: name a design file or a built-in design")
     file = Path(name)
     if name in BUILTIN_DESIGNS:
         if file.is_file():  # the built-in was read in its place, silently

@@ -1041,6 +1041,9 @@ def robustness(
     seed = whole_number(uncertainty.seed if seed is None else seed, "seed", 0)
     chunk = whole_number(chunk, "chunk", 1)
     _check_work(samples, runner.scenario.steps, where)
+    if scheduler is not None and (not isinstance(scheduler, str) or not scheduler.strip()):
+        # an empty address ran the study here, as if none had been given
+        raise DesignError("scheduler", f"{scheduler!r}: give the address host:port (or none)")
     address = scheduler or os.environ.get("DASK_SCHEDULER_ADDRESS") or None
     spec = StudySpec(_document_copy(design), seed, compiled, controller)
     results: list[dict] = []

@@ -292,3 +292,35 @@ def test_a_ctrl_c_while_the_command_line_loads_is_one_line(monkeypatch, capsys):
     monkeypatch.setattr(sys, "orig_argv", ["python", "my_script.py"], raising=False)
     with pytest.raises(KeyboardInterrupt), interrupted_quietly():
         raise KeyboardInterrupt
+
+
+@pytest.mark.parametrize(
+    ("argv", "words"),
+    [
+        (["derive", ""], "design: empty: name a design file"),  # was "is a folder"
+        (["robust", "paper_nsmc", "--scheduler", "", "--samples", "5"], "--scheduler: ''"),
+        (
+            ["pil", "paper_nsmc", "--target", "host", "--duration", "1e-9"],
+            "--duration: 1e-09 s is not a whole number of dt",  # was scenario.duration
+        ),
+    ],
+)
+def test_arguments_are_blamed_by_their_own_names(argv, words, capsys):
+    assert main(argv) == 2
+    assert words in capsys.readouterr().err
+
+
+def test_a_literal_below_a_doubles_smallest_is_refused_not_read_as_zero():
+    import smc_design
+    from smc_design.core import DesignError
+
+    design = {
+        "name": "tiny",
+        "model": {"builtin": "unicycle"},
+        "surfaces": [
+            {"expr": "theta_e + 1e-400*x_e", "reaching": {"law": "constant", "k": 1}},
+            {"expr": "x_e", "reaching": {"law": "constant", "k": 1}},
+        ],
+    }
+    with pytest.raises(DesignError, match="below a double's smallest"):
+        smc_design.load_design(design)

@@ -1117,6 +1117,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         if code != EXIT_OK:
             _remove_unused_folders()
         _OPENED.clear()
+        forget_signals()  # a later call in this process (a notebook's) starts afresh
 
 
 def _dispatch(argv: Sequence[str] | None) -> int:

@@ -849,6 +849,7 @@ class OutputFolder:
         child = object.__new__(OutputFolder)
         child.field, child.force, child.path = self.field, self.force, self.path / name
         child.owner = self.owner
+        child.created = []  # only the folder the caller named removes what it made
         child.written = self.written
         child._root, child._parts = self._root, (*self._parts, name)
         child._warned = False

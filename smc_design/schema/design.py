@@ -311,8 +311,17 @@ MAX_KEY_PARTS = 64
 time and memory quadratic in them (a 120 kB line of 60,000 parts took 82 s and 21 GB)."""
 
 
-_KEY_PART = r"""(?:[A-Za-z0-9_-]+|"[^"\n]*"|'[^'\n]*')"""
-_DOTTED = re.compile(rf"{_KEY_PART}(?:[ \t]*\.[ \t]*{_KEY_PART})+")  # linear: no nested choice
+def _key_part(name: str) -> str:
+    """A bare or quoted key part. The bare word is matched whole and never given back (an
+    atomic group: a lookahead then its backreference, for Python 3.10), and a match starts
+    only at a word's start: otherwise a long word without a dot cost its length squared."""
+    bare = rf"(?=(?P<{name}>[A-Za-z0-9_-]+))(?P={name})"
+    return rf"""(?:{bare}|"[^"\n]*"|'[^'\n]*')"""
+
+
+_DOTTED = re.compile(
+    rf"(?<![A-Za-z0-9_-]){_key_part('first')}(?:[ \t]*\.[ \t]*{_key_part('next')})+"
+)
 
 
 def _refuse_long_dotted_keys(text: str, origin: DesignSource) -> None:

@@ -8,13 +8,14 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
+import numpy as np
 import sympy
 
 from ..core.errors import DesignError, reject_unknown_keys
 from ..core.expressions import ExpressionContext, parse_condition, parse_expression
 from ..core.integrators import METHODS
 from ..core.names import symbol
-from ..core.numbers import finite_number
+from ..core.numbers import finite_number, plain_number
 from ..models import ErrorModel
 
 __all__ = ["INITIAL_KEYS", "MAX_STEPS", "RTOL_RANGE", "SCENARIO_KEYS", "Scenario", "parse_scenario"]
@@ -284,23 +285,18 @@ def _checked(scenario: Scenario, before: Scenario, where: str = "scenario") -> S
     _timing(scenario.duration, scenario.dt, where)
     if scenario.sample_time is not None:
         _sample_time(scenario.sample_time, scenario.dt, scenario.duration, f"{where}.sample_time")
+    initial = {}
     for key, vector in scenario.initial.items():
         length = len(before.initial[key]) if key in before.initial else None
-        if not isinstance(vector, (list, tuple)) or length not in (None, len(vector)):
+        values = list(vector) if np.ndim(vector) == 1 else None  # a list, tuple or array
+        if values is None or length not in (None, len(values)):
             raise DesignError(f"{where}.{key}", f"expected a list of {length or 'some'} numbers")
-        [finite_number(v, f"{where}.{key}[{i}]") for i, v in enumerate(vector)]
+        initial[key] = _vector(values, len(values), f"{where}.{key}")
     for key, pair in scenario.limits.items():
-        low, high = _vector(list(pair), 2, f"{where}.limits.{key}")
-        if not low < high:
-            raise DesignError(
-                f"{where}.limits.{key}", f"lower limit {low:g} is not below upper limit {high:g}"
-            )
+        _limit_pair(list(pair), f"{where}.limits.{key}")
     for key, sigma in scenario.noise.items():
-        if not finite_number(sigma, f"{where}.noise.std.{key}") >= 0:
-            raise DesignError(f"{where}.noise.std.{key}", "must be >= 0")
-    seed = scenario.noise_seed
-    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
-        raise DesignError(f"{where}.noise.seed", "expected a non-negative integer")
+        _noise_level(sigma, f"{where}.noise.std.{key}")
+    _noise_seed(scenario.noise_seed, f"{where}.noise.seed")
     table = {"integrator": scenario.integrator}
     if METHODS.get(scenario.integrator) is not None and METHODS[scenario.integrator].adaptive:
         table.update(rtol=scenario.rtol, atol=scenario.atol)
@@ -312,7 +308,7 @@ def _checked(scenario: Scenario, before: Scenario, where: str = "scenario") -> S
                     f"{where}.{group}.{key}",
                     f"expected a sympy expression, got {type(expr).__name__}",
                 )
-    return scenario
+    return dataclasses.replace(scenario, initial=initial)  # tuples, as parse_scenario gives
 
 
 def _fail_when(value: Any, model: ErrorModel, field: str) -> dict[str, sympy.Expr]:
@@ -416,12 +412,7 @@ def _limits(table: Any, model: ErrorModel, field: str) -> dict[str, tuple[float,
             raise DesignError(
                 f"{field}.{key}", f"unknown input (one of: {', '.join(model.input_names)})"
             )
-        low, high = _vector(pair, 2, f"{field}.{key}")
-        if not low < high:
-            raise DesignError(
-                f"{field}.{key}", f"lower limit {low:g} is not below upper limit {high:g}"
-            )
-        limits[key] = (low, high)
+        limits[key] = _limit_pair(pair, f"{field}.{key}")
     return limits
 
 
@@ -445,9 +436,7 @@ def _noise(table: Any, model: ErrorModel, field: str) -> tuple[dict[str, float],
     for key in table:
         if key not in ("std", "seed"):
             raise DesignError(f"{field}.{key}", "unknown key (allowed: seed, std)")
-    seed = table.get("seed", 0)
-    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
-        raise DesignError(f"{field}.seed", "expected a non-negative integer")
+    seed = _noise_seed(table.get("seed", 0), f"{field}.seed")
     std = table.get("std", {})
     if not isinstance(std, Mapping):
         raise DesignError(f"{field}.std", "expected a table {state = sigma}")
@@ -457,8 +446,29 @@ def _noise(table: Any, model: ErrorModel, field: str) -> tuple[dict[str, float],
             raise DesignError(
                 f"{field}.std.{key}", f"unknown state (one of: {', '.join(model.state_names)})"
             )
-        sigma = finite_number(value, f"{field}.std.{key}")
-        if sigma < 0:
-            raise DesignError(f"{field}.std.{key}", "must be >= 0")
-        out[key] = sigma
+        out[key] = _noise_level(value, f"{field}.std.{key}")
     return out, seed
+
+
+def _limit_pair(pair: Any, field: str) -> tuple[float, float]:
+    """An actuator's [low, high]: two finite numbers, low below high."""
+    low, high = _vector(pair, 2, field)
+    if not low < high:
+        raise DesignError(field, f"lower limit {low:g} is not below upper limit {high:g}")
+    return low, high
+
+
+def _noise_level(value: Any, field: str) -> float:
+    """A noise standard deviation: a finite number >= 0."""
+    sigma = finite_number(value, field)
+    if sigma < 0:
+        raise DesignError(field, "must be >= 0")
+    return sigma
+
+
+def _noise_seed(value: Any, field: str) -> int:
+    """A noise seed: an integer >= 0 (numpy's too)."""
+    value = plain_number(value)
+    if isinstance(value, bool) or not isinstance(value, int) or value < 0:
+        raise DesignError(field, "expected a non-negative integer")
+    return value

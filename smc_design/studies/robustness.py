@@ -33,7 +33,7 @@ from typing import Any
 
 import numpy as np
 
-from ..core.errors import DesignError
+from ..core.errors import DesignError, forget_signals
 from ..core.numbers import plain_number, whole_number
 from ..output.files import OutputFolder
 from ..output.toml_writer import toml_document
@@ -1075,6 +1075,8 @@ def robustness(
         if interrupted:
             raise KeyboardInterrupt
         raise DesignError("samples", "no sample ran")  # pragma: no cover
+    if interrupted:
+        forget_signals()  # handled: the finished samples are the result
     merged = _merge(results)
     divergences = {}
     if controller is None:  # the replay of a sample is the Python law's

@@ -30,7 +30,7 @@ import tomlkit
 from tomlkit.exceptions import ParseError
 from tomlkit.items import InlineTable, Item
 
-from ..core.errors import DesignError
+from ..core.errors import DesignError, forget_signals
 from ..core.integrators import METHODS as INTEGRATORS
 from ..core.numbers import finite_number, plain_number
 from ..models.plants import Plant
@@ -723,6 +723,7 @@ def tune(
             )
     except KeyboardInterrupt:
         interrupted = True
+        forget_signals()  # handled here: the best so far is the result, not an interruption
     except _BudgetSpentError:  # inside a generation: the best of what was evaluated in full
         ended[0] = True
     objective.deadline = None

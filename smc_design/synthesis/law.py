@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any
@@ -403,7 +404,8 @@ class ControlLaw:
             except OverflowError:
                 raise DesignError(
                     f"values.{name}",
-                    f"an integer of {len(str(abs(value)))} digits is beyond a double's range",
+                    f"an integer of about {int(abs(value).bit_length() * math.log10(2)) + 1}"
+                    " digits is beyond a double's range",
                 ) from None
         signals = self.signal_names
         known = set(signals) | set(self.reference_names) | set(self.parameters)

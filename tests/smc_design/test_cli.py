@@ -324,3 +324,35 @@ def test_a_literal_below_a_doubles_smallest_is_refused_not_read_as_zero():
     }
     with pytest.raises(DesignError, match="below a double's smallest"):
         smc_design.load_design(design)
+
+
+def test_a_ctrl_c_that_tune_handles_ends_with_code_0(tmp_path, monkeypatch, capsys):
+    """Tuning keeps the best design on Ctrl-C and exits 0, as documented; the noted signal
+    made the command line raise it again (exit 130, a second 'interrupted' line)."""
+    import os
+
+    from smc_design import cli
+
+    def press(self, fraction, best, runs):  # the event: the first generation reported
+        os.kill(os.getpid(), signal.SIGINT)
+
+    monkeypatch.setattr(cli._ProgressBar, "update", press)
+    out = tmp_path / "tuned.toml"
+    assert main(["tune", "paper_nsmc", "--generations", "3", "--seed", "1", "--out", str(out)]) == 0
+    shown = capsys.readouterr()
+    assert "interrupted; wrote the best design found so far" in shown.out
+    assert "smc-design: interrupted" not in shown.err and out.is_file()
+
+
+def test_a_noted_signal_does_not_outlive_the_command(monkeypatch):
+    """A notebook that ran one interrupted command had every later run_pipeline() raise
+    KeyboardInterrupt, no key pressed."""
+    from smc_design.core import note_signal, signalled
+
+    def swallowed(args):
+        note_signal(signal.SIGINT)
+        return 0
+
+    _handler_that(monkeypatch, swallowed)
+    assert main(["derive", "paper_nsmc"]) == 130
+    assert signalled() is None

@@ -942,3 +942,17 @@ def test_dotted_keys_of_a_few_parts_still_read(tmp_path):
     path = tmp_path / "d.toml"
     path.write_text(text)
     assert smc_design.load_design(path).surfaces[0].reaching.name == "constant"
+
+
+def test_a_long_word_in_a_design_is_read_in_one_pass(tmp_path):
+    """The first form of the dotted-key check restarted at every character of a word: a
+    20 kB token in a description took 14 s, 1 MB would take hours (a hang here)."""
+    from smc_design.schema.sources import builtin_text
+
+    text = builtin_text("paper_nsmc").replace(
+        "description = ", 'description = "' + "a" * 100_000 + '"\nnotes = ', 1
+    )
+    path = tmp_path / "d.toml"
+    path.write_text(text)
+    with pytest.raises(smc_design.DesignError, match="notes"):  # an unknown key, read in time
+        smc_design.load_design(path)

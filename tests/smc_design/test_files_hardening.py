@@ -673,3 +673,12 @@ def test_two_writers_into_one_folder_keep_each_others_record(tmp_path):
     assert [w.returncode for w in writers] == [0, 0], errors
     OutputFolder(out).write_text("a.txt", "again")  # still the toolkit's own: not refused
     OutputFolder(out).write_text("b.txt", "again")
+
+
+def test_a_sub_folder_removes_nothing_of_its_parent(tmp_path):
+    root = OutputFolder(tmp_path / "made" / "out")
+    root.folder("c").remove_if_unused()  # had no `created`: AttributeError
+    assert (tmp_path / "made" / "out" / "c").is_dir()
+    (tmp_path / "made" / "out" / "c").rmdir()
+    root.remove_if_unused()
+    assert not (tmp_path / "made").exists()

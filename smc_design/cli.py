@@ -32,7 +32,7 @@ from .core.errors import (
     note_signal,
     raise_if_signalled,
 )
-from .output.files import OutputConflictError, OutputFolder
+from .output.files import OutputConflictError, OutputFolder, signals_held
 from .simulation.loop import SimulationError
 
 __all__ = ["main"]
@@ -404,6 +404,21 @@ def _cmd_robust(args: argparse.Namespace) -> int:
         result = robustness(design, **study)
     if bar is not None:
         bar.close()
+    # the finished study is written and told whole: a Ctrl-C now waits for it, then ends
+    with signals_held():
+        _report_study(args, out, result, comparison)
+    if result.interrupted:
+        print(
+            f"smc-design: interrupted: kept the {result.completed} of {result.asked} samples"
+            " that finished",
+            file=sys.stderr,
+        )
+        return 130
+    return EXIT_OK
+
+
+def _report_study(args: argparse.Namespace, out: Any, result: Any, comparison: Any) -> None:
+    """The study's files and its report on stdout (the JSON object or the text)."""
     files = [] if out is None else [str(p) for p in result.write(out, worst=args.worst)]
     if comparison is not None and out is not None:
         text = json.dumps(comparison.summary(), indent=2, allow_nan=False) + "\n"
@@ -417,14 +432,6 @@ def _cmd_robust(args: argparse.Namespace) -> int:
             print(line)
         for path in files:
             print(f"wrote {path}")
-    if result.interrupted:
-        print(
-            f"smc-design: interrupted: kept the {result.completed} of {result.asked} samples"
-            " that finished",
-            file=sys.stderr,
-        )
-        return 130
-    return EXIT_OK
 
 
 def _settled(metrics: dict[str, float | None]) -> str:

@@ -33,9 +33,9 @@ from typing import Any
 
 import numpy as np
 
-from ..core.errors import DesignError, forget_signals
+from ..core.errors import DesignError, caller_stacklevel, forget_signals
 from ..core.numbers import plain_number, whole_number
-from ..output.files import OutputFolder
+from ..output.files import OutputFolder, signals_held
 from ..output.toml_writer import toml_document
 from ..schema.design import Design, as_design, load_design
 from ..schema.scenario import Scenario
@@ -770,12 +770,19 @@ class RobustnessResult:
         holds: a disturbance scale whose product with the scenario's disturbance is beyond a
         double) is not written: a `WorstCaseWarning` says so, and its row in
         ``summary.json`` has ``file`` null and ``not_written`` the loader's reason."""
-        from ..figures.robustness import plot_robustness
-        from ..figures.trajectories import save_figure
-
         worst = check_worst(worst)
         if not isinstance(out, OutputFolder):
             out = OutputFolder(out)
+        # the files belong together: a Ctrl-C waits for the last (one had left nothing of a
+        # finished study, or a summary naming worst files never written); and the summary
+        # comes last, after what it names
+        with signals_held():
+            return self._write(out, worst)
+
+    def _write(self, out: OutputFolder, worst: int) -> list[Path]:
+        from ..figures.robustness import plot_robustness
+        from ..figures.trajectories import save_figure
+
         folder = out.folder("worst") if worst else None
         if folder is not None:
             folder.check(f"worst_{k:02d}.toml" for k in range(1, worst + 1))
@@ -783,12 +790,8 @@ class RobustnessResult:
         positions = self.worst(worst)
         refusals = [self.worst_refusal(k) for k in positions]
         summary = {**self.summary(), "worst": self._worst_rows(worst, refusals)}
-        files = [
-            out.write_text("summary.json", json.dumps(summary, indent=2, allow_nan=False) + "\n"),
-            out.write_text("samples.csv", self._csv()),
-        ]
-        for name, figure in plot_robustness(self).items():
-            files.append(out.save(f"{name}.png", lambda path, f=figure: save_figure(f, path)))
+        files = []
+        files.append(out.write_text("samples.csv", self._csv()))
         for rank, (k, refusal) in enumerate(zip(positions, refusals), 1):
             if folder is None:
                 break
@@ -796,13 +799,17 @@ class RobustnessResult:
             if refusal:
                 warnings.warn(
                     WorstCaseWarning(
-                        f"worst/{name} not written: sample {int(self.indices[k])}'s values do"
-                        f" not fit in a design file ({refusal}); they are in summary.json"
+                        f"worst/{name} not written: sample {int(self.indices[k])}'s values"
+                        f" do not fit in a design file ({refusal}); they are in summary.json"
                     ),
-                    stacklevel=2,
+                    stacklevel=caller_stacklevel(),
                 )
                 continue
             files.append(folder.write_text(name, self.worst_text(k, rank)))
+        for name, figure in plot_robustness(self).items():
+            files.append(out.save(f"{name}.png", lambda path, f=figure: save_figure(f, path)))
+        text = json.dumps(summary, indent=2, allow_nan=False) + "\n"
+        files.insert(0, out.write_text("summary.json", text))
         return files
 
     def worst_refusal(self, position: int) -> str:
@@ -1077,10 +1084,23 @@ def robustness(
         raise DesignError("samples", "no sample ran")  # pragma: no cover
     if interrupted:
         forget_signals()  # handled: the finished samples are the result
-    merged = _merge(results)
-    divergences = {}
-    if controller is None:  # the replay of a sample is the Python law's
-        divergences = _explain_divergences(design, uncertainty.names, merged)
+    late: list[int] = []
+
+    def pressed(count: int) -> None:
+        late.append(count)
+        if count > 1:  # a second Ctrl-C: stop now, whatever is lost
+            raise KeyboardInterrupt
+
+    # every sample has finished: a Ctrl-C now is noted, and the study still returned whole
+    # (one here had lost 4000 finished samples)
+    with handling_ctrl_c(pressed):
+        merged = _merge(results)
+        divergences = {}
+        if controller is None:  # the replay of a sample is the Python law's
+            divergences = _explain_divergences(design, uncertainty.names, merged)
+    if late:
+        interrupted = True
+        forget_signals()
     return RobustnessResult(
         design=design,
         seed=seed,

@@ -728,9 +728,17 @@ def tune(
         ended[0] = True
     objective.deadline = None
     nominal = None
-    if spec.robust is not None and not interrupted and completed[0]:
-        nominal = _nominal_optimum(objective, completed[0], before_x)
     best = objective.best_x if objective.best_x is not None else before_x
+    try:
+        if spec.robust is not None and not interrupted and completed[0]:
+            nominal = _nominal_optimum(objective, completed[0], before_x)
+        robust = _robust_report(objective, before_x, best, nominal)
+    except KeyboardInterrupt:
+        # after the search: its best is the result, without the comparison on fresh samples
+        # (a Ctrl-C there had thrown the whole tuning away)
+        interrupted = True
+        forget_signals()
+        robust = _robust_report(objective, before_x, best, None)
     after = dict(zip(spec.bounds, (float(v) for v in best)))
     at_bounds = _at_bounds(after, spec)
     return TuningResult(
@@ -746,7 +754,7 @@ def tune(
         metrics_before=_scalar_metrics(objective, before_x[None, :]),
         metrics_after=_scalar_metrics(objective, best[None, :]),
         at_bounds=at_bounds,
-        robust=_robust_report(objective, before_x, best, nominal),
+        robust=robust,
         budget_ended=ended[0] and not interrupted,
         generations=completed[0],
     )

@@ -673,3 +673,30 @@ def test_a_study_writes_into_a_folder_given_by_its_path(tmp_path):
     study = robustness(smc_design.load_design("paper_nsmc"), samples=2, compiled=False)
     files = study.write(str(tmp_path / "study"), worst=1)
     assert (tmp_path / "study" / "summary.json").exists() and len(files) >= 2
+
+
+def test_a_ctrl_c_after_the_last_sample_keeps_and_writes_the_whole_study(
+    tmp_path, monkeypatch, capsys
+):
+    """A Ctrl-C while the finished study was explained or written had left nothing of 4000
+    samples, or a summary naming worst files never written."""
+    import os
+    import signal
+    import sys
+
+    from smc_design.cli import main
+
+    module = sys.modules["smc_design.studies.robustness"]  # (the package exports the function)
+    explain = module._explain_divergences
+
+    def pressed_then_explained(*args):  # the event: every sample has finished
+        os.kill(os.getpid(), signal.SIGINT)
+        return explain(*args)
+
+    monkeypatch.setattr(module, "_explain_divergences", pressed_then_explained)
+    out = tmp_path / "out"
+    assert main(["robust", "paper_nsmc", "--samples", "40", "--out", str(out), "--json"]) == 130
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["completed"] == 40 and summary["interrupted"] is True
+    assert all((out / row["file"]).is_file() for row in summary["worst"] if row["file"])
+    assert json.loads(capsys.readouterr().out)["completed"] == 40  # one JSON object

@@ -386,3 +386,23 @@ def test_weights_whose_sum_overflows_are_refused_not_taken_for_a_divergence():
     }
     with pytest.raises(smc_design.DesignError, match=r"^tuning.weights: .* overflows"):
         tune(smc_design.load_design(document), generations=1)
+
+
+def test_a_ctrl_c_after_a_robust_search_keeps_its_best_without_the_comparison(monkeypatch):
+    """A Ctrl-C in the comparison on fresh samples, after the search, threw the whole
+    tuning away (9252 runs)."""
+    import sys
+
+    module = sys.modules["smc_design.studies.tuning"]
+
+    def pressed(*args, **kwargs):  # the event: the search is over
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(module, "_nominal_optimum", pressed)
+    document = nsmc_document()
+    document["tuning"] = {**document["tuning"], "robust": {"samples": 2, "risk": "mean"}}
+    document["scenario"] = {**document["scenario"], "duration": 1.0}
+    document["uncertainty"] = {**document["uncertainty"], "horizon": 1.0}
+    result = tune(smc_design.load_design(document), seed=0, generations=1)
+    assert result.interrupted and result.robust["comparison"] is None
+    assert result.objective_after <= result.objective_before

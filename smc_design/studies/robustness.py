@@ -170,6 +170,11 @@ class SampleRunner:
                 if fixed
                 else "no initial, plant, disturbance, noise, quantization or sample_time entry"
             )
+            if "sample_time" in fixed:
+                what += (
+                    f"; sample_time rounds to one multiple of dt = {self.scenario.dt:g} s"
+                    " over its range"
+                )
             raise DesignError(
                 "uncertainty",
                 f"varies nothing ({what}, and no measurement noise): every sample would be"
@@ -192,7 +197,10 @@ class SampleRunner:
         noisy = bool(noise_levels(self.scenario, design.sensing)) or any(
             quantities[f"noise.{n}"].support()[1] > 0 for n in self.uncertainty.group("noise")
         )
-        return noisy or any(d.varies for d in quantities.values())
+        # a sample time is snapped to the dt grid: a range within one step of it is one value
+        # (uniform [1, 1.3] ms at dt = 1 ms certified ten copies of one run)
+        snapped = {"sample_time": self.uncertainty.sample_time_count() > 1}
+        return noisy or any(snapped.get(n, d.varies) for n, d in quantities.items())
 
     def bytes_per_sample(self) -> int:
         """Memory of one sample's noise (0 without noise) and recorded error in a chunk."""

@@ -700,3 +700,16 @@ def test_a_ctrl_c_after_the_last_sample_keeps_and_writes_the_whole_study(
     assert summary["completed"] == 40 and summary["interrupted"] is True
     assert all((out / row["file"]).is_file() for row in summary["worst"] if row["file"])
     assert json.loads(capsys.readouterr().out)["completed"] == 40  # one JSON object
+
+
+def test_a_sample_time_range_within_one_step_varies_nothing():
+    """uniform [1, 1.3] ms at dt = 1 ms snaps every draw to 1 ms: ten copies of one run were
+    certified as independent samples."""
+    document = smc_design.load_design("paper_nsmc").document
+    document = {
+        **document,
+        "uncertainty": {"sample_time": {"uniform": [0.001, 0.0013]}, "horizon": 8.0},
+        "scenario": {k: v for k, v in document["scenario"].items() if k != "noise"},
+    }
+    with pytest.raises(smc_design.DesignError, match="rounds to one multiple of dt"):
+        robustness(smc_design.load_design(document), samples=10)

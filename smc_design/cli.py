@@ -1162,6 +1162,8 @@ def _dispatch(argv: Sequence[str] | None) -> int:
         return fail(EXIT_FAILURE, " ".join(str(exc).split()))
     except KeyboardInterrupt:
         return fail(130, "interrupted", line="smc-design: interrupted")
+    except Terminated:  # with --json, the one JSON object says so too
+        return fail(128 + signal.SIGTERM, "terminated", line="smc-design: terminated")
     except BrokenPipeError:  # the reader stopped (`| head`): what it took is what it wanted
         _stdout_to_devnull()
         return EXIT_OK
@@ -1174,7 +1176,12 @@ def _dispatch(argv: Sequence[str] | None) -> int:
         return fail(EXIT_FAILURE, message, line=line, kind="internal error")
 
 
-_KINDS = {EXIT_BAD_INPUT: "bad input", EXIT_FAILURE: "failure", 130: "interrupted"}
+_KINDS = {
+    EXIT_BAD_INPUT: "bad input",
+    EXIT_FAILURE: "failure",
+    130: "interrupted",
+    128 + signal.SIGTERM: "terminated",
+}
 
 
 def _failed(

@@ -741,12 +741,12 @@ class RobustnessResult:
 
     def _stopped(self) -> str:
         """How many runs stopped early, and why where that is known: ``7 diverged``, or
-        ``5 failed a fail_when condition, 2 diverged``."""
+        ``5 failed a fail_when condition, 2 diverged otherwise``."""
         stopped = int(self.diverged.sum())
         if self.failed_by is None or not self.conditions:
             return f"{stopped} diverged"
         failed = int((self.failed_by >= 0).sum())
-        return f"{failed} failed a fail_when condition, {stopped - failed} diverged"
+        return f"{failed} failed a fail_when condition, {stopped - failed} diverged otherwise"
 
     def outcome(self, k: int) -> str:
         """What became of the sample at position ``k``, in words (a diverged sample's reason

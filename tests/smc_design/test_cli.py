@@ -356,3 +356,17 @@ def test_a_noted_signal_does_not_outlive_the_command(monkeypatch):
     _handler_that(monkeypatch, swallowed)
     assert main(["derive", "paper_nsmc"]) == 130
     assert signalled() is None
+
+
+def test_a_terminated_json_command_still_prints_its_one_object(monkeypatch, capsys):
+    """Under SIGTERM, --json left stdout empty (exit 143), where it promises one object."""
+    from smc_design.core import Terminated
+
+    def terminated(args):
+        raise Terminated
+
+    _handler_that(monkeypatch, terminated)
+    assert main(["derive", "paper_nsmc", "--json"]) == 143
+    shown = capsys.readouterr()
+    assert json.loads(shown.out)["error"]["kind"] == "terminated"
+    assert shown.err.strip() == "smc-design: terminated"

@@ -176,7 +176,9 @@ def test_a_failed_sample_stops_where_its_own_run_says_and_is_called_failed(desig
         assert study.bad_time[k] == pytest.approx(alone, abs=1e-3 * design.scenario.dt)
         assert study.outcome(k).startswith(f"failed at t = {study.bad_time[k]:.4g} s: ")
     stopped = int(study.diverged.sum())
-    line = f"({len(failed)} failed a fail_when condition, {stopped - len(failed)} diverged)"
+    line = (
+        f"({len(failed)} failed a fail_when condition, {stopped - len(failed)} diverged otherwise)"
+    )
     assert line in study.describe()
     assert "max, stopped" not in study.describe() and ", max stopped" in study.describe()
 

@@ -30,7 +30,7 @@ import tomlkit
 from tomlkit.exceptions import ParseError
 from tomlkit.items import InlineTable, Item
 
-from ..core.errors import DesignError, forget_signals
+from ..core.errors import DesignError, caller_stacklevel, forget_signals
 from ..core.integrators import METHODS as INTEGRATORS
 from ..core.numbers import finite_number, plain_number
 from ..models.plants import Plant
@@ -56,6 +56,7 @@ __all__ = [
     "COMPARISON_SAMPLES",
     "GROUP_STEPS",
     "METHODS",
+    "FlatObjectiveWarning",
     "RobustSpec",
     "TuningResult",
     "TuningSpec",
@@ -71,6 +72,13 @@ ABS_SMOOTHING = 1e-4  # |z| -> sqrt(z^2 + eps^2) in the gradient method: bounded
 # Piecewise constant or a max over the run: no gradient worth following.
 WITHOUT_GRADIENT = ("convergence_time", "max_error")
 DIVERGED_COST = 1e3
+
+
+class FlatObjectiveWarning(UserWarning):
+    """Every candidate the search evaluated scored the cost of a diverged run: the objective
+    was flat, and the search had nothing to follow."""
+
+
 SCREENING_POINTS = 128  # quasi-random points ranked to choose the gradient method's starts
 ITERATIONS_PER_START = 100  # then the gradient method restarts from the next-ranked point
 COMPARISON_SAMPLES = 200  # fresh samples per scenario on which robust tuning's report compares
@@ -741,6 +749,19 @@ def tune(
         robust = _robust_report(objective, before_x, best, None)
     after = dict(zip(spec.bounds, (float(v) for v in best)))
     at_bounds = _at_bounds(after, spec)
+    found = objective.best_value if objective.best_x is not None else before
+    if before == DIVERGED_COST and found == DIVERGED_COST:
+        # a search that stopped on its own after a generation, "done", had found nothing
+        warnings.warn(
+            FlatObjectiveWarning(
+                f"tuning: every candidate scored {DIVERGED_COST:g}, the cost of a diverged"
+                f" run, over {objective.evaluations} runs: the search had nothing to follow"
+                " and the gains are the design's. A run that fails whatever the gains"
+                " (a fail_when that holds at the start, an [uncertainty] initial state beyond"
+                " it) makes every candidate's cost the same: narrow the ranges, or the risk"
+            ),
+            stacklevel=caller_stacklevel(),
+        )
     return TuningResult(
         method=method,
         objective_before=before,

@@ -406,3 +406,32 @@ def test_a_ctrl_c_after_a_robust_search_keeps_its_best_without_the_comparison(mo
     result = tune(smc_design.load_design(document), seed=0, generations=1)
     assert result.interrupted and result.robust["comparison"] is None
     assert result.objective_after <= result.objective_before
+
+
+def test_a_search_on_a_flat_objective_says_so():
+    """Every run failing at t = 0 whatever the gains scored the cost of a diverged run: the
+    search stopped after one generation and said 'done', the design's gains unchanged."""
+    from smc_design.studies.tuning import FlatObjectiveWarning
+    from tests import DOUBLE_INTEGRATOR_MODEL
+
+    design = smc_design.load_design(
+        {
+            "name": "flat",
+            "model": DOUBLE_INTEGRATOR_MODEL,
+            "parameters": {"lam": 2.0, "k": 3.0},
+            "smoothing": {"kind": "sat", "epsilon": 0.1},
+            "surfaces": [
+                {"expr": "e2 + lam*e1", "reaching": {"law": "exponential", "k": "k", "q": 2}}
+            ],
+            "scenario": {
+                "duration": 0.5,
+                "dt": 0.001,
+                "initial_state": [1.2, 0.0],
+                "fail_when": "abs(e1) > 1.0",  # holds from the start
+            },
+            "tuning": {"parameters": {"k": [1, 10], "lam": [1, 5]}},
+        }
+    )
+    with pytest.warns(FlatObjectiveWarning, match="every candidate scored 1000"):
+        result = tune(design, seed=0, generations=1)
+    assert result.objective_after == result.objective_before == 1000.0

@@ -13,7 +13,7 @@ import sympy
 
 from ..core.integrators import ExplicitRungeKutta
 from ..synthesis import zero_set
-from .metrics import BLOW_UP, RECORD_BLOW_UP, blown_up
+from .metrics import BLOW_UP, RECORD_BLOW_UP, blown_up, tracking_error
 from .result import SimulationError, reference_vector
 
 if TYPE_CHECKING:
@@ -23,6 +23,7 @@ __all__ = [
     "SINGULAR_SET",
     "ResolutionWarning",
     "check_finite",
+    "error_did_not_fall",
     "integrator_hint",
     "singular_terms",
     "undefined_model",
@@ -109,6 +110,22 @@ def check_finite(loop: ClosedLoop, states: np.ndarray, record: np.ndarray) -> No
 
 
 JUMP_PROBE = 1e-9  # where R is read beside the surface, relative to |s0|
+DRIFT = 1.0
+"""How many times its initial size the tracking error must still be (its largest over the
+second half, `max_error`) for `unresolved_reaching` to be asked: a loop whose error fell below
+where it started converged as the law says, whatever the law's jump (a start near the
+surface, 1e-3 from it, with a band of 0.01 in s, was warned about though its error had
+fallen)."""
+
+
+def error_did_not_fall(result: Any) -> bool:
+    """Whether a run's error over its second half (`max_error`) is no smaller than `DRIFT`
+    times its start, in the same measure (`tracking_error`): the law, which drives it down,
+    visibly did not."""
+    tracked = [result.state_names.index(n) for n in result.tracking.names]
+    start = float(tracking_error(result.states[:1], tracked)[0])
+    end = result.metrics.get("max_error")
+    return end is not None and bool(np.isfinite(end)) and end > DRIFT * start
 
 
 class ResolutionWarning(UserWarning):

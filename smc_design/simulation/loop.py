@@ -41,6 +41,7 @@ from .diagnostics import (
     SINGULAR_SET,
     ResolutionWarning,
     check_finite,
+    error_did_not_fall,
     integrator_hint,
     unresolved_reaching,
 )
@@ -1056,27 +1057,11 @@ def simulate(
         if hint:
             raise SimulationError(f"{exc}; {hint}") from None
         raise
-    if _drifted(result):  # only then can the step be what the numbers show
+    if error_did_not_fall(result):  # only then can the step be what the numbers show
         period = loop.scenario.sample_time or loop.scenario.dt
         for message in unresolved_reaching(design, loop.law, result.surfaces[0], p, period):
             warnings.warn(ResolutionWarning(message), stacklevel=caller_stacklevel())
     return result
-
-
-DRIFT = 1.0
-"""How many times its initial size the tracking error must still be (its largest over the
-second half) before `unresolved_reaching` is asked: a loop whose error fell below where it
-started converged as the law says, whatever the law's jump (a start near the surface, 1e-3
-from it, with a band of 0.01 in s, was warned about though its error had fallen)."""
-
-
-def _drifted(result: SimulationResult) -> bool:
-    """Whether the run's error over its second half is no smaller than `DRIFT` times its
-    start: the law, which drives it down, visibly did not."""
-    tracked = [result.state_names.index(n) for n in result.tracking.names]
-    start = float(np.linalg.norm(result.states[0, tracked]))
-    end = result.metrics.get("max_error")
-    return end is not None and np.isfinite(end) and end > DRIFT * start
 
 
 _LOOPS: dict[str, ClosedLoop] = {}

@@ -7,6 +7,7 @@ Every entry reports both sides and their ratio; a baseline that hits its time ca
 
 from __future__ import annotations
 
+import functools
 import importlib
 import platform
 import signal
@@ -315,10 +316,10 @@ def compiled_step_s(design: smc_design.Design, runs: int | None = None) -> float
     on one core: the design's scenario run ``runs`` times in the native driver, best of 3."""
     import numpy as np
 
-    from smc_design.simulation import ClosedLoop, NativeBatch
+    from smc_design.simulation import NativeBatch
 
     runs = runs or FLOOR_RUNS
-    loop = ClosedLoop(design.derive(), design.scenario, compiled=True)
+    loop = _compiled_loop(design)
     samples = loop.scenario.steps + 1
     native = NativeBatch(loop.step_with_metrics(), samples, loop.scenario.dt)
     starts = np.tile(loop.metric_start(design.scenario), (runs, 1))
@@ -335,31 +336,44 @@ def study_step_s(design: smc_design.Design, samples: int | None = None) -> float
     """Seconds of one closed-loop step of the design's robustness study as it runs (each
     sample's plant, noise drawn and added, the metrics), measured on one core: ``samples``
     samples through the study's own runner with one thread, best of 3."""
-    from smc_design.studies import SampleRunner
-
     samples = samples or FLOOR_SAMPLES
-    runner = SampleRunner(design, threads=1)
+    runner = _study_runner(design)
     runner.run(0, range(2))  # compiled before the clock
     best = min(_times(lambda: runner.run(0, range(samples)), 3))
     return best / (samples * (runner.scenario.steps + 1))
 
 
 def study_libm_floor(design: smc_design.Design) -> LibmFloor:
-    """The libm floor of one step of the design's robustness study (`codegen.libm_floor`):
-    its nominal sample's run, with the scenario's noise, through the study's own step."""
-    from smc_design.studies import SampleRunner
-
-    loop = SampleRunner(design, threads=1).batch(None).loop
+    """The libm floor of one step of the design's robustness study
+    (`smc_design.studies.libm_floor`): its nominal sample's run, with the scenario's noise,
+    through the study's own step."""
+    loop = _study_runner(design).batch(None).loop
     return _loop_libm_floor(loop, loop.step_with_probe())
 
 
 def compiled_libm_floor(design: smc_design.Design) -> LibmFloor:
     """The libm floor of one step of the design's nominal compiled loop (`compiled_step_s`'s
     step)."""
+    loop = _compiled_loop(design)
+    return _loop_libm_floor(loop, loop.step_with_metrics())
+
+
+@functools.lru_cache(maxsize=4)
+def _study_runner(design: smc_design.Design) -> Any:
+    """The study's runner on one thread, built once per design: its step is timed and its
+    libm calls recorded from the same compiled loop."""
+    from smc_design.studies import SampleRunner
+
+    return SampleRunner(design, threads=1)
+
+
+@functools.lru_cache(maxsize=4)
+def _compiled_loop(design: smc_design.Design) -> Any:
+    """The design's nominal compiled loop, built once per design (`compiled_step_s` and
+    `compiled_libm_floor`)."""
     from smc_design.simulation import ClosedLoop
 
-    loop = ClosedLoop(design.derive(), design.scenario, compiled=True)
-    return _loop_libm_floor(loop, loop.step_with_metrics())
+    return ClosedLoop(design.derive(), design.scenario, compiled=True)
 
 
 def _loop_libm_floor(loop: Any, step: Any) -> LibmFloor:

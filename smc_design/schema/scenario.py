@@ -15,7 +15,7 @@ from ..core.errors import DesignError, reject_unknown_keys
 from ..core.expressions import ExpressionContext, parse_condition, parse_expression
 from ..core.integrators import METHODS
 from ..core.names import symbol
-from ..core.numbers import finite_number, plain_number
+from ..core.numbers import finite_number, whole_number
 from ..models import ErrorModel
 
 __all__ = ["INITIAL_KEYS", "MAX_STEPS", "RTOL_RANGE", "SCENARIO_KEYS", "Scenario", "parse_scenario"]
@@ -296,7 +296,7 @@ def _checked(scenario: Scenario, before: Scenario, where: str = "scenario") -> S
         _limit_pair(list(pair), f"{where}.limits.{key}")
     for key, sigma in scenario.noise.items():
         _noise_level(sigma, f"{where}.noise.std.{key}")
-    _noise_seed(scenario.noise_seed, f"{where}.noise.seed")
+    whole_number(scenario.noise_seed, f"{where}.noise.seed", 0)
     table = {"integrator": scenario.integrator}
     if METHODS.get(scenario.integrator) is not None and METHODS[scenario.integrator].adaptive:
         table.update(rtol=scenario.rtol, atol=scenario.atol)
@@ -436,7 +436,7 @@ def _noise(table: Any, model: ErrorModel, field: str) -> tuple[dict[str, float],
     for key in table:
         if key not in ("std", "seed"):
             raise DesignError(f"{field}.{key}", "unknown key (allowed: seed, std)")
-    seed = _noise_seed(table.get("seed", 0), f"{field}.seed")
+    seed = whole_number(table.get("seed", 0), f"{field}.seed", 0)
     std = table.get("std", {})
     if not isinstance(std, Mapping):
         raise DesignError(f"{field}.std", "expected a table {state = sigma}")
@@ -464,11 +464,3 @@ def _noise_level(value: Any, field: str) -> float:
     if sigma < 0:
         raise DesignError(field, "must be >= 0")
     return sigma
-
-
-def _noise_seed(value: Any, field: str) -> int:
-    """A noise seed: an integer >= 0 (numpy's too)."""
-    value = plain_number(value)
-    if isinstance(value, bool) or not isinstance(value, int) or value < 0:
-        raise DesignError(field, "expected a non-negative integer")
-    return value

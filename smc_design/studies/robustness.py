@@ -1090,25 +1090,17 @@ def robustness(
         if interrupted:
             raise KeyboardInterrupt
         raise DesignError("samples", "no sample ran")  # pragma: no cover
-    if interrupted:
-        forget_signals()  # handled: the finished samples are the result
-    late: list[int] = []
-
-    def pressed(count: int) -> None:
-        late.append(count)
-        if count > 1:  # a second Ctrl-C: stop now, whatever is lost
-            raise KeyboardInterrupt
-
+    late: list[bool] = []
     # every sample has finished: a Ctrl-C now is noted, and the study still returned whole
-    # (one here had lost 4000 finished samples)
-    with handling_ctrl_c(pressed):
+    # (one here had lost 4000 finished samples); a second one stops at once
+    with _stopping_on_ctrl_c(late):
         merged = _merge(results)
         divergences = {}
         if controller is None:  # the replay of a sample is the Python law's
             divergences = _explain_divergences(design, uncertainty.names, merged)
-    if late:
-        interrupted = True
-        forget_signals()
+    interrupted = interrupted or bool(late)
+    if interrupted:
+        forget_signals()  # handled: the finished samples are the result
     return RobustnessResult(
         design=design,
         seed=seed,
